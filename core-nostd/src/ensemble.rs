@@ -1,0 +1,170 @@
+//! The Bayesian-network ensemble: P particles (K·L posterior networks), predictive mean and epistemic std.
+//!
+//! Following seed 1 (PACOH-RL §III), the predictive mean is the mean of the particles' predictions and the
+//! epistemic variance is their mean squared deviation from it (population variance, divided by P, not P − 1),
+//! computed per output in data units. When the image carries an aleatoric section (the learned likelihood std
+//! of each particle, in normalised output units), the aleatoric std of an output is
+//! `output_std · sqrt(mean_p σ_p²)`.
+//!
+//! For a delta-state model ([`Target::Delta`]) the first `OUT` inputs are the state and each particle
+//! predicts the change; the returned mean is `state + mean change` (the std is unaffected by the shift).
+
+use crate::arch::{Activation, Arch, Target};
+use crate::error::ImageError;
+use crate::image::ModelImage;
+use crate::mlp::{MlpScratch, mlp_forward, mlp_params};
+use crate::norm::Normalizer;
+use crate::weights::F32Slice;
+
+/// An ensemble `IN → H (×D) → OUT` of `P` particles, weights read in place from an image.
+#[derive(Clone, Copy, Debug)]
+pub struct Ensemble<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
+{
+    weights: F32Slice<'a>,
+    aleatoric: Option<F32Slice<'a>>,
+    activation: Activation,
+    target: Target,
+    norm: Normalizer<IN, OUT>,
+}
+
+/// Caller-provided working memory of [`Ensemble::predict`].
+#[derive(Clone, Debug)]
+pub struct EnsembleScratch<const IN: usize, const OUT: usize, const H: usize, const P: usize> {
+    z: [f32; IN],
+    mlp: MlpScratch<H>,
+    /// Each particle's prediction in data units (the change of the state for delta models), filled by the
+    /// last [`Ensemble::predict`] call; trajectory samplers (PETS-style) read it.
+    pub particles: [[f32; OUT]; P],
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const P: usize> Default
+    for EnsembleScratch<IN, OUT, H, P>
+{
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const P: usize> EnsembleScratch<IN, OUT, H, P> {
+    /// Zeroed buffers.
+    pub const fn new() -> Self {
+        Self {
+            z: [0.0; IN],
+            mlp: MlpScratch::new(),
+            particles: [[0.0; OUT]; P],
+        }
+    }
+}
+
+/// The ensemble's prediction for one input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prediction<const OUT: usize> {
+    /// Predictive mean per output (the next state for delta-state models).
+    pub mean: [f32; OUT],
+    /// Epistemic standard deviation per output: spread of the particles' predictions.
+    pub epistemic_std: [f32; OUT],
+    /// Aleatoric standard deviation per output, if the image carries one.
+    pub aleatoric_std: Option<[f32; OUT]>,
+}
+
+impl<const OUT: usize> Default for Prediction<OUT> {
+    fn default() -> Self {
+        Self {
+            mean: [0.0; OUT],
+            epistemic_std: [0.0; OUT],
+            aleatoric_std: None,
+        }
+    }
+}
+
+impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
+    Ensemble<'a, IN, OUT, H, D, P>
+{
+    /// The architecture this type is compiled for, with the given activation and target.
+    pub const fn arch(activation: Activation, target: Target) -> Arch {
+        Arch {
+            input_dim: IN as u16,
+            output_dim: OUT as u16,
+            width: H as u16,
+            depth: D as u8,
+            activation,
+            particles: P as u16,
+            target,
+        }
+    }
+
+    /// Binds a validated image to this compiled architecture.
+    ///
+    /// Returns [`ImageError::ArchMismatch`] if the image's sizes (dimensions, width, depth, particles) are not
+    /// the compiled ones; the activation and target are taken from the image.
+    pub fn from_image(image: &ModelImage<'a>) -> Result<Self, ImageError> {
+        let found = *image.arch();
+        let expected = Self::arch(found.activation, found.target);
+        if found != expected {
+            return Err(ImageError::ArchMismatch { expected, found });
+        }
+        let norm = Normalizer::new(image.norm()).ok_or(ImageError::SizeMismatch)?;
+        Ok(Self {
+            weights: image.ensemble_weights(),
+            aleatoric: image.aleatoric_std(),
+            activation: found.activation,
+            target: found.target,
+            norm,
+        })
+    }
+
+    /// Parameters of particle `p`.
+    fn particle(&self, p: usize) -> F32Slice<'a> {
+        let n = mlp_params(IN, H, D, OUT);
+        self.weights
+            .split_at(p * n)
+            .and_then(|(_, rest)| rest.split_at(n))
+            .map_or(F32Slice::Aligned(&[]), |(w, _)| w)
+    }
+
+    /// Predicts mean, epistemic std and (if present) aleatoric std for `input` (data units).
+    pub fn predict(
+        &self,
+        input: &[f32; IN],
+        scratch: &mut EnsembleScratch<IN, OUT, H, P>,
+        out: &mut Prediction<OUT>,
+    ) {
+        self.norm.normalize_input(input, &mut scratch.z);
+        for (p, y) in scratch.particles.iter_mut().enumerate() {
+            mlp_forward::<IN, H, D, OUT>(
+                self.particle(p),
+                self.activation,
+                &scratch.z,
+                &mut scratch.mlp,
+                y,
+            );
+            self.norm.denormalize_output(y);
+        }
+        let inv_p = 1.0 / P as f32;
+        for o in 0..OUT {
+            let column = || scratch.particles.iter().filter_map(move |y| y.get(o).copied());
+            let mean = column().sum::<f32>() * inv_p;
+            let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
+            let shift = match self.target {
+                Target::Delta => input.get(o).copied().unwrap_or(0.0),
+                Target::Absolute => 0.0,
+            };
+            if let (Some(m), Some(s)) = (out.mean.get_mut(o), out.epistemic_std.get_mut(o)) {
+                *m = shift + mean;
+                *s = libm::sqrtf(var);
+            }
+        }
+        out.aleatoric_std = self.aleatoric.map(|sig| {
+            let mut a = [0.0f32; OUT];
+            for (p, s) in sig.iter().enumerate() {
+                if let Some(acc) = a.get_mut(p % OUT) {
+                    *acc += s * s;
+                }
+            }
+            for (acc, scale) in a.iter_mut().zip(self.norm.output_std()) {
+                *acc = scale * libm::sqrtf(*acc * inv_p);
+            }
+            a
+        });
+    }
+}

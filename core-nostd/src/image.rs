@@ -1,0 +1,362 @@
+//! The model-image format, version 1: how trained weights travel from the host to the car.
+//!
+//! ```text
+//! offset  what
+//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1 }
+//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }
+//! …       0–3 zero bytes so that the payload starts at a multiple of 4 from the image start
+//! …       payload: the sections' bytes, back to back, in header order
+//! end−4   CRC-32C (Castagnoli, `crc::CRC_32_ISCSI`) of every byte before it, little-endian
+//! ```
+//!
+//! Section kinds of version 1 ([`SectionEntry::kind`], byte length in [`SectionEntry::len`]):
+//! - [`SECTION_ENSEMBLE`] (required): `particles × params_per_particle` little-endian `f32`, each particle laid
+//!   out as described in [`crate::mlp`] (column-major weights, then biases, layer by layer).
+//! - [`SECTION_ALEATORIC`] (optional): `particles × output_dim` little-endian `f32`, each particle's learned
+//!   likelihood std in normalised output units (> 0).
+//!
+//! Any other kind is refused with [`ImageError::UnsupportedSection`]: kind [`SECTION_ACTOR`] is reserved for
+//! the SAC actor of a later version, which v1 decoders therefore refuse cleanly instead of misreading.
+//!
+//! Decoding ([`ModelImage::parse`], [`ModelImage::parse_prefix`] for flash slots with erased bytes after the
+//! image) checks, in this order: magic, version, header, lengths, CRC, architecture, normalisation, sections,
+//! and finally that every number is finite. It borrows the payload: weights are read in place afterwards.
+//! It never panics, whatever the bytes (property-tested and fuzzed).
+
+use crc::{CRC_32_ISCSI, Crc};
+use serde::{Deserialize, Serialize};
+
+use crate::arch::Arch;
+use crate::error::ImageError;
+use crate::norm::NormStats;
+use crate::weights::F32Slice;
+
+/// The four magic bytes every image starts with.
+pub const MAGIC: [u8; 4] = *b"PCOH";
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u16 = 1;
+/// Section kind: the ensemble's weights.
+pub const SECTION_ENSEMBLE: u16 = 1;
+/// Section kind: per-particle aleatoric std.
+pub const SECTION_ALEATORIC: u16 = 2;
+/// Section kind reserved for the SAC actor (not part of version 1).
+pub const SECTION_ACTOR: u16 = 3;
+/// Most sections a header may list.
+pub const MAX_SECTIONS: usize = 8;
+/// An upper bound of the encoded preamble + header length (used to size encoder buffers).
+pub const MAX_HEADER_LEN: usize = 1536;
+
+/// The CRC used by images (CRC-32C; its check value for `b"123456789"` is `0xe3069283`).
+pub const IMAGE_CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISCSI);
+
+/// First postcard record of every image, whatever its version.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Preamble {
+    /// Always [`MAGIC`].
+    pub magic: [u8; 4],
+    /// Format version of what follows.
+    pub version: u16,
+}
+
+/// One entry of the header's section table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SectionEntry {
+    /// Section kind (`SECTION_*`).
+    pub kind: u16,
+    /// Length in bytes.
+    pub len: u32,
+}
+
+/// The version-1 header.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeaderV1 {
+    /// Architecture of every particle.
+    pub arch: Arch,
+    /// Input/output standardisation.
+    pub norm: NormStats,
+    /// Sections of the payload, in payload order.
+    pub sections: heapless::Vec<SectionEntry, MAX_SECTIONS>,
+}
+
+/// A validated image borrowing its payload.
+#[derive(Clone, Debug)]
+pub struct ModelImage<'a> {
+    header: HeaderV1,
+    ensemble: F32Slice<'a>,
+    aleatoric: Option<F32Slice<'a>>,
+    payload_offset: usize,
+    total_len: usize,
+    crc: u32,
+}
+
+fn map_postcard(e: postcard::Error, available: usize) -> ImageError {
+    match e {
+        postcard::Error::DeserializeUnexpectedEnd => ImageError::Truncated {
+            needed: available + 1,
+            available,
+        },
+        _ => ImageError::MalformedHeader,
+    }
+}
+
+fn padding(offset: usize) -> usize {
+    (4 - offset % 4) % 4
+}
+
+impl<'a> ModelImage<'a> {
+    /// Decodes and validates an image that fills `bytes` exactly.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, ImageError> {
+        let image = Self::parse_prefix(bytes)?;
+        match bytes.len() - image.total_len {
+            0 => Ok(image),
+            extra => Err(ImageError::TrailingBytes { extra }),
+        }
+    }
+
+    /// Decodes and validates the image at the start of `bytes`, ignoring whatever follows it (a flash slot
+    /// is larger than the image it holds). [`ModelImage::total_len`] says where the image ends.
+    pub fn parse_prefix(bytes: &'a [u8]) -> Result<Self, ImageError> {
+        let available = bytes.len();
+        let Some(magic) = bytes.first_chunk::<4>() else {
+            return Err(ImageError::Truncated {
+                needed: 4,
+                available,
+            });
+        };
+        if *magic != MAGIC {
+            return Err(ImageError::BadMagic { found: *magic });
+        }
+        let (pre, rest) = postcard::take_from_bytes::<Preamble>(bytes)
+            .map_err(|e| map_postcard(e, available))?;
+        if pre.version != FORMAT_VERSION {
+            return Err(ImageError::UnsupportedVersion { found: pre.version });
+        }
+        let (header, rest) =
+            postcard::take_from_bytes::<HeaderV1>(rest).map_err(|e| map_postcard(e, available))?;
+        let header_end = available - rest.len();
+        let payload_offset = header_end + padding(header_end);
+        let payload_len = header
+            .sections
+            .iter()
+            .try_fold(0usize, |acc, s| acc.checked_add(s.len as usize))
+            .ok_or(ImageError::SizeMismatch)?;
+        let total_len = payload_offset
+            .checked_add(payload_len)
+            .and_then(|n| n.checked_add(4))
+            .ok_or(ImageError::SizeMismatch)?;
+        let (Some(pad), Some(body), Some(crc_bytes)) = (
+            bytes.get(header_end..payload_offset),
+            bytes.get(..total_len - 4),
+            bytes.get(total_len - 4..total_len),
+        ) else {
+            return Err(ImageError::Truncated {
+                needed: total_len,
+                available,
+            });
+        };
+        if pad.iter().any(|&b| b != 0) {
+            return Err(ImageError::MalformedHeader);
+        }
+        let stored = u32::from_le_bytes(crc_bytes.try_into().map_err(|_| ImageError::SizeMismatch)?);
+        let computed = IMAGE_CRC.checksum(body);
+        if stored != computed {
+            return Err(ImageError::CrcMismatch { stored, computed });
+        }
+        let arch = header.arch;
+        arch.validate().map_err(ImageError::InvalidArch)?;
+        header
+            .norm
+            .validate(arch.input_dim.into(), arch.output_dim.into())
+            .map_err(ImageError::InvalidNormalization)?;
+
+        let mut ensemble = None;
+        let mut aleatoric = None;
+        let mut payload = body.get(payload_offset..).unwrap_or(&[]);
+        for s in &header.sections {
+            let (data, tail) = payload
+                .split_at_checked(s.len as usize)
+                .ok_or(ImageError::SizeMismatch)?;
+            payload = tail;
+            let (slot, expected_values) = match s.kind {
+                SECTION_ENSEMBLE => (
+                    &mut ensemble,
+                    usize::from(arch.particles) * arch.params_per_particle(),
+                ),
+                SECTION_ALEATORIC => (
+                    &mut aleatoric,
+                    usize::from(arch.particles) * usize::from(arch.output_dim),
+                ),
+                kind => return Err(ImageError::UnsupportedSection { kind }),
+            };
+            if slot.is_some() {
+                return Err(ImageError::DuplicateSection { kind: s.kind });
+            }
+            if data.len() != expected_values * 4 {
+                return Err(ImageError::SizeMismatch);
+            }
+            let view = F32Slice::new(data);
+            if let Some(index) = view.iter().position(|v| !v.is_finite()) {
+                return Err(ImageError::NonFinite {
+                    kind: s.kind,
+                    index,
+                });
+            }
+            *slot = Some(view);
+        }
+        let ensemble = ensemble.ok_or(ImageError::MissingSection {
+            kind: SECTION_ENSEMBLE,
+        })?;
+        if let Some(index) = aleatoric.and_then(|a| a.iter().position(|v| v <= 0.0)) {
+            return Err(ImageError::NonPositiveStd { index });
+        }
+        Ok(Self {
+            header,
+            ensemble,
+            aleatoric,
+            payload_offset,
+            total_len,
+            crc: stored,
+        })
+    }
+
+    /// [`ModelImage::parse_prefix`], then refuse any architecture other than `expected`.
+    pub fn parse_for(bytes: &'a [u8], expected: &Arch) -> Result<Self, ImageError> {
+        let image = Self::parse_prefix(bytes)?;
+        if image.arch() != expected {
+            return Err(ImageError::ArchMismatch {
+                expected: *expected,
+                found: *image.arch(),
+            });
+        }
+        Ok(image)
+    }
+
+    /// The decoded header.
+    pub fn header(&self) -> &HeaderV1 {
+        &self.header
+    }
+
+    /// The declared architecture.
+    pub fn arch(&self) -> &Arch {
+        &self.header.arch
+    }
+
+    /// The normalisation statistics.
+    pub fn norm(&self) -> &NormStats {
+        &self.header.norm
+    }
+
+    /// All particles' parameters, in place.
+    pub fn ensemble_weights(&self) -> F32Slice<'a> {
+        self.ensemble
+    }
+
+    /// Per-particle aleatoric std, if present.
+    pub fn aleatoric_std(&self) -> Option<F32Slice<'a>> {
+        self.aleatoric
+    }
+
+    /// Offset of the payload from the image start (a multiple of 4).
+    pub fn payload_offset(&self) -> usize {
+        self.payload_offset
+    }
+
+    /// Length of the whole image in bytes, CRC included.
+    pub fn total_len(&self) -> usize {
+        self.total_len
+    }
+
+    /// The (verified) CRC-32C.
+    pub fn crc(&self) -> u32 {
+        self.crc
+    }
+}
+
+/// What an image to be written contains.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageContents<'w> {
+    /// Architecture of every particle.
+    pub arch: &'w Arch,
+    /// Input/output standardisation.
+    pub norm: &'w NormStats,
+    /// All particles' parameters, particle after particle (layout in [`crate::mlp`]).
+    pub weights: &'w [f32],
+    /// Per-particle aleatoric std (`particles × output_dim`, normalised units), if any.
+    pub aleatoric_std: Option<&'w [f32]>,
+}
+
+impl ImageContents<'_> {
+    fn header(&self) -> Result<HeaderV1, ImageError> {
+        let bytes = |n: usize| u32::try_from(n * 4).map_err(|_| ImageError::SizeMismatch);
+        let mut sections = heapless::Vec::new();
+        let mut push = |kind, n| {
+            sections
+                .push(SectionEntry {
+                    kind,
+                    len: bytes(n)?,
+                })
+                .map_err(|_| ImageError::SizeMismatch)
+        };
+        push(SECTION_ENSEMBLE, self.weights.len())?;
+        if let Some(a) = self.aleatoric_std {
+            push(SECTION_ALEATORIC, a.len())?;
+        }
+        Ok(HeaderV1 {
+            arch: *self.arch,
+            norm: self.norm.clone(),
+            sections,
+        })
+    }
+
+    /// Writes preamble and header into `head`; returns their length.
+    fn encode_header(&self, head: &mut [u8; MAX_HEADER_LEN]) -> Result<usize, ImageError> {
+        let header = self.header()?;
+        let pre = Preamble {
+            magic: MAGIC,
+            version: FORMAT_VERSION,
+        };
+        let n_pre = postcard::to_slice(&pre, head)
+            .map_err(|_| ImageError::MalformedHeader)?
+            .len();
+        let n_head = postcard::to_slice(&header, head.get_mut(n_pre..).unwrap_or(&mut []))
+            .map_err(|_| ImageError::MalformedHeader)?
+            .len();
+        Ok(n_pre + n_head)
+    }
+
+    fn value_count(&self) -> usize {
+        self.weights.len() + self.aleatoric_std.map_or(0, <[f32]>::len)
+    }
+
+    /// Length of the encoded image in bytes.
+    pub fn encoded_len(&self) -> Result<usize, ImageError> {
+        let header_end = self.encode_header(&mut [0u8; MAX_HEADER_LEN])?;
+        Ok(header_end + padding(header_end) + 4 * self.value_count() + 4)
+    }
+
+    /// Writes the image into `out` and returns its length. The written bytes are decoded again before
+    /// returning, so the encoder never produces an image the decoder would refuse.
+    pub fn encode(&self, out: &mut [u8]) -> Result<usize, ImageError> {
+        let mut head = [0u8; MAX_HEADER_LEN];
+        let header_end = self.encode_header(&mut head)?;
+        let payload_offset = header_end + padding(header_end);
+        let total = payload_offset + 4 * self.value_count() + 4;
+        let out = out
+            .get_mut(..total)
+            .ok_or(ImageError::BufferTooSmall { needed: total })?;
+        out.fill(0);
+        for (dst, src) in out.iter_mut().zip(head.get(..header_end).unwrap_or(&[])) {
+            *dst = *src;
+        }
+        let values = self.weights.iter().chain(self.aleatoric_std.unwrap_or(&[]));
+        let (_, payload) = out.split_at_mut(payload_offset);
+        for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(values) {
+            *dst = v.to_le_bytes();
+        }
+        let (body, crc_slot) = out.split_at_mut(total - 4);
+        let crc = IMAGE_CRC.checksum(body);
+        crc_slot.copy_from_slice(&crc.to_le_bytes());
+        ModelImage::parse(out)?;
+        Ok(total)
+    }
+}

@@ -1,0 +1,65 @@
+//! # pacoh-core
+//!
+//! The `no_std`, allocation-free, `unsafe`-free core of PACOH-RL: everything the car's microcontroller runs
+//! and the host must agree on, bit for bit.
+//!
+//! - [`arch`]: the network architecture an image declares and a firmware is compiled for;
+//! - [`weights`]: read-in-place views of little-endian `f32` arrays (flash, files), any alignment;
+//! - [`mlp`]: the dense MLP forward (const-generic sizes, caller-provided scratch, column-major weights);
+//! - [`norm`]: input/output standardisation;
+//! - [`ensemble`]: the P-particle ensemble with predictive mean, epistemic and aleatoric std, delta-state
+//!   prediction;
+//! - [`image`]: the versioned model-image format (postcard header, payload, CRC-32C) with its validating
+//!   decoder and its encoder;
+//! - [`error`]: the decoder's errors, one variant per problem;
+//! - [`probe`]: golden-test inputs and the firmware's report format.
+//!
+//! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`, so
+//! the x86 host build and the Cortex-M4F build produce identical bits (checked under QEMU by the workspace
+//! tests).
+//!
+//! ```
+//! use pacoh_core::{Activation, Arch, Ensemble, EnsembleScratch, ImageContents, ModelImage, NormStats,
+//!                  Prediction, Target};
+//! type Car = Ensemble<'static, 8, 6, 4, 1, 2>;
+//! let arch = Car::arch(Activation::Relu, Target::Delta);
+//! let weights = vec![0.0f32; 2 * arch.params_per_particle()];
+//! let norm = NormStats::identity(8, 6);
+//! let contents = ImageContents { arch: &arch, norm: &norm, weights: &weights, aleatoric_std: None };
+//! let mut buf = vec![0u8; contents.encoded_len().unwrap()];
+//! contents.encode(&mut buf).unwrap();
+//! let image = ModelImage::parse(&buf).unwrap();
+//! let car = Ensemble::<8, 6, 4, 1, 2>::from_image(&image).unwrap();
+//! let mut out = Prediction::default();
+//! car.predict(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.5, -0.5], &mut EnsembleScratch::new(), &mut out);
+//! // All-zero weights predict no change of the state, with no disagreement between particles.
+//! assert_eq!(out.mean, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+//! assert_eq!(out.epistemic_std, [0.0; 6]);
+//! ```
+#![cfg_attr(not(test), no_std)]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
+
+pub mod arch;
+pub mod ensemble;
+pub mod error;
+pub mod image;
+pub mod mlp;
+pub mod norm;
+pub mod probe;
+pub mod weights;
+
+pub use arch::{Activation, Arch, Target};
+pub use ensemble::{Ensemble, EnsembleScratch, Prediction};
+pub use error::ImageError;
+pub use image::{ImageContents, ModelImage};
+pub use norm::NormStats;
