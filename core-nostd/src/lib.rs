@@ -12,6 +12,7 @@
 //! - [`image`]: the versioned model-image format (postcard header, payload, CRC-32C) with its validating
 //!   decoder and its encoder;
 //! - [`error`]: the decoder's errors, one variant per problem;
+//! - [`presets`]: the car ensembles the firmware is built for;
 //! - [`probe`]: golden-test inputs and the firmware's report format.
 //!
 //! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`, so
@@ -55,6 +56,7 @@ pub mod error;
 pub mod image;
 pub mod mlp;
 pub mod norm;
+pub mod presets;
 pub mod probe;
 pub mod weights;
 

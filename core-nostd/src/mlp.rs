@@ -2,10 +2,12 @@
 //!
 //! Parameter layout of one network (the model image's payload is `particles` of these back to back): for each
 //! layer in order (`input → width`, `depth − 1` times `width → width`, `width → output`), the weight matrix
-//! `W` (`fan_out × fan_in`) in **column-major** order — the `fan_out` weights that multiply input 0, then those
-//! that multiply input 1, … — followed by the `fan_out` biases. Column-major lets the kernel stream one
-//! contiguous column per input (`y += x_j · W[:, j]`), which keeps the accumulators in registers and the loads
-//! sequential on a Cortex-M4F; it is also nalgebra's native storage order on the host.
+//! `W` (`fan_out × fan_in`) in **panels** of [`PANEL`] = 8 rows, followed by the `fan_out` biases. Panel `p`
+//! holds rows `8p .. min(8p + 8, fan_out)`, stored column by column: the panel's weights that multiply input
+//! 0, then those that multiply input 1, and so on ([`weight_index`] gives the position of `W[row, col]`).
+//! A layer with at most 8 outputs is therefore plain column-major. The panel layout lets the kernel keep 8
+//! accumulators in FPU registers and read the weights strictly sequentially, one load per multiply-add with
+//! small address offsets on a Cortex-M4F.
 //!
 //! Arithmetic is plain `f32` multiply then add (never a fused multiply-add), accumulated from the bias over
 //! the inputs in index order, so every build (x86 host, Cortex-M4F) gives bit-identical results.
@@ -25,45 +27,103 @@ pub const fn mlp_params(input: usize, width: usize, depth: usize, output: usize)
         + dense_params(width, output)
 }
 
-/// `y += x · col`, element by element.
+/// Rows per weight panel (see the module docs): the accumulators of one panel stay in FPU registers while
+/// the kernel walks over the inputs, and the panel's weights are read strictly sequentially.
+pub const PANEL: usize = 8;
+
+/// Position of `W[row, col]` of a `fan_in → fan_out` layer within the layer's weights (panel layout).
+///
+/// ```
+/// use pacoh_core::mlp::weight_index;
+/// // 3 inputs, 10 outputs: panel 0 holds rows 0..8, panel 1 rows 8..10.
+/// assert_eq!(weight_index(3, 10, 0, 0), 0);
+/// assert_eq!(weight_index(3, 10, 7, 0), 7);
+/// assert_eq!(weight_index(3, 10, 0, 1), 8);
+/// assert_eq!(weight_index(3, 10, 8, 0), 24);
+/// assert_eq!(weight_index(3, 10, 9, 2), 29);
+/// ```
+pub const fn weight_index(fan_in: usize, fan_out: usize, row: usize, col: usize) -> usize {
+    let panel = row / PANEL;
+    let start = panel * PANEL;
+    let rows = if fan_out - start < PANEL {
+        fan_out - start
+    } else {
+        PANEL
+    };
+    start * fan_in + col * rows + (row - start)
+}
+
+/// `acc[k] += w[k] · x` for one panel column.
 #[inline(always)]
-fn axpy(y: &mut [f32], col: &[f32], x: f32) {
-    for (yo, &w) in y.iter_mut().zip(col) {
-        *yo += w * x;
+fn axpy(acc: &mut [f32], w: &[f32], x: f32) {
+    for (a, &wk) in acc.iter_mut().zip(w) {
+        *a += wk * x;
     }
 }
 
 /// One dense layer `y = W x + b` with `W`, `b` read from `params` (layout in the module docs).
 ///
-/// `params` must hold exactly `dense_params(IN, OUT)` values; a shorter slice leaves the missing terms out
-/// rather than panicking (the image decoder has already checked every size).
+/// `params` must hold at least `dense_params(IN, OUT)` values; with fewer, `y` is set to zero rather than
+/// panicking (the image decoder has already checked every size, so this does not happen in practice).
+/// Every output accumulates its bias and then its terms in input order, on both storage paths.
 #[inline]
 pub fn dense<const IN: usize, const OUT: usize>(
     params: F32Slice<'_>,
     x: &[f32; IN],
     y: &mut [f32; OUT],
 ) {
-    let (w, b) = params
-        .split_at(IN * OUT)
-        .unwrap_or((F32Slice::Aligned(&[]), F32Slice::Aligned(&[])));
+    let n = IN * OUT;
+    let (Some((w, rest)), true) = (params.split_at(n), params.len() >= n + OUT) else {
+        y.fill(0.0);
+        return;
+    };
     for (o, yo) in y.iter_mut().enumerate() {
-        *yo = b.get(o).unwrap_or(0.0);
+        *yo = rest.get(o).unwrap_or(0.0);
     }
-    match w {
-        F32Slice::Aligned(w) => {
-            for (col, &xj) in w.chunks_exact(OUT).zip(x) {
-                axpy(y, col, xj);
-            }
-        }
-        F32Slice::Bytes(w) => {
-            let mut col = [0.0f32; OUT];
-            for (bytes, &xj) in w.chunks_exact(4 * OUT).zip(x) {
-                for (c, v) in col.iter_mut().zip(bytes.as_chunks::<4>().0) {
-                    *c = f32::from_le_bytes(*v);
+    let (panels, tail) = y.as_chunks_mut::<PANEL>();
+    let mut offset = 0;
+    for acc in panels {
+        match w.split_at(offset).and_then(|(_, r)| r.split_at(IN * PANEL)) {
+            Some((F32Slice::Aligned(p), _)) => {
+                // A local copy that nothing else borrows, so that the accumulators live in registers.
+                let mut a = *acc;
+                for (col, &xj) in p.as_chunks::<PANEL>().0.iter().zip(x) {
+                    axpy(&mut a, col, xj);
                 }
-                axpy(y, &col, xj);
+                *acc = a;
+            }
+            Some((F32Slice::Bytes(p), _)) => panel_from_bytes(acc, p, x),
+            None => {}
+        }
+        offset += IN * PANEL;
+    }
+    if tail.is_empty() {
+        return;
+    }
+    let rows = tail.len();
+    match w.split_at(offset) {
+        Some((_, F32Slice::Aligned(p))) => {
+            for (col, &xj) in p.chunks_exact(rows).zip(x) {
+                axpy(tail, col, xj);
             }
         }
+        Some((_, F32Slice::Bytes(p))) => panel_from_bytes(tail, p, x),
+        None => {}
+    }
+}
+
+/// The panel kernel for weights of any alignment: each column of `acc.len()` weights is decoded from its
+/// bytes first. Kept out of line on purpose: inlined, LLVM merges it with the aligned path and then loads
+/// the aligned weights through integer registers too (one extra instruction per multiply-add).
+#[inline(never)]
+fn panel_from_bytes(acc: &mut [f32], bytes: &[u8], x: &[f32]) {
+    let rows = acc.len().min(PANEL);
+    for (col, &xj) in bytes.chunks_exact(4 * rows).zip(x) {
+        let mut c = [0.0f32; PANEL];
+        for (ck, v) in c.iter_mut().zip(col.as_chunks::<4>().0) {
+            *ck = f32::from_le_bytes(*v);
+        }
+        axpy(acc, &c, xj);
     }
 }
 
@@ -134,7 +194,9 @@ mod tests {
         let mut off = 0;
         for (l, win) in sizes.windows(2).enumerate() {
             let (fi, fo) = (win[0], win[1]);
-            let w = &params[off..off + fi * fo];
+            let w: Vec<f32> = (0..fi * fo)
+                .map(|k| params[off + weight_index(fi, fo, k % fo, k / fo)])
+                .collect();
             let b = &params[off + fi * fo..off + fi * fo + fo];
             off += fi * fo + fo;
             let mut out = vec![0.0f64; fo];
@@ -173,19 +235,19 @@ mod tests {
     #[test]
     fn forward_matches_naive_loops() {
         for act in [Activation::Relu, Activation::Tanh] {
-            let p = params(mlp_params(5, 7, 3, 4), 7);
+            let p = params(mlp_params(5, 19, 3, 4), 7);
             let x = [0.3f32, -1.2, 2.0, 0.0, 0.7];
             let mut y = [0.0f32; 4];
-            let mut s = MlpScratch::<7>::new();
+            let mut s = MlpScratch::<19>::new();
             let bytes: Vec<u8> = p.iter().flat_map(|v| v.to_le_bytes()).collect();
-            assert!(mlp_forward::<5, 7, 3, 4>(
+            assert!(mlp_forward::<5, 19, 3, 4>(
                 F32Slice::new(&bytes),
                 act,
                 &x,
                 &mut s,
                 &mut y
             ));
-            let want = naive(&p, act, &x, &[5, 7, 7, 7, 4]);
+            let want = naive(&p, act, &x, &[5, 19, 19, 19, 4]);
             for (a, b) in y.iter().zip(&want) {
                 assert!((*a as f64 - b).abs() < 1e-5, "{act:?}: {a} vs {b}");
             }
@@ -194,7 +256,7 @@ mod tests {
 
     #[test]
     fn aligned_and_byte_paths_are_bit_identical() {
-        let p = params(mlp_params(8, 16, 2, 6), 3);
+        let p = params(mlp_params(8, 20, 2, 6), 3);
         let mut buf = vec![0u8; p.len() * 4 + 4];
         let x = [0.5f32, -0.25, 1.0, 2.0, -3.0, 0.1, 0.9, -0.7];
         let mut outs = Vec::new();
@@ -204,7 +266,7 @@ mod tests {
             }
             let view = F32Slice::new(&buf[off..off + p.len() * 4]);
             let mut y = [0.0f32; 6];
-            assert!(mlp_forward::<8, 16, 2, 6>(
+            assert!(mlp_forward::<8, 20, 2, 6>(
                 view,
                 Activation::Tanh,
                 &x,

@@ -1,1 +1,5 @@
-fn main(){}
+//! The `pacoh` command-line tool: see `pacoh --help`.
+
+fn main() -> std::process::ExitCode {
+    pacoh_host::cli::main()
+}

@@ -1,0 +1,199 @@
+//! PACOH-RL firmware for a Cortex-M4F, run under `qemu-system-arm -machine mps2-an386`.
+//!
+//! What it does at boot:
+//! 1. reads the model slot (`MODEL_SLOT`, filled by the host's flashing step — under QEMU by
+//!    `-device loader,file=IMAGE,addr=0x000C0000`) and validates the image with `pacoh-core`'s decoder, for the
+//!    one architecture this firmware is compiled for (the car's ensemble, 8 → 6, 9 particles, 2 hidden layers
+//!    of 32, or 64 with feature `width64`);
+//! 2. on any error prints `ERR <code> <message>` and exits with status 1;
+//! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::probe`) and prints one
+//!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
+//! 4. times the ensemble forward with SysTick (under `-icount shift=0` one tick is exactly 40 instructions)
+//!    and prints `BENCH` lines, then exits with status 0.
+//!
+//! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
+//!
+//! This is the only place in the project with `unsafe` code: reading the model slot as a byte slice
+//! (see `model_slot`) and the `HardFault` handler signature that cortex-m-rt requires.
+#![no_std]
+#![no_main]
+
+use core::fmt::Write;
+
+use cortex_m::peripheral::{SYST, syst::SystClkSource};
+use cortex_m_rt::{ExceptionFrame, entry, exception};
+use cortex_m_semihosting::{debug, hio};
+use pacoh_core::mlp::{MlpScratch, mlp_forward};
+use pacoh_core::probe::{probe_input, write_report};
+use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
+
+/// The one ensemble architecture this firmware is built for (`pacoh_core::presets`).
+#[cfg(not(feature = "width64"))]
+type CarEnsemble = pacoh_core::presets::Car2x32<'static>;
+/// The one ensemble architecture this firmware is built for (`pacoh_core::presets`).
+#[cfg(feature = "width64")]
+type CarEnsemble = pacoh_core::presets::Car2x64<'static>;
+/// Hidden width of [`CarEnsemble`].
+const WIDTH: usize = if cfg!(feature = "width64") { 64 } else { 32 };
+/// Inputs: car state (x, y, θ, v_x, v_y, ω) and action (steering, throttle).
+const IN: usize = 8;
+/// Outputs: the change of the state.
+const OUT: usize = 6;
+/// Hidden layers.
+const DEPTH: usize = 2;
+
+/// Start of the model slot (must match `memory.x` and the host's loader address).
+const MODEL_SLOT: usize = 0x000C_0000;
+/// Size of the model slot.
+const MODEL_SLOT_LEN: usize = 256 * 1024;
+/// Number of probe inputs reported.
+const PROBES: u32 = 16;
+/// Iterations of the 2-instruction calibration loop.
+const CALIB_LOOPS: u32 = 100_000;
+/// Forward passes per timing run.
+const BENCH_REPS: u32 = 20;
+
+/// The model slot as bytes.
+fn model_slot() -> &'static [u8] {
+    // SAFETY: MODEL_SLOT..MODEL_SLOT+MODEL_SLOT_LEN is memory that always exists on this board (the top
+    // 256 KiB of the 1 MiB code region in memory.x, which the linker leaves to the slot), nothing in this
+    // firmware writes it while the slice lives, and u8 has no alignment or validity requirement.
+    unsafe { core::slice::from_raw_parts(MODEL_SLOT as *const u8, MODEL_SLOT_LEN) }
+}
+
+fn exit(ok: bool) -> ! {
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    #[allow(clippy::empty_loop)]
+    loop {}
+}
+
+/// SysTick ticks taken by `f` (SysTick counts down from its 24-bit reload).
+fn ticks(syst: &mut SYST, mut f: impl FnMut()) -> u32 {
+    syst.clear_current();
+    let start = SYST::get_current();
+    f();
+    let end = SYST::get_current();
+    start.wrapping_sub(end) & 0x00FF_FFFF
+}
+
+#[entry]
+fn main() -> ! {
+    let mut out = match hio::hstdout() {
+        Ok(o) => o,
+        Err(()) => exit(false),
+    };
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        exit(false)
+    };
+    let _ = writeln!(
+        out,
+        "pacoh-firmware: expects {}",
+        CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta)
+    );
+    let image = match ModelImage::parse_prefix(model_slot())
+        .and_then(|img| CarEnsemble::from_image(&img).map(|e| (img, e)))
+    {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = writeln!(out, "ERR {} {}", e.code(), e);
+            exit(false)
+        }
+    };
+    let (img, ensemble) = image;
+    let _ = writeln!(
+        out,
+        "OK image {} bytes crc {:#010x} arch {} weights {}",
+        img.total_len(),
+        img.crc(),
+        img.arch(),
+        match img.ensemble_weights() {
+            pacoh_core::weights::F32Slice::Aligned(_) => "aligned",
+            pacoh_core::weights::F32Slice::Bytes(_) => "unaligned",
+        }
+    );
+
+    let mut scratch = EnsembleScratch::new();
+    let mut pred = Prediction::default();
+    let mut x = [0.0f32; IN];
+    for k in 0..PROBES {
+        probe_input(k, &mut x);
+        ensemble.predict(&x, &mut scratch, &mut pred);
+        let mut line = heapless::String::<512>::new();
+        if write_report(&mut line, k, &pred).is_err() {
+            exit(false);
+        }
+        let _ = writeln!(out, "{line}");
+    }
+
+    // Timing (meaningful under -icount shift=0: 40 instructions per SysTick tick at 25 MHz).
+    let syst = &mut cp.SYST;
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(0x00FF_FFFF);
+    syst.enable_counter();
+    probe_input(0, &mut x);
+    let empty = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            core::hint::black_box(&x);
+        }
+    });
+    // Calibration: a loop of exactly 2 instructions per iteration (subs, bne).
+    let calib = ticks(syst, || {
+        // SAFETY: a register-only countdown loop; touches no memory and no other register.
+        unsafe {
+            core::arch::asm!("2:", "subs {0}, #1", "bne 2b", inout(reg) CALIB_LOOPS => _, options(nomem, nostack));
+        }
+    });
+    let ens = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            ensemble.predict(core::hint::black_box(&x), &mut scratch, &mut pred);
+            core::hint::black_box(&pred);
+        }
+    });
+    let mut mlp_scratch = MlpScratch::<WIDTH>::new();
+    let mut y = [0.0f32; OUT];
+    let one = img
+        .ensemble_weights()
+        .split_at(img.arch().params_per_particle())
+        .map(|(w, _)| w);
+    let Some(one) = one else { exit(false) };
+    let single = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            mlp_forward::<IN, WIDTH, DEPTH, OUT>(
+                one,
+                img.arch().activation,
+                core::hint::black_box(&x),
+                &mut mlp_scratch,
+                &mut y,
+            );
+            core::hint::black_box(&y);
+        }
+    });
+    let _ = writeln!(
+        out,
+        "BENCH reps {BENCH_REPS} calib_instructions {} calib_ticks {calib} empty_ticks {empty} ensemble_ticks {ens} mlp_ticks {single} macs_per_particle {} particles {}",
+        2 * CALIB_LOOPS,
+        img.arch().macs_per_particle(),
+        img.arch().particles
+    );
+    exit(true)
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+    if let Ok(mut out) = hio::hstderr() {
+        let _ = writeln!(out, "PANIC {info}");
+    }
+    exit(false)
+}
+
+#[exception]
+unsafe fn HardFault(frame: &ExceptionFrame) -> ! {
+    if let Ok(mut out) = hio::hstderr() {
+        let _ = writeln!(out, "HARDFAULT pc={:#010x}", frame.pc());
+    }
+    exit(false)
+}

@@ -1,0 +1,314 @@
+//! The `pacoh` subcommands. Every failure is reported as one line on stderr (`error: …`) with exit status 1;
+//! usage errors are clap's, with exit status 2.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use pacoh_core::image::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
+use pacoh_core::presets::{PRESETS, Preset};
+use pacoh_core::{Activation, ModelImage};
+use serde_json::json;
+
+use crate::images;
+
+/// PACOH-RL host tool: build, inspect and run model images for the car's firmware.
+#[derive(Debug, Parser)]
+#[command(name = "pacoh", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Hidden-layer activation on the command line.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ActivationArg {
+    /// max(x, 0)
+    Relu,
+    /// tanh(x)
+    Tanh,
+}
+
+impl From<ActivationArg> for Activation {
+    fn from(a: ActivationArg) -> Self {
+        match a {
+            ActivationArg::Relu => Activation::Relu,
+            ActivationArg::Tanh => Activation::Tanh,
+        }
+    }
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write a model image. For now only `--random`: an untrained ensemble with the car's dimensions
+    /// (state 6 + action 2 → state change 6, 9 particles); trained ensembles come from `pacoh adapt`.
+    BuildImage {
+        /// Draw the weights at random (Glorot-uniform, independently per particle).
+        #[arg(long, required = true)]
+        random: bool,
+        /// Seed of the random weights: the same seed always gives the same image.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Architecture, one of the firmware's: car-2x32 or car-2x64 (two hidden layers of 32 or 64 units).
+        #[arg(long, default_value = "car-2x32")]
+        arch: String,
+        /// Hidden-layer activation.
+        #[arg(long, value_enum, default_value = "relu")]
+        activation: ActivationArg,
+        /// Also store a constant aleatoric std (normalised units, > 0) for every particle and output.
+        #[arg(long)]
+        aleatoric_std: Option<f32>,
+        /// Output file (written atomically: nothing is left behind on failure).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Validate an image and print its header, architecture, sizes and CRC status.
+    /// Exit status 0 for a valid image; otherwise one line naming the problem and status 1.
+    Inspect {
+        /// The image file.
+        file: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run the image's ensemble on one input and print, per output, the predictive mean and the epistemic
+    /// (and, if stored, aleatoric) std. For the car: the predicted next state.
+    Predict {
+        /// The image file.
+        file: PathBuf,
+        /// Comma-separated input values: the state then the action (s1,…,s6,a1,a2 for the car).
+        #[arg(long, allow_hyphen_values = true)]
+        input: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Parses the command line, runs it, and turns any error into one line on stderr.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Runs one parsed command.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::BuildImage {
+            random,
+            seed,
+            arch,
+            activation,
+            aleatoric_std,
+            out,
+        } => {
+            if !random {
+                bail!("only --random images can be built yet");
+            }
+            let preset = Preset::by_name(&arch).with_context(|| {
+                format!(
+                    "unknown --arch {arch:?}; the firmware supports {}",
+                    PRESETS.map(|p| p.name).join(", ")
+                )
+            })?;
+            if let Some(s) = aleatoric_std.filter(|s| !(s.is_finite() && *s > 0.0)) {
+                bail!("--aleatoric-std must be a finite number > 0, got {s}");
+            }
+            let arch = preset.arch(activation.into());
+            let bytes = images::random_image(&arch, seed, aleatoric_std)?;
+            images::write_atomically(&out, &bytes)?;
+            println!(
+                "wrote {} ({} bytes): {arch}, seed {seed}",
+                out.display(),
+                bytes.len()
+            );
+            Ok(())
+        }
+        Command::Inspect { file, json } => {
+            let bytes = images::read_file(&file)?;
+            let image = ModelImage::parse(&bytes)
+                .with_context(|| format!("{} is not a valid image", file.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&inspect_json(&image))?);
+            } else {
+                print!("{}", inspect_text(&file, &image));
+            }
+            Ok(())
+        }
+        Command::Predict { file, input, json } => {
+            let bytes = images::read_file(&file)?;
+            let image = ModelImage::parse(&bytes)
+                .with_context(|| format!("{} is not a valid image", file.display()))?;
+            let x = parse_input(&input)?;
+            let p = images::predict(&image, &x)?;
+            if json {
+                let v = json!({
+                    "input": x,
+                    "mean": p.mean,
+                    "epistemic_std": p.epistemic_std,
+                    "aleatoric_std": p.aleatoric_std,
+                });
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                println!("output      mean   epistemic_std   aleatoric_std");
+                for o in 0..p.mean.len() {
+                    let ale = p.aleatoric_std.map_or("-".to_string(), |a| format!("{:.6}", a[o]));
+                    println!(
+                        "{o:>6} {:>9.6} {:>15.6} {:>15}",
+                        p.mean[o], p.epistemic_std[o], ale
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Parses `v1,v2,…` into finite numbers.
+fn parse_input(s: &str) -> Result<Vec<f32>> {
+    s.split(',')
+        .map(|t| {
+            let v: f32 = t
+                .trim()
+                .parse()
+                .with_context(|| format!("--input: {t:?} is not a number"))?;
+            if !v.is_finite() {
+                bail!("--input: {t:?} is not finite");
+            }
+            Ok(v)
+        })
+        .collect()
+}
+
+fn section_name(kind: u16) -> &'static str {
+    match kind {
+        SECTION_ENSEMBLE => "ensemble-weights",
+        SECTION_ALEATORIC => "aleatoric-std",
+        _ => "unknown",
+    }
+}
+
+fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
+    let a = image.arch();
+    let h = image.header();
+    let mut offset = image.payload_offset();
+    let sections: Vec<_> = h
+        .sections
+        .iter()
+        .map(|s| {
+            let v = json!({"kind": s.kind, "name": section_name(s.kind), "offset": offset, "bytes": s.len});
+            offset += s.len as usize;
+            v
+        })
+        .collect();
+    json!({
+        "valid": true,
+        "format": "PCOH",
+        "version": pacoh_core::image::FORMAT_VERSION,
+        "total_bytes": image.total_len(),
+        "payload_offset": image.payload_offset(),
+        "crc32c": format!("{:#010x}", image.crc()),
+        "crc_ok": true,
+        "arch": {
+            "input_dim": a.input_dim,
+            "output_dim": a.output_dim,
+            "state_dim": a.state_dim(),
+            "width": a.width,
+            "depth": a.depth,
+            "activation": a.activation.name(),
+            "particles": a.particles,
+            "target": a.target.name(),
+            "firmware_preset": Preset::of(a).map(|p| p.name),
+        },
+        "params_per_particle": a.params_per_particle(),
+        "params_total": a.params_per_particle() * usize::from(a.particles),
+        "macs_per_particle": a.macs_per_particle(),
+        "macs_per_ensemble_forward": a.macs_per_particle() * usize::from(a.particles),
+        "normalization": {
+            "input_mean": h.norm.input_mean.as_slice(),
+            "input_std": h.norm.input_std.as_slice(),
+            "output_mean": h.norm.output_mean.as_slice(),
+            "output_std": h.norm.output_std.as_slice(),
+        },
+        "sections": sections,
+    })
+}
+
+fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
+    let a = image.arch();
+    let h = image.header();
+    let p = usize::from(a.particles);
+    let mut s = format!(
+        "{}: valid PACOH model image, format version {}, {} bytes\n",
+        file.display(),
+        pacoh_core::image::FORMAT_VERSION,
+        image.total_len()
+    );
+    s += &format!("architecture   {a}\n");
+    s += &format!(
+        "  inputs {} (state {} + action {}), outputs {}, {} hidden layers of {}, {}, {} particles, predicts {}\n",
+        a.input_dim,
+        a.state_dim(),
+        usize::from(a.input_dim) - a.state_dim(),
+        a.output_dim,
+        a.depth,
+        a.width,
+        a.activation.name(),
+        a.particles,
+        a.target.name()
+    );
+    s += &format!(
+        "  firmware preset: {}\n",
+        Preset::of(a).map_or("none (no firmware build runs it)", |p| p.name)
+    );
+    s += &format!(
+        "parameters     {} per particle, {} in all\n",
+        a.params_per_particle(),
+        a.params_per_particle() * p
+    );
+    s += &format!(
+        "MACs           {} per particle, {} per ensemble forward\n",
+        a.macs_per_particle(),
+        a.macs_per_particle() * p
+    );
+    s += &format!(
+        "layout         header {} bytes, payload at offset {}\n",
+        image.payload_offset(),
+        image.payload_offset()
+    );
+    let mut offset = image.payload_offset();
+    for sec in &h.sections {
+        s += &format!(
+            "  section {} ({}): {} bytes at offset {}\n",
+            sec.kind,
+            section_name(sec.kind),
+            sec.len,
+            offset
+        );
+        offset += sec.len as usize;
+    }
+    let fmt = |v: &[f32]| {
+        v.iter()
+            .map(|x| format!("{x:.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    s += &format!(
+        "normalisation  input mean [{}], std [{}]\n               output mean [{}], std [{}]\n",
+        fmt(&h.norm.input_mean),
+        fmt(&h.norm.input_std),
+        fmt(&h.norm.output_mean),
+        fmt(&h.norm.output_std)
+    );
+    s += &format!("CRC-32C        {:#010x} ok\n", image.crc());
+    s
+}

@@ -1,0 +1,119 @@
+//! Model images on the host: building them, reading them from disk, and running them with `pacoh-core`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use pacoh_core::presets::{Car2x32, Car2x64, Preset};
+use pacoh_core::{Arch, EnsembleScratch, ImageContents, ModelImage, NormStats, Prediction};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Parameters of an untrained ensemble: every particle drawn independently, weights Glorot-uniform
+/// (`U(±√(6/(fan_in+fan_out)))`, the reference's initialisation), biases `U(±0.1)`, so that the particles
+/// disagree and the epistemic std is non-zero. Deterministic in `seed` (ChaCha8).
+pub fn random_weights(arch: &Arch, seed: u64) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (i, o, w) = (
+        usize::from(arch.input_dim),
+        usize::from(arch.output_dim),
+        usize::from(arch.width),
+    );
+    let mut layers = vec![(i, w)];
+    layers.extend(std::iter::repeat_n((w, w), usize::from(arch.depth).saturating_sub(1)));
+    layers.push((w, o));
+    let mut out = Vec::with_capacity(usize::from(arch.particles) * arch.params_per_particle());
+    for _ in 0..arch.particles {
+        for &(fan_in, fan_out) in &layers {
+            let limit = (6.0 / (fan_in + fan_out) as f64).sqrt() as f32;
+            out.extend((0..fan_in * fan_out).map(|_| rng.random_range(-limit..limit)));
+            out.extend((0..fan_out).map(|_| rng.random_range(-0.1f32..0.1)));
+        }
+    }
+    out
+}
+
+/// Encodes an image into a byte vector.
+pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
+    let mut buf = vec![0u8; contents.encoded_len()?];
+    let n = contents.encode(&mut buf)?;
+    buf.truncate(n);
+    Ok(buf)
+}
+
+/// An untrained ensemble image for `arch` (identity normalisation, optional constant aleatoric std).
+pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Result<Vec<u8>> {
+    let weights = random_weights(arch, seed);
+    let norm = NormStats::identity(arch.input_dim.into(), arch.output_dim.into());
+    let ale = aleatoric_std.map(|s| vec![s; usize::from(arch.particles) * usize::from(arch.output_dim)]);
+    encode(&ImageContents {
+        arch,
+        norm: &norm,
+        weights: &weights,
+        aleatoric_std: ale.as_deref(),
+    })
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed into place), so that a failure never
+/// leaves a half-written image behind.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let name = path
+        .file_name()
+        .with_context(|| format!("{} is not a file path", path.display()))?;
+    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("cannot move {} to {}", tmp.display(), path.display())
+    })
+}
+
+/// Reads an image file into memory (the decoder then borrows from the returned bytes).
+pub fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+/// Runs the ensemble of a validated image on one input, with the x86 build of the firmware's own code.
+///
+/// Only the firmware's architectures ([`pacoh_core::presets::PRESETS`]) are compiled in; others are refused.
+pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<Prediction<6>> {
+    let arch = image.arch();
+    if input.len() != usize::from(arch.input_dim) {
+        bail!(
+            "the model takes {} inputs, {} given",
+            arch.input_dim,
+            input.len()
+        );
+    }
+    let x: [f32; 8] = input
+        .try_into()
+        .context("this build predicts with the car architectures only")?;
+    let mut out = Prediction::default();
+    match Preset::of(arch).map(|p| p.width) {
+        Some(32) => Car2x32::from_image(image)?.predict(&x, &mut EnsembleScratch::new(), &mut out),
+        Some(64) => Car2x64::from_image(image)?.predict(&x, &mut EnsembleScratch::new(), &mut out),
+        _ => bail!(
+            "architecture {arch} is not one of the firmware's ({})",
+            pacoh_core::presets::PRESETS.map(|p| p.name).join(", ")
+        ),
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pacoh_core::Activation;
+
+    #[test]
+    fn random_images_are_valid_deterministic_and_seed_dependent() {
+        let arch = Preset::by_name("car-2x32").unwrap().arch(Activation::Relu);
+        let a = random_image(&arch, 1, None).unwrap();
+        assert_eq!(a, random_image(&arch, 1, None).unwrap());
+        assert_ne!(a, random_image(&arch, 2, None).unwrap());
+        let img = ModelImage::parse(&a).unwrap();
+        assert_eq!(img.arch(), &arch);
+        let p = predict(&img, &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]).unwrap();
+        assert!(p.epistemic_std.iter().all(|&s| s > 0.0));
+        assert!(predict(&img, &[0.0; 7]).is_err());
+    }
+}
