@@ -4,7 +4,9 @@
 //! of the state, with K·L = 9 particles and two hidden layers.
 
 use crate::arch::{Activation, Arch, Target};
-use crate::ensemble::Ensemble;
+use crate::ensemble::{Ensemble, EnsembleScratch, Prediction};
+use crate::error::ImageError;
+use crate::image::ModelImage;
 
 /// Car state dimension.
 pub const CAR_STATE_DIM: usize = 6;
@@ -65,4 +67,27 @@ impl Preset {
             .copied()
             .find(|p| p.arch(arch.activation) == *arch)
     }
+}
+
+/// Car state plus action, the input of a car ensemble.
+pub type CarInput = [f32; CAR_STATE_DIM + CAR_ACTION_DIM];
+
+/// Runs the image's ensemble with whichever preset it is built for (what a firmware of that preset would
+/// compute); [`ImageError::ArchMismatch`] if it matches none.
+pub fn predict_car(
+    image: &ModelImage<'_>,
+    input: &CarInput,
+) -> Result<Prediction<CAR_STATE_DIM>, ImageError> {
+    let mut out = Prediction::default();
+    match Preset::of(image.arch()).map(|p| p.width) {
+        Some(32) => Car2x32::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out),
+        Some(64) => Car2x64::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out),
+        _ => {
+            return Err(ImageError::ArchMismatch {
+                expected: PRESETS[0].arch(image.arch().activation),
+                found: *image.arch(),
+            });
+        }
+    }
+    Ok(out)
 }

@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::presets::{Car2x32, Car2x64, Preset};
-use pacoh_core::{Arch, EnsembleScratch, ImageContents, ModelImage, NormStats, Prediction};
+use pacoh_core::presets::{CarInput, predict_car};
+use pacoh_core::{Arch, ImageContents, ModelImage, NormStats, Prediction};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -84,25 +84,17 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<Prediction<6>> {
             input.len()
         );
     }
-    let x: [f32; 8] = input
+    let x: CarInput = input
         .try_into()
         .context("this build predicts with the car architectures only")?;
-    let mut out = Prediction::default();
-    match Preset::of(arch).map(|p| p.width) {
-        Some(32) => Car2x32::from_image(image)?.predict(&x, &mut EnsembleScratch::new(), &mut out),
-        Some(64) => Car2x64::from_image(image)?.predict(&x, &mut EnsembleScratch::new(), &mut out),
-        _ => bail!(
-            "architecture {arch} is not one of the firmware's ({})",
-            pacoh_core::presets::PRESETS.map(|p| p.name).join(", ")
-        ),
-    }
-    Ok(out)
+    Ok(predict_car(image, &x)?)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use pacoh_core::Activation;
+    use pacoh_core::presets::Preset;
 
     #[test]
     fn random_images_are_valid_deterministic_and_seed_dependent() {

@@ -1,0 +1,90 @@
+//! Shared helpers of the image tests: valid images and hand-assembled ones.
+#![allow(dead_code)]
+
+use pacoh_core::image::{HeaderV1, IMAGE_CRC, Preamble, SectionEntry};
+use pacoh_core::presets::PRESETS;
+use pacoh_core::{Activation, Arch, ImageContents, NormStats, Target};
+
+/// A small valid architecture (fast to fuzz).
+pub fn small_arch() -> Arch {
+    Arch {
+        input_dim: 3,
+        output_dim: 2,
+        width: 5,
+        depth: 2,
+        activation: Activation::Tanh,
+        particles: 3,
+        target: Target::Delta,
+    }
+}
+
+/// Deterministic weights.
+pub fn weights(n: usize) -> Vec<f32> {
+    (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 100.0).collect()
+}
+
+/// A valid image for `arch`, optionally with an aleatoric section.
+pub fn valid_image(arch: &Arch, aleatoric: bool) -> Vec<u8> {
+    let w = weights(usize::from(arch.particles) * arch.params_per_particle());
+    let norm = NormStats::identity(arch.input_dim.into(), arch.output_dim.into());
+    let ale = vec![0.5f32; usize::from(arch.particles) * usize::from(arch.output_dim)];
+    let c = ImageContents {
+        arch,
+        norm: &norm,
+        weights: &w,
+        aleatoric_std: aleatoric.then_some(&ale[..]),
+    };
+    let mut buf = vec![0u8; c.encoded_len().unwrap()];
+    let n = c.encode(&mut buf).unwrap();
+    assert_eq!(n, buf.len());
+    buf
+}
+
+/// The car 2×32 preset.
+pub fn car_arch() -> Arch {
+    PRESETS[0].arch(Activation::Relu)
+}
+
+/// Assembles an image by hand: preamble, header, padding, payload, CRC (correct unless `bad_crc`).
+pub fn assemble(pre: &Preamble, header: &HeaderV1, payload: &[u8], bad_crc: bool) -> Vec<u8> {
+    let mut buf = vec![0u8; 4096];
+    let n = postcard::to_slice(pre, &mut buf).unwrap().len();
+    let m = postcard::to_slice(header, &mut buf[n..]).unwrap().len();
+    let mut out = buf[..n + m].to_vec();
+    while out.len() % 4 != 0 {
+        out.push(0);
+    }
+    out.extend_from_slice(payload);
+    let crc = IMAGE_CRC.checksum(&out) ^ u32::from(bad_crc);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Recomputes the CRC of an image of unchanged length in place.
+pub fn fix_crc(image: &mut [u8]) {
+    let n = image.len();
+    let crc = IMAGE_CRC.checksum(&image[..n - 4]);
+    image[n - 4..].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// The v1 preamble.
+pub fn pre() -> Preamble {
+    Preamble { magic: *b"PCOH", version: 1 }
+}
+
+/// A header for `arch` with identity normalisation and the given sections.
+pub fn header(arch: Arch, sections: &[(u16, usize)]) -> HeaderV1 {
+    HeaderV1 {
+        arch,
+        norm: NormStats::identity(arch.input_dim.into(), arch.output_dim.into()),
+        sections: sections
+            .iter()
+            .map(|&(kind, len)| SectionEntry { kind, len: len as u32 })
+            .collect(),
+    }
+}
+
+/// `n` little-endian copies of `v`.
+pub fn floats(n: usize, v: f32) -> Vec<u8> {
+    std::iter::repeat_n(v.to_le_bytes(), n).flatten().collect()
+}

@@ -1,0 +1,38 @@
+//! Host-side golden values: what the firmware must print for an image, computed by the x86 build of the
+//! very same `pacoh-core` code.
+
+use anyhow::{Result, bail};
+use pacoh_core::ModelImage;
+use pacoh_core::presets::{CarInput, predict_car};
+use pacoh_core::probe::{Report, probe_input};
+
+/// The reports a firmware must print for `image`'s probes `0..n`.
+pub fn expected_reports(image: &ModelImage<'_>, n: u32) -> Result<Vec<Report>> {
+    (0..n)
+        .map(|k| {
+            let mut x: CarInput = [0.0; 8];
+            probe_input(k, &mut x);
+            Ok(Report::from((k, &predict_car(image, &x)?)))
+        })
+        .collect()
+}
+
+/// Checks that `got` equals the x86 predictions for the same probes, bit for bit; the error names the
+/// first differing probe and value.
+pub fn compare(image: &ModelImage<'_>, got: &[Report]) -> Result<()> {
+    if got.is_empty() {
+        bail!("the firmware reported no predictions");
+    }
+    let want = expected_reports(image, got.len() as u32)?;
+    for (g, w) in got.iter().zip(&want) {
+        if g != w {
+            bail!("probe {}: firmware printed {g:?}, x86 computes {w:?}", w.k);
+        }
+    }
+    Ok(())
+}
+
+/// Decodes report bits back to numbers, for display.
+pub fn bits_to_f32(bits: &[u32]) -> Vec<f32> {
+    bits.iter().map(|b| f32::from_bits(*b)).collect()
+}

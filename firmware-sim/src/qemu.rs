@@ -1,0 +1,308 @@
+//! Running the real Cortex-M4F firmware (`firmware-sim/firmware`) under `qemu-system-arm`.
+//!
+//! [`build_firmware`] builds the firmware for one of the car presets (each in its own target directory, so
+//! switching between them does not rebuild); [`run`] boots it on `-machine mps2-an386 -cpu cortex-m4` with
+//! the image "flashed" into the model slot by QEMU's generic loader, under `-icount shift=0` (one
+//! instruction per virtual nanosecond, so the firmware's SysTick readings count instructions: 40 per tick at
+//! the board's 25 MHz), with a wall-clock timeout so that a hang can never stall a caller. [`FirmwareRun`]
+//! holds what the firmware printed, parsed.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use pacoh_core::presets::Preset;
+use pacoh_core::probe::{Report, parse_report};
+
+/// Address of the firmware's model slot (`MODEL_SLOT` in the firmware, the region after `FLASH` in its
+/// `memory.x`).
+pub const MODEL_SLOT_ADDR: u32 = 0x000C_0000;
+/// Size of the model slot in bytes.
+pub const MODEL_SLOT_LEN: usize = 256 * 1024;
+/// Instructions per SysTick tick under `-icount shift=0` on mps2-an386 (25 MHz core clock, 1 ns per
+/// instruction); the firmware's calibration loop checks it on every run.
+pub const INSTRUCTIONS_PER_TICK: u64 = 40;
+
+/// The firmware package's directory.
+pub fn firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware")
+}
+
+/// Code generation choices for the firmware build.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Codegen {
+    /// LLVM's Cortex-M4 cost model: multiply and add as separate `VMUL.F32` + `VADD.F32` (2 cycles on the
+    /// M4, against 3 for `VMLA.F32`). The shipped default.
+    #[default]
+    M4Default,
+    /// `-slowfpvmlx` switched off: LLVM emits `VMLA.F32` (multiply-accumulate, not fused, so the results are
+    /// the same bits): fewer instructions, more cycles on real M4 silicon.
+    Vmla,
+}
+
+impl Codegen {
+    fn rustflags(self) -> &'static str {
+        match self {
+            Codegen::M4Default => "-C link-arg=-Tlink.x -C target-cpu=cortex-m4",
+            Codegen::Vmla => {
+                "-C link-arg=-Tlink.x -C target-cpu=cortex-m4 -C target-feature=-slowfpvmlx"
+            }
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Codegen::M4Default => "m4",
+            Codegen::Vmla => "vmla",
+        }
+    }
+}
+
+/// Builds the firmware for `preset` (release profile) and returns the ELF's path.
+pub fn build_firmware(preset: Preset, codegen: Codegen) -> Result<PathBuf> {
+    let dir = firmware_dir();
+    let target_dir = dir
+        .join("target")
+        .join(format!("{}-{}", preset.name, codegen.name()));
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(&dir)
+        .args(["build", "--release", "--quiet", "--target-dir"])
+        .arg(&target_dir);
+    if preset.width == 64 {
+        cmd.args(["--features", "width64"]);
+    }
+    // The caller may itself run under cargo: its settings are for the host build, not this one.
+    for var in [
+        "CARGO_TARGET_DIR",
+        "CARGO_BUILD_TARGET",
+        "CARGO_ENCODED_RUSTFLAGS",
+        "CARGO_BUILD_RUSTFLAGS",
+        "RUSTC_WRAPPER",
+        "CARGO_MAKEFLAGS",
+    ] {
+        cmd.env_remove(var);
+    }
+    cmd.env("RUSTFLAGS", codegen.rustflags());
+    let status = cmd
+        .status()
+        .context("cannot run cargo to build the firmware")?;
+    if !status.success() {
+        bail!(
+            "building the firmware failed ({status}); is the target installed? run `rustup target add thumbv7em-none-eabihf`"
+        );
+    }
+    let elf = target_dir
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("pacoh-firmware");
+    if !elf.is_file() {
+        bail!("firmware build produced no {}", elf.display());
+    }
+    Ok(elf)
+}
+
+/// The SysTick measurements the firmware prints on its `BENCH` line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Bench {
+    /// Repetitions of each timed loop.
+    pub reps: u64,
+    /// Instructions of the calibration loop.
+    pub calib_instructions: u64,
+    /// Ticks of the calibration loop.
+    pub calib_ticks: u64,
+    /// Ticks of an empty timed loop (overhead).
+    pub empty_ticks: u64,
+    /// Ticks of `reps` ensemble forwards (all particles, normalisation, mean and std).
+    pub ensemble_ticks: u64,
+    /// Ticks of `reps` forwards of one particle's MLP.
+    pub mlp_ticks: u64,
+    /// Multiply-accumulates of one particle's forward.
+    pub macs_per_particle: u64,
+    /// Particles.
+    pub particles: u64,
+}
+
+impl Bench {
+    fn instructions(&self, ticks: u64) -> f64 {
+        (ticks.saturating_sub(self.empty_ticks) * INSTRUCTIONS_PER_TICK) as f64 / self.reps as f64
+    }
+
+    /// Instructions per ensemble forward.
+    pub fn ensemble_instructions(&self) -> f64 {
+        self.instructions(self.ensemble_ticks)
+    }
+
+    /// Instructions per single-particle MLP forward.
+    pub fn mlp_instructions(&self) -> f64 {
+        self.instructions(self.mlp_ticks)
+    }
+
+    /// Instructions per multiply-accumulate of the whole ensemble forward.
+    pub fn ensemble_instructions_per_mac(&self) -> f64 {
+        self.ensemble_instructions() / (self.macs_per_particle * self.particles) as f64
+    }
+
+    /// Instructions per multiply-accumulate of one particle's MLP.
+    pub fn mlp_instructions_per_mac(&self) -> f64 {
+        self.mlp_instructions() / self.macs_per_particle as f64
+    }
+
+    fn parse(line: &str) -> Option<Bench> {
+        let mut t = line.split_ascii_whitespace();
+        if t.next()? != "BENCH" {
+            return None;
+        }
+        let mut fields = std::collections::HashMap::new();
+        while let (Some(k), Some(v)) = (t.next(), t.next()) {
+            fields.insert(k, v.parse::<u64>().ok()?);
+        }
+        let f = |k: &str| fields.get(k).copied();
+        Some(Bench {
+            reps: f("reps")?,
+            calib_instructions: f("calib_instructions")?,
+            calib_ticks: f("calib_ticks")?,
+            empty_ticks: f("empty_ticks")?,
+            ensemble_ticks: f("ensemble_ticks")?,
+            mlp_ticks: f("mlp_ticks")?,
+            macs_per_particle: f("macs_per_particle")?,
+            particles: f("particles")?,
+        })
+    }
+}
+
+/// What one firmware run printed, parsed.
+#[derive(Clone, Debug)]
+pub struct FirmwareRun {
+    /// Whether QEMU exited with status 0 (the firmware's semihosting `EXIT_SUCCESS`).
+    pub success: bool,
+    /// Everything the firmware printed (stdout then stderr).
+    pub output: String,
+    /// `(code, message)` of an `ERR` line: the firmware refused the image.
+    pub error: Option<(String, String)>,
+    /// The prediction reports, in probe order.
+    pub reports: Vec<Report>,
+    /// The `BENCH` line.
+    pub bench: Option<Bench>,
+}
+
+impl FirmwareRun {
+    fn parse(success: bool, output: String) -> FirmwareRun {
+        let mut run = FirmwareRun {
+            success,
+            error: None,
+            reports: Vec::new(),
+            bench: None,
+            output: String::new(),
+        };
+        for line in output.lines() {
+            if let Some(rest) = line.strip_prefix("ERR ") {
+                let (code, msg) = rest.split_once(' ').unwrap_or((rest, ""));
+                run.error = Some((code.to_string(), msg.to_string()));
+            } else if let Some(r) = parse_report(line) {
+                run.reports.push(r);
+            } else if let Some(b) = Bench::parse(line) {
+                run.bench = Some(b);
+            }
+        }
+        run.output = output;
+        run
+    }
+}
+
+/// Boots `elf` under QEMU with `image` (if any) in the model slot and waits at most `timeout`.
+pub fn run(elf: &Path, image: Option<&Path>, timeout: Duration) -> Result<FirmwareRun> {
+    let mut cmd = Command::new("qemu-system-arm");
+    cmd.args([
+        "-machine",
+        "mps2-an386",
+        "-cpu",
+        "cortex-m4",
+        "-nographic",
+        "-monitor",
+        "none",
+        "-serial",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+        "-icount",
+        "shift=0",
+    ]);
+    if let Some(img) = image {
+        let len = std::fs::metadata(img)
+            .with_context(|| format!("cannot read {}", img.display()))?
+            .len();
+        if len as usize > MODEL_SLOT_LEN {
+            bail!(
+                "{} is {len} bytes, larger than the {MODEL_SLOT_LEN}-byte model slot",
+                img.display()
+            );
+        }
+        cmd.arg("-device").arg(format!(
+            "loader,file={},addr={MODEL_SLOT_ADDR:#x}",
+            img.display()
+        ));
+    }
+    cmd.arg("-kernel").arg(elf);
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = cmd.spawn().context(
+        "cannot start qemu-system-arm (install it: apt-get install -y qemu-system-arm)",
+    )?;
+    let mut stdout = child.stdout.take().context("no QEMU stdout")?;
+    let mut stderr = child.stderr.take().context("no QEMU stderr")?;
+    let out_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!(
+                "the firmware did not finish within {:.0} s (hang?); QEMU killed",
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut output = out_reader.join().unwrap_or_default();
+    output += &err_reader.join().unwrap_or_default();
+    Ok(FirmwareRun::parse(status.success(), output))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_firmware_output() {
+        let out = "pacoh-firmware: expects x\nP 0 m 3f800000 s 00000000 a -\n\
+                   BENCH reps 10 calib_instructions 200000 calib_ticks 5000 empty_ticks 2 ensemble_ticks 1002 \
+                   mlp_ticks 102 macs_per_particle 100 particles 4\n";
+        let run = FirmwareRun::parse(true, out.to_string());
+        assert_eq!(run.reports.len(), 1);
+        let b = run.bench.unwrap();
+        assert_eq!(b.ensemble_instructions(), 4000.0);
+        assert_eq!(b.mlp_instructions_per_mac(), 4.0);
+        assert_eq!(b.ensemble_instructions_per_mac(), 10.0);
+        let bad = FirmwareRun::parse(false, "ERR crc-mismatch CRC mismatch: x\n".into());
+        assert_eq!(
+            bad.error,
+            Some(("crc-mismatch".into(), "CRC mismatch: x".into()))
+        );
+    }
+}

@@ -1,0 +1,103 @@
+//! The Cortex-M4F firmware under QEMU against the x86 build of `pacoh-core`: same image, same probe
+//! inputs, the same bits; and corrupted or foreign images refused with the right error.
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (the README's test command installs both).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use firmware_sim::{golden, qemu};
+use pacoh_core::presets::Preset;
+use pacoh_core::{Activation, ModelImage};
+
+const TIMEOUT: Duration = Duration::from_secs(120);
+
+fn write_tmp(name: &str, bytes: &[u8]) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pacoh-qemu-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+fn preset(name: &str) -> Preset {
+    Preset::by_name(name).unwrap()
+}
+
+fn image(preset: Preset, act: Activation, seed: u64, ale: Option<f32>) -> Vec<u8> {
+    pacoh_host::images::random_image(&preset.arch(act), seed, ale).unwrap()
+}
+
+fn assert_bit_identical(preset_name: &str, act: Activation, ale: Option<f32>, codegen: qemu::Codegen) {
+    let p = preset(preset_name);
+    let bytes = image(p, act, 11, ale);
+    let path = write_tmp(&format!("{preset_name}-{act:?}-{codegen:?}.img"), &bytes);
+    let elf = qemu::build_firmware(p, codegen).unwrap();
+    let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
+    assert!(run.success, "firmware failed:\n{}", run.output);
+    assert_eq!(run.error, None);
+    assert_eq!(run.reports.len(), 16, "{}", run.output);
+    assert_eq!(run.reports[0].aleatoric_std.is_some(), ale.is_some());
+    let img = ModelImage::parse(&bytes).unwrap();
+    golden::compare(&img, &run.reports).unwrap();
+    let bench = run.bench.expect("BENCH line");
+    assert_eq!(bench.calib_ticks * qemu::INSTRUCTIONS_PER_TICK, bench.calib_instructions);
+    assert_eq!(bench.macs_per_particle as usize, img.arch().macs_per_particle());
+}
+
+#[test]
+fn car_2x32_relu_matches_x86_bit_for_bit() {
+    assert_bit_identical("car-2x32", Activation::Relu, None, qemu::Codegen::M4Default);
+}
+
+#[test]
+fn car_2x32_tanh_with_aleatoric_matches_x86_bit_for_bit() {
+    assert_bit_identical("car-2x32", Activation::Tanh, Some(0.05), qemu::Codegen::M4Default);
+}
+
+#[test]
+fn car_2x64_vmla_build_matches_x86_bit_for_bit() {
+    // VMLA.F32 rounds the product before accumulating (it is not fused), so it must give the same bits.
+    assert_bit_identical("car-2x64", Activation::Relu, None, qemu::Codegen::Vmla);
+}
+
+fn refusal(bytes: Option<&[u8]>, name: &str) -> (String, String) {
+    let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
+    let path = bytes.map(|b| write_tmp(name, b));
+    let run = qemu::run(&elf, path.as_deref(), TIMEOUT).unwrap();
+    assert!(!run.success, "firmware accepted a bad image:\n{}", run.output);
+    assert!(run.reports.is_empty());
+    run.error.unwrap_or_else(|| panic!("no ERR line:\n{}", run.output))
+}
+
+#[test]
+fn corrupted_image_is_refused_with_crc_mismatch() {
+    let mut bytes = image(preset("car-2x32"), Activation::Relu, 3, None);
+    let img = ModelImage::parse(&bytes).unwrap();
+    let at = img.payload_offset() + 1000;
+    bytes[at] ^= 0x10;
+    let (code, msg) = refusal(Some(&bytes), "corrupt.img");
+    assert_eq!(code, "crc-mismatch", "{msg}");
+}
+
+#[test]
+fn foreign_architecture_is_refused_with_arch_mismatch() {
+    let bytes = image(preset("car-2x64"), Activation::Relu, 3, None);
+    let (code, msg) = refusal(Some(&bytes), "wide.img");
+    assert_eq!(code, "arch-mismatch", "{msg}");
+    assert!(msg.contains("8→2×64→6"), "{msg}");
+}
+
+#[test]
+fn empty_slot_is_refused_with_bad_magic() {
+    let (code, _) = refusal(None, "none");
+    assert_eq!(code, "bad-magic");
+}
+
+#[test]
+fn truncated_image_is_refused() {
+    let bytes = image(preset("car-2x32"), Activation::Relu, 3, None);
+    // The slot keeps whatever follows (zeros here), so a cut image fails its CRC over those bytes.
+    let (code, _) = refusal(Some(&bytes[..bytes.len() / 2]), "half.img");
+    assert!(code == "crc-mismatch" || code == "truncated", "{code}");
+}
