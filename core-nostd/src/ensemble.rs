@@ -18,8 +18,14 @@ use crate::weights::F32Slice;
 
 /// An ensemble `IN → H (×D) → OUT` of `P` particles, weights read in place from an image.
 #[derive(Clone, Copy, Debug)]
-pub struct Ensemble<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
-{
+pub struct Ensemble<
+    'a,
+    const IN: usize,
+    const OUT: usize,
+    const H: usize,
+    const D: usize,
+    const P: usize,
+> {
     weights: F32Slice<'a>,
     aleatoric: Option<F32Slice<'a>>,
     activation: Activation,
@@ -45,7 +51,9 @@ impl<const IN: usize, const OUT: usize, const H: usize, const P: usize> Default
     }
 }
 
-impl<const IN: usize, const OUT: usize, const H: usize, const P: usize> EnsembleScratch<IN, OUT, H, P> {
+impl<const IN: usize, const OUT: usize, const H: usize, const P: usize>
+    EnsembleScratch<IN, OUT, H, P>
+{
     /// Zeroed buffers.
     pub const fn new() -> Self {
         Self {
@@ -142,7 +150,12 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         }
         let inv_p = 1.0 / P as f32;
         for o in 0..OUT {
-            let column = || scratch.particles.iter().filter_map(move |y| y.get(o).copied());
+            let column = || {
+                scratch
+                    .particles
+                    .iter()
+                    .filter_map(move |y| y.get(o).copied())
+            };
             let mean = column().sum::<f32>() * inv_p;
             let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
             let shift = match self.target {

@@ -91,10 +91,16 @@ impl core::fmt::Display for ImageError {
         match self {
             BadMagic { found } => write!(f, "bad magic {found:02x?}: not a PACOH model image"),
             UnsupportedVersion { found } => {
-                write!(f, "unsupported image format version {found} (this build reads version 1)")
+                write!(
+                    f,
+                    "unsupported image format version {found} (this build reads version 1)"
+                )
             }
             Truncated { needed, available } => {
-                write!(f, "truncated image: needs {needed} bytes, only {available} present")
+                write!(
+                    f,
+                    "truncated image: needs {needed} bytes, only {available} present"
+                )
             }
             TrailingBytes { extra } => write!(f, "{extra} trailing bytes after the image's CRC"),
             MalformedHeader => write!(f, "malformed image header"),
@@ -108,11 +114,17 @@ impl core::fmt::Display for ImageError {
                 "architecture mismatch: image is {found}, firmware is built for {expected}"
             ),
             InvalidNormalization(e) => write!(f, "invalid normalisation statistics: {e}"),
-            SizeMismatch => write!(f, "section sizes do not add up for the declared architecture"),
+            SizeMismatch => write!(
+                f,
+                "section sizes do not add up for the declared architecture"
+            ),
             MissingSection { kind } => write!(f, "required section {kind} is missing"),
             DuplicateSection { kind } => write!(f, "section {kind} appears twice"),
             UnsupportedSection { kind } => {
-                write!(f, "section kind {kind} is not supported by format version 1")
+                write!(
+                    f,
+                    "section kind {kind} is not supported by format version 1"
+                )
             }
             NonFinite { kind, index } => {
                 write!(f, "non-finite value at index {index} of section {kind}")

@@ -126,8 +126,8 @@ impl<'a> ModelImage<'a> {
         if *magic != MAGIC {
             return Err(ImageError::BadMagic { found: *magic });
         }
-        let (pre, rest) = postcard::take_from_bytes::<Preamble>(bytes)
-            .map_err(|e| map_postcard(e, available))?;
+        let (pre, rest) =
+            postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
         if pre.version != FORMAT_VERSION {
             return Err(ImageError::UnsupportedVersion { found: pre.version });
         }
@@ -157,7 +157,8 @@ impl<'a> ModelImage<'a> {
         if pad.iter().any(|&b| b != 0) {
             return Err(ImageError::MalformedHeader);
         }
-        let stored = u32::from_le_bytes(crc_bytes.try_into().map_err(|_| ImageError::SizeMismatch)?);
+        let stored =
+            u32::from_le_bytes(crc_bytes.try_into().map_err(|_| ImageError::SizeMismatch)?);
         let computed = IMAGE_CRC.checksum(body);
         if stored != computed {
             return Err(ImageError::CrcMismatch { stored, computed });

@@ -23,7 +23,7 @@ pub const fn dense_params(fan_in: usize, fan_out: usize) -> usize {
 /// Number of parameters of an MLP `IN → H (×D) → OUT` (see the module docs for the layout).
 pub const fn mlp_params(input: usize, width: usize, depth: usize, output: usize) -> usize {
     dense_params(input, width)
-        + if depth > 1 { depth - 1 } else { 0 } * dense_params(width, width)
+        + depth.saturating_sub(1) * dense_params(width, width)
         + dense_params(width, output)
 }
 

@@ -48,7 +48,8 @@ impl core::fmt::Display for NormError {
 impl NormStats {
     /// Identity standardisation (mean 0, std 1) for the given dimensions (clamped to [`MAX_DIM`]).
     pub fn identity(input_dim: usize, output_dim: usize) -> Self {
-        let fill = |n: usize, v: f32| -> DimVec { core::iter::repeat_n(v, n.min(MAX_DIM)).collect() };
+        let fill =
+            |n: usize, v: f32| -> DimVec { core::iter::repeat_n(v, n.min(MAX_DIM)).collect() };
         Self {
             input_mean: fill(input_dim, 0.0),
             input_std: fill(input_dim, 1.0),
@@ -92,7 +93,12 @@ impl NormStats {
         if !all().all(|v| v.is_finite()) {
             return Err(NormError::NonFinite);
         }
-        if !self.input_std.iter().chain(&self.output_std).all(|&s| s > 0.0) {
+        if !self
+            .input_std
+            .iter()
+            .chain(&self.output_std)
+            .all(|&s| s > 0.0)
+        {
             return Err(NormError::NonPositiveStd);
         }
         Ok(())

@@ -80,8 +80,12 @@ pub fn predict_car(
 ) -> Result<Prediction<CAR_STATE_DIM>, ImageError> {
     let mut out = Prediction::default();
     match Preset::of(image.arch()).map(|p| p.width) {
-        Some(32) => Car2x32::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out),
-        Some(64) => Car2x64::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out),
+        Some(32) => {
+            Car2x32::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out)
+        }
+        Some(64) => {
+            Car2x64::from_image(image)?.predict(input, &mut EnsembleScratch::new(), &mut out)
+        }
         _ => {
             return Err(ImageError::ArchMismatch {
                 expected: PRESETS[0].arch(image.arch().activation),

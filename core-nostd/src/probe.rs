@@ -114,7 +114,8 @@ pub fn parse_report(line: &str) -> Option<Report> {
             _ => return None,
         }
     }
-    let complete = section == 2 && mean.len() == std.len() && (no_aleatoric || ale.len() == mean.len());
+    let complete =
+        section == 2 && mean.len() == std.len() && (no_aleatoric || ale.len() == mean.len());
     complete.then_some(Report {
         k,
         mean,
@@ -136,9 +137,15 @@ mod tests {
         };
         let mut s = heapless::String::<256>::new();
         write_report(&mut s, 7, &p).unwrap();
-        assert_eq!(s.as_str(), "P 7 m 3f800000 bf000000 s 3e800000 00800000 a -");
+        assert_eq!(
+            s.as_str(),
+            "P 7 m 3f800000 bf000000 s 3e800000 00800000 a -"
+        );
         assert_eq!(parse_report(&s), Some(Report::from((7, &p))));
-        let q = Prediction { aleatoric_std: Some([2.0, 3.0]), ..p };
+        let q = Prediction {
+            aleatoric_std: Some([2.0, 3.0]),
+            ..p
+        };
         s.clear();
         write_report(&mut s, 8, &q).unwrap();
         assert_eq!(parse_report(&s), Some(Report::from((8, &q))));

@@ -69,10 +69,13 @@ impl<'a> F32Slice<'a> {
             F32Slice::Aligned(f) => (f, &[]),
             F32Slice::Bytes(b) => (&[], b),
         };
-        aligned
-            .iter()
-            .copied()
-            .chain(bytes.as_chunks::<4>().0.iter().map(|c| f32::from_le_bytes(*c)))
+        aligned.iter().copied().chain(
+            bytes
+                .as_chunks::<4>()
+                .0
+                .iter()
+                .map(|c| f32::from_le_bytes(*c)),
+        )
     }
 }
 

@@ -32,7 +32,9 @@ fn check(bytes: &[u8]) {
             } else {
                 assert_eq!(
                     exact.err(),
-                    Some(ImageError::TrailingBytes { extra: bytes.len() - img.total_len() })
+                    Some(ImageError::TrailingBytes {
+                        extra: bytes.len() - img.total_len()
+                    })
                 );
             }
             // An accepted image must also run without panicking (car images through the firmware's code).
@@ -97,7 +99,10 @@ fn apply(image: &mut Vec<u8>, m: &Mutation) {
 fn header_biased(m: Mutation) -> Mutation {
     match m {
         Mutation::Flip { at, bit } => Mutation::Flip { at: at % 200, bit },
-        Mutation::Set { at, value } => Mutation::Set { at: at % 200, value },
+        Mutation::Set { at, value } => Mutation::Set {
+            at: at % 200,
+            value,
+        },
         other => other,
     }
 }

@@ -30,14 +30,19 @@ fn valid_images_round_trip() {
 
 #[test]
 fn crc_check_value_is_crc32c() {
-    assert_eq!(pacoh_core::image::IMAGE_CRC.checksum(b"123456789"), 0xe306_9283);
+    assert_eq!(
+        pacoh_core::image::IMAGE_CRC.checksum(b"123456789"),
+        0xe306_9283
+    );
 }
 
 #[test]
 fn wrong_magic() {
     let mut b = valid_image(&small_arch(), false);
     b[0] = b'X';
-    assert!(matches!(ModelImage::parse(&b), Err(ImageError::BadMagic { found }) if found == *b"XCOH"));
+    assert!(
+        matches!(ModelImage::parse(&b), Err(ImageError::BadMagic { found }) if found == *b"XCOH")
+    );
 }
 
 #[test]
@@ -45,8 +50,16 @@ fn unsupported_version() {
     let a = small_arch();
     let mut p = pre();
     p.version = 2;
-    let b = assemble(&p, &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]), &floats(ens_len(&a), 0.1), false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::UnsupportedVersion { found: 2 }));
+    let b = assemble(
+        &p,
+        &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
+        &floats(ens_len(&a), 0.1),
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::UnsupportedVersion { found: 2 })
+    );
 }
 
 #[test]
@@ -54,16 +67,25 @@ fn truncated_and_trailing() {
     let b = valid_image(&small_arch(), false);
     for cut in [0, 3, 4, 10, b.len() / 2, b.len() - 1] {
         assert!(
-            matches!(ModelImage::parse(&b[..cut]), Err(ImageError::Truncated { .. })),
+            matches!(
+                ModelImage::parse(&b[..cut]),
+                Err(ImageError::Truncated { .. })
+            ),
             "cut at {cut}: {:?}",
             ModelImage::parse(&b[..cut]).err()
         );
     }
     let mut longer = b.clone();
     longer.extend_from_slice(&[0xFF; 7]);
-    assert_eq!(ModelImage::parse(&longer).err(), Some(ImageError::TrailingBytes { extra: 7 }));
+    assert_eq!(
+        ModelImage::parse(&longer).err(),
+        Some(ImageError::TrailingBytes { extra: 7 })
+    );
     // A flash slot: erased bytes after the image are fine for parse_prefix.
-    assert_eq!(ModelImage::parse_prefix(&longer).unwrap().total_len(), b.len());
+    assert_eq!(
+        ModelImage::parse_prefix(&longer).unwrap().total_len(),
+        b.len()
+    );
 }
 
 #[test]
@@ -71,20 +93,31 @@ fn crc_mismatch() {
     let mut b = valid_image(&small_arch(), false);
     let n = b.len();
     b[n - 10] ^= 1;
-    assert!(matches!(ModelImage::parse(&b), Err(ImageError::CrcMismatch { .. })));
+    assert!(matches!(
+        ModelImage::parse(&b),
+        Err(ImageError::CrcMismatch { .. })
+    ));
 }
 
 #[test]
 fn malformed_header_and_padding() {
     let a = small_arch();
-    let good = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]), &floats(ens_len(&a), 0.1), false);
+    let good = assemble(
+        &pre(),
+        &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
+        &floats(ens_len(&a), 0.1),
+        false,
+    );
     // Byte 7 is the first field of the architecture (input_dim varint); 0xFF.. makes it overflow u16.
     let mut b = good.clone();
     b[7] = 0xFF;
     b[8] = 0xFF;
     b[9] = 0xFF;
     fix_crc(&mut b);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::MalformedHeader));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::MalformedHeader)
+    );
     // Non-zero padding between header and payload.
     let img = ModelImage::parse(&good).unwrap();
     let mut p = good.clone();
@@ -101,7 +134,10 @@ fn invalid_arch() {
     let mut a = small_arch();
     a.width = 0;
     let b = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, 0)]), &[], false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidArch(ArchError::OutOfRange)));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::InvalidArch(ArchError::OutOfRange))
+    );
     let mut a = small_arch();
     a.input_dim = a.output_dim;
     let b = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, 0)]), &[], false);
@@ -118,10 +154,16 @@ fn arch_mismatch() {
     let car = car_arch();
     assert_eq!(
         ModelImage::parse_for(&b, &car).err(),
-        Some(ImageError::ArchMismatch { expected: car, found: a })
+        Some(ImageError::ArchMismatch {
+            expected: car,
+            found: a
+        })
     );
     let img = ModelImage::parse(&b).unwrap();
-    assert!(matches!(Car2x32::from_image(&img), Err(ImageError::ArchMismatch { .. })));
+    assert!(matches!(
+        Car2x32::from_image(&img),
+        Err(ImageError::ArchMismatch { .. })
+    ));
 }
 
 #[test]
@@ -131,20 +173,34 @@ fn invalid_normalization() {
     let mut h = header(a, &[(SECTION_ENSEMBLE, n * 4)]);
     h.norm.input_std[0] = -1.0;
     let b = assemble(&pre(), &h, &floats(n, 0.1), false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidNormalization(NormError::NonPositiveStd)));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::InvalidNormalization(NormError::NonPositiveStd))
+    );
     h.norm.input_std[0] = f32::INFINITY;
     let b = assemble(&pre(), &h, &floats(n, 0.1), false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidNormalization(NormError::NonFinite)));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::InvalidNormalization(NormError::NonFinite))
+    );
     h.norm.input_std.pop();
     let b = assemble(&pre(), &h, &floats(n, 0.1), false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidNormalization(NormError::Length)));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::InvalidNormalization(NormError::Length))
+    );
 }
 
 #[test]
 fn sizes_that_do_not_add_up() {
     let a = small_arch();
     let n = ens_len(&a);
-    let b = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, (n - 1) * 4)]), &floats(n - 1, 0.1), false);
+    let b = assemble(
+        &pre(),
+        &header(a, &[(SECTION_ENSEMBLE, (n - 1) * 4)]),
+        &floats(n - 1, 0.1),
+        false,
+    );
     assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::SizeMismatch));
     let b = assemble(
         &pre(),
@@ -154,7 +210,18 @@ fn sizes_that_do_not_add_up() {
     );
     assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::SizeMismatch));
     // Section lengths that overflow when summed.
-    let b = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, u32::MAX as usize), (SECTION_ALEATORIC, u32::MAX as usize)]), &[], false);
+    let b = assemble(
+        &pre(),
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, u32::MAX as usize),
+                (SECTION_ALEATORIC, u32::MAX as usize),
+            ],
+        ),
+        &[],
+        false,
+    );
     assert!(ModelImage::parse(&b).is_err());
 }
 
@@ -163,22 +230,42 @@ fn missing_duplicate_and_unsupported_sections() {
     let a = small_arch();
     let n = ens_len(&a);
     let k = usize::from(a.particles) * usize::from(a.output_dim);
-    let b = assemble(&pre(), &header(a, &[(SECTION_ALEATORIC, k * 4)]), &floats(k, 0.5), false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::MissingSection { kind: SECTION_ENSEMBLE }));
+    let b = assemble(
+        &pre(),
+        &header(a, &[(SECTION_ALEATORIC, k * 4)]),
+        &floats(k, 0.5),
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::MissingSection {
+            kind: SECTION_ENSEMBLE
+        })
+    );
     let b = assemble(
         &pre(),
         &header(a, &[(SECTION_ENSEMBLE, n * 4), (SECTION_ENSEMBLE, n * 4)]),
         &floats(2 * n, 0.1),
         false,
     );
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::DuplicateSection { kind: SECTION_ENSEMBLE }));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::DuplicateSection {
+            kind: SECTION_ENSEMBLE
+        })
+    );
     let b = assemble(
         &pre(),
         &header(a, &[(SECTION_ENSEMBLE, n * 4), (SECTION_ACTOR, 8)]),
         &[floats(n, 0.1), floats(2, 0.0)].concat(),
         false,
     );
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::UnsupportedSection { kind: SECTION_ACTOR }));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::UnsupportedSection {
+            kind: SECTION_ACTOR
+        })
+    );
 }
 
 #[test]
@@ -188,8 +275,19 @@ fn non_finite_and_non_positive_values() {
     let k = usize::from(a.particles) * usize::from(a.output_dim);
     let mut payload = floats(n, 0.1);
     payload[4 * 7..4 * 8].copy_from_slice(&f32::NAN.to_le_bytes());
-    let b = assemble(&pre(), &header(a, &[(SECTION_ENSEMBLE, n * 4)]), &payload, false);
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::NonFinite { kind: SECTION_ENSEMBLE, index: 7 }));
+    let b = assemble(
+        &pre(),
+        &header(a, &[(SECTION_ENSEMBLE, n * 4)]),
+        &payload,
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::NonFinite {
+            kind: SECTION_ENSEMBLE,
+            index: 7
+        })
+    );
     let mut ale = floats(k, 0.5);
     ale[4..8].copy_from_slice(&0.0f32.to_le_bytes());
     let b = assemble(
@@ -198,7 +296,10 @@ fn non_finite_and_non_positive_values() {
         &[floats(n, 0.1), ale].concat(),
         false,
     );
-    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::NonPositiveStd { index: 1 }));
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::NonPositiveStd { index: 1 })
+    );
 }
 
 #[test]
@@ -206,13 +307,24 @@ fn encoder_refuses_what_the_decoder_would() {
     let a = small_arch();
     let norm = pacoh_core::NormStats::identity(3, 2);
     let w = vec![f32::NAN; ens_len(&a)];
-    let c = pacoh_core::ImageContents { arch: &a, norm: &norm, weights: &w, aleatoric_std: None };
+    let c = pacoh_core::ImageContents {
+        arch: &a,
+        norm: &norm,
+        weights: &w,
+        aleatoric_std: None,
+    };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
-    assert!(matches!(c.encode(&mut buf), Err(ImageError::NonFinite { .. })));
+    assert!(matches!(
+        c.encode(&mut buf),
+        Err(ImageError::NonFinite { .. })
+    ));
     let w = vec![0.0; ens_len(&a)];
     let c = pacoh_core::ImageContents { weights: &w, ..c };
     let mut small = vec![0u8; 10];
-    assert!(matches!(c.encode(&mut small), Err(ImageError::BufferTooSmall { .. })));
+    assert!(matches!(
+        c.encode(&mut small),
+        Err(ImageError::BufferTooSmall { .. })
+    ));
 }
 
 #[test]
@@ -221,12 +333,21 @@ fn every_error_has_a_distinct_code_and_a_message() {
     let errs = [
         ImageError::BadMagic { found: [0; 4] },
         ImageError::UnsupportedVersion { found: 9 },
-        ImageError::Truncated { needed: 2, available: 1 },
+        ImageError::Truncated {
+            needed: 2,
+            available: 1,
+        },
         ImageError::TrailingBytes { extra: 1 },
         ImageError::MalformedHeader,
-        ImageError::CrcMismatch { stored: 1, computed: 2 },
+        ImageError::CrcMismatch {
+            stored: 1,
+            computed: 2,
+        },
         ImageError::InvalidArch(ArchError::OutOfRange),
-        ImageError::ArchMismatch { expected: a, found: a },
+        ImageError::ArchMismatch {
+            expected: a,
+            found: a,
+        },
         ImageError::InvalidNormalization(NormError::Length),
         ImageError::SizeMismatch,
         ImageError::MissingSection { kind: 1 },

@@ -6,7 +6,9 @@
 //! bit for bit. Plant models, the virtual MCU and the serial link come with the simulator issue.
 //!
 //! - [`qemu`]: build the firmware, boot it with an image in its model slot, parse what it prints;
+//! - [`elf`]: flash and RAM use of the firmware;
 //! - [`golden`]: compute the same probe predictions on the host and compare them.
 
+pub mod elf;
 pub mod golden;
 pub mod qemu;

@@ -58,7 +58,10 @@ fn main() -> ExitCode {
 }
 
 fn fmt(v: &[f32]) -> String {
-    v.iter().map(|x| format!("{x:>9.5}")).collect::<Vec<_>>().join(" ")
+    v.iter()
+        .map(|x| format!("{x:>9.5}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -68,19 +71,22 @@ fn run(cli: Cli) -> Result<()> {
         timeout,
         raw,
     } = cli.command;
-    let bytes = std::fs::read(&image).with_context(|| format!("cannot read {}", image.display()))?;
+    let bytes =
+        std::fs::read(&image).with_context(|| format!("cannot read {}", image.display()))?;
     let img = ModelImage::parse(&bytes)
         .with_context(|| format!("{} is not a valid image", image.display()))?;
-    let preset = Preset::of(img.arch()).with_context(|| {
-        format!("{} is not a firmware architecture", img.arch())
-    })?;
+    let preset = Preset::of(img.arch())
+        .with_context(|| format!("{} is not a firmware architecture", img.arch()))?;
     let codegen = match codegen {
         CodegenArg::M4 => qemu::Codegen::M4Default,
         CodegenArg::Vmla => qemu::Codegen::Vmla,
     };
     eprintln!("building the {} firmware ...", preset.name);
     let elf = qemu::build_firmware(preset, codegen)?;
-    eprintln!("booting it under qemu-system-arm with {} in the model slot ...", image.display());
+    eprintln!(
+        "booting it under qemu-system-arm with {} in the model slot ...",
+        image.display()
+    );
     let run = qemu::run(&elf, Some(&image), Duration::from_secs(timeout))?;
     if raw {
         print!("{}", run.output);
@@ -92,7 +98,9 @@ fn run(cli: Cli) -> Result<()> {
         bail!("the firmware failed:\n{}", run.output.trim_end());
     }
     println!("firmware accepted {} ({})", image.display(), img.arch());
-    println!("probe  input (x, y, θ, v_x, v_y, ω, steer, throttle) → predicted next state (mean ± epistemic std)");
+    println!(
+        "probe  input (x, y, θ, v_x, v_y, ω, steer, throttle) → predicted next state (mean ± epistemic std)"
+    );
     for r in &run.reports {
         let mut x = [0.0f32; 8];
         probe_input(r.k, &mut x);
@@ -107,6 +115,18 @@ fn run(cli: Cli) -> Result<()> {
         "all {} predictions ({} numbers) are bit-identical to the x86 build of pacoh-core",
         run.reports.len(),
         run.reports.iter().map(|r| r.mean.len() * 2).sum::<usize>()
+    );
+    let sizes = firmware_sim::elf::sizes(&std::fs::read(&elf)?)?;
+    println!(
+        "firmware {}: flash {} bytes (text+rodata {}, data {}), static RAM {} bytes (data {}, bss {}); model image {} bytes in the slot",
+        preset.name,
+        sizes.flash(),
+        sizes.text,
+        sizes.data,
+        sizes.ram(),
+        sizes.data,
+        sizes.bss,
+        bytes.len()
     );
     if let Some(b) = run.bench {
         println!(

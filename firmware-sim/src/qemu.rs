@@ -249,9 +249,9 @@ pub fn run(elf: &Path, image: Option<&Path>, timeout: Duration) -> Result<Firmwa
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
-    let mut child = cmd.spawn().context(
-        "cannot start qemu-system-arm (install it: apt-get install -y qemu-system-arm)",
-    )?;
+    let mut child = cmd
+        .spawn()
+        .context("cannot start qemu-system-arm (install it: apt-get install -y qemu-system-arm)")?;
     let mut stdout = child.stdout.take().context("no QEMU stdout")?;
     let mut stderr = child.stderr.take().context("no QEMU stderr")?;
     let out_reader = std::thread::spawn(move || {

@@ -161,7 +161,9 @@ pub fn run(cli: Cli) -> Result<()> {
             } else {
                 println!("output      mean   epistemic_std   aleatoric_std");
                 for o in 0..p.mean.len() {
-                    let ale = p.aleatoric_std.map_or("-".to_string(), |a| format!("{:.6}", a[o]));
+                    let ale = p
+                        .aleatoric_std
+                        .map_or("-".to_string(), |a| format!("{:.6}", a[o]));
                     println!(
                         "{o:>6} {:>9.6} {:>15.6} {:>15}",
                         p.mean[o], p.epistemic_std[o], ale

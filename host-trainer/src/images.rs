@@ -19,7 +19,10 @@ pub fn random_weights(arch: &Arch, seed: u64) -> Vec<f32> {
         usize::from(arch.width),
     );
     let mut layers = vec![(i, w)];
-    layers.extend(std::iter::repeat_n((w, w), usize::from(arch.depth).saturating_sub(1)));
+    layers.extend(std::iter::repeat_n(
+        (w, w),
+        usize::from(arch.depth).saturating_sub(1),
+    ));
     layers.push((w, o));
     let mut out = Vec::with_capacity(usize::from(arch.particles) * arch.params_per_particle());
     for _ in 0..arch.particles {
@@ -44,7 +47,8 @@ pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
 pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Result<Vec<u8>> {
     let weights = random_weights(arch, seed);
     let norm = NormStats::identity(arch.input_dim.into(), arch.output_dim.into());
-    let ale = aleatoric_std.map(|s| vec![s; usize::from(arch.particles) * usize::from(arch.output_dim)]);
+    let ale =
+        aleatoric_std.map(|s| vec![s; usize::from(arch.particles) * usize::from(arch.output_dim)]);
     encode(&ImageContents {
         arch,
         norm: &norm,

@@ -28,7 +28,12 @@ fn image(preset: Preset, act: Activation, seed: u64, ale: Option<f32>) -> Vec<u8
     pacoh_host::images::random_image(&preset.arch(act), seed, ale).unwrap()
 }
 
-fn assert_bit_identical(preset_name: &str, act: Activation, ale: Option<f32>, codegen: qemu::Codegen) {
+fn assert_bit_identical(
+    preset_name: &str,
+    act: Activation,
+    ale: Option<f32>,
+    codegen: qemu::Codegen,
+) {
     let p = preset(preset_name);
     let bytes = image(p, act, 11, ale);
     let path = write_tmp(&format!("{preset_name}-{act:?}-{codegen:?}.img"), &bytes);
@@ -41,8 +46,14 @@ fn assert_bit_identical(preset_name: &str, act: Activation, ale: Option<f32>, co
     let img = ModelImage::parse(&bytes).unwrap();
     golden::compare(&img, &run.reports).unwrap();
     let bench = run.bench.expect("BENCH line");
-    assert_eq!(bench.calib_ticks * qemu::INSTRUCTIONS_PER_TICK, bench.calib_instructions);
-    assert_eq!(bench.macs_per_particle as usize, img.arch().macs_per_particle());
+    assert_eq!(
+        bench.calib_ticks * qemu::INSTRUCTIONS_PER_TICK,
+        bench.calib_instructions
+    );
+    assert_eq!(
+        bench.macs_per_particle as usize,
+        img.arch().macs_per_particle()
+    );
 }
 
 #[test]
@@ -52,7 +63,12 @@ fn car_2x32_relu_matches_x86_bit_for_bit() {
 
 #[test]
 fn car_2x32_tanh_with_aleatoric_matches_x86_bit_for_bit() {
-    assert_bit_identical("car-2x32", Activation::Tanh, Some(0.05), qemu::Codegen::M4Default);
+    assert_bit_identical(
+        "car-2x32",
+        Activation::Tanh,
+        Some(0.05),
+        qemu::Codegen::M4Default,
+    );
 }
 
 #[test]
@@ -65,9 +81,14 @@ fn refusal(bytes: Option<&[u8]>, name: &str) -> (String, String) {
     let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
     let path = bytes.map(|b| write_tmp(name, b));
     let run = qemu::run(&elf, path.as_deref(), TIMEOUT).unwrap();
-    assert!(!run.success, "firmware accepted a bad image:\n{}", run.output);
+    assert!(
+        !run.success,
+        "firmware accepted a bad image:\n{}",
+        run.output
+    );
     assert!(run.reports.is_empty());
-    run.error.unwrap_or_else(|| panic!("no ERR line:\n{}", run.output))
+    run.error
+        .unwrap_or_else(|| panic!("no ERR line:\n{}", run.output))
 }
 
 #[test]
@@ -100,4 +121,13 @@ fn truncated_image_is_refused() {
     // The slot keeps whatever follows (zeros here), so a cut image fails its CRC over those bytes.
     let (code, _) = refusal(Some(&bytes[..bytes.len() / 2]), "half.img");
     assert!(code == "crc-mismatch" || code == "truncated", "{code}");
+}
+
+#[test]
+fn firmware_fits_the_budget() {
+    let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
+    let s = firmware_sim::elf::sizes(&std::fs::read(elf).unwrap()).unwrap();
+    // memory.x gives the code 768 KiB and RAM 192 KiB; the linker enforces those, this checks the reading.
+    assert!(s.text > 1000 && s.flash() < 768 * 1024, "{s:?}");
+    assert!(s.ram() < 192 * 1024, "{s:?}");
 }

@@ -20,7 +20,9 @@ pub fn small_arch() -> Arch {
 
 /// Deterministic weights.
 pub fn weights(n: usize) -> Vec<f32> {
-    (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 100.0).collect()
+    (0..n)
+        .map(|i| ((i * 37 % 101) as f32 - 50.0) / 100.0)
+        .collect()
 }
 
 /// A valid image for `arch`, optionally with an aleatoric section.
@@ -51,7 +53,7 @@ pub fn assemble(pre: &Preamble, header: &HeaderV1, payload: &[u8], bad_crc: bool
     let n = postcard::to_slice(pre, &mut buf).unwrap().len();
     let m = postcard::to_slice(header, &mut buf[n..]).unwrap().len();
     let mut out = buf[..n + m].to_vec();
-    while out.len() % 4 != 0 {
+    while !out.len().is_multiple_of(4) {
         out.push(0);
     }
     out.extend_from_slice(payload);
@@ -69,7 +71,10 @@ pub fn fix_crc(image: &mut [u8]) {
 
 /// The v1 preamble.
 pub fn pre() -> Preamble {
-    Preamble { magic: *b"PCOH", version: 1 }
+    Preamble {
+        magic: *b"PCOH",
+        version: 1,
+    }
 }
 
 /// A header for `arch` with identity normalisation and the given sections.
@@ -79,7 +84,10 @@ pub fn header(arch: Arch, sections: &[(u16, usize)]) -> HeaderV1 {
         norm: NormStats::identity(arch.input_dim.into(), arch.output_dim.into()),
         sections: sections
             .iter()
-            .map(|&(kind, len)| SectionEntry { kind, len: len as u32 })
+            .map(|&(kind, len)| SectionEntry {
+                kind,
+                len: len as u32,
+            })
             .collect(),
     }
 }
