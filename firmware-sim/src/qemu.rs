@@ -212,14 +212,25 @@ impl FirmwareRun {
     }
 }
 
+/// The board the firmware is built for: MPS2 AN386, a Cortex-M4 with FPU.
+pub const MPS2_AN386: [&str; 4] = ["-machine", "mps2-an386", "-cpu", "cortex-m4"];
+
 /// Boots `elf` under QEMU with `image` (if any) in the model slot and waits at most `timeout`.
 pub fn run(elf: &Path, image: Option<&Path>, timeout: Duration) -> Result<FirmwareRun> {
+    run_on(&MPS2_AN386, elf, image, timeout)
+}
+
+/// [`run`] on another QEMU machine (`machine` holds the `-machine`/`-cpu` arguments), e.g. to check that
+/// the firmware fails cleanly where it cannot run.
+pub fn run_on(
+    machine: &[&str],
+    elf: &Path,
+    image: Option<&Path>,
+    timeout: Duration,
+) -> Result<FirmwareRun> {
     let mut cmd = Command::new("qemu-system-arm");
+    cmd.args(machine);
     cmd.args([
-        "-machine",
-        "mps2-an386",
-        "-cpu",
-        "cortex-m4",
         "-nographic",
         "-monitor",
         "none",

@@ -1,5 +1,5 @@
 //! The `pacoh` subcommands. Every failure is reported as one line on stderr (`error: …`) with exit status 1;
-//! usage errors are clap's, with exit status 2.
+//! usage errors as one line too (clap's first line), with exit status 2.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -59,7 +59,7 @@ pub enum Command {
         #[arg(long, value_enum, default_value = "relu")]
         activation: ActivationArg,
         /// Also store a constant aleatoric std (normalised units, > 0) for every particle and output.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         aleatoric_std: Option<f32>,
         /// Output file (written atomically: nothing is left behind on failure).
         #[arg(long)]
@@ -90,7 +90,10 @@ pub enum Command {
 
 /// Parses the command line, runs it, and turns any error into one line on stderr.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return usage_error(e),
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -98,6 +101,30 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Help and version go out as clap writes them; a usage error becomes its first line (status 2).
+pub fn usage_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind::{
+        DisplayHelp, DisplayHelpOnMissingArgumentOrSubcommand, DisplayVersion,
+    };
+    if matches!(
+        e.kind(),
+        DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        e.exit();
+    }
+    let msg = e.to_string();
+    eprintln!(
+        "{} (see --help)",
+        msg.lines()
+            .take_while(|l| !l.starts_with("Usage:"))
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    ExitCode::from(2)
 }
 
 /// Runs one parsed command.

@@ -131,3 +131,15 @@ fn firmware_fits_the_budget() {
     assert!(s.text > 1000 && s.flash() < 768 * 1024, "{s:?}");
     assert!(s.ram() < 192 * 1024, "{s:?}");
 }
+
+#[test]
+fn hard_fault_ends_qemu_with_a_failure() {
+    // The AN385 board is a Cortex-M3 without an FPU: the first floating-point instruction faults, and the
+    // firmware's HardFault handler must end the run with a failure status instead of hanging.
+    let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
+    let bytes = image(preset("car-2x32"), Activation::Relu, 3, None);
+    let path = write_tmp("m3.img", &bytes);
+    let run = qemu::run_on(&["-machine", "mps2-an385"], &elf, Some(&path), TIMEOUT).unwrap();
+    assert!(!run.success);
+    assert!(run.output.contains("HARDFAULT"), "{}", run.output);
+}

@@ -1,0 +1,142 @@
+//! The `pacoh` binary end to end: exit codes, one-line errors, deterministic output, nothing half-written.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn pacoh(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pacoh-cli-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn one_error_line(o: &Output) -> String {
+    assert!(!o.status.success());
+    let err = String::from_utf8(o.stderr.clone()).unwrap();
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("error: "), "{err}");
+    err
+}
+
+#[test]
+fn build_inspect_predict() {
+    let d = dir();
+    let a = d.join("a.img");
+    let b = d.join("b.img");
+    for p in [&a, &b] {
+        let o = pacoh(&[
+            "build-image",
+            "--random",
+            "--seed",
+            "5",
+            "--out",
+            p.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{o:?}");
+    }
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+
+    let o = pacoh(&["inspect", a.to_str().unwrap()]);
+    assert!(o.status.success());
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        text.contains("valid PACOH model image") && text.contains("8→2×32→6"),
+        "{text}"
+    );
+
+    let o = pacoh(&["inspect", "--json", a.to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["arch"]["width"], 32);
+    assert_eq!(
+        v["macs_per_ensemble_forward"],
+        9 * (8 * 32 + 32 * 32 + 32 * 6)
+    );
+    assert_eq!(v["total_bytes"], std::fs::metadata(&a).unwrap().len());
+
+    let o = pacoh(&[
+        "predict",
+        "--json",
+        a.to_str().unwrap(),
+        "--input",
+        "0,0,0,0,0,0,-1,1",
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["mean"].as_array().unwrap().len(), 6);
+    assert!(
+        v["epistemic_std"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s.as_f64().unwrap() > 0.0)
+    );
+
+    let err = one_error_line(&pacoh(&["predict", a.to_str().unwrap(), "--input", "1,2"]));
+    assert!(err.contains("takes 8 inputs"), "{err}");
+    let err = one_error_line(&pacoh(&[
+        "predict",
+        a.to_str().unwrap(),
+        "--input",
+        "1,x,3,4,5,6,7,8",
+    ]));
+    assert!(err.contains("not a number"), "{err}");
+}
+
+#[test]
+fn invalid_images_give_one_line_and_status_1() {
+    let d = dir();
+    let a = d.join("c.img");
+    assert!(
+        pacoh(&["build-image", "--random", "--out", a.to_str().unwrap()])
+            .status
+            .success()
+    );
+    let mut bytes = std::fs::read(&a).unwrap();
+    bytes[500] ^= 0x80;
+    let bad = d.join("bad.img");
+    std::fs::write(&bad, &bytes).unwrap();
+    let err = one_error_line(&pacoh(&["inspect", bad.to_str().unwrap()]));
+    assert!(err.contains("CRC mismatch"), "{err}");
+    std::fs::write(&bad, b"hello").unwrap();
+    let err = one_error_line(&pacoh(&["inspect", bad.to_str().unwrap()]));
+    assert!(err.contains("bad magic"), "{err}");
+    let err = one_error_line(&pacoh(&[
+        "inspect",
+        d.join("missing.img").to_str().unwrap(),
+    ]));
+    assert!(err.contains("cannot read"), "{err}");
+}
+
+#[test]
+fn bad_options_leave_nothing_behind() {
+    let d = dir();
+    let out = d.join("never.img");
+    let err = one_error_line(&pacoh(&[
+        "build-image",
+        "--random",
+        "--arch",
+        "car-9x9",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert!(err.contains("car-2x32"), "{err}");
+    let err = one_error_line(&pacoh(&[
+        "build-image",
+        "--random",
+        "--aleatoric-std",
+        "-1",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert!(err.contains("aleatoric"), "{err}");
+    assert!(!out.exists());
+    let o = pacoh(&["build-image", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!out.exists());
+}
