@@ -6,6 +6,9 @@ if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
   rustup target add thumbv7em-none-eabihf
 fi
 rustup target list --installed | grep -qx thumbv7em-none-eabihf || { echo "setup: thumbv7em-none-eabihf still missing" >&2; exit 1; }
+for tool in clippy rustfmt; do
+  cargo "$([ $tool = clippy ] && echo clippy || echo fmt)" --version >/dev/null 2>&1 || rustup component add "$tool"
+done
 if ! command -v qemu-system-arm >/dev/null 2>&1; then
   echo "setup: installing qemu-system-arm" >&2
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
