@@ -118,15 +118,31 @@ fn malformed_header_and_padding() {
         ModelImage::parse(&b).err(),
         Some(ImageError::MalformedHeader)
     );
-    // Non-zero padding between header and payload.
-    let img = ModelImage::parse(&good).unwrap();
-    let mut p = good.clone();
-    let pad_at = img.payload_offset() - 1;
-    if p[pad_at] == 0 {
-        p[pad_at] = 1;
-        fix_crc(&mut p);
-        assert!(ModelImage::parse(&p).is_err());
+    // Non-zero padding between header and payload: find architectures whose header needs padding.
+    let mut checked = 0;
+    for (width, particles) in [(5u16, 3u16), (130, 3), (5, 130), (130, 130)] {
+        let a = pacoh_core::Arch {
+            width,
+            particles,
+            ..small_arch()
+        };
+        let n = ens_len(&a);
+        let h = header(a, &[(SECTION_ENSEMBLE, n * 4)]);
+        let mut buf = [0u8; 4096];
+        let header_end = postcard::to_slice(&pre(), &mut buf).unwrap().len()
+            + postcard::to_slice(&h, &mut buf).unwrap().len();
+        let mut b = assemble(&pre(), &h, &floats(n, 0.1), false);
+        if ModelImage::parse(&b).unwrap().payload_offset() > header_end {
+            b[header_end] = 1;
+            fix_crc(&mut b);
+            assert_eq!(
+                ModelImage::parse(&b).err(),
+                Some(ImageError::MalformedHeader)
+            );
+            checked += 1;
+        }
     }
+    assert!(checked > 0, "no architecture with header padding tried");
 }
 
 #[test]
