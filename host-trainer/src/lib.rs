@@ -1,11 +1,22 @@
 //! # pacoh-host
 //!
-//! The host half of PACOH-RL: the `pacoh` command-line tool and its library. This first part builds, inspects
-//! and evaluates model images (the format is defined once, in `pacoh-core`); the trainer (SVGD posteriors,
-//! PACOH-NN priors, SAC) comes with the later issues and exports through the same [`images`] module.
+//! The host half of PACOH-RL: the `pacoh` command-line tool and its library.
 //!
-//! - [`images`]: building images (random ensembles for now), reading them from files, predicting with them;
-//! - [`cli`]: the `pacoh` subcommands.
+//! - [`net`]: batched MLP forward and backward by hand over nalgebra products; [`optim`]: Adam;
+//!   [`density`]: Gaussian log-densities and the learned-std likelihood; [`svgd`]: eq. (1) of seed 1;
+//! - [`bnn`]: BNN posteriors by SVGD (fixed or meta-learned prior); [`pacoh`]: PACOH-NN meta-learning;
+//! - [`data`]: regression and transition datasets from CSV, normalisation, batching;
+//!   [`metrics`]: RMSE, NLL and calibration of the particle mixture;
+//! - [`model_file`]: versioned prior and posterior files; [`export`]: posterior → model image;
+//!   [`images`]: building, reading and running model images (format defined once, in `pacoh-core`);
+//! - [`config`]: the TOML configuration; [`sinusoid`]: the PACOH paper's sinusoid benchmark;
+//!   [`cli`]: the `pacoh` subcommands.
 
+pub mod bnn;
 pub mod cli;
+pub mod data;
+pub mod density;
 pub mod images;
+pub mod net;
+pub mod optim;
+pub mod svgd;

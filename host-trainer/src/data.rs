@@ -1,0 +1,543 @@
+//! Datasets: regression tasks and transition datasets, read from CSV, normalised, and batched.
+//!
+//! # CSV formats (plain comma-separated values, one header line, no quoted fields)
+//!
+//! - **Regression** (`task,x…,y…`): one row per point. `task` is the task label (any text without a comma);
+//!   the input columns are those whose name is `x` or starts with `x` (`x`, `x0`, `x1`, …), the output
+//!   columns those whose name is `y` or starts with `y`, each in file order. The sinusoid benchmark is
+//!   `task,x,y`.
+//! - **Transitions** (`task,episode,s…,a…,next_s…`): one row per transition of a dynamics dataset, grouped
+//!   by task (a dynamics setting) and episode. State columns `s0, s1, …`, action columns `a0, a1, …`, next
+//!   state columns `next_s0, next_s1, …` (as many as state columns). The model's input is (state, action)
+//!   and its target the state change `next_s − s` ([`Target::Delta`]).
+//!
+//! Every value must be a finite number; a task must have at least one point. A directory given as data
+//! means its `meta_train.csv` if it has one (the layout `pacoh gen-data` writes), otherwise every `*.csv`
+//! file in it. Tasks with the same label in different files are different tasks.
+//!
+//! # Normalisation
+//!
+//! Inputs and outputs are standardised with the mean and population std of all meta-training points (as the
+//! reference does); a column whose std is (numerically) zero gets std 1. The statistics travel with every
+//! model as a [`NormStats`], the same type the model image stores.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use nalgebra::DMatrix;
+use pacoh_core::{NormStats, Target};
+use rand::Rng;
+use rand::seq::SliceRandom;
+
+/// One task: its points, row by row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Task {
+    /// Label (the file's `task` column; prefixed by the file name when several files are read).
+    pub label: String,
+    /// Inputs, `n × input_dim` row-major.
+    pub x: Vec<f32>,
+    /// Targets, `n × output_dim` row-major.
+    pub y: Vec<f32>,
+    /// Episode of every point (transition datasets only).
+    pub episodes: Option<Vec<u32>>,
+}
+
+/// A set of tasks with the same input and output columns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dataset {
+    /// Names of the input columns.
+    pub input_names: Vec<String>,
+    /// Names of the output columns (for transitions: the state columns, the target being their change).
+    pub output_names: Vec<String>,
+    /// What the outputs are.
+    pub target: Target,
+    /// The tasks, in order of first appearance.
+    pub tasks: Vec<Task>,
+}
+
+impl Task {
+    /// Number of points.
+    pub fn len(&self, input_dim: usize) -> usize {
+        self.x.len() / input_dim.max(1)
+    }
+
+    /// `true` if the task has no points.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+}
+
+impl Dataset {
+    /// Input dimension.
+    pub fn input_dim(&self) -> usize {
+        self.input_names.len()
+    }
+
+    /// Output dimension.
+    pub fn output_dim(&self) -> usize {
+        self.output_names.len()
+    }
+
+    /// Number of points of task `i`.
+    pub fn task_len(&self, i: usize) -> usize {
+        self.tasks[i].len(self.input_dim())
+    }
+
+    /// Total number of points.
+    pub fn n_points(&self) -> usize {
+        (0..self.tasks.len()).map(|i| self.task_len(i)).sum()
+    }
+
+    /// Checks that `other` has the same columns (for context/query and train/test pairs).
+    pub fn check_same_columns(&self, other: &Dataset, what: &str) -> Result<()> {
+        if self.input_names != other.input_names
+            || self.output_names != other.output_names
+            || self.target != other.target
+        {
+            bail!(
+                "{what}: columns differ (inputs {:?} → outputs {:?} vs {:?} → {:?})",
+                self.input_names,
+                self.output_names,
+                other.input_names,
+                other.output_names
+            );
+        }
+        Ok(())
+    }
+
+    /// The task with label `label`.
+    pub fn task(&self, label: &str) -> Option<&Task> {
+        self.tasks.iter().find(|t| t.label == label)
+    }
+}
+
+/// Reads a dataset from files and directories (see the module docs); all must have the same columns.
+pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let train = p.join("meta_train.csv");
+            if train.is_file() {
+                files.push(train);
+                continue;
+            }
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("cannot read directory {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|e| e == "csv"))
+                .collect();
+            if found.is_empty() {
+                bail!("{}: no .csv file in this directory", p.display());
+            }
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    if files.is_empty() {
+        bail!("no data file given");
+    }
+    let prefix = files.len() > 1;
+    let mut out: Option<Dataset> = None;
+    for f in &files {
+        let mut d = read_csv(f)?;
+        if prefix {
+            let stem = f
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            for t in &mut d.tasks {
+                t.label = format!("{stem}/{}", t.label);
+            }
+        }
+        match &mut out {
+            None => out = Some(d),
+            Some(acc) => {
+                acc.check_same_columns(&d, &f.display().to_string())?;
+                acc.tasks.extend(d.tasks);
+            }
+        }
+    }
+    out.context("no data file given")
+}
+
+enum Layout {
+    Regression {
+        xs: Vec<usize>,
+        ys: Vec<usize>,
+    },
+    Transitions {
+        episode: usize,
+        s: Vec<usize>,
+        a: Vec<usize>,
+        next: Vec<usize>,
+    },
+}
+
+fn numbered(header: &[&str], prefix: &str) -> Vec<usize> {
+    let mut cols: Vec<(usize, usize)> = header
+        .iter()
+        .enumerate()
+        .filter_map(|(i, h)| {
+            h.strip_prefix(prefix)
+                .and_then(|rest| rest.parse::<usize>().ok())
+                .map(|k| (k, i))
+        })
+        .collect();
+    cols.sort();
+    cols.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Reads one CSV file (see the module docs for the formats).
+pub fn read_csv(path: &Path) -> Result<Dataset> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    parse_csv(&text).with_context(|| format!("{}", path.display()))
+}
+
+/// Parses CSV text (see the module docs for the formats).
+pub fn parse_csv(text: &str) -> Result<Dataset> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let Some((_, header)) = lines.next() else {
+        bail!("empty file (expected a header line such as `task,x,y`)");
+    };
+    let header: Vec<&str> = header.split(',').map(str::trim).collect();
+    let Some(task_col) = header.iter().position(|h| *h == "task") else {
+        bail!("no `task` column in the header {:?}", header.join(","));
+    };
+    let layout = if let Some(episode) = header.iter().position(|h| *h == "episode") {
+        let (s, a, next) = (
+            numbered(&header, "s"),
+            numbered(&header, "a"),
+            numbered(&header, "next_s"),
+        );
+        if s.is_empty() || a.is_empty() || next.len() != s.len() {
+            bail!(
+                "a transition file needs columns s0.., a0.. and as many next_s0.. as s columns; header {:?}",
+                header.join(",")
+            );
+        }
+        Layout::Transitions {
+            episode,
+            s,
+            a,
+            next,
+        }
+    } else {
+        let xs: Vec<usize> = (0..header.len())
+            .filter(|&i| header[i].starts_with('x'))
+            .collect();
+        let ys: Vec<usize> = (0..header.len())
+            .filter(|&i| header[i].starts_with('y'))
+            .collect();
+        if xs.is_empty() || ys.is_empty() {
+            bail!(
+                "need input columns x… and output columns y… (or a transition file with an `episode` column); header {:?}",
+                header.join(",")
+            );
+        }
+        Layout::Regression { xs, ys }
+    };
+    let names = |cols: &[usize]| {
+        cols.iter()
+            .map(|&i| header[i].to_string())
+            .collect::<Vec<_>>()
+    };
+    let (input_names, output_names, target) = match &layout {
+        Layout::Regression { xs, ys } => (names(xs), names(ys), Target::Absolute),
+        Layout::Transitions { s, a, .. } => {
+            let mut inp = names(s);
+            inp.extend(names(a));
+            (inp, names(s), Target::Delta)
+        }
+    };
+    let mut order: Vec<String> = Vec::new();
+    let mut tasks: BTreeMap<String, Task> = BTreeMap::new();
+    for (lineno, line) in lines {
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let at = || format!("line {}", lineno + 1);
+        if fields.len() != header.len() {
+            bail!(
+                "{}: {} fields, the header has {}",
+                at(),
+                fields.len(),
+                header.len()
+            );
+        }
+        let num = |i: usize| -> Result<f32> {
+            let v: f64 = fields[i].parse().with_context(|| {
+                format!(
+                    "{}: column `{}`: `{}` is not a number",
+                    at(),
+                    header[i],
+                    fields[i]
+                )
+            })?;
+            if !v.is_finite() || !(v as f32).is_finite() {
+                bail!(
+                    "{}: column `{}`: {} is not a finite value",
+                    at(),
+                    header[i],
+                    fields[i]
+                );
+            }
+            Ok(v as f32)
+        };
+        let label = fields[task_col];
+        if label.is_empty() {
+            bail!("{}: empty task label", at());
+        }
+        let task = tasks.entry(label.to_string()).or_insert_with(|| {
+            order.push(label.to_string());
+            Task {
+                label: label.to_string(),
+                x: vec![],
+                y: vec![],
+                episodes: None,
+            }
+        });
+        match &layout {
+            Layout::Regression { xs, ys } => {
+                for &i in xs {
+                    task.x.push(num(i)?);
+                }
+                for &i in ys {
+                    task.y.push(num(i)?);
+                }
+            }
+            Layout::Transitions {
+                episode,
+                s,
+                a,
+                next,
+            } => {
+                let ep: u32 = fields[*episode].parse().with_context(|| {
+                    format!(
+                        "{}: episode `{}` is not a non-negative integer",
+                        at(),
+                        fields[*episode]
+                    )
+                })?;
+                for &i in s.iter().chain(a) {
+                    task.x.push(num(i)?);
+                }
+                for (&n, &c) in next.iter().zip(s) {
+                    task.y.push(num(n)? - num(c)?);
+                }
+                task.episodes.get_or_insert_with(Vec::new).push(ep);
+            }
+        }
+    }
+    if order.is_empty() {
+        bail!("no data rows after the header");
+    }
+    let tasks = order.into_iter().filter_map(|l| tasks.remove(&l)).collect();
+    Ok(Dataset {
+        input_names,
+        output_names,
+        target,
+        tasks,
+    })
+}
+
+fn mean_std(values: impl Iterator<Item = f32> + Clone) -> (f32, f32) {
+    let (n, sum) = values
+        .clone()
+        .fold((0usize, 0.0f64), |(n, s), v| (n + 1, s + f64::from(v)));
+    let mean = sum / n.max(1) as f64;
+    let var = values.map(|v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n.max(1) as f64;
+    let std = var.sqrt();
+    let std = if std <= 1e-6 * (1.0 + mean.abs()) {
+        1.0
+    } else {
+        std
+    };
+    (mean as f32, std as f32)
+}
+
+/// Standardisation statistics of all points of `data` (see the module docs).
+pub fn fit_normalization(data: &Dataset) -> NormStats {
+    let (di, d_o) = (data.input_dim(), data.output_dim());
+    let col = |get: fn(&Task) -> &Vec<f32>, dim: usize, k: usize| {
+        mean_std(
+            data.tasks
+                .iter()
+                .flat_map(move |t| get(t).iter().skip(k).step_by(dim).copied()),
+        )
+    };
+    let xs: Vec<(f32, f32)> = (0..di).map(|k| col(|t| &t.x, di, k)).collect();
+    let ys: Vec<(f32, f32)> = (0..d_o).map(|k| col(|t| &t.y, d_o, k)).collect();
+    let split = |v: &[(f32, f32)]| -> (Vec<f32>, Vec<f32>) { v.iter().copied().unzip() };
+    let ((xm, xs), (ym, ys)) = (split(&xs), split(&ys));
+    NormStats {
+        input_mean: xm.iter().copied().collect(),
+        input_std: xs.iter().copied().collect(),
+        output_mean: ym.iter().copied().collect(),
+        output_std: ys.iter().copied().collect(),
+    }
+}
+
+/// A task's points in normalised units, one column per point.
+#[derive(Clone, Debug)]
+pub struct NormTask {
+    /// Inputs, `input_dim × n`.
+    pub x: DMatrix<f32>,
+    /// Targets, `output_dim × n`.
+    pub y: DMatrix<f32>,
+}
+
+impl NormTask {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.x.ncols()
+    }
+
+    /// `true` if there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.x.ncols() == 0
+    }
+}
+
+/// Normalised inputs (`input_dim × n`) of row-major `x` (`n × input_dim`).
+pub fn normalize_inputs(norm: &NormStats, x: &[f32]) -> DMatrix<f32> {
+    let d = norm.input_mean.len();
+    DMatrix::from_fn(d, x.len() / d.max(1), |r, c| {
+        (x[c * d + r] - norm.input_mean[r]) / norm.input_std[r]
+    })
+}
+
+/// Normalises task `t` of a dataset.
+pub fn normalize_task(norm: &NormStats, t: &Task) -> NormTask {
+    let d = norm.output_mean.len();
+    let y = DMatrix::from_fn(d, t.y.len() / d.max(1), |r, c| {
+        (t.y[c * d + r] - norm.output_mean[r]) / norm.output_std[r]
+    });
+    NormTask {
+        x: normalize_inputs(norm, &t.x),
+        y,
+    }
+}
+
+/// An endless stream of indices `0..n`: shuffled epochs back to back (the reference's
+/// `shuffle().repeat().batch()`), so batches may straddle two epochs.
+#[derive(Clone, Debug)]
+pub struct EpochStream {
+    order: Vec<usize>,
+    pos: usize,
+}
+
+impl EpochStream {
+    /// A stream over `0..n` (n > 0).
+    pub fn new(n: usize) -> Self {
+        Self {
+            order: (0..n).collect(),
+            pos: n,
+        }
+    }
+
+    /// The next index.
+    pub fn next_index<R: Rng>(&mut self, rng: &mut R) -> usize {
+        if self.pos >= self.order.len() {
+            self.order.shuffle(rng);
+            self.pos = 0;
+        }
+        self.pos += 1;
+        self.order[self.pos - 1]
+    }
+
+    /// The next `k` indices; when `k ≥ n` exactly one epoch, i.e. every index once (a full batch).
+    pub fn next_batch<R: Rng>(&mut self, k: usize, rng: &mut R) -> Vec<usize> {
+        if k >= self.order.len() {
+            return (0..self.order.len()).collect();
+        }
+        (0..k).map(|_| self.next_index(rng)).collect()
+    }
+}
+
+/// Columns `idx` of a normalised task, appended to `(x, y)` column buffers.
+pub fn gather(t: &NormTask, idx: &[usize], x: &mut Vec<f32>, y: &mut Vec<f32>) {
+    for &i in idx {
+        x.extend(t.x.column(i).iter());
+        y.extend(t.y.column(i).iter());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn parses_regression_files_in_task_order() {
+        let d = parse_csv("task,x,y\nb,1,2\na,3,4\nb,5,6\n").unwrap();
+        assert_eq!(d.input_names, ["x"]);
+        assert_eq!(d.tasks.len(), 2);
+        assert_eq!(d.tasks[0].label, "b");
+        assert_eq!(d.tasks[0].x, [1.0, 5.0]);
+        assert_eq!(d.tasks[0].y, [2.0, 6.0]);
+        assert_eq!(d.n_points(), 3);
+    }
+
+    #[test]
+    fn parses_transitions_into_state_changes() {
+        let d = parse_csv("task,episode,s0,s1,a0,next_s0,next_s1\n0,0,1,2,0.5,1.5,1\n").unwrap();
+        assert_eq!(d.target, Target::Delta);
+        assert_eq!(d.input_names, ["s0", "s1", "a0"]);
+        assert_eq!(d.tasks[0].x, [1.0, 2.0, 0.5]);
+        assert_eq!(d.tasks[0].y, [0.5, -1.0]);
+        assert_eq!(d.tasks[0].episodes.as_deref(), Some(&[0u32][..]));
+    }
+
+    #[test]
+    fn bad_files_give_one_clear_error() {
+        for (text, want) in [
+            ("", "empty file"),
+            ("x,y\n1,2\n", "no `task` column"),
+            ("task,x\n0,1\n", "need input columns"),
+            ("task,x,y\n0,1\n", "line 2: 2 fields"),
+            ("task,x,y\n0,1,abc\n", "`abc` is not a number"),
+            ("task,x,y\n0,1,NaN\n", "not a finite value"),
+            ("task,x,y\n0,inf,1\n", "not a finite value"),
+            ("task,x,y\n", "no data rows"),
+            ("task,episode,s0,a0\n0,0,1,2\n", "transition file needs"),
+        ] {
+            let e = format!("{:#}", parse_csv(text).unwrap_err());
+            assert!(e.contains(want), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn normalisation_standardises_every_column() {
+        let d = parse_csv("task,x,y\n0,1,10\n0,3,10\n1,5,40\n").unwrap();
+        let n = fit_normalization(&d);
+        assert!((n.input_mean[0] - 3.0).abs() < 1e-6);
+        assert!((n.input_std[0] - (8.0f32 / 3.0).sqrt()).abs() < 1e-5);
+        let t = normalize_task(&n, &d.tasks[0]);
+        assert!((t.x[(0, 0)] + 2.0 / (8.0f32 / 3.0).sqrt()).abs() < 1e-5);
+        let c = parse_csv("task,x,y\n0,2,1\n0,2,3\n").unwrap();
+        assert_eq!(
+            fit_normalization(&c).input_std[0],
+            1.0,
+            "constant column gets std 1"
+        );
+    }
+
+    #[test]
+    fn epoch_stream_visits_every_index_once_per_epoch() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut s = EpochStream::new(5);
+        let mut seen: Vec<usize> = (0..10).map(|_| s.next_index(&mut rng)).collect();
+        let (a, b) = seen.split_at_mut(5);
+        a.sort();
+        b.sort();
+        assert_eq!(a, [0, 1, 2, 3, 4]);
+        assert_eq!(b, [0, 1, 2, 3, 4]);
+        assert_eq!(s.next_batch(8, &mut rng), [0, 1, 2, 3, 4]);
+    }
+}

@@ -1,0 +1,295 @@
+//! Batched MLP forward and backward on the host, by hand over nalgebra matrix products.
+//!
+//! One network's parameters are a flat `f32` slice (the **training layout**): for each layer in order the
+//! weight matrix `W` (`fan_out × fan_in`, column-major, so `W[r, c]` is at `c·fan_out + r`) followed by the
+//! `fan_out` biases. Column-major `W` is exactly the panel layout of `pacoh-core` for layers of at most 8
+//! outputs; [`crate::export`] maps the rest through [`pacoh_core::mlp::weight_index`].
+//!
+//! A batch is a matrix with one column per point (`dim × n`, column-major), so that every layer is one
+//! product `Z = W·A + b·1ᵀ` and the backward pass two more (`dW = dZ·Aᵀ`, `dA = Wᵀ·dZ`). The
+//! activation after every hidden layer, none after the output layer (as in the image format).
+
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut};
+use pacoh_core::Activation;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// The shape of a fully connected network: `input_dim → hidden[0] → … → output_dim`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MlpShape {
+    /// Number of inputs.
+    pub input_dim: usize,
+    /// Widths of the hidden layers (at least one).
+    pub hidden: Vec<usize>,
+    /// Number of outputs.
+    pub output_dim: usize,
+    /// Activation after every hidden layer.
+    pub activation: Activation,
+}
+
+impl MlpShape {
+    /// `(fan_in, fan_out)` of every layer, input layer first.
+    pub fn layers(&self) -> Vec<(usize, usize)> {
+        let mut dims = vec![self.input_dim];
+        dims.extend(&self.hidden);
+        dims.push(self.output_dim);
+        dims.windows(2).map(|w| (w[0], w[1])).collect()
+    }
+
+    /// Number of parameters of one network.
+    pub fn n_params(&self) -> usize {
+        self.layers().iter().map(|&(i, o)| i * o + o).sum()
+    }
+
+    /// `true` for every parameter that is a weight (a "kernel" entry), `false` for biases.
+    pub fn weight_mask(&self) -> Vec<bool> {
+        let mut mask = Vec::with_capacity(self.n_params());
+        for (i, o) in self.layers() {
+            mask.extend(std::iter::repeat_n(true, i * o));
+            mask.extend(std::iter::repeat_n(false, o));
+        }
+        mask
+    }
+
+    /// Writes the reference's initialisation into `out`: weights Glorot-uniform
+    /// `U(±√(6/(fan_in+fan_out)))`, biases zero (Keras' `Dense` defaults).
+    pub fn glorot_init<R: Rng>(&self, rng: &mut R, out: &mut [f32]) {
+        let mut off = 0;
+        for (i, o) in self.layers() {
+            let limit = (6.0 / (i + o) as f64).sqrt() as f32;
+            for w in &mut out[off..off + i * o] {
+                *w = rng.random_range(-limit..limit);
+            }
+            off += i * o;
+            out[off..off + o].fill(0.0);
+            off += o;
+        }
+    }
+
+    /// Multiply-accumulates of one forward pass per point (the backward pass costs about twice that).
+    pub fn macs_per_point(&self) -> usize {
+        self.layers().iter().map(|&(i, o)| i * o).sum()
+    }
+}
+
+/// The activations a forward pass keeps for its backward pass: the output of every layer (after the
+/// activation for hidden layers; the last entry is the network's output).
+#[derive(Clone, Debug, Default)]
+pub struct Tape {
+    outs: Vec<DMatrix<f32>>,
+    grad_a: DMatrix<f32>,
+    grad_b: DMatrix<f32>,
+    trans: DMatrix<f32>,
+}
+
+impl Tape {
+    /// The network's output of the last forward pass (`output_dim × n`).
+    pub fn output(&self) -> &DMatrix<f32> {
+        // `forward` always pushes one matrix per layer, and a shape has at least two layers.
+        &self.outs[self.outs.len() - 1]
+    }
+}
+
+fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
+    if m.shape() != (r, c) {
+        *m = DMatrix::zeros(r, c);
+    }
+}
+
+/// Forward pass of one network with parameters `params` (training layout) on the batch `x`
+/// (`input_dim × n`). The output is [`Tape::output`].
+pub fn forward(shape: &MlpShape, params: &[f32], x: DMatrixView<'_, f32>, tape: &mut Tape) {
+    let layers = shape.layers();
+    let n = x.ncols();
+    tape.outs.resize_with(layers.len(), DMatrix::default);
+    let mut off = 0;
+    for (l, &(fi, fo)) in layers.iter().enumerate() {
+        let w = DMatrixView::from_slice(&params[off..off + fi * fo], fo, fi);
+        let b = &params[off + fi * fo..off + fi * fo + fo];
+        off += fi * fo + fo;
+        let (done, rest) = tape.outs.split_at_mut(l);
+        let z = &mut rest[0];
+        resize(z, fo, n);
+        for mut col in z.column_iter_mut() {
+            col.copy_from_slice(b);
+        }
+        if l == 0 {
+            z.gemm(1.0, &w, &x, 1.0);
+        } else {
+            z.gemm(1.0, &w, &done[l - 1], 1.0);
+        }
+        if l + 1 < layers.len() {
+            shape.activation.apply(z.as_mut_slice());
+        }
+    }
+}
+
+/// Backward pass: given `d_out` = ∂L/∂output (`output_dim × n`) of the last [`forward`] on `x`, writes
+/// ∂L/∂params into `grad` (overwritten, training layout).
+pub fn backward(
+    shape: &MlpShape,
+    params: &[f32],
+    x: DMatrixView<'_, f32>,
+    tape: &mut Tape,
+    d_out: &DMatrix<f32>,
+    grad: &mut [f32],
+) {
+    let layers = shape.layers();
+    let n = x.ncols();
+    let mut offs = Vec::with_capacity(layers.len());
+    let mut off = 0;
+    for &(fi, fo) in &layers {
+        offs.push(off);
+        off += fi * fo + fo;
+    }
+    let Tape {
+        outs,
+        grad_a,
+        grad_b,
+        trans,
+    } = tape;
+    // `dz` holds ∂L/∂Z of the current layer; it alternates between the two scratch matrices.
+    resize(grad_a, d_out.nrows(), n);
+    grad_a.copy_from(d_out);
+    let (mut dz, mut da) = (grad_a, grad_b);
+    for l in (0..layers.len()).rev() {
+        let (fi, fo) = layers[l];
+        let o = offs[l];
+        let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
+        let mut gw = DMatrixViewMut::from_slice(gw, fo, fi);
+        for (r, g) in gb.iter_mut().enumerate() {
+            *g = dz.row(r).sum();
+        }
+        // dW = dZ·Aᵀ with Aᵀ copied once (n × fan_in, small next to the product)
+        resize(trans, n, fi);
+        if l == 0 {
+            x.transpose_to(trans);
+            gw.gemm(1.0, &*dz, &*trans, 0.0);
+            break;
+        }
+        let prev = &outs[l - 1];
+        prev.transpose_to(trans);
+        gw.gemm(1.0, &*dz, &*trans, 0.0);
+        // dA = Wᵀ·dZ
+        let w = DMatrixView::from_slice(&params[o..o + fi * fo], fo, fi);
+        resize(da, fi, n);
+        da.gemm_tr(1.0, &w, &*dz, 0.0);
+        match shape.activation {
+            Activation::Relu => {
+                for (g, &a) in da.iter_mut().zip(prev.iter()) {
+                    if a <= 0.0 {
+                        *g = 0.0;
+                    }
+                }
+            }
+            Activation::Tanh => {
+                for (g, &a) in da.iter_mut().zip(prev.iter()) {
+                    *g *= 1.0 - a * a;
+                }
+            }
+        }
+        std::mem::swap(&mut dz, &mut da);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn shape(act: Activation) -> MlpShape {
+        MlpShape {
+            input_dim: 3,
+            hidden: vec![7, 9],
+            output_dim: 2,
+            activation: act,
+        }
+    }
+
+    /// Loss `Σ c ⊙ f(x)` so that ∂L/∂f = c.
+    fn loss(s: &MlpShape, p: &[f32], x: &DMatrix<f32>, c: &DMatrix<f32>) -> f64 {
+        let mut t = Tape::default();
+        forward(s, p, x.as_view(), &mut t);
+        t.output()
+            .iter()
+            .zip(c.iter())
+            .map(|(&a, &b)| a as f64 * b as f64)
+            .sum()
+    }
+
+    #[test]
+    fn backward_matches_central_finite_differences() {
+        for act in [Activation::Tanh, Activation::Relu] {
+            let s = shape(act);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let mut p = vec![0.0; s.n_params()];
+            s.glorot_init(&mut rng, &mut p);
+            for b in p.iter_mut() {
+                *b += rng.random_range(-0.3f32..0.3);
+            }
+            let x = DMatrix::from_fn(3, 11, |_, _| rng.random_range(-1.0f32..1.0));
+            let c = DMatrix::from_fn(2, 11, |_, _| rng.random_range(-1.0f32..1.0));
+            let mut t = Tape::default();
+            forward(&s, &p, x.as_view(), &mut t);
+            let mut g = vec![0.0; s.n_params()];
+            backward(&s, &p, x.as_view(), &mut t, &c, &mut g);
+            // ReLU is piecewise linear: a small step, and a few coordinates whose difference straddles a
+            // kink are allowed to disagree; tanh is smooth and every coordinate must agree.
+            let (h, tol, allowed) = match act {
+                Activation::Tanh => (1e-2f32, 2e-3, 0),
+                Activation::Relu => (1e-3f32, 1e-2, p.len() / 50),
+            };
+            let mut bad = 0;
+            for k in 0..p.len() {
+                let mut q = p.clone();
+                q[k] = p[k] + h;
+                let up = loss(&s, &q, &x, &c);
+                q[k] = p[k] - h;
+                let dn = loss(&s, &q, &x, &c);
+                let fd = (up - dn) / (2.0 * h as f64);
+                if (fd - g[k] as f64).abs() > tol * (1.0 + fd.abs()) {
+                    bad += 1;
+                }
+            }
+            assert!(
+                bad <= allowed,
+                "{act:?}: {bad} of {} coordinates disagree",
+                p.len()
+            );
+        }
+    }
+
+    #[test]
+    fn forward_matches_a_naive_loop() {
+        let s = shape(Activation::Tanh);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut p = vec![0.0; s.n_params()];
+        s.glorot_init(&mut rng, &mut p);
+        let x = DMatrix::from_fn(3, 8, |_, _| rng.random_range(-1.0f32..1.0));
+        let mut t = Tape::default();
+        forward(&s, &p, x.as_view(), &mut t);
+        for col in 0..8 {
+            let mut h: Vec<f64> = x.column(col).iter().map(|&v| v as f64).collect();
+            let mut off = 0;
+            let layers = s.layers();
+            for (l, &(fi, fo)) in layers.iter().enumerate() {
+                let mut z = vec![0.0f64; fo];
+                for (r, zr) in z.iter_mut().enumerate() {
+                    *zr = p[off + fi * fo + r] as f64;
+                    for (c, hc) in h.iter().enumerate() {
+                        *zr += p[off + c * fo + r] as f64 * hc;
+                    }
+                    if l + 1 < layers.len() {
+                        *zr = zr.tanh();
+                    }
+                }
+                off += fi * fo + fo;
+                h = z;
+            }
+            for (r, v) in h.iter().enumerate() {
+                assert!((t.output()[(r, col)] as f64 - v).abs() < 1e-5);
+            }
+        }
+    }
+}

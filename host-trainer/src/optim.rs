@@ -1,0 +1,103 @@
+//! Adam, the optimiser of every learner here (on the SVGD particles, as in the reference).
+
+use serde::{Deserialize, Serialize};
+
+/// Adam's hyperparameters.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// Step size.
+    pub lr: f64,
+    /// Decay of the first-moment average.
+    pub beta1: f64,
+    /// Decay of the second-moment average.
+    pub beta2: f64,
+    /// Added to the root of the second moment.
+    pub eps: f64,
+}
+
+impl AdamConfig {
+    /// Adam with step size `lr` and the usual β₁ = 0.9, β₂ = 0.999, ε = 1e-8.
+    pub fn with_lr(lr: f64) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// Adam's state for one flat parameter vector.
+#[derive(Clone, Debug)]
+pub struct Adam {
+    cfg: AdamConfig,
+    m: Vec<f64>,
+    v: Vec<f64>,
+    t: i32,
+}
+
+impl Adam {
+    /// Fresh state for `n` parameters.
+    pub fn new(cfg: AdamConfig, n: usize) -> Self {
+        Self {
+            cfg,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// One step that **ascends** along `direction` (a gradient of something to maximise, or an SVGD
+    /// direction): `x += lr · m̂ / (√v̂ + ε)`.
+    pub fn ascend(&mut self, x: &mut [f32], direction: &[f32]) {
+        assert_eq!(x.len(), self.m.len(), "Adam: parameter count changed");
+        assert_eq!(direction.len(), self.m.len(), "Adam: direction length");
+        self.t += 1;
+        let c = &self.cfg;
+        let bc1 = 1.0 - c.beta1.powi(self.t);
+        let bc2 = 1.0 - c.beta2.powi(self.t);
+        for (((xi, &g), m), v) in x
+            .iter_mut()
+            .zip(direction)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            let g = f64::from(g);
+            *m = c.beta1 * *m + (1.0 - c.beta1) * g;
+            *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
+            let step = c.lr * (*m / bc1) / ((*v / bc2).sqrt() + c.eps);
+            *xi = (f64::from(*xi) + step) as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_climbs_a_concave_quadratic_to_its_top() {
+        // maximise −Σ (x − c)²
+        let c = [1.5f32, -2.0, 0.25];
+        let mut x = [0.0f32; 3];
+        let mut adam = Adam::new(AdamConfig::with_lr(0.05), 3);
+        for _ in 0..2000 {
+            let g: Vec<f32> = x.iter().zip(&c).map(|(&a, &b)| -2.0 * (a - b)).collect();
+            adam.ascend(&mut x, &g);
+        }
+        for (a, b) in x.iter().zip(&c) {
+            assert!((a - b).abs() < 1e-3, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn the_first_step_has_length_lr_in_every_coordinate() {
+        let mut x = [0.0f32; 2];
+        let mut adam = Adam::new(AdamConfig::with_lr(0.01), 2);
+        adam.ascend(&mut x, &[3.0, -1e-3]);
+        assert!(
+            (x[0] - 0.01).abs() < 1e-6 && (x[1] + 0.01).abs() < 1e-4,
+            "{x:?}"
+        );
+    }
+}
