@@ -14,9 +14,15 @@
 
 pub mod bnn;
 pub mod cli;
+pub mod config;
 pub mod data;
 pub mod density;
+pub mod export;
 pub mod images;
+pub mod metrics;
+pub mod model_file;
 pub mod net;
 pub mod optim;
+pub mod pacoh;
+pub mod sinusoid;
 pub mod svgd;

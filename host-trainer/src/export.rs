@@ -1,0 +1,170 @@
+//! Posterior → model image: the trained particles in the core's panel layout
+//! ([`pacoh_core::mlp::weight_index`]), the normalisation, and each particle's learned likelihood std as
+//! the aleatoric section (normalised output units, as the image format defines it).
+
+use anyhow::{Result, bail};
+use pacoh_core::mlp::weight_index;
+use pacoh_core::{Arch, ImageContents};
+
+use crate::bnn::Posterior;
+use crate::images::encode;
+use crate::net::MlpShape;
+
+/// The image architecture of a posterior; refused when the image format cannot describe it (hidden layers
+/// of different widths, sizes beyond the format's limits).
+pub fn arch_of(p: &Posterior) -> Result<Arch> {
+    let s = &p.shape;
+    let width = s.hidden[0];
+    if s.hidden.iter().any(|&w| w != width) {
+        bail!(
+            "the model image needs hidden layers of one width, this model has {:?}",
+            s.hidden
+        );
+    }
+    let small = |v: usize, what: &str| -> Result<u16> {
+        u16::try_from(v).map_err(|_| anyhow::anyhow!("{what} {v} does not fit the image format"))
+    };
+    let arch = Arch {
+        input_dim: small(s.input_dim, "input dimension")?,
+        output_dim: small(s.output_dim, "output dimension")?,
+        width: small(width, "width")?,
+        depth: u8::try_from(s.hidden.len())
+            .map_err(|_| anyhow::anyhow!("too many hidden layers"))?,
+        activation: s.activation,
+        particles: small(p.particles.len(), "particle count")?,
+        target: p.target,
+    };
+    arch.validate()
+        .map_err(|e| anyhow::anyhow!("the image format cannot hold this model: {e}"))?;
+    Ok(arch)
+}
+
+/// One particle's network parameters from the training layout into the image layout.
+pub fn to_image_layout(shape: &MlpShape, params: &[f32], out: &mut Vec<f32>) {
+    let mut off = 0;
+    for (fi, fo) in shape.layers() {
+        let start = out.len();
+        out.resize(start + fi * fo, 0.0);
+        for c in 0..fi {
+            for r in 0..fo {
+                out[start + weight_index(fi, fo, r, c)] = params[off + c * fo + r];
+            }
+        }
+        out.extend_from_slice(&params[off + fi * fo..off + fi * fo + fo]);
+        off += fi * fo + fo;
+    }
+}
+
+/// The model image of a posterior.
+pub fn posterior_image(p: &Posterior) -> Result<Vec<u8>> {
+    let arch = arch_of(p)?;
+    let n = p.shape.n_params();
+    let mut weights = Vec::with_capacity(p.particles.len() * n);
+    let mut aleatoric = Vec::with_capacity(p.particles.len() * p.shape.output_dim);
+    for th in &p.particles {
+        to_image_layout(&p.shape, &th[..n], &mut weights);
+        aleatoric.extend(th[n..].iter().map(|s| s.exp()));
+    }
+    encode(&ImageContents {
+        arch: &arch,
+        norm: &p.norm,
+        weights: &weights,
+        aleatoric_std: Some(&aleatoric),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pacoh_core::ensemble::{Ensemble, EnsembleScratch};
+    use pacoh_core::{Activation, ModelImage, NormStats, Prediction, Target};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The exported image, run by the core (the firmware's code), predicts what the host posterior does:
+    /// the same particle means, the same ensemble mean, epistemic and aleatoric std.
+    #[test]
+    fn exported_image_predicts_like_the_host_posterior() {
+        let shape = MlpShape {
+            input_dim: 3,
+            hidden: vec![12, 12],
+            output_dim: 2,
+            activation: Activation::Tanh,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let particles: Vec<Vec<f32>> = (0..4)
+            .map(|_| {
+                let mut th = vec![0.0; shape.n_params() + 2];
+                shape.glorot_init(&mut rng, &mut th[..shape.n_params()]);
+                for v in th.iter_mut() {
+                    *v += rng.random_range(-0.2f32..0.2);
+                }
+                th
+            })
+            .collect();
+        let norm = NormStats::from_slices(
+            &[0.5, -1.0, 2.0],
+            &[2.0, 0.5, 1.5],
+            &[3.0, -2.0],
+            &[0.7, 4.0],
+        )
+        .unwrap();
+        let post = Posterior {
+            shape,
+            norm,
+            target: Target::Absolute,
+            particles,
+        };
+        let bytes = posterior_image(&post).unwrap();
+        let image = ModelImage::parse(&bytes).unwrap();
+        let ens = Ensemble::<3, 2, 12, 2, 4>::from_image(&image).unwrap();
+        let mut scratch = EnsembleScratch::new();
+        let mut out = Prediction::default();
+        let xs = [0.3f32, -0.7, 1.9];
+        ens.predict(&xs, &mut scratch, &mut out);
+        let host = post.predict(&xs);
+        for (p, m) in host.means.iter().enumerate() {
+            for d in 0..2 {
+                let (a, b) = (scratch.particles[p][d], m[(d, 0)]);
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "particle {p} output {d}: {a} vs {b}"
+                );
+            }
+        }
+        for d in 0..2 {
+            let mean: f32 = host.means.iter().map(|m| m[(d, 0)]).sum::<f32>() / 4.0;
+            assert!((out.mean[d] - mean).abs() < 1e-4);
+            let ms: f32 = host
+                .stds
+                .iter()
+                .map(|s| (s[d] / post.norm.output_std[d]).powi(2))
+                .sum::<f32>()
+                / 4.0;
+            let ale = post.norm.output_std[d] * ms.sqrt();
+            assert!((out.aleatoric_std.unwrap()[d] - ale).abs() < 1e-4 * ale);
+        }
+    }
+
+    #[test]
+    fn unequal_widths_are_refused() {
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![4, 5],
+            output_dim: 1,
+            activation: Activation::Relu,
+        };
+        let post = Posterior {
+            particles: vec![vec![0.0; shape.n_params() + 1]],
+            shape,
+            norm: NormStats::identity(1, 1),
+            target: Target::Absolute,
+        };
+        assert!(
+            posterior_image(&post)
+                .unwrap_err()
+                .to_string()
+                .contains("one width")
+        );
+    }
+}

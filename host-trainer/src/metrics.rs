@@ -1,0 +1,183 @@
+//! Quality of a posterior's predictive distribution, computed as the reference does
+//! (`GaussianLikelihood.calculate_eval_metrics`).
+//!
+//! The predictive distribution at a point is the equal-weight mixture of the particles' Gaussians (each
+//! particle's mean and its learned likelihood std), in data units:
+//!
+//! - **RMSE** of the mixture mean (the mean over particles), `√(mean over points and outputs of e²)`;
+//! - **NLL per point**: `−ln (1/P) Σ_p Π_d N(y_d; μ_{p,d}, σ_{p,d}²)`, averaged over points;
+//! - **calibration error**: for the 20 levels `q = 0.05, 0.10, …, 0.95`, the fraction of targets whose
+//!   mixture CDF value is ≤ q, then the mean of `|fraction − q|`. For several outputs each output's marginal
+//!   CDF is used and the errors are averaged over outputs (the reference handles one output only).
+
+use serde::Serialize;
+
+use crate::bnn::ParticlePredictions;
+
+/// The three figures for one set of points.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Root mean squared error of the predictive mean.
+    pub rmse: f64,
+    /// Negative log-likelihood per point under the predictive mixture.
+    pub nll: f64,
+    /// Calibration error (see the module docs).
+    pub calibration: f64,
+}
+
+/// Standard normal CDF (via `erfc`, accurate in both tails).
+pub fn normal_cdf(z: f64) -> f64 {
+    0.5 * libm::erfc(-z / std::f64::consts::SQRT_2)
+}
+
+/// The metrics of predictions `pred` against targets `y` (`n × output_dim`, row-major).
+pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
+    let np = pred.means.len();
+    let d = pred.means[0].nrows();
+    let n = pred.means[0].ncols();
+    assert_eq!(y.len(), n * d, "metrics: target count");
+    let levels: Vec<f64> = (0..20).map(|i| 0.05 + 0.9 * i as f64 / 19.0).collect();
+    let mut sq = 0.0;
+    let mut nll = 0.0;
+    let mut below = vec![vec![0usize; levels.len()]; d];
+    let mut comp = vec![0.0f64; np];
+    for i in 0..n {
+        comp.fill(0.0);
+        for dd in 0..d {
+            let t = f64::from(y[i * d + dd]);
+            let mut mean = 0.0;
+            let mut cdf = 0.0;
+            for p in 0..np {
+                let mu = f64::from(pred.means[p][(dd, i)]);
+                let sd = f64::from(pred.stds[p][dd]);
+                mean += mu;
+                let z = (t - mu) / sd;
+                cdf += normal_cdf(z);
+                comp[p] += -0.5 * z * z - sd.ln() - crate::density::LN_SQRT_2PI;
+            }
+            mean /= np as f64;
+            cdf /= np as f64;
+            sq += (t - mean) * (t - mean);
+            for (b, &q) in below[dd].iter_mut().zip(&levels) {
+                if cdf <= q {
+                    *b += 1;
+                }
+            }
+        }
+        let mx = comp.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lse = mx + comp.iter().map(|c| (c - mx).exp()).sum::<f64>().ln();
+        nll -= lse - (np as f64).ln();
+    }
+    let calibration = below
+        .iter()
+        .map(|b| {
+            b.iter()
+                .zip(&levels)
+                .map(|(&c, &q)| (c as f64 / n as f64 - q).abs())
+                .sum::<f64>()
+                / levels.len() as f64
+        })
+        .sum::<f64>()
+        / d as f64;
+    Metrics {
+        rmse: (sq / (n * d) as f64).sqrt(),
+        nll: nll / n as f64,
+        calibration,
+    }
+}
+
+/// Mean and population std of each metric over tasks.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    /// Means over tasks.
+    pub mean: Metrics,
+    /// Standard deviations over tasks.
+    pub std: Metrics,
+}
+
+/// Averages per-task metrics (each task counts once, as in the reference's per-task `meta_eval`).
+pub fn summarize(per_task: &[Metrics]) -> Summary {
+    let n = per_task.len().max(1) as f64;
+    let stat = |f: fn(&Metrics) -> f64| {
+        let m = per_task.iter().map(f).sum::<f64>() / n;
+        let s = (per_task.iter().map(|t| (f(t) - m).powi(2)).sum::<f64>() / n).sqrt();
+        (m, s)
+    };
+    let (r, rs) = stat(|m| m.rmse);
+    let (l, ls) = stat(|m| m.nll);
+    let (c, cs) = stat(|m| m.calibration);
+    Summary {
+        mean: Metrics {
+            rmse: r,
+            nll: l,
+            calibration: c,
+        },
+        std: Metrics {
+            rmse: rs,
+            nll: ls,
+            calibration: cs,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn cdf_matches_known_values() {
+        assert!((normal_cdf(0.0) - 0.5).abs() < 1e-15);
+        assert!((normal_cdf(1.959_963_984_540_054) - 0.975).abs() < 1e-12);
+        assert!((normal_cdf(-8.0) - 6.220_960_574_271_78e-16).abs() < 1e-25);
+    }
+
+    /// One particle N(0, 1) and targets drawn from N(0, 1): RMSE → 1, NLL → ½ ln 2π + ½, calibrated.
+    #[test]
+    fn a_correct_gaussian_has_closed_form_metrics() {
+        let n = 20_000;
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let y: Vec<f32> = (0..n)
+            .map(|_| Normal::new(0.0, 1.0).unwrap().sample(&mut rng))
+            .collect();
+        let pred = ParticlePredictions {
+            means: vec![DMatrix::zeros(1, n)],
+            stds: vec![vec![1.0]],
+        };
+        let m = evaluate(&pred, &y);
+        assert!((m.rmse - 1.0).abs() < 0.02, "{m:?}");
+        assert!(
+            (m.nll - (0.5 * (2.0 * std::f64::consts::PI).ln() + 0.5)).abs() < 0.02,
+            "{m:?}"
+        );
+        assert!(m.calibration < 0.01, "{m:?}");
+        // an over-confident predictor (std 0.2) is badly calibrated
+        let bad = ParticlePredictions {
+            means: vec![DMatrix::zeros(1, n)],
+            stds: vec![vec![0.2]],
+        };
+        assert!(evaluate(&bad, &y).calibration > 0.15);
+    }
+
+    /// Two particles at ±1 with std 0.5: the mixture density, by hand.
+    #[test]
+    fn nll_is_that_of_the_equal_weight_mixture() {
+        let pred = ParticlePredictions {
+            means: vec![
+                DMatrix::from_element(1, 1, -1.0),
+                DMatrix::from_element(1, 1, 1.0),
+            ],
+            stds: vec![vec![0.5], vec![0.5]],
+        };
+        let pdf = |x: f64, m: f64| {
+            (-(x - m).powi(2) / (2.0 * 0.25)).exp() / (0.5 * (2.0 * std::f64::consts::PI).sqrt())
+        };
+        let want = -(0.5 * pdf(0.3, -1.0) + 0.5 * pdf(0.3, 1.0)).ln();
+        let m = evaluate(&pred, &[0.3]);
+        assert!((m.nll - want).abs() < 1e-9, "{} vs {want}", m.nll);
+        assert!((m.rmse - 0.3).abs() < 1e-9);
+    }
+}

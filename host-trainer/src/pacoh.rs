@@ -1,0 +1,560 @@
+//! PACOH-NN (seed 1 §IV, eq. (2)): meta-learns K Gaussian priors over the network parameters and the
+//! likelihood log-std from a handful of tasks, by SVGD over the K prior particles.
+//!
+//! A prior particle is `φ_k = [mean (D) | log-variance (D)]` over the posterior particle vector
+//! `θ = [network parameters | log σ per output]` (`D = P + d_out`). Its log-density under the
+//! hyper-posterior, for a meta-batch `B` of tasks with minibatches `b_i`, is estimated as (reference §1.3)
+//!
+//! ```text
+//! θ_{k,j} = μ_k + exp(½ lv_k) ⊙ ε_{k,j},   ε ~ N(0, I),  j = 1..S        (reparameterised)
+//! ll_{i,k,j} = (1/|b_i|) Σ_{b_i} Σ_d ln N(y; f_θ(x), σ²)
+//! mll_{i,k}  = logsumexp_j(√m_i · ll_{i,k,j}) − ln S                    (m_i = size of task i)
+//! log q_k    = 1/(√(n·m̃) + 1) · (n/|B|) · Σ_{i∈B} mll_{i,k} + ln P(φ_k)    (m̃ = harmonic mean of m_i)
+//! ```
+//!
+//! with the hyper-prior `P` a diagonal Gaussian: network means `N(0, 0.4²)`, network log-variances
+//! `N(−3, 0.4²)` (both weighted by 1e-4), likelihood means `N(−8, 1)`, likelihood log-variances
+//! `N(−4, 0.2²)`. The score `∇_φ log q_k` flows through the samples (`∂θ/∂μ = 1`,
+//! `∂θ/∂lv = ½ exp(½ lv) ε`); SVGD (eq. (1), RBF kernel) moves the K particles with Adam.
+
+use nalgebra::DMatrix;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::bnn::{Work, particle_log_lik, particle_log_lik_grad};
+use crate::data::{EpochStream, NormTask, gather};
+use crate::density::{DiagGaussian, weighted_log_prob};
+use crate::net::MlpShape;
+use crate::optim::{Adam, AdamConfig};
+use crate::svgd::{self, Bandwidth};
+
+/// Settings of meta-training (the reference's regression defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetaConfig {
+    /// Number of priors K (hyper-posterior particles).
+    pub priors: usize,
+    /// Networks sampled per prior for the MLL estimate (S).
+    pub samples_per_prior: usize,
+    /// Tasks per meta-batch (all tasks when there are fewer).
+    pub meta_batch_size: usize,
+    /// Points per task and meta-batch (all points when a task has fewer).
+    pub batch_size: usize,
+    /// Adam step size on the prior particles.
+    pub lr: f64,
+    /// SVGD steps.
+    pub iterations: usize,
+    /// RBF kernel length scale over prior particles.
+    pub bandwidth: Bandwidth,
+    /// Weight of the hyper-prior's network terms.
+    pub hyper_prior_weight: f64,
+    /// Std of the hyper-prior over the network means (and over the network log-variances).
+    pub hyper_prior_nn_std: f64,
+    /// Mean of the hyper-prior over the network log-variances.
+    pub hyper_prior_log_var_mean: f64,
+    /// Mean of the hyper-prior over the likelihood log-std's prior mean.
+    pub hyper_prior_likelihood_mean_mean: f64,
+    /// Std of the hyper-prior over the likelihood log-std's prior mean.
+    pub hyper_prior_likelihood_mean_std: f64,
+    /// Mean of the hyper-prior over the likelihood log-std's prior log-variance.
+    pub hyper_prior_likelihood_log_var_mean: f64,
+    /// Std of the hyper-prior over the likelihood log-std's prior log-variance.
+    pub hyper_prior_likelihood_log_var_std: f64,
+}
+
+impl Default for MetaConfig {
+    fn default() -> Self {
+        Self {
+            priors: 3,
+            samples_per_prior: 10,
+            meta_batch_size: 4,
+            batch_size: 5,
+            lr: 2e-3,
+            iterations: 30_000,
+            bandwidth: Bandwidth::Fixed(10.0),
+            hyper_prior_weight: 1e-4,
+            hyper_prior_nn_std: 0.4,
+            hyper_prior_log_var_mean: -3.0,
+            hyper_prior_likelihood_mean_mean: -8.0,
+            hyper_prior_likelihood_mean_std: 1.0,
+            hyper_prior_likelihood_log_var_mean: -4.0,
+            hyper_prior_likelihood_log_var_std: 0.2,
+        }
+    }
+}
+
+/// The hyper-prior over one prior particle `[mean | log-var]` as a diagonal Gaussian plus the per-coordinate
+/// weights (network terms × `hyper_prior_weight`).
+#[derive(Clone, Debug)]
+pub struct HyperPrior {
+    /// Mean and log-variance per coordinate of the prior particle.
+    pub dist: DiagGaussian,
+    /// Weight per coordinate.
+    pub weight: Vec<f64>,
+}
+
+impl HyperPrior {
+    /// The hyper-prior of `cfg` for networks of `n_params` parameters and `d_out` outputs.
+    pub fn new(cfg: &MetaConfig, n_params: usize, d_out: usize) -> Self {
+        let dim = n_params + d_out;
+        let (mut mean, mut lv, mut weight) = (Vec::new(), Vec::new(), Vec::new());
+        let lvf = |s: f64| (2.0 * s.ln()) as f32;
+        let mut push = |m: f64, s: f64, w: f64, n: usize| {
+            mean.extend(std::iter::repeat_n(m as f32, n));
+            lv.extend(std::iter::repeat_n(lvf(s), n));
+            weight.extend(std::iter::repeat_n(w, n));
+        };
+        let w = cfg.hyper_prior_weight;
+        // means of θ
+        push(0.0, cfg.hyper_prior_nn_std, w, n_params);
+        push(
+            cfg.hyper_prior_likelihood_mean_mean,
+            cfg.hyper_prior_likelihood_mean_std,
+            1.0,
+            d_out,
+        );
+        // log-variances of θ
+        push(
+            cfg.hyper_prior_log_var_mean,
+            cfg.hyper_prior_nn_std,
+            w,
+            n_params,
+        );
+        push(
+            cfg.hyper_prior_likelihood_log_var_mean,
+            cfg.hyper_prior_likelihood_log_var_std,
+            1.0,
+            d_out,
+        );
+        debug_assert_eq!(mean.len(), 2 * dim);
+        Self {
+            dist: DiagGaussian { mean, log_var: lv },
+            weight,
+        }
+    }
+
+    /// Weighted log-density of a prior particle, adding its gradient into `grad`.
+    pub fn log_prob(&self, phi: &[f32], grad: Option<&mut [f32]>) -> f64 {
+        weighted_log_prob(
+            phi,
+            &self.dist.mean,
+            &self.dist.log_var,
+            |i| self.weight[i],
+            grad,
+        )
+    }
+}
+
+/// The reference's initial prior particles (§1.2): weight means from the first of S Glorot-initialised
+/// networks, weight log-variances `2 ln(½ · std over the S networks)`, bias means `N(0, 0.1²)`, bias
+/// log-variances `2 ln 0.05`, likelihood means `ln 0.01 + N(0, 0.1²)`, likelihood log-variances `N(0, 0.1²)`.
+pub fn init_priors<R: Rng>(shape: &MlpShape, k: usize, s: usize, rng: &mut R) -> Vec<DiagGaussian> {
+    let p = shape.n_params();
+    let d = shape.output_dim;
+    let mask = shape.weight_mask();
+    fn normal<R: Rng>(rng: &mut R, std: f64) -> f32 {
+        (std * rng.sample::<f64, _>(StandardNormal)) as f32
+    }
+    let mut out = Vec::with_capacity(k);
+    for _ in 0..k {
+        let mut nets = vec![vec![0.0f32; p]; s.max(1)];
+        for net in &mut nets {
+            shape.glorot_init(rng, net);
+        }
+        let mut mean = Vec::with_capacity(p + d);
+        let mut log_var = Vec::with_capacity(p + d);
+        for (i, &is_weight) in mask.iter().enumerate() {
+            if is_weight {
+                let vals: Vec<f64> = nets.iter().map(|n| f64::from(n[i])).collect();
+                let m = vals.iter().sum::<f64>() / vals.len() as f64;
+                let sd =
+                    (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / vals.len() as f64).sqrt();
+                mean.push(nets[0][i]);
+                log_var.push((2.0 * (0.5 * (sd + 1e-8)).ln()) as f32);
+            } else {
+                mean.push(normal(rng, 0.1));
+                log_var.push((2.0 * 0.05f64.ln()) as f32);
+            }
+        }
+        for _ in 0..d {
+            mean.push(0.01f32.ln() + normal(rng, 0.1));
+        }
+        for _ in 0..d {
+            log_var.push(normal(rng, 0.1));
+        }
+        out.push(DiagGaussian { mean, log_var });
+    }
+    out
+}
+
+/// `1/(√(n · harmonic_mean(m_i)) + 1)`, the factor of eq. (2).
+pub fn mll_prefactor(task_sizes: &[usize]) -> f64 {
+    let n = task_sizes.len() as f64;
+    let hm = n / task_sizes.iter().map(|&m| 1.0 / m as f64).sum::<f64>();
+    1.0 / ((n * hm).sqrt() + 1.0)
+}
+
+/// Statistics of one meta-training step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepStats {
+    /// Mean over the K priors of the estimated `log q_k` (the objective).
+    pub log_prob: f64,
+    /// Mean over the K priors of the MLL part alone.
+    pub mll: f64,
+}
+
+/// The meta-learner: K prior particles moved by SVGD.
+pub struct MetaLearner<'a> {
+    shape: &'a MlpShape,
+    cfg: &'a MetaConfig,
+    tasks: &'a [NormTask],
+    hyper: HyperPrior,
+    /// Prior particles, one column `[mean | log-var]` each (`2D × K`).
+    phi: DMatrix<f32>,
+    adam: Adam,
+    task_stream: EpochStream,
+    point_streams: Vec<EpochStream>,
+    prefactor: f64,
+    works: Vec<Work>,
+}
+
+impl<'a> MetaLearner<'a> {
+    /// A learner over `tasks` (normalised) starting from `init` priors.
+    pub fn new(
+        shape: &'a MlpShape,
+        cfg: &'a MetaConfig,
+        tasks: &'a [NormTask],
+        init: &[DiagGaussian],
+    ) -> Self {
+        assert!(
+            !tasks.is_empty() && tasks.iter().all(|t| !t.is_empty()),
+            "meta-learner: empty task"
+        );
+        let dim = shape.n_params() + shape.output_dim;
+        let phi = DMatrix::from_fn(2 * dim, init.len(), |r, c| {
+            if r < dim {
+                init[c].mean[r]
+            } else {
+                init[c].log_var[r - dim]
+            }
+        });
+        let sizes: Vec<usize> = tasks.iter().map(NormTask::len).collect();
+        Self {
+            shape,
+            cfg,
+            tasks,
+            hyper: HyperPrior::new(cfg, shape.n_params(), shape.output_dim),
+            adam: Adam::new(AdamConfig::with_lr(cfg.lr), phi.len()),
+            phi,
+            task_stream: EpochStream::new(tasks.len()),
+            point_streams: sizes.iter().map(|&m| EpochStream::new(m)).collect(),
+            prefactor: mll_prefactor(&sizes),
+            works: vec![Work::default(); init.len() * cfg.samples_per_prior],
+        }
+    }
+
+    /// The current priors.
+    pub fn priors(&self) -> Vec<DiagGaussian> {
+        let dim = self.phi.nrows() / 2;
+        self.phi
+            .column_iter()
+            .map(|c| DiagGaussian {
+                mean: c.rows(0, dim).iter().copied().collect(),
+                log_var: c.rows(dim, dim).iter().copied().collect(),
+            })
+            .collect()
+    }
+
+    /// Draws a meta-batch: the chosen tasks' minibatches side by side and their column segments.
+    fn meta_batch<R: Rng>(
+        &mut self,
+        rng: &mut R,
+    ) -> (DMatrix<f32>, DMatrix<f32>, Vec<(usize, usize)>, Vec<usize>) {
+        let ids = self.task_stream.next_batch(self.cfg.meta_batch_size, rng);
+        let (mut bx, mut by, mut segs) = (Vec::new(), Vec::new(), Vec::new());
+        for &t in &ids {
+            let idx = self.point_streams[t].next_batch(self.cfg.batch_size, rng);
+            segs.push((bx.len() / self.shape.input_dim, idx.len()));
+            gather(&self.tasks[t], &idx, &mut bx, &mut by);
+        }
+        let n = bx.len() / self.shape.input_dim;
+        (
+            DMatrix::from_column_slice(self.shape.input_dim, n, &bx),
+            DMatrix::from_column_slice(self.shape.output_dim, n, &by),
+            segs,
+            ids,
+        )
+    }
+
+    /// The estimated `log q_k` of every prior and its gradient (`2D × K`) on a given meta-batch and noise
+    /// `eps[k·S + j]`, without moving anything (the estimator that [`MetaLearner::step`] ascends).
+    pub fn log_prob_and_score(
+        &mut self,
+        x: &DMatrix<f32>,
+        y: &DMatrix<f32>,
+        segs: &[(usize, usize)],
+        ids: &[usize],
+        eps: &[Vec<f32>],
+    ) -> (Vec<f64>, Vec<f64>, DMatrix<f32>) {
+        let shape = self.shape;
+        let dim = shape.n_params() + shape.output_dim;
+        let k_n = self.phi.ncols();
+        let s_n = self.cfg.samples_per_prior;
+        let phi = &self.phi;
+        let thetas: Vec<Vec<f32>> = (0..k_n * s_n)
+            .map(|kj| {
+                let c = phi.column(kj / s_n);
+                (0..dim)
+                    .map(|r| c[r] + (0.5 * c[dim + r]).exp() * eps[kj][r])
+                    .collect()
+            })
+            .collect();
+        let lls: Vec<Vec<f64>> = thetas
+            .par_iter()
+            .zip(self.works.par_iter_mut())
+            .map(|(th, w)| particle_log_lik(shape, th, x.as_view(), y, segs, w))
+            .collect();
+        let sqrt_m: Vec<f64> = ids
+            .iter()
+            .map(|&t| (self.tasks[t].len() as f64).sqrt())
+            .collect();
+        let c = self.prefactor * self.tasks.len() as f64 / ids.len() as f64;
+        // per prior: MLL and the weight of every (task, sample) log-likelihood in its gradient
+        let mut mll = vec![0.0f64; k_n];
+        let mut seg_w = vec![vec![0.0f64; segs.len()]; k_n * s_n];
+        for k in 0..k_n {
+            for i in 0..segs.len() {
+                let a: Vec<f64> = (0..s_n).map(|j| sqrt_m[i] * lls[k * s_n + j][i]).collect();
+                let mx = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let z: f64 = a.iter().map(|v| (v - mx).exp()).sum();
+                mll[k] += c * (mx + z.ln() - (s_n as f64).ln());
+                for j in 0..s_n {
+                    seg_w[k * s_n + j][i] = c * sqrt_m[i] * (a[j] - mx).exp() / z;
+                }
+            }
+        }
+        let grads: Vec<Vec<f32>> = thetas
+            .par_iter()
+            .zip(self.works.par_iter_mut())
+            .zip(seg_w.par_iter())
+            .map(|((th, w), sw)| {
+                let mut g = vec![0.0f32; dim];
+                particle_log_lik_grad(shape, th, x.as_view(), y, segs, sw, w, &mut g);
+                g
+            })
+            .collect();
+        let mut score = DMatrix::<f32>::zeros(2 * dim, k_n);
+        let mut log_prob = mll.clone();
+        for k in 0..k_n {
+            let mut col = vec![0.0f32; 2 * dim];
+            for j in 0..s_n {
+                let kj = k * s_n + j;
+                for r in 0..dim {
+                    let g = grads[kj][r];
+                    col[r] += g;
+                    col[dim + r] += g * 0.5 * (0.5 * phi[(dim + r, k)]).exp() * eps[kj][r];
+                }
+            }
+            let phik: Vec<f32> = phi.column(k).iter().copied().collect();
+            log_prob[k] += self.hyper.log_prob(&phik, Some(&mut col));
+            score.column_mut(k).copy_from_slice(&col);
+        }
+        (log_prob, mll, score)
+    }
+
+    /// One SVGD step on the priors.
+    pub fn step<R: Rng>(&mut self, rng: &mut R) -> StepStats {
+        let (x, y, segs, ids) = self.meta_batch(rng);
+        let dim = self.phi.nrows() / 2;
+        let eps: Vec<Vec<f32>> = (0..self.phi.ncols() * self.cfg.samples_per_prior)
+            .map(|_| {
+                (0..dim)
+                    .map(|_| rng.sample::<f32, _>(StandardNormal))
+                    .collect()
+            })
+            .collect();
+        let (log_prob, mll, score) = self.log_prob_and_score(&x, &y, &segs, &ids, &eps);
+        let mut dir = DMatrix::zeros(score.nrows(), score.ncols());
+        svgd::direction(&self.phi, &score, self.cfg.bandwidth, &mut dir);
+        self.adam.ascend(self.phi.as_mut_slice(), dir.as_slice());
+        let k = log_prob.len() as f64;
+        StepStats {
+            log_prob: log_prob.iter().sum::<f64>() / k,
+            mll: mll.iter().sum::<f64>() / k,
+        }
+    }
+}
+
+/// Meta-trains priors: `cfg.iterations` SVGD steps from the reference's initialisation; `progress(step,
+/// stats)` after every step.
+pub fn meta_train<R: Rng>(
+    shape: &MlpShape,
+    cfg: &MetaConfig,
+    tasks: &[NormTask],
+    rng: &mut R,
+    mut progress: impl FnMut(usize, StepStats),
+) -> Vec<DiagGaussian> {
+    let init = init_priors(shape, cfg.priors, cfg.samples_per_prior, rng);
+    let mut learner = MetaLearner::new(shape, cfg, tasks, &init);
+    for it in 0..cfg.iterations {
+        let st = learner.step(rng);
+        progress(it, st);
+    }
+    learner.priors()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pacoh_core::Activation;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn prefactor_is_that_of_eq_2() {
+        assert!((mll_prefactor(&[5; 20]) - 1.0 / 11.0).abs() < 1e-12);
+        // harmonic mean of 2 and 6 is 3 → 1/(√6 + 1)
+        assert!((mll_prefactor(&[2, 6]) - 1.0 / (6f64.sqrt() + 1.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn hyper_prior_gradient_matches_finite_differences() {
+        let cfg = MetaConfig::default();
+        let hp = HyperPrior::new(&cfg, 3, 1);
+        let phi = [0.1f32, -0.2, 0.3, -7.5, -2.0, -3.5, -2.5, -4.1];
+        let mut g = vec![0.0f32; 8];
+        hp.log_prob(&phi, Some(&mut g));
+        for k in 0..8 {
+            let (mut a, mut b) = (phi, phi);
+            a[k] += 1e-2;
+            b[k] -= 1e-2;
+            let fd = (hp.log_prob(&a, None) - hp.log_prob(&b, None)) / 2e-2;
+            assert!(
+                (fd - f64::from(g[k])).abs() < 1e-3 * (1.0 + fd.abs()),
+                "{k}: {fd} vs {}",
+                g[k]
+            );
+        }
+    }
+
+    /// The score of the MLL estimator (fixed meta-batch and noise) against central finite differences of
+    /// the estimate itself, over every coordinate of every prior particle.
+    #[test]
+    fn mll_score_matches_central_finite_differences() {
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![6, 5],
+            output_dim: 1,
+            activation: Activation::Tanh,
+        };
+        let cfg = MetaConfig {
+            priors: 2,
+            samples_per_prior: 3,
+            meta_batch_size: 2,
+            batch_size: 3,
+            ..Default::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let tasks: Vec<NormTask> = (0..3)
+            .map(|t| NormTask {
+                x: DMatrix::from_fn(1, 4, |_, c| c as f32 * 0.5 - 1.0),
+                y: DMatrix::from_fn(1, 4, |_, c| (c as f32 + t as f32).sin()),
+            })
+            .collect();
+        let mut init = init_priors(&shape, 2, 3, &mut rng);
+        // likelihood std near 0.3 so that the log-likelihoods (and their softmax) are moderate
+        for p in &mut init {
+            let d = p.dim();
+            p.mean[d - 1] = -1.2;
+            p.log_var[d - 1] = -3.0;
+        }
+        let mut learner = MetaLearner::new(&shape, &cfg, &tasks, &init);
+        let (x, y, segs, ids) = learner.meta_batch(&mut rng);
+        let dim = shape.n_params() + 1;
+        let eps: Vec<Vec<f32>> = (0..6)
+            .map(|_| {
+                (0..dim)
+                    .map(|_| rng.sample::<f32, _>(StandardNormal))
+                    .collect()
+            })
+            .collect();
+        let (lp, _, score) = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps);
+        let base = learner.phi.clone();
+        let h = 1e-2f32;
+        let mut worst = 0.0f64;
+        for k in 0..2 {
+            for r in 0..2 * dim {
+                learner.phi = base.clone();
+                learner.phi[(r, k)] += h;
+                let up = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps).0[k];
+                learner.phi = base.clone();
+                learner.phi[(r, k)] -= h;
+                let dn = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps).0[k];
+                let fd = (up - dn) / (2.0 * f64::from(h));
+                worst = worst.max((fd - f64::from(score[(r, k)])).abs() / (1.0 + fd.abs()));
+            }
+        }
+        assert!(lp.iter().all(|v| v.is_finite()));
+        assert!(worst < 5e-3, "worst relative error {worst}");
+    }
+}
+
+/// Meta-learned priors as saved by `pacoh meta-train`: the network shape, the normalisation fitted on the
+/// meta-training data, what the outputs are, and the K priors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Priors {
+    /// Network shape.
+    pub shape: MlpShape,
+    /// Standardisation of the meta-training data (adaptation and prediction use it too).
+    pub norm: pacoh_core::NormStats,
+    /// What the outputs are.
+    pub target: pacoh_core::Target,
+    /// The K priors over `[network parameters | log σ per output]`.
+    pub priors: Vec<DiagGaussian>,
+}
+
+impl Priors {
+    /// Checks that the sizes agree and every value is finite.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let dim = self.shape.n_params() + self.shape.output_dim;
+        crate::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
+        if self.priors.is_empty() {
+            anyhow::bail!("no prior in the file");
+        }
+        for (k, p) in self.priors.iter().enumerate() {
+            if p.mean.len() != dim || p.log_var.len() != dim {
+                anyhow::bail!(
+                    "prior {k} has {} coordinates, the network needs {dim}",
+                    p.mean.len()
+                );
+            }
+            if !p.mean.iter().chain(&p.log_var).all(|v| v.is_finite()) {
+                anyhow::bail!("prior {k} has a non-finite value");
+            }
+        }
+        Ok(())
+    }
+
+    /// Posterior inference on a target task (data units): `cfg.particles_per_prior` particles drawn from
+    /// each prior, then SVGD, particle `l` of group `k` under prior `k` → K·L networks.
+    pub fn adapt<R: Rng>(
+        &self,
+        task: &crate::data::Task,
+        cfg: &crate::bnn::PosteriorConfig,
+        rng: &mut R,
+        progress: impl FnMut(usize, f64),
+    ) -> crate::bnn::Posterior {
+        let t = crate::data::normalize_task(&self.norm, task);
+        let l = cfg.particles_per_prior;
+        let init = crate::bnn::sample_from_priors(&self.priors, l, rng);
+        let particles = crate::bnn::fit(&self.shape, &self.priors, l, init, &t, cfg, rng, progress);
+        crate::bnn::Posterior {
+            shape: self.shape.clone(),
+            norm: self.norm.clone(),
+            target: self.target,
+            particles,
+        }
+    }
+}
