@@ -22,7 +22,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{EpochStream, NormTask, gather, normalize_inputs};
-use crate::density::{DiagGaussian, Segment, segment_log_lik, segment_log_lik_grad};
+use crate::density::{
+    DiagGaussian, Segment, WeightedGaussian, segment_log_lik, segment_log_lik_grad,
+};
 use crate::net::{self, MlpShape, Tape};
 use crate::optim::{Adam, AdamConfig};
 use crate::svgd::{self, Bandwidth};
@@ -273,6 +275,10 @@ pub fn fit<R: Rng>(
     };
     let w = cfg.prior_weight;
     let weight = |i: usize| if i < p { w * factor } else { factor };
+    let prepared: Vec<WeightedGaussian> = priors
+        .iter()
+        .map(|pr| WeightedGaussian::new(pr, weight))
+        .collect();
     let mut stream = EpochStream::new(n);
     let full = cfg.batch_size >= n;
     let (mut bx, mut by) = (Vec::new(), Vec::new());
@@ -299,7 +305,7 @@ pub fn fit<R: Rng>(
             .map(|(i, ((g, th), work))| {
                 let ll = particle_log_lik(shape, th, xb.as_view(), yb, &segs, work)[0];
                 particle_log_lik_grad(shape, th, xb.as_view(), yb, &segs, &[1.0], work, g);
-                ll + priors[i / per_prior].log_prob(th, weight, Some(g))
+                ll + prepared[i / per_prior].log_prob(th, Some(g))
             })
             .sum::<f64>()
             / n_part as f64;

@@ -5,15 +5,18 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+use pacoh_core::ModelImage;
 use pacoh_core::image::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
 use pacoh_core::presets::{PRESETS, Preset};
-use pacoh_core::{Activation, ModelImage};
 use serde_json::json;
 
-use crate::images;
+use crate::commands::{self, AdaptArgs, EvalArgs, GenData, MetaEvalArgs, MetaTrainArgs};
+use crate::config::ActivationName as ActivationArg;
+use crate::{export, images, model_file};
 
-/// PACOH-RL host tool: build, inspect and run model images for the car's firmware.
+/// PACOH-RL host tool: meta-learn BNN priors (PACOH-NN), adapt posteriors (SVGD) to a new task, evaluate
+/// them, and build, inspect and run model images for the car's firmware.
 #[derive(Debug, Parser)]
 #[command(name = "pacoh", version, about, long_about = None)]
 pub struct Cli {
@@ -22,32 +25,30 @@ pub struct Cli {
     pub command: Command,
 }
 
-/// Hidden-layer activation on the command line.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum ActivationArg {
-    /// max(x, 0)
-    Relu,
-    /// tanh(x)
-    Tanh,
-}
-
-impl From<ActivationArg> for Activation {
-    fn from(a: ActivationArg) -> Self {
-        match a {
-            ActivationArg::Relu => Activation::Relu,
-            ActivationArg::Tanh => Activation::Tanh,
-        }
-    }
-}
-
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Write a model image. For now only `--random`: an untrained ensemble with the car's dimensions
-    /// (state 6 + action 2 → state change 6, 9 particles); trained ensembles come from `pacoh adapt`.
+    /// Meta-learn K BNN priors (PACOH-NN) from the tasks of a dataset and save them.
+    MetaTrain(MetaTrainArgs),
+    /// Fit the K·L posterior particles (SVGD) to a target task from meta-learned priors, or, without
+    /// --priors, the BNN with a fixed isotropic prior; save the posterior.
+    Adapt(AdaptArgs),
+    /// Score a posterior on test data: RMSE, NLL per point, calibration error.
+    Eval(EvalArgs),
+    /// Meta-test: adapt to each task's context points and score on its query points, averaged over tasks.
+    MetaEval(MetaEvalArgs),
+    /// Write a benchmark dataset.
+    #[command(subcommand)]
+    GenData(GenData),
+    /// Write a model image: from a trained posterior (`--model`, any architecture the format describes),
+    /// or `--random`, an untrained ensemble with the car's dimensions (state 6 + action 2 → state change
+    /// 6, 9 particles).
     BuildImage {
+        /// A posterior file from `pacoh adapt`: its particles, normalisation and likelihood stds.
+        #[arg(long, conflicts_with = "random", required_unless_present = "random")]
+        model: Option<PathBuf>,
         /// Draw the weights at random (Glorot-uniform, independently per particle).
-        #[arg(long, required = true)]
+        #[arg(long)]
         random: bool,
         /// Seed of the random weights: the same seed always gives the same image.
         #[arg(long, default_value_t = 0)]
@@ -130,7 +131,31 @@ pub fn usage_error(e: clap::Error) -> ExitCode {
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::MetaTrain(a) => commands::meta_train(&a),
+        Command::Adapt(a) => commands::adapt(&a),
+        Command::Eval(a) => commands::eval(&a),
+        Command::MetaEval(a) => commands::meta_eval(&a),
+        Command::GenData(g) => commands::gen_data(&g),
         Command::BuildImage {
+            model: Some(model),
+            out,
+            ..
+        } => {
+            let post = model_file::load_posterior(&model)?;
+            let bytes = export::posterior_image(&post)?;
+            let image = ModelImage::parse(&bytes)?;
+            images::write_atomically(&out, &bytes)?;
+            println!(
+                "wrote {} ({} bytes): {}, firmware preset: {}",
+                out.display(),
+                bytes.len(),
+                image.arch(),
+                Preset::of(image.arch()).map_or("none", |p| p.name)
+            );
+            Ok(())
+        }
+        Command::BuildImage {
+            model: None,
             random,
             seed,
             arch,

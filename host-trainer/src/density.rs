@@ -58,6 +58,63 @@ pub fn weighted_log_prob(
     total
 }
 
+/// `Σ_i w_i · ln N(x_i; m_i, v_i)` with the variances and weights fixed: precomputed once so that each
+/// evaluation is one pass of multiply-adds (no `exp` per coordinate).
+#[derive(Clone, Debug)]
+pub struct WeightedGaussian {
+    mean: Vec<f32>,
+    /// `w_i / v_i`
+    w_inv_var: Vec<f32>,
+    /// `Σ_i w_i (−½ ln v_i − ln √(2π))`
+    constant: f64,
+}
+
+impl WeightedGaussian {
+    /// Prepares `dist` with per-coordinate weights `weight(i)`.
+    pub fn new(dist: &DiagGaussian, weight: impl Fn(usize) -> f64) -> Self {
+        let mut constant = 0.0;
+        let w_inv_var = dist
+            .log_var
+            .iter()
+            .enumerate()
+            .map(|(i, &lv)| {
+                let w = weight(i);
+                constant += w * (-0.5 * f64::from(lv) - LN_SQRT_2PI);
+                (w * (-f64::from(lv)).exp()) as f32
+            })
+            .collect();
+        Self {
+            mean: dist.mean.clone(),
+            w_inv_var,
+            constant,
+        }
+    }
+
+    /// The weighted log-density at `x`, adding its gradient into `grad_x` if given.
+    pub fn log_prob(&self, x: &[f32], grad_x: Option<&mut [f32]>) -> f64 {
+        assert_eq!(x.len(), self.mean.len(), "log_prob: dimension");
+        let mut sq = 0.0f64;
+        match grad_x {
+            Some(g) => {
+                for (((gi, &xi), &m), &a) in
+                    g.iter_mut().zip(x).zip(&self.mean).zip(&self.w_inv_var)
+                {
+                    let d = xi - m;
+                    sq += f64::from(d * d * a);
+                    *gi -= a * d;
+                }
+            }
+            None => {
+                for ((&xi, &m), &a) in x.iter().zip(&self.mean).zip(&self.w_inv_var) {
+                    let d = xi - m;
+                    sq += f64::from(d * d * a);
+                }
+            }
+        }
+        self.constant - 0.5 * sq
+    }
+}
+
 /// Columns `start .. start + len` of a batch: the points of one task.
 pub type Segment = (usize, usize);
 
@@ -150,6 +207,11 @@ mod tests {
         g.log_prob(&x, |i| if i == 0 { 0.5 } else { 2.0 }, Some(&mut grad));
         assert!((grad[0] - 0.5 * -(0.1 - 0.5) / 0.2).abs() < 1e-5);
         assert!((grad[1] - 2.0 * -(0.7 + 1.0) / 2.0).abs() < 1e-5);
+        let w = |i: usize| if i == 0 { 0.5 } else { 2.0 };
+        let prepared = WeightedGaussian::new(&g, w);
+        let mut g2 = [0.0f32; 2];
+        assert!((prepared.log_prob(&x, Some(&mut g2)) - g.log_prob(&x, w, None)).abs() < 1e-6);
+        assert!((g2[0] - grad[0]).abs() < 1e-5 && (g2[1] - grad[1]).abs() < 1e-5);
     }
 
     #[test]

@@ -14,6 +14,7 @@
 
 pub mod bnn;
 pub mod cli;
+pub mod commands;
 pub mod config;
 pub mod data;
 pub mod density;

@@ -90,6 +90,15 @@ impl Tape {
     }
 }
 
+/// Writes the transpose of the column-major `rows × cols` matrix `src` into `dst` (`cols × rows`).
+fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for (c, col) in src.chunks_exact(rows).enumerate().take(cols) {
+        for (r, &v) in col.iter().enumerate() {
+            dst[r * cols + c] = v;
+        }
+    }
+}
+
 fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
     if m.shape() != (r, c) {
         *m = DMatrix::zeros(r, c);
@@ -157,8 +166,11 @@ pub fn backward(
         let o = offs[l];
         let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
         let mut gw = DMatrixViewMut::from_slice(gw, fo, fi);
-        for (r, g) in gb.iter_mut().enumerate() {
-            *g = dz.row(r).sum();
+        gb.fill(0.0);
+        for col in dz.as_slice().chunks_exact(fo) {
+            for (g, &v) in gb.iter_mut().zip(col) {
+                *g += v;
+            }
         }
         // dW = dZ·Aᵀ with Aᵀ copied once (n × fan_in, small next to the product)
         resize(trans, n, fi);
@@ -168,22 +180,22 @@ pub fn backward(
             break;
         }
         let prev = &outs[l - 1];
-        prev.transpose_to(trans);
+        transpose_into(prev.as_slice(), fi, n, trans.as_mut_slice());
         gw.gemm(1.0, &*dz, &*trans, 0.0);
-        // dA = Wᵀ·dZ
+        // dA = Wᵀ·dZ by dot products over W's contiguous columns (no transposed copy of W)
         let w = DMatrixView::from_slice(&params[o..o + fi * fo], fo, fi);
         resize(da, fi, n);
         da.gemm_tr(1.0, &w, &*dz, 0.0);
         match shape.activation {
             Activation::Relu => {
-                for (g, &a) in da.iter_mut().zip(prev.iter()) {
+                for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
                     if a <= 0.0 {
                         *g = 0.0;
                     }
                 }
             }
             Activation::Tanh => {
-                for (g, &a) in da.iter_mut().zip(prev.iter()) {
+                for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
                     *g *= 1.0 - a * a;
                 }
             }

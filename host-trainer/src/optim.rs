@@ -31,8 +31,8 @@ impl AdamConfig {
 #[derive(Clone, Debug)]
 pub struct Adam {
     cfg: AdamConfig,
-    m: Vec<f64>,
-    v: Vec<f64>,
+    m: Vec<f32>,
+    v: Vec<f32>,
     t: i32,
 }
 
@@ -54,19 +54,22 @@ impl Adam {
         assert_eq!(direction.len(), self.m.len(), "Adam: direction length");
         self.t += 1;
         let c = &self.cfg;
+        // bias corrections folded into the step size and ε (the usual rearrangement), in f32 so that the
+        // loop vectorises
         let bc1 = 1.0 - c.beta1.powi(self.t);
         let bc2 = 1.0 - c.beta2.powi(self.t);
+        let step = (c.lr * bc2.sqrt() / bc1) as f32;
+        let eps = (c.eps * bc2.sqrt()) as f32;
+        let (b1, b2) = (c.beta1 as f32, c.beta2 as f32);
         for (((xi, &g), m), v) in x
             .iter_mut()
             .zip(direction)
             .zip(&mut self.m)
             .zip(&mut self.v)
         {
-            let g = f64::from(g);
-            *m = c.beta1 * *m + (1.0 - c.beta1) * g;
-            *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
-            let step = c.lr * (*m / bc1) / ((*v / bc2).sqrt() + c.eps);
-            *xi = (f64::from(*xi) + step) as f32;
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *xi += step * *m / (v.sqrt() + eps);
         }
     }
 }

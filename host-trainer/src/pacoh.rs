@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::bnn::{Work, particle_log_lik, particle_log_lik_grad};
 use crate::data::{EpochStream, NormTask, gather};
-use crate::density::{DiagGaussian, weighted_log_prob};
+use crate::density::{DiagGaussian, WeightedGaussian};
 use crate::net::MlpShape;
 use crate::optim::{Adam, AdamConfig};
 use crate::svgd::{self, Bandwidth};
@@ -93,6 +93,7 @@ pub struct HyperPrior {
     pub dist: DiagGaussian,
     /// Weight per coordinate.
     pub weight: Vec<f64>,
+    prepared: WeightedGaussian,
 }
 
 impl HyperPrior {
@@ -129,21 +130,18 @@ impl HyperPrior {
             d_out,
         );
         debug_assert_eq!(mean.len(), 2 * dim);
+        let dist = DiagGaussian { mean, log_var: lv };
+        let prepared = WeightedGaussian::new(&dist, |i| weight[i]);
         Self {
-            dist: DiagGaussian { mean, log_var: lv },
+            dist,
             weight,
+            prepared,
         }
     }
 
     /// Weighted log-density of a prior particle, adding its gradient into `grad`.
     pub fn log_prob(&self, phi: &[f32], grad: Option<&mut [f32]>) -> f64 {
-        weighted_log_prob(
-            phi,
-            &self.dist.mean,
-            &self.dist.log_var,
-            |i| self.weight[i],
-            grad,
-        )
+        self.prepared.log_prob(phi, grad)
     }
 }
 
@@ -217,7 +215,19 @@ pub struct MetaLearner<'a> {
     task_stream: EpochStream,
     point_streams: Vec<EpochStream>,
     prefactor: f64,
-    works: Vec<Work>,
+    samples: Vec<NetSample>,
+}
+
+/// One sampled network of the MLL estimate and its buffers (kept across steps).
+#[derive(Clone, Debug, Default)]
+struct NetSample {
+    seed: u64,
+    eps: Vec<f32>,
+    theta: Vec<f32>,
+    ll: Vec<f64>,
+    seg_w: Vec<f64>,
+    grad: Vec<f32>,
+    work: Work,
 }
 
 impl<'a> MetaLearner<'a> {
@@ -251,7 +261,7 @@ impl<'a> MetaLearner<'a> {
             task_stream: EpochStream::new(tasks.len()),
             point_streams: sizes.iter().map(|&m| EpochStream::new(m)).collect(),
             prefactor: mll_prefactor(&sizes),
-            works: vec![Work::default(); init.len() * cfg.samples_per_prior],
+            samples: vec![NetSample::default(); init.len() * cfg.samples_per_prior],
         }
     }
 
@@ -288,34 +298,40 @@ impl<'a> MetaLearner<'a> {
         )
     }
 
-    /// The estimated `log q_k` of every prior and its gradient (`2D × K`) on a given meta-batch and noise
-    /// `eps[k·S + j]`, without moving anything (the estimator that [`MetaLearner::step`] ascends).
+    /// The estimated `log q_k` of every prior, the MLL part alone, and the gradient of `log q_k` (`2D × K`)
+    /// on a given meta-batch with the current noise, without moving anything (the estimator that [`MetaLearner::step`] ascends).
     pub fn log_prob_and_score(
         &mut self,
         x: &DMatrix<f32>,
         y: &DMatrix<f32>,
         segs: &[(usize, usize)],
         ids: &[usize],
-        eps: &[Vec<f32>],
     ) -> (Vec<f64>, Vec<f64>, DMatrix<f32>) {
         let shape = self.shape;
         let dim = shape.n_params() + shape.output_dim;
         let k_n = self.phi.ncols();
         let s_n = self.cfg.samples_per_prior;
         let phi = &self.phi;
-        let thetas: Vec<Vec<f32>> = (0..k_n * s_n)
-            .map(|kj| {
-                let c = phi.column(kj / s_n);
-                (0..dim)
-                    .map(|r| c[r] + (0.5 * c[dim + r]).exp() * eps[kj][r])
-                    .collect()
-            })
+        let sig: Vec<Vec<f32>> = phi
+            .as_slice()
+            .chunks_exact(2 * dim)
+            .map(|c| c[dim..].iter().map(|&lv| (0.5 * lv).exp()).collect())
             .collect();
-        let lls: Vec<Vec<f64>> = thetas
-            .par_iter()
-            .zip(self.works.par_iter_mut())
-            .map(|(th, w)| particle_log_lik(shape, th, x.as_view(), y, segs, w))
-            .collect();
+        self.samples
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(kj, sm)| {
+                let k = kj / s_n;
+                let mean = &phi.as_slice()[k * 2 * dim..k * 2 * dim + dim];
+                sm.theta.clear();
+                sm.theta.extend(
+                    mean.iter()
+                        .zip(&sig[k])
+                        .zip(&sm.eps)
+                        .map(|((&m, &s), &e)| m + s * e),
+                );
+                sm.ll = particle_log_lik(shape, &sm.theta, x.as_view(), y, segs, &mut sm.work);
+            });
         let sqrt_m: Vec<f64> = ids
             .iter()
             .map(|&t| (self.tasks[t].len() as f64).sqrt())
@@ -323,59 +339,81 @@ impl<'a> MetaLearner<'a> {
         let c = self.prefactor * self.tasks.len() as f64 / ids.len() as f64;
         // per prior: MLL and the weight of every (task, sample) log-likelihood in its gradient
         let mut mll = vec![0.0f64; k_n];
-        let mut seg_w = vec![vec![0.0f64; segs.len()]; k_n * s_n];
         for k in 0..k_n {
+            let group = &mut self.samples[k * s_n..(k + 1) * s_n];
+            for sm in group.iter_mut() {
+                sm.seg_w.clear();
+                sm.seg_w.resize(segs.len(), 0.0);
+            }
             for i in 0..segs.len() {
-                let a: Vec<f64> = (0..s_n).map(|j| sqrt_m[i] * lls[k * s_n + j][i]).collect();
+                let a: Vec<f64> = group.iter().map(|sm| sqrt_m[i] * sm.ll[i]).collect();
                 let mx = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let z: f64 = a.iter().map(|v| (v - mx).exp()).sum();
                 mll[k] += c * (mx + z.ln() - (s_n as f64).ln());
-                for j in 0..s_n {
-                    seg_w[k * s_n + j][i] = c * sqrt_m[i] * (a[j] - mx).exp() / z;
+                for (sm, &aj) in group.iter_mut().zip(&a) {
+                    sm.seg_w[i] = c * sqrt_m[i] * (aj - mx).exp() / z;
                 }
             }
         }
-        let grads: Vec<Vec<f32>> = thetas
-            .par_iter()
-            .zip(self.works.par_iter_mut())
-            .zip(seg_w.par_iter())
-            .map(|((th, w), sw)| {
-                let mut g = vec![0.0f32; dim];
-                particle_log_lik_grad(shape, th, x.as_view(), y, segs, sw, w, &mut g);
-                g
-            })
-            .collect();
+        // per network: ∂/∂θ, then through θ = μ + σ ⊙ ε into (∂/∂μ, ∂/∂lv) = (g, g ⊙ ½σ ⊙ ε)
+        self.samples
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(kj, sm)| {
+                let k = kj / s_n;
+                sm.grad.resize(2 * dim, 0.0);
+                let (gm, glv) = sm.grad.split_at_mut(dim);
+                particle_log_lik_grad(
+                    shape,
+                    &sm.theta,
+                    x.as_view(),
+                    y,
+                    segs,
+                    &sm.seg_w,
+                    &mut sm.work,
+                    gm,
+                );
+                for (((gl, &g), &s), &e) in glv.iter_mut().zip(gm.iter()).zip(&sig[k]).zip(&sm.eps)
+                {
+                    *gl = g * 0.5 * s * e;
+                }
+            });
         let mut score = DMatrix::<f32>::zeros(2 * dim, k_n);
         let mut log_prob = mll.clone();
         for k in 0..k_n {
-            let mut col = vec![0.0f32; 2 * dim];
-            for j in 0..s_n {
-                let kj = k * s_n + j;
-                for r in 0..dim {
-                    let g = grads[kj][r];
-                    col[r] += g;
-                    col[dim + r] += g * 0.5 * (0.5 * phi[(dim + r, k)]).exp() * eps[kj][r];
+            let mut col = score.column_mut(k);
+            let col = col.as_mut_slice();
+            for sm in &self.samples[k * s_n..(k + 1) * s_n] {
+                for (c, v) in col.iter_mut().zip(&sm.grad) {
+                    *c += v;
                 }
             }
-            let phik: Vec<f32> = phi.column(k).iter().copied().collect();
-            log_prob[k] += self.hyper.log_prob(&phik, Some(&mut col));
-            score.column_mut(k).copy_from_slice(&col);
+            let phik = &phi.as_slice()[k * 2 * dim..(k + 1) * 2 * dim];
+            log_prob[k] += self.hyper.log_prob(phik, Some(col));
         }
         (log_prob, mll, score)
+    }
+
+    /// Draws fresh noise `ε` for every sampled network: one seed per network drawn in order from `rng`,
+    /// so that the noise does not depend on the number of threads.
+    fn draw_noise<R: Rng>(&mut self, rng: &mut R) {
+        let dim = self.phi.nrows() / 2;
+        for sm in &mut self.samples {
+            sm.seed = rng.random();
+        }
+        self.samples.par_iter_mut().for_each(|sm| {
+            let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(sm.seed);
+            sm.eps.clear();
+            sm.eps
+                .extend((0..dim).map(|_| r.sample::<f32, _>(StandardNormal)));
+        });
     }
 
     /// One SVGD step on the priors.
     pub fn step<R: Rng>(&mut self, rng: &mut R) -> StepStats {
         let (x, y, segs, ids) = self.meta_batch(rng);
-        let dim = self.phi.nrows() / 2;
-        let eps: Vec<Vec<f32>> = (0..self.phi.ncols() * self.cfg.samples_per_prior)
-            .map(|_| {
-                (0..dim)
-                    .map(|_| rng.sample::<f32, _>(StandardNormal))
-                    .collect()
-            })
-            .collect();
-        let (log_prob, mll, score) = self.log_prob_and_score(&x, &y, &segs, &ids, &eps);
+        self.draw_noise(rng);
+        let (log_prob, mll, score) = self.log_prob_and_score(&x, &y, &segs, &ids);
         let mut dir = DMatrix::zeros(score.nrows(), score.ncols());
         svgd::direction(&self.phi, &score, self.cfg.bandwidth, &mut dir);
         self.adam.ascend(self.phi.as_mut_slice(), dir.as_slice());
@@ -488,10 +526,10 @@ mod tests {
             for r in 0..2 * dim {
                 learner.phi = base.clone();
                 learner.phi[(r, k)] += h;
-                let up = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps).0[k];
+                let up = learner.log_prob_and_score(&x, &y, &segs, &ids).0[k];
                 learner.phi = base.clone();
                 learner.phi[(r, k)] -= h;
-                let dn = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps).0[k];
+                let dn = learner.log_prob_and_score(&x, &y, &segs, &ids).0[k];
                 let fd = (up - dn) / (2.0 * f64::from(h));
                 worst = worst.max((fd - f64::from(score[(r, k)])).abs() / (1.0 + fd.abs()));
             }

@@ -28,21 +28,33 @@ pub enum Bandwidth {
     Median,
 }
 
+/// `‖a − b‖²`, with 16 independent partial sums so that the loop vectorises.
+fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&u, &v)| f64::from(u - v).powi(2))
+        .sum();
+    for (u, v) in ca.zip(cb) {
+        for k in 0..16 {
+            let d = u[k] - v[k];
+            acc[k] += d * d;
+        }
+    }
+    acc.iter().map(|&v| f64::from(v)).sum::<f64>() + tail
+}
+
 /// The RBF kernel matrix of the particles (columns of `x`) and the `h²` it used.
 pub fn kernel_matrix(x: &DMatrix<f32>, bandwidth: Bandwidth) -> (DMatrix<f64>, f64) {
     let n = x.ncols();
     let mut d2 = DMatrix::<f64>::zeros(n, n);
+    let cols: Vec<&[f32]> = x.as_slice().chunks_exact(x.nrows().max(1)).collect();
     for i in 0..n {
         for j in i + 1..n {
-            let s: f64 = x
-                .column(i)
-                .iter()
-                .zip(x.column(j).iter())
-                .map(|(&a, &b)| {
-                    let d = f64::from(a) - f64::from(b);
-                    d * d
-                })
-                .sum();
+            let s = sq_dist(cols[i], cols[j]);
             d2[(i, j)] = s;
             d2[(j, i)] = s;
         }
@@ -80,23 +92,27 @@ pub fn direction(
     out: &mut DMatrix<f32>,
 ) -> f64 {
     assert_eq!(x.shape(), scores.shape(), "svgd: scores shape");
+    if out.shape() != x.shape() {
+        *out = DMatrix::zeros(x.nrows(), x.ncols());
+    }
     let n = x.ncols();
     let (k, h2) = kernel_matrix(x, bandwidth);
     let kf = k.map(|v| v as f32);
-    *out = scores * &kf;
+    out.gemm(1.0, scores, &kf, 0.0);
     // repulsion: (X·diag(K·1) − X·K) / h²
     let xk = x * &kf;
     let inv_h2 = (1.0 / h2) as f32;
-    for i in 0..n {
-        let ksum: f64 = k.column(i).sum();
-        let ks = ksum as f32;
-        for ((o, &xi), &xki) in out
-            .column_mut(i)
-            .iter_mut()
-            .zip(x.column(i).iter())
-            .zip(xk.column(i).iter())
-        {
-            *o += (xi * ks - xki) * inv_h2;
+    let d = x.nrows().max(1);
+    for (i, ((o, xi), xki)) in out
+        .as_mut_slice()
+        .chunks_exact_mut(d)
+        .zip(x.as_slice().chunks_exact(d))
+        .zip(xk.as_slice().chunks_exact(d))
+        .enumerate()
+    {
+        let ks = k.column(i).sum() as f32;
+        for ((o, &a), &b) in o.iter_mut().zip(xi).zip(xki) {
+            *o += (a * ks - b) * inv_h2;
         }
     }
     *out /= n as f32;

@@ -1,0 +1,534 @@
+//! The learning subcommands of `pacoh`: `meta-train`, `adapt`, `eval`, `meta-eval`, `gen-data`.
+//!
+//! Each writes its result atomically, writes the resolved configuration next to it
+//! (`<output>.config.toml`), shows a progress bar on a terminal, and gives the same numbers for the same
+//! seed.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde_json::json;
+
+use crate::bnn::Posterior;
+use crate::config::Config;
+use crate::data::{self, Dataset};
+use crate::metrics::{self, Metrics};
+use crate::model_file;
+use crate::pacoh::{self, Priors};
+use crate::sinusoid::{self, SinusoidSpec};
+
+/// Options every learning command shares.
+#[derive(Debug, Args)]
+pub struct Common {
+    /// TOML configuration (every hyperparameter; absent keys keep the reference's defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seed of every random draw (overrides the configuration's `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl Common {
+    fn resolve(&self) -> Result<Config> {
+        let mut cfg = Config::load(self.config.as_deref())?;
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        Ok(cfg)
+    }
+}
+
+/// `pacoh meta-train`.
+#[derive(Debug, Args)]
+pub struct MetaTrainArgs {
+    /// Meta-training data: CSV files or directories (a directory means its meta_train.csv, else all its .csv).
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Output priors file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// SVGD steps (overrides meta_train.iterations).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub common: Common,
+}
+
+/// `pacoh adapt`.
+#[derive(Debug, Args)]
+pub struct AdaptArgs {
+    /// Meta-learned priors; without it, the BNN with the fixed isotropic prior (no meta-learning).
+    #[arg(long)]
+    pub priors: Option<PathBuf>,
+    /// The target task's data (one CSV file or directory, same columns as the meta-training data).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Which task of the file (by its `task` label) when it holds several.
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Output posterior file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// SVGD steps (overrides adapt.iterations).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub common: Common,
+}
+
+/// `pacoh eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Posterior file (from `pacoh adapt`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Test data (all its points are scored).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `pacoh meta-eval`.
+#[derive(Debug, Args)]
+pub struct MetaEvalArgs {
+    /// Meta-learned priors (not needed with --no-meta).
+    #[arg(long, required_unless_present = "no_meta")]
+    pub priors: Option<PathBuf>,
+    /// Context points of the meta-test tasks (the posterior is fitted on these).
+    #[arg(long)]
+    pub context: PathBuf,
+    /// Query points of the same tasks (the metrics are computed on these).
+    #[arg(long)]
+    pub query: PathBuf,
+    /// The BNN with the fixed isotropic prior instead of the meta-learned priors.
+    #[arg(long)]
+    pub no_meta: bool,
+    /// Posterior SVGD steps per task (overrides adapt.iterations).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Evaluate only the first N tasks.
+    #[arg(long)]
+    pub max_tasks: Option<usize>,
+    /// Also write the per-task results and the summary as JSON to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub common: Common,
+}
+
+/// `pacoh gen-data`.
+#[derive(Debug, Subcommand)]
+pub enum GenData {
+    /// The PACOH paper's sinusoid benchmark: meta_train.csv, meta_test_context.csv, meta_test_query.csv and
+    /// the tasks' parameters.
+    Sinusoid {
+        /// Output directory (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Meta-training tasks.
+        #[arg(long, default_value_t = 20)]
+        train_tasks: usize,
+        /// Points per meta-training task.
+        #[arg(long, default_value_t = 5)]
+        train_points: usize,
+        /// Meta-test tasks.
+        #[arg(long, default_value_t = 100)]
+        test_tasks: usize,
+        /// Context points per meta-test task.
+        #[arg(long, default_value_t = 5)]
+        context_points: usize,
+        /// Query points per meta-test task.
+        #[arg(long, default_value_t = 100)]
+        query_points: usize,
+    },
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len as u64);
+    let style = ProgressStyle::with_template(
+        "{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}",
+    )
+    .map(|s| s.progress_chars("=> "));
+    if let Ok(s) = style {
+        pb.set_style(s);
+    }
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Updates a step progress bar every `every` steps (drawing on every step would cost more than the step).
+fn tick(pb: &ProgressBar, step: usize, total: usize, msg: impl FnOnce() -> String) {
+    let every = (total / 200).max(1);
+    if step % every == 0 || step + 1 == total {
+        pb.set_position(step as u64 + 1);
+        pb.set_message(msg());
+    }
+}
+
+fn check_dims(d: &Dataset, input: usize, output: usize, what: &str) -> Result<()> {
+    if d.input_dim() != input || d.output_dim() != output {
+        bail!(
+            "{what} has {} inputs and {} outputs, the model {input} and {output}",
+            d.input_dim(),
+            d.output_dim()
+        );
+    }
+    Ok(())
+}
+
+/// Runs `pacoh meta-train`.
+pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
+    let mut cfg = a.common.resolve()?;
+    if let Some(n) = a.iterations {
+        cfg.meta_train.iterations = n;
+    }
+    let data = data::read_paths(&a.data)?;
+    let norm = data::fit_normalization(&data);
+    let tasks: Vec<_> = data
+        .tasks
+        .iter()
+        .map(|t| data::normalize_task(&norm, t))
+        .collect();
+    let shape = cfg.model.shape(data.input_dim(), data.output_dim());
+    eprintln!(
+        "meta-training {} priors on {} tasks ({} points), network {:?} ({} parameters), {} steps",
+        cfg.meta_train.priors,
+        tasks.len(),
+        data.n_points(),
+        shape.hidden,
+        shape.n_params(),
+        cfg.meta_train.iterations
+    );
+    let pb = bar(cfg.meta_train.iterations, "meta-train");
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let t0 = Instant::now();
+    let total = cfg.meta_train.iterations;
+    let mut last = None;
+    let priors = pacoh::meta_train(&shape, &cfg.meta_train, &tasks, &mut rng, |i, st| {
+        last = Some(st);
+        tick(&pb, i, total, || format!("log q {:.3}", st.log_prob));
+    });
+    pb.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    let out = Priors {
+        shape,
+        norm,
+        target: data.target,
+        priors,
+    };
+    out.validate().context("meta-training diverged")?;
+    model_file::save_priors(&a.out, &out)?;
+    let cpath = cfg.write_next_to(&a.out)?;
+    println!(
+        "wrote {} ({} priors, {} steps in {secs:.2} s, {:.3} ms per step, final log q {:.4}); config {}",
+        a.out.display(),
+        out.priors.len(),
+        total,
+        1e3 * secs / total.max(1) as f64,
+        last.map_or(f64::NAN, |s| s.log_prob),
+        cpath.display()
+    );
+    Ok(())
+}
+
+fn pick_task(d: &Dataset, label: Option<&str>, file: &Path) -> Result<usize> {
+    match label {
+        Some(l) => d
+            .tasks
+            .iter()
+            .position(|t| t.label == l)
+            .with_context(|| format!("{}: no task {l:?}", file.display())),
+        None if d.tasks.len() == 1 => Ok(0),
+        None => bail!(
+            "{} holds {} tasks; choose one with --task (labels: {})",
+            file.display(),
+            d.tasks.len(),
+            d.tasks
+                .iter()
+                .take(10)
+                .map(|t| t.label.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// Runs `pacoh adapt`.
+pub fn adapt(a: &AdaptArgs) -> Result<()> {
+    let mut cfg = a.common.resolve()?;
+    if let Some(n) = a.iterations {
+        cfg.adapt.iterations = n;
+    }
+    let data = data::read_paths(std::slice::from_ref(&a.data))?;
+    let ti = pick_task(&data, a.task.as_deref(), &a.data)?;
+    let priors = a
+        .priors
+        .as_deref()
+        .map(model_file::load_priors)
+        .transpose()?;
+    let pb = bar(cfg.adapt.iterations, "adapt");
+    let total = cfg.adapt.iterations;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let t0 = Instant::now();
+    let progress = |i: usize, obj: f64| tick(&pb, i, total, || format!("log post {obj:.3}"));
+    let post = match &priors {
+        Some(p) => {
+            check_dims(
+                &data,
+                p.shape.input_dim,
+                p.shape.output_dim,
+                &a.data.display().to_string(),
+            )?;
+            if data.target != p.target {
+                bail!(
+                    "{}: the data's target kind differs from the priors'",
+                    a.data.display()
+                );
+            }
+            p.adapt(&data.tasks[ti], &cfg.adapt, &mut rng, progress)
+        }
+        None => {
+            let shape = cfg.model.shape(data.input_dim(), data.output_dim());
+            Posterior::fit_fixed_prior(&shape, &data, ti, &cfg.adapt, &mut rng, progress)
+        }
+    };
+    pb.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    post.validate().context("posterior inference diverged")?;
+    model_file::save_posterior(&a.out, &post)?;
+    let cpath = cfg.write_next_to(&a.out)?;
+    println!(
+        "wrote {} ({} particles, {} from {} points, {} steps in {secs:.2} s); config {}",
+        a.out.display(),
+        post.particles.len(),
+        if priors.is_some() {
+            "meta-learned priors"
+        } else {
+            "fixed prior"
+        },
+        data.task_len(ti),
+        total,
+        cpath.display()
+    );
+    Ok(())
+}
+
+fn metrics_json(m: &Metrics) -> serde_json::Value {
+    json!({"rmse": m.rmse, "nll": m.nll, "calibration_error": m.calibration})
+}
+
+/// Runs `pacoh eval`.
+pub fn eval(a: &EvalArgs) -> Result<()> {
+    let post = model_file::load_posterior(&a.model)?;
+    let data = data::read_paths(std::slice::from_ref(&a.data))?;
+    check_dims(
+        &data,
+        post.shape.input_dim,
+        post.shape.output_dim,
+        &a.data.display().to_string(),
+    )?;
+    let (x, y): (Vec<f32>, Vec<f32>) = (
+        data.tasks
+            .iter()
+            .flat_map(|t| t.x.iter().copied())
+            .collect(),
+        data.tasks
+            .iter()
+            .flat_map(|t| t.y.iter().copied())
+            .collect(),
+    );
+    let m = metrics::evaluate(&post.predict(&x), &y);
+    if a.json {
+        let mut v = metrics_json(&m);
+        v["points"] = json!(data.n_points());
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{} points: RMSE {:.4}, NLL per point {:.4}, calibration error {:.4}",
+            data.n_points(),
+            m.rmse,
+            m.nll,
+            m.calibration
+        );
+    }
+    Ok(())
+}
+
+/// Runs `pacoh meta-eval`.
+pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
+    let mut cfg = a.common.resolve()?;
+    if let Some(n) = a.iterations {
+        cfg.adapt.iterations = n;
+    }
+    let ctx = data::read_paths(std::slice::from_ref(&a.context))?;
+    let qry = data::read_paths(std::slice::from_ref(&a.query))?;
+    ctx.check_same_columns(&qry, "context and query")?;
+    let priors = if a.no_meta {
+        None
+    } else {
+        let p = a
+            .priors
+            .as_deref()
+            .context("--priors is needed (or --no-meta)")?;
+        let p = model_file::load_priors(p)?;
+        check_dims(
+            &ctx,
+            p.shape.input_dim,
+            p.shape.output_dim,
+            &a.context.display().to_string(),
+        )?;
+        Some(p)
+    };
+    let mut pairs = Vec::new();
+    for (i, t) in ctx.tasks.iter().enumerate() {
+        let q = qry.task(&t.label).with_context(|| {
+            format!(
+                "{}: no query points for task {:?}",
+                a.query.display(),
+                t.label
+            )
+        })?;
+        pairs.push((i, q));
+    }
+    if let Some(q) = qry.tasks.iter().find(|q| ctx.task(&q.label).is_none()) {
+        bail!(
+            "{}: no context points for task {:?}",
+            a.context.display(),
+            q.label
+        );
+    }
+    if let Some(n) = a.max_tasks {
+        pairs.truncate(n);
+    }
+    let shape = cfg.model.shape(ctx.input_dim(), ctx.output_dim());
+    let pb = bar(
+        pairs.len(),
+        if a.no_meta {
+            "meta-eval (no meta)"
+        } else {
+            "meta-eval"
+        },
+    );
+    let t0 = Instant::now();
+    let results: Vec<(String, Metrics, f64)> = pairs
+        .par_iter()
+        .map(|&(i, q)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            rng.set_stream(i as u64);
+            let t = Instant::now();
+            let post = match &priors {
+                Some(p) => p.adapt(&ctx.tasks[i], &cfg.adapt, &mut rng, |_, _| {}),
+                None => {
+                    Posterior::fit_fixed_prior(&shape, &ctx, i, &cfg.adapt, &mut rng, |_, _| {})
+                }
+            };
+            let secs = t.elapsed().as_secs_f64();
+            let m = metrics::evaluate(&post.predict(&q.x), &q.y);
+            pb.inc(1);
+            (ctx.tasks[i].label.clone(), m, secs)
+        })
+        .collect();
+    pb.finish_and_clear();
+    let wall = t0.elapsed().as_secs_f64();
+    let per_task: Vec<Metrics> = results.iter().map(|r| r.1).collect();
+    let s = metrics::summarize(&per_task);
+    let fit_secs: f64 = results.iter().map(|r| r.2).sum::<f64>() / results.len().max(1) as f64;
+    let summary = json!({
+        "method": if a.no_meta { "bnn-svgd (fixed prior)" } else { "pacoh-nn" },
+        "tasks": results.len(),
+        "mean": metrics_json(&s.mean),
+        "std_over_tasks": metrics_json(&s.std),
+        "adaptation_seconds_per_task": fit_secs,
+        "wall_seconds": wall,
+        "threads": rayon::current_num_threads(),
+    });
+    if let Some(out) = &a.out {
+        let per: Vec<_> = results
+            .iter()
+            .map(|(l, m, t)| {
+                let mut v = metrics_json(m);
+                v["task"] = json!(l);
+                v["adaptation_seconds"] = json!(t);
+                v
+            })
+            .collect();
+        let doc = json!({"summary": summary, "per_task": per});
+        crate::images::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        cfg.write_next_to(out)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!(
+            "{} tasks ({}): RMSE {:.4} ± {:.4}, NLL per point {:.4} ± {:.4}, calibration error {:.4} ± {:.4}",
+            results.len(),
+            summary["method"].as_str().unwrap_or(""),
+            s.mean.rmse,
+            s.std.rmse,
+            s.mean.nll,
+            s.std.nll,
+            s.mean.calibration,
+            s.std.calibration
+        );
+        println!(
+            "adaptation {fit_secs:.3} s per task ({} steps), {wall:.1} s wall on {} threads",
+            cfg.adapt.iterations,
+            rayon::current_num_threads()
+        );
+    }
+    Ok(())
+}
+
+/// Runs `pacoh gen-data`.
+pub fn gen_data(g: &GenData) -> Result<()> {
+    match g {
+        GenData::Sinusoid {
+            out,
+            seed,
+            train_tasks,
+            train_points,
+            test_tasks,
+            context_points,
+            query_points,
+        } => {
+            let spec = SinusoidSpec {
+                train_tasks: *train_tasks,
+                train_points: *train_points,
+                test_tasks: *test_tasks,
+                context_points: *context_points,
+                query_points: *query_points,
+            };
+            if [
+                spec.train_tasks,
+                spec.train_points,
+                spec.test_tasks,
+                spec.context_points,
+                spec.query_points,
+            ]
+            .contains(&0)
+            {
+                bail!("every task and point count must be at least 1");
+            }
+            let files = sinusoid::generate(out, &spec, *seed)?;
+            println!("wrote {} in {}", files.join(", "), out.display());
+            Ok(())
+        }
+    }
+}
