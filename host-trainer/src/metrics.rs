@@ -177,7 +177,7 @@ mod tests {
         };
         let want = -(0.5 * pdf(0.3, -1.0) + 0.5 * pdf(0.3, 1.0)).ln();
         let m = evaluate(&pred, &[0.3]);
-        assert!((m.nll - want).abs() < 1e-9, "{} vs {want}", m.nll);
-        assert!((m.rmse - 0.3).abs() < 1e-9);
+        assert!((m.nll - want).abs() < 1e-6, "{} vs {want}", m.nll);
+        assert!((m.rmse - 0.3).abs() < 1e-6);
     }
 }

@@ -443,6 +443,64 @@ pub fn meta_train<R: Rng>(
     learner.priors()
 }
 
+/// Meta-learned priors as saved by `pacoh meta-train`: the network shape, the normalisation fitted on the
+/// meta-training data, what the outputs are, and the K priors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Priors {
+    /// Network shape.
+    pub shape: MlpShape,
+    /// Standardisation of the meta-training data (adaptation and prediction use it too).
+    pub norm: pacoh_core::NormStats,
+    /// What the outputs are.
+    pub target: pacoh_core::Target,
+    /// The K priors over `[network parameters | log σ per output]`.
+    pub priors: Vec<DiagGaussian>,
+}
+
+impl Priors {
+    /// Checks that the sizes agree and every value is finite.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let dim = self.shape.n_params() + self.shape.output_dim;
+        crate::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
+        if self.priors.is_empty() {
+            anyhow::bail!("no prior in the file");
+        }
+        for (k, p) in self.priors.iter().enumerate() {
+            if p.mean.len() != dim || p.log_var.len() != dim {
+                anyhow::bail!(
+                    "prior {k} has {} coordinates, the network needs {dim}",
+                    p.mean.len()
+                );
+            }
+            if !p.mean.iter().chain(&p.log_var).all(|v| v.is_finite()) {
+                anyhow::bail!("prior {k} has a non-finite value");
+            }
+        }
+        Ok(())
+    }
+
+    /// Posterior inference on a target task (data units): `cfg.particles_per_prior` particles drawn from
+    /// each prior, then SVGD, particle `l` of group `k` under prior `k` → K·L networks.
+    pub fn adapt<R: Rng>(
+        &self,
+        task: &crate::data::Task,
+        cfg: &crate::bnn::PosteriorConfig,
+        rng: &mut R,
+        progress: impl FnMut(usize, f64),
+    ) -> crate::bnn::Posterior {
+        let t = crate::data::normalize_task(&self.norm, task);
+        let l = cfg.particles_per_prior;
+        let init = crate::bnn::sample_from_priors(&self.priors, l, rng);
+        let particles = crate::bnn::fit(&self.shape, &self.priors, l, init, &t, cfg, rng, progress);
+        crate::bnn::Posterior {
+            shape: self.shape.clone(),
+            norm: self.norm.clone(),
+            target: self.target,
+            particles,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -511,14 +569,9 @@ mod tests {
         let mut learner = MetaLearner::new(&shape, &cfg, &tasks, &init);
         let (x, y, segs, ids) = learner.meta_batch(&mut rng);
         let dim = shape.n_params() + 1;
-        let eps: Vec<Vec<f32>> = (0..6)
-            .map(|_| {
-                (0..dim)
-                    .map(|_| rng.sample::<f32, _>(StandardNormal))
-                    .collect()
-            })
-            .collect();
-        let (lp, _, score) = learner.log_prob_and_score(&x, &y, &segs, &ids, &eps);
+        assert_eq!(dim, learner.phi.nrows() / 2);
+        learner.draw_noise(&mut rng);
+        let (lp, _, score) = learner.log_prob_and_score(&x, &y, &segs, &ids);
         let base = learner.phi.clone();
         let h = 1e-2f32;
         let mut worst = 0.0f64;
@@ -536,63 +589,5 @@ mod tests {
         }
         assert!(lp.iter().all(|v| v.is_finite()));
         assert!(worst < 5e-3, "worst relative error {worst}");
-    }
-}
-
-/// Meta-learned priors as saved by `pacoh meta-train`: the network shape, the normalisation fitted on the
-/// meta-training data, what the outputs are, and the K priors.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Priors {
-    /// Network shape.
-    pub shape: MlpShape,
-    /// Standardisation of the meta-training data (adaptation and prediction use it too).
-    pub norm: pacoh_core::NormStats,
-    /// What the outputs are.
-    pub target: pacoh_core::Target,
-    /// The K priors over `[network parameters | log σ per output]`.
-    pub priors: Vec<DiagGaussian>,
-}
-
-impl Priors {
-    /// Checks that the sizes agree and every value is finite.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        let dim = self.shape.n_params() + self.shape.output_dim;
-        crate::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
-        if self.priors.is_empty() {
-            anyhow::bail!("no prior in the file");
-        }
-        for (k, p) in self.priors.iter().enumerate() {
-            if p.mean.len() != dim || p.log_var.len() != dim {
-                anyhow::bail!(
-                    "prior {k} has {} coordinates, the network needs {dim}",
-                    p.mean.len()
-                );
-            }
-            if !p.mean.iter().chain(&p.log_var).all(|v| v.is_finite()) {
-                anyhow::bail!("prior {k} has a non-finite value");
-            }
-        }
-        Ok(())
-    }
-
-    /// Posterior inference on a target task (data units): `cfg.particles_per_prior` particles drawn from
-    /// each prior, then SVGD, particle `l` of group `k` under prior `k` → K·L networks.
-    pub fn adapt<R: Rng>(
-        &self,
-        task: &crate::data::Task,
-        cfg: &crate::bnn::PosteriorConfig,
-        rng: &mut R,
-        progress: impl FnMut(usize, f64),
-    ) -> crate::bnn::Posterior {
-        let t = crate::data::normalize_task(&self.norm, task);
-        let l = cfg.particles_per_prior;
-        let init = crate::bnn::sample_from_priors(&self.priors, l, rng);
-        let particles = crate::bnn::fit(&self.shape, &self.priors, l, init, &t, cfg, rng, progress);
-        crate::bnn::Posterior {
-            shape: self.shape.clone(),
-            norm: self.norm.clone(),
-            target: self.target,
-            particles,
-        }
     }
 }
