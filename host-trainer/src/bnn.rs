@@ -59,6 +59,8 @@ pub struct PosteriorConfig {
     pub particles_per_prior: usize,
     /// Particles of the BNN with the fixed prior (no meta-learning).
     pub particles: usize,
+    /// Weight of SVGD's repulsion term (1: eq. (1) of seed 1; see [`crate::svgd::weighted_direction`]).
+    pub repulsion: f64,
     /// Std of the fixed isotropic prior over the network parameters.
     pub prior_std: f64,
     /// Mean of the fixed prior over the likelihood log-std (also the particles' initial log-std).
@@ -78,6 +80,7 @@ impl Default for PosteriorConfig {
             prior_scaling: PriorScaling::DatasetSize,
             particles_per_prior: 5,
             particles: 15,
+            repulsion: 1.0,
             prior_std: 0.1,
             likelihood_prior_mean: 0.1f64.ln(),
             likelihood_prior_std: 1.0,
@@ -241,9 +244,121 @@ impl Posterior {
     }
 }
 
-/// Runs SVGD on `particles` for the task `task` (normalised), particle `i` under prior
-/// `priors[i / per_prior]`. `progress(step, objective)` is called every step with the mean (over particles)
-/// of the log-posterior objective.
+/// SVGD posterior inference in progress: the particles (one column each), the priors prepared with their
+/// weights, Adam's state and the minibatch stream.
+pub struct PosteriorSvgd<'a> {
+    shape: &'a MlpShape,
+    task: &'a NormTask,
+    cfg: &'a PosteriorConfig,
+    per_prior: usize,
+    prepared: Vec<WeightedGaussian>,
+    x: DMatrix<f32>,
+    scores: DMatrix<f32>,
+    dir: DMatrix<f32>,
+    works: Vec<Work>,
+    adam: Adam,
+    stream: EpochStream,
+}
+
+impl<'a> PosteriorSvgd<'a> {
+    /// Starts from `particles`, particle `i` under prior `priors[i / per_prior]`, on the normalised `task`.
+    pub fn new(
+        shape: &'a MlpShape,
+        priors: &[DiagGaussian],
+        per_prior: usize,
+        particles: Vec<Vec<f32>>,
+        task: &'a NormTask,
+        cfg: &'a PosteriorConfig,
+    ) -> Self {
+        let n_part = particles.len();
+        assert!(
+            n_part > 0 && per_prior > 0 && priors.len() * per_prior >= n_part,
+            "bnn: not enough priors for the particles"
+        );
+        assert!(!task.is_empty(), "bnn: empty task");
+        let p = shape.n_params();
+        let dim = p + shape.output_dim;
+        let n = task.len();
+        let factor = match cfg.prior_scaling {
+            PriorScaling::DatasetSize => 1.0 / n as f64,
+            PriorScaling::SqrtDatasetSize => 1.0 / (n as f64).sqrt(),
+        };
+        let w = cfg.prior_weight;
+        let weight = |i: usize| if i < p { w * factor } else { factor };
+        Self {
+            shape,
+            task,
+            cfg,
+            per_prior,
+            prepared: priors
+                .iter()
+                .map(|pr| WeightedGaussian::new(pr, weight))
+                .collect(),
+            x: DMatrix::from_fn(dim, n_part, |r, c| particles[c][r]),
+            scores: DMatrix::zeros(dim, n_part),
+            dir: DMatrix::zeros(dim, n_part),
+            works: vec![Work::default(); n_part],
+            adam: Adam::new(AdamConfig::with_lr(cfg.lr), dim * n_part),
+            stream: EpochStream::new(n),
+        }
+    }
+
+    /// One SVGD step on a fresh minibatch; returns the mean (over particles) of the objective.
+    pub fn step<R: Rng>(&mut self, rng: &mut R) -> f64 {
+        let (shape, task) = (self.shape, self.task);
+        let dim = self.x.nrows();
+        let n_part = self.x.ncols();
+        let batch;
+        let (xb, yb) = if self.cfg.batch_size >= task.len() {
+            (&task.x, &task.y)
+        } else {
+            let idx = self.stream.next_batch(self.cfg.batch_size, rng);
+            let (mut bx, mut by) = (Vec::new(), Vec::new());
+            gather(task, &idx, &mut bx, &mut by);
+            batch = (
+                DMatrix::from_column_slice(task.x.nrows(), idx.len(), &bx),
+                DMatrix::from_column_slice(task.y.nrows(), idx.len(), &by),
+            );
+            (&batch.0, &batch.1)
+        };
+        let segs = [(0usize, xb.ncols())];
+        let (prepared, per_prior) = (&self.prepared, self.per_prior);
+        let objective: f64 = self
+            .scores
+            .as_mut_slice()
+            .par_chunks_mut(dim)
+            .zip(self.x.as_slice().par_chunks(dim))
+            .zip(self.works.par_iter_mut())
+            .enumerate()
+            .map(|(i, ((g, th), work))| {
+                let ll = particle_log_lik(shape, th, xb.as_view(), yb, &segs, work)[0];
+                particle_log_lik_grad(shape, th, xb.as_view(), yb, &segs, &[1.0], work, g);
+                ll + prepared[i / per_prior].log_prob(th, Some(g))
+            })
+            .sum::<f64>()
+            / n_part as f64;
+        svgd::weighted_direction(
+            &self.x,
+            &self.scores,
+            self.cfg.bandwidth,
+            self.cfg.repulsion,
+            &mut self.dir,
+        );
+        self.adam.ascend(self.x.as_mut_slice(), self.dir.as_slice());
+        objective
+    }
+
+    /// The particles.
+    pub fn particles(&self) -> Vec<Vec<f32>> {
+        self.x
+            .column_iter()
+            .map(|c| c.iter().copied().collect())
+            .collect()
+    }
+}
+
+/// Runs `cfg.iterations` SVGD steps ([`PosteriorSvgd`]) and returns the particles; `progress(step,
+/// objective)` after every step.
 #[allow(clippy::too_many_arguments)]
 pub fn fit<R: Rng>(
     shape: &MlpShape,
@@ -255,67 +370,12 @@ pub fn fit<R: Rng>(
     rng: &mut R,
     mut progress: impl FnMut(usize, f64),
 ) -> Vec<Vec<f32>> {
-    let n_part = particles.len();
-    assert!(
-        n_part > 0 && per_prior > 0 && priors.len() * per_prior >= n_part,
-        "bnn::fit: priors"
-    );
-    assert!(!task.is_empty(), "bnn::fit: empty task");
-    let p = shape.n_params();
-    let dim = p + shape.output_dim;
-    let mut x = DMatrix::from_fn(dim, n_part, |r, c| particles[c][r]);
-    let mut scores = DMatrix::<f32>::zeros(dim, n_part);
-    let mut dir = DMatrix::<f32>::zeros(dim, n_part);
-    let mut works = vec![Work::default(); n_part];
-    let mut adam = Adam::new(AdamConfig::with_lr(cfg.lr), dim * n_part);
-    let n = task.len();
-    let factor = match cfg.prior_scaling {
-        PriorScaling::DatasetSize => 1.0 / n as f64,
-        PriorScaling::SqrtDatasetSize => 1.0 / (n as f64).sqrt(),
-    };
-    let w = cfg.prior_weight;
-    let weight = |i: usize| if i < p { w * factor } else { factor };
-    let prepared: Vec<WeightedGaussian> = priors
-        .iter()
-        .map(|pr| WeightedGaussian::new(pr, weight))
-        .collect();
-    let mut stream = EpochStream::new(n);
-    let full = cfg.batch_size >= n;
-    let (mut bx, mut by) = (Vec::new(), Vec::new());
-    let (mut mbx, mut mby): (DMatrix<f32>, DMatrix<f32>);
+    let mut svgd = PosteriorSvgd::new(shape, priors, per_prior, particles, task, cfg);
     for it in 0..cfg.iterations {
-        let (xb, yb) = if full {
-            (&task.x, &task.y)
-        } else {
-            let idx = stream.next_batch(cfg.batch_size, rng);
-            bx.clear();
-            by.clear();
-            gather(task, &idx, &mut bx, &mut by);
-            mbx = DMatrix::from_column_slice(task.x.nrows(), idx.len(), &bx);
-            mby = DMatrix::from_column_slice(task.y.nrows(), idx.len(), &by);
-            (&mbx, &mby)
-        };
-        let segs = [(0usize, xb.ncols())];
-        let objective: f64 = scores
-            .as_mut_slice()
-            .par_chunks_mut(dim)
-            .zip(x.as_slice().par_chunks(dim))
-            .zip(works.par_iter_mut())
-            .enumerate()
-            .map(|(i, ((g, th), work))| {
-                let ll = particle_log_lik(shape, th, xb.as_view(), yb, &segs, work)[0];
-                particle_log_lik_grad(shape, th, xb.as_view(), yb, &segs, &[1.0], work, g);
-                ll + prepared[i / per_prior].log_prob(th, Some(g))
-            })
-            .sum::<f64>()
-            / n_part as f64;
-        svgd::direction(&x, &scores, cfg.bandwidth, &mut dir);
-        adam.ascend(x.as_mut_slice(), dir.as_slice());
-        progress(it, objective);
+        let obj = svgd.step(rng);
+        progress(it, obj);
     }
-    (0..n_part)
-        .map(|c| x.column(c).iter().copied().collect())
-        .collect()
+    svgd.particles()
 }
 
 #[cfg(test)]

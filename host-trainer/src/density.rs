@@ -93,24 +93,33 @@ impl WeightedGaussian {
     /// The weighted log-density at `x`, adding its gradient into `grad_x` if given.
     pub fn log_prob(&self, x: &[f32], grad_x: Option<&mut [f32]>) -> f64 {
         assert_eq!(x.len(), self.mean.len(), "log_prob: dimension");
-        let mut sq = 0.0f64;
-        match grad_x {
-            Some(g) => {
-                for (((gi, &xi), &m), &a) in
-                    g.iter_mut().zip(x).zip(&self.mean).zip(&self.w_inv_var)
-                {
-                    let d = xi - m;
-                    sq += f64::from(d * d * a);
-                    *gi -= a * d;
-                }
-            }
-            None => {
-                for ((&xi, &m), &a) in x.iter().zip(&self.mean).zip(&self.w_inv_var) {
-                    let d = xi - m;
-                    sq += f64::from(d * d * a);
-                }
+        if let Some(g) = grad_x {
+            for (((gi, &xi), &m), &a) in g.iter_mut().zip(x).zip(&self.mean).zip(&self.w_inv_var) {
+                *gi -= a * (xi - m);
             }
         }
+        // 16 partial sums so that the loop vectorises, added up in f64
+        const L: usize = 16;
+        let (cx, cm, ca) = (
+            x.chunks_exact(L),
+            self.mean.chunks_exact(L),
+            self.w_inv_var.chunks_exact(L),
+        );
+        let mut sq: f64 = cx
+            .remainder()
+            .iter()
+            .zip(cm.remainder())
+            .zip(ca.remainder())
+            .map(|((&xi, &m), &a)| f64::from((xi - m) * (xi - m) * a))
+            .sum();
+        let mut acc = [0.0f32; L];
+        for ((xc, mc), ac) in cx.zip(cm).zip(ca) {
+            for t in 0..L {
+                let d = xc[t] - mc[t];
+                acc[t] += d * d * ac[t];
+            }
+        }
+        sq += acc.iter().map(|&v| f64::from(v)).sum::<f64>();
         self.constant - 0.5 * sq
     }
 }

@@ -99,6 +99,31 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
     }
 }
 
+/// `c (m × n) = aᵀ · b` for `a` of shape `k × m` and `b` of shape `k × n` (column-major): one dot product
+/// of contiguous columns per entry, with 8 partial sums so that it vectorises. (nalgebra's `gemm_tr`
+/// does the same with two-wide partial sums, and was the slowest part of the backward pass.)
+fn mm_tn(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    const L: usize = 8;
+    for (j, cj) in c.chunks_exact_mut(m).enumerate().take(n) {
+        let bj = &b[j * k..(j + 1) * k];
+        for (r, cr) in cj.iter_mut().enumerate() {
+            let ar = &a[r * k..(r + 1) * k];
+            let (ca, cb) = (ar.chunks_exact(L), bj.chunks_exact(L));
+            let mut tail = 0.0f32;
+            for (&u, &v) in ca.remainder().iter().zip(cb.remainder()) {
+                tail += u * v;
+            }
+            let mut acc = [0.0f32; L];
+            for (u, v) in ca.zip(cb) {
+                for t in 0..L {
+                    acc[t] += u[t] * v[t];
+                }
+            }
+            *cr = acc.iter().sum::<f32>() + tail;
+        }
+    }
+}
+
 fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
     if m.shape() != (r, c) {
         *m = DMatrix::zeros(r, c);
@@ -183,9 +208,15 @@ pub fn backward(
         transpose_into(prev.as_slice(), fi, n, trans.as_mut_slice());
         gw.gemm(1.0, &*dz, &*trans, 0.0);
         // dA = Wᵀ·dZ by dot products over W's contiguous columns (no transposed copy of W)
-        let w = DMatrixView::from_slice(&params[o..o + fi * fo], fo, fi);
         resize(da, fi, n);
-        da.gemm_tr(1.0, &w, &*dz, 0.0);
+        mm_tn(
+            fi,
+            n,
+            fo,
+            &params[o..o + fi * fo],
+            dz.as_slice(),
+            da.as_mut_slice(),
+        );
         match shape.activation {
             Activation::Relu => {
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {

@@ -91,6 +91,18 @@ pub fn direction(
     bandwidth: Bandwidth,
     out: &mut DMatrix<f32>,
 ) -> f64 {
+    weighted_direction(x, scores, bandwidth, 1.0, out)
+}
+
+/// Eq. (1) with the repulsion term multiplied by `repulsion` (1 is eq. (1); the reference BNN's
+/// `K·S − ∇K/N` is, up to Adam's scale invariance, `repulsion = 1/N`).
+pub fn weighted_direction(
+    x: &DMatrix<f32>,
+    scores: &DMatrix<f32>,
+    bandwidth: Bandwidth,
+    repulsion: f64,
+    out: &mut DMatrix<f32>,
+) -> f64 {
     assert_eq!(x.shape(), scores.shape(), "svgd: scores shape");
     if out.shape() != x.shape() {
         *out = DMatrix::zeros(x.nrows(), x.ncols());
@@ -101,7 +113,7 @@ pub fn direction(
     out.gemm(1.0, scores, &kf, 0.0);
     // repulsion: (X·diag(K·1) − X·K) / h²
     let xk = x * &kf;
-    let inv_h2 = (1.0 / h2) as f32;
+    let inv_h2 = (repulsion / h2) as f32;
     let d = x.nrows().max(1);
     for (i, ((o, xi), xki)) in out
         .as_mut_slice()
