@@ -107,3 +107,80 @@ pub fn load_posterior(path: &Path) -> Result<Posterior> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     decode_posterior(&bytes).with_context(|| path.display().to_string())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::density::DiagGaussian;
+    use crate::net::MlpShape;
+    use pacoh_core::{Activation, NormStats, Target};
+
+    fn priors() -> Priors {
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![3],
+            output_dim: 1,
+            activation: Activation::Tanh,
+        };
+        let d = shape.n_params() + 1;
+        let g = |k: f32| DiagGaussian {
+            mean: (0..d).map(|i| (i as f32 * 0.37 + k).sin() / 3.0).collect(),
+            log_var: (0..d).map(|i| -1.0 - (i as f32 * 0.11 + k).cos()).collect(),
+        };
+        Priors {
+            shape,
+            norm: NormStats::from_slices(&[0.1], &[2.5], &[5.0], &[1.5]).unwrap(),
+            target: Target::Absolute,
+            priors: vec![g(0.0), g(1.0)],
+        }
+    }
+
+    #[test]
+    fn priors_and_posteriors_round_trip_exactly() {
+        let p = priors();
+        let bytes = encode_priors(&p).unwrap();
+        assert_eq!(decode_priors(&bytes).unwrap(), p);
+        let post = Posterior {
+            shape: p.shape.clone(),
+            norm: p.norm.clone(),
+            target: Target::Delta,
+            particles: p.priors.iter().map(|g| g.mean.clone()).collect(),
+        };
+        let b = encode_posterior(&post).unwrap();
+        let back = decode_posterior(&b).unwrap();
+        assert_eq!(back, post);
+        // bit for bit, not just ==
+        for (a, b) in back
+            .particles
+            .iter()
+            .flatten()
+            .zip(post.particles.iter().flatten())
+        {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+
+    #[test]
+    fn damaged_or_foreign_files_are_refused_with_a_reason() {
+        let bytes = encode_priors(&priors()).unwrap();
+        let mut bad = bytes.clone();
+        bad[20] ^= 1;
+        assert!(decode_priors(&bad).unwrap_err().to_string().contains("CRC"));
+        assert!(decode_priors(&bytes[..bytes.len() - 3]).is_err());
+        assert!(
+            decode_posterior(&bytes)
+                .unwrap_err()
+                .to_string()
+                .contains("it is a priors file")
+        );
+        let mut v = bytes.clone();
+        v[8] = 9;
+        assert!(
+            decode_priors(&v)
+                .unwrap_err()
+                .to_string()
+                .contains("version 9")
+        );
+        assert!(decode_priors(b"short").is_err());
+    }
+}

@@ -16,13 +16,13 @@ pub struct AdamConfig {
 }
 
 impl AdamConfig {
-    /// Adam with step size `lr` and the usual β₁ = 0.9, β₂ = 0.999, ε = 1e-8.
+    /// Adam with step size `lr` and the reference's (Keras') β₁ = 0.9, β₂ = 0.999, ε = 1e-7.
     pub fn with_lr(lr: f64) -> Self {
         Self {
             lr,
             beta1: 0.9,
             beta2: 0.999,
-            eps: 1e-8,
+            eps: 1e-7,
         }
     }
 }
@@ -48,18 +48,17 @@ impl Adam {
     }
 
     /// One step that **ascends** along `direction` (a gradient of something to maximise, or an SVGD
-    /// direction): `x += lr · m̂ / (√v̂ + ε)`.
+    /// direction), in Keras' form (the reference's optimiser): `x += lr·√(1−β₂ᵗ)/(1−β₁ᵗ) · m / (√v + ε)`.
     pub fn ascend(&mut self, x: &mut [f32], direction: &[f32]) {
         assert_eq!(x.len(), self.m.len(), "Adam: parameter count changed");
         assert_eq!(direction.len(), self.m.len(), "Adam: direction length");
         self.t += 1;
         let c = &self.cfg;
-        // bias corrections folded into the step size and ε (the usual rearrangement), in f32 so that the
-        // loop vectorises
+        // bias corrections folded into the step size, in f32 so that the loop vectorises
         let bc1 = 1.0 - c.beta1.powi(self.t);
         let bc2 = 1.0 - c.beta2.powi(self.t);
         let step = (c.lr * bc2.sqrt() / bc1) as f32;
-        let eps = (c.eps * bc2.sqrt()) as f32;
+        let eps = c.eps as f32;
         let (b1, b2) = (c.beta1 as f32, c.beta2 as f32);
         for (((xi, &g), m), v) in x
             .iter_mut()

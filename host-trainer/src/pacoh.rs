@@ -591,3 +591,155 @@ mod tests {
         assert!(worst < 5e-3, "worst relative error {worst}");
     }
 }
+
+/// End-to-end statistics of the learners on the sinusoid family (small sizes so that they run in seconds).
+#[cfg(test)]
+mod learning_tests {
+    use super::*;
+    use crate::bnn::{Posterior, PosteriorConfig};
+    use crate::data::{Dataset, Task, fit_normalization, normalize_task};
+    use crate::metrics::evaluate;
+    use crate::sinusoid::SinusoidTask;
+    use pacoh_core::{Activation, Target};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn task(t: &SinusoidTask, n: usize, label: &str, rng: &mut ChaCha8Rng) -> Task {
+        let pts = t.points(n, rng);
+        Task {
+            label: label.into(),
+            x: pts.iter().map(|p| p.0 as f32).collect(),
+            y: pts.iter().map(|p| p.1 as f32).collect(),
+            episodes: None,
+        }
+    }
+
+    /// Priors meta-learned on tasks of a narrow family give a lower test NLL (and RMSE) on new tasks of
+    /// that family than the fixed prior does, from the same few context points.
+    #[test]
+    fn meta_learned_prior_beats_the_fixed_prior_on_a_narrow_family() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let train = Dataset {
+            input_names: vec!["x".into()],
+            output_names: vec!["y".into()],
+            target: Target::Absolute,
+            tasks: (0..10)
+                .map(|i| task(&SinusoidTask::draw(&mut rng), 15, &i.to_string(), &mut rng))
+                .collect(),
+        };
+        let norm = fit_normalization(&train);
+        let tasks: Vec<NormTask> = train
+            .tasks
+            .iter()
+            .map(|t| normalize_task(&norm, t))
+            .collect();
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![24, 24],
+            output_dim: 1,
+            activation: Activation::Tanh,
+        };
+        let mcfg = MetaConfig {
+            priors: 2,
+            samples_per_prior: 4,
+            batch_size: 10,
+            iterations: 800,
+            lr: 1e-2,
+            ..Default::default()
+        };
+        let priors = Priors {
+            priors: meta_train(&shape, &mcfg, &tasks, &mut rng, |_, _| {}),
+            shape: shape.clone(),
+            norm,
+            target: Target::Absolute,
+        };
+        let pcfg = PosteriorConfig {
+            iterations: 300,
+            lr: 1e-2,
+            particles_per_prior: 3,
+            particles: 6,
+            ..Default::default()
+        };
+        let (mut meta_nll, mut flat_nll, mut meta_rmse, mut flat_rmse) = (0.0, 0.0, 0.0, 0.0);
+        for i in 0..4 {
+            let t = SinusoidTask::draw(&mut rng);
+            let ctx = Dataset {
+                tasks: vec![task(&t, 5, "c", &mut rng)],
+                ..train.clone()
+            };
+            let q = task(&t, 100, "q", &mut rng);
+            let meta = priors.adapt(&ctx.tasks[0], &pcfg, &mut rng, |_, _| {});
+            let flat = Posterior::fit_fixed_prior(&shape, &ctx, 0, &pcfg, &mut rng, |_, _| {});
+            let (m, f) = (
+                evaluate(&meta.predict(&q.x), &q.y),
+                evaluate(&flat.predict(&q.x), &q.y),
+            );
+            eprintln!("task {i}: meta {m:?} flat {f:?}");
+            meta_nll += m.nll;
+            flat_nll += f.nll;
+            meta_rmse += m.rmse;
+            flat_rmse += f.rmse;
+        }
+        assert!(
+            meta_nll < flat_nll,
+            "NLL meta {meta_nll} vs fixed prior {flat_nll}"
+        );
+        assert!(
+            meta_rmse < flat_rmse,
+            "RMSE meta {meta_rmse} vs fixed prior {flat_rmse}"
+        );
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_priors_and_posterior() {
+        let run = |seed: u64| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let tasks: Vec<NormTask> = (0..4)
+                .map(|_| {
+                    let t = SinusoidTask::draw(&mut rng);
+                    let p = t.points(6, &mut rng);
+                    NormTask {
+                        x: nalgebra::DMatrix::from_fn(1, 6, |_, c| (p[c].0 / 3.0) as f32),
+                        y: nalgebra::DMatrix::from_fn(1, 6, |_, c| (p[c].1 - 5.0) as f32),
+                    }
+                })
+                .collect();
+            let shape = MlpShape {
+                input_dim: 1,
+                hidden: vec![8],
+                output_dim: 1,
+                activation: Activation::Relu,
+            };
+            let cfg = MetaConfig {
+                priors: 2,
+                samples_per_prior: 3,
+                iterations: 20,
+                meta_batch_size: 2,
+                batch_size: 3,
+                ..Default::default()
+            };
+            let pr = meta_train(&shape, &cfg, &tasks, &mut rng, |_, _| {});
+            let pcfg = PosteriorConfig {
+                iterations: 20,
+                batch_size: 4,
+                particles_per_prior: 2,
+                ..Default::default()
+            };
+            let post = crate::bnn::fit(
+                &shape,
+                &pr,
+                2,
+                crate::bnn::sample_from_priors(&pr, 2, &mut rng),
+                &tasks[0],
+                &pcfg,
+                &mut rng,
+                |_, _| {},
+            );
+            (pr, post)
+        };
+        let (a, b) = (run(7), run(7));
+        assert_eq!(a.0, b.0);
+        assert_eq!(a.1, b.1);
+        assert_ne!(a.0, run(8).0);
+    }
+}
