@@ -12,6 +12,7 @@
 //! a backward pass of twice the forward's cost); for `gemm`, `2 · 32 · 32 · n`.
 //!
 //! Run: `cargo bench -p pacoh-host --bench training`.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::DMatrix;

@@ -111,6 +111,7 @@ pub(crate) fn particle_log_lik(
 
 /// Backward pass after [`particle_log_lik`]: writes the gradient of `Σ_seg w_seg · ll_seg` with respect to
 /// `theta` into `grad` (overwritten).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn particle_log_lik_grad(
     shape: &MlpShape,
     theta: &[f32],
@@ -378,6 +379,78 @@ pub fn fit<R: Rng>(
     svgd.particles()
 }
 
+/// Checks that a shape is usable and that normalisation statistics fit it.
+pub fn check_shape_and_norm(shape: &MlpShape, norm: &NormStats) -> anyhow::Result<()> {
+    if shape.input_dim == 0
+        || shape.output_dim == 0
+        || shape.hidden.is_empty()
+        || shape.hidden.contains(&0)
+    {
+        anyhow::bail!("unusable network shape {shape:?}");
+    }
+    norm.validate(shape.input_dim, shape.output_dim)
+        .map_err(|e| anyhow::anyhow!("normalisation statistics: {e}"))
+}
+
+impl Posterior {
+    /// Checks that the sizes agree and every value is finite.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        check_shape_and_norm(&self.shape, &self.norm)?;
+        let dim = self.shape.n_params() + self.shape.output_dim;
+        if self.particles.is_empty() {
+            anyhow::bail!("no particle in the posterior");
+        }
+        for (i, p) in self.particles.iter().enumerate() {
+            if p.len() != dim {
+                anyhow::bail!(
+                    "particle {i} has {} values, the network needs {dim}",
+                    p.len()
+                );
+            }
+            if !p.iter().all(|v| v.is_finite()) {
+                anyhow::bail!("particle {i} has a non-finite value");
+            }
+        }
+        Ok(())
+    }
+
+    /// The BNN without meta-learning on a task (data units): normalisation fitted on the task itself,
+    /// `cfg.particles` particles from the reference's initialisation, the fixed isotropic prior.
+    pub fn fit_fixed_prior<R: Rng>(
+        shape: &MlpShape,
+        data: &crate::data::Dataset,
+        task: usize,
+        cfg: &PosteriorConfig,
+        rng: &mut R,
+        progress: impl FnMut(usize, f64),
+    ) -> Posterior {
+        let one = crate::data::Dataset {
+            tasks: vec![data.tasks[task].clone()],
+            ..data.clone()
+        };
+        let norm = crate::data::fit_normalization(&one);
+        let t = crate::data::normalize_task(&norm, &one.tasks[0]);
+        let init = fixed_prior_init(shape, cfg, cfg.particles, rng);
+        let prior = fixed_prior(shape, cfg);
+        let particles = fit(
+            shape,
+            std::slice::from_ref(&prior),
+            cfg.particles,
+            init,
+            &t,
+            cfg,
+            rng,
+            progress,
+        );
+        Posterior {
+            shape: shape.clone(),
+            norm,
+            target: data.target,
+            particles,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -479,77 +552,5 @@ mod tests {
         // and the fit is good near the data
         let mean0: f64 = pr.means.iter().map(|m| f64::from(m[(0, 3)])).sum::<f64>() / 10.0;
         assert!((mean0 - 1.0f64.sin()).abs() < 0.15, "{mean0}");
-    }
-}
-
-/// Checks that a shape is usable and that normalisation statistics fit it.
-pub fn check_shape_and_norm(shape: &MlpShape, norm: &NormStats) -> anyhow::Result<()> {
-    if shape.input_dim == 0
-        || shape.output_dim == 0
-        || shape.hidden.is_empty()
-        || shape.hidden.contains(&0)
-    {
-        anyhow::bail!("unusable network shape {shape:?}");
-    }
-    norm.validate(shape.input_dim, shape.output_dim)
-        .map_err(|e| anyhow::anyhow!("normalisation statistics: {e}"))
-}
-
-impl Posterior {
-    /// Checks that the sizes agree and every value is finite.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        check_shape_and_norm(&self.shape, &self.norm)?;
-        let dim = self.shape.n_params() + self.shape.output_dim;
-        if self.particles.is_empty() {
-            anyhow::bail!("no particle in the posterior");
-        }
-        for (i, p) in self.particles.iter().enumerate() {
-            if p.len() != dim {
-                anyhow::bail!(
-                    "particle {i} has {} values, the network needs {dim}",
-                    p.len()
-                );
-            }
-            if !p.iter().all(|v| v.is_finite()) {
-                anyhow::bail!("particle {i} has a non-finite value");
-            }
-        }
-        Ok(())
-    }
-
-    /// The BNN without meta-learning on a task (data units): normalisation fitted on the task itself,
-    /// `cfg.particles` particles from the reference's initialisation, the fixed isotropic prior.
-    pub fn fit_fixed_prior<R: Rng>(
-        shape: &MlpShape,
-        data: &crate::data::Dataset,
-        task: usize,
-        cfg: &PosteriorConfig,
-        rng: &mut R,
-        progress: impl FnMut(usize, f64),
-    ) -> Posterior {
-        let one = crate::data::Dataset {
-            tasks: vec![data.tasks[task].clone()],
-            ..data.clone()
-        };
-        let norm = crate::data::fit_normalization(&one);
-        let t = crate::data::normalize_task(&norm, &one.tasks[0]);
-        let init = fixed_prior_init(shape, cfg, cfg.particles, rng);
-        let prior = fixed_prior(shape, cfg);
-        let particles = fit(
-            shape,
-            std::slice::from_ref(&prior),
-            cfg.particles,
-            init,
-            &t,
-            cfg,
-            rng,
-            progress,
-        );
-        Posterior {
-            shape: shape.clone(),
-            norm,
-            target: data.target,
-            particles,
-        }
     }
 }

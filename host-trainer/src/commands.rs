@@ -176,7 +176,7 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 /// Updates a step progress bar every `every` steps (drawing on every step would cost more than the step).
 fn tick(pb: &ProgressBar, step: usize, total: usize, msg: impl FnOnce() -> String) {
     let every = (total / 200).max(1);
-    if step % every == 0 || step + 1 == total {
+    if step.is_multiple_of(every) || step + 1 == total {
         pb.set_position(step as u64 + 1);
         pb.set_message(msg());
     }

@@ -31,6 +31,7 @@ pub fn normal_cdf(z: f64) -> f64 {
 }
 
 /// The metrics of predictions `pred` against targets `y` (`n × output_dim`, row-major).
+#[allow(clippy::needless_range_loop)] // particles index several parallel arrays
 pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
     let np = pred.means.len();
     let d = pred.means[0].nrows();

@@ -203,6 +203,10 @@ pub struct StepStats {
     pub mll: f64,
 }
 
+/// A meta-batch: inputs and targets of the chosen tasks' minibatches side by side, their column segments,
+/// and the task indices.
+type MetaBatch = (DMatrix<f32>, DMatrix<f32>, Vec<(usize, usize)>, Vec<usize>);
+
 /// The meta-learner: K prior particles moved by SVGD.
 pub struct MetaLearner<'a> {
     shape: &'a MlpShape,
@@ -278,10 +282,7 @@ impl<'a> MetaLearner<'a> {
     }
 
     /// Draws a meta-batch: the chosen tasks' minibatches side by side and their column segments.
-    fn meta_batch<R: Rng>(
-        &mut self,
-        rng: &mut R,
-    ) -> (DMatrix<f32>, DMatrix<f32>, Vec<(usize, usize)>, Vec<usize>) {
+    fn meta_batch<R: Rng>(&mut self, rng: &mut R) -> MetaBatch {
         let ids = self.task_stream.next_batch(self.cfg.meta_batch_size, rng);
         let (mut bx, mut by, mut segs) = (Vec::new(), Vec::new(), Vec::new());
         for &t in &ids {
@@ -300,6 +301,7 @@ impl<'a> MetaLearner<'a> {
 
     /// The estimated `log q_k` of every prior, the MLL part alone, and the gradient of `log q_k` (`2D × K`)
     /// on a given meta-batch with the current noise, without moving anything (the estimator that [`MetaLearner::step`] ascends).
+    #[allow(clippy::needless_range_loop)] // priors and tasks index several parallel arrays
     pub fn log_prob_and_score(
         &mut self,
         x: &DMatrix<f32>,
