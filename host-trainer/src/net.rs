@@ -80,6 +80,7 @@ pub struct Tape {
     grad_a: DMatrix<f32>,
     grad_b: DMatrix<f32>,
     trans: DMatrix<f32>,
+    w_t: DMatrix<f32>,
 }
 
 impl Tape {
@@ -99,30 +100,47 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
     }
 }
 
-/// `c (m × n) = aᵀ · b` for `a` of shape `k × m` and `b` of shape `k × n` (column-major): one dot product
-/// of contiguous columns per entry, with 8 partial sums so that it vectorises. (nalgebra's `gemm_tr`
-/// does the same with two-wide partial sums, and was the slowest part of the backward pass.)
+/// `c (m × n) = aᵀ · b` for `a` of shape `k × m` and `b` of shape `k × n` (column-major): dot products of
+/// contiguous columns, four rows of `c` at a time (four independent accumulator chains sharing each load of
+/// `b`), 8 lanes each, so that the loop vectorises and is not bound by the latency of one add chain.
+/// (nalgebra's `gemm_tr` does one two-wide chain per entry and was the slowest part of the backward pass.)
 fn mm_tn(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     const L: usize = 8;
+    const R: usize = 4;
+    let kc = k / L * L;
     for (j, cj) in c.chunks_exact_mut(m).enumerate().take(n) {
         let bj = &b[j * k..(j + 1) * k];
-        for (r, cr) in cj.iter_mut().enumerate() {
-            let ar = &a[r * k..(r + 1) * k];
-            let (ca, cb) = (ar.chunks_exact(L), bj.chunks_exact(L));
-            let mut tail = 0.0f32;
-            for (&u, &v) in ca.remainder().iter().zip(cb.remainder()) {
-                tail += u * v;
-            }
-            let mut acc = [0.0f32; L];
-            for (u, v) in ca.zip(cb) {
-                for t in 0..L {
-                    acc[t] += u[t] * v[t];
+        let mut r = 0;
+        while r + R <= m {
+            let cols: [&[f32]; R] = std::array::from_fn(|q| &a[(r + q) * k..(r + q + 1) * k]);
+            let mut acc = [[0.0f32; L]; R];
+            let mut p = 0;
+            while p < kc {
+                let bv = &bj[p..p + L];
+                for q in 0..R {
+                    let av = &cols[q][p..p + L];
+                    for t in 0..L {
+                        acc[q][t] += av[t] * bv[t];
+                    }
                 }
+                p += L;
             }
-            *cr = acc.iter().sum::<f32>() + tail;
+            for q in 0..R {
+                let tail: f32 = (kc..k).map(|p| cols[q][p] * bj[p]).sum();
+                cj[r + q] = acc[q].iter().sum::<f32>() + tail;
+            }
+            r += R;
+        }
+        for (rr, cr) in cj.iter_mut().enumerate().skip(r) {
+            let ar = &a[rr * k..(rr + 1) * k];
+            *cr = ar.iter().zip(bj).map(|(&u, &v)| u * v).sum();
         }
     }
 }
+
+/// nalgebra multiplies matrices with more than this many rows and columns with its blocked kernel
+/// (`matrixmultiply`), smaller ones column by column.
+const NARROW_BATCH: usize = 5;
 
 fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
     if m.shape() != (r, c) {
@@ -181,6 +199,7 @@ pub fn backward(
         grad_a,
         grad_b,
         trans,
+        w_t,
     } = tape;
     // `dz` holds ∂L/∂Z of the current layer; it alternates between the two scratch matrices.
     resize(grad_a, d_out.nrows(), n);
@@ -207,16 +226,17 @@ pub fn backward(
         let prev = &outs[l - 1];
         transpose_into(prev.as_slice(), fi, n, trans.as_mut_slice());
         gw.gemm(1.0, &*dz, &*trans, 0.0);
-        // dA = Wᵀ·dZ by dot products over W's contiguous columns (no transposed copy of W)
+        // dA = Wᵀ·dZ: for batches wide enough for nalgebra's blocked product, through a transposed copy
+        // of W; for narrow batches by dot products (no copy)
         resize(da, fi, n);
-        mm_tn(
-            fi,
-            n,
-            fo,
-            &params[o..o + fi * fo],
-            dz.as_slice(),
-            da.as_mut_slice(),
-        );
+        let w = &params[o..o + fi * fo];
+        if n > NARROW_BATCH && fi > NARROW_BATCH {
+            resize(w_t, fi, fo);
+            transpose_into(w, fo, fi, w_t.as_mut_slice());
+            da.gemm(1.0, &*w_t, &*dz, 0.0);
+        } else {
+            mm_tn(fi, n, fo, w, dz.as_slice(), da.as_mut_slice());
+        }
         match shape.activation {
             Activation::Relu => {
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {

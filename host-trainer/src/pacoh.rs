@@ -222,10 +222,25 @@ pub struct MetaLearner<'a> {
     samples: Vec<NetSample>,
 }
 
+impl NetSample {
+    /// Draws `eps` (`dim` standard normals) from `seed`, with Xoshiro256++ (a fixed, documented algorithm,
+    /// about twice as fast as ChaCha8 here, where ~10⁵ normals are drawn per step).
+    fn draw(&mut self, dim: usize) {
+        let mut r =
+            <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(self.seed);
+        self.eps.clear();
+        self.eps
+            .extend((0..dim).map(|_| r.sample::<f32, _>(StandardNormal)));
+        self.fresh = false;
+    }
+}
+
 /// One sampled network of the MLL estimate and its buffers (kept across steps).
 #[derive(Clone, Debug, Default)]
 struct NetSample {
     seed: u64,
+    /// `eps` must be drawn from `seed` before use.
+    fresh: bool,
     eps: Vec<f32>,
     theta: Vec<f32>,
     ll: Vec<f64>,
@@ -324,6 +339,9 @@ impl<'a> MetaLearner<'a> {
             .enumerate()
             .for_each(|(kj, sm)| {
                 let k = kj / s_n;
+                if sm.fresh {
+                    sm.draw(dim);
+                }
                 let mean = &phi.as_slice()[k * 2 * dim..k * 2 * dim + dim];
                 sm.theta.clear();
                 sm.theta.extend(
@@ -399,16 +417,11 @@ impl<'a> MetaLearner<'a> {
     /// Draws fresh noise `ε` for every sampled network: one seed per network drawn in order from `rng`,
     /// so that the noise does not depend on the number of threads.
     fn draw_noise<R: Rng>(&mut self, rng: &mut R) {
-        let dim = self.phi.nrows() / 2;
         for sm in &mut self.samples {
             sm.seed = rng.random();
+            // drawn inside the next forward pass, in parallel (one region per step fewer)
+            sm.fresh = true;
         }
-        self.samples.par_iter_mut().for_each(|sm| {
-            let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(sm.seed);
-            sm.eps.clear();
-            sm.eps
-                .extend((0..dim).map(|_| r.sample::<f32, _>(StandardNormal)));
-        });
     }
 
     /// One SVGD step on the priors.
@@ -603,17 +616,27 @@ mod learning_tests {
     use crate::metrics::evaluate;
     use crate::sinusoid::SinusoidTask;
     use pacoh_core::{Activation, Target};
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn task(t: &SinusoidTask, n: usize, label: &str, rng: &mut ChaCha8Rng) -> Task {
-        let pts = t.points(n, rng);
-        Task {
-            label: label.into(),
-            x: pts.iter().map(|p| p.0 as f32).collect(),
-            y: pts.iter().map(|p| p.1 as f32).collect(),
-            episodes: None,
-        }
+    /// A narrow family: `A·sin(x) + c` with `A ~ U(0.9, 1.1)`, `c ~ N(0, 0.1²)`, `x ~ U(−3, 3)`, noise 0.05.
+    fn narrow_task(n: usize, label: &str, rng: &mut ChaCha8Rng) -> (Task, Task) {
+        let a: f64 = rng.random_range(0.9..1.1);
+        let c: f64 = 0.1 * rng.sample::<f64, _>(rand_distr::StandardNormal);
+        let mut draw = |n: usize| {
+            let xs: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+            let ys: Vec<f64> = xs
+                .iter()
+                .map(|&x| a * x.sin() + c + 0.05 * rng.sample::<f64, _>(rand_distr::StandardNormal))
+                .collect();
+            Task {
+                label: label.into(),
+                x: xs.iter().map(|&v| v as f32).collect(),
+                y: ys.iter().map(|&v| v as f32).collect(),
+                episodes: None,
+            }
+        };
+        (draw(n), draw(100))
     }
 
     /// Priors meta-learned on tasks of a narrow family give a lower test NLL (and RMSE) on new tasks of
@@ -625,8 +648,8 @@ mod learning_tests {
             input_names: vec!["x".into()],
             output_names: vec!["y".into()],
             target: Target::Absolute,
-            tasks: (0..10)
-                .map(|i| task(&SinusoidTask::draw(&mut rng), 15, &i.to_string(), &mut rng))
+            tasks: (0..12)
+                .map(|i| narrow_task(20, &i.to_string(), &mut rng).0)
                 .collect(),
         };
         let norm = fit_normalization(&train);
@@ -637,7 +660,7 @@ mod learning_tests {
             .collect();
         let shape = MlpShape {
             input_dim: 1,
-            hidden: vec![24, 24],
+            hidden: vec![16, 16],
             output_dim: 1,
             activation: Activation::Tanh,
         };
@@ -645,8 +668,8 @@ mod learning_tests {
             priors: 2,
             samples_per_prior: 4,
             batch_size: 10,
-            iterations: 800,
-            lr: 1e-2,
+            iterations: 1500,
+            lr: 5e-3,
             ..Default::default()
         };
         let priors = Priors {
@@ -663,13 +686,12 @@ mod learning_tests {
             ..Default::default()
         };
         let (mut meta_nll, mut flat_nll, mut meta_rmse, mut flat_rmse) = (0.0, 0.0, 0.0, 0.0);
-        for i in 0..4 {
-            let t = SinusoidTask::draw(&mut rng);
+        for i in 0..5 {
+            let (ctx, q) = narrow_task(5, "t", &mut rng);
             let ctx = Dataset {
-                tasks: vec![task(&t, 5, "c", &mut rng)],
+                tasks: vec![ctx],
                 ..train.clone()
             };
-            let q = task(&t, 100, "q", &mut rng);
             let meta = priors.adapt(&ctx.tasks[0], &pcfg, &mut rng, |_, _| {});
             let flat = Posterior::fit_fixed_prior(&shape, &ctx, 0, &pcfg, &mut rng, |_, _| {});
             let (m, f) = (
