@@ -90,9 +90,12 @@ pub struct EvalArgs {
     /// Posterior file (from `pacoh adapt`).
     #[arg(long)]
     pub model: PathBuf,
-    /// Test data (all its points are scored).
+    /// Test data (all its points are scored, or those of --task).
     #[arg(long)]
     pub data: PathBuf,
+    /// Score only the task with this `task` label.
+    #[arg(long)]
+    pub task: Option<String>,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,

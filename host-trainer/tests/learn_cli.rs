@@ -154,6 +154,16 @@ fn pipeline_from_generated_data_to_a_model_image() {
     let q = data.join("meta_test_query.csv");
     let out = ok(&pacoh(&["eval", "--model", s(&post), "--data", s(&q)]));
     assert!(out.contains("60 points: RMSE"), "{out}");
+    let out = ok(&pacoh(&[
+        "eval",
+        "--model",
+        s(&post),
+        "--data",
+        s(&q),
+        "--task",
+        "1",
+    ]));
+    assert!(out.contains("20 points: RMSE"), "{out}");
     let v: serde_json::Value = serde_json::from_str(&ok(&pacoh(&[
         "eval",
         "--model",
