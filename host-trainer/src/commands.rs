@@ -340,13 +340,17 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 /// Runs `pacoh eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let post = model_file::load_posterior(&a.model)?;
-    let data = data::read_paths(std::slice::from_ref(&a.data))?;
+    let mut data = data::read_paths(std::slice::from_ref(&a.data))?;
     check_dims(
         &data,
         post.shape.input_dim,
         post.shape.output_dim,
         &a.data.display().to_string(),
     )?;
+    if let Some(label) = &a.task {
+        let i = pick_task(&data, Some(label), &a.data)?;
+        data.tasks = vec![data.tasks.swap_remove(i)];
+    }
     let (x, y): (Vec<f32>, Vec<f32>) = (
         data.tasks
             .iter()
