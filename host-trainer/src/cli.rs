@@ -66,8 +66,8 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Validate an image and print its header, architecture, sizes and CRC status.
-    /// Exit status 0 for a valid image; otherwise one line naming the problem and status 1.
+    /// Validate an image and print its header, architecture, sizes and CRC status (or summarise a priors or
+    /// posterior file). Exit status 0 for a valid file; otherwise one line naming the problem and status 1.
     Inspect {
         /// The image file.
         file: PathBuf,
@@ -187,6 +187,17 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Inspect { file, json } => {
             let bytes = images::read_file(&file)?;
+            if bytes.starts_with(&model_file::PRIORS_MAGIC)
+                || bytes.starts_with(&model_file::POSTERIOR_MAGIC)
+            {
+                let v = model_file::summary(&bytes).with_context(|| file.display().to_string())?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&v)?);
+                } else {
+                    println!("{}: {}", file.display(), model_file::summary_text(&v));
+                }
+                return Ok(());
+            }
             let image = ModelImage::parse(&bytes)
                 .with_context(|| format!("{} is not a valid image", file.display()))?;
             if json {

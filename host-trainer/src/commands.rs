@@ -361,18 +361,26 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             .flat_map(|t| t.y.iter().copied())
             .collect(),
     );
-    let m = metrics::evaluate(&post.predict(&x), &y);
+    let pred = post.predict(&x);
+    let m = metrics::evaluate(&pred, &y);
+    // the particles' learned likelihood std (data units), averaged over particles, per output
+    let d = post.shape.output_dim;
+    let lik_std: Vec<f64> = (0..d)
+        .map(|k| pred.stds.iter().map(|s| f64::from(s[k])).sum::<f64>() / pred.stds.len() as f64)
+        .collect();
     if a.json {
         let mut v = metrics_json(&m);
         v["points"] = json!(data.n_points());
+        v["likelihood_std"] = json!(lik_std);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "{} points: RMSE {:.4}, NLL per point {:.4}, calibration error {:.4}",
+            "{} points: RMSE {:.4}, NLL per point {:.4}, calibration error {:.4}; learned likelihood std {:.4?}",
             data.n_points(),
             m.rmse,
             m.nll,
-            m.calibration
+            m.calibration,
+            lik_std
         );
     }
     Ok(())

@@ -108,6 +108,86 @@ pub fn load_posterior(path: &Path) -> Result<Posterior> {
     decode_posterior(&bytes).with_context(|| path.display().to_string())
 }
 
+fn mean_std(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = v.collect();
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// A JSON summary of a priors or posterior file: shape, counts, and per prior (or posterior) the spread
+/// of the network parameters and the likelihood std in data units.
+pub fn summary(bytes: &[u8]) -> Result<serde_json::Value> {
+    use serde_json::json;
+    if bytes.starts_with(&PRIORS_MAGIC) {
+        let p = decode_priors(bytes)?;
+        let n = p.shape.n_params();
+        let per: Vec<_> = p
+            .priors
+            .iter()
+            .map(|g| {
+                let (lv, _) = mean_std(g.log_var[..n].iter().map(|&v| f64::from(v)));
+                let (m, ms) = mean_std(g.mean[..n].iter().map(|&v| f64::from(v)));
+                let lik: Vec<f64> = (0..p.shape.output_dim)
+                    .map(|d| f64::from(g.mean[n + d]).exp() * f64::from(p.norm.output_std[d]))
+                    .collect();
+                json!({"weight_mean_avg": m, "weight_mean_std": ms, "weight_std_avg": (0.5 * lv).exp(),
+                       "likelihood_std_at_prior_mean": lik})
+            })
+            .collect();
+        Ok(
+            json!({"kind": "priors", "version": FILE_VERSION, "shape": p.shape, "parameters": n,
+                  "priors": per, "target": p.target.name()}),
+        )
+    } else {
+        let p = decode_posterior(bytes)?;
+        let n = p.shape.n_params();
+        let lik: Vec<f64> = (0..p.shape.output_dim)
+            .map(|d| {
+                mean_std(
+                    p.particles
+                        .iter()
+                        .map(|t| f64::from(t[n + d]).exp() * f64::from(p.norm.output_std[d])),
+                )
+                .0
+            })
+            .collect();
+        Ok(
+            json!({"kind": "posterior", "version": FILE_VERSION, "shape": p.shape, "parameters": n,
+                  "particles": p.particles.len(), "likelihood_std_avg": lik, "target": p.target.name()}),
+        )
+    }
+}
+
+/// One line of text from a [`summary`].
+pub fn summary_text(v: &serde_json::Value) -> String {
+    format!(
+        "{} file, version {}, network {} → {} → {} ({} activation, {} parameters), {}",
+        v["kind"].as_str().unwrap_or("?"),
+        v["version"],
+        v["shape"]["input_dim"],
+        v["shape"]["hidden"],
+        v["shape"]["output_dim"],
+        v["shape"]["activation"].as_str().unwrap_or("?"),
+        v["parameters"],
+        if v["kind"] == "priors" {
+            format!(
+                "{} priors: {}",
+                v["priors"].as_array().map_or(0, Vec::len),
+                v["priors"]
+            )
+        } else {
+            format!(
+                "{} particles, likelihood std {}",
+                v["particles"], v["likelihood_std_avg"]
+            )
+        }
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
