@@ -56,6 +56,10 @@ pub struct MetaTrainArgs {
     /// SVGD steps (overrides meta_train.iterations).
     #[arg(long)]
     pub iterations: Option<usize>,
+    /// Also save the priors every N steps, as `<out>.step<N>` (to choose the number of steps on validation
+    /// tasks: meta-training for too long overfits the meta-training tasks).
+    #[arg(long)]
+    pub save_every: Option<usize>,
     #[command(flatten)]
     #[allow(missing_docs)]
     pub common: Common,
@@ -224,10 +228,47 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     let t0 = Instant::now();
     let total = cfg.meta_train.iterations;
     let mut last = None;
-    let priors = pacoh::meta_train(&shape, &cfg.meta_train, &tasks, &mut rng, |i, st| {
-        last = Some(st);
-        tick(&pb, i, total, || format!("log q {:.3}", st.log_prob));
-    });
+    if a.save_every == Some(0) {
+        bail!("--save-every must be at least 1");
+    }
+    let mut saved = Vec::new();
+    let mut save_error = None;
+    let priors = pacoh::meta_train(
+        &shape,
+        &cfg.meta_train,
+        &tasks,
+        &mut rng,
+        |i, st, learner| {
+            last = Some(st);
+            tick(&pb, i, total, || format!("log q {:.3}", st.log_prob));
+            if a.save_every
+                .is_some_and(|e| (i + 1).is_multiple_of(e) && i + 1 < total)
+            {
+                let mut name = a
+                    .out
+                    .file_name()
+                    .map(|n| n.to_os_string())
+                    .unwrap_or_default();
+                name.push(format!(".step{}", i + 1));
+                let path = a.out.with_file_name(name);
+                let p = Priors {
+                    shape: shape.clone(),
+                    norm: norm.clone(),
+                    target: data.target,
+                    priors: learner.priors(),
+                };
+                match model_file::save_priors(&path, &p) {
+                    Ok(()) => saved.push(path),
+                    Err(e) => {
+                        save_error.get_or_insert(e);
+                    }
+                }
+            }
+        },
+    );
+    if let Some(e) = save_error {
+        return Err(e.context("cannot save intermediate priors"));
+    }
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
     let out = Priors {
@@ -248,6 +289,16 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
         last.map_or(f64::NAN, |s| s.log_prob),
         cpath.display()
     );
+    if !saved.is_empty() {
+        println!(
+            "intermediate priors: {}",
+            saved
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     Ok(())
 }
 

@@ -441,19 +441,19 @@ impl<'a> MetaLearner<'a> {
 }
 
 /// Meta-trains priors: `cfg.iterations` SVGD steps from the reference's initialisation; `progress(step,
-/// stats)` after every step.
+/// stats, learner)` after every step (the learner, e.g. to save intermediate priors).
 pub fn meta_train<R: Rng>(
     shape: &MlpShape,
     cfg: &MetaConfig,
     tasks: &[NormTask],
     rng: &mut R,
-    mut progress: impl FnMut(usize, StepStats),
+    mut progress: impl FnMut(usize, StepStats, &MetaLearner<'_>),
 ) -> Vec<DiagGaussian> {
     let init = init_priors(shape, cfg.priors, cfg.samples_per_prior, rng);
     let mut learner = MetaLearner::new(shape, cfg, tasks, &init);
     for it in 0..cfg.iterations {
         let st = learner.step(rng);
-        progress(it, st);
+        progress(it, st, &learner);
     }
     learner.priors()
 }
@@ -673,7 +673,7 @@ mod learning_tests {
             ..Default::default()
         };
         let priors = Priors {
-            priors: meta_train(&shape, &mcfg, &tasks, &mut rng, |_, _| {}),
+            priors: meta_train(&shape, &mcfg, &tasks, &mut rng, |_, _, _| {}),
             shape: shape.clone(),
             norm,
             target: Target::Absolute,
@@ -742,7 +742,7 @@ mod learning_tests {
                 batch_size: 3,
                 ..Default::default()
             };
-            let pr = meta_train(&shape, &cfg, &tasks, &mut rng, |_, _| {});
+            let pr = meta_train(&shape, &cfg, &tasks, &mut rng, |_, _, _| {});
             let pcfg = PosteriorConfig {
                 iterations: 20,
                 batch_size: 4,

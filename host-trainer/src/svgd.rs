@@ -7,12 +7,14 @@
 //! ```
 //!
 //! and `∇_{x_j} k(x_j, x_i) = k_ij (x_i − x_j) / h²`. Vectorised over the particles (one column each of a
-//! `D × N` matrix `X`, scores `S`): `Ψ = (S·K + (X·diag(K·1) − X·K) / h²) / N`. The learners hand `Ψ` to
-//! Adam as an ascent direction.
+//! `D × N` matrix `X`, scores `S`): `Ψ = (S·K + (X·diag(K·1) − X·K) / h²) / N`, computed as
+//! `((S − X/h²)·K + X·diag(K·1)/h²) / N` (one matrix product). The learners hand `Ψ` to Adam as an ascent
+//! direction.
 //!
 //! Differences from the reference, on purpose: the reference BNN (`bnn_svgd.py`) computes
 //! `K·S − ∇K / N`, which divides only the repulsion by `N` (operator precedence); we use eq. (1) as printed,
-//! for the meta-learner and the posterior alike.
+//! for the meta-learner and the posterior alike (`repulsion` in [`weighted_direction`] recovers the
+//! reference's weighting; on the sinusoid benchmark both give the same figures within noise).
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -110,21 +112,20 @@ pub fn weighted_direction(
     let n = x.ncols();
     let (k, h2) = kernel_matrix(x, bandwidth);
     let kf = k.map(|v| v as f32);
-    out.gemm(1.0, scores, &kf, 0.0);
-    // repulsion: (X·diag(K·1) − X·K) / h²
-    let xk = x * &kf;
+    // S·K + (X·diag(K·1) − X·K)/h² = (S − X/h²)·K + X·diag(K·1)/h²: one product instead of two
     let inv_h2 = (repulsion / h2) as f32;
+    let m = DMatrix::from_fn(x.nrows(), n, |r, c| scores[(r, c)] - inv_h2 * x[(r, c)]);
+    out.gemm(1.0, &m, &kf, 0.0);
     let d = x.nrows().max(1);
-    for (i, ((o, xi), xki)) in out
+    for (i, (o, xi)) in out
         .as_mut_slice()
         .chunks_exact_mut(d)
         .zip(x.as_slice().chunks_exact(d))
-        .zip(xk.as_slice().chunks_exact(d))
         .enumerate()
     {
-        let ks = k.column(i).sum() as f32;
-        for ((o, &a), &b) in o.iter_mut().zip(xi).zip(xki) {
-            *o += (a * ks - b) * inv_h2;
+        let ks = k.column(i).sum() as f32 * inv_h2;
+        for (o, &a) in o.iter_mut().zip(xi) {
+            *o += a * ks;
         }
     }
     *out /= n as f32;

@@ -259,26 +259,27 @@ fn bad_input_gives_one_error_line_and_leaves_nothing_behind() {
         assert!(e.contains(want), "{e}");
         assert!(!out.exists() && !d.join("never.pacoh.config.toml").exists());
     }
-    let e = one_error_line(&pacoh(&[
-        "meta-train",
-        "--data",
-        s(&d.join("data")),
-        "--out",
-        s(&out),
-        "--config",
-        s(&bad("typo.toml", "[meta_train]\nitertions = 3\n")),
-    ]));
-    assert!(e.contains("unknown field"), "{e}");
-    let e = one_error_line(&pacoh(&[
-        "meta-train",
-        "--data",
-        s(&d.join("data")),
-        "--out",
-        s(&out),
-        "--config",
-        s(&bad("neg.toml", "[meta_train]\nlr = -1.0\n")),
-    ]));
-    assert!(e.contains("meta_train.lr"), "{e}");
+    for (name, text, want) in [
+        (
+            "typo.toml",
+            "[meta_train]\nitertions = 3\n",
+            "unknown field",
+        ),
+        ("neg.toml", "[meta_train]\nlr = -1.0\n", "meta_train.lr"),
+        ("zero.toml", "[model]\nhidden = [8, 0]\n", "model.hidden"),
+    ] {
+        let c = bad(name, text);
+        let e = one_error_line(&pacoh(&[
+            "meta-train",
+            "--data",
+            s(&d.join("data")),
+            "--out",
+            s(&out),
+            "--config",
+            s(&c),
+        ]));
+        assert!(e.contains(want), "{e}");
+    }
 
     // a priors file where a posterior is expected, a query without its context task, a file with several tasks
     let p = d.join("p.pacoh");
