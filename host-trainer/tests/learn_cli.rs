@@ -108,6 +108,31 @@ fn pipeline_from_generated_data_to_a_model_image() {
         std::fs::read(&p2).unwrap(),
         "same seed, same priors"
     );
+    // intermediate priors
+    let p4 = d.join("p4.pacoh");
+    let out = ok(&pacoh(&[
+        "meta-train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&p4),
+        "--config",
+        s(&cfg),
+        "--seed",
+        "1",
+        "--save-every",
+        "15",
+    ]));
+    assert!(
+        out.contains("p4.pacoh.step15") && out.contains("p4.pacoh.step30"),
+        "{out}"
+    );
+    assert!(d.join("p4.pacoh.step30").is_file() && !d.join("p4.pacoh.step40").exists());
+    assert_eq!(
+        std::fs::read(&p4).unwrap(),
+        std::fs::read(&p1).unwrap(),
+        "saving does not change the result"
+    );
     assert_ne!(std::fs::read(&p1).unwrap(), std::fs::read(&p3).unwrap());
     let resolved = std::fs::read_to_string(d.join("p1.pacoh.config.toml")).unwrap();
     assert!(
