@@ -385,7 +385,7 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
 }
 
 fn metrics_json(m: &Metrics) -> serde_json::Value {
-    json!({"rmse": m.rmse, "nll": m.nll, "calibration_error": m.calibration})
+    json!({"rmse": m.rmse, "nll": m.nll, "calibration_error": m.calibration, "coverage": m.coverage})
 }
 
 /// Runs `pacoh eval`.
@@ -521,6 +521,7 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         "tasks": results.len(),
         "mean": metrics_json(&s.mean),
         "std_over_tasks": metrics_json(&s.std),
+        "levels": metrics::levels(),
         "adaptation_seconds_per_task": fit_secs,
         "wall_seconds": wall,
         "threads": rayon::current_num_threads(),
@@ -552,6 +553,15 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             s.std.nll,
             s.mean.calibration,
             s.std.calibration
+        );
+        println!(
+            "coverage at levels 0.05, 0.10, …, 0.95: {}",
+            s.mean
+                .coverage
+                .iter()
+                .map(|c| format!("{c:.2}"))
+                .collect::<Vec<_>>()
+                .join(" ")
         );
         println!(
             "adaptation {fit_secs:.3} s per task ({} steps), {wall:.1} s wall on {} threads",

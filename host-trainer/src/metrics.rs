@@ -23,6 +23,17 @@ pub struct Metrics {
     pub nll: f64,
     /// Calibration error (see the module docs).
     pub calibration: f64,
+    /// The calibration curve: for each level `q = 0.05, 0.10, …, 0.95`, the fraction of targets whose
+    /// predictive CDF value is ≤ q (averaged over outputs); a calibrated model has `coverage[i] ≈ q_i`.
+    pub coverage: [f64; LEVELS],
+}
+
+/// Number of calibration levels (0.05 … 0.95).
+pub const LEVELS: usize = 20;
+
+/// The calibration levels `0.05, 0.10, …, 0.95`.
+pub fn levels() -> [f64; LEVELS] {
+    std::array::from_fn(|i| 0.05 + 0.9 * i as f64 / (LEVELS - 1) as f64)
 }
 
 /// Standard normal CDF (via `erfc`, accurate in both tails).
@@ -37,7 +48,7 @@ pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
     let d = pred.means[0].nrows();
     let n = pred.means[0].ncols();
     assert_eq!(y.len(), n * d, "metrics: target count");
-    let levels: Vec<f64> = (0..20).map(|i| 0.05 + 0.9 * i as f64 / 19.0).collect();
+    let levels = levels();
     let mut sq = 0.0;
     let mut nll = 0.0;
     let mut below = vec![vec![0usize; levels.len()]; d];
@@ -80,7 +91,11 @@ pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
         })
         .sum::<f64>()
         / d as f64;
+    let coverage: [f64; LEVELS] = std::array::from_fn(|i| {
+        below.iter().map(|b| b[i] as f64 / n as f64).sum::<f64>() / d as f64
+    });
     Metrics {
+        coverage,
         rmse: (sq / (n * d) as f64).sqrt(),
         nll: nll / n as f64,
         calibration,
@@ -107,16 +122,28 @@ pub fn summarize(per_task: &[Metrics]) -> Summary {
     let (r, rs) = stat(|m| m.rmse);
     let (l, ls) = stat(|m| m.nll);
     let (c, cs) = stat(|m| m.calibration);
+    let cov: [(f64, f64); LEVELS] = std::array::from_fn(|i| {
+        let m = per_task.iter().map(|t| t.coverage[i]).sum::<f64>() / n;
+        let s = (per_task
+            .iter()
+            .map(|t| (t.coverage[i] - m).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        (m, s)
+    });
     Summary {
         mean: Metrics {
             rmse: r,
             nll: l,
             calibration: c,
+            coverage: cov.map(|v| v.0),
         },
         std: Metrics {
             rmse: rs,
             nll: ls,
             calibration: cs,
+            coverage: cov.map(|v| v.1),
         },
     }
 }
@@ -155,6 +182,9 @@ mod tests {
             "{m:?}"
         );
         assert!(m.calibration < 0.01, "{m:?}");
+        for (c, q) in m.coverage.iter().zip(levels()) {
+            assert!((c - q).abs() < 0.02, "coverage {c} at level {q}");
+        }
         // an over-confident predictor (std 0.2) is badly calibrated
         let bad = ParticlePredictions {
             means: vec![DMatrix::zeros(1, n)],
