@@ -10,7 +10,7 @@
 //!
 //! with `c(n) = 1/n` (the reference's BNN: exactly the log-posterior divided by `n`, the prior term scaled
 //! by the **dataset** size, not the minibatch size as in the reference's RL agent) or `1/√n` (the tempered
-//! posterior `p(D|θ)^{1/√n} P(θ)` of seed 1 §IV, `prior_scaling = "sqrt-n"`), and the prior weight `w`
+//! posterior `p(D|θ)^{1/√n} P(θ)` of seed 1 §IV, `prior_scaling = "sqrt-dataset-size"`), and the prior weight `w`
 //! (0.1). The prior is a fixed isotropic Gaussian, or, after meta-learning, particle `l` of group `k` uses
 //! the `k`-th meta-learned prior (`K·L` particles in all).
 
@@ -322,7 +322,6 @@ impl<'a> PosteriorSvgd<'a> {
             );
             (&batch.0, &batch.1)
         };
-        let segs = [(0usize, xb.ncols())];
         let (prepared, per_prior) = (&self.prepared, self.per_prior);
         let objective: f64 = self
             .scores
@@ -332,9 +331,7 @@ impl<'a> PosteriorSvgd<'a> {
             .zip(self.works.par_iter_mut())
             .enumerate()
             .map(|(i, ((g, th), work))| {
-                let ll = particle_log_lik(shape, th, xb.as_view(), yb, &segs, work)[0];
-                particle_log_lik_grad(shape, th, xb.as_view(), yb, &segs, &[1.0], work, g);
-                ll + prepared[i / per_prior].log_prob(th, Some(g))
+                particle_objective(shape, &prepared[i / per_prior], th, xb, yb, work, g)
             })
             .sum::<f64>()
             / n_part as f64;
@@ -355,6 +352,41 @@ impl<'a> PosteriorSvgd<'a> {
             .column_iter()
             .map(|c| c.iter().copied().collect())
             .collect()
+    }
+}
+
+/// The objective of one particle on a batch (average log-likelihood plus the weighted, scaled prior term;
+/// see the module docs), its gradient written into `grad`.
+fn particle_objective(
+    shape: &MlpShape,
+    prior: &WeightedGaussian,
+    theta: &[f32],
+    x: &DMatrix<f32>,
+    y: &DMatrix<f32>,
+    work: &mut Work,
+    grad: &mut [f32],
+) -> f64 {
+    let segs = [(0usize, x.ncols())];
+    let ll = particle_log_lik(shape, theta, x.as_view(), y, &segs, work)[0];
+    particle_log_lik_grad(shape, theta, x.as_view(), y, &segs, &[1.0], work, grad);
+    ll + prior.log_prob(theta, Some(grad))
+}
+
+impl PosteriorSvgd<'_> {
+    /// Particle `i`'s objective on the whole task and its gradient (what [`PosteriorSvgd::step`] ascends
+    /// on a full batch).
+    pub fn objective(&self, i: usize, theta: &[f32], grad: &mut [f32]) -> f64 {
+        grad.fill(0.0);
+        let mut work = Work::default();
+        particle_objective(
+            self.shape,
+            &self.prepared[i / self.per_prior],
+            theta,
+            &self.task.x,
+            &self.task.y,
+            &mut work,
+            grad,
+        )
     }
 }
 
@@ -425,8 +457,10 @@ impl Posterior {
         progress: impl FnMut(usize, f64),
     ) -> Posterior {
         let one = crate::data::Dataset {
+            input_names: data.input_names.clone(),
+            output_names: data.output_names.clone(),
+            target: data.target,
             tasks: vec![data.tasks[task].clone()],
-            ..data.clone()
         };
         let norm = crate::data::fit_normalization(&one);
         let t = crate::data::normalize_task(&norm, &one.tasks[0]);
@@ -499,6 +533,64 @@ mod tests {
             worst = worst.max((fd - f64::from(g[k])).abs() / (1.0 + fd.abs()));
         }
         assert!(worst < 5e-3, "worst relative error {worst}");
+    }
+
+    /// The objective the posterior ascends: the average log-likelihood plus c(n)·(w·ln P_nn + ln P_σ), for
+    /// both scalings, and its gradient against central differences.
+    #[test]
+    fn posterior_objective_weights_the_prior_terms_and_matches_finite_differences() {
+        let s = shape();
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let task = NormTask {
+            x: DMatrix::from_fn(1, 7, |_, c| c as f32 * 0.3 - 1.0),
+            y: DMatrix::from_fn(1, 7, |_, c| (c as f32).cos()),
+        };
+        for (scaling, c) in [
+            (PriorScaling::DatasetSize, 1.0 / 7.0),
+            (PriorScaling::SqrtDatasetSize, 1.0 / 7f64.sqrt()),
+        ] {
+            let cfg = PosteriorConfig {
+                prior_weight: 0.3,
+                prior_scaling: scaling,
+                ..Default::default()
+            };
+            let prior = fixed_prior(&s, &cfg);
+            let th = sample_from_priors(std::slice::from_ref(&prior), 1, &mut rng).remove(0);
+            let post = PosteriorSvgd::new(
+                &s,
+                std::slice::from_ref(&prior),
+                1,
+                vec![th.clone()],
+                &task,
+                &cfg,
+            );
+            let mut g = vec![0.0; th.len()];
+            let obj = post.objective(0, &th, &mut g);
+            let p = s.n_params();
+            let mut w = Work::default();
+            let ll = particle_log_lik(&s, &th, task.x.as_view(), &task.y, &[(0, 7)], &mut w)[0];
+            let nn = prior.log_prob(&th, |i| if i < p { 1.0 } else { 0.0 }, None);
+            let lik = prior.log_prob(&th, |i| if i < p { 0.0 } else { 1.0 }, None);
+            let want = ll + c * (0.3 * nn + lik);
+            assert!(
+                (obj - want).abs() < 1e-6 * (1.0 + want.abs()),
+                "{obj} vs {want}"
+            );
+            let h = 1e-2f32;
+            for k in [0, 5, 17, p - 1, p] {
+                let (mut a, mut b) = (th.clone(), th.clone());
+                a[k] += h;
+                b[k] -= h;
+                let mut tmp = vec![0.0; th.len()];
+                let fd = (post.objective(0, &a, &mut tmp) - post.objective(0, &b, &mut tmp))
+                    / (2.0 * f64::from(h));
+                assert!(
+                    (fd - f64::from(g[k])).abs() < 5e-3 * (1.0 + fd.abs()),
+                    "coordinate {k}: {fd} vs {}",
+                    g[k]
+                );
+            }
+        }
     }
 
     /// A BNN fitted to points in [−1, 1] is more uncertain (particles disagree more) at x = ±4.

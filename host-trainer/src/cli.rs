@@ -50,17 +50,19 @@ pub enum Command {
         /// Draw the weights at random (Glorot-uniform, independently per particle).
         #[arg(long)]
         random: bool,
-        /// Seed of the random weights: the same seed always gives the same image.
-        #[arg(long, default_value_t = 0)]
+        /// With --random: seed of the random weights (the same seed always gives the same image).
+        #[arg(long, default_value_t = 0, conflicts_with = "model")]
         seed: u64,
-        /// Architecture, one of the firmware's: car-2x32 or car-2x64 (two hidden layers of 32 or 64 units).
-        #[arg(long, default_value = "car-2x32")]
+        /// With --random: one of the firmware's architectures, car-2x32 or car-2x64 (two hidden layers of
+        /// 32 or 64 units).
+        #[arg(long, default_value = "car-2x32", conflicts_with = "model")]
         arch: String,
-        /// Hidden-layer activation.
-        #[arg(long, value_enum, default_value = "relu")]
+        /// With --random: hidden-layer activation.
+        #[arg(long, value_enum, default_value = "relu", conflicts_with = "model")]
         activation: ActivationArg,
-        /// Also store a constant aleatoric std (normalised units, > 0) for every particle and output.
-        #[arg(long, allow_negative_numbers = true)]
+        /// With --random: also store a constant aleatoric std (normalised units, > 0) for every particle
+        /// and output.
+        #[arg(long, allow_negative_numbers = true, conflicts_with = "model")]
         aleatoric_std: Option<f32>,
         /// Output file (written atomically: nothing is left behind on failure).
         #[arg(long)]
@@ -69,7 +71,7 @@ pub enum Command {
     /// Validate an image and print its header, architecture, sizes and CRC status (or summarise a priors or
     /// posterior file). Exit status 0 for a valid file; otherwise one line naming the problem and status 1.
     Inspect {
-        /// The image file.
+        /// The image, priors or posterior file.
         file: PathBuf,
         /// Print JSON instead of text.
         #[arg(long)]
@@ -163,9 +165,7 @@ pub fn run(cli: Cli) -> Result<()> {
             aleatoric_std,
             out,
         } => {
-            if !random {
-                bail!("only --random images can be built yet");
-            }
+            debug_assert!(random, "clap requires --model or --random");
             let preset = Preset::by_name(&arch).with_context(|| {
                 format!(
                     "unknown --arch {arch:?}; the firmware supports {}",

@@ -1,8 +1,8 @@
 //! The learning subcommands of `pacoh`: `meta-train`, `adapt`, `eval`, `meta-eval`, `gen-data`.
 //!
-//! Each writes its result atomically, writes the resolved configuration next to it
-//! (`<output>.config.toml`), shows a progress bar on a terminal, and gives the same numbers for the same
-//! seed.
+//! `meta-train`, `adapt` and `meta-eval` take `--config` and `--seed`, give the same numbers for the same
+//! seed, show a progress bar on a terminal, and write the resolved configuration next to their output
+//! (`<output>.config.toml`; for `meta-eval`, next to its `--out` file). Every output is written atomically.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -108,8 +108,8 @@ pub struct EvalArgs {
 /// `pacoh meta-eval`.
 #[derive(Debug, Args)]
 pub struct MetaEvalArgs {
-    /// Meta-learned priors (not needed with --no-meta).
-    #[arg(long, required_unless_present = "no_meta")]
+    /// Meta-learned priors (not with --no-meta).
+    #[arg(long, required_unless_present = "no_meta", conflicts_with = "no_meta")]
     pub priors: Option<PathBuf>,
     /// Context points of the meta-test tasks (the posterior is fitted on these).
     #[arg(long)]
@@ -189,12 +189,46 @@ fn tick(pb: &ProgressBar, step: usize, total: usize, msg: impl FnOnce() -> Strin
     }
 }
 
-fn check_dims(d: &Dataset, input: usize, output: usize, what: &str) -> Result<()> {
+/// `path` with `suffix` appended to its file name (`priors.pacoh` → `priors.pacoh.step5000`).
+pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
+fn show_paths(paths: &[PathBuf]) -> String {
+    paths
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Checks that a dataset fits a model: input and output dimensions, and what the outputs are.
+fn check_fits(
+    d: &Dataset,
+    shape: &crate::net::MlpShape,
+    target: pacoh_core::Target,
+    what: &Path,
+) -> Result<()> {
+    let (input, output) = (shape.input_dim, shape.output_dim);
     if d.input_dim() != input || d.output_dim() != output {
         bail!(
-            "{what} has {} inputs and {} outputs, the model {input} and {output}",
+            "{} has {} inputs and {} outputs, the model {input} and {output}",
+            what.display(),
             d.input_dim(),
             d.output_dim()
+        );
+    }
+    if d.target != target {
+        bail!(
+            "{}: the data's outputs are {}, the model's {}",
+            what.display(),
+            d.target.name(),
+            target.name()
         );
     }
     Ok(())
@@ -206,6 +240,9 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     if let Some(n) = a.iterations {
         cfg.meta_train.iterations = n;
     }
+    if a.save_every == Some(0) {
+        bail!("--save-every must be at least 1");
+    }
     let data = data::read_paths(&a.data)?;
     let norm = data::fit_normalization(&data);
     let tasks: Vec<_> = data
@@ -214,7 +251,7 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
         .map(|t| data::normalize_task(&norm, t))
         .collect();
     let shape = cfg.model.shape(data.input_dim(), data.output_dim());
-    eprintln!(
+    println!(
         "meta-training {} priors on {} tasks ({} points), network {:?} ({} parameters), {} steps",
         cfg.meta_train.priors,
         tasks.len(),
@@ -228,9 +265,6 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     let t0 = Instant::now();
     let total = cfg.meta_train.iterations;
     let mut last = None;
-    if a.save_every == Some(0) {
-        bail!("--save-every must be at least 1");
-    }
     let mut saved = Vec::new();
     let mut save_error = None;
     let priors = pacoh::meta_train(
@@ -241,33 +275,35 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
         |i, st, learner| {
             last = Some(st);
             tick(&pb, i, total, || format!("log q {:.3}", st.log_prob));
-            if a.save_every
-                .is_some_and(|e| (i + 1).is_multiple_of(e) && i + 1 < total)
-            {
-                let mut name = a
-                    .out
-                    .file_name()
-                    .map(|n| n.to_os_string())
-                    .unwrap_or_default();
-                name.push(format!(".step{}", i + 1));
-                let path = a.out.with_file_name(name);
+            let due = a
+                .save_every
+                .is_some_and(|e| (i + 1).is_multiple_of(e) && i + 1 < total);
+            if due && save_error.is_none() {
+                let path = sibling(&a.out, &format!(".step{}", i + 1));
                 let p = Priors {
                     shape: shape.clone(),
                     norm: norm.clone(),
                     target: data.target,
                     priors: learner.priors(),
                 };
-                match model_file::save_priors(&path, &p) {
+                // once a save failed (or the priors stopped being finite), no further saves are tried
+                match p
+                    .validate()
+                    .and_then(|()| model_file::save_priors(&path, &p))
+                {
                     Ok(()) => saved.push(path),
-                    Err(e) => {
-                        save_error.get_or_insert(e);
-                    }
+                    Err(e) => save_error = Some(e),
                 }
             }
         },
     );
     if let Some(e) = save_error {
-        return Err(e.context("cannot save intermediate priors"));
+        let kept = if saved.is_empty() {
+            String::new()
+        } else {
+            format!(" (intermediate priors kept: {})", show_paths(&saved))
+        };
+        return Err(e.context(format!("cannot save intermediate priors{kept}")));
     }
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
@@ -277,7 +313,16 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
         target: data.target,
         priors,
     };
-    out.validate().context("meta-training diverged")?;
+    out.validate().with_context(|| {
+        if saved.is_empty() {
+            "meta-training diverged".to_string()
+        } else {
+            format!(
+                "meta-training diverged (intermediate priors kept: {})",
+                show_paths(&saved)
+            )
+        }
+    })?;
     model_file::save_priors(&a.out, &out)?;
     let cpath = cfg.write_next_to(&a.out)?;
     println!(
@@ -344,18 +389,7 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
     let progress = |i: usize, obj: f64| tick(&pb, i, total, || format!("log post {obj:.3}"));
     let post = match &priors {
         Some(p) => {
-            check_dims(
-                &data,
-                p.shape.input_dim,
-                p.shape.output_dim,
-                &a.data.display().to_string(),
-            )?;
-            if data.target != p.target {
-                bail!(
-                    "{}: the data's target kind differs from the priors'",
-                    a.data.display()
-                );
-            }
+            check_fits(&data, &p.shape, p.target, &a.data)?;
             p.adapt(&data.tasks[ti], &cfg.adapt, &mut rng, progress)
         }
         None => {
@@ -392,12 +426,7 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let post = model_file::load_posterior(&a.model)?;
     let mut data = data::read_paths(std::slice::from_ref(&a.data))?;
-    check_dims(
-        &data,
-        post.shape.input_dim,
-        post.shape.output_dim,
-        &a.data.display().to_string(),
-    )?;
+    check_fits(&data, &post.shape, post.target, &a.data)?;
     if let Some(label) = &a.task {
         let i = pick_task(&data, Some(label), &a.data)?;
         data.tasks = vec![data.tasks.swap_remove(i)];
@@ -454,12 +483,7 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             .as_deref()
             .context("--priors is needed (or --no-meta)")?;
         let p = model_file::load_priors(p)?;
-        check_dims(
-            &ctx,
-            p.shape.input_dim,
-            p.shape.output_dim,
-            &a.context.display().to_string(),
-        )?;
+        check_fits(&ctx, &p.shape, p.target, &a.context)?;
         Some(p)
     };
     let mut pairs = Vec::new();
@@ -481,6 +505,9 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         );
     }
     if let Some(n) = a.max_tasks {
+        if n == 0 {
+            bail!("--max-tasks must be at least 1");
+        }
         pairs.truncate(n);
     }
     let shape = cfg.model.shape(ctx.input_dim(), ctx.output_dim());
@@ -555,7 +582,7 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             s.std.calibration
         );
         println!(
-            "coverage at levels 0.05, 0.10, …, 0.95: {}",
+            "coverage at the 20 levels 0.05 … 0.95: {}",
             s.mean
                 .coverage
                 .iter()

@@ -101,9 +101,20 @@ fn positive(v: f64, what: &str) -> Result<()> {
     Ok(())
 }
 
+/// Upper bound of every count in the configuration (particles, samples, batch sizes, layer widths): far above
+/// any useful value, low enough that no product of counts overflows or exhausts memory before a step runs.
+pub const MAX_COUNT: usize = 1 << 16;
+
 fn at_least_one(v: usize, what: &str) -> Result<()> {
-    if v == 0 {
-        bail!("{what} must be at least 1");
+    if v == 0 || v > MAX_COUNT {
+        bail!("{what} must be between 1 and {MAX_COUNT}, got {v}");
+    }
+    Ok(())
+}
+
+fn finite(v: f64, what: &str) -> Result<()> {
+    if !v.is_finite() {
+        bail!("{what} must be a finite number, got {v}");
     }
     Ok(())
 }
@@ -124,8 +135,14 @@ impl Config {
                 let text = std::fs::read_to_string(p)
                     .with_context(|| format!("cannot read {}", p.display()))?;
                 toml::from_str(&text).map_err(|e| {
-                    let msg = e.message().to_string();
-                    anyhow::anyhow!("{}: {msg}", p.display())
+                    let at = e
+                        .span()
+                        .map(|s| {
+                            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                            format!(" (line {line})")
+                        })
+                        .unwrap_or_default();
+                    anyhow::anyhow!("{}{at}: {}", p.display(), e.message())
                 })?
             }
         };
@@ -135,8 +152,13 @@ impl Config {
 
     /// Checks every value.
     pub fn check(&self) -> Result<()> {
-        if self.model.hidden.is_empty() || self.model.hidden.contains(&0) {
-            bail!("model.hidden must list at least one positive layer width");
+        if self.model.hidden.is_empty() || self.model.hidden.len() > 64 {
+            bail!("model.hidden must list 1 to 64 layer widths");
+        }
+        for &w in &self.model.hidden {
+            if w == 0 || w > 4096 {
+                bail!("model.hidden: layer widths must be between 1 and 4096, got {w}");
+            }
         }
         let m = &self.meta_train;
         at_least_one(m.priors, "meta_train.priors")?;
@@ -159,6 +181,25 @@ impl Config {
         ] {
             positive(v, w)?;
         }
+        for (v, w) in [
+            (
+                m.hyper_prior_log_var_mean,
+                "meta_train.hyper_prior_log_var_mean",
+            ),
+            (
+                m.hyper_prior_likelihood_mean_mean,
+                "meta_train.hyper_prior_likelihood_mean_mean",
+            ),
+            (
+                m.hyper_prior_likelihood_log_var_mean,
+                "meta_train.hyper_prior_likelihood_log_var_mean",
+            ),
+        ] {
+            finite(v, w)?;
+        }
+        if m.priors.saturating_mul(m.samples_per_prior) > MAX_COUNT {
+            bail!("meta_train.priors × meta_train.samples_per_prior must be at most {MAX_COUNT}");
+        }
         let a = &self.adapt;
         at_least_one(a.batch_size, "adapt.batch_size")?;
         at_least_one(a.particles_per_prior, "adapt.particles_per_prior")?;
@@ -168,6 +209,16 @@ impl Config {
         positive(a.prior_std, "adapt.prior_std")?;
         positive(a.likelihood_prior_std, "adapt.likelihood_prior_std")?;
         bandwidth(a.bandwidth, "adapt.bandwidth")?;
+        finite(a.likelihood_prior_mean, "adapt.likelihood_prior_mean")?;
+        if !(a.repulsion.is_finite() && a.repulsion >= 0.0) {
+            bail!(
+                "adapt.repulsion must be a finite number ≥ 0, got {}",
+                a.repulsion
+            );
+        }
+        if m.priors.saturating_mul(a.particles_per_prior) > MAX_COUNT {
+            bail!("meta_train.priors × adapt.particles_per_prior must be at most {MAX_COUNT}");
+        }
         Ok(())
     }
 

@@ -6,7 +6,7 @@
 //!
 //! - **RMSE** of the mixture mean (the mean over particles), `√(mean over points and outputs of e²)`;
 //! - **NLL per point**: `−ln (1/P) Σ_p Π_d N(y_d; μ_{p,d}, σ_{p,d}²)`, averaged over points;
-//! - **calibration error**: for the 20 levels `q = 0.05, 0.10, …, 0.95`, the fraction of targets whose
+//! - **calibration error**: for the 20 evenly spaced levels `q = 0.05 … 0.95` (`tf.linspace(0.05, 0.95, 20)`, as the reference), the fraction of targets whose
 //!   mixture CDF value is ≤ q, then the mean of `|fraction − q|`. For several outputs each output's marginal
 //!   CDF is used and the errors are averaged over outputs (the reference handles one output only).
 
@@ -23,7 +23,7 @@ pub struct Metrics {
     pub nll: f64,
     /// Calibration error (see the module docs).
     pub calibration: f64,
-    /// The calibration curve: for each level `q = 0.05, 0.10, …, 0.95`, the fraction of targets whose
+    /// The calibration curve: for each of the 20 levels `q = 0.05 … 0.95`, the fraction of targets whose
     /// predictive CDF value is ≤ q (averaged over outputs); a calibrated model has `coverage[i] ≈ q_i`.
     pub coverage: [f64; LEVELS],
 }
@@ -31,7 +31,7 @@ pub struct Metrics {
 /// Number of calibration levels (0.05 … 0.95).
 pub const LEVELS: usize = 20;
 
-/// The calibration levels `0.05, 0.10, …, 0.95`.
+/// The calibration levels: 20 evenly spaced values from 0.05 to 0.95.
 pub fn levels() -> [f64; LEVELS] {
     std::array::from_fn(|i| 0.05 + 0.9 * i as f64 / (LEVELS - 1) as f64)
 }

@@ -283,7 +283,13 @@ mod tests {
 
     #[test]
     fn backward_matches_central_finite_differences() {
-        for act in [Activation::Tanh, Activation::Relu] {
+        // 11 points: nalgebra's blocked products; 4 points: the narrow-batch kernels
+        for (act, n) in [
+            (Activation::Tanh, 11),
+            (Activation::Relu, 11),
+            (Activation::Tanh, 4),
+            (Activation::Relu, 4),
+        ] {
             let s = shape(act);
             let mut rng = ChaCha8Rng::seed_from_u64(3);
             let mut p = vec![0.0; s.n_params()];
@@ -291,8 +297,8 @@ mod tests {
             for b in p.iter_mut() {
                 *b += rng.random_range(-0.3f32..0.3);
             }
-            let x = DMatrix::from_fn(3, 11, |_, _| rng.random_range(-1.0f32..1.0));
-            let c = DMatrix::from_fn(2, 11, |_, _| rng.random_range(-1.0f32..1.0));
+            let x = DMatrix::from_fn(3, n, |_, _| rng.random_range(-1.0f32..1.0));
+            let c = DMatrix::from_fn(2, n, |_, _| rng.random_range(-1.0f32..1.0));
             let mut t = Tape::default();
             forward(&s, &p, x.as_view(), &mut t);
             let mut g = vec![0.0; s.n_params()];
@@ -320,6 +326,30 @@ mod tests {
                 "{act:?}: {bad} of {} coordinates disagree",
                 p.len()
             );
+        }
+    }
+
+    /// The narrow-batch `Wᵀ·dZ` kernel against a naive triple loop, at sizes that exercise its 4-row blocks,
+    /// its 8-lane chunks and both remainders.
+    #[test]
+    fn transposed_product_kernel_matches_a_naive_loop() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (m, n, k) in [(32, 5, 32), (9, 3, 13), (3, 1, 7), (33, 5, 8)] {
+            let a: Vec<f32> = (0..k * m).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let mut c = vec![0.0f32; m * n];
+            mm_tn(m, n, k, &a, &b, &mut c);
+            for j in 0..n {
+                for r in 0..m {
+                    let want: f64 = (0..k)
+                        .map(|p| f64::from(a[r * k + p]) * f64::from(b[j * k + p]))
+                        .sum();
+                    assert!(
+                        (f64::from(c[j * m + r]) - want).abs() < 1e-5,
+                        "({m},{n},{k}) [{r},{j}]"
+                    );
+                }
+            }
         }
     }
 

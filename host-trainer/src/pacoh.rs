@@ -280,7 +280,13 @@ impl<'a> MetaLearner<'a> {
             task_stream: EpochStream::new(tasks.len()),
             point_streams: sizes.iter().map(|&m| EpochStream::new(m)).collect(),
             prefactor: mll_prefactor(&sizes),
-            samples: vec![NetSample::default(); init.len() * cfg.samples_per_prior],
+            samples: vec![
+                NetSample {
+                    fresh: true,
+                    ..Default::default()
+                };
+                init.len() * cfg.samples_per_prior
+            ],
         }
     }
 

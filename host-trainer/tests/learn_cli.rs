@@ -198,7 +198,36 @@ fn pipeline_from_generated_data_to_a_model_image() {
         "--json",
     ])))
     .unwrap();
-    assert!(v["rmse"].as_f64().unwrap() > 0.0 && v["calibration_error"].as_f64().unwrap() <= 1.0);
+    // the calibration error is the mean distance of the coverage curve from the diagonal
+    let cov: Vec<f64> = v["coverage"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_f64().unwrap())
+        .collect();
+    assert_eq!(cov.len(), 20);
+    assert!(
+        cov.windows(2).all(|w| w[0] <= w[1]),
+        "coverage is non-decreasing: {cov:?}"
+    );
+    let cal: f64 = cov
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c - (0.05 + 0.9 * i as f64 / 19.0)).abs())
+        .sum::<f64>()
+        / 20.0;
+    assert!((cal - v["calibration_error"].as_f64().unwrap()).abs() < 1e-9);
+    assert!(v["likelihood_std"][0].as_f64().unwrap() > 0.0);
+    // inspect summarises priors and posterior files
+    let out = ok(&pacoh(&["inspect", s(&p1)]));
+    assert!(
+        out.contains("priors file, version 1") && out.contains("2 priors"),
+        "{out}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&pacoh(&["inspect", "--json", s(&post)]))).unwrap();
+    assert_eq!(v["kind"], "posterior");
+    assert_eq!(v["particles"], 4);
 
     // meta-eval, meta and not, deterministic
     let args = |extra: &[&str]| {
@@ -337,10 +366,7 @@ fn bad_input_gives_one_error_line_and_leaves_nothing_behind() {
         "--config",
         s(&cfg),
     ]));
-    assert!(
-        e.contains("no query points for task \"1\"") || e.contains("no context points"),
-        "{e}"
-    );
+    assert!(e.contains("no query points for task \"1\""), "{e}");
     let e = one_error_line(&pacoh(&[
         "adapt",
         "--priors",
@@ -366,5 +392,27 @@ fn bad_input_gives_one_error_line_and_leaves_nothing_behind() {
         s(&cfg),
     ]));
     assert!(e.contains("2 inputs"), "{e}");
+    let e = one_error_line(&pacoh(&[
+        "meta-train",
+        "--data",
+        s(&d.join("data")),
+        "--out",
+        s(&out),
+        "--save-every",
+        "0",
+    ]));
+    assert!(e.contains("--save-every"), "{e}");
+    let e = one_error_line(&pacoh(&[
+        "meta-eval",
+        "--priors",
+        s(&p),
+        "--context",
+        s(&d.join("data/meta_test_context.csv")),
+        "--query",
+        s(&d.join("data/meta_test_query.csv")),
+        "--max-tasks",
+        "0",
+    ]));
+    assert!(e.contains("--max-tasks"), "{e}");
     assert!(!out.exists());
 }
