@@ -346,73 +346,76 @@ fn bad_input_gives_one_error_line_and_leaves_nothing_behind() {
         "--config",
         s(&cfg),
     ]));
-    let e = one_error_line(&pacoh(&[
-        "eval",
-        "--model",
-        s(&p),
-        "--data",
-        s(&d.join("data/meta_test_query.csv")),
-    ]));
-    assert!(e.contains("it is a priors file"), "{e}");
     let q = bad("q.csv", "task,x,y\n0,1,2\n99,1,2\n");
-    let e = one_error_line(&pacoh(&[
-        "meta-eval",
-        "--priors",
-        s(&p),
-        "--context",
-        s(&d.join("data/meta_test_context.csv")),
-        "--query",
-        s(&q),
-        "--config",
-        s(&cfg),
-    ]));
-    assert!(e.contains("no query points for task \"1\""), "{e}");
-    let e = one_error_line(&pacoh(&[
-        "adapt",
-        "--priors",
-        s(&p),
-        "--data",
-        s(&d.join("data/meta_test_context.csv")),
-        "--out",
-        s(&out),
-        "--config",
-        s(&cfg),
-    ]));
-    assert!(e.contains("choose one with --task"), "{e}");
     let two_d = bad("2d.csv", "task,x0,x1,y\n0,1,2,3\n");
-    let e = one_error_line(&pacoh(&[
-        "adapt",
-        "--priors",
-        s(&p),
-        "--data",
-        s(&two_d),
-        "--out",
-        s(&out),
-        "--config",
-        s(&cfg),
-    ]));
-    assert!(e.contains("2 inputs"), "{e}");
-    let e = one_error_line(&pacoh(&[
-        "meta-train",
-        "--data",
-        s(&d.join("data")),
-        "--out",
-        s(&out),
-        "--save-every",
-        "0",
-    ]));
-    assert!(e.contains("--save-every"), "{e}");
-    let e = one_error_line(&pacoh(&[
-        "meta-eval",
-        "--priors",
-        s(&p),
-        "--context",
-        s(&d.join("data/meta_test_context.csv")),
-        "--query",
-        s(&d.join("data/meta_test_query.csv")),
-        "--max-tasks",
-        "0",
-    ]));
-    assert!(e.contains("--max-tasks"), "{e}");
-    assert!(!out.exists());
+    let (data, ctx, query) = (
+        d.join("data"),
+        d.join("data/meta_test_context.csv"),
+        d.join("data/meta_test_query.csv"),
+    );
+    let (p, out, cfg, q, two_d) = (s(&p), s(&out), s(&cfg), s(&q), s(&two_d));
+    let (data, ctx, query) = (s(&data), s(&ctx), s(&query));
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["eval", "--model", p, "--data", query],
+            "it is a priors file",
+        ),
+        (
+            &[
+                "meta-eval",
+                "--priors",
+                p,
+                "--context",
+                ctx,
+                "--query",
+                q,
+                "--config",
+                cfg,
+            ],
+            "no query points for task \"1\"",
+        ),
+        (
+            &[
+                "adapt", "--priors", p, "--data", ctx, "--out", out, "--config", cfg,
+            ],
+            "choose one with --task",
+        ),
+        (
+            &[
+                "adapt", "--priors", p, "--data", two_d, "--out", out, "--config", cfg,
+            ],
+            "2 inputs",
+        ),
+        (
+            &[
+                "meta-train",
+                "--data",
+                data,
+                "--out",
+                out,
+                "--save-every",
+                "0",
+            ],
+            "--save-every",
+        ),
+        (
+            &[
+                "meta-eval",
+                "--priors",
+                p,
+                "--context",
+                ctx,
+                "--query",
+                query,
+                "--max-tasks",
+                "0",
+            ],
+            "--max-tasks",
+        ),
+    ];
+    for (args, want) in cases {
+        let e = one_error_line(&pacoh(args));
+        assert!(e.contains(want), "{args:?}: {e}");
+    }
+    assert!(!Path::new(out).exists());
 }
