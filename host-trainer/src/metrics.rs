@@ -111,27 +111,24 @@ pub struct Summary {
     pub std: Metrics,
 }
 
+/// Mean and population standard deviation of `values` (0 and 0 for none).
+pub fn mean_std(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = values.collect();
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
 /// Averages per-task metrics (each task counts once, as in the reference's per-task `meta_eval`).
 pub fn summarize(per_task: &[Metrics]) -> Summary {
-    let n = per_task.len().max(1) as f64;
-    let stat = |f: fn(&Metrics) -> f64| {
-        let m = per_task.iter().map(f).sum::<f64>() / n;
-        let s = (per_task.iter().map(|t| (f(t) - m).powi(2)).sum::<f64>() / n).sqrt();
-        (m, s)
-    };
-    let (r, rs) = stat(|m| m.rmse);
-    let (l, ls) = stat(|m| m.nll);
-    let (c, cs) = stat(|m| m.calibration);
-    let cov: [(f64, f64); LEVELS] = std::array::from_fn(|i| {
-        let m = per_task.iter().map(|t| t.coverage[i]).sum::<f64>() / n;
-        let s = (per_task
-            .iter()
-            .map(|t| (t.coverage[i] - m).powi(2))
-            .sum::<f64>()
-            / n)
-            .sqrt();
-        (m, s)
-    });
+    let stat = |f: &dyn Fn(&Metrics) -> f64| mean_std(per_task.iter().map(f));
+    let (r, rs) = stat(&|m| m.rmse);
+    let (l, ls) = stat(&|m| m.nll);
+    let (c, cs) = stat(&|m| m.calibration);
+    let cov: [(f64, f64); LEVELS] = std::array::from_fn(|i| stat(&|t| t.coverage[i]));
     Summary {
         mean: Metrics {
             rmse: r,

@@ -12,6 +12,7 @@ use serde::de::DeserializeOwned;
 
 use crate::bnn::Posterior;
 use crate::images::write_atomically;
+use crate::metrics::mean_std;
 use crate::pacoh::Priors;
 
 /// Version of both file kinds written by this build.
@@ -106,16 +107,6 @@ pub fn save_posterior(path: &Path, p: &Posterior) -> Result<()> {
 pub fn load_posterior(path: &Path) -> Result<Posterior> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     decode_posterior(&bytes).with_context(|| path.display().to_string())
-}
-
-fn mean_std(v: impl Iterator<Item = f64>) -> (f64, f64) {
-    let v: Vec<f64> = v.collect();
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (
-        m,
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
-    )
 }
 
 /// A JSON summary of a priors or posterior file: shape, counts, and per prior (or posterior) the spread
