@@ -100,6 +100,9 @@ pub struct EvalArgs {
     /// Score only the task with this `task` label.
     #[arg(long)]
     pub task: Option<String>,
+    /// Also draw the predictive distribution and the points as an SVG plot (one input, one output).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -129,6 +132,9 @@ pub struct MetaEvalArgs {
     /// Also write the per-task results and the summary as JSON to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also draw the calibration curve (averaged over tasks) as an SVG plot.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -443,6 +449,16 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     );
     let pred = post.predict(&x);
     let m = metrics::evaluate(&pred, &y);
+    if let Some(path) = &a.plot {
+        let all = data::Task {
+            label: "all".into(),
+            x: x.clone(),
+            y: y.clone(),
+            episodes: None,
+        };
+        let title = format!("{} on {}", a.model.display(), a.data.display());
+        crate::plots::predictions_svg(path, &post, &all, None, &title)?;
+    }
     // the particles' learned likelihood std (data units), averaged over particles, per output
     let d = post.shape.output_dim;
     let lik_std: Vec<f64> = (0..d)
@@ -566,6 +582,14 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         let doc = json!({"summary": summary, "per_task": per});
         crate::images::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
         cfg.write_next_to(out)?;
+    }
+    if let Some(path) = &a.plot {
+        let title = format!(
+            "calibration over {} tasks ({})",
+            results.len(),
+            summary["method"].as_str().unwrap_or("")
+        );
+        crate::plots::calibration_svg(path, &metrics::levels(), &s.mean.coverage, &title)?;
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -25,5 +25,6 @@ pub mod model_file;
 pub mod net;
 pub mod optim;
 pub mod pacoh;
+pub mod plots;
 pub mod sinusoid;
 pub mod svgd;

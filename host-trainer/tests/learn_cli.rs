@@ -218,6 +218,25 @@ fn pipeline_from_generated_data_to_a_model_image() {
         / 20.0;
     assert!((cal - v["calibration_error"].as_f64().unwrap()).abs() < 1e-9);
     assert!(v["likelihood_std"][0].as_f64().unwrap() > 0.0);
+    // plots
+    let svg = d.join("pred.svg");
+    ok(&pacoh(&[
+        "eval",
+        "--model",
+        s(&post),
+        "--data",
+        s(&q),
+        "--task",
+        "1",
+        "--plot",
+        s(&svg),
+    ]));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.starts_with("<svg") && text.contains("predictive mean"),
+        "{}",
+        &text[..100.min(text.len())]
+    );
     // inspect summarises priors and posterior files
     let out = ok(&pacoh(&["inspect", s(&p1)]));
     assert!(
@@ -256,6 +275,13 @@ fn pipeline_from_generated_data_to_a_model_image() {
     assert_eq!(m1["method"], "pacoh-nn");
     let flat = run(&["--no-meta"]);
     assert_eq!(flat["method"], "bnn-svgd (fixed prior)");
+    let cal = d.join("cal.svg");
+    run(&["--priors", s(&p1), "--plot", s(&cal)]);
+    assert!(
+        std::fs::read_to_string(&cal)
+            .unwrap()
+            .contains("calibrated")
+    );
     let results = d.join("me.json");
     run(&["--priors", s(&p1), "--out", s(&results)]);
     let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&results).unwrap()).unwrap();

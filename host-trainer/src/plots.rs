@@ -1,0 +1,194 @@
+//! SVG plots of results (plotters, SVG backend): the calibration curve of a meta-test, and a 1-D posterior's
+//! predictive distribution with its data. Written atomically, like every other output.
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow, bail};
+use plotters::prelude::*;
+
+use crate::bnn::Posterior;
+use crate::data::Task;
+use crate::images::write_atomically;
+use crate::metrics::LEVELS;
+
+const SIZE: (u32, u32) = (640, 480);
+
+fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("cannot draw the plot: {e:?}")
+}
+
+/// The calibration curve: the fraction of targets whose predictive CDF value is ≤ q against q, with the
+/// diagonal a calibrated model follows.
+pub fn calibration_svg(
+    path: &Path,
+    levels: &[f64; LEVELS],
+    coverage: &[f64; LEVELS],
+    title: &str,
+) -> Result<()> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0f64..1.0, 0.0f64..1.0)
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("level q")
+            .y_desc("fraction of targets with CDF ≤ q")
+            .draw()
+            .map_err(plot_err)?;
+        chart
+            .draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4)))
+            .map_err(plot_err)?
+            .label("calibrated")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
+        let pts: Vec<(f64, f64)> = levels
+            .iter()
+            .copied()
+            .zip(coverage.iter().copied())
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), BLUE.stroke_width(2)))
+            .map_err(plot_err)?
+            .label("model");
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))
+            .map_err(plot_err)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_err)?;
+        root.present().map_err(plot_err)?;
+    }
+    write_atomically(path, svg.as_bytes())
+}
+
+/// A 1-D posterior's predictive distribution over the range of the points: the mixture mean, ±2 of its
+/// std (epistemic and likelihood together), each particle's mean, the query points and the context points.
+pub fn predictions_svg(
+    path: &Path,
+    post: &Posterior,
+    query: &Task,
+    context: Option<&Task>,
+    title: &str,
+) -> Result<()> {
+    if post.shape.input_dim != 1 || post.shape.output_dim != 1 {
+        bail!("prediction plots are drawn for models with one input and one output");
+    }
+    let xs: Vec<f32> = query
+        .x
+        .iter()
+        .chain(context.map_or(&[][..], |c| &c.x[..]))
+        .copied()
+        .collect();
+    let ys: Vec<f32> = query
+        .y
+        .iter()
+        .chain(context.map_or(&[][..], |c| &c.y[..]))
+        .copied()
+        .collect();
+    let (lo, hi) = xs
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let grid: Vec<f32> = (0..200)
+        .map(|i| lo + (hi - lo) * i as f32 / 199.0)
+        .collect();
+    let pred = post.predict(&grid);
+    let np = pred.means.len() as f64;
+    let stats: Vec<(f64, f64, f64)> = (0..grid.len())
+        .map(|i| {
+            let m = pred.means.iter().map(|p| f64::from(p[(0, i)])).sum::<f64>() / np;
+            let second = pred
+                .means
+                .iter()
+                .zip(&pred.stds)
+                .map(|(p, s)| f64::from(p[(0, i)]).powi(2) + f64::from(s[0]).powi(2))
+                .sum::<f64>()
+                / np;
+            let sd = (second - m * m).max(0.0).sqrt();
+            (f64::from(grid[i]), m, sd)
+        })
+        .collect();
+    let (ymin, ymax) = stats
+        .iter()
+        .map(|&(_, m, s)| (m - 2.0 * s, m + 2.0 * s))
+        .chain(ys.iter().map(|&y| (f64::from(y), f64::from(y))))
+        .fold((f64::MAX, f64::MIN), |(a, b), (l, h)| (a.min(l), b.max(h)));
+    let pad = 0.05 * (ymax - ymin).max(1e-6);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(f64::from(lo)..f64::from(hi), (ymin - pad)..(ymax + pad))
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("x")
+            .y_desc("y")
+            .draw()
+            .map_err(plot_err)?;
+        let band: Vec<(f64, f64)> = stats
+            .iter()
+            .map(|&(x, m, s)| (x, m + 2.0 * s))
+            .chain(stats.iter().rev().map(|&(x, m, s)| (x, m - 2.0 * s)))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.15))))
+            .map_err(plot_err)?
+            .label("mean ± 2 std");
+        for p in &pred.means {
+            let line: Vec<(f64, f64)> = grid
+                .iter()
+                .enumerate()
+                .map(|(i, &x)| (f64::from(x), f64::from(p[(0, i)])))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(line, GREEN.mix(0.35)))
+                .map_err(plot_err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                stats.iter().map(|&(x, m, _)| (x, m)),
+                BLUE.stroke_width(2),
+            ))
+            .map_err(plot_err)?
+            .label("predictive mean")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        chart
+            .draw_series(query.x.iter().zip(&query.y).map(|(&x, &y)| {
+                Circle::new((f64::from(x), f64::from(y)), 2, BLACK.mix(0.5).filled())
+            }))
+            .map_err(plot_err)?
+            .label("query points")
+            .legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.mix(0.5).filled()));
+        if let Some(c) = context {
+            chart
+                .draw_series(c.x.iter().zip(&c.y).map(|(&x, &y)| {
+                    Cross::new((f64::from(x), f64::from(y)), 6, RED.stroke_width(2))
+                }))
+                .map_err(plot_err)?
+                .label("context points")
+                .legend(|(x, y)| Cross::new((x + 10, y), 6, RED.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_err)?;
+        root.present().map_err(plot_err)?;
+    }
+    write_atomically(path, svg.as_bytes())
+}
