@@ -456,7 +456,18 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             y: y.clone(),
             episodes: None,
         };
-        let title = format!("{} on {}", a.model.display(), a.data.display());
+        let name = |p: &Path| {
+            p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            )
+        };
+        let task = a
+            .task
+            .as_deref()
+            .map(|t| format!(", task {t}"))
+            .unwrap_or_default();
+        let title = format!("{} on {}{task}", name(&a.model), name(&a.data));
         crate::plots::predictions_svg(path, &post, &all, None, &title)?;
     }
     // the particles' learned likelihood std (data units), averaged over particles, per output

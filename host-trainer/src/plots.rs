@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Result, anyhow, bail};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::bnn::Posterior;
@@ -17,13 +18,16 @@ fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("cannot draw the plot: {e:?}")
 }
 
-/// The calibration curve: the fraction of targets whose predictive CDF value is ≤ q against q, with the
-/// diagonal a calibrated model follows.
-pub fn calibration_svg(
+/// The chart every plot draws on: an SVG canvas, a title, axes over `xr × yr` with their descriptions.
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws one plot with `draw` on a titled, meshed chart and writes it to `path` (atomically).
+fn render(
     path: &Path,
-    levels: &[f64; LEVELS],
-    coverage: &[f64; LEVELS],
     title: &str,
+    (xr, yr): (std::ops::Range<f64>, std::ops::Range<f64>),
+    (x_desc, y_desc): (&str, &str),
+    draw: impl FnOnce(&mut Chart<'_, '_>) -> Result<()>,
 ) -> Result<()> {
     let mut svg = String::new();
     {
@@ -34,31 +38,15 @@ pub fn calibration_svg(
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(50)
-            .build_cartesian_2d(0.0f64..1.0, 0.0f64..1.0)
+            .build_cartesian_2d(xr, yr)
             .map_err(plot_err)?;
         chart
             .configure_mesh()
-            .x_desc("level q")
-            .y_desc("fraction of targets with CDF ≤ q")
+            .x_desc(x_desc)
+            .y_desc(y_desc)
             .draw()
             .map_err(plot_err)?;
-        chart
-            .draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4)))
-            .map_err(plot_err)?
-            .label("calibrated")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
-        let pts: Vec<(f64, f64)> = levels
-            .iter()
-            .copied()
-            .zip(coverage.iter().copied())
-            .collect();
-        chart
-            .draw_series(LineSeries::new(pts.clone(), BLUE.stroke_width(2)))
-            .map_err(plot_err)?
-            .label("model");
-        chart
-            .draw_series(pts.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))
-            .map_err(plot_err)?;
+        draw(&mut chart)?;
         chart
             .configure_series_labels()
             .background_style(WHITE)
@@ -68,6 +56,43 @@ pub fn calibration_svg(
         root.present().map_err(plot_err)?;
     }
     write_atomically(path, svg.as_bytes())
+}
+
+/// The calibration curve: the fraction of targets whose predictive CDF value is ≤ q against q, with the
+/// diagonal a calibrated model follows.
+pub fn calibration_svg(
+    path: &Path,
+    levels: &[f64; LEVELS],
+    coverage: &[f64; LEVELS],
+    title: &str,
+) -> Result<()> {
+    let pts: Vec<(f64, f64)> = levels
+        .iter()
+        .copied()
+        .zip(coverage.iter().copied())
+        .collect();
+    render(
+        path,
+        title,
+        (0.0..1.0, 0.0..1.0),
+        ("level q", "fraction of targets with CDF ≤ q"),
+        |chart| {
+            chart
+                .draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4)))
+                .map_err(plot_err)?
+                .label("calibrated")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
+            chart
+                .draw_series(LineSeries::new(pts.clone(), BLUE.stroke_width(2)))
+                .map_err(plot_err)?
+                .label("model")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))
+                .map_err(plot_err)?;
+            Ok(())
+        },
+    )
 }
 
 /// A 1-D posterior's predictive distribution over the range of the points: the mixture mean, ±2 of its
@@ -122,23 +147,8 @@ pub fn predictions_svg(
         .chain(ys.iter().map(|&y| (f64::from(y), f64::from(y))))
         .fold((f64::MAX, f64::MIN), |(a, b), (l, h)| (a.min(l), b.max(h)));
     let pad = 0.05 * (ymax - ymin).max(1e-6);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(f64::from(lo)..f64::from(hi), (ymin - pad)..(ymax + pad))
-            .map_err(plot_err)?;
-        chart
-            .configure_mesh()
-            .x_desc("x")
-            .y_desc("y")
-            .draw()
-            .map_err(plot_err)?;
+    let ranges = (f64::from(lo)..f64::from(hi), (ymin - pad)..(ymax + pad));
+    render(path, title, ranges, ("x", "y"), |chart| {
         let band: Vec<(f64, f64)> = stats
             .iter()
             .map(|&(x, m, s)| (x, m + 2.0 * s))
@@ -147,7 +157,10 @@ pub fn predictions_svg(
         chart
             .draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.15))))
             .map_err(plot_err)?
-            .label("mean ± 2 std");
+            .label("mean ± 2 std")
+            .legend(|(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 20, y + 5)], BLUE.mix(0.15).filled())
+            });
         for p in &pred.means {
             let line: Vec<(f64, f64)> = grid
                 .iter()
@@ -182,13 +195,6 @@ pub fn predictions_svg(
                 .label("context points")
                 .legend(|(x, y)| Cross::new((x + 10, y), 6, RED.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE)
-            .border_style(BLACK)
-            .draw()
-            .map_err(plot_err)?;
-        root.present().map_err(plot_err)?;
-    }
-    write_atomically(path, svg.as_bytes())
+        Ok(())
+    })
 }
