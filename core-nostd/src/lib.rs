@@ -13,7 +13,8 @@
 //!   decoder and its encoder;
 //! - [`error`]: the decoder's errors, one variant per problem;
 //! - [`presets`]: the car ensembles the firmware is built for;
-//! - [`probe`]: golden-test inputs and the firmware's report format.
+//! - [`probe`]: golden-test inputs and the firmware's report format;
+//! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
 //!
 //! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`, so
 //! the x86 host build and the Cortex-M4F build produce identical bits (checked under QEMU by the workspace
@@ -58,6 +59,7 @@ pub mod mlp;
 pub mod norm;
 pub mod presets;
 pub mod probe;
+pub mod reward;
 pub mod weights;
 
 pub use arch::{Activation, Arch, Target};

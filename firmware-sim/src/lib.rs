@@ -11,4 +11,6 @@
 
 pub mod elf;
 pub mod golden;
+pub mod plant;
 pub mod qemu;
+pub mod rollout;

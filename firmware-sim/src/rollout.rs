@@ -1,0 +1,1 @@
+//! Stepping a plant from outside: a given initial state and an action sequence → the state trajectory.
