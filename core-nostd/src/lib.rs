@@ -14,6 +14,12 @@
 //! - [`error`]: the decoder's errors, one variant per problem;
 //! - [`presets`]: the car ensembles the firmware is built for;
 //! - [`probe`]: golden-test inputs and the firmware's report format;
+//! - [`log`]: transition records and the fixed-capacity log ring buffer;
+//! - [`cobs`], [`protocol`]: the serial link's framing (COBS + postcard + CRC-32C) and messages;
+//! - [`flash`]: the two model slots and the fail-safe boot rule;
+//! - [`device`]: the car's firmware logic (controller step, log, slots, protocol), run by the virtual MCU
+//!   and by the Cortex-M firmware;
+//! - [`rng`], [`noise`]: a seeded generator and colored (power-law) noise for exploration;
 //! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
 //!
 //! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`, so
@@ -52,14 +58,21 @@
 )]
 
 pub mod arch;
+pub mod cobs;
+pub mod device;
 pub mod ensemble;
 pub mod error;
+pub mod flash;
 pub mod image;
+pub mod log;
 pub mod mlp;
+pub mod noise;
 pub mod norm;
 pub mod presets;
 pub mod probe;
+pub mod protocol;
 pub mod reward;
+pub mod rng;
 pub mod weights;
 
 pub use arch::{Activation, Arch, Target};

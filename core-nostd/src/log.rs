@@ -1,0 +1,206 @@
+//! Transition records and the car's fixed-capacity log ring buffer.
+//!
+//! Every control step of an episode appends one [`Transition`] `(observation, action, next observation)`.
+//! Records get consecutive sequence numbers from 0 on, over the car's whole uptime, so that whoever pulls the
+//! log can tell exactly what it got: a record is never delivered twice under two numbers, and a gap in the
+//! numbers is a loss that is reported, never hidden.
+//!
+//! Overflow policy: when the ring is full, the **oldest** record is dropped to make room (the newest data is
+//! worth most for adaptation) and [`LogRing::dropped`] counts every record lost that way. Records the host has
+//! confirmed (`release`) are freed first-come, so a host that pulls regularly never loses anything.
+//!
+//! ```
+//! use pacoh_core::log::{LogRing, Transition};
+//! let mut log = LogRing::<2>::new();
+//! for step in 0..3 {
+//!     log.push(Transition::new(0, step, &[1.0], &[0.0], &[2.0], false).unwrap());
+//! }
+//! assert_eq!(log.dropped(), 1); // record 0 made room for record 2
+//! assert_eq!(log.oldest_seq(), 1);
+//! assert_eq!(log.next_seq(), 3);
+//! ```
+
+use heapless::Deque;
+use serde::{Deserialize, Serialize};
+
+/// Most observation dimensions a record holds.
+pub const MAX_OBS: usize = 8;
+/// Most action dimensions a record holds.
+pub const MAX_ACTION: usize = 4;
+
+/// Observation vector of a record.
+pub type ObsVec = heapless::Vec<f32, MAX_OBS>;
+/// Action vector of a record.
+pub type ActionVec = heapless::Vec<f32, MAX_ACTION>;
+
+/// One logged control step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    /// Sequence number in the log (set by [`LogRing::push`]).
+    pub seq: u32,
+    /// Episode counter of the car (from 0, over its uptime).
+    pub episode: u32,
+    /// Step within the episode.
+    pub step: u32,
+    /// Observation the action was chosen from.
+    pub obs: ObsVec,
+    /// Action applied.
+    pub action: ActionVec,
+    /// Observation one control period later.
+    pub next_obs: ObsVec,
+    /// The episode ended with this step.
+    pub done: bool,
+}
+
+impl Transition {
+    /// A record (sequence number 0 until logged); `None` if a vector exceeds [`MAX_OBS`]/[`MAX_ACTION`] or
+    /// the observations differ in length.
+    pub fn new(
+        episode: u32,
+        step: u32,
+        obs: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        done: bool,
+    ) -> Option<Self> {
+        if obs.len() != next_obs.len() {
+            return None;
+        }
+        Some(Self {
+            seq: 0,
+            episode,
+            step,
+            obs: ObsVec::from_slice(obs).ok()?,
+            action: ActionVec::from_slice(action).ok()?,
+            next_obs: ObsVec::from_slice(next_obs).ok()?,
+            done,
+        })
+    }
+}
+
+/// A ring of at most `N` transitions (oldest dropped on overflow).
+#[derive(Clone, Debug)]
+pub struct LogRing<const N: usize> {
+    records: Deque<Transition, N>,
+    next_seq: u32,
+    dropped: u32,
+}
+
+impl<const N: usize> Default for LogRing<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const N: usize> LogRing<N> {
+    /// An empty log.
+    pub const fn new() -> Self {
+        Self {
+            records: Deque::new(),
+            next_seq: 0,
+            dropped: 0,
+        }
+    }
+
+    /// Appends `t` under the next sequence number (returned), dropping the oldest record if full.
+    pub fn push(&mut self, mut t: Transition) -> u32 {
+        if self.records.is_full() && self.records.pop_front().is_some() {
+            self.dropped = self.dropped.saturating_add(1);
+        }
+        t.seq = self.next_seq;
+        self.next_seq = self.next_seq.wrapping_add(1);
+        let seq = t.seq;
+        // Cannot fail: a slot was freed above if the ring was full (N = 0 keeps nothing).
+        let _ = self.records.push_back(t);
+        seq
+    }
+
+    /// Sequence number of the oldest record held (= [`Self::next_seq`] when empty).
+    pub fn oldest_seq(&self) -> u32 {
+        self.records.front().map_or(self.next_seq, |t| t.seq)
+    }
+
+    /// Sequence number the next record will get.
+    pub fn next_seq(&self) -> u32 {
+        self.next_seq
+    }
+
+    /// Records lost to overflow since boot.
+    pub fn dropped(&self) -> u32 {
+        self.dropped
+    }
+
+    /// Records held.
+    pub fn len(&self) -> usize {
+        self.records.len()
+    }
+
+    /// No records held.
+    pub fn is_empty(&self) -> bool {
+        self.records.is_empty()
+    }
+
+    /// Capacity.
+    pub const fn capacity(&self) -> usize {
+        N
+    }
+
+    /// The records with sequence number `≥ from`, oldest first.
+    pub fn since(&self, from: u32) -> impl Iterator<Item = &Transition> {
+        self.records.iter().filter(move |t| t.seq >= from)
+    }
+
+    /// Frees every record with sequence number `< upto` (the host has stored them).
+    pub fn release(&mut self, upto: u32) {
+        while self.records.front().is_some_and(|t| t.seq < upto) {
+            let _ = self.records.pop_front();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(step: u32) -> Transition {
+        Transition::new(0, step, &[step as f32], &[0.5], &[step as f32 + 1.0], false).unwrap()
+    }
+
+    #[test]
+    fn overflow_drops_the_oldest_and_counts() {
+        let mut log = LogRing::<4>::new();
+        for s in 0..10 {
+            assert_eq!(log.push(rec(s)), s);
+        }
+        assert_eq!(log.len(), 4);
+        assert_eq!(log.dropped(), 6);
+        let seqs: Vec<u32> = log.since(0).map(|t| t.seq).collect();
+        assert_eq!(seqs, [6, 7, 8, 9]);
+        assert_eq!(log.since(8).count(), 2);
+        // Records keep their contents with their numbers.
+        assert!(log.since(0).all(|t| t.obs[0] == t.seq as f32));
+    }
+
+    #[test]
+    fn release_frees_space_without_counting_drops() {
+        let mut log = LogRing::<3>::new();
+        for s in 0..3 {
+            log.push(rec(s));
+        }
+        log.release(2);
+        assert_eq!(log.oldest_seq(), 2);
+        log.push(rec(3));
+        log.push(rec(4));
+        assert_eq!(log.dropped(), 0);
+        log.release(100);
+        assert!(log.is_empty());
+        assert_eq!(log.oldest_seq(), 5);
+    }
+
+    #[test]
+    fn bad_records_are_refused() {
+        assert!(Transition::new(0, 0, &[0.0; 9], &[0.0], &[0.0; 9], false).is_none());
+        assert!(Transition::new(0, 0, &[0.0; 2], &[0.0; 5], &[0.0; 2], false).is_none());
+        assert!(Transition::new(0, 0, &[0.0; 2], &[0.0], &[0.0; 3], false).is_none());
+    }
+}

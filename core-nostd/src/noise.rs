@@ -1,0 +1,110 @@
+//! Colored (power-law) noise: sequences whose power spectrum falls as `1/f^β` — white for β = 0, pink for
+//! β = 1, Brownian-like for β = 2. Exploration with β ≈ 2 moves a car far more than white noise of the same
+//! variance, because consecutive actions agree (iCEM, Pinneri et al. 2020, §3.1).
+//!
+//! Generated as Timmer & König (1995) do: Gaussian Fourier coefficients with amplitude `f^(−β/2)` at the
+//! frequencies `k/n`, `k = 1 … n/2` (no DC), transformed back to time, then scaled so that every sample has
+//! unit variance. The inverse transform is a direct sum (`O(n²)` `libm` sines and cosines): this runs once per
+//! episode for exploration; the planner's per-step noise is a later, faster concern.
+//!
+//! ```
+//! use pacoh_core::{noise::colored_noise, rng::SplitMix64};
+//! let mut rng = SplitMix64::new(1);
+//! let mut x = [0.0f32; 64];
+//! colored_noise(2.0, &mut rng, &mut x);
+//! let lag1: f32 = x.windows(2).map(|w| w[0] * w[1]).sum::<f32>() / x.iter().map(|v| v * v).sum::<f32>();
+//! assert!(lag1 > 0.8); // neighbouring samples agree
+//! ```
+
+use crate::rng::SplitMix64;
+
+/// Fills `out` with one power-law noise sequence of exponent `beta` (unit variance per sample in
+/// expectation). An empty or one-sample `out` gets white noise.
+pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
+    let n = out.len();
+    out.iter_mut().for_each(|v| *v = 0.0);
+    if n < 2 {
+        out.iter_mut().for_each(|v| *v = rng.normal());
+        return;
+    }
+    let nf = n as f32;
+    let mut power = 0.0f32;
+    for k in 1..=n / 2 {
+        let amp = libm::powf(k as f32 / nf, -beta / 2.0);
+        let nyquist = 2 * k == n;
+        let a = amp * rng.normal();
+        let b = if nyquist { 0.0 } else { amp * rng.normal() };
+        power += amp * amp;
+        for (t, v) in out.iter_mut().enumerate() {
+            // Phase index k·t mod n keeps the argument small and exact.
+            let m = (k * t) % n;
+            let phase = core::f32::consts::TAU * (m as f32 / nf);
+            *v += a * libm::cosf(phase) + b * libm::sinf(phase);
+        }
+    }
+    let scale = 1.0 / libm::sqrtf(power);
+    out.iter_mut().for_each(|v| *v *= scale);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Mean periodogram over many sequences, at the frequencies k/n.
+    fn mean_periodogram(beta: f32, n: usize, reps: usize) -> Vec<f64> {
+        let mut rng = SplitMix64::new(11);
+        let mut x = vec![0.0f32; n];
+        let mut p = vec![0.0f64; n / 2 + 1];
+        for _ in 0..reps {
+            colored_noise(beta, &mut rng, &mut x);
+            for (k, pk) in p.iter_mut().enumerate() {
+                let (mut re, mut im) = (0.0f64, 0.0f64);
+                for (t, &v) in x.iter().enumerate() {
+                    let ph = std::f64::consts::TAU * (k * t) as f64 / n as f64;
+                    re += f64::from(v) * ph.cos();
+                    im -= f64::from(v) * ph.sin();
+                }
+                *pk += (re * re + im * im) / reps as f64;
+            }
+        }
+        p
+    }
+
+    /// Least-squares slope of log power against log frequency.
+    fn slope(p: &[f64], n: usize) -> f64 {
+        let pts: Vec<(f64, f64)> = (1..n / 2)
+            .map(|k| ((k as f64 / n as f64).ln(), p[k].ln()))
+            .collect();
+        let mx = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;
+        let my = pts.iter().map(|p| p.1).sum::<f64>() / pts.len() as f64;
+        let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+        let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
+        sxy / sxx
+    }
+
+    #[test]
+    fn spectrum_has_the_requested_exponent() {
+        for beta in [0.0f32, 1.0, 2.0] {
+            let p = mean_periodogram(beta, 64, 300);
+            let s = slope(&p, 64);
+            assert!((s + f64::from(beta)).abs() < 0.1, "β {beta}: slope {s}");
+            assert!(p[0] < 1e-6, "no DC component");
+        }
+    }
+
+    #[test]
+    fn unit_variance_per_sample() {
+        let mut rng = SplitMix64::new(5);
+        let mut x = vec![0.0f32; 50];
+        let reps = 2000;
+        let mut var = vec![0.0f64; 50];
+        for _ in 0..reps {
+            colored_noise(2.0, &mut rng, &mut x);
+            for (v, &s) in var.iter_mut().zip(&x) {
+                *v += f64::from(s * s) / f64::from(reps);
+            }
+        }
+        let mean_var = var.iter().sum::<f64>() / 50.0;
+        assert!((mean_var - 1.0).abs() < 0.05, "variance {mean_var}");
+    }
+}

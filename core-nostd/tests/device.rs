@@ -1,0 +1,489 @@
+//! The car side of the protocol, end to end through frames: flashing with power loss at every step, boot
+//! fallback, resends, bad frames, log pulls with overflow, and a device that never panics on any bytes.
+
+mod common;
+
+use common::{car_arch, small_arch, valid_image};
+use pacoh_core::device::{Device, DeviceConfig};
+use pacoh_core::flash::{RamFlash, Slot};
+use pacoh_core::image::IMAGE_CRC;
+use pacoh_core::protocol::{
+    FrameReader, MAX_CHUNK, MAX_FRAME, MAX_WIRE, PolicyKind, Refusal, Request, Response,
+    decode_frame, encode_frame,
+};
+use proptest::prelude::*;
+
+type Car = Device<RamFlash<8192>, 64>;
+
+fn cfg() -> DeviceConfig {
+    DeviceConfig {
+        obs_dim: 3,
+        action_dim: 2,
+        expected_arch: Some(small_arch()),
+    }
+}
+
+fn boot(flash: RamFlash<8192>) -> Car {
+    Device::boot(flash, cfg())
+}
+
+/// The wire bytes of a request.
+fn wire(seq: u16, req: &Request<'_>) -> Vec<u8> {
+    let mut scratch = [0u8; MAX_FRAME];
+    let mut w = [0u8; MAX_WIRE];
+    let n = encode_frame(seq, req, &mut scratch, &mut w).unwrap();
+    w[..n].to_vec()
+}
+
+/// Feeds bytes to the car; returns every answer, decoded.
+fn feed(car: &mut Car, bytes: &[u8]) -> Vec<(u16, Response)> {
+    let mut reader = FrameReader::new();
+    let mut out = Vec::new();
+    let mut answers = Vec::new();
+    for &b in bytes {
+        if let Some(frame) = reader.push(b) {
+            let frame = frame.map(<[u8]>::to_vec);
+            let crc = reader.last_frame_crc();
+            answers.push(car.on_frame(frame.as_deref().map_err(|e| *e), crc).to_vec());
+        }
+    }
+    for a in answers {
+        let mut r = FrameReader::new();
+        for &b in &a {
+            if let Some(f) = r.push(b) {
+                out.push(decode_frame::<Response>(f.unwrap()).unwrap());
+            }
+        }
+    }
+    out
+}
+
+fn ask(car: &mut Car, seq: u16, req: &Request<'_>) -> Response {
+    let mut got = feed(car, &wire(seq, req));
+    assert_eq!(got.len(), 1);
+    let (s, r) = got.remove(0);
+    assert_eq!(s, seq);
+    r
+}
+
+/// Flashes `image` fully and activates it; panics on any refusal.
+fn flash_ok(car: &mut Car, image: &[u8], seq: &mut u16) {
+    for r in flash_requests(image) {
+        *seq += 1;
+        assert_eq!(ask(car, *seq, &r), Response::Ack, "{r:?}");
+    }
+}
+
+fn flash_requests(image: &[u8]) -> Vec<Request<'_>> {
+    let mut v = vec![Request::FlashBegin {
+        len: image.len() as u32,
+        crc: IMAGE_CRC.checksum(image),
+    }];
+    for (i, c) in image.chunks(MAX_CHUNK).enumerate() {
+        v.push(Request::FlashChunk {
+            offset: (i * MAX_CHUNK) as u32,
+            data: c,
+        });
+    }
+    v.push(Request::FlashCommit);
+    v.push(Request::Activate);
+    v
+}
+
+/// A second valid image of the same architecture, different weights.
+fn other_image() -> Vec<u8> {
+    let mut img = valid_image(&small_arch(), true);
+    // The aleatoric stds are the last floats before the CRC: change one (still positive) and fix the CRC.
+    let n = img.len();
+    img[n - 8..n - 4].copy_from_slice(&0.25f32.to_le_bytes());
+    common::fix_crc(&mut img);
+    img
+}
+
+#[test]
+fn flash_activate_and_alternate_slots() {
+    let mut car = boot(RamFlash::new());
+    let Response::Status(st) = ask(&mut car, 1, &Request::Status) else {
+        panic!()
+    };
+    assert_eq!(st.active_slot, None);
+    let a = valid_image(&small_arch(), false);
+    let b = other_image();
+    let mut seq = 1;
+    flash_ok(&mut car, &a, &mut seq);
+    assert_eq!(car.active_slot(), Some(Slot::A));
+    flash_ok(&mut car, &b, &mut seq);
+    assert_eq!(car.active_slot(), Some(Slot::B));
+    assert_eq!(
+        car.active_image().unwrap().crc(),
+        IMAGE_CRC.checksum(&b[..b.len() - 4])
+    );
+    flash_ok(&mut car, &a, &mut seq);
+    assert_eq!(car.active_slot(), Some(Slot::A));
+    let st = car.status();
+    assert_eq!((st.slots[0].generation, st.slots[1].generation), (3, 2));
+    // A reboot picks the same slot.
+    let car = boot(car.into_flash());
+    assert_eq!(car.active_slot(), Some(Slot::A));
+}
+
+#[test]
+fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
+    let old = valid_image(&small_arch(), false);
+    let new = other_image();
+    let mut car = boot(RamFlash::new());
+    let mut seq = 0;
+    flash_ok(&mut car, &old, &mut seq);
+    let old_crc = car.active_image().unwrap().crc();
+    let base = car.into_flash();
+    // Operations of one flash: erase, one program per chunk, the trailer.
+    let ops = 1 + new.len().div_ceil(MAX_CHUNK) + 1;
+    for k in 0..=ops {
+        let mut flash = base.clone();
+        flash.ops_until_power_loss = Some(k as u32);
+        let mut car = boot(flash);
+        let mut s = 100;
+        for r in flash_requests(&new) {
+            s += 1;
+            match ask(&mut car, s, &r) {
+                Response::Ack => {}
+                Response::Refused(Refusal::FlashFault) => break,
+                other => panic!("op {k}: {other:?}"),
+            }
+        }
+        // Power comes back.
+        let mut flash = car.into_flash();
+        flash.ops_until_power_loss = None;
+        let car = boot(flash);
+        let crc = car.active_image().expect("a bootable image").crc();
+        if k < ops {
+            assert_eq!(
+                crc, old_crc,
+                "power lost at operation {k}: the old image must boot"
+            );
+            assert_eq!(car.active_slot(), Some(Slot::A));
+        } else {
+            assert_ne!(crc, old_crc, "all operations done: the new image boots");
+        }
+    }
+}
+
+#[test]
+fn a_corrupted_newest_slot_falls_back_to_the_other() {
+    let mut car = boot(RamFlash::new());
+    let mut seq = 0;
+    flash_ok(&mut car, &valid_image(&small_arch(), false), &mut seq);
+    flash_ok(&mut car, &other_image(), &mut seq);
+    assert_eq!(car.active_slot(), Some(Slot::B));
+    let mut flash = car.into_flash();
+    flash.raw_mut(Slot::B)[100] ^= 0x04;
+    let car = boot(flash);
+    assert_eq!(car.active_slot(), Some(Slot::A));
+    assert!(!car.status().slots[1].valid);
+}
+
+#[test]
+fn bad_transfers_are_refused_and_change_nothing() {
+    let img = valid_image(&small_arch(), false);
+    let mut car = boot(RamFlash::new());
+    let mut seq = 0;
+    flash_ok(&mut car, &img, &mut seq);
+    let before = car.status();
+    // Wrong announced CRC.
+    let crc = IMAGE_CRC.checksum(&img) ^ 1;
+    assert_eq!(
+        ask(
+            &mut car,
+            50,
+            &Request::FlashBegin {
+                len: img.len() as u32,
+                crc
+            }
+        ),
+        Response::Ack
+    );
+    assert_eq!(
+        ask(
+            &mut car,
+            51,
+            &Request::FlashChunk {
+                offset: 4,
+                data: &img[4..8]
+            }
+        ),
+        Response::Refused(Refusal::BadOffset { expected: 0 })
+    );
+    for (i, c) in img.chunks(MAX_CHUNK).enumerate() {
+        let r = Request::FlashChunk {
+            offset: (i * MAX_CHUNK) as u32,
+            data: c,
+        };
+        assert_eq!(ask(&mut car, 60 + i as u16, &r), Response::Ack);
+    }
+    assert!(matches!(
+        ask(&mut car, 70, &Request::FlashCommit),
+        Response::Refused(Refusal::CrcMismatch { .. })
+    ));
+    assert_eq!(
+        ask(&mut car, 71, &Request::FlashCommit),
+        Response::Refused(Refusal::NotFlashing)
+    );
+    // An image for another architecture.
+    let car_img = valid_image(&car_arch(), false);
+    assert!(matches!(
+        ask(
+            &mut car,
+            72,
+            &Request::FlashBegin {
+                len: car_img.len() as u32,
+                crc: 0
+            }
+        ),
+        Response::Refused(Refusal::TooLong { .. })
+    ));
+    let wrong = valid_image(
+        &pacoh_core::Arch {
+            width: 4,
+            ..small_arch()
+        },
+        false,
+    );
+    for (i, r) in flash_requests(&wrong).iter().enumerate() {
+        let got = ask(&mut car, 80 + i as u16, r);
+        if matches!(r, Request::FlashCommit) {
+            let Response::Refused(Refusal::ImageRejected { code }) = got else {
+                panic!("{got:?}")
+            };
+            assert_eq!(code.as_str(), "arch-mismatch");
+        }
+    }
+    assert_eq!(car.status().active_slot, before.active_slot);
+    assert_eq!(car.status().slots[0], before.slots[0]);
+    // Flashing waits for the episode to end.
+    ask(
+        &mut car,
+        90,
+        &Request::StartEpisode {
+            policy: PolicyKind::Zero,
+            seed: 0,
+            max_steps: 5,
+        },
+    );
+    assert_eq!(
+        ask(&mut car, 91, &Request::FlashBegin { len: 10, crc: 0 }),
+        Response::Refused(Refusal::Busy)
+    );
+}
+
+#[test]
+fn a_resent_frame_is_answered_again_not_carried_out_twice() {
+    let img = valid_image(&small_arch(), false);
+    let mut car = boot(RamFlash::new());
+    ask(
+        &mut car,
+        1,
+        &Request::FlashBegin {
+            len: img.len() as u32,
+            crc: IMAGE_CRC.checksum(&img),
+        },
+    );
+    let chunk = wire(
+        2,
+        &Request::FlashChunk {
+            offset: 0,
+            data: &img[..MAX_CHUNK],
+        },
+    );
+    // The same frame three times (answers lost twice): acknowledged three times, written once.
+    let mut twice = chunk.clone();
+    twice.extend(&chunk);
+    twice.extend(&chunk);
+    let answers = feed(&mut car, &twice);
+    assert_eq!(answers, vec![(2, Response::Ack); 3]);
+    let next = Request::FlashChunk {
+        offset: MAX_CHUNK as u32,
+        data: &img[MAX_CHUNK..],
+    };
+    assert_eq!(ask(&mut car, 3, &next), Response::Ack);
+    assert_eq!(ask(&mut car, 4, &Request::FlashCommit), Response::Ack);
+    // A corrupted frame in between does not make the car forget its last answer.
+    let start = wire(
+        5,
+        &Request::StartEpisode {
+            policy: PolicyKind::Zero,
+            seed: 1,
+            max_steps: 9,
+        },
+    );
+    let mut bad = start.clone();
+    bad[3] ^= 0x40;
+    let mut stream = start.clone();
+    stream.extend(&bad);
+    stream.extend(&start);
+    let answers = feed(&mut car, &stream);
+    assert_eq!(answers[0], (5, Response::Ack));
+    assert_eq!(answers[1], (u16::MAX, Response::Refused(Refusal::BadFrame)));
+    assert_eq!(
+        answers[2],
+        (5, Response::Ack),
+        "the resend is not a second start (Busy)"
+    );
+}
+
+#[test]
+fn logs_pull_completely_and_report_overflow() {
+    let mut car = boot(RamFlash::new());
+    let run = |car: &mut Car, steps: usize, seed: u64| {
+        car.start_episode(
+            PolicyKind::Random {
+                beta: 2.0,
+                scale: 0.5,
+            },
+            seed,
+            1000,
+        )
+        .unwrap();
+        let mut obs = [0.0f32; 3];
+        for t in 0..steps {
+            let last = t + 1 == steps;
+            let a = car.control_step(&obs, last).unwrap();
+            if let Some(a) = a {
+                assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+                obs = [obs[0] + a[0], obs[1] + a[1], t as f32];
+            }
+        }
+    };
+    run(&mut car, 41, 3); // 40 transitions
+    // Pull everything, batch by batch, and release.
+    let mut got = Vec::new();
+    let mut from = 0;
+    loop {
+        let Response::Logs(b) = ask(
+            &mut car,
+            from as u16 + 1,
+            &Request::PullLogs {
+                from_seq: from,
+                max: 8,
+            },
+        ) else {
+            panic!()
+        };
+        assert_eq!(b.oldest_seq, 0);
+        if b.records.is_empty() {
+            break;
+        }
+        from = b.records.last().unwrap().seq + 1;
+        got.extend(b.records);
+    }
+    assert_eq!(got.len(), 40);
+    assert!(got.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+    assert!(
+        got.windows(2).all(|w| w[1].obs == w[0].next_obs),
+        "transitions chain"
+    );
+    assert!(got.last().unwrap().done && got.iter().filter(|t| t.done).count() == 1);
+    assert_eq!(
+        ask(&mut car, 200, &Request::ReleaseLogs { upto_seq: from }),
+        Response::Ack
+    );
+    assert_eq!(car.log().len(), 0);
+    assert_eq!(
+        ask(&mut car, 201, &Request::ReleaseLogs { upto_seq: from + 1 }),
+        Response::Refused(Refusal::BadRequest)
+    );
+    // Overflow: 100 more transitions into a ring of 64 → the 36 oldest are lost, and that shows.
+    run(&mut car, 101, 4);
+    let Response::Logs(b) = ask(
+        &mut car,
+        300,
+        &Request::PullLogs {
+            from_seq: from,
+            max: 8,
+        },
+    ) else {
+        panic!()
+    };
+    assert_eq!(b.dropped, 36);
+    assert_eq!(b.oldest_seq, from + 36);
+    assert_eq!(b.records[0].seq, from + 36);
+    assert_eq!(b.records[0].episode, 1);
+}
+
+#[test]
+fn policies_are_seeded_and_bounded() {
+    let actions = |policy, seed| {
+        let mut car = boot(RamFlash::new());
+        car.start_episode(policy, seed, 300).unwrap();
+        let mut v = Vec::new();
+        while let Some(a) = car.control_step(&[0.0; 3], false).unwrap() {
+            v.push(a);
+        }
+        v
+    };
+    let r = PolicyKind::Random {
+        beta: 2.0,
+        scale: 0.5,
+    };
+    let a = actions(r, 7);
+    assert_eq!(a.len(), 300);
+    assert_eq!(a, actions(r, 7));
+    assert_ne!(a, actions(r, 8));
+    let std = (a.iter().map(|x| x[0] * x[0]).sum::<f32>() / 300.0).sqrt();
+    assert!((0.2..0.7).contains(&std), "noise std {std}");
+    assert!(
+        actions(PolicyKind::Zero, 1)
+            .iter()
+            .all(|x| x.iter().all(|&v| v == 0.0))
+    );
+    let s = actions(PolicyKind::Scripted, 1);
+    assert!((s[10][0] - 0.8 * (std::f32::consts::TAU * 10.0 / 40.0).sin()).abs() < 1e-6);
+    // Observations of the wrong size or non-finite are refused.
+    let mut car = boot(RamFlash::new());
+    car.start_episode(PolicyKind::Zero, 0, 10).unwrap();
+    assert_eq!(car.control_step(&[0.0; 2], false), Err(Refusal::BadRequest));
+    assert_eq!(
+        car.control_step(&[f32::NAN; 3], false),
+        Err(Refusal::BadRequest)
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("PACOH_FUZZ_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(256),
+        ..ProptestConfig::default()
+    })]
+
+    /// Any byte stream — random bytes mixed with valid frames and mutated valid frames — is answered
+    /// without a panic, and the car still works afterwards.
+    #[test]
+    fn the_car_never_panics_on_any_byte_stream(
+        noise in proptest::collection::vec(any::<u8>(), 0..2000),
+        picks in proptest::collection::vec((0usize..12, any::<u16>(), 0usize..64, any::<u8>()), 0..12),
+    ) {
+        let img = valid_image(&small_arch(), false);
+        let reqs = {
+            let mut v = flash_requests(&img);
+            v.push(Request::Status);
+            v.push(Request::StartEpisode { policy: PolicyKind::Random { beta: 1.0, scale: 2.0 }, seed: 1, max_steps: 3 });
+            v.push(Request::ControlStep { obs: heapless::Vec::from_slice(&[1.0, 2.0, 3.0]).unwrap(), last: false });
+            v.push(Request::PullLogs { from_seq: 0, max: 8 });
+            v.push(Request::StopEpisode);
+            v
+        };
+        let mut stream = noise.clone();
+        for (i, seq, pos, flip) in picks {
+            let mut w = wire(seq, &reqs[i % reqs.len()]);
+            if flip % 3 == 0 {
+                let p = pos % w.len();
+                w[p] ^= flip;
+            }
+            stream.extend(w);
+            stream.extend(&noise[..noise.len().min(pos)]);
+        }
+        let mut car = boot(RamFlash::new());
+        let _ = feed(&mut car, &stream);
+        let _ = feed(&mut car, &[0]);
+        let st = ask(&mut car, 0xBEEF, &Request::Status);
+        prop_assert!(matches!(st, Response::Status(_)));
+    }
+}
