@@ -17,7 +17,7 @@
 //! use pacoh_core::flash::RamFlash;
 //! use pacoh_core::protocol::PolicyKind;
 //! let cfg = DeviceConfig { obs_dim: 2, action_dim: 1, expected_arch: None };
-//! let mut car = Device::<RamFlash<4096>, 64>::boot(RamFlash::new(), cfg);
+//! let mut car = Device::<RamFlash<[u8; 4096]>, 64>::boot(RamFlash::erased(), cfg);
 //! car.start_episode(PolicyKind::Zero, 1, 3).unwrap();
 //! let mut steps = 0;
 //! while let Ok(Some(a)) = car.control_step(&[0.0, steps as f32], false) {

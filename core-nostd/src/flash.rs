@@ -195,34 +195,45 @@ pub fn image_bytes<F: Flash + ?Sized>(flash: &F, slot: Slot) -> Option<&[u8]> {
     bytes.get(..trailer.len as usize)
 }
 
-/// Emulated NOR flash in RAM with optional power-loss injection: two slots of `N` bytes.
+/// Emulated NOR flash in RAM with optional power-loss injection: two slots of equal length, stored in `S`
+/// (a `[u8; N]` array on the car side and in tests, a boxed slice on the host for large slots).
 #[derive(Clone, Debug)]
-pub struct RamFlash<const N: usize> {
-    slots: [[u8; N]; 2],
+pub struct RamFlash<S> {
+    slots: [S; 2],
     /// Operations (erase or program) still allowed before the power fails; `None` = never fails.
     pub ops_until_power_loss: Option<u32>,
 }
 
-impl<const N: usize> Default for RamFlash<N> {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl<const N: usize> RamFlash<N> {
-    /// Both slots erased.
-    pub const fn new() -> Self {
+impl<const N: usize> RamFlash<[u8; N]> {
+    /// Two erased slots of `N` bytes.
+    pub const fn erased() -> Self {
         Self {
             slots: [[0xFF; N]; 2],
             ops_until_power_loss: None,
         }
     }
+}
+
+impl<S: AsRef<[u8]> + AsMut<[u8]>> RamFlash<S> {
+    /// Flash over the two buffers, erased; `None` if their lengths differ.
+    pub fn new(mut a: S, mut b: S) -> Option<Self> {
+        if a.as_ref().len() != b.as_ref().len() {
+            return None;
+        }
+        a.as_mut().fill(0xFF);
+        b.as_mut().fill(0xFF);
+        Some(Self {
+            slots: [a, b],
+            ops_until_power_loss: None,
+        })
+    }
 
     /// Mutable access to a slot's raw bytes (fault injection: flip bits to simulate corruption).
     pub fn raw_mut(&mut self, slot: Slot) -> &mut [u8] {
+        let [a, b] = &mut self.slots;
         match slot {
-            Slot::A => &mut self.slots[0],
-            Slot::B => &mut self.slots[1],
+            Slot::A => a.as_mut(),
+            Slot::B => b.as_mut(),
         }
     }
 
@@ -238,15 +249,17 @@ impl<const N: usize> RamFlash<N> {
     }
 }
 
-impl<const N: usize> Flash for RamFlash<N> {
+impl<S: AsRef<[u8]> + AsMut<[u8]>> Flash for RamFlash<S> {
     fn slot_len(&self) -> usize {
-        N
+        let [a, _] = &self.slots;
+        a.as_ref().len()
     }
 
     fn slot(&self, slot: Slot) -> &[u8] {
+        let [a, b] = &self.slots;
         match slot {
-            Slot::A => &self.slots[0],
-            Slot::B => &self.slots[1],
+            Slot::A => a.as_ref(),
+            Slot::B => b.as_ref(),
         }
     }
 
@@ -292,7 +305,7 @@ mod tests {
 
     #[test]
     fn nor_semantics() {
-        let mut f = RamFlash::<64>::new();
+        let mut f = RamFlash::<[u8; 64]>::erased();
         f.program(Slot::A, 0, &[0x0F]).unwrap();
         assert_eq!(f.program(Slot::A, 0, &[0xF0]), Err(FlashError::NotErased));
         assert_eq!(f.program(Slot::A, 63, &[1, 2]), Err(FlashError::OutOfRange));
@@ -306,8 +319,16 @@ mod tests {
     }
 
     #[test]
+    fn boxed_slots() {
+        let f = RamFlash::new(vec![0u8; 100], vec![0u8; 100]).unwrap();
+        assert_eq!(f.slot_len(), 100);
+        assert!(f.slot(Slot::B).iter().all(|&b| b == 0xFF));
+        assert!(RamFlash::new(vec![0u8; 100], vec![0u8; 99]).is_none());
+    }
+
+    #[test]
     fn empty_flash_boots_nothing() {
-        let f = RamFlash::<256>::new();
+        let f = RamFlash::<[u8; 256]>::erased();
         let (boot, st) = select_boot(&f, None);
         assert_eq!(boot, None);
         assert!(!st[0].valid && !st[1].valid);

@@ -16,6 +16,8 @@
 //! - [`probe`]: golden-test inputs and the firmware's report format;
 //! - [`log`]: transition records and the fixed-capacity log ring buffer;
 //! - [`cobs`], [`protocol`]: the serial link's framing (COBS + postcard + CRC-32C) and messages;
+//! - [`logfile`]: the log file the car's records are uploaded into (readers and writers with `std`);
+//! - `link` (feature `std`): the host's side of the protocol over any byte stream, with resends;
 //! - [`flash`]: the two model slots and the fail-safe boot rule;
 //! - [`device`]: the car's firmware logic (controller step, log, slots, protocol), run by the virtual MCU
 //!   and by the Cortex-M firmware;
@@ -44,7 +46,7 @@
 //! assert_eq!(out.mean, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
 //! assert_eq!(out.epistemic_std, [0.0; 6]);
 //! ```
-#![cfg_attr(not(test), no_std)]
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 #![cfg_attr(
@@ -65,6 +67,9 @@ pub mod error;
 pub mod flash;
 pub mod image;
 pub mod log;
+pub mod logfile;
+#[cfg(feature = "std")]
+pub mod link;
 pub mod mlp;
 pub mod noise;
 pub mod norm;

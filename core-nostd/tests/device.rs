@@ -13,7 +13,7 @@ use pacoh_core::protocol::{
 };
 use proptest::prelude::*;
 
-type Car = Device<RamFlash<8192>, 64>;
+type Car = Device<RamFlash<[u8; 8192]>, 64>;
 
 fn cfg() -> DeviceConfig {
     DeviceConfig {
@@ -23,7 +23,7 @@ fn cfg() -> DeviceConfig {
     }
 }
 
-fn boot(flash: RamFlash<8192>) -> Car {
+fn boot(flash: RamFlash<[u8; 8192]>) -> Car {
     Device::boot(flash, cfg())
 }
 
@@ -102,7 +102,7 @@ fn other_image() -> Vec<u8> {
 
 #[test]
 fn flash_activate_and_alternate_slots() {
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     let Response::Status(st) = ask(&mut car, 1, &Request::Status) else {
         panic!()
     };
@@ -131,7 +131,7 @@ fn flash_activate_and_alternate_slots() {
 fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
     let old = valid_image(&small_arch(), false);
     let new = other_image();
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     let mut seq = 0;
     flash_ok(&mut car, &old, &mut seq);
     let old_crc = car.active_image().unwrap().crc();
@@ -170,7 +170,7 @@ fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
 
 #[test]
 fn a_corrupted_newest_slot_falls_back_to_the_other() {
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     let mut seq = 0;
     flash_ok(&mut car, &valid_image(&small_arch(), false), &mut seq);
     flash_ok(&mut car, &other_image(), &mut seq);
@@ -185,7 +185,7 @@ fn a_corrupted_newest_slot_falls_back_to_the_other() {
 #[test]
 fn bad_transfers_are_refused_and_change_nothing() {
     let img = valid_image(&small_arch(), false);
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     let mut seq = 0;
     flash_ok(&mut car, &img, &mut seq);
     let before = car.status();
@@ -278,7 +278,7 @@ fn bad_transfers_are_refused_and_change_nothing() {
 #[test]
 fn a_resent_frame_is_answered_again_not_carried_out_twice() {
     let img = valid_image(&small_arch(), false);
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     ask(
         &mut car,
         1,
@@ -332,7 +332,7 @@ fn a_resent_frame_is_answered_again_not_carried_out_twice() {
 
 #[test]
 fn logs_pull_completely_and_report_overflow() {
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     let run = |car: &mut Car, steps: usize, seed: u64| {
         car.start_episode(
             PolicyKind::Random {
@@ -412,7 +412,7 @@ fn logs_pull_completely_and_report_overflow() {
 #[test]
 fn policies_are_seeded_and_bounded() {
     let actions = |policy, seed| {
-        let mut car = boot(RamFlash::new());
+        let mut car = boot(RamFlash::erased());
         car.start_episode(policy, seed, 300).unwrap();
         let mut v = Vec::new();
         while let Some(a) = car.control_step(&[0.0; 3], false).unwrap() {
@@ -438,7 +438,7 @@ fn policies_are_seeded_and_bounded() {
     let s = actions(PolicyKind::Scripted, 1);
     assert!((s[10][0] - 0.8 * (std::f32::consts::TAU * 10.0 / 40.0).sin()).abs() < 1e-6);
     // Observations of the wrong size or non-finite are refused.
-    let mut car = boot(RamFlash::new());
+    let mut car = boot(RamFlash::erased());
     car.start_episode(PolicyKind::Zero, 0, 10).unwrap();
     assert_eq!(car.control_step(&[0.0; 2], false), Err(Refusal::BadRequest));
     assert_eq!(
@@ -480,7 +480,7 @@ proptest! {
             stream.extend(w);
             stream.extend(&noise[..noise.len().min(pos)]);
         }
-        let mut car = boot(RamFlash::new());
+        let mut car = boot(RamFlash::erased());
         let _ = feed(&mut car, &stream);
         let _ = feed(&mut car, &[0]);
         let st = ask(&mut car, 0xBEEF, &Request::Status);
