@@ -16,7 +16,7 @@
 //! use pacoh_core::device::{Device, DeviceConfig};
 //! use pacoh_core::flash::RamFlash;
 //! use pacoh_core::protocol::PolicyKind;
-//! let cfg = DeviceConfig { obs_dim: 2, action_dim: 1, expected_arch: None };
+//! let cfg = DeviceConfig { obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000 };
 //! let mut car = Device::<RamFlash<[u8; 4096]>, 64>::boot(RamFlash::erased(), cfg);
 //! car.start_episode(PolicyKind::Zero, 1, 3).unwrap();
 //! let mut steps = 0;
@@ -51,6 +51,8 @@ pub struct DeviceConfig {
     pub action_dim: usize,
     /// The architecture a model image must have (`None`: any valid image).
     pub expected_arch: Option<Arch>,
+    /// Control period in microseconds (reported in the status, stored in pulled logs).
+    pub control_period_us: u32,
 }
 
 #[derive(Clone, Debug)]
@@ -170,6 +172,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         Status {
             obs_dim: self.cfg.obs_dim as u8,
             action_dim: self.cfg.action_dim as u8,
+            control_period_us: self.cfg.control_period_us,
             running: e.running,
             episode: e.started.saturating_sub(1),
             step: e.step,
@@ -451,11 +454,11 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         Ok(Response::Ack)
     }
 
-    /// Answers one received frame (what [`protocol::FrameReader::push`] returned; `frame_crc` is
-    /// [`protocol::FrameReader::last_frame_crc`]) and returns the wire bytes of the answer. A frame that does
-    /// not decode is answered `Refused(BadFrame)` with sequence number `u16::MAX`, so the host resends at
-    /// once instead of waiting for its timeout.
-    pub fn on_frame(&mut self, frame: Result<&[u8], FrameError>, frame_crc: u32) -> &[u8] {
+    /// Answers one received frame (what [`protocol::FrameReader::push`] returned) and returns the wire bytes
+    /// of the answer. A frame that does not decode is answered `Refused(BadFrame)` with sequence number
+    /// `u16::MAX`, so the host resends at once instead of waiting for its timeout.
+    pub fn on_frame(&mut self, frame: Result<&[u8], FrameError>) -> &[u8] {
+        let frame_crc = frame.map_or(0, |plain| IMAGE_CRC.checksum(plain));
         let decoded = frame.and_then(protocol::decode_frame::<Request<'_>>);
         let (seq, req) = match decoded {
             Ok(v) => v,

@@ -66,10 +66,10 @@ pub mod ensemble;
 pub mod error;
 pub mod flash;
 pub mod image;
-pub mod log;
-pub mod logfile;
 #[cfg(feature = "std")]
 pub mod link;
+pub mod log;
+pub mod logfile;
 pub mod mlp;
 pub mod noise;
 pub mod norm;

@@ -154,6 +154,8 @@ pub struct Status {
     pub obs_dim: u8,
     /// Action dimension.
     pub action_dim: u8,
+    /// Control period in microseconds.
+    pub control_period_us: u32,
     /// An episode is running.
     pub running: bool,
     /// Current (or last) episode counter.
@@ -371,7 +373,6 @@ pub struct FrameReader {
     len: usize,
     overflow: bool,
     plain: [u8; MAX_FRAME],
-    plain_len: usize,
 }
 
 impl Default for FrameReader {
@@ -388,7 +389,6 @@ impl FrameReader {
             len: 0,
             overflow: false,
             plain: [0; MAX_FRAME],
-            plain_len: 0,
         }
     }
 
@@ -421,7 +421,6 @@ impl FrameReader {
             cobs::CobsError::BufferTooSmall => FrameError::TooLong,
             e => FrameError::Cobs(e),
         })?;
-        self.plain_len = n;
         let body_len = n.checked_sub(4).ok_or(FrameError::TooShort)?;
         let (body, crc) = self
             .plain
@@ -436,13 +435,6 @@ impl FrameReader {
             return Err(FrameError::Crc { stored, computed });
         }
         Ok(body)
-    }
-
-    /// The CRC-32C of the last good frame's plain bytes (used to recognise a resent request).
-    pub fn last_frame_crc(&self) -> u32 {
-        self.plain
-            .get(..self.plain_len)
-            .map_or(0, |p| IMAGE_CRC.checksum(p))
     }
 }
 
@@ -547,6 +539,7 @@ mod tests {
         let status = Response::Status(Status {
             obs_dim: 8,
             action_dim: 4,
+            control_period_us: u32::MAX,
             running: true,
             episode: u32::MAX,
             step: u32::MAX,

@@ -20,6 +20,7 @@ fn cfg() -> DeviceConfig {
         obs_dim: 3,
         action_dim: 2,
         expected_arch: Some(small_arch()),
+        control_period_us: 33_333,
     }
 }
 
@@ -42,9 +43,7 @@ fn feed(car: &mut Car, bytes: &[u8]) -> Vec<(u16, Response)> {
     let mut answers = Vec::new();
     for &b in bytes {
         if let Some(frame) = reader.push(b) {
-            let frame = frame.map(<[u8]>::to_vec);
-            let crc = reader.last_frame_crc();
-            answers.push(car.on_frame(frame.as_deref().map_err(|e| *e), crc).to_vec());
+            answers.push(car.on_frame(frame).to_vec());
         }
     }
     for a in answers {

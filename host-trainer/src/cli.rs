@@ -13,7 +13,7 @@ use serde_json::json;
 
 use crate::commands::{self, AdaptArgs, EvalArgs, GenData, MetaEvalArgs, MetaTrainArgs};
 use crate::config::ActivationName as ActivationArg;
-use crate::{export, images, model_file};
+use crate::{export, images, model_file, serial};
 
 /// PACOH-RL host tool: meta-learn BNN priors (PACOH-NN), adapt posteriors (SVGD) to a new task, evaluate
 /// them, and build, inspect and run model images for the car's firmware.
@@ -77,6 +77,13 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Show the car's status over its serial port: episode, log, both model slots.
+    Status(serial::StatusArgs),
+    /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
+    /// interrupted flash leaves the previous image running).
+    Flash(serial::FlashArgs),
+    /// Pull the car's transition log over its serial port into a log file, then free it on the car.
+    PullLogs(serial::PullLogsArgs),
     /// Run the image's ensemble on one input and print, per output, the predictive mean and the epistemic
     /// (and, if stored, aleatoric) std. For the car: the predicted next state.
     Predict {
@@ -138,6 +145,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => commands::eval(&a),
         Command::MetaEval(a) => commands::meta_eval(&a),
         Command::GenData(g) => commands::gen_data(&g),
+        Command::Status(a) => serial::status(&a),
+        Command::Flash(a) => serial::flash(&a),
+        Command::PullLogs(a) => serial::pull_logs(&a),
         Command::BuildImage {
             model: Some(model),
             out,

@@ -12,8 +12,16 @@
 //!   and its target the state change `next_s − s` ([`Target::Delta`]).
 //!
 //! Every value must be a finite number; a task must have at least one point. A directory given as data
-//! means its `meta_train.csv` if it has one (the layout `pacoh gen-data` writes), otherwise every `*.csv`
-//! file in it. Tasks with the same label in different files are different tasks.
+//! means its `meta_train.csv` if it has one (the layout `pacoh gen-data` writes), otherwise its `*.pcohlog`
+//! car logs if it has any (the layout `firmware-sim collect` writes), otherwise every `*.csv` file in it. Tasks with the same label in different CSV files are different tasks.
+//!
+//! # Car log files
+//!
+//! A `*.pcohlog` file ([`pacoh_core::logfile`]: what `pacoh pull-logs` stores and `firmware-sim collect`
+//! writes) is a transition dataset of one task, the header's task name: observations `s0…`, actions `a0…`,
+//! and the change of the observation as the target, the records' episodes kept. Its CRCs and end entry
+//! are checked, so a damaged or cut file is an error. Several log files of the same task (pulled one after
+//! the other from the same car setting) are one task.
 //!
 //! # Normalisation
 //!
@@ -122,13 +130,27 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
                 files.push(train);
                 continue;
             }
-            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+            let entries: Vec<PathBuf> = std::fs::read_dir(p)
                 .with_context(|| format!("cannot read directory {}", p.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|e| e == "csv"))
                 .collect();
+            let with_ext = |ext: &str| -> Vec<PathBuf> {
+                entries
+                    .iter()
+                    .filter(|f| f.extension().is_some_and(|e| e == ext))
+                    .cloned()
+                    .collect()
+            };
+            // Car logs if there are any (a collection folder also holds an episodes.csv summary).
+            let mut found = with_ext(LOG_EXT);
             if found.is_empty() {
-                bail!("{}: no .csv file in this directory", p.display());
+                found = with_ext("csv");
+            }
+            if found.is_empty() {
+                bail!(
+                    "{}: no .csv or .{LOG_EXT} file in this directory",
+                    p.display()
+                );
             }
             found.sort();
             files.extend(found);
@@ -142,8 +164,24 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
     let prefix = files.len() > 1;
     let mut out: Option<Dataset> = None;
     for f in &files {
-        let mut d = read_csv(f)?;
-        if prefix {
+        let is_log = f.extension().is_some_and(|e| e == LOG_EXT);
+        let mut d = if is_log {
+            read_log_file(f)?
+        } else {
+            read_csv(f)?
+        };
+        if let (true, Some(acc)) = (is_log, &mut out) {
+            // Logs of the same task are more data of that task.
+            acc.check_same_columns(&d, &f.display().to_string())?;
+            for t in d.tasks {
+                match acc.tasks.iter_mut().find(|a| a.label == t.label) {
+                    Some(a) => merge(a, t),
+                    None => acc.tasks.push(t),
+                }
+            }
+            continue;
+        }
+        if prefix && !is_log {
             let stem = f
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -161,6 +199,60 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
         }
     }
     out.context("no data file given")
+}
+
+/// Extension of the car's log files.
+pub const LOG_EXT: &str = "pcohlog";
+
+fn merge(into: &mut Task, t: Task) {
+    into.x.extend(t.x);
+    into.y.extend(t.y);
+    if let (Some(a), Some(b)) = (into.episodes.as_mut(), t.episodes) {
+        a.extend(b);
+    }
+}
+
+/// Reads a car log file as a transition dataset of one task (see the module docs).
+pub fn read_log_file(path: &Path) -> Result<Dataset> {
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let log = pacoh_core::logfile::read_log(&mut std::io::BufReader::new(&mut f))
+        .with_context(|| format!("{}", path.display()))?;
+    log_dataset(&log).with_context(|| format!("{}", path.display()))
+}
+
+/// The transition dataset of a log file's contents.
+pub fn log_dataset(log: &pacoh_core::logfile::LogFile) -> Result<Dataset> {
+    let (ds, da) = (
+        usize::from(log.header.obs_dim),
+        usize::from(log.header.action_dim),
+    );
+    if log.records.is_empty() {
+        bail!("the log holds no transitions");
+    }
+    let mut task = Task {
+        label: log.header.task.to_string(),
+        x: Vec::with_capacity(log.records.len() * (ds + da)),
+        y: Vec::with_capacity(log.records.len() * ds),
+        episodes: Some(Vec::with_capacity(log.records.len())),
+    };
+    for r in &log.records {
+        task.x.extend(r.obs.iter().chain(&r.action));
+        task.y
+            .extend(r.next_obs.iter().zip(&r.obs).map(|(n, o)| n - o));
+        if let Some(e) = task.episodes.as_mut() {
+            e.push(r.episode);
+        }
+    }
+    let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}{i}")).collect::<Vec<_>>();
+    let mut input_names = names("s", ds);
+    input_names.extend(names("a", da));
+    Ok(Dataset {
+        input_names,
+        output_names: names("s", ds),
+        target: Target::Delta,
+        tasks: vec![task],
+    })
 }
 
 enum Layout {

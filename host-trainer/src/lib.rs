@@ -10,7 +10,8 @@
 //! - [`model_file`]: versioned prior and posterior files; [`export`]: posterior → model image;
 //!   [`images`]: building, reading and running model images (format defined once, in `pacoh-core`);
 //! - [`config`]: the TOML configuration; [`sinusoid`]: the PACOH paper's sinusoid benchmark;
-//!   [`cli`]: the `pacoh` subcommands.
+//!   [`serial`]: `pacoh status`/`flash`/`pull-logs` over the car's serial link; [`cli`]: the `pacoh`
+//!   subcommands.
 
 pub mod bnn;
 pub mod cli;
@@ -26,5 +27,6 @@ pub mod net;
 pub mod optim;
 pub mod pacoh;
 pub mod plots;
+pub mod serial;
 pub mod sinusoid;
 pub mod svgd;
