@@ -110,6 +110,8 @@ pub const CARTPOLE_RAIL_HALF_LENGTH: f32 = 2.5;
 
 /// `ln(0.1)`: the rllib Gaussian tolerance is `0.1^{z²} = exp(ln(0.1)·z²)`.
 const LN_0_1: f32 = -core::f32::consts::LN_10;
+/// `z²` beyond which `0.1^{z²}` is below `f32::MIN_POSITIVE` (`0.1^{37.9} ≈ 1.26·10⁻³⁸`).
+const GAUSSIAN_TOL_CUTOFF: f32 = 37.9;
 
 /// Wraps an angle into `[−π, π)`.
 ///
@@ -159,7 +161,10 @@ pub fn long_tail_tolerance(
 }
 
 /// rllib's tolerance: 1 inside `[lower, upper]`, otherwise `0.1^{(d/margin)²}` (`d` the distance outside the
-/// bounds): a Gaussian worth 0.1 one margin outside. A margin ≤ 0 makes it binary.
+/// bounds): a Gaussian worth 0.1 one margin outside. A margin ≤ 0 makes it binary. Values that would fall
+/// below `f32::MIN_POSITIVE` (≈ 1.2·10⁻³⁸, beyond about 6.2 margins) are 0: subnormal results carry no
+/// information for a reward and cost ~100 cycles per operation on x86 (a sparse pendulum hanging down sits
+/// at 6.5 margins).
 ///
 /// ```
 /// # use pacoh_core::reward::gaussian_tolerance;
@@ -174,7 +179,12 @@ pub fn gaussian_tolerance(x: f32, lower: f32, upper: f32, margin: f32) -> f32 {
         0.0
     } else {
         let z = d / margin;
-        libm::expf(LN_0_1 * z * z)
+        let z2 = z * z;
+        if z2 > GAUSSIAN_TOL_CUTOFF {
+            0.0
+        } else {
+            libm::expf(LN_0_1 * z2)
+        }
     }
 }
 
@@ -601,9 +611,17 @@ mod tests {
         // Upright and slow: 1; a = 0.2 (one margin out) costs 0.1·(0.1 − 1).
         let r = pendulum_sparse_reward(&[1.0, 0.0, 0.0], &[0.2], SPARSE_PENDULUM_ACTION_COST);
         assert!(close(r, 1.0 - 0.09, 1e-6), "{r}");
-        // Hanging down: the state term is 0.1^(6.5²) ≈ 5.6e−43, i.e. nothing.
+        // Hanging down: the state term 0.1^(6.5²) ≈ 5.6e−43 is subnormal in f32, so exactly 0.
         let r = pendulum_sparse_reward(&[-1.0, 0.0, 0.0], &[0.0], SPARSE_PENDULUM_ACTION_COST);
-        assert!((0.0..1e-40).contains(&r), "{r}");
+        assert_eq!(r, 0.0);
+        // The cut-off is continuous enough: just inside it the value is the smallest normal magnitude.
+        let z = libm::sqrtf(GAUSSIAN_TOL_CUTOFF);
+        let v = gaussian_tolerance(0.5 + 0.5 * z, -0.5, 0.5, 0.5);
+        assert!(v >= f32::MIN_POSITIVE && v < 2e-38, "{v}");
+        assert_eq!(
+            gaussian_tolerance(0.5 + 0.5 * (z + 1e-3), -0.5, 0.5, 0.5),
+            0.0
+        );
         assert!(close(sparse_action_reward(&[1.0, -1.0], 1.0), -2.0, 1e-6));
     }
 

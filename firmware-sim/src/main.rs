@@ -1,4 +1,5 @@
-//! `firmware-sim`: run the car's firmware under QEMU (see `firmware-sim --help`).
+//! `firmware-sim`: the simulated car — plants, the virtual MCU on a socket, data collection, rollouts, and
+//! the Cortex-M firmware under QEMU (see `firmware-sim --help`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,12 +7,19 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
-use firmware_sim::{golden, qemu};
+use firmware_sim::collect::{CollectPlan, random_task_names};
+use firmware_sim::rollout::RolloutArgs;
+use firmware_sim::serve::ServeOptions;
+use firmware_sim::vmcu::{VirtualMcu, erased_flash};
+use firmware_sim::{golden, plant, qemu};
 use pacoh_core::ModelImage;
 use pacoh_core::presets::Preset;
 use pacoh_core::probe::probe_input;
+use pacoh_core::protocol::PolicyKind;
 
-/// The simulated car: runs the real Cortex-M4F firmware under qemu-system-arm.
+/// The simulated car: plant models (RC car, pendulum, cart-pole) driven by the car's own firmware logic
+/// (the virtual MCU), served on a socket or run in process; and the real Cortex-M4F firmware under
+/// qemu-system-arm.
 #[derive(Debug, Parser)]
 #[command(name = "firmware-sim", version, about)]
 struct Cli {
@@ -27,8 +35,77 @@ enum CodegenArg {
     Vmla,
 }
 
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum PolicyArg {
+    /// Colored-noise exploration (power-law exponent `--noise-beta`, std `--noise-scale`, clipped).
+    Random,
+    /// All actions zero.
+    Zero,
+    /// A fixed sinusoidal excitation, the same every episode.
+    Scripted,
+}
+
 #[derive(Debug, Subcommand)]
 enum Cmd {
+    /// Run a simulated car (the virtual MCU: pacoh-core's controller step, log ring and A/B flash slots) on
+    /// a Unix socket at PORT, for `pacoh status`, `pacoh flash` and `pacoh pull-logs`. Ctrl-C stops it.
+    Serve {
+        /// Plant.
+        #[arg(long, default_value = "car")]
+        plant: String,
+        /// Task or setting (e.g. `slick-grippy-200g-fast`, `random-7`, `default`).
+        #[arg(long, default_value = "default")]
+        setting: String,
+        /// Socket path to listen on (a stale socket there is replaced).
+        #[arg(long)]
+        port: PathBuf,
+        /// Run episodes at the plant's control rate instead of as fast as possible.
+        #[arg(long)]
+        realtime: bool,
+        /// Exit after this many client connections have closed.
+        #[arg(long)]
+        max_clients: Option<usize>,
+    },
+    /// Collect transition logs as the car would upload them: episodes on the virtual MCU with the chosen
+    /// policy, the log pulled over the serial protocol after each. Writes DIR/<task>.pcohlog per task
+    /// (readable by `pacoh meta-train --data DIR`), DIR/episodes.csv and DIR/collect.toml.
+    Collect {
+        /// Plant.
+        #[arg(long, default_value = "car")]
+        plant: String,
+        /// Tasks/settings, comma-separated (e.g. `grippy-grippy-0g-slow,slick-slick-200g-fast`).
+        #[arg(long, value_delimiter = ',', conflicts_with = "random_tasks")]
+        setting: Vec<String>,
+        /// Instead of named settings: N tasks drawn from the plant's task distribution.
+        #[arg(long)]
+        random_tasks: Option<usize>,
+        /// Episodes per task.
+        #[arg(long, default_value_t = 5)]
+        episodes: u32,
+        /// Policy.
+        #[arg(long, value_enum, default_value = "random")]
+        policy: PolicyArg,
+        /// Power-law exponent of the random policy's noise (0 white, 2 ≈ Brownian).
+        #[arg(long, default_value_t = 2.0)]
+        noise_beta: f32,
+        /// Standard deviation of the random policy's noise before clipping to [−1, 1].
+        #[arg(long, default_value_t = 0.5)]
+        noise_scale: f32,
+        /// Step limit per episode (default: the plant's).
+        #[arg(long)]
+        max_steps: Option<u32>,
+        /// Master seed (tasks, resets, noise).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Step a plant from a given initial state with a given action sequence; writes the state trajectory
+    /// as CSV (no sensor noise unless --noise-seed).
+    Rollout(RolloutArgs),
+    /// List the plants and their named tasks.
+    Plants,
     /// Flash IMAGE into the firmware's model slot, boot it under QEMU (mps2-an386, Cortex-M4F), print its
     /// predictions on the probe inputs and its instruction counts, and check that every predicted number
     /// equals the x86 build's bit for bit. Builds the firmware for the image's architecture first.
@@ -66,12 +143,113 @@ fn fmt(v: &[f32]) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    let Cmd::Qemu {
-        image,
-        codegen,
-        timeout,
-        raw,
-    } = cli.command;
+    match cli.command {
+        Cmd::Qemu {
+            image,
+            codegen,
+            timeout,
+            raw,
+        } => run_qemu(image, codegen, timeout, raw),
+        Cmd::Serve {
+            plant,
+            setting,
+            port,
+            realtime,
+            max_clients,
+        } => {
+            let p = plant::by_name(&plant, Some(&setting))?;
+            let listener = firmware_sim::serve::bind(&port)?;
+            eprintln!(
+                "simulated {} ({}) listening on {}; Ctrl-C stops",
+                p.name(),
+                p.task(),
+                port.display()
+            );
+            let mut mcu = VirtualMcu::new(p, erased_flash());
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            let opts = ServeOptions {
+                realtime,
+                max_clients,
+            };
+            let r = firmware_sim::serve::serve(&listener, &mut mcu, opts, &stop);
+            let _ = std::fs::remove_file(&port);
+            r
+        }
+        Cmd::Collect {
+            plant,
+            setting,
+            random_tasks,
+            episodes,
+            policy,
+            noise_beta,
+            noise_scale,
+            max_steps,
+            seed,
+            out,
+        } => {
+            let tasks = match random_tasks {
+                Some(n) => random_task_names(n, seed),
+                None if setting.is_empty() => {
+                    bail!("name the tasks: --setting NAME[,NAME...] or --random-tasks N")
+                }
+                None => setting,
+            };
+            if !(noise_beta.is_finite() && noise_scale.is_finite() && noise_scale >= 0.0) {
+                bail!("--noise-beta must be finite and --noise-scale finite and ≥ 0");
+            }
+            let policy = match policy {
+                PolicyArg::Random => PolicyKind::Random {
+                    beta: noise_beta,
+                    scale: noise_scale,
+                },
+                PolicyArg::Zero => PolicyKind::Zero,
+                PolicyArg::Scripted => PolicyKind::Scripted,
+            };
+            // Check every name before any work.
+            for t in &tasks {
+                plant::by_name(&plant, Some(t))?;
+            }
+            let plan = CollectPlan {
+                plant,
+                tasks,
+                episodes,
+                policy,
+                seed,
+                max_steps,
+            };
+            let files = firmware_sim::collect::collect(&plan, &out)?;
+            println!("wrote {} log files to {}", files.len(), out.display());
+            Ok(())
+        }
+        Cmd::Rollout(args) => firmware_sim::rollout::run(&args),
+        Cmd::Plants => {
+            for name in plant::PLANTS {
+                let p = plant::by_name(name, None)?;
+                println!(
+                    "{name}: state ({}), observation ({}), action ({}), dt {} s, {} steps",
+                    p.state_names().join(", "),
+                    p.obs_names().join(", "),
+                    p.action_names().join(", "),
+                    p.dt(),
+                    p.max_steps()
+                );
+            }
+            println!(
+                "car settings: {}",
+                plant::car::hardware_task_names().join(", ")
+            );
+            println!(
+                "cartpole grid: train {}; test {}",
+                plant::cartpole::mlgp_train_tasks().join(", "),
+                plant::cartpole::mlgp_test_tasks().join(", ")
+            );
+            println!("every plant: default, random-<seed>");
+            Ok(())
+        }
+    }
+}
+
+fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Result<()> {
     let bytes =
         std::fs::read(&image).with_context(|| format!("cannot read {}", image.display()))?;
     let img = ModelImage::parse(&bytes)

@@ -62,17 +62,36 @@ impl Codegen {
 
 /// Builds the firmware for `preset` (release profile) and returns the ELF's path.
 pub fn build_firmware(preset: Preset, codegen: Codegen) -> Result<PathBuf> {
+    build(preset, codegen, false)
+}
+
+/// Builds the serial-link firmware (feature `serial-link`: the protocol on UART0, see [`crate::hil`]).
+pub fn build_link_firmware(preset: Preset) -> Result<PathBuf> {
+    build(preset, Codegen::M4Default, true)
+}
+
+fn build(preset: Preset, codegen: Codegen, link: bool) -> Result<PathBuf> {
     let dir = firmware_dir();
-    let target_dir = dir
-        .join("target")
-        .join(format!("{}-{}", preset.name, codegen.name()));
+    let target_dir = dir.join("target").join(format!(
+        "{}-{}{}",
+        preset.name,
+        codegen.name(),
+        if link { "-link" } else { "" }
+    ));
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.current_dir(&dir)
         .args(["build", "--release", "--quiet", "--target-dir"])
         .arg(&target_dir);
+    let mut features = Vec::new();
     if preset.width == 64 {
-        cmd.args(["--features", "width64"]);
+        features.push("width64");
+    }
+    if link {
+        features.push("serial-link");
+    }
+    if !features.is_empty() {
+        cmd.args(["--features", &features.join(",")]);
     }
     // The caller may itself run under cargo: its settings are for the host build, not this one.
     for var in [

@@ -13,8 +13,12 @@
 //!
 //! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
 //!
+//! With feature `serial-link` it instead serves the serial protocol on UART0 (see `link.rs`): the car's
+//! firmware logic, for hardware-in-the-loop episodes driven from the host.
+//!
 //! This is the only place in the project with `unsafe` code: reading the model slot as a byte slice
-//! (see `model_slot`) and the `HardFault` handler signature that cortex-m-rt requires.
+//! (see `model_slot`), the `HardFault` handler signature that cortex-m-rt requires, and in `link.rs` the
+//! UART registers and the slot memory.
 #![no_std]
 #![no_main]
 
@@ -26,6 +30,9 @@ use cortex_m_semihosting::{debug, hio};
 use pacoh_core::mlp::{MlpScratch, mlp_forward};
 use pacoh_core::probe::{probe_input, write_report};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
+
+#[cfg(feature = "serial-link")]
+mod link;
 
 /// The one ensemble architecture this firmware is built for (`pacoh_core::presets`).
 #[cfg(not(feature = "width64"))]
@@ -82,6 +89,22 @@ fn ticks(syst: &mut SYST, mut f: impl FnMut()) -> u32 {
 
 #[entry]
 fn main() -> ! {
+    #[cfg(feature = "serial-link")]
+    {
+        let mut out = hio::hstdout();
+        if let Ok(o) = out.as_mut() {
+            let _ = writeln!(o, "pacoh-firmware: serial link on UART0");
+        }
+        // The car: observation (x, y, θ, v_x, v_y, ω), action (steering, throttle), 30 Hz.
+        link::run(IN - 2, 2, 33_333)
+    }
+    #[cfg(not(feature = "serial-link"))]
+    probe_main()
+}
+
+/// Probe mode: validate the model slot, report predictions and instruction counts, exit.
+#[allow(dead_code)]
+fn probe_main() -> ! {
     let mut out = match hio::hstdout() {
         Ok(o) => o,
         Err(()) => exit(false),

@@ -4,6 +4,41 @@
 //! A plant has an internal true state (what the physics integrates) and an *observation* (what the sensors
 //! report and what the models learn and the controller sees). Rewards and terminations are computed by
 //! `pacoh_core::reward` on the noise-free observation, so the planner on the car and the simulator agree.
+//!
+//! - [`car`]: the RC car (blended kinematic/dynamic bicycle with Pacejka tyres), reverse parking;
+//! - [`pendulum`]: Gymnasium's Pendulum-v1 swing-up, dense and sparse;
+//! - [`cartpole`]: a cart with a uniform-rod pole, swing-up, dense and sparse;
+//! - [`rk4`]: the classic Runge–Kutta step the car and the cart-pole integrate with.
+//!
+//! # Names
+//!
+//! [`by_name`] builds a plant from its name ([`PLANTS`]) and a task name. Every plant knows `default` (its
+//! nominal parameters) and `random-<seed>` (a draw from its task distribution, reproducible from the seed);
+//! the car adds 24 hardware-like settings ([`car::hardware_task_names`]) and the cart-pole the ML-GP grid
+//! ([`cartpole::mlgp_train_tasks`], [`cartpole::mlgp_test_tasks`]). [`Plant::task`] returns a name that
+//! [`by_name`] accepts back.
+//!
+//! # Randomness
+//!
+//! Each plant draws from ChaCha8 generators: the reset distribution from stream 0 of the seed passed to
+//! [`Plant::reset`], the observation noise from stream 1 of the same seed (re-seedable alone with
+//! [`Plant::seed_noise`]), and a random task's parameters from stream 2 of the task's seed. Separate streams
+//! keep, say, `random-5` reset with seed 5 from sharing numbers between its parameters and its start state.
+//!
+//! # Actions
+//!
+//! Actions are normalised to [−1, 1] per component; [`Plant::step`] clips them, reads a missing component as
+//! 0, and treats a non-finite one as 0 (the physics must never be fed NaN).
+
+use anyhow::{Result, bail};
+use pacoh_core::reward::Task;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+pub mod car;
+pub mod cartpole;
+pub mod pendulum;
+pub mod rk4;
 
 /// One control step's outcome.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,27 +55,235 @@ pub trait Plant: Send {
     fn name(&self) -> &'static str;
     /// The task (setting) this plant runs, as a name that [`by_name`] accepts back.
     fn task(&self) -> String;
+    /// Names of the internal state's components (CSV column names).
+    fn state_names(&self) -> &'static [&'static str];
+    /// Names of the observation's components.
+    fn obs_names(&self) -> &'static [&'static str];
+    /// Names of the action's components.
+    fn action_names(&self) -> &'static [&'static str];
     /// Dimension of the internal state.
-    fn state_dim(&self) -> usize;
+    fn state_dim(&self) -> usize {
+        self.state_names().len()
+    }
     /// Dimension of the observation.
-    fn obs_dim(&self) -> usize;
+    fn obs_dim(&self) -> usize {
+        self.obs_names().len()
+    }
     /// Dimension of the action; every component lies in [−1, 1].
-    fn action_dim(&self) -> usize;
+    fn action_dim(&self) -> usize {
+        self.action_names().len()
+    }
     /// Control period in seconds.
     fn dt(&self) -> f64;
     /// Steps per episode.
     fn max_steps(&self) -> usize;
-    /// Starts a new episode from the task's reset distribution, drawn from `seed`.
+    /// The reward and termination the plant's episodes use (for planners that imagine episodes).
+    fn reward_task(&self) -> Task;
+    /// The mean of the reset distribution (the nominal start state).
+    fn reset_mean(&self) -> Vec<f64>;
+    /// Starts a new episode from the task's reset distribution, drawn from `seed`; also re-seeds the
+    /// observation noise from `seed` (see the module docs).
     fn reset(&mut self, seed: u64);
+    /// Re-seeds the observation-noise stream alone.
+    fn seed_noise(&mut self, seed: u64);
     /// The internal state.
     fn state(&self) -> &[f64];
-    /// Sets the internal state (for rollouts from a given initial state); errors on a wrong length or a
-    /// non-finite value.
+    /// Sets the internal state (for rollouts from a given initial state) and starts a new episode there (the
+    /// step counter goes back to 0); errors on a wrong length or a non-finite value.
     fn set_state(&mut self, state: &[f64]) -> anyhow::Result<()>;
+    /// Steps taken in the current episode.
+    fn steps(&self) -> usize;
     /// The noise-free observation of the current state.
     fn observe(&self) -> Vec<f64>;
     /// The observation with the sensors' noise, drawn from the plant's own seeded noise stream.
     fn observe_noisy(&mut self) -> Vec<f64>;
     /// Applies `action` (clipped to [−1, 1]) for one control period.
     fn step(&mut self, action: &[f64]) -> Step;
+}
+
+/// The plant names [`by_name`] accepts.
+pub const PLANTS: &[&str] = &[
+    "car",
+    "pendulum",
+    "sparse-pendulum",
+    "cartpole",
+    "sparse-cartpole",
+];
+
+/// Builds plant `plant` running task `task` (`None`: `default`).
+///
+/// ```
+/// let p = firmware_sim::plant::by_name("sparse-cartpole", Some("m0.7-l0.5")).unwrap();
+/// assert_eq!((p.name(), p.task()), ("sparse-cartpole", "m0.7-l0.5".to_string()));
+/// assert!(firmware_sim::plant::by_name("boat", None).is_err());
+/// ```
+pub fn by_name(plant: &str, task: Option<&str>) -> Result<Box<dyn Plant>> {
+    let task = task.unwrap_or("default");
+    Ok(match plant {
+        "car" => Box::new(car::Car::new(car::CarTask::parse(task)?)),
+        "pendulum" | "sparse-pendulum" => Box::new(pendulum::Pendulum::new(
+            pendulum::PendulumTask::parse(task)?,
+            plant == "sparse-pendulum",
+        )),
+        "cartpole" | "sparse-cartpole" => Box::new(cartpole::CartPole::new(
+            cartpole::CartPoleTask::parse(task)?,
+            plant == "sparse-cartpole",
+        )),
+        _ => bail!("unknown plant '{plant}' (valid: {})", PLANTS.join(", ")),
+    })
+}
+
+/// ChaCha8 stream of a reset draw.
+pub(crate) const RESET_STREAM: u64 = 0;
+/// ChaCha8 stream of the observation noise.
+pub(crate) const NOISE_STREAM: u64 = 1;
+/// ChaCha8 stream of a random task's parameters.
+pub(crate) const TASK_STREAM: u64 = 2;
+
+/// A ChaCha8 generator for `seed` on `stream`.
+pub(crate) fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(stream);
+    r
+}
+
+/// The seed of a `random-<seed>` task name.
+pub(crate) fn parse_random(task: &str) -> Option<u64> {
+    task.strip_prefix("random-")?.parse().ok()
+}
+
+/// A multiplicative factor `base^U(−limit, limit)`, the reference's task randomisation.
+pub(crate) fn log_uniform_factor(rng: &mut ChaCha8Rng, base: f64, limit: f64) -> f64 {
+    use rand::Rng;
+    base.powf(rng.random_range(-limit..=limit))
+}
+
+/// Component `i` of an action, clipped to [−1, 1]; missing or non-finite components read as 0.
+pub(crate) fn action_component(action: &[f64], i: usize) -> f64 {
+    action
+        .get(i)
+        .copied()
+        .filter(|a| a.is_finite())
+        .map_or(0.0, |a| a.clamp(-1.0, 1.0))
+}
+
+/// Checks a state for [`Plant::set_state`] and copies it into a fixed array.
+pub(crate) fn checked_state<const N: usize>(plant: &str, state: &[f64]) -> Result<[f64; N]> {
+    let Ok(s) = <[f64; N]>::try_from(state) else {
+        bail!("{plant} state needs {N} values, got {}", state.len());
+    };
+    if let Some(i) = s.iter().position(|v| !v.is_finite()) {
+        bail!("{plant} state component {i} is not finite ({})", s[i]);
+    }
+    Ok(s)
+}
+
+/// The observation as `f32` for `pacoh_core::reward`.
+pub(crate) fn to_f32<const N: usize>(v: &[f64; N]) -> [f32; N] {
+    v.map(|x| x as f32)
+}
+
+/// `x` plus independent Gaussian noise of std `std[i]` on component `i` (no draw where the std is 0, so a
+/// noise-free plant's stream is left alone).
+pub(crate) fn add_noise(x: &mut [f64], std: &[f64], rng: &mut ChaCha8Rng) {
+    use rand_distr::{Distribution, StandardNormal};
+    for (v, &s) in x.iter_mut().zip(std) {
+        if s > 0.0 {
+            let z: f64 = StandardNormal.sample(rng);
+            *v += s * z;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_plant_builds_and_round_trips_its_default() {
+        for &name in PLANTS {
+            let p = by_name(name, None).unwrap();
+            assert_eq!(p.name(), name);
+            assert_eq!(p.task(), "default");
+            assert_eq!(p.state_dim(), p.state().len());
+            assert_eq!(p.obs_dim(), p.observe().len());
+            assert_eq!(p.obs_dim(), p.reward_task().obs_dim());
+            assert_eq!(p.action_dim(), p.reward_task().action_dim());
+            assert_eq!(p.reset_mean().len(), p.state_dim());
+            let again = by_name(name, Some(&p.task())).unwrap();
+            assert_eq!(again.task(), p.task());
+        }
+    }
+
+    #[test]
+    fn random_tasks_round_trip_and_differ() {
+        for &name in PLANTS {
+            let a = by_name(name, Some("random-7")).unwrap();
+            assert_eq!(a.task(), "random-7");
+            // Same seed, same plant: identical episodes; another seed: different physics.
+            let run = |task: &str| {
+                let mut p = by_name(name, Some(task)).unwrap();
+                p.reset(3);
+                (0..20)
+                    .map(|k| {
+                        let r = p.step(&[0.8 * (k as f64 * 0.3).sin(), 0.5]).reward;
+                        (r, p.state().to_vec())
+                    })
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(run("random-7"), run("random-7"), "{name}");
+            assert_ne!(run("random-7"), run("random-8"), "{name}");
+        }
+    }
+
+    #[test]
+    fn errors_name_the_valid_choices() {
+        let e = by_name("boat", None).err().unwrap().to_string();
+        assert!(e.contains("boat") && e.contains("sparse-cartpole"), "{e}");
+        for (plant, task) in [
+            ("car", "wet-grippy-0g-fast"),
+            ("pendulum", "random-x"),
+            ("cartpole", "m-1-l0.5"),
+        ] {
+            let e = by_name(plant, Some(task)).err().unwrap().to_string();
+            assert!(e.contains(task) && e.contains("random-<seed>"), "{e}");
+            assert!(!e.contains('\n'), "{e}");
+        }
+    }
+
+    #[test]
+    fn set_state_checks() {
+        let mut p = by_name("pendulum", None).unwrap();
+        assert!(p.set_state(&[1.0]).is_err());
+        assert!(p.set_state(&[1.0, f64::NAN]).is_err());
+        p.step(&[0.0]);
+        p.set_state(&[0.5, -1.0]).unwrap();
+        assert_eq!((p.state(), p.steps()), (&[0.5, -1.0][..], 0));
+    }
+
+    #[test]
+    fn actions_are_clipped_and_sanitised() {
+        assert_eq!(action_component(&[2.0], 0), 1.0);
+        assert_eq!(action_component(&[-3.0], 0), -1.0);
+        assert_eq!(action_component(&[f64::NAN], 0), 0.0);
+        assert_eq!(action_component(&[], 0), 0.0);
+        // The plants see the same thing: 5 and 1 give the same trajectory.
+        let mut a = by_name("cartpole", None).unwrap();
+        let mut b = by_name("cartpole", None).unwrap();
+        a.step(&[5.0]);
+        b.step(&[1.0]);
+        assert_eq!(a.state(), b.state());
+    }
+
+    #[test]
+    fn noise_streams_are_seeded() {
+        let mut a = by_name("car", None).unwrap();
+        let mut b = by_name("car", None).unwrap();
+        a.reset(11);
+        b.reset(11);
+        assert_eq!(a.state(), b.state());
+        assert_eq!(a.observe_noisy(), b.observe_noisy());
+        b.seed_noise(12);
+        assert_ne!(a.observe_noisy(), b.observe_noisy());
+    }
 }

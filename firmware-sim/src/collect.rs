@@ -1,0 +1,196 @@
+//! `firmware-sim collect`: drive simulated cars and keep what they log, as the real car's uploads.
+//!
+//! For each task a fresh [`VirtualMcu`] runs `E` episodes with the chosen policy on the car's own controller
+//! step; after every episode the host side pulls the log over the serial protocol ([`Link`] on a
+//! [`Loopback`]) and releases it, exactly as `pacoh pull-logs` does with a car. Each task's records go to
+//! `DIR/<task>.pcohlog` (the [`pacoh_core::logfile`] format, which `pacoh meta-train --data DIR` reads), the
+//! simulator's view of every episode (return, steps, termination) to `DIR/episodes.csv`, and the resolved
+//! options to `DIR/collect.toml`. Files are written to a temporary name and renamed, so an interrupted run
+//! leaves no half-written file.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use pacoh_core::link::Link;
+use pacoh_core::logfile::{LogHeader, write_log};
+use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_core::rng::SplitMix64;
+
+use crate::plant;
+use crate::vmcu::{EpisodeSummary, Loopback, VirtualMcu, erased_flash};
+
+/// What to collect.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CollectPlan {
+    /// Plant name.
+    pub plant: String,
+    /// Task names.
+    pub tasks: Vec<String>,
+    /// Episodes per task.
+    pub episodes: u32,
+    /// The policy.
+    pub policy: PolicyKind,
+    /// Master seed.
+    pub seed: u64,
+    /// Step limit per episode (`None`: the plant's).
+    pub max_steps: Option<u32>,
+}
+
+/// `n` random task names drawn from `seed` (`random-<u32>` each).
+pub fn random_task_names(n: usize, seed: u64) -> Vec<String> {
+    let mut r = SplitMix64::new(seed ^ 0x7A5C_0FF3);
+    (0..n)
+        .map(|_| format!("random-{}", r.next_u64() >> 32))
+        .collect()
+}
+
+/// The seed of episode `e` of task `t`.
+fn episode_seed(seed: u64, t: usize, e: u32) -> u64 {
+    let mut r = SplitMix64::new(seed ^ ((t as u64) << 32) ^ u64::from(e));
+    r.next_u64()
+}
+
+/// One task's collected log.
+#[derive(Clone, Debug)]
+pub struct TaskLog {
+    /// The log file's header.
+    pub header: LogHeader,
+    /// The records pulled.
+    pub records: Vec<pacoh_core::log::Transition>,
+    /// Records lost on the car (must be 0: the host pulls after every episode).
+    pub missing: u32,
+    /// The simulator's view of the episodes.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+/// Runs `plan` for task index `t`.
+pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
+    let task = &plan.tasks[t];
+    let p = plant::by_name(&plan.plant, Some(task))?;
+    let max_steps = plan.max_steps.unwrap_or(p.max_steps() as u32);
+    let header = LogHeader {
+        plant: heapless::String::try_from(plan.plant.as_str())
+            .map_err(|_| anyhow::anyhow!("plant name too long"))?,
+        task: heapless::String::try_from(p.task().as_str())
+            .map_err(|_| anyhow::anyhow!("task name '{}' too long (max 48 bytes)", p.task()))?,
+        obs_dim: p.obs_dim() as u8,
+        action_dim: p.action_dim() as u8,
+        dt: p.dt() as f32,
+    };
+    let mcu = VirtualMcu::new(p, erased_flash());
+    let mut link = Link::new(Loopback::new(mcu), 1);
+    link.timeout = std::time::Duration::from_millis(20);
+    let mut records = Vec::new();
+    let mut missing = 0;
+    let mut next = 0u32;
+    for e in 0..plan.episodes {
+        let seed = episode_seed(plan.seed, t, e);
+        match link.request(&Request::StartEpisode {
+            policy: plan.policy,
+            seed,
+            max_steps,
+        })? {
+            Response::Ack => {}
+            r => bail!("the car did not start episode {e}: {r:?}"),
+        }
+        // The loopback ran the episode to its end; pull and release what it logged.
+        let pulled = link.pull_logs(next)?;
+        missing += pulled.missing;
+        next = pulled.next_seq;
+        records.extend(pulled.records);
+        link.release_logs(next)?;
+    }
+    let episodes = link.stream_mut().mcu.episodes.clone();
+    Ok(TaskLog {
+        header,
+        records,
+        missing,
+        episodes,
+    })
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder.
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut std::fs::File) -> Result<()>,
+) -> Result<()> {
+    let tmp = path.with_extension("partial");
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    write(&mut f)?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Runs the whole plan into `out`; returns the log files written.
+pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut written = Vec::new();
+    let mut csv = String::from("plant,task,episode,seed,steps,return,terminated\n");
+    for t in 0..plan.tasks.len() {
+        let log = collect_task(plan, t)?;
+        if log.missing > 0 {
+            bail!(
+                "task {}: {} records were lost on the car (log overflow)",
+                plan.tasks[t],
+                log.missing
+            );
+        }
+        let path = out.join(format!("{}.pcohlog", log.header.task));
+        write_atomic(&path, |f| {
+            write_log(f, &log.header, &log.records)?;
+            Ok(())
+        })?;
+        let mean: f64 = log.episodes.iter().map(|e| e.episode_return).sum::<f64>()
+            / log.episodes.len().max(1) as f64;
+        eprintln!(
+            "{}: {} episodes, {} transitions, mean return {:.2} → {}",
+            log.header.task,
+            log.episodes.len(),
+            log.records.len(),
+            mean,
+            path.display()
+        );
+        for e in &log.episodes {
+            csv.push_str(&format!(
+                "{},{},{},{},{},{},{}\n",
+                plan.plant,
+                log.header.task,
+                e.episode,
+                e.seed,
+                e.steps,
+                e.episode_return,
+                e.terminated
+            ));
+        }
+        written.push(path);
+    }
+    write_atomic(&out.join("episodes.csv"), |f| {
+        Ok(f.write_all(csv.as_bytes())?)
+    })?;
+    let policy = match plan.policy {
+        PolicyKind::Random { beta, scale } => {
+            format!("policy = \"random\"\nnoise_beta = {beta}\nnoise_scale = {scale}\n")
+        }
+        PolicyKind::Scripted => "policy = \"scripted\"\n".into(),
+        _ => "policy = \"zero\"\n".into(),
+    };
+    let toml = format!(
+        "# firmware-sim collect, resolved options\nplant = \"{}\"\ntasks = [{}]\nepisodes = {}\nseed = {}\nmax_steps = {}\n{policy}",
+        plan.plant,
+        plan.tasks
+            .iter()
+            .map(|t| format!("\"{t}\""))
+            .collect::<Vec<_>>()
+            .join(", "),
+        plan.episodes,
+        plan.seed,
+        plan.max_steps
+            .map_or("\"plant default\"".into(), |m| m.to_string()),
+    );
+    write_atomic(&out.join("collect.toml"), |f| {
+        Ok(f.write_all(toml.as_bytes())?)
+    })?;
+    Ok(written)
+}

@@ -1,0 +1,285 @@
+//! The virtual microcontroller: `pacoh-core`'s [`Device`] (controller step, transition log, A/B slots,
+//! protocol) wired to a simulated [`Plant`] instead of the car's sensors and motors.
+//!
+//! Each control period ([`VirtualMcu::tick`]) the plant's noisy observation goes into
+//! [`Device::control_step`], and the action that comes out drives the plant for one period. Time is
+//! simulated: an episode takes as long as its arithmetic, unless the server paces it to the plant's rate.
+//! When the plant ends an episode (goal, out of bounds) the next observation is handed over as the last one,
+//! so the log ends with a `done` record exactly as on the car.
+//!
+//! Flash is emulated NOR flash ([`RamFlash`], [`SLOT_LEN`] bytes per slot); [`VirtualMcu::power_cycle`]
+//! reboots keeping only the flash, as a real power loss does.
+//!
+//! [`Loopback`] makes a virtual MCU a byte stream, so the host's [`pacoh_core::link::Link`] talks to it in
+//! process exactly as it talks to a socket or a serial port (used by `firmware-sim collect` and the tests).
+
+use std::collections::VecDeque;
+use std::io::{Read, Write};
+
+use pacoh_core::device::{Device, DeviceConfig};
+use pacoh_core::flash::RamFlash;
+use pacoh_core::protocol::{FrameReader, Request, decode_frame};
+
+use crate::plant::Plant;
+
+/// Bytes per flash slot (image + trailer): the car's 256 KiB model slot.
+pub const SLOT_LEN: usize = 256 * 1024;
+/// Transitions the log holds (≈ 10 car episodes of 200 steps).
+pub const LOG_CAPACITY: usize = 2048;
+
+/// The emulated flash.
+pub type SimFlash = RamFlash<Box<[u8]>>;
+/// The car's firmware state as the virtual MCU runs it.
+pub type SimDevice = Device<SimFlash, LOG_CAPACITY>;
+
+/// Erased flash of [`SLOT_LEN`] bytes per slot.
+pub fn erased_flash() -> SimFlash {
+    let slot = || vec![0u8; SLOT_LEN].into_boxed_slice();
+    RamFlash::new(slot(), slot()).unwrap_or_else(|| unreachable!("equal slot lengths"))
+}
+
+/// What one episode did, as the simulator saw it (the car itself does not know its reward).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    /// The car's episode counter.
+    pub episode: u32,
+    /// Seed of the episode (plant reset and policy).
+    pub seed: u64,
+    /// Control steps taken.
+    pub steps: u32,
+    /// Sum of the plant's rewards.
+    pub episode_return: f64,
+    /// The plant ended it (goal or out of bounds) rather than the step limit or a stop.
+    pub terminated: bool,
+}
+
+/// A plant driven by the car's firmware logic.
+pub struct VirtualMcu {
+    device: Box<SimDevice>,
+    plant: Box<dyn Plant>,
+    reader: FrameReader,
+    plant_done: bool,
+    current: Option<EpisodeSummary>,
+    /// Every finished episode, in order.
+    pub episodes: Vec<EpisodeSummary>,
+    /// When set, every control step's (observation, action) is appended here.
+    pub trace: Option<Vec<(Vec<f32>, Vec<f32>)>>,
+}
+
+/// The plant's reset seed for an episode seed (the policy uses the seed itself).
+pub fn plant_seed(seed: u64) -> u64 {
+    seed ^ 0xA076_1D64_78BD_642F
+}
+
+impl VirtualMcu {
+    /// Boots a virtual MCU for `plant` over `flash`; it accepts any valid image.
+    pub fn new(plant: Box<dyn Plant>, flash: SimFlash) -> Self {
+        let cfg = DeviceConfig {
+            obs_dim: plant.obs_dim(),
+            action_dim: plant.action_dim(),
+            expected_arch: None,
+            control_period_us: (plant.dt() * 1e6).round() as u32,
+        };
+        Self {
+            device: Box::new(Device::boot(flash, cfg)),
+            plant,
+            reader: FrameReader::new(),
+            plant_done: false,
+            current: None,
+            episodes: Vec::new(),
+            trace: None,
+        }
+    }
+
+    /// The firmware state.
+    pub fn device(&self) -> &SimDevice {
+        &self.device
+    }
+
+    /// Mutable firmware state (fault injection).
+    pub fn device_mut(&mut self) -> &mut SimDevice {
+        &mut self.device
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &dyn Plant {
+        self.plant.as_ref()
+    }
+
+    /// Power off and on: RAM (log, transfer, episode) is lost, the flash stays, boot selection runs again.
+    pub fn power_cycle(&mut self) {
+        let cfg = self.device.config().clone();
+        let flash = std::mem::replace(
+            &mut self.device,
+            Box::new(Device::boot(erased_flash(), cfg.clone())),
+        )
+        .into_flash();
+        self.device = Box::new(Device::boot(flash, cfg));
+        self.reader = FrameReader::new();
+        self.plant_done = false;
+        self.current = None;
+    }
+
+    /// Feeds bytes received on the serial line; appends the answers' bytes to `out`.
+    pub fn receive(&mut self, bytes: &[u8], out: &mut Vec<u8>) {
+        for &b in bytes {
+            let Some(frame) = self.reader.push(b) else {
+                continue;
+            };
+            let start_seed = match &frame {
+                Ok(plain) => match decode_frame::<Request<'_>>(plain) {
+                    Ok((_, Request::StartEpisode { seed, .. })) => Some(seed),
+                    _ => None,
+                },
+                Err(_) => None,
+            };
+            let was_running = self.device.running();
+            let before = self.device.status().episode;
+            out.extend_from_slice(self.device.on_frame(frame));
+            let started = !was_running
+                && self.device.running()
+                && (self.device.status().episode != before || self.current.is_none());
+            if let (true, Some(seed)) = (started, start_seed) {
+                self.begin(seed);
+            }
+        }
+    }
+
+    fn begin(&mut self, seed: u64) {
+        self.plant.reset(plant_seed(seed));
+        self.plant_done = false;
+        self.current = Some(EpisodeSummary {
+            episode: self.device.status().episode,
+            seed,
+            steps: 0,
+            episode_return: 0.0,
+            terminated: false,
+        });
+    }
+
+    /// Starts an episode directly (as the car's own button would), bypassing the serial link.
+    pub fn start_episode(
+        &mut self,
+        policy: pacoh_core::protocol::PolicyKind,
+        seed: u64,
+        max_steps: u32,
+    ) -> Result<(), pacoh_core::protocol::Refusal> {
+        self.device.start_episode(policy, seed, max_steps)?;
+        self.begin(seed);
+        Ok(())
+    }
+
+    /// An episode is running.
+    pub fn running(&self) -> bool {
+        self.device.running()
+    }
+
+    /// One control period, if an episode runs; returns whether one ran.
+    pub fn tick(&mut self) -> bool {
+        if !self.device.running() {
+            if let Some(done) = self.current.take() {
+                // Stopped from the host.
+                self.episodes.push(done);
+            }
+            return false;
+        }
+        let obs: Vec<f32> = self
+            .plant
+            .observe_noisy()
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
+        match self.device.control_step(&obs, self.plant_done) {
+            Ok(Some(action)) => {
+                if let Some(t) = self.trace.as_mut() {
+                    t.push((obs.clone(), action.to_vec()));
+                }
+                let a: Vec<f64> = action.iter().map(|&v| f64::from(v)).collect();
+                let step = self.plant.step(&a);
+                if let Some(cur) = self.current.as_mut() {
+                    cur.steps += 1;
+                    cur.episode_return += step.reward;
+                    cur.terminated |= step.done && cur.steps < self.plant.max_steps() as u32;
+                }
+                self.plant_done |= step.done;
+            }
+            Ok(None) | Err(_) => {
+                self.plant_done = false;
+                if let Some(done) = self.current.take() {
+                    self.episodes.push(done);
+                }
+            }
+        }
+        true
+    }
+
+    /// Runs the current episode to its end.
+    pub fn finish_episode(&mut self) {
+        while self.tick() {}
+        self.tick();
+    }
+}
+
+/// A virtual MCU as an in-process byte stream: what is written is received by the MCU, what the MCU answers
+/// is read back. Episodes started over the stream run to their end before the answer is read (simulated
+/// time costs nothing).
+pub struct Loopback {
+    /// The MCU.
+    pub mcu: VirtualMcu,
+    pending: VecDeque<u8>,
+    /// Bytes of the MCU's answers to corrupt or drop (fault injection): `(answer byte index, xor mask)`.
+    pub corrupt: Vec<(usize, u8)>,
+    sent: usize,
+}
+
+impl Loopback {
+    /// Wraps `mcu`.
+    pub fn new(mcu: VirtualMcu) -> Self {
+        Self {
+            mcu,
+            pending: VecDeque::new(),
+            corrupt: Vec::new(),
+            sent: 0,
+        }
+    }
+}
+
+impl Write for Loopback {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let mut out = Vec::new();
+        self.mcu.receive(buf, &mut out);
+        while self.mcu.running() {
+            self.mcu.finish_episode();
+        }
+        for b in out {
+            let mask = self
+                .corrupt
+                .iter()
+                .filter(|(i, _)| *i == self.sent)
+                .fold(0u8, |m, (_, x)| m | x);
+            self.pending.push_back(b ^ mask);
+            self.sent += 1;
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Read for Loopback {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.pending.is_empty() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                "no answer pending",
+            ));
+        }
+        let n = buf.len().min(self.pending.len());
+        for (d, s) in buf.iter_mut().zip(self.pending.drain(..n)) {
+            *d = s;
+        }
+        Ok(n)
+    }
+}

@@ -1,0 +1,69 @@
+//! QEMU in the loop: the Cortex-M firmware serves the serial protocol on its UART0; the car's plant runs on
+//! the host and each control step is a `ControlStep` exchange. The episode must equal, bit for bit, the same
+//! episode on the in-process virtual MCU; and the firmware must take a flash over the link.
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (the README's test command installs both).
+
+use firmware_sim::hil::{episode_on_vmcu, episode_over_link, spawn_qemu_link};
+use firmware_sim::plant::by_name;
+use firmware_sim::qemu::build_link_firmware;
+use pacoh_core::link::Link;
+use pacoh_core::presets::Preset;
+use pacoh_core::protocol::PolicyKind;
+
+#[test]
+fn an_episode_through_qemu_equals_the_virtual_mcu() {
+    let preset = Preset::by_name("car-2x32").unwrap();
+    let elf = build_link_firmware(preset).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
+    let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
+    link.timeout = std::time::Duration::from_secs(2);
+
+    let st = link.status().unwrap();
+    assert_eq!((st.obs_dim, st.action_dim), (6, 2));
+    assert_eq!(st.active_slot, None);
+
+    let policy = PolicyKind::Random {
+        beta: 2.0,
+        scale: 0.5,
+    };
+    let setting = "slick-slick-200g-fast";
+    let mut plant = by_name("car", Some(setting)).unwrap();
+    let got = episode_over_link(&mut link, plant.as_mut(), policy, 42, 40).unwrap();
+    let want = episode_on_vmcu(by_name("car", Some(setting)).unwrap(), policy, 42, 40).unwrap();
+    assert!(got.steps.len() > 10, "{} steps", got.steps.len());
+    assert_eq!(got.steps.len(), want.steps.len());
+    assert!(got.steps.iter().any(|(_, a)| a.iter().any(|&v| v != 0.0)));
+    for (i, (g, w)) in got.steps.iter().zip(&want.steps).enumerate() {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&g.0), bits(&w.0), "observation of step {i}");
+        assert_eq!(bits(&g.1), bits(&w.1), "action of step {i}");
+    }
+    assert_eq!(got, want);
+
+    // The firmware logged the episode: pull it over the UART.
+    let pulled = link.pull_logs(0).unwrap();
+    assert_eq!(pulled.records.len(), got.steps.len());
+    assert!(pulled.records.last().unwrap().done);
+    assert_eq!(pulled.missing, 0);
+
+    // Flash a car image over the UART into the firmware's slot, and activate it.
+    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 3, None)
+        .unwrap();
+    link.flash(&img, |_, _| {}).unwrap();
+    let st = link.status().unwrap();
+    assert_eq!(st.active_slot, Some(0));
+    assert_eq!(st.slots[0].len as usize, img.len());
+    // An image for another architecture is refused by the firmware itself.
+    let other = pacoh_host::images::random_image(
+        &Preset::by_name("car-2x64")
+            .unwrap()
+            .arch(pacoh_core::Activation::Relu),
+        3,
+        None,
+    )
+    .unwrap();
+    assert!(other.len() > 128 * 1024 - 16 || link.flash(&other, |_, _| {}).is_err());
+    assert_eq!(link.status().unwrap().active_slot, Some(0));
+}
