@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The quick start's main job (until the car simulator lands): meta-learn BNN priors with PACOH-NN on the
-# sinusoid benchmark, adapt to new tasks from 5 points each and score them against the BNN with a fixed
-# prior, export one posterior as a model image; then build a car model image, inspect it, and run it on the
-# real Cortex-M4F firmware under QEMU, which checks its predictions against the host bit for bit.
+# The quick start's main job (until the closed loop of issue 5 lands): meta-learn BNN priors with PACOH-NN on
+# the sinusoid benchmark, adapt to new tasks from 5 points each and score them against the BNN with a fixed
+# prior, export one posterior as a model image; drive the simulated RC car: collect exploration logs on three
+# hardware-like settings through the virtual MCU and meta-train on them, then serve a simulated car on a
+# socket and flash it, run an episode and pull its log with the host tools; finally run a car model image on
+# the real Cortex-M4F firmware under QEMU, which checks its predictions against the host bit for bit.
 # Short runs (a few thousand steps) so that it takes a minute; the full benchmark is in README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,8 +34,28 @@ $pacoh eval --model "$out/posterior.pacoh" --data "$out/sinusoid/meta_test_query
 $pacoh build-image --model "$out/posterior.pacoh" --out "$out/sinusoid.img"
 echo
 
-echo "==> a car model image on the Cortex-M4F firmware under QEMU"
+echo "==> the simulated RC car: exploration logs from three settings, PACOH-NN priors on them"
+fsim=./target/release/firmware-sim
+$fsim collect --plant car --setting grippy-grippy-0g-slow,slick-grippy-200g-fast,grippy-slick-400g-slow \
+  --episodes 3 --seed 1 --out "$out/car-logs"
+$pacoh meta-train --data "$out/car-logs" --out "$out/car-priors.pacoh" --iterations 500 --seed 1
+echo
+
+echo "==> a simulated car on a socket: status, flash, one episode, pull its log"
 $pacoh build-image --random --seed 1 --arch car-2x32 --out "$out/car.img"
+sock="$out/car.sock"
+$fsim serve --plant car --setting slick-slick-200g-fast --port "$sock" &
+server=$!
+trap 'kill $server 2>/dev/null || true' EXIT
+for _ in $(seq 100); do [ -S "$sock" ] && break; sleep 0.05; done
+$pacoh flash --port "$sock" "$out/car.img"
+$pacoh episode --port "$sock" --seed 3
+$pacoh pull-logs --port "$sock" --out "$out/slick-slick-200g-fast.pcohlog"
+$pacoh status --port "$sock"
+kill $server; wait $server 2>/dev/null || true
+echo
+
+echo "==> a car model image on the Cortex-M4F firmware under QEMU"
 $pacoh inspect "$out/car.img"
 echo
 $pacoh predict "$out/car.img" --input -1.04,-1.42,1.5708,0,0,0,0.2,-0.5

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every check: formatting, lints, the host build and tests (the QEMU firmware tests among them), the
-# no_std build for the Cortex-M4F, and a bounded fuzz of the image decoder.
+# no_std build for the Cortex-M4F, and a bounded fuzz of the image decoder and of the car's protocol side.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -10,13 +10,13 @@ cargo fmt --all --check
 (cd firmware-sim/firmware && cargo fmt --check)
 step "clippy (host workspace, all targets; firmware)"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
-(cd firmware-sim/firmware && cargo clippy --release --quiet -- -D warnings)
+(cd firmware-sim/firmware && cargo clippy --release --quiet -- -D warnings && cargo clippy --release --quiet --features serial-link -- -D warnings)
 step "pacoh-core for thumbv7em-none-eabihf (no std, no alloc)"
 cargo build -p pacoh-core --target thumbv7em-none-eabihf --release --quiet
 step "docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 step "tests (host, and the firmware under QEMU)"
 cargo test --workspace
-step "bounded fuzz of the image decoder (${PACOH_FUZZ_CASES:=100000} cases per property)"
-PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image
+step "bounded fuzz of the image decoder and of the car's protocol side (${PACOH_FUZZ_CASES:=100000} cases per property)"
+PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image --test device
 echo; echo "all checks passed"

@@ -36,10 +36,11 @@
 //! let mut got = None;
 //! for &b in &wire[..n] {
 //!     if let Some(frame) = reader.push(b) {
-//!         got = Some(decode_frame::<Request<'_>>(frame.unwrap()).unwrap());
+//!         let (seq, req) = decode_frame::<Request<'_>>(frame.unwrap()).unwrap();
+//!         got = Some((seq, req == Request::Status));
 //!     }
 //! }
-//! assert_eq!(got, Some((7, Request::Status)));
+//! assert_eq!(got, Some((7, true)));
 //! ```
 
 use serde::{Deserialize, Serialize};

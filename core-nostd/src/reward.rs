@@ -617,7 +617,7 @@ mod tests {
         // The cut-off is continuous enough: just inside it the value is the smallest normal magnitude.
         let z = libm::sqrtf(GAUSSIAN_TOL_CUTOFF);
         let v = gaussian_tolerance(0.5 + 0.5 * z, -0.5, 0.5, 0.5);
-        assert!(v >= f32::MIN_POSITIVE && v < 2e-38, "{v}");
+        assert!((f32::MIN_POSITIVE..2e-38).contains(&v), "{v}");
         assert_eq!(
             gaussian_tolerance(0.5 + 0.5 * (z + 1e-3), -0.5, 0.5, 0.5),
             0.0

@@ -109,12 +109,9 @@ impl VirtualMcu {
     /// Power off and on: RAM (log, transfer, episode) is lost, the flash stays, boot selection runs again.
     pub fn power_cycle(&mut self) {
         let cfg = self.device.config().clone();
-        let flash = std::mem::replace(
-            &mut self.device,
-            Box::new(Device::boot(erased_flash(), cfg.clone())),
-        )
-        .into_flash();
-        self.device = Box::new(Device::boot(flash, cfg));
+        let flash = std::mem::replace(&mut *self.device, Device::boot(erased_flash(), cfg.clone()))
+            .into_flash();
+        *self.device = Device::boot(flash, cfg);
         self.reader = FrameReader::new();
         self.plant_done = false;
         self.current = None;

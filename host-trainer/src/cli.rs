@@ -82,6 +82,9 @@ pub enum Command {
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
     /// interrupted flash leaves the previous image running).
     Flash(serial::FlashArgs),
+    /// Start an episode on the car over its serial port (exploration policy) and wait for its end, or stop
+    /// the running one.
+    Episode(serial::EpisodeArgs),
     /// Pull the car's transition log over its serial port into a log file, then free it on the car.
     PullLogs(serial::PullLogsArgs),
     /// Run the image's ensemble on one input and print, per output, the predictive mean and the epistemic
@@ -148,6 +151,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),
+        Command::Episode(a) => serial::episode(&a),
         Command::BuildImage {
             model: Some(model),
             out,

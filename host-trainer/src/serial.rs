@@ -81,6 +81,87 @@ pub struct PullLogsArgs {
     pub keep: bool,
 }
 
+/// Exploration policies the car runs.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PolicyArg {
+    /// Colored-noise exploration (`--noise-beta`, `--noise-scale`).
+    Random,
+    /// All actions zero.
+    Zero,
+    /// The fixed sinusoidal excitation.
+    Scripted,
+}
+
+/// `pacoh episode`.
+#[derive(Debug, Args)]
+pub struct EpisodeArgs {
+    /// The port.
+    #[command(flatten)]
+    pub port: PortArgs,
+    /// Policy the car runs.
+    #[arg(long, value_enum, default_value = "random")]
+    pub policy: PolicyArg,
+    /// Power-law exponent of the random policy's noise.
+    #[arg(long, default_value_t = 2.0)]
+    pub noise_beta: f32,
+    /// Std of the random policy's noise before clipping.
+    #[arg(long, default_value_t = 0.5)]
+    pub noise_scale: f32,
+    /// Seed of the policy's randomness.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Step limit.
+    #[arg(long, default_value_t = 200)]
+    pub steps: u32,
+    /// Stop the running episode instead of starting one.
+    #[arg(long, conflicts_with_all = ["policy", "seed", "steps"])]
+    pub stop: bool,
+    /// Return at once instead of waiting for the episode to end.
+    #[arg(long)]
+    pub no_wait: bool,
+}
+
+/// `pacoh episode`: start (and wait for) or stop an episode on the car.
+pub fn episode(a: &EpisodeArgs) -> Result<()> {
+    use pacoh_core::protocol::{PolicyKind, Request};
+    let mut link = connect(&a.port)?;
+    if a.stop {
+        link.call(&Request::StopEpisode)?;
+        println!("episode stopped");
+        return Ok(());
+    }
+    if !(a.noise_beta.is_finite() && a.noise_scale.is_finite() && a.noise_scale >= 0.0) {
+        bail!("--noise-beta must be finite and --noise-scale finite and ≥ 0");
+    }
+    let policy = match a.policy {
+        PolicyArg::Random => PolicyKind::Random {
+            beta: a.noise_beta,
+            scale: a.noise_scale,
+        },
+        PolicyArg::Zero => PolicyKind::Zero,
+        PolicyArg::Scripted => PolicyKind::Scripted,
+    };
+    link.call(&Request::StartEpisode {
+        policy,
+        seed: a.seed,
+        max_steps: a.steps,
+    })?;
+    let mut s = link.status()?;
+    while !a.no_wait && s.running {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        s = link.status()?;
+    }
+    println!(
+        "episode {} {} after {} steps; log holds records {}..{}",
+        s.episode,
+        if s.running { "running" } else { "ended" },
+        s.step,
+        s.log_oldest,
+        s.log_next
+    );
+    Ok(())
+}
+
 fn connect(p: &PortArgs) -> Result<Link<Box<dyn Stream>>> {
     if !(p.timeout.is_finite() && p.timeout > 0.0) {
         bail!("--timeout must be a positive number of seconds");

@@ -63,24 +63,25 @@ fn status_flash_episode_pull_logs_over_a_socket() {
         (6, 2, 33_333)
     );
 
-    // Two episodes of 50 steps with the exploration policy; the server runs them between reads.
-    for seed in [5u64, 6] {
-        let r = link
-            .request(&Request::StartEpisode {
-                policy: PolicyKind::Random {
-                    beta: 2.0,
-                    scale: 0.5,
-                },
-                seed,
-                max_steps: 50,
-            })
-            .unwrap();
-        assert_eq!(r, Response::Ack);
-        while link.status().unwrap().running {
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
+    // Two episodes of 50 steps with the exploration policy, the second started from the CLI; the server
+    // runs them between reads.
+    let r = link
+        .request(&Request::StartEpisode {
+            policy: PolicyKind::Random {
+                beta: 2.0,
+                scale: 0.5,
+            },
+            seed: 5,
+            max_steps: 50,
+        })
+        .unwrap();
+    assert_eq!(r, Response::Ack);
+    while link.status().unwrap().running {
+        std::thread::sleep(std::time::Duration::from_millis(5));
     }
+    // One client at a time, as on a serial port.
     drop(link);
+    pacoh(&["episode", "--port", port, "--seed", "6", "--steps", "50"]).unwrap();
 
     let log = dir.path().join("slick.pcohlog");
     pacoh(&["pull-logs", "--port", port, "--out", log.to_str().unwrap()]).unwrap();

@@ -857,6 +857,31 @@ mod tests {
     }
 
     #[test]
+    fn every_setting_stays_finite_under_random_actions() {
+        use rand::Rng;
+        let tasks = Hardware::all()
+            .into_iter()
+            .map(CarTask::Hardware)
+            .chain((0..20).map(CarTask::Random));
+        let mut r = rng(1, 0);
+        for task in tasks {
+            let mut c = Car::new(task);
+            c.reset(5);
+            for _ in 0..MAX_STEPS {
+                let a = [r.random_range(-1.0..=1.0), r.random_range(-1.0..=1.0)];
+                let s = c.step(&a);
+                assert!(
+                    c.state.iter().all(|v| v.is_finite()) && s.reward.is_finite(),
+                    "{task:?}"
+                );
+                if s.done {
+                    c.reset(6);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn blend_is_a_switch_at_5_3_mm_per_s() {
         let p = CarParams::default();
         assert_eq!(p.blend(-1.0), 0.0);

@@ -438,6 +438,28 @@ mod tests {
     }
 
     #[test]
+    fn random_tasks_stay_finite_and_passive() {
+        // Across the task distribution (stiff corners included), full random forcing stays finite, and with
+        // no force the energy never grows (friction and damping only dissipate).
+        use rand::Rng;
+        let mut r = rng(1, 0);
+        for seed in 0..30 {
+            let p = CartPoleTask::Random(seed).params();
+            let mut s = [0.0, 0.5, 0.0, 0.0];
+            for _ in 0..MAX_STEPS {
+                s = p.step(&s, p.max_force * r.random_range(-1.0..=1.0));
+                assert!(s.iter().all(|v| v.is_finite()), "{seed}: {s:?}");
+            }
+            let mut e = p.energy(&s);
+            for _ in 0..MAX_STEPS {
+                s = p.step(&s, 0.0);
+                assert!(p.energy(&s) <= e + 1e-6 * (1.0 + e.abs()), "{seed}");
+                e = p.energy(&s);
+            }
+        }
+    }
+
+    #[test]
     fn damping_dissipates_and_keeps_momentum() {
         let p = CartPoleParams {
             cart_friction: 0.0,

@@ -274,7 +274,7 @@ mod tests {
         let e0 = p.energy_per_inertia(&x0);
         let swing = e0 + a; // energy above the bottom
         // Symplectic Euler conserves a nearby energy, H + (dt/2)·a sin θ·ω, to O(dt²), and H itself to
-        // O(dt) with no drift; an explicit Euler step would gain ~75 swing energies over this run.
+        // O(dt) with no drift; explicit Euler would gain ~75 swing energies in the first 2000 steps alone.
         let modified = |x: &[f64; 2]| p.energy_per_inertia(x) + 0.5 * p.dt * a * x[0].sin() * x[1];
         let m0 = modified(&x0);
         let (mut x, mut max_err, mut max_mod, mut max_speed) = (x0, 0.0f64, 0.0f64, 0.0f64);
