@@ -1,6 +1,8 @@
 //! Simulated steps per second of each plant (`cargo bench -p firmware-sim --bench plants`): 1000 control
 //! steps per iteration under a fixed, varied action sequence, resetting (with a fresh seed) whenever an
-//! episode ends, and reading the noisy observation after every step as a data-collection loop would.
+//! episode ends, and reading the noisy observation after every step as a data-collection loop would; and the
+//! same through the virtual MCU (`vmcu_steps`: the car's controller step, exploration policy and log ring in
+//! the loop).
 #![allow(missing_docs)] // criterion's macros generate undocumented items
 
 use std::hint::black_box;
@@ -49,5 +51,38 @@ fn plants(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, plants);
+/// Control steps per second through the virtual MCU: the car's firmware logic (colored-noise exploration
+/// policy, transition log) driving the plant, episodes restarted as they end.
+fn vmcu(c: &mut Criterion) {
+    use firmware_sim::vmcu::{VirtualMcu, erased_flash};
+    use pacoh_core::protocol::PolicyKind;
+    let mut g = c.benchmark_group("vmcu_steps");
+    g.throughput(Throughput::Elements(STEPS as u64));
+    for &name in PLANTS {
+        let p = plant::by_name(name, Some("random-1")).unwrap();
+        let max = p.max_steps() as u32;
+        let mut mcu = VirtualMcu::new(p, erased_flash());
+        let mut seed = 0u64;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut ticks = 0;
+                while ticks < STEPS {
+                    if !mcu.running() {
+                        seed += 1;
+                        let policy = PolicyKind::Random {
+                            beta: 2.0,
+                            scale: 0.5,
+                        };
+                        mcu.start_episode(policy, seed, max).unwrap();
+                    }
+                    ticks += usize::from(mcu.tick());
+                }
+                black_box(mcu.device().log().next_seq())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, plants, vmcu);
 criterion_main!(benches);
