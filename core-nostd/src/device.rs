@@ -39,7 +39,8 @@ use crate::protocol::{
 };
 use crate::rng::SplitMix64;
 
-/// Length of one block of exploration noise; longer episodes draw a fresh block every this many steps.
+/// Longest block of exploration noise: an episode draws one block as long as itself, longer episodes a fresh
+/// block every this many steps.
 pub const NOISE_BLOCK: usize = 256;
 
 /// What the car is: its plant's dimensions and the model architecture it accepts.
@@ -269,8 +270,14 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 PolicyKind::Random { beta, scale } => {
                     let k = t % NOISE_BLOCK;
                     if k == 0 && i == 0 {
+                        // A block as long as the rest of the episode (at most NOISE_BLOCK).
+                        let left = (e.max_steps as usize)
+                            .saturating_sub(t)
+                            .clamp(1, NOISE_BLOCK);
                         for row in e.noise.iter_mut().take(dim) {
-                            colored_noise(beta, &mut e.rng, row);
+                            if let Some(block) = row.get_mut(..left) {
+                                colored_noise(beta, &mut e.rng, block);
+                            }
                         }
                     }
                     scale

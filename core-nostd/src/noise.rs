@@ -4,8 +4,8 @@
 //!
 //! Generated as Timmer & König (1995) do: Gaussian Fourier coefficients with amplitude `f^(−β/2)` at the
 //! frequencies `k/n`, `k = 1 … n/2` (no DC), transformed back to time, then scaled so that every sample has
-//! unit variance. The inverse transform is a direct sum (`O(n²)` `libm` sines and cosines): this runs once per
-//! episode for exploration; the planner's per-step noise is a later, faster concern.
+//! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one `libm` sine and cosine per
+//! frequency: this runs once per episode for exploration; the planner's per-step noise is a later concern.
 //!
 //! ```
 //! use pacoh_core::{noise::colored_noise, rng::SplitMix64};
@@ -35,11 +35,16 @@ pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
         let a = amp * rng.normal();
         let b = if nyquist { 0.0 } else { amp * rng.normal() };
         power += amp * amp;
-        for (t, v) in out.iter_mut().enumerate() {
-            // Phase index k·t mod n keeps the argument small and exact.
-            let m = (k * t) % n;
-            let phase = core::f32::consts::TAU * (m as f32 / nf);
-            *v += a * libm::cosf(phase) + b * libm::sinf(phase);
+        // e^{iφt} by rotation: one sine and cosine per frequency instead of per sample (the rounding error
+        // grows like t·ε, about 1e-5 after 256 samples: irrelevant for noise).
+        let phi = core::f32::consts::TAU * (k as f32 / nf);
+        let (rs, rc) = (libm::sinf(phi), libm::cosf(phi));
+        let (mut c, mut s) = (1.0f32, 0.0f32);
+        for v in out.iter_mut() {
+            *v += a * c + b * s;
+            let c2 = c * rc - s * rs;
+            s = s * rc + c * rs;
+            c = c2;
         }
     }
     let scale = 1.0 / libm::sqrtf(power);
