@@ -224,9 +224,13 @@ pub struct Loopback {
     /// The MCU.
     pub mcu: VirtualMcu,
     pending: VecDeque<u8>,
-    /// Bytes of the MCU's answers to corrupt or drop (fault injection): `(answer byte index, xor mask)`.
+    /// Fault injection: bytes of the MCU's answers to corrupt, as `(index of the byte among all answer
+    /// bytes so far, xor mask)`.
     pub corrupt: Vec<(usize, u8)>,
+    /// Fault injection: writes (requests) lost on the way to the MCU, by index among all writes.
+    pub lose_writes: Vec<usize>,
     sent: usize,
+    writes: usize,
 }
 
 impl Loopback {
@@ -236,13 +240,19 @@ impl Loopback {
             mcu,
             pending: VecDeque::new(),
             corrupt: Vec::new(),
+            lose_writes: Vec::new(),
             sent: 0,
+            writes: 0,
         }
     }
 }
 
 impl Write for Loopback {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writes += 1;
+        if self.lose_writes.contains(&(self.writes - 1)) {
+            return Ok(buf.len());
+        }
         let mut out = Vec::new();
         self.mcu.receive(buf, &mut out);
         while self.mcu.running() {
