@@ -21,6 +21,8 @@
 //! - [`flash`]: the two model slots and the fail-safe boot rule;
 //! - [`device`]: the car's firmware logic (controller step, log, slots, protocol), run by the virtual MCU
 //!   and by the Cortex-M firmware;
+//! - [`icem`]: the iCEM planner in caller-provided memory (colored noise, population decay, elite reuse);
+//! - [`planning`]: the planning objective on a model (greedy, optimistic H-UCRL, sampled PETS-DS);
 //! - [`rng`], [`noise`]: a seeded generator and colored (power-law) noise for exploration;
 //! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
 //!
@@ -65,6 +67,7 @@ pub mod device;
 pub mod ensemble;
 pub mod error;
 pub mod flash;
+pub mod icem;
 pub mod image;
 #[cfg(feature = "std")]
 pub mod link;
@@ -73,6 +76,7 @@ pub mod logfile;
 pub mod mlp;
 pub mod noise;
 pub mod norm;
+pub mod planning;
 pub mod presets;
 pub mod probe;
 pub mod protocol;

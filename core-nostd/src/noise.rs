@@ -3,7 +3,8 @@
 //! variance, because consecutive actions agree (iCEM, Pinneri et al. 2020, §3.1).
 //!
 //! Generated as Timmer & König (1995) do: Gaussian Fourier coefficients with amplitude `f^(−β/2)` at the
-//! frequencies `k/n`, `k = 1 … n/2` (no DC), transformed back to time, then scaled so that every sample has
+//! frequencies `k/n`, `k = 1 … n/2`, the zero frequency with the amplitude of `1/n`, transformed back to time,
+//! then scaled so that every sample has
 //! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one `libm` sine and cosine per
 //! frequency: this runs once per episode for exploration; the planner's per-step noise is a later concern.
 //!
@@ -22,13 +23,18 @@ use crate::rng::SplitMix64;
 /// expectation). An empty or one-sample `out` gets white noise.
 pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
     let n = out.len();
-    out.iter_mut().for_each(|v| *v = 0.0);
     if n < 2 {
         out.iter_mut().for_each(|v| *v = rng.normal());
         return;
     }
     let nf = n as f32;
-    let mut power = 0.0f32;
+    // The zero frequency gets the amplitude of the lowest one (as Timmer–König implementations do): without
+    // it every sequence would average to exactly zero over its length, and a planner sampling around a mean
+    // could never move that mean's average.
+    // Real, so half the power of a complex bin: the periodogram stays continuous at f = 0.
+    let dc = libm::powf(1.0 / nf, -beta / 2.0) * core::f32::consts::FRAC_1_SQRT_2 * rng.normal();
+    out.iter_mut().for_each(|v| *v = dc);
+    let mut power = 0.5 * libm::powf(1.0 / nf, -beta);
     for k in 1..=n / 2 {
         let amp = libm::powf(k as f32 / nf, -beta / 2.0);
         let nyquist = 2 * k == n;
@@ -93,7 +99,8 @@ mod tests {
             let p = mean_periodogram(beta, 64, 300);
             let s = slope(&p, 64);
             assert!((s + f64::from(beta)).abs() < 0.1, "β {beta}: slope {s}");
-            assert!(p[0] < 1e-6, "no DC component");
+            // The zero frequency carries the power of the lowest one.
+            assert!((p[0] / p[1]).ln().abs() < 0.4, "DC {} vs f1 {}", p[0], p[1]);
         }
     }
 

@@ -11,6 +11,7 @@
 //! - [`serve`]: the virtual MCU on a Unix socket (`firmware-sim serve`);
 //! - [`collect`]: episodes → log files, as the car uploads them (`firmware-sim collect`);
 //! - [`rollout`]: a plant stepped from outside (`firmware-sim rollout`);
+//! - [`oracle`]: iCEM on the true plant (the ceiling) and the shared episode loop;
 //! - [`hil`]: hardware in the loop: the plant here, the controller step in QEMU over the serial protocol;
 //! - [`qemu`]: build the firmware, boot it with an image in its model slot, parse what it prints;
 //! - [`elf`]: flash and RAM use of the firmware;
@@ -20,6 +21,7 @@ pub mod collect;
 pub mod elf;
 pub mod golden;
 pub mod hil;
+pub mod oracle;
 pub mod plant;
 pub mod qemu;
 pub mod rollout;

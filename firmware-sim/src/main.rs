@@ -104,6 +104,37 @@ enum Cmd {
     /// Step a plant from a given initial state with a given action sequence; writes the state trajectory
     /// as CSV (no sensor noise unless --noise-seed).
     Rollout(RolloutArgs),
+    /// The oracle: iCEM planning on the true plant (the ceiling for the learning agents); prints each
+    /// episode's return, steps and wall time.
+    Plan {
+        /// Plant.
+        #[arg(long, default_value = "car")]
+        plant: String,
+        /// Task or setting.
+        #[arg(long, default_value = "default")]
+        task: String,
+        /// Episodes.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Planning horizon.
+        #[arg(long, default_value_t = 16)]
+        horizon: usize,
+        /// Sequences at the first iteration.
+        #[arg(long, default_value_t = 100)]
+        population: usize,
+        /// Elites.
+        #[arg(long, default_value_t = 10)]
+        elites: usize,
+        /// Iterations per step.
+        #[arg(long, default_value_t = 3)]
+        iterations: usize,
+        /// Power-law exponent of the sampling noise.
+        #[arg(long, default_value_t = 2.0)]
+        noise_beta: f32,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// List the plants and their named tasks.
     Plants,
     /// Flash IMAGE into the firmware's model slot, boot it under QEMU (mps2-an386, Cortex-M4F), print its
@@ -222,6 +253,35 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Rollout(args) => firmware_sim::rollout::run(&args),
+        Cmd::Plan {
+            plant,
+            task,
+            episodes,
+            horizon,
+            population,
+            elites,
+            iterations,
+            noise_beta,
+            seed,
+        } => {
+            let mut p = plant::by_name(&plant, Some(&task))?;
+            let cfg = pacoh_core::icem::IcemConfig {
+                horizon,
+                population,
+                elites,
+                iterations,
+                noise_beta,
+                ..Default::default()
+            };
+            println!("episode,return,steps,seconds");
+            for (e, r) in firmware_sim::oracle::oracle_episodes(p.as_mut(), cfg, episodes, seed)?
+                .iter()
+                .enumerate()
+            {
+                println!("{e},{:.3},{},{:.3}", r.episode_return, r.steps, r.seconds);
+            }
+            Ok(())
+        }
         Cmd::Plants => {
             for name in plant::PLANTS {
                 let p = plant::by_name(name, None)?;

@@ -495,6 +495,14 @@ impl Car {
 const STATE_NAMES: &[&str] = &["x", "y", "theta", "vx", "vy", "omega"];
 
 impl Plant for Car {
+    fn state_from_obs(&self, obs: &[f64]) -> Vec<f64> {
+        obs.to_vec()
+    }
+
+    fn boxed_clone(&self) -> Box<dyn Plant> {
+        Box::new(self.clone())
+    }
+
     fn name(&self) -> &'static str {
         "car"
     }

@@ -295,6 +295,15 @@ fn observation(s: &[f64; 4]) -> [f64; 5] {
 }
 
 impl Plant for CartPole {
+    fn state_from_obs(&self, obs: &[f64]) -> Vec<f64> {
+        let g = |i: usize| obs.get(i).copied().unwrap_or(0.0);
+        vec![g(0), g(2).atan2(g(1)), g(3), g(4)]
+    }
+
+    fn boxed_clone(&self) -> Box<dyn Plant> {
+        Box::new(self.clone())
+    }
+
     fn name(&self) -> &'static str {
         if self.sparse {
             "sparse-cartpole"

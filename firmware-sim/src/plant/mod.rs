@@ -99,6 +99,10 @@ pub trait Plant: Send {
     fn observe_noisy(&mut self) -> Vec<f64>;
     /// Applies `action` (clipped to [−1, 1]) for one control period.
     fn step(&mut self, action: &[f64]) -> Step;
+    /// The internal state whose noise-free observation is `obs` (angles from their cosine and sine).
+    fn state_from_obs(&self, obs: &[f64]) -> Vec<f64>;
+    /// A copy of this plant, state and task included.
+    fn boxed_clone(&self) -> Box<dyn Plant>;
 }
 
 /// The plant names [`by_name`] accepts.

@@ -169,6 +169,15 @@ impl Pendulum {
 }
 
 impl Plant for Pendulum {
+    fn state_from_obs(&self, obs: &[f64]) -> Vec<f64> {
+        let g = |i: usize| obs.get(i).copied().unwrap_or(0.0);
+        vec![g(1).atan2(g(0)), g(2)]
+    }
+
+    fn boxed_clone(&self) -> Box<dyn Plant> {
+        Box::new(self.clone())
+    }
+
     fn name(&self) -> &'static str {
         if self.sparse {
             "sparse-pendulum"
