@@ -77,6 +77,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The closed loop on a simulated plant: meta-train on training tasks, then on each test task plan with
+    /// iCEM on the posterior and re-fit it after every episode; against the baselines and the oracle.
+    /// Writes OUT/episodes.csv, OUT/summary.csv and OUT/config.toml.
+    Experiment(crate::experiment::ExperimentArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
@@ -148,6 +152,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => commands::eval(&a),
         Command::MetaEval(a) => commands::meta_eval(&a),
         Command::GenData(g) => commands::gen_data(&g),
+        Command::Experiment(a) => crate::experiment::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),

@@ -10,6 +10,7 @@
 //! - [`model_file`]: versioned prior and posterior files; [`export`]: posterior → model image;
 //!   [`images`]: building, reading and running model images (format defined once, in `pacoh-core`);
 //! - [`config`]: the TOML configuration; [`sinusoid`]: the PACOH paper's sinusoid benchmark;
+//!   [`experiment`]: the closed loop (iCEM on the posterior, re-fit after every episode) against baselines;
 //!   [`serial`]: `pacoh status`/`flash`/`pull-logs` over the car's serial link; [`cli`]: the `pacoh`
 //!   subcommands.
 
@@ -19,6 +20,7 @@ pub mod commands;
 pub mod config;
 pub mod data;
 pub mod density;
+pub mod experiment;
 pub mod export;
 pub mod images;
 pub mod metrics;
