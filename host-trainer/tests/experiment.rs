@@ -1,0 +1,85 @@
+//! `pacoh experiment` end to end at toy scale: every agent runs, the files are written, the rows add up, and
+//! the same seed gives the same returns.
+
+use clap::Parser;
+use pacoh_host::cli::{Cli, run};
+
+fn experiment(out: &std::path::Path) -> String {
+    let args = [
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "pacoh-rl,pacoh-rl-greedy,hucrl,pets-ds,oracle",
+        "--train-tasks",
+        "2",
+        "--meta-episodes",
+        "1",
+        "--test-tasks",
+        "1",
+        "--episodes",
+        "2",
+        "--meta-iterations",
+        "20",
+        "--adapt-iterations",
+        "20",
+        "--horizon",
+        "4",
+        "--population",
+        "20",
+        "--iterations",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    run(Cli::try_parse_from(args).unwrap()).unwrap();
+    std::fs::read_to_string(out.join("episodes.csv")).unwrap()
+}
+
+#[test]
+fn every_agent_runs_and_the_results_are_reproducible() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = experiment(&dir.path().join("a"));
+    let lines: Vec<&str> = a.lines().collect();
+    assert_eq!(
+        lines[0],
+        "agent,env,seed,task,episode,return,steps,seconds,fit_seconds"
+    );
+    assert_eq!(lines.len(), 1 + 5 * 2);
+    for agent in ["pacoh-rl", "pacoh-rl-greedy", "hucrl", "pets-ds", "oracle"] {
+        assert_eq!(
+            lines
+                .iter()
+                .filter(|l| l.starts_with(&format!("{agent},")))
+                .count(),
+            2
+        );
+    }
+    let summary = std::fs::read_to_string(dir.path().join("a/summary.csv")).unwrap();
+    assert_eq!(summary.lines().count(), 1 + 5);
+    assert!(dir.path().join("a/config.toml").exists());
+    // Returns (not wall times) are the same for the same seed.
+    let b = experiment(&dir.path().join("b"));
+    let returns = |s: &str| -> Vec<String> {
+        s.lines()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_eq!(returns(&a), returns(&b));
+}
+
+#[test]
+fn unknown_agents_and_envs_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let e = run(
+        Cli::try_parse_from(["pacoh", "experiment", "--agents", "magic", "--out", out]).unwrap(),
+    )
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("unknown agent 'magic'"), "{e:#}");
+    let e =
+        run(Cli::try_parse_from(["pacoh", "experiment", "--env", "boat", "--out", out]).unwrap())
+            .unwrap_err();
+    assert!(format!("{e:#}").contains("unknown plant 'boat'"), "{e:#}");
+}
