@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The quick start's main job (until the closed loop of issue 5 lands): meta-learn BNN priors with PACOH-NN on
+# The quick start's main job: the closed loop on the simulated RC car at a small scale (meta-train priors on
+# logs of 4 random car settings, then plan with iCEM on the posterior of a new setting, re-fitted after every
+# episode, against H-UCRL without meta-learning and the oracle); then meta-learn BNN priors with PACOH-NN on
 # the sinusoid benchmark, adapt to new tasks from 5 points each and score them against the BNN with a fixed
 # prior, export one posterior as a model image; drive the simulated RC car: collect exploration logs on three
 # hardware-like settings through the virtual MCU and meta-train on them, then serve a simulated car on a
@@ -13,6 +15,11 @@ cargo build --release --quiet -p pacoh-host -p firmware-sim
 pacoh=./target/release/pacoh
 out=target/demo
 mkdir -p "$out"
+
+echo "==> the closed loop on the simulated RC car (small scale, about a minute): PACOH-RL vs H-UCRL vs the oracle"
+./target/release/pacoh experiment --env car --agents pacoh-rl,hucrl,oracle --train-tasks 4 --meta-episodes 3 \
+  --test-tasks 1 --episodes 4 --meta-iterations 1000 --adapt-iterations 500 --out "$out/car-experiment"
+echo
 
 echo "==> PACOH-NN on the sinusoid benchmark (short run)"
 $pacoh gen-data sinusoid --out "$out/sinusoid" --seed 0
