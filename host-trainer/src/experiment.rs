@@ -29,7 +29,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use serde::{Deserialize, Serialize};
+
 use crate::bnn::{Posterior, PosteriorConfig};
+use crate::config::{Config, ModelConfig};
 use crate::data::{Dataset, Task};
 use crate::net::{self, MlpShape, Tape};
 use crate::pacoh::{MetaConfig, Priors};
@@ -39,52 +42,315 @@ use firmware_sim::plant;
 /// The agents.
 pub const AGENTS: &[&str] = &["pacoh-rl", "pacoh-rl-greedy", "hucrl", "pets-ds", "oracle"];
 
-/// `pacoh experiment`.
+/// `pacoh experiment`: a `--config` file and flags that override it.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Environment (a plant of `firmware-sim plants`: car, pendulum, sparse-pendulum, cartpole,
-    /// sparse-cartpole).
-    #[arg(long, default_value = "pendulum")]
-    pub env: String,
+    /// TOML configuration (sections `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`; absent
+    /// keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole.
+    #[arg(long)]
+    pub env: Option<String>,
     /// Agents, comma-separated (pacoh-rl, pacoh-rl-greedy, hucrl, pets-ds, oracle).
-    #[arg(long, value_delimiter = ',', default_value = "pacoh-rl,hucrl,oracle")]
-    pub agents: Vec<String>,
-    /// Seeds (task draws, data, models, planners): 0..N.
-    #[arg(long, default_value_t = 1)]
-    pub seeds: u64,
+    #[arg(long, value_delimiter = ',')]
+    pub agents: Option<Vec<String>>,
+    /// Seeds 0..N (task draws, data, models, planners).
+    #[arg(long)]
+    pub seeds: Option<u64>,
     /// Meta-training tasks.
-    #[arg(long, default_value_t = 6)]
-    pub train_tasks: usize,
+    #[arg(long)]
+    pub train_tasks: Option<usize>,
     /// Exploration episodes collected per meta-training task.
-    #[arg(long, default_value_t = 3)]
-    pub meta_episodes: u32,
-    /// Test tasks.
-    #[arg(long, default_value_t = 2)]
-    pub test_tasks: usize,
+    #[arg(long)]
+    pub meta_episodes: Option<u32>,
+    /// Test tasks drawn at random from the task distribution.
+    #[arg(long, conflicts_with = "test_task_names")]
+    pub test_tasks: Option<usize>,
+    /// Named test tasks instead (e.g. `slick-slick-200g-fast,grippy-slick-400g-fast`).
+    #[arg(long = "test-task-names", value_delimiter = ',')]
+    pub test_task_names: Option<Vec<String>>,
     /// Episodes per test task.
-    #[arg(long, default_value_t = 5)]
-    pub episodes: usize,
+    #[arg(long)]
+    pub episodes: Option<usize>,
     /// Meta-training steps (PACOH-NN).
-    #[arg(long, default_value_t = 2000)]
-    pub meta_iterations: usize,
+    #[arg(long)]
+    pub meta_iterations: Option<usize>,
     /// SVGD steps of each posterior re-fit.
-    #[arg(long, default_value_t = 1000)]
-    pub adapt_iterations: usize,
-    /// Optimism β of the optimistic agents.
-    #[arg(long, default_value_t = 1.0)]
-    pub beta: f32,
+    #[arg(long)]
+    pub adapt_iterations: Option<usize>,
+    /// Optimism β of PACOH-RL (default: the environment's, from the reference).
+    #[arg(long)]
+    pub beta: Option<f32>,
     /// Planning horizon.
-    #[arg(long, default_value_t = 16)]
-    pub horizon: usize,
+    #[arg(long)]
+    pub horizon: Option<usize>,
     /// iCEM population.
-    #[arg(long, default_value_t = 100)]
-    pub population: usize,
+    #[arg(long)]
+    pub population: Option<usize>,
     /// iCEM iterations per step.
-    #[arg(long, default_value_t = 3)]
-    pub iterations: usize,
-    /// Output folder (episodes.csv, summary.csv, config.toml).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Output folder: episodes.csv (every episode; a rerun with the same folder resumes after the last
+    /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// The `[experiment]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentSection {
+    /// Environment.
+    pub env: String,
+    /// Agents.
+    pub agents: Vec<String>,
+    /// Seeds 0..N.
+    pub seeds: u64,
+    /// Meta-training tasks.
+    pub train_tasks: usize,
+    /// Exploration episodes per meta-training task.
+    pub meta_episodes: u32,
+    /// Random test tasks (ignored when `test_task_names` is not empty).
+    pub test_tasks: usize,
+    /// Named test tasks.
+    pub test_task_names: Vec<String>,
+    /// Episodes per test task.
+    pub episodes: usize,
+    /// PACOH-RL's β (absent: the environment's reference value).
+    pub beta: Option<f32>,
+    /// H-UCRL's β (the reference runs it with its parser default, 1).
+    pub hucrl_beta: f32,
+    /// Std of the colored-noise exploration that collects the meta-training data.
+    pub exploration_scale: f32,
+}
+
+impl Default for ExperimentSection {
+    fn default() -> Self {
+        Self {
+            env: "car".into(),
+            agents: ["pacoh-rl", "hucrl", "oracle"].map(String::from).to_vec(),
+            seeds: 1,
+            train_tasks: 6,
+            meta_episodes: 3,
+            test_tasks: 2,
+            test_task_names: Vec::new(),
+            episodes: 5,
+            beta: None,
+            hucrl_beta: 1.0,
+            exploration_scale: 0.5,
+        }
+    }
+}
+
+/// The `[planner]` section (iCEM).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerSection {
+    /// Horizon.
+    pub horizon: usize,
+    /// Population at the first iteration.
+    pub population: usize,
+    /// Elites.
+    pub elites: usize,
+    /// Iterations per control step.
+    pub iterations: usize,
+    /// Population decay γ.
+    pub decay: f32,
+    /// Low-pass α.
+    pub alpha: f32,
+    /// Initial std (fraction of half the range).
+    pub init_std: f32,
+    /// Colored-noise exponent.
+    pub noise_beta: f32,
+    /// Fraction of elites reused.
+    pub keep_fraction: f32,
+}
+
+impl Default for PlannerSection {
+    fn default() -> Self {
+        let c = IcemConfig::default();
+        Self {
+            horizon: c.horizon,
+            population: c.population,
+            elites: c.elites,
+            iterations: c.iterations,
+            decay: c.decay,
+            alpha: c.alpha,
+            init_std: c.init_std,
+            noise_beta: c.noise_beta,
+            keep_fraction: c.keep_fraction,
+        }
+    }
+}
+
+impl PlannerSection {
+    fn icem(&self) -> IcemConfig {
+        IcemConfig {
+            horizon: self.horizon,
+            population: self.population,
+            elites: self.elites,
+            iterations: self.iterations,
+            decay: self.decay,
+            alpha: self.alpha,
+            init_std: self.init_std,
+            noise_beta: self.noise_beta,
+            keep_fraction: self.keep_fraction,
+        }
+    }
+}
+
+/// The whole experiment configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    /// What to run.
+    pub experiment: ExperimentSection,
+    /// The planner.
+    pub planner: PlannerSection,
+    /// Every particle's network.
+    pub model: ModelConfig,
+    /// PACOH-NN.
+    pub meta_train: MetaConfig,
+    /// Posterior re-fits.
+    pub adapt: PosteriorConfig,
+}
+
+impl Default for ExperimentConfig {
+    /// Small networks and particle counts the car's firmware can run (2×32, K = 3 × L = 3), the reference's
+    /// RL settings otherwise (`reference/algorithm-anchors.md` §0.1), short runs.
+    fn default() -> Self {
+        Self {
+            experiment: ExperimentSection::default(),
+            planner: PlannerSection::default(),
+            model: ModelConfig {
+                hidden: vec![32, 32],
+                activation: crate::config::ActivationName::Relu,
+            },
+            meta_train: MetaConfig {
+                priors: 3,
+                samples_per_prior: 3,
+                batch_size: 32,
+                iterations: 2000,
+                ..MetaConfig::default()
+            },
+            adapt: PosteriorConfig {
+                iterations: 1000,
+                batch_size: 32,
+                particles_per_prior: 3,
+                particles: 9,
+                ..PosteriorConfig::default()
+            },
+        }
+    }
+}
+
+/// PACOH-RL's β per environment in the reference (§0.1).
+pub fn default_beta(env: &str) -> f32 {
+    match env {
+        "car" => 0.25,
+        "sparse-cartpole" => 1.5,
+        _ => 0.5,
+    }
+}
+
+impl ExperimentConfig {
+    /// Reads `path` (or the defaults), applies the flags, checks everything.
+    pub fn resolve(a: &ExperimentArgs) -> Result<Self> {
+        let mut c: ExperimentConfig = match &a.config {
+            None => Self::default(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                toml::from_str(&text)
+                    .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+            }
+        };
+        let e = &mut c.experiment;
+        if let Some(v) = &a.env {
+            e.env = v.clone();
+        }
+        if let Some(v) = &a.agents {
+            e.agents = v.clone();
+        }
+        macro_rules! set {
+            ($($flag:ident => $field:expr),*) => { $( if let Some(v) = a.$flag { $field = v; } )* };
+        }
+        set!(seeds => e.seeds, train_tasks => e.train_tasks, meta_episodes => e.meta_episodes,
+             episodes => e.episodes, horizon => c.planner.horizon, population => c.planner.population,
+             iterations => c.planner.iterations, meta_iterations => c.meta_train.iterations,
+             adapt_iterations => c.adapt.iterations);
+        let e = &mut c.experiment;
+        if let Some(v) = a.test_tasks {
+            e.test_tasks = v;
+            e.test_task_names.clear();
+        }
+        if let Some(v) = &a.test_task_names {
+            e.test_task_names = v.clone();
+        }
+        if a.beta.is_some() {
+            e.beta = a.beta;
+        }
+        e.beta = Some(e.beta.unwrap_or_else(|| default_beta(&e.env)));
+        c.check()?;
+        Ok(c)
+    }
+
+    /// Checks every value.
+    pub fn check(&self) -> Result<()> {
+        let e = &self.experiment;
+        for ag in &e.agents {
+            if !AGENTS.contains(&ag.as_str()) {
+                bail!("unknown agent '{ag}' (valid: {})", AGENTS.join(", "));
+            }
+        }
+        if e.agents.is_empty() {
+            bail!("experiment.agents is empty");
+        }
+        plant::by_name(&e.env, None)?;
+        for t in &e.test_task_names {
+            plant::by_name(&e.env, Some(t))?;
+        }
+        if e.seeds == 0 || e.episodes == 0 || (e.test_tasks == 0 && e.test_task_names.is_empty()) {
+            bail!("experiment.seeds, episodes and test tasks must be at least 1");
+        }
+        let meta = e.agents.iter().any(|g| g.starts_with("pacoh-rl"));
+        if meta && (e.train_tasks == 0 || e.meta_episodes == 0) {
+            bail!("the meta-learning agents need train_tasks ≥ 1 and meta_episodes ≥ 1");
+        }
+        for (v, what) in [
+            (e.beta.unwrap_or(0.0), "experiment.beta"),
+            (e.hucrl_beta, "experiment.hucrl_beta"),
+            (e.exploration_scale, "experiment.exploration_scale"),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                bail!("{what} must be a finite number ≥ 0, got {v}");
+            }
+        }
+        let probe = plant::by_name(&e.env, None)?;
+        let dim =
+            Exploration::Optimistic { beta: 1.0 }.plan_dim(probe.action_dim(), probe.obs_dim());
+        pacoh_core::icem::Icem::new(
+            self.planner.icem(),
+            &vec![-1.0; dim],
+            &vec![1.0; dim],
+            0,
+            vec![0.0; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&self.planner.icem(), dim)],
+        )
+        .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
+        Config {
+            seed: 0,
+            model: self.model.clone(),
+            meta_train: self.meta_train.clone(),
+            adapt: self.adapt.clone(),
+        }
+        .check()
+    }
+
+    /// As TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise: {e}\n"))
+    }
 }
 
 /// The posterior as a batched planning objective: all sequences advance one step at a time, every
@@ -158,25 +424,72 @@ impl Objective for PosteriorObjective<'_> {
 }
 
 /// One row of the episodes CSV.
-#[derive(Clone, Debug)]
-struct Row {
-    agent: String,
-    seed: u64,
-    task: String,
-    episode: usize,
-    ret: f64,
-    steps: usize,
-    seconds: f64,
-    fit_seconds: f64,
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    /// Agent.
+    pub agent: String,
+    /// Seed.
+    pub seed: u64,
+    /// Test task.
+    pub task: String,
+    /// Episode (from 1).
+    pub episode: usize,
+    /// Return.
+    pub ret: f64,
+    /// Steps.
+    pub steps: usize,
+    /// Wall time of the episode (s).
+    pub seconds: f64,
+    /// Wall time of the re-fit after it (s).
+    pub fit_seconds: f64,
 }
 
-fn shape_for(ds: usize, da: usize) -> MlpShape {
-    MlpShape {
-        input_dim: ds + da,
-        hidden: vec![32, 32],
-        output_dim: ds,
-        activation: pacoh_core::Activation::Relu,
+const HEADER: &str = "agent,env,seed,task,episode,return,steps,seconds,fit_seconds";
+
+fn rows_csv(env: &str, rows: &[Row]) -> String {
+    let mut csv = format!("{HEADER}\n");
+    for r in rows {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{:.4},{},{:.3},{:.3}\n",
+            r.agent, env, r.seed, r.task, r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
+        ));
     }
+    csv
+}
+
+/// Reads an episodes CSV written by an earlier run (to resume it).
+pub fn read_rows(text: &str) -> Result<Vec<Row>> {
+    let mut lines = text.lines();
+    if lines.next() != Some(HEADER) {
+        bail!("not an episodes.csv of pacoh experiment (header differs)");
+    }
+    lines
+        .enumerate()
+        .map(|(i, l)| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() != 9 {
+                bail!("line {}: expected 9 fields", i + 2);
+            }
+            let num = |k: usize| -> Result<f64> {
+                f[k].parse()
+                    .with_context(|| format!("line {}: field {} is not a number", i + 2, k + 1))
+            };
+            Ok(Row {
+                agent: f[0].into(),
+                seed: num(2)? as u64,
+                task: f[3].into(),
+                episode: num(4)? as usize,
+                ret: num(5)?,
+                steps: num(6)? as usize,
+                seconds: num(7)?,
+                fit_seconds: num(8)?,
+            })
+        })
+        .collect()
+}
+
+fn shape_for(cfg: &ExperimentConfig, ds: usize, da: usize) -> MlpShape {
+    cfg.model.shape(ds + da, ds)
 }
 
 /// Transitions of one task as a dataset (observation + action → change of the observation).
@@ -207,222 +520,315 @@ fn dataset_of(
     }
 }
 
-/// Runs the experiment.
-pub fn run(a: &ExperimentArgs) -> Result<()> {
-    for ag in &a.agents {
-        if !AGENTS.contains(&ag.as_str()) {
-            bail!("unknown agent '{ag}' (valid: {})", AGENTS.join(", "));
+/// The test tasks of `seed`.
+fn test_tasks(e: &ExperimentSection, seed: u64) -> Vec<String> {
+    if e.test_task_names.is_empty() {
+        firmware_sim::collect::random_task_names(e.test_tasks, 2000 + seed)
+    } else {
+        e.test_task_names.clone()
+    }
+}
+
+/// Collects the meta-training data of `seed` and meta-learns the priors (or loads them from `path`).
+fn priors_for(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    shape: &MlpShape,
+    path: &std::path::Path,
+) -> Result<Priors> {
+    if path.exists() {
+        let p = crate::model_file::load_priors(path)?;
+        if &p.shape == shape {
+            return Ok(p);
         }
     }
-    let probe = plant::by_name(&a.env, None)?;
-    let (ds, da) = (probe.obs_dim(), probe.action_dim());
-    let shape = shape_for(ds, da);
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let icem = IcemConfig {
-        horizon: a.horizon,
-        population: a.population,
-        iterations: a.iterations,
-        ..IcemConfig::default()
+    let e = &cfg.experiment;
+    let names = firmware_sim::collect::random_task_names(e.train_tasks, 1000 + seed);
+    let plan = firmware_sim::collect::CollectPlan {
+        plant: e.env.clone(),
+        tasks: names.clone(),
+        episodes: e.meta_episodes,
+        policy: pacoh_core::protocol::PolicyKind::Random {
+            beta: 2.0,
+            scale: e.exploration_scale,
+        },
+        seed,
+        max_steps: None,
     };
-    let meta_cfg = MetaConfig {
-        priors: 3,
-        samples_per_prior: 3,
-        batch_size: 32,
-        iterations: a.meta_iterations,
-        ..MetaConfig::default()
+    let mut meta: Option<Dataset> = None;
+    for t in 0..names.len() {
+        let log = firmware_sim::collect::collect_task(&plan, t)?;
+        let lf = pacoh_core::logfile::LogFile {
+            header: log.header,
+            records: log.records,
+            missing: 0,
+        };
+        let d = crate::data::log_dataset(&lf)?;
+        match &mut meta {
+            None => meta = Some(d),
+            Some(m) => m.tasks.extend(d.tasks),
+        }
+    }
+    let meta = meta.context("no meta-training task")?;
+    let norm = crate::data::fit_normalization(&meta);
+    let tasks: Vec<_> = meta
+        .tasks
+        .iter()
+        .map(|t| crate::data::normalize_task(&norm, t))
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let t0 = Instant::now();
+    let p = crate::pacoh::meta_train(shape, &cfg.meta_train, &tasks, &mut rng, |_, _, _| {});
+    eprintln!(
+        "seed {seed}: meta-trained {} priors on {} transitions of {} tasks in {:.1} s",
+        p.len(),
+        meta.n_points(),
+        names.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let priors = Priors {
+        shape: shape.clone(),
+        norm,
+        target: pacoh_core::Target::Delta,
+        priors: p,
     };
-    let post_cfg = PosteriorConfig {
-        iterations: a.adapt_iterations,
-        batch_size: 32,
-        particles_per_prior: 3,
-        particles: 9,
-        ..PosteriorConfig::default()
+    crate::model_file::save_priors(path, &priors)?;
+    Ok(priors)
+}
+
+/// Runs one agent on one test task for every episode; returns its rows.
+fn run_agent(
+    cfg: &ExperimentConfig,
+    agent: &str,
+    seed: u64,
+    ti: usize,
+    task: &str,
+    priors: Option<&Priors>,
+    mut on_episode: impl FnMut(&Row),
+) -> Result<Vec<Row>> {
+    let e = &cfg.experiment;
+    let icem = cfg.planner.icem();
+    let mut plant = plant::by_name(&e.env, Some(task))?;
+    let (ds, da) = (plant.obs_dim(), plant.action_dim());
+    let shape = shape_for(cfg, ds, da);
+    let ep_seed = |k: usize| 10_000 * seed + 100 * ti as u64 + k as u64;
+    let mut rows = Vec::new();
+    let mut push = |rows: &mut Vec<Row>, k: usize, ret: f64, steps: usize, secs: f64, fit: f64| {
+        let r = Row {
+            agent: agent.to_string(),
+            seed,
+            task: task.to_string(),
+            episode: k + 1,
+            ret,
+            steps,
+            seconds: secs,
+            fit_seconds: fit,
+        };
+        on_episode(&r);
+        rows.push(r);
     };
-    let mut rows: Vec<Row> = Vec::new();
-    for seed in 0..a.seeds {
-        let train_names = firmware_sim::collect::random_task_names(a.train_tasks, 1000 + seed);
-        let test_names = firmware_sim::collect::random_task_names(a.test_tasks, 2000 + seed);
-        let needs_priors = a.agents.iter().any(|g| g.starts_with("pacoh-rl"));
-        let priors = if needs_priors {
-            eprintln!(
-                "seed {seed}: collecting meta-training data on {} tasks",
-                train_names.len()
-            );
-            let plan = firmware_sim::collect::CollectPlan {
-                plant: a.env.clone(),
-                tasks: train_names.clone(),
-                episodes: a.meta_episodes,
-                policy: pacoh_core::protocol::PolicyKind::Random {
-                    beta: 2.0,
-                    scale: 0.5,
-                },
-                seed,
-                max_steps: None,
-            };
-            let mut meta = None::<Dataset>;
-            for t in 0..train_names.len() {
-                let log = firmware_sim::collect::collect_task(&plan, t)?;
-                let lf = pacoh_core::logfile::LogFile {
-                    header: log.header,
-                    records: log.records,
-                    missing: 0,
-                };
-                let d = crate::data::log_dataset(&lf)?;
-                match &mut meta {
-                    None => meta = Some(d),
-                    Some(m) => m.tasks.extend(d.tasks),
+    if agent == "oracle" {
+        for k in 0..e.episodes {
+            let r = oracle_episodes(plant.as_mut(), icem, 1, ep_seed(k))?.remove(0);
+            push(&mut rows, k, r.episode_return, r.steps, r.seconds, 0.0);
+        }
+        return Ok(rows);
+    }
+    let mode = match agent {
+        "pacoh-rl" => Exploration::Optimistic {
+            beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
+        },
+        "hucrl" => Exploration::Optimistic { beta: e.hucrl_beta },
+        "pacoh-rl-greedy" => Exploration::Greedy,
+        _ => Exploration::Sampled { seed },
+    };
+    let meta = agent.starts_with("pacoh-rl");
+    let l = cfg.adapt.particles_per_prior;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed * 7919 + ti as u64);
+    let mut trans: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = Vec::new();
+    // Before any data: networks drawn from the meta-learned priors; without meta-learning, no model.
+    let mut post: Option<Posterior> = priors.filter(|_| meta).map(|p| Posterior {
+        shape: shape.clone(),
+        norm: p.norm.clone(),
+        target: p.target,
+        particles: crate::bnn::sample_from_priors(&p.priors, l, &mut rng),
+    });
+    let task_reward = plant.reward_task();
+    for k in 0..e.episodes {
+        let mut icem_k = planner(icem, da, ds, mode, ep_seed(k))?;
+        let mut noise = pacoh_core::rng::SplitMix64::new(ep_seed(k));
+        let mut explore = vec![vec![0.0f32; plant.max_steps()]; da];
+        for row in &mut explore {
+            pacoh_core::noise::colored_noise(2.0, &mut noise, row);
+        }
+        let mut last: Option<(Vec<f32>, Vec<f32>)> = None;
+        let mut ep_trans = Vec::new();
+        let mut t = 0usize;
+        let r = run_episode(plant.as_mut(), ep_seed(k), |obs, _| {
+            if let Some((o, a)) = last.take() {
+                ep_trans.push((o, a, obs.to_vec()));
+            }
+            let mut act = vec![0.0f32; da];
+            match &post {
+                Some(pm) => {
+                    let mut obj = PosteriorObjective {
+                        post: pm,
+                        start: obs.to_vec(),
+                        action_dim: da,
+                        task: task_reward,
+                        mode,
+                        rng: pacoh_core::rng::SplitMix64::new(noise.next_u64()),
+                    };
+                    icem_k.plan(&mut obj, &mut act);
+                }
+                // The colored-noise exploration of data collection.
+                None => {
+                    for (d, v) in act.iter_mut().enumerate() {
+                        *v = (e.exploration_scale * explore[d][t]).clamp(-1.0, 1.0);
+                    }
                 }
             }
-            let meta = meta.context("no meta-training task")?;
-            let norm = crate::data::fit_normalization(&meta);
-            let tasks: Vec<_> = meta
-                .tasks
-                .iter()
-                .map(|t| crate::data::normalize_task(&norm, t))
-                .collect();
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let t0 = Instant::now();
-            let p = crate::pacoh::meta_train(&shape, &meta_cfg, &tasks, &mut rng, |_, _, _| {});
-            eprintln!(
-                "seed {seed}: meta-trained {} priors on {} transitions in {:.1} s",
-                p.len(),
-                meta.n_points(),
-                t0.elapsed().as_secs_f64()
+            t += 1;
+            last = Some((obs.to_vec(), act.clone()));
+            act
+        });
+        // The outcome of the last action.
+        if let Some((o, a)) = last.take() {
+            let next: Vec<f32> = plant.observe().iter().map(|&v| v as f32).collect();
+            ep_trans.push((o, a, next));
+        }
+        trans.extend(ep_trans);
+        let t0 = Instant::now();
+        let data = dataset_of(task, &trans, ds, da);
+        post = Some(match (priors, meta) {
+            (Some(p), true) => p.adapt(&data.tasks[0], &cfg.adapt, &mut rng, |_, _| {}),
+            _ => Posterior::fit_fixed_prior(&shape, &data, 0, &cfg.adapt, &mut rng, |_, _| {}),
+        });
+        push(
+            &mut rows,
+            k,
+            r.episode_return,
+            r.steps,
+            r.seconds,
+            t0.elapsed().as_secs_f64(),
+        );
+    }
+    Ok(rows)
+}
+
+/// Runs (or resumes) the experiment.
+pub fn run(a: &ExperimentArgs) -> Result<()> {
+    let cfg = ExperimentConfig::resolve(a)?;
+    let e = &cfg.experiment;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let config_path = a.out.join("config.toml");
+    let episodes_path = a.out.join("episodes.csv");
+    // Resume only what was run with the same configuration.
+    let mut rows: Vec<Row> = Vec::new();
+    if episodes_path.exists() {
+        let same = std::fs::read_to_string(&config_path)
+            .ok()
+            .and_then(|t| toml::from_str::<ExperimentConfig>(&t).ok());
+        if same.as_ref() != Some(&cfg) {
+            bail!(
+                "{} holds results of another configuration; use another --out (or the same options)",
+                a.out.display()
             );
-            Some(Priors {
-                shape: shape.clone(),
-                norm,
-                target: pacoh_core::Target::Delta,
-                priors: p,
-            })
+        }
+        rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;
+    }
+    crate::images::write_atomically(&config_path, cfg.to_toml().as_bytes())?;
+    let probe = plant::by_name(&e.env, None)?;
+    let shape = shape_for(&cfg, probe.obs_dim(), probe.action_dim());
+    let blocks: usize =
+        (0..e.seeds).map(|s| test_tasks(e, s).len()).sum::<usize>() * e.agents.len();
+    let bar = indicatif::ProgressBar::new((blocks * e.episodes) as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    for seed in 0..e.seeds {
+        let needs_priors = e.agents.iter().any(|g| g.starts_with("pacoh-rl"));
+        let priors = if needs_priors {
+            bar.set_message(format!("seed {seed}: meta-training"));
+            Some(priors_for(
+                &cfg,
+                seed,
+                &shape,
+                &a.out.join(format!("priors-seed{seed}.pacoh")),
+            )?)
         } else {
             None
         };
-        for (ti, task) in test_names.iter().enumerate() {
-            for agent in &a.agents {
-                let mut plant = plant::by_name(&a.env, Some(task))?;
-                let ep_seed = |e: usize| 10_000 * seed + 100 * ti as u64 + e as u64;
-                if agent == "oracle" {
-                    for (e, r) in oracle_episodes(plant.as_mut(), icem, a.episodes, ep_seed(0))?
-                        .into_iter()
-                        .enumerate()
-                    {
-                        rows.push(Row {
-                            agent: agent.clone(),
-                            seed,
-                            task: task.clone(),
-                            episode: e + 1,
-                            ret: r.episode_return,
-                            steps: r.steps,
-                            seconds: r.seconds,
-                            fit_seconds: 0.0,
-                        });
-                    }
+        for (ti, task) in test_tasks(e, seed).iter().enumerate() {
+            for agent in &e.agents {
+                let done = |r: &Row| r.seed == seed && &r.task == task && &r.agent == agent;
+                if rows.iter().filter(|r| done(r)).count() == e.episodes {
+                    bar.inc(e.episodes as u64);
                     continue;
                 }
-                let mode = match agent.as_str() {
-                    "pacoh-rl" | "hucrl" => Exploration::Optimistic { beta: a.beta },
-                    "pacoh-rl-greedy" => Exploration::Greedy,
-                    _ => Exploration::Sampled { seed },
-                };
-                let meta = agent.starts_with("pacoh-rl");
-                let mut rng = ChaCha8Rng::seed_from_u64(seed * 7919 + ti as u64);
-                let mut trans: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = Vec::new();
-                let mut post: Option<Posterior> =
-                    priors.as_ref().filter(|_| meta).map(|p| Posterior {
-                        shape: shape.clone(),
-                        norm: p.norm.clone(),
-                        target: p.target,
-                        particles: crate::bnn::sample_from_priors(&p.priors, 3, &mut rng),
+                // A partial block is run again from its first episode.
+                rows.retain(|r| !done(r));
+                let new = run_agent(&cfg, agent, seed, ti, task, priors.as_ref(), |r| {
+                    bar.inc(1);
+                    bar.set_message(format!(
+                        "seed {seed} {task} {agent} ep {}: {:.2}",
+                        r.episode, r.ret
+                    ));
+                    bar.suspend(|| {
+                        eprintln!(
+                            "seed {seed} task {task} {agent}: episode {} return {:.2} ({} steps, {:.1} s, re-fit {:.1} s)",
+                            r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
+                        )
                     });
-                for e in 0..a.episodes {
-                    let mut icem_e = planner(icem, da, ds, mode, ep_seed(e))?;
-                    let mut noise = pacoh_core::rng::SplitMix64::new(ep_seed(e));
-                    let mut last: Option<Vec<f32>> = None;
-                    let mut last_a: Vec<f32> = Vec::new();
-                    let mut ep_trans = Vec::new();
-                    let task_reward = plant.reward_task();
-                    let r = run_episode(plant.as_mut(), ep_seed(e), |obs, _| {
-                        if let Some(prev) = last.take() {
-                            ep_trans.push((prev, last_a.clone(), obs.to_vec()));
-                        }
-                        let mut act = vec![0.0f32; da];
-                        match &post {
-                            Some(pm) => {
-                                let mut obj = PosteriorObjective {
-                                    post: pm,
-                                    start: obs.to_vec(),
-                                    action_dim: da,
-                                    task: task_reward,
-                                    mode,
-                                    rng: pacoh_core::rng::SplitMix64::new(noise.next_u64()),
-                                };
-                                icem_e.plan(&mut obj, &mut act);
-                            }
-                            None => act
-                                .iter_mut()
-                                .for_each(|v| *v = (0.5 * noise.normal()).clamp(-1.0, 1.0)),
-                        }
-                        last = Some(obs.to_vec());
-                        last_a = act.clone();
-                        act
-                    });
-                    // The outcome of the last action.
-                    if let Some(prev) = last.take() {
-                        let o: Vec<f32> = plant.observe().iter().map(|&v| v as f32).collect();
-                        ep_trans.push((prev, last_a.clone(), o));
-                    }
-                    trans.extend(ep_trans);
-                    let t0 = Instant::now();
-                    let data = dataset_of(task, &trans, ds, da);
-                    post = Some(match (&priors, meta) {
-                        (Some(p), true) => p.adapt(&data.tasks[0], &post_cfg, &mut rng, |_, _| {}),
-                        _ => Posterior::fit_fixed_prior(
-                            &shape,
-                            &data,
-                            0,
-                            &post_cfg,
-                            &mut rng,
-                            |_, _| {},
-                        ),
-                    });
-                    let fit = t0.elapsed().as_secs_f64();
-                    eprintln!(
-                        "seed {seed} task {task} {agent}: episode {} return {:.2} ({} steps, {:.1} s, re-fit {:.1} s)",
-                        e + 1,
-                        r.episode_return,
-                        r.steps,
-                        r.seconds,
-                        fit
-                    );
-                    rows.push(Row {
-                        agent: agent.clone(),
-                        seed,
-                        task: task.clone(),
-                        episode: e + 1,
-                        ret: r.episode_return,
-                        steps: r.steps,
-                        seconds: r.seconds,
-                        fit_seconds: fit,
-                    });
-                }
+                })?;
+                rows.extend(new);
+                crate::images::write_atomically(
+                    &episodes_path,
+                    rows_csv(&e.env, &rows).as_bytes(),
+                )?;
             }
         }
     }
-    write_outputs(a, &rows)
+    bar.finish_and_clear();
+    write_summary(&cfg, &a.out, &rows)
 }
 
-fn write_outputs(a: &ExperimentArgs, rows: &[Row]) -> Result<()> {
-    let mut csv = String::from("agent,env,seed,task,episode,return,steps,seconds,fit_seconds\n");
-    for r in rows {
-        csv.push_str(&format!(
-            "{},{},{},{},{},{:.4},{},{:.3},{:.3}\n",
-            r.agent, a.env, r.seed, r.task, r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
-        ));
-    }
-    crate::images::write_atomically(&a.out.join("episodes.csv"), csv.as_bytes())?;
-    // Summary: mean return over seeds and tasks at episode 1, over episodes 1–5, and at the last episode.
+/// Mean and std over seeds (each seed: the mean over its test tasks) of the return at each episode.
+pub fn curve(rows: &[Row], agent: &str, episodes: usize) -> Vec<(usize, f64, f64)> {
+    let seeds: std::collections::BTreeSet<u64> = rows
+        .iter()
+        .filter(|r| r.agent == agent)
+        .map(|r| r.seed)
+        .collect();
+    (1..=episodes)
+        .filter_map(|k| {
+            let per_seed: Vec<f64> = seeds
+                .iter()
+                .filter_map(|&s| {
+                    let v: Vec<f64> = rows
+                        .iter()
+                        .filter(|r| r.agent == agent && r.seed == s && r.episode == k)
+                        .map(|r| r.ret)
+                        .collect();
+                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                })
+                .collect();
+            if per_seed.is_empty() {
+                return None;
+            }
+            let n = per_seed.len() as f64;
+            let m = per_seed.iter().sum::<f64>() / n;
+            let sd = (per_seed.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt();
+            Some((k, m, sd))
+        })
+        .collect()
+}
+
+fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) -> Result<()> {
+    let e = &cfg.experiment;
     let mean = |agent: &str, f: &dyn Fn(usize) -> bool| -> f64 {
         let v: Vec<f64> = rows
             .iter()
@@ -431,54 +837,85 @@ fn write_outputs(a: &ExperimentArgs, rows: &[Row]) -> Result<()> {
             .collect();
         v.iter().sum::<f64>() / v.len().max(1) as f64
     };
-    let oracle = |f: &dyn Fn(usize) -> bool| mean("oracle", f);
-    let mut sum = String::from(
-        "agent,episode_1,episodes_1_5,final,episode_1_pct_oracle,episodes_1_5_pct_oracle,final_pct_oracle\n",
-    );
-    let last = a.episodes;
-    let has_oracle = a.agents.iter().any(|g| g == "oracle");
-    let mut out = std::io::stdout().lock();
+    let last = e.episodes;
+    let has_oracle = e.agents.iter().any(|g| g == "oracle");
+    type Window = (&'static str, Box<dyn Fn(usize) -> bool>);
+    let windows: [Window; 3] = [
+        ("episode_1", Box::new(|k| k == 1)),
+        ("episodes_1_5", Box::new(|k| k <= 5)),
+        ("final", Box::new(move |k| k == last)),
+    ];
+    let mut sum = String::from("agent");
+    for (name, _) in &windows {
+        sum.push_str(&format!(",{name}"));
+    }
+    for (name, _) in &windows {
+        sum.push_str(&format!(",{name}_pct_oracle"));
+    }
+    sum.push('\n');
+    let mut out_txt = std::io::stdout().lock();
     writeln!(
-        out,
-        "{:<16} {:>10} {:>12} {:>10}",
-        "agent", "episode 1", "episodes 1-5", "final"
+        out_txt,
+        "{:<16} {:>12} {:>14} {:>12}   (mean return; % of the oracle)",
+        "agent",
+        "episode 1",
+        "episodes 1-5",
+        format!("episode {last}")
     )?;
-    for agent in &a.agents {
-        let e1 = mean(agent, &|e| e == 1);
-        let e5 = mean(agent, &|e| e <= 5);
-        let fin = mean(agent, &|e| e == last);
-        let pct = |v: f64, o: f64| {
-            if has_oracle && o != 0.0 {
-                format!("{:.1}", 100.0 * v / o)
+    for agent in &e.agents {
+        let vals: Vec<f64> = windows
+            .iter()
+            .map(|(_, f)| mean(agent, f.as_ref()))
+            .collect();
+        let pcts: Vec<String> = windows
+            .iter()
+            .zip(&vals)
+            .map(|((_, f), v)| {
+                let o = mean("oracle", f.as_ref());
+                // A percentage of a negative return says nothing: only for positive oracle returns.
+                if has_oracle && o > 1e-12 {
+                    format!("{:.1}", 100.0 * v / o)
+                } else {
+                    String::new()
+                }
+            })
+            .collect();
+        sum.push_str(agent);
+        for v in &vals {
+            sum.push_str(&format!(",{v:.3}"));
+        }
+        for p in &pcts {
+            sum.push_str(&format!(",{p}"));
+        }
+        sum.push('\n');
+        let cell = |v: f64, p: &str| {
+            if p.is_empty() {
+                format!("{v:.2}")
             } else {
-                String::new()
+                format!("{v:.2} ({p}%)")
             }
         };
-        sum.push_str(&format!(
-            "{agent},{e1:.3},{e5:.3},{fin:.3},{},{},{}\n",
-            pct(e1, oracle(&|e| e == 1)),
-            pct(e5, oracle(&|e| e <= 5)),
-            pct(fin, oracle(&|e| e == last))
-        ));
-        writeln!(out, "{agent:<16} {e1:>10.2} {e5:>12.2} {fin:>10.2}")?;
+        writeln!(
+            out_txt,
+            "{agent:<16} {:>12} {:>14} {:>12}",
+            cell(vals[0], &pcts[0]),
+            cell(vals[1], &pcts[1]),
+            cell(vals[2], &pcts[2])
+        )?;
     }
-    crate::images::write_atomically(&a.out.join("summary.csv"), sum.as_bytes())?;
-    let cfg = format!(
-        "# pacoh experiment, resolved options\nenv = \"{}\"\nagents = {:?}\nseeds = {}\ntrain_tasks = {}\nmeta_episodes = {}\ntest_tasks = {}\nepisodes = {}\nmeta_iterations = {}\nadapt_iterations = {}\nbeta = {}\nhorizon = {}\npopulation = {}\niterations = {}\nhidden = [32, 32]\npriors = 3\nparticles_per_prior = 3\n",
-        a.env,
-        a.agents,
-        a.seeds,
-        a.train_tasks,
-        a.meta_episodes,
-        a.test_tasks,
-        a.episodes,
-        a.meta_iterations,
-        a.adapt_iterations,
-        a.beta,
-        a.horizon,
-        a.population,
-        a.iterations
-    );
-    crate::images::write_atomically(&a.out.join("config.toml"), cfg.as_bytes())?;
+    crate::images::write_atomically(&out.join("summary.csv"), sum.as_bytes())?;
+    let curves: Vec<crate::plots::Curve> = e
+        .agents
+        .iter()
+        .map(|g| (g.clone(), curve(rows, g, e.episodes)))
+        .collect();
+    crate::plots::returns_svg(
+        &out.join("returns.svg"),
+        &curves,
+        &format!(
+            "{}: return per episode (mean ± std over {} seeds)",
+            e.env, e.seeds
+        ),
+    )?;
     Ok(())
 }

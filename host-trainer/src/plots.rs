@@ -1,5 +1,5 @@
-//! SVG plots of results (plotters, SVG backend): the calibration curve of a meta-test, and a 1-D posterior's
-//! predictive distribution with its data. Written atomically, like every other output.
+//! SVG plots of results (plotters, SVG backend): the calibration curve of a meta-test, a 1-D posterior's
+//! predictive distribution with its data, and the return curves of an experiment (seed 1 Fig. 2). Written atomically, like every other output.
 
 use std::path::Path;
 
@@ -194,6 +194,57 @@ pub fn predictions_svg(
                 .map_err(plot_err)?
                 .label("context points")
                 .legend(|(x, y)| Cross::new((x + 10, y), 6, RED.stroke_width(2)));
+        }
+        Ok(())
+    })
+}
+
+/// One agent's curve: its name and `(episode, mean, std)` points.
+pub type Curve = (String, Vec<(usize, f64, f64)>);
+
+/// Return per episode, one line per agent with a ±std band (seed 1 Fig. 2).
+pub fn returns_svg(path: &Path, curves: &[Curve], title: &str) -> Result<()> {
+    let pts = curves.iter().flat_map(|(_, c)| c.iter());
+    let (mut lo, mut hi, mut last) = (f64::MAX, f64::MIN, 1usize);
+    for &(k, m, s) in pts {
+        lo = lo.min(m - s);
+        hi = hi.max(m + s);
+        last = last.max(k);
+    }
+    if lo > hi {
+        bail!("no episode to plot");
+    }
+    let pad = 0.05 * (hi - lo).max(1e-6);
+    let ranges = (1.0..(last as f64).max(2.0), (lo - pad)..(hi + pad));
+    render(path, title, ranges, ("episode", "return"), |chart| {
+        for (i, (name, c)) in curves.iter().enumerate() {
+            // The paper's agents in fixed colours (the oracle black), anything else from a palette.
+            let color = match name.as_str() {
+                "pacoh-rl" => RED.to_rgba(),
+                "pacoh-rl-greedy" => MAGENTA.to_rgba(),
+                "hucrl" => BLUE.to_rgba(),
+                "pets-ds" => GREEN.to_rgba(),
+                "oracle" => BLACK.to_rgba(),
+                _ => Palette99::pick(i).to_rgba(),
+            };
+            let band: Vec<(f64, f64)> = c
+                .iter()
+                .map(|&(k, m, s)| (k as f64, m + s))
+                .chain(c.iter().rev().map(|&(k, m, s)| (k as f64, m - s)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
+                .map_err(plot_err)?;
+            chart
+                .draw_series(LineSeries::new(
+                    c.iter().map(|&(k, m, _)| (k as f64, m)),
+                    color.stroke_width(2),
+                ))
+                .map_err(plot_err)?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         Ok(())
     })

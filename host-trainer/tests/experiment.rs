@@ -59,6 +59,28 @@ fn every_agent_runs_and_the_results_are_reproducible() {
     let summary = std::fs::read_to_string(dir.path().join("a/summary.csv")).unwrap();
     assert_eq!(summary.lines().count(), 1 + 5);
     assert!(dir.path().join("a/config.toml").exists());
+    assert!(
+        std::fs::read_to_string(dir.path().join("a/returns.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    // Run again into the same folder: everything is there, nothing is redone.
+    let again = experiment(&dir.path().join("a"));
+    assert_eq!(again, a);
+    // Other options into the same folder are refused.
+    let e = run(Cli::try_parse_from([
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--episodes",
+        "3",
+        "--out",
+        dir.path().join("a").to_str().unwrap(),
+    ])
+    .unwrap())
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("another configuration"), "{e:#}");
     // Returns (not wall times) are the same for the same seed.
     let b = experiment(&dir.path().join("b"));
     let returns = |s: &str| -> Vec<String> {
