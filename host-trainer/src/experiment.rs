@@ -355,13 +355,35 @@ impl ExperimentConfig {
 
 /// The posterior as a batched planning objective: all sequences advance one step at a time, every
 /// particle's network evaluated on the whole batch at once.
-struct PosteriorObjective<'a> {
+pub struct PosteriorObjective<'a> {
     post: &'a Posterior,
     start: Vec<f32>,
     action_dim: usize,
     task: RewardTask,
     mode: Exploration,
     rng: pacoh_core::rng::SplitMix64,
+}
+
+impl<'a> PosteriorObjective<'a> {
+    /// Planning from `start` with the posterior `post`, `action_dim` true actions, `task`'s reward, and the
+    /// exploration `mode`.
+    pub fn new(
+        post: &'a Posterior,
+        start: &[f32],
+        action_dim: usize,
+        task: RewardTask,
+        mode: Exploration,
+        seed: u64,
+    ) -> Self {
+        Self {
+            post,
+            start: start.to_vec(),
+            action_dim,
+            task,
+            mode,
+            rng: pacoh_core::rng::SplitMix64::new(seed),
+        }
+    }
 }
 
 impl Objective for PosteriorObjective<'_> {
@@ -671,14 +693,8 @@ fn run_agent(
             let mut act = vec![0.0f32; da];
             match &post {
                 Some(pm) => {
-                    let mut obj = PosteriorObjective {
-                        post: pm,
-                        start: obs.to_vec(),
-                        action_dim: da,
-                        task: task_reward,
-                        mode,
-                        rng: pacoh_core::rng::SplitMix64::new(noise.next_u64()),
-                    };
+                    let mut obj =
+                        PosteriorObjective::new(pm, obs, da, task_reward, mode, noise.next_u64());
                     icem_k.plan(&mut obj, &mut act);
                 }
                 // The colored-noise exploration of data collection.

@@ -1,0 +1,84 @@
+//! Planner throughput on the host: one iCEM batch of the car's model (9 particles 8 → 2×32 → 6, the
+//! firmware's ensemble) scored over 100 sequences × horizon 16 by the batched posterior objective, next to
+//! nalgebra's `W·A` at the hidden shape (32×32 times 32×100) in the same run; and one whole control step
+//! (iCEM, population 100, 3 iterations, optimistic).
+//!
+//! FLOPs: `2 · MACs per model step · particles · sequences · horizon` for a batch.
+//!
+//! Run: `cargo bench -p pacoh-host --bench planning`.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use nalgebra::DMatrix;
+use pacoh_core::icem::{IcemConfig, Objective};
+use pacoh_core::planning::Exploration;
+use pacoh_core::reward::Task;
+use pacoh_core::{Activation, NormStats, Target};
+use pacoh_host::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
+use pacoh_host::experiment::PosteriorObjective;
+use pacoh_host::net::MlpShape;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn bench(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let shape = MlpShape {
+        input_dim: 8,
+        hidden: vec![32, 32],
+        output_dim: 6,
+        activation: Activation::Relu,
+    };
+    let post = Posterior {
+        shape: shape.clone(),
+        norm: NormStats::identity(8, 6),
+        target: Target::Delta,
+        particles: fixed_prior_init(&shape, &PosteriorConfig::default(), 9, &mut rng),
+    };
+    let (n, h) = (100usize, 16usize);
+    let dim = 2 + 6;
+    let seqs: Vec<f32> = (0..n * h * dim)
+        .map(|_| rng.random_range(-1.0f32..1.0))
+        .collect();
+    let start = [-1.04f32, -1.42, 1.57, 0.0, 0.0, 0.0];
+    let mode = Exploration::Optimistic { beta: 0.25 };
+
+    let mut g = c.benchmark_group("planning");
+    let flops = (2 * shape.macs_per_point() * 9 * n * h) as u64;
+    g.throughput(Throughput::Elements(flops));
+    g.bench_function("batch-car-9x2x32-n100-h16", |b| {
+        let mut out = vec![0.0f32; n];
+        b.iter(|| {
+            let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);
+            obj.returns(&seqs, n, h, dim, &mut out);
+            std::hint::black_box(&out);
+        })
+    });
+    let w = DMatrix::from_fn(32, 32, |_, _| rng.random_range(-1.0f32..1.0));
+    let a = DMatrix::from_fn(32, n, |_, _| rng.random_range(-1.0f32..1.0));
+    let mut z = DMatrix::zeros(32, n);
+    g.throughput(Throughput::Elements((2 * 32 * 32 * n) as u64));
+    g.bench_function("gemm-32x32x100", |b| {
+        b.iter(|| {
+            z.gemm(1.0, &w, &a, 0.0);
+            std::hint::black_box(&z);
+        })
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("control_step");
+    g.sample_size(10);
+    let cfg = IcemConfig::default();
+    g.bench_function("icem-car-p100-h16-3it", |b| {
+        let mut icem = firmware_sim::oracle::planner(cfg, 2, 6, mode, 3).unwrap();
+        let mut act = [0.0f32; 2];
+        b.iter(|| {
+            let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);
+            icem.plan(&mut obj, &mut act);
+            std::hint::black_box(act)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
