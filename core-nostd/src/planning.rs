@@ -31,6 +31,7 @@
 //! assert_eq!(r[0], 0.0); // upright, still, no torque: the dense reward's maximum, twice
 //! ```
 
+use crate::ensemble::{Ensemble, EnsembleScratch, Prediction};
 use crate::log::{MAX_OBS, ObsVec};
 use crate::reward::Task;
 use crate::rng::SplitMix64;
@@ -39,6 +40,57 @@ use crate::rng::SplitMix64;
 pub trait DynamicsModel {
     /// Writes the mean and epistemic std of the observation after `action` from `obs`.
     fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]);
+}
+
+/// The car's ensemble as a [`DynamicsModel`]: input `[observation (OUT values) | action]`, the ensemble's
+/// predictive mean and epistemic std of the next observation (a delta-state image adds the change).
+pub struct EnsembleModel<
+    'e,
+    'a,
+    const IN: usize,
+    const OUT: usize,
+    const H: usize,
+    const D: usize,
+    const P: usize,
+> {
+    ensemble: &'e Ensemble<'a, IN, OUT, H, D, P>,
+    scratch: EnsembleScratch<IN, OUT, H, P>,
+    pred: Prediction<OUT>,
+    /// Forward passes made (for instruction counts per forward).
+    pub forwards: u32,
+}
+
+impl<'e, 'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
+    EnsembleModel<'e, 'a, IN, OUT, H, D, P>
+{
+    /// Wraps `ensemble`.
+    pub fn new(ensemble: &'e Ensemble<'a, IN, OUT, H, D, P>) -> Self {
+        Self {
+            ensemble,
+            scratch: EnsembleScratch::new(),
+            pred: Prediction::default(),
+            forwards: 0,
+        }
+    }
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
+    DynamicsModel for EnsembleModel<'_, '_, IN, OUT, H, D, P>
+{
+    fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]) {
+        let mut x = [0.0f32; IN];
+        for (d, v) in x.iter_mut().zip(obs.iter().take(OUT).chain(action)) {
+            *d = *v;
+        }
+        self.ensemble.predict(&x, &mut self.scratch, &mut self.pred);
+        self.forwards = self.forwards.wrapping_add(1);
+        mean.iter_mut()
+            .zip(&self.pred.mean)
+            .for_each(|(d, s)| *d = *s);
+        std.iter_mut()
+            .zip(&self.pred.epistemic_std)
+            .for_each(|(d, s)| *d = *s);
+    }
 }
 
 /// How imagined transitions use the model's uncertainty.

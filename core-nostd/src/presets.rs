@@ -95,3 +95,54 @@ pub fn predict_car(
     }
     Ok(out)
 }
+
+/// The compact iCEM configuration the car plans with on the device (and the firmware times): population 32,
+/// horizon 10, 3 iterations, 4 elites; the other settings are iCEM's defaults.
+pub const COMPACT_PLAN: crate::icem::IcemConfig = crate::icem::IcemConfig {
+    horizon: 10,
+    population: 32,
+    elites: 4,
+    iterations: 3,
+    decay: 1.25,
+    alpha: 0.1,
+    init_std: 0.5,
+    noise_beta: 2.0,
+    keep_fraction: 0.3,
+};
+/// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
+pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
+/// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::icem::Icem::storage_len`]).
+pub const COMPACT_PLAN_STORAGE: usize =
+    (3 + COMPACT_PLAN.population + COMPACT_PLAN.elites) * COMPACT_PLAN.horizon * CAR_PLAN_DIM
+        + COMPACT_PLAN.population;
+/// The car's optimism β (the reference's RC-car value).
+pub const CAR_BETA: f32 = 0.25;
+/// The start state of the timed control step: the car's reset pose at rest.
+pub const PLAN_PROBE_STATE: [f32; CAR_STATE_DIM] = [-1.04, -1.42, 1.5708, 0.0, 0.0, 0.0];
+
+/// One optimistic control step of the compact planner (seed 1, a fresh planner) on `ensemble` from `state`,
+/// reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is shorter than
+/// [`COMPACT_PLAN_STORAGE`]. The firmware's timed step and the host's golden value both call this.
+pub fn compact_plan_step<const H: usize>(
+    ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
+    state: &[f32; CAR_STATE_DIM],
+    storage: &mut [f32],
+) -> Option<([f32; CAR_ACTION_DIM], u32)> {
+    use crate::planning::{EnsembleModel, Exploration, ModelObjective};
+    let low = [-1.0f32; CAR_PLAN_DIM];
+    let high = [1.0f32; CAR_PLAN_DIM];
+    let mut icem = crate::icem::Icem::new(COMPACT_PLAN, &low, &high, 1, storage).ok()?;
+    let mut model = EnsembleModel::new(ensemble);
+    let mut action = [0.0f32; CAR_ACTION_DIM];
+    {
+        let mut obj = ModelObjective::new(
+            &mut model,
+            state,
+            CAR_ACTION_DIM,
+            crate::reward::Task::car_parking(),
+            Exploration::Optimistic { beta: CAR_BETA },
+        )?;
+        icem.plan(&mut obj, &mut action);
+    }
+    Some((action, model.forwards))
+}

@@ -376,6 +376,22 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             b.mlp_instructions(),
             b.mlp_instructions_per_mac()
         );
+        if let Some(p) = run.plan {
+            let per_forward = b.ensemble_instructions();
+            let instr = p.instructions() as f64;
+            println!(
+                "iCEM control step on the device (population {}, horizon {}, {} iterations, {} elites, {} planned dims, optimistic): {:.0} instructions, {} ensemble forwards ({:.0} % of the instructions); {:.1} ms at 168 MHz and 1 instruction per cycle (30 Hz budget: 33.3 ms)",
+                p.population,
+                p.horizon,
+                p.iterations,
+                p.elites,
+                p.dim,
+                instr,
+                p.forwards,
+                100.0 * p.forwards as f64 * per_forward / instr,
+                instr / 168e3
+            );
+        }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(
                 "SysTick calibration off: {} ticks for {} instructions",

@@ -205,6 +205,65 @@ pub struct FirmwareRun {
     pub reports: Vec<Report>,
     /// The `BENCH` line.
     pub bench: Option<Bench>,
+    /// The `PLAN` line.
+    pub plan: Option<PlanBench>,
+}
+
+/// One iCEM control step on the device, as the firmware's `PLAN` line reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PlanBench {
+    /// SysTick ticks of the control step.
+    pub ticks: u64,
+    /// Ensemble forward passes it made.
+    pub forwards: u64,
+    /// Population at the first iteration.
+    pub population: u64,
+    /// Horizon.
+    pub horizon: u64,
+    /// Iterations.
+    pub iterations: u64,
+    /// Elites.
+    pub elites: u64,
+    /// Planned dimensions.
+    pub dim: u64,
+    /// The action's bit patterns.
+    pub action: [u32; 2],
+}
+
+impl PlanBench {
+    /// Instructions of the control step.
+    pub fn instructions(&self) -> u64 {
+        self.ticks * INSTRUCTIONS_PER_TICK
+    }
+
+    fn parse(line: &str) -> Option<PlanBench> {
+        let mut t = line.split_ascii_whitespace();
+        if t.next()? != "PLAN" {
+            return None;
+        }
+        let mut fields = std::collections::HashMap::new();
+        let mut action = [0u32; 2];
+        while let Some(k) = t.next() {
+            if k == "action" {
+                for a in &mut action {
+                    *a = u32::from_str_radix(t.next()?, 16).ok()?;
+                }
+            } else {
+                fields.insert(k, t.next()?.parse::<u64>().ok()?);
+            }
+        }
+        let f = |k: &str| fields.get(k).copied();
+        Some(PlanBench {
+            ticks: f("ticks")?,
+            forwards: f("forwards")?,
+            population: f("population")?,
+            horizon: f("horizon")?,
+            iterations: f("iterations")?,
+            elites: f("elites")?,
+            dim: f("dim")?,
+            action,
+        })
+    }
 }
 
 impl FirmwareRun {
@@ -214,6 +273,7 @@ impl FirmwareRun {
             error: None,
             reports: Vec::new(),
             bench: None,
+            plan: None,
             output: String::new(),
         };
         for line in output.lines() {
@@ -224,6 +284,8 @@ impl FirmwareRun {
                 run.reports.push(r);
             } else if let Some(b) = Bench::parse(line) {
                 run.bench = Some(b);
+            } else if let Some(p) = PlanBench::parse(line) {
+                run.plan = Some(p);
             }
         }
         run.output = output;

@@ -8,8 +8,9 @@
 //! 2. on any error prints `ERR <code> <message>` and exits with status 1;
 //! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::probe`) and prints one
 //!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
-//! 4. times the ensemble forward with SysTick (under `-icount shift=0` one tick is exactly 40 instructions)
-//!    and prints `BENCH` lines, then exits with status 0.
+//! 4. times the ensemble forward and one compact iCEM control step on it with SysTick (under
+//!    `-icount shift=0` one tick is exactly 40 instructions) and prints `PLAN` and `BENCH` lines, then exits
+//!    with status 0.
 //!
 //! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
 //!
@@ -195,6 +196,31 @@ fn probe_main() -> ! {
             core::hint::black_box(&y);
         }
     });
+    // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`).
+    let mut plan_storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
+    let mut planned = None;
+    let plan = ticks(syst, || {
+        planned = pacoh_core::presets::compact_plan_step(
+            &ensemble,
+            &pacoh_core::presets::PLAN_PROBE_STATE,
+            &mut plan_storage,
+        );
+    });
+    let Some((action, forwards)) = planned else {
+        exit(false)
+    };
+    let c = pacoh_core::presets::COMPACT_PLAN;
+    let _ = writeln!(
+        out,
+        "PLAN ticks {plan} forwards {forwards} population {} horizon {} iterations {} elites {} dim {} action {:08x} {:08x}",
+        c.population,
+        c.horizon,
+        c.iterations,
+        c.elites,
+        pacoh_core::presets::CAR_PLAN_DIM,
+        action[0].to_bits(),
+        action[1].to_bits()
+    );
     let _ = writeln!(
         out,
         "BENCH reps {BENCH_REPS} calib_instructions {} calib_ticks {calib} empty_ticks {empty} ensemble_ticks {ens} mlp_ticks {single} macs_per_particle {} particles {}",
