@@ -118,7 +118,8 @@ pub const COMPACT_PLAN_STORAGE: usize =
 /// The car's optimism β (the reference's RC-car value).
 pub const CAR_BETA: f32 = 0.25;
 /// The start state of the timed control step: the car's reset pose at rest.
-pub const PLAN_PROBE_STATE: [f32; CAR_STATE_DIM] = [-1.04, -1.42, 1.5708, 0.0, 0.0, 0.0];
+pub const PLAN_PROBE_STATE: [f32; CAR_STATE_DIM] =
+    [-1.04, -1.42, core::f32::consts::FRAC_PI_2, 0.0, 0.0, 0.0];
 
 /// One optimistic control step of the compact planner (seed 1, a fresh planner) on `ensemble` from `state`,
 /// reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is shorter than
