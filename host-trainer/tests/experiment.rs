@@ -105,3 +105,48 @@ fn unknown_agents_and_envs_are_refused() {
             .unwrap_err();
     assert!(format!("{e:#}").contains("unknown plant 'boat'"), "{e:#}");
 }
+
+#[test]
+fn a_learning_agent_improves_on_the_pendulum_within_a_few_episodes() {
+    // PETS-DS without meta-learning on the nominal pendulum: episode 1 is colored-noise exploration
+    // (≈ −2100); three model-based episodes later the return must have risen well above it. The oracle on
+    // this task gets ≈ −390; this is a smoke test that the loop learns, not a benchmark.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("learn");
+    let args = [
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "pets-ds",
+        "--test-task-names",
+        "default",
+        "--episodes",
+        "4",
+        "--adapt-iterations",
+        "300",
+        "--horizon",
+        "12",
+        "--population",
+        "50",
+        "--iterations",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    run(Cli::try_parse_from(args).unwrap()).unwrap();
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    let returns: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(returns.len(), 4);
+    let best_later = returns[1..].iter().copied().fold(f64::MIN, f64::max);
+    assert!(returns[0] < -1800.0, "exploration episode {}", returns[0]);
+    assert!(
+        best_later > returns[0] + 500.0 && returns[3] > -1600.0,
+        "returns {returns:?}"
+    );
+}
