@@ -39,6 +39,31 @@ use crate::protocol::{
 };
 use crate::rng::SplitMix64;
 
+/// Plans actions on a model image: what [`PolicyKind::Model`] episodes run
+/// ([`crate::presets::CarPlanner`] for the car).
+pub trait ModelPolicy {
+    /// Whether this policy can plan with `image`.
+    fn accepts(&self, image: &ModelImage<'_>) -> bool;
+    /// A new episode starts, with randomness from `seed` (forget the warm start).
+    fn reset(&mut self, seed: u64);
+    /// Writes the action for `obs` planned on `image` with optimism `beta` into `out`; `false` if it cannot.
+    fn act(&mut self, image: &ModelImage<'_>, obs: &[f32], beta: f32, out: &mut [f32]) -> bool;
+}
+
+/// No planning: [`PolicyKind::Model`] episodes are refused.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoModel;
+
+impl ModelPolicy for NoModel {
+    fn accepts(&self, _: &ModelImage<'_>) -> bool {
+        false
+    }
+    fn reset(&mut self, _: u64) {}
+    fn act(&mut self, _: &ModelImage<'_>, _: &[f32], _: f32, _: &mut [f32]) -> bool {
+        false
+    }
+}
+
 /// Longest block of exploration noise: an episode draws one block as long as itself, longer episodes a fresh
 /// block every this many steps.
 pub const NOISE_BLOCK: usize = 256;
@@ -187,15 +212,35 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         }
     }
 
-    /// Starts an episode.
+    /// Starts an episode (a [`PolicyKind::Model`] episode is refused: see [`Device::start_episode_with`]).
     pub fn start_episode(
         &mut self,
         policy: PolicyKind,
         seed: u64,
         max_steps: u32,
     ) -> Result<(), Refusal> {
+        self.start_episode_with(policy, seed, max_steps, &mut NoModel)
+    }
+
+    /// Starts an episode whose [`PolicyKind::Model`] actions `model` plans.
+    pub fn start_episode_with(
+        &mut self,
+        policy: PolicyKind,
+        seed: u64,
+        max_steps: u32,
+        model: &mut dyn ModelPolicy,
+    ) -> Result<(), Refusal> {
         if self.episode.running {
             return Err(Refusal::Busy);
+        }
+        if let PolicyKind::Model { beta } = policy {
+            if !(beta.is_finite() && beta >= 0.0) {
+                return Err(Refusal::BadRequest);
+            }
+            if !self.active_image().is_some_and(|img| model.accepts(&img)) {
+                return Err(Refusal::NoModel);
+            }
+            model.reset(seed);
         }
         if let PolicyKind::Random { beta, scale } = policy
             && (!beta.is_finite() || !scale.is_finite() || scale < 0.0)
@@ -227,6 +272,16 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
     /// One control period: logs the transition that `obs` completes and returns the next action, or `None`
     /// when the episode ends with `obs` (`last`, or `max_steps` actions taken).
     pub fn control_step(&mut self, obs: &[f32], last: bool) -> Result<Option<ActionVec>, Refusal> {
+        self.control_step_with(obs, last, &mut NoModel)
+    }
+
+    /// [`Device::control_step`] with `model` planning the actions of a [`PolicyKind::Model`] episode.
+    pub fn control_step_with(
+        &mut self,
+        obs: &[f32],
+        last: bool,
+        model: &mut dyn ModelPolicy,
+    ) -> Result<Option<ActionVec>, Refusal> {
         if !self.episode.running {
             return Err(Refusal::NotRunning);
         }
@@ -252,7 +307,23 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
             e.running = false;
             return Ok(None);
         }
-        let action = self.policy_action();
+        let action = match e.policy {
+            PolicyKind::Model { beta } => {
+                let mut a = [0.0f32; MAX_ACTION];
+                let dim = self.cfg.action_dim;
+                let planned = self.active_image().is_some_and(|img| {
+                    a.get_mut(..dim)
+                        .is_some_and(|out| model.act(&img, obs, beta, out))
+                });
+                // A model that cannot plan (never after the start check) drives nothing.
+                let mut v = ActionVec::new();
+                for &x in a.iter().take(dim) {
+                    let _ = v.push(if planned { x.clamp(-1.0, 1.0) } else { 0.0 });
+                }
+                v
+            }
+            _ => self.policy_action(),
+        };
         let e = &mut self.episode;
         e.prev = Some((obs_vec, action.clone()));
         e.step = e.step.saturating_add(1);
@@ -291,6 +362,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                     let period = 40.0 + 17.0 * i as f32;
                     0.8 * libm::sinf(core::f32::consts::TAU * t as f32 / period + i as f32)
                 }
+                PolicyKind::Model { .. } => 0.0,
             };
             let _ = a.push(v.clamp(-1.0, 1.0));
         }
@@ -299,13 +371,22 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
 
     /// Carries out one request (no resend detection: see [`Device::on_frame`]).
     pub fn handle(&mut self, req: &Request<'_>) -> Response {
-        match self.try_handle(req) {
+        self.handle_with(req, &mut NoModel)
+    }
+
+    /// [`Device::handle`] with `model` for [`PolicyKind::Model`] episodes.
+    pub fn handle_with(&mut self, req: &Request<'_>, model: &mut dyn ModelPolicy) -> Response {
+        match self.try_handle(req, model) {
             Ok(r) => r,
             Err(refusal) => Response::Refused(refusal),
         }
     }
 
-    fn try_handle(&mut self, req: &Request<'_>) -> Result<Response, Refusal> {
+    fn try_handle(
+        &mut self,
+        req: &Request<'_>,
+        model: &mut dyn ModelPolicy,
+    ) -> Result<Response, Refusal> {
         match req {
             Request::Status => Ok(Response::Status(self.status())),
             Request::StartEpisode {
@@ -313,7 +394,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 seed,
                 max_steps,
             } => self
-                .start_episode(*policy, *seed, *max_steps)
+                .start_episode_with(*policy, *seed, *max_steps, model)
                 .map(|()| Response::Ack),
             Request::StopEpisode => self.stop_episode().map(|()| Response::Ack),
             Request::PullLogs { from_seq, max } => {
@@ -465,6 +546,15 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
     /// of the answer. A frame that does not decode is answered `Refused(BadFrame)` with sequence number
     /// `u16::MAX`, so the host resends at once instead of waiting for its timeout.
     pub fn on_frame(&mut self, frame: Result<&[u8], FrameError>) -> &[u8] {
+        self.on_frame_with(frame, &mut NoModel)
+    }
+
+    /// [`Device::on_frame`] with `model` for [`PolicyKind::Model`] episodes.
+    pub fn on_frame_with(
+        &mut self,
+        frame: Result<&[u8], FrameError>,
+        model: &mut dyn ModelPolicy,
+    ) -> &[u8] {
         let frame_crc = frame.map_or(0, |plain| IMAGE_CRC.checksum(plain));
         let decoded = frame.and_then(protocol::decode_frame::<Request<'_>>);
         let (seq, req) = match decoded {
@@ -485,7 +575,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         if self.last == Some((seq, frame_crc)) {
             return self.last_wire.get(..self.last_len).unwrap_or_default();
         }
-        let resp = self.handle(&req);
+        let resp = self.handle_with(&req, model);
         let n =
             protocol::encode_frame(seq, &resp, &mut self.scratch, &mut self.last_wire).unwrap_or(0);
         self.last = Some((seq, frame_crc));

@@ -258,6 +258,11 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
         self.dim
     }
 
+    /// Re-seeds the sampling noise.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = SplitMix64::new(seed);
+    }
+
     /// Forgets the warm start (new episode): mean at the middle of the bounds, std at its initial value.
     pub fn reset(&mut self) {
         let (l, dim) = (Layout::of(&self.cfg, self.dim), self.dim);

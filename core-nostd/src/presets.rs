@@ -147,3 +147,74 @@ pub fn compact_plan_step<const H: usize>(
     }
     Some((action, model.forwards))
 }
+
+/// The car's planning policy for [`crate::protocol::PolicyKind::Model`] episodes: iCEM (warm-started from
+/// step to step) on the active image's ensemble, whichever preset it is, with the reverse-parking reward,
+/// optimistic over 6 hallucinated controls (greedy when β = 0). Storage `S` as in [`crate::icem::Icem`].
+pub struct CarPlanner<S> {
+    icem: crate::icem::Icem<S>,
+}
+
+impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
+    /// A planner with `cfg`; `storage` needs [`crate::icem::Icem::storage_len`]`(cfg, CAR_PLAN_DIM)` floats.
+    pub fn new(
+        cfg: crate::icem::IcemConfig,
+        storage: S,
+        seed: u64,
+    ) -> Result<Self, crate::icem::IcemError> {
+        let low = [-1.0f32; CAR_PLAN_DIM];
+        let high = [1.0f32; CAR_PLAN_DIM];
+        Ok(Self {
+            icem: crate::icem::Icem::new(cfg, &low, &high, seed, storage)?,
+        })
+    }
+
+    fn plan<const H: usize>(
+        &mut self,
+        ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
+        obs: &[f32],
+        beta: f32,
+        out: &mut [f32],
+    ) -> bool {
+        use crate::planning::{EnsembleModel, Exploration, ModelObjective};
+        let mut model = EnsembleModel::new(ensemble);
+        let mode = if beta > 0.0 {
+            Exploration::Optimistic { beta }
+        } else {
+            Exploration::Greedy
+        };
+        let Some(mut obj) = ModelObjective::new(
+            &mut model,
+            obs,
+            CAR_ACTION_DIM,
+            crate::reward::Task::car_parking(),
+            mode,
+        ) else {
+            return false;
+        };
+        self.icem.plan(&mut obj, out);
+        true
+    }
+}
+
+impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::ModelPolicy for CarPlanner<S> {
+    fn accepts(&self, image: &ModelImage<'_>) -> bool {
+        Preset::of(image.arch()).is_some() && image.arch().target == Target::Delta
+    }
+
+    fn reset(&mut self, seed: u64) {
+        self.icem.reset();
+        self.icem.reseed(seed);
+    }
+
+    fn act(&mut self, image: &ModelImage<'_>, obs: &[f32], beta: f32, out: &mut [f32]) -> bool {
+        if obs.len() != CAR_STATE_DIM || out.len() != CAR_ACTION_DIM {
+            return false;
+        }
+        match Preset::of(image.arch()).map(|p| p.width) {
+            Some(32) => Car2x32::from_image(image).is_ok_and(|e| self.plan(&e, obs, beta, out)),
+            Some(64) => Car2x64::from_image(image).is_ok_and(|e| self.plan(&e, obs, beta, out)),
+            _ => false,
+        }
+    }
+}

@@ -75,6 +75,12 @@ pub enum PolicyKind {
     /// A fixed open-loop excitation: action `i` at step `t` is `0.8·sin(2π·t/(40 + 17·i) + i)`; the same in
     /// every episode (for checks against logs and other simulators).
     Scripted,
+    /// Plan every action on the active model image (iCEM on its ensemble, [`crate::device::ModelPolicy`]):
+    /// optimistic with `beta` > 0, greedy with `beta` = 0.
+    Model {
+        /// Optimism β (≥ 0).
+        beta: f32,
+    },
 }
 
 /// A request from the host.
@@ -232,6 +238,8 @@ pub enum Refusal {
     },
     /// The flash reported an error.
     FlashFault,
+    /// No active model image this car can plan with.
+    NoModel,
     /// The request is malformed (dimension mismatch, too many records asked...).
     BadRequest,
     /// The request frame could not be decoded (bad CRC, COBS, postcard): resend it.
@@ -257,6 +265,7 @@ impl core::fmt::Display for Refusal {
             ),
             Refusal::ImageRejected { code } => write!(f, "the car rejected the image: {code}"),
             Refusal::FlashFault => f.write_str("flash write failed"),
+            Refusal::NoModel => f.write_str("no active model image this car can plan with"),
             Refusal::BadRequest => f.write_str("malformed request"),
             Refusal::BadFrame => f.write_str("request frame corrupted"),
         }

@@ -18,7 +18,8 @@ use std::io::{Read, Write};
 
 use pacoh_core::device::{Device, DeviceConfig};
 use pacoh_core::flash::RamFlash;
-use pacoh_core::protocol::{FrameReader, Request, decode_frame};
+use pacoh_core::presets::CarPlanner;
+use pacoh_core::protocol::{FrameReader, PolicyKind, Request, decode_frame};
 
 use crate::plant::Plant;
 
@@ -64,6 +65,7 @@ pub struct VirtualMcu {
     pub episodes: Vec<EpisodeSummary>,
     /// When set, every control step's (observation, action) is appended here.
     pub trace: Option<Vec<(Vec<f32>, Vec<f32>)>>,
+    planner: Option<CarPlanner<Vec<f32>>>,
 }
 
 /// The plant's reset seed for an episode seed (the policy uses the seed itself).
@@ -88,7 +90,22 @@ impl VirtualMcu {
             current: None,
             episodes: Vec::new(),
             trace: None,
+            planner: None,
         }
+    }
+
+    /// Gives the car the planner of [`PolicyKind::Model`] episodes (iCEM with `cfg` on the flashed image;
+    /// the car's presets only).
+    pub fn with_planner(mut self, cfg: pacoh_core::icem::IcemConfig) -> anyhow::Result<Self> {
+        use pacoh_core::presets::{CAR_ACTION_DIM, CAR_PLAN_DIM, CAR_STATE_DIM};
+        if self.plant.obs_dim() != CAR_STATE_DIM || self.plant.action_dim() != CAR_ACTION_DIM {
+            anyhow::bail!("on-board planning needs the car's dimensions (the firmware presets)");
+        }
+        let storage =
+            vec![0.0f32; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)];
+        self.planner =
+            Some(CarPlanner::new(cfg, storage, 0).map_err(|e| anyhow::anyhow!("planner: {e}"))?);
+        Ok(self)
     }
 
     /// The firmware state.
@@ -132,7 +149,11 @@ impl VirtualMcu {
             };
             let was_running = self.device.running();
             let before = self.device.status().episode;
-            out.extend_from_slice(self.device.on_frame(frame));
+            let answer = match self.planner.as_mut() {
+                Some(p) => self.device.on_frame_with(frame, p),
+                None => self.device.on_frame(frame),
+            };
+            out.extend_from_slice(answer);
             let started = !was_running
                 && self.device.running()
                 && (self.device.status().episode != before || self.current.is_none());
@@ -157,11 +178,14 @@ impl VirtualMcu {
     /// Starts an episode directly (as the car's own button would), bypassing the serial link.
     pub fn start_episode(
         &mut self,
-        policy: pacoh_core::protocol::PolicyKind,
+        policy: PolicyKind,
         seed: u64,
         max_steps: u32,
     ) -> Result<(), pacoh_core::protocol::Refusal> {
-        self.device.start_episode(policy, seed, max_steps)?;
+        match self.planner.as_mut() {
+            Some(p) => self.device.start_episode_with(policy, seed, max_steps, p)?,
+            None => self.device.start_episode(policy, seed, max_steps)?,
+        }
         self.begin(seed);
         Ok(())
     }
@@ -186,7 +210,11 @@ impl VirtualMcu {
             .iter()
             .map(|&v| v as f32)
             .collect();
-        match self.device.control_step(&obs, self.plant_done) {
+        let stepped = match self.planner.as_mut() {
+            Some(p) => self.device.control_step_with(&obs, self.plant_done, p),
+            None => self.device.control_step(&obs, self.plant_done),
+        };
+        match stepped {
             Ok(Some(action)) => {
                 if let Some(t) = self.trace.as_mut() {
                     t.push((obs.clone(), action.to_vec()));

@@ -38,6 +38,10 @@ use crate::net::{self, MlpShape, Tape};
 use crate::pacoh::{MetaConfig, Priors};
 use firmware_sim::oracle::{oracle_episodes, planner, run_episode};
 use firmware_sim::plant;
+use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash, plant_seed};
+use pacoh_core::link::Link;
+use pacoh_core::presets::{CAR_PLAN_DIM, CarPlanner};
+use pacoh_core::protocol::{PolicyKind, Request, Response};
 
 /// The agents.
 pub const AGENTS: &[&str] = &["pacoh-rl", "pacoh-rl-greedy", "hucrl", "pets-ds", "oracle"];
@@ -91,6 +95,14 @@ pub struct ExperimentArgs {
     /// iCEM iterations per step.
     #[arg(long)]
     pub iterations: Option<usize>,
+    /// Run every episode through the virtual MCU (car only): the posterior flashed as a model image over the
+    /// serial protocol, planned by the car's own iCEM, the log pulled back.
+    #[arg(long)]
+    pub via_firmware: bool,
+    /// Who plans in process: host (the trainer's batched planner) or device (the car's planner on the model
+    /// image, as --via-firmware does).
+    #[arg(long, value_parser = ["host", "device"])]
+    pub planner: Option<String>,
     /// Output folder: episodes.csv (every episode; a rerun with the same folder resumes after the last
     /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
@@ -123,6 +135,14 @@ pub struct ExperimentSection {
     pub hucrl_beta: f32,
     /// Std of the colored-noise exploration that collects the meta-training data.
     pub exploration_scale: f32,
+    /// Who plans: `"host"` (the trainer's batched posterior objective, any environment and network) or
+    /// `"device"` (the car's own planner, `pacoh_core::presets::CarPlanner`, on the exported model image:
+    /// car only, the firmware presets).
+    pub planner: String,
+    /// Run every episode through the virtual MCU: the posterior flashed as an image over the serial protocol,
+    /// the episode planned by the car, the log pulled back over the protocol (implies `planner = "device"`;
+    /// the results equal those of `planner = "device"` in process).
+    pub via_firmware: bool,
 }
 
 impl Default for ExperimentSection {
@@ -139,6 +159,8 @@ impl Default for ExperimentSection {
             beta: None,
             hucrl_beta: 1.0,
             exploration_scale: 0.5,
+            planner: "host".into(),
+            via_firmware: false,
         }
     }
 }
@@ -291,6 +313,12 @@ impl ExperimentConfig {
         if a.beta.is_some() {
             e.beta = a.beta;
         }
+        if a.via_firmware {
+            e.via_firmware = true;
+        }
+        if let Some(p) = &a.planner {
+            e.planner = p.clone();
+        }
         e.beta = Some(e.beta.unwrap_or_else(|| default_beta(&e.env)));
         c.check()?;
         Ok(c)
@@ -306,6 +334,27 @@ impl ExperimentConfig {
         }
         if e.agents.is_empty() {
             bail!("experiment.agents is empty");
+        }
+        if e.planner != "host" && e.planner != "device" {
+            bail!(
+                "experiment.planner must be \"host\" or \"device\", got {:?}",
+                e.planner
+            );
+        }
+        if e.via_firmware || e.planner == "device" {
+            let hidden_ok = self.model.hidden == [32, 32] || self.model.hidden == [64, 64];
+            let particles = self.meta_train.priors * self.adapt.particles_per_prior;
+            if e.env != "car" || !hidden_ok || particles != 9 || self.adapt.particles != 9 {
+                bail!(
+                    "the car's planner runs the firmware's ensembles: env car, model.hidden [32, 32] or [64, 64], \
+                     9 particles (meta_train.priors × adapt.particles_per_prior and adapt.particles)"
+                );
+            }
+        }
+        if (e.via_firmware || e.planner == "device") && e.agents.iter().any(|g| g == "pets-ds") {
+            bail!(
+                "pets-ds samples next states, which the car's planner does not do: use planner = \"host\""
+            );
         }
         plant::by_name(&e.env, None)?;
         for t in &e.test_task_names {
@@ -676,29 +725,137 @@ fn run_agent(
         particles: crate::bnn::sample_from_priors(&p.priors, l, &mut rng),
     });
     let task_reward = plant.reward_task();
+    // Where the episodes run: the host planner, the car's planner in process, or the virtual MCU over the
+    // serial protocol (see the module docs).
+    let device_beta = match mode {
+        Exploration::Optimistic { beta } => beta,
+        Exploration::Greedy => 0.0,
+        Exploration::Sampled { .. } => 0.0,
+    };
+    let on_device = e.via_firmware || e.planner == "device";
+    if on_device && matches!(mode, Exploration::Sampled { .. }) {
+        bail!(
+            "{agent} samples next states, which the car's planner does not do: run it with planner = \"host\""
+        );
+    }
+    let mut dev_planner = if on_device && !e.via_firmware {
+        let storage =
+            vec![0.0f32; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&icem, CAR_PLAN_DIM)];
+        Some(CarPlanner::new(icem, storage, 0).map_err(|err| anyhow::anyhow!("planner: {err}"))?)
+    } else {
+        None
+    };
+    let mut link = if e.via_firmware {
+        let mcu = VirtualMcu::new(plant::by_name(&e.env, Some(task))?, erased_flash())
+            .with_planner(icem)?;
+        let mut l = Link::new(Loopback::new(mcu), 1);
+        l.timeout = std::time::Duration::from_millis(50);
+        Some(l)
+    } else {
+        None
+    };
+    let mut next_seq = 0u32;
     for k in 0..e.episodes {
+        let image = match (&post, on_device) {
+            (Some(pm), true) => Some(crate::export::posterior_image(pm)?),
+            _ => None,
+        };
+        if let Some(l) = link.as_mut() {
+            // Through the firmware: flash the posterior, run the episode on the car, pull its log.
+            let t0 = Instant::now();
+            let policy = match &image {
+                Some(img) => {
+                    l.flash(img, |_, _| {})?;
+                    PolicyKind::Model { beta: device_beta }
+                }
+                None => PolicyKind::Random {
+                    beta: 2.0,
+                    scale: e.exploration_scale,
+                },
+            };
+            let max_steps = plant.max_steps() as u32;
+            match l.call(&Request::StartEpisode {
+                policy,
+                seed: ep_seed(k),
+                max_steps,
+            })? {
+                Response::Ack => {}
+                r => bail!("the car did not start episode {}: {r:?}", k + 1),
+            }
+            let pulled = l.pull_logs(next_seq)?;
+            if pulled.missing > 0 {
+                bail!("{} log records were lost on the car", pulled.missing);
+            }
+            next_seq = pulled.next_seq;
+            l.release_logs(next_seq)?;
+            for t in pulled.records {
+                trans.push((t.obs.to_vec(), t.action.to_vec(), t.next_obs.to_vec()));
+            }
+            let summary = l
+                .stream_mut()
+                .mcu
+                .episodes
+                .last()
+                .cloned()
+                .context("the virtual MCU reported no episode")?;
+            let secs = t0.elapsed().as_secs_f64();
+            let t1 = Instant::now();
+            let data = dataset_of(task, &trans, ds, da);
+            post = Some(match (priors, meta) {
+                (Some(p), true) => p.adapt(&data.tasks[0], &cfg.adapt, &mut rng, |_, _| {}),
+                _ => Posterior::fit_fixed_prior(&shape, &data, 0, &cfg.adapt, &mut rng, |_, _| {}),
+            });
+            push(
+                &mut rows,
+                k,
+                summary.episode_return,
+                summary.steps as usize,
+                secs,
+                t1.elapsed().as_secs_f64(),
+            );
+            continue;
+        }
         let mut icem_k = planner(icem, da, ds, mode, ep_seed(k))?;
         let mut noise = pacoh_core::rng::SplitMix64::new(ep_seed(k));
         let mut explore = vec![vec![0.0f32; plant.max_steps()]; da];
         for row in &mut explore {
             pacoh_core::noise::colored_noise(2.0, &mut noise, row);
         }
+        if let Some(p) = dev_planner.as_mut() {
+            pacoh_core::device::ModelPolicy::reset(p, ep_seed(k));
+        }
+        let parsed = image
+            .as_deref()
+            .map(pacoh_core::ModelImage::parse)
+            .transpose()?;
         let mut last: Option<(Vec<f32>, Vec<f32>)> = None;
         let mut ep_trans = Vec::new();
         let mut t = 0usize;
-        let r = run_episode(plant.as_mut(), ep_seed(k), |obs, _| {
+        // The car resets its plant from the episode seed mixed as the virtual MCU does.
+        let reset_seed = if on_device {
+            plant_seed(ep_seed(k))
+        } else {
+            ep_seed(k)
+        };
+        let r = run_episode(plant.as_mut(), reset_seed, |obs, _| {
             if let Some((o, a)) = last.take() {
                 ep_trans.push((o, a, obs.to_vec()));
             }
             let mut act = vec![0.0f32; da];
-            match &post {
-                Some(pm) => {
+            match (&post, &parsed, dev_planner.as_mut()) {
+                (Some(_), Some(img), Some(p)) => {
+                    if !pacoh_core::device::ModelPolicy::act(p, img, obs, device_beta, &mut act) {
+                        act.iter_mut().for_each(|v| *v = 0.0);
+                    }
+                    act.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
+                }
+                (Some(pm), _, _) => {
                     let mut obj =
                         PosteriorObjective::new(pm, obs, da, task_reward, mode, noise.next_u64());
                     icem_k.plan(&mut obj, &mut act);
                 }
                 // The colored-noise exploration of data collection.
-                None => {
+                (None, _, _) => {
                     for (d, v) in act.iter_mut().enumerate() {
                         *v = (e.exploration_scale * explore[d][t]).clamp(-1.0, 1.0);
                     }
@@ -708,9 +865,16 @@ fn run_agent(
             last = Some((obs.to_vec(), act.clone()));
             act
         });
-        // The outcome of the last action.
+        // The outcome of the last action (the car's planner path reads it from the sensors, as the car does).
         if let Some((o, a)) = last.take() {
-            let next: Vec<f32> = plant.observe().iter().map(|&v| v as f32).collect();
+            let next: Vec<f32> = if on_device {
+                plant.observe_noisy()
+            } else {
+                plant.observe()
+            }
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
             ep_trans.push((o, a, next));
         }
         trans.extend(ep_trans);

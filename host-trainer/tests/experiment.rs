@@ -150,3 +150,64 @@ fn a_learning_agent_improves_on_the_pendulum_within_a_few_episodes() {
         "returns {returns:?}"
     );
 }
+
+#[test]
+fn through_the_firmware_equals_the_cars_planner_in_process() {
+    // Flashing each posterior as an image over the serial protocol, planning on the virtual MCU and pulling
+    // the log back gives exactly the returns of the same planner run in process.
+    let dir = tempfile::tempdir().unwrap();
+    let go = |mode: &str, name: &str| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "car",
+            "--agents",
+            "pacoh-rl,hucrl",
+            "--train-tasks",
+            "2",
+            "--meta-episodes",
+            "1",
+            "--test-tasks",
+            "1",
+            "--episodes",
+            "2",
+            "--meta-iterations",
+            "20",
+            "--adapt-iterations",
+            "20",
+            "--horizon",
+            "4",
+            "--population",
+            "20",
+            "--iterations",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(mode.split(' '));
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        csv.lines()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect::<Vec<_>>()
+    };
+    let device = go("--planner device", "device");
+    let firmware = go("--via-firmware", "firmware");
+    assert_eq!(device.len(), 1 + 2 * 2);
+    assert_eq!(device, firmware);
+    // The car's planner runs the firmware's ensembles only.
+    let e = run(Cli::try_parse_from([
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--via-firmware",
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ])
+    .unwrap())
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("firmware's ensembles"), "{e:#}");
+}

@@ -123,10 +123,21 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     };
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();
+    // Model episodes plan with the compact on-device iCEM.
+    let mut storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
+    let mut planner = pacoh_core::presets::CarPlanner::new(
+        pacoh_core::presets::COMPACT_PLAN,
+        &mut storage[..],
+        0,
+    );
     loop {
         let Some(b) = uart_get() else { continue };
         if let Some(frame) = reader.push(b) {
-            for &o in device.on_frame(frame) {
+            let answer = match planner.as_mut() {
+                Ok(p) => device.on_frame_with(frame, p),
+                Err(_) => device.on_frame(frame),
+            };
+            for &o in answer {
                 uart_put(o);
             }
         }
