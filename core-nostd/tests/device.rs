@@ -486,3 +486,46 @@ proptest! {
         prop_assert!(matches!(st, Response::Status(_)));
     }
 }
+
+#[test]
+fn model_episodes_plan_on_the_active_image_or_are_refused() {
+    use pacoh_core::presets::{COMPACT_PLAN, COMPACT_PLAN_STORAGE, CarPlanner};
+    type BigCar = Device<RamFlash<[u8; 65536]>, 64>;
+    let cfg = DeviceConfig {
+        obs_dim: 6,
+        action_dim: 2,
+        expected_arch: None,
+        control_period_us: 33_333,
+    };
+    let mut car: Box<BigCar> = Box::new(Device::boot(RamFlash::erased(), cfg));
+    let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    let mut planner = CarPlanner::new(COMPACT_PLAN, &mut storage[..], 0).unwrap();
+    let model = PolicyKind::Model { beta: 0.25 };
+    // No image yet.
+    assert_eq!(
+        car.start_episode_with(model, 1, 3, &mut planner),
+        Err(Refusal::NoModel)
+    );
+    let img = valid_image(&car_arch(), false);
+    for r in flash_requests(&img) {
+        assert_eq!(car.handle(&r), Response::Ack);
+    }
+    // A car without a planner refuses model episodes even with an image.
+    assert_eq!(car.start_episode(model, 1, 3), Err(Refusal::NoModel));
+    car.start_episode_with(model, 1, 3, &mut planner).unwrap();
+    let state = [-1.04f32, -1.42, 1.5, 0.0, 0.0, 0.0];
+    let a = car
+        .control_step_with(&state, false, &mut planner)
+        .unwrap()
+        .unwrap();
+    assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+    // The same first action as a fresh planner reset with the episode's seed.
+    let mut storage2 = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    let mut fresh = CarPlanner::new(COMPACT_PLAN, &mut storage2[..], 0).unwrap();
+    use pacoh_core::device::ModelPolicy;
+    fresh.reset(1);
+    let mut b = [0.0f32; 2];
+    let image = pacoh_core::ModelImage::parse(&img).unwrap();
+    assert!(fresh.act(&image, &state, 0.25, &mut b));
+    assert_eq!(a.as_slice(), &b);
+}
