@@ -433,10 +433,12 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 self.slots = slots;
                 Ok(Response::Ack)
             }
-            Request::ControlStep { obs, last } => Ok(match self.control_step(obs, *last)? {
-                Some(a) => Response::Action(a),
-                None => Response::Ack,
-            }),
+            Request::ControlStep { obs, last } => {
+                Ok(match self.control_step_with(obs, *last, model)? {
+                    Some(a) => Response::Action(a),
+                    None => Response::Ack,
+                })
+            }
         }
     }
 

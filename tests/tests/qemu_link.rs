@@ -67,3 +67,44 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
     assert!(other.len() > 128 * 1024 - 16 || link.flash(&other, |_, _| {}).is_err());
     assert_eq!(link.status().unwrap().active_slot, Some(0));
 }
+
+#[test]
+fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
+    // The compact on-device iCEM (population 32, horizon 10, 3 iterations) planning on a flashed car image,
+    // in QEMU and on the virtual MCU: the same observations and actions, bit for bit.
+    use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
+    use pacoh_core::protocol::{Request, Response};
+    let preset = Preset::by_name("car-2x32").unwrap();
+    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 5, None)
+        .unwrap();
+    let policy = PolicyKind::Model { beta: 0.25 };
+    let (setting, seed, steps) = ("grippy-grippy-0g-fast", 9u64, 4u32);
+
+    let elf = build_link_firmware(preset).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
+    let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
+    link.timeout = std::time::Duration::from_secs(20);
+    link.flash(&img, |_, _| {}).unwrap();
+    let mut plant = by_name("car", Some(setting)).unwrap();
+    let got = episode_over_link(&mut link, plant.as_mut(), policy, seed, steps).unwrap();
+
+    let mcu = VirtualMcu::new(by_name("car", Some(setting)).unwrap(), erased_flash())
+        .with_planner(pacoh_core::presets::COMPACT_PLAN)
+        .unwrap();
+    let mut lb = Link::new(Loopback::new(mcu), 1);
+    lb.flash(&img, |_, _| {}).unwrap();
+    lb.stream_mut().mcu.trace = Some(Vec::new());
+    let r = lb
+        .request(&Request::StartEpisode {
+            policy,
+            seed,
+            max_steps: steps,
+        })
+        .unwrap();
+    assert_eq!(r, Response::Ack);
+    let want = lb.stream_mut().mcu.trace.take().unwrap();
+    assert_eq!(got.steps.len(), steps as usize);
+    assert_eq!(got.steps, want);
+    assert!(got.steps.iter().any(|(_, a)| a.iter().any(|&v| v != 0.0)));
+}
