@@ -78,13 +78,12 @@
 use anyhow::{Result, bail};
 use pacoh_core::reward::Task;
 use rand::Rng;
-use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::rk4::rk4;
 use super::{
-    NOISE_STREAM, Plant, RESET_STREAM, Step, TASK_STREAM, action_component, add_noise,
-    checked_state, log_uniform_factor, parse_random, rng, to_f32,
+    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods,
+    log_uniform_factor, parse_random, rng, to_f32,
 };
 
 /// Control period (s): 30 Hz.
@@ -459,10 +458,7 @@ pub struct Car {
     task: CarTask,
     params: CarParams,
     reward: Task,
-    noise_std: [f64; 6],
-    state: [f64; 6],
-    steps: usize,
-    noise: ChaCha8Rng,
+    core: PlantCore<6, 6>,
 }
 
 impl Car {
@@ -473,10 +469,7 @@ impl Car {
             params: task.params(),
             task,
             reward: Task::car_parking(),
-            noise_std: obs_noise_std(),
-            state: [x, y, theta, 0.0, 0.0, 0.0],
-            steps: 0,
-            noise: rng(0, NOISE_STREAM),
+            core: PlantCore::new([x, y, theta, 0.0, 0.0, 0.0], obs_noise_std()),
         }
     }
 
@@ -499,16 +492,8 @@ impl Plant for Car {
         obs.to_vec()
     }
 
-    fn boxed_clone(&self) -> Box<dyn Plant> {
-        Box::new(self.clone())
-    }
-
     fn name(&self) -> &'static str {
         "car"
-    }
-
-    fn task(&self) -> String {
-        self.task.name()
     }
 
     fn state_names(&self) -> &'static [&'static str] {
@@ -527,14 +512,6 @@ impl Plant for Car {
         DT
     }
 
-    fn max_steps(&self) -> usize {
-        MAX_STEPS
-    }
-
-    fn reward_task(&self) -> Task {
-        self.reward
-    }
-
     fn reset_mean(&self) -> Vec<f64> {
         let [x, y, theta] = INIT_POSE;
         vec![x, y, theta, 0.0, 0.0, 0.0]
@@ -547,7 +524,7 @@ impl Plant for Car {
         let t = INIT_THETA_HALF_WIDTH;
         let mut vel = || -> f64 { StandardNormal.sample(&mut r) };
         let v = [vel(), vel(), vel()];
-        self.state = [
+        let state = [
             x + r.random_range(-p..=p),
             y + r.random_range(-p..=p),
             theta + r.random_range(-t..=t),
@@ -555,36 +532,13 @@ impl Plant for Car {
             INIT_VEL_STD[1] * v[1],
             INIT_VEL_STD[2] * v[2],
         ];
-        self.steps = 0;
-        self.seed_noise(seed);
+        self.core.restart(state, seed);
     }
 
-    fn seed_noise(&mut self, seed: u64) {
-        self.noise = rng(seed, NOISE_STREAM);
-    }
-
-    fn state(&self) -> &[f64] {
-        &self.state
-    }
-
-    fn set_state(&mut self, state: &[f64]) -> Result<()> {
-        self.state = checked_state("car", state)?;
-        self.steps = 0;
-        Ok(())
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
-    }
+    core_methods!("car", MAX_STEPS);
 
     fn observe(&self) -> Vec<f64> {
-        self.state.to_vec()
-    }
-
-    fn observe_noisy(&mut self) -> Vec<f64> {
-        let mut o = self.observe();
-        add_noise(&mut o, &self.noise_std, &mut self.noise);
-        o
+        self.core.state.to_vec()
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
@@ -594,23 +548,19 @@ impl Plant for Car {
         let p = &self.params;
         let mut s = rk4(
             |x| p.derivative(x, delta, u[1], h),
-            &self.state,
+            &self.core.state,
             DT,
             SUBSTEPS,
         );
         for (v, lim) in s[3..].iter_mut().zip(MAX_VEL) {
             *v = v.clamp(-lim, lim);
         }
-        self.state = s;
-        self.steps += 1;
-        let obs = to_f32(&self.state);
+        self.core.advance(s);
+        let obs = to_f32(&self.core.state);
         let act = to_f32(&u);
-        let reward =
-            self.reward.reward(&obs, &act) + self.reward.goal_bonus(&obs, self.steps, MAX_STEPS);
-        Step {
-            reward: f64::from(reward),
-            done: self.reward.terminated(&obs) || self.steps >= MAX_STEPS,
-        }
+        let reward = self.reward.reward(&obs, &act)
+            + self.reward.goal_bonus(&obs, self.core.steps, MAX_STEPS);
+        self.core.outcome(&self.reward, &obs, reward, MAX_STEPS)
     }
 }
 
@@ -629,7 +579,7 @@ mod tests {
             .into_iter()
             .map(|a| {
                 c.step(&a);
-                c.state
+                c.core.state
             })
             .collect()
     }
@@ -742,7 +692,7 @@ mod tests {
         let mut c = Car::new(CarTask::parse("grippy-grippy-0g-fast").unwrap());
         c.set_state(&[-2.0, 0.0, 0.0, 7.9, 0.0, 0.0]).unwrap();
         c.step(&[0.0, 1.0]);
-        assert_eq!(c.state[3], 8.0);
+        assert_eq!(c.core.state[3], 8.0);
     }
 
     #[test]
@@ -750,7 +700,7 @@ mod tests {
         let run = |seed| {
             let mut c = Car::new(CarTask::Random(3));
             c.reset(seed);
-            let mut out = vec![c.state.to_vec()];
+            let mut out = vec![c.core.state.to_vec()];
             for k in 0..50 {
                 c.step(&[(k as f64 * 0.1).sin(), -0.5]);
                 out.push(c.observe_noisy());
@@ -763,7 +713,7 @@ mod tests {
         let mut c = Car::new(CarTask::Default);
         for seed in 0..50 {
             c.reset(seed);
-            let s = c.state;
+            let s = c.core.state;
             assert!((s[0] + 1.04).abs() <= 0.1 && (s[1] + 1.42).abs() <= 0.1);
             assert!((s[2] - INIT_POSE[2]).abs() <= 0.1 * core::f64::consts::PI);
             assert!(s[3].abs() < 0.03 && s[5].abs() < 0.1);
@@ -879,7 +829,7 @@ mod tests {
                 let a = [r.random_range(-1.0..=1.0), r.random_range(-1.0..=1.0)];
                 let s = c.step(&a);
                 assert!(
-                    c.state.iter().all(|v| v.is_finite()) && s.reward.is_finite(),
+                    c.core.state.iter().all(|v| v.is_finite()) && s.reward.is_finite(),
                     "{task:?}"
                 );
                 if s.done {

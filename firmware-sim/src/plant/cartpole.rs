@@ -56,13 +56,12 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::reward::Task;
-use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::rk4::rk4;
 use super::{
-    NOISE_STREAM, Plant, RESET_STREAM, Step, TASK_STREAM, action_component, add_noise,
-    checked_state, log_uniform_factor, parse_random, rng, to_f32,
+    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods,
+    log_uniform_factor, parse_random, rng, to_f32,
 };
 
 /// Steps per episode.
@@ -256,10 +255,7 @@ pub struct CartPole {
     params: CartPoleParams,
     sparse: bool,
     reward: Task,
-    obs_noise_std: f64,
-    state: [f64; 4],
-    steps: usize,
-    noise: ChaCha8Rng,
+    core: PlantCore<4, 5>,
 }
 
 impl CartPole {
@@ -270,16 +266,13 @@ impl CartPole {
             task,
             sparse,
             reward: Task::cart_pole(sparse),
-            obs_noise_std: 0.0,
-            state: [0.0; 4],
-            steps: 0,
-            noise: rng(0, NOISE_STREAM),
+            core: PlantCore::new([0.0; 4], [0.0; 5]),
         }
     }
 
     /// Adds Gaussian noise of this std to each observation component in [`Plant::observe_noisy`].
     pub fn with_obs_noise(mut self, std: f64) -> Self {
-        self.obs_noise_std = std.max(0.0);
+        self.core.noise_std = [std.max(0.0); 5];
         self
     }
 
@@ -300,20 +293,12 @@ impl Plant for CartPole {
         vec![g(0), g(2).atan2(g(1)), g(3), g(4)]
     }
 
-    fn boxed_clone(&self) -> Box<dyn Plant> {
-        Box::new(self.clone())
-    }
-
     fn name(&self) -> &'static str {
         if self.sparse {
             "sparse-cartpole"
         } else {
             "cartpole"
         }
-    }
-
-    fn task(&self) -> String {
-        self.task.name()
     }
 
     fn state_names(&self) -> &'static [&'static str] {
@@ -332,66 +317,34 @@ impl Plant for CartPole {
         self.params.dt
     }
 
-    fn max_steps(&self) -> usize {
-        MAX_STEPS
-    }
-
-    fn reward_task(&self) -> Task {
-        self.reward
-    }
-
     fn reset_mean(&self) -> Vec<f64> {
         vec![0.0; 4]
     }
 
     fn reset(&mut self, seed: u64) {
         let mut r = rng(seed, RESET_STREAM);
-        self.state = core::array::from_fn(|_| {
+        let state = core::array::from_fn(|_| {
             let z: f64 = StandardNormal.sample(&mut r);
             INIT_STD * z
         });
-        self.steps = 0;
-        self.seed_noise(seed);
+        self.core.restart(state, seed);
     }
 
-    fn seed_noise(&mut self, seed: u64) {
-        self.noise = rng(seed, NOISE_STREAM);
-    }
-
-    fn state(&self) -> &[f64] {
-        &self.state
-    }
-
-    fn set_state(&mut self, state: &[f64]) -> Result<()> {
-        self.state = checked_state("cartpole", state)?;
-        self.steps = 0;
-        Ok(())
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
-    }
+    core_methods!("cartpole", MAX_STEPS);
 
     fn observe(&self) -> Vec<f64> {
-        observation(&self.state).to_vec()
-    }
-
-    fn observe_noisy(&mut self) -> Vec<f64> {
-        let mut o = self.observe();
-        add_noise(&mut o, &[self.obs_noise_std; 5], &mut self.noise);
-        o
+        observation(&self.core.state).to_vec()
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
         let a = action_component(action, 0);
-        self.state = self.params.step(&self.state, a * self.params.max_force);
-        self.steps += 1;
-        let obs = to_f32(&observation(&self.state));
+        let state = self
+            .params
+            .step(&self.core.state, a * self.params.max_force);
+        self.core.advance(state);
+        let obs = to_f32(&observation(&self.core.state));
         let reward = self.reward.reward(&obs, &[a as f32]);
-        Step {
-            reward: f64::from(reward),
-            done: self.reward.terminated(&obs) || self.steps >= MAX_STEPS,
-        }
+        self.core.outcome(&self.reward, &obs, reward, MAX_STEPS)
     }
 }
 

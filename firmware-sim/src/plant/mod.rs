@@ -199,6 +199,119 @@ pub(crate) fn add_noise(x: &mut [f64], std: &[f64], rng: &mut ChaCha8Rng) {
     }
 }
 
+/// What every plant keeps besides its physics: the internal state, the step counter, the observation-noise
+/// stds and the noise generator (`N` state and `M` observation components).
+#[derive(Clone, Debug)]
+struct PlantCore<const N: usize, const M: usize> {
+    /// The internal state.
+    state: [f64; N],
+    /// Steps taken in the current episode.
+    steps: usize,
+    /// Observation-noise standard deviation of each observation component (0: no noise, no draw).
+    noise_std: [f64; M],
+    /// The observation-noise stream.
+    noise: ChaCha8Rng,
+}
+
+impl<const N: usize, const M: usize> PlantCore<N, M> {
+    /// At `state`, no steps taken, noise of std `noise_std` from the stream of seed 0.
+    fn new(state: [f64; N], noise_std: [f64; M]) -> Self {
+        Self {
+            state,
+            steps: 0,
+            noise_std,
+            noise: rng(0, NOISE_STREAM),
+        }
+    }
+
+    /// The end of [`Plant::reset`]: a new episode at `state`, the noise re-seeded from `seed`.
+    fn restart(&mut self, state: [f64; N], seed: u64) {
+        self.state = state;
+        self.steps = 0;
+        self.seed_noise(seed);
+    }
+
+    /// [`Plant::seed_noise`].
+    fn seed_noise(&mut self, seed: u64) {
+        self.noise = rng(seed, NOISE_STREAM);
+    }
+
+    /// [`Plant::set_state`], with the plant's name for the errors.
+    fn set_state(&mut self, plant: &str, state: &[f64]) -> Result<()> {
+        self.state = checked_state(plant, state)?;
+        self.steps = 0;
+        Ok(())
+    }
+
+    /// The end of a [`Plant::step`] to `state`: one more step taken.
+    fn advance(&mut self, state: [f64; N]) {
+        self.state = state;
+        self.steps += 1;
+    }
+
+    /// The step's outcome: `reward`, and done where `task` terminates at the (noise-free, `f32`) observation
+    /// `obs` or the episode has taken `max_steps` steps.
+    fn outcome(&self, task: &Task, obs: &[f32], reward: f32, max_steps: usize) -> Step {
+        Step {
+            reward: f64::from(reward),
+            done: task.terminated(obs) || self.steps >= max_steps,
+        }
+    }
+
+    /// `obs` plus the observation noise, drawn from the noise stream.
+    fn noisy(&mut self, mut obs: Vec<f64>) -> Vec<f64> {
+        add_noise(&mut obs, &self.noise_std, &mut self.noise);
+        obs
+    }
+}
+
+/// The [`Plant`] methods every plant implements alike, for a plant with the fields `core` (its
+/// [`PlantCore`]), `task` (with a `name()` that [`by_name`] accepts back) and `reward` (the [`Task`]):
+/// [`Plant::task`], [`Plant::max_steps`] (`$max_steps`), [`Plant::reward_task`], [`Plant::seed_noise`],
+/// [`Plant::state`], [`Plant::set_state`] (its errors name the plant `$name`), [`Plant::steps`],
+/// [`Plant::observe_noisy`] and [`Plant::boxed_clone`].
+macro_rules! core_methods {
+    ($name:literal, $max_steps:expr) => {
+        fn task(&self) -> String {
+            self.task.name()
+        }
+
+        fn max_steps(&self) -> usize {
+            $max_steps
+        }
+
+        fn reward_task(&self) -> ::pacoh_core::reward::Task {
+            self.reward
+        }
+
+        fn seed_noise(&mut self, seed: u64) {
+            self.core.seed_noise(seed);
+        }
+
+        fn state(&self) -> &[f64] {
+            &self.core.state
+        }
+
+        fn set_state(&mut self, state: &[f64]) -> ::anyhow::Result<()> {
+            self.core.set_state($name, state)
+        }
+
+        fn steps(&self) -> usize {
+            self.core.steps
+        }
+
+        fn observe_noisy(&mut self) -> Vec<f64> {
+            let obs = $crate::plant::Plant::observe(self);
+            self.core.noisy(obs)
+        }
+
+        fn boxed_clone(&self) -> Box<dyn $crate::plant::Plant> {
+            Box::new(self.clone())
+        }
+    };
+}
+use core_methods;
+
 #[cfg(test)]
 mod tests {
     use super::*;

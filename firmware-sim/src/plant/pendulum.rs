@@ -20,11 +20,10 @@
 use anyhow::{Result, bail};
 use pacoh_core::reward::Task;
 use rand::Rng;
-use rand_chacha::ChaCha8Rng;
 
 use super::{
-    NOISE_STREAM, Plant, RESET_STREAM, Step, TASK_STREAM, action_component, add_noise,
-    checked_state, log_uniform_factor, parse_random, rng, to_f32,
+    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods,
+    log_uniform_factor, parse_random, rng, to_f32,
 };
 
 /// Steps per episode.
@@ -135,10 +134,7 @@ pub struct Pendulum {
     params: PendulumParams,
     sparse: bool,
     reward: Task,
-    obs_noise_std: f64,
-    state: [f64; 2],
-    steps: usize,
-    noise: ChaCha8Rng,
+    core: PlantCore<2, 3>,
 }
 
 impl Pendulum {
@@ -149,16 +145,13 @@ impl Pendulum {
             task,
             sparse,
             reward: Task::pendulum(sparse),
-            obs_noise_std: 0.0,
-            state: [core::f64::consts::PI, 0.0],
-            steps: 0,
-            noise: rng(0, NOISE_STREAM),
+            core: PlantCore::new([core::f64::consts::PI, 0.0], [0.0; 3]),
         }
     }
 
     /// Adds Gaussian noise of this std to each observation component in [`Plant::observe_noisy`].
     pub fn with_obs_noise(mut self, std: f64) -> Self {
-        self.obs_noise_std = std.max(0.0);
+        self.core.noise_std = [std.max(0.0); 3];
         self
     }
 
@@ -174,20 +167,12 @@ impl Plant for Pendulum {
         vec![g(1).atan2(g(0)), g(2)]
     }
 
-    fn boxed_clone(&self) -> Box<dyn Plant> {
-        Box::new(self.clone())
-    }
-
     fn name(&self) -> &'static str {
         if self.sparse {
             "sparse-pendulum"
         } else {
             "pendulum"
         }
-    }
-
-    fn task(&self) -> String {
-        self.task.name()
     }
 
     fn state_names(&self) -> &'static [&'static str] {
@@ -206,14 +191,6 @@ impl Plant for Pendulum {
         self.params.dt
     }
 
-    fn max_steps(&self) -> usize {
-        MAX_STEPS
-    }
-
-    fn reward_task(&self) -> Task {
-        self.reward
-    }
-
     fn reset_mean(&self) -> Vec<f64> {
         vec![core::f64::consts::PI, 0.0]
     }
@@ -221,51 +198,27 @@ impl Plant for Pendulum {
     fn reset(&mut self, seed: u64) {
         let mut r = rng(seed, RESET_STREAM);
         let w = INIT_THETA_HALF_WIDTH;
-        self.state = [core::f64::consts::PI + r.random_range(-w..=w), 0.0];
-        self.steps = 0;
-        self.seed_noise(seed);
+        let state = [core::f64::consts::PI + r.random_range(-w..=w), 0.0];
+        self.core.restart(state, seed);
     }
 
-    fn seed_noise(&mut self, seed: u64) {
-        self.noise = rng(seed, NOISE_STREAM);
-    }
-
-    fn state(&self) -> &[f64] {
-        &self.state
-    }
-
-    fn set_state(&mut self, state: &[f64]) -> Result<()> {
-        self.state = checked_state("pendulum", state)?;
-        self.steps = 0;
-        Ok(())
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
-    }
+    core_methods!("pendulum", MAX_STEPS);
 
     fn observe(&self) -> Vec<f64> {
-        let [theta, omega] = self.state;
+        let [theta, omega] = self.core.state;
         vec![theta.cos(), theta.sin(), omega]
-    }
-
-    fn observe_noisy(&mut self) -> Vec<f64> {
-        let mut o = self.observe();
-        add_noise(&mut o, &[self.obs_noise_std; 3], &mut self.noise);
-        o
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
         let a = action_component(action, 0);
-        self.state = self.params.step(&self.state, a * self.params.max_torque);
-        self.steps += 1;
-        let [theta, omega] = self.state;
+        let state = self
+            .params
+            .step(&self.core.state, a * self.params.max_torque);
+        self.core.advance(state);
+        let [theta, omega] = self.core.state;
         let obs = to_f32(&[theta.cos(), theta.sin(), omega]);
         let reward = self.reward.reward(&obs, &[a as f32]);
-        Step {
-            reward: f64::from(reward),
-            done: self.reward.terminated(&obs) || self.steps >= MAX_STEPS,
-        }
+        self.core.outcome(&self.reward, &obs, reward, MAX_STEPS)
     }
 }
 
