@@ -112,7 +112,7 @@ pub struct Device<F: Flash, const LOG: usize> {
     log: LogRing<LOG>,
     flashing: Option<FlashSession>,
     episode: Episode,
-    last: Option<(u16, u32)>,
+    last: Option<(u32, u32)>,
     last_wire: [u8; MAX_WIRE],
     last_len: usize,
     bad_wire: [u8; 32],
@@ -243,7 +243,10 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
             model.reset(seed);
         }
         if let PolicyKind::Random { beta, scale } = policy
-            && (!beta.is_finite() || !scale.is_finite() || scale < 0.0)
+            && (beta.is_nan()
+                || beta.abs() > crate::noise::MAX_BETA
+                || !scale.is_finite()
+                || scale < 0.0)
         {
             return Err(Refusal::BadRequest);
         }
@@ -318,7 +321,9 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 // A model that cannot plan (never after the start check) drives nothing.
                 let mut v = ActionVec::new();
                 for &x in a.iter().take(dim) {
-                    let _ = v.push(if planned { x.clamp(-1.0, 1.0) } else { 0.0 });
+                    // A non-finite plan (a model that overflowed) drives nothing.
+                    let ok = planned && x.is_finite();
+                    let _ = v.push(if ok { x.clamp(-1.0, 1.0) } else { 0.0 });
                 }
                 v
             }
@@ -364,7 +369,11 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 }
                 PolicyKind::Model { .. } => 0.0,
             };
-            let _ = a.push(v.clamp(-1.0, 1.0));
+            let _ = a.push(if v.is_finite() {
+                v.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            });
         }
         a
     }
@@ -470,6 +479,9 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
     }
 
     fn flash_chunk(&mut self, offset: u32, data: &[u8]) -> Result<Response, Refusal> {
+        if self.episode.running {
+            return Err(Refusal::Busy);
+        }
         let s = self.flashing.as_mut().ok_or(Refusal::NotFlashing)?;
         if offset != s.written {
             return Err(Refusal::BadOffset {
@@ -495,6 +507,9 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
     }
 
     fn flash_commit(&mut self) -> Result<Response, Refusal> {
+        if self.episode.running {
+            return Err(Refusal::Busy);
+        }
         let s = self.flashing.clone().ok_or(Refusal::NotFlashing)?;
         if s.written != s.len {
             return Err(Refusal::Incomplete { written: s.written });
@@ -546,7 +561,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
 
     /// Answers one received frame (what [`protocol::FrameReader::push`] returned) and returns the wire bytes
     /// of the answer. A frame that does not decode is answered `Refused(BadFrame)` with sequence number
-    /// `u16::MAX`, so the host resends at once instead of waiting for its timeout.
+    /// `u32::MAX`, so the host resends at once instead of waiting for its timeout.
     pub fn on_frame(&mut self, frame: Result<&[u8], FrameError>) -> &[u8] {
         self.on_frame_with(frame, &mut NoModel)
     }
@@ -565,7 +580,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 // Answered from its own buffer: the cached answer to the previous request stays, so a
                 // resend of that request is still recognised.
                 let n = protocol::encode_frame(
-                    u16::MAX,
+                    u32::MAX,
                     &Response::Refused(Refusal::BadFrame),
                     &mut self.scratch,
                     &mut self.bad_wire,

@@ -150,9 +150,12 @@ pub fn inspect<F: Flash + ?Sized>(flash: &F, slot: Slot, expected: Option<&Arch>
     let Some(trailer) = bytes.get(cap..).and_then(Trailer::from_bytes) else {
         return SlotStatus::default();
     };
-    let Some(image) = bytes.get(..trailer.len as usize) else {
+    let Some(image) = bytes.get(..(trailer.len as usize).min(cap)) else {
         return SlotStatus::default();
     };
+    if trailer.len as usize > cap {
+        return SlotStatus::default();
+    }
     let parsed: Result<ModelImage<'_>, ImageError> = match expected {
         Some(arch) => ModelImage::parse_for(image, arch),
         None => ModelImage::parse(image),
@@ -202,6 +205,8 @@ pub struct RamFlash<S> {
     slots: [S; 2],
     /// Operations (erase or program) still allowed before the power fails; `None` = never fails.
     pub ops_until_power_loss: Option<u32>,
+    /// With power loss: the failing program operation first writes this many of its bytes (a torn write).
+    pub torn_bytes: usize,
 }
 
 impl<const N: usize> RamFlash<[u8; N]> {
@@ -210,6 +215,7 @@ impl<const N: usize> RamFlash<[u8; N]> {
         Self {
             slots: [[0xFF; N]; 2],
             ops_until_power_loss: None,
+            torn_bytes: 0,
         }
     }
 }
@@ -225,6 +231,7 @@ impl<S: AsRef<[u8]> + AsMut<[u8]>> RamFlash<S> {
         Some(Self {
             slots: [a, b],
             ops_until_power_loss: None,
+            torn_bytes: 0,
         })
     }
 
@@ -270,7 +277,17 @@ impl<S: AsRef<[u8]> + AsMut<[u8]>> Flash for RamFlash<S> {
     }
 
     fn program(&mut self, slot: Slot, offset: usize, data: &[u8]) -> Result<(), FlashError> {
-        self.power()?;
+        if let Err(e) = self.power() {
+            // Power fails in the middle of the write: a prefix lands (NOR semantics), the rest does not.
+            let torn = self.torn_bytes.min(data.len());
+            if let Some(dst) = self
+                .raw_mut(slot)
+                .get_mut(offset..offset.saturating_add(torn))
+            {
+                dst.iter_mut().zip(data).for_each(|(d, &s)| *d &= s);
+            }
+            return Err(e);
+        }
         let dst = self
             .raw_mut(slot)
             .get_mut(offset..offset.saturating_add(data.len()))

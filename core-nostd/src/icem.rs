@@ -103,7 +103,8 @@ pub enum IcemError {
     Bounds,
     /// Elites 0 or above [`MAX_ELITES`], population below 2·elites, or no iteration.
     Population,
-    /// Decay < 1, α or keep fraction outside [0, 1], a std ≤ 0, or a non-finite setting.
+    /// Decay < 1, α or keep fraction outside [0, 1], a std ≤ 0, |noise β| > [`crate::noise::MAX_BETA`], or a
+    /// non-finite setting.
     Setting,
     /// The storage is shorter than [`Icem::storage_len`].
     Storage,
@@ -224,11 +225,17 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
             && unit(cfg.keep_fraction)
             && cfg.init_std > 0.0
             && cfg.init_std.is_finite()
-            && cfg.noise_beta.is_finite();
+            && cfg.noise_beta.abs() <= crate::noise::MAX_BETA;
         if !valid {
             return Err(IcemError::Setting);
         }
-        if storage.as_ref().len() < Self::storage_len(&cfg, dim) {
+        // Sizes whose storage length would overflow are refused too.
+        let seq = cfg.horizon.checked_mul(dim);
+        let fits = seq
+            .and_then(|q| q.checked_mul(cfg.population + cfg.elites + 3))
+            .and_then(|v| v.checked_add(cfg.population))
+            .is_some();
+        if !fits || storage.as_ref().len() < Self::storage_len(&cfg, dim) {
             return Err(IcemError::Storage);
         }
         let mut lo = [0.0; MAX_PLAN_DIM];

@@ -87,7 +87,7 @@ pub struct Pulled {
 pub struct Link<S> {
     stream: S,
     reader: FrameReader,
-    seq: u16,
+    seq: u32,
     /// How long one attempt waits for its answer.
     pub timeout: Duration,
     /// Resends after the first attempt.
@@ -129,7 +129,7 @@ pub fn open_port(path: &Path) -> std::io::Result<Box<dyn Stream>> {
 impl<S: Read + Write> Link<S> {
     /// A link whose first request gets sequence number `first_seq` (pick it at random per session, so
     /// that a new session is never taken for a resend of the previous one's last request).
-    pub fn new(stream: S, first_seq: u16) -> Self {
+    pub fn new(stream: S, first_seq: u32) -> Self {
         Self {
             stream,
             reader: FrameReader::new(),
@@ -170,7 +170,7 @@ impl<S: Read + Write> Link<S> {
     }
 
     /// Waits for the answer to `seq`; `None` on timeout or a `BadFrame` answer (resend).
-    fn await_answer(&mut self, seq: u16) -> Result<Option<Response>, LinkError> {
+    fn await_answer(&mut self, seq: u32) -> Result<Option<Response>, LinkError> {
         let deadline = Instant::now() + self.timeout;
         let mut buf = [0u8; 512];
         while Instant::now() < deadline {
@@ -195,7 +195,7 @@ impl<S: Read + Write> Link<S> {
                     continue;
                 };
                 match frame.and_then(decode_frame::<Response>) {
-                    Ok((s, Response::Refused(Refusal::BadFrame))) if s == u16::MAX => {
+                    Ok((s, Response::Refused(Refusal::BadFrame))) if s == u32::MAX => {
                         return Ok(None);
                     }
                     Ok((s, resp)) if s == seq => return Ok(Some(resp)),
@@ -297,7 +297,7 @@ impl<S: Read + Write> Link<S> {
                         batch.clone(),
                     ))));
                 }
-                want = t.seq + 1;
+                want = t.seq.saturating_add(1);
             }
             records.extend(batch.records);
         }

@@ -164,7 +164,7 @@ mod io {
                 continue;
             };
             let frame = frame.map_err(|e| err(format!("entry {index}: {e}")))?;
-            let (_, entry): (u16, LogEntry) =
+            let (_, entry): (u32, LogEntry) =
                 decode_frame(frame).map_err(|e| err(format!("entry {index}: {e}")))?;
             if end.is_some() {
                 return Err(err(format!("entry {index} follows the end entry")));
@@ -197,6 +197,12 @@ mod io {
                 ) => end = Some((n, m)),
             }
             index += 1;
+        }
+        if reader.pending() > 0 {
+            return Err(err(format!(
+                "{} bytes after the last entry",
+                reader.pending()
+            )));
         }
         let header = header.ok_or_else(|| err("empty log file".into()))?;
         let (n, m) = end.ok_or_else(|| err(format!("log file truncated after {index} entries")))?;
@@ -265,6 +271,10 @@ mod tests {
         for cut in 0..buf.len() {
             assert!(read_log(&mut &buf[..cut]).is_err(), "cut at {cut}");
         }
+        // Bytes after the end entry.
+        let mut tail = buf.clone();
+        tail.extend_from_slice(&[1, 2, 3]);
+        assert!(read_log(&mut &tail[..]).is_err());
         // Any flipped byte after the magic.
         for i in 8..buf.len() {
             let mut d = buf.clone();

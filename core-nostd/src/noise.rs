@@ -6,7 +6,8 @@
 //! frequencies `k/n`, `k = 1 … n/2`, the zero frequency with the amplitude of `1/n`, transformed back to time,
 //! then scaled so that every sample has
 //! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one `libm` sine and cosine per
-//! frequency: this runs once per episode for exploration; the planner's per-step noise is a later concern.
+//! frequency. Exponents beyond ±[`MAX_BETA`] are refused by the callers (the car, iCEM); if the amplitudes still
+//! overflow, the sequence falls back to white noise instead of NaN.
 //!
 //! ```
 //! use pacoh_core::{noise::colored_noise, rng::SplitMix64};
@@ -18,6 +19,9 @@
 //! ```
 
 use crate::rng::SplitMix64;
+
+/// Largest |β| the car and the planner accept (β = 2 is Brownian-like; iCEM's tables use at most 3.5).
+pub const MAX_BETA: f32 = 4.0;
 
 /// Fills `out` with one power-law noise sequence of exponent `beta` (unit variance per sample in
 /// expectation). An empty or one-sample `out` gets white noise.
@@ -54,6 +58,11 @@ pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
         }
     }
     let scale = 1.0 / libm::sqrtf(power);
+    if !(scale.is_finite() && scale > 0.0) || out.iter().any(|v| !v.is_finite()) {
+        // An exponent so large that the amplitudes overflow: white noise rather than NaN or silence.
+        out.iter_mut().for_each(|v| *v = rng.normal());
+        return;
+    }
     out.iter_mut().for_each(|v| *v *= scale);
 }
 

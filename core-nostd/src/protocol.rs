@@ -4,7 +4,7 @@
 //! ## Framing
 //!
 //! ```text
-//! wire frame = COBS( postcard(Envelope { seq: u16, body }) ++ CRC-32C(that postcard, little-endian) ) ++ 0x00
+//! wire frame = COBS( postcard(Envelope { seq: u32, body }) ++ CRC-32C(that postcard, little-endian) ) ++ 0x00
 //! ```
 //!
 //! A `0x00` ends every frame (COBS leaves none inside). A frame whose COBS code, CRC, postcard or length is
@@ -64,8 +64,8 @@ pub const MAX_LOG_BATCH: usize = 8;
 pub enum PolicyKind {
     /// All actions zero.
     Zero,
-    /// Colored-noise exploration ([`crate::noise`]): exponent `beta`, each action dimension scaled by
-    /// `scale` and clipped to [−1, 1].
+    /// Colored-noise exploration ([`crate::noise`]): exponent `beta` (|β| ≤ [`crate::noise::MAX_BETA`]), each
+    /// action dimension scaled by `scale` and clipped to [−1, 1].
     Random {
         /// Power-law exponent of the noise (2 ≈ Brownian).
         beta: f32,
@@ -198,7 +198,9 @@ pub struct LogBatch {
     pub records: heapless::Vec<Transition, MAX_LOG_BATCH>,
 }
 
-/// Why the car refused a request. Nothing was changed.
+/// Why the car refused a request. Nothing was changed, except that a refused chunk or commit (`CrcMismatch`,
+/// `ImageRejected`, `FlashFault`) ends the transfer: the inactive slot stays invalid and the running image is
+/// untouched.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[non_exhaustive]
 pub enum Refusal {
@@ -294,7 +296,7 @@ pub enum Response {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Envelope<T> {
     /// Sequence number (the answer carries the request's).
-    pub seq: u16,
+    pub seq: u32,
     /// The message.
     pub body: T,
 }
@@ -343,7 +345,7 @@ impl core::error::Error for FrameError {}
 /// Encodes `body` with `seq` into `wire` (COBS + delimiter), using `scratch` (≥ [`MAX_FRAME`] bytes) for
 /// the plain frame; returns the wire length.
 pub fn encode_frame<T: Serialize>(
-    seq: u16,
+    seq: u32,
     body: &T,
     scratch: &mut [u8],
     wire: &mut [u8],
@@ -367,7 +369,7 @@ pub fn encode_frame<T: Serialize>(
 
 /// Decodes a frame's plain bytes (as [`FrameReader`] returns them: CRC checked and stripped) into its
 /// sequence number and message.
-pub fn decode_frame<'a, T: Deserialize<'a>>(plain: &'a [u8]) -> Result<(u16, T), FrameError> {
+pub fn decode_frame<'a, T: Deserialize<'a>>(plain: &'a [u8]) -> Result<(u32, T), FrameError> {
     let (env, rest): (Envelope<T>, _) =
         postcard::take_from_bytes(plain).map_err(|_| FrameError::Message)?;
     if !rest.is_empty() {
@@ -425,6 +427,11 @@ impl FrameReader {
         Some(self.finish(len))
     }
 
+    /// Bytes received since the last delimiter (a frame in progress, or garbage).
+    pub fn pending(&self) -> usize {
+        self.len
+    }
+
     fn finish(&mut self, len: usize) -> Result<&[u8], FrameError> {
         let wire = self.wire.get(..len).ok_or(FrameError::Overflow)?;
         let n = cobs::decode(wire, &mut self.plain).map_err(|e| match e {
@@ -453,7 +460,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn wire_of<T: Serialize>(seq: u16, body: &T) -> Vec<u8> {
+    fn wire_of<T: Serialize>(seq: u32, body: &T) -> Vec<u8> {
         let mut scratch = [0u8; MAX_FRAME];
         let mut wire = [0u8; MAX_WIRE];
         let n = encode_frame(seq, body, &mut scratch, &mut wire).unwrap();
@@ -506,13 +513,13 @@ mod tests {
     #[test]
     fn every_request_round_trips() {
         for (i, req) in sample_requests().into_iter().enumerate() {
-            let wire = wire_of(i as u16, &req);
+            let wire = wire_of(i as u32, &req);
             assert_eq!(wire.iter().filter(|&&b| b == 0).count(), 1);
             let frames = read_all(&wire);
             assert_eq!(frames.len(), 1);
             let plain = frames[0].clone().unwrap();
-            let (seq, got): (u16, Request<'_>) = decode_frame(&plain).unwrap();
-            assert_eq!((seq, got), (i as u16, req));
+            let (seq, got): (u32, Request<'_>) = decode_frame(&plain).unwrap();
+            assert_eq!((seq, got), (i as u32, req));
         }
     }
 
@@ -542,9 +549,9 @@ mod tests {
             dropped: u32::MAX,
             records,
         });
-        let wire = wire_of(u16::MAX, &batch);
+        let wire = wire_of(u32::MAX, &batch);
         let plain = read_all(&wire).remove(0).unwrap();
-        let (_, got): (u16, Response) = decode_frame(&plain).unwrap();
+        let (_, got): (u32, Response) = decode_frame(&plain).unwrap();
         assert_eq!(got, batch);
         let status = Response::Status(Status {
             obs_dim: 8,
@@ -598,7 +605,7 @@ mod tests {
         let frames = read_all(&bytes);
         assert_eq!(frames[0], Err(FrameError::Overflow));
         assert!(frames[1].is_err());
-        let (seq, req): (u16, Request<'_>) = decode_frame(frames[2].as_ref().unwrap()).unwrap();
+        let (seq, req): (u32, Request<'_>) = decode_frame(frames[2].as_ref().unwrap()).unwrap();
         assert_eq!((seq, req), (9, Request::Status));
     }
 

@@ -29,7 +29,7 @@ fn boot(flash: RamFlash<[u8; 8192]>) -> Car {
 }
 
 /// The wire bytes of a request.
-fn wire(seq: u16, req: &Request<'_>) -> Vec<u8> {
+fn wire(seq: u32, req: &Request<'_>) -> Vec<u8> {
     let mut scratch = [0u8; MAX_FRAME];
     let mut w = [0u8; MAX_WIRE];
     let n = encode_frame(seq, req, &mut scratch, &mut w).unwrap();
@@ -37,7 +37,7 @@ fn wire(seq: u16, req: &Request<'_>) -> Vec<u8> {
 }
 
 /// Feeds bytes to the car; returns every answer, decoded.
-fn feed(car: &mut Car, bytes: &[u8]) -> Vec<(u16, Response)> {
+fn feed(car: &mut Car, bytes: &[u8]) -> Vec<(u32, Response)> {
     let mut reader = FrameReader::new();
     let mut out = Vec::new();
     let mut answers = Vec::new();
@@ -57,7 +57,7 @@ fn feed(car: &mut Car, bytes: &[u8]) -> Vec<(u16, Response)> {
     out
 }
 
-fn ask(car: &mut Car, seq: u16, req: &Request<'_>) -> Response {
+fn ask(car: &mut Car, seq: u32, req: &Request<'_>) -> Response {
     let mut got = feed(car, &wire(seq, req));
     assert_eq!(got.len(), 1);
     let (s, r) = got.remove(0);
@@ -66,7 +66,7 @@ fn ask(car: &mut Car, seq: u16, req: &Request<'_>) -> Response {
 }
 
 /// Flashes `image` fully and activates it; panics on any refusal.
-fn flash_ok(car: &mut Car, image: &[u8], seq: &mut u16) {
+fn flash_ok(car: &mut Car, image: &[u8], seq: &mut u32) {
     for r in flash_requests(image) {
         *seq += 1;
         assert_eq!(ask(car, *seq, &r), Response::Ack, "{r:?}");
@@ -168,6 +168,47 @@ fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
 }
 
 #[test]
+fn a_torn_write_at_any_point_keeps_the_previous_image() {
+    // Power fails in the middle of a program operation (chunks and the trailer), after any number of its
+    // bytes: the slot being written never validates, the old image boots.
+    let old = valid_image(&small_arch(), false);
+    let new = other_image();
+    let mut car = boot(RamFlash::erased());
+    let mut seq = 0;
+    flash_ok(&mut car, &old, &mut seq);
+    let old_crc = car.active_image().unwrap().crc();
+    let base = car.into_flash();
+    let ops = 1 + new.len().div_ceil(MAX_CHUNK) + 1;
+    for k in 1..ops {
+        for torn in [1usize, 5, 11, 15, 100, MAX_CHUNK - 1] {
+            // A "torn" trailer write of all its 16 bytes is a complete one (the new image then boots).
+            if k == ops - 1 && torn >= pacoh_core::flash::TRAILER_LEN {
+                continue;
+            }
+            let mut flash = base.clone();
+            flash.ops_until_power_loss = Some(k as u32);
+            flash.torn_bytes = torn;
+            let mut car = boot(flash);
+            let mut s = 100;
+            for r in flash_requests(&new) {
+                s += 1;
+                if ask(&mut car, s, &r) != Response::Ack {
+                    break;
+                }
+            }
+            let mut flash = car.into_flash();
+            flash.ops_until_power_loss = None;
+            let car = boot(flash);
+            assert_eq!(
+                car.active_image().unwrap().crc(),
+                old_crc,
+                "op {k}, {torn} bytes"
+            );
+        }
+    }
+}
+
+#[test]
 fn a_corrupted_newest_slot_falls_back_to_the_other() {
     let mut car = boot(RamFlash::erased());
     let mut seq = 0;
@@ -217,7 +258,7 @@ fn bad_transfers_are_refused_and_change_nothing() {
             offset: (i * MAX_CHUNK) as u32,
             data: c,
         };
-        assert_eq!(ask(&mut car, 60 + i as u16, &r), Response::Ack);
+        assert_eq!(ask(&mut car, 60 + i as u32, &r), Response::Ack);
     }
     assert!(matches!(
         ask(&mut car, 70, &Request::FlashCommit),
@@ -248,7 +289,7 @@ fn bad_transfers_are_refused_and_change_nothing() {
         false,
     );
     for (i, r) in flash_requests(&wrong).iter().enumerate() {
-        let got = ask(&mut car, 80 + i as u16, r);
+        let got = ask(&mut car, 80 + i as u32, r);
         if matches!(r, Request::FlashCommit) {
             let Response::Refused(Refusal::ImageRejected { code }) = got else {
                 panic!("{got:?}")
@@ -321,7 +362,7 @@ fn a_resent_frame_is_answered_again_not_carried_out_twice() {
     stream.extend(&start);
     let answers = feed(&mut car, &stream);
     assert_eq!(answers[0], (5, Response::Ack));
-    assert_eq!(answers[1], (u16::MAX, Response::Refused(Refusal::BadFrame)));
+    assert_eq!(answers[1], (u32::MAX, Response::Refused(Refusal::BadFrame)));
     assert_eq!(
         answers[2],
         (5, Response::Ack),
@@ -359,7 +400,7 @@ fn logs_pull_completely_and_report_overflow() {
     loop {
         let Response::Logs(b) = ask(
             &mut car,
-            from as u16 + 1,
+            from + 1,
             &Request::PullLogs {
                 from_seq: from,
                 max: 8,
@@ -457,7 +498,7 @@ proptest! {
     #[test]
     fn the_car_never_panics_on_any_byte_stream(
         noise in proptest::collection::vec(any::<u8>(), 0..2000),
-        picks in proptest::collection::vec((0usize..12, any::<u16>(), 0usize..64, any::<u8>()), 0..12),
+        picks in proptest::collection::vec((0usize..12, any::<u32>(), 0usize..64, any::<u8>()), 0..12),
     ) {
         let img = valid_image(&small_arch(), false);
         let reqs = {

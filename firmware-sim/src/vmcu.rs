@@ -229,6 +229,10 @@ impl VirtualMcu {
                 self.plant_done |= step.done;
             }
             Ok(None) | Err(_) => {
+                // Err: an observation the car refuses (non-finite): the episode ends here.
+                if self.device.running() {
+                    let _ = self.device.stop_episode();
+                }
                 self.plant_done = false;
                 if let Some(done) = self.current.take() {
                     self.episodes.push(done);

@@ -12,8 +12,9 @@
 //! meta-learning have no model yet and explore with the colored-noise policy. Test-task data never enters
 //! meta-training (test tasks are drawn from a different seed stream).
 //!
-//! This is the first version of the loop (issue 5): in process only (no `--via-firmware` yet), one CSV of
-//! every episode and a summary; see the issue notes for what is still missing.
+//! Episodes run in process with the host planner (any environment and network), in process with the car's
+//! own planner on the exported model image (`planner = "device"`), or through the virtual MCU and the serial
+//! protocol (`--via-firmware`); the last two give the same returns.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -363,6 +364,10 @@ impl ExperimentConfig {
         if e.seeds == 0 || e.episodes == 0 || (e.test_tasks == 0 && e.test_task_names.is_empty()) {
             bail!("experiment.seeds, episodes and test tasks must be at least 1");
         }
+        // Episode seeds are 10 000·seed + 100·task + episode: keep them distinct.
+        if e.episodes > 100 || e.test_tasks.max(e.test_task_names.len()) > 100 {
+            bail!("at most 100 episodes and 100 test tasks per seed");
+        }
         let meta = e.agents.iter().any(|g| g.starts_with("pacoh-rl"));
         if meta && (e.train_tasks == 0 || e.meta_episodes == 0) {
             bail!("the meta-learning agents need train_tasks ≥ 1 and meta_episodes ≥ 1");
@@ -699,8 +704,15 @@ fn run_agent(
         rows.push(r);
     };
     if agent == "oracle" {
+        // The same start states and sensor noise as the agents it is compared with.
+        let on_device = e.via_firmware || e.planner == "device";
         for k in 0..e.episodes {
-            let r = oracle_episodes(plant.as_mut(), icem, 1, ep_seed(k))?.remove(0);
+            let reset = if on_device {
+                plant_seed(ep_seed(k))
+            } else {
+                ep_seed(k)
+            };
+            let r = oracle_episodes(plant.as_mut(), icem, 1, reset)?.remove(0);
             push(&mut rows, k, r.episode_return, r.steps, r.seconds, 0.0);
         }
         return Ok(rows);
@@ -904,9 +916,8 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let config_path = a.out.join("config.toml");
     let episodes_path = a.out.join("episodes.csv");
-    // Resume only what was run with the same configuration.
-    let mut rows: Vec<Row> = Vec::new();
-    if episodes_path.exists() {
+    // Resume only what was run with the same configuration (the priors saved per seed included).
+    if config_path.exists() {
         let same = std::fs::read_to_string(&config_path)
             .ok()
             .and_then(|t| toml::from_str::<ExperimentConfig>(&t).ok());
@@ -916,6 +927,9 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 a.out.display()
             );
         }
+    }
+    let mut rows: Vec<Row> = Vec::new();
+    if episodes_path.exists() {
         rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;
     }
     crate::images::write_atomically(&config_path, cfg.to_toml().as_bytes())?;

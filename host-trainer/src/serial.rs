@@ -4,9 +4,11 @@
 //! - `flash` validates the image on the host first, sends it in chunks into the car's inactive slot,
 //!   commits and activates it, and checks from the car's status that the active slot now holds exactly
 //!   these bytes (CRC). An interrupted flash leaves the previous image running.
-//! - `pull-logs` fetches every record the car holds (or from `--from`), writes the log file atomically, and
-//!   only then lets the car free those records (unless `--keep`). Records the car lost to overflow before
-//!   the pull are counted, reported and stored in the file; nothing is dropped or repeated silently.
+//! - `pull-logs` fetches every record the car holds (or from `--from`), writes the log file atomically (synced
+//!   to disk; an existing file is never replaced without `--force`), and only then lets the car free those
+//!   records (unless `--keep`). Gaps inside the pulled range are counted, reported and stored in the file;
+//!   records the car dropped to overflow before the pull are reported from its drop counter. Nothing is dropped
+//!   or repeated silently.
 
 use std::path::PathBuf;
 
@@ -79,6 +81,10 @@ pub struct PullLogsArgs {
     /// Leave the records on the car after writing the file.
     #[arg(long)]
     pub keep: bool,
+    /// Replace `--out` if it exists (by default an existing log file is never overwritten: the car may
+    /// already have freed its records).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Exploration policies the car runs.
@@ -163,16 +169,17 @@ pub fn episode(a: &EpisodeArgs) -> Result<()> {
 }
 
 fn connect(p: &PortArgs) -> Result<Link<Box<dyn Stream>>> {
-    if !(p.timeout.is_finite() && p.timeout > 0.0) {
-        bail!("--timeout must be a positive number of seconds");
+    if !(p.timeout.is_finite() && p.timeout > 0.0 && p.timeout <= 3600.0) {
+        bail!("--timeout must be a number of seconds in (0, 3600]");
     }
     let stream = open_port(&p.port).with_context(|| format!("cannot open {}", p.port.display()))?;
     // A per-session first sequence number, so that the car never takes this session's first request for
     // a resend of an earlier session's last one.
-    let nanos = std::time::SystemTime::now()
+    let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.subsec_nanos());
-    let mut link = Link::new(stream, (nanos ^ std::process::id()) as u16);
+        .map_or(0, |d| d.as_nanos() as u64);
+    let mut mix = pacoh_core::rng::SplitMix64::new(now ^ (u64::from(std::process::id()) << 32));
+    let mut link = Link::new(stream, mix.next_u64() as u32);
     link.timeout = std::time::Duration::from_secs_f64(p.timeout);
     link.retries = p.retries;
     Ok(link)
@@ -204,7 +211,7 @@ pub fn status_text(s: &Status) -> String {
         s.step,
         s.log_oldest,
         s.log_next,
-        s.log_next - s.log_oldest,
+        s.log_next.saturating_sub(s.log_oldest),
         s.log_capacity,
         s.log_dropped,
         s.active_slot
@@ -299,6 +306,12 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
             .map(|s| s.to_string_lossy().into_owned())
             .context("--out has no file name")?,
     };
+    if a.out.exists() && !a.force {
+        bail!(
+            "{} exists; pull into a new file (or pass --force to replace it)",
+            a.out.display()
+        );
+    }
     let mut link = connect(&a.port)?;
     let s = link.status()?;
     let from = a.from.unwrap_or(s.log_oldest);
@@ -345,6 +358,13 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
             "warning: {} records from sequence number {from} on were lost on the car (log overflow) before \
              they could be pulled",
             pulled.missing
+        );
+    }
+    if s.log_dropped > 0 {
+        eprintln!(
+            "warning: the car has dropped {} records to log overflow since it booted (it holds {} at most): \
+             pull more often",
+            s.log_dropped, s.log_capacity
         );
     }
     Ok(())

@@ -55,16 +55,17 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
     let st = link.status().unwrap();
     assert_eq!(st.active_slot, Some(0));
     assert_eq!(st.slots[0].len as usize, img.len());
-    // An image for another architecture is refused by the firmware itself.
-    let other = pacoh_host::images::random_image(
-        &Preset::by_name("car-2x64")
-            .unwrap()
-            .arch(pacoh_core::Activation::Relu),
-        3,
-        None,
-    )
-    .unwrap();
-    assert!(other.len() > 128 * 1024 - 16 || link.flash(&other, |_, _| {}).is_err());
+    // An image of another architecture that fits the slot (tanh; the firmware is built for ReLU) is refused
+    // by the firmware itself at commit, and the active image stays.
+    let other =
+        pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Tanh), 3, None)
+            .unwrap();
+    match link.flash(&other, |_, _| {}) {
+        Err(pacoh_core::link::LinkError::Refused(
+            pacoh_core::protocol::Refusal::ImageRejected { code },
+        )) => assert_eq!(code.as_str(), "arch-mismatch"),
+        r => panic!("expected an arch-mismatch refusal, got {r:?}"),
+    }
     assert_eq!(link.status().unwrap().active_slot, Some(0));
 }
 

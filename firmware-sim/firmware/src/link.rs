@@ -29,6 +29,15 @@ pub const SLOT_LEN: usize = 128 * 1024;
 /// Log records held.
 const LOG: usize = 256;
 
+// Both slots must hold an image of this firmware's architecture (the 2×64 ensemble's 185 KB does not fit a
+// 128 KiB half of the model region: that build would refuse every image).
+const _: () = assert!(
+    4 * pacoh_core::presets::CAR_PARTICLES * pacoh_core::mlp::mlp_params(8, crate::WIDTH, 2, 6)
+        + 2048
+        <= SLOT_LEN - 16,
+    "serial-link: the model image does not fit a slot (build it without width64)"
+);
+
 fn read_reg(addr: usize) -> u32 {
     // SAFETY: `addr` is one of the UART0 registers above, a valid, aligned MMIO word on this board.
     unsafe { core::ptr::read_volatile(addr as *const u32) }
