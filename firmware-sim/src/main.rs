@@ -377,6 +377,35 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             b.mlp_instructions_per_mac()
         );
         if let Some(p) = run.plan {
+            // The device's planned action must be the host's, bit for bit.
+            let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
+            let state = &pacoh_core::presets::PLAN_PROBE_STATE;
+            let host = match preset.width {
+                32 => pacoh_core::presets::compact_plan_step(
+                    &pacoh_core::presets::Car2x32::from_image(&img)?,
+                    state,
+                    &mut storage,
+                ),
+                _ => pacoh_core::presets::compact_plan_step(
+                    &pacoh_core::presets::Car2x64::from_image(&img)?,
+                    state,
+                    &mut storage,
+                ),
+            }
+            .context("the host could not plan")?;
+            if host.0.map(f32::to_bits) != p.action || u64::from(host.1) != p.forwards {
+                bail!(
+                    "the device planned {:08x?} with {} forwards, the host {:08x?} with {}",
+                    p.action,
+                    p.forwards,
+                    host.0.map(f32::to_bits),
+                    host.1
+                );
+            }
+            println!(
+                "planned action ({:.5}, {:.5}) bit-identical to the x86 build",
+                host.0[0], host.0[1]
+            );
             let per_forward = b.ensemble_instructions();
             let instr = p.instructions() as f64;
             println!(
