@@ -92,7 +92,8 @@ pub enum Command {
     /// Pull the car's transition log over its serial port into a log file, then free it on the car.
     PullLogs(serial::PullLogsArgs),
     /// Run the image's ensemble on one input and print, per output, the predictive mean and the epistemic
-    /// (and, if stored, aleatoric) std. For the car: the predicted next state.
+    /// (and, if stored, aleatoric) std; any architecture (the car's with the firmware's own code). For the
+    /// car: the predicted next state.
     Predict {
         /// The image file.
         file: PathBuf,
@@ -245,6 +246,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 for o in 0..p.mean.len() {
                     let ale = p
                         .aleatoric_std
+                        .as_ref()
                         .map_or("-".to_string(), |a| format!("{:.6}", a[o]));
                     println!(
                         "{o:>6} {:>9.6} {:>15.6} {:>15}",

@@ -73,6 +73,54 @@ pub fn posterior_image(p: &Posterior) -> Result<Vec<u8>> {
     })
 }
 
+/// One particle's network parameters from the image layout back into the training layout (the inverse of
+/// [`to_image_layout`]).
+pub fn from_image_layout(shape: &MlpShape, image: &[f32], out: &mut Vec<f32>) {
+    let mut off = 0;
+    for (fi, fo) in shape.layers() {
+        let start = out.len();
+        out.resize(start + fi * fo, 0.0);
+        for c in 0..fi {
+            for r in 0..fo {
+                out[start + c * fo + r] = image[off + weight_index(fi, fo, r, c)];
+            }
+        }
+        out.extend_from_slice(&image[off + fi * fo..off + fi * fo + fo]);
+        off += fi * fo + fo;
+    }
+}
+
+/// A model image read back as a posterior (any architecture the format describes): its particles in the
+/// training layout, with the image's aleatoric std as each particle's likelihood std (1 in normalised units
+/// when the image has none).
+pub fn posterior_from_image(image: &pacoh_core::ModelImage<'_>) -> Posterior {
+    let a = image.arch();
+    let shape = MlpShape {
+        input_dim: a.input_dim.into(),
+        hidden: vec![a.width.into(); a.depth.into()],
+        output_dim: a.output_dim.into(),
+        activation: a.activation,
+    };
+    let n = shape.n_params();
+    let weights: Vec<f32> = image.ensemble_weights().iter().collect();
+    let ale: Option<Vec<f32>> = image.aleatoric_std().map(|s| s.iter().collect());
+    let d = shape.output_dim;
+    let particles = (0..usize::from(a.particles))
+        .map(|p| {
+            let mut th = Vec::with_capacity(n + d);
+            from_image_layout(&shape, &weights[p * n..(p + 1) * n], &mut th);
+            th.extend((0..d).map(|o| ale.as_ref().map_or(0.0, |s| s[p * d + o].ln())));
+            th
+        })
+        .collect();
+    Posterior {
+        shape,
+        norm: image.norm().clone(),
+        target: a.target,
+        particles,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -80,6 +128,41 @@ mod tests {
     use pacoh_core::{Activation, ModelImage, NormStats, Prediction, Target};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn an_image_reads_back_as_the_posterior_it_came_from() {
+        let shape = MlpShape {
+            input_dim: 3,
+            hidden: vec![10, 10, 10],
+            output_dim: 2,
+            activation: Activation::Relu,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let particles: Vec<Vec<f32>> = (0..3)
+            .map(|_| {
+                (0..shape.n_params() + 2)
+                    .map(|_| rng.random_range(-1.0f32..1.0))
+                    .collect()
+            })
+            .collect();
+        let post = Posterior {
+            shape,
+            norm: NormStats::identity(3, 2),
+            target: Target::Delta,
+            particles,
+        };
+        let bytes = posterior_image(&post).unwrap();
+        let back = posterior_from_image(&ModelImage::parse(&bytes).unwrap());
+        assert_eq!(back.shape, post.shape);
+        assert_eq!(back.target, post.target);
+        let n = post.shape.n_params();
+        for (a, b) in back.particles.iter().zip(&post.particles) {
+            assert_eq!(a[..n], b[..n], "network parameters exactly");
+            for (x, y) in a[n..].iter().zip(&b[n..]) {
+                assert!((x - y).abs() < 1e-5, "log std {x} vs {y}");
+            }
+        }
+    }
 
     /// The exported image, run by the core (the firmware's code), predicts what the host posterior does:
     /// the same particle means, the same ensemble mean, epistemic and aleatoric std.

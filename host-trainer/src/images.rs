@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use pacoh_core::presets::{CarInput, predict_car};
-use pacoh_core::{Arch, ImageContents, ModelImage, NormStats, Prediction};
+use pacoh_core::{Arch, ImageContents, ModelImage, NormStats};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -84,10 +84,21 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
-/// Runs the ensemble of a validated image on one input, with the x86 build of the firmware's own code.
-///
-/// Only the firmware's architectures ([`pacoh_core::presets::PRESETS`]) are compiled in; others are refused.
-pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<Prediction<6>> {
+/// A prediction of an image's ensemble: per output, the mean, the epistemic std and (if the image has one) the
+/// aleatoric std.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImagePrediction {
+    /// Predictive mean (the next state for delta-state models).
+    pub mean: Vec<f32>,
+    /// Epistemic std (spread of the particles).
+    pub epistemic_std: Vec<f32>,
+    /// Aleatoric std.
+    pub aleatoric_std: Option<Vec<f32>>,
+}
+
+/// Runs the image's ensemble on one input: with `pacoh-core`'s own code (what the firmware computes, bit for
+/// bit) for the car's firmware architectures, with the host's network code for any other architecture.
+pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction> {
     let arch = image.arch();
     if input.len() != usize::from(arch.input_dim) {
         bail!(
@@ -96,10 +107,42 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<Prediction<6>> {
             input.len()
         );
     }
-    let x: CarInput = input
-        .try_into()
-        .context("this build predicts with the car architectures only")?;
-    Ok(predict_car(image, &x)?)
+    if pacoh_core::presets::Preset::of(arch).is_some() {
+        let x: CarInput = input.try_into().context("car input")?;
+        let p = predict_car(image, &x)?;
+        return Ok(ImagePrediction {
+            mean: p.mean.to_vec(),
+            epistemic_std: p.epistemic_std.to_vec(),
+            aleatoric_std: p.aleatoric_std.map(|a| a.to_vec()),
+        });
+    }
+    let post = crate::export::posterior_from_image(image);
+    let pred = post.predict(input);
+    let np = pred.means.len() as f32;
+    let d = post.shape.output_dim;
+    let mut mean = vec![0.0f32; d];
+    let mut epi = vec![0.0f32; d];
+    for o in 0..d {
+        let col = || pred.means.iter().map(|m| m[(o, 0)]);
+        let m = col().sum::<f32>() / np;
+        epi[o] = (col().map(|v| (v - m) * (v - m)).sum::<f32>() / np).sqrt();
+        let shift = if post.target == pacoh_core::Target::Delta {
+            input[o]
+        } else {
+            0.0
+        };
+        mean[o] = shift + m;
+    }
+    let aleatoric_std = image.aleatoric_std().map(|_| {
+        (0..d)
+            .map(|o| (pred.stds.iter().map(|s| s[o] * s[o]).sum::<f32>() / np).sqrt())
+            .collect()
+    });
+    Ok(ImagePrediction {
+        mean,
+        epistemic_std: epi,
+        aleatoric_std,
+    })
 }
 
 #[cfg(test)]
@@ -119,5 +162,35 @@ mod tests {
         let p = predict(&img, &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]).unwrap();
         assert!(p.epistemic_std.iter().all(|&s| s > 0.0));
         assert!(predict(&img, &[0.0; 7]).is_err());
+    }
+
+    #[test]
+    fn any_architecture_predicts_like_the_core() {
+        // A non-car image: the host path must agree with the core ensemble to rounding.
+        let arch = pacoh_core::Arch {
+            input_dim: 3,
+            output_dim: 2,
+            width: 7,
+            depth: 2,
+            activation: Activation::Tanh,
+            particles: 4,
+            target: pacoh_core::Target::Delta,
+        };
+        let bytes = random_image(&arch, 5, Some(0.3)).unwrap();
+        let img = ModelImage::parse(&bytes).unwrap();
+        let x = [0.3f32, -0.7, 1.1];
+        let host = predict(&img, &x).unwrap();
+        let core = pacoh_core::Ensemble::<3, 2, 7, 2, 4>::from_image(&img).unwrap();
+        let mut out = pacoh_core::Prediction::default();
+        core.predict(&x, &mut pacoh_core::EnsembleScratch::new(), &mut out);
+        for o in 0..2 {
+            assert!((host.mean[o] - out.mean[o]).abs() < 1e-5);
+            assert!((host.epistemic_std[o] - out.epistemic_std[o]).abs() < 1e-5);
+            let (a, b) = (
+                host.aleatoric_std.as_ref().unwrap()[o],
+                out.aleatoric_std.unwrap()[o],
+            );
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 }
