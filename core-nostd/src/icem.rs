@@ -54,8 +54,10 @@ pub const MAX_HORIZON: usize = 128;
 /// Most elites.
 pub const MAX_ELITES: usize = 64;
 
-/// iCEM's settings (defaults: the PACOH-RL reference's iCEM, with the car's horizon and population).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// iCEM's settings (defaults: the PACOH-RL reference's iCEM, with the car's horizon and population). As a
+/// configuration file section, absent keys keep these defaults and unknown keys are refused.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct IcemConfig {
     /// Planning horizon (steps).
     pub horizon: usize,

@@ -166,63 +166,6 @@ impl Default for ExperimentSection {
     }
 }
 
-/// The `[planner]` section (iCEM).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PlannerSection {
-    /// Horizon.
-    pub horizon: usize,
-    /// Population at the first iteration.
-    pub population: usize,
-    /// Elites.
-    pub elites: usize,
-    /// Iterations per control step.
-    pub iterations: usize,
-    /// Population decay γ.
-    pub decay: f32,
-    /// Low-pass α.
-    pub alpha: f32,
-    /// Initial std (fraction of half the range).
-    pub init_std: f32,
-    /// Colored-noise exponent.
-    pub noise_beta: f32,
-    /// Fraction of elites reused.
-    pub keep_fraction: f32,
-}
-
-impl Default for PlannerSection {
-    fn default() -> Self {
-        let c = IcemConfig::default();
-        Self {
-            horizon: c.horizon,
-            population: c.population,
-            elites: c.elites,
-            iterations: c.iterations,
-            decay: c.decay,
-            alpha: c.alpha,
-            init_std: c.init_std,
-            noise_beta: c.noise_beta,
-            keep_fraction: c.keep_fraction,
-        }
-    }
-}
-
-impl PlannerSection {
-    fn icem(&self) -> IcemConfig {
-        IcemConfig {
-            horizon: self.horizon,
-            population: self.population,
-            elites: self.elites,
-            iterations: self.iterations,
-            decay: self.decay,
-            alpha: self.alpha,
-            init_std: self.init_std,
-            noise_beta: self.noise_beta,
-            keep_fraction: self.keep_fraction,
-        }
-    }
-}
-
 /// The whole experiment configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -230,7 +173,7 @@ pub struct ExperimentConfig {
     /// What to run.
     pub experiment: ExperimentSection,
     /// The planner.
-    pub planner: PlannerSection,
+    pub planner: IcemConfig,
     /// Every particle's network.
     pub model: ModelConfig,
     /// PACOH-NN.
@@ -245,7 +188,7 @@ impl Default for ExperimentConfig {
     fn default() -> Self {
         Self {
             experiment: ExperimentSection::default(),
-            planner: PlannerSection::default(),
+            planner: IcemConfig::default(),
             model: ModelConfig {
                 hidden: vec![32, 32],
                 activation: crate::config::ActivationName::Relu,
@@ -385,11 +328,11 @@ impl ExperimentConfig {
         let dim =
             Exploration::Optimistic { beta: 1.0 }.plan_dim(probe.action_dim(), probe.obs_dim());
         pacoh_core::icem::Icem::new(
-            self.planner.icem(),
+            self.planner,
             &vec![-1.0; dim],
             &vec![1.0; dim],
             0,
-            vec![0.0; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&self.planner.icem(), dim)],
+            vec![0.0; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&self.planner, dim)],
         )
         .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
         Config {
@@ -683,7 +626,7 @@ fn run_agent(
     mut on_episode: impl FnMut(&Row),
 ) -> Result<Vec<Row>> {
     let e = &cfg.experiment;
-    let icem = cfg.planner.icem();
+    let icem = cfg.planner;
     let mut plant = plant::by_name(&e.env, Some(task))?;
     let (ds, da) = (plant.obs_dim(), plant.action_dim());
     let shape = shape_for(cfg, ds, da);
