@@ -111,6 +111,17 @@ pub enum Exploration {
 }
 
 impl Exploration {
+    /// One component of an imagined next state from the model's `mean` and epistemic `std`: the mean
+    /// (greedy), `mean + β·η·std` with the hallucinated control `eta` clipped to [−1, 1] (optimistic), or
+    /// `mean + std·ε` with `ε` drawn from `rng` (sampled).
+    pub fn next_state(&self, mean: f32, std: f32, eta: f32, rng: &mut SplitMix64) -> f32 {
+        match *self {
+            Exploration::Greedy => mean,
+            Exploration::Optimistic { beta } => mean + beta * eta.clamp(-1.0, 1.0) * std,
+            Exploration::Sampled { .. } => mean + std * rng.normal(),
+        }
+    }
+
     /// Planned dimensions for `action_dim` true actions and `obs_dim` observations.
     pub fn plan_dim(&self, action_dim: usize, obs_dim: usize) -> usize {
         match self {
@@ -182,14 +193,8 @@ impl<M: DynamicsModel + ?Sized> crate::icem::Objective for ModelObjective<'_, M>
                         mean.get(k).copied().unwrap_or(0.0),
                         std.get(k).copied().unwrap_or(0.0),
                     );
-                    *next = match self.mode {
-                        Exploration::Greedy => m,
-                        Exploration::Optimistic { beta } => {
-                            let e = eta.get(k).copied().unwrap_or(0.0).clamp(-1.0, 1.0);
-                            m + beta * e * sg
-                        }
-                        Exploration::Sampled { .. } => m + sg * self.rng.normal(),
-                    };
+                    let e = eta.get(k).copied().unwrap_or(0.0);
+                    *next = self.mode.next_state(m, sg, e, &mut self.rng);
                 }
                 let next = s.get(..ds).unwrap_or_default();
                 total += self.task.reward(next, action);

@@ -126,34 +126,48 @@ fn flash_activate_and_alternate_slots() {
     assert_eq!(car.active_slot(), Some(Slot::A));
 }
 
-#[test]
-fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
-    let old = valid_image(&small_arch(), false);
-    let new = other_image();
+/// A car running `old`, its flash, the CRC of `old`, and the number of flash operations of flashing `new`
+/// (erase, one program per chunk, the trailer).
+fn flashed_base(old: &[u8], new: &[u8]) -> (RamFlash<[u8; 8192]>, u32, usize) {
     let mut car = boot(RamFlash::erased());
     let mut seq = 0;
-    flash_ok(&mut car, &old, &mut seq);
+    flash_ok(&mut car, old, &mut seq);
     let old_crc = car.active_image().unwrap().crc();
-    let base = car.into_flash();
-    // Operations of one flash: erase, one program per chunk, the trailer.
-    let ops = 1 + new.len().div_ceil(MAX_CHUNK) + 1;
-    for k in 0..=ops {
-        let mut flash = base.clone();
-        flash.ops_until_power_loss = Some(k as u32);
-        let mut car = boot(flash);
-        let mut s = 100;
-        for r in flash_requests(&new) {
-            s += 1;
-            match ask(&mut car, s, &r) {
-                Response::Ack => {}
-                Response::Refused(Refusal::FlashFault) => break,
-                other => panic!("op {k}: {other:?}"),
-            }
+    (
+        car.into_flash(),
+        old_crc,
+        1 + new.len().div_ceil(MAX_CHUNK) + 1,
+    )
+}
+
+/// Flashes `new` over `base` with the power failing at flash operation `k` (after `torn` bytes of it, if it
+/// programs), then powers up again: the car that boots. Every answer is an Ack until the fault's
+/// `FlashFault`.
+fn flash_with_power_loss(base: &RamFlash<[u8; 8192]>, new: &[u8], k: usize, torn: usize) -> Car {
+    let mut flash = base.clone();
+    flash.ops_until_power_loss = Some(k as u32);
+    flash.torn_bytes = torn;
+    let mut car = boot(flash);
+    let mut s = 100;
+    for r in flash_requests(new) {
+        s += 1;
+        match ask(&mut car, s, &r) {
+            Response::Ack => {}
+            Response::Refused(Refusal::FlashFault) => break,
+            other => panic!("op {k}: {other:?}"),
         }
-        // Power comes back.
-        let mut flash = car.into_flash();
-        flash.ops_until_power_loss = None;
-        let car = boot(flash);
+    }
+    let mut flash = car.into_flash();
+    flash.ops_until_power_loss = None;
+    boot(flash)
+}
+
+#[test]
+fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
+    let new = other_image();
+    let (base, old_crc, ops) = flashed_base(&valid_image(&small_arch(), false), &new);
+    for k in 0..=ops {
+        let car = flash_with_power_loss(&base, &new, k, 0);
         let crc = car.active_image().expect("a bootable image").crc();
         if k < ops {
             assert_eq!(
@@ -171,34 +185,15 @@ fn power_loss_at_every_flash_operation_keeps_the_previous_image() {
 fn a_torn_write_at_any_point_keeps_the_previous_image() {
     // Power fails in the middle of a program operation (chunks and the trailer), after any number of its
     // bytes: the slot being written never validates, the old image boots.
-    let old = valid_image(&small_arch(), false);
     let new = other_image();
-    let mut car = boot(RamFlash::erased());
-    let mut seq = 0;
-    flash_ok(&mut car, &old, &mut seq);
-    let old_crc = car.active_image().unwrap().crc();
-    let base = car.into_flash();
-    let ops = 1 + new.len().div_ceil(MAX_CHUNK) + 1;
+    let (base, old_crc, ops) = flashed_base(&valid_image(&small_arch(), false), &new);
     for k in 1..ops {
         for torn in [1usize, 5, 11, 15, 100, MAX_CHUNK - 1] {
             // A "torn" trailer write of all its 16 bytes is a complete one (the new image then boots).
             if k == ops - 1 && torn >= pacoh_core::flash::TRAILER_LEN {
                 continue;
             }
-            let mut flash = base.clone();
-            flash.ops_until_power_loss = Some(k as u32);
-            flash.torn_bytes = torn;
-            let mut car = boot(flash);
-            let mut s = 100;
-            for r in flash_requests(&new) {
-                s += 1;
-                if ask(&mut car, s, &r) != Response::Ack {
-                    break;
-                }
-            }
-            let mut flash = car.into_flash();
-            flash.ops_until_power_loss = None;
-            let car = boot(flash);
+            let car = flash_with_power_loss(&base, &new, k, torn);
             assert_eq!(
                 car.active_image().unwrap().crc(),
                 old_crc,

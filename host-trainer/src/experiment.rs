@@ -424,13 +424,8 @@ impl Objective for PosteriorObjective<'_> {
                     let mean = ys.clone().sum::<f32>() / np;
                     let var = ys.map(|y| (y - mean) * (y - mean)).sum::<f32>() / np;
                     let (mu, sd) = (mean + if delta { s[i * ds + k] } else { 0.0 }, var.sqrt());
-                    *nk = match self.mode {
-                        Exploration::Greedy => mu,
-                        Exploration::Optimistic { beta } => {
-                            mu + beta * eta.get(k).copied().unwrap_or(0.0).clamp(-1.0, 1.0) * sd
-                        }
-                        Exploration::Sampled { .. } => mu + sd * self.rng.normal(),
-                    };
+                    let e = eta.get(k).copied().unwrap_or(0.0);
+                    *nk = self.mode.next_state(mu, sd, e, &mut self.rng);
                 }
                 if alive[i] {
                     out[i] += self.task.reward(&next, action);
@@ -536,6 +531,24 @@ fn dataset_of(
         output_names: names("s", ds),
         target: pacoh_core::Target::Delta,
         tasks: vec![t],
+    }
+}
+
+/// The posterior on all of a test task's transitions so far: from the meta-learned `priors`, or (`None`)
+/// the BNN with the fixed prior.
+fn refit(
+    cfg: &ExperimentConfig,
+    priors: Option<&Priors>,
+    shape: &MlpShape,
+    task: &str,
+    trans: &[(Vec<f32>, Vec<f32>, Vec<f32>)],
+    rng: &mut ChaCha8Rng,
+) -> Posterior {
+    let (ds, da) = (shape.output_dim, shape.input_dim - shape.output_dim);
+    let data = dataset_of(task, trans, ds, da);
+    match priors {
+        Some(p) => p.adapt(&data.tasks[0], &cfg.adapt, rng, |_, _| {}),
+        None => Posterior::fit_fixed_prior(shape, &data, 0, &cfg.adapt, rng, |_, _| {}),
     }
 }
 
@@ -755,11 +768,14 @@ fn run_agent(
                 .context("the virtual MCU reported no episode")?;
             let secs = t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
-            let data = dataset_of(task, &trans, ds, da);
-            post = Some(match (priors, meta) {
-                (Some(p), true) => p.adapt(&data.tasks[0], &cfg.adapt, &mut rng, |_, _| {}),
-                _ => Posterior::fit_fixed_prior(&shape, &data, 0, &cfg.adapt, &mut rng, |_, _| {}),
-            });
+            post = Some(refit(
+                cfg,
+                priors.filter(|_| meta),
+                &shape,
+                task,
+                &trans,
+                &mut rng,
+            ));
             push(
                 &mut rows,
                 k,
@@ -834,11 +850,14 @@ fn run_agent(
         }
         trans.extend(ep_trans);
         let t0 = Instant::now();
-        let data = dataset_of(task, &trans, ds, da);
-        post = Some(match (priors, meta) {
-            (Some(p), true) => p.adapt(&data.tasks[0], &cfg.adapt, &mut rng, |_, _| {}),
-            _ => Posterior::fit_fixed_prior(&shape, &data, 0, &cfg.adapt, &mut rng, |_, _| {}),
-        });
+        post = Some(refit(
+            cfg,
+            priors.filter(|_| meta),
+            &shape,
+            task,
+            &trans,
+            &mut rng,
+        ));
         push(
             &mut rows,
             k,
