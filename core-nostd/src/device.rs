@@ -39,8 +39,8 @@ use crate::protocol::{
 };
 use crate::rng::SplitMix64;
 
-/// Plans actions on a model image: what [`PolicyKind::Model`] episodes run
-/// ([`crate::presets::CarPlanner`] for the car).
+/// Acts on a model image: what [`PolicyKind::Model`] episodes run ([`crate::presets::CarPlanner`] for the car:
+/// the image's SAC actor when it carries one, iCEM on its ensemble otherwise).
 pub trait ModelPolicy {
     /// Whether this policy can plan with `image`.
     fn accepts(&self, image: &ModelImage<'_>) -> bool;

@@ -78,6 +78,9 @@ pub enum ImageError {
         /// Index of the value within the aleatoric section.
         index: usize,
     },
+    /// The actor's architecture is out of range or does not fit the dynamics model (its input must be the
+    /// model's state and its output the model's action inputs), or an action bound has `low ≥ high`.
+    InvalidActor,
     /// The output buffer given to the encoder is too small.
     BufferTooSmall {
         /// Bytes the image needs.
@@ -93,7 +96,7 @@ impl core::fmt::Display for ImageError {
             UnsupportedVersion { found } => {
                 write!(
                     f,
-                    "unsupported image format version {found} (this build reads version 1)"
+                    "unsupported image format version {found} (this build reads versions 1 and 2)"
                 )
             }
             Truncated { needed, available } => {
@@ -123,7 +126,7 @@ impl core::fmt::Display for ImageError {
             UnsupportedSection { kind } => {
                 write!(
                     f,
-                    "section kind {kind} is not supported by format version 1"
+                    "section kind {kind} is not supported by the image's format version"
                 )
             }
             NonFinite { kind, index } => {
@@ -132,6 +135,10 @@ impl core::fmt::Display for ImageError {
             NonPositiveStd { index } => {
                 write!(f, "aleatoric std at index {index} is not positive")
             }
+            InvalidActor => write!(
+                f,
+                "the actor does not fit the model (input = state, output = action) or has low ≥ high bounds"
+            ),
             BufferTooSmall { needed } => write!(f, "output buffer too small: needs {needed} bytes"),
         }
     }
@@ -159,6 +166,7 @@ impl ImageError {
             UnsupportedSection { .. } => "unsupported-section",
             NonFinite { .. } => "non-finite",
             NonPositiveStd { .. } => "non-positive-std",
+            InvalidActor => "invalid-actor",
             BufferTooSmall { .. } => "buffer-too-small",
         }
     }

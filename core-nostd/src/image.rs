@@ -1,9 +1,10 @@
-//! The model-image format, version 1: how trained weights travel from the host to the car.
+//! The model-image format, versions 1 and 2: how trained weights travel from the host to the car.
 //!
 //! ```text
 //! offset  what
-//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1 }
-//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }
+//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1 or 2 }
+//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }          (version 1)
+//!      or postcard HeaderV2 { arch, norm, actor: ActorArch, sections }                             (version 2)
 //! …       0–3 zero bytes so that the payload starts at a multiple of 4 from the image start
 //! …       payload: the sections' bytes, back to back, in header order
 //! end−4   CRC-32C (Castagnoli, `crc::CRC_32_ISCSI`) of every byte before it, little-endian
@@ -15,8 +16,21 @@
 //! - [`SECTION_ALEATORIC`] (optional): `particles × output_dim` little-endian `f32`, each particle's learned
 //!   likelihood std in normalised output units (> 0).
 //!
-//! Any other kind is refused with [`ImageError::UnsupportedSection`]: kind [`SECTION_ACTOR`] is reserved for
-//! the SAC actor of a later version, which v1 decoders therefore refuse cleanly instead of misreading.
+//!
+//! Version 2 is version 1 plus a SAC actor (the policy the car runs instead of planning, seed 1 §IV): the
+//! header's [`ActorArch`] and one more, required, section:
+//! - [`SECTION_ACTOR`]: the actor network `state_dim → width (×depth) → action_dim` in the layout of
+//!   [`crate::mlp`], then the `action_dim` lower and the `action_dim` upper action bounds (`low < high`), all
+//!   little-endian `f32`. The actor reads the observation standardised by the state part of the header's
+//!   input normalisation, and its action is `mid + half·tanh(u)` with `mid = (high + low)/2`,
+//!   `half = (high − low)/2` ([`crate::actor`]).
+//!
+//! The actor belongs to the image's dynamics model: the ensemble must be a delta-state model whose state is the
+//! actor's input and whose remaining inputs are the actor's actions ([`ImageError::InvalidActor`] otherwise).
+//! The encoder writes version 1 whenever there is no actor, so that planning images stay readable by older
+//! firmware; a version-1 decoder refuses a version-2 image cleanly ([`ImageError::UnsupportedVersion`]), and
+//! this decoder refuses an actor section inside a version-1 image ([`ImageError::UnsupportedSection`]). Any
+//! other kind is refused with [`ImageError::UnsupportedSection`].
 //!
 //! Decoding ([`ModelImage::parse`], [`ModelImage::parse_prefix`] for flash slots with erased bytes after the
 //! image) checks, in this order: magic, version, header, lengths, CRC, architecture, normalisation, sections,
@@ -33,13 +47,15 @@ use crate::weights::F32Slice;
 
 /// The four magic bytes every image starts with.
 pub const MAGIC: [u8; 4] = *b"PCOH";
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u16 = 1;
+/// The newest format version this build writes and reads (images with an actor).
+pub const FORMAT_VERSION: u16 = 2;
+/// The format version of images without an actor (what planning-only firmware reads).
+pub const FORMAT_VERSION_V1: u16 = 1;
 /// Section kind: the ensemble's weights.
 pub const SECTION_ENSEMBLE: u16 = 1;
 /// Section kind: per-particle aleatoric std.
 pub const SECTION_ALEATORIC: u16 = 2;
-/// Section kind reserved for the SAC actor (not part of version 1).
+/// Section kind: the SAC actor (version 2 only).
 pub const SECTION_ACTOR: u16 = 3;
 /// Most sections a header may list.
 pub const MAX_SECTIONS: usize = 8;
@@ -78,12 +94,109 @@ pub struct HeaderV1 {
     pub sections: heapless::Vec<SectionEntry, MAX_SECTIONS>,
 }
 
+/// The actor's architecture (version-2 header): `state_dim → width (×depth hidden layers) → action_dim`, the
+/// activation after every hidden layer, the squashing `tanh` after the output layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActorArch {
+    /// Inputs: the observation (the dynamics model's state).
+    pub state_dim: u16,
+    /// Outputs: the action (the dynamics model's remaining inputs).
+    pub action_dim: u16,
+    /// Width of every hidden layer.
+    pub width: u16,
+    /// Number of hidden layers (at least 1).
+    pub depth: u8,
+    /// Activation after each hidden layer.
+    pub activation: crate::arch::Activation,
+}
+
+impl ActorArch {
+    /// Number of network parameters (bounds not included).
+    pub fn params(&self) -> usize {
+        crate::mlp::mlp_params(
+            self.state_dim.into(),
+            self.width.into(),
+            self.depth.into(),
+            self.action_dim.into(),
+        )
+    }
+
+    /// The same actor with another hidden width.
+    pub const fn with_width(self, width: u16) -> Self {
+        Self { width, ..self }
+    }
+
+    /// Values of the actor section: the parameters, then the lower and the upper bounds.
+    pub fn section_values(&self) -> usize {
+        self.params() + 2 * usize::from(self.action_dim)
+    }
+
+    /// Checks the sizes and that the actor fits the dynamics model `model` (see the module docs).
+    pub fn validate_for(&self, model: &Arch) -> Result<(), ImageError> {
+        let in_range = |v: usize, max: usize| (1..=max).contains(&v);
+        let fits = in_range(self.width.into(), crate::arch::MAX_WIDTH)
+            && in_range(self.depth.into(), crate::arch::MAX_DEPTH)
+            && self.state_dim >= 1
+            && self.action_dim >= 1
+            && model.target == crate::arch::Target::Delta
+            && self.state_dim == model.output_dim
+            && usize::from(self.state_dim) + usize::from(self.action_dim)
+                == usize::from(model.input_dim);
+        if fits {
+            Ok(())
+        } else {
+            Err(ImageError::InvalidActor)
+        }
+    }
+}
+
+impl core::fmt::Display for ActorArch {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "{} → {}×{} {} → {} (tanh)",
+            self.state_dim,
+            self.depth,
+            self.width,
+            self.activation.name(),
+            self.action_dim
+        )
+    }
+}
+
+/// The version-2 header: version 1's fields and the actor's architecture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeaderV2 {
+    /// Architecture of every particle.
+    pub arch: Arch,
+    /// Input/output standardisation.
+    pub norm: NormStats,
+    /// The actor's architecture.
+    pub actor: ActorArch,
+    /// Sections of the payload, in payload order.
+    pub sections: heapless::Vec<SectionEntry, MAX_SECTIONS>,
+}
+
+/// A validated actor section, borrowing the image's payload.
+#[derive(Clone, Copy, Debug)]
+pub struct ActorView<'a> {
+    /// Its architecture.
+    pub arch: ActorArch,
+    /// Network parameters (layout of [`crate::mlp`]).
+    pub weights: F32Slice<'a>,
+    /// Lower action bounds.
+    pub low: F32Slice<'a>,
+    /// Upper action bounds.
+    pub high: F32Slice<'a>,
+}
+
 /// A validated image borrowing its payload.
 #[derive(Clone, Debug)]
 pub struct ModelImage<'a> {
     header: HeaderV1,
     ensemble: F32Slice<'a>,
     aleatoric: Option<F32Slice<'a>>,
+    actor: Option<ActorView<'a>>,
     payload_offset: usize,
     total_len: usize,
     crc: u32,
@@ -128,11 +241,24 @@ impl<'a> ModelImage<'a> {
         }
         let (pre, rest) =
             postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
-        if pre.version != FORMAT_VERSION {
-            return Err(ImageError::UnsupportedVersion { found: pre.version });
-        }
-        let (header, rest) =
-            postcard::take_from_bytes::<HeaderV1>(rest).map_err(|e| map_postcard(e, available))?;
+        let (header, actor_arch, rest) = match pre.version {
+            FORMAT_VERSION_V1 => {
+                let (h, rest) = postcard::take_from_bytes::<HeaderV1>(rest)
+                    .map_err(|e| map_postcard(e, available))?;
+                (h, None, rest)
+            }
+            FORMAT_VERSION => {
+                let (h, rest) = postcard::take_from_bytes::<HeaderV2>(rest)
+                    .map_err(|e| map_postcard(e, available))?;
+                let v1 = HeaderV1 {
+                    arch: h.arch,
+                    norm: h.norm,
+                    sections: h.sections,
+                };
+                (v1, Some(h.actor), rest)
+            }
+            found => return Err(ImageError::UnsupportedVersion { found }),
+        };
         let header_end = available - rest.len();
         let payload_offset = header_end + padding(header_end);
         let payload_len = header
@@ -169,9 +295,13 @@ impl<'a> ModelImage<'a> {
             .norm
             .validate(arch.input_dim.into(), arch.output_dim.into())
             .map_err(ImageError::InvalidNormalization)?;
+        if let Some(actor) = &actor_arch {
+            actor.validate_for(&arch)?;
+        }
 
         let mut ensemble = None;
         let mut aleatoric = None;
+        let mut actor = None;
         let mut payload = body.get(payload_offset..).unwrap_or(&[]);
         for s in &header.sections {
             let (data, tail) = payload
@@ -187,6 +317,10 @@ impl<'a> ModelImage<'a> {
                     &mut aleatoric,
                     usize::from(arch.particles) * usize::from(arch.output_dim),
                 ),
+                SECTION_ACTOR => match &actor_arch {
+                    Some(a) => (&mut actor, a.section_values()),
+                    None => return Err(ImageError::UnsupportedSection { kind: s.kind }),
+                },
                 kind => return Err(ImageError::UnsupportedSection { kind }),
             };
             if slot.is_some() {
@@ -210,10 +344,20 @@ impl<'a> ModelImage<'a> {
         if let Some(index) = aleatoric.and_then(|a| a.iter().position(|v| v <= 0.0)) {
             return Err(ImageError::NonPositiveStd { index });
         }
+        let actor = match (actor_arch, actor) {
+            (None, _) => None,
+            (Some(_), None) => {
+                return Err(ImageError::MissingSection {
+                    kind: SECTION_ACTOR,
+                });
+            }
+            (Some(a), Some(values)) => Some(ActorView::split(a, values)?),
+        };
         Ok(Self {
             header,
             ensemble,
             aleatoric,
+            actor,
             payload_offset,
             total_len,
             crc: stored,
@@ -257,6 +401,20 @@ impl<'a> ModelImage<'a> {
         self.aleatoric
     }
 
+    /// The SAC actor, if the image carries one (version 2).
+    pub fn actor(&self) -> Option<ActorView<'a>> {
+        self.actor
+    }
+
+    /// The format version the image was written in.
+    pub fn version(&self) -> u16 {
+        if self.actor.is_some() {
+            FORMAT_VERSION
+        } else {
+            FORMAT_VERSION_V1
+        }
+    }
+
     /// Offset of the payload from the image start (a multiple of 4).
     pub fn payload_offset(&self) -> usize {
         self.payload_offset
@@ -273,6 +431,39 @@ impl<'a> ModelImage<'a> {
     }
 }
 
+impl<'a> ActorView<'a> {
+    /// Splits the section's values into weights and bounds and checks `low < high`.
+    fn split(arch: ActorArch, values: F32Slice<'a>) -> Result<Self, ImageError> {
+        let a = usize::from(arch.action_dim);
+        let (weights, bounds) = values
+            .split_at(arch.params())
+            .ok_or(ImageError::SizeMismatch)?;
+        let (low, high) = bounds.split_at(a).ok_or(ImageError::SizeMismatch)?;
+        if low.iter().zip(high.iter()).any(|(l, h)| l >= h) {
+            return Err(ImageError::InvalidActor);
+        }
+        Ok(Self {
+            arch,
+            weights,
+            low,
+            high,
+        })
+    }
+}
+
+/// The actor part of an image to be written.
+#[derive(Clone, Copy, Debug)]
+pub struct ActorContents<'w> {
+    /// Its architecture.
+    pub arch: &'w ActorArch,
+    /// Network parameters (layout of [`crate::mlp`]).
+    pub weights: &'w [f32],
+    /// Lower action bounds (`action_dim` values).
+    pub low: &'w [f32],
+    /// Upper action bounds (`action_dim` values).
+    pub high: &'w [f32],
+}
+
 /// What an image to be written contains.
 #[derive(Clone, Copy, Debug)]
 pub struct ImageContents<'w> {
@@ -284,6 +475,8 @@ pub struct ImageContents<'w> {
     pub weights: &'w [f32],
     /// Per-particle aleatoric std (`particles × output_dim`, normalised units), if any.
     pub aleatoric_std: Option<&'w [f32]>,
+    /// The SAC actor, if any (the image is then written in version 2).
+    pub actor: Option<ActorContents<'w>>,
 }
 
 impl ImageContents<'_> {
@@ -302,6 +495,9 @@ impl ImageContents<'_> {
         if let Some(a) = self.aleatoric_std {
             push(SECTION_ALEATORIC, a.len())?;
         }
+        if let Some(a) = &self.actor {
+            push(SECTION_ACTOR, a.weights.len() + a.low.len() + a.high.len())?;
+        }
         Ok(HeaderV1 {
             arch: *self.arch,
             norm: self.norm.clone(),
@@ -314,19 +510,39 @@ impl ImageContents<'_> {
         let header = self.header()?;
         let pre = Preamble {
             magic: MAGIC,
-            version: FORMAT_VERSION,
+            version: if self.actor.is_some() {
+                FORMAT_VERSION
+            } else {
+                FORMAT_VERSION_V1
+            },
         };
         let n_pre = postcard::to_slice(&pre, head)
             .map_err(|_| ImageError::MalformedHeader)?
             .len();
-        let n_head = postcard::to_slice(&header, head.get_mut(n_pre..).unwrap_or(&mut []))
-            .map_err(|_| ImageError::MalformedHeader)?
-            .len();
+        let rest = head.get_mut(n_pre..).unwrap_or(&mut []);
+        let n_head = match &self.actor {
+            None => postcard::to_slice(&header, rest),
+            Some(a) => postcard::to_slice(
+                &HeaderV2 {
+                    arch: header.arch,
+                    norm: header.norm,
+                    actor: *a.arch,
+                    sections: header.sections,
+                },
+                rest,
+            ),
+        }
+        .map_err(|_| ImageError::MalformedHeader)?
+        .len();
         Ok(n_pre + n_head)
     }
 
     fn value_count(&self) -> usize {
-        self.weights.len() + self.aleatoric_std.map_or(0, <[f32]>::len)
+        self.weights.len()
+            + self.aleatoric_std.map_or(0, <[f32]>::len)
+            + self
+                .actor
+                .map_or(0, |a| a.weights.len() + a.low.len() + a.high.len())
     }
 
     /// Length of the encoded image in bytes.
@@ -349,7 +565,14 @@ impl ImageContents<'_> {
         for (dst, src) in out.iter_mut().zip(head.get(..header_end).unwrap_or(&[])) {
             *dst = *src;
         }
-        let values = self.weights.iter().chain(self.aleatoric_std.unwrap_or(&[]));
+        let actor = self
+            .actor
+            .map_or([&[][..]; 3], |a| [a.weights, a.low, a.high]);
+        let values = self
+            .weights
+            .iter()
+            .chain(self.aleatoric_std.unwrap_or(&[]))
+            .chain(actor.into_iter().flatten());
         let (_, payload) = out.split_at_mut(payload_offset);
         for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(values) {
             *dst = v.to_le_bytes();

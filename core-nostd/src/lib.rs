@@ -37,7 +37,8 @@
 //! let arch = Car::arch(Activation::Relu, Target::Delta);
 //! let weights = vec![0.0f32; 2 * arch.params_per_particle()];
 //! let norm = NormStats::identity(8, 6);
-//! let contents = ImageContents { arch: &arch, norm: &norm, weights: &weights, aleatoric_std: None };
+//! let contents = ImageContents { arch: &arch, norm: &norm, weights: &weights, aleatoric_std: None,
+//!                                 actor: None };
 //! let mut buf = vec![0u8; contents.encoded_len().unwrap()];
 //! contents.encode(&mut buf).unwrap();
 //! let image = ModelImage::parse(&buf).unwrap();
@@ -61,6 +62,7 @@
     )
 )]
 
+pub mod actor;
 pub mod arch;
 pub mod cobs;
 pub mod device;
@@ -87,5 +89,5 @@ pub mod weights;
 pub use arch::{Activation, Arch, Target};
 pub use ensemble::{Ensemble, EnsembleScratch, Prediction};
 pub use error::ImageError;
-pub use image::{ImageContents, ModelImage};
+pub use image::{ActorArch, ActorContents, ImageContents, ModelImage};
 pub use norm::NormStats;

@@ -3,6 +3,7 @@
 //! The car's dynamics model maps state (x, y, θ, v_x, v_y, ω) and action (steering, throttle) to the change
 //! of the state, with K·L = 9 particles and two hidden layers.
 
+use crate::actor::{Actor, ActorScratch};
 use crate::arch::{Activation, Arch, Target};
 use crate::ensemble::{Ensemble, EnsembleScratch, Prediction};
 use crate::error::ImageError;
@@ -67,6 +68,47 @@ impl Preset {
             .copied()
             .find(|p| p.arch(arch.activation) == *arch)
     }
+}
+
+/// The car's SAC actor with two hidden layers of 32 units (observation → steering, throttle).
+pub type CarActor2x32<'a> = Actor<'a, CAR_STATE_DIM, 32, 2, CAR_ACTION_DIM>;
+/// The car's SAC actor with two hidden layers of 64 units.
+pub type CarActor2x64<'a> = Actor<'a, CAR_STATE_DIM, 64, 2, CAR_ACTION_DIM>;
+/// Hidden widths of the car actors a firmware runs (two hidden layers each).
+pub const CAR_ACTOR_WIDTHS: [u16; 2] = [32, 64];
+
+/// Whether the image's actor is one of the car actors ([`CarActor2x32`], [`CarActor2x64`]).
+pub fn is_car_actor(image: &ModelImage<'_>) -> bool {
+    image.actor().is_some_and(|a| {
+        CAR_ACTOR_WIDTHS.contains(&a.arch.width)
+            && a.arch == CarActor2x32::arch(a.arch.activation).with_width(a.arch.width)
+    })
+}
+
+/// Runs the image's actor with whichever car actor it is (what a firmware computes): the deterministic
+/// action for `obs`. [`ImageError::MissingSection`] without an actor, [`ImageError::InvalidActor`] for an
+/// actor of other sizes.
+pub fn act_car(
+    image: &ModelImage<'_>,
+    obs: &[f32; CAR_STATE_DIM],
+) -> Result<[f32; CAR_ACTION_DIM], ImageError> {
+    let mut action = [0.0f32; CAR_ACTION_DIM];
+    let width = image.actor().map(|a| a.arch.width);
+    match width {
+        Some(32) => {
+            CarActor2x32::from_image(image)?.act(obs, &mut ActorScratch::new(), &mut action)
+        }
+        Some(64) => {
+            CarActor2x64::from_image(image)?.act(obs, &mut ActorScratch::new(), &mut action)
+        }
+        Some(_) => return Err(ImageError::InvalidActor),
+        None => {
+            return Err(ImageError::MissingSection {
+                kind: crate::image::SECTION_ACTOR,
+            });
+        }
+    }
+    Ok(action)
 }
 
 /// Car state plus action, the input of a car ensemble.
@@ -148,9 +190,11 @@ pub fn compact_plan_step<const H: usize>(
     Some((action, model.forwards))
 }
 
-/// The car's planning policy for [`crate::protocol::PolicyKind::Model`] episodes: iCEM (warm-started from
-/// step to step) on the active image's ensemble, whichever preset it is, with the reverse-parking reward,
-/// optimistic over 6 hallucinated controls (greedy when β = 0). Storage `S` as in [`crate::icem::Icem`].
+/// The car's policy for [`crate::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC
+/// actor if it carries one ([`act_car`]; β is then ignored: optimism was part of the actor's training), else
+/// iCEM (warm-started from step to step) on its ensemble, whichever preset it is, with the reverse-parking
+/// reward, optimistic over 6 hallucinated controls (greedy when β = 0). Storage `S` as in
+/// [`crate::icem::Icem`].
 pub struct CarPlanner<S> {
     icem: crate::icem::Icem<S>,
 }
@@ -199,7 +243,9 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::ModelPolicy for CarPlanner<S> {
     fn accepts(&self, image: &ModelImage<'_>) -> bool {
-        Preset::of(image.arch()).is_some() && image.arch().target == Target::Delta
+        Preset::of(image.arch()).is_some()
+            && image.arch().target == Target::Delta
+            && (image.actor().is_none() || is_car_actor(image))
     }
 
     fn reset(&mut self, seed: u64) {
@@ -208,8 +254,14 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::ModelPolicy for CarPlanner<S
     }
 
     fn act(&mut self, image: &ModelImage<'_>, obs: &[f32], beta: f32, out: &mut [f32]) -> bool {
-        if obs.len() != CAR_STATE_DIM || out.len() != CAR_ACTION_DIM {
+        let (Ok(obs), Ok(out)) = (
+            <&[f32; CAR_STATE_DIM]>::try_from(obs),
+            <&mut [f32; CAR_ACTION_DIM]>::try_from(out),
+        ) else {
             return false;
+        };
+        if image.actor().is_some() {
+            return act_car(image, obs).map(|a| *out = a).is_ok();
         }
         match Preset::of(image.arch()).map(|p| p.width) {
             Some(32) => Car2x32::from_image(image).is_ok_and(|e| self.plan(&e, obs, beta, out)),

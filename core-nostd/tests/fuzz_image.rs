@@ -124,7 +124,7 @@ proptest! {
 
     #[test]
     fn mutated_images_never_panic(
-        which in 0usize..3,
+        which in 0usize..4,
         muts in proptest::collection::vec(mutation(), 1..4),
         header_only in any::<bool>(),
         refix_crc in any::<bool>(),
@@ -132,6 +132,7 @@ proptest! {
         let mut img = match which {
             0 => valid_image(&small_arch(), false),
             1 => valid_image(&small_arch(), true),
+            2 => valid_actor_image(true),
             _ => valid_image(&car_arch(), false),
         };
         for m in &muts {
@@ -145,8 +146,8 @@ proptest! {
     }
 
     #[test]
-    fn single_bit_flips_are_always_detected(at in any::<usize>(), bit in 0u8..8) {
-        let mut img = valid_image(&small_arch(), true);
+    fn single_bit_flips_are_always_detected(at in any::<usize>(), bit in 0u8..8, actor in any::<bool>()) {
+        let mut img = if actor { valid_actor_image(true) } else { valid_image(&small_arch(), true) };
         let n = img.len();
         img[at % n] ^= 1 << bit;
         prop_assert!(ModelImage::parse(&img).is_err());

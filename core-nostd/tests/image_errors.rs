@@ -4,7 +4,7 @@ mod common;
 use common::*;
 
 use pacoh_core::arch::ArchError;
-use pacoh_core::image::{SECTION_ACTOR, SECTION_ALEATORIC, SECTION_ENSEMBLE};
+use pacoh_core::image::{ActorArch, HeaderV2, SECTION_ACTOR, SECTION_ALEATORIC, SECTION_ENSEMBLE};
 use pacoh_core::norm::NormError;
 use pacoh_core::presets::Car2x32;
 use pacoh_core::{ImageError, ModelImage};
@@ -49,7 +49,7 @@ fn wrong_magic() {
 fn unsupported_version() {
     let a = small_arch();
     let mut p = pre();
-    p.version = 2;
+    p.version = 3;
     let b = assemble(
         &p,
         &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
@@ -58,7 +58,169 @@ fn unsupported_version() {
     );
     assert_eq!(
         ModelImage::parse(&b).err(),
-        Some(ImageError::UnsupportedVersion { found: 2 })
+        Some(ImageError::UnsupportedVersion { found: 3 })
+    );
+    // a version-1 header marked as version 2 lacks the actor: it does not decode as a v2 header
+    p.version = 2;
+    let b = assemble(
+        &p,
+        &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
+        &floats(ens_len(&a), 0.1),
+        false,
+    );
+    assert!(ModelImage::parse(&b).is_err());
+}
+
+fn header_v2(actor: ActorArch, sections: &[(u16, usize)]) -> HeaderV2 {
+    let h = header(small_arch(), sections);
+    HeaderV2 {
+        arch: h.arch,
+        norm: h.norm,
+        actor,
+        sections: h.sections,
+    }
+}
+
+fn pre_v2() -> pacoh_core::image::Preamble {
+    let mut p = pre();
+    p.version = 2;
+    p
+}
+
+#[test]
+fn actor_images_round_trip_and_planning_images_stay_version_1() {
+    for ale in [false, true] {
+        let bytes = valid_actor_image(ale);
+        let img = ModelImage::parse(&bytes).unwrap();
+        assert_eq!(img.version(), 2);
+        assert_eq!(img.aleatoric_std().is_some(), ale);
+        let actor = img.actor().unwrap();
+        assert_eq!(actor.arch, small_actor());
+        let w: Vec<f32> = actor.weights.iter().collect();
+        assert_eq!(w, weights(small_actor().params()));
+        assert_eq!(actor.low.iter().collect::<Vec<_>>(), [-1.0]);
+        assert_eq!(actor.high.iter().collect::<Vec<_>>(), [2.0]);
+        // the ensemble is read exactly as from the version-1 image
+        let v1 = valid_image(&small_arch(), ale);
+        let v1 = ModelImage::parse(&v1).unwrap();
+        assert_eq!(v1.version(), 1);
+        assert!(v1.actor().is_none());
+        assert!(
+            img.ensemble_weights()
+                .iter()
+                .eq(v1.ensemble_weights().iter())
+        );
+    }
+}
+
+#[test]
+fn actors_for_the_wrong_dimensions_or_bounds_are_refused() {
+    let n = ens_len(&small_arch());
+    let good = small_actor();
+    let wrong = [
+        ActorArch {
+            state_dim: 3,
+            ..good
+        },
+        ActorArch {
+            action_dim: 2,
+            ..good
+        },
+        ActorArch { width: 0, ..good },
+        ActorArch { depth: 0, ..good },
+    ];
+    for actor in wrong {
+        let len = actor.section_values();
+        let b = assemble(
+            &pre_v2(),
+            &header_v2(
+                actor,
+                &[(SECTION_ENSEMBLE, n * 4), (SECTION_ACTOR, len * 4)],
+            ),
+            &[floats(n, 0.1), floats(len, 0.1)].concat(),
+            false,
+        );
+        assert_eq!(
+            ModelImage::parse(&b).err(),
+            Some(ImageError::InvalidActor),
+            "{actor:?}"
+        );
+    }
+    // an absolute-target model has no state for an actor
+    let mut a = small_arch();
+    a.target = pacoh_core::Target::Absolute;
+    let mut h = header_v2(good, &[(SECTION_ENSEMBLE, n * 4)]);
+    h.arch = a;
+    let b = assemble(&pre_v2(), &h, &floats(n, 0.1), false);
+    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidActor));
+    // low ≥ high
+    let p = good.params();
+    for (low, high) in [(1.0f32, 1.0f32), (2.0, -1.0)] {
+        let b = assemble(
+            &pre_v2(),
+            &header_v2(
+                good,
+                &[(SECTION_ENSEMBLE, n * 4), (SECTION_ACTOR, (p + 2) * 4)],
+            ),
+            &[
+                floats(n, 0.1),
+                floats(p, 0.1),
+                floats(1, low),
+                floats(1, high),
+            ]
+            .concat(),
+            false,
+        );
+        assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidActor));
+    }
+    // wrong section length, missing, duplicated, non-finite
+    let len = good.section_values();
+    let cases = [
+        (
+            vec![(SECTION_ENSEMBLE, n * 4), (SECTION_ACTOR, (len - 1) * 4)],
+            ImageError::SizeMismatch,
+        ),
+        (
+            vec![(SECTION_ENSEMBLE, n * 4)],
+            ImageError::MissingSection {
+                kind: SECTION_ACTOR,
+            },
+        ),
+        (
+            vec![
+                (SECTION_ENSEMBLE, n * 4),
+                (SECTION_ACTOR, len * 4),
+                (SECTION_ACTOR, len * 4),
+            ],
+            ImageError::DuplicateSection {
+                kind: SECTION_ACTOR,
+            },
+        ),
+    ];
+    for (sections, err) in cases {
+        let total: usize = sections.iter().map(|s| s.1).sum();
+        let b = assemble(
+            &pre_v2(),
+            &header_v2(good, &sections),
+            &floats(total / 4, 0.1),
+            false,
+        );
+        assert_eq!(ModelImage::parse(&b).err(), Some(err));
+    }
+    let mut values = [floats(n, 0.1), floats(len, 0.1)].concat();
+    values[(n + 2) * 4..(n + 3) * 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    let b = assemble(
+        &pre_v2(),
+        &header_v2(good, &[(SECTION_ENSEMBLE, n * 4), (SECTION_ACTOR, len * 4)]),
+        &values,
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::NonFinite {
+            kind: SECTION_ACTOR,
+            index: 2
+        })
     );
 }
 
@@ -328,6 +490,7 @@ fn encoder_refuses_what_the_decoder_would() {
         norm: &norm,
         weights: &w,
         aleatoric_std: None,
+        actor: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     assert!(matches!(
@@ -371,6 +534,7 @@ fn every_error_has_a_distinct_code_and_a_message() {
         ImageError::UnsupportedSection { kind: 3 },
         ImageError::NonFinite { kind: 1, index: 0 },
         ImageError::NonPositiveStd { index: 0 },
+        ImageError::InvalidActor,
         ImageError::BufferTooSmall { needed: 1 },
     ];
     let codes: std::collections::HashSet<_> = errs.iter().map(|e| e.code()).collect();

@@ -3,7 +3,7 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::ModelImage;
-use pacoh_core::presets::{CarInput, predict_car};
+use pacoh_core::presets::{CarInput, act_car, predict_car};
 use pacoh_core::probe::{Report, probe_input};
 
 /// The reports a firmware must print for `image`'s probes `0..n`.
@@ -27,6 +27,34 @@ pub fn compare(image: &ModelImage<'_>, got: &[Report]) -> Result<()> {
     for (g, w) in got.iter().zip(&want) {
         if g != w {
             bail!("probe {}: firmware printed {g:?}, x86 computes {w:?}", w.k);
+        }
+    }
+    Ok(())
+}
+
+/// The car actor's actions the firmware must print for `image`'s probe observations `0..n` (the first six
+/// values of each probe input), as bit patterns.
+pub fn expected_actions(image: &ModelImage<'_>, n: u32) -> Result<Vec<[u32; 2]>> {
+    (0..n)
+        .map(|k| {
+            let mut x: CarInput = [0.0; 8];
+            probe_input(k, &mut x);
+            let mut obs = [0.0f32; 6];
+            obs.copy_from_slice(&x[..6]);
+            Ok(act_car(image, &obs)?.map(f32::to_bits))
+        })
+        .collect()
+}
+
+/// Checks that the firmware's actor actions equal the x86 ones bit for bit.
+pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
+    if got.is_empty() {
+        bail!("the firmware reported no actor actions");
+    }
+    let want = expected_actions(image, got.len() as u32)?;
+    for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+        if g != w {
+            bail!("probe {k}: the firmware's actor gave {g:08x?}, x86 computes {w:08x?}");
         }
     }
     Ok(())

@@ -367,6 +367,28 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
         sizes.bss,
         bytes.len()
     );
+    if img.actor().is_some() {
+        golden::compare_actions(&img, &run.actions)?;
+        println!(
+            "actor: all {} probe actions bit-identical to the x86 build of pacoh-core",
+            run.actions.len()
+        );
+        let a = run
+            .actor
+            .as_ref()
+            .context("the firmware printed no ACTOR line")?;
+        let instr = a.instructions();
+        println!(
+            "SAC policy step on the device ({}×{} {}, {} MACs): {:.0} instructions ({:.2} per MAC); {:.3} ms at 168 MHz and 1 instruction per cycle",
+            a.depth,
+            a.width,
+            a.activation,
+            a.macs,
+            instr,
+            instr / a.macs as f64,
+            instr / 168e3
+        );
+    }
     if let Some(b) = run.bench {
         println!(
             "instructions (qemu -icount shift=0): ensemble forward {:.0} ({:.2} per MAC over {} MACs), one particle {:.0} ({:.2} per MAC)",

@@ -207,6 +207,70 @@ pub struct FirmwareRun {
     pub bench: Option<Bench>,
     /// The `PLAN` line.
     pub plan: Option<PlanBench>,
+    /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
+    pub actions: Vec<[u32; 2]>,
+    /// The `ACTOR` line (images with a SAC actor).
+    pub actor: Option<ActorBench>,
+}
+
+/// One SAC policy step on the device, as the firmware's `ACTOR` line reports it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ActorBench {
+    /// SysTick ticks of `reps` policy steps.
+    pub ticks: u64,
+    /// Ticks of an empty loop of `reps` iterations (subtracted).
+    pub empty_ticks: u64,
+    /// Repetitions.
+    pub reps: u64,
+    /// Hidden width.
+    pub width: u64,
+    /// Hidden layers.
+    pub depth: u64,
+    /// Multiply-accumulates of one forward.
+    pub macs: u64,
+    /// Hidden activation.
+    pub activation: String,
+}
+
+impl ActorBench {
+    /// Instructions of one policy step (observation standardisation, network, `tanh` squashing).
+    pub fn instructions(&self) -> f64 {
+        (self.ticks.saturating_sub(self.empty_ticks) * INSTRUCTIONS_PER_TICK) as f64
+            / self.reps.max(1) as f64
+    }
+
+    fn parse(line: &str) -> Option<ActorBench> {
+        let mut t = line.split_ascii_whitespace();
+        if t.next()? != "ACTOR" {
+            return None;
+        }
+        let mut fields = std::collections::HashMap::new();
+        while let (Some(k), Some(v)) = (t.next(), t.next()) {
+            fields.insert(k, v);
+        }
+        let f = |k: &str| fields.get(k).and_then(|v| v.parse::<u64>().ok());
+        Some(ActorBench {
+            ticks: f("ticks")?,
+            empty_ticks: f("empty_ticks")?,
+            reps: f("reps")?,
+            width: f("width")?,
+            depth: f("depth")?,
+            macs: f("macs")?,
+            activation: fields.get("activation")?.to_string(),
+        })
+    }
+}
+
+/// Parses an `ACT k a₀ a₁` line.
+fn parse_act(line: &str) -> Option<(u32, [u32; 2])> {
+    let mut t = line.split_ascii_whitespace();
+    if t.next()? != "ACT" {
+        return None;
+    }
+    let k = t.next()?.parse().ok()?;
+    let a0 = u32::from_str_radix(t.next()?, 16).ok()?;
+    let a1 = u32::from_str_radix(t.next()?, 16).ok()?;
+    Some((k, [a0, a1]))
 }
 
 /// One iCEM control step on the device, as the firmware's `PLAN` line reports it.
@@ -274,6 +338,8 @@ impl FirmwareRun {
             reports: Vec::new(),
             bench: None,
             plan: None,
+            actions: Vec::new(),
+            actor: None,
             output: String::new(),
         };
         for line in output.lines() {
@@ -286,6 +352,12 @@ impl FirmwareRun {
                 run.bench = Some(b);
             } else if let Some(p) = PlanBench::parse(line) {
                 run.plan = Some(p);
+            } else if let Some(a) = ActorBench::parse(line) {
+                run.actor = Some(a);
+            } else if let Some((k, a)) = parse_act(line)
+                && k as usize == run.actions.len()
+            {
+                run.actions.push(a);
             }
         }
         run.output = output;

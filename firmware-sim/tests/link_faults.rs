@@ -30,6 +30,7 @@ fn image() -> Vec<u8> {
         norm: &norm,
         weights: &w,
         aleatoric_std: None,
+        actor: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     c.encode(&mut buf).unwrap();

@@ -279,6 +279,7 @@ fn section_name(kind: u16) -> &'static str {
     match kind {
         SECTION_ENSEMBLE => "ensemble-weights",
         SECTION_ALEATORIC => "aleatoric-std",
+        pacoh_core::image::SECTION_ACTOR => "sac-actor",
         _ => "unknown",
     }
 }
@@ -299,7 +300,7 @@ fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
     json!({
         "valid": true,
         "format": "PCOH",
-        "version": pacoh_core::image::FORMAT_VERSION,
+        "version": image.version(),
         "total_bytes": image.total_len(),
         "payload_offset": image.payload_offset(),
         "crc32c": format!("{:#010x}", image.crc()),
@@ -326,6 +327,21 @@ fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
             "output_std": h.norm.output_std.as_slice(),
         },
         "sections": sections,
+        "actor": image.actor().map(|act| {
+            let x = act.arch;
+            json!({
+                "state_dim": x.state_dim,
+                "action_dim": x.action_dim,
+                "width": x.width,
+                "depth": x.depth,
+                "activation": x.activation.name(),
+                "params": x.params(),
+                "macs": x.params() - usize::from(x.width) * usize::from(x.depth) - usize::from(x.action_dim),
+                "low": act.low.iter().collect::<Vec<_>>(),
+                "high": act.high.iter().collect::<Vec<_>>(),
+                "car_firmware_runs_it": pacoh_core::presets::is_car_actor(image),
+            })
+        }),
     })
 }
 
@@ -336,7 +352,7 @@ fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
     let mut s = format!(
         "{}: valid PACOH model image, format version {}, {} bytes\n",
         file.display(),
-        pacoh_core::image::FORMAT_VERSION,
+        image.version(),
         image.total_len()
     );
     s += &format!("architecture   {a}\n");
@@ -395,6 +411,20 @@ fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
         fmt(&h.norm.output_mean),
         fmt(&h.norm.output_std)
     );
+    if let Some(act) = image.actor() {
+        s += &format!(
+            "SAC actor      {} ({} parameters), action bounds low [{}] high [{}]; {}\n",
+            act.arch,
+            act.arch.params(),
+            fmt(&act.low.iter().collect::<Vec<_>>()),
+            fmt(&act.high.iter().collect::<Vec<_>>()),
+            if pacoh_core::presets::is_car_actor(image) {
+                "the car firmware runs it instead of planning"
+            } else {
+                "no car firmware runs this actor"
+            }
+        );
+    }
     s += &format!("CRC-32C        {:#010x} ok\n", image.crc());
     s
 }

@@ -70,6 +70,7 @@ pub fn posterior_image(p: &Posterior) -> Result<Vec<u8>> {
         norm: &p.norm,
         weights: &weights,
         aleatoric_std: Some(&aleatoric),
+        actor: None,
     })
 }
 

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use pacoh_core::presets::{CarInput, predict_car};
-use pacoh_core::{Arch, ImageContents, ModelImage, NormStats};
+use pacoh_core::{ActorArch, Arch, ImageContents, ModelImage, NormStats};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -35,6 +35,41 @@ pub fn random_weights(arch: &Arch, seed: u64) -> Vec<f32> {
     out
 }
 
+/// An untrained ensemble image for `arch` with an untrained actor `actor` (Glorot weights as
+/// [`random_weights`], bounds [−1, 1]) and a non-trivial input normalisation (means 0.1·i, stds 1 + 0.25·i),
+/// so that firmware tests exercise the actor's standardisation.
+pub fn random_actor_image(arch: &Arch, actor: &ActorArch, seed: u64) -> Result<Vec<u8>> {
+    let weights = random_weights(arch, seed);
+    let net = Arch {
+        input_dim: actor.state_dim,
+        output_dim: actor.action_dim,
+        width: actor.width,
+        depth: actor.depth,
+        activation: actor.activation,
+        particles: 1,
+        target: pacoh_core::Target::Absolute,
+    };
+    let actor_weights = random_weights(&net, seed ^ 0xAC70);
+    let (i, o) = (usize::from(arch.input_dim), usize::from(arch.output_dim));
+    let mean: Vec<f32> = (0..i).map(|k| 0.1 * k as f32).collect();
+    let std: Vec<f32> = (0..i).map(|k| 1.0 + 0.25 * k as f32).collect();
+    let norm = NormStats::from_slices(&mean, &std, &vec![0.0; o], &vec![1.0; o])
+        .map_err(|e| anyhow::anyhow!("normalisation: {e}"))?;
+    let a = usize::from(actor.action_dim);
+    encode(&ImageContents {
+        arch,
+        norm: &norm,
+        weights: &weights,
+        aleatoric_std: None,
+        actor: Some(pacoh_core::ActorContents {
+            arch: actor,
+            weights: &actor_weights,
+            low: &vec![-1.0; a],
+            high: &vec![1.0; a],
+        }),
+    })
+}
+
 /// Encodes an image into a byte vector.
 pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
     let mut buf = vec![0u8; contents.encoded_len()?];
@@ -54,6 +89,7 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
         norm: &norm,
         weights: &weights,
         aleatoric_std: ale.as_deref(),
+        actor: None,
     })
 }
 

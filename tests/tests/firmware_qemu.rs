@@ -100,6 +100,40 @@ fn car_2x64_vmla_build_matches_x86_bit_for_bit() {
     assert_bit_identical("car-2x64", Activation::Relu, None, qemu::Codegen::Vmla);
 }
 
+#[test]
+fn car_actor_matches_x86_bit_for_bit() {
+    // the default (2×32) firmware runs 2×32 and 2×64 actors; an actor image still carries its ensemble
+    let p = preset("car-2x32");
+    let elf = qemu::build_firmware(p, qemu::Codegen::M4Default).unwrap();
+    for (width, act) in [(64u16, Activation::Relu), (32, Activation::Tanh)] {
+        let actor = pacoh_core::presets::CarActor2x32::arch(act).with_width(width);
+        let bytes =
+            pacoh_host::images::random_actor_image(&p.arch(Activation::Relu), &actor, 7).unwrap();
+        let path = write_tmp(&format!("actor-{width}-{act:?}.img"), &bytes);
+        let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
+        assert!(run.success, "firmware failed:\n{}", run.output);
+        let img = ModelImage::parse(&bytes).unwrap();
+        assert_eq!(img.version(), 2);
+        golden::compare(&img, &run.reports).unwrap();
+        assert_eq!(run.actions.len(), 16, "{}", run.output);
+        golden::compare_actions(&img, &run.actions).unwrap();
+        // the actions vary with the observation and stay within the bounds
+        let actions: Vec<[f32; 2]> = run.actions.iter().map(|a| a.map(f32::from_bits)).collect();
+        assert!(actions.windows(2).any(|w| w[0] != w[1]));
+        assert!(actions.iter().flatten().all(|a| (-1.0..=1.0).contains(a)));
+        let bench = run.actor.expect("ACTOR line");
+        assert_eq!(bench.width, u64::from(width));
+        assert_eq!(
+            bench.macs,
+            6 * u64::from(width) + u64::from(width).pow(2) + 2 * u64::from(width)
+        );
+        eprintln!(
+            "actor 2×{width} {act:?}: {:.0} instructions per policy step",
+            bench.instructions()
+        );
+    }
+}
+
 fn refusal(bytes: Option<&[u8]>, name: &str) -> (String, String) {
     let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
     let path = bytes.map(|b| write_tmp(name, b));

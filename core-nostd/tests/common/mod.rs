@@ -1,7 +1,7 @@
 //! Shared helpers of the image tests: valid images and hand-assembled ones.
 #![allow(dead_code)]
 
-use pacoh_core::image::{HeaderV1, IMAGE_CRC, Preamble, SectionEntry};
+use pacoh_core::image::{ActorArch, ActorContents, HeaderV1, IMAGE_CRC, Preamble, SectionEntry};
 use pacoh_core::presets::PRESETS;
 use pacoh_core::{Activation, Arch, ImageContents, NormStats, Target};
 
@@ -35,6 +35,7 @@ pub fn valid_image(arch: &Arch, aleatoric: bool) -> Vec<u8> {
         norm: &norm,
         weights: &w,
         aleatoric_std: aleatoric.then_some(&ale[..]),
+        actor: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -48,7 +49,12 @@ pub fn car_arch() -> Arch {
 }
 
 /// Assembles an image by hand: preamble, header, padding, payload, CRC (correct unless `bad_crc`).
-pub fn assemble(pre: &Preamble, header: &HeaderV1, payload: &[u8], bad_crc: bool) -> Vec<u8> {
+pub fn assemble<H: serde::Serialize>(
+    pre: &Preamble,
+    header: &H,
+    payload: &[u8],
+    bad_crc: bool,
+) -> Vec<u8> {
     let mut buf = vec![0u8; 4096];
     let n = postcard::to_slice(pre, &mut buf).unwrap().len();
     let m = postcard::to_slice(header, &mut buf[n..]).unwrap().len();
@@ -60,6 +66,43 @@ pub fn assemble(pre: &Preamble, header: &HeaderV1, payload: &[u8], bad_crc: bool
     let crc = IMAGE_CRC.checksum(&out) ^ u32::from(bad_crc);
     out.extend_from_slice(&crc.to_le_bytes());
     out
+}
+
+/// The actor of [`small_arch`]'s model: 2 → 4 (×1, relu) → 1.
+pub fn small_actor() -> ActorArch {
+    ActorArch {
+        state_dim: 2,
+        action_dim: 1,
+        width: 4,
+        depth: 1,
+        activation: Activation::Relu,
+    }
+}
+
+/// A valid version-2 image: `valid_image(small_arch, aleatoric)` plus [`small_actor`] with bounds [−1, 2].
+pub fn valid_actor_image(aleatoric: bool) -> Vec<u8> {
+    let arch = small_arch();
+    let actor = small_actor();
+    let w = weights(usize::from(arch.particles) * arch.params_per_particle());
+    let aw = weights(actor.params());
+    let norm = NormStats::identity(arch.input_dim.into(), arch.output_dim.into());
+    let ale = vec![0.5f32; usize::from(arch.particles) * usize::from(arch.output_dim)];
+    let c = ImageContents {
+        arch: &arch,
+        norm: &norm,
+        weights: &w,
+        aleatoric_std: aleatoric.then_some(&ale[..]),
+        actor: Some(ActorContents {
+            arch: &actor,
+            weights: &aw,
+            low: &[-1.0],
+            high: &[2.0],
+        }),
+    };
+    let mut buf = vec![0u8; c.encoded_len().unwrap()];
+    let n = c.encode(&mut buf).unwrap();
+    assert_eq!(n, buf.len());
+    buf
 }
 
 /// Recomputes the CRC of an image of unchanged length in place.

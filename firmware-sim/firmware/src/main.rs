@@ -9,7 +9,9 @@
 //! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::probe`) and prints one
 //!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
 //! 4. times the ensemble forward and one compact iCEM control step on it with SysTick (under
-//!    `-icount shift=0` one tick is exactly 40 instructions) and prints `PLAN` and `BENCH` lines, then exits
+//!    `-icount shift=0` one tick is exactly 40 instructions) and prints `PLAN` and `BENCH` lines;
+//! 5. if the image carries a SAC actor (a car actor, 2×32 or 2×64), prints its deterministic action on the
+//!    probe observations (`ACT k a₀ a₁`, bit patterns) and times one policy step (`ACTOR` line); then exits
 //!    with status 0.
 //!
 //! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
@@ -221,6 +223,9 @@ fn probe_main() -> ! {
         action[0].to_bits(),
         action[1].to_bits()
     );
+    if img.actor().is_some() && !actor_probe(&mut out, syst, &img, empty) {
+        exit(false)
+    }
     let _ = writeln!(
         out,
         "BENCH reps {BENCH_REPS} calib_instructions {} calib_ticks {calib} empty_ticks {empty} ensemble_ticks {ens} mlp_ticks {single} macs_per_particle {} particles {}",
@@ -229,6 +234,60 @@ fn probe_main() -> ! {
         img.arch().particles
     );
     exit(true)
+}
+
+/// Reports and times the image's car actor (`ACT` and `ACTOR` lines); `false` if it is not a car actor.
+fn actor_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>, empty: u32) -> bool {
+    match img.actor().map(|a| a.arch.width) {
+        Some(32) => actor_probe_with::<32>(out, syst, img, empty),
+        Some(64) => actor_probe_with::<64>(out, syst, img, empty),
+        _ => false,
+    }
+}
+
+fn actor_probe_with<const H: usize>(
+    out: &mut impl Write,
+    syst: &mut SYST,
+    img: &ModelImage<'static>,
+    empty: u32,
+) -> bool {
+    type Car<'a, const H: usize> =
+        pacoh_core::actor::Actor<'a, { IN - 2 }, H, DEPTH, 2>;
+    let Ok(actor) = Car::<H>::from_image(img) else {
+        let _ = writeln!(out, "ERR invalid-actor the image's actor is not a car actor");
+        return false;
+    };
+    let mut scratch = pacoh_core::actor::ActorScratch::new();
+    let mut x = [0.0f32; IN];
+    let mut obs = [0.0f32; IN - 2];
+    let mut action = [0.0f32; 2];
+    for k in 0..PROBES {
+        probe_input(k, &mut x);
+        obs.copy_from_slice(&x[..IN - 2]);
+        actor.act(&obs, &mut scratch, &mut action);
+        let _ = writeln!(
+            out,
+            "ACT {k} {:08x} {:08x}",
+            action[0].to_bits(),
+            action[1].to_bits()
+        );
+    }
+    probe_input(0, &mut x);
+    obs.copy_from_slice(&x[..IN - 2]);
+    let t = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            actor.act(core::hint::black_box(&obs), &mut scratch, &mut action);
+            core::hint::black_box(&action);
+        }
+    });
+    let a = Car::<H>::arch(img.actor().map_or(pacoh_core::Activation::Relu, |a| a.arch.activation));
+    let macs = (IN - 2) * H + (DEPTH - 1) * H * H + H * 2;
+    let _ = writeln!(
+        out,
+        "ACTOR ticks {t} empty_ticks {empty} reps {BENCH_REPS} width {H} depth {DEPTH} macs {macs} activation {}",
+        a.activation.name()
+    );
+    true
 }
 
 #[panic_handler]
