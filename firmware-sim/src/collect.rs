@@ -35,7 +35,14 @@ pub struct CollectPlan {
     pub seed: u64,
     /// Step limit per episode (`None`: the plant's).
     pub max_steps: Option<u32>,
+    /// Instead of `episodes`: run episodes until at least this many transitions are logged per task and keep
+    /// exactly this many (a duration of driving: 7 200 transitions are 4 minutes at 30 Hz).
+    pub transitions: Option<u32>,
 }
+
+/// Most episodes one task may take to reach [`CollectPlan::transitions`] (a plant that ends every episode at
+/// once would otherwise never get there).
+pub const MAX_EPISODES_FOR_TRANSITIONS: u32 = 100_000;
 
 /// `n` random task names drawn from `seed` (`random-<u32>` each).
 pub fn random_task_names(n: usize, seed: u64) -> Vec<String> {
@@ -84,7 +91,19 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
     let mut records = Vec::new();
     let mut missing = 0;
     let mut next = 0u32;
-    for e in 0..plan.episodes {
+    let enough = |e: u32, n: usize| match plan.transitions {
+        None => e >= plan.episodes,
+        Some(want) => n >= want as usize,
+    };
+    let mut e = 0u32;
+    while !enough(e, records.len()) {
+        if e >= MAX_EPISODES_FOR_TRANSITIONS {
+            bail!(
+                "task {task}: {} transitions after {e} episodes, fewer than the {} asked for",
+                records.len(),
+                plan.transitions.unwrap_or(0)
+            );
+        }
         let seed = episode_seed(plan.seed, t, e);
         match link.request(&Request::StartEpisode {
             policy: plan.policy,
@@ -100,6 +119,10 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
         next = pulled.next_seq;
         records.extend(pulled.records);
         link.release_logs(next)?;
+        e += 1;
+    }
+    if let Some(want) = plan.transitions {
+        records.truncate(want as usize);
     }
     let episodes = link.stream_mut().mcu.episodes.clone();
     Ok(TaskLog {
@@ -177,7 +200,7 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
         _ => "policy = \"zero\"\n".into(),
     };
     let toml = format!(
-        "# firmware-sim collect, resolved options\nplant = \"{}\"\ntasks = [{}]\nepisodes = {}\nseed = {}\nmax_steps = {}\n{policy}",
+        "# firmware-sim collect, resolved options\nplant = \"{}\"\ntasks = [{}]\nepisodes = {}\ntransitions = {}\nseed = {}\nmax_steps = {}\n{policy}",
         plan.plant,
         plan.tasks
             .iter()
@@ -185,6 +208,8 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
             .collect::<Vec<_>>()
             .join(", "),
         plan.episodes,
+        plan.transitions
+            .map_or("\"per episodes\"".into(), |m| m.to_string()),
         plan.seed,
         plan.max_steps
             .map_or("\"plant default\"".into(), |m| m.to_string()),
@@ -193,4 +218,42 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
         Ok(f.write_all(toml.as_bytes())?)
     })?;
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_transition_budget_runs_episodes_until_it_is_met_and_keeps_exactly_it() {
+        let plan = CollectPlan {
+            plant: "car".into(),
+            tasks: vec!["slick-slick-200g-fast".into()],
+            episodes: 1,
+            policy: PolicyKind::Random {
+                beta: 2.0,
+                scale: 0.5,
+            },
+            seed: 4,
+            max_steps: Some(30),
+            transitions: Some(100),
+        };
+        let log = collect_task(&plan, 0).unwrap();
+        assert_eq!(log.records.len(), 100);
+        assert!(log.episodes.len() >= 4, "{} episodes", log.episodes.len());
+        let logged: u32 = log.episodes.iter().map(|e| e.steps).sum();
+        assert!(logged >= 100 && logged < 100 + 30, "{logged}");
+        // the same plan by episodes gives the first of those episodes
+        let by_episodes = collect_task(
+            &CollectPlan {
+                transitions: None,
+                ..plan.clone()
+            },
+            0,
+        )
+        .unwrap();
+        assert_eq!(by_episodes.episodes.len(), 1);
+        let n = by_episodes.records.len();
+        assert_eq!(by_episodes.records[..], log.records[..n]);
+    }
 }

@@ -82,6 +82,10 @@ enum Cmd {
         /// Episodes per task.
         #[arg(long, default_value_t = 5)]
         episodes: u32,
+        /// Instead of --episodes: episodes until N transitions per task are logged, exactly N kept (7200 =
+        /// 4 minutes of driving at 30 Hz).
+        #[arg(long)]
+        transitions: Option<u32>,
         /// Policy.
         #[arg(long, value_enum, default_value = "random")]
         policy: PolicyArg,
@@ -211,6 +215,7 @@ fn run(cli: Cli) -> Result<()> {
             setting,
             random_tasks,
             episodes,
+            transitions,
             policy,
             noise_beta,
             noise_scale,
@@ -247,6 +252,7 @@ fn run(cli: Cli) -> Result<()> {
                 policy,
                 seed,
                 max_steps,
+                transitions,
             };
             let files = firmware_sim::collect::collect(&plan, &out)?;
             println!("wrote {} log files to {}", files.len(), out.display());

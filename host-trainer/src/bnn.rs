@@ -243,6 +243,54 @@ impl Posterior {
             .unzip();
         ParticlePredictions { means, stds }
     }
+
+    /// The dynamics model's predictive mean and epistemic std of the next state (seed 1 §III: mean and
+    /// population std of the particles' predictions; a delta-state model adds the state) for `n` points:
+    /// `states` `n × d_s` and `actions` `n × d_a`, row-major, data units; `mean` and `std` `n × d_s`.
+    /// Every particle's network runs on the whole batch at once (rayon across particles).
+    pub fn next_state_moments(
+        &self,
+        states: &[f32],
+        actions: &[f32],
+        n: usize,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) {
+        let ds = self.shape.output_dim;
+        let da = self.shape.input_dim - ds;
+        let norm = &self.norm;
+        let p = self.shape.n_params();
+        let x = DMatrix::from_fn(ds + da, n, |r, i| {
+            let v = if r < ds {
+                states[i * ds + r]
+            } else {
+                actions[i * da + r - ds]
+            };
+            (v - norm.input_mean[r]) / norm.input_std[r]
+        });
+        let preds: Vec<DMatrix<f32>> = self
+            .particles
+            .par_iter()
+            .map(|th| {
+                let mut tape = Tape::default();
+                net::forward(&self.shape, &th[..p], x.as_view(), &mut tape);
+                tape.output().clone()
+            })
+            .collect();
+        let np = preds.len() as f32;
+        let delta = matches!(self.target, Target::Delta);
+        for i in 0..n {
+            for k in 0..ds {
+                let ys = preds
+                    .iter()
+                    .map(|m| norm.output_mean[k] + norm.output_std[k] * m[(k, i)]);
+                let mu = ys.clone().sum::<f32>() / np;
+                let var = ys.map(|y| (y - mu) * (y - mu)).sum::<f32>() / np;
+                mean[i * ds + k] = mu + if delta { states[i * ds + k] } else { 0.0 };
+                std[i * ds + k] = var.sqrt();
+            }
+        }
+    }
 }
 
 /// SVGD posterior inference in progress: the particles (one column each), the priors prepared with their

@@ -22,20 +22,18 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use nalgebra::DMatrix;
 use pacoh_core::icem::{IcemConfig, Objective};
 use pacoh_core::planning::Exploration;
 use pacoh_core::reward::Task as RewardTask;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
 use serde::{Deserialize, Serialize};
 
 use crate::bnn::{Posterior, PosteriorConfig};
 use crate::config::{Config, ModelConfig};
 use crate::data::{Dataset, Task};
-use crate::net::{self, MlpShape, Tape};
+use crate::net::MlpShape;
 use crate::pacoh::{MetaConfig, Priors};
 use firmware_sim::oracle::{oracle_episodes, planner, run_episode};
 use firmware_sim::plant;
@@ -69,6 +67,12 @@ pub struct ExperimentArgs {
     /// Exploration episodes collected per meta-training task.
     #[arg(long)]
     pub meta_episodes: Option<u32>,
+    /// Instead of --meta-episodes: transitions logged per meta-training task (7200 = 4 minutes at 30 Hz).
+    #[arg(long)]
+    pub meta_transitions: Option<u32>,
+    /// Named meta-training tasks instead of --train-tasks random ones (e.g. car settings).
+    #[arg(long = "train-task-names", value_delimiter = ',')]
+    pub train_task_names: Option<Vec<String>>,
     /// Test tasks drawn at random from the task distribution.
     #[arg(long, conflicts_with = "test_task_names")]
     pub test_tasks: Option<usize>,
@@ -124,6 +128,10 @@ pub struct ExperimentSection {
     pub train_tasks: usize,
     /// Exploration episodes per meta-training task.
     pub meta_episodes: u32,
+    /// Instead of `meta_episodes`: transitions logged per meta-training task (episodes until reached).
+    pub meta_transitions: Option<u32>,
+    /// Named meta-training tasks (when not empty, instead of `train_tasks` random ones).
+    pub train_task_names: Vec<String>,
     /// Random test tasks (ignored when `test_task_names` is not empty).
     pub test_tasks: usize,
     /// Named test tasks.
@@ -154,6 +162,8 @@ impl Default for ExperimentSection {
             seeds: 1,
             train_tasks: 6,
             meta_episodes: 3,
+            meta_transitions: None,
+            train_task_names: Vec::new(),
             test_tasks: 2,
             test_task_names: Vec::new(),
             episodes: 5,
@@ -254,6 +264,12 @@ impl ExperimentConfig {
         if let Some(v) = &a.test_task_names {
             e.test_task_names = v.clone();
         }
+        if let Some(v) = &a.train_task_names {
+            e.train_task_names = v.clone();
+        }
+        if a.meta_transitions.is_some() {
+            e.meta_transitions = a.meta_transitions;
+        }
         if a.beta.is_some() {
             e.beta = a.beta;
         }
@@ -301,8 +317,17 @@ impl ExperimentConfig {
             );
         }
         plant::by_name(&e.env, None)?;
-        for t in &e.test_task_names {
+        for t in e.test_task_names.iter().chain(&e.train_task_names) {
             plant::by_name(&e.env, Some(t))?;
+        }
+        if let Some(t) = e
+            .test_task_names
+            .iter()
+            .find(|t| e.train_task_names.contains(t))
+        {
+            bail!(
+                "task {t} is both a meta-training and a test task: test data never enters meta-training"
+            );
         }
         if e.seeds == 0 || e.episodes == 0 || (e.test_tasks == 0 && e.test_task_names.is_empty()) {
             bail!("experiment.seeds, episodes and test tasks must be at least 1");
@@ -312,8 +337,14 @@ impl ExperimentConfig {
             bail!("at most 100 episodes and 100 test tasks per seed");
         }
         let meta = e.agents.iter().any(|g| g.starts_with("pacoh-rl"));
-        if meta && (e.train_tasks == 0 || e.meta_episodes == 0) {
-            bail!("the meta-learning agents need train_tasks ≥ 1 and meta_episodes ≥ 1");
+        if meta
+            && ((e.train_tasks == 0 && e.train_task_names.is_empty())
+                || (e.meta_episodes == 0 && e.meta_transitions.is_none())
+                || e.meta_transitions == Some(0))
+        {
+            bail!(
+                "the meta-learning agents need training tasks and meta_episodes ≥ 1 (or meta_transitions ≥ 1)"
+            );
         }
         for (v, what) in [
             (e.beta.unwrap_or(0.0), "experiment.beta"),
@@ -387,51 +418,31 @@ impl Objective for PosteriorObjective<'_> {
     fn returns(&mut self, seqs: &[f32], n: usize, h: usize, dim: usize, out: &mut [f32]) {
         let ds = self.start.len();
         let da = self.action_dim;
-        let norm = &self.post.norm;
-        let p = self.post.shape.n_params();
         let mut s: Vec<f32> = (0..n).flat_map(|_| self.start.iter().copied()).collect();
+        let mut actions = vec![0.0f32; n * da];
+        let (mut mean, mut std) = (vec![0.0f32; n * ds], vec![0.0f32; n * ds]);
         let mut alive = vec![true; n];
         out.iter_mut().take(n).for_each(|r| *r = 0.0);
-        let delta = matches!(self.post.target, pacoh_core::Target::Delta);
         for t in 0..h {
             let step = |i: usize| &seqs[(i * h + t) * dim..(i * h + t + 1) * dim];
-            let x = DMatrix::from_fn(ds + da, n, |r, i| {
-                let v = if r < ds {
-                    s[i * ds + r]
-                } else {
-                    step(i)[r - ds]
-                };
-                (v - norm.input_mean[r]) / norm.input_std[r]
-            });
-            let preds: Vec<DMatrix<f32>> = self
-                .post
-                .particles
-                .par_iter()
-                .map(|th| {
-                    let mut tape = Tape::default();
-                    net::forward(&self.post.shape, &th[..p], x.as_view(), &mut tape);
-                    tape.output().clone()
-                })
-                .collect();
-            let np = preds.len() as f32;
+            for (i, a) in actions.chunks_exact_mut(da).enumerate() {
+                a.copy_from_slice(&step(i)[..da]);
+            }
+            self.post
+                .next_state_moments(&s, &actions, n, &mut mean, &mut std);
             for i in 0..n {
                 let (action, eta) = step(i).split_at(da);
-                let mut next = vec![0.0f32; ds];
+                let next = &mut s[i * ds..(i + 1) * ds];
                 for (k, nk) in next.iter_mut().enumerate() {
-                    let ys = preds
-                        .iter()
-                        .map(|m| norm.output_mean[k] + norm.output_std[k] * m[(k, i)]);
-                    let mean = ys.clone().sum::<f32>() / np;
-                    let var = ys.map(|y| (y - mean) * (y - mean)).sum::<f32>() / np;
-                    let (mu, sd) = (mean + if delta { s[i * ds + k] } else { 0.0 }, var.sqrt());
                     let e = eta.get(k).copied().unwrap_or(0.0);
-                    *nk = self.mode.next_state(mu, sd, e, &mut self.rng);
+                    *nk = self
+                        .mode
+                        .next_state(mean[i * ds + k], std[i * ds + k], e, &mut self.rng);
                 }
                 if alive[i] {
-                    out[i] += self.task.reward(&next, action);
-                    alive[i] = !self.task.terminated(&next);
+                    out[i] += self.task.reward(next, action);
+                    alive[i] = !self.task.terminated(next);
                 }
-                s[i * ds..(i + 1) * ds].copy_from_slice(&next);
             }
         }
     }
@@ -575,7 +586,11 @@ fn priors_for(
         }
     }
     let e = &cfg.experiment;
-    let names = firmware_sim::collect::random_task_names(e.train_tasks, 1000 + seed);
+    let names = if e.train_task_names.is_empty() {
+        firmware_sim::collect::random_task_names(e.train_tasks, 1000 + seed)
+    } else {
+        e.train_task_names.clone()
+    };
     let plan = firmware_sim::collect::CollectPlan {
         plant: e.env.clone(),
         tasks: names.clone(),
@@ -586,6 +601,7 @@ fn priors_for(
         },
         seed,
         max_steps: None,
+        transitions: e.meta_transitions,
     };
     let mut meta: Option<Dataset> = None;
     for t in 0..names.len() {

@@ -140,6 +140,7 @@ fn collected_logs_are_a_meta_training_dataset() {
         },
         seed: 3,
         max_steps: Some(40),
+        transitions: None,
     };
     let files = firmware_sim::collect::collect(&plan, dir.path()).unwrap();
     assert_eq!(files.len(), 2);
