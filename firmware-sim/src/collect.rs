@@ -242,7 +242,7 @@ mod tests {
         assert_eq!(log.records.len(), 100);
         assert!(log.episodes.len() >= 4, "{} episodes", log.episodes.len());
         let logged: u32 = log.episodes.iter().map(|e| e.steps).sum();
-        assert!(logged >= 100 && logged < 100 + 30, "{logged}");
+        assert!((100..100 + 30).contains(&logged), "{logged}");
         // the same plan by episodes gives the first of those episodes
         let by_episodes = collect_task(
             &CollectPlan {
