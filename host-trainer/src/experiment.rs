@@ -467,16 +467,30 @@ pub struct Row {
     pub seconds: f64,
     /// Wall time of the re-fit after it (s).
     pub fit_seconds: f64,
+    /// Wall time of the SAC training before it (s; 0 for the planning agents). One adaptation round of a SAC
+    /// agent is the re-fit after an episode plus the SAC training before the next.
+    pub policy_seconds: f64,
 }
 
-const HEADER: &str = "agent,env,seed,task,episode,return,steps,seconds,fit_seconds";
+const HEADER: &str = "agent,env,seed,task,episode,return,steps,seconds,fit_seconds,policy_seconds";
+/// The header of runs from before the SAC agents (read for resuming; `policy_seconds` is then 0).
+const HEADER_V1: &str = "agent,env,seed,task,episode,return,steps,seconds,fit_seconds";
 
 fn rows_csv(env: &str, rows: &[Row]) -> String {
     let mut csv = format!("{HEADER}\n");
     for r in rows {
         csv.push_str(&format!(
-            "{},{},{},{},{},{:.4},{},{:.3},{:.3}\n",
-            r.agent, env, r.seed, r.task, r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
+            "{},{},{},{},{},{:.4},{},{:.3},{:.3},{:.3}\n",
+            r.agent,
+            env,
+            r.seed,
+            r.task,
+            r.episode,
+            r.ret,
+            r.steps,
+            r.seconds,
+            r.fit_seconds,
+            r.policy_seconds
         ));
     }
     csv
@@ -485,15 +499,17 @@ fn rows_csv(env: &str, rows: &[Row]) -> String {
 /// Reads an episodes CSV written by an earlier run (to resume it).
 pub fn read_rows(text: &str) -> Result<Vec<Row>> {
     let mut lines = text.lines();
-    if lines.next() != Some(HEADER) {
-        bail!("not an episodes.csv of pacoh experiment (header differs)");
-    }
+    let fields = match lines.next() {
+        Some(HEADER) => 10,
+        Some(HEADER_V1) => 9,
+        _ => bail!("not an episodes.csv of pacoh experiment (header differs)"),
+    };
     lines
         .enumerate()
         .map(|(i, l)| {
             let f: Vec<&str> = l.split(',').collect();
-            if f.len() != 9 {
-                bail!("line {}: expected 9 fields", i + 2);
+            if f.len() != fields {
+                bail!("line {}: expected {fields} fields", i + 2);
             }
             let num = |k: usize| -> Result<f64> {
                 f[k].parse()
@@ -508,6 +524,7 @@ pub fn read_rows(text: &str) -> Result<Vec<Row>> {
                 steps: num(6)? as usize,
                 seconds: num(7)?,
                 fit_seconds: num(8)?,
+                policy_seconds: if fields == 10 { num(9)? } else { 0.0 },
             })
         })
         .collect()
@@ -663,6 +680,7 @@ fn run_agent(
     let mut rows = Vec::new();
     let mut push = |rows: &mut Vec<Row>, k: usize, ret: f64, steps: usize, secs: f64, fit: f64| {
         let r = Row {
+            policy_seconds: 0.0,
             agent: agent.to_string(),
             seed,
             task: task.to_string(),

@@ -55,8 +55,51 @@ pub fn to_image_layout(shape: &MlpShape, params: &[f32], out: &mut Vec<f32>) {
     }
 }
 
+/// A trained actor as the image carries it: a network in the training layout of [`crate::net`] whose outputs
+/// are the pre-`tanh` means of the true actions, and the action bounds (see [`pacoh_core::actor`]).
+#[derive(Clone, Copy, Debug)]
+pub struct ActorExport<'a> {
+    /// The network's shape (hidden layers of one width).
+    pub shape: &'a MlpShape,
+    /// Its parameters, training layout.
+    pub params: &'a [f32],
+    /// Lower action bounds.
+    pub low: &'a [f32],
+    /// Upper action bounds.
+    pub high: &'a [f32],
+}
+
+/// The image architecture of an actor network.
+pub fn actor_arch_of(s: &MlpShape) -> Result<pacoh_core::ActorArch> {
+    let width = s.hidden[0];
+    if s.hidden.iter().any(|&w| w != width) {
+        bail!(
+            "the model image needs actor hidden layers of one width, this actor has {:?}",
+            s.hidden
+        );
+    }
+    let small = |v: usize, what: &str| -> Result<u16> {
+        u16::try_from(v).map_err(|_| anyhow::anyhow!("actor {what} {v} does not fit the image format"))
+    };
+    Ok(pacoh_core::ActorArch {
+        state_dim: small(s.input_dim, "input dimension")?,
+        action_dim: small(s.output_dim, "output dimension")?,
+        width: small(width, "width")?,
+        depth: u8::try_from(s.hidden.len())
+            .map_err(|_| anyhow::anyhow!("too many actor hidden layers"))?,
+        activation: s.activation,
+    })
+}
+
 /// The model image of a posterior.
 pub fn posterior_image(p: &Posterior) -> Result<Vec<u8>> {
+    image_with_actor(p, None)
+}
+
+/// The model image of a posterior with the SAC actor the car runs instead of planning (format version 2;
+/// version 1 without an actor). The encoder refuses an actor that does not fit the model (its input must be
+/// the model's state, its output the model's actions).
+pub fn image_with_actor(p: &Posterior, actor: Option<ActorExport<'_>>) -> Result<Vec<u8>> {
     let arch = arch_of(p)?;
     let n = p.shape.n_params();
     let mut weights = Vec::with_capacity(p.particles.len() * n);
@@ -65,12 +108,29 @@ pub fn posterior_image(p: &Posterior) -> Result<Vec<u8>> {
         to_image_layout(&p.shape, &th[..n], &mut weights);
         aleatoric.extend(th[n..].iter().map(|s| s.exp()));
     }
+    let actor_arch = actor.map(|a| actor_arch_of(a.shape)).transpose()?;
+    let mut actor_weights = Vec::new();
+    if let Some(a) = &actor {
+        if a.params.len() != a.shape.n_params() {
+            bail!(
+                "the actor has {} parameters, its shape needs {}",
+                a.params.len(),
+                a.shape.n_params()
+            );
+        }
+        to_image_layout(a.shape, a.params, &mut actor_weights);
+    }
     encode(&ImageContents {
         arch: &arch,
         norm: &p.norm,
         weights: &weights,
         aleatoric_std: Some(&aleatoric),
-        actor: None,
+        actor: actor.zip(actor_arch.as_ref()).map(|(a, arch)| pacoh_core::ActorContents {
+            arch,
+            weights: &actor_weights,
+            low: a.low,
+            high: a.high,
+        }),
     })
 }
 

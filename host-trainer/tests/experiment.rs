@@ -44,7 +44,7 @@ fn every_agent_runs_and_the_results_are_reproducible() {
     let lines: Vec<&str> = a.lines().collect();
     assert_eq!(
         lines[0],
-        "agent,env,seed,task,episode,return,steps,seconds,fit_seconds"
+        "agent,env,seed,task,episode,return,steps,seconds,fit_seconds,policy_seconds"
     );
     assert_eq!(lines.len(), 1 + 5 * 2);
     for agent in ["pacoh-rl", "pacoh-rl-greedy", "hucrl", "pets-ds", "oracle"] {
