@@ -186,8 +186,71 @@ pub fn backward(
     d_out: &DMatrix<f32>,
     grad: &mut [f32],
 ) {
+    backward_impl(shape, params, Some(x), tape, d_out, Some(grad), None);
+}
+
+/// [`backward`] that also writes ∂L/∂x, the gradient with respect to the network's input, into `d_x`
+/// (resized to `input_dim × n`); `grad` gets exactly what [`backward`] writes.
+pub fn backward_with_input(
+    shape: &MlpShape,
+    params: &[f32],
+    x: DMatrixView<'_, f32>,
+    tape: &mut Tape,
+    d_out: &DMatrix<f32>,
+    grad: &mut [f32],
+    d_x: &mut DMatrix<f32>,
+) {
+    backward_impl(shape, params, Some(x), tape, d_out, Some(grad), Some(d_x));
+}
+
+/// Only ∂L/∂x (`input_dim × n`, into `d_x`) of the last [`forward`], given `d_out` = ∂L/∂output: the
+/// parameter gradients are not formed, which saves their products (about a third of a full backward pass).
+/// For a loss that flows *through* a network into its input, such as SAC's actor loss through the critic.
+pub fn backward_input(
+    shape: &MlpShape,
+    params: &[f32],
+    tape: &mut Tape,
+    d_out: &DMatrix<f32>,
+    d_x: &mut DMatrix<f32>,
+) {
+    backward_impl(shape, params, None, tape, d_out, None, Some(d_x));
+}
+
+/// `da = Wᵀ·dz` for the weights `w` (`fo × fi`, column-major) of one layer: for batches wide enough for
+/// nalgebra's blocked product, through a transposed copy of W (into `w_t`); for narrow batches by dot
+/// products (no copy).
+fn weights_t_times(
+    w: &[f32],
+    fi: usize,
+    fo: usize,
+    dz: &DMatrix<f32>,
+    da: &mut DMatrix<f32>,
+    w_t: &mut DMatrix<f32>,
+) {
+    let n = dz.ncols();
+    resize(da, fi, n);
+    if n > NARROW_BATCH && fi > NARROW_BATCH {
+        resize(w_t, fi, fo);
+        transpose_into(w, fo, fi, w_t.as_mut_slice());
+        da.gemm(1.0, &*w_t, dz, 0.0);
+    } else {
+        mm_tn(fi, n, fo, w, dz.as_slice(), da.as_mut_slice());
+    }
+}
+
+/// The backward pass behind [`backward`], [`backward_with_input`] and [`backward_input`]: parameter
+/// gradients into `grad` when given (then `x` must be given too), ∂L/∂x into `d_x` when given.
+fn backward_impl(
+    shape: &MlpShape,
+    params: &[f32],
+    x: Option<DMatrixView<'_, f32>>,
+    tape: &mut Tape,
+    d_out: &DMatrix<f32>,
+    mut grad: Option<&mut [f32]>,
+    d_x: Option<&mut DMatrix<f32>>,
+) {
     let layers = shape.layers();
-    let n = x.ncols();
+    let n = d_out.ncols();
     let mut offs = Vec::with_capacity(layers.len());
     let mut off = 0;
     for &(fi, fo) in &layers {
@@ -208,35 +271,35 @@ pub fn backward(
     for l in (0..layers.len()).rev() {
         let (fi, fo) = layers[l];
         let o = offs[l];
-        let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
-        let mut gw = DMatrixViewMut::from_slice(gw, fo, fi);
-        gb.fill(0.0);
-        for col in dz.as_slice().chunks_exact(fo) {
-            for (g, &v) in gb.iter_mut().zip(col) {
-                *g += v;
+        if let Some(grad) = grad.as_deref_mut() {
+            let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
+            let mut gw = DMatrixViewMut::from_slice(gw, fo, fi);
+            gb.fill(0.0);
+            for col in dz.as_slice().chunks_exact(fo) {
+                for (g, &v) in gb.iter_mut().zip(col) {
+                    *g += v;
+                }
             }
-        }
-        // dW = dZ·Aᵀ with Aᵀ copied once (n × fan_in, small next to the product)
-        resize(trans, n, fi);
-        if l == 0 {
-            x.transpose_to(trans);
+            // dW = dZ·Aᵀ with Aᵀ copied once (n × fan_in, small next to the product)
+            resize(trans, n, fi);
+            if l == 0 {
+                let x = x.expect("backward_impl: parameter gradients need the input");
+                x.transpose_to(trans);
+            } else {
+                transpose_into(outs[l - 1].as_slice(), fi, n, trans.as_mut_slice());
+            }
             gw.gemm(1.0, &*dz, &*trans, 0.0);
+        }
+        let w = &params[o..o + fi * fo];
+        if l == 0 {
+            // The input has no activation: ∂L/∂x = W₀ᵀ·dZ₀.
+            if let Some(d_x) = d_x {
+                weights_t_times(w, fi, fo, dz, d_x, w_t);
+            }
             break;
         }
         let prev = &outs[l - 1];
-        transpose_into(prev.as_slice(), fi, n, trans.as_mut_slice());
-        gw.gemm(1.0, &*dz, &*trans, 0.0);
-        // dA = Wᵀ·dZ: for batches wide enough for nalgebra's blocked product, through a transposed copy
-        // of W; for narrow batches by dot products (no copy)
-        resize(da, fi, n);
-        let w = &params[o..o + fi * fo];
-        if n > NARROW_BATCH && fi > NARROW_BATCH {
-            resize(w_t, fi, fo);
-            transpose_into(w, fo, fi, w_t.as_mut_slice());
-            da.gemm(1.0, &*w_t, &*dz, 0.0);
-        } else {
-            mm_tn(fi, n, fo, w, dz.as_slice(), da.as_mut_slice());
-        }
+        weights_t_times(w, fi, fo, dz, da, w_t);
         match shape.activation {
             Activation::Relu => {
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
@@ -325,6 +388,63 @@ mod tests {
                 bad <= allowed,
                 "{act:?}: {bad} of {} coordinates disagree",
                 p.len()
+            );
+        }
+    }
+
+    #[test]
+    fn input_gradient_matches_central_finite_differences() {
+        // 11 points: the blocked products (input width 7 > NARROW_BATCH); 4 points: the narrow kernels.
+        for (act, n, input_dim) in [
+            (Activation::Tanh, 11, 7),
+            (Activation::Relu, 11, 7),
+            (Activation::Tanh, 4, 3),
+            (Activation::Relu, 4, 3),
+        ] {
+            let s = MlpShape {
+                input_dim,
+                ..shape(act)
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(8);
+            let mut p = vec![0.0; s.n_params()];
+            s.glorot_init(&mut rng, &mut p);
+            for b in p.iter_mut() {
+                *b += rng.random_range(-0.3f32..0.3);
+            }
+            let x = DMatrix::from_fn(input_dim, n, |_, _| rng.random_range(-1.0f32..1.0));
+            let c = DMatrix::from_fn(2, n, |_, _| rng.random_range(-1.0f32..1.0));
+            let mut t = Tape::default();
+            forward(&s, &p, x.as_view(), &mut t);
+            let (mut g, mut g_ref) = (vec![0.0; s.n_params()], vec![0.0; s.n_params()]);
+            let mut dx = DMatrix::zeros(0, 0);
+            backward_with_input(&s, &p, x.as_view(), &mut t, &c, &mut g, &mut dx);
+            // the parameter gradient is exactly `backward`'s, and the input-only pass gives the same ∂L/∂x
+            backward(&s, &p, x.as_view(), &mut t, &c, &mut g_ref);
+            assert_eq!(g, g_ref);
+            let mut dx_only = DMatrix::from_element(1, 1, f32::NAN);
+            backward_input(&s, &p, &mut t, &c, &mut dx_only);
+            assert_eq!(dx, dx_only);
+            assert_eq!(dx.shape(), (input_dim, n));
+            let (h, tol, allowed) = match act {
+                Activation::Tanh => (1e-2f32, 2e-3, 0),
+                Activation::Relu => (1e-3f32, 1e-2, x.len() / 20),
+            };
+            let mut bad = 0;
+            for k in 0..x.len() {
+                let mut q = x.clone();
+                q[k] = x[k] + h;
+                let up = loss(&s, &p, &q, &c);
+                q[k] = x[k] - h;
+                let dn = loss(&s, &p, &q, &c);
+                let fd = (up - dn) / (2.0 * h as f64);
+                if (fd - dx[k] as f64).abs() > tol * (1.0 + fd.abs()) {
+                    bad += 1;
+                }
+            }
+            assert!(
+                bad <= allowed,
+                "{act:?}, n {n}: {bad} of {} input coordinates disagree",
+                x.len()
             );
         }
     }
