@@ -92,11 +92,23 @@ impl Tape {
 }
 
 /// Writes the transpose of the column-major `rows × cols` matrix `src` into `dst` (`cols × rows`).
+///
+/// In tiles of 16 source columns, so that every row of `dst` is written 16 contiguous values (one cache
+/// line) at a time. Writing one source column at a time instead stores at a stride of `cols` floats, which
+/// for a batch of 256 (1 KiB) maps every store of a column to the same few L1 sets and misses on each.
 fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    for (c, col) in src.chunks_exact(rows).enumerate().take(cols) {
-        for (r, &v) in col.iter().enumerate() {
-            dst[r * cols + c] = v;
+    const TILE: usize = 16;
+    let mut c0 = 0;
+    while c0 < cols {
+        let cb = TILE.min(cols - c0);
+        let block = &src[c0 * rows..(c0 + cb) * rows];
+        for r in 0..rows {
+            let d = &mut dst[r * cols + c0..r * cols + c0 + cb];
+            for (k, dv) in d.iter_mut().enumerate() {
+                *dv = block[k * rows + r];
+            }
         }
+        c0 += cb;
     }
 }
 
@@ -446,6 +458,24 @@ mod tests {
                 "{act:?}, n {n}: {bad} of {} input coordinates disagree",
                 x.len()
             );
+        }
+    }
+
+    #[test]
+    fn transpose_matches_the_definition() {
+        for (rows, cols) in [(1, 1), (3, 17), (128, 256), (16, 15), (7, 33)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let mut dst = vec![f32::NAN; rows * cols];
+            transpose_into(&src, rows, cols, &mut dst);
+            for c in 0..cols {
+                for r in 0..rows {
+                    assert_eq!(
+                        dst[r * cols + c],
+                        src[c * rows + r],
+                        "({rows},{cols}) [{r},{c}]"
+                    );
+                }
+            }
         }
     }
 
