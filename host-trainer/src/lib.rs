@@ -29,6 +29,7 @@ pub mod net;
 pub mod optim;
 pub mod pacoh;
 pub mod plots;
+pub mod sac;
 pub mod serial;
 pub mod sinusoid;
 pub mod svgd;
