@@ -293,6 +293,28 @@ impl Posterior {
     }
 }
 
+/// The posterior as the model SAC's rollouts step (its predictive mean and epistemic std of the next state).
+impl crate::sac::BatchModel for Posterior {
+    fn state_dim(&self) -> usize {
+        self.shape.output_dim
+    }
+
+    fn action_dim(&self) -> usize {
+        self.shape.input_dim - self.shape.output_dim
+    }
+
+    fn next_state_moments(
+        &self,
+        states: &[f32],
+        actions: &[f32],
+        n: usize,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) {
+        Posterior::next_state_moments(self, states, actions, n, mean, std);
+    }
+}
+
 /// SVGD posterior inference in progress: the particles (one column each), the priors prepared with their
 /// weights, Adam's state and the minibatch stream.
 pub struct PosteriorSvgd<'a> {

@@ -40,6 +40,10 @@ pub enum Command {
     /// Write a benchmark dataset.
     #[command(subcommand)]
     GenData(GenData),
+    /// Train a SAC policy on a posterior's dynamics model (model rollouts from the target data's
+    /// observations; `[sac]` of the configuration) and save it; `pacoh build-image --policy` puts its actor on
+    /// the car.
+    TrainPolicy(crate::commands::TrainPolicyArgs),
     /// Write a model image: from a trained posterior (`--model`, any architecture the format describes),
     /// or `--random`, an untrained ensemble with the car's dimensions (state 6 + action 2 → state change
     /// 6, 9 particles).
@@ -47,6 +51,10 @@ pub enum Command {
         /// A posterior file from `pacoh adapt`: its particles, normalisation and likelihood stds.
         #[arg(long, conflicts_with = "random", required_unless_present = "random")]
         model: Option<PathBuf>,
+        /// With --model: a policy file from `pacoh train-policy`; its actor goes into the image (format
+        /// version 2) and the car runs it instead of planning. It must fit the model (observations → actions).
+        #[arg(long, requires = "model")]
+        policy: Option<PathBuf>,
         /// Draw the weights at random (Glorot-uniform, independently per particle).
         #[arg(long)]
         random: bool,
@@ -153,6 +161,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => commands::eval(&a),
         Command::MetaEval(a) => commands::meta_eval(&a),
         Command::GenData(g) => commands::gen_data(&g),
+        Command::TrainPolicy(a) => commands::train_policy(&a),
         Command::Experiment(a) => crate::experiment::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
@@ -160,19 +169,58 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Episode(a) => serial::episode(&a),
         Command::BuildImage {
             model: Some(model),
+            policy,
             out,
             ..
         } => {
             let post = model_file::load_posterior(&model)?;
-            let bytes = export::posterior_image(&post)?;
+            let bytes = match &policy {
+                None => export::posterior_image(&post)?,
+                Some(path) => {
+                    let pol = model_file::load_policy(path)?;
+                    let (ds, da) = (
+                        post.shape.output_dim,
+                        post.shape.input_dim - post.shape.output_dim,
+                    );
+                    if pol.state_dim != ds || pol.action_dim != da {
+                        bail!(
+                            "{} is a policy for {} observations → {} actions; the model {} has {ds} → {da}",
+                            path.display(),
+                            pol.state_dim,
+                            pol.action_dim,
+                            model.display()
+                        );
+                    }
+                    let (shape, params) = pol.deploy_network();
+                    export::image_with_actor(
+                        &post,
+                        Some(export::ActorExport {
+                            shape: &shape,
+                            params: &params,
+                            low: &pol.low,
+                            high: &pol.high,
+                        }),
+                    )?
+                }
+            };
             let image = ModelImage::parse(&bytes)?;
             images::write_atomically(&out, &bytes)?;
             println!(
-                "wrote {} ({} bytes): {}, firmware preset: {}",
+                "wrote {} ({} bytes, format version {}): {}, firmware preset: {}{}",
                 out.display(),
                 bytes.len(),
+                image.version(),
                 image.arch(),
-                Preset::of(image.arch()).map_or("none", |p| p.name)
+                Preset::of(image.arch()).map_or("none", |p| p.name),
+                image.actor().map_or(String::new(), |a| format!(
+                    "; SAC actor {}{}",
+                    a.arch,
+                    if pacoh_core::presets::is_car_actor(&image) {
+                        " (the car runs it instead of planning)"
+                    } else {
+                        ""
+                    }
+                ))
             );
             Ok(())
         }
@@ -181,6 +229,7 @@ pub fn run(cli: Cli) -> Result<()> {
             random,
             seed,
             arch,
+            policy: _,
             activation,
             aleatoric_std,
             out,
@@ -209,6 +258,7 @@ pub fn run(cli: Cli) -> Result<()> {
             let bytes = images::read_file(&file)?;
             if bytes.starts_with(&model_file::PRIORS_MAGIC)
                 || bytes.starts_with(&model_file::POSTERIOR_MAGIC)
+                || bytes.starts_with(&model_file::POLICY_MAGIC)
             {
                 let v = model_file::summary(&bytes).with_context(|| file.display().to_string())?;
                 if json {

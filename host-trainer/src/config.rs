@@ -15,6 +15,9 @@
 //! particles_per_prior = 5
 //! iterations = 5000
 //! prior_scaling = "dataset-size"   # or "sqrt-dataset-size"
+//! [sac]                        # SAC on the model (see `sac::SacConfig`), for `pacoh train-policy`
+//! actor_hidden = [64, 64]
+//! gradient_steps = 40000
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -92,6 +95,8 @@ pub struct Config {
     pub meta_train: MetaConfig,
     /// Posterior inference on a target task.
     pub adapt: PosteriorConfig,
+    /// SAC on a trained model (`pacoh train-policy`).
+    pub sac: crate::sac::SacConfig,
 }
 
 fn positive(v: f64, what: &str) -> Result<()> {
@@ -152,6 +157,7 @@ impl Config {
 
     /// Checks every value.
     pub fn check(&self) -> Result<()> {
+        self.sac.check()?;
         if self.model.hidden.is_empty() || self.model.hidden.len() > 64 {
             bail!("model.hidden must list 1 to 64 layer widths");
         }

@@ -6,7 +6,15 @@
 //! - `pacoh-rl-greedy`: meta-learned priors, planning on the mean;
 //! - `hucrl`: BNN-SVGD with a fixed prior (no meta-learning), optimistic;
 //! - `pets-ds`: BNN-SVGD with a fixed prior, next states sampled from `N(μ, σ²)`;
+//! - `pacoh-rl-sac`: meta-learned priors, a SAC policy trained on the posterior (greedy, next states sampled
+//!   from `N(μ, σ²)` as configured in `[sac]`) runs the episode instead of the planner (seed 1 §V-B, Fig. 7);
+//! - `pets-sac`: the same with the fixed-prior BNN (no meta-learning);
 //! - `oracle`: iCEM on the true plant.
+//!
+//! The SAC agents keep one SAC agent per test task and train it further after every re-fit
+//! (`sac.gradient_steps` per episode), from start states drawn from all of the task's real observations so
+//! far (MBPO). On the car (`planner = "device"` or `--via-firmware`) the actor is exported into the model
+//! image and the car runs it (`pacoh_core::actor`).
 //!
 //! The first episode of a meta-learning agent plans on networks drawn from its priors; the agents without
 //! meta-learning have no model yet and explore with the colored-noise policy. Test-task data never enters
@@ -43,7 +51,19 @@ use pacoh_core::presets::{CAR_PLAN_DIM, CarPlanner};
 use pacoh_core::protocol::{PolicyKind, Request, Response};
 
 /// The agents.
-pub const AGENTS: &[&str] = &["pacoh-rl", "pacoh-rl-greedy", "hucrl", "pets-ds", "oracle"];
+pub const AGENTS: &[&str] = &[
+    "pacoh-rl",
+    "pacoh-rl-greedy",
+    "hucrl",
+    "pets-ds",
+    "pacoh-rl-sac",
+    "pets-sac",
+    "oracle",
+];
+
+/// Start states of the SAC rollouts before any real data of the test task exists (a meta agent's first
+/// episode): observations of this many resets of the plant, the initial-state distribution a user knows.
+const RESET_STARTS: u64 = 32;
 
 /// `pacoh experiment`: a `--config` file and flags that override it.
 #[derive(Debug, Args)]
@@ -190,6 +210,8 @@ pub struct ExperimentConfig {
     pub meta_train: MetaConfig,
     /// Posterior re-fits.
     pub adapt: PosteriorConfig,
+    /// SAC of the `-sac` agents (`gradient_steps` per episode).
+    pub sac: crate::sac::SacConfig,
 }
 
 impl Default for ExperimentConfig {
@@ -216,6 +238,10 @@ impl Default for ExperimentConfig {
                 particles_per_prior: 3,
                 particles: 9,
                 ..PosteriorConfig::default()
+            },
+            sac: crate::sac::SacConfig {
+                gradient_steps: 3000,
+                ..crate::sac::SacConfig::default()
             },
         }
     }
@@ -311,6 +337,23 @@ impl ExperimentConfig {
                 );
             }
         }
+        let sac = e.agents.iter().any(|g| g.ends_with("-sac"));
+        if sac && (e.via_firmware || e.planner == "device") {
+            let car_actor = self.sac.actor_hidden == [32, 32] || self.sac.actor_hidden == [64, 64];
+            if !car_actor
+                || !matches!(
+                    self.sac.activation,
+                    crate::config::ActivationName::Relu | crate::config::ActivationName::Tanh
+                )
+            {
+                bail!("the car runs 2×32 or 2×64 actors: sac.actor_hidden [32, 32] or [64, 64]");
+            }
+            if matches!(self.sac.mode, crate::sac::SacMode::Optimistic { .. }) {
+                bail!(
+                    "the car runs the actor's true actions only; the SAC agents here are greedy (sac.mode greedy-sample or greedy-mean)"
+                );
+            }
+        }
         if (e.via_firmware || e.planner == "device") && e.agents.iter().any(|g| g == "pets-ds") {
             bail!(
                 "pets-ds samples next states, which the car's planner does not do: use planner = \"host\""
@@ -371,6 +414,7 @@ impl ExperimentConfig {
             model: self.model.clone(),
             meta_train: self.meta_train.clone(),
             adapt: self.adapt.clone(),
+            sac: self.sac.clone(),
         }
         .check()
     }
@@ -678,9 +722,10 @@ fn run_agent(
     let shape = shape_for(cfg, ds, da);
     let ep_seed = |k: usize| 10_000 * seed + 100 * ti as u64 + k as u64;
     let mut rows = Vec::new();
-    let mut push = |rows: &mut Vec<Row>, k: usize, ret: f64, steps: usize, secs: f64, fit: f64| {
+    let mut push = |rows: &mut Vec<Row>, k: usize, ret: f64, steps: usize, secs: [f64; 3]| {
+        let [secs, fit, policy_seconds] = secs;
         let r = Row {
-            policy_seconds: 0.0,
+            policy_seconds,
             agent: agent.to_string(),
             seed,
             task: task.to_string(),
@@ -703,7 +748,13 @@ fn run_agent(
                 ep_seed(k)
             };
             let r = oracle_episodes(plant.as_mut(), icem, 1, reset)?.remove(0);
-            push(&mut rows, k, r.episode_return, r.steps, r.seconds, 0.0);
+            push(
+                &mut rows,
+                k,
+                r.episode_return,
+                r.steps,
+                [r.seconds, 0.0, 0.0],
+            );
         }
         return Ok(rows);
     }
@@ -712,10 +763,20 @@ fn run_agent(
             beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
         },
         "hucrl" => Exploration::Optimistic { beta: e.hucrl_beta },
-        "pacoh-rl-greedy" => Exploration::Greedy,
+        "pacoh-rl-greedy" | "pacoh-rl-sac" | "pets-sac" => Exploration::Greedy,
         _ => Exploration::Sampled { seed },
     };
     let meta = agent.starts_with("pacoh-rl");
+    let sac_agent = agent.ends_with("-sac");
+    let mut sac: Option<crate::sac::Sac> = None;
+    let mut policy: Option<crate::sac::Policy> = None;
+    // Before the first real observation: resets of the plant (see RESET_STARTS).
+    let reset_starts: Vec<Vec<f32>> = (0..RESET_STARTS)
+        .map(|i| {
+            plant.reset(0x5EED_0000 + 1000 * seed + i);
+            plant.observe().iter().map(|&v| v as f32).collect()
+        })
+        .collect();
     let l = cfg.adapt.particles_per_prior;
     let mut rng = ChaCha8Rng::seed_from_u64(seed * 7919 + ti as u64);
     let mut trans: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = Vec::new();
@@ -758,8 +819,47 @@ fn run_agent(
     };
     let mut next_seq = 0u32;
     for k in 0..e.episodes {
-        let image = match (&post, on_device) {
-            (Some(pm), true) => Some(crate::export::posterior_image(pm)?),
+        // A SAC agent trains its policy on the current posterior (further, after the first time).
+        let mut policy_secs = 0.0;
+        if let (true, Some(pm)) = (sac_agent, &post) {
+            let t0 = Instant::now();
+            let ds_norm = |v: &[f32]| v[..ds].to_vec();
+            let (mean, std) = (ds_norm(&pm.norm.input_mean), ds_norm(&pm.norm.input_std));
+            let agent_sac = match sac.as_mut() {
+                Some(s) => {
+                    s.set_obs_normalization(mean, std)?;
+                    s
+                }
+                None => sac.insert(crate::sac::Sac::new(
+                    crate::sac::EnvSpec::unit_actions(task_reward, mean, std),
+                    cfg.sac.clone(),
+                    seed * 7919 + ti as u64,
+                )?),
+            };
+            let real: Vec<Vec<f32>> = trans.iter().map(|t| t.0.clone()).collect();
+            let starts = if real.is_empty() {
+                &reset_starts
+            } else {
+                &real
+            };
+            agent_sac.train_steps(pm, starts, cfg.sac.gradient_steps, |_| {})?;
+            policy = Some(agent_sac.policy());
+            policy_secs = t0.elapsed().as_secs_f64();
+        }
+        let image = match (&post, on_device, &policy) {
+            (Some(pm), true, Some(pol)) => {
+                let (shape, params) = pol.deploy_network();
+                Some(crate::export::image_with_actor(
+                    pm,
+                    Some(crate::export::ActorExport {
+                        shape: &shape,
+                        params: &params,
+                        low: &pol.low,
+                        high: &pol.high,
+                    }),
+                )?)
+            }
+            (Some(pm), true, None) => Some(crate::export::posterior_image(pm)?),
             _ => None,
         };
         if let Some(l) = link.as_mut() {
@@ -815,8 +915,7 @@ fn run_agent(
                 k,
                 summary.episode_return,
                 summary.steps as usize,
-                secs,
-                t1.elapsed().as_secs_f64(),
+                [secs, t1.elapsed().as_secs_f64(), policy_secs],
             );
             continue;
         }
@@ -853,6 +952,11 @@ fn run_agent(
                         act.iter_mut().for_each(|v| *v = 0.0);
                     }
                     act.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
+                }
+                (Some(_), None, _) if policy.is_some() => {
+                    if let Some(pol) = &policy {
+                        act = pol.act(obs);
+                    }
                 }
                 (Some(pm), _, _) => {
                     let mut obj =
@@ -897,8 +1001,7 @@ fn run_agent(
             k,
             r.episode_return,
             r.steps,
-            r.seconds,
-            t0.elapsed().as_secs_f64(),
+            [r.seconds, t0.elapsed().as_secs_f64(), policy_secs],
         );
     }
     Ok(rows)
@@ -968,8 +1071,13 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                         r.episode, r.ret
                     ));
                     bar.suspend(|| {
+                        let sac = if r.policy_seconds > 0.0 {
+                            format!(", SAC before it {:.1} s", r.policy_seconds)
+                        } else {
+                            String::new()
+                        };
                         eprintln!(
-                            "seed {seed} task {task} {agent}: episode {} return {:.2} ({} steps, {:.1} s, re-fit {:.1} s)",
+                            "seed {seed} task {task} {agent}: episode {} return {:.2} ({} steps, {:.1} s, re-fit {:.1} s{sac})",
                             r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
                         )
                     });

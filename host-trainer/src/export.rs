@@ -79,7 +79,8 @@ pub fn actor_arch_of(s: &MlpShape) -> Result<pacoh_core::ActorArch> {
         );
     }
     let small = |v: usize, what: &str| -> Result<u16> {
-        u16::try_from(v).map_err(|_| anyhow::anyhow!("actor {what} {v} does not fit the image format"))
+        u16::try_from(v)
+            .map_err(|_| anyhow::anyhow!("actor {what} {v} does not fit the image format"))
     };
     Ok(pacoh_core::ActorArch {
         state_dim: small(s.input_dim, "input dimension")?,
@@ -125,12 +126,14 @@ pub fn image_with_actor(p: &Posterior, actor: Option<ActorExport<'_>>) -> Result
         norm: &p.norm,
         weights: &weights,
         aleatoric_std: Some(&aleatoric),
-        actor: actor.zip(actor_arch.as_ref()).map(|(a, arch)| pacoh_core::ActorContents {
-            arch,
-            weights: &actor_weights,
-            low: a.low,
-            high: a.high,
-        }),
+        actor: actor
+            .zip(actor_arch.as_ref())
+            .map(|(a, arch)| pacoh_core::ActorContents {
+                arch,
+                weights: &actor_weights,
+                low: a.low,
+                high: a.high,
+            }),
     })
 }
 
@@ -189,6 +192,121 @@ mod tests {
     use pacoh_core::{Activation, ModelImage, NormStats, Prediction, Target};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// A car posterior (2×32, 9 particles) with a non-trivial state normalisation, and a random actor.
+    fn car_posterior_and_policy(width: usize, act: Activation) -> (Posterior, crate::sac::Policy) {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let shape = MlpShape {
+            input_dim: 8,
+            hidden: vec![32, 32],
+            output_dim: 6,
+            activation: Activation::Relu,
+        };
+        let particles: Vec<Vec<f32>> = (0..9)
+            .map(|_| {
+                (0..shape.n_params() + 6)
+                    .map(|_| rng.random_range(-0.5f32..0.5))
+                    .collect()
+            })
+            .collect();
+        let mean: Vec<f32> = (0..8).map(|k| 0.3 * k as f32 - 1.0).collect();
+        let std: Vec<f32> = (0..8).map(|k| 0.5 + 0.2 * k as f32).collect();
+        let post = Posterior {
+            shape,
+            norm: NormStats::from_slices(&mean, &std, &[0.0; 6], &[1.0; 6]).unwrap(),
+            target: Target::Delta,
+            particles,
+        };
+        let actor = MlpShape {
+            input_dim: 6,
+            hidden: vec![width, width],
+            output_dim: 4,
+            activation: act,
+        };
+        let mut params = vec![0.0; actor.n_params()];
+        actor.glorot_init(&mut rng, &mut params);
+        let policy = crate::sac::Policy {
+            shape: actor,
+            params,
+            obs_mean: mean[..6].to_vec(),
+            obs_std: std[..6].to_vec(),
+            low: vec![-1.0; 2],
+            high: vec![1.0; 2],
+            action_dim: 2,
+            state_dim: 6,
+            mode: crate::sac::SacMode::GreedySample,
+        };
+        (post, policy)
+    }
+
+    #[test]
+    fn the_cars_actor_acts_as_the_host_policy() {
+        // host (`Policy::act`, nalgebra) == core (`presets::act_car` on the exported image), within rounding
+        for (width, act) in [(64, Activation::Relu), (32, Activation::Tanh)] {
+            let (post, policy) = car_posterior_and_policy(width, act);
+            let (shape, params) = policy.deploy_network();
+            let bytes = image_with_actor(
+                &post,
+                Some(ActorExport {
+                    shape: &shape,
+                    params: &params,
+                    low: &policy.low,
+                    high: &policy.high,
+                }),
+            )
+            .unwrap();
+            let image = ModelImage::parse(&bytes).unwrap();
+            assert_eq!(image.version(), 2);
+            assert!(pacoh_core::presets::is_car_actor(&image));
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut worst = 0.0f32;
+            for _ in 0..50 {
+                let obs: [f32; 6] = std::array::from_fn(|_| rng.random_range(-3.0f32..3.0));
+                let host = policy.act(&obs);
+                let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
+                for (h, c) in host.iter().zip(core) {
+                    worst = worst.max((h - c).abs());
+                }
+            }
+            assert!(worst < 1e-5, "host vs core actor: {worst}");
+            // the ensemble part is the planning image's
+            let plain = posterior_image(&post).unwrap();
+            let plain = ModelImage::parse(&plain).unwrap();
+            assert!(
+                image
+                    .ensemble_weights()
+                    .iter()
+                    .eq(plain.ensemble_weights().iter())
+            );
+        }
+    }
+
+    #[test]
+    fn an_actor_for_other_dimensions_is_refused() {
+        let (post, _) = car_posterior_and_policy(32, Activation::Relu);
+        for (input_dim, output_dim) in [(5, 2), (6, 3)] {
+            let shape = MlpShape {
+                input_dim,
+                hidden: vec![32, 32],
+                output_dim,
+                activation: Activation::Relu,
+            };
+            let params = vec![0.1; shape.n_params()];
+            let bounds = vec![1.0; output_dim];
+            let low: Vec<f32> = bounds.iter().map(|b| -b).collect();
+            let e = image_with_actor(
+                &post,
+                Some(ActorExport {
+                    shape: &shape,
+                    params: &params,
+                    low: &low,
+                    high: &bounds,
+                }),
+            )
+            .unwrap_err();
+            assert!(format!("{e:#}").contains("actor does not fit"), "{e:#}");
+        }
+    }
 
     #[test]
     fn an_image_reads_back_as_the_posterior_it_came_from() {

@@ -1,6 +1,7 @@
-//! Versioned files for meta-learned priors (`pacoh meta-train`) and trained posteriors (`pacoh adapt`).
+//! Versioned files for meta-learned priors (`pacoh meta-train`), trained posteriors (`pacoh adapt`) and SAC
+//! policies (`pacoh train-policy`).
 //!
-//! Layout: 8-byte magic (`PCOHPRIO` or `PCOHPOST`), format version (u16, little-endian), the contents
+//! Layout: 8-byte magic (`PCOHPRIO`, `PCOHPOST` or `PCOHPOLI`), format version (u16, little-endian), the contents
 //! as postcard, then a CRC-32C (little-endian) of everything before it. Every `f32` is stored bit for bit,
 //! so a file loads back exactly. Files are written atomically (temporary file, then rename).
 
@@ -14,6 +15,7 @@ use crate::bnn::Posterior;
 use crate::images::write_atomically;
 use crate::metrics::mean_std;
 use crate::pacoh::Priors;
+use crate::sac::Policy;
 
 /// Version of both file kinds written by this build.
 pub const FILE_VERSION: u16 = 1;
@@ -21,6 +23,8 @@ pub const FILE_VERSION: u16 = 1;
 pub const PRIORS_MAGIC: [u8; 8] = *b"PCOHPRIO";
 /// Magic of a posterior file.
 pub const POSTERIOR_MAGIC: [u8; 8] = *b"PCOHPOST";
+/// Magic of a policy file.
+pub const POLICY_MAGIC: [u8; 8] = *b"PCOHPOLI";
 
 const CRC: crc::Crc<u32> = pacoh_core::image::IMAGE_CRC;
 
@@ -42,6 +46,8 @@ fn decode<T: DeserializeOwned>(magic: [u8; 8], what: &str, bytes: &[u8]) -> Resu
             " (it is a priors file)"
         } else if bytes[..8] == POSTERIOR_MAGIC {
             " (it is a posterior file)"
+        } else if bytes[..8] == POLICY_MAGIC {
+            " (it is a policy file)"
         } else if bytes[..4] == pacoh_core::image::MAGIC {
             " (it is a model image)"
         } else {
@@ -87,6 +93,29 @@ pub fn decode_posterior(bytes: &[u8]) -> Result<Posterior> {
     Ok(p)
 }
 
+/// Serialises a policy.
+pub fn encode_policy(p: &Policy) -> Result<Vec<u8>> {
+    encode(POLICY_MAGIC, p)
+}
+
+/// Parses a policy file's bytes.
+pub fn decode_policy(bytes: &[u8]) -> Result<Policy> {
+    let p: Policy = decode(POLICY_MAGIC, "policy", bytes)?;
+    p.check()?;
+    Ok(p)
+}
+
+/// Writes a policy to `path` atomically.
+pub fn save_policy(path: &Path, p: &Policy) -> Result<()> {
+    write_atomically(path, &encode_policy(p)?)
+}
+
+/// Reads a policy from `path`.
+pub fn load_policy(path: &Path) -> Result<Policy> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    decode_policy(&bytes).with_context(|| path.display().to_string())
+}
+
 /// Writes priors to `path` atomically.
 pub fn save_priors(path: &Path, p: &Priors) -> Result<()> {
     write_atomically(path, &encode_priors(p)?)
@@ -113,6 +142,14 @@ pub fn load_posterior(path: &Path) -> Result<Posterior> {
 /// of the network parameters and the likelihood std in data units.
 pub fn summary(bytes: &[u8]) -> Result<serde_json::Value> {
     use serde_json::json;
+    if bytes.starts_with(&POLICY_MAGIC) {
+        let p = decode_policy(bytes)?;
+        return Ok(
+            json!({"kind": "policy", "version": FILE_VERSION, "shape": p.shape, "parameters": p.params.len(),
+                  "state_dim": p.state_dim, "action_dim": p.action_dim, "mode": p.mode,
+                  "low": p.low, "high": p.high}),
+        );
+    }
     if bytes.starts_with(&PRIORS_MAGIC) {
         let p = decode_priors(bytes)?;
         let n = p.shape.n_params();
@@ -169,6 +206,11 @@ pub fn summary_text(v: &serde_json::Value) -> String {
                 "{} priors: {}",
                 v["priors"].as_array().map_or(0, Vec::len),
                 v["priors"]
+            )
+        } else if v["kind"] == "policy" {
+            format!(
+                "SAC actor (means and log-stds), {} observations → {} actions in [{}, {}], trained {}",
+                v["state_dim"], v["action_dim"], v["low"], v["high"], v["mode"]
             )
         } else {
             format!(

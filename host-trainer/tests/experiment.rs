@@ -211,3 +211,76 @@ fn through_the_firmware_equals_the_cars_planner_in_process() {
     .unwrap_err();
     assert!(format!("{e:#}").contains("firmware's ensembles"), "{e:#}");
 }
+
+#[test]
+fn sac_agents_through_the_firmware_equal_the_actor_in_process() {
+    // The SAC agents' actor is exported into the model image; the car runs it instead of planning. Through the
+    // virtual MCU (image flashed over the serial protocol, log pulled back) the returns equal those of the
+    // same actor run by the car's code in process; on the host, `Policy::act` drives the plant.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sac.toml");
+    std::fs::write(
+        &config,
+        "[sac]\ngradient_steps = 150\nbatch_size = 32\nlearning_starts = 64\nrollouts = 8\nrollout_len = 8\n\
+         critic_hidden = [32, 32]\nactor_hidden = [32, 32]\n",
+    )
+    .unwrap();
+    let go = |mode: &str, name: &str| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--config",
+            config.to_str().unwrap(),
+            "--env",
+            "car",
+            "--agents",
+            "pacoh-rl-sac,pets-sac",
+            "--train-tasks",
+            "2",
+            "--meta-episodes",
+            "1",
+            "--test-tasks",
+            "1",
+            "--episodes",
+            "3",
+            "--meta-iterations",
+            "20",
+            "--adapt-iterations",
+            "20",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(mode.split(' ').filter(|s| !s.is_empty()));
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        csv.lines().map(String::from).collect::<Vec<_>>()
+    };
+    let returns = |rows: &[String]| -> Vec<String> {
+        rows.iter()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    let device = go("--planner device", "device");
+    let firmware = go("--via-firmware", "firmware");
+    assert_eq!(device.len(), 1 + 2 * 3);
+    assert_eq!(returns(&device), returns(&firmware));
+    // SAC trains before every episode of the meta agent (on prior samples first), and from the second on
+    // for pets-sac (its first episode explores)
+    let policy_secs = |agent: &str| -> Vec<f64> {
+        device
+            .iter()
+            .filter(|l| l.starts_with(&format!("{agent},")))
+            .map(|l| l.split(',').nth(9).unwrap().parse().unwrap())
+            .collect()
+    };
+    assert!(policy_secs("pacoh-rl-sac").iter().all(|&s| s > 0.0));
+    let pets = policy_secs("pets-sac");
+    assert!(
+        pets[0] == 0.0 && pets[1..].iter().all(|&s| s > 0.0),
+        "{pets:?}"
+    );
+    // the host runs the same agents with Policy::act on any plant
+    let host = go("", "host");
+    assert_eq!(host.len(), 1 + 2 * 3);
+}
