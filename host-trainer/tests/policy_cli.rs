@@ -1,0 +1,204 @@
+//! `pacoh train-policy` and `build-image --policy` end to end on the car's logs at toy scale: a posterior
+//! adapted from collected logs, a SAC policy trained on it, the image with the actor (format version 2) that
+//! the car's code runs, and one-line refusals of a policy for other dimensions.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use pacoh_core::protocol::PolicyKind;
+
+fn pacoh(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout.clone()).unwrap()
+}
+
+const TINY: &str = "
+[model]
+hidden = [32, 32]
+[adapt]
+iterations = 60
+particles_per_prior = 3
+particles = 9
+[sac]
+actor_hidden = [32, 32]
+critic_hidden = [32, 32]
+batch_size = 32
+learning_starts = 64
+rollouts = 8
+rollout_len = 8
+";
+
+fn logs(dir: &Path, plant: &str, task: &str) -> PathBuf {
+    let out = dir.join(plant);
+    let plan = firmware_sim::collect::CollectPlan {
+        plant: plant.into(),
+        tasks: vec![task.into()],
+        episodes: 2,
+        policy: PolicyKind::Random {
+            beta: 2.0,
+            scale: 0.5,
+        },
+        seed: 1,
+        max_steps: Some(60),
+        transitions: None,
+    };
+    firmware_sim::collect::collect(&plan, &out).unwrap();
+    out
+}
+
+#[test]
+fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = d.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let car = logs(d, "car", "slick-slick-200g-fast");
+    let post = d.join("post.pacoh");
+    ok(&pacoh(&[
+        "adapt",
+        "--data",
+        s(&car),
+        "--out",
+        s(&post),
+        "--config",
+        s(&cfg),
+    ]));
+    let pol = d.join("policy.pacoh");
+    let out = ok(&pacoh(&[
+        "train-policy",
+        "--model",
+        s(&post),
+        "--data",
+        s(&car),
+        "--out",
+        s(&pol),
+        "--steps",
+        "100",
+        "--config",
+        s(&cfg),
+        "--eval-task",
+        "slick-slick-200g-fast",
+    ]));
+    assert!(out.contains("100 gradient steps"), "{out}");
+    assert!(out.contains("return"), "{out}");
+    assert!(d.join("policy.pacoh.config.toml").exists());
+    let same = d.join("again.pacoh");
+    ok(&pacoh(&[
+        "train-policy",
+        "--model",
+        s(&post),
+        "--data",
+        s(&car),
+        "--out",
+        s(&same),
+        "--steps",
+        "100",
+        "--config",
+        s(&cfg),
+    ]));
+    assert_eq!(
+        std::fs::read(&pol).unwrap(),
+        std::fs::read(&same).unwrap(),
+        "same seed, same policy"
+    );
+    let info = ok(&pacoh(&["inspect", s(&pol)]));
+    assert!(info.contains("policy file"), "{info}");
+    let img = d.join("car.img");
+    let out = ok(&pacoh(&[
+        "build-image",
+        "--model",
+        s(&post),
+        "--policy",
+        s(&pol),
+        "--out",
+        s(&img),
+    ]));
+    assert!(out.contains("format version 2"), "{out}");
+    assert!(out.contains("the car runs it"), "{out}");
+    let info = ok(&pacoh(&["inspect", s(&img)]));
+    assert!(info.contains("SAC actor"), "{info}");
+    // the car's code runs the actor on the image: what the host policy computes
+    let bytes = std::fs::read(&img).unwrap();
+    let image = pacoh_core::ModelImage::parse(&bytes).unwrap();
+    let policy = pacoh_host::model_file::load_policy(&pol).unwrap();
+    let obs = [-1.0f32, -1.4, 1.57, 0.3, 0.0, -0.2];
+    let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
+    for (h, c) in policy.act(&obs).iter().zip(core) {
+        assert!((h - c).abs() < 1e-5, "{h} vs {c}");
+    }
+
+    // a policy for the pendulum does not fit the car's model: one error line, nothing written
+    let pend = logs(d, "pendulum", "default");
+    let ppost = d.join("pend-post.pacoh");
+    ok(&pacoh(&[
+        "adapt",
+        "--data",
+        s(&pend),
+        "--out",
+        s(&ppost),
+        "--config",
+        s(&cfg),
+    ]));
+    let ppol = d.join("pend-policy.pacoh");
+    ok(&pacoh(&[
+        "train-policy",
+        "--model",
+        s(&ppost),
+        "--data",
+        s(&pend),
+        "--env",
+        "pendulum",
+        "--out",
+        s(&ppol),
+        "--steps",
+        "20",
+        "--config",
+        s(&cfg),
+    ]));
+    let bad = d.join("bad.img");
+    let o = pacoh(&[
+        "build-image",
+        "--model",
+        s(&post),
+        "--policy",
+        s(&ppol),
+        "--out",
+        s(&bad),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("policy for 3 observations"), "{err}");
+    assert!(!bad.exists());
+    // and the car's model is not a pendulum model
+    let o = pacoh(&[
+        "train-policy",
+        "--model",
+        s(&post),
+        "--data",
+        s(&car),
+        "--env",
+        "pendulum",
+        "--out",
+        s(&d.join("x.pacoh")),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert!(err.contains("is not a dynamics model of pendulum"), "{err}");
+}
