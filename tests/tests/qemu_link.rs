@@ -69,24 +69,21 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
     assert_eq!(link.status().unwrap().active_slot, Some(0));
 }
 
-#[test]
-fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
-    // The compact on-device iCEM (population 32, horizon 10, 3 iterations) planning on a flashed car image,
-    // in QEMU and on the virtual MCU: the same observations and actions, bit for bit.
+/// Flashes `img` into the serial-link firmware in QEMU and into the virtual MCU, runs a `PolicyKind::Model`
+/// episode of `steps` steps on both, and checks that observations and actions are the same bits.
+fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>, Vec<f32>)> {
     use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
     use pacoh_core::protocol::{Request, Response};
     let preset = Preset::by_name("car-2x32").unwrap();
-    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 5, None)
-        .unwrap();
     let policy = PolicyKind::Model { beta: 0.25 };
-    let (setting, seed, steps) = ("grippy-grippy-0g-fast", 9u64, 4u32);
+    let (setting, seed) = ("grippy-grippy-0g-fast", 9u64);
 
     let elf = build_link_firmware(preset).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
     let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
     link.timeout = std::time::Duration::from_secs(20);
-    link.flash(&img, |_, _| {}).unwrap();
+    link.flash(img, |_, _| {}).unwrap();
     let mut plant = by_name("car", Some(setting)).unwrap();
     let got = episode_over_link(&mut link, plant.as_mut(), policy, seed, steps).unwrap();
 
@@ -94,7 +91,7 @@ fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
         .with_planner(pacoh_core::presets::COMPACT_PLAN)
         .unwrap();
     let mut lb = Link::new(Loopback::new(mcu), 1);
-    lb.flash(&img, |_, _| {}).unwrap();
+    lb.flash(img, |_, _| {}).unwrap();
     lb.stream_mut().mcu.trace = Some(Vec::new());
     let r = lb
         .request(&Request::StartEpisode {
@@ -108,4 +105,40 @@ fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     assert_eq!(got.steps.len(), steps as usize);
     assert_eq!(got.steps, want);
     assert!(got.steps.iter().any(|(_, a)| a.iter().any(|&v| v != 0.0)));
+    got.steps
+        .iter()
+        .map(|(o, a)| (o.to_vec(), a.to_vec()))
+        .collect()
+}
+
+#[test]
+fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
+    // The compact on-device iCEM (population 32, horizon 10, 3 iterations) planning on a flashed car image,
+    // in QEMU and on the virtual MCU: the same observations and actions, bit for bit.
+    let preset = Preset::by_name("car-2x32").unwrap();
+    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 5, None)
+        .unwrap();
+    model_episode_equals_the_virtual_mcu(&img, 4);
+}
+
+#[test]
+fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
+    // An image with a 2×64 SAC actor: the firmware runs the actor instead of planning, in QEMU as on the
+    // virtual MCU, bit for bit.
+    let preset = Preset::by_name("car-2x32").unwrap();
+    let actor = pacoh_core::presets::CarActor2x64::arch(pacoh_core::Activation::Relu);
+    let img = pacoh_host::images::random_actor_image(
+        &preset.arch(pacoh_core::Activation::Relu),
+        &actor,
+        6,
+    )
+    .unwrap();
+    let steps = model_episode_equals_the_virtual_mcu(&img, 40);
+    // and every action is the actor's (not a plan)
+    let image = pacoh_core::ModelImage::parse(&img).unwrap();
+    for (obs, action) in steps {
+        let obs: [f32; 6] = obs.try_into().unwrap();
+        let want = pacoh_core::presets::act_car(&image, &obs).unwrap();
+        assert_eq!(action, want.to_vec());
+    }
 }
