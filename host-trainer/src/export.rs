@@ -10,27 +10,40 @@ use crate::bnn::Posterior;
 use crate::images::encode;
 use crate::net::MlpShape;
 
-/// The image architecture of a posterior; refused when the image format cannot describe it (hidden layers
-/// of different widths, sizes beyond the format's limits).
-pub fn arch_of(p: &Posterior) -> Result<Arch> {
-    let s = &p.shape;
+/// A count as the image format's 16-bit field; `what` names it in the error.
+fn small(v: usize, what: &str) -> Result<u16> {
+    u16::try_from(v).map_err(|_| anyhow::anyhow!("{what} {v} does not fit the image format"))
+}
+
+/// `(input_dim, output_dim, width, depth)` of `s` as the image format stores them; refused for hidden
+/// layers of different widths or sizes beyond the format's fields (`what` names the network).
+fn image_sizes(s: &MlpShape, what: &str) -> Result<(u16, u16, u16, u8)> {
     let width = s.hidden[0];
     if s.hidden.iter().any(|&w| w != width) {
         bail!(
-            "the model image needs hidden layers of one width, this model has {:?}",
+            "the model image needs {what} hidden layers of one width, this one has {:?}",
             s.hidden
         );
     }
-    let small = |v: usize, what: &str| -> Result<u16> {
-        u16::try_from(v).map_err(|_| anyhow::anyhow!("{what} {v} does not fit the image format"))
-    };
+    Ok((
+        small(s.input_dim, &format!("{what} input dimension"))?,
+        small(s.output_dim, &format!("{what} output dimension"))?,
+        small(width, &format!("{what} width"))?,
+        u8::try_from(s.hidden.len())
+            .map_err(|_| anyhow::anyhow!("{what}: too many hidden layers"))?,
+    ))
+}
+
+/// The image architecture of a posterior; refused when the image format cannot describe it (hidden layers
+/// of different widths, sizes beyond the format's limits).
+pub fn arch_of(p: &Posterior) -> Result<Arch> {
+    let (input_dim, output_dim, width, depth) = image_sizes(&p.shape, "model")?;
     let arch = Arch {
-        input_dim: small(s.input_dim, "input dimension")?,
-        output_dim: small(s.output_dim, "output dimension")?,
-        width: small(width, "width")?,
-        depth: u8::try_from(s.hidden.len())
-            .map_err(|_| anyhow::anyhow!("too many hidden layers"))?,
-        activation: s.activation,
+        input_dim,
+        output_dim,
+        width,
+        depth,
+        activation: p.shape.activation,
         particles: small(p.particles.len(), "particle count")?,
         target: p.target,
     };
@@ -71,23 +84,12 @@ pub struct ActorExport<'a> {
 
 /// The image architecture of an actor network.
 pub fn actor_arch_of(s: &MlpShape) -> Result<pacoh_core::ActorArch> {
-    let width = s.hidden[0];
-    if s.hidden.iter().any(|&w| w != width) {
-        bail!(
-            "the model image needs actor hidden layers of one width, this actor has {:?}",
-            s.hidden
-        );
-    }
-    let small = |v: usize, what: &str| -> Result<u16> {
-        u16::try_from(v)
-            .map_err(|_| anyhow::anyhow!("actor {what} {v} does not fit the image format"))
-    };
+    let (state_dim, action_dim, width, depth) = image_sizes(s, "actor")?;
     Ok(pacoh_core::ActorArch {
-        state_dim: small(s.input_dim, "input dimension")?,
-        action_dim: small(s.output_dim, "output dimension")?,
-        width: small(width, "width")?,
-        depth: u8::try_from(s.hidden.len())
-            .map_err(|_| anyhow::anyhow!("too many actor hidden layers"))?,
+        state_dim,
+        action_dim,
+        width,
+        depth,
         activation: s.activation,
     })
 }

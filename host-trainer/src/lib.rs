@@ -5,12 +5,15 @@
 //! - [`net`]: batched MLP forward and backward by hand over nalgebra products; [`optim`]: Adam;
 //!   [`density`]: Gaussian log-densities and the learned-std likelihood; [`svgd`]: eq. (1) of seed 1;
 //! - [`bnn`]: BNN posteriors by SVGD (fixed or meta-learned prior); [`pacoh`]: PACOH-NN meta-learning;
+//!   [`sac`]: Soft Actor-Critic on the learned model (the policy the car runs instead of planning);
 //! - [`data`]: regression and transition datasets from CSV, normalisation, batching;
 //!   [`metrics`]: RMSE, NLL and calibration of the particle mixture;
-//! - [`model_file`]: versioned prior and posterior files; [`export`]: posterior → model image;
+//! - [`model_file`]: versioned prior, posterior and policy files; [`export`]: posterior (and actor) → model
+//!   image;
 //!   [`images`]: building, reading and running model images (format defined once, in `pacoh-core`);
 //! - [`config`]: the TOML configuration; [`sinusoid`]: the PACOH paper's sinusoid benchmark;
-//!   [`experiment`]: the closed loop (iCEM on the posterior, re-fit after every episode) against baselines;
+//!   [`experiment`]: the closed loop (iCEM or SAC on the posterior, re-fit after every episode) against
+//!   baselines;
 //!   [`serial`]: `pacoh status`/`flash`/`pull-logs` over the car's serial link; [`cli`]: the `pacoh`
 //!   subcommands.
 

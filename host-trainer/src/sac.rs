@@ -1739,8 +1739,7 @@ mod tests {
         let env = toy_env(Task::pendulum(false));
         let mut sac = Sac::new(env, small_cfg(), 8).unwrap();
         let obs = [0.3f32, -0.8, 2.0];
-        let before = sac.policy().act(&obs);
-        let q_before = {
+        let q = |sac: &Sac| {
             let mut t = Tape::default();
             let x: Vec<f32> = sac
                 .policy()
@@ -1756,25 +1755,12 @@ mod tests {
             );
             t.output()[0]
         };
+        let before = sac.policy().act(&obs);
+        let q_before = q(&sac);
         sac.set_obs_normalization(vec![1.0, -0.5, 0.3], vec![2.0, 0.7, 6.0])
             .unwrap();
         let after = sac.policy().act(&obs);
-        let q_after = {
-            let mut t = Tape::default();
-            let x: Vec<f32> = sac
-                .policy()
-                .normalize(&obs)
-                .into_iter()
-                .chain([0.2])
-                .collect();
-            net::forward(
-                &sac.critic_shape,
-                &sac.critics[1],
-                DMatrix::from_vec(4, 1, x).as_view(),
-                &mut t,
-            );
-            t.output()[0]
-        };
+        let q_after = q(&sac);
         assert!((before[0] - after[0]).abs() < 1e-5, "{before:?} {after:?}");
         assert!((q_before - q_after).abs() < 1e-5, "{q_before} {q_after}");
         assert!(
