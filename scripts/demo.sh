@@ -7,7 +7,8 @@
 # hardware-like settings through the virtual MCU and meta-train on them, then serve a simulated car on a
 # socket and flash it, run an episode and pull its log with the host tools; finally run a car model image on
 # the real Cortex-M4F firmware under QEMU, which checks its predictions against the host bit for bit.
-# Short runs (a few thousand steps) so that it takes a minute; the full benchmark is in README.md.
+# The closed loop is `pacoh experiment`'s built-in default (a few minutes on 2 cores); the other steps are
+# short runs (a few thousand steps); the full benchmarks are in README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -16,9 +17,10 @@ pacoh=./target/release/pacoh
 out=target/demo
 mkdir -p "$out"
 
-echo "==> the closed loop on the simulated RC car (small scale, about a minute): PACOH-RL vs H-UCRL vs the oracle"
-./target/release/pacoh experiment --env car --agents pacoh-rl,hucrl,oracle --train-tasks 4 --meta-episodes 3 \
-  --test-tasks 1 --episodes 4 --meta-iterations 1000 --adapt-iterations 500 --out "$out/car-experiment"
+echo "==> the closed loop on the simulated RC car, built-in default (a few minutes): PACOH-RL vs H-UCRL vs the oracle"
+# 2 seeds × 2 random test settings × 8 episodes; meta-training on 8 random settings × 4 exploration episodes
+rm -rf "$out/car-experiment"
+$pacoh experiment --out "$out/car-experiment"
 echo
 
 echo "==> PACOH-NN on the sinusoid benchmark (short run)"
@@ -45,7 +47,17 @@ echo "==> the simulated RC car: exploration logs from three settings, PACOH-NN p
 fsim=./target/release/firmware-sim
 $fsim collect --plant car --setting grippy-grippy-0g-slow,slick-grippy-200g-fast,grippy-slick-400g-slow \
   --episodes 3 --seed 1 --out "$out/car-logs"
-$pacoh meta-train --data "$out/car-logs" --out "$out/car-priors.pacoh" --iterations 500 --seed 1
+$pacoh meta-train --data "$out/car-logs" --out "$out/car-priors.pacoh" --config configs/car.toml \
+  --iterations 500 --seed 1
+echo
+
+echo "==> SAC on the car's model: a posterior on a new setting, a policy trained on it, the actor in the image"
+$fsim collect --plant car --setting slick-slick-200g-fast --episodes 3 --seed 2 --out "$out/target-logs"
+$pacoh adapt --priors "$out/car-priors.pacoh" --data "$out/target-logs" --out "$out/car-posterior.pacoh" \
+  --config configs/car.toml --iterations 300
+$pacoh train-policy --model "$out/car-posterior.pacoh" --data "$out/target-logs" --out "$out/car-policy.pacoh" \
+  --config configs/car.toml --steps 2000 --eval-task slick-slick-200g-fast
+$pacoh build-image --model "$out/car-posterior.pacoh" --policy "$out/car-policy.pacoh" --out "$out/car-sac.img"
 echo
 
 echo "==> a simulated car on a socket: status, flash, one episode, pull its log"
@@ -68,3 +80,6 @@ echo
 $pacoh predict "$out/car.img" --input -1.04,-1.42,1.5708,0,0,0,0.2,-0.5
 echo
 ./target/release/firmware-sim qemu "$out/car.img"
+echo
+echo "==> the SAC actor on the Cortex-M4F firmware under QEMU (it runs the actor instead of planning)"
+./target/release/firmware-sim qemu "$out/car-sac.img"

@@ -68,14 +68,14 @@ const RESET_STARTS: u64 = 32;
 /// `pacoh experiment`: a `--config` file and flags that override it.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// TOML configuration (sections `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`; absent
-    /// keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
+    /// TOML configuration (sections `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`,
+    /// `[sac]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole.
     #[arg(long)]
     pub env: Option<String>,
-    /// Agents, comma-separated (pacoh-rl, pacoh-rl-greedy, hucrl, pets-ds, oracle).
+    /// Agents, comma-separated (pacoh-rl, pacoh-rl-greedy, hucrl, pets-ds, pacoh-rl-sac, pets-sac, oracle).
     #[arg(long, value_delimiter = ',')]
     pub agents: Option<Vec<String>>,
     /// Seeds 0..N (task draws, data, models, planners).
@@ -179,14 +179,14 @@ impl Default for ExperimentSection {
         Self {
             env: "car".into(),
             agents: ["pacoh-rl", "hucrl", "oracle"].map(String::from).to_vec(),
-            seeds: 1,
-            train_tasks: 6,
-            meta_episodes: 3,
+            seeds: 2,
+            train_tasks: 8,
+            meta_episodes: 4,
             meta_transitions: None,
             train_task_names: Vec::new(),
             test_tasks: 2,
             test_task_names: Vec::new(),
-            episodes: 5,
+            episodes: 8,
             beta: None,
             hucrl_beta: 1.0,
             exploration_scale: 0.5,
@@ -229,7 +229,7 @@ impl Default for ExperimentConfig {
                 priors: 3,
                 samples_per_prior: 3,
                 batch_size: 32,
-                iterations: 2000,
+                iterations: 3000,
                 ..MetaConfig::default()
             },
             adapt: PosteriorConfig {
