@@ -132,6 +132,10 @@ pub struct ExperimentArgs {
     /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
     pub out: PathBuf,
+    /// Run nothing: write summary.csv and returns.svg from the episodes in OUT so far (a partial or
+    /// interrupted run; the same options as the run).
+    #[arg(long)]
+    pub report: bool,
 }
 
 /// The `[experiment]` section.
@@ -1030,6 +1034,12 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     let mut rows: Vec<Row> = Vec::new();
     if episodes_path.exists() {
         rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;
+    }
+    if a.report {
+        if rows.is_empty() {
+            bail!("{} holds no episodes to report", a.out.display());
+        }
+        return write_summary(&cfg, &a.out, &rows);
     }
     crate::images::write_atomically(&config_path, cfg.to_toml().as_bytes())?;
     let probe = plant::by_name(&e.env, None)?;
