@@ -710,6 +710,7 @@ fn priors_for(
 }
 
 /// Runs one agent on one test task for every episode; returns its rows.
+#[allow(clippy::too_many_arguments)] // the block's coordinates, its inputs and the two progress sinks
 fn run_agent(
     cfg: &ExperimentConfig,
     agent: &str,
@@ -717,8 +718,15 @@ fn run_agent(
     ti: usize,
     task: &str,
     priors: Option<&Priors>,
+    ep_bar: &indicatif::ProgressBar,
     mut on_episode: impl FnMut(&Row),
 ) -> Result<Vec<Row>> {
+    // The current episode's bar: `len` units of `what`.
+    let start_bar = |what: String, len: usize| {
+        ep_bar.reset();
+        ep_bar.set_length(len as u64);
+        ep_bar.set_message(what);
+    };
     let e = &cfg.experiment;
     let icem = cfg.planner;
     let mut plant = plant::by_name(&e.env, Some(task))?;
@@ -751,6 +759,10 @@ fn run_agent(
             } else {
                 ep_seed(k)
             };
+            start_bar(
+                format!("{agent} episode {}: planning on the plant", k + 1),
+                0,
+            );
             let r = oracle_episodes(plant.as_mut(), icem, 1, reset)?.remove(0);
             push(
                 &mut rows,
@@ -846,7 +858,11 @@ fn run_agent(
             } else {
                 &real
             };
-            agent_sac.train_steps(pm, starts, cfg.sac.gradient_steps, |_| {})?;
+            start_bar(
+                format!("{agent} episode {}: SAC gradient steps", k + 1),
+                cfg.sac.gradient_steps,
+            );
+            agent_sac.train_steps(pm, starts, cfg.sac.gradient_steps, |_| ep_bar.inc(1))?;
             policy = Some(agent_sac.policy());
             policy_secs = t0.elapsed().as_secs_f64();
         }
@@ -866,6 +882,8 @@ fn run_agent(
             (Some(pm), true, None) => Some(crate::export::posterior_image(pm)?),
             _ => None,
         };
+        let max_steps = plant.max_steps();
+        start_bar(format!("{agent} episode {}: steps", k + 1), max_steps);
         if let Some(l) = link.as_mut() {
             // Through the firmware: flash the posterior, run the episode on the car, pull its log.
             let t0 = Instant::now();
@@ -975,6 +993,7 @@ fn run_agent(
                 }
             }
             t += 1;
+            ep_bar.inc(1);
             last = Some((obs.to_vec(), act.clone()));
             act
         });
@@ -1046,11 +1065,21 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     let shape = shape_for(&cfg, probe.obs_dim(), probe.action_dim());
     let blocks: usize =
         (0..e.seeds).map(|s| test_tasks(e, s).len()).sum::<usize>() * e.agents.len();
-    let bar = indicatif::ProgressBar::new((blocks * e.episodes) as u64).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, eta {eta} {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    // Two bars: the whole run (episodes) and the current episode (its steps, or SAC's gradient steps).
+    let multi = indicatif::MultiProgress::new();
+    let bar = multi.add(
+        indicatif::ProgressBar::new((blocks * e.episodes) as u64).with_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, eta {eta} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        ),
+    );
+    let ep_bar = multi.add(
+        indicatif::ProgressBar::new(0).with_style(
+            indicatif::ProgressStyle::with_template("         [{bar:30}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        ),
     );
     for seed in 0..e.seeds {
         let needs_priors = e.agents.iter().any(|g| g.starts_with("pacoh-rl"));
@@ -1074,13 +1103,13 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 }
                 // A partial block is run again from its first episode.
                 rows.retain(|r| !done(r));
-                let new = run_agent(&cfg, agent, seed, ti, task, priors.as_ref(), |r| {
+                let new = run_agent(&cfg, agent, seed, ti, task, priors.as_ref(), &ep_bar, |r| {
                     bar.inc(1);
                     bar.set_message(format!(
                         "seed {seed} {task} {agent} ep {}: {:.2}",
                         r.episode, r.ret
                     ));
-                    bar.suspend(|| {
+                    multi.suspend(|| {
                         let sac = if r.policy_seconds > 0.0 {
                             format!(", SAC before it {:.1} s", r.policy_seconds)
                         } else {
@@ -1100,6 +1129,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
             }
         }
     }
+    ep_bar.finish_and_clear();
     bar.finish_and_clear();
     write_summary(&cfg, &a.out, &rows)
 }

@@ -8,6 +8,8 @@ fn experiment(out: &std::path::Path) -> String {
     let args = [
         "pacoh",
         "experiment",
+        "--seeds",
+        "1",
         "--env",
         "pendulum",
         "--agents",
@@ -116,6 +118,8 @@ fn a_learning_agent_improves_on_the_pendulum_within_a_few_episodes() {
     let args = [
         "pacoh",
         "experiment",
+        "--seeds",
+        "1",
         "--env",
         "pendulum",
         "--agents",
@@ -161,6 +165,8 @@ fn through_the_firmware_equals_the_cars_planner_in_process() {
         let mut args = vec![
             "pacoh",
             "experiment",
+            "--seeds",
+            "1",
             "--env",
             "car",
             "--agents",
@@ -230,6 +236,8 @@ fn sac_agents_through_the_firmware_equal_the_actor_in_process() {
         let mut args = vec![
             "pacoh",
             "experiment",
+            "--seeds",
+            "1",
             "--config",
             config.to_str().unwrap(),
             "--env",
