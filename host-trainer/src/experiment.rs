@@ -1190,15 +1190,24 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
     for (name, _) in &windows {
         sum.push_str(&format!(",{name}_pct_oracle"));
     }
-    sum.push('\n');
+    sum.push_str(",first_episode_80pct_oracle\n");
+    // The first episode whose mean return (over seeds and tasks) reaches 80 % of the oracle's mean return
+    // over all its episodes (only for a positive oracle return).
+    let oracle_all = mean("oracle", &|_| true);
+    let first_80 = |agent: &str| -> Option<usize> {
+        (has_oracle && oracle_all > 1e-12)
+            .then(|| (1..=last).find(|&k| mean(agent, &|j| j == k) >= 0.8 * oracle_all))
+            .flatten()
+    };
     let mut out_txt = std::io::stdout().lock();
     writeln!(
         out_txt,
-        "{:<16} {:>12} {:>14} {:>12}   (mean return; % of the oracle)",
+        "{:<16} {:>12} {:>14} {:>12} {:>10}   (mean return; % of the oracle; first episode at ≥ 80 % of it)",
         "agent",
         "episode 1",
         "episodes 1-5",
-        format!("episode {last}")
+        format!("episode {last}"),
+        "≥ 80 %"
     )?;
     for agent in &e.agents {
         let vals: Vec<f64> = windows
@@ -1225,7 +1234,11 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
         for p in &pcts {
             sum.push_str(&format!(",{p}"));
         }
-        sum.push('\n');
+        let reached = first_80(agent);
+        sum.push_str(&format!(
+            ",{}\n",
+            reached.map_or(String::new(), |k| k.to_string())
+        ));
         let cell = |v: f64, p: &str| {
             if p.is_empty() {
                 format!("{v:.2}")
@@ -1235,10 +1248,11 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
         };
         writeln!(
             out_txt,
-            "{agent:<16} {:>12} {:>14} {:>12}",
+            "{agent:<16} {:>12} {:>14} {:>12} {:>10}",
             cell(vals[0], &pcts[0]),
             cell(vals[1], &pcts[1]),
-            cell(vals[2], &pcts[2])
+            cell(vals[2], &pcts[2]),
+            reached.map_or("–".to_string(), |k| format!("ep. {k}"))
         )?;
     }
     crate::images::write_atomically(&out.join("summary.csv"), sum.as_bytes())?;
