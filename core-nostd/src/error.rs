@@ -79,7 +79,8 @@ pub enum ImageError {
         index: usize,
     },
     /// The actor's architecture is out of range or does not fit the dynamics model (its input must be the
-    /// model's state and its output the model's action inputs), or an action bound has `low ≥ high`.
+    /// model's state and its output the model's action inputs), or an action bound has `low ≥ high` (or
+    /// bounds so large that their midpoint or half-width overflows).
     InvalidActor,
     /// The output buffer given to the encoder is too small.
     BufferTooSmall {

@@ -439,7 +439,11 @@ impl<'a> ActorView<'a> {
             .split_at(arch.params())
             .ok_or(ImageError::SizeMismatch)?;
         let (low, high) = bounds.split_at(a).ok_or(ImageError::SizeMismatch)?;
-        if low.iter().zip(high.iter()).any(|(l, h)| l >= h) {
+        let usable = |(l, h): (f32, f32)| {
+            let (mid, half) = crate::actor::bounds_to_mid_half(l, h);
+            l < h && mid.is_finite() && half.is_finite()
+        };
+        if !low.iter().zip(high.iter()).all(usable) {
             return Err(ImageError::InvalidActor);
         }
         Ok(Self {
@@ -496,6 +500,10 @@ impl ImageContents<'_> {
             push(SECTION_ALEATORIC, a.len())?;
         }
         if let Some(a) = &self.actor {
+            let n = usize::from(a.arch.action_dim);
+            if a.weights.len() != a.arch.params() || a.low.len() != n || a.high.len() != n {
+                return Err(ImageError::SizeMismatch);
+            }
             push(SECTION_ACTOR, a.weights.len() + a.low.len() + a.high.len())?;
         }
         Ok(HeaderV1 {

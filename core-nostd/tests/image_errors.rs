@@ -155,7 +155,12 @@ fn actors_for_the_wrong_dimensions_or_bounds_are_refused() {
     assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::InvalidActor));
     // low ≥ high
     let p = good.params();
-    for (low, high) in [(1.0f32, 1.0f32), (2.0, -1.0)] {
+    for (low, high) in [
+        (1.0f32, 1.0f32),
+        (2.0, -1.0),
+        (-3.0e38, 3.0e38),
+        (3.0e38, 3.4e38),
+    ] {
         let b = assemble(
             &pre_v2(),
             &header_v2(
@@ -478,6 +483,35 @@ fn non_finite_and_non_positive_values() {
         ModelImage::parse(&b).err(),
         Some(ImageError::NonPositiveStd { index: 1 })
     );
+}
+
+#[test]
+fn encoder_refuses_actor_parts_of_the_wrong_lengths() {
+    let a = small_arch();
+    let actor = small_actor();
+    let norm = pacoh_core::NormStats::identity(3, 2);
+    let w = vec![0.1; ens_len(&a)];
+    let good = vec![0.1; actor.params()];
+    let short = vec![0.1; actor.params() - 1];
+    // the same total number of values, split wrongly: refused, not shifted
+    for (weights, low, high) in [
+        (&short[..], &[-1.0f32, -1.0][..], &[1.0f32][..]),
+        (&good[..], &[][..], &[1.0, 1.0][..]),
+    ] {
+        let c = pacoh_core::ImageContents {
+            arch: &a,
+            norm: &norm,
+            weights: &w,
+            aleatoric_std: None,
+            actor: Some(pacoh_core::ActorContents {
+                arch: &actor,
+                weights,
+                low,
+                high,
+            }),
+        };
+        assert_eq!(c.encoded_len().err(), Some(ImageError::SizeMismatch));
+    }
 }
 
 #[test]

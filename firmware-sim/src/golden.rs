@@ -48,8 +48,12 @@ pub fn expected_actions(image: &ModelImage<'_>, n: u32) -> Result<Vec<[u32; 2]>>
 
 /// Checks that the firmware's actor actions equal the x86 ones bit for bit.
 pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
-    if got.is_empty() {
-        bail!("the firmware reported no actor actions");
+    if got.len() != crate::qemu::PROBES {
+        bail!(
+            "the firmware reported {} actor actions, not one per probe ({})",
+            got.len(),
+            crate::qemu::PROBES
+        );
     }
     let want = expected_actions(image, got.len() as u32)?;
     for (k, (g, w)) in got.iter().zip(&want).enumerate() {

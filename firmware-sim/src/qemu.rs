@@ -21,6 +21,8 @@ use pacoh_core::probe::{Report, parse_report};
 pub const MODEL_SLOT_ADDR: u32 = 0x000C_0000;
 /// Size of the model slot in bytes.
 pub const MODEL_SLOT_LEN: usize = 256 * 1024;
+/// Probe inputs the firmware reports (its `PROBES`).
+pub const PROBES: usize = 16;
 /// Instructions per SysTick tick under `-icount shift=0` on mps2-an386 (25 MHz core clock, 1 ns per
 /// instruction); the firmware's calibration loop checks it on every run.
 pub const INSTRUCTIONS_PER_TICK: u64 = 40;

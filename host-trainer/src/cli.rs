@@ -180,11 +180,12 @@ pub fn run(cli: Cli) -> Result<()> {
                 None => export::posterior_image(&post)?,
                 Some(path) => {
                     let pol = model_file::load_policy(path)?;
-                    let (ds, da) = (
-                        post.shape.output_dim,
-                        post.shape.input_dim - post.shape.output_dim,
-                    );
-                    if pol.state_dim != ds || pol.action_dim != da {
+                    let ds = post.shape.output_dim;
+                    let da = post.shape.input_dim.saturating_sub(ds);
+                    if post.target != pacoh_core::Target::Delta
+                        || pol.state_dim != ds
+                        || pol.action_dim != da
+                    {
                         bail!(
                             "{} is a policy for {} observations → {} actions; the model {} has {ds} → {da}",
                             path.display(),
@@ -193,6 +194,9 @@ pub fn run(cli: Cli) -> Result<()> {
                             model.display()
                         );
                     }
+                    // The car standardises the actor's input with the image's (the model's) normalisation.
+                    let pol =
+                        pol.renormalized(&post.norm.input_mean[..ds], &post.norm.input_std[..ds])?;
                     let (shape, params) = pol.deploy_network();
                     export::image_with_actor(
                         &post,

@@ -467,6 +467,12 @@ pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
     }
     let post = model_file::load_posterior(&a.model)?;
     let plant = firmware_sim::plant::by_name(&a.env, None)?;
+    // Check the evaluation task before the training, not after it.
+    let mut eval_plant = a
+        .eval_task
+        .as_deref()
+        .map(|t| firmware_sim::plant::by_name(&a.env, Some(t)))
+        .transpose()?;
     let (ds, da) = (plant.obs_dim(), plant.action_dim());
     if post.target != pacoh_core::Target::Delta
         || post.shape.output_dim != ds
@@ -521,8 +527,7 @@ pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
         starts.len(),
         cpath.display()
     );
-    if let Some(task) = &a.eval_task {
-        let mut p = firmware_sim::plant::by_name(&a.env, Some(task))?;
+    if let (Some(task), Some(p)) = (&a.eval_task, eval_plant.as_mut()) {
         let ret = crate::sac::rollout_return(&policy, p.as_mut(), cfg.seed);
         println!(
             "one episode on the simulated {} ({task}): return {ret:.2}",

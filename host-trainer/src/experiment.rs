@@ -243,10 +243,7 @@ impl Default for ExperimentConfig {
                 particles: 9,
                 ..PosteriorConfig::default()
             },
-            sac: crate::sac::SacConfig {
-                gradient_steps: 3000,
-                ..crate::sac::SacConfig::default()
-            },
+            sac: crate::sac::SacConfig::default(),
         }
     }
 }
@@ -344,12 +341,7 @@ impl ExperimentConfig {
         let sac = e.agents.iter().any(|g| g.ends_with("-sac"));
         if sac && (e.via_firmware || e.planner == "device") {
             let car_actor = self.sac.actor_hidden == [32, 32] || self.sac.actor_hidden == [64, 64];
-            if !car_actor
-                || !matches!(
-                    self.sac.activation,
-                    crate::config::ActivationName::Relu | crate::config::ActivationName::Tanh
-                )
-            {
+            if !car_actor {
                 bail!("the car runs 2×32 or 2×64 actors: sac.actor_hidden [32, 32] or [64, 64]");
             }
             if matches!(self.sac.mode, crate::sac::SacMode::Optimistic { .. }) {
@@ -1167,13 +1159,25 @@ pub fn curve(rows: &[Row], agent: &str, episodes: usize) -> Vec<(usize, f64, f64
 
 fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) -> Result<()> {
     let e = &cfg.experiment;
+    // NaN for a window without episodes (a partial run): written as an empty cell.
     let mean = |agent: &str, f: &dyn Fn(usize) -> bool| -> f64 {
         let v: Vec<f64> = rows
             .iter()
             .filter(|r| r.agent == agent && f(r.episode))
             .map(|r| r.ret)
             .collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    let num = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.3}")
+        } else {
+            String::new()
+        }
     };
     let last = e.episodes;
     let has_oracle = e.agents.iter().any(|g| g == "oracle");
@@ -1190,7 +1194,13 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
     for (name, _) in &windows {
         sum.push_str(&format!(",{name}_pct_oracle"));
     }
-    sum.push_str(",first_episode_80pct_oracle\n");
+    sum.push_str(",first_episode_80pct_oracle,mean_fit_seconds,mean_policy_seconds\n");
+    // Mean wall times per episode: the re-fit after it, the SAC training before it (one adaptation round
+    // of a SAC agent is the sum).
+    let mean_secs = |agent: &str, f: &dyn Fn(&Row) -> f64| -> f64 {
+        let v: Vec<f64> = rows.iter().filter(|r| r.agent == agent).map(f).collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
     // The first episode whose mean return (over seeds and tasks) reaches 80 % of the oracle's mean return
     // over all its episodes (only for a positive oracle return).
     let oracle_all = mean("oracle", &|_| true);
@@ -1220,7 +1230,7 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
             .map(|((_, f), v)| {
                 let o = mean("oracle", f.as_ref());
                 // A percentage of a negative return says nothing: only for positive oracle returns.
-                if has_oracle && o > 1e-12 {
+                if has_oracle && o > 1e-12 && v.is_finite() {
                     format!("{:.1}", 100.0 * v / o)
                 } else {
                     String::new()
@@ -1229,18 +1239,22 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
             .collect();
         sum.push_str(agent);
         for v in &vals {
-            sum.push_str(&format!(",{v:.3}"));
+            sum.push_str(&format!(",{}", num(*v)));
         }
         for p in &pcts {
             sum.push_str(&format!(",{p}"));
         }
         let reached = first_80(agent);
         sum.push_str(&format!(
-            ",{}\n",
-            reached.map_or(String::new(), |k| k.to_string())
+            ",{},{:.3},{:.3}\n",
+            reached.map_or(String::new(), |k| k.to_string()),
+            mean_secs(agent, &|r| r.fit_seconds),
+            mean_secs(agent, &|r| r.policy_seconds)
         ));
         let cell = |v: f64, p: &str| {
-            if p.is_empty() {
+            if !v.is_finite() {
+                "–".to_string()
+            } else if p.is_empty() {
                 format!("{v:.2}")
             } else {
                 format!("{v:.2} ({p}%)")
@@ -1261,6 +1275,14 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
         .iter()
         .map(|g| (g.clone(), curve(rows, g, e.episodes)))
         .collect();
+    // The plotted curves as numbers: mean and std over seeds per episode.
+    let mut csv = String::from("agent,episode,mean_return,std_over_seeds\n");
+    for (agent, points) in &curves {
+        for (k, m, sd) in points {
+            csv.push_str(&format!("{agent},{k},{m:.4},{sd:.4}\n"));
+        }
+    }
+    crate::images::write_atomically(&out.join("curves.csv"), csv.as_bytes())?;
     crate::plots::returns_svg(
         &out.join("returns.svg"),
         &curves,

@@ -250,11 +250,13 @@ pub struct SacConfig {
     pub tau: f32,
     /// Transitions per gradient step (256, SB3's default).
     pub batch_size: usize,
-    /// Gradient steps of [`train`] (the reference 40k, 250k for the car; default 40k).
+    /// Gradient steps of [`train`], and of each episode's training in `pacoh experiment` (warm-started, so
+    /// 20 episodes take 160k at the default; the reference trains 40k, 250k for the car; default 8 000).
     pub gradient_steps: usize,
     /// Imagined episodes per collection phase (the reference's 32 parallel model envs).
     pub rollouts: usize,
-    /// Steps of each imagined episode (reference 32; 20 for the car).
+    /// Steps of each imagined episode (reference 32, 20 for the car; default 50, what the car needed in
+    /// `results/experiment/car-sac` to turn and park from short stretches of real data).
     pub rollout_len: usize,
     /// Gradient steps between collection phases (default 32: with 32 rollouts of 32 steps, about 32 model
     /// transitions per gradient step, as SB3 with 32 envs and one gradient step per env step).
@@ -285,9 +287,9 @@ impl Default for SacConfig {
             gamma: 0.99,
             tau: 0.005,
             batch_size: 256,
-            gradient_steps: 40_000,
+            gradient_steps: 8_000,
             rollouts: 32,
-            rollout_len: 32,
+            rollout_len: 50,
             rollout_every: 32,
             buffer_capacity: 100_000,
             learning_starts: 1024,
@@ -330,6 +332,9 @@ impl SacConfig {
             bail!("sac.tau must lie in (0, 1], got {}", self.tau);
         }
         check_count(self.batch_size, "batch_size")?;
+        if self.gradient_steps == 0 {
+            bail!("sac.gradient_steps must be at least 1");
+        }
         check_count(self.rollouts, "rollouts")?;
         check_count(self.rollout_len, "rollout_len")?;
         check_count(self.rollout_every, "rollout_every")?;
@@ -414,15 +419,21 @@ impl EnvSpec {
                 self.high.len()
             );
         }
-        for (j, (&lo, &hi)) in self.low.iter().zip(&self.high).enumerate() {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                bail!(
-                    "action bounds of component {j} must be finite with low < high, got [{lo}, {hi}]"
-                );
-            }
-        }
-        Ok(())
+        check_bounds(&self.low, &self.high)
     }
+}
+
+/// Finite bounds with `low < high` whose midpoint and half-width are finite too (what the car computes).
+fn check_bounds(low: &[f32], high: &[f32]) -> Result<()> {
+    for (j, (&lo, &hi)) in low.iter().zip(high).enumerate() {
+        let (mid, half) = pacoh_core::actor::bounds_to_mid_half(lo, hi);
+        if !(mid.is_finite() && half.is_finite() && lo < hi) {
+            bail!(
+                "action bounds of component {j} must be finite with low < high, got [{lo}, {hi}]"
+            );
+        }
+    }
+    Ok(())
 }
 
 fn check_norm(mean: &[f32], std: &[f32]) -> Result<()> {
@@ -493,7 +504,32 @@ impl Policy {
         if self.low.len() != da || self.high.len() != da {
             bail!("policy action bounds do not have {da} components");
         }
-        Ok(())
+        check_bounds(&self.low, &self.high)
+    }
+
+    /// The same policy reading observations standardised with `(mean, std)` instead of its own: the first
+    /// layer absorbs the change (up to rounding), so the actions stay the same. What the car needs when the
+    /// image's normalisation (the model's) is not the one the policy was trained with.
+    pub fn renormalized(&self, mean: &[f32], std: &[f32]) -> Result<Policy> {
+        if mean.len() != self.state_dim || std.len() != self.state_dim {
+            bail!(
+                "observation normalisation needs {} components, got {} and {}",
+                self.state_dim,
+                mean.len(),
+                std.len()
+            );
+        }
+        check_norm(mean, std)?;
+        let mut p = self.clone();
+        renormalize_first_layer(
+            &self.shape,
+            &mut p.params,
+            (&self.obs_mean, &self.obs_std),
+            (mean, std),
+        );
+        p.obs_mean = mean.to_vec();
+        p.obs_std = std.to_vec();
+        Ok(p)
     }
 
     /// The standardised observation `(obs − mean)/std` the actor reads.
@@ -556,8 +592,10 @@ impl Policy {
     }
 }
 
+/// `a ∈ [−1, 1]` mapped to `[lo, hi]` exactly as the car does (`pacoh_core::actor`).
 fn to_bound(a: f32, lo: f32, hi: f32) -> f32 {
-    0.5 * (hi + lo) + a * (0.5 * (hi - lo))
+    let (mid, half) = pacoh_core::actor::bounds_to_mid_half(lo, hi);
+    mid + half * a
 }
 
 /// The return of one episode of `plant` (reset from `seed`) driven by the policy's deterministic actions.
@@ -1546,7 +1584,7 @@ mod tests {
         let fd = (loss(0.1 + 1e-3) - loss(0.1 - 1e-3)) / 2e-3;
         let g = temperature_grad(&logp, h);
         assert!((fd - f64::from(g)).abs() < 1e-5, "{fd} vs {g}");
-        // mean log π = 0.425: entropy below the target −1 ... gradient −(0.425 − 1) = 0.575
+        // mean log π = 0.425: entropy −0.425, above the target −1 ... gradient −(0.425 − 1) = 0.575
         assert!((g - 0.575).abs() < 1e-6, "{g}");
     }
 

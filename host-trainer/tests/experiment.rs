@@ -106,6 +106,22 @@ fn unknown_agents_and_envs_are_refused() {
         run(Cli::try_parse_from(["pacoh", "experiment", "--env", "boat", "--out", out]).unwrap())
             .unwrap_err();
     assert!(format!("{e:#}").contains("unknown plant 'boat'"), "{e:#}");
+    let e = run(Cli::try_parse_from([
+        "pacoh",
+        "experiment",
+        "--train-task-names",
+        "grippy-grippy-0g-slow,slick-slick-200g-fast",
+        "--test-task-names",
+        "slick-slick-200g-fast",
+        "--out",
+        out,
+    ])
+    .unwrap())
+    .unwrap_err();
+    assert!(
+        format!("{e:#}").contains("both a meta-training and a test task"),
+        "{e:#}"
+    );
 }
 
 #[test]
@@ -244,12 +260,12 @@ fn sac_agents_through_the_firmware_equal_the_actor_in_process() {
             "car",
             "--agents",
             "pacoh-rl-sac,pets-sac",
-            "--train-tasks",
-            "2",
-            "--meta-episodes",
-            "1",
-            "--test-tasks",
-            "1",
+            "--train-task-names",
+            "grippy-grippy-0g-slow,slick-grippy-400g-fast",
+            "--meta-transitions",
+            "120",
+            "--test-task-names",
+            "slick-slick-200g-fast",
             "--episodes",
             "3",
             "--meta-iterations",

@@ -44,8 +44,9 @@ rollouts = 8
 rollout_len = 8
 ";
 
-fn logs(dir: &Path, plant: &str, task: &str) -> PathBuf {
-    let out = dir.join(plant);
+fn logs(dir: &Path, name: &str, task: &str) -> PathBuf {
+    let out = dir.join(name);
+    let plant = name.split('-').next().unwrap_or(name);
     let plan = firmware_sim::collect::CollectPlan {
         plant: plant.into(),
         tasks: vec![task.into()],
@@ -141,6 +142,41 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
     let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
     for (h, c) in policy.act(&obs).iter().zip(core) {
         assert!((h - c).abs() < 1e-5, "{h} vs {c}");
+    }
+
+    // with another model (another normalisation, fitted on other data) the image's actor still acts as the
+    // policy: its first layer is rewritten to the image's normalisation
+    let other = logs(d, "car-other", "grippy-grippy-400g-slow");
+    let post2 = d.join("post2.pacoh");
+    ok(&pacoh(&[
+        "adapt",
+        "--data",
+        s(&other),
+        "--out",
+        s(&post2),
+        "--config",
+        s(&cfg),
+    ]));
+    let p1 = pacoh_host::model_file::load_posterior(&post).unwrap();
+    let p2 = pacoh_host::model_file::load_posterior(&post2).unwrap();
+    assert_ne!(p1.norm.input_mean[..6], p2.norm.input_mean[..6]);
+    let img2 = d.join("car2.img");
+    ok(&pacoh(&[
+        "build-image",
+        "--model",
+        s(&post2),
+        "--policy",
+        s(&pol),
+        "--out",
+        s(&img2),
+    ]));
+    let bytes2 = std::fs::read(&img2).unwrap();
+    let image2 = pacoh_core::ModelImage::parse(&bytes2).unwrap();
+    for obs in [obs, [0.5, 0.2, -1.0, 1.5, -0.3, 0.8]] {
+        let core = pacoh_core::presets::act_car(&image2, &obs).unwrap();
+        for (h, c) in policy.act(&obs).iter().zip(core) {
+            assert!((h - c).abs() < 1e-4, "renormalised actor: {h} vs {c}");
+        }
     }
 
     // a policy for the pendulum does not fit the car's model: one error line, nothing written

@@ -123,14 +123,54 @@ fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
 
 #[test]
 fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
-    // An image with a 2×64 SAC actor: the firmware runs the actor instead of planning, in QEMU as on the
-    // virtual MCU, bit for bit.
+    // A SAC policy trained on the host (briefly, on the true car), exported with a car ensemble into an
+    // image (format version 2), flashed over the UART: the firmware runs the 2×64 actor instead of
+    // planning, in QEMU as on the virtual MCU, bit for bit.
+    use pacoh_host::sac::{EnvSpec, PerPoint, SacConfig};
     let preset = Preset::by_name("car-2x32").unwrap();
-    let actor = pacoh_core::presets::CarActor2x64::arch(pacoh_core::Activation::Relu);
-    let img = pacoh_host::images::random_actor_image(
-        &preset.arch(pacoh_core::Activation::Relu),
-        &actor,
-        6,
+    let base =
+        pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 6, None)
+            .unwrap();
+    let post =
+        pacoh_host::export::posterior_from_image(&pacoh_core::ModelImage::parse(&base).unwrap());
+    let mut plant = by_name("car", Some("grippy-grippy-0g-fast")).unwrap();
+    let starts: Vec<Vec<f32>> = (0..4)
+        .map(|s| {
+            plant.reset(s);
+            plant.observe().iter().map(|&v| v as f32).collect()
+        })
+        .collect();
+    let env = EnvSpec::unit_actions(plant.reward_task(), vec![0.0; 6], vec![1.0; 6]);
+    let cfg = SacConfig {
+        actor_hidden: vec![64, 64],
+        critic_hidden: vec![32, 32],
+        gradient_steps: 100,
+        batch_size: 32,
+        learning_starts: 64,
+        rollouts: 8,
+        rollout_len: 8,
+        ..SacConfig::default()
+    };
+    let policy = pacoh_host::sac::train(
+        &PerPoint::true_plant(plant.as_ref()),
+        &env,
+        &starts,
+        &cfg,
+        1,
+        |_| {},
+    )
+    .unwrap()
+    .renormalized(&post.norm.input_mean[..6], &post.norm.input_std[..6])
+    .unwrap();
+    let (shape, params) = policy.deploy_network();
+    let img = pacoh_host::export::image_with_actor(
+        &post,
+        Some(pacoh_host::export::ActorExport {
+            shape: &shape,
+            params: &params,
+            low: &policy.low,
+            high: &policy.high,
+        }),
     )
     .unwrap();
     let steps = model_episode_equals_the_virtual_mcu(&img, 40);
@@ -140,5 +180,9 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
         let obs: [f32; 6] = obs.try_into().unwrap();
         let want = pacoh_core::presets::act_car(&image, &obs).unwrap();
         assert_eq!(action, want.to_vec());
+        // and what the host policy computes, up to rounding
+        for (h, c) in policy.act(&obs).iter().zip(want) {
+            assert!((h - c).abs() < 1e-5, "host {h} vs car {c}");
+        }
     }
 }

@@ -241,7 +241,13 @@ fn actor_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>,
     match img.actor().map(|a| a.arch.width) {
         Some(32) => actor_probe_with::<32>(out, syst, img, empty),
         Some(64) => actor_probe_with::<64>(out, syst, img, empty),
-        _ => false,
+        _ => {
+            let _ = writeln!(
+                out,
+                "ERR invalid-actor the image's actor is not a car actor (2×32 or 2×64)"
+            );
+            false
+        }
     }
 }
 
