@@ -237,7 +237,12 @@ fn probe_main() -> ! {
 }
 
 /// Reports and times the image's car actor (`ACT` and `ACTOR` lines); `false` if it is not a car actor.
-fn actor_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>, empty: u32) -> bool {
+fn actor_probe(
+    out: &mut impl Write,
+    syst: &mut SYST,
+    img: &ModelImage<'static>,
+    empty: u32,
+) -> bool {
     match img.actor().map(|a| a.arch.width) {
         Some(32) => actor_probe_with::<32>(out, syst, img, empty),
         Some(64) => actor_probe_with::<64>(out, syst, img, empty),
@@ -257,10 +262,12 @@ fn actor_probe_with<const H: usize>(
     img: &ModelImage<'static>,
     empty: u32,
 ) -> bool {
-    type Car<'a, const H: usize> =
-        pacoh_core::actor::Actor<'a, { IN - 2 }, H, DEPTH, 2>;
+    type Car<'a, const H: usize> = pacoh_core::actor::Actor<'a, { IN - 2 }, H, DEPTH, 2>;
     let Ok(actor) = Car::<H>::from_image(img) else {
-        let _ = writeln!(out, "ERR invalid-actor the image's actor is not a car actor");
+        let _ = writeln!(
+            out,
+            "ERR invalid-actor the image's actor is not a car actor"
+        );
         return false;
     };
     let mut scratch = pacoh_core::actor::ActorScratch::new();
@@ -286,7 +293,10 @@ fn actor_probe_with<const H: usize>(
             core::hint::black_box(&action);
         }
     });
-    let a = Car::<H>::arch(img.actor().map_or(pacoh_core::Activation::Relu, |a| a.arch.activation));
+    let a = Car::<H>::arch(
+        img.actor()
+            .map_or(pacoh_core::Activation::Relu, |a| a.arch.activation),
+    );
     let macs = (IN - 2) * H + (DEPTH - 1) * H * H + H * 2;
     let _ = writeln!(
         out,
