@@ -15,11 +15,11 @@ bash scripts/setup.sh
 cargo build --release --quiet -p pacoh-host -p firmware-sim
 pacoh=./target/release/pacoh
 out=target/demo
+rm -rf "$out" # a fresh run every time (pull-logs never overwrites a log)
 mkdir -p "$out"
 
 echo "==> the closed loop on the simulated RC car, built-in default (a few minutes): PACOH-RL vs H-UCRL vs the oracle"
-# 2 seeds × 2 random test settings × 8 episodes; meta-training on 8 random settings × 4 exploration episodes
-rm -rf "$out/car-experiment"
+# 3 seeds × 2 random test settings × 10 episodes; meta-training on 8 random settings × 4 exploration episodes
 $pacoh experiment --out "$out/car-experiment"
 echo
 

@@ -89,7 +89,7 @@ pub enum Command {
     /// iCEM on the posterior (or run a SAC policy trained on it) and re-fit it after every episode; against
     /// the baselines and the oracle. Writes OUT/episodes.csv, OUT/summary.csv, OUT/returns.svg and
     /// OUT/config.toml. With only --out: the built-in default (the car; PACOH-RL, H-UCRL and the oracle;
-    /// 2 seeds × 2 test settings × 8 episodes; a few minutes on 2 cores).
+    /// 3 seeds × 2 test settings × 10 episodes; a few minutes on 2 cores).
     Experiment(crate::experiment::ExperimentArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
