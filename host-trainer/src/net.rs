@@ -356,6 +356,23 @@ mod tests {
             .sum()
     }
 
+    /// How many coordinates of the gradient `g` of `f` at `v` differ from central differences with step `h`
+    /// by more than `tol·(1 + |fd|)`.
+    fn fd_mismatches(v: &[f32], g: &[f32], h: f32, tol: f64, f: impl Fn(&[f32]) -> f64) -> usize {
+        let mut q = v.to_vec();
+        (0..v.len())
+            .filter(|&k| {
+                q[k] = v[k] + h;
+                let up = f(&q);
+                q[k] = v[k] - h;
+                let dn = f(&q);
+                q[k] = v[k];
+                let fd = (up - dn) / (2.0 * h as f64);
+                (fd - g[k] as f64).abs() > tol * (1.0 + fd.abs())
+            })
+            .count()
+    }
+
     #[test]
     fn backward_matches_central_finite_differences() {
         // 11 points: nalgebra's blocked products; 4 points: the narrow-batch kernels
@@ -384,18 +401,7 @@ mod tests {
                 Activation::Tanh => (1e-2f32, 2e-3, 0),
                 Activation::Relu => (1e-3f32, 1e-2, p.len() / 50),
             };
-            let mut bad = 0;
-            for k in 0..p.len() {
-                let mut q = p.clone();
-                q[k] = p[k] + h;
-                let up = loss(&s, &q, &x, &c);
-                q[k] = p[k] - h;
-                let dn = loss(&s, &q, &x, &c);
-                let fd = (up - dn) / (2.0 * h as f64);
-                if (fd - g[k] as f64).abs() > tol * (1.0 + fd.abs()) {
-                    bad += 1;
-                }
-            }
+            let bad = fd_mismatches(&p, &g, h, tol, |q| loss(&s, q, &x, &c));
             assert!(
                 bad <= allowed,
                 "{act:?}: {bad} of {} coordinates disagree",
@@ -441,18 +447,14 @@ mod tests {
                 Activation::Tanh => (1e-2f32, 2e-3, 0),
                 Activation::Relu => (1e-3f32, 1e-2, x.len() / 20),
             };
-            let mut bad = 0;
-            for k in 0..x.len() {
-                let mut q = x.clone();
-                q[k] = x[k] + h;
-                let up = loss(&s, &p, &q, &c);
-                q[k] = x[k] - h;
-                let dn = loss(&s, &p, &q, &c);
-                let fd = (up - dn) / (2.0 * h as f64);
-                if (fd - dx[k] as f64).abs() > tol * (1.0 + fd.abs()) {
-                    bad += 1;
-                }
-            }
+            let bad = fd_mismatches(x.as_slice(), dx.as_slice(), h, tol, |q| {
+                loss(
+                    &s,
+                    &p,
+                    &DMatrix::from_column_slice(x.nrows(), x.ncols(), q),
+                    &c,
+                )
+            });
             assert!(
                 bad <= allowed,
                 "{act:?}, n {n}: {bad} of {} input coordinates disagree",

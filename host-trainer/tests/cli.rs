@@ -1,27 +1,14 @@
 //! The `pacoh` binary end to end: exit codes, one-line errors, deterministic output, nothing half-written.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-fn pacoh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pacoh"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::{one_error_line, pacoh};
 
 fn dir() -> PathBuf {
     let d = std::env::temp_dir().join(format!("pacoh-cli-tests-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn one_error_line(o: &Output) -> String {
-    assert!(!o.status.success());
-    let err = String::from_utf8(o.stderr.clone()).unwrap();
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.starts_with("error: "), "{err}");
-    err
 }
 
 #[test]

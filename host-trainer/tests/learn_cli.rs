@@ -3,42 +3,15 @@
 //! that leave nothing behind.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn pacoh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pacoh"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::{ok, one_error_line, pacoh, s};
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("pacoh-learn-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8(o.stdout.clone()).unwrap()
-}
-
-fn one_error_line(o: &Output) -> String {
-    assert!(!o.status.success(), "should have failed: {o:?}");
-    let err = String::from_utf8(o.stderr.clone()).unwrap();
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.starts_with("error: "), "{err}");
-    err
 }
 
 const TINY: &str = "

@@ -3,30 +3,11 @@
 //! the car's code runs, and one-line refusals of a policy for other dimensions.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use pacoh_core::protocol::PolicyKind;
 
-fn pacoh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pacoh"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8(o.stdout.clone()).unwrap()
-}
+mod common;
+use common::{ok, pacoh, s};
 
 const TINY: &str = "
 [model]
