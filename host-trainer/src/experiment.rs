@@ -779,7 +779,7 @@ fn run_agent(
     let mut sac: Option<crate::sac::Sac> = None;
     let mut policy: Option<crate::sac::Policy> = None;
     // Before the first real observation: resets of the plant (see RESET_STARTS).
-    let reset_starts: Vec<Vec<f32>> = (0..RESET_STARTS)
+    let reset_starts: Vec<Vec<f32>> = (0..if sac_agent { RESET_STARTS } else { 0 })
         .map(|i| {
             plant.reset(0x5EED_0000 + 1000 * seed + i);
             plant.observe().iter().map(|&v| v as f32).collect()
@@ -1195,11 +1195,20 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
         sum.push_str(&format!(",{name}_pct_oracle"));
     }
     sum.push_str(",first_episode_80pct_oracle,mean_fit_seconds,mean_policy_seconds\n");
-    // Mean wall times per episode: the re-fit after it, the SAC training before it (one adaptation round
-    // of a SAC agent is the sum).
+    // Mean wall times: the re-fit after an episode, and the SAC training before one, over the episodes that
+    // had it (a SAC agent's exploration episode has none); one adaptation round of a SAC agent is the sum.
     let mean_secs = |agent: &str, f: &dyn Fn(&Row) -> f64| -> f64 {
-        let v: Vec<f64> = rows.iter().filter(|r| r.agent == agent).map(f).collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
+        let v: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.agent == agent)
+            .map(f)
+            .filter(|&t| t > 0.0)
+            .collect();
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
     };
     // The first episode whose mean return (over seeds and tasks) reaches 80 % of the oracle's mean return
     // over all its episodes (only for a positive oracle return).

@@ -293,15 +293,11 @@ fn actor_probe_with<const H: usize>(
             core::hint::black_box(&action);
         }
     });
-    let a = Car::<H>::arch(
-        img.actor()
-            .map_or(pacoh_core::Activation::Relu, |a| a.arch.activation),
-    );
+    let activation = img.actor().map_or("?", |a| a.arch.activation.name());
     let macs = (IN - 2) * H + (DEPTH - 1) * H * H + H * 2;
     let _ = writeln!(
         out,
-        "ACTOR ticks {t} empty_ticks {empty} reps {BENCH_REPS} width {H} depth {DEPTH} macs {macs} activation {}",
-        a.activation.name()
+        "ACTOR ticks {t} empty_ticks {empty} reps {BENCH_REPS} width {H} depth {DEPTH} macs {macs} activation {activation}"
     );
     true
 }
