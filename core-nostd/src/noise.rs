@@ -5,8 +5,10 @@
 //! Generated as Timmer & König (1995) do: Gaussian Fourier coefficients with amplitude `f^(−β/2)` at the
 //! frequencies `k/n`, `k = 1 … n/2`, the zero frequency with the amplitude of `1/n`, transformed back to time,
 //! then scaled so that every sample has
-//! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one `libm` sine and cosine per
-//! frequency. Exponents beyond ±[`MAX_BETA`] are refused by the callers (the car, iCEM); if the amplitudes still
+//! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one single-precision sine and
+//! cosine per frequency ([`crate::rng::sin_cos_turns`]), and each frequency's two coefficients come from one
+//! Box–Muller pair ([`SplitMix64::normal_pair`]): no double-precision `libm` kernel, which a Cortex-M4F runs in
+//! software. Exponents beyond ±[`MAX_BETA`] are refused by the callers (the car, iCEM); if the amplitudes still
 //! overflow, the sequence falls back to white noise instead of NaN.
 //!
 //! ```
@@ -36,19 +38,20 @@ pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
     // it every sequence would average to exactly zero over its length, and a planner sampling around a mean
     // could never move that mean's average.
     // Real, so half the power of a complex bin: the periodogram stays continuous at f = 0.
-    let dc = libm::powf(1.0 / nf, -beta / 2.0) * core::f32::consts::FRAC_1_SQRT_2 * rng.normal();
+    let dc =
+        libm::powf(1.0 / nf, -beta / 2.0) * core::f32::consts::FRAC_1_SQRT_2 * rng.normal_pair().0;
     out.iter_mut().for_each(|v| *v = dc);
     let mut power = 0.5 * libm::powf(1.0 / nf, -beta);
     for k in 1..=n / 2 {
         let amp = libm::powf(k as f32 / nf, -beta / 2.0);
         let nyquist = 2 * k == n;
-        let a = amp * rng.normal();
-        let b = if nyquist { 0.0 } else { amp * rng.normal() };
+        let (za, zb) = rng.normal_pair();
+        let a = amp * za;
+        let b = if nyquist { 0.0 } else { amp * zb };
         power += amp * amp;
         // e^{iφt} by rotation: one sine and cosine per frequency instead of per sample (the rounding error
         // grows like t·ε, about 1e-5 after 256 samples: irrelevant for noise).
-        let phi = core::f32::consts::TAU * (k as f32 / nf);
-        let (rs, rc) = (libm::sinf(phi), libm::cosf(phi));
+        let (rs, rc) = crate::rng::sin_cos_turns(k as f32 / nf);
         let (mut c, mut s) = (1.0f32, 0.0f32);
         for v in out.iter_mut() {
             *v += a * c + b * s;

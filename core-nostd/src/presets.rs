@@ -163,10 +163,53 @@ pub const CAR_BETA: f32 = 0.25;
 pub const PLAN_PROBE_STATE: [f32; CAR_STATE_DIM] =
     [-1.04, -1.42, core::f32::consts::FRAC_PI_2, 0.0, 0.0, 0.0];
 
-/// One optimistic control step of the compact planner (seed 1, a fresh planner) on `ensemble` from `state`,
-/// reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is shorter than
-/// [`COMPACT_PLAN_STORAGE`]. The firmware's timed step and the host's golden value both call this.
+/// Instructions of one 30 Hz control period on a 168 MHz Cortex-M4F at one instruction per cycle
+/// (168 MHz / 30 Hz): the budget the firmware's timed planner configurations are held against.
+pub const CONTROL_BUDGET_INSTRUCTIONS: u64 = 168_000_000 / 30;
+/// The planner configurations the firmware times after [`COMPACT_PLAN`] (9 particles, optimistic over
+/// [`CAR_PLAN_DIM`] dimensions), from large to small, to find the largest that fits a control period: each
+/// fits in [`COMPACT_PLAN_STORAGE`]. `(population, horizon, iterations, elites)`; the rest as
+/// [`COMPACT_PLAN`].
+pub const PLAN_SWEEP: [crate::icem::IcemConfig; 7] = [
+    sweep_config(16, 10, 2, 4),
+    sweep_config(16, 8, 1, 4),
+    sweep_config(8, 10, 1, 4),
+    sweep_config(12, 6, 1, 4),
+    sweep_config(8, 8, 1, 4),
+    sweep_config(8, 6, 1, 4),
+    sweep_config(6, 5, 1, 3),
+];
+
+const fn sweep_config(
+    population: usize,
+    horizon: usize,
+    iterations: usize,
+    elites: usize,
+) -> crate::icem::IcemConfig {
+    crate::icem::IcemConfig {
+        horizon,
+        population,
+        elites,
+        iterations,
+        ..COMPACT_PLAN
+    }
+}
+
+/// One optimistic control step of the compact planner: [`car_plan_step`] with [`COMPACT_PLAN`].
 pub fn compact_plan_step<const H: usize>(
+    ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
+    state: &[f32; CAR_STATE_DIM],
+    storage: &mut [f32],
+) -> Option<([f32; CAR_ACTION_DIM], u32)> {
+    car_plan_step(COMPACT_PLAN, ensemble, state, storage)
+}
+
+/// One optimistic control step of a planner configured by `cfg` (seed 1, a fresh planner) on `ensemble` from
+/// `state`, reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is
+/// shorter than [`crate::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
+/// host's golden values both call this.
+pub fn car_plan_step<const H: usize>(
+    cfg: crate::icem::IcemConfig,
     ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
     state: &[f32; CAR_STATE_DIM],
     storage: &mut [f32],
@@ -174,7 +217,7 @@ pub fn compact_plan_step<const H: usize>(
     use crate::planning::{EnsembleModel, Exploration, ModelObjective};
     let low = [-1.0f32; CAR_PLAN_DIM];
     let high = [1.0f32; CAR_PLAN_DIM];
-    let mut icem = crate::icem::Icem::new(COMPACT_PLAN, &low, &high, 1, storage).ok()?;
+    let mut icem = crate::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
     let mut model = EnsembleModel::new(ensemble);
     let mut action = [0.0f32; CAR_ACTION_DIM];
     {

@@ -37,12 +37,52 @@ impl SplitMix64 {
         (self.next_u64() >> 40) as f32 * (1.0 / 16_777_216.0)
     }
 
+    /// Two independent standard normals from one pair of uniforms, by the Box–Muller transform with
+    /// [`sin_cos_turns`] for the angle: cheaper than two [`SplitMix64::normal`] calls (no `libm` sine or
+    /// cosine, which compute in double precision, in software on a Cortex-M4F).
+    pub fn normal_pair(&mut self) -> (f32, f32) {
+        // u1 in (0, 1] so that the logarithm is finite.
+        let u1 = 1.0 - self.uniform();
+        let u2 = self.uniform();
+        let r = libm::sqrtf(-2.0 * libm::logf(u1));
+        let (s, c) = sin_cos_turns(u2);
+        (r * c, r * s)
+    }
+
     /// Standard normal, by the Box–Muller transform (one draw per call; `libm` for the transcendentals).
     pub fn normal(&mut self) -> f32 {
         // u1 in (0, 1] so that the logarithm is finite.
         let u1 = 1.0 - self.uniform();
         let u2 = self.uniform();
         libm::sqrtf(-2.0 * libm::logf(u1)) * libm::cosf(core::f32::consts::TAU * u2)
+    }
+}
+
+/// `(sin 2πt, cos 2πt)` in single precision, for any finite `t` (in turns): the argument is reduced to the
+/// nearest quarter turn and the remainder (within ±π/4) goes through Taylor polynomials (degree 9 for the
+/// sine, 10 for the cosine), so the error is a few units in the last place — about 1e-7, well below what
+/// noise generation needs, and about 40 single-precision operations instead of `libm`'s double-precision
+/// kernels.
+///
+/// ```
+/// # use pacoh_core::rng::sin_cos_turns;
+/// let (s, c) = sin_cos_turns(0.125);
+/// assert!((s - core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
+/// assert!((c - core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
+/// ```
+pub fn sin_cos_turns(t: f32) -> (f32, f32) {
+    let q = libm::floorf(4.0 * t + 0.5);
+    let x = core::f32::consts::TAU * (t - 0.25 * q);
+    let x2 = x * x;
+    let s = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))));
+    let c = 1.0
+        - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0))));
+    // The quadrant: q mod 4 (q may be negative; rem_euclid keeps it in 0..4).
+    match (q as i64).rem_euclid(4) {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
     }
 }
 
@@ -65,6 +105,42 @@ mod tests {
         // Standard errors: 1/sqrt(n) = 0.0022 for the mean, sqrt(2/n) = 0.0032 for the variance.
         assert!(mean.abs() < 0.01, "mean {mean}");
         assert!((var - 1.0).abs() < 0.015, "variance {var}");
+    }
+
+    #[test]
+    fn sin_cos_turns_matches_the_double_precision_functions() {
+        let mut worst = 0.0f64;
+        for i in -20_000..=20_000 {
+            let t = i as f32 / 7_919.0;
+            let (s, c) = sin_cos_turns(t);
+            let x = std::f64::consts::TAU * f64::from(t);
+            worst = worst
+                .max((f64::from(s) - x.sin()).abs())
+                .max((f64::from(c) - x.cos()).abs());
+        }
+        assert!(worst < 1e-6, "largest error {worst}");
+        assert_eq!(sin_cos_turns(0.0), (0.0, 1.0));
+    }
+
+    #[test]
+    fn normal_pairs_are_independent_standard_normals() {
+        let mut r = SplitMix64::new(9);
+        let n = 100_000;
+        let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let (a, b) = r.normal_pair();
+            let (a, b) = (f64::from(a), f64::from(b));
+            sa += a;
+            sb += b;
+            saa += a * a;
+            sbb += b * b;
+            sab += a * b;
+        }
+        let n = f64::from(n);
+        // Standard errors: 0.0032 for the means and the covariance, 0.0045 for the variances.
+        assert!((sa / n).abs() < 0.015 && (sb / n).abs() < 0.015);
+        assert!((saa / n - 1.0).abs() < 0.02 && (sbb / n - 1.0).abs() < 0.02);
+        assert!((sab / n).abs() < 0.015);
     }
 
     #[test]

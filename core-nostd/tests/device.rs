@@ -565,3 +565,30 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
     assert!(fresh.act(&image, &state, 0.25, &mut b));
     assert_eq!(a.as_slice(), &b);
 }
+
+#[test]
+fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
+    use pacoh_core::icem::Icem;
+    use pacoh_core::presets::{
+        CAR_PLAN_DIM, COMPACT_PLAN, COMPACT_PLAN_STORAGE, Car2x32, PLAN_PROBE_STATE, PLAN_SWEEP,
+        car_plan_step,
+    };
+    assert_eq!(
+        Icem::<Vec<f32>>::storage_len(&COMPACT_PLAN, CAR_PLAN_DIM),
+        COMPACT_PLAN_STORAGE
+    );
+    let img = valid_image(&car_arch(), false);
+    let image = pacoh_core::ModelImage::parse(&img).unwrap();
+    let ens = Car2x32::from_image(&image).unwrap();
+    let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    for cfg in PLAN_SWEEP {
+        assert!(Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM) <= COMPACT_PLAN_STORAGE);
+        let (a, forwards) = car_plan_step(cfg, &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();
+        assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+        // At least the first iteration's population over the horizon (terminated rollouts stop early).
+        assert!(forwards as usize <= cfg.population * cfg.horizon * cfg.iterations);
+        assert!(forwards > 0);
+    }
+    // Too little storage is refused, not a panic.
+    assert!(car_plan_step(COMPACT_PLAN, &ens, &PLAN_PROBE_STATE, &mut storage[..10]).is_none());
+}

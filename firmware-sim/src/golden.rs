@@ -64,6 +64,63 @@ pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
     Ok(())
 }
 
+/// The planner configurations the firmware times, in the order of its `PLAN` lines: the compact one, then
+/// the sweep.
+pub fn timed_plan_configs() -> Vec<pacoh_core::icem::IcemConfig> {
+    std::iter::once(pacoh_core::presets::COMPACT_PLAN)
+        .chain(pacoh_core::presets::PLAN_SWEEP)
+        .collect()
+}
+
+/// Checks the firmware's `PLAN` lines: one per [`timed_plan_configs`] entry, with its sizes, and the planned
+/// action and number of forwards of the x86 build bit for bit.
+pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> Result<()> {
+    let configs = timed_plan_configs();
+    if got.len() != configs.len() {
+        bail!(
+            "the firmware timed {} planner configurations, not {}",
+            got.len(),
+            configs.len()
+        );
+    }
+    let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
+    let state = &pacoh_core::presets::PLAN_PROBE_STATE;
+    for (g, c) in got.iter().zip(configs) {
+        let sizes = [c.population, c.horizon, c.iterations, c.elites].map(|v| v as u64);
+        if [g.population, g.horizon, g.iterations, g.elites] != sizes {
+            bail!("the firmware timed {g:?}, expected the configuration {c:?}");
+        }
+        let host = match image.arch().width {
+            32 => pacoh_core::presets::car_plan_step(
+                c,
+                &pacoh_core::presets::Car2x32::from_image(image)?,
+                state,
+                &mut storage,
+            ),
+            _ => pacoh_core::presets::car_plan_step(
+                c,
+                &pacoh_core::presets::Car2x64::from_image(image)?,
+                state,
+                &mut storage,
+            ),
+        };
+        let Some((action, forwards)) = host else {
+            bail!("the host could not plan with {c:?}");
+        };
+        if action.map(f32::to_bits) != g.action || u64::from(forwards) != g.forwards {
+            bail!(
+                "population {} horizon {}: the device planned {:08x?} with {} forwards, the host {:08x?} with {forwards}",
+                c.population,
+                c.horizon,
+                g.action,
+                g.forwards,
+                action.map(f32::to_bits)
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Decodes report bits back to numbers, for display.
 pub fn bits_to_f32(bits: &[u32]) -> Vec<f32> {
     bits.iter().map(|b| f32::from_bits(*b)).collect()

@@ -404,50 +404,60 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             b.mlp_instructions(),
             b.mlp_instructions_per_mac()
         );
-        if let Some(p) = run.plan {
-            // The device's planned action must be the host's, bit for bit.
-            let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-            let state = &pacoh_core::presets::PLAN_PROBE_STATE;
-            let host = match preset.width {
-                32 => pacoh_core::presets::compact_plan_step(
-                    &pacoh_core::presets::Car2x32::from_image(&img)?,
-                    state,
-                    &mut storage,
-                ),
-                _ => pacoh_core::presets::compact_plan_step(
-                    &pacoh_core::presets::Car2x64::from_image(&img)?,
-                    state,
-                    &mut storage,
-                ),
-            }
-            .context("the host could not plan")?;
-            if host.0.map(f32::to_bits) != p.action || u64::from(host.1) != p.forwards {
-                bail!(
-                    "the device planned {:08x?} with {} forwards, the host {:08x?} with {}",
-                    p.action,
+        if !run.plans.is_empty() {
+            // The device's planned actions must be the host's, bit for bit, for every timed configuration.
+            golden::compare_plans(&img, &run.plans)?;
+            let per_forward = b.ensemble_instructions();
+            let budget = pacoh_core::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+            println!(
+                "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
+                 ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is 33.3 ms = {budget:.0} instructions:",
+                run.plans[0].dim, b.particles
+            );
+            println!(
+                "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>9} {:>8} {:>7}",
+                "population",
+                "horizon",
+                "iterations",
+                "elites",
+                "forwards",
+                "instructions",
+                "forwards%",
+                "ms",
+                "30 Hz"
+            );
+            for p in &run.plans {
+                let instr = p.instructions() as f64;
+                println!(
+                    "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13.0} {:>8.0}% {:>8.1} {:>7}",
+                    p.population,
+                    p.horizon,
+                    p.iterations,
+                    p.elites,
                     p.forwards,
-                    host.0.map(f32::to_bits),
-                    host.1
+                    instr,
+                    100.0 * p.forwards as f64 * per_forward / instr,
+                    instr / 168e3,
+                    if instr <= budget { "fits" } else { "no" }
                 );
             }
-            println!(
-                "planned action ({:.5}, {:.5}) bit-identical to the x86 build",
-                host.0[0], host.0[1]
-            );
-            let per_forward = b.ensemble_instructions();
-            let instr = p.instructions() as f64;
-            println!(
-                "iCEM control step on the device (population {}, horizon {}, {} iterations, {} elites, {} planned dims, optimistic): {:.0} instructions, {} ensemble forwards ({:.0} % of the instructions); {:.1} ms at 168 MHz and 1 instruction per cycle (30 Hz budget: 33.3 ms)",
-                p.population,
-                p.horizon,
-                p.iterations,
-                p.elites,
-                p.dim,
-                instr,
-                p.forwards,
-                100.0 * p.forwards as f64 * per_forward / instr,
-                instr / 168e3
-            );
+            match run
+                .plans
+                .iter()
+                .filter(|p| p.instructions() as f64 <= budget)
+                .max_by_key(|p| p.forwards)
+            {
+                Some(p) => println!(
+                    "largest timed configuration within 30 Hz (by model steps): population {}, horizon {}, {} iteration(s), {} elites: {} instructions ({:.0} % of the budget)",
+                    p.population,
+                    p.horizon,
+                    p.iterations,
+                    p.elites,
+                    p.instructions(),
+                    100.0 * p.instructions() as f64 / budget
+                ),
+                None => println!("no timed configuration fits 30 Hz"),
+            }
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(

@@ -207,8 +207,9 @@ pub struct FirmwareRun {
     pub reports: Vec<Report>,
     /// The `BENCH` line.
     pub bench: Option<Bench>,
-    /// The `PLAN` line.
-    pub plan: Option<PlanBench>,
+    /// The `PLAN` lines: the compact planner's control step, then the sweep
+    /// ([`crate::golden::timed_plan_configs`]).
+    pub plans: Vec<PlanBench>,
     /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
     pub actions: Vec<[u32; 2]>,
     /// The `ACTOR` line (images with a SAC actor).
@@ -339,7 +340,7 @@ impl FirmwareRun {
             error: None,
             reports: Vec::new(),
             bench: None,
-            plan: None,
+            plans: Vec::new(),
             actions: Vec::new(),
             actor: None,
             output: String::new(),
@@ -353,7 +354,7 @@ impl FirmwareRun {
             } else if let Some(b) = Bench::parse(line) {
                 run.bench = Some(b);
             } else if let Some(p) = PlanBench::parse(line) {
-                run.plan = Some(p);
+                run.plans.push(p);
             } else if let Some(a) = ActorBench::parse(line) {
                 run.actor = Some(a);
             } else if let Some((k, a)) = parse_act(line)

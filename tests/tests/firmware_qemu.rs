@@ -54,29 +54,17 @@ fn assert_bit_identical(
         bench.macs_per_particle as usize,
         img.arch().macs_per_particle()
     );
-    // The device's iCEM control step plans the same action as the host, bit for bit.
-    let plan = run.plan.expect("PLAN line");
-    let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    let state = &pacoh_core::presets::PLAN_PROBE_STATE;
-    let (action, forwards) = match p.width {
-        32 => pacoh_core::presets::compact_plan_step(
-            &pacoh_core::presets::Car2x32::from_image(&img).unwrap(),
-            state,
-            &mut storage,
-        ),
-        _ => pacoh_core::presets::compact_plan_step(
-            &pacoh_core::presets::Car2x64::from_image(&img).unwrap(),
-            state,
-            &mut storage,
-        ),
-    }
-    .unwrap();
-    assert_eq!(plan.action, action.map(f32::to_bits), "planned action");
-    assert_eq!(plan.forwards, u64::from(forwards));
+    // The device's iCEM control steps plan the same actions as the host, bit for bit, for the compact
+    // configuration and every smaller one it times.
+    golden::compare_plans(&img, &run.plans).unwrap();
+    let compact = run.plans[0];
     assert!(
-        forwards > 0 && forwards <= (32 + 25 + 20) * 10,
-        "{forwards} forwards"
+        compact.forwards > 0 && compact.forwards <= (32 + 25 + 20) * 10,
+        "{} forwards",
+        compact.forwards
     );
+    // Smaller configurations cost fewer instructions than the compact one.
+    assert!(run.plans[1..].iter().all(|p| p.ticks < compact.ticks));
 }
 
 #[test]

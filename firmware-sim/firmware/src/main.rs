@@ -198,31 +198,36 @@ fn probe_main() -> ! {
             core::hint::black_box(&y);
         }
     });
-    // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`).
+    // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`),
+    // then each smaller configuration of `presets::PLAN_SWEEP`, one `PLAN` line each.
     let mut plan_storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    let mut planned = None;
-    let plan = ticks(syst, || {
-        planned = pacoh_core::presets::compact_plan_step(
-            &ensemble,
-            &pacoh_core::presets::PLAN_PROBE_STATE,
-            &mut plan_storage,
+    let configs =
+        core::iter::once(pacoh_core::presets::COMPACT_PLAN).chain(pacoh_core::presets::PLAN_SWEEP);
+    for c in configs {
+        let mut planned = None;
+        let plan = ticks(syst, || {
+            planned = pacoh_core::presets::car_plan_step(
+                c,
+                &ensemble,
+                &pacoh_core::presets::PLAN_PROBE_STATE,
+                &mut plan_storage,
+            );
+        });
+        let Some((action, forwards)) = planned else {
+            exit(false)
+        };
+        let _ = writeln!(
+            out,
+            "PLAN ticks {plan} forwards {forwards} population {} horizon {} iterations {} elites {} dim {} action {:08x} {:08x}",
+            c.population,
+            c.horizon,
+            c.iterations,
+            c.elites,
+            pacoh_core::presets::CAR_PLAN_DIM,
+            action[0].to_bits(),
+            action[1].to_bits()
         );
-    });
-    let Some((action, forwards)) = planned else {
-        exit(false)
-    };
-    let c = pacoh_core::presets::COMPACT_PLAN;
-    let _ = writeln!(
-        out,
-        "PLAN ticks {plan} forwards {forwards} population {} horizon {} iterations {} elites {} dim {} action {:08x} {:08x}",
-        c.population,
-        c.horizon,
-        c.iterations,
-        c.elites,
-        pacoh_core::presets::CAR_PLAN_DIM,
-        action[0].to_bits(),
-        action[1].to_bits()
-    );
+    }
     if img.actor().is_some() && !actor_probe(&mut out, syst, &img, empty) {
         exit(false)
     }
