@@ -397,6 +397,33 @@ impl Task {
         }
     }
 
+    /// The same task with the weight of its action term set to `cost` (the car's `ctrl_cost`, the
+    /// pendulum's and cart-pole's `action_cost`).
+    ///
+    /// ```
+    /// # use pacoh_core::reward::Task;
+    /// let free = Task::pendulum(true).with_action_cost(0.0);
+    /// assert_eq!(free.reward(&[-1.0, 0.0, 0.0], &[1.0]), 0.0);
+    /// ```
+    pub const fn with_action_cost(self, cost: f32) -> Self {
+        match self {
+            Task::CarParking { .. } => Task::CarParking { ctrl_cost: cost },
+            Task::Pendulum { sparse, .. } => Task::Pendulum {
+                sparse,
+                action_cost: cost,
+            },
+            Task::CartPole {
+                sparse,
+                pole_length,
+                ..
+            } => Task::CartPole {
+                sparse,
+                action_cost: cost,
+                pole_length,
+            },
+        }
+    }
+
     /// Length of the observation the task reads.
     pub const fn obs_dim(&self) -> usize {
         match self {

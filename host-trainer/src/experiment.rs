@@ -111,6 +111,10 @@ pub struct ExperimentArgs {
     /// Optimism β of PACOH-RL (default: the environment's, from the reference).
     #[arg(long)]
     pub beta: Option<f32>,
+    /// Weight of the reward's action term in the test episodes (default: the environment's; e.g. 0 for the
+    /// sparse pendulum as the reference's launcher runs it).
+    #[arg(long)]
+    pub action_cost: Option<f32>,
     /// Planning horizon.
     #[arg(long)]
     pub horizon: Option<usize>,
@@ -166,6 +170,9 @@ pub struct ExperimentSection {
     pub beta: Option<f32>,
     /// H-UCRL's β (the reference runs it with its parser default, 1).
     pub hucrl_beta: f32,
+    /// Weight of the reward's action term in the test episodes, for the plant and every planner (absent: the
+    /// environment's default, `pacoh_core::reward`). Host planning only.
+    pub action_cost: Option<f32>,
     /// Std of the colored-noise exploration that collects the meta-training data.
     pub exploration_scale: f32,
     /// Who plans: `"host"` (the trainer's batched posterior objective, any environment and network) or
@@ -193,6 +200,7 @@ impl Default for ExperimentSection {
             episodes: 10,
             beta: None,
             hucrl_beta: 1.0,
+            action_cost: None,
             exploration_scale: 0.5,
             planner: "host".into(),
             via_firmware: false,
@@ -300,6 +308,9 @@ impl ExperimentConfig {
         if a.beta.is_some() {
             e.beta = a.beta;
         }
+        if a.action_cost.is_some() {
+            e.action_cost = a.action_cost;
+        }
         if a.via_firmware {
             e.via_firmware = true;
         }
@@ -350,6 +361,11 @@ impl ExperimentConfig {
                 );
             }
         }
+        if (e.via_firmware || e.planner == "device") && e.action_cost.is_some() {
+            bail!(
+                "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\""
+            );
+        }
         if (e.via_firmware || e.planner == "device") && e.agents.iter().any(|g| g == "pets-ds") {
             bail!(
                 "pets-ds samples next states, which the car's planner does not do: use planner = \"host\""
@@ -389,6 +405,7 @@ impl ExperimentConfig {
             (e.beta.unwrap_or(0.0), "experiment.beta"),
             (e.hucrl_beta, "experiment.hucrl_beta"),
             (e.exploration_scale, "experiment.exploration_scale"),
+            (e.action_cost.unwrap_or(0.0), "experiment.action_cost"),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 bail!("{what} must be a finite number ≥ 0, got {v}");
@@ -722,6 +739,9 @@ fn run_agent(
     let e = &cfg.experiment;
     let icem = cfg.planner;
     let mut plant = plant::by_name(&e.env, Some(task))?;
+    if let Some(c) = e.action_cost {
+        plant.set_action_cost(c);
+    }
     let (ds, da) = (plant.obs_dim(), plant.action_dim());
     let shape = shape_for(cfg, ds, da);
     let ep_seed = |k: usize| 10_000 * seed + 100 * ti as u64 + k as u64;

@@ -122,6 +122,17 @@ fn unknown_agents_and_envs_are_refused() {
         format!("{e:#}").contains("both a meta-training and a test task"),
         "{e:#}"
     );
+    let refused = |args: &[&str], what: &str| {
+        let mut all = vec!["pacoh", "experiment", "--out", out];
+        all.extend_from_slice(args);
+        let e = run(Cli::try_parse_from(all).unwrap()).unwrap_err();
+        assert!(format!("{e:#}").contains(what), "{e:#}");
+    };
+    refused(&["--action-cost=-1"], "experiment.action_cost must be");
+    refused(
+        &["--action-cost", "0", "--via-firmware"],
+        "needs planner = \"host\"",
+    );
 }
 
 #[test]

@@ -79,6 +79,9 @@ pub trait Plant: Send {
     fn max_steps(&self) -> usize;
     /// The reward and termination the plant's episodes use (for planners that imagine episodes).
     fn reward_task(&self) -> Task;
+    /// Sets the weight of the reward's action term ([`Task::with_action_cost`]); planners that read
+    /// [`Plant::reward_task`] see the new value too.
+    fn set_action_cost(&mut self, cost: f32);
     /// The mean of the reset distribution (the nominal start state).
     fn reset_mean(&self) -> Vec<f64>;
     /// Starts a new episode from the task's reset distribution, drawn from `seed`; also re-seeds the
@@ -267,7 +270,8 @@ impl<const N: usize, const M: usize> PlantCore<N, M> {
 
 /// The [`Plant`] methods every plant implements alike, for a plant with the fields `core` (its
 /// [`PlantCore`]), `task` (with a `name()` that [`by_name`] accepts back) and `reward` (the [`Task`]):
-/// [`Plant::task`], [`Plant::max_steps`] (`$max_steps`), [`Plant::reward_task`], [`Plant::seed_noise`],
+/// [`Plant::task`], [`Plant::max_steps`] (`$max_steps`), [`Plant::reward_task`], [`Plant::set_action_cost`],
+/// [`Plant::seed_noise`],
 /// [`Plant::state`], [`Plant::set_state`] (its errors name the plant `$name`), [`Plant::steps`],
 /// [`Plant::observe_noisy`] and [`Plant::boxed_clone`].
 macro_rules! core_methods {
@@ -282,6 +286,10 @@ macro_rules! core_methods {
 
         fn reward_task(&self) -> ::pacoh_core::reward::Task {
             self.reward
+        }
+
+        fn set_action_cost(&mut self, cost: f32) {
+            self.reward = self.reward.with_action_cost(cost);
         }
 
         fn seed_noise(&mut self, seed: u64) {
@@ -329,6 +337,34 @@ mod tests {
             assert_eq!(p.reset_mean().len(), p.state_dim());
             let again = by_name(name, Some(&p.task())).unwrap();
             assert_eq!(again.task(), p.task());
+        }
+    }
+
+    #[test]
+    fn the_action_cost_override_changes_the_reward_by_the_action_term_alone() {
+        for &name in PLANTS {
+            let mut free = by_name(name, None).unwrap();
+            free.set_action_cost(0.0);
+            let mut costly = by_name(name, None).unwrap();
+            costly.set_action_cost(2.0);
+            assert_eq!(
+                free.reward_task(),
+                by_name(name, None)
+                    .unwrap()
+                    .reward_task()
+                    .with_action_cost(0.0)
+            );
+            for p in [&mut free, &mut costly] {
+                p.reset(4);
+            }
+            let action = vec![0.7; free.action_dim()];
+            let (a, b) = (free.step(&action), costly.step(&action));
+            // Same physics; the costly plant pays for its action.
+            assert_eq!(free.state(), costly.state(), "{name}");
+            assert!(b.reward < a.reward, "{name}: {} vs {}", b.reward, a.reward);
+            // No action, no cost.
+            let zero = vec![0.0; free.action_dim()];
+            assert_eq!(free.step(&zero).reward, costly.step(&zero).reward, "{name}");
         }
     }
 
