@@ -52,10 +52,11 @@ pub fn random_task_names(n: usize, seed: u64) -> Vec<String> {
         .collect()
 }
 
-/// The seed of episode `e` of task `t`.
+/// The seed of episode `e` of task `t`: the master seed, the task and the episode mixed in one after the
+/// other (a plain XOR of them would give episode 1 of seed 0 the seed of episode 0 of seed 1).
 fn episode_seed(seed: u64, t: usize, e: u32) -> u64 {
-    let mut r = SplitMix64::new(seed ^ ((t as u64) << 32) ^ u64::from(e));
-    r.next_u64()
+    let mix = |v: u64| SplitMix64::new(v).next_u64();
+    mix(mix(mix(seed) ^ t as u64) ^ u64::from(e))
 }
 
 /// One task's collected log.
@@ -223,6 +224,18 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn episode_seeds_are_distinct_across_seeds_tasks_and_episodes() {
+        let mut seen = std::collections::HashSet::new();
+        for seed in 0..8 {
+            for t in 0..8 {
+                for e in 0..64 {
+                    assert!(seen.insert(episode_seed(seed, t, e)), "{seed} {t} {e}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn a_transition_budget_runs_episodes_until_it_is_met_and_keeps_exactly_it() {

@@ -163,10 +163,25 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
     }
     let prefix = files.len() > 1;
     let mut out: Option<Dataset> = None;
+    // The plant and control period of the first log: transitions of another plant or period are another
+    // dynamics, never more data of the same task.
+    let mut first_log: Option<(String, f32, &PathBuf)> = None;
     for f in &files {
         let is_log = f.extension().is_some_and(|e| e == LOG_EXT);
         let mut d = if is_log {
-            read_log_file(f)?
+            let log = read_log(f)?;
+            let (plant, dt) = (log.header.plant.to_string(), log.header.dt);
+            match &first_log {
+                None => first_log = Some((plant, dt, f)),
+                Some((p0, dt0, f0)) if *p0 != plant || dt0.to_bits() != dt.to_bits() => bail!(
+                    "{}: logged on plant {plant} at a {dt} s control period, but {} on plant {p0} at {dt0} s: \
+                     logs of different plants or periods cannot be one dataset",
+                    f.display(),
+                    f0.display()
+                ),
+                Some(_) => {}
+            }
+            log_dataset(&log).with_context(|| format!("{}", f.display()))?
         } else {
             read_csv(f)?
         };
@@ -204,21 +219,28 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
 /// Extension of the car's log files.
 pub const LOG_EXT: &str = "pcohlog";
 
+/// Appends `t`'s points to `into` (the same task); `t`'s episodes are renumbered after `into`'s, so that two
+/// logs that both start at episode 0 stay separate episodes.
 fn merge(into: &mut Task, t: Task) {
     into.x.extend(t.x);
     into.y.extend(t.y);
     if let (Some(a), Some(b)) = (into.episodes.as_mut(), t.episodes) {
-        a.extend(b);
+        let offset = a.iter().max().map_or(0, |m| m.saturating_add(1));
+        let first = b.iter().min().copied().unwrap_or(0);
+        a.extend(b.iter().map(|e| offset.saturating_add(e - first)));
     }
+}
+
+fn read_log(path: &Path) -> Result<pacoh_core::logfile::LogFile> {
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    pacoh_core::logfile::read_log(&mut std::io::BufReader::new(&mut f))
+        .with_context(|| format!("{}", path.display()))
 }
 
 /// Reads a car log file as a transition dataset of one task (see the module docs).
 pub fn read_log_file(path: &Path) -> Result<Dataset> {
-    let mut f =
-        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let log = pacoh_core::logfile::read_log(&mut std::io::BufReader::new(&mut f))
-        .with_context(|| format!("{}", path.display()))?;
-    log_dataset(&log).with_context(|| format!("{}", path.display()))
+    log_dataset(&read_log(path)?).with_context(|| format!("{}", path.display()))
 }
 
 /// The transition dataset of a log file's contents.
@@ -601,6 +623,65 @@ mod tests {
         ] {
             let e = format!("{:#}", parse_csv(text).unwrap_err());
             assert!(e.contains(want), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn logs_of_one_task_merge_with_distinct_episodes_and_other_plants_are_refused() {
+        use pacoh_core::log::Transition;
+        use pacoh_core::logfile::{LogHeader, write_log};
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, plant: &str, dt: f32| {
+            let header = LogHeader {
+                plant: plant.try_into().unwrap(),
+                task: "default".try_into().unwrap(),
+                obs_dim: 1,
+                action_dim: 1,
+                dt,
+            };
+            let records: Vec<Transition> = (0..4u32)
+                .map(|k| {
+                    let mut r = Transition::new(
+                        k / 2,
+                        k % 2,
+                        &[k as f32],
+                        &[0.5],
+                        &[k as f32 + 1.0],
+                        k % 2 == 1,
+                    )
+                    .unwrap();
+                    r.seq = k;
+                    r
+                })
+                .collect();
+            let path = dir.path().join(name);
+            write_log(
+                &mut std::fs::File::create(&path).unwrap(),
+                &header,
+                &records,
+            )
+            .unwrap();
+            path
+        };
+        let a = write("a.pcohlog", "pendulum", 0.05);
+        let b = write("b.pcohlog", "pendulum", 0.05);
+        let d = read_paths(&[a.clone(), b]).unwrap();
+        assert_eq!(d.tasks.len(), 1);
+        // Both logs hold episodes 0 and 1: the second file's become 2 and 3.
+        assert_eq!(
+            d.tasks[0].episodes.as_deref(),
+            Some(&[0u32, 0, 1, 1, 2, 2, 3, 3][..])
+        );
+        for (name, plant, dt) in [
+            ("c.pcohlog", "cartpole", 0.05),
+            ("d.pcohlog", "pendulum", 0.1),
+        ] {
+            let other = write(name, plant, dt);
+            let e = read_paths(&[a.clone(), other]).unwrap_err();
+            assert!(
+                format!("{e:#}").contains("logs of different plants or periods"),
+                "{e:#}"
+            );
         }
     }
 
