@@ -99,6 +99,10 @@ pub struct ExperimentArgs {
     /// Named test tasks instead (e.g. `slick-slick-200g-fast,grippy-slick-400g-fast`).
     #[arg(long = "test-task-names", value_delimiter = ',')]
     pub test_task_names: Option<Vec<String>>,
+    /// Draw the random test tasks from this seed, the same tasks for every experiment seed (default: other
+    /// tasks for each seed).
+    #[arg(long, conflicts_with = "test_task_names")]
+    pub test_seed: Option<u64>,
     /// Episodes per test task.
     #[arg(long)]
     pub episodes: Option<usize>,
@@ -164,6 +168,8 @@ pub struct ExperimentSection {
     pub test_tasks: usize,
     /// Named test tasks.
     pub test_task_names: Vec<String>,
+    /// Seed of the random test tasks, shared by every experiment seed (absent: `2000 + seed` per seed).
+    pub test_seed: Option<u64>,
     /// Episodes per test task.
     pub episodes: usize,
     /// PACOH-RL's β (absent: the environment's reference value).
@@ -197,6 +203,7 @@ impl Default for ExperimentSection {
             train_task_names: Vec::new(),
             test_tasks: 2,
             test_task_names: Vec::new(),
+            test_seed: None,
             episodes: 10,
             beta: None,
             hucrl_beta: 1.0,
@@ -295,6 +302,9 @@ impl ExperimentConfig {
         if let Some(v) = a.test_tasks {
             e.test_tasks = v;
             e.test_task_names.clear();
+        }
+        if a.test_seed.is_some() {
+            e.test_seed = a.test_seed;
         }
         if let Some(v) = &a.test_task_names {
             e.test_task_names = v.clone();
@@ -640,10 +650,31 @@ fn refit(
 /// The test tasks of `seed`.
 fn test_tasks(e: &ExperimentSection, seed: u64) -> Vec<String> {
     if e.test_task_names.is_empty() {
-        firmware_sim::collect::random_task_names(e.test_tasks, 2000 + seed)
+        firmware_sim::collect::random_task_names(e.test_tasks, e.test_seed.unwrap_or(2000 + seed))
     } else {
         e.test_task_names.clone()
     }
+}
+
+/// The meta-training tasks of `seed`.
+fn train_tasks(e: &ExperimentSection, seed: u64) -> Vec<String> {
+    if e.train_task_names.is_empty() {
+        firmware_sim::collect::random_task_names(e.train_tasks, 1000 + seed)
+    } else {
+        e.train_task_names.clone()
+    }
+}
+
+/// Refuses a seed whose test tasks include one of its meta-training tasks (random names can meet, e.g. a
+/// `test_seed` of `1000 + seed`): test data never enters meta-training.
+fn check_disjoint(e: &ExperimentSection, seed: u64) -> Result<()> {
+    let train = train_tasks(e, seed);
+    if let Some(t) = test_tasks(e, seed).iter().find(|t| train.contains(t)) {
+        bail!(
+            "seed {seed}: task {t} is both a meta-training and a test task: test data never enters meta-training"
+        );
+    }
+    Ok(())
 }
 
 /// Collects the meta-training data of `seed` and meta-learns the priors (or loads them from `path`).
@@ -660,11 +691,7 @@ fn priors_for(
         }
     }
     let e = &cfg.experiment;
-    let names = if e.train_task_names.is_empty() {
-        firmware_sim::collect::random_task_names(e.train_tasks, 1000 + seed)
-    } else {
-        e.train_task_names.clone()
-    };
+    let names = train_tasks(e, seed);
     let plan = firmware_sim::collect::CollectPlan {
         plant: e.env.clone(),
         tasks: names.clone(),
@@ -1071,6 +1098,11 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
             bail!("{} holds no episodes to report", a.out.display());
         }
         return write_summary(&cfg, &a.out, &rows);
+    }
+    if e.agents.iter().any(|g| g.starts_with("pacoh-rl")) {
+        for seed in 0..e.seeds {
+            check_disjoint(e, seed)?;
+        }
     }
     crate::images::write_atomically(&config_path, cfg.to_toml().as_bytes())?;
     let probe = plant::by_name(&e.env, None)?;

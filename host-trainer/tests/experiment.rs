@@ -129,6 +129,11 @@ fn unknown_agents_and_envs_are_refused() {
         assert!(format!("{e:#}").contains(what), "{e:#}");
     };
     refused(&["--action-cost=-1"], "experiment.action_cost must be");
+    // Seed 0's meta-training tasks come from seed 1000: the same seed for its test tasks is refused.
+    refused(
+        &["--test-seed", "1000"],
+        "both a meta-training and a test task",
+    );
     refused(
         &["--action-cost", "0", "--via-firmware"],
         "needs planner = \"host\"",
@@ -318,4 +323,46 @@ fn sac_agents_through_the_firmware_equal_the_actor_in_process() {
     // the host runs the same agents with Policy::act on any plant
     let host = go("", "host");
     assert_eq!(host.len(), 1 + 2 * 3);
+}
+
+#[test]
+fn a_test_seed_gives_every_seed_the_same_test_tasks() {
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = |name: &str, extra: &[&str]| -> Vec<String> {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--agents",
+            "oracle",
+            "--seeds",
+            "2",
+            "--test-tasks",
+            "1",
+            "--episodes",
+            "1",
+            "--horizon",
+            "3",
+            "--population",
+            "20",
+            "--iterations",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        csv.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(3).unwrap().to_string())
+            .collect()
+    };
+    let shared = tasks("shared", &["--test-seed", "5"]);
+    assert_eq!(shared.len(), 2);
+    assert_eq!(shared[0], shared[1]);
+    let own = tasks("own", &[]);
+    assert_ne!(own[0], own[1]);
 }
