@@ -80,7 +80,6 @@ pub struct Tape {
     grad_a: DMatrix<f32>,
     grad_b: DMatrix<f32>,
     trans: DMatrix<f32>,
-    w_t: DMatrix<f32>,
 }
 
 impl Tape {
@@ -88,27 +87,6 @@ impl Tape {
     pub fn output(&self) -> &DMatrix<f32> {
         // `forward` always pushes one matrix per layer, and a shape has at least two layers.
         &self.outs[self.outs.len() - 1]
-    }
-}
-
-/// Writes the transpose of the column-major `rows × cols` matrix `src` into `dst` (`cols × rows`).
-///
-/// In tiles of 16 source columns, so that every row of `dst` is written 16 contiguous values (one cache
-/// line) at a time. Writing one source column at a time instead stores at a stride of `cols` floats, which
-/// for a batch of 256 (1 KiB) maps every store of a column to the same few L1 sets and misses on each.
-fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    const TILE: usize = 16;
-    let mut c0 = 0;
-    while c0 < cols {
-        let cb = TILE.min(cols - c0);
-        let block = &src[c0 * rows..(c0 + cb) * rows];
-        for r in 0..rows {
-            let d = &mut dst[r * cols + c0..r * cols + c0 + cb];
-            for (k, dv) in d.iter_mut().enumerate() {
-                *dv = block[k * rows + r];
-            }
-        }
-        c0 += cb;
     }
 }
 
@@ -229,22 +207,15 @@ pub fn backward_input(
 }
 
 /// `da = Wᵀ·dz` for the weights `w` (`fo × fi`, column-major) of one layer: for batches wide enough for
-/// nalgebra's blocked product, through a transposed copy of W (into `w_t`); for narrow batches by dot
-/// products (no copy).
-fn weights_t_times(
-    w: &[f32],
-    fi: usize,
-    fo: usize,
-    dz: &DMatrix<f32>,
-    da: &mut DMatrix<f32>,
-    w_t: &mut DMatrix<f32>,
-) {
+/// nalgebra's blocked product on a transposed view of W; for narrow batches by dot products.
+fn weights_t_times(w: &[f32], fi: usize, fo: usize, dz: &DMatrix<f32>, da: &mut DMatrix<f32>) {
     let n = dz.ncols();
     resize(da, fi, n);
-    if n > NARROW_BATCH && fi > NARROW_BATCH {
-        resize(w_t, fi, fo);
-        transpose_into(w, fo, fi, w_t.as_mut_slice());
-        da.gemm(1.0, &*w_t, dz, 0.0);
+    if n > NARROW_BATCH && fi > NARROW_BATCH && fo > NARROW_BATCH {
+        // Wᵀ as a strided view of W (no copy): nalgebra hands the strides to matrixmultiply, which packs
+        // its operands anyway.
+        let w_t = DMatrixView::from_slice_with_strides(w, fi, fo, fo, 1);
+        da.gemm(1.0, &w_t, dz, 0.0);
     } else {
         mm_tn(fi, n, fo, w, dz.as_slice(), da.as_mut_slice());
     }
@@ -274,7 +245,6 @@ fn backward_impl(
         grad_a,
         grad_b,
         trans,
-        w_t,
     } = tape;
     // `dz` holds ∂L/∂Z of the current layer; it alternates between the two scratch matrices.
     resize(grad_a, d_out.nrows(), n);
@@ -292,26 +262,35 @@ fn backward_impl(
                     *g += v;
                 }
             }
-            // dW = dZ·Aᵀ with Aᵀ copied once (n × fan_in, small next to the product)
-            resize(trans, n, fi);
-            if l == 0 {
-                let x = x.expect("backward_impl: parameter gradients need the input");
-                x.transpose_to(trans);
+            // dW = dZ·Aᵀ, Aᵀ a strided view of the previous layer's output where nalgebra takes
+            // matrixmultiply (every dimension above `NARROW_BATCH`; its column-by-column fallback does not
+            // handle such views), a transposed copy otherwise and for the input (a view of any strides).
+            let blocked = fo > NARROW_BATCH && fi > NARROW_BATCH && n > NARROW_BATCH;
+            if l > 0 && blocked {
+                let a_t =
+                    DMatrixView::from_slice_with_strides(outs[l - 1].as_slice(), n, fi, fi, 1);
+                gw.gemm(1.0, &*dz, &a_t, 0.0);
             } else {
-                transpose_into(outs[l - 1].as_slice(), fi, n, trans.as_mut_slice());
+                resize(trans, n, fi);
+                if l == 0 {
+                    x.expect("backward_impl: parameter gradients need the input")
+                        .transpose_to(trans);
+                } else {
+                    outs[l - 1].transpose_to(trans);
+                }
+                gw.gemm(1.0, &*dz, &*trans, 0.0);
             }
-            gw.gemm(1.0, &*dz, &*trans, 0.0);
         }
         let w = &params[o..o + fi * fo];
         if l == 0 {
             // The input has no activation: ∂L/∂x = W₀ᵀ·dZ₀.
             if let Some(d_x) = d_x {
-                weights_t_times(w, fi, fo, dz, d_x, w_t);
+                weights_t_times(w, fi, fo, dz, d_x);
             }
             break;
         }
         let prev = &outs[l - 1];
-        weights_t_times(w, fi, fo, dz, da, w_t);
+        weights_t_times(w, fi, fo, dz, da);
         match shape.activation {
             Activation::Relu => {
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
@@ -463,26 +442,6 @@ mod tests {
         }
     }
 
-    #[test]
-    fn transpose_matches_the_definition() {
-        for (rows, cols) in [(1, 1), (3, 17), (128, 256), (16, 15), (7, 33)] {
-            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
-            let mut dst = vec![f32::NAN; rows * cols];
-            transpose_into(&src, rows, cols, &mut dst);
-            for c in 0..cols {
-                for r in 0..rows {
-                    assert_eq!(
-                        dst[r * cols + c],
-                        src[c * rows + r],
-                        "({rows},{cols}) [{r},{c}]"
-                    );
-                }
-            }
-        }
-    }
-
-    /// The narrow-batch `Wᵀ·dZ` kernel against a naive triple loop, at sizes that exercise its 4-row blocks,
-    /// its 8-lane chunks and both remainders.
     #[test]
     fn transposed_product_kernel_matches_a_naive_loop() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
