@@ -180,6 +180,20 @@ pub const PLAN_SWEEP: [crate::icem::IcemConfig; 7] = [
     sweep_config(6, 5, 1, 3),
 ];
 
+/// Every planner configuration the firmware times, in the order of its `PLAN` lines: [`COMPACT_PLAN`], then
+/// [`PLAN_SWEEP`].
+// Evaluated at compile time: an index out of bounds would fail the build, not panic on the car.
+#[allow(clippy::indexing_slicing)]
+pub const TIMED_PLANS: [crate::icem::IcemConfig; 8] = {
+    let mut all = [COMPACT_PLAN; 8];
+    let mut k = 0;
+    while k < PLAN_SWEEP.len() {
+        all[k + 1] = PLAN_SWEEP[k];
+        k += 1;
+    }
+    all
+};
+
 const fn sweep_config(
     population: usize,
     horizon: usize,

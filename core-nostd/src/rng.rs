@@ -59,7 +59,7 @@ impl SplitMix64 {
 }
 
 /// `(sin 2πt, cos 2πt)` in single precision, for any finite `t` (in turns): the argument is reduced to the
-/// nearest quarter turn and the remainder (within ±π/4) goes through Taylor polynomials (degree 9 for the
+/// nearest whole turn, then to the nearest quarter turn and the remainder (within ±π/4) goes through Taylor polynomials (degree 9 for the
 /// sine, 10 for the cosine), so the error is a few units in the last place — about 1e-7, well below what
 /// noise generation needs, and about 40 single-precision operations instead of `libm`'s double-precision
 /// kernels.
@@ -71,6 +71,8 @@ impl SplitMix64 {
 /// assert!((c - core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
 /// ```
 pub fn sin_cos_turns(t: f32) -> (f32, f32) {
+    // Whole turns first (exact): then q is −2..=2 and `4t + 0.5` has no rounding ties.
+    let t = t - libm::roundf(t);
     let q = libm::floorf(4.0 * t + 0.5);
     let x = core::f32::consts::TAU * (t - 0.25 * q);
     let x2 = x * x;
@@ -78,7 +80,7 @@ pub fn sin_cos_turns(t: f32) -> (f32, f32) {
     let c = 1.0
         - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0))));
     // The quadrant: q mod 4 (q may be negative; rem_euclid keeps it in 0..4).
-    match (q as i64).rem_euclid(4) {
+    match (q as i32).rem_euclid(4) {
         0 => (s, c),
         1 => (c, -s),
         2 => (-s, -c),
@@ -118,8 +120,25 @@ mod tests {
                 .max((f64::from(s) - x.sin()).abs())
                 .max((f64::from(c) - x.cos()).abs());
         }
-        assert!(worst < 1e-6, "largest error {worst}");
+        assert!(worst < 2e-7, "largest error {worst}");
         assert_eq!(sin_cos_turns(0.0), (0.0, 1.0));
+        // Quarter-turn boundaries, whole turns far from 0 and ties of the quarter rounding.
+        for (t, s, c) in [
+            (0.25f32, 1.0f64, 0.0f64),
+            (-0.25, -1.0, 0.0),
+            (0.5, 0.0, -1.0),
+            (-0.75, 1.0, 0.0),
+            (2f32.powi(61), 0.0, 1.0),
+            (2f32.powi(21) + 0.25, 1.0, 0.0),
+            (-(2f32.powi(21) + 0.75), 1.0, 0.0),
+        ] {
+            let (gs, gc) = sin_cos_turns(t);
+            assert!(
+                (f64::from(gs) - s).abs() < 2e-7 && (f64::from(gc) - c).abs() < 2e-7,
+                "t {t}: ({gs}, {gc})"
+            );
+            assert!(gs.abs() <= 1.0 && gc.abs() <= 1.0);
+        }
     }
 
     #[test]

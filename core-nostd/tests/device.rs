@@ -570,7 +570,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
 fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     use pacoh_core::icem::Icem;
     use pacoh_core::presets::{
-        CAR_PLAN_DIM, COMPACT_PLAN, COMPACT_PLAN_STORAGE, Car2x32, PLAN_PROBE_STATE, PLAN_SWEEP,
+        CAR_PLAN_DIM, COMPACT_PLAN, COMPACT_PLAN_STORAGE, Car2x32, PLAN_PROBE_STATE, TIMED_PLANS,
         car_plan_step,
     };
     assert_eq!(
@@ -581,11 +581,13 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     let image = pacoh_core::ModelImage::parse(&img).unwrap();
     let ens = Car2x32::from_image(&image).unwrap();
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
-    for cfg in PLAN_SWEEP {
+    assert_eq!(TIMED_PLANS[0], COMPACT_PLAN);
+    for cfg in TIMED_PLANS {
         assert!(Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM) <= COMPACT_PLAN_STORAGE);
         let (a, forwards) = car_plan_step(cfg, &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();
         assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
-        // At least the first iteration's population over the horizon (terminated rollouts stop early).
+        // At most every sequence of every iteration over the whole horizon (populations decay, terminated
+        // rollouts stop early).
         assert!(forwards as usize <= cfg.population * cfg.horizon * cfg.iterations);
         assert!(forwards > 0);
     }

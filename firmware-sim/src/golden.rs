@@ -64,18 +64,10 @@ pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
     Ok(())
 }
 
-/// The planner configurations the firmware times, in the order of its `PLAN` lines: the compact one, then
-/// the sweep.
-pub fn timed_plan_configs() -> Vec<pacoh_core::icem::IcemConfig> {
-    std::iter::once(pacoh_core::presets::COMPACT_PLAN)
-        .chain(pacoh_core::presets::PLAN_SWEEP)
-        .collect()
-}
-
-/// Checks the firmware's `PLAN` lines: one per [`timed_plan_configs`] entry, with its sizes, and the planned
-/// action and number of forwards of the x86 build bit for bit.
+/// Checks the firmware's `PLAN` lines: one per [`pacoh_core::presets::TIMED_PLANS`] entry, with its sizes,
+/// and the planned action and number of forwards of the x86 build bit for bit.
 pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> Result<()> {
-    let configs = timed_plan_configs();
+    let configs = pacoh_core::presets::TIMED_PLANS;
     if got.len() != configs.len() {
         bail!(
             "the firmware timed {} planner configurations, not {}",
@@ -86,8 +78,15 @@ pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> 
     let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
     let state = &pacoh_core::presets::PLAN_PROBE_STATE;
     for (g, c) in got.iter().zip(configs) {
-        let sizes = [c.population, c.horizon, c.iterations, c.elites].map(|v| v as u64);
-        if [g.population, g.horizon, g.iterations, g.elites] != sizes {
+        let sizes = [
+            c.population,
+            c.horizon,
+            c.iterations,
+            c.elites,
+            pacoh_core::presets::CAR_PLAN_DIM,
+        ]
+        .map(|v| v as u64);
+        if [g.population, g.horizon, g.iterations, g.elites, g.dim] != sizes {
             bail!("the firmware timed {g:?}, expected the configuration {c:?}");
         }
         let host = match image.arch().width {

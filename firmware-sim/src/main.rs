@@ -411,8 +411,10 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             let budget = pacoh_core::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
             println!(
                 "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
-                 ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is 33.3 ms = {budget:.0} instructions:",
-                run.plans[0].dim, b.particles
+                 ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
+                run.plans[0].dim,
+                b.particles,
+                budget / 168e3
             );
             println!(
                 "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>9} {:>8} {:>7}",

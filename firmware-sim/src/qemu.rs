@@ -208,7 +208,7 @@ pub struct FirmwareRun {
     /// The `BENCH` line.
     pub bench: Option<Bench>,
     /// The `PLAN` lines: the compact planner's control step, then the sweep
-    /// ([`crate::golden::timed_plan_configs`]).
+    /// ([`pacoh_core::presets::TIMED_PLANS`]).
     pub plans: Vec<PlanBench>,
     /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
     pub actions: Vec<[u32; 2]>,

@@ -173,7 +173,9 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
             let (plant, dt) = (log.header.plant.to_string(), log.header.dt);
             match &first_log {
                 None => first_log = Some((plant, dt, f)),
-                Some((p0, dt0, f0)) if *p0 != plant || dt0.to_bits() != dt.to_bits() => bail!(
+                // Periods compared in whole microseconds: the car writes `µs · 1e-6`, the simulator its
+                // `f32` period, which differ in the last bits for the same 30 Hz.
+                Some((p0, dt0, f0)) if *p0 != plant || period_us(*dt0) != period_us(dt) => bail!(
                     "{}: logged on plant {plant} at a {dt} s control period, but {} on plant {p0} at {dt0} s: \
                      logs of different plants or periods cannot be one dataset",
                     f.display(),
@@ -218,6 +220,11 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
 
 /// Extension of the car's log files.
 pub const LOG_EXT: &str = "pcohlog";
+
+/// A control period in seconds as whole microseconds (for comparing logs' periods).
+fn period_us(dt: f32) -> i64 {
+    (f64::from(dt) * 1e6).round() as i64
+}
 
 /// Appends `t`'s points to `into` (the same task); `t`'s episodes are renumbered after `into`'s, so that two
 /// logs that both start at episode 0 stay separate episodes.
@@ -663,8 +670,10 @@ mod tests {
             .unwrap();
             path
         };
-        let a = write("a.pcohlog", "pendulum", 0.05);
-        let b = write("b.pcohlog", "pendulum", 0.05);
+        let a = write("a.pcohlog", "car", 1.0 / 30.0);
+        // The same 30 Hz written as the car does (`µs · 1e-6`, other bits): the same plant.
+        let b = write("b.pcohlog", "car", 33_333.0f32 * 1e-6);
+        assert_ne!((1.0f32 / 30.0).to_bits(), (33_333.0f32 * 1e-6).to_bits());
         let d = read_paths(&[a.clone(), b]).unwrap();
         assert_eq!(d.tasks.len(), 1);
         // Both logs hold episodes 0 and 1: the second file's become 2 and 3.
@@ -673,8 +682,8 @@ mod tests {
             Some(&[0u32, 0, 1, 1, 2, 2, 3, 3][..])
         );
         for (name, plant, dt) in [
-            ("c.pcohlog", "cartpole", 0.05),
-            ("d.pcohlog", "pendulum", 0.1),
+            ("c.pcohlog", "pendulum", 1.0 / 30.0),
+            ("d.pcohlog", "car", 0.05),
         ] {
             let other = write(name, plant, dt);
             let e = read_paths(&[a.clone(), other]).unwrap_err();

@@ -373,12 +373,20 @@ impl ExperimentConfig {
         }
         if (e.via_firmware || e.planner == "device") && e.action_cost.is_some() {
             bail!(
-                "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\""
+                "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\" without via_firmware"
             );
+        }
+        if e.test_seed.is_some() && !e.test_task_names.is_empty() {
+            bail!(
+                "experiment.test_seed draws random test tasks: it cannot go with test_task_names"
+            );
+        }
+        if e.test_seed.is_some_and(|s| i64::try_from(s).is_err()) {
+            bail!("experiment.test_seed must be below 2^63");
         }
         if (e.via_firmware || e.planner == "device") && e.agents.iter().any(|g| g == "pets-ds") {
             bail!(
-                "pets-ds samples next states, which the car's planner does not do: use planner = \"host\""
+                "pets-ds samples next states, which the car's planner does not do: use planner = \"host\" without via_firmware"
             );
         }
         plant::by_name(&e.env, None)?;

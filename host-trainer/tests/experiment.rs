@@ -134,9 +134,10 @@ fn unknown_agents_and_envs_are_refused() {
         &["--test-seed", "1000"],
         "both a meta-training and a test task",
     );
+    refused(&["--test-seed", "9223372036854775808"], "below 2^63");
     refused(
         &["--action-cost", "0", "--via-firmware"],
-        "needs planner = \"host\"",
+        "needs planner = \"host\" without via_firmware",
     );
 }
 
@@ -365,4 +366,46 @@ fn a_test_seed_gives_every_seed_the_same_test_tasks() {
     assert_eq!(shared[0], shared[1]);
     let own = tasks("own", &[]);
     assert_ne!(own[0], own[1]);
+}
+
+#[test]
+fn the_action_cost_reaches_the_plant_and_the_planner() {
+    let dir = tempfile::tempdir().unwrap();
+    let returns = |name: &str, cost: &str| -> Vec<f64> {
+        let out = dir.path().join(name);
+        let args = [
+            "pacoh",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--agents",
+            "oracle",
+            "--seeds",
+            "1",
+            "--test-tasks",
+            "1",
+            "--episodes",
+            "1",
+            "--horizon",
+            "5",
+            "--population",
+            "20",
+            "--iterations",
+            "1",
+            "--action-cost",
+            cost,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        csv.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
+            .collect()
+    };
+    let (free, costly) = (returns("free", "0"), returns("costly", "50"));
+    // The same seeds: only the action term differs, and a heavy one costs return.
+    assert_ne!(free, costly);
+    assert!(costly[0] < free[0], "{costly:?} vs {free:?}");
 }

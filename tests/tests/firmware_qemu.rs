@@ -63,8 +63,12 @@ fn assert_bit_identical(
         "{} forwards",
         compact.forwards
     );
-    // Smaller configurations cost fewer instructions than the compact one.
-    assert!(run.plans[1..].iter().all(|p| p.ticks < compact.ticks));
+    // The sweep runs from large to small: every configuration costs fewer instructions than the one before.
+    assert!(
+        run.plans.windows(2).all(|w| w[1].ticks < w[0].ticks),
+        "{:?}",
+        run.plans
+    );
 }
 
 #[test]

@@ -201,9 +201,7 @@ fn probe_main() -> ! {
     // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`),
     // then each smaller configuration of `presets::PLAN_SWEEP`, one `PLAN` line each.
     let mut plan_storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    let configs =
-        core::iter::once(pacoh_core::presets::COMPACT_PLAN).chain(pacoh_core::presets::PLAN_SWEEP);
-    for c in configs {
+    for c in pacoh_core::presets::TIMED_PLANS {
         let mut planned = None;
         let plan = ticks(syst, || {
             planned = pacoh_core::presets::car_plan_step(
