@@ -63,12 +63,17 @@ fn assert_bit_identical(
         "{} forwards",
         compact.forwards
     );
-    // The sweep runs from large to small: every configuration costs fewer instructions than the one before.
-    assert!(
-        run.plans.windows(2).all(|w| w[1].ticks < w[0].ticks),
-        "{:?}",
-        run.plans
-    );
+    // The forwards dominate a step: a configuration that made more of them took more instructions (rollouts
+    // that leave the arena stop early, so the sweep's order by nominal size is not the order by forwards).
+    for p in &run.plans {
+        for q in &run.plans {
+            assert!(
+                p.forwards <= q.forwards || p.ticks > q.ticks,
+                "{p:?} made more forwards than {q:?} in fewer instructions"
+            );
+        }
+    }
+    assert!(run.plans[1..].iter().all(|p| p.ticks < compact.ticks));
 }
 
 #[test]
