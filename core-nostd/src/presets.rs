@@ -138,8 +138,9 @@ pub fn predict_car(
     Ok(out)
 }
 
-/// The compact iCEM configuration the car plans with on the device (and the firmware times): population 32,
-/// horizon 10, 3 iterations, 4 elites; the other settings are iCEM's defaults.
+/// The compact iCEM configuration that the firmware times (population 32, horizon 10, 3 iterations, 4
+/// elites; the other settings are iCEM's defaults) and whose storage it reserves: eight times too slow for
+/// the car's 30 Hz loop on the Cortex-M4F, where the firmware plans with [`DEVICE_PLAN`] instead.
 pub const COMPACT_PLAN: crate::icem::IcemConfig = crate::icem::IcemConfig {
     horizon: 10,
     population: 32,
@@ -151,6 +152,12 @@ pub const COMPACT_PLAN: crate::icem::IcemConfig = crate::icem::IcemConfig {
     noise_beta: 2.0,
     keep_fraction: 0.3,
 };
+/// The iCEM configuration the car's firmware plans with in its control loop (serial-link build, 2×32
+/// ensemble): population 8, horizon 8, 1 iteration, 4 elites, the rest as [`COMPACT_PLAN`]. Under
+/// `qemu-system-arm -icount shift=0` one optimistic step takes about 3.8 M instructions, two thirds of a 30 Hz
+/// period at 168 MHz and one instruction per cycle, leaving room for slower real cycles and the rest of
+/// the control step; [`COMPACT_PLAN`] takes 45 M (README, `firmware-sim qemu`).
+pub const DEVICE_PLAN: crate::icem::IcemConfig = sweep_config(8, 8, 1, 4);
 /// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
 pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
 /// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::icem::Icem::storage_len`]).

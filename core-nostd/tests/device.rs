@@ -582,6 +582,8 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     let ens = Car2x32::from_image(&image).unwrap();
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
     assert_eq!(TIMED_PLANS[0], COMPACT_PLAN);
+    // The firmware's own configuration is among the timed ones.
+    assert!(TIMED_PLANS.contains(&pacoh_core::presets::DEVICE_PLAN));
     for cfg in TIMED_PLANS {
         assert!(Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM) <= COMPACT_PLAN_STORAGE);
         let (a, forwards) = car_plan_step(cfg, &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();

@@ -460,6 +460,29 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
                 ),
                 None => println!("no timed configuration fits 30 Hz"),
             }
+            // The serial-link firmware (2×32 ensembles only) plans with DEVICE_PLAN.
+            let device = pacoh_core::presets::DEVICE_PLAN;
+            if img.arch().width == 32
+                && let Some(p) = run.plans.iter().find(|p| {
+                    [p.population, p.horizon, p.iterations, p.elites]
+                        == [
+                            device.population,
+                            device.horizon,
+                            device.iterations,
+                            device.elites,
+                        ]
+                        .map(|v| v as u64)
+                })
+            {
+                println!(
+                    "the firmware's control loop plans with population {}, horizon {}, {} iteration(s) (presets::DEVICE_PLAN): {} instructions, {:.0} % of the budget",
+                    p.population,
+                    p.horizon,
+                    p.iterations,
+                    p.instructions(),
+                    100.0 * p.instructions() as f64 / budget
+                );
+            }
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(

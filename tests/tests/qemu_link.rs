@@ -88,7 +88,7 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
     let got = episode_over_link(&mut link, plant.as_mut(), policy, seed, steps).unwrap();
 
     let mcu = VirtualMcu::new(by_name("car", Some(setting)).unwrap(), erased_flash())
-        .with_planner(pacoh_core::presets::COMPACT_PLAN)
+        .with_planner(pacoh_core::presets::DEVICE_PLAN)
         .unwrap();
     let mut lb = Link::new(Loopback::new(mcu), 1);
     lb.flash(img, |_, _| {}).unwrap();
@@ -113,7 +113,7 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
 
 #[test]
 fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
-    // The compact on-device iCEM (population 32, horizon 10, 3 iterations) planning on a flashed car image,
+    // The firmware's 30 Hz iCEM (`DEVICE_PLAN`: population 8, horizon 8, 1 iteration) planning on a flashed car image,
     // in QEMU and on the virtual MCU: the same observations and actions, bit for bit.
     let preset = Preset::by_name("car-2x32").unwrap();
     let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 5, None)

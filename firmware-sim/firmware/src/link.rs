@@ -132,13 +132,10 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     };
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();
-    // Model episodes plan with the compact on-device iCEM.
+    // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
     let mut storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    let mut planner = pacoh_core::presets::CarPlanner::new(
-        pacoh_core::presets::COMPACT_PLAN,
-        &mut storage[..],
-        0,
-    );
+    let mut planner =
+        pacoh_core::presets::CarPlanner::new(pacoh_core::presets::DEVICE_PLAN, &mut storage[..], 0);
     loop {
         let Some(b) = uart_get() else { continue };
         if let Some(frame) = reader.push(b) {
