@@ -8,8 +8,9 @@
 //! 2. on any error prints `ERR <code> <message>` and exits with status 1;
 //! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::probe`) and prints one
 //!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
-//! 4. times the ensemble forward and one compact iCEM control step on it with SysTick (under
-//!    `-icount shift=0` one tick is exactly 40 instructions) and prints `PLAN` and `BENCH` lines;
+//! 4. times the ensemble forward and one iCEM control step on it for each of `presets::TIMED_PLANS` (the
+//!    compact configuration, then smaller ones) with SysTick (under `-icount shift=0` one tick is exactly 40
+//!    instructions) and prints one `PLAN` line each and a `BENCH` line;
 //! 5. if the image carries a SAC actor (a car actor, 2×32 or 2×64), prints its deterministic action on the
 //!    probe observations (`ACT k a₀ a₁`, bit patterns) and times one policy step (`ACTOR` line); then exits
 //!    with status 0.
@@ -17,7 +18,8 @@
 //! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
 //!
 //! With feature `serial-link` it instead serves the serial protocol on UART0 (see `link.rs`): the car's
-//! firmware logic, for hardware-in-the-loop episodes driven from the host.
+//! firmware logic, for hardware-in-the-loop episodes driven from the host, planning with
+//! `presets::DEVICE_PLAN` (the configuration that fits its 30 Hz loop).
 //!
 //! This is the only place in the project with `unsafe` code: reading the model slot as a byte slice
 //! (see `model_slot`), the `HardFault` handler signature that cortex-m-rt requires, and in `link.rs` the
