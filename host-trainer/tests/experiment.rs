@@ -326,39 +326,46 @@ fn sac_agents_through_the_firmware_equal_the_actor_in_process() {
     assert_eq!(host.len(), 1 + 2 * 3);
 }
 
+/// The rows (fields) of `episodes.csv` of a quick oracle-only pendulum run into `out` with `extra` flags (which
+/// must give `--seeds` and `--horizon`).
+fn oracle_rows(out: &std::path::Path, extra: &[&str]) -> Vec<Vec<String>> {
+    let mut args = vec![
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "oracle",
+        "--test-tasks",
+        "1",
+        "--episodes",
+        "1",
+        "--population",
+        "20",
+        "--iterations",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    run(Cli::try_parse_from(args).unwrap()).unwrap();
+    std::fs::read_to_string(out.join("episodes.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect()
+}
+
 #[test]
 fn a_test_seed_gives_every_seed_the_same_test_tasks() {
     let dir = tempfile::tempdir().unwrap();
     let tasks = |name: &str, extra: &[&str]| -> Vec<String> {
-        let out = dir.path().join(name);
-        let mut args = vec![
-            "pacoh",
-            "experiment",
-            "--env",
-            "pendulum",
-            "--agents",
-            "oracle",
-            "--seeds",
-            "2",
-            "--test-tasks",
-            "1",
-            "--episodes",
-            "1",
-            "--horizon",
-            "3",
-            "--population",
-            "20",
-            "--iterations",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        run(Cli::try_parse_from(args).unwrap()).unwrap();
-        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-        csv.lines()
-            .skip(1)
-            .map(|l| l.split(',').nth(3).unwrap().to_string())
+        let mut all = vec!["--seeds", "2", "--horizon", "3"];
+        all.extend_from_slice(extra);
+        oracle_rows(&dir.path().join(name), &all)
+            .into_iter()
+            .map(|r| r[3].clone())
             .collect()
     };
     let shared = tasks("shared", &["--test-seed", "5"]);
@@ -372,36 +379,10 @@ fn a_test_seed_gives_every_seed_the_same_test_tasks() {
 fn the_action_cost_reaches_the_plant_and_the_planner() {
     let dir = tempfile::tempdir().unwrap();
     let returns = |name: &str, cost: &str| -> Vec<f64> {
-        let out = dir.path().join(name);
-        let args = [
-            "pacoh",
-            "experiment",
-            "--env",
-            "pendulum",
-            "--agents",
-            "oracle",
-            "--seeds",
-            "1",
-            "--test-tasks",
-            "1",
-            "--episodes",
-            "1",
-            "--horizon",
-            "5",
-            "--population",
-            "20",
-            "--iterations",
-            "1",
-            "--action-cost",
-            cost,
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        run(Cli::try_parse_from(args).unwrap()).unwrap();
-        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-        csv.lines()
-            .skip(1)
-            .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
+        let extra = ["--seeds", "1", "--horizon", "5", "--action-cost", cost];
+        oracle_rows(&dir.path().join(name), &extra)
+            .into_iter()
+            .map(|r| r[5].parse().unwrap())
             .collect()
     };
     let (free, costly) = (returns("free", "0"), returns("costly", "50"));
