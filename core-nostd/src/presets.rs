@@ -216,15 +216,6 @@ const fn sweep_config(
     }
 }
 
-/// One optimistic control step of the compact planner: [`car_plan_step`] with [`COMPACT_PLAN`].
-pub fn compact_plan_step<const H: usize>(
-    ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
-    state: &[f32; CAR_STATE_DIM],
-    storage: &mut [f32],
-) -> Option<([f32; CAR_ACTION_DIM], u32)> {
-    car_plan_step(COMPACT_PLAN, ensemble, state, storage)
-}
-
 /// One optimistic control step of a planner configured by `cfg` (seed 1, a fresh planner) on `ensemble` from
 /// `state`, reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is
 /// shorter than [`crate::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
