@@ -11,6 +11,17 @@
 //! assert!((0.0..1.0).contains(&u));
 //! ```
 
+/// SplitMix64's state increment (the odd integer closest to 2⁶⁴/φ).
+const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function of a state.
+#[inline(always)]
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// SplitMix64 generator.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SplitMix64 {
@@ -25,11 +36,18 @@ impl SplitMix64 {
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.state = self.state.wrapping_add(GOLDEN_GAMMA);
+        mix(self.state)
+    }
+
+    /// Fills `out` with the next `out.len()` outputs of [`SplitMix64::next_u64`] (the same numbers). Each
+    /// output depends on its position only, so the loop vectorises.
+    pub fn fill(&mut self, out: &mut [u64]) {
+        let base = self.state;
+        for (i, w) in out.iter_mut().enumerate() {
+            *w = mix(base.wrapping_add((i as u64).wrapping_add(1).wrapping_mul(GOLDEN_GAMMA)));
+        }
+        self.state = base.wrapping_add((out.len() as u64).wrapping_mul(GOLDEN_GAMMA));
     }
 
     /// Uniform in [0, 1), 24 random bits.
@@ -91,6 +109,21 @@ pub fn sin_cos_turns(t: f32) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fill_gives_the_stream_of_next_u64() {
+        for n in [0usize, 1, 7, 64, 1001] {
+            let (mut a, mut b) = (SplitMix64::new(0xDEAD_BEEF), SplitMix64::new(0xDEAD_BEEF));
+            let mut out = [0u64; 1001];
+            // a first output from each, then a block, then one more: the state after `fill` is right too
+            assert_eq!(a.next_u64(), b.next_u64());
+            a.fill(&mut out[..n]);
+            for &w in &out[..n] {
+                assert_eq!(w, b.next_u64());
+            }
+            assert_eq!(a.next_u64(), b.next_u64());
+        }
+    }
 
     #[test]
     fn moments_of_the_normal() {

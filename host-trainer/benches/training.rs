@@ -6,6 +6,8 @@
 //! - `adapt_step/sinusoid-4x32`: one posterior SVGD step (K·L = 15 particles, 5 context points);
 //! - `adapt_step/car-2x32`: one posterior SVGD step of a car dynamics model (8 → 2×32 → 6, 9 particles,
 //!   batch 32);
+//! - `normals/…`: the meta-learner's noise per step (98 k standard normals) by `rand_distr` on Xoshiro256++ (before)
+//!   and by [`pacoh_host::normal`] on SplitMix64 (now);
 //! - `gemm/…`: nalgebra's `W·A` for the hidden-layer shapes of each (32×32 weights times 32×n inputs).
 //!
 //! Throughput is reported in FLOP/s: for a step, `2 · 3 · MACs per point · points · networks` (forward plus
@@ -20,6 +22,7 @@ use pacoh_core::Activation;
 use pacoh_host::bnn::{PosteriorConfig, PosteriorSvgd, fixed_prior, fixed_prior_init};
 use pacoh_host::data::NormTask;
 use pacoh_host::net::MlpShape;
+use pacoh_host::normal;
 use pacoh_host::pacoh::{MetaConfig, MetaLearner, init_priors};
 use pacoh_host::sinusoid::SinusoidTask;
 use rand::{Rng, SeedableRng};
@@ -62,6 +65,22 @@ fn bench(c: &mut Criterion) {
             b.iter(|| z.gemm(1.0, &w, &a, 0.0))
         });
     }
+    g.finish();
+
+    // the meta-learner's noise: 30 networks × 3 266 parameters standard normals per step
+    let mut g = c.benchmark_group("normals");
+    let n = 30 * 3266;
+    let mut v = vec![0.0f32; n];
+    let mut xr = <rand_xoshiro::Xoshiro256PlusPlus as SeedableRng>::seed_from_u64(1);
+    g.throughput(Throughput::Elements(n as u64));
+    g.bench_function("rand_distr-98k", |b| {
+        b.iter(|| {
+            v.iter_mut()
+                .for_each(|e| *e = xr.sample(rand_distr::StandardNormal))
+        })
+    });
+    let mut sm = pacoh_core::rng::SplitMix64::new(1);
+    g.bench_function("ziggurat-98k", |b| b.iter(|| normal::fill(&mut sm, &mut v)));
     g.finish();
 
     let mut g = c.benchmark_group("meta_train_step");

@@ -3,7 +3,7 @@
 //! The host half of PACOH-RL: the `pacoh` command-line tool and its library.
 //!
 //! - [`net`]: batched MLP forward and backward by hand over nalgebra products; [`optim`]: Adam;
-//!   [`density`]: Gaussian log-densities and the learned-std likelihood; [`svgd`]: eq. (1) of seed 1;
+//!   [`density`]: Gaussian log-densities and the learned-std likelihood; [`normal`]: fast `f32` normal draws; [`svgd`]: eq. (1) of seed 1;
 //! - [`bnn`]: BNN posteriors by SVGD (fixed or meta-learned prior); [`pacoh`]: PACOH-NN meta-learning;
 //!   [`sac`]: Soft Actor-Critic on the learned model (the policy the car runs instead of planning);
 //! - [`data`]: regression and transition datasets from CSV, normalisation, batching;
@@ -29,6 +29,7 @@ pub mod images;
 pub mod metrics;
 pub mod model_file;
 pub mod net;
+pub mod normal;
 pub mod optim;
 pub mod pacoh;
 pub mod plots;

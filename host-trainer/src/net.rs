@@ -97,6 +97,22 @@ impl Tape {
 fn mm_tn(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     const L: usize = 8;
     const R: usize = 4;
+    if k < L {
+        // too short for dot products (a layer of fewer than 8 outputs): `c_j = Σ_p b[p, j] · a[p, :]`, one
+        // contiguous row of `a` (transposed once) per term
+        let at: Vec<f32> = (0..k)
+            .flat_map(|p| (0..m).map(move |r| a[r * k + p]))
+            .collect();
+        for (cj, bj) in c.chunks_exact_mut(m).zip(b.chunks_exact(k)).take(n) {
+            cj.fill(0.0);
+            for (row, &bp) in at.chunks_exact(m).zip(bj) {
+                for (cr, &ar) in cj.iter_mut().zip(row) {
+                    *cr += ar * bp;
+                }
+            }
+        }
+        return;
+    }
     let kc = k / L * L;
     for (j, cj) in c.chunks_exact_mut(m).enumerate().take(n) {
         let bj = &b[j * k..(j + 1) * k];
@@ -445,7 +461,14 @@ mod tests {
     #[test]
     fn transposed_product_kernel_matches_a_naive_loop() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for (m, n, k) in [(32, 5, 32), (9, 3, 13), (3, 1, 7), (33, 5, 8)] {
+        for (m, n, k) in [
+            (32, 5, 32),
+            (9, 3, 13),
+            (3, 1, 7),
+            (33, 5, 8),
+            (32, 20, 1),
+            (32, 32, 6),
+        ] {
             let a: Vec<f32> = (0..k * m).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let mut c = vec![0.0f32; m * n];

@@ -220,17 +220,20 @@ pub struct MetaLearner<'a> {
     point_streams: Vec<EpochStream>,
     prefactor: f64,
     samples: Vec<NetSample>,
+    /// Buffers kept across steps: `exp(½ lv)` per prior, the score and the SVGD direction (`2D × K`).
+    sig: Vec<Vec<f32>>,
+    score: DMatrix<f32>,
+    dir: DMatrix<f32>,
 }
 
 impl NetSample {
-    /// Draws `eps` (`dim` standard normals) from `seed`, with Xoshiro256++ (a fixed, documented algorithm,
-    /// about twice as fast as ChaCha8 here, where ~10⁵ normals are drawn per step).
+    /// Draws `eps` (`dim` standard normals) from `seed`: the ziggurat of [`crate::normal`] on SplitMix64
+    /// (a fixed, documented algorithm; ~10⁵ normals are drawn per step, 2–3× faster than
+    /// `rand_distr` on Xoshiro256++, which drew them before).
     fn draw(&mut self, dim: usize) {
-        let mut r =
-            <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(self.seed);
-        self.eps.clear();
-        self.eps
-            .extend((0..dim).map(|_| r.sample::<f32, _>(StandardNormal)));
+        let mut r = pacoh_core::rng::SplitMix64::new(self.seed);
+        self.eps.resize(dim, 0.0);
+        crate::normal::fill(&mut r, &mut self.eps);
         self.fresh = false;
     }
 }
@@ -287,6 +290,9 @@ impl<'a> MetaLearner<'a> {
                 };
                 init.len() * cfg.samples_per_prior
             ],
+            sig: vec![Vec::new(); init.len()],
+            score: DMatrix::zeros(0, 0),
+            dir: DMatrix::zeros(0, 0),
         }
     }
 
@@ -322,7 +328,6 @@ impl<'a> MetaLearner<'a> {
 
     /// The estimated `log q_k` of every prior, the MLL part alone, and the gradient of `log q_k` (`2D × K`)
     /// on a given meta-batch with the current noise, without moving anything (the estimator that [`MetaLearner::step`] ascends).
-    #[allow(clippy::needless_range_loop)] // priors and tasks index several parallel arrays
     pub fn log_prob_and_score(
         &mut self,
         x: &DMatrix<f32>,
@@ -330,16 +335,33 @@ impl<'a> MetaLearner<'a> {
         segs: &[(usize, usize)],
         ids: &[usize],
     ) -> (Vec<f64>, Vec<f64>, DMatrix<f32>) {
+        let (log_prob, mll) = self.estimate(x, y, segs, ids);
+        (log_prob, mll, self.score.clone())
+    }
+
+    /// [`MetaLearner::log_prob_and_score`] with the score left in `self.score`.
+    #[allow(clippy::needless_range_loop)] // priors and tasks index several parallel arrays
+    fn estimate(
+        &mut self,
+        x: &DMatrix<f32>,
+        y: &DMatrix<f32>,
+        segs: &[(usize, usize)],
+        ids: &[usize],
+    ) -> (Vec<f64>, Vec<f64>) {
         let shape = self.shape;
         let dim = shape.n_params() + shape.output_dim;
         let k_n = self.phi.ncols();
         let s_n = self.cfg.samples_per_prior;
         let phi = &self.phi;
-        let sig: Vec<Vec<f32>> = phi
-            .as_slice()
-            .chunks_exact(2 * dim)
-            .map(|c| c[dim..].iter().map(|&lv| (0.5 * lv).exp()).collect())
-            .collect();
+        for (sg, c) in self
+            .sig
+            .iter_mut()
+            .zip(phi.as_slice().chunks_exact(2 * dim))
+        {
+            sg.clear();
+            sg.extend(c[dim..].iter().map(|&lv| (0.5 * lv).exp()));
+        }
+        let sig = &self.sig;
         self.samples
             .par_iter_mut()
             .enumerate()
@@ -404,7 +426,11 @@ impl<'a> MetaLearner<'a> {
                     *gl = g * 0.5 * s * e;
                 }
             });
-        let mut score = DMatrix::<f32>::zeros(2 * dim, k_n);
+        let score = &mut self.score;
+        if score.shape() != (2 * dim, k_n) {
+            *score = DMatrix::zeros(2 * dim, k_n);
+        }
+        score.fill(0.0);
         let mut log_prob = mll.clone();
         for k in 0..k_n {
             let mut col = score.column_mut(k);
@@ -417,7 +443,7 @@ impl<'a> MetaLearner<'a> {
             let phik = &phi.as_slice()[k * 2 * dim..(k + 1) * 2 * dim];
             log_prob[k] += self.hyper.log_prob(phik, Some(col));
         }
-        (log_prob, mll, score)
+        (log_prob, mll)
     }
 
     /// Draws fresh noise `ε` for every sampled network: one seed per network drawn in order from `rng`,
@@ -434,10 +460,10 @@ impl<'a> MetaLearner<'a> {
     pub fn step<R: Rng>(&mut self, rng: &mut R) -> StepStats {
         let (x, y, segs, ids) = self.meta_batch(rng);
         self.draw_noise(rng);
-        let (log_prob, mll, score) = self.log_prob_and_score(&x, &y, &segs, &ids);
-        let mut dir = DMatrix::zeros(score.nrows(), score.ncols());
-        svgd::direction(&self.phi, &score, self.cfg.bandwidth, &mut dir);
-        self.adam.ascend(self.phi.as_mut_slice(), dir.as_slice());
+        let (log_prob, mll) = self.estimate(&x, &y, &segs, &ids);
+        svgd::direction(&self.phi, &self.score, self.cfg.bandwidth, &mut self.dir);
+        self.adam
+            .ascend(self.phi.as_mut_slice(), self.dir.as_slice());
         let k = log_prob.len() as f64;
         StepStats {
             log_prob: log_prob.iter().sum::<f64>() / k,
@@ -448,20 +474,29 @@ impl<'a> MetaLearner<'a> {
 
 /// Meta-trains priors: `cfg.iterations` SVGD steps from the reference's initialisation; `progress(step,
 /// stats, learner)` after every step (the learner, e.g. to save intermediate priors).
-pub fn meta_train<R: Rng>(
+pub fn meta_train<R: Rng + Send>(
     shape: &MlpShape,
     cfg: &MetaConfig,
     tasks: &[NormTask],
     rng: &mut R,
-    mut progress: impl FnMut(usize, StepStats, &MetaLearner<'_>),
+    mut progress: impl FnMut(usize, StepStats, &MetaLearner<'_>) + Send,
 ) -> Vec<DiagGaussian> {
     let init = init_priors(shape, cfg.priors, cfg.samples_per_prior, rng);
     let mut learner = MetaLearner::new(shape, cfg, tasks, &init);
-    for it in 0..cfg.iterations {
-        let st = learner.step(rng);
-        progress(it, st, &learner);
-    }
+    on_worker(|| {
+        for it in 0..cfg.iterations {
+            let st = learner.step(rng);
+            progress(it, st, &learner);
+        }
+    });
     learner.priors()
+}
+
+/// Runs `op` on one of rayon's worker threads: the parallel regions inside it then start on a thread
+/// of the pool, which works on them itself, instead of handing every region to the pool and sleeping
+/// until it is done (two context switches per region; a meta-training step has two regions of ~0.3 ms).
+pub fn on_worker<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| op())
 }
 
 /// Meta-learned priors as saved by `pacoh meta-train`: the network shape, the normalisation fitted on the

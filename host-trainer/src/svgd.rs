@@ -114,7 +114,10 @@ pub fn weighted_direction(
     let kf = k.map(|v| v as f32);
     // S·K + (X·diag(K·1) − X·K)/h² = (S − X/h²)·K + X·diag(K·1)/h²: one product instead of two
     let inv_h2 = (repulsion / h2) as f32;
-    let m = DMatrix::from_fn(x.nrows(), n, |r, c| scores[(r, c)] - inv_h2 * x[(r, c)]);
+    let mut m = scores.clone();
+    for (v, &a) in m.as_mut_slice().iter_mut().zip(x.as_slice()) {
+        *v -= inv_h2 * a;
+    }
     out.gemm(1.0, &m, &kf, 0.0);
     let d = x.nrows().max(1);
     for (i, (o, xi)) in out
