@@ -21,6 +21,7 @@ use nalgebra::DMatrix;
 use pacoh_core::Activation;
 use pacoh_host::bnn::{PosteriorConfig, PosteriorSvgd, fixed_prior, fixed_prior_init};
 use pacoh_host::data::NormTask;
+use pacoh_host::matmul;
 use pacoh_host::net::MlpShape;
 use pacoh_host::normal;
 use pacoh_host::pacoh::{MetaConfig, MetaLearner, init_priors};
@@ -63,6 +64,19 @@ fn bench(c: &mut Criterion) {
         g.throughput(Throughput::Elements((2 * 32 * 32 * n) as u64));
         g.bench_function(format!("32x32x{n}"), |b| {
             b.iter(|| z.gemm(1.0, &w, &a, 0.0))
+        });
+        g.bench_function(format!("mm_nn-32x32x{n}"), |b| {
+            b.iter(|| {
+                matmul::mm_nn(
+                    32,
+                    n,
+                    32,
+                    w.as_slice(),
+                    matmul::Strided::col_major(a.as_slice(), 32),
+                    z.as_mut_slice(),
+                    false,
+                )
+            })
         });
     }
     g.finish();

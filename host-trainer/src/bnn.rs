@@ -14,7 +14,7 @@
 //! (0.1). The prior is a fixed isotropic Gaussian, or, after meta-learning, particle `l` of group `k` uses
 //! the `k`-th meta-learned prior (`K·L` particles in all).
 
-use nalgebra::{DMatrix, DMatrixView};
+use nalgebra::DMatrix;
 use pacoh_core::{NormStats, Target};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -99,7 +99,7 @@ pub(crate) struct Work {
 pub(crate) fn particle_log_lik(
     shape: &MlpShape,
     theta: &[f32],
-    x: DMatrixView<'_, f32>,
+    x: &DMatrix<f32>,
     y: &DMatrix<f32>,
     segs: &[Segment],
     work: &mut Work,
@@ -115,7 +115,7 @@ pub(crate) fn particle_log_lik(
 pub(crate) fn particle_log_lik_grad(
     shape: &MlpShape,
     theta: &[f32],
-    x: DMatrixView<'_, f32>,
+    x: &DMatrix<f32>,
     y: &DMatrix<f32>,
     segs: &[Segment],
     seg_weights: &[f64],
@@ -227,7 +227,7 @@ impl Posterior {
             .par_iter()
             .map(|th| {
                 let mut tape = Tape::default();
-                net::forward(&self.shape, &th[..p], xn.as_view(), &mut tape);
+                net::forward(&self.shape, &th[..p], &xn, &mut tape);
                 let mut m = tape.output().clone();
                 for (d, mut row) in m.row_iter_mut().enumerate() {
                     let (mu, sd) = (self.norm.output_mean[d], self.norm.output_std[d]);
@@ -273,7 +273,7 @@ impl Posterior {
             .par_iter()
             .map(|th| {
                 let mut tape = Tape::default();
-                net::forward(&self.shape, &th[..p], x.as_view(), &mut tape);
+                net::forward(&self.shape, &th[..p], &x, &mut tape);
                 tape.output().clone()
             })
             .collect();
@@ -437,8 +437,8 @@ fn particle_objective(
     grad: &mut [f32],
 ) -> f64 {
     let segs = [(0usize, x.ncols())];
-    let ll = particle_log_lik(shape, theta, x.as_view(), y, &segs, work)[0];
-    particle_log_lik_grad(shape, theta, x.as_view(), y, &segs, &[1.0], work, grad);
+    let ll = particle_log_lik(shape, theta, x, y, &segs, work)[0];
+    particle_log_lik_grad(shape, theta, x, y, &segs, &[1.0], work, grad);
     ll + prior.log_prob(theta, Some(grad))
 }
 
@@ -585,13 +585,13 @@ mod tests {
         let sw = [0.4, 1.7];
         let obj = |th: &[f32]| -> f64 {
             let mut w = Work::default();
-            let ll = particle_log_lik(&s, th, x.as_view(), &y, &segs, &mut w);
+            let ll = particle_log_lik(&s, th, &x, &y, &segs, &mut w);
             ll[0] * sw[0] + ll[1] * sw[1] + prior.log_prob(th, |_| 0.05, None)
         };
         let mut w = Work::default();
-        particle_log_lik(&s, &th, x.as_view(), &y, &segs, &mut w);
+        particle_log_lik(&s, &th, &x, &y, &segs, &mut w);
         let mut g = vec![0.0; th.len()];
-        particle_log_lik_grad(&s, &th, x.as_view(), &y, &segs, &sw, &mut w, &mut g);
+        particle_log_lik_grad(&s, &th, &x, &y, &segs, &sw, &mut w, &mut g);
         prior.log_prob(&th, |_| 0.05, Some(&mut g));
         let h = 1e-2f32;
         let mut worst = 0.0f64;
@@ -638,7 +638,7 @@ mod tests {
             let obj = post.objective(0, &th, &mut g);
             let p = s.n_params();
             let mut w = Work::default();
-            let ll = particle_log_lik(&s, &th, task.x.as_view(), &task.y, &[(0, 7)], &mut w)[0];
+            let ll = particle_log_lik(&s, &th, &task.x, &task.y, &[(0, 7)], &mut w)[0];
             let nn = prior.log_prob(&th, |i| if i < p { 1.0 } else { 0.0 }, None);
             let lik = prior.log_prob(&th, |i| if i < p { 0.0 } else { 1.0 }, None);
             let want = ll + c * (0.3 * nn + lik);

@@ -2,7 +2,7 @@
 //!
 //! The host half of PACOH-RL: the `pacoh` command-line tool and its library.
 //!
-//! - [`net`]: batched MLP forward and backward by hand over nalgebra products; [`optim`]: Adam;
+//! - [`net`]: batched MLP forward and backward by hand over [`matmul`]'s small products; [`optim`]: Adam;
 //!   [`density`]: Gaussian log-densities and the learned-std likelihood; [`normal`]: fast `f32` normal draws; [`svgd`]: eq. (1) of seed 1;
 //! - [`bnn`]: BNN posteriors by SVGD (fixed or meta-learned prior); [`pacoh`]: PACOH-NN meta-learning;
 //!   [`sac`]: Soft Actor-Critic on the learned model (the policy the car runs instead of planning);
@@ -26,6 +26,7 @@ pub mod density;
 pub mod experiment;
 pub mod export;
 pub mod images;
+pub mod matmul;
 pub mod metrics;
 pub mod model_file;
 pub mod net;

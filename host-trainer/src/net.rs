@@ -1,4 +1,4 @@
-//! Batched MLP forward and backward on the host, by hand over nalgebra matrix products.
+//! Batched MLP forward and backward on the host, by hand over [`crate::matmul`]'s small products.
 //!
 //! One network's parameters are a flat `f32` slice (the **training layout**): for each layer in order the
 //! weight matrix `W` (`fan_out × fan_in`, column-major, so `W[r, c]` is at `c·fan_out + r`) followed by the
@@ -9,7 +9,9 @@
 //! product `Z = W·A + b·1ᵀ` and the backward pass two more (`dW = dZ·Aᵀ`, `dA = Wᵀ·dZ`). The
 //! activation after every hidden layer, none after the output layer (as in the image format).
 
-use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut};
+use nalgebra::DMatrix;
+
+use crate::matmul::{Strided, mm_nn};
 use pacoh_core::Activation;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -79,7 +81,8 @@ pub struct Tape {
     outs: Vec<DMatrix<f32>>,
     grad_a: DMatrix<f32>,
     grad_b: DMatrix<f32>,
-    trans: DMatrix<f32>,
+    /// A layer's transposed weights.
+    trans: Vec<f32>,
 }
 
 impl Tape {
@@ -90,64 +93,6 @@ impl Tape {
     }
 }
 
-/// `c (m × n) = aᵀ · b` for `a` of shape `k × m` and `b` of shape `k × n` (column-major): dot products of
-/// contiguous columns, four rows of `c` at a time (four independent accumulator chains sharing each load of
-/// `b`), 8 lanes each, so that the loop vectorises and is not bound by the latency of one add chain.
-/// (nalgebra's `gemm_tr` does one two-wide chain per entry and was the slowest part of the backward pass.)
-fn mm_tn(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    const L: usize = 8;
-    const R: usize = 4;
-    if k < L {
-        // too short for dot products (a layer of fewer than 8 outputs): `c_j = Σ_p b[p, j] · a[p, :]`, one
-        // contiguous row of `a` (transposed once) per term
-        let at: Vec<f32> = (0..k)
-            .flat_map(|p| (0..m).map(move |r| a[r * k + p]))
-            .collect();
-        for (cj, bj) in c.chunks_exact_mut(m).zip(b.chunks_exact(k)).take(n) {
-            cj.fill(0.0);
-            for (row, &bp) in at.chunks_exact(m).zip(bj) {
-                for (cr, &ar) in cj.iter_mut().zip(row) {
-                    *cr += ar * bp;
-                }
-            }
-        }
-        return;
-    }
-    let kc = k / L * L;
-    for (j, cj) in c.chunks_exact_mut(m).enumerate().take(n) {
-        let bj = &b[j * k..(j + 1) * k];
-        let mut r = 0;
-        while r + R <= m {
-            let cols: [&[f32]; R] = std::array::from_fn(|q| &a[(r + q) * k..(r + q + 1) * k]);
-            let mut acc = [[0.0f32; L]; R];
-            let mut p = 0;
-            while p < kc {
-                let bv = &bj[p..p + L];
-                for q in 0..R {
-                    let av = &cols[q][p..p + L];
-                    for t in 0..L {
-                        acc[q][t] += av[t] * bv[t];
-                    }
-                }
-                p += L;
-            }
-            for q in 0..R {
-                let tail: f32 = (kc..k).map(|p| cols[q][p] * bj[p]).sum();
-                cj[r + q] = acc[q].iter().sum::<f32>() + tail;
-            }
-            r += R;
-        }
-        for (rr, cr) in cj.iter_mut().enumerate().skip(r) {
-            let ar = &a[rr * k..(rr + 1) * k];
-            *cr = ar.iter().zip(bj).map(|(&u, &v)| u * v).sum();
-        }
-    }
-}
-
-/// nalgebra multiplies matrices with more than this many rows and columns with its blocked kernel
-/// (`matrixmultiply`), smaller ones column by column.
-const NARROW_BATCH: usize = 5;
-
 fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
     if m.shape() != (r, c) {
         *m = DMatrix::zeros(r, c);
@@ -156,26 +101,31 @@ fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
 
 /// Forward pass of one network with parameters `params` (training layout) on the batch `x`
 /// (`input_dim × n`). The output is [`Tape::output`].
-pub fn forward(shape: &MlpShape, params: &[f32], x: DMatrixView<'_, f32>, tape: &mut Tape) {
+pub fn forward(shape: &MlpShape, params: &[f32], x: &DMatrix<f32>, tape: &mut Tape) {
     let layers = shape.layers();
     let n = x.ncols();
     tape.outs.resize_with(layers.len(), DMatrix::default);
     let mut off = 0;
     for (l, &(fi, fo)) in layers.iter().enumerate() {
-        let w = DMatrixView::from_slice(&params[off..off + fi * fo], fo, fi);
+        let w = &params[off..off + fi * fo];
         let b = &params[off + fi * fo..off + fi * fo + fo];
         off += fi * fo + fo;
         let (done, rest) = tape.outs.split_at_mut(l);
         let z = &mut rest[0];
         resize(z, fo, n);
-        for mut col in z.column_iter_mut() {
+        for col in z.as_mut_slice().chunks_exact_mut(fo) {
             col.copy_from_slice(b);
         }
-        if l == 0 {
-            z.gemm(1.0, &w, &x, 1.0);
-        } else {
-            z.gemm(1.0, &w, &done[l - 1], 1.0);
-        }
+        let a = if l == 0 { x } else { &done[l - 1] };
+        mm_nn(
+            fo,
+            n,
+            fi,
+            w,
+            Strided::col_major(a.as_slice(), fi),
+            z.as_mut_slice(),
+            true,
+        );
         if l + 1 < layers.len() {
             shape.activation.apply(z.as_mut_slice());
         }
@@ -187,7 +137,7 @@ pub fn forward(shape: &MlpShape, params: &[f32], x: DMatrixView<'_, f32>, tape: 
 pub fn backward(
     shape: &MlpShape,
     params: &[f32],
-    x: DMatrixView<'_, f32>,
+    x: &DMatrix<f32>,
     tape: &mut Tape,
     d_out: &DMatrix<f32>,
     grad: &mut [f32],
@@ -200,7 +150,7 @@ pub fn backward(
 pub fn backward_with_input(
     shape: &MlpShape,
     params: &[f32],
-    x: DMatrixView<'_, f32>,
+    x: &DMatrix<f32>,
     tape: &mut Tape,
     d_out: &DMatrix<f32>,
     grad: &mut [f32],
@@ -222,19 +172,33 @@ pub fn backward_input(
     backward_impl(shape, params, None, tape, d_out, None, Some(d_x));
 }
 
-/// `da = Wᵀ·dz` for the weights `w` (`fo × fi`, column-major) of one layer: for batches wide enough for
-/// nalgebra's blocked product on a transposed view of W; for narrow batches by dot products.
-fn weights_t_times(w: &[f32], fi: usize, fo: usize, dz: &DMatrix<f32>, da: &mut DMatrix<f32>) {
+/// `da = Wᵀ·dz` for the weights `w` (`fo × fi`, column-major) of one layer: `Wᵀ` copied into `wt`
+/// (`fi × fo`, column-major; a small copy next to the product), then one product.
+fn weights_t_times(
+    w: &[f32],
+    fi: usize,
+    fo: usize,
+    dz: &DMatrix<f32>,
+    wt: &mut Vec<f32>,
+    da: &mut DMatrix<f32>,
+) {
     let n = dz.ncols();
     resize(da, fi, n);
-    if n > NARROW_BATCH && fi > NARROW_BATCH && fo > NARROW_BATCH {
-        // Wᵀ as a strided view of W (no copy): nalgebra hands the strides to matrixmultiply, which packs
-        // its operands anyway.
-        let w_t = DMatrixView::from_slice_with_strides(w, fi, fo, fo, 1);
-        da.gemm(1.0, &w_t, dz, 0.0);
-    } else {
-        mm_tn(fi, n, fo, w, dz.as_slice(), da.as_mut_slice());
+    wt.resize(fi * fo, 0.0);
+    for (r, col) in w.chunks_exact(fo).enumerate() {
+        for (p, &v) in col.iter().enumerate() {
+            wt[p * fi + r] = v;
+        }
     }
+    mm_nn(
+        fi,
+        n,
+        fo,
+        wt,
+        Strided::col_major(dz.as_slice(), fo),
+        da.as_mut_slice(),
+        false,
+    );
 }
 
 /// The backward pass behind [`backward`], [`backward_with_input`] and [`backward_input`]: parameter
@@ -242,7 +206,7 @@ fn weights_t_times(w: &[f32], fi: usize, fo: usize, dz: &DMatrix<f32>, da: &mut 
 fn backward_impl(
     shape: &MlpShape,
     params: &[f32],
-    x: Option<DMatrixView<'_, f32>>,
+    x: Option<&DMatrix<f32>>,
     tape: &mut Tape,
     d_out: &DMatrix<f32>,
     mut grad: Option<&mut [f32]>,
@@ -271,42 +235,38 @@ fn backward_impl(
         let o = offs[l];
         if let Some(grad) = grad.as_deref_mut() {
             let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
-            let mut gw = DMatrixViewMut::from_slice(gw, fo, fi);
             gb.fill(0.0);
             for col in dz.as_slice().chunks_exact(fo) {
                 for (g, &v) in gb.iter_mut().zip(col) {
                     *g += v;
                 }
             }
-            // dW = dZ·Aᵀ, Aᵀ a strided view of the previous layer's output where nalgebra takes
-            // matrixmultiply (every dimension above `NARROW_BATCH`; its column-by-column fallback does not
-            // handle such views), a transposed copy otherwise and for the input (a view of any strides).
-            let blocked = fo > NARROW_BATCH && fi > NARROW_BATCH && n > NARROW_BATCH;
-            if l > 0 && blocked {
-                let a_t =
-                    DMatrixView::from_slice_with_strides(outs[l - 1].as_slice(), n, fi, fi, 1);
-                gw.gemm(1.0, &*dz, &a_t, 0.0);
+            // dW = dZ·Aᵀ, Aᵀ read in place from the previous layer's output (or the input)
+            let a = if l == 0 {
+                x.expect("backward_impl: parameter gradients need the input")
             } else {
-                resize(trans, n, fi);
-                if l == 0 {
-                    x.expect("backward_impl: parameter gradients need the input")
-                        .transpose_to(trans);
-                } else {
-                    outs[l - 1].transpose_to(trans);
-                }
-                gw.gemm(1.0, &*dz, &*trans, 0.0);
-            }
+                &outs[l - 1]
+            };
+            mm_nn(
+                fo,
+                fi,
+                n,
+                dz.as_slice(),
+                Strided::transposed(a.as_slice(), fi),
+                gw,
+                false,
+            );
         }
         let w = &params[o..o + fi * fo];
         if l == 0 {
             // The input has no activation: ∂L/∂x = W₀ᵀ·dZ₀.
             if let Some(d_x) = d_x {
-                weights_t_times(w, fi, fo, dz, d_x);
+                weights_t_times(w, fi, fo, dz, trans, d_x);
             }
             break;
         }
         let prev = &outs[l - 1];
-        weights_t_times(w, fi, fo, dz, da);
+        weights_t_times(w, fi, fo, dz, trans, da);
         match shape.activation {
             Activation::Relu => {
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
@@ -343,7 +303,7 @@ mod tests {
     /// Loss `Σ c ⊙ f(x)` so that ∂L/∂f = c.
     fn loss(s: &MlpShape, p: &[f32], x: &DMatrix<f32>, c: &DMatrix<f32>) -> f64 {
         let mut t = Tape::default();
-        forward(s, p, x.as_view(), &mut t);
+        forward(s, p, x, &mut t);
         t.output()
             .iter()
             .zip(c.iter())
@@ -387,9 +347,9 @@ mod tests {
             let x = DMatrix::from_fn(3, n, |_, _| rng.random_range(-1.0f32..1.0));
             let c = DMatrix::from_fn(2, n, |_, _| rng.random_range(-1.0f32..1.0));
             let mut t = Tape::default();
-            forward(&s, &p, x.as_view(), &mut t);
+            forward(&s, &p, &x, &mut t);
             let mut g = vec![0.0; s.n_params()];
-            backward(&s, &p, x.as_view(), &mut t, &c, &mut g);
+            backward(&s, &p, &x, &mut t, &c, &mut g);
             // ReLU is piecewise linear: a small step, and a few coordinates whose difference straddles a
             // kink are allowed to disagree; tanh is smooth and every coordinate must agree.
             let (h, tol, allowed) = match act {
@@ -407,7 +367,7 @@ mod tests {
 
     #[test]
     fn input_gradient_matches_central_finite_differences() {
-        // 11 points: the blocked products (input width 7 > NARROW_BATCH); 4 points: the narrow kernels.
+        // 11 points (two full column blocks and a remainder of the products), 4 points (one block)
         for (act, n, input_dim) in [
             (Activation::Tanh, 11, 7),
             (Activation::Relu, 11, 7),
@@ -427,12 +387,12 @@ mod tests {
             let x = DMatrix::from_fn(input_dim, n, |_, _| rng.random_range(-1.0f32..1.0));
             let c = DMatrix::from_fn(2, n, |_, _| rng.random_range(-1.0f32..1.0));
             let mut t = Tape::default();
-            forward(&s, &p, x.as_view(), &mut t);
+            forward(&s, &p, &x, &mut t);
             let (mut g, mut g_ref) = (vec![0.0; s.n_params()], vec![0.0; s.n_params()]);
             let mut dx = DMatrix::zeros(0, 0);
-            backward_with_input(&s, &p, x.as_view(), &mut t, &c, &mut g, &mut dx);
+            backward_with_input(&s, &p, &x, &mut t, &c, &mut g, &mut dx);
             // the parameter gradient is exactly `backward`'s, and the input-only pass gives the same ∂L/∂x
-            backward(&s, &p, x.as_view(), &mut t, &c, &mut g_ref);
+            backward(&s, &p, &x, &mut t, &c, &mut g_ref);
             assert_eq!(g, g_ref);
             let mut dx_only = DMatrix::from_element(1, 1, f32::NAN);
             backward_input(&s, &p, &mut t, &c, &mut dx_only);
@@ -459,35 +419,6 @@ mod tests {
     }
 
     #[test]
-    fn transposed_product_kernel_matches_a_naive_loop() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for (m, n, k) in [
-            (32, 5, 32),
-            (9, 3, 13),
-            (3, 1, 7),
-            (33, 5, 8),
-            (32, 20, 1),
-            (32, 32, 6),
-        ] {
-            let a: Vec<f32> = (0..k * m).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-            let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-            let mut c = vec![0.0f32; m * n];
-            mm_tn(m, n, k, &a, &b, &mut c);
-            for j in 0..n {
-                for r in 0..m {
-                    let want: f64 = (0..k)
-                        .map(|p| f64::from(a[r * k + p]) * f64::from(b[j * k + p]))
-                        .sum();
-                    assert!(
-                        (f64::from(c[j * m + r]) - want).abs() < 1e-5,
-                        "({m},{n},{k}) [{r},{j}]"
-                    );
-                }
-            }
-        }
-    }
-
-    #[test]
     fn forward_matches_a_naive_loop() {
         let s = shape(Activation::Tanh);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -495,7 +426,7 @@ mod tests {
         s.glorot_init(&mut rng, &mut p);
         let x = DMatrix::from_fn(3, 8, |_, _| rng.random_range(-1.0f32..1.0));
         let mut t = Tape::default();
-        forward(&s, &p, x.as_view(), &mut t);
+        forward(&s, &p, &x, &mut t);
         for col in 0..8 {
             let mut h: Vec<f64> = x.column(col).iter().map(|&v| v as f64).collect();
             let mut off = 0;

@@ -378,7 +378,7 @@ impl<'a> MetaLearner<'a> {
                         .zip(&sm.eps)
                         .map(|((&m, &s), &e)| m + s * e),
                 );
-                sm.ll = particle_log_lik(shape, &sm.theta, x.as_view(), y, segs, &mut sm.work);
+                sm.ll = particle_log_lik(shape, &sm.theta, x, y, segs, &mut sm.work);
             });
         let sqrt_m: Vec<f64> = ids
             .iter()
@@ -411,16 +411,7 @@ impl<'a> MetaLearner<'a> {
                 let k = kj / s_n;
                 sm.grad.resize(2 * dim, 0.0);
                 let (gm, glv) = sm.grad.split_at_mut(dim);
-                particle_log_lik_grad(
-                    shape,
-                    &sm.theta,
-                    x.as_view(),
-                    y,
-                    segs,
-                    &sm.seg_w,
-                    &mut sm.work,
-                    gm,
-                );
+                particle_log_lik_grad(shape, &sm.theta, x, y, segs, &sm.seg_w, &mut sm.work, gm);
                 for (((gl, &g), &s), &e) in glv.iter_mut().zip(gm.iter()).zip(&sig[k]).zip(&sm.eps)
                 {
                     *gl = g * 0.5 * s * e;
@@ -430,16 +421,25 @@ impl<'a> MetaLearner<'a> {
         if score.shape() != (2 * dim, k_n) {
             *score = DMatrix::zeros(2 * dim, k_n);
         }
-        score.fill(0.0);
+        // the sum over each prior's networks, in network order, by blocks of coordinates in parallel
+        const BLOCK: usize = 1024;
+        let samples = &self.samples;
+        score
+            .as_mut_slice()
+            .par_chunks_mut(2 * dim)
+            .enumerate()
+            .for_each(|(k, col)| {
+                col.par_chunks_mut(BLOCK).enumerate().for_each(|(b, out)| {
+                    out.fill(0.0);
+                    for sm in &samples[k * s_n..(k + 1) * s_n] {
+                        for (c, v) in out.iter_mut().zip(&sm.grad[b * BLOCK..]) {
+                            *c += v;
+                        }
+                    }
+                })
+            });
         let mut log_prob = mll.clone();
-        for k in 0..k_n {
-            let mut col = score.column_mut(k);
-            let col = col.as_mut_slice();
-            for sm in &self.samples[k * s_n..(k + 1) * s_n] {
-                for (c, v) in col.iter_mut().zip(&sm.grad) {
-                    *c += v;
-                }
-            }
+        for (k, col) in score.as_mut_slice().chunks_exact_mut(2 * dim).enumerate() {
             let phik = &phi.as_slice()[k * 2 * dim..(k + 1) * 2 * dim];
             log_prob[k] += self.hyper.log_prob(phik, Some(col));
         }

@@ -555,7 +555,7 @@ impl Policy {
         assert_eq!(obs.len(), self.state_dim, "Policy::act: observation length");
         let x = DMatrix::from_vec(self.state_dim, 1, self.normalize(obs));
         let mut tape = Tape::default();
-        net::forward(&self.shape, &self.params, x.as_view(), &mut tape);
+        net::forward(&self.shape, &self.params, &x, &mut tape);
         let a: Vec<f32> = tape.output().as_slice()[..self.action_dim]
             .iter()
             .map(|&u| libm::tanhf(u))
@@ -799,15 +799,15 @@ fn actor_loss_grad(
 ) -> f32 {
     let (ds, n) = (obs.nrows(), obs.ncols());
     let m = actor_shape.output_dim / 2;
-    net::forward(actor_shape, actor, obs.as_view(), &mut aw.tape);
+    net::forward(actor_shape, actor, obs, &mut aw.tape);
     squash(aw.tape.output(), &aw.eps, m, &mut aw.act, &mut aw.logp);
     resize(&mut aw.q_in, ds + m, n);
     fill_critic_input(&mut aw.q_in, obs, &aw.act);
     let q_in = &aw.q_in;
     let [c0, c1] = cw;
     rayon::join(
-        || net::forward(critic_shape, critics[0], q_in.as_view(), &mut c0.tape),
-        || net::forward(critic_shape, critics[1], q_in.as_view(), &mut c1.tape),
+        || net::forward(critic_shape, critics[0], q_in, &mut c0.tape),
+        || net::forward(critic_shape, critics[1], q_in, &mut c1.tape),
     );
     resize(&mut c0.d_out, CRITIC_OUTPUTS, n);
     c0.d_out.fill(0.0);
@@ -860,7 +860,7 @@ fn actor_loss_grad(
     net::backward(
         actor_shape,
         actor,
-        obs.as_view(),
+        obs,
         &mut aw.tape,
         &aw.d_out,
         &mut aw.grad,
@@ -888,7 +888,7 @@ fn critic_loss_grad(
     cw: &mut CriticWork,
 ) -> (f32, f32) {
     let n = input.ncols();
-    net::forward(shape, params, input.as_view(), &mut cw.tape);
+    net::forward(shape, params, input, &mut cw.tape);
     resize(&mut cw.d_out, CRITIC_OUTPUTS, n);
     cw.d_out.fill(0.0);
     let (mut loss, mut mean_q) = (0.0f64, 0.0f64);
@@ -900,14 +900,7 @@ fn critic_loss_grad(
         cw.d_out[(0, b)] = r / n as f32;
     }
     cw.grad.resize(shape.n_params(), 0.0);
-    net::backward(
-        shape,
-        params,
-        input.as_view(),
-        &mut cw.tape,
-        &cw.d_out,
-        &mut cw.grad,
-    );
+    net::backward(shape, params, input, &mut cw.tape, &cw.d_out, &mut cw.grad);
     ((loss / n as f64) as f32, (mean_q / n as f64) as f32)
 }
 
@@ -1239,7 +1232,7 @@ impl Sac {
                 });
                 eps.clear();
                 eps.extend((0..k * m).map(|_| self.rng.sample::<f32, _>(StandardNormal)));
-                net::forward(&self.actor_shape, &self.actor, obs.as_view(), &mut tape);
+                net::forward(&self.actor_shape, &self.actor, &obs, &mut tape);
                 squash(tape.output(), &eps, m, &mut act, &mut logp);
             }
             env_act.clear();
@@ -1333,12 +1326,7 @@ impl Sac {
         let cs = &self.critic_shape;
 
         // TD targets from the target critics at a' ~ π(·|s')
-        net::forward(
-            &self.actor_shape,
-            &self.actor,
-            w.next.as_view(),
-            &mut w.next_tape,
-        );
+        net::forward(&self.actor_shape, &self.actor, &w.next, &mut w.next_tape);
         squash(
             w.next_tape.output(),
             &w.next_eps,
@@ -1356,8 +1344,8 @@ impl Sac {
             let q_next_in = &w.q_next_in;
             let [p0, p1] = &self.targets;
             rayon::join(
-                || net::forward(cs, p0, q_next_in.as_view(), t0),
-                || net::forward(cs, p1, q_next_in.as_view(), t1),
+                || net::forward(cs, p0, q_next_in, t0),
+                || net::forward(cs, p1, q_next_in, t1),
             );
         }
         td_targets(
@@ -1671,7 +1659,7 @@ mod tests {
                 let obs = uniform(&mut rng, 6, 2.0);
                 let x = DMatrix::from_vec(6, 1, policy.normalize(&obs));
                 let mut tape = Tape::default();
-                net::forward(&shape, &params, x.as_view(), &mut tape);
+                net::forward(&shape, &params, &x, &mut tape);
                 let u: Vec<f32> = tape.output().iter().map(|&v| libm::tanhf(v)).collect();
                 let deployed = policy.to_bounds(&u);
                 let act = policy.act(&obs);
@@ -1788,7 +1776,7 @@ mod tests {
             net::forward(
                 &sac.critic_shape,
                 &sac.critics[1],
-                DMatrix::from_vec(4, 1, x).as_view(),
+                &DMatrix::from_vec(4, 1, x),
                 &mut t,
             );
             t.output()[0]

@@ -1,0 +1,171 @@
+//! Small dense matrix products for the networks' layers, without packing.
+//!
+//! The trainer's products are small (32 × 32 weights times batches of 5 to 32 points) and many (a
+//! meta-training step makes ~270). nalgebra hands products of more than 5 rows and columns to
+//! `matrixmultiply`, which copies (packs) both operands into aligned buffers it allocates on every call,
+//! and does the rest column by column. Here the operands are read in place: `c` is computed in register
+//! blocks of up to 32 rows × 4 columns, every step `p` of the inner dimension loading one column of `a`
+//! and broadcasting four entries of `b`, with fused multiply-adds where the target has them (then the
+//! products are rounded once, as in `matrixmultiply`'s own kernels).
+
+/// `a · b + c` with one rounding where the target has fused multiply-add, two otherwise.
+#[inline(always)]
+fn fma(a: f32, b: f32, c: f32) -> f32 {
+    if cfg!(target_feature = "fma") {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// The right operand of a product: entry `(p, j)` at `data[p * rs + j * cs]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Strided<'a> {
+    /// The entries.
+    pub data: &'a [f32],
+    /// Step between rows.
+    pub rs: usize,
+    /// Step between columns.
+    pub cs: usize,
+}
+
+impl<'a> Strided<'a> {
+    /// A column-major `k × n` matrix.
+    pub fn col_major(data: &'a [f32], k: usize) -> Self {
+        Self { data, rs: 1, cs: k }
+    }
+
+    /// The transpose of a column-major `n × k` matrix (`data` holds `n × k`; the operand is `k × n`).
+    pub fn transposed(data: &'a [f32], n: usize) -> Self {
+        Self { data, rs: n, cs: 1 }
+    }
+}
+
+/// Columns of `c` per register block.
+const NR: usize = 4;
+
+/// One block of `MR` rows from row `r0` and `nr ≤ NR` columns from column `j0` of `c (m × n) = a·b (+ c)`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block<const MR: usize>(
+    m: usize,
+    k: usize,
+    a: &[f32],
+    b: Strided<'_>,
+    c: &mut [f32],
+    r0: usize,
+    j0: usize,
+    nr: usize,
+    accumulate: bool,
+) {
+    let mut acc = [[0.0f32; MR]; NR];
+    if accumulate {
+        for (q, aq) in acc.iter_mut().enumerate().take(nr) {
+            aq.copy_from_slice(&c[(j0 + q) * m + r0..(j0 + q) * m + r0 + MR]);
+        }
+    }
+    if nr == NR {
+        for p in 0..k {
+            let col = &a[p * m + r0..p * m + r0 + MR];
+            let bv: [f32; NR] = std::array::from_fn(|q| b.data[p * b.rs + (j0 + q) * b.cs]);
+            for q in 0..NR {
+                for t in 0..MR {
+                    acc[q][t] = fma(col[t], bv[q], acc[q][t]);
+                }
+            }
+        }
+    } else {
+        for p in 0..k {
+            let col = &a[p * m + r0..p * m + r0 + MR];
+            for (q, aq) in acc.iter_mut().enumerate().take(nr) {
+                let bv = b.data[p * b.rs + (j0 + q) * b.cs];
+                for (t, &v) in aq.iter_mut().zip(col) {
+                    *t = fma(v, bv, *t);
+                }
+            }
+        }
+    }
+    for (q, aq) in acc.iter().enumerate().take(nr) {
+        c[(j0 + q) * m + r0..(j0 + q) * m + r0 + MR].copy_from_slice(aq);
+    }
+}
+
+/// `c (m × n) = a · b`, or `c += a · b` when `accumulate`: `a` column-major `m × k` (read in place),
+/// `b` a `k × n` [`Strided`] operand, `c` column-major.
+pub fn mm_nn(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: Strided<'_>,
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    assert!(a.len() >= m * k && c.len() >= m * n, "mm_nn: operand sizes");
+    for j0 in (0..n).step_by(NR) {
+        let nr = NR.min(n - j0);
+        let mut r0 = 0;
+        while r0 + 32 <= m {
+            block::<32>(m, k, a, b, c, r0, j0, nr, accumulate);
+            r0 += 32;
+        }
+        while r0 + 8 <= m {
+            block::<8>(m, k, a, b, c, r0, j0, nr, accumulate);
+            r0 += 8;
+        }
+        while r0 < m {
+            block::<1>(m, k, a, b, c, r0, j0, nr, accumulate);
+            r0 += 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn products_match_a_naive_loop() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (m, n, k) in [
+            (32, 20, 32),
+            (32, 5, 1),
+            (1, 20, 32),
+            (41, 7, 9),
+            (6, 32, 32),
+            (3, 1, 2),
+        ] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let bd: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            // b column-major k × n, and the same matrix given as the transpose of its n × k copy
+            let bt: Vec<f32> = (0..n * k).map(|i| bd[(i / n) + (i % n) * k]).collect();
+            for (b, name) in [
+                (Strided::col_major(&bd, k), "column-major"),
+                (Strided::transposed(&bt, n), "transposed"),
+            ] {
+                for accumulate in [false, true] {
+                    let mut c = c0.clone();
+                    mm_nn(m, n, k, &a, b, &mut c, accumulate);
+                    for j in 0..n {
+                        for r in 0..m {
+                            let mut want: f64 = (0..k)
+                                .map(|p| f64::from(a[p * m + r]) * f64::from(bd[j * k + p]))
+                                .sum();
+                            if accumulate {
+                                want += f64::from(c0[j * m + r]);
+                            }
+                            let got = f64::from(c[j * m + r]);
+                            assert!(
+                                (got - want).abs() < 1e-5,
+                                "({m},{n},{k}) {name} acc {accumulate} [{r},{j}]: {got} vs {want}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
