@@ -6,12 +6,17 @@
 //! - `adapt_step/sinusoid-4x32`: one posterior SVGD step (K·L = 15 particles, 5 context points);
 //! - `adapt_step/car-2x32`: one posterior SVGD step of a car dynamics model (8 → 2×32 → 6, 9 particles,
 //!   batch 32);
-//! - `normals/…`: the meta-learner's noise per step (98 k standard normals) by `rand_distr` on Xoshiro256++ (before)
-//!   and by [`pacoh_host::normal`] on SplitMix64 (now);
-//! - `gemm/…`: nalgebra's `W·A` for the hidden-layer shapes of each (32×32 weights times 32×n inputs).
+//! - `normals/…`: the meta-learner's noise per step (98 k standard normals) by `rand_distr` on
+//!   Xoshiro256++ (before) and by [`pacoh_host::normal`] on SplitMix64 (now);
+//! - `gemm/32x32xN`: nalgebra's `W·A` for the hidden-layer shapes of each (32×32 weights times 32×n
+//!   inputs); `gemm/mm_nn-32x32xN`: the same product by [`pacoh_host::matmul::mm_nn`], the kernel the
+//!   networks use (the faster of the two is the machine's matrix-product rate to compare a step with).
 //!
 //! Throughput is reported in FLOP/s: for a step, `2 · 3 · MACs per point · points · networks` (forward plus
 //! a backward pass of twice the forward's cost); for `gemm`, `2 · 32 · 32 · n`.
+//!
+//! The steps are timed on a rayon worker thread, as `pacoh meta-train`, `adapt` and `meta-eval` run them
+//! ([`pacoh_host::svgd::on_worker`]).
 //!
 //! Run: `cargo bench -p pacoh-host --bench training`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
@@ -26,8 +31,10 @@ use pacoh_host::net::MlpShape;
 use pacoh_host::normal;
 use pacoh_host::pacoh::{MetaConfig, MetaLearner, init_priors};
 use pacoh_host::sinusoid::SinusoidTask;
+use pacoh_host::svgd::on_worker;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::time::{Duration, Instant};
 
 fn sinusoid_tasks(n_tasks: usize, points: usize, rng: &mut ChaCha8Rng) -> Vec<NormTask> {
     (0..n_tasks)
@@ -40,6 +47,15 @@ fn sinusoid_tasks(n_tasks: usize, points: usize, rng: &mut ChaCha8Rng) -> Vec<No
             }
         })
         .collect()
+}
+
+/// `n` calls of `f`, timed (run inside [`on_worker`], as `meta_train` and `fit` run their steps).
+fn timed<T>(n: u64, mut f: impl FnMut() -> T) -> Duration {
+    let t0 = Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(f());
+    }
+    t0.elapsed()
 }
 
 fn step_flops(shape: &MlpShape, points: usize, nets: usize) -> u64 {
@@ -107,7 +123,9 @@ fn bench(c: &mut Criterion) {
         20,
         cfg.priors * cfg.samples_per_prior,
     )));
-    g.bench_function("sinusoid-4x32", |b| b.iter(|| learner.step(&mut rng)));
+    g.bench_function("sinusoid-4x32", |b| {
+        b.iter_custom(|n| on_worker(|| timed(n, || learner.step(&mut rng))))
+    });
     g.finish();
 
     let mut g = c.benchmark_group("adapt_step");
@@ -117,7 +135,9 @@ fn bench(c: &mut Criterion) {
     let parts = fixed_prior_init(&reg, &pcfg, 15, &mut rng);
     let mut post = PosteriorSvgd::new(&reg, std::slice::from_ref(&prior), 15, parts, task, &pcfg);
     g.throughput(Throughput::Elements(step_flops(&reg, 5, 15)));
-    g.bench_function("sinusoid-4x32", |b| b.iter(|| post.step(&mut rng)));
+    g.bench_function("sinusoid-4x32", |b| {
+        b.iter_custom(|n| on_worker(|| timed(n, || post.step(&mut rng))))
+    });
 
     let car = MlpShape {
         input_dim: 8,
@@ -144,7 +164,9 @@ fn bench(c: &mut Criterion) {
         &ccfg,
     );
     g.throughput(Throughput::Elements(step_flops(&car, 32, 9)));
-    g.bench_function("car-2x32", |b| b.iter(|| post.step(&mut rng)));
+    g.bench_function("car-2x32", |b| {
+        b.iter_custom(|n| on_worker(|| timed(n, || post.step(&mut rng))))
+    });
     g.finish();
 }
 

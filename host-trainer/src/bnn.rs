@@ -463,7 +463,7 @@ impl PosteriorSvgd<'_> {
 /// Runs `cfg.iterations` SVGD steps ([`PosteriorSvgd`]) and returns the particles; `progress(step,
 /// objective)` after every step.
 #[allow(clippy::too_many_arguments)]
-pub fn fit<R: Rng>(
+pub fn fit<R: Rng + Send>(
     shape: &MlpShape,
     priors: &[DiagGaussian],
     per_prior: usize,
@@ -471,14 +471,16 @@ pub fn fit<R: Rng>(
     task: &NormTask,
     cfg: &PosteriorConfig,
     rng: &mut R,
-    mut progress: impl FnMut(usize, f64),
+    mut progress: impl FnMut(usize, f64) + Send,
 ) -> Vec<Vec<f32>> {
-    let mut svgd = PosteriorSvgd::new(shape, priors, per_prior, particles, task, cfg);
-    for it in 0..cfg.iterations {
-        let obj = svgd.step(rng);
-        progress(it, obj);
-    }
-    svgd.particles()
+    let mut post = PosteriorSvgd::new(shape, priors, per_prior, particles, task, cfg);
+    svgd::on_worker(|| {
+        for it in 0..cfg.iterations {
+            let obj = post.step(rng);
+            progress(it, obj);
+        }
+    });
+    post.particles()
 }
 
 /// Checks that a shape is usable and that normalisation statistics fit it.
@@ -518,13 +520,13 @@ impl Posterior {
 
     /// The BNN without meta-learning on a task (data units): normalisation fitted on the task itself,
     /// `cfg.particles` particles from the reference's initialisation, the fixed isotropic prior.
-    pub fn fit_fixed_prior<R: Rng>(
+    pub fn fit_fixed_prior<R: Rng + Send>(
         shape: &MlpShape,
         data: &crate::data::Dataset,
         task: usize,
         cfg: &PosteriorConfig,
         rng: &mut R,
-        progress: impl FnMut(usize, f64),
+        progress: impl FnMut(usize, f64) + Send,
     ) -> Posterior {
         let one = crate::data::Dataset {
             input_names: data.input_names.clone(),

@@ -90,6 +90,50 @@ fn block<const MR: usize>(
     }
 }
 
+/// The last `m − r0 < 8` rows of a column block (an output layer of fewer than 8 units, say), computed
+/// 8 rows wide on zero-padded columns of `a` so that the multiply-adds stay vector operations.
+#[allow(clippy::too_many_arguments)]
+fn tail_block(
+    m: usize,
+    k: usize,
+    a: &[f32],
+    b: Strided<'_>,
+    c: &mut [f32],
+    r0: usize,
+    j0: usize,
+    nr: usize,
+    accumulate: bool,
+) {
+    const MR: usize = 8;
+    let mr = m - r0;
+    debug_assert!(mr < MR);
+    let mut acc = [[0.0f32; MR]; NR];
+    if accumulate {
+        for (q, aq) in acc.iter_mut().enumerate().take(nr) {
+            aq[..mr].copy_from_slice(&c[(j0 + q) * m + r0..(j0 + q) * m + m]);
+        }
+    }
+    for p in 0..k {
+        let mut col = [0.0f32; MR];
+        col[..mr].copy_from_slice(&a[p * m + r0..p * m + m]);
+        let bv: [f32; NR] = std::array::from_fn(|q| {
+            if q < nr {
+                b.data[p * b.rs + (j0 + q) * b.cs]
+            } else {
+                0.0
+            }
+        });
+        for q in 0..NR {
+            for t in 0..MR {
+                acc[q][t] = fma(col[t], bv[q], acc[q][t]);
+            }
+        }
+    }
+    for (q, aq) in acc.iter().enumerate().take(nr) {
+        c[(j0 + q) * m + r0..(j0 + q) * m + m].copy_from_slice(&aq[..mr]);
+    }
+}
+
 /// `c (m × n) = a · b`, or `c += a · b` when `accumulate`: `a` column-major `m × k` (read in place),
 /// `b` a `k × n` [`Strided`] operand, `c` column-major.
 pub fn mm_nn(
@@ -113,9 +157,11 @@ pub fn mm_nn(
             block::<8>(m, k, a, b, c, r0, j0, nr, accumulate);
             r0 += 8;
         }
-        while r0 < m {
+        if m - r0 == 1 {
+            // one row (a one-output layer): scalar chains beat a mostly empty 8-wide block
             block::<1>(m, k, a, b, c, r0, j0, nr, accumulate);
-            r0 += 1;
+        } else if r0 < m {
+            tail_block(m, k, a, b, c, r0, j0, nr, accumulate);
         }
     }
 }

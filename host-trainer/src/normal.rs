@@ -155,13 +155,6 @@ pub fn fill(rng: &mut SplitMix64, out: &mut [f32]) {
     }
 }
 
-/// Appends `n` standard normal draws from `rng`'s stream to `out`.
-pub fn extend(rng: &mut SplitMix64, out: &mut Vec<f32>, n: usize) {
-    let start = out.len();
-    out.resize(start + n, 0.0);
-    fill(rng, &mut out[start..]);
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -260,8 +253,8 @@ mod tests {
     fn same_seed_same_draws() {
         let draw = |seed| {
             let mut r = SplitMix64::new(seed);
-            let mut v = Vec::new();
-            extend(&mut r, &mut v, 1001);
+            let mut v = vec![0.0; 1001];
+            fill(&mut r, &mut v);
             v
         };
         assert_eq!(draw(3), draw(3));

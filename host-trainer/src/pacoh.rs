@@ -483,20 +483,13 @@ pub fn meta_train<R: Rng + Send>(
 ) -> Vec<DiagGaussian> {
     let init = init_priors(shape, cfg.priors, cfg.samples_per_prior, rng);
     let mut learner = MetaLearner::new(shape, cfg, tasks, &init);
-    on_worker(|| {
+    svgd::on_worker(|| {
         for it in 0..cfg.iterations {
             let st = learner.step(rng);
             progress(it, st, &learner);
         }
     });
     learner.priors()
-}
-
-/// Runs `op` on one of rayon's worker threads: the parallel regions inside it then start on a thread
-/// of the pool, which works on them itself, instead of handing every region to the pool and sleeping
-/// until it is done (two context switches per region; a meta-training step has two regions of ~0.3 ms).
-pub fn on_worker<R: Send>(op: impl FnOnce() -> R + Send) -> R {
-    rayon::scope(|_| op())
 }
 
 /// Meta-learned priors as saved by `pacoh meta-train`: the network shape, the normalisation fitted on the
@@ -537,12 +530,12 @@ impl Priors {
 
     /// Posterior inference on a target task (data units): `cfg.particles_per_prior` particles drawn from
     /// each prior, then SVGD, particle `l` of group `k` under prior `k` → K·L networks.
-    pub fn adapt<R: Rng>(
+    pub fn adapt<R: Rng + Send>(
         &self,
         task: &crate::data::Task,
         cfg: &crate::bnn::PosteriorConfig,
         rng: &mut R,
-        progress: impl FnMut(usize, f64),
+        progress: impl FnMut(usize, f64) + Send,
     ) -> crate::bnn::Posterior {
         let t = crate::data::normalize_task(&self.norm, task);
         let l = cfg.particles_per_prior;

@@ -19,6 +19,14 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+/// Runs `op` (an SVGD loop) on one of rayon's worker threads: the parallel regions of every step then
+/// start on a thread of the pool, which works on them itself, instead of handing each region to the pool
+/// and sleeping until it is done (two context switches per region; a meta-training step has three regions
+/// of 0.05 to 0.3 ms).
+pub fn on_worker<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| op())
+}
+
 /// How the RBF length scale `h` is chosen.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
