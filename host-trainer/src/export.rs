@@ -243,7 +243,7 @@ mod tests {
 
     #[test]
     fn the_cars_actor_acts_as_the_host_policy() {
-        // host (`Policy::act`, nalgebra) == core (`presets::act_car` on the exported image), within rounding
+        // host (`Policy::act`, `net::forward`) == core (`presets::act_car` on the exported image), within rounding
         for (width, act) in [(64, Activation::Relu), (32, Activation::Tanh)] {
             let (post, policy) = car_posterior_and_policy(width, act);
             let (shape, params) = policy.deploy_network();

@@ -182,6 +182,9 @@ mod tests {
             (41, 7, 9),
             (6, 32, 32),
             (3, 1, 2),
+            (47, 6, 5),
+            (14, 5, 7),
+            (38, 6, 3),
         ] {
             let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let bd: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();

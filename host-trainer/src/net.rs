@@ -104,6 +104,13 @@ fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
 pub fn forward(shape: &MlpShape, params: &[f32], x: &DMatrix<f32>, tape: &mut Tape) {
     let layers = shape.layers();
     let n = x.ncols();
+    // the products read their operands in place by these sizes: a wrong shape must not pass silently
+    assert_eq!(x.nrows(), shape.input_dim, "net::forward: input rows");
+    assert_eq!(
+        params.len(),
+        shape.n_params(),
+        "net::forward: parameter count"
+    );
     tape.outs.resize_with(layers.len(), DMatrix::default);
     let mut off = 0;
     for (l, &(fi, fo)) in layers.iter().enumerate() {
@@ -214,6 +221,23 @@ fn backward_impl(
 ) {
     let layers = shape.layers();
     let n = d_out.ncols();
+    assert_eq!(
+        tape.outs.last().map(DMatrix::shape),
+        Some((shape.output_dim, n)),
+        "net::backward: d_out must have the shape of the last forward pass's output"
+    );
+    assert_eq!(
+        params.len(),
+        shape.n_params(),
+        "net::backward: parameter count"
+    );
+    if let Some(x) = x {
+        assert_eq!(
+            x.shape(),
+            (shape.input_dim, n),
+            "net::backward: input shape"
+        );
+    }
     let mut offs = Vec::with_capacity(layers.len());
     let mut off = 0;
     for &(fi, fo) in &layers {
@@ -330,7 +354,7 @@ mod tests {
 
     #[test]
     fn backward_matches_central_finite_differences() {
-        // 11 points: nalgebra's blocked products; 4 points: the narrow-batch kernels
+        // 11 points (two full column blocks of the products and a remainder), 4 points (one block)
         for (act, n) in [
             (Activation::Tanh, 11),
             (Activation::Relu, 11),

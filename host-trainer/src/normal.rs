@@ -1,11 +1,10 @@
 //! Standard normal `f32` draws by the ziggurat method (Marsaglia & Tsang, "The ziggurat method for
 //! generating random variables", J. Stat. Softw. 5(8), 2000), two draws per 64 random bits.
 //!
-//! The meta-learner draws ~10⁵ normals per step (one noise vector per sampled network) and SAC one per
-//! action and sample; `rand_distr::StandardNormal` spends one 64-bit word and double-precision arithmetic
-//! per `f32` draw. Here every 32-bit half of a word is one draw: 8 bits choose one of 256 layers of equal
+//! The meta-learner draws ~10⁵ normals per step (one noise vector per sampled network);
+//! `rand_distr::StandardNormal` spends one 64-bit word and double-precision arithmetic per `f32` draw. Here every 32-bit half of a word is one draw: 8 bits choose one of 256 layers of equal
 //! area, 1 bit the sign, 23 bits the magnitude. The draw is exact up to that 23-bit grid within its layer
-//! (steps of at most 4.4e-7): a point that falls outside the layer's inner rectangle is accepted or rejected against
+//! (steps of at most 4.7e-7): a point that falls outside the layer's inner rectangle is accepted or rejected against
 //! the density itself, and the base layer's tail beyond `R` is sampled by Marsaglia's exponential method.
 //!
 //! The index bits and the magnitude bits are disjoint (the original code took both from the same bits, a
@@ -36,8 +35,9 @@ struct Tables {
     f: [f32; LAYERS],
 }
 
+/// `exp(−x²/2)`, by the `libm` crate (the same digits on every platform, so are the tables).
 fn density(x: f64) -> f64 {
-    (-0.5 * x * x).exp()
+    libm::exp(-0.5 * x * x)
 }
 
 /// The layers' right edges `x[1..]` (`x[0]` unused: the base layer's rectangle is `AREA / f(R)` wide).
@@ -46,7 +46,7 @@ fn edges() -> [f64; LAYERS] {
     x[LAYERS - 1] = R;
     for i in (1..LAYERS - 1).rev() {
         // layer i+1's rectangle [0, x[i+1]] × [f(x[i+1]), f(x[i])] has area AREA
-        x[i] = (-2.0 * (AREA / x[i + 1] + density(x[i + 1])).ln()).sqrt();
+        x[i] = libm::sqrt(-2.0 * libm::log(AREA / x[i + 1] + density(x[i + 1])));
     }
     x
 }
@@ -74,7 +74,7 @@ static TABLES: LazyLock<Tables> = LazyLock::new(|| {
     t
 });
 
-/// A uniform `f64` in (0, 1) from 53 random bits (never 0, so its logarithm is finite).
+/// A uniform `f64` in (0, 1] from 53 random bits (never 0, so its logarithm is finite).
 fn open_uniform(rng: &mut SplitMix64) -> f64 {
     ((rng.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
 }
@@ -89,15 +89,15 @@ fn slow(t: &Tables, mut bits: u32, rng: &mut SplitMix64) -> f32 {
         let mag = bits >> 9;
         let neg = bits & 0x100 != 0;
         let sign = |v: f64| (if neg { -v } else { v }) as f32;
-        if mag < t.k[i] {
-            return sign(f64::from(mag) * f64::from(t.w[i]));
-        }
         let x = f64::from(mag) * f64::from(t.w[i]);
+        if mag < t.k[i] {
+            return sign(x);
+        }
         if i == 0 {
             // the tail |x| > R (Marsaglia 1964): x = R + e₁/R with e₁, e₂ ~ Exp(1), accepted when 2e₂ > e₁²/R²
             loop {
-                let e1 = -open_uniform(rng).ln() / R;
-                let e2 = -open_uniform(rng).ln();
+                let e1 = -libm::log(open_uniform(rng)) / R;
+                let e2 = -libm::log(open_uniform(rng));
                 if e2 + e2 > e1 * e1 {
                     return sign(R + e1);
                 }
@@ -215,16 +215,22 @@ mod tests {
             })
             .fold(0.0, f64::max);
         assert!(d < 1.63 / nf.sqrt(), "KS distance {d}");
-        // the tail beyond R (sampled by the slow path) and beyond 4 at their probabilities
-        for (cut, sigmas) in [(R, 5.0), (4.0, 5.0), (2.0, 5.0)] {
-            let p = 2.0 * (1.0 - phi(cut));
-            let count = s.iter().filter(|x| x.abs() > cut).count() as f64;
+        // the tail beyond R (sampled by the slow path), beyond 4 and beyond 2 at their probabilities,
+        // each side on its own (a sign lost in the slow path alone would show here)
+        for cut in [R, 4.0, 2.0] {
+            let p = 1.0 - phi(cut);
             let sd = (nf * p * (1.0 - p)).sqrt();
-            assert!(
-                (count - nf * p).abs() < sigmas * sd,
-                "|x| > {cut}: {count} draws, expected {}",
-                nf * p
-            );
+            for (side, count) in [
+                ("x > ", s.iter().filter(|&&x| x > cut).count()),
+                ("x < −", s.iter().filter(|&&x| x < -cut).count()),
+            ] {
+                let count = count as f64;
+                assert!(
+                    (count - nf * p).abs() < 5.0 * sd,
+                    "{side}{cut}: {count} draws, expected {}",
+                    nf * p
+                );
+            }
         }
         // both signs of every layer: the sign bit is not tied to the value
         let neg = s.iter().filter(|&&x| x < 0.0).count() as f64;
@@ -236,14 +242,43 @@ mod tests {
     }
 
     #[test]
-    fn every_length_is_filled() {
-        // short last blocks after full ones (a block's flags must not leak into the next)
-        let mut r = SplitMix64::new(11);
-        for n in (0..600).chain([1023, 1024, 1025]) {
+    fn blocks_match_a_draw_by_draw_reference() {
+        // the same words consumed in the same order, draw by draw: fast accepts in place, then the misses of
+        // each block in order through the slow path; short last blocks after full ones (a block's flags
+        // must not leak into the next)
+        let t = &*TABLES;
+        let reference = |rng: &mut SplitMix64, n: usize| {
+            let mut out = vec![0.0f32; n];
+            for chunk in out.chunks_mut(BLOCK) {
+                let words: Vec<u64> = (0..chunk.len().div_ceil(2))
+                    .map(|_| rng.next_u64())
+                    .collect();
+                let bits: Vec<u32> = (0..chunk.len())
+                    .map(|j| (words[j / 2] >> (32 * (j % 2))) as u32)
+                    .collect();
+                let mut missed = Vec::new();
+                for (j, &b) in bits.iter().enumerate() {
+                    let (i, mag) = ((b & 0xff) as usize, b >> 9);
+                    if mag < t.k[i] {
+                        let x = mag as f32 * t.w[i];
+                        chunk[j] = if b & 0x100 != 0 { -x } else { x };
+                    } else {
+                        missed.push(j);
+                    }
+                }
+                for j in missed {
+                    chunk[j] = slow(t, bits[j], rng);
+                }
+            }
+            out
+        };
+        let (mut a, mut b) = (SplitMix64::new(11), SplitMix64::new(11));
+        for n in (0..300).chain([511, 512, 513, 1023, 1024, 1025, 5000]) {
             let mut v = vec![f32::NAN; n];
-            fill(&mut r, &mut v);
+            fill(&mut a, &mut v);
+            let want = reference(&mut b, n);
             assert!(
-                v.iter().all(|x| x.is_finite() && x.abs() < 8.0),
+                v.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()),
                 "length {n}"
             );
         }

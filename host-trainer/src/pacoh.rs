@@ -800,4 +800,43 @@ mod learning_tests {
         assert_eq!(a.1, b.1);
         assert_ne!(a.0, run(8).0);
     }
+
+    #[test]
+    fn priors_do_not_depend_on_the_number_of_threads() {
+        // 1 → 32 → 32 → 1: 2·D = 2 308 coordinates per prior, more than one block of the parallel score sum
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![32, 32],
+            output_dim: 1,
+            activation: Activation::Relu,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let tasks: Vec<NormTask> = (0..5)
+            .map(|_| {
+                let t = SinusoidTask::draw(&mut rng);
+                let p = t.points(5, &mut rng);
+                NormTask {
+                    x: nalgebra::DMatrix::from_fn(1, 5, |_, c| (p[c].0 / 3.0) as f32),
+                    y: nalgebra::DMatrix::from_fn(1, 5, |_, c| (p[c].1 - 5.0) as f32),
+                }
+            })
+            .collect();
+        let cfg = MetaConfig {
+            iterations: 15,
+            ..Default::default()
+        };
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool");
+            pool.install(|| {
+                let mut rng = ChaCha8Rng::seed_from_u64(11);
+                meta_train(&shape, &cfg, &tasks, &mut rng, |_, _, _| {})
+            })
+        };
+        let one = run(1);
+        assert!(one.iter().all(|p| p.mean.iter().all(|v| v.is_finite())));
+        assert_eq!(one, run(3), "1 thread vs 3 threads");
+    }
 }

@@ -109,9 +109,10 @@ pub const SQUASH_EPS: f32 = 1e-6;
 /// `ln(2π)/2`.
 const HALF_LN_TAU: f32 = 0.918_938_5;
 /// Outputs of a critic network: Q is the first; the others are never read and get zero gradients (so Adam
-/// never moves them). nalgebra multiplies matrices with at most 5 rows or columns by a scalar loop per
-/// column, which made the 1-output layer a fifth of a gradient step; with 6 rows that layer goes through the
-/// blocked kernel, and the extra rows cost ~5 % of a 2×64 critic's multiply-accumulates.
+/// never moves them). Chosen when the layers ran on nalgebra, which multiplied matrices of at most 5 rows by
+/// a scalar loop per column (the 1-output layer was a fifth of a gradient step); with 6 rows the layer now
+/// goes through one 8-wide padded block of [`crate::matmul::mm_nn`]. Not re-measured with one output since
+/// the switch (a change would alter every SAC result).
 const CRITIC_OUTPUTS: usize = 6;
 
 /// A batched dynamics model: predictive mean and epistemic std of the next observation.
