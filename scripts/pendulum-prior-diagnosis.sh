@@ -2,10 +2,11 @@
 # Does the meta-learned prior help the dynamics model of a new pendulum? Meta-trains on 10 random pendulums
 # (5 colored-noise episodes each), adapts to 2 episodes of a test pendulum with and without the priors, and
 # scores both posteriors on 4 further episodes (and on 4 livelier ones). Prints one `pacoh eval` line per case.
-# Usage: bash scripts/pendulum-prior-diagnosis.sh OUT [SAMPLES_PER_PRIOR]   (about a minute on 2 cores)
+# Usage: bash scripts/pendulum-prior-diagnosis.sh OUT [SAMPLES_PER_PRIOR] [relu|tanh]   (about a minute on 2 cores)
 set -euo pipefail
-out=${1:?usage: pendulum-prior-diagnosis.sh OUT [SAMPLES_PER_PRIOR]}
+out=${1:?usage: pendulum-prior-diagnosis.sh OUT [SAMPLES_PER_PRIOR] [relu|tanh]}
 samples=${2:-3}
+activation=${3:-relu}
 root=$(cd "$(dirname "$0")/.." && pwd)
 cargo build --release --quiet -p pacoh-host -p firmware-sim --manifest-path "$root/Cargo.toml"
 bin=$root/target/release
@@ -17,7 +18,8 @@ task=random-689873875
 "$bin/firmware-sim" collect --plant pendulum --setting $task --episodes 4 --seed 8 --out query >/dev/null
 "$bin/firmware-sim" collect --plant pendulum --setting $task --episodes 4 --seed 8 --noise-scale 1.0 \
   --out query-lively >/dev/null
-sed "s/^samples_per_prior = 3/samples_per_prior = $samples/" "$root/configs/car.toml" > config.toml
+sed -e "s/^samples_per_prior = 3/samples_per_prior = $samples/" -e "s/^activation = \"relu\"/activation = \"$activation\"/" \
+  "$root/configs/car.toml" > config.toml
 "$bin/pacoh" meta-train --data meta --out priors.pacoh --config config.toml --seed 1 | tail -n 1
 "$bin/pacoh" adapt --priors priors.pacoh --data context --out meta-posterior.pacoh --config config.toml \
   --seed 1 | tail -n 1
