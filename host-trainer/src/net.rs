@@ -106,11 +106,8 @@ pub fn forward(shape: &MlpShape, params: &[f32], x: &DMatrix<f32>, tape: &mut Ta
     let n = x.ncols();
     // the products read their operands in place by these sizes: a wrong shape must not pass silently
     assert_eq!(x.nrows(), shape.input_dim, "net::forward: input rows");
-    assert_eq!(
-        params.len(),
-        shape.n_params(),
-        "net::forward: parameter count"
-    );
+    let n_params: usize = layers.iter().map(|&(i, o)| i * o + o).sum();
+    assert_eq!(params.len(), n_params, "net::forward: parameter count");
     tape.outs.resize_with(layers.len(), DMatrix::default);
     let mut off = 0;
     for (l, &(fi, fo)) in layers.iter().enumerate() {
@@ -226,11 +223,6 @@ fn backward_impl(
         Some((shape.output_dim, n)),
         "net::backward: d_out must have the shape of the last forward pass's output"
     );
-    assert_eq!(
-        params.len(),
-        shape.n_params(),
-        "net::backward: parameter count"
-    );
     if let Some(x) = x {
         assert_eq!(
             x.shape(),
@@ -244,6 +236,7 @@ fn backward_impl(
         offs.push(off);
         off += fi * fo + fo;
     }
+    assert_eq!(params.len(), off, "net::backward: parameter count");
     let Tape {
         outs,
         grad_a,

@@ -653,6 +653,20 @@ mod learning_tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// `n` sinusoid tasks of `points` points each, roughly standardised (x / 3, y − 5).
+    fn sinusoid_tasks(n: usize, points: usize, rng: &mut ChaCha8Rng) -> Vec<NormTask> {
+        (0..n)
+            .map(|_| {
+                let t = SinusoidTask::draw(rng);
+                let p = t.points(points, rng);
+                NormTask {
+                    x: nalgebra::DMatrix::from_fn(1, points, |_, c| (p[c].0 / 3.0) as f32),
+                    y: nalgebra::DMatrix::from_fn(1, points, |_, c| (p[c].1 - 5.0) as f32),
+                }
+            })
+            .collect()
+    }
+
     /// A narrow family: `A·sin(x) + c` with `A ~ U(0.9, 1.1)`, `c ~ N(0, 0.1²)`, `x ~ U(−3, 3)`, noise 0.05.
     fn narrow_task(n: usize, label: &str, rng: &mut ChaCha8Rng) -> (Task, Task) {
         let a: f64 = rng.random_range(0.9..1.1);
@@ -752,16 +766,7 @@ mod learning_tests {
     fn the_same_seed_gives_the_same_priors_and_posterior() {
         let run = |seed: u64| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let tasks: Vec<NormTask> = (0..4)
-                .map(|_| {
-                    let t = SinusoidTask::draw(&mut rng);
-                    let p = t.points(6, &mut rng);
-                    NormTask {
-                        x: nalgebra::DMatrix::from_fn(1, 6, |_, c| (p[c].0 / 3.0) as f32),
-                        y: nalgebra::DMatrix::from_fn(1, 6, |_, c| (p[c].1 - 5.0) as f32),
-                    }
-                })
-                .collect();
+            let tasks = sinusoid_tasks(4, 6, &mut rng);
             let shape = MlpShape {
                 input_dim: 1,
                 hidden: vec![8],
@@ -810,17 +815,7 @@ mod learning_tests {
             output_dim: 1,
             activation: Activation::Relu,
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let tasks: Vec<NormTask> = (0..5)
-            .map(|_| {
-                let t = SinusoidTask::draw(&mut rng);
-                let p = t.points(5, &mut rng);
-                NormTask {
-                    x: nalgebra::DMatrix::from_fn(1, 5, |_, c| (p[c].0 / 3.0) as f32),
-                    y: nalgebra::DMatrix::from_fn(1, 5, |_, c| (p[c].1 - 5.0) as f32),
-                }
-            })
-            .collect();
+        let tasks = sinusoid_tasks(5, 5, &mut ChaCha8Rng::seed_from_u64(3));
         let cfg = MetaConfig {
             iterations: 15,
             ..Default::default()
