@@ -44,25 +44,49 @@ impl<'a> Strided<'a> {
 /// Columns of `c` per register block.
 const NR: usize = 4;
 
-/// One block of `MR` rows from row `r0` and `nr ≤ NR` columns from column `j0` of `c (m × n) = a·b (+ c)`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn block<const MR: usize>(
+/// Where a register block of `c` (`m` rows, column-major) sits: rows from `r0`, `nr ≤ NR` columns from `j0`.
+#[derive(Clone, Copy)]
+struct Place {
     m: usize,
+    r0: usize,
+    j0: usize,
+    nr: usize,
+}
+
+impl Place {
+    /// Rows `r0..r0 + rows` of the block's columns of `c` into the first `rows` lanes of `acc`.
+    #[inline(always)]
+    fn load<const MR: usize>(self, c: &[f32], acc: &mut [[f32; MR]; NR], rows: usize) {
+        for (q, aq) in acc.iter_mut().enumerate().take(self.nr) {
+            let at = (self.j0 + q) * self.m + self.r0;
+            aq[..rows].copy_from_slice(&c[at..at + rows]);
+        }
+    }
+
+    /// The first `rows` lanes of `acc` back into the block's entries of `c`.
+    #[inline(always)]
+    fn store<const MR: usize>(self, c: &mut [f32], acc: &[[f32; MR]; NR], rows: usize) {
+        for (q, aq) in acc.iter().enumerate().take(self.nr) {
+            let at = (self.j0 + q) * self.m + self.r0;
+            c[at..at + rows].copy_from_slice(&aq[..rows]);
+        }
+    }
+}
+
+/// One block of `MR` full rows of `c = a·b (+ c)`.
+#[inline(always)]
+fn block<const MR: usize>(
     k: usize,
     a: &[f32],
     b: Strided<'_>,
     c: &mut [f32],
-    r0: usize,
-    j0: usize,
-    nr: usize,
+    at: Place,
     accumulate: bool,
 ) {
+    let (m, r0, j0, nr) = (at.m, at.r0, at.j0, at.nr);
     let mut acc = [[0.0f32; MR]; NR];
     if accumulate {
-        for (q, aq) in acc.iter_mut().enumerate().take(nr) {
-            aq.copy_from_slice(&c[(j0 + q) * m + r0..(j0 + q) * m + r0 + MR]);
-        }
+        at.load(c, &mut acc, MR);
     }
     if nr == NR {
         for p in 0..k {
@@ -85,33 +109,19 @@ fn block<const MR: usize>(
             }
         }
     }
-    for (q, aq) in acc.iter().enumerate().take(nr) {
-        c[(j0 + q) * m + r0..(j0 + q) * m + r0 + MR].copy_from_slice(aq);
-    }
+    at.store(c, &acc, MR);
 }
 
 /// The last `m − r0 < 8` rows of a column block (an output layer of fewer than 8 units, say), computed
 /// 8 rows wide on zero-padded columns of `a` so that the multiply-adds stay vector operations.
-#[allow(clippy::too_many_arguments)]
-fn tail_block(
-    m: usize,
-    k: usize,
-    a: &[f32],
-    b: Strided<'_>,
-    c: &mut [f32],
-    r0: usize,
-    j0: usize,
-    nr: usize,
-    accumulate: bool,
-) {
+fn tail_block(k: usize, a: &[f32], b: Strided<'_>, c: &mut [f32], at: Place, accumulate: bool) {
     const MR: usize = 8;
+    let (m, r0, j0, nr) = (at.m, at.r0, at.j0, at.nr);
     let mr = m - r0;
     debug_assert!(mr < MR);
     let mut acc = [[0.0f32; MR]; NR];
     if accumulate {
-        for (q, aq) in acc.iter_mut().enumerate().take(nr) {
-            aq[..mr].copy_from_slice(&c[(j0 + q) * m + r0..(j0 + q) * m + m]);
-        }
+        at.load(c, &mut acc, mr);
     }
     for p in 0..k {
         let mut col = [0.0f32; MR];
@@ -129,9 +139,7 @@ fn tail_block(
             }
         }
     }
-    for (q, aq) in acc.iter().enumerate().take(nr) {
-        c[(j0 + q) * m + r0..(j0 + q) * m + m].copy_from_slice(&aq[..mr]);
-    }
+    at.store(c, &acc, mr);
 }
 
 /// `c (m × n) = a · b`, or `c += a · b` when `accumulate`: `a` column-major `m × k` (read in place),
@@ -148,20 +156,21 @@ pub fn mm_nn(
     assert!(a.len() >= m * k && c.len() >= m * n, "mm_nn: operand sizes");
     for j0 in (0..n).step_by(NR) {
         let nr = NR.min(n - j0);
+        let at = |r0| Place { m, r0, j0, nr };
         let mut r0 = 0;
         while r0 + 32 <= m {
-            block::<32>(m, k, a, b, c, r0, j0, nr, accumulate);
+            block::<32>(k, a, b, c, at(r0), accumulate);
             r0 += 32;
         }
         while r0 + 8 <= m {
-            block::<8>(m, k, a, b, c, r0, j0, nr, accumulate);
+            block::<8>(k, a, b, c, at(r0), accumulate);
             r0 += 8;
         }
         if m - r0 == 1 {
             // one row (a one-output layer): scalar chains beat a mostly empty 8-wide block
-            block::<1>(m, k, a, b, c, r0, j0, nr, accumulate);
+            block::<1>(k, a, b, c, at(r0), accumulate);
         } else if r0 < m {
-            tail_block(m, k, a, b, c, r0, j0, nr, accumulate);
+            tail_block(k, a, b, c, at(r0), accumulate);
         }
     }
 }
