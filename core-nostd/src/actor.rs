@@ -121,7 +121,7 @@ pub fn bounds_to_mid_half(low: f32, high: f32) -> (f32, f32) {
 /// The squashed action `mid + half·tanh(u)` (shared with the host).
 #[inline]
 pub fn squash(u: f32, mid: f32, half: f32) -> f32 {
-    mid + half * libm::tanhf(u)
+    mid + half * crate::math::tanh(u)
 }
 
 /// Caller-provided working memory of [`Actor::act`].

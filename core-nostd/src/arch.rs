@@ -42,7 +42,7 @@ impl Activation {
             }
             Activation::Tanh => {
                 for x in xs {
-                    *x = libm::tanhf(*x);
+                    *x = crate::math::tanh(*x);
                 }
             }
         }

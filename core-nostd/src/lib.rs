@@ -23,10 +23,12 @@
 //!   and by the Cortex-M firmware;
 //! - [`icem`]: the iCEM planner in caller-provided memory (colored noise, population decay, elite reuse);
 //! - [`planning`]: the planning objective on a model (greedy, optimistic H-UCRL, sampled PETS-DS);
+//! - [`math`]: a branch-free, vectorisable `tanh` (the networks' activation);
 //! - [`rng`], [`noise`]: a seeded generator and colored (power-law) noise for exploration;
 //! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
 //!
-//! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`, so
+//! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`
+//! (`tanh` from [`math`]), so
 //! the x86 host build and the Cortex-M4F build produce identical bits (checked under QEMU by the workspace
 //! tests).
 //!
@@ -75,6 +77,7 @@ pub mod image;
 pub mod link;
 pub mod log;
 pub mod logfile;
+pub mod math;
 pub mod mlp;
 pub mod noise;
 pub mod norm;

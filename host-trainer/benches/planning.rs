@@ -1,7 +1,8 @@
 //! Planner throughput on the host: one iCEM batch of the car's model (9 particles 8 → 2×32 → 6, the
 //! firmware's ensemble) scored over 100 sequences × horizon 16 by the batched posterior objective, next to
 //! nalgebra's `W·A` at the hidden shape (32×32 times 32×100) in the same run; and one whole control step
-//! (iCEM, population 100, 3 iterations, optimistic).
+//! (iCEM, population 100, 3 iterations, optimistic). The same batch with `tanh` units, and the activation
+//! itself over one layer's outputs (32 × 900) by `libm::tanhf` and by `pacoh_core::math::tanh`.
 //!
 //! FLOPs: `2 · MACs per model step · particles · sequences · horizon` for a batch.
 //!
@@ -16,24 +17,30 @@ use pacoh_core::reward::Task;
 use pacoh_core::{Activation, NormStats, Target};
 use pacoh_host::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
 use pacoh_host::experiment::PosteriorObjective;
+use pacoh_host::matmul::{self, Strided};
 use pacoh_host::net::MlpShape;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let shape = MlpShape {
-        input_dim: 8,
-        hidden: vec![32, 32],
-        output_dim: 6,
-        activation: Activation::Relu,
+    let mut posterior = |activation| {
+        let shape = MlpShape {
+            input_dim: 8,
+            hidden: vec![32, 32],
+            output_dim: 6,
+            activation,
+        };
+        Posterior {
+            shape: shape.clone(),
+            norm: NormStats::identity(8, 6),
+            target: Target::Delta,
+            particles: fixed_prior_init(&shape, &PosteriorConfig::default(), 9, &mut rng),
+        }
     };
-    let post = Posterior {
-        shape: shape.clone(),
-        norm: NormStats::identity(8, 6),
-        target: Target::Delta,
-        particles: fixed_prior_init(&shape, &PosteriorConfig::default(), 9, &mut rng),
-    };
+    let post = posterior(Activation::Relu);
+    let post_tanh = posterior(Activation::Tanh);
+    let shape = post.shape.clone();
     let (n, h) = (100usize, 16usize);
     let dim = 2 + 6;
     let seqs: Vec<f32> = (0..n * h * dim)
@@ -45,22 +52,67 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("planning");
     let flops = (2 * shape.macs_per_point() * 9 * n * h) as u64;
     g.throughput(Throughput::Elements(flops));
-    g.bench_function("batch-car-9x2x32-n100-h16", |b| {
-        let mut out = vec![0.0f32; n];
+    for (name, p) in [
+        ("batch-car-9x2x32-n100-h16", &post),
+        ("batch-car-9x2x32-tanh-n100-h16", &post_tanh),
+    ] {
+        g.bench_function(name, |b| {
+            let mut out = vec![0.0f32; n];
+            b.iter(|| {
+                let mut obj = PosteriorObjective::new(p, &start, 2, Task::car_parking(), mode, 1);
+                obj.returns(&seqs, n, h, dim, &mut out);
+                std::hint::black_box(&out);
+            })
+        });
+    }
+    // The layer products of the batch: input (32×8), hidden (32×32) and output (6×32) weights times
+    // 100 points, by nalgebra and by the trainer's kernel.
+    for (m, k) in [(32usize, 32usize), (32, 8), (6, 32)] {
+        let w = DMatrix::from_fn(m, k, |_, _| rng.random_range(-1.0f32..1.0));
+        let a = DMatrix::from_fn(k, n, |_, _| rng.random_range(-1.0f32..1.0));
+        let mut z = DMatrix::zeros(m, n);
+        g.throughput(Throughput::Elements((2 * m * k * n) as u64));
+        g.bench_function(format!("gemm-{m}x{k}x{n}"), |b| {
+            b.iter(|| {
+                z.gemm(1.0, &w, &a, 0.0);
+                std::hint::black_box(&z);
+            })
+        });
+        g.bench_function(format!("mm_nn-{m}x{k}x{n}"), |b| {
+            b.iter(|| {
+                matmul::mm_nn(
+                    m,
+                    n,
+                    k,
+                    w.as_slice(),
+                    Strided::col_major(a.as_slice(), k),
+                    z.as_mut_slice(),
+                    false,
+                );
+                std::hint::black_box(&z);
+            })
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("tanh");
+    let z0: Vec<f32> = (0..32 * 900)
+        .map(|_| rng.random_range(-3.0f32..3.0))
+        .collect();
+    g.throughput(Throughput::Elements(z0.len() as u64));
+    let mut buf = z0.clone();
+    g.bench_function("libm-32x900", |b| {
         b.iter(|| {
-            let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);
-            obj.returns(&seqs, n, h, dim, &mut out);
-            std::hint::black_box(&out);
+            buf.copy_from_slice(&z0);
+            buf.iter_mut().for_each(|v| *v = libm::tanhf(*v));
+            std::hint::black_box(&buf);
         })
     });
-    let w = DMatrix::from_fn(32, 32, |_, _| rng.random_range(-1.0f32..1.0));
-    let a = DMatrix::from_fn(32, n, |_, _| rng.random_range(-1.0f32..1.0));
-    let mut z = DMatrix::zeros(32, n);
-    g.throughput(Throughput::Elements((2 * 32 * 32 * n) as u64));
-    g.bench_function("gemm-32x32x100", |b| {
+    g.bench_function("math-32x900", |b| {
         b.iter(|| {
-            z.gemm(1.0, &w, &a, 0.0);
-            std::hint::black_box(&z);
+            buf.copy_from_slice(&z0);
+            Activation::Tanh.apply(&mut buf);
+            std::hint::black_box(&buf);
         })
     });
     g.finish();

@@ -113,19 +113,25 @@ fn block<const MR: usize>(
 }
 
 /// The last `m − r0 < 8` rows of a column block (an output layer of fewer than 8 units, say), computed
-/// 8 rows wide on zero-padded columns of `a` so that the multiply-adds stay vector operations.
-fn tail_block(k: usize, a: &[f32], b: Strided<'_>, c: &mut [f32], at: Place, accumulate: bool) {
+/// 8 rows wide on `padded`, those rows of `a` copied into columns of 8 with zeros below (`8 × k`), so that
+/// the multiply-adds stay vector operations.
+fn tail_block(
+    k: usize,
+    padded: &[f32],
+    b: Strided<'_>,
+    c: &mut [f32],
+    at: Place,
+    accumulate: bool,
+) {
     const MR: usize = 8;
-    let (m, r0, j0, nr) = (at.m, at.r0, at.j0, at.nr);
-    let mr = m - r0;
+    let mr = at.m - at.r0;
     debug_assert!(mr < MR);
+    let (j0, nr) = (at.j0, at.nr);
     let mut acc = [[0.0f32; MR]; NR];
     if accumulate {
         at.load(c, &mut acc, mr);
     }
-    for p in 0..k {
-        let mut col = [0.0f32; MR];
-        col[..mr].copy_from_slice(&a[p * m + r0..p * m + m]);
+    for (p, col) in padded.chunks_exact(MR).take(k).enumerate() {
         let bv: [f32; NR] = std::array::from_fn(|q| {
             if q < nr {
                 b.data[p * b.rs + (j0 + q) * b.cs]
@@ -154,6 +160,8 @@ pub fn mm_nn(
     accumulate: bool,
 ) {
     assert!(a.len() >= m * k && c.len() >= m * n, "mm_nn: operand sizes");
+    // Rows in full blocks of 32 and 8; what is left goes through one 1-row or padded 8-row block.
+    let full = m - m % 8;
     for j0 in (0..n).step_by(NR) {
         let nr = NR.min(n - j0);
         let at = |r0| Place { m, r0, j0, nr };
@@ -169,8 +177,24 @@ pub fn mm_nn(
         if m - r0 == 1 {
             // one row (a one-output layer): scalar chains beat a mostly empty 8-wide block
             block::<1>(k, a, b, c, at(r0), accumulate);
-        } else if r0 < m {
-            tail_block(k, a, b, c, at(r0), accumulate);
+        }
+    }
+    let mr = m - full;
+    if mr >= 2 {
+        // Padded once for all column blocks (copying a column per step of every block cost more than the
+        // products: 6×32×100 took 4.5× nalgebra's time).
+        let mut padded = vec![0.0f32; 8 * k];
+        for (p, col) in padded.chunks_exact_mut(8).enumerate() {
+            col[..mr].copy_from_slice(&a[p * m + full..p * m + m]);
+        }
+        for j0 in (0..n).step_by(NR) {
+            let at = Place {
+                m,
+                r0: full,
+                j0,
+                nr: NR.min(n - j0),
+            };
+            tail_block(k, &padded, b, c, at, accumulate);
         }
     }
 }

@@ -559,7 +559,7 @@ impl Policy {
         net::forward(&self.shape, &self.params, &x, &mut tape);
         let a: Vec<f32> = tape.output().as_slice()[..self.action_dim]
             .iter()
-            .map(|&u| libm::tanhf(u))
+            .map(|&u| pacoh_core::math::tanh(u))
             .collect();
         self.to_bounds(&a)
     }
@@ -740,7 +740,7 @@ fn squash(out: &DMatrix<f32>, eps: &[f32], m: usize, act: &mut Vec<f32>, logp: &
         for j in 0..m {
             let e = eps[b * m + j];
             let ls = col[m + j].clamp(LOG_STD_MIN, LOG_STD_MAX);
-            let a = libm::tanhf(col[j] + libm::expf(ls) * e);
+            let a = pacoh_core::math::tanh(col[j] + libm::expf(ls) * e);
             act[b * m + j] = a;
             lp += -0.5 * e * e - ls - HALF_LN_TAU - libm::logf(1.0 - a * a + SQUASH_EPS);
         }
@@ -768,7 +768,7 @@ fn actor_output_grad(
             let e = eps[b * m + j];
             let raw = col[m + j];
             let sigma = libm::expf(raw.clamp(LOG_STD_MIN, LOG_STD_MAX));
-            let a = libm::tanhf(col[j] + sigma * e);
+            let a = pacoh_core::math::tanh(col[j] + sigma * e);
             let one_m_a2 = 1.0 - a * a;
             // d/du of −ln(1 − tanh²u + ε) is 2a(1 − a²)/(1 − a² + ε); d tanh/du = 1 − a².
             let g_u = inv_n
@@ -1661,7 +1661,11 @@ mod tests {
                 let x = DMatrix::from_vec(6, 1, policy.normalize(&obs));
                 let mut tape = Tape::default();
                 net::forward(&shape, &params, &x, &mut tape);
-                let u: Vec<f32> = tape.output().iter().map(|&v| libm::tanhf(v)).collect();
+                let u: Vec<f32> = tape
+                    .output()
+                    .iter()
+                    .map(|&v| pacoh_core::math::tanh(v))
+                    .collect();
                 let deployed = policy.to_bounds(&u);
                 let act = policy.act(&obs);
                 assert_eq!(deployed.len(), 2);
