@@ -2,7 +2,8 @@
 //! units vectorises on the host, and made of `f32` multiplies, adds and divides only (no fused operations, no
 //! table), so that the x86 host build and the Cortex-M4F build give the same bits.
 //!
-//! [`tanh`] is the networks' `tanh` activation (and the SAC actor's squashing). `libm::tanhf` is a scalar
+//! [`tanh`] is the networks' `tanh` activation (and the SAC actor's squashing); [`exp`] serves it and the
+//! trainer's element-wise exponentials (the priors' standard deviations). `libm::tanhf` is a scalar
 //! routine with branches on the argument's range, which keeps the compiler from vectorising the activation
 //! loop: with it, a `tanh` network made planning ~4× slower than the same network with ReLU units.
 //!
@@ -12,6 +13,7 @@
 //! assert!((tanh(0.5) - 0.462_117_16).abs() < 1e-7);
 //! assert_eq!(tanh(-30.0), -1.0);
 //! assert!(tanh(f32::NAN).is_nan());
+//! assert!((pacoh_core::math::exp(1.0) - core::f32::consts::E).abs() < 1e-6);
 //! ```
 
 /// Below this magnitude [`tanh`] uses its rational (Padé) form, above it `1 − 2/(e^{2|x|} + 1)`.
@@ -29,6 +31,42 @@ const LOG2_E: f32 = core::f32::consts::LOG2_E;
 const LN2_HI: f32 = 0.693_145_75;
 /// `ln 2 − LN2_HI`.
 const LN2_LO: f32 = 1.428_606_8e-6;
+/// [`exp`]'s argument is clamped to this range first: `e^{−104}` is below half the smallest subnormal and
+/// `e^{89}` above `f32::MAX`, so the clamp changes no result, and `n` stays where `2ⁿ` splits into two normal
+/// factors.
+const EXP_MIN: f32 = -104.0;
+/// See [`EXP_MIN`].
+const EXP_MAX: f32 = 89.0;
+
+/// `e^x` in single precision, within 3 ulp of the exact value for normal results (the unit test checks a
+/// sweep of [−87, 88] against `f64::exp`), subnormal below `e^{−87.3}`, 0 below `e^{−103.9}`, `+∞` above
+/// `e^{88.72}`, NaN for NaN; free of branches.
+///
+/// `e^x = 2ⁿ·e^r` with `n = round(x·log₂e)`, `r = x − n·ln 2 ∈ [−ln 2/2, ln 2/2]` (Cody–Waite, `ln 2` in two
+/// parts) and `e^r` by its Taylor polynomial of degree 7 (truncation below 6·10⁻⁹); `2ⁿ` is applied as two
+/// exact factors `2^⌊n/2⌋·2^{n−⌊n/2⌋}`, so that subnormal and overflowing results round once.
+#[inline]
+pub fn exp(x: f32) -> f32 {
+    // NaN passes both comparisons and stays NaN through r.
+    let x = if x < EXP_MIN { EXP_MIN } else { x };
+    let x = if x > EXP_MAX { EXP_MAX } else { x };
+    // n = round(x·log₂e) ∈ [−150, 129] without a float-to-integer conversion (which does not vectorise):
+    // adding 1.5·2²³ leaves n in the low mantissa bits.
+    let shifted = x * LOG2_E + ROUND_MAGIC;
+    let nf = shifted - ROUND_MAGIC;
+    let n = shifted.to_bits().wrapping_sub(ROUND_MAGIC.to_bits()) as i32;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let er = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let n1 = n >> 1;
+    let n2 = n.wrapping_sub(n1);
+    let pow2 = |k: i32| f32::from_bits((k.wrapping_add(127) as u32) << 23);
+    er * pow2(n1) * pow2(n2)
+}
 
 /// `tanh(x)` in single precision, within 2·10⁻⁷ of the exact value everywhere (the unit test checks a
 /// dense sweep against `f64::tanh`); odd, `±1` for `|x| ≥ 10`, NaN for NaN.
@@ -36,9 +74,8 @@ const LN2_LO: f32 = 1.428_606_8e-6;
 /// For `|x| < 0.625` the [7/6] Padé approximant of `tanh` (the continued fraction
 /// `x/(1 + x²/(3 + x²/(5 + x²/(7 + …))))` cut after 13),
 /// `x·(135135 + 17325x² + 378x⁴ + x⁶) / (135135 + 62370x² + 3150x⁴ + 28x⁶)`; otherwise
-/// `1 − 2/(e^{2|x|} + 1)` with the sign of `x`, where `e^y = 2ⁿ·e^r`, `r = y − n·ln 2 ∈ [−ln 2/2, ln 2/2]`
-/// and `e^r` by its Taylor polynomial of degree 7 (truncation below 6·10⁻⁹). Both forms are computed and
-/// one is selected, which keeps the function free of branches.
+/// `1 − 2/(e^{2|x|} + 1)` with the sign of `x` and [`exp`]. Both forms are computed and one is selected,
+/// which keeps the function free of branches.
 #[inline]
 pub fn tanh(x: f32) -> f32 {
     let a = f32::from_bits(x.to_bits() & 0x7fff_ffff);
@@ -46,25 +83,13 @@ pub fn tanh(x: f32) -> f32 {
     let x2 = x * x;
     let p = x * (135_135.0 + x2 * (17_325.0 + x2 * (378.0 + x2)));
     let q = 135_135.0 + x2 * (62_370.0 + x2 * (3_150.0 + x2 * 28.0));
-    // Large |x|: 1 − 2/(e^y + 1) with y = 2|x| (capped), e^y = 2ⁿ·e^r.
+    // Large |x|: 1 − 2/(e^y + 1) with y = 2|x| (capped).
     let y = if 2.0 * a < TANH_EXP_CAP {
         2.0 * a
     } else {
         TANH_EXP_CAP
     };
-    // n = round(y·log₂e) ∈ [0, 29] without a float-to-integer conversion (which does not vectorise): adding
-    // 1.5·2²³ leaves n in the low mantissa bits.
-    let shifted = y * LOG2_E + ROUND_MAGIC;
-    let nf = shifted - ROUND_MAGIC;
-    let n = shifted.to_bits().wrapping_sub(ROUND_MAGIC.to_bits());
-    let r = (y - nf * LN2_HI) - nf * LN2_LO;
-    let er = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0
-                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    let big = 1.0 - 2.0 / (er * f32::from_bits((n + 127) << 23) + 1.0);
+    let big = 1.0 - 2.0 / (exp(y) + 1.0);
     let big = f32::from_bits(big.to_bits() | (x.to_bits() & 0x8000_0000));
     // NaN fails the comparison: it takes the Padé side and stays NaN.
     if a >= TANH_SPLIT { big } else { p / q }
@@ -116,6 +141,59 @@ mod tests {
                 );
             }
             x *= 1.001;
+        }
+    }
+
+    /// Distance in ulps between `got` and the correctly rounded `want`.
+    fn ulps(got: f32, want: f64) -> f64 {
+        let w = want as f32;
+        let ulp = f32::from_bits(w.to_bits() + 1) - w;
+        (got as f64 - want).abs() / ulp as f64
+    }
+
+    #[test]
+    fn exp_within_three_ulp_over_the_normal_range() {
+        let mut worst = (0.0f64, 0.0f32);
+        for i in 0..=2_000_000u32 {
+            let x = -87.0 + 175.0 * (i as f32 / 2_000_000.0);
+            let u = ulps(exp(x), (x as f64).exp());
+            if u > worst.0 {
+                worst = (u, x);
+            }
+        }
+        assert!(worst.0 < 3.0, "{} ulp at x = {}", worst.0, worst.1);
+        // near 0, where e^x ≈ 1 + x must keep x's bits
+        for x in [1e-8f32, -1e-8, 1e-4, -1e-4, 0.1, -0.1] {
+            assert!(ulps(exp(x), (x as f64).exp()) < 1.5, "at {x}");
+        }
+    }
+
+    #[test]
+    fn exp_special_values_and_range_ends() {
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(f32::INFINITY), f32::INFINITY);
+        assert_eq!(exp(89.0), f32::INFINITY);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp(-104.0), 0.0);
+        assert!(exp(f32::NAN).is_nan());
+        assert!(exp(88.5).is_finite());
+        // subnormal results: within one step of the smallest subnormal of the exact value
+        for x in [-88.0f32, -95.0, -100.0, -103.0] {
+            let want = (x as f64).exp();
+            let got = exp(x) as f64;
+            assert!(
+                got > 0.0 && (got - want).abs() <= 1.5e-45 + want * 1e-6,
+                "at {x}: {got:e} vs {want:e}"
+            );
+        }
+        // monotone across the reduction's switch points
+        let mut prev = 0.0f32;
+        let mut x = -20.0f32;
+        while x < 20.0 {
+            let v = exp(x);
+            assert!(v >= prev, "decreases at {x}");
+            prev = v;
+            x += 1e-4;
         }
     }
 

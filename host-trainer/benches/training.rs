@@ -110,7 +110,9 @@ fn bench(c: &mut Criterion) {
         })
     });
     let mut sm = pacoh_core::rng::SplitMix64::new(1);
-    g.bench_function("ziggurat-98k", |b| b.iter(|| normal::fill(&mut sm, &mut v)));
+    g.bench_function("box-muller-98k", |b| {
+        b.iter(|| normal::fill(&mut sm, &mut v))
+    });
     g.finish();
 
     let mut g = c.benchmark_group("meta_train_step");

@@ -189,9 +189,28 @@ fn weights_t_times(
     let n = dz.ncols();
     resize(da, fi, n);
     wt.resize(fi * fo, 0.0);
-    for (r, col) in w.chunks_exact(fo).enumerate() {
-        for (p, &v) in col.iter().enumerate() {
-            wt[p * fi + r] = v;
+    // by tiles of 8 × 8 (fixed sizes, no bounds checks inside: the copy vectorises into shuffles), then
+    // the ragged edges
+    const T: usize = 8;
+    let (fi8, fo8) = (fi - fi % T, fo - fo % T);
+    for r0 in (0..fi8).step_by(T) {
+        for p0 in (0..fo8).step_by(T) {
+            let mut tile = [[0.0f32; T]; T];
+            for (q, row) in tile.iter_mut().enumerate() {
+                row.copy_from_slice(&w[(r0 + q) * fo + p0..(r0 + q) * fo + p0 + T]);
+            }
+            for q in 0..T {
+                let out = &mut wt[(p0 + q) * fi + r0..(p0 + q) * fi + r0 + T];
+                for (t, o) in out.iter_mut().enumerate() {
+                    *o = tile[t][q];
+                }
+            }
+        }
+    }
+    for r in 0..fi {
+        let from = if r < fi8 { fo8 } else { 0 };
+        for p in from..fo {
+            wt[p * fi + r] = w[r * fo + p];
         }
     }
     mm_nn(
@@ -432,6 +451,40 @@ mod tests {
                 "{act:?}, n {n}: {bad} of {} input coordinates disagree",
                 x.len()
             );
+        }
+    }
+
+    #[test]
+    fn transposed_weight_products_match_a_naive_loop() {
+        // full 8 × 8 tiles, ragged edges on either side, and layers smaller than a tile
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (fi, fo) in [
+            (32, 32),
+            (16, 13),
+            (13, 16),
+            (9, 2),
+            (8, 8),
+            (17, 9),
+            (3, 1),
+        ] {
+            let w: Vec<f32> = (0..fi * fo)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect();
+            let dz = DMatrix::from_fn(fo, 5, |_, _| rng.random_range(-1.0f32..1.0));
+            let (mut wt, mut da) = (Vec::new(), DMatrix::zeros(0, 0));
+            weights_t_times(&w, fi, fo, &dz, &mut wt, &mut da);
+            for j in 0..5 {
+                for i in 0..fi {
+                    // W is fo × fi column-major: W[o, i] = w[i * fo + o]
+                    let want: f64 = (0..fo)
+                        .map(|o| w[i * fo + o] as f64 * dz[(o, j)] as f64)
+                        .sum();
+                    assert!(
+                        (da[(i, j)] as f64 - want).abs() < 1e-5,
+                        "{fi}x{fo} at ({i}, {j})"
+                    );
+                }
+            }
         }
     }
 

@@ -1,157 +1,104 @@
-//! Standard normal `f32` draws by the ziggurat method (Marsaglia & Tsang, "The ziggurat method for
-//! generating random variables", J. Stat. Softw. 5(8), 2000), two draws per 64 random bits.
+//! Standard normal `f32` draws by the Box–Muller transform, two draws per 64 random bits, vectorised.
 //!
 //! The meta-learner draws ~10⁵ normals per step (one noise vector per sampled network);
-//! `rand_distr::StandardNormal` spends one 64-bit word and double-precision arithmetic per `f32` draw. Here every 32-bit half of a word is one draw: 8 bits choose one of 256 layers of equal
-//! area, 1 bit the sign, 23 bits the magnitude. The draw is exact up to that 23-bit grid within its layer
-//! (steps of at most 4.7e-7): a point that falls outside the layer's inner rectangle is accepted or rejected against
-//! the density itself, and the base layer's tail beyond `R` is sampled by Marsaglia's exponential method.
+//! `rand_distr::StandardNormal` spends one 64-bit word and double-precision arithmetic per `f32` draw, and a
+//! ziggurat (which this module held before) needs table lookups and a rejection path that does not
+//! vectorise. Here each word gives two 24-bit uniforms, `u₁ ∈ (0, 1]` and `v ∈ [0, 1)`, and the pair
+//! `√(−2 ln u₁)·(cos 2πv, sin 2πv)` (Box & Muller 1958), with `ln`, `cos` and `sin` by short polynomials
+//! (errors below 10⁻⁷, tested) and no branches, so that a block of draws runs as vector code: 1.5× the
+//! ziggurat's rate, 2.4× `rand_distr`'s (bench `normals/*`).
 //!
-//! The index bits and the magnitude bits are disjoint (the original code took both from the same bits, a
-//! known defect).
-
-use std::sync::LazyLock;
+//! The 24-bit grid of `u₁` bounds the draws: `|z| ≤ √(48 ln 2) = 5.77`, a cut of the tails at a
+//! probability of 8·10⁻⁹.
 
 use pacoh_core::rng::SplitMix64;
 
-/// Number of layers.
-const LAYERS: usize = 256;
-/// Right edge of the base layer's rectangle (where the tail begins), for 256 layers.
-const R: f64 = 3.654_152_885_361_009;
-/// Area of every layer under the unnormalised density `exp(−x²/2)`, for 256 layers.
-const AREA: f64 = 4.928_673_233_99e-3;
-/// Magnitudes are integers in `[0, 2²³)`.
-const SCALE: f64 = 8_388_608.0;
-
-/// The ziggurat's tables: layer `i`'s right edge `x[i]` (x[255] = R, decreasing to the top layer 1; layer 0
-/// is the base with the tail), the magnitude below which a draw is inside the layer's inner rectangle, the
-/// magnitude-to-value factor, and the density at each edge.
-struct Tables {
-    /// Fast-accept bound on the 23-bit magnitude, per layer.
-    k: [u32; LAYERS],
-    /// Value of one magnitude step, per layer (`x[i] / 2²³`).
-    w: [f32; LAYERS],
-    /// `exp(−x[i]²/2)`, per layer (`f[0] = 1`).
-    f: [f32; LAYERS],
+/// `ln u` for `u ∈ [2⁻²⁴, 1]` (normal floats): `u = 2ᵉ·m` with `m ∈ [√½, √2)`, `ln m = 2·atanh(s)`,
+/// `s = (m − 1)/(m + 1) ∈ [−0.172, 0.172]`, by its series to `s⁹` (truncation below 10⁻⁹).
+#[inline(always)]
+fn ln_unit(u: f32) -> f32 {
+    let bits = u.to_bits();
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let e = ((bits >> 23) as i32 - 127) as f32;
+    let high = m > std::f32::consts::SQRT_2;
+    let m = if high { 0.5 * m } else { m };
+    let e = if high { e + 1.0 } else { e };
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series =
+        s * (2.0 + s2 * (2.0 / 3.0 + s2 * (2.0 / 5.0 + s2 * (2.0 / 7.0 + s2 * (2.0 / 9.0)))));
+    e * std::f32::consts::LN_2 + series
 }
 
-/// `exp(−x²/2)`, by the `libm` crate (the same digits on every platform, so are the tables).
-fn density(x: f64) -> f64 {
-    libm::exp(-0.5 * x * x)
+/// `(cos 2πv, sin 2πv)` for `v ∈ [0, 1)`: the quadrant `q = round(4v)`, the rest `a = (4v − q)·π/2 ∈
+/// [−π/4, π/4]` (exact up to the last multiply), Taylor polynomials of degree 10 and 9 (truncation below
+/// 2·10⁻⁹), then the quadrant's swap and signs.
+#[inline(always)]
+fn cos_sin_turn(v: f32) -> (f32, f32) {
+    const MAGIC: f32 = 12_582_912.0;
+    let t = 4.0 * v;
+    let shifted = t + MAGIC;
+    let qf = shifted - MAGIC;
+    let q = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
+    let a = (t - qf) * std::f32::consts::FRAC_PI_2;
+    let a2 = a * a;
+    let sa = a
+        * (1.0
+            + a2 * (-1.0 / 6.0
+                + a2 * (1.0 / 120.0 + a2 * (-1.0 / 5040.0 + a2 * (1.0 / 362_880.0)))));
+    let ca = 1.0
+        + a2 * (-0.5
+            + a2 * (1.0 / 24.0
+                + a2 * (-1.0 / 720.0 + a2 * (1.0 / 40_320.0 + a2 * (-1.0 / 3_628_800.0)))));
+    // θ = q·π/2 + a: odd q swaps cos and sin (cos θ = −sin a, sin θ = cos a for q = 1), q = 2 or 3 negates
+    let (c, s) = if q & 1 != 0 { (-sa, ca) } else { (ca, sa) };
+    if q & 2 != 0 { (-c, -s) } else { (c, s) }
 }
 
-/// The layers' right edges `x[1..]` (`x[0]` unused: the base layer's rectangle is `AREA / f(R)` wide).
-fn edges() -> [f64; LAYERS] {
-    let mut x = [0.0f64; LAYERS];
-    x[LAYERS - 1] = R;
-    for i in (1..LAYERS - 1).rev() {
-        // layer i+1's rectangle [0, x[i+1]] × [f(x[i+1]), f(x[i])] has area AREA
-        x[i] = libm::sqrt(-2.0 * libm::log(AREA / x[i + 1] + density(x[i + 1])));
-    }
-    x
+/// Two independent standard normal draws from 24-bit integers `hi`, `lo` by the Box–Muller transform:
+/// `u₁ = (1 + hi)/2²⁴ ∈ (0, 1]`, `v = lo/2²⁴ ∈ [0, 1)`, `r = √(−2 ln u₁)`, `(r cos 2πv, r sin 2πv)`.
+#[inline(always)]
+fn box_muller(hi: i32, lo: i32) -> (f32, f32) {
+    const STEP: f32 = 1.0 / 16_777_216.0;
+    let u1 = (hi + 1) as f32 * STEP;
+    let v = lo as f32 * STEP;
+    let r = (-2.0 * ln_unit(u1)).sqrt();
+    let (c, s) = cos_sin_turn(v);
+    (r * c, r * s)
 }
 
-static TABLES: LazyLock<Tables> = LazyLock::new(|| {
-    let x = edges();
-    // the base layer: a rectangle of width AREA / f(R) (its part beyond R stands for the tail)
-    let base = AREA / density(R);
-    let mut t = Tables {
-        k: [0; LAYERS],
-        w: [0.0; LAYERS],
-        f: [0.0; LAYERS],
-    };
-    t.k[0] = ((R / base) * SCALE) as u32;
-    t.w[0] = (base / SCALE) as f32;
-    t.f[0] = 1.0;
-    // the top layer has no inner rectangle (its left neighbour edge is 0): k[1] = 0
-    for i in 1..LAYERS {
-        if i >= 2 {
-            t.k[i] = ((x[i - 1] / x[i]) * SCALE) as u32;
-        }
-        t.w[i] = (x[i] / SCALE) as f32;
-        t.f[i] = density(x[i]) as f32;
-    }
-    t
-});
-
-/// A uniform `f64` in (0, 1] from 53 random bits (never 0, so its logarithm is finite).
-fn open_uniform(rng: &mut SplitMix64) -> f64 {
-    ((rng.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-}
-
-/// The rare path, for a draw outside its layer's inner rectangle: the tail beyond `R`, or the density
-/// test in a layer's wedge; then fresh bits until a draw is accepted.
-#[cold]
-#[inline(never)]
-fn slow(t: &Tables, mut bits: u32, rng: &mut SplitMix64) -> f32 {
-    loop {
-        let i = (bits & 0xff) as usize;
-        let mag = bits >> 9;
-        let neg = bits & 0x100 != 0;
-        let sign = |v: f64| (if neg { -v } else { v }) as f32;
-        let x = f64::from(mag) * f64::from(t.w[i]);
-        if mag < t.k[i] {
-            return sign(x);
-        }
-        if i == 0 {
-            // the tail |x| > R (Marsaglia 1964): x = R + e₁/R with e₁, e₂ ~ Exp(1), accepted when 2e₂ > e₁²/R²
-            loop {
-                let e1 = -libm::log(open_uniform(rng)) / R;
-                let e2 = -libm::log(open_uniform(rng));
-                if e2 + e2 > e1 * e1 {
-                    return sign(R + e1);
-                }
-            }
-        }
-        // the wedge of layer i between x[i−1] and x[i]: accept under the density
-        let (fi, fa) = (f64::from(t.f[i]), f64::from(t.f[i - 1]));
-        if fi + open_uniform(rng) * (fa - fi) < density(x) {
-            return sign(x);
-        }
-        bits = rng.next_u64() as u32;
-    }
-}
-
-/// Outputs per block: the random words of a block are drawn first (the generator's state stays in
-/// registers), then turned into draws without branches, then the few draws outside the inner rectangles
-/// are redone one by one.
+/// Draws per block: the block's words are drawn first (the generator's state stays in registers), split
+/// into 24-bit halves, then turned into pairs of draws in one vectorised pass.
 const BLOCK: usize = 256;
 
-/// Fills `out` with independent standard normal draws from `rng`'s stream.
+/// Fills `out` with independent standard normal draws from `rng`'s stream: per block of [`BLOCK`] draws
+/// (the last one shorter), word `j` gives the pair ([`box_muller`]) whose cosine part is draw `j` and whose
+/// sine part is draw `⌈len/2⌉ + j` of the block.
 pub fn fill(rng: &mut SplitMix64, out: &mut [f32]) {
-    let t = &*TABLES;
-    let mut words = [0u64; BLOCK / 2];
-    let mut bits = [0u32; BLOCK];
-    // 1 where a draw is outside its layer's inner rectangle
-    let mut miss = [0u8; BLOCK];
+    const HALF: usize = BLOCK / 2;
+    let mut words = [0u64; HALF];
+    let mut his = [0i32; HALF];
+    let mut los = [0i32; HALF];
+    let mut buf = [0.0f32; BLOCK];
     for chunk in out.chunks_mut(BLOCK) {
-        let words = &mut words[..chunk.len().div_ceil(2)];
-        rng.fill(words);
-        for (b, &w) in bits.chunks_exact_mut(2).zip(words.iter()) {
-            b[0] = w as u32;
-            b[1] = (w >> 32) as u32;
+        let pairs = chunk.len().div_ceil(2);
+        rng.fill(&mut words[..pairs]);
+        for ((h, l), &w) in his.iter_mut().zip(los.iter_mut()).zip(words.iter()) {
+            *h = (w >> 40) as i32;
+            *l = (w & 0x00ff_ffff) as i32;
         }
-        let bits = &bits[..chunk.len()];
-        for ((v, &b), m) in chunk.iter_mut().zip(bits).zip(miss.iter_mut()) {
-            let i = (b & 0xff) as usize;
-            let mag = b >> 9;
-            let x = mag as f32 * t.w[i];
-            *v = f32::from_bits(x.to_bits() | ((b & 0x100) << 23));
-            *m = u8::from(mag >= t.k[i]);
-        }
-        // about 1.5 % of the draws: find them 8 flags at a time
-        miss[chunk.len()..chunk.len().next_multiple_of(8)].fill(0);
-        for (g, flags) in miss[..chunk.len().next_multiple_of(8)]
-            .chunks_exact(8)
-            .enumerate()
+        let (cs, ss) = buf.split_at_mut(HALF);
+        for (((c, s), &h), &l) in cs
+            .iter_mut()
+            .zip(ss.iter_mut())
+            .zip(his.iter())
+            .zip(los.iter())
         {
-            let mut word = u64::from_le_bytes(flags.try_into().unwrap_or_default());
-            while word != 0 {
-                let j = g * 8 + (word.trailing_zeros() / 8) as usize;
-                chunk[j] = slow(t, bits[j], rng);
-                word &= word - 1;
-            }
+            (*c, *s) = box_muller(h, l);
         }
+        let rest = chunk.len() - pairs;
+        chunk[..pairs].copy_from_slice(&cs[..pairs]);
+        chunk[pairs..].copy_from_slice(&ss[..rest]);
     }
 }
 
@@ -159,32 +106,35 @@ pub fn fill(rng: &mut SplitMix64, out: &mut [f32]) {
 mod tests {
     use super::*;
 
-    /// Φ(x) by the complementary error function (Abramowitz–Stegun 7.1.26 is too coarse here; libm's
-    /// erfc is accurate to a few ulps).
+    /// Φ(x) by the complementary error function (libm's erfc is accurate to a few ulps).
     fn phi(x: f64) -> f64 {
         0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
     }
 
     #[test]
-    fn layers_have_equal_area_and_meet_the_tail() {
-        let e = edges();
-        let x = |i: usize| e[i];
-        // the top layer's edge: its rectangle [0, x1] × [f(x1), 1] has the common area
-        let top = x(1) * (1.0 - density(x(1)));
-        assert!((top - AREA).abs() < 1e-6 * AREA, "top layer area {top}");
-        // the tables: every step of a layer's magnitude is x / 2²³
-        let t = &*TABLES;
-        for i in 1..LAYERS {
-            assert!((f64::from(t.w[i]) * SCALE / x(i) - 1.0).abs() < 1e-7);
+    fn elementary_functions_match_f64() {
+        // ln over the whole (0, 1] grid's range, densest near 1 where ln u ≈ u − 1 is small
+        for i in 0..=1_000_000u32 {
+            let u = ((i as f32 / 1e6) * 16_777_215.0 + 1.0).floor() / 16_777_216.0;
+            let e = (f64::from(ln_unit(u)) - f64::from(u).ln()).abs();
+            assert!(
+                e < 2e-7 * f64::from(u).ln().abs().max(1.0),
+                "ln {u}: error {e:e}"
+            );
         }
-        for i in 2..LAYERS {
-            let a = x(i) * (density(x(i - 1)) - density(x(i)));
-            assert!((a - AREA).abs() < 1e-9 * AREA, "layer {i}: area {a}");
+        for k in 1..=1000u32 {
+            let u = 1.0 - k as f32 / 16_777_216.0;
+            let want = f64::from(u).ln();
+            let rel = ((f64::from(ln_unit(u)) - want) / want).abs();
+            assert!(rel < 1e-6, "ln near 1 at {u}: relative error {rel:e}");
         }
-        // the base: rectangle up to R plus the tail ∫_R^∞ exp(−x²/2)
-        let tail = (2.0 * std::f64::consts::PI).sqrt() * (1.0 - phi(R));
-        let base = R * density(R) + tail;
-        assert!((base - AREA).abs() < 1e-6 * AREA, "base layer area {base}");
+        for i in 0..16_777_216u32 / 64 {
+            let v = (i * 64) as f32 / 16_777_216.0;
+            let (c, s) = cos_sin_turn(v);
+            let th = 2.0 * std::f64::consts::PI * f64::from(v);
+            assert!((f64::from(c) - th.cos()).abs() < 2e-7, "cos at {v}");
+            assert!((f64::from(s) - th.sin()).abs() < 2e-7, "sin at {v}");
+        }
     }
 
     #[test]
@@ -215,9 +165,9 @@ mod tests {
             })
             .fold(0.0, f64::max);
         assert!(d < 1.63 / nf.sqrt(), "KS distance {d}");
-        // the tail beyond R (sampled by the slow path), beyond 4 and beyond 2 at their probabilities,
-        // each side on its own (a sign lost in the slow path alone would show here)
-        for cut in [R, 4.0, 2.0] {
+        // the tails beyond 2, 3 and 4 at their probabilities, each side on its own (a quadrant's sign
+        // wrong would show here)
+        for cut in [2.0, 3.0, 4.0] {
             let p = 1.0 - phi(cut);
             let sd = (nf * p * (1.0 - p)).sqrt();
             for (side, count) in [
@@ -232,42 +182,54 @@ mod tests {
                 );
             }
         }
-        // both signs of every layer: the sign bit is not tied to the value
-        let neg = s.iter().filter(|&&x| x < 0.0).count() as f64;
-        assert!(
-            (neg / nf - 0.5).abs() < 2e-3,
-            "fraction negative {}",
-            neg / nf
-        );
+        assert!(s[0] >= -5.78 && s[n - 1] <= 5.78, "beyond the grid's bound");
     }
 
     #[test]
-    fn blocks_match_a_draw_by_draw_reference() {
-        // the same words consumed in the same order, draw by draw: fast accepts in place, then the misses of
-        // each block in order through the slow path; short last blocks after full ones (a block's flags
-        // must not leak into the next)
-        let t = &*TABLES;
+    fn pairs_are_uncorrelated_and_the_angle_uniform() {
+        // the two draws of a word are independent: their correlation and that of their squares vanish
+        let mut rng = SplitMix64::new(9);
+        let n = 1_000_000;
+        let mut v = vec![0.0f32; n];
+        fill(&mut rng, &mut v);
+        let (mut c1, mut c2, mut quad) = (0.0f64, 0.0f64, [0usize; 4]);
+        for block in v.chunks(BLOCK) {
+            let half = block.len().div_ceil(2);
+            for j in 0..block.len() - half {
+                let (a, b) = (f64::from(block[j]), f64::from(block[half + j]));
+                c1 += a * b;
+                c2 += (a * a - 1.0) * (b * b - 1.0);
+                quad[usize::from(a < 0.0) * 2 + usize::from(b < 0.0)] += 1;
+            }
+        }
+        let pairs = (n / 2) as f64;
+        // standard errors 1/√pairs = 1.4e-3 and 2/√pairs = 2.8e-3
+        assert!((c1 / pairs).abs() < 7e-3, "correlation {}", c1 / pairs);
+        assert!(
+            (c2 / pairs).abs() < 1.4e-2,
+            "correlation of squares {}",
+            c2 / pairs
+        );
+        for q in quad {
+            assert!((q as f64 / pairs - 0.25).abs() < 3e-3, "quadrants {quad:?}");
+        }
+    }
+
+    #[test]
+    fn blocks_match_a_pair_by_pair_reference() {
+        // the words consumed in order, pair j of a block at draws j and ⌈len/2⌉ + j; short last blocks
+        // after full ones
         let reference = |rng: &mut SplitMix64, n: usize| {
             let mut out = vec![0.0f32; n];
             for chunk in out.chunks_mut(BLOCK) {
-                let words: Vec<u64> = (0..chunk.len().div_ceil(2))
-                    .map(|_| rng.next_u64())
-                    .collect();
-                let bits: Vec<u32> = (0..chunk.len())
-                    .map(|j| (words[j / 2] >> (32 * (j % 2))) as u32)
-                    .collect();
-                let mut missed = Vec::new();
-                for (j, &b) in bits.iter().enumerate() {
-                    let (i, mag) = ((b & 0xff) as usize, b >> 9);
-                    if mag < t.k[i] {
-                        let x = mag as f32 * t.w[i];
-                        chunk[j] = if b & 0x100 != 0 { -x } else { x };
-                    } else {
-                        missed.push(j);
+                let half = chunk.len().div_ceil(2);
+                for j in 0..half {
+                    let w = rng.next_u64();
+                    let (c, s) = box_muller((w >> 40) as i32, (w & 0x00ff_ffff) as i32);
+                    chunk[j] = c;
+                    if half + j < chunk.len() {
+                        chunk[half + j] = s;
                     }
-                }
-                for j in missed {
-                    chunk[j] = slow(t, bits[j], rng);
                 }
             }
             out

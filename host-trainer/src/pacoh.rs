@@ -227,9 +227,8 @@ pub struct MetaLearner<'a> {
 }
 
 impl NetSample {
-    /// Draws `eps` (`dim` standard normals) from `seed`: the ziggurat of [`crate::normal`] on SplitMix64
-    /// (a fixed, documented algorithm; ~10⁵ normals are drawn per step, 2–3× faster than
-    /// `rand_distr` on Xoshiro256++, which drew them before).
+    /// Draws `eps` (`dim` standard normals) from `seed`: the vectorised Box–Muller of [`crate::normal`] on
+    /// SplitMix64 (a fixed, documented algorithm; ~10⁵ normals are drawn per step).
     fn draw(&mut self, dim: usize) {
         let mut r = pacoh_core::rng::SplitMix64::new(self.seed);
         self.eps.resize(dim, 0.0);
@@ -359,7 +358,7 @@ impl<'a> MetaLearner<'a> {
             .zip(phi.as_slice().chunks_exact(2 * dim))
         {
             sg.clear();
-            sg.extend(c[dim..].iter().map(|&lv| (0.5 * lv).exp()));
+            sg.extend(c[dim..].iter().map(|&lv| pacoh_core::math::exp(0.5 * lv)));
         }
         let sig = &self.sig;
         self.samples
@@ -403,25 +402,26 @@ impl<'a> MetaLearner<'a> {
                 }
             }
         }
-        // per network: ∂/∂θ, then through θ = μ + σ ⊙ ε into (∂/∂μ, ∂/∂lv) = (g, g ⊙ ½σ ⊙ ε)
-        self.samples
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(kj, sm)| {
-                let k = kj / s_n;
-                sm.grad.resize(2 * dim, 0.0);
-                let (gm, glv) = sm.grad.split_at_mut(dim);
-                particle_log_lik_grad(shape, &sm.theta, x, y, segs, &sm.seg_w, &mut sm.work, gm);
-                for (((gl, &g), &s), &e) in glv.iter_mut().zip(gm.iter()).zip(&sig[k]).zip(&sm.eps)
-                {
-                    *gl = g * 0.5 * s * e;
-                }
-            });
+        // per network: ∂/∂θ; through θ = μ + σ ⊙ ε it is ∂/∂μ, and ∂/∂lv = ∂/∂θ ⊙ ½σ ⊙ ε
+        self.samples.par_iter_mut().for_each(|sm| {
+            sm.grad.resize(dim, 0.0);
+            particle_log_lik_grad(
+                shape,
+                &sm.theta,
+                x,
+                y,
+                segs,
+                &sm.seg_w,
+                &mut sm.work,
+                &mut sm.grad,
+            );
+        });
         let score = &mut self.score;
         if score.shape() != (2 * dim, k_n) {
             *score = DMatrix::zeros(2 * dim, k_n);
         }
-        // the sum over each prior's networks, in network order, by blocks of coordinates in parallel
+        // the sums over each prior's networks, in network order (the same bits for any number of threads),
+        // by blocks of coordinates in parallel: Σ_j g_j for the means, ½σ ⊙ Σ_j g_j ⊙ ε_j for the log-variances
         const BLOCK: usize = 1024;
         let samples = &self.samples;
         score
@@ -429,14 +429,39 @@ impl<'a> MetaLearner<'a> {
             .par_chunks_mut(2 * dim)
             .enumerate()
             .for_each(|(k, col)| {
-                col.par_chunks_mut(BLOCK).enumerate().for_each(|(b, out)| {
-                    out.fill(0.0);
-                    for sm in &samples[k * s_n..(k + 1) * s_n] {
-                        for (c, v) in out.iter_mut().zip(&sm.grad[b * BLOCK..]) {
-                            *c += v;
-                        }
-                    }
-                })
+                let group = &samples[k * s_n..(k + 1) * s_n];
+                let (col_m, col_lv) = col.split_at_mut(dim);
+                let means = || {
+                    col_m
+                        .par_chunks_mut(BLOCK)
+                        .enumerate()
+                        .for_each(|(b, out)| {
+                            out.fill(0.0);
+                            for sm in group {
+                                for (c, g) in out.iter_mut().zip(&sm.grad[b * BLOCK..]) {
+                                    *c += g;
+                                }
+                            }
+                        })
+                };
+                let log_vars = || {
+                    col_lv
+                        .par_chunks_mut(BLOCK)
+                        .enumerate()
+                        .for_each(|(b, out)| {
+                            out.fill(0.0);
+                            for sm in group {
+                                let (g, e) = (&sm.grad[b * BLOCK..], &sm.eps[b * BLOCK..]);
+                                for ((c, g), e) in out.iter_mut().zip(g).zip(e) {
+                                    *c += g * e;
+                                }
+                            }
+                            for (c, s) in out.iter_mut().zip(&sig[k][b * BLOCK..]) {
+                                *c *= 0.5 * s;
+                            }
+                        })
+                };
+                rayon::join(means, log_vars);
             });
         let mut log_prob = mll.clone();
         for (k, col) in score.as_mut_slice().chunks_exact_mut(2 * dim).enumerate() {
@@ -688,7 +713,9 @@ mod learning_tests {
     }
 
     /// Priors meta-learned on tasks of a narrow family give a lower test NLL (and RMSE) on new tasks of
-    /// that family than the fixed prior does, from the same few context points.
+    /// that family than the fixed prior does, from the same few context points. Summed over 10 tasks: a
+    /// 5-point posterior's NLL is heavy-tailed (one overconfident task can score 20 where most score 1), and
+    /// with 5 tasks the comparison turned on the random stream alone.
     #[test]
     fn meta_learned_prior_beats_the_fixed_prior_on_a_narrow_family() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -734,7 +761,7 @@ mod learning_tests {
             ..Default::default()
         };
         let (mut meta_nll, mut flat_nll, mut meta_rmse, mut flat_rmse) = (0.0, 0.0, 0.0, 0.0);
-        for i in 0..5 {
+        for i in 0..10 {
             let (ctx, q) = narrow_task(5, "t", &mut rng);
             let ctx = Dataset {
                 tasks: vec![ctx],
