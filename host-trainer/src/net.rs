@@ -189,27 +189,21 @@ fn weights_t_times(
     let n = dz.ncols();
     resize(da, fi, n);
     wt.resize(fi * fo, 0.0);
-    // by tiles of 8 × 8 (fixed sizes, no bounds checks inside: the copy vectorises into shuffles), then
-    // the ragged edges
+    // 8 columns of W at a time: each step p gathers their entries p into 8 consecutive entries of Wᵀ (the
+    // slices are checked once, so the loop has no bounds checks), then the columns left over
     const T: usize = 8;
-    let (fi8, fo8) = (fi - fi % T, fo - fo % T);
+    let fi8 = fi - fi % T;
     for r0 in (0..fi8).step_by(T) {
-        for p0 in (0..fo8).step_by(T) {
-            let mut tile = [[0.0f32; T]; T];
-            for (q, row) in tile.iter_mut().enumerate() {
-                row.copy_from_slice(&w[(r0 + q) * fo + p0..(r0 + q) * fo + p0 + T]);
-            }
-            for q in 0..T {
-                let out = &mut wt[(p0 + q) * fi + r0..(p0 + q) * fi + r0 + T];
-                for (t, o) in out.iter_mut().enumerate() {
-                    *o = tile[t][q];
-                }
+        let cols: [&[f32]; T] = std::array::from_fn(|q| &w[(r0 + q) * fo..(r0 + q + 1) * fo]);
+        for (p, out) in wt.chunks_exact_mut(fi).enumerate().take(fo) {
+            let out = &mut out[r0..r0 + T];
+            for (o, c) in out.iter_mut().zip(&cols) {
+                *o = c[p];
             }
         }
     }
-    for r in 0..fi {
-        let from = if r < fi8 { fo8 } else { 0 };
-        for p in from..fo {
+    for r in fi8..fi {
+        for p in 0..fo {
             wt[p * fi + r] = w[r * fo + p];
         }
     }
