@@ -7,7 +7,7 @@
 #   bash scripts/sinusoid-benchmark.sh OUT_DIR [CONFIG.toml|-] [SEEDS...]
 #
 # e.g. `bash scripts/sinusoid-benchmark.sh results/sinusoid/defaults - 1 2 3 4` (the reference's defaults)
-# and `bash scripts/sinusoid-benchmark.sh results/sinusoid/20k configs/sinusoid.toml 1 2 3 4`.
+# and `bash scripts/sinusoid-benchmark.sh results/sinusoid/17.5k configs/sinusoid.toml 1 2 3 4`.
 # DATA (default ../shared/data/sinusoid) selects the data directory.
 set -euo pipefail
 cd "$(dirname "$0")/.."
