@@ -5,8 +5,8 @@
 //! ziggurat (which this module held before) needs table lookups and a rejection path that does not
 //! vectorise. Here each word gives two 24-bit uniforms, `u₁ ∈ (0, 1]` and `v ∈ [0, 1)`, and the pair
 //! `√(−2 ln u₁)·(cos 2πv, sin 2πv)` (Box & Muller 1958), with `ln`, `cos` and `sin` by short polynomials
-//! (errors below 10⁻⁷, tested) and no branches, so that a block of draws runs as vector code: 1.5× the
-//! ziggurat's rate, 2.4× `rand_distr`'s (bench `normals/*`).
+//! (errors of a few 10⁻⁷, tested) and no branches, so that a block of draws runs as vector code: 1.1–1.3× the
+//! ziggurat's rate, 2.0–2.6× `rand_distr`'s (bench `normals/*`, same runs).
 //!
 //! The 24-bit grid of `u₁` bounds the draws: `|z| ≤ √(48 ln 2) = 5.77`, a cut of the tails at a
 //! probability of 8·10⁻⁹.
