@@ -71,9 +71,9 @@ fn box_muller(hi: i32, lo: i32) -> (f32, f32) {
 /// into 24-bit halves, then turned into pairs of draws in one vectorised pass.
 const BLOCK: usize = 256;
 
-/// Fills `out` with independent standard normal draws from `rng`'s stream: per block of [`BLOCK`] draws
-/// (the last one shorter), word `j` gives the pair ([`box_muller`]) whose cosine part is draw `j` and whose
-/// sine part is draw `⌈len/2⌉ + j` of the block.
+/// Fills `out` with independent standard normal draws from `rng`'s stream: per block of 256 draws (the last
+/// one shorter), word `j` gives the Box–Muller pair whose cosine part is draw `j` and whose sine part is draw
+/// `⌈len/2⌉ + j` of the block.
 pub fn fill(rng: &mut SplitMix64, out: &mut [f32]) {
     const HALF: usize = BLOCK / 2;
     let mut words = [0u64; HALF];
