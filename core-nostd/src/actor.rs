@@ -5,8 +5,8 @@
 //! `z` is the observation standardised by the state part of the image's input normalisation
 //! (`z = (obs − input_mean) / input_std`, the first `S` inputs of the dynamics model), `μ` the actor network
 //! (the mean head of SAC's Gaussian policy; the log-std head is not needed at deployment and is not exported),
-//! and `mid = (high + low)/2`, `half = (high − low)/2` the action bounds of the section. `tanh` is `libm`'s, so
-//! the host's and the Cortex-M's actions agree bit for bit.
+//! and `mid = (high + low)/2`, `half = (high − low)/2` the action bounds of the section. `tanh` is
+//! [`crate::math::tanh`] (plain `f32` arithmetic), so the host's and the Cortex-M's actions agree bit for bit.
 
 use crate::arch::Activation;
 use crate::error::ImageError;

@@ -23,7 +23,8 @@ pub const MAX_PARTICLES: usize = 256;
 pub enum Activation {
     /// `max(x, 0)`.
     Relu,
-    /// Hyperbolic tangent (`libm::tanhf`, so host and target agree bit for bit).
+    /// Hyperbolic tangent ([`crate::math::tanh`]: branch-free and made of `f32` arithmetic, so host and target
+    /// agree bit for bit).
     Tanh,
 }
 

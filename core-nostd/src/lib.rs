@@ -23,14 +23,13 @@
 //!   and by the Cortex-M firmware;
 //! - [`icem`]: the iCEM planner in caller-provided memory (colored noise, population decay, elite reuse);
 //! - [`planning`]: the planning objective on a model (greedy, optimistic H-UCRL, sampled PETS-DS);
-//! - [`math`]: a branch-free, vectorisable `tanh` (the networks' activation);
+//! - [`math`]: branch-free, vectorisable `exp` and `tanh` (the networks' activation);
 //! - [`rng`], [`noise`]: a seeded generator and colored (power-law) noise for exploration;
 //! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
 //!
 //! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`
-//! (`tanh` from [`math`]), so
-//! the x86 host build and the Cortex-M4F build produce identical bits (checked under QEMU by the workspace
-//! tests).
+//! or [`math`] (`exp`, `tanh`), so the x86 host build and the Cortex-M4F build produce identical bits (checked
+//! under QEMU by the workspace tests).
 //!
 //! ```
 //! use pacoh_core::{Activation, Arch, Ensemble, EnsembleScratch, ImageContents, ModelImage, NormStats,

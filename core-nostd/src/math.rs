@@ -39,8 +39,8 @@ const EXP_MIN: f32 = -104.0;
 const EXP_MAX: f32 = 89.0;
 
 /// `e^x` in single precision, within 3 ulp of the exact value for normal results (the unit test checks a
-/// sweep of [−87, 88] against `f64::exp`), subnormal below `e^{−87.3}`, 0 below `e^{−103.9}`, `+∞` above
-/// `e^{88.72}`, NaN for NaN; free of branches.
+/// sweep of [−87, 88] against `f64::exp`), subnormal below `e^{−87.3}`, 0 below `e^{−103.97}` (2⁻¹⁵⁰), `+∞`
+/// above `e^{88.72}`, NaN for NaN; free of branches.
 ///
 /// `e^x = 2ⁿ·e^r` with `n = round(x·log₂e)`, `r = x − n·ln 2 ∈ [−ln 2/2, ln 2/2]` (Cody–Waite, `ln 2` in two
 /// parts) and `e^r` by its Taylor polynomial of degree 7 (truncation below 6·10⁻⁹); `2ⁿ` is applied as two
@@ -50,7 +50,7 @@ pub fn exp(x: f32) -> f32 {
     // NaN passes both comparisons and stays NaN through r.
     let x = if x < EXP_MIN { EXP_MIN } else { x };
     let x = if x > EXP_MAX { EXP_MAX } else { x };
-    // n = round(x·log₂e) ∈ [−150, 129] without a float-to-integer conversion (which does not vectorise):
+    // n = round(x·log₂e) ∈ [−150, 128] without a float-to-integer conversion (which does not vectorise):
     // adding 1.5·2²³ leaves n in the low mantissa bits.
     let shifted = x * LOG2_E + ROUND_MAGIC;
     let nf = shifted - ROUND_MAGIC;
@@ -186,7 +186,8 @@ mod tests {
                 "at {x}: {got:e} vs {want:e}"
             );
         }
-        // monotone across the reduction's switch points
+        // monotone at steps of 10⁻⁴ across the reduction's switch points (a coarse check: adjacent floats may
+        // step back by an ulp where the rounding of r changes)
         let mut prev = 0.0f32;
         let mut x = -20.0f32;
         while x < 20.0 {
@@ -206,6 +207,8 @@ mod tests {
         assert_eq!(tanh(f32::MAX), 1.0);
         assert_eq!(tanh(10.0), 1.0);
         assert!(tanh(f32::NAN).is_nan());
+        // monotone at steps of 10⁻⁴ (coarse: just below the switch at 0.625 the Padé form's rounding steps
+        // back by one ulp between some adjacent floats; nothing depends on monotonicity at that scale)
         let mut prev = -1.0f32;
         let mut x = -12.0f32;
         while x <= 12.0 {

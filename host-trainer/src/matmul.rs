@@ -183,7 +183,16 @@ pub fn mm_nn(
     if mr >= 2 {
         // Padded once for all column blocks (copying a column per step of every block cost more than the
         // products: 6×32×100 took 4.5× nalgebra's time).
-        let mut padded = vec![0.0f32; 8 * k];
+        // On the stack for the networks' layer widths (k ≤ 64), so that a product allocates nothing.
+        const STACK_K: usize = 64;
+        let mut stack = [0.0f32; 8 * STACK_K];
+        let mut heap = Vec::new();
+        let padded: &mut [f32] = if k <= STACK_K {
+            &mut stack[..8 * k]
+        } else {
+            heap.resize(8 * k, 0.0);
+            &mut heap
+        };
         for (p, col) in padded.chunks_exact_mut(8).enumerate() {
             col[..mr].copy_from_slice(&a[p * m + full..p * m + m]);
         }
@@ -194,7 +203,7 @@ pub fn mm_nn(
                 j0,
                 nr: NR.min(n - j0),
             };
-            tail_block(k, &padded, b, c, at, accumulate);
+            tail_block(k, padded, b, c, at, accumulate);
         }
     }
 }
@@ -218,6 +227,7 @@ mod tests {
             (47, 6, 5),
             (14, 5, 7),
             (38, 6, 3),
+            (6, 9, 70),
         ] {
             let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let bd: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();

@@ -450,7 +450,7 @@ mod tests {
 
     #[test]
     fn transposed_weight_products_match_a_naive_loop() {
-        // full 8 × 8 tiles, ragged edges on either side, and layers smaller than a tile
+        // full 8-column strips, columns left over, and layers narrower than a strip
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for (fi, fo) in [
             (32, 32),

@@ -6,7 +6,8 @@
 //! vectorise. Here each word gives two 24-bit uniforms, `u₁ ∈ (0, 1]` and `v ∈ [0, 1)`, and the pair
 //! `√(−2 ln u₁)·(cos 2πv, sin 2πv)` (Box & Muller 1958), with `ln`, `cos` and `sin` by short polynomials
 //! (errors of a few 10⁻⁷, tested) and no branches, so that a block of draws runs as vector code: 1.1–1.3× the
-//! ziggurat's rate, 2.0–2.6× `rand_distr`'s (bench `normals/*`, same runs).
+//! rate of the ziggurat of commit 49c8a94, 2.0–2.6× `rand_distr`'s (bench `normals/*` of 49c8a94 and a0b4d1b,
+//! alternated in one run).
 //!
 //! The 24-bit grid of `u₁` bounds the draws: `|z| ≤ √(48 ln 2) = 5.77`, a cut of the tails at a
 //! probability of 8·10⁻⁹.
@@ -113,7 +114,7 @@ mod tests {
 
     #[test]
     fn elementary_functions_match_f64() {
-        // ln over the whole (0, 1] grid's range, densest near 1 where ln u ≈ u − 1 is small
+        // ln over the whole (0, 1] grid's range, evenly spaced
         for i in 0..=1_000_000u32 {
             let u = ((i as f32 / 1e6) * 16_777_215.0 + 1.0).floor() / 16_777_216.0;
             let e = (f64::from(ln_unit(u)) - f64::from(u).ln()).abs();
@@ -121,6 +122,17 @@ mod tests {
                 e < 2e-7 * f64::from(u).ln().abs().max(1.0),
                 "ln {u}: error {e:e}"
             );
+        }
+        // and log-spaced over the grid, so that every binade down to 2⁻²⁴ is visited
+        let mut k = 1.0f64;
+        while k < 16_777_216.0 {
+            let u = (k.floor() / 16_777_216.0) as f32;
+            let e = (f64::from(ln_unit(u)) - f64::from(u).ln()).abs();
+            assert!(
+                e < 2e-7 * f64::from(u).ln().abs().max(1.0),
+                "ln {u}: error {e:e}"
+            );
+            k *= 1.001;
         }
         for k in 1..=1000u32 {
             let u = 1.0 - k as f32 / 16_777_216.0;

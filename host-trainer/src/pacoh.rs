@@ -619,6 +619,34 @@ mod tests {
             output_dim: 1,
             activation: Activation::Tanh,
         };
+        let dim = shape.n_params() + 1;
+        check_mll_score(&shape, &(0..2 * dim).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn mll_score_matches_finite_differences_across_coordinate_blocks() {
+        // 1 154 coordinates per half: the score's sums run in blocks of 1 024, so the coordinates around the
+        // block boundary, in the mean half and in the log-variance half, go through both blocks' offsets
+        let shape = MlpShape {
+            input_dim: 1,
+            hidden: vec![32, 32],
+            output_dim: 1,
+            activation: Activation::Tanh,
+        };
+        let dim = shape.n_params() + 1;
+        assert!(dim > 1024);
+        let coords: Vec<usize> = [0, 1]
+            .into_iter()
+            .chain(1020..1027)
+            .chain([dim - 2, dim - 1])
+            .flat_map(|c| [c, dim + c])
+            .collect();
+        check_mll_score(&shape, &coords);
+    }
+
+    /// The meta-learner's score against central differences of its `log q_k` at the coordinates `coords` of
+    /// both priors' `[mean | log-var]` columns.
+    fn check_mll_score(shape: &MlpShape, coords: &[usize]) {
         let cfg = MetaConfig {
             priors: 2,
             samples_per_prior: 3,
@@ -633,14 +661,14 @@ mod tests {
                 y: DMatrix::from_fn(1, 4, |_, c| (c as f32 + t as f32).sin()),
             })
             .collect();
-        let mut init = init_priors(&shape, 2, 3, &mut rng);
+        let mut init = init_priors(shape, 2, 3, &mut rng);
         // likelihood std near 0.3 so that the log-likelihoods (and their softmax) are moderate
         for p in &mut init {
             let d = p.dim();
             p.mean[d - 1] = -1.2;
             p.log_var[d - 1] = -3.0;
         }
-        let mut learner = MetaLearner::new(&shape, &cfg, &tasks, &init);
+        let mut learner = MetaLearner::new(shape, &cfg, &tasks, &init);
         let (x, y, segs, ids) = learner.meta_batch(&mut rng);
         let dim = shape.n_params() + 1;
         assert_eq!(dim, learner.phi.nrows() / 2);
@@ -650,7 +678,7 @@ mod tests {
         let h = 1e-2f32;
         let mut worst = 0.0f64;
         for k in 0..2 {
-            for r in 0..2 * dim {
+            for &r in coords {
                 learner.phi = base.clone();
                 learner.phi[(r, k)] += h;
                 let up = learner.log_prob_and_score(&x, &y, &segs, &ids).0[k];
