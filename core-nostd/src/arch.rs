@@ -35,10 +35,10 @@ impl Activation {
         match self {
             Activation::Relu => {
                 for x in xs {
-                    // `max` would map NaN to 0; keep NaN visible instead.
-                    if *x < 0.0 {
-                        *x = 0.0;
-                    }
+                    // `max` would map NaN to 0; keep NaN visible instead. A select with an unconditional
+                    // store, not a conditional store: x86 vectorises the latter into masked stores, slow on
+                    // AMD (a sixth of a forward pass of the car model).
+                    *x = if *x < 0.0 { 0.0 } else { *x };
                 }
             }
             Activation::Tanh => {

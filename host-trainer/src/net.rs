@@ -299,10 +299,9 @@ fn backward_impl(
         weights_t_times(w, fi, fo, dz, trans, da);
         match shape.activation {
             Activation::Relu => {
+                // a select, not a conditional store (see `Activation::apply`)
                 for (g, &a) in da.as_mut_slice().iter_mut().zip(prev.as_slice()) {
-                    if a <= 0.0 {
-                        *g = 0.0;
-                    }
+                    *g = if a <= 0.0 { 0.0 } else { *g };
                 }
             }
             Activation::Tanh => {
