@@ -16,6 +16,7 @@
 //! for the meta-learner and the posterior alike (`repulsion` in [`weighted_direction`] recovers the
 //! reference's weighting; on the sinusoid benchmark both give the same figures within noise).
 
+use crate::matmul::{Strided, mm_nn};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
@@ -119,27 +120,37 @@ pub fn weighted_direction(
     }
     let n = x.ncols();
     let (k, h2) = kernel_matrix(x, bandwidth);
-    let kf = k.map(|v| v as f32);
+    // the 1/N of eq. (1) folded into the kernel
+    let kf = k.map(|v| (v / n as f64) as f32);
     // S·K + (X·diag(K·1) − X·K)/h² = (S − X/h²)·K + X·diag(K·1)/h²: one product instead of two
     let inv_h2 = (repulsion / h2) as f32;
     let mut m = scores.clone();
     for (v, &a) in m.as_mut_slice().iter_mut().zip(x.as_slice()) {
         *v -= inv_h2 * a;
     }
-    out.gemm(1.0, &m, &kf, 0.0);
-    let d = x.nrows().max(1);
+    // by the networks' kernel: nalgebra's packs both operands on every call, and the product is thin
+    // (D × N times N × N)
+    let d = x.nrows();
+    mm_nn(
+        d,
+        n,
+        n,
+        m.as_slice(),
+        Strided::col_major(kf.as_slice(), n),
+        out.as_mut_slice(),
+        false,
+    );
     for (i, (o, xi)) in out
         .as_mut_slice()
-        .chunks_exact_mut(d)
-        .zip(x.as_slice().chunks_exact(d))
+        .chunks_exact_mut(d.max(1))
+        .zip(x.as_slice().chunks_exact(d.max(1)))
         .enumerate()
     {
-        let ks = k.column(i).sum() as f32 * inv_h2;
+        let ks = (k.column(i).sum() / n as f64) as f32 * inv_h2;
         for (o, &a) in o.iter_mut().zip(xi) {
             *o += a * ks;
         }
     }
-    *out /= n as f32;
     h2
 }
 
@@ -176,6 +187,8 @@ mod tests {
             (7, 13, Bandwidth::Fixed(2.0)),
             (10, 40, Bandwidth::Median),
             (3, 5, Bandwidth::Fixed(0.7)),
+            // the product's 32-row blocks and a padded tail; more particles than the others
+            (15, 70, Bandwidth::Fixed(3.0)),
         ] {
             let x = DMatrix::from_fn(d, n, |_, _| rng.random_range(-1.0f32..1.0));
             let s = DMatrix::from_fn(d, n, |_, _| rng.random_range(-3.0f32..3.0));
