@@ -93,8 +93,11 @@ fn car_2x32_tanh_with_aleatoric_matches_x86_bit_for_bit() {
 
 #[test]
 fn car_2x64_vmla_build_matches_x86_bit_for_bit() {
-    // VMLA.F32 rounds the product before accumulating (it is not fused), so it must give the same bits.
-    assert_bit_identical("car-2x64", Activation::Relu, None, qemu::Codegen::Vmla);
+    // VMLA.F32 rounds the product before accumulating (it is not fused), so it must give the same bits,
+    // in the layers' products and in tanh's polynomials alike.
+    for act in [Activation::Relu, Activation::Tanh] {
+        assert_bit_identical("car-2x64", act, None, qemu::Codegen::Vmla);
+    }
 }
 
 #[test]
