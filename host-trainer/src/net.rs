@@ -32,15 +32,33 @@ pub struct MlpShape {
 impl MlpShape {
     /// `(fan_in, fan_out)` of every layer, input layer first.
     pub fn layers(&self) -> Vec<(usize, usize)> {
-        let mut dims = vec![self.input_dim];
-        dims.extend(&self.hidden);
-        dims.push(self.output_dim);
-        dims.windows(2).map(|w| (w[0], w[1])).collect()
+        (0..self.n_layers()).map(|l| self.layer(l)).collect()
+    }
+
+    /// Number of layers (hidden layers plus the output layer).
+    pub fn n_layers(&self) -> usize {
+        self.hidden.len() + 1
+    }
+
+    /// `(fan_in, fan_out)` of layer `l` (0: the input layer), without building [`MlpShape::layers`]'
+    /// vector (the passes below ask for it per network and step).
+    pub fn layer(&self, l: usize) -> (usize, usize) {
+        let width = |i: usize| match i {
+            0 => self.input_dim,
+            i if i <= self.hidden.len() => self.hidden[i - 1],
+            _ => self.output_dim,
+        };
+        (width(l), width(l + 1))
     }
 
     /// Number of parameters of one network.
     pub fn n_params(&self) -> usize {
-        self.layers().iter().map(|&(i, o)| i * o + o).sum()
+        (0..self.n_layers())
+            .map(|l| {
+                let (i, o) = self.layer(l);
+                i * o + o
+            })
+            .sum()
     }
 
     /// `true` for every parameter that is a weight (a "kernel" entry), `false` for biases.
@@ -102,15 +120,19 @@ fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
 /// Forward pass of one network with parameters `params` (training layout) on the batch `x`
 /// (`input_dim × n`). The output is [`Tape::output`].
 pub fn forward(shape: &MlpShape, params: &[f32], x: &DMatrix<f32>, tape: &mut Tape) {
-    let layers = shape.layers();
+    let n_layers = shape.n_layers();
     let n = x.ncols();
     // the products read their operands in place by these sizes: a wrong shape must not pass silently
     assert_eq!(x.nrows(), shape.input_dim, "net::forward: input rows");
-    let n_params: usize = layers.iter().map(|&(i, o)| i * o + o).sum();
-    assert_eq!(params.len(), n_params, "net::forward: parameter count");
-    tape.outs.resize_with(layers.len(), DMatrix::default);
+    assert_eq!(
+        params.len(),
+        shape.n_params(),
+        "net::forward: parameter count"
+    );
+    tape.outs.resize_with(n_layers, DMatrix::default);
     let mut off = 0;
-    for (l, &(fi, fo)) in layers.iter().enumerate() {
+    for l in 0..n_layers {
+        let (fi, fo) = shape.layer(l);
         let w = &params[off..off + fi * fo];
         let b = &params[off + fi * fo..off + fi * fo + fo];
         off += fi * fo + fo;
@@ -130,7 +152,7 @@ pub fn forward(shape: &MlpShape, params: &[f32], x: &DMatrix<f32>, tape: &mut Ta
             z.as_mut_slice(),
             true,
         );
-        if l + 1 < layers.len() {
+        if l + 1 < n_layers {
             shape.activation.apply(z.as_mut_slice());
         }
     }
@@ -229,7 +251,6 @@ fn backward_impl(
     mut grad: Option<&mut [f32]>,
     d_x: Option<&mut DMatrix<f32>>,
 ) {
-    let layers = shape.layers();
     let n = d_out.ncols();
     assert_eq!(
         tape.outs.last().map(DMatrix::shape),
@@ -243,13 +264,13 @@ fn backward_impl(
             "net::backward: input shape"
         );
     }
-    let mut offs = Vec::with_capacity(layers.len());
-    let mut off = 0;
-    for &(fi, fo) in &layers {
-        offs.push(off);
-        off += fi * fo + fo;
-    }
-    assert_eq!(params.len(), off, "net::backward: parameter count");
+    assert_eq!(
+        params.len(),
+        shape.n_params(),
+        "net::backward: parameter count"
+    );
+    // layer l's parameters end where layer l + 1's begin: walked from the back
+    let mut end = params.len();
     let Tape {
         outs,
         grad_a,
@@ -260,9 +281,10 @@ fn backward_impl(
     resize(grad_a, d_out.nrows(), n);
     grad_a.copy_from(d_out);
     let (mut dz, mut da) = (grad_a, grad_b);
-    for l in (0..layers.len()).rev() {
-        let (fi, fo) = layers[l];
-        let o = offs[l];
+    for l in (0..shape.n_layers()).rev() {
+        let (fi, fo) = shape.layer(l);
+        let o = end - (fi * fo + fo);
+        end = o;
         if let Some(grad) = grad.as_deref_mut() {
             let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
             gb.fill(0.0);
