@@ -613,40 +613,36 @@ mod tests {
     /// the estimate itself, over every coordinate of every prior particle.
     #[test]
     fn mll_score_matches_central_finite_differences() {
-        let shape = MlpShape {
-            input_dim: 1,
-            hidden: vec![6, 5],
-            output_dim: 1,
-            activation: Activation::Tanh,
-        };
-        let dim = shape.n_params() + 1;
-        check_mll_score(&shape, &(0..2 * dim).collect::<Vec<_>>());
+        check_mll_score(vec![6, 5], |dim| (0..2 * dim).collect());
     }
 
     #[test]
     fn mll_score_matches_finite_differences_across_coordinate_blocks() {
         // 1 154 coordinates per half: the score's sums run in blocks of 1 024, so the coordinates around the
         // block boundary, in the mean half and in the log-variance half, go through both blocks' offsets
+        check_mll_score(vec![32, 32], |dim| {
+            assert!(dim > 1024);
+            [0, 1]
+                .into_iter()
+                .chain(1020..1027)
+                .chain([dim - 2, dim - 1])
+                .flat_map(|c| [c, dim + c])
+                .collect()
+        });
+    }
+
+    /// The meta-learner's score of a 1 → `hidden` → 1 tanh network against central differences of its
+    /// `log q_k`, at the coordinates `coords(dim)` of both priors' `[mean | log-var]` columns (`dim` entries
+    /// each).
+    fn check_mll_score(hidden: Vec<usize>, coords: impl FnOnce(usize) -> Vec<usize>) {
         let shape = MlpShape {
             input_dim: 1,
-            hidden: vec![32, 32],
+            hidden,
             output_dim: 1,
             activation: Activation::Tanh,
         };
-        let dim = shape.n_params() + 1;
-        assert!(dim > 1024);
-        let coords: Vec<usize> = [0, 1]
-            .into_iter()
-            .chain(1020..1027)
-            .chain([dim - 2, dim - 1])
-            .flat_map(|c| [c, dim + c])
-            .collect();
-        check_mll_score(&shape, &coords);
-    }
-
-    /// The meta-learner's score against central differences of its `log q_k` at the coordinates `coords` of
-    /// both priors' `[mean | log-var]` columns.
-    fn check_mll_score(shape: &MlpShape, coords: &[usize]) {
+        let shape = &shape;
+        let coords = coords(shape.n_params() + 1);
         let cfg = MetaConfig {
             priors: 2,
             samples_per_prior: 3,
@@ -678,7 +674,7 @@ mod tests {
         let h = 1e-2f32;
         let mut worst = 0.0f64;
         for k in 0..2 {
-            for &r in coords {
+            for &r in &coords {
                 learner.phi = base.clone();
                 learner.phi[(r, k)] += h;
                 let up = learner.log_prob_and_score(&x, &y, &segs, &ids).0[k];
