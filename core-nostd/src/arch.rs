@@ -36,8 +36,8 @@ impl Activation {
             Activation::Relu => {
                 for x in xs {
                     // `max` would map NaN to 0; keep NaN visible instead. A select with an unconditional
-                    // store, not a conditional store: x86 vectorises the latter into masked stores, slow on
-                    // AMD (a sixth of a forward pass of the car model).
+                    // store, not a conditional store: x86 vectorises the latter into masked stores
+                    // (`vmaskmovps`), slow on AMD.
                     *x = if *x < 0.0 { 0.0 } else { *x };
                 }
             }

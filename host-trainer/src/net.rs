@@ -41,7 +41,7 @@ impl MlpShape {
     }
 
     /// `(fan_in, fan_out)` of layer `l` (0: the input layer), without building [`MlpShape::layers`]'
-    /// vector (the passes below ask for it per network and step).
+    /// vector ([`forward`] and the backward passes ask for it per network and step).
     pub fn layer(&self, l: usize) -> (usize, usize) {
         let width = |i: usize| match i {
             0 => self.input_dim,
