@@ -642,7 +642,8 @@ mod tests {
             activation: Activation::Tanh,
         };
         let shape = &shape;
-        let coords = coords(shape.n_params() + 1);
+        let dim = shape.n_params() + 1;
+        let coords = coords(dim);
         let cfg = MetaConfig {
             priors: 2,
             samples_per_prior: 3,
@@ -666,7 +667,6 @@ mod tests {
         }
         let mut learner = MetaLearner::new(shape, &cfg, &tasks, &init);
         let (x, y, segs, ids) = learner.meta_batch(&mut rng);
-        let dim = shape.n_params() + 1;
         assert_eq!(dim, learner.phi.nrows() / 2);
         learner.draw_noise(&mut rng);
         let (lp, _, score) = learner.log_prob_and_score(&x, &y, &segs, &ids);
