@@ -12,8 +12,9 @@ use pacoh_core::presets::{PRESETS, Preset};
 use serde_json::json;
 
 use crate::commands::{self, AdaptArgs, EvalArgs, GenData, MetaEvalArgs, MetaTrainArgs};
-use crate::config::ActivationName as ActivationArg;
-use crate::{export, images, model_file, serial};
+use crate::serial;
+use pacoh_learn::formats::{export, images, model_file};
+use pacoh_learn::numerics::net::ActivationName as ActivationArg;
 
 /// PACOH-RL host tool: meta-learn BNN priors (PACOH-NN), adapt posteriors (SVGD) to a new task, evaluate
 /// them, and build, inspect and run model images for the car's firmware.
@@ -90,7 +91,7 @@ pub enum Command {
     /// the baselines and the oracle. Writes OUT/episodes.csv, OUT/summary.csv, OUT/returns.svg and
     /// OUT/config.toml. With only --out: the built-in default (the car; PACOH-RL, H-UCRL and the oracle;
     /// 3 seeds × 2 test settings × 10 episodes; a few minutes on 2 cores).
-    Experiment(crate::experiment::ExperimentArgs),
+    Experiment(pacoh_experiment::ExperimentArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
@@ -164,7 +165,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::MetaEval(a) => commands::meta_eval(&a),
         Command::GenData(g) => commands::gen_data(&g),
         Command::TrainPolicy(a) => commands::train_policy(&a),
-        Command::Experiment(a) => crate::experiment::run(&a),
+        Command::Experiment(a) => pacoh_experiment::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),
@@ -210,7 +211,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 }
             };
             let image = ModelImage::parse(&bytes)?;
-            images::write_atomically(&out, &bytes)?;
+            pacoh_learn::util::fs::write_atomically(&out, &bytes)?;
             println!(
                 "wrote {} ({} bytes, format version {}): {}, firmware preset: {}{}",
                 out.display(),
@@ -252,7 +253,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             let arch = preset.arch(activation.into());
             let bytes = images::random_image(&arch, seed, aleatoric_std)?;
-            images::write_atomically(&out, &bytes)?;
+            pacoh_learn::util::fs::write_atomically(&out, &bytes)?;
             println!(
                 "wrote {} ({} bytes): {arch}, seed {seed}",
                 out.display(),
@@ -261,7 +262,7 @@ pub fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { file, json } => {
-            let bytes = images::read_file(&file)?;
+            let bytes = pacoh_learn::util::fs::read_file(&file)?;
             if bytes.starts_with(&model_file::PRIORS_MAGIC)
                 || bytes.starts_with(&model_file::POSTERIOR_MAGIC)
                 || bytes.starts_with(&model_file::POLICY_MAGIC)
@@ -284,7 +285,7 @@ pub fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Predict { file, input, json } => {
-            let bytes = images::read_file(&file)?;
+            let bytes = pacoh_learn::util::fs::read_file(&file)?;
             let image = ModelImage::parse(&bytes)
                 .with_context(|| format!("{} is not a valid image", file.display()))?;
             let x = parse_input(&input)?;

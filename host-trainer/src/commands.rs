@@ -15,13 +15,13 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde_json::json;
 
-use crate::bnn::Posterior;
-use crate::config::Config;
-use crate::data::{self, Dataset};
-use crate::metrics::{self, Metrics};
-use crate::model_file;
-use crate::pacoh::{self, Priors};
-use crate::sinusoid::{self, SinusoidSpec};
+use pacoh_learn::bayes::bnn::Posterior;
+use pacoh_learn::bayes::metrics::{self, Metrics};
+use pacoh_learn::bayes::pacoh::{self, Priors};
+use pacoh_learn::config::Config;
+use pacoh_learn::data::sinusoid::{self, SinusoidSpec};
+use pacoh_learn::data::{self, Dataset};
+use pacoh_learn::formats::model_file;
 
 /// Options every learning command shares.
 #[derive(Debug, Args)]
@@ -249,7 +249,7 @@ fn show_paths(paths: &[PathBuf]) -> String {
 /// Checks that a dataset fits a model: input and output dimensions, and what the outputs are.
 fn check_fits(
     d: &Dataset,
-    shape: &crate::net::MlpShape,
+    shape: &pacoh_learn::numerics::net::MlpShape,
     target: pacoh_core::Target,
     what: &Path,
 ) -> Result<()> {
@@ -497,7 +497,7 @@ pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
         .chunks_exact(ds + da)
         .map(|row| row[..ds].to_vec())
         .collect();
-    let env = crate::sac::EnvSpec::unit_actions(
+    let env = pacoh_learn::policy::sac::EnvSpec::unit_actions(
         plant.reward_task(),
         post.norm.input_mean[..ds].to_vec(),
         post.norm.input_std[..ds].to_vec(),
@@ -505,7 +505,7 @@ pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
     let total = cfg.sac.gradient_steps;
     let pb = bar(total, "sac");
     let t0 = Instant::now();
-    let policy = crate::sac::train(&post, &env, &starts, &cfg.sac, cfg.seed, |st| {
+    let policy = pacoh_learn::policy::sac::train(&post, &env, &starts, &cfg.sac, cfg.seed, |st| {
         tick(&pb, st.step, total, || {
             format!(
                 "critic {:.3} actor {:.3} α {:.3} rollout reward {:.2}",
@@ -528,7 +528,7 @@ pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
         cpath.display()
     );
     if let (Some(task), Some(p)) = (&a.eval_task, eval_plant.as_mut()) {
-        let ret = crate::sac::rollout_return(&policy, p.as_mut(), cfg.seed);
+        let ret = pacoh_experiment::plants::rollout_return(&policy, p.as_mut(), cfg.seed);
         println!(
             "one episode on the simulated {} ({task}): return {ret:.2}",
             a.env
@@ -581,7 +581,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             .map(|t| format!(", task {t}"))
             .unwrap_or_default();
         let title = format!("{} on {}{task}", name(&a.model), name(&a.data));
-        crate::plots::predictions_svg(path, &post, &all, None, &title)?;
+        pacoh_learn::report::predictions_svg(path, &post, &all, None, &title)?;
     }
     // the particles' learned likelihood std (data units), averaged over particles, per output
     let d = post.shape.output_dim;
@@ -704,7 +704,10 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             })
             .collect();
         let doc = json!({"summary": summary, "per_task": per});
-        crate::images::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        pacoh_learn::util::fs::write_atomically(
+            out,
+            serde_json::to_string_pretty(&doc)?.as_bytes(),
+        )?;
         cfg.write_next_to(out)?;
     }
     if let Some(path) = &a.plot {
@@ -713,7 +716,7 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             results.len(),
             summary["method"].as_str().unwrap_or("")
         );
-        crate::plots::calibration_svg(path, &metrics::levels(), &s.mean.coverage, &title)?;
+        pacoh_learn::report::calibration_svg(path, &metrics::levels(), &s.mean.coverage, &title)?;
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -21,8 +21,6 @@ use pacoh_core::link::{Link, Stream, open_port};
 use pacoh_core::logfile::{LogHeader, write_log};
 use pacoh_core::protocol::Status;
 
-use crate::images;
-
 /// Where the car is.
 #[derive(Debug, Args)]
 pub struct PortArgs {
@@ -251,7 +249,7 @@ pub fn status(a: &StatusArgs) -> Result<()> {
 
 /// `pacoh flash`.
 pub fn flash(a: &FlashArgs) -> Result<()> {
-    let bytes = images::read_file(&a.image)?;
+    let bytes = pacoh_learn::util::fs::read_file(&a.image)?;
     let image = ModelImage::parse(&bytes)
         .with_context(|| format!("{} is not a valid model image", a.image.display()))?;
     let arch = image.arch().to_string();
@@ -334,7 +332,7 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
     };
     let mut buf = Vec::new();
     write_log(&mut buf, &header, &pulled.records)?;
-    images::write_atomically(&a.out, &buf)?;
+    pacoh_learn::util::fs::write_atomically(&a.out, &buf)?;
     if !a.keep {
         link.release_logs(pulled.next_seq)?;
     }

@@ -118,7 +118,7 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
     // the car's code runs the actor on the image: what the host policy computes
     let bytes = std::fs::read(&img).unwrap();
     let image = pacoh_core::ModelImage::parse(&bytes).unwrap();
-    let policy = pacoh_host::model_file::load_policy(&pol).unwrap();
+    let policy = pacoh_learn::formats::model_file::load_policy(&pol).unwrap();
     let obs = [-1.0f32, -1.4, 1.57, 0.3, 0.0, -0.2];
     let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
     for (h, c) in policy.act(&obs).iter().zip(core) {
@@ -138,8 +138,8 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
         "--config",
         s(&cfg),
     ]));
-    let p1 = pacoh_host::model_file::load_posterior(&post).unwrap();
-    let p2 = pacoh_host::model_file::load_posterior(&post2).unwrap();
+    let p1 = pacoh_learn::formats::model_file::load_posterior(&post).unwrap();
+    let p2 = pacoh_learn::formats::model_file::load_posterior(&post2).unwrap();
     assert_ne!(p1.norm.input_mean[..6], p2.norm.input_mean[..6]);
     let img2 = d.join("car2.img");
     ok(&pacoh(&[

@@ -25,7 +25,7 @@ fn preset(name: &str) -> Preset {
 }
 
 fn image(preset: Preset, act: Activation, seed: u64, ale: Option<f32>) -> Vec<u8> {
-    pacoh_host::images::random_image(&preset.arch(act), seed, ale).unwrap()
+    pacoh_learn::formats::images::random_image(&preset.arch(act), seed, ale).unwrap()
 }
 
 fn assert_bit_identical(
@@ -108,7 +108,8 @@ fn car_actor_matches_x86_bit_for_bit() {
     for (width, act) in [(64u16, Activation::Relu), (32, Activation::Tanh)] {
         let actor = pacoh_core::presets::CarActor2x32::arch(act).with_width(width);
         let bytes =
-            pacoh_host::images::random_actor_image(&p.arch(Activation::Relu), &actor, 7).unwrap();
+            pacoh_learn::formats::images::random_actor_image(&p.arch(Activation::Relu), &actor, 7)
+                .unwrap();
         let path = write_tmp(&format!("actor-{width}-{act:?}.img"), &bytes);
         let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
         assert!(run.success, "firmware failed:\n{}", run.output);

@@ -49,17 +49,24 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
     assert_eq!(pulled.missing, 0);
 
     // Flash a car image over the UART into the firmware's slot, and activate it.
-    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 3, None)
-        .unwrap();
+    let img = pacoh_learn::formats::images::random_image(
+        &preset.arch(pacoh_core::Activation::Relu),
+        3,
+        None,
+    )
+    .unwrap();
     link.flash(&img, |_, _| {}).unwrap();
     let st = link.status().unwrap();
     assert_eq!(st.active_slot, Some(0));
     assert_eq!(st.slots[0].len as usize, img.len());
     // An image of another architecture that fits the slot (tanh; the firmware is built for ReLU) is refused
     // by the firmware itself at commit, and the active image stays.
-    let other =
-        pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Tanh), 3, None)
-            .unwrap();
+    let other = pacoh_learn::formats::images::random_image(
+        &preset.arch(pacoh_core::Activation::Tanh),
+        3,
+        None,
+    )
+    .unwrap();
     match link.flash(&other, |_, _| {}) {
         Err(pacoh_core::link::LinkError::Refused(
             pacoh_core::protocol::Refusal::ImageRejected { code },
@@ -116,8 +123,12 @@ fn a_planned_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     // The firmware's 30 Hz iCEM (`DEVICE_PLAN`: population 8, horizon 8, 1 iteration) planning on a flashed car image,
     // in QEMU and on the virtual MCU: the same observations and actions, bit for bit.
     let preset = Preset::by_name("car-2x32").unwrap();
-    let img = pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 5, None)
-        .unwrap();
+    let img = pacoh_learn::formats::images::random_image(
+        &preset.arch(pacoh_core::Activation::Relu),
+        5,
+        None,
+    )
+    .unwrap();
     model_episode_equals_the_virtual_mcu(&img, 4);
 }
 
@@ -126,13 +137,17 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     // A SAC policy trained on the host (briefly, on the true car), exported with a car ensemble into an
     // image (format version 2), flashed over the UART: the firmware runs the 2×64 actor instead of
     // planning, in QEMU as on the virtual MCU, bit for bit.
-    use pacoh_host::sac::{EnvSpec, PerPoint, SacConfig};
+    use pacoh_learn::policy::sac::{EnvSpec, SacConfig};
     let preset = Preset::by_name("car-2x32").unwrap();
-    let base =
-        pacoh_host::images::random_image(&preset.arch(pacoh_core::Activation::Relu), 6, None)
-            .unwrap();
-    let post =
-        pacoh_host::export::posterior_from_image(&pacoh_core::ModelImage::parse(&base).unwrap());
+    let base = pacoh_learn::formats::images::random_image(
+        &preset.arch(pacoh_core::Activation::Relu),
+        6,
+        None,
+    )
+    .unwrap();
+    let post = pacoh_learn::formats::export::posterior_from_image(
+        &pacoh_core::ModelImage::parse(&base).unwrap(),
+    );
     let mut plant = by_name("car", Some("grippy-grippy-0g-fast")).unwrap();
     let starts: Vec<Vec<f32>> = (0..4)
         .map(|s| {
@@ -151,8 +166,8 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
         rollout_len: 8,
         ..SacConfig::default()
     };
-    let policy = pacoh_host::sac::train(
-        &PerPoint::true_plant(plant.as_ref()),
+    let policy = pacoh_learn::policy::sac::train(
+        &pacoh_experiment::plants::true_plant(plant.as_ref()),
         &env,
         &starts,
         &cfg,
@@ -163,9 +178,9 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     .renormalized(&post.norm.input_mean[..6], &post.norm.input_std[..6])
     .unwrap();
     let (shape, params) = policy.deploy_network();
-    let img = pacoh_host::export::image_with_actor(
+    let img = pacoh_learn::formats::export::image_with_actor(
         &post,
-        Some(pacoh_host::export::ActorExport {
+        Some(pacoh_learn::formats::export::ActorExport {
             shape: &shape,
             params: &params,
             low: &policy.low,

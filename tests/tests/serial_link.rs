@@ -85,7 +85,7 @@ fn status_flash_episode_pull_logs_over_a_socket() {
 
     let log = dir.path().join("slick.pcohlog");
     pacoh(&["pull-logs", "--port", port, "--out", log.to_str().unwrap()]).unwrap();
-    let data = pacoh_host::data::read_paths(std::slice::from_ref(&log)).unwrap();
+    let data = pacoh_learn::data::read_paths(std::slice::from_ref(&log)).unwrap();
     assert_eq!(data.tasks.len(), 1);
     assert_eq!(data.tasks[0].label, "slick");
     assert_eq!(data.input_dim(), 8);
@@ -144,7 +144,7 @@ fn collected_logs_are_a_meta_training_dataset() {
     };
     let files = firmware_sim::collect::collect(&plan, dir.path()).unwrap();
     assert_eq!(files.len(), 2);
-    let data = pacoh_host::data::read_paths(&[dir.path().to_path_buf()]).unwrap();
+    let data = pacoh_learn::data::read_paths(&[dir.path().to_path_buf()]).unwrap();
     let labels: Vec<&str> = data.tasks.iter().map(|t| t.label.as_str()).collect();
     assert_eq!(labels, ["grippy-grippy-0g-slow", "slick-slick-400g-fast"]);
     for t in &data.tasks {

@@ -30,25 +30,27 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use pacoh_core::icem::{IcemConfig, Objective};
+use pacoh_core::icem::IcemConfig;
 use pacoh_core::planning::Exploration;
-use pacoh_core::reward::Task as RewardTask;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bnn::{Posterior, PosteriorConfig};
-use crate::config::{Config, ModelConfig};
-use crate::data::{Dataset, Task};
-use crate::net::MlpShape;
-use crate::pacoh::{MetaConfig, Priors};
+pub mod plants;
+
 use firmware_sim::oracle::{oracle_episodes, planner, run_episode};
 use firmware_sim::plant;
 use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash, plant_seed};
 use pacoh_core::link::Link;
 use pacoh_core::presets::{CAR_PLAN_DIM, CarPlanner};
 use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_learn::bayes::bnn::{Posterior, PosteriorConfig};
+use pacoh_learn::bayes::objective::PosteriorObjective;
+use pacoh_learn::bayes::pacoh::{MetaConfig, Priors};
+use pacoh_learn::config::{Config, ModelConfig};
+use pacoh_learn::data::{Dataset, Task};
+use pacoh_learn::numerics::net::MlpShape;
 
 /// The agents.
 pub const AGENTS: &[&str] = &[
@@ -230,7 +232,7 @@ pub struct ExperimentConfig {
     /// Posterior re-fits.
     pub adapt: PosteriorConfig,
     /// SAC of the `-sac` agents (`gradient_steps` per episode).
-    pub sac: crate::sac::SacConfig,
+    pub sac: pacoh_learn::policy::sac::SacConfig,
 }
 
 impl Default for ExperimentConfig {
@@ -242,7 +244,7 @@ impl Default for ExperimentConfig {
             planner: IcemConfig::default(),
             model: ModelConfig {
                 hidden: vec![32, 32],
-                activation: crate::config::ActivationName::Relu,
+                activation: pacoh_learn::numerics::net::ActivationName::Relu,
             },
             meta_train: MetaConfig {
                 priors: 3,
@@ -258,7 +260,7 @@ impl Default for ExperimentConfig {
                 particles: 9,
                 ..PosteriorConfig::default()
             },
-            sac: crate::sac::SacConfig::default(),
+            sac: pacoh_learn::policy::sac::SacConfig::default(),
         }
     }
 }
@@ -365,7 +367,10 @@ impl ExperimentConfig {
             if !car_actor {
                 bail!("the car runs 2×32 or 2×64 actors: sac.actor_hidden [32, 32] or [64, 64]");
             }
-            if matches!(self.sac.mode, crate::sac::SacMode::Optimistic { .. }) {
+            if matches!(
+                self.sac.mode,
+                pacoh_learn::policy::sac::SacMode::Optimistic { .. }
+            ) {
                 bail!(
                     "the car runs the actor's true actions only; the SAC agents here are greedy (sac.mode greedy-sample or greedy-mean)"
                 );
@@ -453,73 +458,6 @@ impl ExperimentConfig {
     /// As TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise: {e}\n"))
-    }
-}
-
-/// The posterior as a batched planning objective: all sequences advance one step at a time, every
-/// particle's network evaluated on the whole batch at once.
-pub struct PosteriorObjective<'a> {
-    post: &'a Posterior,
-    start: Vec<f32>,
-    action_dim: usize,
-    task: RewardTask,
-    mode: Exploration,
-    rng: pacoh_core::rng::SplitMix64,
-}
-
-impl<'a> PosteriorObjective<'a> {
-    /// Planning from `start` with the posterior `post`, `action_dim` true actions, `task`'s reward, and the
-    /// exploration `mode`.
-    pub fn new(
-        post: &'a Posterior,
-        start: &[f32],
-        action_dim: usize,
-        task: RewardTask,
-        mode: Exploration,
-        seed: u64,
-    ) -> Self {
-        Self {
-            post,
-            start: start.to_vec(),
-            action_dim,
-            task,
-            mode,
-            rng: pacoh_core::rng::SplitMix64::new(seed),
-        }
-    }
-}
-
-impl Objective for PosteriorObjective<'_> {
-    fn returns(&mut self, seqs: &[f32], n: usize, h: usize, dim: usize, out: &mut [f32]) {
-        let ds = self.start.len();
-        let da = self.action_dim;
-        let mut s: Vec<f32> = (0..n).flat_map(|_| self.start.iter().copied()).collect();
-        let mut actions = vec![0.0f32; n * da];
-        let (mut mean, mut std) = (vec![0.0f32; n * ds], vec![0.0f32; n * ds]);
-        let mut alive = vec![true; n];
-        out.iter_mut().take(n).for_each(|r| *r = 0.0);
-        for t in 0..h {
-            let step = |i: usize| &seqs[(i * h + t) * dim..(i * h + t + 1) * dim];
-            for (i, a) in actions.chunks_exact_mut(da).enumerate() {
-                a.copy_from_slice(&step(i)[..da]);
-            }
-            self.post
-                .next_state_moments(&s, &actions, n, &mut mean, &mut std);
-            for i in 0..n {
-                let (action, eta) = step(i).split_at(da);
-                let next = &mut s[i * ds..(i + 1) * ds];
-                for (k, nk) in next.iter_mut().enumerate() {
-                    let e = eta.get(k).copied().unwrap_or(0.0);
-                    *nk = self
-                        .mode
-                        .next_state(mean[i * ds + k], std[i * ds + k], e, &mut self.rng);
-                }
-                if alive[i] {
-                    out[i] += self.task.reward(next, action);
-                    alive[i] = !self.task.terminated(next);
-                }
-            }
-        }
     }
 }
 
@@ -693,7 +631,7 @@ fn priors_for(
     path: &std::path::Path,
 ) -> Result<Priors> {
     if path.exists() {
-        let p = crate::model_file::load_priors(path)?;
+        let p = pacoh_learn::formats::model_file::load_priors(path)?;
         if &p.shape == shape {
             return Ok(p);
         }
@@ -720,22 +658,28 @@ fn priors_for(
             records: log.records,
             missing: 0,
         };
-        let d = crate::data::log_dataset(&lf)?;
+        let d = pacoh_learn::data::log_dataset(&lf)?;
         match &mut meta {
             None => meta = Some(d),
             Some(m) => m.tasks.extend(d.tasks),
         }
     }
     let meta = meta.context("no meta-training task")?;
-    let norm = crate::data::fit_normalization(&meta);
+    let norm = pacoh_learn::data::fit_normalization(&meta);
     let tasks: Vec<_> = meta
         .tasks
         .iter()
-        .map(|t| crate::data::normalize_task(&norm, t))
+        .map(|t| pacoh_learn::data::normalize_task(&norm, t))
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let t0 = Instant::now();
-    let p = crate::pacoh::meta_train(shape, &cfg.meta_train, &tasks, &mut rng, |_, _, _| {});
+    let p = pacoh_learn::bayes::pacoh::meta_train(
+        shape,
+        &cfg.meta_train,
+        &tasks,
+        &mut rng,
+        |_, _, _| {},
+    );
     eprintln!(
         "seed {seed}: meta-trained {} priors on {} transitions of {} tasks in {:.1} s",
         p.len(),
@@ -749,7 +693,7 @@ fn priors_for(
         target: pacoh_core::Target::Delta,
         priors: p,
     };
-    crate::model_file::save_priors(path, &priors)?;
+    pacoh_learn::formats::model_file::save_priors(path, &priors)?;
     Ok(priors)
 }
 
@@ -831,8 +775,8 @@ fn run_agent(
     };
     let meta = agent.starts_with("pacoh-rl");
     let sac_agent = agent.ends_with("-sac");
-    let mut sac: Option<crate::sac::Sac> = None;
-    let mut policy: Option<crate::sac::Policy> = None;
+    let mut sac: Option<pacoh_learn::policy::sac::Sac> = None;
+    let mut policy: Option<pacoh_learn::policy::sac::Policy> = None;
     // Before the first real observation: resets of the plant (see RESET_STARTS).
     let reset_starts: Vec<Vec<f32>> = (0..if sac_agent { RESET_STARTS } else { 0 })
         .map(|i| {
@@ -848,7 +792,7 @@ fn run_agent(
         shape: shape.clone(),
         norm: p.norm.clone(),
         target: p.target,
-        particles: crate::bnn::sample_from_priors(&p.priors, l, &mut rng),
+        particles: pacoh_learn::bayes::bnn::sample_from_priors(&p.priors, l, &mut rng),
     });
     let task_reward = plant.reward_task();
     // Where the episodes run: the host planner, the car's planner in process, or the virtual MCU over the
@@ -893,8 +837,8 @@ fn run_agent(
                     s.set_obs_normalization(mean, std)?;
                     s
                 }
-                None => sac.insert(crate::sac::Sac::new(
-                    crate::sac::EnvSpec::unit_actions(task_reward, mean, std),
+                None => sac.insert(pacoh_learn::policy::sac::Sac::new(
+                    pacoh_learn::policy::sac::EnvSpec::unit_actions(task_reward, mean, std),
                     cfg.sac.clone(),
                     seed * 7919 + ti as u64,
                 )?),
@@ -916,9 +860,9 @@ fn run_agent(
         let image = match (&post, on_device, &policy) {
             (Some(pm), true, Some(pol)) => {
                 let (shape, params) = pol.deploy_network();
-                Some(crate::export::image_with_actor(
+                Some(pacoh_learn::formats::export::image_with_actor(
                     pm,
-                    Some(crate::export::ActorExport {
+                    Some(pacoh_learn::formats::export::ActorExport {
                         shape: &shape,
                         params: &params,
                         low: &pol.low,
@@ -926,7 +870,7 @@ fn run_agent(
                     }),
                 )?)
             }
-            (Some(pm), true, None) => Some(crate::export::posterior_image(pm)?),
+            (Some(pm), true, None) => Some(pacoh_learn::formats::export::posterior_image(pm)?),
             _ => None,
         };
         let max_steps = plant.max_steps();
@@ -1112,7 +1056,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
             check_disjoint(e, seed)?;
         }
     }
-    crate::images::write_atomically(&config_path, cfg.to_toml().as_bytes())?;
+    pacoh_learn::util::fs::write_atomically(&config_path, cfg.to_toml().as_bytes())?;
     let probe = plant::by_name(&e.env, None)?;
     let shape = shape_for(&cfg, probe.obs_dim(), probe.action_dim());
     let blocks: usize =
@@ -1174,7 +1118,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                     });
                 })?;
                 rows.extend(new);
-                crate::images::write_atomically(
+                pacoh_learn::util::fs::write_atomically(
                     &episodes_path,
                     rows_csv(&e.env, &rows).as_bytes(),
                 )?;
@@ -1338,8 +1282,8 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
             reached.map_or("–".to_string(), |k| format!("ep. {k}"))
         )?;
     }
-    crate::images::write_atomically(&out.join("summary.csv"), sum.as_bytes())?;
-    let curves: Vec<crate::plots::Curve> = e
+    pacoh_learn::util::fs::write_atomically(&out.join("summary.csv"), sum.as_bytes())?;
+    let curves: Vec<pacoh_learn::report::Curve> = e
         .agents
         .iter()
         .map(|g| (g.clone(), curve(rows, g, e.episodes)))
@@ -1351,8 +1295,8 @@ fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) ->
             csv.push_str(&format!("{agent},{k},{m:.4},{sd:.4}\n"));
         }
     }
-    crate::images::write_atomically(&out.join("curves.csv"), csv.as_bytes())?;
-    crate::plots::returns_svg(
+    pacoh_learn::util::fs::write_atomically(&out.join("curves.csv"), csv.as_bytes())?;
+    pacoh_learn::report::returns_svg(
         &out.join("returns.svg"),
         &curves,
         &format!(

@@ -11,14 +11,14 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::DMatrix;
-use pacoh_core::icem::{IcemConfig, Objective};
+use pacoh_core::icem::{Icem, IcemConfig, Objective};
 use pacoh_core::planning::Exploration;
 use pacoh_core::reward::Task;
 use pacoh_core::{Activation, NormStats, Target};
-use pacoh_host::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
-use pacoh_host::experiment::PosteriorObjective;
-use pacoh_host::matmul::{self, Strided};
-use pacoh_host::net::MlpShape;
+use pacoh_learn::bayes::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
+use pacoh_learn::bayes::objective::PosteriorObjective;
+use pacoh_learn::numerics::matmul::{self, Strided};
+use pacoh_learn::numerics::net::MlpShape;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -121,7 +121,9 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     let cfg = IcemConfig::default();
     g.bench_function("icem-car-p100-h16-3it", |b| {
-        let mut icem = firmware_sim::oracle::planner(cfg, 2, 6, mode, 3).unwrap();
+        let dim = mode.plan_dim(2, 6);
+        let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, dim)];
+        let mut icem = Icem::new(cfg, &vec![-1.0; dim], &vec![1.0; dim], 3, storage).unwrap();
         let mut act = [0.0f32; 2];
         b.iter(|| {
             let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);

@@ -7,16 +7,16 @@
 //! - `adapt_step/car-2x32`: one posterior SVGD step of a car dynamics model (8 → 2×32 → 6, 9 particles,
 //!   batch 32);
 //! - `normals/…`: the meta-learner's noise per step (98 k standard normals) by `rand_distr` on
-//!   Xoshiro256++ (before) and by [`pacoh_host::normal`] on SplitMix64 (now);
+//!   Xoshiro256++ (before) and by [`pacoh_learn::numerics::normal`] on SplitMix64 (now);
 //! - `gemm/32x32xN`: nalgebra's `W·A` for the hidden-layer shapes of each (32×32 weights times 32×n
-//!   inputs); `gemm/mm_nn-32x32xN`: the same product by [`pacoh_host::matmul::mm_nn`], the kernel the
+//!   inputs); `gemm/mm_nn-32x32xN`: the same product by [`pacoh_learn::numerics::matmul::mm_nn`], the kernel the
 //!   networks use (the faster of the two is the machine's matrix-product rate to compare a step with).
 //!
 //! Throughput is reported in FLOP/s: for a step, `2 · 3 · MACs per point · points · networks` (forward plus
 //! a backward pass of twice the forward's cost); for `gemm`, `2 · 32 · 32 · n`.
 //!
 //! The steps are timed on a rayon worker thread, as `pacoh meta-train`, `adapt` and `meta-eval` run them
-//! ([`pacoh_host::svgd::on_worker`]).
+//! ([`pacoh_learn::bayes::svgd::on_worker`]).
 //!
 //! Run: `cargo bench -p pacoh-host --bench training`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
@@ -24,14 +24,14 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::DMatrix;
 use pacoh_core::Activation;
-use pacoh_host::bnn::{PosteriorConfig, PosteriorSvgd, fixed_prior, fixed_prior_init};
-use pacoh_host::data::NormTask;
-use pacoh_host::matmul;
-use pacoh_host::net::MlpShape;
-use pacoh_host::normal;
-use pacoh_host::pacoh::{MetaConfig, MetaLearner, init_priors};
-use pacoh_host::sinusoid::SinusoidTask;
-use pacoh_host::svgd::on_worker;
+use pacoh_learn::bayes::bnn::{PosteriorConfig, PosteriorSvgd, fixed_prior, fixed_prior_init};
+use pacoh_learn::bayes::pacoh::{MetaConfig, MetaLearner, init_priors};
+use pacoh_learn::bayes::svgd::on_worker;
+use pacoh_learn::data::NormTask;
+use pacoh_learn::data::sinusoid::SinusoidTask;
+use pacoh_learn::numerics::matmul;
+use pacoh_learn::numerics::net::MlpShape;
+use pacoh_learn::numerics::normal;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};

@@ -22,35 +22,16 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use clap::ValueEnum;
-use pacoh_core::Activation;
+use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::bnn::PosteriorConfig;
-use crate::images::write_atomically;
-use crate::net::MlpShape;
-use crate::pacoh::MetaConfig;
-use crate::svgd::Bandwidth;
-
-/// Hidden-layer activation, as named on the command line and in the configuration.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum ActivationName {
-    /// max(x, 0)
-    Relu,
-    /// tanh(x)
-    Tanh,
-}
-
-impl From<ActivationName> for Activation {
-    fn from(a: ActivationName) -> Self {
-        match a {
-            ActivationName::Relu => Activation::Relu,
-            ActivationName::Tanh => Activation::Tanh,
-        }
-    }
-}
+use crate::bayes::bnn::PosteriorConfig;
+use crate::bayes::pacoh::MetaConfig;
+use crate::bayes::svgd::Bandwidth;
+use crate::numerics::net::ActivationName;
+use crate::numerics::net::MlpShape;
+use crate::util::check::{MAX_COUNT, at_least_one, finite, positive};
+use crate::util::fs::write_atomically;
 
 /// The network every particle has.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -96,32 +77,7 @@ pub struct Config {
     /// Posterior inference on a target task.
     pub adapt: PosteriorConfig,
     /// SAC on a trained model (`pacoh train-policy`).
-    pub sac: crate::sac::SacConfig,
-}
-
-fn positive(v: f64, what: &str) -> Result<()> {
-    if !(v.is_finite() && v > 0.0) {
-        bail!("{what} must be a positive number, got {v}");
-    }
-    Ok(())
-}
-
-/// Upper bound of every count in the configuration (particles, samples, batch sizes, layer widths): far above
-/// any useful value, low enough that no product of counts overflows or exhausts memory before a step runs.
-pub const MAX_COUNT: usize = 1 << 16;
-
-fn at_least_one(v: usize, what: &str) -> Result<()> {
-    if v == 0 || v > MAX_COUNT {
-        bail!("{what} must be between 1 and {MAX_COUNT}, got {v}");
-    }
-    Ok(())
-}
-
-fn finite(v: f64, what: &str) -> Result<()> {
-    if !v.is_finite() {
-        bail!("{what} must be a finite number, got {v}");
-    }
-    Ok(())
+    pub sac: crate::policy::sac::SacConfig,
 }
 
 fn bandwidth(b: Bandwidth, what: &str) -> Result<()> {
@@ -136,20 +92,7 @@ impl Config {
     pub fn load(path: Option<&Path>) -> Result<Self> {
         let cfg: Config = match path {
             None => Config::default(),
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("cannot read {}", p.display()))?;
-                toml::from_str(&text).map_err(|e| {
-                    let at = e
-                        .span()
-                        .map(|s| {
-                            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                            format!(" (line {line})")
-                        })
-                        .unwrap_or_default();
-                    anyhow::anyhow!("{}{at}: {}", p.display(), e.message())
-                })?
-            }
+            Some(p) => crate::util::toml::load(p)?,
         };
         cfg.check()?;
         Ok(cfg)

@@ -7,10 +7,10 @@ use anyhow::{Result, anyhow, bail};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use crate::bnn::Posterior;
+use crate::bayes::bnn::Posterior;
+use crate::bayes::metrics::LEVELS;
 use crate::data::Task;
-use crate::images::write_atomically;
-use crate::metrics::LEVELS;
+use crate::util::fs::write_atomically;
 
 const SIZE: (u32, u32) = (640, 480);
 

@@ -1,7 +1,7 @@
 //! BNN posteriors by SVGD (seed 1 §III): L particles, each a network plus its likelihood log-std, moved by
 //! eq. (1) towards `p(θ | D) ∝ p(D | θ)^τ · P(θ)`.
 //!
-//! A particle is one flat vector `θ = [network parameters (training layout, see [`crate::net`]) | log σ per
+//! A particle is one flat vector `θ = [network parameters (training layout, see [`crate::numerics::net`]) | log σ per
 //! output]`. The score of a particle on a minibatch `B` of the task's `n` points is the gradient of
 //!
 //! ```text
@@ -21,13 +21,13 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::bayes::svgd::{self, Bandwidth};
 use crate::data::{EpochStream, NormTask, gather, normalize_inputs};
-use crate::density::{
+use crate::numerics::density::{
     DiagGaussian, Segment, WeightedGaussian, segment_log_lik, segment_log_lik_grad,
 };
-use crate::net::{self, MlpShape, Tape};
-use crate::optim::{Adam, AdamConfig};
-use crate::svgd::{self, Bandwidth};
+use crate::numerics::net::{self, MlpShape, Tape};
+use crate::numerics::optim::{Adam, AdamConfig};
 
 /// How the prior term is scaled against the average log-likelihood.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,7 +59,7 @@ pub struct PosteriorConfig {
     pub particles_per_prior: usize,
     /// Particles of the BNN with the fixed prior (no meta-learning).
     pub particles: usize,
-    /// Weight of SVGD's repulsion term (1: eq. (1) of seed 1; see [`crate::svgd::weighted_direction`]).
+    /// Weight of SVGD's repulsion term (1: eq. (1) of seed 1; see [`crate::bayes::svgd::weighted_direction`]).
     pub repulsion: f64,
     /// Std of the fixed isotropic prior over the network parameters.
     pub prior_std: f64,
@@ -294,7 +294,7 @@ impl Posterior {
 }
 
 /// The posterior as the model SAC's rollouts step (its predictive mean and epistemic std of the next state).
-impl crate::sac::BatchModel for Posterior {
+impl crate::dynamics::BatchModel for Posterior {
     fn state_dim(&self) -> usize {
         self.shape.output_dim
     }

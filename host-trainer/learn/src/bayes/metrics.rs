@@ -12,7 +12,7 @@
 
 use serde::Serialize;
 
-use crate::bnn::ParticlePredictions;
+use crate::bayes::bnn::ParticlePredictions;
 
 /// The three figures for one set of points.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -65,7 +65,7 @@ pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
                 mean += mu;
                 let z = (t - mu) / sd;
                 cdf += normal_cdf(z);
-                comp[p] += -0.5 * z * z - sd.ln() - crate::density::LN_SQRT_2PI;
+                comp[p] += -0.5 * z * z - sd.ln() - crate::numerics::density::LN_SQRT_2PI;
             }
             mean /= np as f64;
             cdf /= np as f64;

@@ -23,12 +23,12 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::bnn::{Work, particle_log_lik, particle_log_lik_grad};
+use crate::bayes::bnn::{Work, particle_log_lik, particle_log_lik_grad};
+use crate::bayes::svgd::{self, Bandwidth};
 use crate::data::{EpochStream, NormTask, gather};
-use crate::density::{DiagGaussian, WeightedGaussian};
-use crate::net::MlpShape;
-use crate::optim::{Adam, AdamConfig};
-use crate::svgd::{self, Bandwidth};
+use crate::numerics::density::{DiagGaussian, WeightedGaussian};
+use crate::numerics::net::MlpShape;
+use crate::numerics::optim::{Adam, AdamConfig};
 
 /// Settings of meta-training (the reference's regression defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -227,12 +227,12 @@ pub struct MetaLearner<'a> {
 }
 
 impl NetSample {
-    /// Draws `eps` (`dim` standard normals) from `seed`: the vectorised Box–Muller of [`crate::normal`] on
+    /// Draws `eps` (`dim` standard normals) from `seed`: the vectorised Box–Muller of [`crate::numerics::normal`] on
     /// SplitMix64 (a fixed, documented algorithm; ~10⁵ normals are drawn per step).
     fn draw(&mut self, dim: usize) {
         let mut r = pacoh_core::rng::SplitMix64::new(self.seed);
         self.eps.resize(dim, 0.0);
-        crate::normal::fill(&mut r, &mut self.eps);
+        crate::numerics::normal::fill(&mut r, &mut self.eps);
         self.fresh = false;
     }
 }
@@ -535,7 +535,7 @@ impl Priors {
     /// Checks that the sizes agree and every value is finite.
     pub fn validate(&self) -> anyhow::Result<()> {
         let dim = self.shape.n_params() + self.shape.output_dim;
-        crate::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
+        crate::bayes::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
         if self.priors.is_empty() {
             anyhow::bail!("no prior in the file");
         }
@@ -558,15 +558,16 @@ impl Priors {
     pub fn adapt<R: Rng + Send>(
         &self,
         task: &crate::data::Task,
-        cfg: &crate::bnn::PosteriorConfig,
+        cfg: &crate::bayes::bnn::PosteriorConfig,
         rng: &mut R,
         progress: impl FnMut(usize, f64) + Send,
-    ) -> crate::bnn::Posterior {
+    ) -> crate::bayes::bnn::Posterior {
         let t = crate::data::normalize_task(&self.norm, task);
         let l = cfg.particles_per_prior;
-        let init = crate::bnn::sample_from_priors(&self.priors, l, rng);
-        let particles = crate::bnn::fit(&self.shape, &self.priors, l, init, &t, cfg, rng, progress);
-        crate::bnn::Posterior {
+        let init = crate::bayes::bnn::sample_from_priors(&self.priors, l, rng);
+        let particles =
+            crate::bayes::bnn::fit(&self.shape, &self.priors, l, init, &t, cfg, rng, progress);
+        crate::bayes::bnn::Posterior {
             shape: self.shape.clone(),
             norm: self.norm.clone(),
             target: self.target,
@@ -694,10 +695,10 @@ mod tests {
 #[cfg(test)]
 mod learning_tests {
     use super::*;
-    use crate::bnn::{Posterior, PosteriorConfig};
+    use crate::bayes::bnn::{Posterior, PosteriorConfig};
+    use crate::bayes::metrics::evaluate;
+    use crate::data::sinusoid::SinusoidTask;
     use crate::data::{Dataset, Task, fit_normalization, normalize_task};
-    use crate::metrics::evaluate;
-    use crate::sinusoid::SinusoidTask;
     use pacoh_core::{Activation, Target};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -839,11 +840,11 @@ mod learning_tests {
                 particles_per_prior: 2,
                 ..Default::default()
             };
-            let post = crate::bnn::fit(
+            let post = crate::bayes::bnn::fit(
                 &shape,
                 &pr,
                 2,
-                crate::bnn::sample_from_priors(&pr, 2, &mut rng),
+                crate::bayes::bnn::sample_from_priors(&pr, 2, &mut rng),
                 &tasks[0],
                 &pcfg,
                 &mut rng,

@@ -16,7 +16,7 @@
 //! for the meta-learner and the posterior alike (`repulsion` in [`weighted_direction`] recovers the
 //! reference's weighting; on the sinusoid benchmark both give the same figures within noise).
 
-use crate::matmul::{Strided, mm_nn};
+use crate::numerics::matmul::{Strided, mm_nn};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
@@ -157,7 +157,7 @@ pub fn weighted_direction(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::optim::{Adam, AdamConfig};
+    use crate::numerics::optim::{Adam, AdamConfig};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -29,6 +29,8 @@
 //! reference does); a column whose std is (numerically) zero gets std 1. The statistics travel with every
 //! model as a [`NormStats`], the same type the model image stores.
 
+pub mod sinusoid;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, Uniform};
 
-use crate::images::write_atomically;
+use crate::util::fs::write_atomically;
 
 /// How many tasks and points to draw.
 #[derive(Clone, Copy, Debug)]

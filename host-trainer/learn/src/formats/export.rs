@@ -6,9 +6,16 @@ use anyhow::{Result, bail};
 use pacoh_core::mlp::weight_index;
 use pacoh_core::{Arch, ImageContents};
 
-use crate::bnn::Posterior;
-use crate::images::encode;
-use crate::net::MlpShape;
+use crate::bayes::bnn::Posterior;
+use crate::numerics::net::MlpShape;
+
+/// Encodes an image into a byte vector.
+pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
+    let mut buf = vec![0u8; contents.encoded_len()?];
+    let n = contents.encode(&mut buf)?;
+    buf.truncate(n);
+    Ok(buf)
+}
 
 /// A count as the image format's 16-bit field; `what` names it in the error.
 fn small(v: usize, what: &str) -> Result<u16> {
@@ -68,7 +75,7 @@ pub fn to_image_layout(shape: &MlpShape, params: &[f32], out: &mut Vec<f32>) {
     }
 }
 
-/// A trained actor as the image carries it: a network in the training layout of [`crate::net`] whose outputs
+/// A trained actor as the image carries it: a network in the training layout of [`crate::numerics::net`] whose outputs
 /// are the pre-`tanh` means of the true actions, and the action bounds (see [`pacoh_core::actor`]).
 #[derive(Clone, Copy, Debug)]
 pub struct ActorExport<'a> {
@@ -196,7 +203,10 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// A car posterior (2×32, 9 particles) with a non-trivial state normalisation, and a random actor.
-    fn car_posterior_and_policy(width: usize, act: Activation) -> (Posterior, crate::sac::Policy) {
+    fn car_posterior_and_policy(
+        width: usize,
+        act: Activation,
+    ) -> (Posterior, crate::policy::sac::Policy) {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let shape = MlpShape {
             input_dim: 8,
@@ -227,7 +237,7 @@ mod tests {
         };
         let mut params = vec![0.0; actor.n_params()];
         actor.glorot_init(&mut rng, &mut params);
-        let policy = crate::sac::Policy {
+        let policy = crate::policy::sac::Policy {
             shape: actor,
             params,
             obs_mean: mean[..6].to_vec(),
@@ -236,7 +246,7 @@ mod tests {
             high: vec![1.0; 2],
             action_dim: 2,
             state_dim: 6,
-            mode: crate::sac::SacMode::GreedySample,
+            mode: crate::policy::sac::SacMode::GreedySample,
         };
         (post, policy)
     }

@@ -1,12 +1,12 @@
 //! Model images on the host: building them, reading them from disk, and running them with `pacoh-core`.
 
-use std::path::Path;
-
 use anyhow::{Context, Result, bail};
 use pacoh_core::presets::{CarInput, predict_car};
 use pacoh_core::{ActorArch, Arch, ImageContents, ModelImage, NormStats};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::formats::export::encode;
 
 /// Parameters of an untrained ensemble: every particle drawn independently, weights Glorot-uniform
 /// (`U(±√(6/(fan_in+fan_out)))`, the reference's initialisation), biases `U(±0.1)`, so that the particles
@@ -70,14 +70,6 @@ pub fn random_actor_image(arch: &Arch, actor: &ActorArch, seed: u64) -> Result<V
     })
 }
 
-/// Encodes an image into a byte vector.
-pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
-    let mut buf = vec![0u8; contents.encoded_len()?];
-    let n = contents.encode(&mut buf)?;
-    buf.truncate(n);
-    Ok(buf)
-}
-
 /// An untrained ensemble image for `arch` (identity normalisation, optional constant aleatoric std).
 pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Result<Vec<u8>> {
     let weights = random_weights(arch, seed);
@@ -91,33 +83,6 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
         aleatoric_std: ale.as_deref(),
         actor: None,
     })
-}
-
-/// Writes `bytes` to `path` atomically (a temporary file renamed into place), so that a failure never
-/// leaves a half-written image behind.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?;
-    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
-    // Synced before the rename, so that a crash right after cannot leave an empty file under the final name.
-    let written = std::fs::File::create(&tmp).and_then(|mut f| {
-        std::io::Write::write_all(&mut f, bytes)?;
-        f.sync_all()
-    });
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
-    }
-    std::fs::rename(&tmp, path).with_context(|| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("cannot move {} to {}", tmp.display(), path.display())
-    })
-}
-
-/// Reads an image file into memory (the decoder then borrows from the returned bytes).
-pub fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
 /// A prediction of an image's ensemble: per output, the mean, the epistemic std and (if the image has one) the
@@ -152,7 +117,7 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction>
             aleatoric_std: p.aleatoric_std.map(|a| a.to_vec()),
         });
     }
-    let post = crate::export::posterior_from_image(image);
+    let post = crate::formats::export::posterior_from_image(image);
     let pred = post.predict(input);
     let np = pred.means.len() as f32;
     let d = post.shape.output_dim;

@@ -11,11 +11,11 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::bnn::Posterior;
-use crate::images::write_atomically;
-use crate::metrics::mean_std;
-use crate::pacoh::Priors;
-use crate::sac::Policy;
+use crate::bayes::bnn::Posterior;
+use crate::bayes::metrics::mean_std;
+use crate::bayes::pacoh::Priors;
+use crate::policy::sac::Policy;
+use crate::util::fs::write_atomically;
 
 /// Version of both file kinds written by this build.
 pub const FILE_VERSION: u16 = 1;
@@ -224,8 +224,8 @@ pub fn summary_text(v: &serde_json::Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::density::DiagGaussian;
-    use crate::net::MlpShape;
+    use crate::numerics::density::DiagGaussian;
+    use crate::numerics::net::MlpShape;
     use pacoh_core::{Activation, NormStats, Target};
 
     fn priors() -> Priors {

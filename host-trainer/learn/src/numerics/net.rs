@@ -1,9 +1,9 @@
-//! Batched MLP forward and backward on the host, by hand over [`crate::matmul`]'s small products.
+//! Batched MLP forward and backward on the host, by hand over [`crate::numerics::matmul`]'s small products.
 //!
 //! One network's parameters are a flat `f32` slice (the **training layout**): for each layer in order the
 //! weight matrix `W` (`fan_out × fan_in`, column-major, so `W[r, c]` is at `c·fan_out + r`) followed by the
 //! `fan_out` biases. Column-major `W` is exactly the panel layout of `pacoh-core` for layers of at most 8
-//! outputs; [`crate::export`] maps the rest through [`pacoh_core::mlp::weight_index`].
+//! outputs; [`crate::formats::export`] maps the rest through [`pacoh_core::mlp::weight_index`].
 //!
 //! A batch is a matrix with one column per point (`dim × n`, column-major), so that every layer is one
 //! product `Z = W·A + b·1ᵀ` and the backward pass two more (`dW = dZ·Aᵀ`, `dA = Wᵀ·dZ`). The
@@ -11,10 +11,30 @@
 
 use nalgebra::DMatrix;
 
-use crate::matmul::{Strided, mm_nn};
+use crate::numerics::matmul::{Strided, mm_nn};
+use clap::ValueEnum;
 use pacoh_core::Activation;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
+
+/// Hidden-layer activation, as named on the command line and in the configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ActivationName {
+    /// max(x, 0)
+    Relu,
+    /// tanh(x)
+    Tanh,
+}
+
+impl From<ActivationName> for Activation {
+    fn from(a: ActivationName) -> Self {
+        match a {
+            ActivationName::Relu => Activation::Relu,
+            ActivationName::Tanh => Activation::Tanh,
+        }
+    }
+}
 
 /// The shape of a fully connected network: `input_dim → hidden[0] → … → output_dim`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,0 +1,13 @@
+//! Numerics: the building blocks every learner runs on.
+//!
+//! - [`matmul`]: packing-free register-blocked products at the small shapes of these networks;
+//! - [`net`]: the batched MLP (shape, forward, hand-written backward over [`matmul`]);
+//! - [`optim`]: Adam;
+//! - [`density`]: Gaussian log-densities and the learned-std likelihood;
+//! - [`normal`]: fast standard-normal `f32` draws.
+
+pub mod density;
+pub mod matmul;
+pub mod net;
+pub mod normal;
+pub mod optim;
