@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The sinusoid validation of issue 3 on the shared data (20 meta-training tasks × 5 points; 100 meta-test
+# The sinusoid validation of issue 3 on the committed data (results/sinusoid/data) (20 meta-training tasks × 5 points; 100 meta-test
 # tasks with 5 context and 100 query points each): PACOH-NN for several meta-training seeds, and the BNN with
 # a fixed prior on the same context points. Resumable: a step whose output exists is skipped. About 2 to 3
 # minutes per seed on 2 cores.
@@ -8,14 +8,14 @@
 #
 # e.g. `bash scripts/sinusoid-benchmark.sh results/sinusoid/defaults - 1 2 3 4` (the reference's defaults)
 # and `bash scripts/sinusoid-benchmark.sh results/sinusoid/17.5k configs/sinusoid.toml 1 2 3 4`.
-# DATA (default ../shared/data/sinusoid) selects the data directory.
+# DATA (default results/sinusoid/data, the committed benchmark data) selects the data directory.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: sinusoid-benchmark.sh OUT_DIR [CONFIG|-] [SEEDS...]}
 config=${2:--}
 shift $(( $# >= 2 ? 2 : 1 ))
 seeds=${*:-1 2 3 4}
-data=${DATA:-../shared/data/sinusoid}
+data=${DATA:-results/sinusoid/data}
 cargo build --release --quiet -p pacoh-host
 pacoh=./target/release/pacoh
 cfg=()

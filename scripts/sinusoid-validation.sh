@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 out=${1:?usage: sinusoid-validation.sh OUT_DIR [SEEDS...]}
 shift
 seeds=${*:-1 2}
-data=${DATA:-../shared/data/sinusoid}
+data=${DATA:-results/sinusoid/data}
 cargo build --release --quiet -p pacoh-host
 pacoh=./target/release/pacoh
 mkdir -p "$out"
