@@ -1,0 +1,204 @@
+//! The agents of `pacoh experiment`, each a type behind one interface.
+//!
+//! An agent is described before it runs by its [`AgentSpec`] (its name, what it is, whether it meta-learns,
+//! trains a policy, how it plans, whether it can run on the car) and, once built for one test task, acts
+//! through [`Agent`]: work before an episode (SAC trains its policy), a fresh planner per episode, an action
+//! per step in process, the model image it can export to the car, and a re-fit after the episode. Where the
+//! episode runs (in process, the car's planner in process, the firmware over the serial link) is the
+//! [`crate::venue`]'s business, not the agent's.
+//!
+//! Adding an agent: a new file in this folder with a unit type implementing [`AgentSpec`], and one line in
+//! the `registry!` below. Nothing else matches on agent names.
+
+use anyhow::Result;
+use clap::ValueEnum;
+use clap::builder::PossibleValue;
+use firmware_sim::plant::Plant;
+use pacoh_core::planning::Exploration;
+use pacoh_learn::bayes::pacoh::Priors;
+
+use crate::config::{ExperimentConfig, ExperimentSection};
+use crate::progress::Progress;
+use crate::seeds::Seeds;
+use crate::transition::Transition;
+
+mod hucrl;
+mod model_based;
+mod oracle;
+mod pacoh_rl;
+mod pacoh_rl_greedy;
+mod pacoh_rl_sac;
+mod pets_ds;
+mod pets_sac;
+
+/// What an agent is, known before it runs.
+pub trait AgentSpec: Sync {
+    /// Its name on the command line and in the results.
+    fn name(&self) -> &'static str;
+    /// One line saying what it is.
+    fn about(&self) -> &'static str;
+    /// Whether it needs the meta-learned priors.
+    fn meta_learns(&self) -> bool;
+    /// Whether it trains a SAC policy on its model (and runs that instead of planning).
+    fn trains_policy(&self) -> bool {
+        false
+    }
+    /// How it plans on its model (`None`: it does not plan on a learned model).
+    fn exploration(&self, e: &ExperimentSection) -> Option<Exploration>;
+    /// Whether it runs on the car when the experiment does (`planner = "device"`, `via_firmware`).
+    fn runs_on_the_car(&self) -> bool {
+        true
+    }
+    /// The agent for one test task.
+    fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>>;
+}
+
+/// What an agent is built from: the configuration, where in the experiment it runs, and the plant of its
+/// test task (dimensions, reward, reset states).
+pub struct AgentCtx<'a, 'p> {
+    /// The experiment.
+    pub cfg: &'a ExperimentConfig,
+    /// The seeds of this experiment seed.
+    pub seeds: Seeds,
+    /// Index of the test task within the seed.
+    pub task_index: usize,
+    /// Name of the test task.
+    pub task: &'a str,
+    /// The meta-learned priors of this seed (when any agent of the experiment meta-learns).
+    pub priors: Option<&'a Priors>,
+    /// The test task's plant.
+    pub plant: &'p mut dyn Plant,
+}
+
+/// An agent on one test task, episode after episode.
+pub trait Agent {
+    /// Work before episode `k` (from 0), such as a SAC agent training its policy on the current model;
+    /// `Ok(true)` if it did any (the caller reports its time as the policy's).
+    fn prepare(&mut self, k: usize, progress: &Progress) -> Result<bool>;
+    /// A new episode with seed `episode_seed`, whose plant resets from `reset_seed`: fresh planner and noise.
+    fn begin_episode(&mut self, episode_seed: u64, reset_seed: u64) -> Result<()>;
+    /// Writes the action for observation `obs` at step `t` into `act` (zeroed by the caller); `plant` is the
+    /// true plant in its current state, which only the oracle looks at.
+    fn act(&mut self, obs: &[f32], plant: &dyn Plant, t: usize, act: &mut [f32]);
+    /// The model image the car runs instead of [`Agent::act`]: `None` while the agent has no model (the car
+    /// then explores with its colored noise).
+    fn export(&self) -> Result<Option<Vec<u8>>>;
+    /// The optimism β of the car's planner on that image.
+    fn car_beta(&self) -> f32;
+    /// After an episode, with all of the task's transitions so far; `true` if it re-fitted a model.
+    fn refit(&mut self, transitions: &[Transition]) -> bool;
+}
+
+macro_rules! registry {
+    ($($variant:ident => $spec:expr),* $(,)?) => {
+        /// The agents, parsed once from their names.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+        pub enum AgentKind {
+            $(
+                #[allow(missing_docs)]
+                $variant,
+            )*
+        }
+
+        impl AgentKind {
+            /// Every agent.
+            pub const ALL: &'static [AgentKind] = &[$(AgentKind::$variant),*];
+
+            /// Its description.
+            pub fn spec(self) -> &'static dyn AgentSpec {
+                match self {
+                    $(AgentKind::$variant => &$spec,)*
+                }
+            }
+        }
+    };
+}
+
+registry! {
+    PacohRl => pacoh_rl::PACOH_RL,
+    PacohRlGreedy => pacoh_rl_greedy::PACOH_RL_GREEDY,
+    Hucrl => hucrl::HUCRL,
+    PetsDs => pets_ds::PETS_DS,
+    PacohRlSac => pacoh_rl_sac::PACOH_RL_SAC,
+    PetsSac => pets_sac::PETS_SAC,
+    Oracle => oracle::Oracle,
+}
+
+impl AgentKind {
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        self.spec().name()
+    }
+    /// Whether it needs the meta-learned priors.
+    pub fn meta_learns(self) -> bool {
+        self.spec().meta_learns()
+    }
+    /// Whether it trains a SAC policy.
+    pub fn trains_policy(self) -> bool {
+        self.spec().trains_policy()
+    }
+    /// How it plans.
+    pub fn exploration(self, e: &ExperimentSection) -> Option<Exploration> {
+        self.spec().exploration(e)
+    }
+    /// Whether it runs on the car when the experiment does.
+    pub fn runs_on_the_car(self) -> bool {
+        self.spec().runs_on_the_car()
+    }
+    /// The agent by its name.
+    pub fn by_name(name: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|k| k.name() == name)
+    }
+}
+
+impl std::fmt::Display for AgentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl ValueEnum for AgentKind {
+    fn value_variants<'a>() -> &'a [Self] {
+        Self::ALL
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()).help(self.spec().about()))
+    }
+}
+
+impl serde::Serialize for AgentKind {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for AgentKind {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Self::by_name(&name).ok_or_else(|| {
+            let valid: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+            serde::de::Error::custom(format!(
+                "unknown agent '{name}' (valid: {})",
+                valid.join(", ")
+            ))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_parse_back() {
+        for &k in AgentKind::ALL {
+            assert_eq!(AgentKind::by_name(k.name()), Some(k));
+            assert_eq!(AgentKind::from_str(k.name(), false), Ok(k));
+            assert!(!k.spec().about().is_empty());
+        }
+        let names: std::collections::HashSet<&str> =
+            AgentKind::ALL.iter().map(|k| k.name()).collect();
+        assert_eq!(names.len(), AgentKind::ALL.len());
+        assert!(AgentKind::by_name("pacoh").is_none());
+    }
+}

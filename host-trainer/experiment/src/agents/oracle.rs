@@ -1,0 +1,93 @@
+//! The oracle: iCEM on a copy of the true plant in its current state (greedy, no learning), with the same
+//! start states and sensor noise as the agents it is compared with. It always runs in process.
+
+use anyhow::{Result, bail};
+use firmware_sim::oracle::{PlantModel, planner};
+use firmware_sim::plant::Plant;
+use pacoh_core::icem::Icem;
+use pacoh_core::planning::{Exploration, ModelObjective};
+
+use super::{Agent, AgentCtx, AgentSpec};
+use crate::config::ExperimentSection;
+use crate::progress::Progress;
+use crate::transition::Transition;
+
+/// The `oracle` agent.
+pub struct Oracle;
+
+impl AgentSpec for Oracle {
+    fn name(&self) -> &'static str {
+        "oracle"
+    }
+    fn about(&self) -> &'static str {
+        "iCEM on the true plant: the upper bound the learners are measured against"
+    }
+    fn meta_learns(&self) -> bool {
+        false
+    }
+    fn exploration(&self, _: &ExperimentSection) -> Option<Exploration> {
+        None
+    }
+    fn runs_on_the_car(&self) -> bool {
+        false
+    }
+    fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
+        let plant = ctx.plant;
+        if plant.obs_dim() > pacoh_core::log::MAX_OBS {
+            bail!("observation too long for the planner");
+        }
+        Ok(Box::new(OracleAgent {
+            cfg: ctx.cfg.planner,
+            da: plant.action_dim(),
+            ds: plant.obs_dim(),
+            icem: None,
+        }))
+    }
+}
+
+struct OracleAgent {
+    cfg: pacoh_core::icem::IcemConfig,
+    da: usize,
+    ds: usize,
+    icem: Option<Icem<Vec<f32>>>,
+}
+
+impl Agent for OracleAgent {
+    fn prepare(&mut self, _: usize, _: &Progress) -> Result<bool> {
+        Ok(false)
+    }
+
+    fn begin_episode(&mut self, _episode_seed: u64, reset_seed: u64) -> Result<()> {
+        self.icem = Some(planner(
+            self.cfg,
+            self.da,
+            self.ds,
+            Exploration::Greedy,
+            reset_seed,
+        )?);
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &[f32], plant: &dyn Plant, _t: usize, act: &mut [f32]) {
+        let mut model = PlantModel::new(plant);
+        let task = plant.reward_task();
+        if let (Some(icem), Some(mut obj)) = (
+            self.icem.as_mut(),
+            ModelObjective::new(&mut model, obs, self.da, task, Exploration::Greedy),
+        ) {
+            icem.plan(&mut obj, act);
+        }
+    }
+
+    fn export(&self) -> Result<Option<Vec<u8>>> {
+        Ok(None)
+    }
+
+    fn car_beta(&self) -> f32 {
+        0.0
+    }
+
+    fn refit(&mut self, _: &[Transition]) -> bool {
+        false
+    }
+}

@@ -1,0 +1,122 @@
+//! The tasks of an experiment seed and its meta-learned priors: the meta-training tasks' data collected
+//! with the colored-noise exploration (as the car's data collection does), normalised, and PACOH-NN run on
+//! it; the priors are saved in the experiment folder and loaded on a rerun.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use pacoh_learn::bayes::pacoh::Priors;
+use pacoh_learn::data::Dataset;
+use pacoh_learn::numerics::net::MlpShape;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::{ExperimentConfig, ExperimentSection};
+use crate::seeds::Seeds;
+
+/// The test tasks of `seed`.
+pub fn test_tasks(e: &ExperimentSection, seed: u64) -> Vec<String> {
+    if e.test_task_names.is_empty() {
+        firmware_sim::collect::random_task_names(
+            e.test_tasks,
+            Seeds::new(seed).test_tasks(e.test_seed),
+        )
+    } else {
+        e.test_task_names.clone()
+    }
+}
+
+/// The meta-training tasks of `seed`.
+pub fn train_tasks(e: &ExperimentSection, seed: u64) -> Vec<String> {
+    if e.train_task_names.is_empty() {
+        firmware_sim::collect::random_task_names(e.train_tasks, Seeds::new(seed).train_tasks())
+    } else {
+        e.train_task_names.clone()
+    }
+}
+
+/// Refuses a seed whose test tasks include one of its meta-training tasks (random names can meet, e.g. a
+/// `test_seed` of `1000 + seed`): test data never enters meta-training.
+pub fn check_disjoint(e: &ExperimentSection, seed: u64) -> Result<()> {
+    let train = train_tasks(e, seed);
+    if let Some(t) = test_tasks(e, seed).iter().find(|t| train.contains(t)) {
+        bail!(
+            "seed {seed}: task {t} is both a meta-training and a test task: test data never enters meta-training"
+        );
+    }
+    Ok(())
+}
+
+/// Collects the meta-training data of `seed` and meta-learns the priors (or loads them from `path`).
+pub fn priors_for(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    shape: &MlpShape,
+    path: &std::path::Path,
+) -> Result<Priors> {
+    if path.exists() {
+        let p = pacoh_learn::formats::model_file::load_priors(path)?;
+        if &p.shape == shape {
+            return Ok(p);
+        }
+    }
+    let e = &cfg.experiment;
+    let names = train_tasks(e, seed);
+    let plan = firmware_sim::collect::CollectPlan {
+        plant: e.env.clone(),
+        tasks: names.clone(),
+        episodes: e.meta_episodes,
+        policy: pacoh_core::protocol::PolicyKind::Random {
+            beta: 2.0,
+            scale: e.exploration_scale,
+        },
+        seed: Seeds::new(seed).collection(),
+        max_steps: None,
+        transitions: e.meta_transitions,
+    };
+    let mut meta: Option<Dataset> = None;
+    for t in 0..names.len() {
+        let log = firmware_sim::collect::collect_task(&plan, t)?;
+        let lf = pacoh_core::logfile::LogFile {
+            header: log.header,
+            records: log.records,
+            missing: 0,
+        };
+        let d = pacoh_learn::data::log_dataset(&lf)?;
+        match &mut meta {
+            None => meta = Some(d),
+            Some(m) => m.tasks.extend(d.tasks),
+        }
+    }
+    let meta = meta.context("no meta-training task")?;
+    let norm = pacoh_learn::data::fit_normalization(&meta);
+    let tasks: Vec<_> = meta
+        .tasks
+        .iter()
+        .map(|t| pacoh_learn::data::normalize_task(&norm, t))
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(Seeds::new(seed).meta_train());
+    let t0 = Instant::now();
+    let p = pacoh_learn::bayes::pacoh::meta_train(
+        shape,
+        &cfg.meta_train,
+        &tasks,
+        &mut rng,
+        |_, _, _| {},
+    );
+    eprintln!(
+        "seed {seed}: meta-trained {} priors on {} transitions of {} tasks in {:.1} s",
+        p.len(),
+        meta.n_points(),
+        names.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let priors = Priors {
+        shape: shape.clone(),
+        norm,
+        target: pacoh_core::Target::Delta,
+        priors: p,
+    };
+    pacoh_learn::formats::model_file::save_priors(path, &priors)?;
+    Ok(priors)
+}

@@ -1,0 +1,172 @@
+//! Running (or resuming) an experiment: for every seed its priors, then every agent on every test task,
+//! episode after episode, the rows written after every agent × task block.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use firmware_sim::plant;
+
+use crate::agents::{AgentCtx, AgentKind};
+use crate::config::{ExperimentArgs, ExperimentConfig};
+use crate::priors::{check_disjoint, priors_for, test_tasks};
+use crate::progress::Progress;
+use crate::results::{Row, read_rows, rows_csv, write_summary};
+use crate::seeds::Seeds;
+use crate::venue;
+use pacoh_learn::bayes::pacoh::Priors;
+use pacoh_learn::util::fs::write_atomically;
+
+/// One agent on one test task for every episode; `on_episode` sees each row as it is made.
+fn run_block(
+    cfg: &ExperimentConfig,
+    kind: AgentKind,
+    (seeds, task_index, task): (Seeds, usize, &str),
+    priors: Option<&Priors>,
+    progress: &Progress,
+    mut on_episode: impl FnMut(&Row),
+) -> Result<Vec<Row>> {
+    let e = &cfg.experiment;
+    let mut plant = plant::by_name(&e.env, Some(task))?;
+    if let Some(c) = e.action_cost {
+        plant.set_action_cost(c);
+    }
+    let mut agent = kind.spec().build(AgentCtx {
+        cfg,
+        seeds,
+        task_index,
+        task,
+        priors,
+        plant: plant.as_mut(),
+    })?;
+    let mut venue = venue::for_agent(cfg, kind, task)?;
+    let mut transitions = Vec::new();
+    let mut rows = Vec::new();
+    for k in 0..e.episodes {
+        let t0 = Instant::now();
+        let policy_seconds = if agent.prepare(k, progress)? {
+            t0.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        progress.start(
+            format!("{} episode {}: steps", kind.name(), k + 1),
+            plant.max_steps(),
+        );
+        let episode_seed = seeds.episode(task_index, k);
+        let ep = venue.run(agent.as_mut(), plant.as_mut(), episode_seed, progress)?;
+        transitions.extend(ep.transitions);
+        let t1 = Instant::now();
+        let fit_seconds = if agent.refit(&transitions) {
+            t1.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        let row = Row {
+            agent: kind.name().to_string(),
+            seed: seeds.seed,
+            task: task.to_string(),
+            episode: k + 1,
+            ret: ep.ret,
+            steps: ep.steps,
+            seconds: ep.seconds,
+            fit_seconds,
+            policy_seconds,
+        };
+        on_episode(&row);
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Runs (or resumes) the experiment.
+pub fn run(a: &ExperimentArgs) -> Result<()> {
+    let cfg = ExperimentConfig::resolve(a)?;
+    let e = &cfg.experiment;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let config_path = a.out.join("config.toml");
+    let episodes_path = a.out.join("episodes.csv");
+    // Resume only what was run with the same configuration (the priors saved per seed included).
+    if config_path.exists() {
+        let same = std::fs::read_to_string(&config_path)
+            .ok()
+            .and_then(|t| toml::from_str::<ExperimentConfig>(&t).ok());
+        if same.as_ref() != Some(&cfg) {
+            bail!(
+                "{} holds results of another configuration; use another --out (or the same options)",
+                a.out.display()
+            );
+        }
+    }
+    let mut rows: Vec<Row> = Vec::new();
+    if episodes_path.exists() {
+        rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;
+    }
+    if a.report {
+        if rows.is_empty() {
+            bail!("{} holds no episodes to report", a.out.display());
+        }
+        return write_summary(&cfg, &a.out, &rows);
+    }
+    if cfg.meta_learning() {
+        for seed in 0..e.seeds {
+            check_disjoint(e, seed)?;
+        }
+    }
+    write_atomically(&config_path, cfg.to_toml().as_bytes())?;
+    let probe = plant::by_name(&e.env, None)?;
+    let shape = cfg
+        .model
+        .shape(probe.obs_dim() + probe.action_dim(), probe.obs_dim());
+    let blocks: usize =
+        (0..e.seeds).map(|s| test_tasks(e, s).len()).sum::<usize>() * e.agents.len();
+    let progress = Progress::new((blocks * e.episodes) as u64);
+    for seed in 0..e.seeds {
+        let priors = if cfg.meta_learning() {
+            progress
+                .run
+                .set_message(format!("seed {seed}: meta-training"));
+            Some(priors_for(
+                &cfg,
+                seed,
+                &shape,
+                &a.out.join(format!("priors-seed{seed}.pacoh")),
+            )?)
+        } else {
+            None
+        };
+        for (ti, task) in test_tasks(e, seed).iter().enumerate() {
+            for &kind in &e.agents {
+                let agent = kind.name();
+                let done = |r: &Row| r.seed == seed && &r.task == task && r.agent == agent;
+                if rows.iter().filter(|r| done(r)).count() == e.episodes {
+                    progress.run.inc(e.episodes as u64);
+                    continue;
+                }
+                // A partial block is run again from its first episode.
+                rows.retain(|r| !done(r));
+                let coords = (Seeds::new(seed), ti, task.as_str());
+                let new = run_block(&cfg, kind, coords, priors.as_ref(), &progress, |r| {
+                    progress.run.inc(1);
+                    progress.run.set_message(format!(
+                        "seed {seed} {task} {agent} ep {}: {:.2}",
+                        r.episode, r.ret
+                    ));
+                    let sac = if r.policy_seconds > 0.0 {
+                        format!(", SAC before it {:.1} s", r.policy_seconds)
+                    } else {
+                        String::new()
+                    };
+                    progress.println(&format!(
+                        "seed {seed} task {task} {agent}: episode {} return {:.2} ({} steps, {:.1} s, re-fit {:.1} s{sac})",
+                        r.episode, r.ret, r.steps, r.seconds, r.fit_seconds
+                    ));
+                })?;
+                rows.extend(new);
+                write_atomically(&episodes_path, rows_csv(&e.env, &rows).as_bytes())?;
+            }
+        }
+    }
+    progress.finish();
+    write_summary(&cfg, &a.out, &rows)
+}
