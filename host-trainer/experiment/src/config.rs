@@ -188,7 +188,7 @@ pub struct ExperimentConfig {
 
 impl Default for ExperimentConfig {
     /// Small networks and particle counts the car's firmware can run (2×32, K = 3 × L = 3), the reference's
-    /// RL settings otherwise (`reference/algorithm-anchors.md` §0.1), short runs.
+    /// RL settings otherwise, short runs.
     fn default() -> Self {
         Self {
             experiment: ExperimentSection::default(),

@@ -17,6 +17,11 @@
 //! - [`config`]: the learners' TOML configuration; [`report`]: SVG plots of predictions and returns.
 //!
 //! The crate graph and the data flow are described in the repository's `ARCHITECTURE.md`.
+//!
+//! The papers the docs refer to: "the PACOH-RL paper" is "Data-Efficient Task Generalization via
+//! Probabilistic Model-based Meta Reinforcement Learning" (A. Bhardwaj, J. Rothfuss, B. Sukhija, Y. As,
+//! M. Hutter, S. Coros, A. Krause, 2024); "the PACOH paper" is "PACOH: Bayes-Optimal Meta-Learning with
+//! PAC-Guarantees" (J. Rothfuss, V. Fortuin, M. Josifoski, A. Krause, 2021).
 
 pub mod bayes;
 pub mod config;

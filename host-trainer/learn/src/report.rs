@@ -1,5 +1,5 @@
 //! SVG plots of results (plotters, SVG backend): the calibration curve of a meta-test, a 1-D posterior's
-//! predictive distribution with its data, and the return curves of an experiment (seed 1 Fig. 2). Written atomically, like every other output.
+//! predictive distribution with its data, and the return curves of an experiment (Fig. 2 of the PACOH-RL paper). Written atomically, like every other output.
 
 use std::path::Path;
 
@@ -202,7 +202,7 @@ pub fn predictions_svg(
 /// One agent's curve: its name and `(episode, mean, std)` points.
 pub type Curve = (String, Vec<(usize, f64, f64)>);
 
-/// Return per episode, one line per agent with a ±std band (seed 1 Fig. 2).
+/// Return per episode, one line per agent with a ±std band (Fig. 2 of the PACOH-RL paper).
 pub fn returns_svg(path: &Path, curves: &[Curve], title: &str) -> Result<()> {
     let pts = curves.iter().flat_map(|(_, c)| c.iter());
     let (mut lo, mut hi, mut last) = (f64::MAX, f64::MIN, 1usize);

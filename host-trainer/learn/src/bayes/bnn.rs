@@ -1,4 +1,4 @@
-//! BNN posteriors by SVGD (seed 1 §III): L particles, each a network plus its likelihood log-std, moved by
+//! BNN posteriors by SVGD (the PACOH-RL paper §III): L particles, each a network plus its likelihood log-std, moved by
 //! eq. (1) towards `p(θ | D) ∝ p(D | θ)^τ · P(θ)`.
 //!
 //! A particle is one flat vector `θ = [network parameters (training layout, see [`crate::numerics::net`]) | log σ per
@@ -10,7 +10,7 @@
 //!
 //! with `c(n) = 1/n` (the reference's BNN: exactly the log-posterior divided by `n`, the prior term scaled
 //! by the **dataset** size, not the minibatch size as in the reference's RL agent) or `1/√n` (the tempered
-//! posterior `p(D|θ)^{1/√n} P(θ)` of seed 1 §IV, `prior_scaling = "sqrt-dataset-size"`), and the prior weight `w`
+//! posterior `p(D|θ)^{1/√n} P(θ)` of the PACOH-RL paper §IV, `prior_scaling = "sqrt-dataset-size"`), and the prior weight `w`
 //! (0.1). The prior is a fixed isotropic Gaussian, or, after meta-learning, particle `l` of group `k` uses
 //! the `k`-th meta-learned prior (`K·L` particles in all).
 
@@ -35,7 +35,7 @@ use crate::numerics::optim::{Adam, AdamConfig};
 pub enum PriorScaling {
     /// `1/n`: the log-posterior divided by the dataset size (the reference's regression BNN).
     DatasetSize,
-    /// `1/√n`: the tempered posterior `p(D|θ)^{1/√n} P(θ)` (seed 1 §IV).
+    /// `1/√n`: the tempered posterior `p(D|θ)^{1/√n} P(θ)` (the PACOH-RL paper §IV).
     SqrtDatasetSize,
 }
 
@@ -59,7 +59,7 @@ pub struct PosteriorConfig {
     pub particles_per_prior: usize,
     /// Particles of the BNN with the fixed prior (no meta-learning).
     pub particles: usize,
-    /// Weight of SVGD's repulsion term (1: eq. (1) of seed 1; see [`crate::bayes::svgd::weighted_direction`]).
+    /// Weight of SVGD's repulsion term (1: eq. (1) of the PACOH-RL paper; see [`crate::bayes::svgd::weighted_direction`]).
     pub repulsion: f64,
     /// Std of the fixed isotropic prior over the network parameters.
     pub prior_std: f64,
@@ -244,7 +244,7 @@ impl Posterior {
         ParticlePredictions { means, stds }
     }
 
-    /// The dynamics model's predictive mean and epistemic std of the next state (seed 1 §III: mean and
+    /// The dynamics model's predictive mean and epistemic std of the next state (the PACOH-RL paper §III: mean and
     /// population std of the particles' predictions; a delta-state model adds the state) for `n` points:
     /// `states` `n × d_s` and `actions` `n × d_a`, row-major, data units; `mean` and `std` `n × d_s`.
     /// Every particle's network runs on the whole batch at once (rayon across particles).

@@ -1,4 +1,4 @@
-//! PACOH-NN (seed 1 §IV, eq. (2)): meta-learns K Gaussian priors over the network parameters and the
+//! PACOH-NN (the PACOH-RL paper §IV, eq. (2)): meta-learns K Gaussian priors over the network parameters and the
 //! likelihood log-std from a handful of tasks, by SVGD over the K prior particles.
 //!
 //! A prior particle is `φ_k = [mean (D) | log-variance (D)]` over the posterior particle vector

@@ -1,4 +1,4 @@
-//! Stein variational gradient descent: the update of seed 1, eq. (1), with an RBF kernel.
+//! Stein variational gradient descent: the update of eq. (1) of the PACOH-RL paper (Bhardwaj et al., 2024), with an RBF kernel.
 //!
 //! For particles `x_1 … x_N` with scores `s_j = ∇ log p(x_j)`, the direction for particle `i` is
 //!

@@ -1,8 +1,8 @@
-//! Soft Actor-Critic on a learned dynamics model (PACOH-RL-SAC and MBPO, seed 1 §IV "Model-based control"):
+//! Soft Actor-Critic on a learned dynamics model (PACOH-RL-SAC and MBPO, the PACOH-RL paper §IV "Model-based control"):
 //! the policy search that replaces iCEM where the controller must be cheap, such as on the car's Cortex-M4F.
 //!
 //! SAC here is Stable-Baselines3's SAC, which the reference uses (`lib/algorithms/sb3_sac.py`), written by
-//! hand over the batched MLPs of [`crate::numerics::net`] (no autodiff, DESIGN.md):
+//! hand over the batched MLPs of [`crate::numerics::net`] (no autodiff, see ARCHITECTURE.md):
 //!
 //! - **Actor**: an MLP from the standardised observation to `2·m` outputs, the means `μ` and log-stds `ℓ` of a
 //!   diagonal Gaussian over `u ∈ ℝ^m` (ℓ clamped to [[`LOG_STD_MIN`], [`LOG_STD_MAX`]], with the clamp's zero
@@ -57,7 +57,7 @@
 //! γ 0.99, τ 0.005, automatic α, 32 parallel model envs of 32 steps (20 for the car), and 40k gradient steps
 //! (250k for the car). Our actor defaults to 2×64: it runs on the Cortex-M4F, where a 400×400 actor would
 //! cost ~165k multiply-accumulates per step and 650 KB of flash, against ~4.7k and 19 KB at 2×64
-//! (DESIGN.md's budgets). The critics never leave the host, but their cost dominates training (six forward
+//! (the budgets in ARCHITECTURE.md). The critics never leave the host, but their cost dominates training (six forward
 //! and four backward passes per step), so they default to 2×128, which is ample for state dimensions of 3
 //! to 6. Swish is not among the activations of the image format, so ReLU (SB3's default) it is.
 //!
