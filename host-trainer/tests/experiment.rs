@@ -97,9 +97,25 @@ fn every_agent_runs_and_the_results_are_reproducible() {
 fn unknown_agents_and_envs_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();
-    let e = run(
-        Cli::try_parse_from(["pacoh", "experiment", "--agents", "magic", "--out", out]).unwrap(),
-    )
+    // An agent name is parsed once, on the command line (listing the valid ones) or from the TOML file.
+    let e = Cli::try_parse_from(["pacoh", "experiment", "--agents", "magic", "--out", out])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("magic") && e.contains("pacoh-rl-greedy") && e.contains("oracle"),
+        "{e}"
+    );
+    let cfg = dir.path().join("magic.toml");
+    std::fs::write(&cfg, "[experiment]\nagents = [\"pacoh-rl\", \"magic\"]\n").unwrap();
+    let e = run(Cli::try_parse_from([
+        "pacoh",
+        "experiment",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out,
+    ])
+    .unwrap())
     .unwrap_err();
     assert!(format!("{e:#}").contains("unknown agent 'magic'"), "{e:#}");
     let e =
@@ -389,4 +405,16 @@ fn the_action_cost_reaches_the_plant_and_the_planner() {
     // The same seeds: only the action term differs, and a heavy one costs return.
     assert_ne!(free, costly);
     assert!(costly[0] < free[0], "{costly:?} vs {free:?}");
+}
+
+#[test]
+fn help_lists_every_agent_with_its_line() {
+    let help = Cli::try_parse_from(["pacoh", "experiment", "--help"])
+        .unwrap_err()
+        .to_string();
+    for &k in pacoh_experiment::agents::AgentKind::ALL {
+        let line = format!("- {}:", k.name());
+        assert!(help.contains(&line), "{line} missing in\n{help}");
+        assert!(help.contains(k.spec().about()), "{k}'s line missing");
+    }
 }

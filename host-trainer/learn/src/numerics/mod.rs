@@ -2,7 +2,7 @@
 //!
 //! - [`matmul`]: packing-free register-blocked products at the small shapes of these networks;
 //! - [`net`]: the batched MLP (shape, forward, hand-written backward over [`matmul`]);
-//! - [`optim`]: Adam;
+//! - [`optim`]: the Adam optimiser;
 //! - [`density`]: Gaussian log-densities and the learned-std likelihood;
 //! - [`normal`]: fast standard-normal `f32` draws.
 

@@ -1,15 +1,12 @@
-//! The learning subcommands of `pacoh`: `meta-train`, `adapt`, `eval`, `meta-eval`, `gen-data`.
-//!
-//! `meta-train`, `adapt` and `meta-eval` take `--config` and `--seed`, give the same numbers for the same
-//! seed, show a progress bar on a terminal, and write the resolved configuration next to their output
-//! (`<output>.config.toml`; for `meta-eval`, next to its `--out` file). Every output is written atomically.
+//! `pacoh meta-train`, `adapt`, `eval` and `meta-eval`: PACOH-NN priors from a dataset's tasks, a posterior
+//! on a target task (from the priors or a fixed prior), its scores on test data, and the meta-test over many
+//! tasks (adapt to each task's context points, score on its query points).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use clap::Args;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -18,31 +15,10 @@ use serde_json::json;
 use pacoh_learn::bayes::bnn::Posterior;
 use pacoh_learn::bayes::metrics::{self, Metrics};
 use pacoh_learn::bayes::pacoh::{self, Priors};
-use pacoh_learn::config::Config;
-use pacoh_learn::data::sinusoid::{self, SinusoidSpec};
-use pacoh_learn::data::{self, Dataset};
+use pacoh_learn::data::{self};
 use pacoh_learn::formats::model_file;
 
-/// Options every learning command shares.
-#[derive(Debug, Args)]
-pub struct Common {
-    /// TOML configuration (every hyperparameter; absent keys keep the reference's defaults).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Seed of every random draw (overrides the configuration's `seed`).
-    #[arg(long)]
-    pub seed: Option<u64>,
-}
-
-impl Common {
-    fn resolve(&self) -> Result<Config> {
-        let mut cfg = Config::load(self.config.as_deref())?;
-        if let Some(s) = self.seed {
-            cfg.seed = s;
-        }
-        Ok(cfg)
-    }
-}
+use super::{Common, bar, check_fits, pick_task, show_paths, sibling, tick};
 
 /// `pacoh meta-train`.
 #[derive(Debug, Args)]
@@ -83,39 +59,6 @@ pub struct AdaptArgs {
     /// SVGD steps (overrides adapt.iterations).
     #[arg(long)]
     pub iterations: Option<usize>,
-    #[command(flatten)]
-    #[allow(missing_docs)]
-    pub common: Common,
-}
-
-/// `pacoh train-policy`.
-#[derive(Debug, Args)]
-pub struct TrainPolicyArgs {
-    /// The dynamics model: a posterior file from `pacoh adapt` (a delta-state model: observation + action →
-    /// change of the observation).
-    #[arg(long)]
-    pub model: PathBuf,
-    /// The target task's data (CSV or the car's `.pcohlog` logs): its observations are the start states of
-    /// the model rollouts.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Which task of the data (by its `task` label) when it holds several.
-    #[arg(long)]
-    pub task: Option<String>,
-    /// The environment whose reward the policy maximises: car, pendulum, sparse-pendulum, cartpole,
-    /// sparse-cartpole.
-    #[arg(long, default_value = "car")]
-    pub env: String,
-    /// Output policy file.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Gradient steps (overrides sac.gradient_steps).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// After training, drive the simulated plant with this task (e.g. `slick-slick-200g-fast`) for one episode
-    /// with the deterministic policy and print its return.
-    #[arg(long)]
-    pub eval_task: Option<String>,
     #[command(flatten)]
     #[allow(missing_docs)]
     pub common: Common,
@@ -174,103 +117,6 @@ pub struct MetaEvalArgs {
     #[command(flatten)]
     #[allow(missing_docs)]
     pub common: Common,
-}
-
-/// `pacoh gen-data`.
-#[derive(Debug, Subcommand)]
-pub enum GenData {
-    /// The PACOH paper's sinusoid benchmark: meta_train.csv, meta_test_context.csv, meta_test_query.csv and
-    /// the tasks' parameters.
-    Sinusoid {
-        /// Output directory (created if needed).
-        #[arg(long)]
-        out: PathBuf,
-        /// Seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Meta-training tasks.
-        #[arg(long, default_value_t = 20)]
-        train_tasks: usize,
-        /// Points per meta-training task.
-        #[arg(long, default_value_t = 5)]
-        train_points: usize,
-        /// Meta-test tasks.
-        #[arg(long, default_value_t = 100)]
-        test_tasks: usize,
-        /// Context points per meta-test task.
-        #[arg(long, default_value_t = 5)]
-        context_points: usize,
-        /// Query points per meta-test task.
-        #[arg(long, default_value_t = 100)]
-        query_points: usize,
-    },
-}
-
-fn bar(len: usize, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(len as u64);
-    let style = ProgressStyle::with_template(
-        "{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}",
-    )
-    .map(|s| s.progress_chars("=> "));
-    if let Ok(s) = style {
-        pb.set_style(s);
-    }
-    pb.set_prefix(what.to_string());
-    pb
-}
-
-/// Updates a step progress bar every `every` steps (drawing on every step would cost more than the step).
-fn tick(pb: &ProgressBar, step: usize, total: usize, msg: impl FnOnce() -> String) {
-    let every = (total / 200).max(1);
-    if step.is_multiple_of(every) || step + 1 == total {
-        pb.set_position(step as u64 + 1);
-        pb.set_message(msg());
-    }
-}
-
-/// `path` with `suffix` appended to its file name (`priors.pacoh` → `priors.pacoh.step5000`).
-pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(suffix);
-    path.with_file_name(name)
-}
-
-fn show_paths(paths: &[PathBuf]) -> String {
-    paths
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-/// Checks that a dataset fits a model: input and output dimensions, and what the outputs are.
-fn check_fits(
-    d: &Dataset,
-    shape: &pacoh_learn::numerics::net::MlpShape,
-    target: pacoh_core::Target,
-    what: &Path,
-) -> Result<()> {
-    let (input, output) = (shape.input_dim, shape.output_dim);
-    if d.input_dim() != input || d.output_dim() != output {
-        bail!(
-            "{} has {} inputs and {} outputs, the model {input} and {output}",
-            what.display(),
-            d.input_dim(),
-            d.output_dim()
-        );
-    }
-    if d.target != target {
-        bail!(
-            "{}: the data's outputs are {}, the model's {}",
-            what.display(),
-            d.target.name(),
-            target.name()
-        );
-    }
-    Ok(())
 }
 
 /// Runs `pacoh meta-train`.
@@ -386,28 +232,6 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn pick_task(d: &Dataset, label: Option<&str>, file: &Path) -> Result<usize> {
-    match label {
-        Some(l) => d
-            .tasks
-            .iter()
-            .position(|t| t.label == l)
-            .with_context(|| format!("{}: no task {l:?}", file.display())),
-        None if d.tasks.len() == 1 => Ok(0),
-        None => bail!(
-            "{} holds {} tasks; choose one with --task (labels: {})",
-            file.display(),
-            d.tasks.len(),
-            d.tasks
-                .iter()
-                .take(10)
-                .map(|t| t.label.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    }
-}
-
 /// Runs `pacoh adapt`.
 pub fn adapt(a: &AdaptArgs) -> Result<()> {
     let mut cfg = a.common.resolve()?;
@@ -454,86 +278,6 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
         total,
         cpath.display()
     );
-    Ok(())
-}
-
-/// `pacoh train-policy`: SAC on the posterior's model (`[sac]` of the configuration), rollouts from the
-/// target data's observations, the policy saved with the resolved configuration next to it.
-pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
-    let mut cfg = a.common.resolve()?;
-    if let Some(n) = a.steps {
-        cfg.sac.gradient_steps = n;
-        cfg.check()?;
-    }
-    let post = model_file::load_posterior(&a.model)?;
-    let plant = firmware_sim::plant::by_name(&a.env, None)?;
-    // Check the evaluation task before the training, not after it.
-    let mut eval_plant = a
-        .eval_task
-        .as_deref()
-        .map(|t| firmware_sim::plant::by_name(&a.env, Some(t)))
-        .transpose()?;
-    let (ds, da) = (plant.obs_dim(), plant.action_dim());
-    if post.target != pacoh_core::Target::Delta
-        || post.shape.output_dim != ds
-        || post.shape.input_dim != ds + da
-    {
-        bail!(
-            "{} is not a dynamics model of {} ({} observations + {} actions → change of the observation); it maps {} → {} ({})",
-            a.model.display(),
-            a.env,
-            ds,
-            da,
-            post.shape.input_dim,
-            post.shape.output_dim,
-            post.target.name()
-        );
-    }
-    let data = data::read_paths(std::slice::from_ref(&a.data))?;
-    let ti = pick_task(&data, a.task.as_deref(), &a.data)?;
-    check_fits(&data, &post.shape, post.target, &a.data)?;
-    let starts: Vec<Vec<f32>> = data.tasks[ti]
-        .x
-        .chunks_exact(ds + da)
-        .map(|row| row[..ds].to_vec())
-        .collect();
-    let env = pacoh_learn::policy::sac::EnvSpec::unit_actions(
-        plant.reward_task(),
-        post.norm.input_mean[..ds].to_vec(),
-        post.norm.input_std[..ds].to_vec(),
-    );
-    let total = cfg.sac.gradient_steps;
-    let pb = bar(total, "sac");
-    let t0 = Instant::now();
-    let policy = pacoh_learn::policy::sac::train(&post, &env, &starts, &cfg.sac, cfg.seed, |st| {
-        tick(&pb, st.step, total, || {
-            format!(
-                "critic {:.3} actor {:.3} α {:.3} rollout reward {:.2}",
-                st.critic_loss, st.actor_loss, st.alpha, st.rollout_reward
-            )
-        })
-    })?;
-    pb.finish_and_clear();
-    let secs = t0.elapsed().as_secs_f64();
-    model_file::save_policy(&a.out, &policy)?;
-    let cpath = cfg.write_next_to(&a.out)?;
-    println!(
-        "wrote {} (actor {} → {:?} → {} actions, {} gradient steps in {secs:.1} s from {} start states); config {}",
-        a.out.display(),
-        ds,
-        policy.shape.hidden,
-        da,
-        total,
-        starts.len(),
-        cpath.display()
-    );
-    if let (Some(task), Some(p)) = (&a.eval_task, eval_plant.as_mut()) {
-        let ret = pacoh_experiment::plants::rollout_return(&policy, p.as_mut(), cfg.seed);
-        println!(
-            "one episode on the simulated {} ({task}): return {ret:.2}",
-            a.env
-        );
-    }
     Ok(())
 }
 
@@ -748,41 +492,4 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Runs `pacoh gen-data`.
-pub fn gen_data(g: &GenData) -> Result<()> {
-    match g {
-        GenData::Sinusoid {
-            out,
-            seed,
-            train_tasks,
-            train_points,
-            test_tasks,
-            context_points,
-            query_points,
-        } => {
-            let spec = SinusoidSpec {
-                train_tasks: *train_tasks,
-                train_points: *train_points,
-                test_tasks: *test_tasks,
-                context_points: *context_points,
-                query_points: *query_points,
-            };
-            if [
-                spec.train_tasks,
-                spec.train_points,
-                spec.test_tasks,
-                spec.context_points,
-                spec.query_points,
-            ]
-            .contains(&0)
-            {
-                bail!("every task and point count must be at least 1");
-            }
-            let files = sinusoid::generate(out, &spec, *seed)?;
-            println!("wrote {} in {}", files.join(", "), out.display());
-            Ok(())
-        }
-    }
 }

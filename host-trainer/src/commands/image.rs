@@ -1,0 +1,394 @@
+//! `pacoh build-image`, `inspect` and `predict`: model images for the car's firmware, from a posterior (and a
+//! SAC policy) or at random, their validation and summary, and a prediction with the firmware's own code.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use pacoh_core::ModelImage;
+use pacoh_core::image::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
+use pacoh_core::presets::{PRESETS, Preset};
+use serde_json::json;
+
+use pacoh_learn::formats::{export, images, model_file};
+use pacoh_learn::numerics::net::ActivationName as ActivationArg;
+use pacoh_learn::util::fs::{read_file, write_atomically};
+
+/// The options of `pacoh build-image`.
+#[derive(Debug, Args)]
+pub struct BuildImageArgs {
+    /// A posterior file from `pacoh adapt`: its particles, normalisation and likelihood stds.
+    #[arg(long, conflicts_with = "random", required_unless_present = "random")]
+    pub model: Option<PathBuf>,
+    /// With --model: a policy file from `pacoh train-policy`; its actor goes into the image (format
+    /// version 2) and the car runs it instead of planning. It must fit the model (observations → actions).
+    #[arg(long, requires = "model")]
+    pub policy: Option<PathBuf>,
+    /// Draw the weights at random (Glorot-uniform, independently per particle).
+    #[arg(long)]
+    pub random: bool,
+    /// With --random: seed of the random weights (the same seed always gives the same image).
+    #[arg(long, default_value_t = 0, conflicts_with = "model")]
+    pub seed: u64,
+    /// With --random: one of the firmware's architectures, car-2x32 or car-2x64 (two hidden layers of
+    /// 32 or 64 units).
+    #[arg(long, default_value = "car-2x32", conflicts_with = "model")]
+    pub arch: String,
+    /// With --random: hidden-layer activation.
+    #[arg(long, value_enum, default_value = "relu", conflicts_with = "model")]
+    pub activation: ActivationArg,
+    /// With --random: also store a constant aleatoric std (normalised units, > 0) for every particle
+    /// and output.
+    #[arg(long, allow_negative_numbers = true, conflicts_with = "model")]
+    pub aleatoric_std: Option<f32>,
+    /// Output file (written atomically: nothing is left behind on failure).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The options of `pacoh inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// The image, priors or posterior file.
+    pub file: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The options of `pacoh predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// The image file.
+    pub file: PathBuf,
+    /// Comma-separated input values: the state then the action (s1,…,s6,a1,a2 for the car).
+    #[arg(long, allow_hyphen_values = true)]
+    pub input: String,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `pacoh build-image`.
+pub fn build_image(a: &BuildImageArgs) -> Result<()> {
+    match &a.model {
+        Some(model) => from_posterior(model, a.policy.as_deref(), &a.out),
+        None => random_image(a),
+    }
+}
+
+/// The image of the posterior in `model` (with the actor of the policy in `policy`).
+fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()> {
+    let post = model_file::load_posterior(model)?;
+    let bytes = match &policy {
+        None => export::posterior_image(&post)?,
+        Some(path) => {
+            let pol = model_file::load_policy(path)?;
+            let ds = post.shape.output_dim;
+            let da = post.shape.input_dim.saturating_sub(ds);
+            if post.target != pacoh_core::Target::Delta
+                || pol.state_dim != ds
+                || pol.action_dim != da
+            {
+                bail!(
+                    "{} is a policy for {} observations → {} actions; the model {} has {ds} → {da}",
+                    path.display(),
+                    pol.state_dim,
+                    pol.action_dim,
+                    model.display()
+                );
+            }
+            // The car standardises the actor's input with the image's (the model's) normalisation.
+            let pol = pol.renormalized(&post.norm.input_mean[..ds], &post.norm.input_std[..ds])?;
+            let (shape, params) = pol.deploy_network();
+            export::image_with_actor(
+                &post,
+                Some(export::ActorExport {
+                    shape: &shape,
+                    params: &params,
+                    low: &pol.low,
+                    high: &pol.high,
+                }),
+            )?
+        }
+    };
+    let image = ModelImage::parse(&bytes)?;
+    write_atomically(out, &bytes)?;
+    println!(
+        "wrote {} ({} bytes, format version {}): {}, firmware preset: {}{}",
+        out.display(),
+        bytes.len(),
+        image.version(),
+        image.arch(),
+        Preset::of(image.arch()).map_or("none", |p| p.name),
+        image.actor().map_or(String::new(), |a| format!(
+            "; SAC actor {}{}",
+            a.arch,
+            if pacoh_core::presets::is_car_actor(&image) {
+                " (the car runs it instead of planning)"
+            } else {
+                ""
+            }
+        ))
+    );
+    Ok(())
+}
+
+/// An untrained image of one of the firmware's architectures.
+fn random_image(a: &BuildImageArgs) -> Result<()> {
+    let BuildImageArgs {
+        seed,
+        arch,
+        activation,
+        aleatoric_std,
+        out,
+        ..
+    } = a;
+    let (seed, activation, aleatoric_std) = (*seed, *activation, *aleatoric_std);
+    let preset = Preset::by_name(arch).with_context(|| {
+        format!(
+            "unknown --arch {arch:?}; the firmware supports {}",
+            PRESETS.map(|p| p.name).join(", ")
+        )
+    })?;
+    if let Some(s) = aleatoric_std.filter(|s| !(s.is_finite() && *s > 0.0)) {
+        bail!("--aleatoric-std must be a finite number > 0, got {s}");
+    }
+    let arch = preset.arch(activation.into());
+    let bytes = images::random_image(&arch, seed, aleatoric_std)?;
+    write_atomically(out, &bytes)?;
+    println!(
+        "wrote {} ({} bytes): {arch}, seed {seed}",
+        out.display(),
+        bytes.len()
+    );
+    Ok(())
+}
+
+/// Runs `pacoh inspect`.
+pub fn inspect(a: &InspectArgs) -> Result<()> {
+    let (file, json) = (&a.file, a.json);
+    let bytes = read_file(file)?;
+    if bytes.starts_with(&model_file::PRIORS_MAGIC)
+        || bytes.starts_with(&model_file::POSTERIOR_MAGIC)
+        || bytes.starts_with(&model_file::POLICY_MAGIC)
+    {
+        let v = model_file::summary(&bytes).with_context(|| file.display().to_string())?;
+        if json {
+            println!("{}", serde_json::to_string_pretty(&v)?);
+        } else {
+            println!("{}: {}", file.display(), model_file::summary_text(&v));
+        }
+        return Ok(());
+    }
+    let image = ModelImage::parse(&bytes)
+        .with_context(|| format!("{} is not a valid image", file.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&inspect_json(&image))?);
+    } else {
+        print!("{}", inspect_text(file, &image));
+    }
+    Ok(())
+}
+
+/// Runs `pacoh predict`.
+pub fn predict(a: &PredictArgs) -> Result<()> {
+    let (file, input, json) = (&a.file, &a.input, a.json);
+    let bytes = read_file(file)?;
+    let image = ModelImage::parse(&bytes)
+        .with_context(|| format!("{} is not a valid image", file.display()))?;
+    let x = parse_input(input)?;
+    let p = images::predict(&image, &x)?;
+    if json {
+        let v = json!({
+            "input": x,
+            "mean": p.mean,
+            "epistemic_std": p.epistemic_std,
+            "aleatoric_std": p.aleatoric_std,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("output      mean   epistemic_std   aleatoric_std");
+        for o in 0..p.mean.len() {
+            let ale = p
+                .aleatoric_std
+                .as_ref()
+                .map_or("-".to_string(), |a| format!("{:.6}", a[o]));
+            println!(
+                "{o:>6} {:>9.6} {:>15.6} {:>15}",
+                p.mean[o], p.epistemic_std[o], ale
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Parses `v1,v2,…` into finite numbers.
+fn parse_input(s: &str) -> Result<Vec<f32>> {
+    s.split(',')
+        .map(|t| {
+            let v: f32 = t
+                .trim()
+                .parse()
+                .with_context(|| format!("--input: {t:?} is not a number"))?;
+            if !v.is_finite() {
+                bail!("--input: {t:?} is not finite");
+            }
+            Ok(v)
+        })
+        .collect()
+}
+
+fn section_name(kind: u16) -> &'static str {
+    match kind {
+        SECTION_ENSEMBLE => "ensemble-weights",
+        SECTION_ALEATORIC => "aleatoric-std",
+        pacoh_core::image::SECTION_ACTOR => "sac-actor",
+        _ => "unknown",
+    }
+}
+
+fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
+    let a = image.arch();
+    let h = image.header();
+    let mut offset = image.payload_offset();
+    let sections: Vec<_> = h
+        .sections
+        .iter()
+        .map(|s| {
+            let v = json!({"kind": s.kind, "name": section_name(s.kind), "offset": offset, "bytes": s.len});
+            offset += s.len as usize;
+            v
+        })
+        .collect();
+    json!({
+        "valid": true,
+        "format": "PCOH",
+        "version": image.version(),
+        "total_bytes": image.total_len(),
+        "payload_offset": image.payload_offset(),
+        "crc32c": format!("{:#010x}", image.crc()),
+        "crc_ok": true,
+        "arch": {
+            "input_dim": a.input_dim,
+            "output_dim": a.output_dim,
+            "state_dim": a.state_dim(),
+            "width": a.width,
+            "depth": a.depth,
+            "activation": a.activation.name(),
+            "particles": a.particles,
+            "target": a.target.name(),
+            "firmware_preset": Preset::of(a).map(|p| p.name),
+        },
+        "params_per_particle": a.params_per_particle(),
+        "params_total": a.params_per_particle() * usize::from(a.particles),
+        "macs_per_particle": a.macs_per_particle(),
+        "macs_per_ensemble_forward": a.macs_per_particle() * usize::from(a.particles),
+        "normalization": {
+            "input_mean": h.norm.input_mean.as_slice(),
+            "input_std": h.norm.input_std.as_slice(),
+            "output_mean": h.norm.output_mean.as_slice(),
+            "output_std": h.norm.output_std.as_slice(),
+        },
+        "sections": sections,
+        "actor": image.actor().map(|act| {
+            let x = act.arch;
+            json!({
+                "state_dim": x.state_dim,
+                "action_dim": x.action_dim,
+                "width": x.width,
+                "depth": x.depth,
+                "activation": x.activation.name(),
+                "params": x.params(),
+                "macs": x.params() - usize::from(x.width) * usize::from(x.depth) - usize::from(x.action_dim),
+                "low": act.low.iter().collect::<Vec<_>>(),
+                "high": act.high.iter().collect::<Vec<_>>(),
+                "car_firmware_runs_it": pacoh_core::presets::is_car_actor(image),
+            })
+        }),
+    })
+}
+
+fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
+    let a = image.arch();
+    let h = image.header();
+    let p = usize::from(a.particles);
+    let mut s = format!(
+        "{}: valid PACOH model image, format version {}, {} bytes\n",
+        file.display(),
+        image.version(),
+        image.total_len()
+    );
+    s += &format!("architecture   {a}\n");
+    s += &format!(
+        "  inputs {} (state {} + action {}), outputs {}, {} hidden layers of {}, {}, {} particles, predicts {}\n",
+        a.input_dim,
+        a.state_dim(),
+        usize::from(a.input_dim) - a.state_dim(),
+        a.output_dim,
+        a.depth,
+        a.width,
+        a.activation.name(),
+        a.particles,
+        a.target.name()
+    );
+    s += &format!(
+        "  firmware preset: {}\n",
+        Preset::of(a).map_or("none (no firmware build runs it)", |p| p.name)
+    );
+    s += &format!(
+        "parameters     {} per particle, {} in all\n",
+        a.params_per_particle(),
+        a.params_per_particle() * p
+    );
+    s += &format!(
+        "MACs           {} per particle, {} per ensemble forward\n",
+        a.macs_per_particle(),
+        a.macs_per_particle() * p
+    );
+    s += &format!(
+        "layout         header {} bytes, payload at offset {}\n",
+        image.payload_offset(),
+        image.payload_offset()
+    );
+    let mut offset = image.payload_offset();
+    for sec in &h.sections {
+        s += &format!(
+            "  section {} ({}): {} bytes at offset {}\n",
+            sec.kind,
+            section_name(sec.kind),
+            sec.len,
+            offset
+        );
+        offset += sec.len as usize;
+    }
+    let fmt = |v: &[f32]| {
+        v.iter()
+            .map(|x| format!("{x:.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    s += &format!(
+        "normalisation  input mean [{}], std [{}]\n               output mean [{}], std [{}]\n",
+        fmt(&h.norm.input_mean),
+        fmt(&h.norm.input_std),
+        fmt(&h.norm.output_mean),
+        fmt(&h.norm.output_std)
+    );
+    if let Some(act) = image.actor() {
+        s += &format!(
+            "SAC actor      {} ({} parameters), action bounds low [{}] high [{}]; {}\n",
+            act.arch,
+            act.arch.params(),
+            fmt(&act.low.iter().collect::<Vec<_>>()),
+            fmt(&act.high.iter().collect::<Vec<_>>()),
+            if pacoh_core::presets::is_car_actor(image) {
+                "the car firmware runs it instead of planning"
+            } else {
+                "no car firmware runs this actor"
+            }
+        );
+    }
+    s += &format!("CRC-32C        {:#010x} ok\n", image.crc());
+    s
+}
