@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Every check: formatting, lints, the host build and tests (the QEMU firmware tests among them), the
-# no_std build for the Cortex-M4F, and a bounded fuzz of the image decoder and of the car's protocol side.
+# Every check: formatting, lints, the host build and tests (the QEMU firmware tests and the numbers fixture
+# among them), the no_std build for the Cortex-M4F, the examples, and a bounded fuzz of the image decoder and
+# of the car's protocol side.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -17,6 +18,8 @@ step "docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 step "tests (host, and the firmware under QEMU)"
 cargo test --workspace
+step "examples (each asserts its result)"
+for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet -p pacoh-examples --example "$ex"; done
 step "bounded fuzz of the image decoder and of the car's protocol side (${PACOH_FUZZ_CASES:=100000} cases per property)"
 PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image --test device
 echo; echo "all checks passed"
