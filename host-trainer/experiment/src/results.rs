@@ -2,6 +2,7 @@
 //! over seeds and tasks (`summary.csv`), the return curves (`curves.csv`, `returns.svg`).
 
 use std::io::Write;
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
@@ -123,25 +124,92 @@ pub fn curve(rows: &[Row], agent: &str, episodes: usize) -> Vec<(usize, f64, f64
         .collect()
 }
 
-/// Writes `summary.csv` (mean returns per window, % of the oracle, first episode at 80 % of it, mean wall
-/// times), `curves.csv` and `returns.svg` from `rows`, and prints the summary table.
-pub fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]) -> Result<()> {
-    let e = &cfg.experiment;
-    let agents: Vec<&str> = e.agents.iter().map(|a| a.name()).collect();
+/// The mean of `v` (NaN when empty: a window without episodes, written as an empty cell).
+fn mean_of(v: impl Iterator<Item = f64>) -> f64 {
+    let (n, s) = v.fold((0usize, 0.0f64), |(n, s), x| (n + 1, s + x));
+    if n == 0 { f64::NAN } else { s / n as f64 }
+}
+
+/// A summary window: its column name and which episodes (from 1) it holds.
+type Window = (&'static str, Box<dyn Fn(usize) -> bool>);
+
+/// The summary windows: episode 1, episodes 1–5, the last episode.
+fn windows(last: usize) -> [Window; 3] {
+    [
+        ("episode_1", Box::new(|k| k == 1)),
+        ("episodes_1_5", Box::new(|k| k <= 5)),
+        ("final", Box::new(move |k| k == last)),
+    ]
+}
+
+/// One agent's line of the summary.
+struct AgentSummary<'a> {
+    agent: &'a str,
+    /// Mean return in each window.
+    means: [f64; 3],
+    /// Percent of the oracle's mean in each window (empty without a positive oracle return).
+    pcts: [String; 3],
+    /// The first episode whose mean return reaches 80 % of the oracle's mean over all its episodes.
+    first_80: Option<usize>,
+    /// Mean re-fit and SAC training times over the episodes that had them.
+    fit_seconds: f64,
+    policy_seconds: f64,
+}
+
+/// The summary of every agent of `agents` over `rows` (episodes 1..=`last`).
+fn summarize<'a>(agents: &[&'a str], rows: &[Row], last: usize) -> Vec<AgentSummary<'a>> {
     let oracle = AgentKind::Oracle.name();
-    // NaN for a window without episodes (a partial run): written as an empty cell.
-    let mean = |agent: &str, f: &dyn Fn(usize) -> bool| -> f64 {
-        let v: Vec<f64> = rows
-            .iter()
-            .filter(|r| r.agent == agent && f(r.episode))
-            .map(|r| r.ret)
-            .collect();
-        if v.is_empty() {
-            f64::NAN
-        } else {
-            v.iter().sum::<f64>() / v.len() as f64
-        }
+    let has_oracle = agents.contains(&oracle);
+    let mean = |agent: &str, f: &dyn Fn(usize) -> bool| {
+        mean_of(
+            rows.iter()
+                .filter(|r| r.agent == agent && f(r.episode))
+                .map(|r| r.ret),
+        )
     };
+    // Mean wall times: the re-fit after an episode, and the SAC training before one, over the episodes that
+    // had it (a SAC agent's exploration episode has none); one adaptation round of a SAC agent is the sum.
+    let mean_secs = |agent: &str, f: &dyn Fn(&Row) -> f64| {
+        let m = mean_of(
+            rows.iter()
+                .filter(|r| r.agent == agent)
+                .map(f)
+                .filter(|&t| t > 0.0),
+        );
+        if m.is_nan() { 0.0 } else { m }
+    };
+    let windows = windows(last);
+    let oracle_all = mean(oracle, &|_| true);
+    agents
+        .iter()
+        .map(|&agent| {
+            let means = windows.each_ref().map(|(_, f)| mean(agent, f.as_ref()));
+            let pcts = [0, 1, 2].map(|w| {
+                let o = mean(oracle, windows[w].1.as_ref());
+                // A percentage of a negative return says nothing: only for positive oracle returns.
+                if has_oracle && o > 1e-12 && means[w].is_finite() {
+                    format!("{:.1}", 100.0 * means[w] / o)
+                } else {
+                    String::new()
+                }
+            });
+            let first_80 = (has_oracle && oracle_all > 1e-12)
+                .then(|| (1..=last).find(|&k| mean(agent, &|j| j == k) >= 0.8 * oracle_all))
+                .flatten();
+            AgentSummary {
+                agent,
+                means,
+                pcts,
+                first_80,
+                fit_seconds: mean_secs(agent, &|r| r.fit_seconds),
+                policy_seconds: mean_secs(agent, &|r| r.policy_seconds),
+            }
+        })
+        .collect()
+}
+
+/// `summary.csv`.
+fn summary_csv(lines: &[AgentSummary<'_>], last: usize) -> String {
     let num = |v: f64| {
         if v.is_finite() {
             format!("{v:.3}")
@@ -149,48 +217,38 @@ pub fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]
             String::new()
         }
     };
-    let last = e.episodes;
-    let has_oracle = agents.contains(&oracle);
-    type Window = (&'static str, Box<dyn Fn(usize) -> bool>);
-    let windows: [Window; 3] = [
-        ("episode_1", Box::new(|k| k == 1)),
-        ("episodes_1_5", Box::new(|k| k <= 5)),
-        ("final", Box::new(move |k| k == last)),
-    ];
-    let mut sum = String::from("agent");
-    for (name, _) in &windows {
-        sum.push_str(&format!(",{name}"));
+    let names = windows(last).map(|(n, _)| n);
+    let mut csv = String::from("agent");
+    for n in names {
+        csv.push_str(&format!(",{n}"));
     }
-    for (name, _) in &windows {
-        sum.push_str(&format!(",{name}_pct_oracle"));
+    for n in names {
+        csv.push_str(&format!(",{n}_pct_oracle"));
     }
-    sum.push_str(",first_episode_80pct_oracle,mean_fit_seconds,mean_policy_seconds\n");
-    // Mean wall times: the re-fit after an episode, and the SAC training before one, over the episodes that
-    // had it (a SAC agent's exploration episode has none); one adaptation round of a SAC agent is the sum.
-    let mean_secs = |agent: &str, f: &dyn Fn(&Row) -> f64| -> f64 {
-        let v: Vec<f64> = rows
-            .iter()
-            .filter(|r| r.agent == agent)
-            .map(f)
-            .filter(|&t| t > 0.0)
-            .collect();
-        if v.is_empty() {
-            0.0
-        } else {
-            v.iter().sum::<f64>() / v.len() as f64
+    csv.push_str(",first_episode_80pct_oracle,mean_fit_seconds,mean_policy_seconds\n");
+    for s in lines {
+        csv.push_str(s.agent);
+        for v in s.means {
+            csv.push_str(&format!(",{}", num(v)));
         }
-    };
-    // The first episode whose mean return (over seeds and tasks) reaches 80 % of the oracle's mean return
-    // over all its episodes (only for a positive oracle return).
-    let oracle_all = mean(oracle, &|_| true);
-    let first_80 = |agent: &str| -> Option<usize> {
-        (has_oracle && oracle_all > 1e-12)
-            .then(|| (1..=last).find(|&k| mean(agent, &|j| j == k) >= 0.8 * oracle_all))
-            .flatten()
-    };
-    let mut out_txt = std::io::stdout().lock();
+        for p in &s.pcts {
+            csv.push_str(&format!(",{p}"));
+        }
+        csv.push_str(&format!(
+            ",{},{:.3},{:.3}\n",
+            s.first_80.map_or(String::new(), |k| k.to_string()),
+            s.fit_seconds,
+            s.policy_seconds
+        ));
+    }
+    csv
+}
+
+/// The summary as a table on stdout.
+fn print_table(lines: &[AgentSummary<'_>], last: usize) -> Result<()> {
+    let mut out = std::io::stdout().lock();
     writeln!(
-        out_txt,
+        out,
         "{:<16} {:>12} {:>14} {:>12} {:>10}   (mean return; % of the oracle; first episode at ≥ 80 % of it)",
         "agent",
         "episode 1",
@@ -198,62 +256,36 @@ pub fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]
         format!("episode {last}"),
         "≥ 80 %"
     )?;
-    for &agent in &agents {
-        let vals: Vec<f64> = windows
-            .iter()
-            .map(|(_, f)| mean(agent, f.as_ref()))
-            .collect();
-        let pcts: Vec<String> = windows
-            .iter()
-            .zip(&vals)
-            .map(|((_, f), v)| {
-                let o = mean(oracle, f.as_ref());
-                // A percentage of a negative return says nothing: only for positive oracle returns.
-                if has_oracle && o > 1e-12 && v.is_finite() {
-                    format!("{:.1}", 100.0 * v / o)
-                } else {
-                    String::new()
-                }
-            })
-            .collect();
-        sum.push_str(agent);
-        for v in &vals {
-            sum.push_str(&format!(",{}", num(*v)));
+    let cell = |v: f64, p: &str| {
+        if !v.is_finite() {
+            "–".to_string()
+        } else if p.is_empty() {
+            format!("{v:.2}")
+        } else {
+            format!("{v:.2} ({p}%)")
         }
-        for p in &pcts {
-            sum.push_str(&format!(",{p}"));
-        }
-        let reached = first_80(agent);
-        sum.push_str(&format!(
-            ",{},{:.3},{:.3}\n",
-            reached.map_or(String::new(), |k| k.to_string()),
-            mean_secs(agent, &|r| r.fit_seconds),
-            mean_secs(agent, &|r| r.policy_seconds)
-        ));
-        let cell = |v: f64, p: &str| {
-            if !v.is_finite() {
-                "–".to_string()
-            } else if p.is_empty() {
-                format!("{v:.2}")
-            } else {
-                format!("{v:.2} ({p}%)")
-            }
-        };
+    };
+    for s in lines {
         writeln!(
-            out_txt,
-            "{agent:<16} {:>12} {:>14} {:>12} {:>10}",
-            cell(vals[0], &pcts[0]),
-            cell(vals[1], &pcts[1]),
-            cell(vals[2], &pcts[2]),
-            reached.map_or("–".to_string(), |k| format!("ep. {k}"))
+            out,
+            "{:<16} {:>12} {:>14} {:>12} {:>10}",
+            s.agent,
+            cell(s.means[0], &s.pcts[0]),
+            cell(s.means[1], &s.pcts[1]),
+            cell(s.means[2], &s.pcts[2]),
+            s.first_80.map_or("–".to_string(), |k| format!("ep. {k}"))
         )?;
     }
-    write_atomically(&out.join("summary.csv"), sum.as_bytes())?;
+    Ok(())
+}
+
+/// `curves.csv` (mean and std over seeds per episode, the plotted numbers) and `returns.svg`.
+fn write_curves(cfg: &ExperimentConfig, agents: &[&str], out: &Path, rows: &[Row]) -> Result<()> {
+    let e = &cfg.experiment;
     let curves: Vec<pacoh_learn::report::Curve> = agents
         .iter()
         .map(|g| (g.to_string(), curve(rows, g, e.episodes)))
         .collect();
-    // The plotted curves as numbers: mean and std over seeds per episode.
     let mut csv = String::from("agent,episode,mean_return,std_over_seeds\n");
     for (agent, points) in &curves {
         for (k, m, sd) in points {
@@ -268,6 +300,19 @@ pub fn write_summary(cfg: &ExperimentConfig, out: &std::path::Path, rows: &[Row]
             "{}: return per episode (mean ± std over {} seeds)",
             e.env, e.seeds
         ),
+    )
+}
+
+/// Writes `summary.csv` (mean returns per window, % of the oracle, first episode at 80 % of it, mean wall
+/// times), `curves.csv` and `returns.svg` from `rows`, and prints the summary table.
+pub fn write_summary(cfg: &ExperimentConfig, out: &Path, rows: &[Row]) -> Result<()> {
+    let e = &cfg.experiment;
+    let agents: Vec<&str> = e.agents.iter().map(|a| a.name()).collect();
+    let lines = summarize(&agents, rows, e.episodes);
+    print_table(&lines, e.episodes)?;
+    write_atomically(
+        &out.join("summary.csv"),
+        summary_csv(&lines, e.episodes).as_bytes(),
     )?;
-    Ok(())
+    write_curves(cfg, &agents, out, rows)
 }
