@@ -87,8 +87,8 @@ pub struct ExperimentArgs {
     pub via_firmware: bool,
     /// Who plans in process: host (the trainer's batched planner) or device (the car's planner on the model
     /// image, as --via-firmware does).
-    #[arg(long, value_parser = ["host", "device"])]
-    pub planner: Option<String>,
+    #[arg(long, value_enum)]
+    pub planner: Option<PlannerPlace>,
     /// Output folder: episodes.csv (every episode; a rerun with the same folder resumes after the last
     /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
@@ -97,6 +97,16 @@ pub struct ExperimentArgs {
     /// interrupted run; the same options as the run).
     #[arg(long)]
     pub report: bool,
+}
+
+/// Who plans the episodes that run in process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerPlace {
+    /// The trainer's batched planner on the posterior (any environment and network).
+    Host,
+    /// The car's own planner on the exported model image (the car and the firmware's presets only).
+    Device,
 }
 
 /// The `[experiment]` section.
@@ -137,7 +147,7 @@ pub struct ExperimentSection {
     /// Who plans: `"host"` (the trainer's batched posterior objective, any environment and network) or
     /// `"device"` (the car's own planner, `pacoh_core::presets::CarPlanner`, on the exported model image:
     /// car only, the firmware presets).
-    pub planner: String,
+    pub planner: PlannerPlace,
     /// Run every episode through the virtual MCU: the posterior flashed as an image over the serial protocol,
     /// the episode planned by the car, the log pulled back over the protocol (implies `planner = "device"`;
     /// the results equal those of `planner = "device"` in process).
@@ -162,7 +172,7 @@ impl Default for ExperimentSection {
             hucrl_beta: 1.0,
             action_cost: None,
             exploration_scale: 0.5,
-            planner: "host".into(),
+            planner: PlannerPlace::Host,
             via_firmware: false,
         }
     }
@@ -272,8 +282,8 @@ impl ExperimentConfig {
         if a.via_firmware {
             e.via_firmware = true;
         }
-        if let Some(p) = &a.planner {
-            e.planner = p.clone();
+        if let Some(p) = a.planner {
+            e.planner = p;
         }
         e.beta = Some(e.beta.unwrap_or_else(|| default_beta(&e.env)));
         c.check()?;
@@ -286,12 +296,22 @@ impl ExperimentConfig {
         if e.agents.is_empty() {
             bail!("experiment.agents is empty");
         }
-        if e.planner != "host" && e.planner != "device" {
-            bail!(
-                "experiment.planner must be \"host\" or \"device\", got {:?}",
-                e.planner
-            );
+        self.check_car()?;
+        self.check_tasks()?;
+        self.check_numbers()?;
+        Config {
+            seed: 0,
+            model: self.model.clone(),
+            meta_train: self.meta_train.clone(),
+            adapt: self.adapt.clone(),
+            sac: self.sac.clone(),
         }
+        .check()
+    }
+
+    /// What the car can run, when the episodes run on it.
+    fn check_car(&self) -> Result<()> {
+        let e = &self.experiment;
         if self.on_car() {
             let hidden_ok = self.model.hidden == [32, 32] || self.model.hidden == [64, 64];
             let particles = self.meta_train.priors * self.adapt.particles_per_prior;
@@ -303,7 +323,7 @@ impl ExperimentConfig {
             }
         }
         let sac = e.agents.iter().any(|g| g.trains_policy());
-        if sac && (self.on_car()) {
+        if sac && self.on_car() {
             let car_actor = self.sac.actor_hidden == [32, 32] || self.sac.actor_hidden == [64, 64];
             if !car_actor {
                 bail!("the car runs 2×32 or 2×64 actors: sac.actor_hidden [32, 32] or [64, 64]");
@@ -317,18 +337,10 @@ impl ExperimentConfig {
                 );
             }
         }
-        if (self.on_car()) && e.action_cost.is_some() {
+        if self.on_car() && e.action_cost.is_some() {
             bail!(
                 "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\" without via_firmware"
             );
-        }
-        if e.test_seed.is_some() && !e.test_task_names.is_empty() {
-            bail!(
-                "experiment.test_seed draws random test tasks: it cannot go with test_task_names"
-            );
-        }
-        if e.test_seed.is_some_and(|s| i64::try_from(s).is_err()) {
-            bail!("experiment.test_seed must be below 2^63");
         }
         if let Some(g) = e
             .agents
@@ -340,6 +352,20 @@ impl ExperimentConfig {
                 "{} samples next states, which the car's planner does not do: use planner = \"host\" without via_firmware",
                 g.name()
             );
+        }
+        Ok(())
+    }
+
+    /// The environment, the tasks and the counts (within the bounds that keep seeds distinct).
+    fn check_tasks(&self) -> Result<()> {
+        let e = &self.experiment;
+        if e.test_seed.is_some() && !e.test_task_names.is_empty() {
+            bail!(
+                "experiment.test_seed draws random test tasks: it cannot go with test_task_names"
+            );
+        }
+        if e.test_seed.is_some_and(|s| i64::try_from(s).is_err()) {
+            bail!("experiment.test_seed must be below 2^63");
         }
         plant::by_name(&e.env, None)?;
         for t in e.test_task_names.iter().chain(&e.train_task_names) {
@@ -377,6 +403,12 @@ impl ExperimentConfig {
                 "the meta-learning agents need training tasks and meta_episodes ≥ 1 (or meta_transitions ≥ 1)"
             );
         }
+        Ok(())
+    }
+
+    /// The numbers, and whether the planner can be built for this environment.
+    fn check_numbers(&self) -> Result<()> {
+        let e = &self.experiment;
         for (v, what) in [
             (e.beta.unwrap_or(0.0), "experiment.beta"),
             (e.hucrl_beta, "experiment.hucrl_beta"),
@@ -398,19 +430,12 @@ impl ExperimentConfig {
             vec![0.0; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&self.planner, dim)],
         )
         .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
-        Config {
-            seed: 0,
-            model: self.model.clone(),
-            meta_train: self.meta_train.clone(),
-            adapt: self.adapt.clone(),
-            sac: self.sac.clone(),
-        }
-        .check()
+        Ok(())
     }
 
     /// Whether the episodes run on the car (its planner in process, or the virtual MCU).
     pub fn on_car(&self) -> bool {
-        self.experiment.via_firmware || self.experiment.planner == "device"
+        self.experiment.via_firmware || self.experiment.planner == PlannerPlace::Device
     }
 
     /// Whether any agent needs meta-learned priors.
