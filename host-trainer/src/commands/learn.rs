@@ -15,7 +15,7 @@ use serde_json::json;
 use pacoh_learn::bayes::bnn::Posterior;
 use pacoh_learn::bayes::metrics::{self, Metrics};
 use pacoh_learn::bayes::pacoh::{self, Priors};
-use pacoh_learn::data::{self};
+use pacoh_learn::data::{self, Dataset};
 use pacoh_learn::formats::model_file;
 
 use super::{Common, bar, check_fits, pick_task, show_paths, sibling, tick};
@@ -350,26 +350,13 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// Runs `pacoh meta-eval`.
-pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
-    let mut cfg = a.common.resolve()?;
-    if let Some(n) = a.iterations {
-        cfg.adapt.iterations = n;
-    }
-    let ctx = data::read_paths(std::slice::from_ref(&a.context))?;
-    let qry = data::read_paths(std::slice::from_ref(&a.query))?;
-    ctx.check_same_columns(&qry, "context and query")?;
-    let priors = if a.no_meta {
-        None
-    } else {
-        let p = a
-            .priors
-            .as_deref()
-            .context("--priors is needed (or --no-meta)")?;
-        let p = model_file::load_priors(p)?;
-        check_fits(&ctx, &p.shape, p.target, &a.context)?;
-        Some(p)
-    };
+/// The meta-test's task pairs: each context task with its query points (refused if either side lacks a
+/// task), the first `max_tasks` of them.
+fn task_pairs<'d>(
+    a: &MetaEvalArgs,
+    ctx: &Dataset,
+    qry: &'d Dataset,
+) -> Result<Vec<(usize, &'d data::Task)>> {
     let mut pairs = Vec::new();
     for (i, t) in ctx.tasks.iter().enumerate() {
         let q = qry.task(&t.label).with_context(|| {
@@ -394,6 +381,30 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         }
         pairs.truncate(n);
     }
+    Ok(pairs)
+}
+
+/// Runs `pacoh meta-eval`.
+pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
+    let mut cfg = a.common.resolve()?;
+    if let Some(n) = a.iterations {
+        cfg.adapt.iterations = n;
+    }
+    let ctx = data::read_paths(std::slice::from_ref(&a.context))?;
+    let qry = data::read_paths(std::slice::from_ref(&a.query))?;
+    ctx.check_same_columns(&qry, "context and query")?;
+    let priors = if a.no_meta {
+        None
+    } else {
+        let p = a
+            .priors
+            .as_deref()
+            .context("--priors is needed (or --no-meta)")?;
+        let p = model_file::load_priors(p)?;
+        check_fits(&ctx, &p.shape, p.target, &a.context)?;
+        Some(p)
+    };
+    let pairs = task_pairs(a, &ctx, &qry)?;
     let shape = cfg.model.shape(ctx.input_dim(), ctx.output_dim());
     let pb = bar(
         pairs.len(),
@@ -423,7 +434,17 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
         })
         .collect();
     pb.finish_and_clear();
-    let wall = t0.elapsed().as_secs_f64();
+    report_meta_eval(a, &cfg, &results, t0.elapsed().as_secs_f64())
+}
+
+/// Writes and prints the meta-test's results: the summary over tasks (JSON or text), the per-task file
+/// (`--out`, with the resolved configuration next to it) and the calibration plot (`--plot`).
+fn report_meta_eval(
+    a: &MetaEvalArgs,
+    cfg: &pacoh_learn::config::Config,
+    results: &[(String, Metrics, f64)],
+    wall: f64,
+) -> Result<()> {
     let per_task: Vec<Metrics> = results.iter().map(|r| r.1).collect();
     let s = metrics::summarize(&per_task);
     let fit_secs: f64 = results.iter().map(|r| r.2).sum::<f64>() / results.len().max(1) as f64;
