@@ -322,6 +322,8 @@ pub fn read_csv(path: &Path) -> Result<Dataset> {
 
 /// Parses CSV text (see the module docs for the formats).
 pub fn parse_csv(text: &str) -> Result<Dataset> {
+    // A spreadsheet's UTF-8 byte-order mark is not part of the first column's name.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text
         .lines()
         .enumerate()
@@ -333,39 +335,7 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
     let Some(task_col) = header.iter().position(|h| *h == "task") else {
         bail!("no `task` column in the header {:?}", header.join(","));
     };
-    let layout = if let Some(episode) = header.iter().position(|h| *h == "episode") {
-        let (s, a, next) = (
-            numbered(&header, "s"),
-            numbered(&header, "a"),
-            numbered(&header, "next_s"),
-        );
-        if s.is_empty() || a.is_empty() || next.len() != s.len() {
-            bail!(
-                "a transition file needs columns s0.., a0.. and as many next_s0.. as s columns; header {:?}",
-                header.join(",")
-            );
-        }
-        Layout::Transitions {
-            episode,
-            s,
-            a,
-            next,
-        }
-    } else {
-        let xs: Vec<usize> = (0..header.len())
-            .filter(|&i| header[i].starts_with('x'))
-            .collect();
-        let ys: Vec<usize> = (0..header.len())
-            .filter(|&i| header[i].starts_with('y'))
-            .collect();
-        if xs.is_empty() || ys.is_empty() {
-            bail!(
-                "need input columns x… and output columns y… (or a transition file with an `episode` column); header {:?}",
-                header.join(",")
-            );
-        }
-        Layout::Regression { xs, ys }
-    };
+    let layout = layout_of(&header)?;
     let names = |cols: &[usize]| {
         cols.iter()
             .map(|&i| header[i].to_string())
@@ -392,25 +362,6 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
                 header.len()
             );
         }
-        let num = |i: usize| -> Result<f32> {
-            let v: f64 = fields[i].parse().with_context(|| {
-                format!(
-                    "{}: column `{}`: `{}` is not a number",
-                    at(),
-                    header[i],
-                    fields[i]
-                )
-            })?;
-            if !v.is_finite() || !(v as f32).is_finite() {
-                bail!(
-                    "{}: column `{}`: {} is not a finite value",
-                    at(),
-                    header[i],
-                    fields[i]
-                );
-            }
-            Ok(v as f32)
-        };
         let label = fields[task_col];
         if label.is_empty() {
             bail!("{}: empty task label", at());
@@ -424,37 +375,7 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
                 episodes: None,
             }
         });
-        match &layout {
-            Layout::Regression { xs, ys } => {
-                for &i in xs {
-                    task.x.push(num(i)?);
-                }
-                for &i in ys {
-                    task.y.push(num(i)?);
-                }
-            }
-            Layout::Transitions {
-                episode,
-                s,
-                a,
-                next,
-            } => {
-                let ep: u32 = fields[*episode].parse().with_context(|| {
-                    format!(
-                        "{}: episode `{}` is not a non-negative integer",
-                        at(),
-                        fields[*episode]
-                    )
-                })?;
-                for &i in s.iter().chain(a) {
-                    task.x.push(num(i)?);
-                }
-                for (&n, &c) in next.iter().zip(s) {
-                    task.y.push(num(n)? - num(c)?);
-                }
-                task.episodes.get_or_insert_with(Vec::new).push(ep);
-            }
-        }
+        push_row(&layout, &header, &fields, &at(), task)?;
     }
     if order.is_empty() {
         bail!("no data rows after the header");
@@ -466,6 +387,107 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
         target,
         tasks,
     })
+}
+
+/// Which columns are what: transitions if there is an `episode` column, regression otherwise.
+fn layout_of(header: &[&str]) -> Result<Layout> {
+    Ok(
+        if let Some(episode) = header.iter().position(|h| *h == "episode") {
+            let (s, a, next) = (
+                numbered(header, "s"),
+                numbered(header, "a"),
+                numbered(header, "next_s"),
+            );
+            if s.is_empty() || a.is_empty() || next.len() != s.len() {
+                bail!(
+                    "a transition file needs columns s0.., a0.. and as many next_s0.. as s columns; header {:?}",
+                    header.join(",")
+                );
+            }
+            Layout::Transitions {
+                episode,
+                s,
+                a,
+                next,
+            }
+        } else {
+            let xs: Vec<usize> = (0..header.len())
+                .filter(|&i| header[i].starts_with('x'))
+                .collect();
+            let ys: Vec<usize> = (0..header.len())
+                .filter(|&i| header[i].starts_with('y'))
+                .collect();
+            if xs.is_empty() || ys.is_empty() {
+                bail!(
+                    "need input columns x… and output columns y… (or a transition file with an `episode` column); header {:?}",
+                    header.join(",")
+                );
+            }
+            Layout::Regression { xs, ys }
+        },
+    )
+}
+
+/// Appends one data row (`fields`, at `at`) to `task`.
+fn push_row(
+    layout: &Layout,
+    header: &[&str],
+    fields: &[&str],
+    at: &str,
+    task: &mut Task,
+) -> Result<()> {
+    let at = || at.to_string();
+    let num = |i: usize| -> Result<f32> {
+        let v: f64 = fields[i].parse().with_context(|| {
+            format!(
+                "{}: column `{}`: `{}` is not a number",
+                at(),
+                header[i],
+                fields[i]
+            )
+        })?;
+        if !v.is_finite() || !(v as f32).is_finite() {
+            bail!(
+                "{}: column `{}`: {} is not a finite value",
+                at(),
+                header[i],
+                fields[i]
+            );
+        }
+        Ok(v as f32)
+    };
+    match layout {
+        Layout::Regression { xs, ys } => {
+            for &i in xs {
+                task.x.push(num(i)?);
+            }
+            for &i in ys {
+                task.y.push(num(i)?);
+            }
+        }
+        Layout::Transitions {
+            episode,
+            s,
+            a,
+            next,
+        } => {
+            let ep: u32 = fields[*episode].parse().with_context(|| {
+                format!(
+                    "{}: episode `{}` is not a non-negative integer",
+                    at(),
+                    fields[*episode]
+                )
+            })?;
+            for &i in s.iter().chain(a) {
+                task.x.push(num(i)?);
+            }
+            for (&n, &c) in next.iter().zip(s) {
+                task.y.push(num(n)? - num(c)?);
+            }
+            task.episodes.get_or_insert_with(Vec::new).push(ep);
+        }
+    }
+    Ok(())
 }
 
 fn mean_std(values: impl Iterator<Item = f32> + Clone) -> (f32, f32) {
@@ -724,4 +746,13 @@ mod tests {
         assert_eq!(b, [0, 1, 2, 3, 4]);
         assert_eq!(s.next_batch(8, &mut rng), [0, 1, 2, 3, 4]);
     }
+
+    #[test]
+    fn a_byte_order_mark_and_crlf_line_ends_are_read_as_plain_csv() {
+        let plain = parse_csv("task,x,y\n0,1,2\n0,3,4\n").unwrap();
+        let marked = parse_csv("\u{feff}task,x,y\r\n0,1,2\r\n0,3,4\r\n").unwrap();
+        assert_eq!(marked.tasks, plain.tasks);
+        assert_eq!(marked.input_names, ["x"]);
+    }
+
 }
