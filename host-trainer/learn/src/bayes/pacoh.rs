@@ -347,9 +347,28 @@ impl<'a> MetaLearner<'a> {
         segs: &[(usize, usize)],
         ids: &[usize],
     ) -> (Vec<f64>, Vec<f64>) {
+        self.sample_networks(x, y, segs);
+        let mll = self.mll_and_weights(segs, ids);
+        self.network_gradients(x, y, segs);
+        self.sum_scores();
+        let (dim, phi, score) = (
+            self.shape.n_params() + self.shape.output_dim,
+            &self.phi,
+            &mut self.score,
+        );
+        let mut log_prob = mll.clone();
+        for (k, col) in score.as_mut_slice().chunks_exact_mut(2 * dim).enumerate() {
+            let phik = &phi.as_slice()[k * 2 * dim..(k + 1) * 2 * dim];
+            log_prob[k] += self.hyper.log_prob(phik, Some(col));
+        }
+        (log_prob, mll)
+    }
+
+    /// Draws every prior's networks `θ = μ + σ ⊙ ε` (fresh noise where due) and their per-task
+    /// log-likelihoods on the batch.
+    fn sample_networks(&mut self, x: &DMatrix<f32>, y: &DMatrix<f32>, segs: &[(usize, usize)]) {
         let shape = self.shape;
         let dim = shape.n_params() + shape.output_dim;
-        let k_n = self.phi.ncols();
         let s_n = self.cfg.samples_per_prior;
         let phi = &self.phi;
         for (sg, c) in self
@@ -379,29 +398,44 @@ impl<'a> MetaLearner<'a> {
                 );
                 sm.ll = particle_log_lik(shape, &sm.theta, x, y, segs, &mut sm.work);
             });
+    }
+
+    /// Per prior, the MLL estimate; per sampled network, the weight of each task's log-likelihood in its
+    /// gradient (the softmax over the prior's samples, scaled as the MLL is).
+    fn mll_and_weights(&mut self, segs: &[(usize, usize)], ids: &[usize]) -> Vec<f64> {
+        let k_n = self.phi.ncols();
+        let s_n = self.cfg.samples_per_prior;
         let sqrt_m: Vec<f64> = ids
             .iter()
             .map(|&t| (self.tasks[t].len() as f64).sqrt())
             .collect();
         let c = self.prefactor * self.tasks.len() as f64 / ids.len() as f64;
-        // per prior: MLL and the weight of every (task, sample) log-likelihood in its gradient
-        let mut mll = vec![0.0f64; k_n];
-        for k in 0..k_n {
-            let group = &mut self.samples[k * s_n..(k + 1) * s_n];
-            for sm in group.iter_mut() {
-                sm.seg_w.clear();
-                sm.seg_w.resize(segs.len(), 0.0);
-            }
-            for i in 0..segs.len() {
-                let a: Vec<f64> = group.iter().map(|sm| sqrt_m[i] * sm.ll[i]).collect();
-                let mx = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                let z: f64 = a.iter().map(|v| (v - mx).exp()).sum();
-                mll[k] += c * (mx + z.ln() - (s_n as f64).ln());
-                for (sm, &aj) in group.iter_mut().zip(&a) {
-                    sm.seg_w[i] = c * sqrt_m[i] * (aj - mx).exp() / z;
+        (0..k_n)
+            .map(|k| {
+                let group = &mut self.samples[k * s_n..(k + 1) * s_n];
+                for sm in group.iter_mut() {
+                    sm.seg_w.clear();
+                    sm.seg_w.resize(segs.len(), 0.0);
                 }
-            }
-        }
+                let mut mll = 0.0f64;
+                for (i, &sq) in sqrt_m.iter().enumerate().take(segs.len()) {
+                    let a: Vec<f64> = group.iter().map(|sm| sq * sm.ll[i]).collect();
+                    let mx = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    let z: f64 = a.iter().map(|v| (v - mx).exp()).sum();
+                    mll += c * (mx + z.ln() - (s_n as f64).ln());
+                    for (sm, &aj) in group.iter_mut().zip(&a) {
+                        sm.seg_w[i] = c * sq * (aj - mx).exp() / z;
+                    }
+                }
+                mll
+            })
+            .collect()
+    }
+
+    /// Per sampled network, ∂/∂θ of its weighted log-likelihoods.
+    fn network_gradients(&mut self, x: &DMatrix<f32>, y: &DMatrix<f32>, segs: &[(usize, usize)]) {
+        let shape = self.shape;
+        let dim = shape.n_params() + shape.output_dim;
         // per network: ∂/∂θ; through θ = μ + σ ⊙ ε it is ∂/∂μ, and ∂/∂lv = ∂/∂θ ⊙ ½σ ⊙ ε
         self.samples.par_iter_mut().for_each(|sm| {
             sm.grad.resize(dim, 0.0);
@@ -416,6 +450,15 @@ impl<'a> MetaLearner<'a> {
                 &mut sm.grad,
             );
         });
+    }
+
+    /// The score of every prior from its networks' gradients: through `θ = μ + σ ⊙ ε`, `Σ_j g_j` for the means
+    /// and `½σ ⊙ Σ_j g_j ⊙ ε_j` for the log-variances.
+    fn sum_scores(&mut self) {
+        let dim = self.shape.n_params() + self.shape.output_dim;
+        let k_n = self.phi.ncols();
+        let s_n = self.cfg.samples_per_prior;
+        let sig = &self.sig;
         let score = &mut self.score;
         if score.shape() != (2 * dim, k_n) {
             *score = DMatrix::zeros(2 * dim, k_n);
@@ -463,12 +506,6 @@ impl<'a> MetaLearner<'a> {
                 };
                 rayon::join(means, log_vars);
             });
-        let mut log_prob = mll.clone();
-        for (k, col) in score.as_mut_slice().chunks_exact_mut(2 * dim).enumerate() {
-            let phik = &phi.as_slice()[k * 2 * dim..(k + 1) * 2 * dim];
-            log_prob[k] += self.hyper.log_prob(phik, Some(col));
-        }
-        (log_prob, mll)
     }
 
     /// Draws fresh noise `ε` for every sampled network: one seed per network drawn in order from `rng`,

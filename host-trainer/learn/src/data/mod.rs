@@ -754,5 +754,4 @@ mod tests {
         assert_eq!(marked.tasks, plain.tasks);
         assert_eq!(marked.input_names, ["x"]);
     }
-
 }
