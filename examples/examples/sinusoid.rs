@@ -12,7 +12,7 @@ use pacoh_learn::bayes::bnn::PosteriorConfig;
 use pacoh_learn::bayes::metrics::evaluate;
 use pacoh_learn::bayes::pacoh::{MetaConfig, Priors, meta_train};
 use pacoh_learn::data::sinusoid::{SinusoidSpec, generate};
-use pacoh_learn::data::{fit_normalization, normalize_task, read_csv};
+use pacoh_learn::data::{normalize_all, read_csv};
 use pacoh_learn::numerics::net::MlpShape;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -32,12 +32,7 @@ fn main() -> anyhow::Result<()> {
     std::fs::remove_dir_all(&dir)?;
 
     // Meta-training runs in normalised units; the priors keep the normalisation for adaptation.
-    let norm = fit_normalization(&train);
-    let tasks: Vec<_> = train
-        .tasks
-        .iter()
-        .map(|t| normalize_task(&norm, t))
-        .collect();
+    let (norm, tasks) = normalize_all(&train);
     let shape = MlpShape {
         input_dim: 1,
         hidden: vec![16, 16],

@@ -4,37 +4,13 @@
 use clap::Parser;
 use pacoh_host::cli::{Cli, run};
 
+mod common;
+
 fn experiment(out: &std::path::Path) -> String {
-    let args = [
-        "pacoh",
-        "experiment",
-        "--seeds",
-        "1",
-        "--env",
-        "pendulum",
-        "--agents",
-        "pacoh-rl,pacoh-rl-greedy,hucrl,pets-ds,oracle",
-        "--train-tasks",
-        "2",
-        "--meta-episodes",
-        "1",
-        "--test-tasks",
-        "1",
-        "--episodes",
-        "2",
-        "--meta-iterations",
-        "20",
-        "--adapt-iterations",
-        "20",
-        "--horizon",
-        "4",
-        "--population",
-        "20",
-        "--iterations",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let mut args = vec!["pacoh", "experiment", "--env", "pendulum"];
+    args.extend(["--agents", "pacoh-rl,pacoh-rl-greedy,hucrl,pets-ds,oracle"]);
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    args.extend(["--out", out.to_str().unwrap()]);
     run(Cli::try_parse_from(args).unwrap()).unwrap();
     std::fs::read_to_string(out.join("episodes.csv")).unwrap()
 }

@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 use clap::Parser;
 use pacoh_host::cli::{Cli, run};
 
+mod common;
+
 fn fixture_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/numbers")
 }
@@ -64,37 +66,10 @@ fn experiment(case: &str, env: &str, agents: &str, extra: &[&str]) {
     let cfg = dir.path().join("sac.toml");
     std::fs::write(&cfg, SAC).unwrap();
     let out = dir.path().join("out");
-    let mut args = vec![
-        "experiment",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--env",
-        env,
-        "--agents",
-        agents,
-        "--seeds",
-        "1",
-        "--train-tasks",
-        "2",
-        "--meta-episodes",
-        "1",
-        "--test-tasks",
-        "1",
-        "--episodes",
-        "2",
-        "--meta-iterations",
-        "20",
-        "--adapt-iterations",
-        "20",
-        "--horizon",
-        "4",
-        "--population",
-        "20",
-        "--iterations",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let mut args = vec!["experiment", "--config", cfg.to_str().unwrap()];
+    args.extend(["--env", env, "--agents", agents]);
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    args.extend(["--out", out.to_str().unwrap()]);
     args.extend_from_slice(extra);
     pacoh(&args);
     check(
@@ -151,35 +126,6 @@ fn sparse_cartpole() {
     experiment("sparse-cartpole", "sparse-cartpole", PLANNING, &[]);
 }
 
-const TINY: &str = "
-[model]
-hidden = [8, 8]
-[meta_train]
-priors = 2
-samples_per_prior = 3
-iterations = 40
-[adapt]
-iterations = 40
-particles_per_prior = 2
-particles = 4
-";
-
-const CAR: &str = "
-[model]
-hidden = [32, 32]
-[adapt]
-iterations = 40
-particles_per_prior = 3
-particles = 9
-[sac]
-actor_hidden = [32, 32]
-critic_hidden = [32, 32]
-batch_size = 32
-learning_starts = 64
-rollouts = 8
-rollout_len = 8
-";
-
 /// CRC-64 and length of each file, one line each.
 fn digests(files: &[(&str, &Path)]) -> String {
     let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
@@ -198,8 +144,8 @@ fn learning_commands_on_fixed_seeds() {
     let d = dir.path();
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let (data, tiny, car_cfg) = (d.join("data"), d.join("tiny.toml"), d.join("car.toml"));
-    std::fs::write(&tiny, TINY).unwrap();
-    std::fs::write(&car_cfg, CAR).unwrap();
+    std::fs::write(&tiny, common::TINY_SINUSOID).unwrap();
+    std::fs::write(&car_cfg, common::SMALL_CAR).unwrap();
     pacoh(&[
         "gen-data",
         "sinusoid",
@@ -277,6 +223,8 @@ fn learning_commands_on_fixed_seeds() {
         &s(&car_post),
         "--config",
         &s(&car_cfg),
+        "--iterations",
+        "40",
         "--seed",
         "2",
     ]);

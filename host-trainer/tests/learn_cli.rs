@@ -14,19 +14,6 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-const TINY: &str = "
-[model]
-hidden = [8, 8]
-[meta_train]
-priors = 2
-samples_per_prior = 3
-iterations = 40
-[adapt]
-iterations = 40
-particles_per_prior = 2
-particles = 4
-";
-
 fn setup(d: &Path) -> PathBuf {
     ok(&pacoh(&[
         "gen-data",
@@ -43,7 +30,7 @@ fn setup(d: &Path) -> PathBuf {
         "20",
     ]));
     let cfg = d.join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, common::TINY_SINUSOID).unwrap();
     cfg
 }
 

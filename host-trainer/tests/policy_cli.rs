@@ -9,22 +9,6 @@ use pacoh_core::protocol::PolicyKind;
 mod common;
 use common::{ok, pacoh, s};
 
-const TINY: &str = "
-[model]
-hidden = [32, 32]
-[adapt]
-iterations = 60
-particles_per_prior = 3
-particles = 9
-[sac]
-actor_hidden = [32, 32]
-critic_hidden = [32, 32]
-batch_size = 32
-learning_starts = 64
-rollouts = 8
-rollout_len = 8
-";
-
 fn logs(dir: &Path, name: &str, task: &str) -> PathBuf {
     let out = dir.join(name);
     let plant = name.split('-').next().unwrap_or(name);
@@ -49,7 +33,7 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cfg = d.join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, common::SMALL_CAR).unwrap();
     let car = logs(d, "car", "slick-slick-200g-fast");
     let post = d.join("post.pacoh");
     ok(&pacoh(&[

@@ -89,12 +89,7 @@ pub fn priors_for(
         }
     }
     let meta = meta.context("no meta-training task")?;
-    let norm = pacoh_learn::data::fit_normalization(&meta);
-    let tasks: Vec<_> = meta
-        .tasks
-        .iter()
-        .map(|t| pacoh_learn::data::normalize_task(&norm, t))
-        .collect();
+    let (norm, tasks) = pacoh_learn::data::normalize_all(&meta);
     let mut rng = ChaCha8Rng::seed_from_u64(Seeds::new(seed).meta_train());
     let t0 = Instant::now();
     let p = pacoh_learn::bayes::pacoh::meta_train(

@@ -1,25 +1,11 @@
-//! SAC on the simulated plants' true dynamics: determinism and warm starts, the pendulum swung up, the car
-//! parked (the last two check that the learner solves the tasks at all, before any learned model enters).
+//! SAC on the simulated plants' true dynamics: the pendulum swung up, the car parked (they check that the
+//! learner solves the tasks at all, before any learned model enters), and its speed.
 
 use firmware_sim::plant::Plant;
 use pacoh_experiment::plants::{rollout_return, true_plant};
-use pacoh_learn::policy::sac::{EnvSpec, Policy, Sac, SacConfig, SacMode, SacStats, train};
+use pacoh_learn::policy::sac::{EnvSpec, Sac, SacConfig, SacMode, train};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn small_cfg() -> SacConfig {
-    SacConfig {
-        actor_hidden: vec![16, 16],
-        critic_hidden: vec![16, 16],
-        batch_size: 32,
-        rollouts: 4,
-        rollout_len: 8,
-        rollout_every: 8,
-        buffer_capacity: 500,
-        learning_starts: 64,
-        ..SacConfig::default()
-    }
-}
 
 fn reset_observations(plant: &mut dyn Plant, n: u64) -> Vec<Vec<f32>> {
     (0..n)
@@ -28,33 +14,6 @@ fn reset_observations(plant: &mut dyn Plant, n: u64) -> Vec<Vec<f32>> {
             plant.observe().iter().map(|&v| v as f32).collect()
         })
         .collect()
-}
-
-#[test]
-fn training_is_deterministic_for_a_seed_and_warm_starts() {
-    let mut plant = firmware_sim::plant::by_name("pendulum", None).unwrap();
-    let starts = reset_observations(plant.as_mut(), 4);
-    let model = true_plant(plant.as_ref());
-    let env = EnvSpec::unit_actions(plant.reward_task(), vec![0.0; 3], vec![1.0, 1.0, 4.0]);
-    let run = |seed| {
-        let mut sac = Sac::new(env.clone(), small_cfg(), seed).unwrap();
-        let mut last = SacStats::default();
-        sac.train_steps(&model, &starts, 30, |s| last = *s).unwrap();
-        assert_eq!(last.step, 30);
-        assert!(last.buffer_len >= 64 && last.critic_loss.is_finite());
-        // warm start: the same agent continues
-        sac.train_steps(&model, &starts, 10, |s| last = *s).unwrap();
-        assert_eq!((sac.steps(), last.step), (40, 40));
-        sac.policy()
-    };
-    let (a, b, c) = (run(3), run(3), run(4));
-    assert_eq!(a, b);
-    assert_ne!(a.params, c.params);
-    a.check().unwrap();
-    // the policy survives a file round trip
-    let json = serde_json::to_string(&a).unwrap();
-    let back: Policy = serde_json::from_str(&json).unwrap();
-    assert_eq!(back, a);
 }
 
 /// SAC on the true pendulum dynamics swings it up. On the real plant over one episode (250 steps from

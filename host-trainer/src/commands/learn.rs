@@ -129,12 +129,7 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
         bail!("--save-every must be at least 1");
     }
     let data = data::read_paths(&a.data)?;
-    let norm = data::fit_normalization(&data);
-    let tasks: Vec<_> = data
-        .tasks
-        .iter()
-        .map(|t| data::normalize_task(&norm, t))
-        .collect();
+    let (norm, tasks) = data::normalize_all(&data);
     let shape = cfg.model.shape(data.input_dim(), data.output_dim());
     println!(
         "meta-training {} priors on {} tasks ({} points), network {:?} ({} parameters), {} steps",

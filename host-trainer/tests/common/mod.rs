@@ -36,3 +36,59 @@ pub fn one_error_line(o: &Output) -> String {
     assert!(err.starts_with("error: "), "{err}");
     err
 }
+
+/// The options of a toy `pacoh experiment` (1 seed, 2 meta-training tasks × 1 episode, 1 test task × 2
+/// episodes, 20 SVGD steps, a 4-step planner of population 20), before `--out`.
+pub const TOY_EXPERIMENT: &[&str] = &[
+    "--seeds",
+    "1",
+    "--train-tasks",
+    "2",
+    "--meta-episodes",
+    "1",
+    "--test-tasks",
+    "1",
+    "--episodes",
+    "2",
+    "--meta-iterations",
+    "20",
+    "--adapt-iterations",
+    "20",
+    "--horizon",
+    "4",
+    "--population",
+    "20",
+    "--iterations",
+    "2",
+];
+
+/// A tiny learner configuration for the sinusoid tasks (8×8 networks, 2 priors, 40 steps).
+pub const TINY_SINUSOID: &str = "
+[model]
+hidden = [8, 8]
+[meta_train]
+priors = 2
+samples_per_prior = 3
+iterations = 40
+[adapt]
+iterations = 40
+particles_per_prior = 2
+particles = 4
+";
+
+/// A small car configuration the firmware runs (2×32 model, 9 particles, 2×32 actor), short SAC runs.
+pub const SMALL_CAR: &str = "
+[model]
+hidden = [32, 32]
+[adapt]
+iterations = 60
+particles_per_prior = 3
+particles = 9
+[sac]
+actor_hidden = [32, 32]
+critic_hidden = [32, 32]
+batch_size = 32
+learning_starts = 64
+rollouts = 8
+rollout_len = 8
+";

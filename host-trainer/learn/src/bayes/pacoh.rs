@@ -735,7 +735,7 @@ mod learning_tests {
     use crate::bayes::bnn::{Posterior, PosteriorConfig};
     use crate::bayes::metrics::evaluate;
     use crate::data::sinusoid::SinusoidTask;
-    use crate::data::{Dataset, Task, fit_normalization, normalize_task};
+    use crate::data::{Dataset, Task, normalize_all};
     use pacoh_core::{Activation, Target};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -789,12 +789,7 @@ mod learning_tests {
                 .map(|i| narrow_task(20, &i.to_string(), &mut rng).0)
                 .collect(),
         };
-        let norm = fit_normalization(&train);
-        let tasks: Vec<NormTask> = train
-            .tasks
-            .iter()
-            .map(|t| normalize_task(&norm, t))
-            .collect();
+        let (norm, tasks) = normalize_all(&train);
         let shape = MlpShape {
             input_dim: 1,
             hidden: vec![16, 16],

@@ -556,6 +556,18 @@ pub fn normalize_inputs(norm: &NormStats, x: &[f32]) -> DMatrix<f32> {
     })
 }
 
+/// The standardisation of all of `data`'s points, and every task normalised with it: what meta-training
+/// takes.
+pub fn normalize_all(data: &Dataset) -> (NormStats, Vec<NormTask>) {
+    let norm = fit_normalization(data);
+    let tasks = data
+        .tasks
+        .iter()
+        .map(|t| normalize_task(&norm, t))
+        .collect();
+    (norm, tasks)
+}
+
 /// Normalises task `t` of a dataset.
 pub fn normalize_task(norm: &NormStats, t: &Task) -> NormTask {
     let d = norm.output_mean.len();

@@ -386,3 +386,46 @@ fn config_is_a_toml_section_and_is_checked() {
     env.low[1] = 1.0;
     assert!(Sac::new(env, SacConfig::default(), 0).is_err());
 }
+
+/// A pendulum-shaped toy model (observation `[cos θ, sin θ, ω]`): the torque changes ω only.
+struct Torque;
+
+impl pacoh_core::planning::DynamicsModel for Torque {
+    fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]) {
+        mean.copy_from_slice(obs);
+        mean[2] += 0.1 * action[0];
+        std.fill(0.0);
+    }
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed_and_warm_starts() {
+    let model = crate::dynamics::PerPoint::new(Torque, 3, 1);
+    let starts: Vec<Vec<f32>> = (0..4)
+        .map(|i| vec![-1.0, 0.1 * i as f32, 0.5 - 0.2 * i as f32])
+        .collect();
+    let task = Task::Pendulum {
+        sparse: false,
+        action_cost: 0.001,
+    };
+    let env = EnvSpec::unit_actions(task, vec![0.0; 3], vec![1.0, 1.0, 4.0]);
+    let run = |seed| {
+        let mut sac = Sac::new(env.clone(), small_cfg(), seed).unwrap();
+        let mut last = SacStats::default();
+        sac.train_steps(&model, &starts, 30, |s| last = *s).unwrap();
+        assert_eq!(last.step, 30);
+        assert!(last.buffer_len >= 64 && last.critic_loss.is_finite());
+        // warm start: the same agent continues
+        sac.train_steps(&model, &starts, 10, |s| last = *s).unwrap();
+        assert_eq!((sac.steps(), last.step), (40, 40));
+        sac.policy()
+    };
+    let (a, b, c) = (run(3), run(3), run(4));
+    assert_eq!(a, b);
+    assert_ne!(a.params, c.params);
+    a.check().unwrap();
+    // the policy survives a file round trip
+    let json = serde_json::to_string(&a).unwrap();
+    let back: Policy = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, a);
+}
