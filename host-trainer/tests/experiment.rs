@@ -190,33 +190,13 @@ fn through_the_firmware_equals_the_cars_planner_in_process() {
         let mut args = vec![
             "pacoh",
             "experiment",
-            "--seeds",
-            "1",
             "--env",
             "car",
             "--agents",
             "pacoh-rl,hucrl",
-            "--train-tasks",
-            "2",
-            "--meta-episodes",
-            "1",
-            "--test-tasks",
-            "1",
-            "--episodes",
-            "2",
-            "--meta-iterations",
-            "20",
-            "--adapt-iterations",
-            "20",
-            "--horizon",
-            "4",
-            "--population",
-            "20",
-            "--iterations",
-            "2",
-            "--out",
-            out.to_str().unwrap(),
         ];
+        args.extend_from_slice(common::TOY_EXPERIMENT);
+        args.extend(["--out", out.to_str().unwrap()]);
         args.extend(mode.split(' '));
         run(Cli::try_parse_from(args).unwrap()).unwrap();
         let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
