@@ -2,12 +2,11 @@
 //!
 //! The meta-learner draws ~10⁵ normals per step (one noise vector per sampled network);
 //! `rand_distr::StandardNormal` spends one 64-bit word and double-precision arithmetic per `f32` draw, and a
-//! ziggurat (which this module held before) needs table lookups and a rejection path that does not
-//! vectorise. Here each word gives two 24-bit uniforms, `u₁ ∈ (0, 1]` and `v ∈ [0, 1)`, and the pair
-//! `√(−2 ln u₁)·(cos 2πv, sin 2πv)` (Box & Muller 1958), with `ln`, `cos` and `sin` by short polynomials
-//! (errors of a few 10⁻⁷, tested) and no branches, so that a block of draws runs as vector code: 1.1–1.3× the
-//! rate of the ziggurat of commit 49c8a94, 2.0–2.6× `rand_distr`'s (bench `normals/*` of 49c8a94 and a0b4d1b,
-//! alternated in one run).
+//! ziggurat needs table lookups and a rejection path that does not vectorise. Here each word gives two 24-bit
+//! uniforms, `u₁ ∈ (0, 1]` and `v ∈ [0, 1)`, and the pair `√(−2 ln u₁)·(cos 2πv, sin 2πv)` (Box & Muller
+//! 1958), with `ln`, `cos` and `sin` by short polynomials (errors of a few 10⁻⁷, tested) and no branches, so
+//! that a block of draws runs as vector code (its rate against a ziggurat and `rand_distr`: bench
+//! `normals/*`, figures in `docs/performance.md`).
 //!
 //! The 24-bit grid of `u₁` bounds the draws: `|z| ≤ √(48 ln 2) = 5.77`, a cut of the tails at a
 //! probability of 8·10⁻⁹.

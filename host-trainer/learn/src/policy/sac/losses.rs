@@ -10,10 +10,9 @@ use crate::numerics::optim::Adam;
 use super::{config::*, policy::*};
 
 /// Outputs of a critic network: Q is the first; the others are never read and get zero gradients (so Adam
-/// never moves them). Chosen when the layers ran on nalgebra, which multiplied matrices of at most 5 rows by
-/// a scalar loop per column (the 1-output layer was a fifth of a gradient step); with 6 rows the layer now
-/// goes through one 8-wide padded block of [`crate::numerics::matmul::mm_nn`]. Not re-measured with one output since
-/// the switch (a change would alter every SAC result).
+/// never moves them). Six outputs go through one 8-wide padded block of
+/// [`crate::numerics::matmul::mm_nn`]; the count is part of every SAC result (changing it changes the
+/// random initialisation), so it stays.
 pub(super) const CRITIC_OUTPUTS: usize = 6;
 
 /// Scratch of one critic's pass.
