@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Alternates the training and planning benchmarks of two builds, so that both see the same machine:
 #   scripts/bench-ab.sh OLD_TARGET_DIR NEW_TARGET_DIR ROUNDS > out.txt
-# Each *_TARGET_DIR holds release/deps/{training,planning}-* from `cargo bench -p pacoh-host --no-run`
+# Each *_TARGET_DIR holds release/deps/{training,planning}-* from `cargo bench -p pacoh-learn --no-run`
 # (build the old commit in a worktree with CARGO_TARGET_DIR=...). Every round runs both binaries' benches
 # with rayon's default threads, then the learners' steps on one thread (RAYON_NUM_THREADS=1).
 set -euo pipefail
