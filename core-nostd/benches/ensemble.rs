@@ -6,8 +6,8 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use pacoh_core::mlp::weight_index;
-use pacoh_core::presets::{Car2x32, Car2x64, PRESETS};
+use pacoh_core::device::presets::{Car2x32, Car2x64, PRESETS};
+use pacoh_core::model::mlp::weight_index;
 use pacoh_core::{Activation, EnsembleScratch, ImageContents, ModelImage, NormStats, Prediction};
 
 fn image_bytes(width: u16) -> Vec<u8> {

@@ -3,32 +3,29 @@
 //! The `no_std`, allocation-free, `unsafe`-free core of PACOH-RL: everything the car's microcontroller runs
 //! and the host must agree on, bit for bit.
 //!
-//! - [`arch`]: the network architecture an image declares and a firmware is compiled for;
-//! - [`weights`]: read-in-place views of little-endian `f32` arrays (flash, files), any alignment;
-//! - [`mlp`]: the dense MLP forward (const-generic sizes, caller-provided scratch, column-major weights);
-//! - [`norm`]: input/output standardisation;
-//! - [`ensemble`]: the P-particle ensemble with predictive mean, epistemic and aleatoric std, delta-state
-//!   prediction;
-//! - [`image`]: the versioned model-image format (postcard header, payload, CRC-32C) with its validating
-//!   decoder and its encoder;
-//! - [`error`]: the decoder's errors, one variant per problem;
-//! - [`presets`]: the car ensembles the firmware is built for;
-//! - [`probe`]: golden-test inputs and the firmware's report format;
-//! - [`log`]: transition records and the fixed-capacity log ring buffer;
-//! - [`cobs`], [`protocol`]: the serial link's framing (COBS + postcard + CRC-32C) and messages;
-//! - [`logfile`]: the log file the car's records are uploaded into (readers and writers with `std`);
-//! - `link` (feature `std`): the host's side of the protocol over any byte stream, with resends;
-//! - [`flash`]: the two model slots and the fail-safe boot rule;
-//! - [`device`]: the car's firmware logic (controller step, log, slots, protocol), run by the virtual MCU
-//!   and by the Cortex-M firmware;
-//! - [`icem`]: the iCEM planner in caller-provided memory (colored noise, population decay, elite reuse);
-//! - [`planning`]: the planning objective on a model (greedy, optimistic H-UCRL, sampled PETS-DS);
-//! - [`math`]: branch-free, vectorisable `exp` and `tanh` (the networks' activation);
-//! - [`rng`], [`noise`]: a seeded generator and colored (power-law) noise for exploration;
-//! - [`reward`]: task rewards and terminations (car parking, pendulum and cart-pole swing-up).
+//! The crate is five layers, one folder each; data flows one way, each layer using only those before it:
+//!
+//! **model ← image ← control ← link ← device**
+//!
+//! - [`model`]: the networks (architecture, weight views, the MLP forward, normalisation, the ensemble, the
+//!   SAC actor, `exp`/`tanh`);
+//! - [`image`]: the versioned model-image format, its errors, and binding an image to the model layer's
+//!   networks;
+//! - [`control`]: choosing actions (the iCEM planner, the planning objective on a model, rewards, seeded
+//!   noise) and the observation/action vectors;
+//! - [`link`]: what crosses the serial line (COBS framing, protocol messages, transition records, the log
+//!   file, the host's client with feature `std`);
+//! - [`device`]: the car's firmware logic (controller step, model slots, the protocol's car side), the
+//!   presets a firmware is built for, and the golden-test probe.
+//!
+//! Control does not need images and link does not need control's planner, so "before" is an order, not a
+//! chain of uses: the device layer is the only one that sees all others, and no layer uses the device layer.
+//! Each layer's `mod.rs` says what it holds and how to use it; paths name the layer
+//! (`pacoh_core::control::icem::Icem`, `pacoh_core::link::protocol::Request`). The types every user of a
+//! model needs are also at the crate root ([`Arch`], [`Ensemble`], [`ModelImage`], ...).
 //!
 //! Floating point: `f32` everywhere, multiply then add (never fused), transcendental functions from `libm`
-//! or [`math`] (`exp`, `tanh`), so the x86 host build and the Cortex-M4F build produce identical bits (checked
+//! or [`model::math`] (`exp`, `tanh`), so the x86 host build and the Cortex-M4F build produce identical bits (checked
 //! under QEMU by the workspace tests).
 //!
 //! ```
@@ -63,33 +60,15 @@
     )
 )]
 
-pub mod actor;
-pub mod arch;
-pub mod cobs;
+pub mod control;
 pub mod device;
-pub mod ensemble;
-pub mod error;
-pub mod flash;
-pub mod icem;
 pub mod image;
-#[cfg(feature = "std")]
 pub mod link;
-pub mod log;
-pub mod logfile;
-pub mod math;
-pub mod mlp;
-pub mod noise;
-pub mod norm;
-pub mod planning;
-pub mod presets;
-pub mod probe;
-pub mod protocol;
-pub mod reward;
-pub mod rng;
-pub mod weights;
+pub mod model;
 
-pub use arch::{Activation, Arch, Target};
-pub use ensemble::{Ensemble, EnsembleScratch, Prediction};
-pub use error::ImageError;
-pub use image::{ActorArch, ActorContents, ImageContents, ModelImage};
-pub use norm::NormStats;
+pub use image::error::ImageError;
+pub use image::format::{ActorContents, ImageContents, ModelImage};
+pub use model::actor::ActorArch;
+pub use model::arch::{Activation, Arch, Target};
+pub use model::ensemble::{Ensemble, EnsembleScratch, Prediction};
+pub use model::norm::NormStats;

@@ -4,10 +4,10 @@
 mod common;
 
 use common::{car_arch, small_arch, valid_image};
-use pacoh_core::device::{Device, DeviceConfig};
-use pacoh_core::flash::{RamFlash, Slot};
-use pacoh_core::image::IMAGE_CRC;
-use pacoh_core::protocol::{
+use pacoh_core::device::firmware::{Device, DeviceConfig};
+use pacoh_core::device::flash::{RamFlash, Slot};
+use pacoh_core::image::format::IMAGE_CRC;
+use pacoh_core::link::protocol::{
     FrameReader, MAX_CHUNK, MAX_FRAME, MAX_WIRE, PolicyKind, Refusal, Request, Response,
     decode_frame, encode_frame,
 };
@@ -190,7 +190,7 @@ fn a_torn_write_at_any_point_keeps_the_previous_image() {
     for k in 1..ops {
         for torn in [1usize, 5, 11, 15, 100, MAX_CHUNK - 1] {
             // A "torn" trailer write of all its 16 bytes is a complete one (the new image then boots).
-            if k == ops - 1 && torn >= pacoh_core::flash::TRAILER_LEN {
+            if k == ops - 1 && torn >= pacoh_core::device::flash::TRAILER_LEN {
                 continue;
             }
             let car = flash_with_power_loss(&base, &new, k, torn);
@@ -525,7 +525,7 @@ proptest! {
 
 #[test]
 fn model_episodes_plan_on_the_active_image_or_are_refused() {
-    use pacoh_core::presets::{COMPACT_PLAN, COMPACT_PLAN_STORAGE, CarPlanner};
+    use pacoh_core::device::presets::{COMPACT_PLAN, COMPACT_PLAN_STORAGE, CarPlanner};
     type BigCar = Device<RamFlash<[u8; 65536]>, 64>;
     let cfg = DeviceConfig {
         obs_dim: 6,
@@ -558,7 +558,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
     // The same first action as a fresh planner reset with the episode's seed.
     let mut storage2 = vec![0.0f32; COMPACT_PLAN_STORAGE];
     let mut fresh = CarPlanner::new(COMPACT_PLAN, &mut storage2[..], 0).unwrap();
-    use pacoh_core::device::ModelPolicy;
+    use pacoh_core::device::firmware::ModelPolicy;
     fresh.reset(1);
     let mut b = [0.0f32; 2];
     let image = pacoh_core::ModelImage::parse(&img).unwrap();
@@ -568,8 +568,8 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
 
 #[test]
 fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
-    use pacoh_core::icem::Icem;
-    use pacoh_core::presets::{
+    use pacoh_core::control::icem::Icem;
+    use pacoh_core::device::presets::{
         CAR_PLAN_DIM, COMPACT_PLAN, COMPACT_PLAN_STORAGE, Car2x32, PLAN_PROBE_STATE, TIMED_PLANS,
         car_plan_step,
     };
@@ -583,7 +583,7 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
     assert_eq!(TIMED_PLANS[0], COMPACT_PLAN);
     // The firmware's own configuration is among the timed ones.
-    assert!(TIMED_PLANS.contains(&pacoh_core::presets::DEVICE_PLAN));
+    assert!(TIMED_PLANS.contains(&pacoh_core::device::presets::DEVICE_PLAN));
     for cfg in TIMED_PLANS {
         assert!(Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM) <= COMPACT_PLAN_STORAGE);
         let (a, forwards) = car_plan_step(cfg, &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();

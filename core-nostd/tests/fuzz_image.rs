@@ -9,7 +9,7 @@
 mod common;
 use common::*;
 
-use pacoh_core::presets::predict_car;
+use pacoh_core::device::presets::predict_car;
 use pacoh_core::{ImageError, ModelImage};
 use proptest::prelude::*;
 

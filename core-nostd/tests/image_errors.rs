@@ -3,11 +3,14 @@
 mod common;
 use common::*;
 
-use pacoh_core::arch::ArchError;
-use pacoh_core::image::{ActorArch, HeaderV2, SECTION_ACTOR, SECTION_ALEATORIC, SECTION_ENSEMBLE};
-use pacoh_core::norm::NormError;
-use pacoh_core::presets::Car2x32;
+use pacoh_core::device::presets::Car2x32;
+use pacoh_core::model::arch::ArchError;
+use pacoh_core::model::norm::NormError;
 use pacoh_core::{ImageError, ModelImage};
+use pacoh_core::{
+    image::format::{HeaderV2, SECTION_ACTOR, SECTION_ALEATORIC, SECTION_ENSEMBLE},
+    model::actor::ActorArch,
+};
 
 fn ens_len(a: &pacoh_core::Arch) -> usize {
     usize::from(a.particles) * a.params_per_particle()
@@ -31,7 +34,7 @@ fn valid_images_round_trip() {
 #[test]
 fn crc_check_value_is_crc32c() {
     assert_eq!(
-        pacoh_core::image::IMAGE_CRC.checksum(b"123456789"),
+        pacoh_core::image::format::IMAGE_CRC.checksum(b"123456789"),
         0xe306_9283
     );
 }
@@ -81,7 +84,7 @@ fn header_v2(actor: ActorArch, sections: &[(u16, usize)]) -> HeaderV2 {
     }
 }
 
-fn pre_v2() -> pacoh_core::image::Preamble {
+fn pre_v2() -> pacoh_core::image::format::Preamble {
     let mut p = pre();
     p.version = 2;
     p

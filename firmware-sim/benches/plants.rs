@@ -55,7 +55,7 @@ fn plants(c: &mut Criterion) {
 /// policy, transition log) driving the plant, episodes restarted as they end.
 fn vmcu(c: &mut Criterion) {
     use firmware_sim::vmcu::{VirtualMcu, erased_flash};
-    use pacoh_core::protocol::PolicyKind;
+    use pacoh_core::link::protocol::PolicyKind;
     let mut g = c.benchmark_group("vmcu_steps");
     g.throughput(Throughput::Elements(STEPS as u64));
     for &name in PLANTS {

@@ -3,7 +3,7 @@
 //! For each task a fresh [`VirtualMcu`] runs `E` episodes with the chosen policy on the car's own controller
 //! step; after every episode the host side pulls the log over the serial protocol ([`Link`] on a
 //! [`Loopback`]) and releases it, exactly as `pacoh pull-logs` does with a car. Each task's records go to
-//! `DIR/<task>.pcohlog` (the [`pacoh_core::logfile`] format, which `pacoh meta-train --data DIR` reads), the
+//! `DIR/<task>.pcohlog` (the [`pacoh_core::link::logfile`] format, which `pacoh meta-train --data DIR` reads), the
 //! simulator's view of every episode (return, steps, termination) to `DIR/episodes.csv`, and the resolved
 //! options to `DIR/collect.toml`. Files are written to a temporary name and renamed, so an interrupted run
 //! leaves no half-written file.
@@ -12,10 +12,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::link::Link;
-use pacoh_core::logfile::{LogHeader, write_log};
-use pacoh_core::protocol::{PolicyKind, Request, Response};
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::rng::SplitMix64;
+use pacoh_core::link::client::Link;
+use pacoh_core::link::logfile::{LogHeader, write_log};
+use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 
 use crate::plant;
 use crate::vmcu::{EpisodeSummary, Loopback, VirtualMcu, erased_flash};
@@ -65,7 +65,7 @@ pub struct TaskLog {
     /// The log file's header.
     pub header: LogHeader,
     /// The records pulled.
-    pub records: Vec<pacoh_core::log::Transition>,
+    pub records: Vec<pacoh_core::link::log::Transition>,
     /// Records lost on the car (must be 0: the host pulls after every episode).
     pub missing: u32,
     /// The simulator's view of the episodes.

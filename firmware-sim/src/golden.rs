@@ -3,8 +3,8 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::ModelImage;
-use pacoh_core::presets::{CarInput, act_car, predict_car};
-use pacoh_core::probe::{Report, probe_input};
+use pacoh_core::device::presets::{CarInput, act_car, predict_car};
+use pacoh_core::device::probe::{Report, probe_input};
 
 /// The reports a firmware must print for `image`'s probes `0..n`.
 pub fn expected_reports(image: &ModelImage<'_>, n: u32) -> Result<Vec<Report>> {
@@ -64,10 +64,10 @@ pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
     Ok(())
 }
 
-/// Checks the firmware's `PLAN` lines: one per [`pacoh_core::presets::TIMED_PLANS`] entry, with its sizes,
+/// Checks the firmware's `PLAN` lines: one per [`pacoh_core::device::presets::TIMED_PLANS`] entry, with its sizes,
 /// and the planned action and number of forwards of the x86 build bit for bit.
 pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> Result<()> {
-    let configs = pacoh_core::presets::TIMED_PLANS;
+    let configs = pacoh_core::device::presets::TIMED_PLANS;
     if got.len() != configs.len() {
         bail!(
             "the firmware timed {} planner configurations, not {}",
@@ -75,30 +75,30 @@ pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> 
             configs.len()
         );
     }
-    let mut storage = vec![0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    let state = &pacoh_core::presets::PLAN_PROBE_STATE;
+    let mut storage = vec![0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
+    let state = &pacoh_core::device::presets::PLAN_PROBE_STATE;
     for (g, c) in got.iter().zip(configs) {
         let sizes = [
             c.population,
             c.horizon,
             c.iterations,
             c.elites,
-            pacoh_core::presets::CAR_PLAN_DIM,
+            pacoh_core::device::presets::CAR_PLAN_DIM,
         ]
         .map(|v| v as u64);
         if [g.population, g.horizon, g.iterations, g.elites, g.dim] != sizes {
             bail!("the firmware timed {g:?}, expected the configuration {c:?}");
         }
         let host = match image.arch().width {
-            32 => pacoh_core::presets::car_plan_step(
+            32 => pacoh_core::device::presets::car_plan_step(
                 c,
-                &pacoh_core::presets::Car2x32::from_image(image)?,
+                &pacoh_core::device::presets::Car2x32::from_image(image)?,
                 state,
                 &mut storage,
             ),
-            _ => pacoh_core::presets::car_plan_step(
+            _ => pacoh_core::device::presets::car_plan_step(
                 c,
-                &pacoh_core::presets::Car2x64::from_image(image)?,
+                &pacoh_core::device::presets::Car2x64::from_image(image)?,
                 state,
                 &mut storage,
             ),

@@ -11,9 +11,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::link::Link;
-use pacoh_core::log::ObsVec;
-use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_core::control::ObsVec;
+use pacoh_core::link::client::Link;
+use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 
 use crate::plant::Plant;
 use crate::vmcu::{VirtualMcu, erased_flash, plant_seed};

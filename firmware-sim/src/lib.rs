@@ -1,7 +1,7 @@
 //! # firmware-sim
 //!
 //! The car's side of PACOH-RL, simulated: plant models that stand in for the physical systems, a virtual
-//! microcontroller that runs `pacoh-core`'s firmware logic ([`pacoh_core::device`]) against them, the
+//! microcontroller that runs `pacoh-core`'s firmware logic ([`pacoh_core::device::firmware`]) against them, the
 //! serial link on a socket, data collection, and the runner of the real Cortex-M4F firmware
 //! (`firmware-sim/firmware`, a separate package built for `thumbv7em-none-eabihf`) under `qemu-system-arm`.
 //!

@@ -13,9 +13,9 @@ use firmware_sim::serve::ServeOptions;
 use firmware_sim::vmcu::{VirtualMcu, erased_flash};
 use firmware_sim::{golden, plant, qemu};
 use pacoh_core::ModelImage;
-use pacoh_core::presets::Preset;
-use pacoh_core::probe::probe_input;
-use pacoh_core::protocol::PolicyKind;
+use pacoh_core::device::presets::Preset;
+use pacoh_core::device::probe::probe_input;
+use pacoh_core::link::protocol::PolicyKind;
 
 /// The simulated car: plant models (RC car, pendulum, cart-pole) driven by the car's own firmware logic
 /// (the virtual MCU), served on a socket or run in process; and the real Cortex-M4F firmware under
@@ -271,7 +271,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
         } => {
             let mut p = plant::by_name(&plant, Some(&task))?;
-            let cfg = pacoh_core::icem::IcemConfig {
+            let cfg = pacoh_core::control::icem::IcemConfig {
                 horizon,
                 population,
                 elites,
@@ -408,7 +408,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             // The device's planned actions must be the host's, bit for bit, for every timed configuration.
             golden::compare_plans(&img, &run.plans)?;
             let per_forward = b.ensemble_instructions();
-            let budget = pacoh_core::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+            let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
             println!(
                 "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
                  ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
@@ -461,7 +461,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
                 None => println!("no timed configuration fits 30 Hz"),
             }
             // The serial-link firmware (2×32 ensembles only) plans with DEVICE_PLAN.
-            let device = pacoh_core::presets::DEVICE_PLAN;
+            let device = pacoh_core::device::presets::DEVICE_PLAN;
             if img.arch().width == 32
                 && let Some(p) = run.plans.iter().find(|p| {
                     [p.population, p.horizon, p.iterations, p.elites]

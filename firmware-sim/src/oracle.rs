@@ -4,8 +4,8 @@
 use std::time::Instant;
 
 use anyhow::{Result, bail};
-use pacoh_core::icem::{Icem, IcemConfig};
-use pacoh_core::planning::{DynamicsModel, Exploration, ModelObjective};
+use pacoh_core::control::icem::{Icem, IcemConfig};
+use pacoh_core::control::planning::{DynamicsModel, Exploration, ModelObjective};
 
 use crate::plant::Plant;
 
@@ -107,7 +107,7 @@ pub fn oracle_episodes(
     seed: u64,
 ) -> Result<Vec<EpisodeResult>> {
     let (da, ds) = (plant.action_dim(), plant.obs_dim());
-    if ds > pacoh_core::log::MAX_OBS {
+    if ds > pacoh_core::control::MAX_OBS {
         bail!("observation too long for the planner");
     }
     let task = plant.reward_task();

@@ -13,8 +13,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::presets::Preset;
-use pacoh_core::probe::{Report, parse_report};
+use pacoh_core::device::presets::Preset;
+use pacoh_core::device::probe::{Report, parse_report};
 
 /// Address of the firmware's model slot (`MODEL_SLOT` in the firmware, the region after `FLASH` in its
 /// `memory.x`).
@@ -208,7 +208,7 @@ pub struct FirmwareRun {
     /// The `BENCH` line.
     pub bench: Option<Bench>,
     /// The `PLAN` lines: the compact planner's control step, then the sweep
-    /// ([`pacoh_core::presets::TIMED_PLANS`]).
+    /// ([`pacoh_core::device::presets::TIMED_PLANS`]).
     pub plans: Vec<PlanBench>,
     /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
     pub actions: Vec<[u32; 2]>,

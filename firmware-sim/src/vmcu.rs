@@ -10,16 +10,16 @@
 //! Flash is emulated NOR flash ([`RamFlash`], [`SLOT_LEN`] bytes per slot); [`VirtualMcu::power_cycle`]
 //! reboots keeping only the flash, as a real power loss does.
 //!
-//! [`Loopback`] makes a virtual MCU a byte stream, so the host's [`pacoh_core::link::Link`] talks to it in
+//! [`Loopback`] makes a virtual MCU a byte stream, so the host's [`pacoh_core::link::client::Link`] talks to it in
 //! process exactly as it talks to a socket or a serial port (used by `firmware-sim collect` and the tests).
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
 
-use pacoh_core::device::{Device, DeviceConfig};
-use pacoh_core::flash::RamFlash;
-use pacoh_core::presets::CarPlanner;
-use pacoh_core::protocol::{FrameReader, PolicyKind, Request, decode_frame};
+use pacoh_core::device::firmware::{Device, DeviceConfig};
+use pacoh_core::device::flash::RamFlash;
+use pacoh_core::device::presets::CarPlanner;
+use pacoh_core::link::protocol::{FrameReader, PolicyKind, Request, decode_frame};
 
 use crate::plant::Plant;
 
@@ -96,13 +96,19 @@ impl VirtualMcu {
 
     /// Gives the car the planner of [`PolicyKind::Model`] episodes (iCEM with `cfg` on the flashed image;
     /// the car's presets only).
-    pub fn with_planner(mut self, cfg: pacoh_core::icem::IcemConfig) -> anyhow::Result<Self> {
-        use pacoh_core::presets::{CAR_ACTION_DIM, CAR_PLAN_DIM, CAR_STATE_DIM};
+    pub fn with_planner(
+        mut self,
+        cfg: pacoh_core::control::icem::IcemConfig,
+    ) -> anyhow::Result<Self> {
+        use pacoh_core::device::presets::{CAR_ACTION_DIM, CAR_PLAN_DIM, CAR_STATE_DIM};
         if self.plant.obs_dim() != CAR_STATE_DIM || self.plant.action_dim() != CAR_ACTION_DIM {
             anyhow::bail!("on-board planning needs the car's dimensions (the firmware presets)");
         }
         let storage =
-            vec![0.0f32; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)];
+            vec![
+                0.0f32;
+                pacoh_core::control::icem::Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)
+            ];
         self.planner =
             Some(CarPlanner::new(cfg, storage, 0).map_err(|e| anyhow::anyhow!("planner: {e}"))?);
         Ok(self)
@@ -181,7 +187,7 @@ impl VirtualMcu {
         policy: PolicyKind,
         seed: u64,
         max_steps: u32,
-    ) -> Result<(), pacoh_core::protocol::Refusal> {
+    ) -> Result<(), pacoh_core::link::protocol::Refusal> {
         match self.planner.as_mut() {
             Some(p) => self.device.start_episode_with(policy, seed, max_steps, p)?,
             None => self.device.start_episode(policy, seed, max_steps)?,

@@ -4,9 +4,9 @@
 
 use firmware_sim::plant::by_name;
 use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
-use pacoh_core::link::{Link, LinkError};
-use pacoh_core::log::Transition;
-use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_core::link::client::{Link, LinkError};
+use pacoh_core::link::log::Transition;
+use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 use proptest::prelude::*;
 
 /// A small valid image (any architecture: the virtual MCU accepts every valid image).

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use firmware_sim::{golden, qemu};
-use pacoh_core::presets::Preset;
+use pacoh_core::device::presets::Preset;
 use pacoh_core::{Activation, ModelImage};
 
 const TIMEOUT: Duration = Duration::from_secs(120);
@@ -106,7 +106,7 @@ fn car_actor_matches_x86_bit_for_bit() {
     let p = preset("car-2x32");
     let elf = qemu::build_firmware(p, qemu::Codegen::M4Default).unwrap();
     for (width, act) in [(64u16, Activation::Relu), (32, Activation::Tanh)] {
-        let actor = pacoh_core::presets::CarActor2x32::arch(act).with_width(width);
+        let actor = pacoh_core::device::presets::CarActor2x32::arch(act).with_width(width);
         let bytes =
             pacoh_learn::formats::images::random_actor_image(&p.arch(Activation::Relu), &actor, 7)
                 .unwrap();

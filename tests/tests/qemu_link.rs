@@ -7,9 +7,9 @@
 use firmware_sim::hil::{episode_on_vmcu, episode_over_link, spawn_qemu_link};
 use firmware_sim::plant::by_name;
 use firmware_sim::qemu::build_link_firmware;
-use pacoh_core::link::Link;
-use pacoh_core::presets::Preset;
-use pacoh_core::protocol::PolicyKind;
+use pacoh_core::device::presets::Preset;
+use pacoh_core::link::client::Link;
+use pacoh_core::link::protocol::PolicyKind;
 
 #[test]
 fn an_episode_through_qemu_equals_the_virtual_mcu() {
@@ -68,8 +68,8 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
     )
     .unwrap();
     match link.flash(&other, |_, _| {}) {
-        Err(pacoh_core::link::LinkError::Refused(
-            pacoh_core::protocol::Refusal::ImageRejected { code },
+        Err(pacoh_core::link::client::LinkError::Refused(
+            pacoh_core::link::protocol::Refusal::ImageRejected { code },
         )) => assert_eq!(code.as_str(), "arch-mismatch"),
         r => panic!("expected an arch-mismatch refusal, got {r:?}"),
     }
@@ -80,7 +80,7 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
 /// episode of `steps` steps on both, and checks that observations and actions are the same bits.
 fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>, Vec<f32>)> {
     use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
-    use pacoh_core::protocol::{Request, Response};
+    use pacoh_core::link::protocol::{Request, Response};
     let preset = Preset::by_name("car-2x32").unwrap();
     let policy = PolicyKind::Model { beta: 0.25 };
     let (setting, seed) = ("grippy-grippy-0g-fast", 9u64);
@@ -95,7 +95,7 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
     let got = episode_over_link(&mut link, plant.as_mut(), policy, seed, steps).unwrap();
 
     let mcu = VirtualMcu::new(by_name("car", Some(setting)).unwrap(), erased_flash())
-        .with_planner(pacoh_core::presets::DEVICE_PLAN)
+        .with_planner(pacoh_core::device::presets::DEVICE_PLAN)
         .unwrap();
     let mut lb = Link::new(Loopback::new(mcu), 1);
     lb.flash(img, |_, _| {}).unwrap();
@@ -193,7 +193,7 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     let image = pacoh_core::ModelImage::parse(&img).unwrap();
     for (obs, action) in steps {
         let obs: [f32; 6] = obs.try_into().unwrap();
-        let want = pacoh_core::presets::act_car(&image, &obs).unwrap();
+        let want = pacoh_core::device::presets::act_car(&image, &obs).unwrap();
         assert_eq!(action, want.to_vec());
         // and what the host policy computes, up to rounding
         for (h, c) in policy.act(&obs).iter().zip(want) {

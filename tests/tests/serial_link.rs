@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use clap::Parser;
 use firmware_sim::serve::{ServeOptions, bind, serve};
 use firmware_sim::vmcu::{VirtualMcu, erased_flash};
-use pacoh_core::link::{Link, open_port};
-use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_core::link::client::{Link, open_port};
+use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 use pacoh_host::cli::{Cli, run};
 
 fn pacoh(args: &[&str]) -> anyhow::Result<()> {
@@ -121,7 +121,10 @@ fn status_flash_episode_pull_logs_over_a_socket() {
     stop.store(true, Ordering::Relaxed);
     let mcu = server.join().unwrap();
     assert_eq!(mcu.episodes.len(), 2);
-    assert_eq!(mcu.device().active_slot(), Some(pacoh_core::flash::Slot::B));
+    assert_eq!(
+        mcu.device().active_slot(),
+        Some(pacoh_core::device::flash::Slot::B)
+    );
 }
 
 #[test]

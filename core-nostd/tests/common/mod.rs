@@ -1,9 +1,12 @@
 //! Shared helpers of the image tests: valid images and hand-assembled ones.
 #![allow(dead_code)]
 
-use pacoh_core::image::{ActorArch, ActorContents, HeaderV1, IMAGE_CRC, Preamble, SectionEntry};
-use pacoh_core::presets::PRESETS;
+use pacoh_core::device::presets::PRESETS;
 use pacoh_core::{Activation, Arch, ImageContents, NormStats, Target};
+use pacoh_core::{
+    image::format::{ActorContents, HeaderV1, IMAGE_CRC, Preamble, SectionEntry},
+    model::actor::ActorArch,
+};
 
 /// A small valid architecture (fast to fuzz).
 pub fn small_arch() -> Arch {

@@ -1,4 +1,4 @@
-//! Serial-link mode (feature `serial-link`): the car's firmware logic (`pacoh_core::device::Device`) on the
+//! Serial-link mode (feature `serial-link`): the car's firmware logic (`pacoh_core::device::firmware::Device`) on the
 //! board's UART0, for hardware-in-the-loop runs where the plant is simulated on the host and every control
 //! step arrives as a `ControlStep` request.
 //!
@@ -8,9 +8,9 @@
 //!   board that is SSRAM standing in for flash: programming is a byte store, and NOR semantics (bits only
 //!   cleared) are kept by the code, as on real flash.
 
-use pacoh_core::device::{Device, DeviceConfig};
-use pacoh_core::flash::{Flash, FlashError, Slot};
-use pacoh_core::protocol::FrameReader;
+use pacoh_core::device::firmware::{Device, DeviceConfig};
+use pacoh_core::device::flash::{Flash, FlashError, Slot};
+use pacoh_core::link::protocol::FrameReader;
 
 /// UART0 registers.
 const UART0: usize = 0x4000_4000;
@@ -32,7 +32,7 @@ const LOG: usize = 256;
 // Both slots must hold an image of this firmware's architecture (the 2×64 ensemble's 185 KB does not fit a
 // 128 KiB half of the model region: that build would refuse every image).
 const _: () = assert!(
-    4 * pacoh_core::presets::CAR_PARTICLES * pacoh_core::mlp::mlp_params(8, crate::WIDTH, 2, 6)
+    4 * pacoh_core::device::presets::CAR_PARTICLES * pacoh_core::model::mlp::mlp_params(8, crate::WIDTH, 2, 6)
         + 2048
         <= SLOT_LEN - 16,
     "serial-link: the model image does not fit a slot (build it without width64)"
@@ -133,9 +133,9 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();
     // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
-    let mut storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
+    let mut storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
     let mut planner =
-        pacoh_core::presets::CarPlanner::new(pacoh_core::presets::DEVICE_PLAN, &mut storage[..], 0);
+        pacoh_core::device::presets::CarPlanner::new(pacoh_core::device::presets::DEVICE_PLAN, &mut storage[..], 0);
     loop {
         let Some(b) = uart_get() else { continue };
         if let Some(frame) = reader.push(b) {

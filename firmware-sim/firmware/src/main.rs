@@ -6,7 +6,7 @@
 //!    one architecture this firmware is compiled for (the car's ensemble, 8 → 6, 9 particles, 2 hidden layers
 //!    of 32, or 64 with feature `width64`);
 //! 2. on any error prints `ERR <code> <message>` and exits with status 1;
-//! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::probe`) and prints one
+//! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::device::probe`) and prints one
 //!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
 //! 4. times the ensemble forward and one iCEM control step on it for each of `presets::TIMED_PLANS` (the
 //!    compact configuration, then smaller ones) with SysTick (under `-icount shift=0` one tick is exactly 40
@@ -32,19 +32,19 @@ use core::fmt::Write;
 use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::{ExceptionFrame, entry, exception};
 use cortex_m_semihosting::{debug, hio};
-use pacoh_core::mlp::{MlpScratch, mlp_forward};
-use pacoh_core::probe::{probe_input, write_report};
+use pacoh_core::model::mlp::{MlpScratch, mlp_forward};
+use pacoh_core::device::probe::{probe_input, write_report};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
 
 #[cfg(feature = "serial-link")]
 mod link;
 
-/// The one ensemble architecture this firmware is built for (`pacoh_core::presets`).
+/// The one ensemble architecture this firmware is built for (`pacoh_core::device::presets`).
 #[cfg(not(feature = "width64"))]
-type CarEnsemble = pacoh_core::presets::Car2x32<'static>;
-/// The one ensemble architecture this firmware is built for (`pacoh_core::presets`).
+type CarEnsemble = pacoh_core::device::presets::Car2x32<'static>;
+/// The one ensemble architecture this firmware is built for (`pacoh_core::device::presets`).
 #[cfg(feature = "width64")]
-type CarEnsemble = pacoh_core::presets::Car2x64<'static>;
+type CarEnsemble = pacoh_core::device::presets::Car2x64<'static>;
 /// Hidden width of [`CarEnsemble`].
 const WIDTH: usize = if cfg!(feature = "width64") { 64 } else { 32 };
 /// Inputs: car state (x, y, θ, v_x, v_y, ω) and action (steering, throttle).
@@ -139,8 +139,8 @@ fn probe_main() -> ! {
         img.crc(),
         img.arch(),
         match img.ensemble_weights() {
-            pacoh_core::weights::F32Slice::Aligned(_) => "aligned",
-            pacoh_core::weights::F32Slice::Bytes(_) => "unaligned",
+            pacoh_core::model::weights::F32Slice::Aligned(_) => "aligned",
+            pacoh_core::model::weights::F32Slice::Bytes(_) => "unaligned",
         }
     );
 
@@ -202,14 +202,14 @@ fn probe_main() -> ! {
     });
     // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`),
     // then each smaller configuration of `presets::PLAN_SWEEP`, one `PLAN` line each.
-    let mut plan_storage = [0.0f32; pacoh_core::presets::COMPACT_PLAN_STORAGE];
-    for c in pacoh_core::presets::TIMED_PLANS {
+    let mut plan_storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
+    for c in pacoh_core::device::presets::TIMED_PLANS {
         let mut planned = None;
         let plan = ticks(syst, || {
-            planned = pacoh_core::presets::car_plan_step(
+            planned = pacoh_core::device::presets::car_plan_step(
                 c,
                 &ensemble,
-                &pacoh_core::presets::PLAN_PROBE_STATE,
+                &pacoh_core::device::presets::PLAN_PROBE_STATE,
                 &mut plan_storage,
             );
         });
@@ -223,7 +223,7 @@ fn probe_main() -> ! {
             c.horizon,
             c.iterations,
             c.elites,
-            pacoh_core::presets::CAR_PLAN_DIM,
+            pacoh_core::device::presets::CAR_PLAN_DIM,
             action[0].to_bits(),
             action[1].to_bits()
         );
@@ -267,7 +267,7 @@ fn actor_probe_with<const H: usize>(
     img: &ModelImage<'static>,
     empty: u32,
 ) -> bool {
-    type Car<'a, const H: usize> = pacoh_core::actor::Actor<'a, { IN - 2 }, H, DEPTH, 2>;
+    type Car<'a, const H: usize> = pacoh_core::model::actor::Actor<'a, { IN - 2 }, H, DEPTH, 2>;
     let Ok(actor) = Car::<H>::from_image(img) else {
         let _ = writeln!(
             out,
@@ -275,7 +275,7 @@ fn actor_probe_with<const H: usize>(
         );
         return false;
     };
-    let mut scratch = pacoh_core::actor::ActorScratch::new();
+    let mut scratch = pacoh_core::model::actor::ActorScratch::new();
     let mut x = [0.0f32; IN];
     let mut obs = [0.0f32; IN - 2];
     let mut action = [0.0f32; 2];

@@ -76,7 +76,7 @@
 //!     more force per unit throttle, same drag `c_m2`).
 
 use anyhow::{Result, bail};
-use pacoh_core::reward::Task;
+use pacoh_core::control::reward::Task;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 

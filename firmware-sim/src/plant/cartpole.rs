@@ -11,7 +11,7 @@
 //! inertia about the hinge `J = m_p L²/3`), viscous cart friction `b_c` (N s/m), viscous hinge damping `b_p`
 //! (N m s/rad), force `F` on the cart. State `[x, θ, ẋ, θ̇]` with **θ = 0 hanging down**, θ = π upright,
 //! counter-clockwise positive: the tip is at `(x + L sin θ, −L cos θ)` (the convention of
-//! `pacoh_core::reward`'s cart-pole reward). From the Lagrangian
+//! `pacoh_core::control::reward`'s cart-pole reward). From the Lagrangian
 //! `T = ½(m_c + m_p)ẋ² + m_p h cos θ·ẋθ̇ + ½Jθ̇²`, `V = −m_p g h cos θ`:
 //!
 //! ```text
@@ -42,7 +42,7 @@
 //!   nothing beyond ±2.5 m, the dense one little).
 //! - Observation `[x, cos θ, sin θ, ẋ, θ̇]`, optionally noisy ([`CartPole::with_obs_noise`], default none).
 //! - Rewards: `cartpole` the dense tip-distance reward, `sparse-cartpole` the binary one, both with the
-//!   nominal pole length (the planner needs no task knowledge; see `pacoh_core::reward`).
+//!   nominal pole length (the planner needs no task knowledge; see `pacoh_core::control::reward`).
 //!
 //! # Tasks ([`CartPoleTask`])
 //!
@@ -55,7 +55,7 @@
 //!   ([`mlgp_test_tasks`]); any positive pair is accepted.
 
 use anyhow::{Result, bail};
-use pacoh_core::reward::Task;
+use pacoh_core::control::reward::Task;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::rk4::rk4;

@@ -3,7 +3,7 @@
 //!
 //! A plant has an internal true state (what the physics integrates) and an *observation* (what the sensors
 //! report and what the models learn and the controller sees). Rewards and terminations are computed by
-//! `pacoh_core::reward` on the noise-free observation, so the planner on the car and the simulator agree.
+//! `pacoh_core::control::reward` on the noise-free observation, so the planner on the car and the simulator agree.
 //!
 //! - [`car`]: the RC car (blended kinematic/dynamic bicycle with Pacejka tyres), reverse parking;
 //! - [`pendulum`]: Gymnasium's Pendulum-v1 swing-up, dense and sparse;
@@ -31,7 +31,7 @@
 //! 0, and treats a non-finite one as 0 (the physics must never be fed NaN).
 
 use anyhow::{Result, bail};
-use pacoh_core::reward::Task;
+use pacoh_core::control::reward::Task;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -185,7 +185,7 @@ pub(crate) fn checked_state<const N: usize>(plant: &str, state: &[f64]) -> Resul
     Ok(s)
 }
 
-/// The observation as `f32` for `pacoh_core::reward`.
+/// The observation as `f32` for `pacoh_core::control::reward`.
 pub(crate) fn to_f32<const N: usize>(v: &[f64; N]) -> [f32; N] {
     v.map(|x| x as f32)
 }
@@ -284,7 +284,7 @@ macro_rules! core_methods {
             $max_steps
         }
 
-        fn reward_task(&self) -> ::pacoh_core::reward::Task {
+        fn reward_task(&self) -> ::pacoh_core::control::reward::Task {
             self.reward
         }
 

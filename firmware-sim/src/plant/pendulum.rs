@@ -12,13 +12,13 @@
 //! - Start hanging down, `θ = π + U(±0.01)`, `ω = 0` (the reference's rllib swing-up starts at π ± 0.01; Gym's
 //!   own `reset` draws from the whole circle, which is no swing-up). 250 steps per episode (the reference's
 //!   `max_steps`).
-//! - Rewards ([`pacoh_core::reward`]): dense `−(θ² + 0.1ω²) − 0.001·a²` for `pendulum`; the tolerance reward
+//! - Rewards ([`pacoh_core::control::reward`]): dense `−(θ² + 0.1ω²) − 0.001·a²` for `pendulum`; the tolerance reward
 //!   plus the sparse action reward (weight 0.1) for `sparse-pendulum`. No early termination.
 //! - Tasks: `default`; `random-<seed>`: g, l and m each multiplied by `1.5^U(−3, 3)` (the reference's
 //!   `RandomMBPendulumEnv`), drawn in that order.
 
 use anyhow::{Result, bail};
-use pacoh_core::reward::Task;
+use pacoh_core::control::reward::Task;
 use rand::Rng;
 
 use super::{

@@ -12,8 +12,8 @@
 //! Arithmetic is plain `f32` multiply then add (never a fused multiply-add), accumulated from the bias over
 //! the inputs in index order, so every build (x86 host, Cortex-M4F) gives bit-identical results.
 
-use crate::arch::Activation;
-use crate::weights::F32Slice;
+use crate::model::arch::Activation;
+use crate::model::weights::F32Slice;
 
 /// Number of parameters of a dense layer `fan_in → fan_out`.
 pub const fn dense_params(fan_in: usize, fan_out: usize) -> usize {
@@ -27,6 +27,54 @@ pub const fn mlp_params(input: usize, width: usize, depth: usize, output: usize)
         + dense_params(width, output)
 }
 
+/// A parameter view whose length is not what the network it is meant for needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LayoutError {
+    /// The network parameters.
+    Params {
+        /// Values the layout needs.
+        expected: usize,
+        /// Values given.
+        found: usize,
+    },
+    /// The per-particle aleatoric standard deviations.
+    AleatoricStd {
+        /// Values the layout needs.
+        expected: usize,
+        /// Values given.
+        found: usize,
+    },
+    /// The input standardisation statistics (fewer than the network's inputs).
+    Stats {
+        /// Values needed.
+        expected: usize,
+        /// Values given.
+        found: usize,
+    },
+    /// The action bounds.
+    Bounds {
+        /// Values needed.
+        expected: usize,
+        /// Values given.
+        found: usize,
+    },
+}
+
+impl core::fmt::Display for LayoutError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let (what, expected, found) = match *self {
+            LayoutError::Params { expected, found } => ("network parameters", expected, found),
+            LayoutError::AleatoricStd { expected, found } => ("aleatoric stds", expected, found),
+            LayoutError::Stats { expected, found } => ("normalisation statistics", expected, found),
+            LayoutError::Bounds { expected, found } => ("action bounds", expected, found),
+        };
+        write!(f, "{found} {what} where the layout needs {expected}")
+    }
+}
+
+impl core::error::Error for LayoutError {}
+
 /// Rows per weight panel (see the module docs): the accumulators of one panel stay in FPU registers while
 /// the kernel walks over the inputs, and the panel's weights are read strictly sequentially.
 pub const PANEL: usize = 8;
@@ -34,7 +82,7 @@ pub const PANEL: usize = 8;
 /// Position of `W[row, col]` of a `fan_in → fan_out` layer within the layer's weights (panel layout).
 ///
 /// ```
-/// use pacoh_core::mlp::weight_index;
+/// use pacoh_core::model::mlp::weight_index;
 /// // 3 inputs, 10 outputs: panel 0 holds rows 0..8, panel 1 rows 8..10.
 /// assert_eq!(weight_index(3, 10, 0, 0), 0);
 /// assert_eq!(weight_index(3, 10, 7, 0), 7);

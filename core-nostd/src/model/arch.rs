@@ -1,7 +1,7 @@
 //! Network architecture: what a model image declares and what a firmware is built for.
 //!
 //! An [`Arch`] is plain data. The host trains whatever architecture it is asked for and writes it into the
-//! image header; the firmware compiles one architecture in (const generics, see [`crate::ensemble`]) and refuses
+//! image header; the firmware compiles one architecture in (const generics, see [`crate::model::ensemble`]) and refuses
 //! an image whose [`Arch`] differs ([`crate::ImageError::ArchMismatch`]).
 //!
 //! Network layout: `input_dim → width → … (depth hidden layers) … → width → output_dim`, the activation after
@@ -23,7 +23,7 @@ pub const MAX_PARTICLES: usize = 256;
 pub enum Activation {
     /// `max(x, 0)`.
     Relu,
-    /// Hyperbolic tangent ([`crate::math::tanh`]: branch-free and made of `f32` arithmetic, so host and target
+    /// Hyperbolic tangent ([`crate::model::math::tanh`]: branch-free and made of `f32` arithmetic, so host and target
     /// agree bit for bit).
     Tanh,
 }
@@ -43,7 +43,7 @@ impl Activation {
             }
             Activation::Tanh => {
                 for x in xs {
-                    *x = crate::math::tanh(*x);
+                    *x = crate::model::math::tanh(*x);
                 }
             }
         }

@@ -1,7 +1,7 @@
 //! Errors of the model-image decoder and encoder: each variant names exactly one problem.
 
-use crate::arch::{Arch, ArchError};
-use crate::norm::NormError;
+use crate::model::arch::{Arch, ArchError};
+use crate::model::norm::NormError;
 
 /// Why a byte string is not a usable model image (or why one cannot be written).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

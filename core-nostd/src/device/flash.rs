@@ -18,10 +18,10 @@
 //! [`Flash`] abstracts the memory: [`RamFlash`] emulates NOR flash (erase sets bytes to `0xFF`, programming can
 //! only clear bits) for the virtual MCU and tests; the firmware implements it over its flash controller.
 
-use crate::arch::Arch;
-use crate::error::ImageError;
-use crate::image::{IMAGE_CRC, ModelImage};
-use crate::protocol::SlotStatus;
+use crate::image::error::ImageError;
+use crate::image::format::{IMAGE_CRC, ModelImage};
+use crate::link::protocol::SlotStatus;
+use crate::model::arch::Arch;
 
 /// Bytes of the slot trailer.
 pub const TRAILER_LEN: usize = 16;

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::arch::MAX_DIM;
+use crate::model::arch::MAX_DIM;
 
 /// A fixed-capacity vector of at most [`MAX_DIM`] values.
 pub type DimVec = heapless::Vec<f32, MAX_DIM>;

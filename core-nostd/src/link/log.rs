@@ -10,7 +10,7 @@
 //! confirmed (`release`) are freed first-come, so a host that pulls regularly never loses anything.
 //!
 //! ```
-//! use pacoh_core::log::{LogRing, Transition};
+//! use pacoh_core::link::log::{LogRing, Transition};
 //! let mut log = LogRing::<2>::new();
 //! for step in 0..3 {
 //!     log.push(Transition::new(0, step, &[1.0], &[0.0], &[2.0], false).unwrap());
@@ -23,15 +23,7 @@
 use heapless::Deque;
 use serde::{Deserialize, Serialize};
 
-/// Most observation dimensions a record holds.
-pub const MAX_OBS: usize = 8;
-/// Most action dimensions a record holds.
-pub const MAX_ACTION: usize = 4;
-
-/// Observation vector of a record.
-pub type ObsVec = heapless::Vec<f32, MAX_OBS>;
-/// Action vector of a record.
-pub type ActionVec = heapless::Vec<f32, MAX_ACTION>;
+use crate::control::{ActionVec, ObsVec};
 
 /// One logged control step.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,7 +45,7 @@ pub struct Transition {
 }
 
 impl Transition {
-    /// A record (sequence number 0 until logged); `None` if a vector exceeds [`MAX_OBS`]/[`MAX_ACTION`] or
+    /// A record (sequence number 0 until logged); `None` if a vector exceeds [`crate::control::MAX_OBS`]/[`crate::control::MAX_ACTION`] or
     /// the observations differ in length.
     pub fn new(
         episode: u32,

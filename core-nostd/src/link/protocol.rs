@@ -21,16 +21,16 @@
 //! acknowledged; an out-of-order offset is refused with the offset expected, so the host can resume),
 //! [`Request::FlashCommit`] (checks the CRC of the whole image and validates it, then marks the slot newest),
 //! [`Request::Activate`] (boot selection again: the newest valid slot becomes the running model). See
-//! [`crate::flash`] for why an interrupted flash cannot brick the car.
+//! [`crate::device::flash`] for why an interrupted flash cannot brick the car.
 //!
 //! Logs: [`Request::PullLogs`] from a sequence number returns the records held from there on, a batch at a
 //! time, with the first sequence number actually held, so a gap (records dropped by overflow) is visible;
 //! [`Request::ReleaseLogs`] frees what the host has stored.
 //!
 //! ```
-//! use pacoh_core::protocol::{decode_frame, encode_frame, FrameReader, Request, MAX_WIRE};
+//! use pacoh_core::link::protocol::{decode_frame, encode_frame, FrameReader, Request, MAX_WIRE};
 //! let mut wire = [0u8; MAX_WIRE];
-//! let mut scratch = [0u8; pacoh_core::protocol::MAX_FRAME];
+//! let mut scratch = [0u8; pacoh_core::link::protocol::MAX_FRAME];
 //! let n = encode_frame(7, &Request::Status, &mut scratch, &mut wire).unwrap();
 //! let mut reader = FrameReader::new();
 //! let mut got = None;
@@ -45,9 +45,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::cobs;
-use crate::image::IMAGE_CRC;
-use crate::log::{ActionVec, ObsVec, Transition};
+use crate::image::format::IMAGE_CRC;
+use crate::link::cobs;
+use crate::{
+    control::{ActionVec, ObsVec},
+    link::log::Transition,
+};
 
 /// Most bytes of one frame before COBS (postcard envelope + 4-byte CRC).
 pub const MAX_FRAME: usize = 1024;
@@ -64,7 +67,7 @@ pub const MAX_LOG_BATCH: usize = 8;
 pub enum PolicyKind {
     /// All actions zero.
     Zero,
-    /// Colored-noise exploration ([`crate::noise`]): exponent `beta` (|β| ≤ [`crate::noise::MAX_BETA`]), each
+    /// Colored-noise exploration ([`crate::control::noise`]): exponent `beta` (|β| ≤ [`crate::control::noise::MAX_BETA`]), each
     /// action dimension scaled by `scale` and clipped to [−1, 1].
     Random {
         /// Power-law exponent of the noise (2 ≈ Brownian).
@@ -75,7 +78,7 @@ pub enum PolicyKind {
     /// A fixed open-loop excitation: action `i` at step `t` is `0.8·sin(2π·t/(40 + 17·i) + i)`; the same in
     /// every episode (for checks against logs and other simulators).
     Scripted,
-    /// Plan every action on the active model image (iCEM on its ensemble, [`crate::device::ModelPolicy`]):
+    /// Plan every action on the active model image (iCEM on its ensemble, [`crate::device::firmware::ModelPolicy`]):
     /// optimistic with `beta` > 0, greedy with `beta` = 0.
     Model {
         /// Optimism β (≥ 0).

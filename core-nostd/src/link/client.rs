@@ -3,7 +3,7 @@
 //!
 //! [`Link::request`] sends one request and returns the answer with the same sequence number. A lost,
 //! corrupted or refused-as-corrupted exchange is resent as the very same frame (the car answers a resend
-//! without acting twice, see [`crate::protocol`]), up to [`Link::retries`] times, each attempt waiting
+//! without acting twice, see [`crate::link::protocol`]), up to [`Link::retries`] times, each attempt waiting
 //! [`Link::timeout`]. On top: [`Link::flash`] (chunks, commit, activate), [`Link::pull_logs`] (every record
 //! held, batch by batch, with the gaps reported) and [`Link::status`].
 
@@ -15,9 +15,9 @@ use std::io::{ErrorKind, Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use crate::image::IMAGE_CRC;
-use crate::log::Transition;
-use crate::protocol::{
+use crate::image::format::IMAGE_CRC;
+use crate::link::log::Transition;
+use crate::link::protocol::{
     FrameReader, MAX_CHUNK, MAX_FRAME, MAX_LOG_BATCH, MAX_WIRE, Refusal, Request, Response, Status,
     decode_frame, encode_frame,
 };

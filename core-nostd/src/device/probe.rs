@@ -7,17 +7,17 @@
 
 use core::fmt::Write;
 
-use crate::arch::MAX_DIM;
-use crate::ensemble::Prediction;
+use crate::model::arch::MAX_DIM;
+use crate::model::ensemble::Prediction;
 
 /// Fills `out` with the `k`-th probe input: values in `[-2, 2)` with 24-bit resolution (exact in `f32`).
 ///
 /// ```
 /// let mut a = [0.0f32; 8];
-/// pacoh_core::probe::probe_input(3, &mut a);
+/// pacoh_core::device::probe::probe_input(3, &mut a);
 /// assert!(a.iter().all(|v| (-2.0..2.0).contains(v)));
 /// let mut b = [0.0f32; 8];
-/// pacoh_core::probe::probe_input(3, &mut b);
+/// pacoh_core::device::probe::probe_input(3, &mut b);
 /// assert_eq!(a, b);
 /// ```
 pub fn probe_input(k: u32, out: &mut [f32]) {

@@ -9,14 +9,13 @@
 //! For a delta-state model ([`Target::Delta`]) the first `OUT` inputs are the state and each particle
 //! predicts the change; the returned mean is `state + mean change` (the std is unaffected by the shift).
 
-use crate::arch::{Activation, Arch, Target};
-use crate::error::ImageError;
-use crate::image::ModelImage;
-use crate::mlp::{MlpScratch, mlp_forward, mlp_params};
-use crate::norm::Normalizer;
-use crate::weights::F32Slice;
+use crate::model::arch::{Activation, Arch, Target};
+use crate::model::mlp::{LayoutError, MlpScratch, mlp_forward, mlp_params};
+use crate::model::norm::Normalizer;
+use crate::model::weights::F32Slice;
 
-/// An ensemble `IN → H (×D) → OUT` of `P` particles, weights read in place from an image.
+/// An ensemble `IN → H (×D) → OUT` of `P` particles, weights read in place (from an image:
+/// `Ensemble::from_image`).
 #[derive(Clone, Copy, Debug)]
 pub struct Ensemble<
     'a,
@@ -101,22 +100,34 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         }
     }
 
-    /// Binds a validated image to this compiled architecture.
-    ///
-    /// Returns [`ImageError::ArchMismatch`] if the image's sizes (dimensions, width, depth, particles) are not
-    /// the compiled ones; the activation and target are taken from the image.
-    pub fn from_image(image: &ModelImage<'a>) -> Result<Self, ImageError> {
-        let found = *image.arch();
-        let expected = Self::arch(found.activation, found.target);
-        if found != expected {
-            return Err(ImageError::ArchMismatch { expected, found });
+    /// An ensemble over `weights` (the `P` particles' parameters back to back, each laid out as in
+    /// [`crate::model::mlp`]) and, if given, the particles' aleatoric std (`P × OUT` values, normalised
+    /// units); [`LayoutError`] if a length is not the compiled one.
+    pub fn new(
+        weights: F32Slice<'a>,
+        aleatoric_std: Option<F32Slice<'a>>,
+        activation: Activation,
+        target: Target,
+        norm: Normalizer<IN, OUT>,
+    ) -> Result<Self, LayoutError> {
+        let params = P * mlp_params(IN, H, D, OUT);
+        if weights.len() != params {
+            return Err(LayoutError::Params {
+                expected: params,
+                found: weights.len(),
+            });
         }
-        let norm = Normalizer::new(image.norm()).ok_or(ImageError::SizeMismatch)?;
+        if let Some(found) = aleatoric_std.map(|a| a.len()).filter(|&n| n != P * OUT) {
+            return Err(LayoutError::AleatoricStd {
+                expected: P * OUT,
+                found,
+            });
+        }
         Ok(Self {
-            weights: image.ensemble_weights(),
-            aleatoric: image.aleatoric_std(),
-            activation: found.activation,
-            target: found.target,
+            weights,
+            aleatoric: aleatoric_std,
+            activation,
+            target,
             norm,
         })
     }

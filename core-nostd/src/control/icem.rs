@@ -4,7 +4,7 @@
 //!
 //! One [`Icem::plan`] call, at every control step:
 //! 1. for each of `iterations` iterations, sample action sequences `clip(mean + std ⊙ noise)` with colored
-//!    noise of exponent `noise_beta` along time ([`crate::noise`]); the population decays as
+//!    noise of exponent `noise_beta` along time ([`crate::control::noise`]); the population decays as
 //!    `N_i = max(2·elites, ⌊N_{i−1}/γ⌋)`;
 //! 2. the first sequences of the batch are replaced by reused elites: at iteration 0 a fraction
 //!    `keep_fraction` of the previous control step's elites, shifted by one step (their last step repeats);
@@ -25,7 +25,7 @@
 //! actions: the bounds say so, and the [`Objective`] decides what they mean.
 //!
 //! ```
-//! use pacoh_core::icem::{Icem, IcemConfig, Objective};
+//! use pacoh_core::control::icem::{Icem, IcemConfig, Objective};
 //! // Reward −Σ (a − 0.3)²: the best first action is 0.3.
 //! struct Quadratic;
 //! impl Objective for Quadratic {
@@ -44,8 +44,8 @@
 //! assert!((a[0] - 0.3).abs() < 0.1);
 //! ```
 
-use crate::noise::colored_noise;
-use crate::rng::SplitMix64;
+use crate::control::noise::colored_noise;
+use crate::control::rng::SplitMix64;
 
 /// Most planned dimensions (true actions and hallucinated controls).
 pub const MAX_PLAN_DIM: usize = 16;
@@ -105,7 +105,7 @@ pub enum IcemError {
     Bounds,
     /// Elites 0 or above [`MAX_ELITES`], population below 2·elites, or no iteration.
     Population,
-    /// Decay < 1, α or keep fraction outside [0, 1], a std ≤ 0, |noise β| > [`crate::noise::MAX_BETA`], or a
+    /// Decay < 1, α or keep fraction outside [0, 1], a std ≤ 0, |noise β| > [`crate::control::noise::MAX_BETA`], or a
     /// non-finite setting.
     Setting,
     /// The storage is shorter than [`Icem::storage_len`].
@@ -227,7 +227,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
             && unit(cfg.keep_fraction)
             && cfg.init_std > 0.0
             && cfg.init_std.is_finite()
-            && cfg.noise_beta.abs() <= crate::noise::MAX_BETA;
+            && cfg.noise_beta.abs() <= crate::control::noise::MAX_BETA;
         if !valid {
             return Err(IcemError::Setting);
         }

@@ -3,7 +3,7 @@
 //! 254 bytes of input, plus one.
 //!
 //! ```
-//! use pacoh_core::cobs;
+//! use pacoh_core::link::cobs;
 //! let mut enc = [0u8; 8];
 //! let n = cobs::encode(&[0x11, 0x00, 0x22], &mut enc).unwrap();
 //! assert_eq!(&enc[..n], &[0x02, 0x11, 0x02, 0x22]);

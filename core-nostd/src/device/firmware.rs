@@ -13,9 +13,9 @@
 //! twice. Every request is checked before anything changes; a refused request changes nothing.
 //!
 //! ```
-//! use pacoh_core::device::{Device, DeviceConfig};
-//! use pacoh_core::flash::RamFlash;
-//! use pacoh_core::protocol::PolicyKind;
+//! use pacoh_core::device::firmware::{Device, DeviceConfig};
+//! use pacoh_core::device::flash::RamFlash;
+//! use pacoh_core::link::protocol::PolicyKind;
 //! let cfg = DeviceConfig { obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000 };
 //! let mut car = Device::<RamFlash<[u8; 4096]>, 64>::boot(RamFlash::erased(), cfg);
 //! car.start_episode(PolicyKind::Zero, 1, 3).unwrap();
@@ -28,18 +28,21 @@
 //! assert_eq!(car.log().len(), 3);
 //! ```
 
-use crate::arch::Arch;
-use crate::flash::{self, Flash, Slot, Trailer};
-use crate::image::{IMAGE_CRC, ModelImage};
-use crate::log::{ActionVec, LogRing, MAX_ACTION, MAX_OBS, ObsVec, Transition};
-use crate::noise::colored_noise;
-use crate::protocol::{
+use crate::control::noise::colored_noise;
+use crate::control::rng::SplitMix64;
+use crate::device::flash::{self, Flash, Slot, Trailer};
+use crate::image::format::{IMAGE_CRC, ModelImage};
+use crate::link::protocol::{
     self, FrameError, LogBatch, MAX_CHUNK, MAX_FRAME, MAX_LOG_BATCH, MAX_WIRE, PolicyKind, Refusal,
     Request, Response, SlotStatus, Status,
 };
-use crate::rng::SplitMix64;
+use crate::model::arch::Arch;
+use crate::{
+    control::{ActionVec, MAX_ACTION, MAX_OBS, ObsVec},
+    link::log::{LogRing, Transition},
+};
 
-/// Acts on a model image: what [`PolicyKind::Model`] episodes run ([`crate::presets::CarPlanner`] for the car:
+/// Acts on a model image: what [`PolicyKind::Model`] episodes run ([`crate::device::presets::CarPlanner`] for the car:
 /// the image's SAC actor when it carries one, iCEM on its ensemble otherwise).
 pub trait ModelPolicy {
     /// Whether this policy can plan with `image`.
@@ -244,7 +247,7 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         }
         if let PolicyKind::Random { beta, scale } = policy
             && (beta.is_nan()
-                || beta.abs() > crate::noise::MAX_BETA
+                || beta.abs() > crate::control::noise::MAX_BETA
                 || !scale.is_finite()
                 || scale < 0.0)
         {

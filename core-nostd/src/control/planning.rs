@@ -1,6 +1,6 @@
-//! Planning on a model: the [`crate::icem::Objective`] that rolls action sequences through a dynamics model
+//! Planning on a model: the [`crate::control::icem::Objective`] that rolls action sequences through a dynamics model
 //! with a mean and an epistemic std — the BNN ensemble, a host posterior, or the true plant (the oracle) —
-//! and scores them with the task's reward ([`crate::reward`]).
+//! and scores them with the task's reward ([`crate::control::reward`]).
 //!
 //! How the next state is formed ([`Exploration`]):
 //! - **greedy**: the predictive mean `μ`;
@@ -12,9 +12,9 @@
 //! bounds or parked).
 //!
 //! ```
-//! use pacoh_core::planning::{DynamicsModel, Exploration, ModelObjective};
-//! use pacoh_core::icem::Objective;
-//! use pacoh_core::reward::Task;
+//! use pacoh_core::control::planning::{DynamicsModel, Exploration, ModelObjective};
+//! use pacoh_core::control::icem::Objective;
+//! use pacoh_core::control::reward::Task;
 //! /// A pendulum-shaped toy: the observation does not move, the model is unsure by 0.1 everywhere.
 //! struct Still;
 //! impl DynamicsModel for Still {
@@ -31,10 +31,10 @@
 //! assert_eq!(r[0], 0.0); // upright, still, no torque: the dense reward's maximum, twice
 //! ```
 
-use crate::ensemble::{Ensemble, EnsembleScratch, Prediction};
-use crate::log::{MAX_OBS, ObsVec};
-use crate::reward::Task;
-use crate::rng::SplitMix64;
+use crate::control::reward::Task;
+use crate::control::rng::SplitMix64;
+use crate::control::{MAX_OBS, ObsVec};
+use crate::model::ensemble::{Ensemble, EnsembleScratch, Prediction};
 
 /// A dynamics model: the next observation's predictive mean and epistemic std.
 pub trait DynamicsModel {
@@ -166,7 +166,7 @@ impl<'m, M: DynamicsModel + ?Sized> ModelObjective<'m, M> {
     }
 }
 
-impl<M: DynamicsModel + ?Sized> crate::icem::Objective for ModelObjective<'_, M> {
+impl<M: DynamicsModel + ?Sized> crate::control::icem::Objective for ModelObjective<'_, M> {
     fn returns(&mut self, seqs: &[f32], n: usize, horizon: usize, dim: usize, out: &mut [f32]) {
         let ds = self.start.len();
         let da = self.action_dim.min(dim);
@@ -210,7 +210,7 @@ impl<M: DynamicsModel + ?Sized> crate::icem::Objective for ModelObjective<'_, M>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::icem::Objective;
+    use crate::control::icem::Objective;
 
     /// x' = x + a (1-D), std 0.5 wherever x > 0, else 0.
     struct Line {

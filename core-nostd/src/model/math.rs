@@ -8,12 +8,12 @@
 //! loop: with it, a `tanh` network made planning ~4× slower than the same network with ReLU units.
 //!
 //! ```
-//! use pacoh_core::math::tanh;
+//! use pacoh_core::model::math::tanh;
 //! assert_eq!(tanh(0.0), 0.0);
 //! assert!((tanh(0.5) - 0.462_117_16).abs() < 1e-7);
 //! assert_eq!(tanh(-30.0), -1.0);
 //! assert!(tanh(f32::NAN).is_nan());
-//! assert!((pacoh_core::math::exp(1.0) - core::f32::consts::E).abs() < 1e-6);
+//! assert!((pacoh_core::model::math::exp(1.0) - core::f32::consts::E).abs() < 1e-6);
 //! ```
 
 /// Below this magnitude [`tanh`] uses its rational (Padé) form, above it `1 − 2/(e^{2|x|} + 1)`.

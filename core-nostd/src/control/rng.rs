@@ -3,7 +3,7 @@
 //! cryptography. The same seed gives the same numbers on the host and on the Cortex-M build.
 //!
 //! ```
-//! use pacoh_core::rng::SplitMix64;
+//! use pacoh_core::control::rng::SplitMix64;
 //! let mut r = SplitMix64::new(1234567);
 //! // First output of the reference SplitMix64 for seed 1234567.
 //! assert_eq!(r.next_u64(), 6457827717110365317);
@@ -83,7 +83,7 @@ impl SplitMix64 {
 /// kernels.
 ///
 /// ```
-/// # use pacoh_core::rng::sin_cos_turns;
+/// # use pacoh_core::control::rng::sin_cos_turns;
 /// let (s, c) = sin_cos_turns(0.125);
 /// assert!((s - core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
 /// assert!((c - core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);

@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::log::Transition;
+use crate::link::log::Transition;
 
 /// The file's first eight bytes.
 pub const LOG_MAGIC: [u8; 8] = *b"PCOHLOG1";
@@ -62,8 +62,8 @@ mod io {
     use std::io::{Read, Write};
 
     use super::{LOG_MAGIC, LogEntry, LogHeader};
-    use crate::log::Transition;
-    use crate::protocol::{FrameReader, MAX_FRAME, MAX_WIRE, decode_frame, encode_frame};
+    use crate::link::log::Transition;
+    use crate::link::protocol::{FrameReader, MAX_FRAME, MAX_WIRE, decode_frame, encode_frame};
 
     /// A log file's contents.
     #[derive(Clone, Debug, PartialEq)]

@@ -3,11 +3,11 @@
 //! The car's dynamics model maps state (x, y, θ, v_x, v_y, ω) and action (steering, throttle) to the change
 //! of the state, with K·L = 9 particles and two hidden layers.
 
-use crate::actor::{Actor, ActorScratch};
-use crate::arch::{Activation, Arch, Target};
-use crate::ensemble::{Ensemble, EnsembleScratch, Prediction};
-use crate::error::ImageError;
-use crate::image::ModelImage;
+use crate::image::error::ImageError;
+use crate::image::format::ModelImage;
+use crate::model::actor::{Actor, ActorScratch};
+use crate::model::arch::{Activation, Arch, Target};
+use crate::model::ensemble::{Ensemble, EnsembleScratch, Prediction};
 
 /// Car state dimension.
 pub const CAR_STATE_DIM: usize = 6;
@@ -104,7 +104,7 @@ pub fn act_car(
         Some(_) => return Err(ImageError::InvalidActor),
         None => {
             return Err(ImageError::MissingSection {
-                kind: crate::image::SECTION_ACTOR,
+                kind: crate::image::format::SECTION_ACTOR,
             });
         }
     }
@@ -141,7 +141,7 @@ pub fn predict_car(
 /// The compact iCEM configuration that the firmware times (population 32, horizon 10, 3 iterations, 4
 /// elites; the other settings are iCEM's defaults) and whose storage it reserves: eight times too slow for
 /// the car's 30 Hz loop on the Cortex-M4F, where the firmware plans with [`DEVICE_PLAN`] instead.
-pub const COMPACT_PLAN: crate::icem::IcemConfig = crate::icem::IcemConfig {
+pub const COMPACT_PLAN: crate::control::icem::IcemConfig = crate::control::icem::IcemConfig {
     horizon: 10,
     population: 32,
     elites: 4,
@@ -157,10 +157,10 @@ pub const COMPACT_PLAN: crate::icem::IcemConfig = crate::icem::IcemConfig {
 /// `qemu-system-arm -icount shift=0` one optimistic step takes about 3.8 M instructions, two thirds of a 30 Hz
 /// period at 168 MHz and one instruction per cycle, leaving room for slower real cycles and the rest of
 /// the control step; [`COMPACT_PLAN`] takes 45 M (README, `firmware-sim qemu`).
-pub const DEVICE_PLAN: crate::icem::IcemConfig = sweep_config(8, 8, 1, 4);
+pub const DEVICE_PLAN: crate::control::icem::IcemConfig = sweep_config(8, 8, 1, 4);
 /// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
 pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
-/// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::icem::Icem::storage_len`]).
+/// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::control::icem::Icem::storage_len`]).
 pub const COMPACT_PLAN_STORAGE: usize =
     (3 + COMPACT_PLAN.population + COMPACT_PLAN.elites) * COMPACT_PLAN.horizon * CAR_PLAN_DIM
         + COMPACT_PLAN.population;
@@ -177,7 +177,7 @@ pub const CONTROL_BUDGET_INSTRUCTIONS: u64 = 168_000_000 / 30;
 /// [`CAR_PLAN_DIM`] dimensions), from large to small, to find the largest that fits a control period: each
 /// fits in [`COMPACT_PLAN_STORAGE`]. `(population, horizon, iterations, elites)`; the rest as
 /// [`COMPACT_PLAN`].
-pub const PLAN_SWEEP: [crate::icem::IcemConfig; 7] = [
+pub const PLAN_SWEEP: [crate::control::icem::IcemConfig; 7] = [
     sweep_config(16, 10, 2, 4),
     sweep_config(16, 8, 1, 4),
     sweep_config(8, 10, 1, 4),
@@ -191,7 +191,7 @@ pub const PLAN_SWEEP: [crate::icem::IcemConfig; 7] = [
 /// [`PLAN_SWEEP`].
 // Evaluated at compile time: an index out of bounds would fail the build, not panic on the car.
 #[allow(clippy::indexing_slicing)]
-pub const TIMED_PLANS: [crate::icem::IcemConfig; 8] = {
+pub const TIMED_PLANS: [crate::control::icem::IcemConfig; 8] = {
     let mut all = [COMPACT_PLAN; 8];
     let mut k = 0;
     while k < PLAN_SWEEP.len() {
@@ -206,8 +206,8 @@ const fn sweep_config(
     horizon: usize,
     iterations: usize,
     elites: usize,
-) -> crate::icem::IcemConfig {
-    crate::icem::IcemConfig {
+) -> crate::control::icem::IcemConfig {
+    crate::control::icem::IcemConfig {
         horizon,
         population,
         elites,
@@ -218,18 +218,18 @@ const fn sweep_config(
 
 /// One optimistic control step of a planner configured by `cfg` (seed 1, a fresh planner) on `ensemble` from
 /// `state`, reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is
-/// shorter than [`crate::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
+/// shorter than [`crate::control::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
 /// host's golden values both call this.
 pub fn car_plan_step<const H: usize>(
-    cfg: crate::icem::IcemConfig,
+    cfg: crate::control::icem::IcemConfig,
     ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
     state: &[f32; CAR_STATE_DIM],
     storage: &mut [f32],
 ) -> Option<([f32; CAR_ACTION_DIM], u32)> {
-    use crate::planning::{EnsembleModel, Exploration, ModelObjective};
+    use crate::control::planning::{EnsembleModel, Exploration, ModelObjective};
     let low = [-1.0f32; CAR_PLAN_DIM];
     let high = [1.0f32; CAR_PLAN_DIM];
-    let mut icem = crate::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
+    let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
     let mut model = EnsembleModel::new(ensemble);
     let mut action = [0.0f32; CAR_ACTION_DIM];
     {
@@ -237,7 +237,7 @@ pub fn car_plan_step<const H: usize>(
             &mut model,
             state,
             CAR_ACTION_DIM,
-            crate::reward::Task::car_parking(),
+            crate::control::reward::Task::car_parking(),
             Exploration::Optimistic { beta: CAR_BETA },
         )?;
         icem.plan(&mut obj, &mut action);
@@ -245,26 +245,26 @@ pub fn car_plan_step<const H: usize>(
     Some((action, model.forwards))
 }
 
-/// The car's policy for [`crate::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC
+/// The car's policy for [`crate::link::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC
 /// actor if it carries one ([`act_car`]; β is then ignored: optimism was part of the actor's training), else
 /// iCEM (warm-started from step to step) on its ensemble, whichever preset it is, with the reverse-parking
 /// reward, optimistic over 6 hallucinated controls (greedy when β = 0). Storage `S` as in
-/// [`crate::icem::Icem`].
+/// [`crate::control::icem::Icem`].
 pub struct CarPlanner<S> {
-    icem: crate::icem::Icem<S>,
+    icem: crate::control::icem::Icem<S>,
 }
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
-    /// A planner with `cfg`; `storage` needs [`crate::icem::Icem::storage_len`]`(cfg, CAR_PLAN_DIM)` floats.
+    /// A planner with `cfg`; `storage` needs [`crate::control::icem::Icem::storage_len`]`(cfg, CAR_PLAN_DIM)` floats.
     pub fn new(
-        cfg: crate::icem::IcemConfig,
+        cfg: crate::control::icem::IcemConfig,
         storage: S,
         seed: u64,
-    ) -> Result<Self, crate::icem::IcemError> {
+    ) -> Result<Self, crate::control::icem::IcemError> {
         let low = [-1.0f32; CAR_PLAN_DIM];
         let high = [1.0f32; CAR_PLAN_DIM];
         Ok(Self {
-            icem: crate::icem::Icem::new(cfg, &low, &high, seed, storage)?,
+            icem: crate::control::icem::Icem::new(cfg, &low, &high, seed, storage)?,
         })
     }
 
@@ -275,7 +275,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
         beta: f32,
         out: &mut [f32],
     ) -> bool {
-        use crate::planning::{EnsembleModel, Exploration, ModelObjective};
+        use crate::control::planning::{EnsembleModel, Exploration, ModelObjective};
         let mut model = EnsembleModel::new(ensemble);
         let mode = if beta > 0.0 {
             Exploration::Optimistic { beta }
@@ -286,7 +286,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
             &mut model,
             obs,
             CAR_ACTION_DIM,
-            crate::reward::Task::car_parking(),
+            crate::control::reward::Task::car_parking(),
             mode,
         ) else {
             return false;
@@ -296,7 +296,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
     }
 }
 
-impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::ModelPolicy for CarPlanner<S> {
+impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for CarPlanner<S> {
     fn accepts(&self, image: &ModelImage<'_>) -> bool {
         Preset::of(image.arch()).is_some()
             && image.arch().target == Target::Delta

@@ -6,13 +6,13 @@
 //! frequencies `k/n`, `k = 1 … n/2`, the zero frequency with the amplitude of `1/n`, transformed back to time,
 //! then scaled so that every sample has
 //! unit variance. The inverse transform is a direct sum, `O(n²)` multiply-adds with one single-precision sine and
-//! cosine per frequency ([`crate::rng::sin_cos_turns`]), and each frequency's two coefficients come from one
+//! cosine per frequency ([`crate::control::rng::sin_cos_turns`]), and each frequency's two coefficients come from one
 //! Box–Muller pair ([`SplitMix64::normal_pair`]): no double-precision `libm` kernel, which a Cortex-M4F runs in
 //! software. Exponents beyond ±[`MAX_BETA`] are refused by the callers (the car, iCEM); if the amplitudes still
 //! overflow, the sequence falls back to white noise instead of NaN.
 //!
 //! ```
-//! use pacoh_core::{noise::colored_noise, rng::SplitMix64};
+//! use pacoh_core::control::{noise::colored_noise, rng::SplitMix64};
 //! let mut rng = SplitMix64::new(1);
 //! let mut x = [0.0f32; 64];
 //! colored_noise(2.0, &mut rng, &mut x);
@@ -20,7 +20,7 @@
 //! assert!(lag1 > 0.8); // neighbouring samples agree
 //! ```
 
-use crate::rng::SplitMix64;
+use crate::control::rng::SplitMix64;
 
 /// Largest |β| the car and the planner accept (β = 2 is Brownian-like; iCEM's tables use at most 3.5).
 pub const MAX_BETA: f32 = 4.0;
@@ -51,7 +51,7 @@ pub fn colored_noise(beta: f32, rng: &mut SplitMix64, out: &mut [f32]) {
         power += amp * amp;
         // e^{iφt} by rotation: one sine and cosine per frequency instead of per sample (the rounding error
         // grows like t·ε, about 1e-5 after 256 samples: irrelevant for noise).
-        let (rs, rc) = crate::rng::sin_cos_turns(k as f32 / nf);
+        let (rs, rc) = crate::control::rng::sin_cos_turns(k as f32 / nf);
         let (mut c, mut s) = (1.0f32, 0.0f32);
         for v in out.iter_mut() {
             *v += a * c + b * s;

@@ -12,7 +12,7 @@
 //!
 //! Section kinds of version 1 ([`SectionEntry::kind`], byte length in [`SectionEntry::len`]):
 //! - [`SECTION_ENSEMBLE`] (required): `particles × params_per_particle` little-endian `f32`, each particle laid
-//!   out as described in [`crate::mlp`] (column-major weights, then biases, layer by layer).
+//!   out as described in [`crate::model::mlp`] (column-major weights, then biases, layer by layer).
 //! - [`SECTION_ALEATORIC`] (optional): `particles × output_dim` little-endian `f32`, each particle's learned
 //!   likelihood std in normalised output units (> 0).
 //!
@@ -20,10 +20,10 @@
 //! Version 2 is version 1 plus a SAC actor (the policy the car runs instead of planning, seed 1 §IV): the
 //! header's [`ActorArch`] and one more, required, section:
 //! - [`SECTION_ACTOR`]: the actor network `state_dim → width (×depth) → action_dim` in the layout of
-//!   [`crate::mlp`], then the `action_dim` lower and the `action_dim` upper action bounds (`low < high`), all
+//!   [`crate::model::mlp`], then the `action_dim` lower and the `action_dim` upper action bounds (`low < high`), all
 //!   little-endian `f32`. The actor reads the observation standardised by the state part of the header's
 //!   input normalisation, and its action is `mid + half·tanh(u)` with `mid = (high + low)/2`,
-//!   `half = (high − low)/2` ([`crate::actor`]).
+//!   `half = (high − low)/2` ([`crate::model::actor`]).
 //!
 //! The actor belongs to the image's dynamics model: the ensemble must be a delta-state model whose state is the
 //! actor's input and whose remaining inputs are the actor's actions ([`ImageError::InvalidActor`] otherwise).
@@ -40,10 +40,11 @@
 use crc::{CRC_32_ISCSI, Crc};
 use serde::{Deserialize, Serialize};
 
-use crate::arch::Arch;
-use crate::error::ImageError;
-use crate::norm::NormStats;
-use crate::weights::F32Slice;
+use crate::image::error::ImageError;
+use crate::model::actor::ActorArch;
+use crate::model::arch::Arch;
+use crate::model::norm::NormStats;
+use crate::model::weights::F32Slice;
 
 /// The four magic bytes every image starts with.
 pub const MAGIC: [u8; 4] = *b"PCOH";
@@ -94,38 +95,8 @@ pub struct HeaderV1 {
     pub sections: heapless::Vec<SectionEntry, MAX_SECTIONS>,
 }
 
-/// The actor's architecture (version-2 header): `state_dim → width (×depth hidden layers) → action_dim`, the
-/// activation after every hidden layer, the squashing `tanh` after the output layer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ActorArch {
-    /// Inputs: the observation (the dynamics model's state).
-    pub state_dim: u16,
-    /// Outputs: the action (the dynamics model's remaining inputs).
-    pub action_dim: u16,
-    /// Width of every hidden layer.
-    pub width: u16,
-    /// Number of hidden layers (at least 1).
-    pub depth: u8,
-    /// Activation after each hidden layer.
-    pub activation: crate::arch::Activation,
-}
-
+/// What the image format adds to the model layer's actor architecture.
 impl ActorArch {
-    /// Number of network parameters (bounds not included).
-    pub fn params(&self) -> usize {
-        crate::mlp::mlp_params(
-            self.state_dim.into(),
-            self.width.into(),
-            self.depth.into(),
-            self.action_dim.into(),
-        )
-    }
-
-    /// The same actor with another hidden width.
-    pub const fn with_width(self, width: u16) -> Self {
-        Self { width, ..self }
-    }
-
     /// Values of the actor section: the parameters, then the lower and the upper bounds.
     pub fn section_values(&self) -> usize {
         self.params() + 2 * usize::from(self.action_dim)
@@ -134,11 +105,11 @@ impl ActorArch {
     /// Checks the sizes and that the actor fits the dynamics model `model` (see the module docs).
     pub fn validate_for(&self, model: &Arch) -> Result<(), ImageError> {
         let in_range = |v: usize, max: usize| (1..=max).contains(&v);
-        let fits = in_range(self.width.into(), crate::arch::MAX_WIDTH)
-            && in_range(self.depth.into(), crate::arch::MAX_DEPTH)
+        let fits = in_range(self.width.into(), crate::model::arch::MAX_WIDTH)
+            && in_range(self.depth.into(), crate::model::arch::MAX_DEPTH)
             && self.state_dim >= 1
             && self.action_dim >= 1
-            && model.target == crate::arch::Target::Delta
+            && model.target == crate::model::arch::Target::Delta
             && self.state_dim == model.output_dim
             && usize::from(self.state_dim) + usize::from(self.action_dim)
                 == usize::from(model.input_dim);
@@ -147,20 +118,6 @@ impl ActorArch {
         } else {
             Err(ImageError::InvalidActor)
         }
-    }
-}
-
-impl core::fmt::Display for ActorArch {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(
-            f,
-            "{} → {}×{} {} → {} (tanh)",
-            self.state_dim,
-            self.depth,
-            self.width,
-            self.activation.name(),
-            self.action_dim
-        )
     }
 }
 
@@ -182,7 +139,7 @@ pub struct HeaderV2 {
 pub struct ActorView<'a> {
     /// Its architecture.
     pub arch: ActorArch,
-    /// Network parameters (layout of [`crate::mlp`]).
+    /// Network parameters (layout of [`crate::model::mlp`]).
     pub weights: F32Slice<'a>,
     /// Lower action bounds.
     pub low: F32Slice<'a>,
@@ -440,7 +397,7 @@ impl<'a> ActorView<'a> {
             .ok_or(ImageError::SizeMismatch)?;
         let (low, high) = bounds.split_at(a).ok_or(ImageError::SizeMismatch)?;
         let usable = |(l, h): (f32, f32)| {
-            let (mid, half) = crate::actor::bounds_to_mid_half(l, h);
+            let (mid, half) = crate::model::actor::bounds_to_mid_half(l, h);
             l < h && mid.is_finite() && half.is_finite()
         };
         if !low.iter().zip(high.iter()).all(usable) {
@@ -460,7 +417,7 @@ impl<'a> ActorView<'a> {
 pub struct ActorContents<'w> {
     /// Its architecture.
     pub arch: &'w ActorArch,
-    /// Network parameters (layout of [`crate::mlp`]).
+    /// Network parameters (layout of [`crate::model::mlp`]).
     pub weights: &'w [f32],
     /// Lower action bounds (`action_dim` values).
     pub low: &'w [f32],
@@ -475,7 +432,7 @@ pub struct ImageContents<'w> {
     pub arch: &'w Arch,
     /// Input/output standardisation.
     pub norm: &'w NormStats,
-    /// All particles' parameters, particle after particle (layout in [`crate::mlp`]).
+    /// All particles' parameters, particle after particle (layout in [`crate::model::mlp`]).
     pub weights: &'w [f32],
     /// Per-particle aleatoric std (`particles × output_dim`, normalised units), if any.
     pub aleatoric_std: Option<&'w [f32]>,

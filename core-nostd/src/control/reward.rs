@@ -61,7 +61,7 @@
 //! than the task needs; extra trailing components are ignored. Nothing here panics.
 //!
 //! ```
-//! use pacoh_core::reward::{Task, reward};
+//! use pacoh_core::control::reward::{Task, reward};
 //! // The car parked exactly at the goal, at rest, with no action: both tolerance terms are 1.
 //! let at_goal = [0.0, 0.0, -core::f32::consts::FRAC_PI_2, 0.0, 0.0, 0.0];
 //! assert_eq!(reward(&Task::car_parking(), &at_goal, &[0.0, 0.0]), 1.5);
@@ -116,7 +116,7 @@ const GAUSSIAN_TOL_CUTOFF: f32 = 37.9;
 /// Wraps an angle into `[−π, π)`.
 ///
 /// ```
-/// # use pacoh_core::reward::wrap_angle;
+/// # use pacoh_core::control::reward::wrap_angle;
 /// assert!((wrap_angle(3.0 * core::f32::consts::PI / 2.0) + core::f32::consts::PI / 2.0).abs() < 1e-6);
 /// ```
 pub fn wrap_angle(a: f32) -> f32 {
@@ -139,7 +139,7 @@ fn distance_outside(x: f32, lower: f32, upper: f32) -> f32 {
 /// `value_at_margin` at one margin outside. A margin ≤ 0 makes it binary.
 ///
 /// ```
-/// # use pacoh_core::reward::long_tail_tolerance;
+/// # use pacoh_core::control::reward::long_tail_tolerance;
 /// assert_eq!(long_tail_tolerance(0.6, 0.0, 0.1, 0.5, 0.2), 0.2);
 /// ```
 pub fn long_tail_tolerance(
@@ -167,7 +167,7 @@ pub fn long_tail_tolerance(
 /// at 6.5 margins).
 ///
 /// ```
-/// # use pacoh_core::reward::gaussian_tolerance;
+/// # use pacoh_core::control::reward::gaussian_tolerance;
 /// assert!((gaussian_tolerance(1.0, -0.5, 0.5, 0.5) - 0.1).abs() < 1e-6);
 /// assert_eq!(gaussian_tolerance(0.3, -0.5, 0.5, 0.0), 1.0);
 /// ```
@@ -209,7 +209,7 @@ fn car_errors(obs: &[f32; 6]) -> (f32, f32) {
 /// bonus is separate: [`car_goal_bonus`].
 ///
 /// ```
-/// # use pacoh_core::reward::car_reward;
+/// # use pacoh_core::control::reward::car_reward;
 /// // 0.6 m from the goal (one margin past the bound) with the right heading: 0.2 + 0.5.
 /// let r = car_reward(&[0.6, 0.0, -core::f32::consts::FRAC_PI_2, 0.0, 0.0, 0.0], &[0.0, 0.0], 0.005);
 /// assert!((r - 0.7).abs() < 1e-6);
@@ -250,7 +250,7 @@ pub fn car_out_of_bounds(obs: &[f32; 6]) -> bool {
 /// step): `1.5·(max_steps − steps_taken)`, zero if no steps remain.
 ///
 /// ```
-/// # use pacoh_core::reward::car_goal_bonus;
+/// # use pacoh_core::control::reward::car_goal_bonus;
 /// assert_eq!(car_goal_bonus(200, 150), 75.0);
 /// assert_eq!(car_goal_bonus(200, 250), 0.0);
 /// ```
@@ -267,7 +267,7 @@ fn pendulum_angle(obs: &[f32; 3]) -> f32 {
 /// The dense pendulum reward on `[cos θ, sin θ, ω]`: `−(θ² + 0.1 ω²) − action_cost·Σa²`.
 ///
 /// ```
-/// # use pacoh_core::reward::pendulum_dense_reward;
+/// # use pacoh_core::control::reward::pendulum_dense_reward;
 /// // Hanging down at rest: −π².
 /// let r = pendulum_dense_reward(&[-1.0, 0.0, 0.0], &[0.0], 0.001);
 /// assert!((r + core::f32::consts::PI * core::f32::consts::PI).abs() < 1e-5);
@@ -292,7 +292,7 @@ pub fn sparse_action_reward(action: &[f32], weight: f32) -> f32 {
 /// `tol(cos θ; [0.95, 1], 0.3)·tol(ω; [−0.5, 0.5], 0.5) + sparse_action_reward(a, action_cost)`.
 ///
 /// ```
-/// # use pacoh_core::reward::pendulum_sparse_reward;
+/// # use pacoh_core::control::reward::pendulum_sparse_reward;
 /// assert_eq!(pendulum_sparse_reward(&[1.0, 0.0, 0.2], &[0.05], 0.1), 1.0);
 /// ```
 pub fn pendulum_sparse_reward(obs: &[f32; 3], action: &[f32; 1], action_cost: f32) -> f32 {
@@ -305,7 +305,7 @@ pub fn pendulum_sparse_reward(obs: &[f32; 3], action: &[f32; 1], action_cost: f3
 /// `exp(−‖tip − (0, l)‖² / 0.6²) − action_cost·Σa²` with the tip at `(x + l sin θ, −l cos θ)`.
 ///
 /// ```
-/// # use pacoh_core::reward::cartpole_dense_reward;
+/// # use pacoh_core::control::reward::cartpole_dense_reward;
 /// // Upright over the centre: the maximum, 1.
 /// assert_eq!(cartpole_dense_reward(&[0.0, -1.0, 0.0, 0.0, 0.0], &[0.0], 0.6, 0.01), 1.0);
 /// ```
@@ -326,7 +326,7 @@ pub fn cartpole_dense_reward(
 /// ±2.5 m and the pole within `−cos θ ≥ 0.995` of upright (about 5.7°), else 0; minus `action_cost·Σa²`.
 ///
 /// ```
-/// # use pacoh_core::reward::cartpole_sparse_reward;
+/// # use pacoh_core::control::reward::cartpole_sparse_reward;
 /// assert_eq!(cartpole_sparse_reward(&[1.0, -1.0, 0.0, 0.0, 0.0], &[0.0], 0.01), 1.0);
 /// assert_eq!(cartpole_sparse_reward(&[3.0, -1.0, 0.0, 0.0, 0.0], &[0.0], 0.01), 0.0);
 /// ```
@@ -401,7 +401,7 @@ impl Task {
     /// pendulum's and cart-pole's `action_cost`).
     ///
     /// ```
-    /// # use pacoh_core::reward::Task;
+    /// # use pacoh_core::control::reward::Task;
     /// let free = Task::pendulum(true).with_action_cost(0.0);
     /// assert_eq!(free.reward(&[-1.0, 0.0, 0.0], &[1.0]), 0.0);
     /// ```

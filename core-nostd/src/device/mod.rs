@@ -1,0 +1,15 @@
+//! The device layer: the car's firmware logic and what a firmware build is made of.
+//!
+//! - [`firmware`]: the board-independent firmware ([`firmware::Device`]: controller step, transition log,
+//!   model slots, the protocol's car side), run by the virtual MCU and by the Cortex-M firmware;
+//! - [`flash`]: the two model slots and the fail-safe boot rule;
+//! - [`presets`]: the car ensembles, actors and planner configurations the firmware is built for;
+//! - [`probe`]: golden-test inputs and the firmware's report format.
+//!
+//! A board boots a [`firmware::Device`] on its flash and feeds it frames and observations; everything else
+//! is this layer's job. It is the top layer: it uses every other one, and none uses it.
+
+pub mod firmware;
+pub mod flash;
+pub mod presets;
+pub mod probe;
