@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::arch::Activation;
-use crate::model::mlp::{LayoutError, MlpScratch, mlp_forward, mlp_params};
+use crate::model::mlp::{LayoutError, MlpParams, MlpScratch};
 use crate::model::norm::NormStats;
 use crate::model::weights::F32Slice;
 
@@ -65,7 +65,7 @@ impl core::fmt::Display for ActorArch {
 /// A deterministic actor `S → H (×D) → A`, weights read in place (from an image: `Actor::from_image`).
 #[derive(Clone, Copy, Debug)]
 pub struct Actor<'a, const S: usize, const H: usize, const D: usize, const A: usize> {
-    weights: F32Slice<'a>,
+    net: MlpParams<'a, S, H, D, A>,
     activation: Activation,
     in_mean: [f32; S],
     in_std: [f32; S],
@@ -95,13 +95,7 @@ impl<'a, const S: usize, const H: usize, const D: usize, const A: usize> Actor<'
         low: F32Slice<'a>,
         high: F32Slice<'a>,
     ) -> Result<Self, LayoutError> {
-        let params = mlp_params(S, H, D, A);
-        if weights.len() != params {
-            return Err(LayoutError::Params {
-                expected: params,
-                found: weights.len(),
-            });
-        }
+        let net = MlpParams::new(weights)?;
         let first = |v: &[f32]| v.get(..S).and_then(|v| <[f32; S]>::try_from(v).ok());
         let (Some(in_mean), Some(in_std)) = (first(&norm.input_mean), first(&norm.input_std))
         else {
@@ -126,7 +120,7 @@ impl<'a, const S: usize, const H: usize, const D: usize, const A: usize> Actor<'
             (*m, *h) = bounds_to_mid_half(l, u);
         }
         Ok(Self {
-            weights,
+            net,
             activation,
             in_mean,
             in_std,
@@ -146,17 +140,12 @@ impl<'a, const S: usize, const H: usize, const D: usize, const A: usize> Actor<'
         {
             *z = (x - m) / s;
         }
-        if !mlp_forward::<S, H, D, A>(
-            self.weights,
+        self.net.forward(
             self.activation,
             &scratch.z,
             &mut scratch.mlp,
             &mut scratch.u,
-        ) {
-            // sizes are checked in `from_image`; a safe action if they were not
-            action.copy_from_slice(&self.mid);
-            return;
-        }
+        );
         for (((a, &u), &m), &h) in action
             .iter_mut()
             .zip(&scratch.u)

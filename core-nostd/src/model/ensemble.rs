@@ -8,9 +8,14 @@
 //!
 //! For a delta-state model ([`Target::Delta`]) the first `OUT` inputs are the state and each particle
 //! predicts the change; the returned mean is `state + mean change` (the std is unaffected by the shift).
+//!
+//! Sizes are checked once, by [`Ensemble::new`] (or `Ensemble::from_image`, which calls it): the weights
+//! are exactly `P` networks' parameters, the aleatoric section `P × OUT` values, a delta-state model has
+//! more inputs than outputs; anything else is a typed [`LayoutError`]. [`Ensemble::predict`] then cannot
+//! fail and never panics.
 
 use crate::model::arch::{Activation, Arch, Target};
-use crate::model::mlp::{LayoutError, MlpScratch, mlp_forward, mlp_params};
+use crate::model::mlp::{LayoutError, MlpParams, MlpScratch};
 use crate::model::norm::Normalizer;
 use crate::model::weights::F32Slice;
 
@@ -102,7 +107,8 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
 
     /// An ensemble over `weights` (the `P` particles' parameters back to back, each laid out as in
     /// [`crate::model::mlp`]) and, if given, the particles' aleatoric std (`P × OUT` values, normalised
-    /// units); [`LayoutError`] if a length is not the compiled one.
+    /// units); [`LayoutError`] if a length is not the compiled one, or if a delta-state model has no more
+    /// inputs than outputs.
     pub fn new(
         weights: F32Slice<'a>,
         aleatoric_std: Option<F32Slice<'a>>,
@@ -110,11 +116,17 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         target: Target,
         norm: Normalizer<IN, OUT>,
     ) -> Result<Self, LayoutError> {
-        let params = P * mlp_params(IN, H, D, OUT);
+        let params = P * MlpParams::<IN, H, D, OUT>::LEN;
         if weights.len() != params {
             return Err(LayoutError::Params {
                 expected: params,
                 found: weights.len(),
+            });
+        }
+        if target == Target::Delta && IN <= OUT {
+            return Err(LayoutError::StateInputs {
+                inputs: IN,
+                outputs: OUT,
             });
         }
         if let Some(found) = aleatoric_std.map(|a| a.len()).filter(|&n| n != P * OUT) {
@@ -132,13 +144,16 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         })
     }
 
-    /// Parameters of particle `p`.
-    fn particle(&self, p: usize) -> F32Slice<'a> {
-        let n = mlp_params(IN, H, D, OUT);
-        self.weights
-            .split_at(p * n)
-            .and_then(|(_, rest)| rest.split_at(n))
-            .map_or(F32Slice::Aligned(&[]), |(w, _)| w)
+    /// The particles' networks, in order: exactly `P` (the length is checked by [`Ensemble::new`]).
+    fn particles(
+        &self,
+    ) -> impl Iterator<Item = MlpParams<'a, IN, H, D, OUT>> + use<'a, IN, OUT, H, D, P> {
+        let mut rest = self.weights;
+        core::iter::from_fn(move || {
+            let (net, tail) = MlpParams::take(rest)?;
+            rest = tail;
+            Some(net)
+        })
     }
 
     /// Predicts mean, epistemic std and (if present) aleatoric std for `input` (data units).
@@ -149,18 +164,15 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         out: &mut Prediction<OUT>,
     ) {
         self.norm.normalize_input(input, &mut scratch.z);
-        for (p, y) in scratch.particles.iter_mut().enumerate() {
-            mlp_forward::<IN, H, D, OUT>(
-                self.particle(p),
-                self.activation,
-                &scratch.z,
-                &mut scratch.mlp,
-                y,
-            );
+        for (y, net) in scratch.particles.iter_mut().zip(self.particles()) {
+            net.forward(self.activation, &scratch.z, &mut scratch.mlp, y);
             self.norm.denormalize_output(y);
         }
         let inv_p = 1.0 / P as f32;
-        for o in 0..OUT {
+        // A delta-state model has more inputs than outputs (checked by `new`): `state` is its first OUT inputs.
+        let state = input.iter().copied().chain(core::iter::repeat(0.0));
+        let outputs = out.mean.iter_mut().zip(out.epistemic_std.iter_mut());
+        for (o, ((m, s), x)) in outputs.zip(state).enumerate() {
             let column = || {
                 scratch
                     .particles
@@ -170,18 +182,16 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             let mean = column().sum::<f32>() * inv_p;
             let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
             let shift = match self.target {
-                Target::Delta => input.get(o).copied().unwrap_or(0.0),
+                Target::Delta => x,
                 Target::Absolute => 0.0,
             };
-            if let (Some(m), Some(s)) = (out.mean.get_mut(o), out.epistemic_std.get_mut(o)) {
-                *m = shift + mean;
-                *s = libm::sqrtf(var);
-            }
+            *m = shift + mean;
+            *s = libm::sqrtf(var);
         }
         out.aleatoric_std = self.aleatoric.map(|sig| {
             let mut a = [0.0f32; OUT];
-            for (p, s) in sig.iter().enumerate() {
-                if let Some(acc) = a.get_mut(p % OUT) {
+            for particle in sig.chunks(OUT) {
+                for (acc, s) in a.iter_mut().zip(particle.iter()) {
                     *acc += s * s;
                 }
             }

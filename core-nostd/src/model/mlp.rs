@@ -1,5 +1,16 @@
 //! Fixed-size dense MLP forward, weights read in place.
 //!
+//! ```
+//! use pacoh_core::model::{arch::Activation, mlp::{MlpParams, MlpScratch, mlp_params}, weights::F32Slice};
+//! // 2 → 3 → 1 with every parameter 0.5 (little-endian bytes, as in an image).
+//! let bytes: Vec<u8> = (0..mlp_params(2, 3, 1, 1)).flat_map(|_| 0.5f32.to_le_bytes()).collect();
+//! let net = MlpParams::<2, 3, 1, 1>::new(F32Slice::new(&bytes)).unwrap();
+//! let mut y = [0.0f32];
+//! net.forward(Activation::Relu, &[1.0, -1.0], &mut MlpScratch::new(), &mut y);
+//! assert_eq!(y, [0.5 + 3.0 * 0.5 * 0.5]); // each hidden unit is 0.5 + 0.5 − 0.5
+//! assert!(MlpParams::<2, 3, 1, 1>::new(F32Slice::new(&bytes[4..])).is_err());
+//! ```
+//!
 //! Parameter layout of one network (the model image's payload is `particles` of these back to back): for each
 //! layer in order (`input → width`, `depth − 1` times `width → width`, `width → output`), the weight matrix
 //! `W` (`fan_out × fan_in`) in **panels** of [`PANEL`] = 8 rows, followed by the `fan_out` biases. Panel `p`
@@ -8,6 +19,13 @@
 //! A layer with at most 8 outputs is therefore plain column-major. The panel layout lets the kernel keep 8
 //! accumulators in FPU registers and read the weights strictly sequentially, one load per multiply-add with
 //! small address offsets on a Cortex-M4F.
+//!
+//! Sizes are checked once, where the parameter view is made: [`MlpParams::new`] refuses a view that is not
+//! exactly [`mlp_params`]`(IN, H, D, OUT)` values long with a typed [`LayoutError`] and splits it into its
+//! layers. After that no size can be wrong: [`MlpParams::forward`] has no error path and no fallback value,
+//! and nothing in this module panics, whatever the values (the crate denies indexing, `unwrap` and `panic`
+//! outside tests). The ensemble and the actor hold their networks as [`MlpParams`], made by their own checked
+//! constructors.
 //!
 //! Arithmetic is plain `f32` multiply then add (never a fused multiply-add), accumulated from the bias over
 //! the inputs in index order, so every build (x86 host, Cortex-M4F) gives bit-identical results.
@@ -52,6 +70,13 @@ pub enum LayoutError {
         /// Values given.
         found: usize,
     },
+    /// A delta-state model whose inputs do not start with its state (no more inputs than outputs).
+    StateInputs {
+        /// Network inputs.
+        inputs: usize,
+        /// Network outputs (the state).
+        outputs: usize,
+    },
     /// The action bounds.
     Bounds {
         /// Values needed.
@@ -68,6 +93,12 @@ impl core::fmt::Display for LayoutError {
             LayoutError::AleatoricStd { expected, found } => ("aleatoric stds", expected, found),
             LayoutError::Stats { expected, found } => ("normalisation statistics", expected, found),
             LayoutError::Bounds { expected, found } => ("action bounds", expected, found),
+            LayoutError::StateInputs { inputs, outputs } => {
+                return write!(
+                    f,
+                    "a delta-state model needs more inputs ({inputs}) than outputs ({outputs})"
+                );
+            }
         };
         write!(f, "{found} {what} where the layout needs {expected}")
     }
@@ -109,30 +140,38 @@ fn axpy(acc: &mut [f32], w: &[f32], x: f32) {
     }
 }
 
-/// One dense layer `y = W x + b` with `W`, `b` read from `params` (layout in the module docs).
-///
-/// `params` must hold at least `dense_params(IN, OUT)` values; with fewer, `y` is set to zero rather than
-/// panicking (the image decoder has already checked every size, so this does not happen in practice).
-/// Every output accumulates its bias and then its terms in input order, on both storage paths.
+/// The parameters of one dense layer `IN → OUT`: exactly `IN·OUT` weights (panel layout) and `OUT` biases.
+#[derive(Clone, Copy, Debug)]
+struct DenseParams<'a, const IN: usize, const OUT: usize> {
+    weights: F32Slice<'a>,
+    bias: F32Slice<'a>,
+}
+
+impl<'a, const IN: usize, const OUT: usize> DenseParams<'a, IN, OUT> {
+    /// The layer at the front of `values` and what follows it; `None` if `values` is too short.
+    fn take(values: F32Slice<'a>) -> Option<(Self, F32Slice<'a>)> {
+        let (weights, rest) = values.split_at(IN * OUT)?;
+        let (bias, rest) = rest.split_at(OUT)?;
+        Some((Self { weights, bias }, rest))
+    }
+}
+
+/// One dense layer `y = W x + b`. Every output accumulates its bias and then its terms in input order, on
+/// both storage paths.
 #[inline]
-pub fn dense<const IN: usize, const OUT: usize>(
-    params: F32Slice<'_>,
+fn dense<const IN: usize, const OUT: usize>(
+    layer: DenseParams<'_, IN, OUT>,
     x: &[f32; IN],
     y: &mut [f32; OUT],
 ) {
-    let n = IN * OUT;
-    let (Some((w, rest)), true) = (params.split_at(n), params.len() >= n + OUT) else {
-        y.fill(0.0);
-        return;
-    };
-    for (o, yo) in y.iter_mut().enumerate() {
-        *yo = rest.get(o).unwrap_or(0.0);
+    for (yo, b) in y.iter_mut().zip(layer.bias.iter()) {
+        *yo = b;
     }
     let (panels, tail) = y.as_chunks_mut::<PANEL>();
-    let mut offset = 0;
-    for acc in panels {
-        match w.split_at(offset).and_then(|(_, r)| r.split_at(IN * PANEL)) {
-            Some((F32Slice::Aligned(p), _)) => {
+    let mut blocks = layer.weights.chunks(IN * PANEL);
+    for (acc, block) in panels.iter_mut().zip(&mut blocks) {
+        match block {
+            F32Slice::Aligned(p) => {
                 // A local copy that nothing else borrows, so that the accumulators live in registers.
                 let mut a = *acc;
                 for (col, &xj) in p.as_chunks::<PANEL>().0.iter().zip(x) {
@@ -140,22 +179,21 @@ pub fn dense<const IN: usize, const OUT: usize>(
                 }
                 *acc = a;
             }
-            Some((F32Slice::Bytes(p), _)) => panel_from_bytes(acc, p, x),
-            None => {}
+            F32Slice::Bytes(p) => panel_from_bytes(acc, p, x),
         }
-        offset += IN * PANEL;
     }
     if tail.is_empty() {
         return;
     }
+    // The last, partial panel: the `rows · IN` weights the full panels left.
     let rows = tail.len();
-    match w.split_at(offset) {
-        Some((_, F32Slice::Aligned(p))) => {
+    match blocks.next() {
+        Some(F32Slice::Aligned(p)) => {
             for (col, &xj) in p.chunks_exact(rows).zip(x) {
                 axpy(tail, col, xj);
             }
         }
-        Some((_, F32Slice::Bytes(p))) => panel_from_bytes(tail, p, x),
+        Some(F32Slice::Bytes(p)) => panel_from_bytes(tail, p, x),
         None => {}
     }
 }
@@ -199,37 +237,79 @@ impl<const H: usize> MlpScratch<H> {
     }
 }
 
-/// Forward pass of one MLP `IN → H (×D hidden layers) → OUT` whose parameters are `params`.
-///
-/// Inputs and outputs are in the network's own (normalised) units. Returns `false` (and leaves `y`
-/// unspecified) only if `params` does not hold exactly `mlp_params(IN, H, D, OUT)` values.
-pub fn mlp_forward<const IN: usize, const H: usize, const D: usize, const OUT: usize>(
-    params: F32Slice<'_>,
-    activation: Activation,
-    x: &[f32; IN],
-    scratch: &mut MlpScratch<H>,
-    y: &mut [f32; OUT],
-) -> bool {
-    if D == 0 || params.len() != mlp_params(IN, H, D, OUT) {
-        return false;
-    }
-    let Some((first, mut rest)) = params.split_at(dense_params(IN, H)) else {
-        return false;
-    };
-    let (mut cur, mut nxt) = (&mut scratch.a, &mut scratch.b);
-    dense::<IN, H>(first, x, cur);
-    activation.apply(cur);
-    for _ in 1..D {
-        let Some((layer, tail)) = rest.split_at(dense_params(H, H)) else {
-            return false;
+/// The parameters of one MLP `IN → H (×D hidden layers) → OUT`, checked once: a view of exactly
+/// [`mlp_params`]`(IN, H, D, OUT)` values, split into its layers. Only [`MlpParams::new`] (and the ensemble,
+/// for its particles) makes one, so [`MlpParams::forward`] has nothing left to check.
+#[derive(Clone, Copy, Debug)]
+pub struct MlpParams<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize> {
+    first: DenseParams<'a, IN, H>,
+    /// The `D − 1` layers `H → H`, back to back.
+    hidden: F32Slice<'a>,
+    last: DenseParams<'a, H, OUT>,
+}
+
+impl<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize>
+    MlpParams<'a, IN, H, D, OUT>
+{
+    /// Values of one network's parameters.
+    pub const LEN: usize = mlp_params(IN, H, D, OUT);
+
+    /// Checks that `values` holds exactly [`Self::LEN`] values and splits them into layers;
+    /// [`LayoutError::Params`] otherwise. Every size is at least 1 (a zero size does not compile).
+    pub fn new(values: F32Slice<'a>) -> Result<Self, LayoutError> {
+        let wrong = LayoutError::Params {
+            expected: Self::LEN,
+            found: values.len(),
         };
-        dense::<H, H>(layer, cur, nxt);
-        activation.apply(nxt);
-        core::mem::swap(&mut cur, &mut nxt);
-        rest = tail;
+        if values.len() != Self::LEN {
+            return Err(wrong);
+        }
+        Self::take(values).map(|(net, _)| net).ok_or(wrong)
     }
-    dense::<H, OUT>(rest, cur, y);
-    true
+
+    /// The network at the front of `values` and what follows it; `None` if `values` is too short.
+    pub(crate) fn take(values: F32Slice<'a>) -> Option<(Self, F32Slice<'a>)> {
+        const {
+            assert!(
+                IN >= 1 && H >= 1 && D >= 1 && OUT >= 1,
+                "an MLP needs at least one input, hidden unit, hidden layer and output"
+            )
+        };
+        let (first, rest) = DenseParams::take(values)?;
+        let (hidden, rest) = rest.split_at((D - 1) * dense_params(H, H))?;
+        let (last, rest) = DenseParams::take(rest)?;
+        Some((
+            Self {
+                first,
+                hidden,
+                last,
+            },
+            rest,
+        ))
+    }
+
+    /// Forward pass: `y` from `x`, both in the network's own (normalised) units, the activation after every
+    /// hidden layer and none after the output layer.
+    pub fn forward(
+        &self,
+        activation: Activation,
+        x: &[f32; IN],
+        scratch: &mut MlpScratch<H>,
+        y: &mut [f32; OUT],
+    ) {
+        let (mut cur, mut nxt) = (&mut scratch.a, &mut scratch.b);
+        dense(self.first, x, cur);
+        activation.apply(cur);
+        // `hidden` holds exactly D − 1 layers (checked by `take`), each at least 2 values long (H ≥ 1).
+        let mut rest = self.hidden;
+        while let Some((layer, tail)) = DenseParams::<H, H>::take(rest) {
+            dense(layer, cur, nxt);
+            activation.apply(nxt);
+            core::mem::swap(&mut cur, &mut nxt);
+            rest = tail;
+        }
+        dense(self.last, cur, y);
+    }
 }
 
 #[cfg(test)]
@@ -288,13 +368,9 @@ mod tests {
             let mut y = [0.0f32; 4];
             let mut s = MlpScratch::<19>::new();
             let bytes: Vec<u8> = p.iter().flat_map(|v| v.to_le_bytes()).collect();
-            assert!(mlp_forward::<5, 19, 3, 4>(
-                F32Slice::new(&bytes),
-                act,
-                &x,
-                &mut s,
-                &mut y
-            ));
+            MlpParams::<5, 19, 3, 4>::new(F32Slice::new(&bytes))
+                .unwrap()
+                .forward(act, &x, &mut s, &mut y);
             let want = naive(&p, act, &x, &[5, 19, 19, 19, 4]);
             for (a, b) in y.iter().zip(&want) {
                 assert!((*a as f64 - b).abs() < 1e-5, "{act:?}: {a} vs {b}");
@@ -314,13 +390,12 @@ mod tests {
             }
             let view = F32Slice::new(&buf[off..off + p.len() * 4]);
             let mut y = [0.0f32; 6];
-            assert!(mlp_forward::<8, 20, 2, 6>(
-                view,
+            MlpParams::<8, 20, 2, 6>::new(view).unwrap().forward(
                 Activation::Tanh,
                 &x,
                 &mut MlpScratch::new(),
-                &mut y
-            ));
+                &mut y,
+            );
             outs.push(y.map(f32::to_bits));
         }
         assert!(outs.windows(2).all(|w| w[0] == w[1]));
@@ -329,14 +404,15 @@ mod tests {
     #[test]
     fn wrong_parameter_count_is_refused() {
         let p = vec![0u8; (mlp_params(2, 3, 1, 1) - 1) * 4];
-        let mut y = [0.0f32; 1];
-        assert!(!mlp_forward::<2, 3, 1, 1>(
-            F32Slice::new(&p),
-            Activation::Relu,
-            &[1.0, 2.0],
-            &mut MlpScratch::new(),
-            &mut y
-        ));
+        assert_eq!(
+            MlpParams::<2, 3, 1, 1>::new(F32Slice::new(&p)).err(),
+            Some(LayoutError::Params {
+                expected: 13,
+                found: 12
+            })
+        );
+        let longer = vec![0u8; (mlp_params(2, 3, 1, 1) + 1) * 4];
+        assert!(MlpParams::<2, 3, 1, 1>::new(F32Slice::new(&longer)).is_err());
     }
 
     #[test]

@@ -63,6 +63,12 @@ impl<'a> F32Slice<'a> {
         }
     }
 
+    /// Consecutive runs of `n` values, in order (the last one shorter if `n` does not divide the length);
+    /// nothing for `n = 0`.
+    pub fn chunks(&self, n: usize) -> Chunks<'a> {
+        Chunks { rest: *self, n }
+    }
+
     /// Iterates over the values in order.
     pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
         let (aligned, bytes): (&'a [f32], &'a [u8]) = match *self {
@@ -76,6 +82,26 @@ impl<'a> F32Slice<'a> {
                 .iter()
                 .map(|c| f32::from_le_bytes(*c)),
         )
+    }
+}
+
+/// The iterator of [`F32Slice::chunks`].
+#[derive(Clone, Debug)]
+pub struct Chunks<'a> {
+    rest: F32Slice<'a>,
+    n: usize,
+}
+
+impl<'a> Iterator for Chunks<'a> {
+    type Item = F32Slice<'a>;
+
+    fn next(&mut self) -> Option<F32Slice<'a>> {
+        if self.n == 0 || self.rest.is_empty() {
+            return None;
+        }
+        let (head, tail) = self.rest.split_at(self.n.min(self.rest.len()))?;
+        self.rest = tail;
+        Some(head)
     }
 }
 
@@ -105,6 +131,9 @@ mod tests {
             let (a, b) = view.split_at(2).unwrap();
             assert_eq!((a.len(), b.len(), b.get(0)), (2, 3, Some(3.0e-7)));
             assert!(view.split_at(6).is_none());
+            let runs: heapless::Vec<usize, 3> = view.chunks(2).map(|c| c.len()).collect();
+            assert_eq!(runs.as_slice(), &[2, 2, 1]);
+            assert_eq!(view.chunks(0).count(), 0);
         }
         assert_eq!(kinds, [3, 1]);
     }

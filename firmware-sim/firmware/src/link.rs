@@ -32,7 +32,8 @@ const LOG: usize = 256;
 // Both slots must hold an image of this firmware's architecture (the 2×64 ensemble's 185 KB does not fit a
 // 128 KiB half of the model region: that build would refuse every image).
 const _: () = assert!(
-    4 * pacoh_core::device::presets::CAR_PARTICLES * pacoh_core::model::mlp::mlp_params(8, crate::WIDTH, 2, 6)
+    4 * pacoh_core::device::presets::CAR_PARTICLES
+        * pacoh_core::model::mlp::mlp_params(8, crate::WIDTH, 2, 6)
         + 2048
         <= SLOT_LEN - 16,
     "serial-link: the model image does not fit a slot (build it without width64)"
@@ -134,8 +135,11 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     let mut reader = FrameReader::new();
     // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
     let mut storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
-    let mut planner =
-        pacoh_core::device::presets::CarPlanner::new(pacoh_core::device::presets::DEVICE_PLAN, &mut storage[..], 0);
+    let mut planner = pacoh_core::device::presets::CarPlanner::new(
+        pacoh_core::device::presets::DEVICE_PLAN,
+        &mut storage[..],
+        0,
+    );
     loop {
         let Some(b) = uart_get() else { continue };
         if let Some(frame) = reader.push(b) {

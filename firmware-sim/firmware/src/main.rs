@@ -32,8 +32,8 @@ use core::fmt::Write;
 use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::{ExceptionFrame, entry, exception};
 use cortex_m_semihosting::{debug, hio};
-use pacoh_core::model::mlp::{MlpScratch, mlp_forward};
 use pacoh_core::device::probe::{probe_input, write_report};
+use pacoh_core::model::mlp::{MlpParams, MlpScratch};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
 
 #[cfg(feature = "serial-link")]
@@ -187,11 +187,12 @@ fn probe_main() -> ! {
         .ensemble_weights()
         .split_at(img.arch().params_per_particle())
         .map(|(w, _)| w);
-    let Some(one) = one else { exit(false) };
+    let Some(Ok(one)) = one.map(MlpParams::<IN, WIDTH, DEPTH, OUT>::new) else {
+        exit(false)
+    };
     let single = ticks(syst, || {
         for _ in 0..BENCH_REPS {
-            mlp_forward::<IN, WIDTH, DEPTH, OUT>(
-                one,
+            one.forward(
                 img.arch().activation,
                 core::hint::black_box(&x),
                 &mut mlp_scratch,
