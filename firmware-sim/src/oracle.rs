@@ -114,16 +114,22 @@ pub fn oracle_episodes(
     let mut out = Vec::new();
     for e in 0..episodes {
         let mut icem = planner(cfg, da, ds, Exploration::Greedy, seed ^ e as u64)?;
+        let mut failed = None;
         let r = run_episode(plant, seed.wrapping_add(e as u64), |obs, p| {
             let mut model = PlantModel::new(p);
             let mut a = vec![0.0f32; da];
             if let Some(mut obj) =
                 ModelObjective::new(&mut model, obs, da, task, Exploration::Greedy)
             {
-                icem.plan(&mut obj, &mut a);
+                if let Err(err) = icem.plan(&mut obj, &mut a) {
+                    failed.get_or_insert(err);
+                }
             }
             a
         });
+        if let Some(err) = failed {
+            bail!("oracle planner: {err}");
+        }
         out.push(r);
     }
     Ok(out)

@@ -21,6 +21,16 @@
 //! Differences from the reference, on purpose: reused elites and the mean *replace* sampled sequences
 //! instead of being appended, so the batch never exceeds the population and the storage is fixed.
 //!
+//! Memory and errors: [`Icem::new`] checks the configuration and the storage once (a storage shorter than
+//! [`Icem::storage_len`] is [`IcemError::Storage`]; every other setting has its own variant) and records
+//! the storage's regions: the mean and the std (one sequence each), the population, its returns, the
+//! elites and the best sequence. Each [`Icem::plan`] splits the storage into those named slices first and
+//! then works on them with iterators and checked splits: no index is computed, no value is made up, and
+//! nothing panics (the bounds are finite with `low < high`, so even clamping cannot). What `new` cannot
+//! check is that `S` keeps its length: a storage whose `as_mut` later returns a shorter slice makes
+//! [`Icem::plan`], [`Icem::mean`] and [`Icem::best`] return [`IcemError::Storage`] — never the case for a
+//! `Vec`, an array, a boxed or a borrowed slice, which the planner owns.
+//!
 //! The planned dimensions may include H-UCRL's hallucinated controls η ∈ [−1, 1]^{d_s} after the true
 //! actions: the bounds say so, and the [`Objective`] decides what they mean.
 //!
@@ -40,9 +50,11 @@
 //! let mut storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, 1)];
 //! let mut icem = Icem::new(cfg, &[-1.0], &[1.0], 7, storage).unwrap();
 //! let mut a = [0.0f32];
-//! icem.plan(&mut Quadratic, &mut a);
+//! icem.plan(&mut Quadratic, &mut a).unwrap();
 //! assert!((a[0] - 0.3).abs() < 0.1);
 //! ```
+
+use core::num::NonZeroUsize;
 
 use crate::control::noise::colored_noise;
 use crate::control::rng::SplitMix64;
@@ -108,7 +120,8 @@ pub enum IcemError {
     /// Decay < 1, α or keep fraction outside [0, 1], a std ≤ 0, |noise β| > [`crate::control::noise::MAX_BETA`], or a
     /// non-finite setting.
     Setting,
-    /// The storage is shorter than [`Icem::storage_len`].
+    /// The storage is shorter than [`Icem::storage_len`] (or, after [`Icem::new`], no longer as long as
+    /// it was).
     Storage,
 }
 
@@ -141,7 +154,7 @@ pub trait Objective {
 #[derive(Clone, Debug)]
 pub struct Icem<S> {
     cfg: IcemConfig,
-    dim: usize,
+    layout: Layout,
     low: [f32; MAX_PLAN_DIM],
     high: [f32; MAX_PLAN_DIM],
     rng: SplitMix64,
@@ -150,45 +163,44 @@ pub struct Icem<S> {
     have_elites: bool,
 }
 
-/// Offsets of the regions of the storage.
-struct Layout {
-    seq: usize,
-    mean: usize,
-    std: usize,
-    pop: usize,
-    ret: usize,
-    elites: usize,
-    best: usize,
-    end: usize,
+/// What the steps of [`Icem::plan`] read besides the storage.
+struct Planner<'p> {
+    cfg: &'p IcemConfig,
+    layout: &'p Layout,
+    low: &'p [f32; MAX_PLAN_DIM],
+    high: &'p [f32; MAX_PLAN_DIM],
 }
 
-impl Layout {
-    fn of(cfg: &IcemConfig, dim: usize) -> Self {
-        let seq = cfg.horizon * dim;
-        let mean = 0;
-        let std = mean + seq;
-        let pop = std + seq;
-        let ret = pop + cfg.population * seq;
-        let elites = ret + cfg.population;
-        let best = elites + cfg.elites * seq;
-        let end = best + seq;
-        Self {
-            seq,
-            mean,
-            std,
-            pop,
-            ret,
-            elites,
-            best,
-            end,
-        }
-    }
+/// What the steps of one [`Icem::plan`] call write besides the storage.
+struct Work<'w> {
+    rng: &'w mut SplitMix64,
+    /// One dimension's noise along the horizon.
+    noise: &'w mut [f32],
+    /// The elites' `(index, return)`, best first (`elites` entries).
+    top: &'w mut [(usize, f32)],
+}
+
+/// The sequences of one iteration.
+#[derive(Clone, Copy, Debug)]
+struct Batch {
+    /// Sequences sampled.
+    n: usize,
+    /// Leading sequences replaced by reused elites.
+    reuse: usize,
+    /// The first iteration of the call (the reused elites are the previous step's, shifted).
+    first: bool,
+    /// The last iteration of the call (the last sequence is replaced by the mean).
+    last: bool,
 }
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
-    /// Floats of storage needed for `cfg` with `dim` planned dimensions.
+    /// Floats of storage needed for `cfg` with `dim` planned dimensions (`usize::MAX` if that overflows).
     pub fn storage_len(cfg: &IcemConfig, dim: usize) -> usize {
-        Layout::of(cfg, dim).end
+        let per_seq = cfg.population.saturating_add(cfg.elites).saturating_add(3);
+        cfg.horizon
+            .saturating_mul(dim)
+            .saturating_mul(per_seq)
+            .saturating_add(cfg.population)
     }
 
     /// A planner for actions within `[low, high]` (one bound per planned dimension), seeded.
@@ -232,21 +244,16 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
             return Err(IcemError::Setting);
         }
         // Sizes whose storage length would overflow are refused too.
-        let seq = cfg.horizon.checked_mul(dim);
-        let fits = seq
-            .and_then(|q| q.checked_mul(cfg.population + cfg.elites + 3))
-            .and_then(|v| v.checked_add(cfg.population))
-            .is_some();
-        if !fits || storage.as_ref().len() < Self::storage_len(&cfg, dim) {
-            return Err(IcemError::Storage);
-        }
+        let layout = Layout::of(&cfg, dim)
+            .filter(|l| l.len <= storage.as_ref().len())
+            .ok_or(IcemError::Storage)?;
         let mut lo = [0.0; MAX_PLAN_DIM];
         let mut hi = [0.0; MAX_PLAN_DIM];
-        lo.iter_mut().zip(low).for_each(|(d, s)| *d = *s);
-        hi.iter_mut().zip(high).for_each(|(d, s)| *d = *s);
+        copy(&mut lo, low);
+        copy(&mut hi, high);
         let mut icem = Self {
             cfg,
-            dim,
+            layout,
             low: lo,
             high: hi,
             rng: SplitMix64::new(seed),
@@ -264,7 +271,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
 
     /// Planned dimensions.
     pub fn dim(&self) -> usize {
-        self.dim
+        self.layout.dim.get()
     }
 
     /// Re-seeds the sampling noise.
@@ -272,198 +279,340 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
         self.rng = SplitMix64::new(seed);
     }
 
-    /// Forgets the warm start (new episode): mean at the middle of the bounds, std at its initial value.
+    /// Forgets the warm start (new episode): mean at the middle of the bounds, std at its initial value. (A
+    /// storage that lost its checked length is left alone here; [`Icem::plan`] refuses it.)
     pub fn reset(&mut self) {
-        let (l, dim) = (Layout::of(&self.cfg, self.dim), self.dim);
-        let (low, high) = (self.low, self.high);
-        let st = self.storage.as_mut();
-        if let Some(mean) = st.get_mut(l.mean..l.mean + l.seq) {
-            for (i, m) in mean.iter_mut().enumerate() {
-                let d = i % dim;
-                *m = 0.5 * (low.get(d).unwrap_or(&0.0) + high.get(d).unwrap_or(&0.0));
+        let (icem, parts, _, have_elites) = self.split();
+        *have_elites = false;
+        if let Some(parts) = parts {
+            for step in parts.mean.chunks_exact_mut(icem.layout.dim.get()) {
+                for (m, (l, h)) in step.iter_mut().zip(icem.low.iter().zip(icem.high)) {
+                    *m = 0.5 * (l + h);
+                }
             }
-        }
-        self.reset_std();
-        self.have_elites = false;
-    }
-
-    fn reset_std(&mut self) {
-        let (l, dim) = (Layout::of(&self.cfg, self.dim), self.dim);
-        let (low, high, s0) = (self.low, self.high, self.cfg.init_std);
-        if let Some(std) = self.storage.as_mut().get_mut(l.std..l.std + l.seq) {
-            for (i, s) in std.iter_mut().enumerate() {
-                let d = i % dim;
-                *s = s0 * 0.5 * (high.get(d).unwrap_or(&1.0) - low.get(d).unwrap_or(&0.0));
-            }
+            reset_std(parts.std, &icem);
         }
     }
 
-    /// The current sampling mean (`horizon × dim`, step-major).
-    pub fn mean(&self) -> &[f32] {
-        let l = Layout::of(&self.cfg, self.dim);
-        self.storage
-            .as_ref()
-            .get(l.mean..l.mean + l.seq)
-            .unwrap_or_default()
+    /// The current sampling mean (`horizon × dim`, step-major); [`IcemError::Storage`] as for
+    /// [`Icem::plan`].
+    pub fn mean(&self) -> Result<&[f32], IcemError> {
+        let range = self.layout.mean();
+        self.storage.as_ref().get(range).ok_or(IcemError::Storage)
     }
 
-    /// The best sequence of the last [`Icem::plan`] call.
-    pub fn best(&self) -> &[f32] {
-        let l = Layout::of(&self.cfg, self.dim);
-        self.storage
-            .as_ref()
-            .get(l.best..l.best + l.seq)
-            .unwrap_or_default()
+    /// The best sequence of the last [`Icem::plan`] call; [`IcemError::Storage`] as for [`Icem::plan`].
+    pub fn best(&self) -> Result<&[f32], IcemError> {
+        let range = self.layout.best();
+        self.storage.as_ref().get(range).ok_or(IcemError::Storage)
+    }
+
+    /// The planner's parts: its settings, the storage's regions (`None` if the storage lost the length
+    /// checked by [`Icem::new`]), the noise generator and the warm-start flag.
+    fn split(&mut self) -> (Planner<'_>, Option<Parts<'_>>, &mut SplitMix64, &mut bool) {
+        let planner = Planner {
+            cfg: &self.cfg,
+            layout: &self.layout,
+            low: &self.low,
+            high: &self.high,
+        };
+        let parts = self.layout.split(self.storage.as_mut());
+        (planner, parts, &mut self.rng, &mut self.have_elites)
     }
 
     /// Plans one control step: writes the first action of the best sequence into `action` (its first
-    /// `min(action.len(), dim)` values) and returns that sequence's return.
-    pub fn plan<O: Objective + ?Sized>(&mut self, objective: &mut O, action: &mut [f32]) -> f32 {
-        let cfg = self.cfg;
-        let (l, dim, h) = (Layout::of(&cfg, self.dim), self.dim, cfg.horizon);
+    /// `min(action.len(), dim)` values) and returns that sequence's return. The only error is
+    /// [`IcemError::Storage`], for a storage that no longer has the length [`Icem::new`] checked (never
+    /// for a `Vec`, an array, a boxed or a borrowed slice).
+    pub fn plan<O: Objective + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        action: &mut [f32],
+    ) -> Result<f32, IcemError> {
+        let mut noise = [0.0f32; MAX_HORIZON];
+        let mut top = [(0usize, f32::NEG_INFINITY); MAX_ELITES];
+        let (icem, parts, rng, have_elites) = self.split();
+        let cfg = *icem.cfg;
+        // The horizon and the elites were checked against these capacities by `new`.
+        let (Some(noise), Some(top), Some(mut parts)) = (
+            noise.get_mut(..cfg.horizon),
+            top.get_mut(..cfg.elites),
+            parts,
+        ) else {
+            return Err(IcemError::Storage);
+        };
+        let mut work = Work { rng, noise, top };
         let keep = ((cfg.elites as f32) * cfg.keep_fraction) as usize;
         let mut best_ret = f32::NEG_INFINITY;
         let mut n = cfg.population;
-        let mut noise = [0.0f32; MAX_HORIZON];
         for it in 0..cfg.iterations {
             if it > 0 {
                 n = ((n as f32 / cfg.decay) as usize).max(2 * cfg.elites);
             }
-            let st = self.storage.as_mut();
-            // 1. Sample n sequences around the mean.
-            for i in 0..n {
-                for d in 0..dim {
-                    let buf = noise.get_mut(..h).unwrap_or_default();
-                    colored_noise(cfg.noise_beta, &mut self.rng, buf);
-                    for (t, z) in buf.iter().enumerate() {
-                        let k = t * dim + d;
-                        let (m, s) = (
-                            st.get(l.mean + k).copied().unwrap_or(0.0),
-                            st.get(l.std + k).copied().unwrap_or(0.0),
-                        );
-                        let v = (m + s * z).clamp(
-                            self.low.get(d).copied().unwrap_or(-1.0),
-                            self.high.get(d).copied().unwrap_or(1.0),
-                        );
-                        if let Some(p) = st.get_mut(l.pop + i * l.seq + k) {
-                            *p = v;
-                        }
-                    }
-                }
-            }
-            // 2. Reused elites and the mean replace sampled sequences.
-            let reuse = if it > 0 || self.have_elites {
+            let reuse = if it > 0 || *have_elites {
                 keep.min(n)
             } else {
                 0
             };
-            for e in 0..reuse {
-                for k in 0..l.seq {
-                    // At iteration 0 the previous step's elites, shifted by one step (last step repeated).
-                    let src = if it == 0 {
-                        (k + dim).min(l.seq - dim + k % dim)
-                    } else {
-                        k
-                    };
-                    let v = st.get(l.elites + e * l.seq + src).copied().unwrap_or(0.0);
-                    if let Some(p) = st.get_mut(l.pop + e * l.seq + k) {
-                        *p = v;
-                    }
-                }
-            }
-            if it + 1 == cfg.iterations && n > reuse {
-                let last = n - 1;
-                for k in 0..l.seq {
-                    let v = st.get(l.mean + k).copied().unwrap_or(0.0);
-                    if let Some(p) = st.get_mut(l.pop + last * l.seq + k) {
-                        *p = v;
-                    }
-                }
-            }
-            // 3. Score, select the elites, update the distribution.
-            {
-                let (head, tail) = st.split_at_mut(l.ret);
-                let seqs = head.get(l.pop..l.pop + n * l.seq).unwrap_or_default();
-                let rets = tail.get_mut(..n).unwrap_or_default();
-                objective.returns(seqs, n, h, dim, rets);
-                // Non-finite returns rank last.
-                rets.iter_mut()
-                    .filter(|r| !r.is_finite())
-                    .for_each(|r| *r = f32::NEG_INFINITY);
-            }
-            // The elites: indices of the best returns, descending (insertion into a short sorted list; a
-            // tie keeps the earlier sequence).
-            let ne = cfg.elites.min(n);
-            let mut top = [0usize; MAX_ELITES];
-            let mut count = 0usize;
-            let ret =
-                |st: &[f32], i: usize| st.get(l.ret + i).copied().unwrap_or(f32::NEG_INFINITY);
-            for i in 0..n {
-                let r = ret(st, i);
-                let last = top.get(ne.saturating_sub(1)).copied().unwrap_or(0);
-                if count == ne && r <= ret(st, last) {
-                    continue;
-                }
-                let mut pos = count.min(ne - 1);
-                while pos > 0 {
-                    let prev = top.get(pos - 1).copied().unwrap_or(0);
-                    if ret(st, prev) >= r {
-                        break;
-                    }
-                    if let Some(t) = top.get_mut(pos) {
-                        *t = prev;
-                    }
-                    pos -= 1;
-                }
-                if let Some(t) = top.get_mut(pos) {
-                    *t = i;
-                }
-                count = (count + 1).min(ne);
-            }
-            // Best so far.
-            let i0 = top.first().copied().unwrap_or(0);
-            let r0 = st.get(l.ret + i0).copied().unwrap_or(f32::NEG_INFINITY);
-            if r0 > best_ret || it == 0 {
-                best_ret = r0;
-                st.copy_within(l.pop + i0 * l.seq..l.pop + (i0 + 1) * l.seq, l.best);
-            }
-            // Elites, best first.
-            for (e, &i) in top.iter().take(count).enumerate() {
-                st.copy_within(
-                    l.pop + i * l.seq..l.pop + (i + 1) * l.seq,
-                    l.elites + e * l.seq,
-                );
-            }
-            let inv = 1.0 / count.max(1) as f32;
-            for k in 0..l.seq {
-                let mut mu = 0.0f32;
-                for e in 0..count {
-                    mu += st.get(l.elites + e * l.seq + k).copied().unwrap_or(0.0);
-                }
-                mu *= inv;
-                let mut var = 0.0f32;
-                for e in 0..count {
-                    let dv = st.get(l.elites + e * l.seq + k).copied().unwrap_or(0.0) - mu;
-                    var += dv * dv;
-                }
-                let sd = libm::sqrtf(var * inv);
-                if let Some(m) = st.get_mut(l.mean + k) {
-                    *m = (1.0 - cfg.alpha) * mu + cfg.alpha * *m;
-                }
-                if let Some(s) = st.get_mut(l.std + k) {
-                    *s = (1.0 - cfg.alpha) * sd + cfg.alpha * *s;
-                }
-            }
+            let batch = Batch {
+                n,
+                reuse,
+                first: it == 0,
+                last: it + 1 == cfg.iterations,
+            };
+            best_ret = parts.iteration(objective, &icem, &mut work, batch, best_ret)?;
         }
-        self.have_elites = true;
-        let st = self.storage.as_mut();
-        for (d, a) in action.iter_mut().enumerate().take(dim) {
-            *a = st.get(l.best + d).copied().unwrap_or(0.0);
+        *have_elites = true;
+        let dim = icem.layout.dim;
+        for (a, b) in action.iter_mut().zip(parts.best.iter()).take(dim.get()) {
+            *a = *b;
         }
         // Warm start: shift the mean by one step, repeat its last step; reset the std.
-        st.copy_within(l.mean + dim..l.mean + l.seq, l.mean);
-        self.reset_std();
-        best_ret
+        shift_one_step(parts.mean, dim);
+        reset_std(parts.std, &icem);
+        Ok(best_ret)
+    }
+}
+
+/// The std at its initial value, `init_std · (high − low)/2` per dimension.
+fn reset_std(std: &mut [f32], icem: &Planner<'_>) {
+    let s0 = icem.cfg.init_std;
+    for step in std.chunks_exact_mut(icem.layout.dim.get()) {
+        for (s, (l, h)) in step.iter_mut().zip(icem.low.iter().zip(icem.high)) {
+            *s = s0 * 0.5 * (h - l);
+        }
+    }
+}
+
+/// The regions of the storage, back to back: mean, std (one sequence each), the population (`population`
+/// sequences), their returns (`population` values), the elites (`elites` sequences), the best sequence.
+/// Only [`Layout::of`] makes one, with every length computed without overflow.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    /// Planned dimensions (values per step).
+    dim: NonZeroUsize,
+    /// Values per sequence (`horizon × dim`).
+    seq: NonZeroUsize,
+    /// Values of the population region.
+    pop: usize,
+    /// Values of the returns region (the population size).
+    ret: usize,
+    /// Values of the elites region.
+    elites: usize,
+    /// Values of the whole storage.
+    len: usize,
+}
+
+/// The storage split into its regions, each exactly as long as [`Layout`] says.
+struct Parts<'s> {
+    mean: &'s mut [f32],
+    std: &'s mut [f32],
+    pop: &'s mut [f32],
+    ret: &'s mut [f32],
+    elites: &'s mut [f32],
+    best: &'s mut [f32],
+}
+
+impl Layout {
+    /// The regions for `cfg` with `dim` planned dimensions; `None` if a size is 0 or a length overflows.
+    fn of(cfg: &IcemConfig, dim: usize) -> Option<Self> {
+        let dim = NonZeroUsize::new(dim)?;
+        let seq = NonZeroUsize::new(cfg.horizon.checked_mul(dim.get())?)?;
+        let pop = cfg.population.checked_mul(seq.get())?;
+        let elites = cfg.elites.checked_mul(seq.get())?;
+        let len = pop
+            .checked_add(cfg.population)?
+            .checked_add(elites)?
+            .checked_add(seq.get().checked_mul(3)?)?;
+        Some(Self {
+            dim,
+            seq,
+            pop,
+            ret: cfg.population,
+            elites,
+            len,
+        })
+    }
+
+    /// Splits `st` into its regions; `None` if it is shorter than [`Layout::len`].
+    fn split<'s>(&self, st: &'s mut [f32]) -> Option<Parts<'s>> {
+        let seq = self.seq.get();
+        let (mean, rest) = st.split_at_mut_checked(seq)?;
+        let (std, rest) = rest.split_at_mut_checked(seq)?;
+        let (pop, rest) = rest.split_at_mut_checked(self.pop)?;
+        let (ret, rest) = rest.split_at_mut_checked(self.ret)?;
+        let (elites, rest) = rest.split_at_mut_checked(self.elites)?;
+        let best = rest.get_mut(..seq)?;
+        Some(Parts {
+            mean,
+            std,
+            pop,
+            ret,
+            elites,
+            best,
+        })
+    }
+
+    /// Where the mean lies in the storage (the first region).
+    fn mean(&self) -> core::ops::Range<usize> {
+        0..self.seq.get()
+    }
+
+    /// Where the best sequence lies in the storage (the last region).
+    fn best(&self) -> core::ops::Range<usize> {
+        self.len - self.seq.get()..self.len
+    }
+}
+
+/// `dst ← src`, value by value.
+fn copy(dst: &mut [f32], src: &[f32]) {
+    dst.iter_mut().zip(src).for_each(|(d, s)| *d = *s);
+}
+
+/// Shifts a sequence one step (`dim` values) earlier; its last step repeats.
+fn shift_one_step(seq: &mut [f32], dim: NonZeroUsize) {
+    let mut rest = seq;
+    while let Some((step, later)) = rest.split_at_mut_checked(dim.get()) {
+        copy(step, later);
+        rest = later;
+    }
+}
+
+/// The elites: the `top.len()` best `(index, return)` of `rets`, descending (insertion into a short sorted
+/// list; a tie keeps the earlier sequence). Returns how many were found (`min(top.len(), rets.len())`).
+fn select_elites(rets: &[f32], top: &mut [(usize, f32)]) -> usize {
+    let mut count = 0usize;
+    for (i, &r) in rets.iter().enumerate() {
+        let full = count == top.len();
+        if full && top.last().is_some_and(|&(_, worst)| r <= worst) {
+            continue;
+        }
+        // `top[..count]` is sorted (returns are never NaN), so the sequences at least as good form a prefix.
+        let end = count.min(top.len().saturating_sub(1));
+        let at = top.iter().take(end).take_while(|&&(_, q)| q >= r).count();
+        if let Some(window) = top.get_mut(at..=end) {
+            window.rotate_right(1);
+            if let Some(slot) = window.first_mut() {
+                *slot = (i, r);
+            }
+        }
+        count = (count + 1).min(top.len());
+    }
+    count
+}
+
+impl Parts<'_> {
+    /// One iteration over the first `batch.n` sequences: sample them, put back the reused elites (shifted
+    /// at the first iteration) and, at the last, the mean; score them; keep the best sequence if it beats
+    /// `best_ret`; select the elites and update the sampling distribution. Returns the best return so far.
+    fn iteration<O: Objective + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        icem: &Planner<'_>,
+        work: &mut Work<'_>,
+        batch: Batch,
+        best_ret: f32,
+    ) -> Result<f32, IcemError> {
+        let (seq, dim) = (icem.layout.seq.get(), icem.layout.dim);
+        let Parts {
+            mean,
+            std,
+            pop,
+            ret,
+            elites,
+            best,
+        } = self;
+        // The batch never exceeds the population (it decays from it).
+        let (Some(pop), Some(rets)) = (
+            batch.n.checked_mul(seq).and_then(|len| pop.get_mut(..len)),
+            ret.get_mut(..batch.n),
+        ) else {
+            return Err(IcemError::Storage);
+        };
+        for out in pop.chunks_exact_mut(seq) {
+            sample(out, mean, std, icem, work);
+        }
+        put_back(pop, elites, mean, batch, icem.layout);
+        objective.returns(pop, batch.n, icem.cfg.horizon, dim.get(), rets);
+        // Non-finite returns rank last.
+        rets.iter_mut()
+            .filter(|r| !r.is_finite())
+            .for_each(|r| *r = f32::NEG_INFINITY);
+        let count = select_elites(rets, work.top);
+        let mut best_ret = best_ret;
+        if let Some(&(i0, r0)) = work.top.first()
+            && (r0 > best_ret || batch.first)
+        {
+            best_ret = r0;
+            // Every index in `top` is one of the batch's `n` sequences.
+            if let Some(src) = pop.chunks_exact(seq).nth(i0) {
+                copy(best, src);
+            }
+        }
+        for (elite, &(i, _)) in elites
+            .chunks_exact_mut(seq)
+            .zip(work.top.iter().take(count))
+        {
+            if let Some(src) = pop.chunks_exact(seq).nth(i) {
+                copy(elite, src);
+            }
+        }
+        update(mean, std, elites, count, seq, icem.cfg.alpha);
+        Ok(best_ret)
+    }
+}
+
+/// Reused elites (the previous step's shifted by one step at the first iteration) replace the batch's
+/// first sequences, and at the last iteration the mean replaces its last one.
+fn put_back(pop: &mut [f32], elites: &[f32], mean: &[f32], batch: Batch, layout: &Layout) {
+    let seq = layout.seq.get();
+    let reused = pop.chunks_exact_mut(seq).zip(elites.chunks_exact(seq));
+    for (out, elite) in reused.take(batch.reuse) {
+        copy(out, elite);
+        if batch.first {
+            shift_one_step(out, layout.dim);
+        }
+    }
+    if batch.last
+        && batch.n > batch.reuse
+        && let Some(out) = pop.chunks_exact_mut(seq).last()
+    {
+        copy(out, mean);
+    }
+}
+
+/// One sequence of the population: `clip(mean + std ⊙ noise)`, colored noise along time, drawn one
+/// dimension after the other.
+fn sample(out: &mut [f32], mean: &[f32], std: &[f32], icem: &Planner<'_>, work: &mut Work<'_>) {
+    let stride = icem.layout.dim.get();
+    let bounds = icem.low.iter().zip(icem.high).take(stride);
+    for (d, (&lo, &hi)) in bounds.enumerate() {
+        colored_noise(icem.cfg.noise_beta, work.rng, work.noise);
+        let cells = out.iter_mut().skip(d).step_by(stride);
+        let means = mean.iter().skip(d).step_by(stride);
+        let stds = std.iter().skip(d).step_by(stride);
+        for (((p, &m), &s), &z) in cells.zip(means).zip(stds).zip(work.noise.iter()) {
+            // The bounds are finite with low < high (checked by `new`): the clamp cannot panic.
+            *p = (m + s * z).clamp(lo, hi);
+        }
+    }
+}
+
+/// The elites' mean and standard deviation, low-pass filtered into the sampling distribution.
+fn update(mean: &mut [f32], std: &mut [f32], elites: &[f32], count: usize, seq: usize, alpha: f32) {
+    let inv = 1.0 / count.max(1) as f32;
+    for (k, (m, s)) in mean.iter_mut().zip(std.iter_mut()).enumerate() {
+        let column = || {
+            elites
+                .chunks_exact(seq)
+                .take(count)
+                .filter_map(move |e| e.get(k))
+        };
+        let mu = column().fold(0.0f32, |acc, v| acc + v) * inv;
+        let var = column().fold(0.0f32, |acc, v| acc + (v - mu) * (v - mu));
+        let sd = libm::sqrtf(var * inv);
+        *m = (1.0 - alpha) * mu + alpha * *m;
+        *s = (1.0 - alpha) * sd + alpha * *s;
     }
 }
 
@@ -523,17 +672,18 @@ mod tests {
         let mut a = [0.0; 2];
         let mut r = 0.0;
         for _ in 0..6 {
-            r = icem.plan(&mut obj, &mut a);
+            r = icem.plan(&mut obj, &mut a).unwrap();
         }
         let err = icem
             .best()
+            .unwrap()
             .iter()
             .zip(&obj.target)
             .map(|(b, t)| (b - t).abs())
             .fold(0.0f32, f32::max);
         assert!(err < 0.1, "largest deviation {err}");
         assert!(r > -0.02, "return {r}");
-        assert_eq!(a, [icem.best()[0], icem.best()[1]]);
+        assert_eq!(a, [icem.best().unwrap()[0], icem.best().unwrap()[1]]);
     }
 
     #[test]
@@ -550,7 +700,7 @@ mod tests {
             target: vec![3.0; 12], // outside the bounds: sequences must still be clipped
             batches: vec![],
         };
-        icem.plan(&mut obj, &mut [0.0; 3]);
+        icem.plan(&mut obj, &mut [0.0; 3]).unwrap();
         let sizes: Vec<usize> = obj.batches.iter().map(|b| b.len() / 12).collect();
         assert_eq!(sizes, [50, 40, 32, 25, 20]);
         assert!(
@@ -561,9 +711,13 @@ mod tests {
         );
         // Pushed to the upper bound over a few control steps (warm started).
         for _ in 0..5 {
-            icem.plan(&mut obj, &mut [0.0; 3]);
+            icem.plan(&mut obj, &mut [0.0; 3]).unwrap();
         }
-        assert!(icem.best().iter().all(|&v| v > 0.9), "{:?}", icem.best());
+        assert!(
+            icem.best().unwrap().iter().all(|&v| v > 0.9),
+            "{:?}",
+            icem.best().unwrap()
+        );
     }
 
     #[test]
@@ -580,13 +734,13 @@ mod tests {
             target: target(6, 1),
             batches: vec![],
         };
-        icem.plan(&mut obj, &mut [0.0]);
-        let best = icem.best().to_vec();
+        icem.plan(&mut obj, &mut [0.0]).unwrap();
+        let best = icem.best().unwrap().to_vec();
         // The mean after the call is the updated mean shifted by one step, the last step repeated.
-        let m = icem.mean().to_vec();
+        let m = icem.mean().unwrap().to_vec();
         assert_eq!(m[4], m[5]);
         obj.batches.clear();
-        icem.plan(&mut obj, &mut [0.0]);
+        icem.plan(&mut obj, &mut [0.0]).unwrap();
         // The first sequence of the next call's first batch is the previous best, shifted.
         let first = &obj.batches[0][..6];
         assert_eq!(&first[..5], &best[1..]);
@@ -605,7 +759,7 @@ mod tests {
                 batches: vec![],
             };
             let mut a = [0.0; 2];
-            icem.plan(&mut obj, &mut a);
+            icem.plan(&mut obj, &mut a).unwrap();
             a
         };
         assert_eq!(run(5), run(5));

@@ -240,7 +240,7 @@ pub fn car_plan_step<const H: usize>(
             crate::control::reward::Task::car_parking(),
             Exploration::Optimistic { beta: CAR_BETA },
         )?;
-        icem.plan(&mut obj, &mut action);
+        icem.plan(&mut obj, &mut action).ok()?;
     }
     Some((action, model.forwards))
 }
@@ -291,8 +291,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
         ) else {
             return false;
         };
-        self.icem.plan(&mut obj, out);
-        true
+        self.icem.plan(&mut obj, out).is_ok()
     }
 }
 
