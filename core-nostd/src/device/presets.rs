@@ -13,13 +13,20 @@ use crate::model::ensemble::{Ensemble, EnsembleScratch, Prediction};
 pub const CAR_STATE_DIM: usize = 6;
 /// Car action dimension.
 pub const CAR_ACTION_DIM: usize = 2;
+/// Inputs of the car ensemble: the state, then the action.
+pub const CAR_INPUT_DIM: usize = CAR_STATE_DIM + CAR_ACTION_DIM;
+/// Hidden layers of every car network (the ensemble's particles and the actor).
+pub const CAR_DEPTH: usize = 2;
 /// Particles of the car ensemble (K = 3 priors × L = 3 posterior particles each).
 pub const CAR_PARTICLES: usize = 9;
 
+/// A car ensemble with [`CAR_DEPTH`] hidden layers of `H` units.
+pub type CarEnsemble<'a, const H: usize> =
+    Ensemble<'a, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, CAR_PARTICLES>;
 /// The car ensemble with two hidden layers of 32 units.
-pub type Car2x32<'a> = Ensemble<'a, 8, 6, 32, 2, 9>;
+pub type Car2x32<'a> = CarEnsemble<'a, 32>;
 /// The car ensemble with two hidden layers of 64 units.
-pub type Car2x64<'a> = Ensemble<'a, 8, 6, 64, 2, 9>;
+pub type Car2x64<'a> = CarEnsemble<'a, 64>;
 
 /// A named firmware architecture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,10 +53,10 @@ impl Preset {
     /// The preset's architecture with the given activation.
     pub const fn arch(&self, activation: Activation) -> Arch {
         Arch {
-            input_dim: (CAR_STATE_DIM + CAR_ACTION_DIM) as u16,
+            input_dim: CAR_INPUT_DIM as u16,
             output_dim: CAR_STATE_DIM as u16,
             width: self.width,
-            depth: 2,
+            depth: CAR_DEPTH as u8,
             activation,
             particles: CAR_PARTICLES as u16,
             target: Target::Delta,
@@ -71,9 +78,9 @@ impl Preset {
 }
 
 /// The car's SAC actor with two hidden layers of 32 units (observation → steering, throttle).
-pub type CarActor2x32<'a> = Actor<'a, CAR_STATE_DIM, 32, 2, CAR_ACTION_DIM>;
+pub type CarActor2x32<'a> = Actor<'a, CAR_STATE_DIM, 32, CAR_DEPTH, CAR_ACTION_DIM>;
 /// The car's SAC actor with two hidden layers of 64 units.
-pub type CarActor2x64<'a> = Actor<'a, CAR_STATE_DIM, 64, 2, CAR_ACTION_DIM>;
+pub type CarActor2x64<'a> = Actor<'a, CAR_STATE_DIM, 64, CAR_DEPTH, CAR_ACTION_DIM>;
 /// Hidden widths of the car actors a firmware runs (two hidden layers each).
 pub const CAR_ACTOR_WIDTHS: [u16; 2] = [32, 64];
 
@@ -112,7 +119,7 @@ pub fn act_car(
 }
 
 /// Car state plus action, the input of a car ensemble.
-pub type CarInput = [f32; CAR_STATE_DIM + CAR_ACTION_DIM];
+pub type CarInput = [f32; CAR_INPUT_DIM];
 
 /// Runs the image's ensemble with whichever preset it is built for (what a firmware of that preset would
 /// compute); [`ImageError::ArchMismatch`] if it matches none.
@@ -222,7 +229,7 @@ const fn sweep_config(
 /// host's golden values both call this.
 pub fn car_plan_step<const H: usize>(
     cfg: crate::control::icem::IcemConfig,
-    ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
+    ensemble: &CarEnsemble<'_, H>,
     state: &[f32; CAR_STATE_DIM],
     storage: &mut [f32],
 ) -> Option<([f32; CAR_ACTION_DIM], u32)> {
@@ -270,7 +277,7 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
 
     fn plan<const H: usize>(
         &mut self,
-        ensemble: &Ensemble<'_, 8, 6, H, 2, 9>,
+        ensemble: &CarEnsemble<'_, H>,
         obs: &[f32],
         beta: f32,
         out: &mut [f32],

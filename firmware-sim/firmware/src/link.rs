@@ -33,7 +33,7 @@ const LOG: usize = 256;
 // 128 KiB half of the model region: that build would refuse every image).
 const _: () = assert!(
     4 * pacoh_core::device::presets::CAR_PARTICLES
-        * pacoh_core::model::mlp::mlp_params(8, crate::WIDTH, 2, 6)
+        * pacoh_core::model::mlp::mlp_params(crate::IN, crate::WIDTH, crate::DEPTH, crate::OUT)
         + 2048
         <= SLOT_LEN - 16,
     "serial-link: the model image does not fit a slot (build it without width64)"

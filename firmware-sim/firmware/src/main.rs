@@ -48,11 +48,11 @@ type CarEnsemble = pacoh_core::device::presets::Car2x64<'static>;
 /// Hidden width of [`CarEnsemble`].
 const WIDTH: usize = if cfg!(feature = "width64") { 64 } else { 32 };
 /// Inputs: car state (x, y, θ, v_x, v_y, ω) and action (steering, throttle).
-const IN: usize = 8;
+const IN: usize = pacoh_core::device::presets::CAR_INPUT_DIM;
 /// Outputs: the change of the state.
-const OUT: usize = 6;
+const OUT: usize = pacoh_core::device::presets::CAR_STATE_DIM;
 /// Hidden layers.
-const DEPTH: usize = 2;
+const DEPTH: usize = pacoh_core::device::presets::CAR_DEPTH;
 
 /// Start of the model slot (must match `memory.x` and the host's loader address).
 const MODEL_SLOT: usize = 0x000C_0000;
