@@ -120,10 +120,9 @@ pub fn oracle_episodes(
             let mut a = vec![0.0f32; da];
             if let Some(mut obj) =
                 ModelObjective::new(&mut model, obs, da, task, Exploration::Greedy)
+                && let Err(err) = icem.plan(&mut obj, &mut a)
             {
-                if let Err(err) = icem.plan(&mut obj, &mut a) {
-                    failed.get_or_insert(err);
-                }
+                failed.get_or_insert(err);
             }
             a
         });
