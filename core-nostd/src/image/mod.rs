@@ -1,6 +1,6 @@
 //! The image layer: the versioned model-image format that carries trained weights from the host to the car.
 //!
-//! - [`format`]: the format itself (postcard header, payload, CRC-32C), its validating decoder
+//! - [`format`](mod@format): the format itself (postcard header, payload, CRC-32C), its validating decoder
 //!   ([`format::ModelImage::parse`]) and its encoder ([`format::ImageContents::encode`]);
 //! - [`error`]: the decoder's and encoder's errors, one variant per problem ([`error::ImageError`]);
 //! - [`bind`]: building the model layer's networks from a decoded image (`Ensemble::from_image`,
