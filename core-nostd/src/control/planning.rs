@@ -183,22 +183,19 @@ impl<M: DynamicsModel + ?Sized> crate::control::icem::Objective for ModelObjecti
                 };
                 let (action, eta) = step.split_at(da);
                 let (Some(cur), Some(mu), Some(sd)) =
-                    (s.get(..ds), mean.get_mut(..ds), std.get_mut(..ds))
+                    (s.get_mut(..ds), mean.get_mut(..ds), std.get_mut(..ds))
                 else {
                     break;
                 };
                 self.model.predict(cur, action, mu, sd);
-                for (k, next) in s.iter_mut().enumerate().take(ds) {
-                    let (m, sg) = (
-                        mean.get(k).copied().unwrap_or(0.0),
-                        std.get(k).copied().unwrap_or(0.0),
-                    );
-                    let e = eta.get(k).copied().unwrap_or(0.0);
+                // Without hallucinated controls (greedy, sampled) η is 0, which only optimism would read.
+                let etas = eta.iter().copied().chain(core::iter::repeat(0.0));
+                for ((next, (&m, &sg)), e) in cur.iter_mut().zip(mu.iter().zip(sd.iter())).zip(etas)
+                {
                     *next = self.mode.next_state(m, sg, e, &mut self.rng);
                 }
-                let next = s.get(..ds).unwrap_or_default();
-                total += self.task.reward(next, action);
-                if self.task.terminated(next) {
+                total += self.task.reward(cur, action);
+                if self.task.terminated(cur) {
                     break;
                 }
             }
