@@ -7,7 +7,7 @@
 //!
 //! Run it with `cargo run --release -p pacoh-examples --example icem_toy`.
 
-use pacoh_core::icem::{Icem, IcemConfig, Objective};
+use pacoh_core::control::icem::{Icem, IcemConfig, Objective};
 
 const DT: f32 = 0.1;
 const TARGET: f32 = 1.0;
@@ -50,7 +50,7 @@ fn main() -> anyhow::Result<()> {
     let mut icem = Icem::new(cfg, &[-1.0], &[1.0], 42, storage)?;
     let mut obj = PointMass { state: (0.0, 0.0) };
     let mut action = [0.0f32];
-    let ret = icem.plan(&mut obj, &mut action);
+    let ret = icem.plan(&mut obj, &mut action)?;
     println!(
         "from x = 0 at rest: first action {:+.3} (return of its plan {ret:.3})",
         action[0]
@@ -60,7 +60,7 @@ fn main() -> anyhow::Result<()> {
     // Model-predictive control: apply the first action, plan again from where the mass is.
     for _ in 0..40 {
         obj.state = step(obj.state, action[0]);
-        icem.plan(&mut obj, &mut action);
+        icem.plan(&mut obj, &mut action)?;
     }
     let (x, v) = obj.state;
     println!("after 40 steps (4 s): x = {x:.3}, v = {v:+.3}, target {TARGET}");

@@ -7,7 +7,7 @@
 //!
 //! Run it with `cargo run --release -p pacoh-examples --example model_image`.
 
-use pacoh_core::presets::Car2x32;
+use pacoh_core::device::presets::Car2x32;
 use pacoh_core::{Activation, EnsembleScratch, ModelImage, Prediction, Target};
 use pacoh_learn::formats::images;
 

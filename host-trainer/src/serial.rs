@@ -1,5 +1,5 @@
 //! `pacoh status`, `pacoh flash` and `pacoh pull-logs`: the host's side of the serial link to the car
-//! ([`pacoh_core::link`] over a Unix socket — `firmware-sim serve`, QEMU — or the car's serial device).
+//! ([`pacoh_core::link::client`] over a Unix socket — `firmware-sim serve`, QEMU — or the car's serial device).
 //!
 //! - `flash` validates the image on the host first, sends it in chunks into the car's inactive slot,
 //!   commits and activates it, and checks from the car's status that the active slot now holds exactly
@@ -16,10 +16,10 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use pacoh_core::ModelImage;
-use pacoh_core::image::IMAGE_CRC;
-use pacoh_core::link::{Link, Stream, open_port};
-use pacoh_core::logfile::{LogHeader, write_log};
-use pacoh_core::protocol::Status;
+use pacoh_core::image::format::IMAGE_CRC;
+use pacoh_core::link::client::{Link, Stream, open_port};
+use pacoh_core::link::logfile::{LogHeader, write_log};
+use pacoh_core::link::protocol::Status;
 
 /// Where the car is.
 #[derive(Debug, Args)]
@@ -127,7 +127,7 @@ pub struct EpisodeArgs {
 
 /// `pacoh episode`: start (and wait for) or stop an episode on the car.
 pub fn episode(a: &EpisodeArgs) -> Result<()> {
-    use pacoh_core::protocol::{PolicyKind, Request};
+    use pacoh_core::link::protocol::{PolicyKind, Request};
     let mut link = connect(&a.port)?;
     if a.stop {
         link.call(&Request::StopEpisode)?;
@@ -176,7 +176,8 @@ fn connect(p: &PortArgs) -> Result<Link<Box<dyn Stream>>> {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64);
-    let mut mix = pacoh_core::rng::SplitMix64::new(now ^ (u64::from(std::process::id()) << 32));
+    let mut mix =
+        pacoh_core::control::rng::SplitMix64::new(now ^ (u64::from(std::process::id()) << 32));
     let mut link = Link::new(stream, mix.next_u64() as u32);
     link.timeout = std::time::Duration::from_secs_f64(p.timeout);
     link.retries = p.retries;

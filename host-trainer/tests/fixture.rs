@@ -201,7 +201,7 @@ fn learning_commands_on_fixed_seeds() {
         plant: "car".into(),
         tasks: vec!["slick-slick-200g-fast".into()],
         episodes: 2,
-        policy: pacoh_core::protocol::PolicyKind::Random {
+        policy: pacoh_core::link::protocol::PolicyKind::Random {
             beta: 2.0,
             scale: 0.5,
         },

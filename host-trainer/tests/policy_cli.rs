@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use pacoh_core::protocol::PolicyKind;
+use pacoh_core::link::protocol::PolicyKind;
 
 mod common;
 use common::{ok, pacoh, s};
@@ -104,7 +104,7 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
     let image = pacoh_core::ModelImage::parse(&bytes).unwrap();
     let policy = pacoh_learn::formats::model_file::load_policy(&pol).unwrap();
     let obs = [-1.0f32, -1.4, 1.57, 0.3, 0.0, -0.2];
-    let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
+    let core = pacoh_core::device::presets::act_car(&image, &obs).unwrap();
     for (h, c) in policy.act(&obs).iter().zip(core) {
         assert!((h - c).abs() < 1e-5, "{h} vs {c}");
     }
@@ -138,7 +138,7 @@ fn a_policy_trained_on_a_posterior_goes_into_the_cars_image() {
     let bytes2 = std::fs::read(&img2).unwrap();
     let image2 = pacoh_core::ModelImage::parse(&bytes2).unwrap();
     for obs in [obs, [0.5, 0.2, -1.0, 1.5, -0.3, 0.8]] {
-        let core = pacoh_core::presets::act_car(&image2, &obs).unwrap();
+        let core = pacoh_core::device::presets::act_car(&image2, &obs).unwrap();
         for (h, c) in policy.act(&obs).iter().zip(core) {
             assert!((h - c).abs() < 1e-4, "renormalised actor: {h} vs {c}");
         }

@@ -7,15 +7,15 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::Args;
 use firmware_sim::plant;
-use pacoh_core::icem::IcemConfig;
-use pacoh_core::planning::Exploration;
+use pacoh_core::control::icem::IcemConfig;
+use pacoh_core::control::planning::Exploration;
 use pacoh_learn::bayes::bnn::PosteriorConfig;
 use pacoh_learn::bayes::pacoh::MetaConfig;
 use pacoh_learn::config::{Config, ModelConfig};
 use pacoh_learn::policy::sac::SacConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::agents::AgentKind;
+use crate::agents::{AgentKind, AgentParams};
 use crate::seeds::{MAX_EPISODES, MAX_SEEDS, MAX_TASKS};
 
 /// `pacoh experiment`: a `--config` file and flags that override it.
@@ -140,12 +140,12 @@ pub struct ExperimentSection {
     /// H-UCRL's β (the reference runs it with its parser default, 1).
     pub hucrl_beta: f32,
     /// Weight of the reward's action term in the test episodes, for the plant and every planner (absent: the
-    /// environment's default, `pacoh_core::reward`). Host planning only.
+    /// environment's default, `pacoh_core::control::reward`). Host planning only.
     pub action_cost: Option<f32>,
     /// Std of the colored-noise exploration that collects the meta-training data.
     pub exploration_scale: f32,
     /// Who plans: `"host"` (the trainer's batched posterior objective, any environment and network) or
-    /// `"device"` (the car's own planner, `pacoh_core::presets::CarPlanner`, on the exported model image:
+    /// `"device"` (the car's own planner, `pacoh_core::device::presets::CarPlanner`, on the exported model image:
     /// car only, the firmware presets).
     pub planner: PlannerPlace,
     /// Run every episode through the virtual MCU: the posterior flashed as an image over the serial protocol,
@@ -346,7 +346,12 @@ impl ExperimentConfig {
             .agents
             .iter()
             .filter(|g| self.on_car() && g.runs_on_the_car())
-            .find(|g| matches!(g.exploration(e), Some(Exploration::Sampled { .. })))
+            .find(|g| {
+                matches!(
+                    g.exploration(&self.agent_params()),
+                    Some(Exploration::Sampled { .. })
+                )
+            })
         {
             bail!(
                 "{} samples next states, which the car's planner does not do: use planner = \"host\" without via_firmware",
@@ -422,12 +427,12 @@ impl ExperimentConfig {
         let probe = plant::by_name(&e.env, None)?;
         let dim =
             Exploration::Optimistic { beta: 1.0 }.plan_dim(probe.action_dim(), probe.obs_dim());
-        pacoh_core::icem::Icem::new(
+        pacoh_core::control::icem::Icem::new(
             self.planner,
             &vec![-1.0; dim],
             &vec![1.0; dim],
             0,
-            vec![0.0; pacoh_core::icem::Icem::<Vec<f32>>::storage_len(&self.planner, dim)],
+            vec![0.0; pacoh_core::control::icem::Icem::<Vec<f32>>::storage_len(&self.planner, dim)],
         )
         .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
         Ok(())
@@ -436,6 +441,20 @@ impl ExperimentConfig {
     /// Whether the episodes run on the car (its planner in process, or the virtual MCU).
     pub fn on_car(&self) -> bool {
         self.experiment.via_firmware || self.experiment.planner == PlannerPlace::Device
+    }
+
+    /// What the agents read of this configuration.
+    pub fn agent_params(&self) -> AgentParams<'_> {
+        let e = &self.experiment;
+        AgentParams {
+            planner: self.planner,
+            model: &self.model,
+            adapt: &self.adapt,
+            sac: &self.sac,
+            exploration_scale: e.exploration_scale,
+            beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
+            hucrl_beta: e.hucrl_beta,
+        }
     }
 
     /// Whether any agent needs meta-learned priors.

@@ -17,7 +17,7 @@
 //! The SAC agents keep one SAC agent per test task and train it further after every re-fit
 //! (`sac.gradient_steps` per episode), from start states drawn from all of the task's real observations so
 //! far (MBPO). On the car (`planner = "device"` or `--via-firmware`) the actor is exported into the model
-//! image and the car runs it (`pacoh_core::actor`).
+//! image and the car runs it (`pacoh_core::model::actor`).
 //!
 //! The first episode of a meta-learning agent plans on networks drawn from its priors; the agents without
 //! meta-learning have no model yet and explore with the colored-noise policy. Test-task data never enters

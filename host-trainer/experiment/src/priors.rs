@@ -66,7 +66,7 @@ pub fn priors_for(
         plant: e.env.clone(),
         tasks: names.clone(),
         episodes: e.meta_episodes,
-        policy: pacoh_core::protocol::PolicyKind::Random {
+        policy: pacoh_core::link::protocol::PolicyKind::Random {
             beta: 2.0,
             scale: e.exploration_scale,
         },
@@ -77,7 +77,7 @@ pub fn priors_for(
     let mut meta: Option<Dataset> = None;
     for t in 0..names.len() {
         let log = firmware_sim::collect::collect_task(&plan, t)?;
-        let lf = pacoh_core::logfile::LogFile {
+        let lf = pacoh_core::link::logfile::LogFile {
             header: log.header,
             records: log.records,
             missing: 0,

@@ -31,7 +31,7 @@ fn run_block(
         plant.set_action_cost(c);
     }
     let mut agent = kind.spec().build(AgentCtx {
-        cfg,
+        params: cfg.agent_params(),
         seeds,
         task_index,
         task,

@@ -9,10 +9,10 @@ use anyhow::{Context, Result, bail};
 use firmware_sim::oracle::run_episode;
 use firmware_sim::plant::{self, Plant};
 use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
-use pacoh_core::icem::{Icem, IcemConfig};
-use pacoh_core::link::Link;
-use pacoh_core::presets::{CAR_PLAN_DIM, CarPlanner};
-use pacoh_core::protocol::{PolicyKind, Request, Response};
+use pacoh_core::control::icem::{Icem, IcemConfig};
+use pacoh_core::device::presets::{CAR_PLAN_DIM, CarPlanner};
+use pacoh_core::link::client::Link;
+use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 
 use crate::agents::{Agent, AgentKind};
 use crate::config::ExperimentConfig;
@@ -74,12 +74,13 @@ fn in_process(
     episode_seed: u64,
     like_the_car: bool,
     progress: &Progress,
-    mut act: impl FnMut(&[f32], &dyn Plant, usize, &mut [f32]),
-) -> Episode {
+    mut act: impl FnMut(&[f32], &dyn Plant, usize, &mut [f32]) -> Result<()>,
+) -> Result<Episode> {
     let da = plant.action_dim();
     let mut last: Option<(Vec<f32>, Vec<f32>)> = None;
     let mut transitions = Vec::new();
     let mut t = 0usize;
+    let mut failed: Option<anyhow::Error> = None;
     let r = run_episode(plant, Seeds::reset(episode_seed, like_the_car), |obs, p| {
         if let Some((o, a)) = last.take() {
             transitions.push(Transition {
@@ -89,7 +90,12 @@ fn in_process(
             });
         }
         let mut a = vec![0.0f32; da];
-        act(obs, p, t, &mut a);
+        // After a failure the remaining steps hold still; the episode is reported as failed.
+        if failed.is_none()
+            && let Err(e) = act(obs, p, t, &mut a)
+        {
+            failed = Some(e);
+        }
         t += 1;
         progress.tick();
         last = Some((obs.to_vec(), a.clone()));
@@ -107,12 +113,15 @@ fn in_process(
             next_obs: next.iter().map(|&v| v as f32).collect(),
         });
     }
-    Episode {
+    if let Some(e) = failed {
+        return Err(e.context(format!("episode {episode_seed}")));
+    }
+    Ok(Episode {
         ret: r.episode_return,
         steps: r.steps,
         seconds: r.seconds,
         transitions,
-    }
+    })
 }
 
 /// In process on the host: the agent acts on every observation.
@@ -132,17 +141,17 @@ impl Venue for InProcess {
     ) -> Result<Episode> {
         let reset = Seeds::reset(episode_seed, self.like_the_car);
         agent.begin_episode(episode_seed, reset)?;
-        Ok(in_process(
+        in_process(
             plant,
             episode_seed,
             self.like_the_car,
             progress,
             |obs, p, t, a| agent.act(obs, p, t, a),
-        ))
+        )
     }
 }
 
-/// In process with the car's own planner (`pacoh_core::presets::CarPlanner`) on the agent's model image;
+/// In process with the car's own planner (`pacoh_core::device::presets::CarPlanner`) on the agent's model image;
 /// the agent acts itself only while it has no model (exploration).
 pub struct CarPlannerInProcess {
     planner: CarPlanner<Vec<f32>>,
@@ -168,28 +177,31 @@ impl Venue for CarPlannerInProcess {
     ) -> Result<Episode> {
         let image = agent.export()?;
         agent.begin_episode(episode_seed, Seeds::reset(episode_seed, true))?;
-        pacoh_core::device::ModelPolicy::reset(&mut self.planner, episode_seed);
+        pacoh_core::device::firmware::ModelPolicy::reset(&mut self.planner, episode_seed);
         let parsed = image
             .as_deref()
             .map(pacoh_core::ModelImage::parse)
             .transpose()?;
         let beta = agent.car_beta();
         let planner = &mut self.planner;
-        Ok(in_process(
+        in_process(
             plant,
             episode_seed,
             true,
             progress,
             |obs, p, t, act| match &parsed {
                 Some(img) => {
-                    if !pacoh_core::device::ModelPolicy::act(planner, img, obs, beta, act) {
+                    // The firmware holds still when it cannot plan, and so does this copy of it.
+                    if !pacoh_core::device::firmware::ModelPolicy::act(planner, img, obs, beta, act)
+                    {
                         act.iter_mut().for_each(|v| *v = 0.0);
                     }
                     act.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
+                    Ok(())
                 }
                 None => agent.act(obs, p, t, act),
             },
-        ))
+        )
     }
 }
 

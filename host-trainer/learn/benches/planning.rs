@@ -2,7 +2,7 @@
 //! firmware's ensemble) scored over 100 sequences × horizon 16 by the batched posterior objective, next to
 //! nalgebra's `W·A` at the hidden shape (32×32 times 32×100) in the same run; and one whole control step
 //! (iCEM, population 100, 3 iterations, optimistic). The same batch with `tanh` units, and the activation
-//! itself over one layer's outputs (32 × 900) by `libm::tanhf` and by `pacoh_core::math::tanh`.
+//! itself over one layer's outputs (32 × 900) by `libm::tanhf` and by `pacoh_core::model::math::tanh`.
 //!
 //! FLOPs: `2 · MACs per model step · particles · sequences · horizon` for a batch.
 //!
@@ -11,9 +11,9 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::DMatrix;
-use pacoh_core::icem::{Icem, IcemConfig, Objective};
-use pacoh_core::planning::Exploration;
-use pacoh_core::reward::Task;
+use pacoh_core::control::icem::{Icem, IcemConfig, Objective};
+use pacoh_core::control::planning::Exploration;
+use pacoh_core::control::reward::Task;
 use pacoh_core::{Activation, NormStats, Target};
 use pacoh_learn::bayes::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
 use pacoh_learn::bayes::objective::PosteriorObjective;
@@ -127,7 +127,7 @@ fn bench(c: &mut Criterion) {
         let mut act = [0.0f32; 2];
         b.iter(|| {
             let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);
-            icem.plan(&mut obj, &mut act);
+            icem.plan(&mut obj, &mut act).unwrap();
             std::hint::black_box(act)
         })
     });

@@ -109,7 +109,7 @@ fn bench(c: &mut Criterion) {
                 .for_each(|e| *e = xr.sample(rand_distr::StandardNormal))
         })
     });
-    let mut sm = pacoh_core::rng::SplitMix64::new(1);
+    let mut sm = pacoh_core::control::rng::SplitMix64::new(1);
     g.bench_function("box-muller-98k", |b| {
         b.iter(|| normal::fill(&mut sm, &mut v))
     });

@@ -4,7 +4,7 @@
 
 use std::sync::{Mutex, PoisonError};
 
-use pacoh_core::planning::DynamicsModel;
+use pacoh_core::control::planning::DynamicsModel;
 
 /// A batched dynamics model: predictive mean and epistemic std of the next observation.
 pub trait BatchModel: Sync {

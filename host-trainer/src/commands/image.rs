@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use pacoh_core::ModelImage;
-use pacoh_core::image::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
-use pacoh_core::presets::{PRESETS, Preset};
+use pacoh_core::device::presets::{PRESETS, Preset};
+use pacoh_core::image::format::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
 use serde_json::json;
 
 use pacoh_learn::formats::{export, images, model_file};
@@ -124,7 +124,7 @@ fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()>
         image.actor().map_or(String::new(), |a| format!(
             "; SAC actor {}{}",
             a.arch,
-            if pacoh_core::presets::is_car_actor(&image) {
+            if pacoh_core::device::presets::is_car_actor(&image) {
                 " (the car runs it instead of planning)"
             } else {
                 ""
@@ -243,7 +243,7 @@ fn section_name(kind: u16) -> &'static str {
     match kind {
         SECTION_ENSEMBLE => "ensemble-weights",
         SECTION_ALEATORIC => "aleatoric-std",
-        pacoh_core::image::SECTION_ACTOR => "sac-actor",
+        pacoh_core::image::format::SECTION_ACTOR => "sac-actor",
         _ => "unknown",
     }
 }
@@ -303,7 +303,7 @@ fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
                 "macs": x.params() - usize::from(x.width) * usize::from(x.depth) - usize::from(x.action_dim),
                 "low": act.low.iter().collect::<Vec<_>>(),
                 "high": act.high.iter().collect::<Vec<_>>(),
-                "car_firmware_runs_it": pacoh_core::presets::is_car_actor(image),
+                "car_firmware_runs_it": pacoh_core::device::presets::is_car_actor(image),
             })
         }),
     })
@@ -382,7 +382,7 @@ fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
             act.arch.params(),
             fmt(&act.low.iter().collect::<Vec<_>>()),
             fmt(&act.high.iter().collect::<Vec<_>>()),
-            if pacoh_core::presets::is_car_actor(image) {
+            if pacoh_core::device::presets::is_car_actor(image) {
                 "the car firmware runs it instead of planning"
             } else {
                 "no car firmware runs this actor"

@@ -14,10 +14,13 @@ use anyhow::Result;
 use clap::ValueEnum;
 use clap::builder::PossibleValue;
 use firmware_sim::plant::Plant;
-use pacoh_core::planning::Exploration;
+use pacoh_core::control::icem::IcemConfig;
+use pacoh_core::control::planning::Exploration;
+use pacoh_learn::bayes::bnn::PosteriorConfig;
 use pacoh_learn::bayes::pacoh::Priors;
+use pacoh_learn::config::ModelConfig;
+use pacoh_learn::policy::sac::SacConfig;
 
-use crate::config::{ExperimentConfig, ExperimentSection};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 use crate::transition::Transition;
@@ -43,8 +46,8 @@ pub trait AgentSpec: Sync {
     fn trains_policy(&self) -> bool {
         false
     }
-    /// How it plans on its model (`None`: it does not plan on a learned model).
-    fn exploration(&self, e: &ExperimentSection) -> Option<Exploration>;
+    /// How it plans on its model with these parameters (`None`: it does not plan on a learned model).
+    fn exploration(&self, p: &AgentParams<'_>) -> Option<Exploration>;
     /// Whether it runs on the car when the experiment does (`planner = "device"`, `via_firmware`).
     fn runs_on_the_car(&self) -> bool {
         true
@@ -53,11 +56,30 @@ pub trait AgentSpec: Sync {
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>>;
 }
 
-/// What an agent is built from: the configuration, where in the experiment it runs, and the plant of its
-/// test task (dimensions, reward, reset states).
+/// What an agent reads of the experiment's configuration.
+#[derive(Clone, Copy, Debug)]
+pub struct AgentParams<'a> {
+    /// The iCEM planner.
+    pub planner: IcemConfig,
+    /// Every particle's network.
+    pub model: &'a ModelConfig,
+    /// The posterior's re-fits.
+    pub adapt: &'a PosteriorConfig,
+    /// SAC of the agents that train a policy.
+    pub sac: &'a SacConfig,
+    /// Std of the colored-noise exploration of an agent without a model.
+    pub exploration_scale: f32,
+    /// PACOH-RL's optimism β.
+    pub beta: f32,
+    /// H-UCRL's optimism β.
+    pub hucrl_beta: f32,
+}
+
+/// What an agent is built from: its parameters, where in the experiment it runs, and the plant of its test
+/// task (dimensions, reward, reset states).
 pub struct AgentCtx<'a, 'p> {
-    /// The experiment.
-    pub cfg: &'a ExperimentConfig,
+    /// What it reads of the configuration.
+    pub params: AgentParams<'a>,
     /// The seeds of this experiment seed.
     pub seeds: Seeds,
     /// Index of the test task within the seed.
@@ -78,8 +100,9 @@ pub trait Agent {
     /// A new episode with seed `episode_seed`, whose plant resets from `reset_seed`: fresh planner and noise.
     fn begin_episode(&mut self, episode_seed: u64, reset_seed: u64) -> Result<()>;
     /// Writes the action for observation `obs` at step `t` into `act` (zeroed by the caller); `plant` is the
-    /// true plant in its current state, which only the oracle looks at.
-    fn act(&mut self, obs: &[f32], plant: &dyn Plant, t: usize, act: &mut [f32]);
+    /// true plant in its current state, which only the oracle looks at. An error (a planner that cannot
+    /// plan) ends the episode.
+    fn act(&mut self, obs: &[f32], plant: &dyn Plant, t: usize, act: &mut [f32]) -> Result<()>;
     /// The model image the car runs instead of [`Agent::act`]: `None` while the agent has no model (the car
     /// then explores with its colored noise).
     fn export(&self) -> Result<Option<Vec<u8>>>;
@@ -138,8 +161,8 @@ impl AgentKind {
         self.spec().trains_policy()
     }
     /// How it plans.
-    pub fn exploration(self, e: &ExperimentSection) -> Option<Exploration> {
-        self.spec().exploration(e)
+    pub fn exploration(self, p: &AgentParams<'_>) -> Option<Exploration> {
+        self.spec().exploration(p)
     }
     /// Whether it runs on the car when the experiment does.
     pub fn runs_on_the_car(self) -> bool {

@@ -8,10 +8,10 @@
 use anyhow::Result;
 use firmware_sim::oracle::planner;
 use firmware_sim::plant::Plant;
-use pacoh_core::icem::Icem;
-use pacoh_core::planning::Exploration;
-use pacoh_core::reward::Task as RewardTask;
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::icem::Icem;
+use pacoh_core::control::planning::Exploration;
+use pacoh_core::control::reward::Task as RewardTask;
+use pacoh_core::control::rng::SplitMix64;
 use pacoh_learn::bayes::bnn::{Posterior, sample_from_priors};
 use pacoh_learn::bayes::objective::PosteriorObjective;
 use pacoh_learn::bayes::pacoh::Priors;
@@ -21,8 +21,7 @@ use pacoh_learn::policy::sac::{EnvSpec, Policy, Sac};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{Agent, AgentCtx, AgentSpec};
-use crate::config::{ExperimentConfig, ExperimentSection, default_beta};
+use super::{Agent, AgentCtx, AgentParams, AgentSpec};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 use crate::transition::{Transition, dataset_of};
@@ -43,9 +42,9 @@ pub enum Prior {
 /// How the agent plans on its model, or which model a SAC policy trains on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Planning {
-    /// Optimistic with PACOH-RL's β (`experiment.beta`).
+    /// Optimistic with PACOH-RL's β.
     OptimisticPacoh,
-    /// Optimistic with H-UCRL's β (`experiment.hucrl_beta`).
+    /// Optimistic with H-UCRL's β.
     OptimisticHucrl,
     /// On the predictive mean.
     Greedy,
@@ -54,13 +53,11 @@ pub enum Planning {
 }
 
 impl Planning {
-    /// The planning objective's mode in experiment `e`, seed `seeds`.
-    pub fn mode(self, e: &ExperimentSection, seeds: Seeds) -> Exploration {
+    /// The planning objective's mode with parameters `p` in seed `seeds`.
+    pub fn mode(self, p: &AgentParams<'_>, seeds: Seeds) -> Exploration {
         match self {
-            Planning::OptimisticPacoh => Exploration::Optimistic {
-                beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
-            },
-            Planning::OptimisticHucrl => Exploration::Optimistic { beta: e.hucrl_beta },
+            Planning::OptimisticPacoh => Exploration::Optimistic { beta: p.beta },
+            Planning::OptimisticHucrl => Exploration::Optimistic { beta: p.hucrl_beta },
             Planning::Greedy => Exploration::Greedy,
             Planning::Sampled => Exploration::Sampled {
                 seed: seeds.sampled_planning(),
@@ -97,8 +94,8 @@ impl AgentSpec for ModelBased {
     fn trains_policy(&self) -> bool {
         self.sac
     }
-    fn exploration(&self, e: &ExperimentSection) -> Option<Exploration> {
-        Some(self.planning.mode(e, Seeds::new(0)))
+    fn exploration(&self, p: &AgentParams<'_>) -> Option<Exploration> {
+        Some(self.planning.mode(p, Seeds::new(0)))
     }
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
         Ok(Box::new(ModelAgent::new(self, ctx)))
@@ -117,7 +114,7 @@ struct PolicyLearner {
 /// One model-based agent on one test task.
 struct ModelAgent<'a> {
     name: &'static str,
-    cfg: &'a ExperimentConfig,
+    p: AgentParams<'a>,
     priors: Option<&'a Priors>,
     shape: MlpShape,
     task: &'a str,
@@ -139,7 +136,7 @@ struct ModelAgent<'a> {
 impl<'a> ModelAgent<'a> {
     fn new(spec: &ModelBased, ctx: AgentCtx<'a, '_>) -> Self {
         let AgentCtx {
-            cfg,
+            params: p,
             seeds,
             task_index,
             task,
@@ -147,7 +144,7 @@ impl<'a> ModelAgent<'a> {
             plant,
         } = ctx;
         let (ds, da) = (plant.obs_dim(), plant.action_dim());
-        let shape = cfg.model.shape(ds + da, ds);
+        let shape = p.model.shape(ds + da, ds);
         let learner = spec.sac.then(|| PolicyLearner {
             sac: None,
             policy: None,
@@ -161,7 +158,7 @@ impl<'a> ModelAgent<'a> {
         });
         let mut rng = ChaCha8Rng::seed_from_u64(seeds.agent(task_index));
         let priors = priors.filter(|_| spec.prior == Prior::MetaLearned);
-        let l = cfg.adapt.particles_per_prior;
+        let l = p.adapt.particles_per_prior;
         let post = priors.map(|p| Posterior {
             shape: shape.clone(),
             norm: p.norm.clone(),
@@ -170,11 +167,11 @@ impl<'a> ModelAgent<'a> {
         });
         Self {
             name: spec.name,
-            cfg,
+            p,
             priors,
             shape,
             task,
-            mode: spec.planning.mode(&cfg.experiment, seeds),
+            mode: spec.planning.mode(&p, seeds),
             ds,
             da,
             max_steps: plant.max_steps(),
@@ -204,7 +201,7 @@ impl Agent for ModelAgent<'_> {
             }
             None => learner.sac.insert(Sac::new(
                 EnvSpec::unit_actions(self.reward, mean, std),
-                self.cfg.sac.clone(),
+                self.p.sac.clone(),
                 learner.seed,
             )?),
         };
@@ -215,25 +212,25 @@ impl Agent for ModelAgent<'_> {
         };
         progress.start(
             format!("{} episode {}: SAC gradient steps", self.name, k + 1),
-            self.cfg.sac.gradient_steps,
+            self.p.sac.gradient_steps,
         );
-        sac.train_steps(pm, starts, self.cfg.sac.gradient_steps, |_| progress.tick())?;
+        sac.train_steps(pm, starts, self.p.sac.gradient_steps, |_| progress.tick())?;
         learner.policy = Some(sac.policy());
         Ok(true)
     }
 
     fn begin_episode(&mut self, episode_seed: u64, _reset_seed: u64) -> Result<()> {
-        let icem = self.cfg.planner;
+        let icem = self.p.planner;
         self.icem = Some(planner(icem, self.da, self.ds, self.mode, episode_seed)?);
         self.noise = SplitMix64::new(episode_seed);
         self.explore = vec![vec![0.0f32; self.max_steps]; self.da];
         for row in &mut self.explore {
-            pacoh_core::noise::colored_noise(2.0, &mut self.noise, row);
+            pacoh_core::control::noise::colored_noise(2.0, &mut self.noise, row);
         }
         Ok(())
     }
 
-    fn act(&mut self, obs: &[f32], _plant: &dyn Plant, t: usize, act: &mut [f32]) {
+    fn act(&mut self, obs: &[f32], _plant: &dyn Plant, t: usize, act: &mut [f32]) -> Result<()> {
         let policy = self.learner.as_ref().and_then(|l| l.policy.as_ref());
         match (&self.post, policy, self.icem.as_mut()) {
             (Some(_), Some(pol), _) => act.copy_from_slice(&pol.act(obs)),
@@ -241,16 +238,17 @@ impl Agent for ModelAgent<'_> {
                 let seed = self.noise.next_u64();
                 let mut obj =
                     PosteriorObjective::new(pm, obs, self.da, self.reward, self.mode, seed);
-                icem.plan(&mut obj, act);
+                icem.plan(&mut obj, act)?;
             }
             // The colored-noise exploration of data collection.
             _ => {
-                let scale = self.cfg.experiment.exploration_scale;
+                let scale = self.p.exploration_scale;
                 for (d, v) in act.iter_mut().enumerate() {
                     *v = (scale * self.explore[d][t]).clamp(-1.0, 1.0);
                 }
             }
         }
+        Ok(())
     }
 
     fn export(&self) -> Result<Option<Vec<u8>>> {
@@ -282,7 +280,7 @@ impl Agent for ModelAgent<'_> {
 
     fn refit(&mut self, transitions: &[Transition]) -> bool {
         let data = dataset_of(self.task, transitions, self.ds, self.da);
-        let adapt = &self.cfg.adapt;
+        let adapt = self.p.adapt;
         self.post = Some(match self.priors {
             Some(p) => p.adapt(&data.tasks[0], adapt, &mut self.rng, |_, _| {}),
             None => {

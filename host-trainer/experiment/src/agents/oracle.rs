@@ -4,11 +4,10 @@
 use anyhow::{Result, bail};
 use firmware_sim::oracle::{PlantModel, planner};
 use firmware_sim::plant::Plant;
-use pacoh_core::icem::Icem;
-use pacoh_core::planning::{Exploration, ModelObjective};
+use pacoh_core::control::icem::Icem;
+use pacoh_core::control::planning::{Exploration, ModelObjective};
 
-use super::{Agent, AgentCtx, AgentSpec};
-use crate::config::ExperimentSection;
+use super::{Agent, AgentCtx, AgentParams, AgentSpec};
 use crate::progress::Progress;
 use crate::transition::Transition;
 
@@ -25,7 +24,7 @@ impl AgentSpec for Oracle {
     fn meta_learns(&self) -> bool {
         false
     }
-    fn exploration(&self, _: &ExperimentSection) -> Option<Exploration> {
+    fn exploration(&self, _: &AgentParams<'_>) -> Option<Exploration> {
         None
     }
     fn runs_on_the_car(&self) -> bool {
@@ -33,11 +32,11 @@ impl AgentSpec for Oracle {
     }
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
         let plant = ctx.plant;
-        if plant.obs_dim() > pacoh_core::log::MAX_OBS {
+        if plant.obs_dim() > pacoh_core::control::MAX_OBS {
             bail!("observation too long for the planner");
         }
         Ok(Box::new(OracleAgent {
-            cfg: ctx.cfg.planner,
+            cfg: ctx.params.planner,
             da: plant.action_dim(),
             ds: plant.obs_dim(),
             icem: None,
@@ -46,7 +45,7 @@ impl AgentSpec for Oracle {
 }
 
 struct OracleAgent {
-    cfg: pacoh_core::icem::IcemConfig,
+    cfg: pacoh_core::control::icem::IcemConfig,
     da: usize,
     ds: usize,
     icem: Option<Icem<Vec<f32>>>,
@@ -68,15 +67,16 @@ impl Agent for OracleAgent {
         Ok(())
     }
 
-    fn act(&mut self, obs: &[f32], plant: &dyn Plant, _t: usize, act: &mut [f32]) {
+    fn act(&mut self, obs: &[f32], plant: &dyn Plant, _t: usize, act: &mut [f32]) -> Result<()> {
         let mut model = PlantModel::new(plant);
         let task = plant.reward_task();
         if let (Some(icem), Some(mut obj)) = (
             self.icem.as_mut(),
             ModelObjective::new(&mut model, obs, self.da, task, Exploration::Greedy),
         ) {
-            icem.plan(&mut obj, act);
+            icem.plan(&mut obj, act)?;
         }
+        Ok(())
     }
 
     fn export(&self) -> Result<Option<Vec<u8>>> {

@@ -2,9 +2,9 @@
 //! particle's network evaluated on the whole batch at once; the next state is the mean, the optimistic
 //! `μ + β·η⊙σ` (H-UCRL) or a draw from `N(μ, σ²)` (PETS-DS), as [`Exploration`] says.
 
-use pacoh_core::icem::Objective;
-use pacoh_core::planning::Exploration;
-use pacoh_core::reward::Task as RewardTask;
+use pacoh_core::control::icem::Objective;
+use pacoh_core::control::planning::Exploration;
+use pacoh_core::control::reward::Task as RewardTask;
 
 use crate::bayes::bnn::Posterior;
 
@@ -16,7 +16,7 @@ pub struct PosteriorObjective<'a> {
     action_dim: usize,
     task: RewardTask,
     mode: Exploration,
-    rng: pacoh_core::rng::SplitMix64,
+    rng: pacoh_core::control::rng::SplitMix64,
 }
 
 impl<'a> PosteriorObjective<'a> {
@@ -36,7 +36,7 @@ impl<'a> PosteriorObjective<'a> {
             action_dim,
             task,
             mode,
-            rng: pacoh_core::rng::SplitMix64::new(seed),
+            rng: pacoh_core::control::rng::SplitMix64::new(seed),
         }
     }
 }

@@ -230,7 +230,7 @@ impl NetSample {
     /// Draws `eps` (`dim` standard normals) from `seed`: the vectorised Box–Muller of [`crate::numerics::normal`] on
     /// SplitMix64 (a fixed, documented algorithm; ~10⁵ normals are drawn per step).
     fn draw(&mut self, dim: usize) {
-        let mut r = pacoh_core::rng::SplitMix64::new(self.seed);
+        let mut r = pacoh_core::control::rng::SplitMix64::new(self.seed);
         self.eps.resize(dim, 0.0);
         crate::numerics::normal::fill(&mut r, &mut self.eps);
         self.fresh = false;
@@ -377,7 +377,11 @@ impl<'a> MetaLearner<'a> {
             .zip(phi.as_slice().chunks_exact(2 * dim))
         {
             sg.clear();
-            sg.extend(c[dim..].iter().map(|&lv| pacoh_core::math::exp(0.5 * lv)));
+            sg.extend(
+                c[dim..]
+                    .iter()
+                    .map(|&lv| pacoh_core::model::math::exp(0.5 * lv)),
+            );
         }
         let sig = &self.sig;
         self.samples

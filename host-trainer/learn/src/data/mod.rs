@@ -17,7 +17,7 @@
 //!
 //! # Car log files
 //!
-//! A `*.pcohlog` file ([`pacoh_core::logfile`]: what `pacoh pull-logs` stores and `firmware-sim collect`
+//! A `*.pcohlog` file ([`pacoh_core::link::logfile`]: what `pacoh pull-logs` stores and `firmware-sim collect`
 //! writes) is a transition dataset of one task, the header's task name: observations `s0…`, actions `a0…`,
 //! and the change of the observation as the target, the records' episodes kept. Its CRCs and end entry
 //! are checked, so a damaged or cut file is an error. Several log files of the same task (pulled one after
@@ -240,10 +240,10 @@ fn merge(into: &mut Task, t: Task) {
     }
 }
 
-fn read_log(path: &Path) -> Result<pacoh_core::logfile::LogFile> {
+fn read_log(path: &Path) -> Result<pacoh_core::link::logfile::LogFile> {
     let mut f =
         std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    pacoh_core::logfile::read_log(&mut std::io::BufReader::new(&mut f))
+    pacoh_core::link::logfile::read_log(&mut std::io::BufReader::new(&mut f))
         .with_context(|| format!("{}", path.display()))
 }
 
@@ -253,7 +253,7 @@ pub fn read_log_file(path: &Path) -> Result<Dataset> {
 }
 
 /// The transition dataset of a log file's contents.
-pub fn log_dataset(log: &pacoh_core::logfile::LogFile) -> Result<Dataset> {
+pub fn log_dataset(log: &pacoh_core::link::logfile::LogFile) -> Result<Dataset> {
     let (ds, da) = (
         usize::from(log.header.obs_dim),
         usize::from(log.header.action_dim),
@@ -671,8 +671,8 @@ mod tests {
 
     #[test]
     fn logs_of_one_task_merge_with_distinct_episodes_and_other_plants_are_refused() {
-        use pacoh_core::log::Transition;
-        use pacoh_core::logfile::{LogHeader, write_log};
+        use pacoh_core::link::log::Transition;
+        use pacoh_core::link::logfile::{LogHeader, write_log};
         let dir = tempfile::tempdir().unwrap();
         let write = |name: &str, plant: &str, dt: f32| {
             let header = LogHeader {

@@ -1,9 +1,9 @@
 //! Posterior → model image: the trained particles in the core's panel layout
-//! ([`pacoh_core::mlp::weight_index`]), the normalisation, and each particle's learned likelihood std as
+//! ([`pacoh_core::model::mlp::weight_index`]), the normalisation, and each particle's learned likelihood std as
 //! the aleatoric section (normalised output units, as the image format defines it).
 
 use anyhow::{Result, bail};
-use pacoh_core::mlp::weight_index;
+use pacoh_core::model::mlp::weight_index;
 use pacoh_core::{Arch, ImageContents};
 
 use crate::bayes::bnn::Posterior;
@@ -76,7 +76,7 @@ pub fn to_image_layout(shape: &MlpShape, params: &[f32], out: &mut Vec<f32>) {
 }
 
 /// A trained actor as the image carries it: a network in the training layout of [`crate::numerics::net`] whose outputs
-/// are the pre-`tanh` means of the true actions, and the action bounds (see [`pacoh_core::actor`]).
+/// are the pre-`tanh` means of the true actions, and the action bounds (see [`pacoh_core::model::actor`]).
 #[derive(Clone, Copy, Debug)]
 pub struct ActorExport<'a> {
     /// The network's shape (hidden layers of one width).
@@ -197,7 +197,7 @@ pub fn posterior_from_image(image: &pacoh_core::ModelImage<'_>) -> Posterior {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pacoh_core::ensemble::{Ensemble, EnsembleScratch};
+    use pacoh_core::model::ensemble::{Ensemble, EnsembleScratch};
     use pacoh_core::{Activation, ModelImage, NormStats, Prediction, Target};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -269,13 +269,13 @@ mod tests {
             .unwrap();
             let image = ModelImage::parse(&bytes).unwrap();
             assert_eq!(image.version(), 2);
-            assert!(pacoh_core::presets::is_car_actor(&image));
+            assert!(pacoh_core::device::presets::is_car_actor(&image));
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let mut worst = 0.0f32;
             for _ in 0..50 {
                 let obs: [f32; 6] = std::array::from_fn(|_| rng.random_range(-3.0f32..3.0));
                 let host = policy.act(&obs);
-                let core = pacoh_core::presets::act_car(&image, &obs).unwrap();
+                let core = pacoh_core::device::presets::act_car(&image, &obs).unwrap();
                 for (h, c) in host.iter().zip(core) {
                     worst = worst.max((h - c).abs());
                 }

@@ -1,7 +1,7 @@
 //! Model images on the host: building them, reading them from disk, and running them with `pacoh-core`.
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::presets::{CarInput, predict_car};
+use pacoh_core::device::presets::{CarInput, predict_car};
 use pacoh_core::{ActorArch, Arch, ImageContents, ModelImage, NormStats};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -108,7 +108,7 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction>
             input.len()
         );
     }
-    if pacoh_core::presets::Preset::of(arch).is_some() {
+    if pacoh_core::device::presets::Preset::of(arch).is_some() {
         let x: CarInput = input.try_into().context("car input")?;
         let p = predict_car(image, &x)?;
         return Ok(ImagePrediction {
@@ -150,7 +150,7 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction>
 mod tests {
     use super::*;
     use pacoh_core::Activation;
-    use pacoh_core::presets::Preset;
+    use pacoh_core::device::presets::Preset;
 
     #[test]
     fn random_images_are_valid_deterministic_and_seed_dependent() {

@@ -26,7 +26,7 @@ pub const POSTERIOR_MAGIC: [u8; 8] = *b"PCOHPOST";
 /// Magic of a policy file.
 pub const POLICY_MAGIC: [u8; 8] = *b"PCOHPOLI";
 
-const CRC: crc::Crc<u32> = pacoh_core::image::IMAGE_CRC;
+const CRC: crc::Crc<u32> = pacoh_core::image::format::IMAGE_CRC;
 
 fn encode<T: Serialize>(magic: [u8; 8], value: &T) -> Result<Vec<u8>> {
     let mut out = magic.to_vec();
@@ -48,7 +48,7 @@ fn decode<T: DeserializeOwned>(magic: [u8; 8], what: &str, bytes: &[u8]) -> Resu
             " (it is a posterior file)"
         } else if bytes[..8] == POLICY_MAGIC {
             " (it is a policy file)"
-        } else if bytes[..4] == pacoh_core::image::MAGIC {
+        } else if bytes[..4] == pacoh_core::image::format::MAGIC {
             " (it is a model image)"
         } else {
             ""

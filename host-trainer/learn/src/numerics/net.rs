@@ -3,7 +3,7 @@
 //! One network's parameters are a flat `f32` slice (the **training layout**): for each layer in order the
 //! weight matrix `W` (`fan_out × fan_in`, column-major, so `W[r, c]` is at `c·fan_out + r`) followed by the
 //! `fan_out` biases. Column-major `W` is exactly the panel layout of `pacoh-core` for layers of at most 8
-//! outputs; [`crate::formats::export`] maps the rest through [`pacoh_core::mlp::weight_index`].
+//! outputs; [`crate::formats::export`] maps the rest through [`pacoh_core::model::mlp::weight_index`].
 //!
 //! A batch is a matrix with one column per point (`dim × n`, column-major), so that every layer is one
 //! product `Z = W·A + b·1ᵀ` and the backward pass two more (`dW = dZ·Aᵀ`, `dA = Wᵀ·dZ`). The

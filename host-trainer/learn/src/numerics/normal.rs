@@ -11,7 +11,7 @@
 //! The 24-bit grid of `u₁` bounds the draws: `|z| ≤ √(48 ln 2) = 5.77`, a cut of the tails at a
 //! probability of 8·10⁻⁹.
 
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::rng::SplitMix64;
 
 /// `ln u` for `u ∈ [2⁻²⁴, 1]` (normal floats): `u = 2ᵉ·m` with `m ∈ [√½, √2)`, `ln m = 2·atanh(s)`,
 /// `s = (m − 1)/(m + 1) ∈ [−0.172, 0.172]`, by its series to `s⁹` (truncation below 10⁻⁹).

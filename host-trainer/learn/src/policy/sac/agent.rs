@@ -2,7 +2,7 @@
 
 use anyhow::{Result, bail};
 use nalgebra::DMatrix;
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::rng::SplitMix64;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;

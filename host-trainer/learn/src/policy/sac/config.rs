@@ -2,8 +2,8 @@
 //! observation normalisation).
 
 use anyhow::{Result, bail};
-use pacoh_core::planning::Exploration;
-use pacoh_core::reward::Task;
+use pacoh_core::control::planning::Exploration;
+use pacoh_core::control::reward::Task;
 use serde::{Deserialize, Serialize};
 
 use crate::numerics::net::ActivationName;
@@ -239,7 +239,7 @@ impl EnvSpec {
 /// Finite bounds with `low < high` whose midpoint and half-width are finite too (what the car computes).
 pub(super) fn check_bounds(low: &[f32], high: &[f32]) -> Result<()> {
     for (j, (&lo, &hi)) in low.iter().zip(high).enumerate() {
-        let (mid, half) = pacoh_core::actor::bounds_to_mid_half(lo, hi);
+        let (mid, half) = pacoh_core::model::actor::bounds_to_mid_half(lo, hi);
         if !(mid.is_finite() && half.is_finite() && lo < hi) {
             bail!(
                 "action bounds of component {j} must be finite with low < high, got [{lo}, {hi}]"

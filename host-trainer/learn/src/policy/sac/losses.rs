@@ -2,7 +2,7 @@
 //! critics, temperature; Polyak averaging; the imagined next states of the model rollouts.
 
 use nalgebra::DMatrix;
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::rng::SplitMix64;
 
 use crate::numerics::net::{self, MlpShape, Tape};
 use crate::numerics::optim::Adam;
@@ -80,7 +80,7 @@ pub(super) fn squash(
         for j in 0..m {
             let e = eps[b * m + j];
             let ls = col[m + j].clamp(LOG_STD_MIN, LOG_STD_MAX);
-            let a = pacoh_core::math::tanh(col[j] + libm::expf(ls) * e);
+            let a = pacoh_core::model::math::tanh(col[j] + libm::expf(ls) * e);
             act[b * m + j] = a;
             lp += -0.5 * e * e - ls - HALF_LN_TAU - libm::logf(1.0 - a * a + SQUASH_EPS);
         }
@@ -108,7 +108,7 @@ pub(super) fn actor_output_grad(
             let e = eps[b * m + j];
             let raw = col[m + j];
             let sigma = libm::expf(raw.clamp(LOG_STD_MIN, LOG_STD_MAX));
-            let a = pacoh_core::math::tanh(col[j] + sigma * e);
+            let a = pacoh_core::model::math::tanh(col[j] + sigma * e);
             let one_m_a2 = 1.0 - a * a;
             // d/du of −ln(1 − tanh²u + ε) is 2a(1 − a²)/(1 − a² + ε); d tanh/du = 1 − a².
             let g_u = inv_n

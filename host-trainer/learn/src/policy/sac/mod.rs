@@ -24,13 +24,13 @@
 //!   episodes of up to [`SacConfig::rollout_len`] steps of the model, each started from a real state drawn
 //!   uniformly from the caller's `start_states`, with actions sampled from the current policy (uniform random
 //!   actions until [`SacConfig::learning_starts`] transitions were collected, as SB3's warm-up), go into a
-//!   FIFO replay buffer. Rewards come from [`pacoh_core::reward::Task`] on the *true* action part mapped to the
+//!   FIFO replay buffer. Rewards come from [`pacoh_core::control::reward::Task`] on the *true* action part mapped to the
 //!   environment's bounds; a terminal state ([`Task::terminated`]) ends its rollout and masks the bootstrap
 //!   (`d = 1`); reaching the step limit of a rollout does not (`d = 0`). A transition whose next state or
 //!   reward is not finite (a model far outside its data) is dropped and ends its rollout.
 //!   - The reference's model environment (`ModelBasedEnvironment`) never terminates, it only truncates at
 //!     its step limit; we stop at the task's terminal states as the iCEM objective does
-//!     ([`pacoh_core::planning`]), so that the car's imagined episodes end where its real ones do.
+//!     ([`pacoh_core::control::planning`]), so that the car's imagined episodes end where its real ones do.
 //!
 //! # Model and exploration ([`SacMode`])
 //!
@@ -45,7 +45,7 @@
 //! # Goal bonus
 //!
 //! The car's episode ends when it parks, and the simulator then pays 1.5 per remaining step: exactly what
-//! staying parked would earn, so that stopping is never a loss (`pacoh_core::reward`). In a discounted
+//! staying parked would earn, so that stopping is never a loss (`pacoh_core::control::reward`). In a discounted
 //! imagined episode the same idea is `bonus·γ/(1−γ)` for the step that reaches the goal (the discounted value
 //! of earning `bonus` = [`Task::goal_bonus`] for one step, forever after). Without it, termination would cut
 //! off the reward the goal earns and SAC would learn to hover next to the spot rather than park.
@@ -68,8 +68,8 @@
 //! not change any number.
 //!
 //! ```no_run
-//! use pacoh_core::planning::DynamicsModel;
-//! use pacoh_core::reward::Task;
+//! use pacoh_core::control::planning::DynamicsModel;
+//! use pacoh_core::control::reward::Task;
 //! use pacoh_learn::dynamics::PerPoint;
 //! use pacoh_learn::policy::sac::{EnvSpec, SacConfig, train};
 //! /// A pendulum-shaped model (observation `[cos θ, sin θ, ω]`) whose torque only changes `ω`.

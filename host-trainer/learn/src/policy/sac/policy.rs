@@ -128,7 +128,7 @@ impl Policy {
         net::forward(&self.shape, &self.params, &x, &mut tape);
         let a: Vec<f32> = tape.output().as_slice()[..self.action_dim]
             .iter()
-            .map(|&u| pacoh_core::math::tanh(u))
+            .map(|&u| pacoh_core::model::math::tanh(u))
             .collect();
         self.to_bounds(&a)
     }
@@ -162,8 +162,8 @@ impl Policy {
     }
 }
 
-/// `a ∈ [−1, 1]` mapped to `[lo, hi]` exactly as the car does (`pacoh_core::actor`).
+/// `a ∈ [−1, 1]` mapped to `[lo, hi]` exactly as the car does (`pacoh_core::model::actor`).
 pub(super) fn to_bound(a: f32, lo: f32, hi: f32) -> f32 {
-    let (mid, half) = pacoh_core::actor::bounds_to_mid_half(lo, hi);
+    let (mid, half) = pacoh_core::model::actor::bounds_to_mid_half(lo, hi);
     mid + half * a
 }

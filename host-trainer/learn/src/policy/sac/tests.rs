@@ -2,8 +2,8 @@
 use super::*;
 use super::{config::*, losses::*};
 use nalgebra::DMatrix;
-use pacoh_core::reward::Task;
-use pacoh_core::rng::SplitMix64;
+use pacoh_core::control::reward::Task;
+use pacoh_core::control::rng::SplitMix64;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -247,7 +247,7 @@ fn the_deployed_network_computes_act() {
             let u: Vec<f32> = tape
                 .output()
                 .iter()
-                .map(|&v| pacoh_core::math::tanh(v))
+                .map(|&v| pacoh_core::model::math::tanh(v))
                 .collect();
             let deployed = policy.to_bounds(&u);
             let act = policy.act(&obs);
@@ -390,7 +390,7 @@ fn config_is_a_toml_section_and_is_checked() {
 /// A pendulum-shaped toy model (observation `[cos θ, sin θ, ω]`): the torque changes ω only.
 struct Torque;
 
-impl pacoh_core::planning::DynamicsModel for Torque {
+impl pacoh_core::control::planning::DynamicsModel for Torque {
     fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]) {
         mean.copy_from_slice(obs);
         mean[2] += 0.1 * action[0];
