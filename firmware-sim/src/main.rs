@@ -49,114 +49,130 @@ enum PolicyArg {
 enum Cmd {
     /// Run a simulated car (the virtual MCU: pacoh-core's controller step, log ring and A/B flash slots) on
     /// a Unix socket at PORT, for `pacoh status`, `pacoh flash` and `pacoh pull-logs`. Ctrl-C stops it.
-    Serve {
-        /// Plant.
-        #[arg(long, default_value = "car")]
-        plant: String,
-        /// Task or setting (e.g. `slick-grippy-200g-fast`, `random-7`, `default`).
-        #[arg(long, default_value = "default")]
-        setting: String,
-        /// Socket path to listen on (a stale socket there is replaced).
-        #[arg(long)]
-        port: PathBuf,
-        /// Run episodes at the plant's control rate instead of as fast as possible.
-        #[arg(long)]
-        realtime: bool,
-        /// Exit after this many client connections have closed.
-        #[arg(long)]
-        max_clients: Option<usize>,
-    },
+    Serve(ServeArgs),
     /// Collect transition logs as the car would upload them: episodes on the virtual MCU with the chosen
     /// policy, the log pulled over the serial protocol after each. Writes DIR/<task>.pcohlog per task
     /// (readable by `pacoh meta-train --data DIR`), DIR/episodes.csv and DIR/collect.toml.
-    Collect {
-        /// Plant.
-        #[arg(long, default_value = "car")]
-        plant: String,
-        /// Tasks/settings, comma-separated (e.g. `grippy-grippy-0g-slow,slick-slick-200g-fast`).
-        #[arg(long, value_delimiter = ',', conflicts_with = "random_tasks")]
-        setting: Vec<String>,
-        /// Instead of named settings: N tasks drawn from the plant's task distribution.
-        #[arg(long)]
-        random_tasks: Option<usize>,
-        /// Episodes per task.
-        #[arg(long, default_value_t = 5)]
-        episodes: u32,
-        /// Instead of --episodes: episodes until N transitions per task are logged, exactly N kept (7200 =
-        /// 4 minutes of driving at 30 Hz).
-        #[arg(long)]
-        transitions: Option<u32>,
-        /// Policy.
-        #[arg(long, value_enum, default_value = "random")]
-        policy: PolicyArg,
-        /// Power-law exponent of the random policy's noise (0 white, 2 ≈ Brownian).
-        #[arg(long, default_value_t = 2.0)]
-        noise_beta: f32,
-        /// Standard deviation of the random policy's noise before clipping to [−1, 1].
-        #[arg(long, default_value_t = 0.5)]
-        noise_scale: f32,
-        /// Step limit per episode (default: the plant's).
-        #[arg(long)]
-        max_steps: Option<u32>,
-        /// Master seed (tasks, resets, noise).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Collect(CollectArgs),
     /// Step a plant from a given initial state with a given action sequence; writes the state trajectory
     /// as CSV (no sensor noise unless --noise-seed).
     Rollout(RolloutArgs),
     /// The oracle: iCEM planning on the true plant (the ceiling for the learning agents); prints each
     /// episode's return, steps and wall time.
-    Plan {
-        /// Plant.
-        #[arg(long, default_value = "car")]
-        plant: String,
-        /// Task or setting.
-        #[arg(long, default_value = "default")]
-        task: String,
-        /// Episodes.
-        #[arg(long, default_value_t = 1)]
-        episodes: usize,
-        /// Planning horizon.
-        #[arg(long, default_value_t = 16)]
-        horizon: usize,
-        /// Sequences at the first iteration.
-        #[arg(long, default_value_t = 100)]
-        population: usize,
-        /// Elites.
-        #[arg(long, default_value_t = 10)]
-        elites: usize,
-        /// Iterations per step.
-        #[arg(long, default_value_t = 3)]
-        iterations: usize,
-        /// Power-law exponent of the sampling noise.
-        #[arg(long, default_value_t = 2.0)]
-        noise_beta: f32,
-        /// Seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-    },
+    Plan(PlanArgs),
     /// List the plants and their named tasks.
     Plants,
     /// Flash IMAGE into the firmware's model slot, boot it under QEMU (mps2-an386, Cortex-M4F), print its
     /// predictions on the probe inputs and its instruction counts, and check that every predicted number
     /// equals the x86 build's bit for bit. Builds the firmware for the image's architecture first.
-    Qemu {
-        /// A model image (`pacoh build-image`).
-        image: PathBuf,
-        /// Firmware code generation.
-        #[arg(long, value_enum, default_value = "m4")]
-        codegen: CodegenArg,
-        /// Wall-clock limit for the QEMU run, in seconds.
-        #[arg(long, default_value_t = 60)]
-        timeout: u64,
-        /// Print the raw firmware output too.
-        #[arg(long)]
-        raw: bool,
-    },
+    Qemu(QemuArgs),
+}
+
+/// The options of `firmware-sim serve`.
+#[derive(Debug, clap::Args)]
+struct ServeArgs {
+    /// Plant.
+    #[arg(long, default_value = "car")]
+    plant: String,
+    /// Task or setting (e.g. `slick-grippy-200g-fast`, `random-7`, `default`).
+    #[arg(long, default_value = "default")]
+    setting: String,
+    /// Socket path to listen on (a stale socket there is replaced).
+    #[arg(long)]
+    port: PathBuf,
+    /// Run episodes at the plant's control rate instead of as fast as possible.
+    #[arg(long)]
+    realtime: bool,
+    /// Exit after this many client connections have closed.
+    #[arg(long)]
+    max_clients: Option<usize>,
+}
+
+/// The options of `firmware-sim collect`.
+#[derive(Debug, clap::Args)]
+struct CollectArgs {
+    /// Plant.
+    #[arg(long, default_value = "car")]
+    plant: String,
+    /// Tasks/settings, comma-separated (e.g. `grippy-grippy-0g-slow,slick-slick-200g-fast`).
+    #[arg(long, value_delimiter = ',', conflicts_with = "random_tasks")]
+    setting: Vec<String>,
+    /// Instead of named settings: N tasks drawn from the plant's task distribution.
+    #[arg(long)]
+    random_tasks: Option<usize>,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 5)]
+    episodes: u32,
+    /// Instead of --episodes: episodes until N transitions per task are logged, exactly N kept (7200 =
+    /// 4 minutes of driving at 30 Hz).
+    #[arg(long)]
+    transitions: Option<u32>,
+    /// Policy.
+    #[arg(long, value_enum, default_value = "random")]
+    policy: PolicyArg,
+    /// Power-law exponent of the random policy's noise (0 white, 2 ≈ Brownian).
+    #[arg(long, default_value_t = 2.0)]
+    noise_beta: f32,
+    /// Standard deviation of the random policy's noise before clipping to [−1, 1].
+    #[arg(long, default_value_t = 0.5)]
+    noise_scale: f32,
+    /// Step limit per episode (default: the plant's).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// Master seed (tasks, resets, noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// The options of `firmware-sim plan`.
+#[derive(Debug, clap::Args)]
+struct PlanArgs {
+    /// Plant.
+    #[arg(long, default_value = "car")]
+    plant: String,
+    /// Task or setting.
+    #[arg(long, default_value = "default")]
+    task: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Planning horizon.
+    #[arg(long, default_value_t = 16)]
+    horizon: usize,
+    /// Sequences at the first iteration.
+    #[arg(long, default_value_t = 100)]
+    population: usize,
+    /// Elites.
+    #[arg(long, default_value_t = 10)]
+    elites: usize,
+    /// Iterations per step.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    /// Power-law exponent of the sampling noise.
+    #[arg(long, default_value_t = 2.0)]
+    noise_beta: f32,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// The options of `firmware-sim qemu`.
+#[derive(Debug, clap::Args)]
+struct QemuArgs {
+    /// A model image (`pacoh build-image`).
+    image: PathBuf,
+    /// Firmware code generation.
+    #[arg(long, value_enum, default_value = "m4")]
+    codegen: CodegenArg,
+    /// Wall-clock limit for the QEMU run, in seconds.
+    #[arg(long, default_value_t = 60)]
+    timeout: u64,
+    /// Print the raw firmware output too.
+    #[arg(long)]
+    raw: bool,
 }
 
 fn main() -> ExitCode {
@@ -179,150 +195,166 @@ fn fmt(v: &[f32]) -> String {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Cmd::Qemu {
-            image,
-            codegen,
-            timeout,
-            raw,
-        } => run_qemu(image, codegen, timeout, raw),
-        Cmd::Serve {
-            plant,
-            setting,
-            port,
-            realtime,
-            max_clients,
-        } => {
-            let p = plant::by_name(&plant, Some(&setting))?;
-            let listener = firmware_sim::serve::bind(&port)?;
-            eprintln!(
-                "simulated {} ({}) listening on {}; Ctrl-C stops",
-                p.name(),
-                p.task(),
-                port.display()
-            );
-            let mut mcu = VirtualMcu::new(p, erased_flash());
-            let stop = std::sync::atomic::AtomicBool::new(false);
-            let opts = ServeOptions {
-                realtime,
-                max_clients,
-            };
-            let r = firmware_sim::serve::serve(&listener, &mut mcu, opts, &stop);
-            let _ = std::fs::remove_file(&port);
-            r
-        }
-        Cmd::Collect {
-            plant,
-            setting,
-            random_tasks,
-            episodes,
-            transitions,
-            policy,
-            noise_beta,
-            noise_scale,
-            max_steps,
-            seed,
-            out,
-        } => {
-            let tasks = match random_tasks {
-                Some(n) => random_task_names(n, seed),
-                None if setting.is_empty() => {
-                    bail!("name the tasks: --setting NAME[,NAME...] or --random-tasks N")
-                }
-                None => setting,
-            };
-            if !(noise_beta.is_finite() && noise_scale.is_finite() && noise_scale >= 0.0) {
-                bail!("--noise-beta must be finite and --noise-scale finite and ≥ 0");
-            }
-            let policy = match policy {
-                PolicyArg::Random => PolicyKind::Random {
-                    beta: noise_beta,
-                    scale: noise_scale,
-                },
-                PolicyArg::Zero => PolicyKind::Zero,
-                PolicyArg::Scripted => PolicyKind::Scripted,
-            };
-            // Check every name before any work.
-            for t in &tasks {
-                plant::by_name(&plant, Some(t))?;
-            }
-            let plan = CollectPlan {
-                plant,
-                tasks,
-                episodes,
-                policy,
-                seed,
-                max_steps,
-                transitions,
-            };
-            let files = firmware_sim::collect::collect(&plan, &out)?;
-            println!("wrote {} log files to {}", files.len(), out.display());
-            Ok(())
-        }
+        Cmd::Qemu(a) => run_qemu(&a),
+        Cmd::Serve(a) => serve(a),
+        Cmd::Collect(a) => collect(a),
         Cmd::Rollout(args) => firmware_sim::rollout::run(&args),
-        Cmd::Plan {
-            plant,
-            task,
-            episodes,
-            horizon,
-            population,
-            elites,
-            iterations,
-            noise_beta,
-            seed,
-        } => {
-            let mut p = plant::by_name(&plant, Some(&task))?;
-            let cfg = pacoh_core::control::icem::IcemConfig {
-                horizon,
-                population,
-                elites,
-                iterations,
-                noise_beta,
-                ..Default::default()
-            };
-            println!("episode,return,steps,seconds");
-            for (e, r) in firmware_sim::oracle::oracle_episodes(p.as_mut(), cfg, episodes, seed)?
-                .iter()
-                .enumerate()
-            {
-                println!("{e},{:.3},{},{:.3}", r.episode_return, r.steps, r.seconds);
-            }
-            Ok(())
-        }
-        Cmd::Plants => {
-            for name in plant::PLANTS {
-                let p = plant::by_name(name, None)?;
-                println!(
-                    "{name}: state ({}), observation ({}), action ({}), dt {} s, {} steps",
-                    p.state_names().join(", "),
-                    p.obs_names().join(", "),
-                    p.action_names().join(", "),
-                    p.dt(),
-                    p.max_steps()
-                );
-            }
-            println!(
-                "car settings: {}",
-                plant::car::hardware_task_names().join(", ")
-            );
-            println!(
-                "cartpole grid: train {}; test {}",
-                plant::cartpole::mlgp_train_tasks().join(", "),
-                plant::cartpole::mlgp_test_tasks().join(", ")
-            );
-            println!("every plant: default, random-<seed>");
-            Ok(())
-        }
+        Cmd::Plan(a) => plan(a),
+        Cmd::Plants => plants(),
     }
 }
 
-fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Result<()> {
-    let bytes =
-        std::fs::read(&image).with_context(|| format!("cannot read {}", image.display()))?;
+/// `firmware-sim serve`.
+fn serve(a: ServeArgs) -> Result<()> {
+    let ServeArgs {
+        plant,
+        setting,
+        port,
+        realtime,
+        max_clients,
+    } = a;
+    let p = plant::by_name(&plant, Some(&setting))?;
+    let listener = firmware_sim::serve::bind(&port)?;
+    eprintln!(
+        "simulated {} ({}) listening on {}; Ctrl-C stops",
+        p.name(),
+        p.task(),
+        port.display()
+    );
+    let mut mcu = VirtualMcu::new(p, erased_flash());
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let opts = ServeOptions {
+        realtime,
+        max_clients,
+    };
+    let r = firmware_sim::serve::serve(&listener, &mut mcu, opts, &stop);
+    let _ = std::fs::remove_file(&port);
+    r
+}
+
+/// `firmware-sim collect`.
+fn collect(a: CollectArgs) -> Result<()> {
+    let CollectArgs {
+        plant,
+        setting,
+        random_tasks,
+        episodes,
+        transitions,
+        policy,
+        noise_beta,
+        noise_scale,
+        max_steps,
+        seed,
+        out,
+    } = a;
+    let tasks = match random_tasks {
+        Some(n) => random_task_names(n, seed),
+        None if setting.is_empty() => {
+            bail!("name the tasks: --setting NAME[,NAME...] or --random-tasks N")
+        }
+        None => setting,
+    };
+    if !(noise_beta.is_finite() && noise_scale.is_finite() && noise_scale >= 0.0) {
+        bail!("--noise-beta must be finite and --noise-scale finite and ≥ 0");
+    }
+    let policy = match policy {
+        PolicyArg::Random => PolicyKind::Random {
+            beta: noise_beta,
+            scale: noise_scale,
+        },
+        PolicyArg::Zero => PolicyKind::Zero,
+        PolicyArg::Scripted => PolicyKind::Scripted,
+    };
+    // Check every name before any work.
+    for t in &tasks {
+        plant::by_name(&plant, Some(t))?;
+    }
+    let plan = CollectPlan {
+        plant,
+        tasks,
+        episodes,
+        policy,
+        seed,
+        max_steps,
+        transitions,
+    };
+    let files = firmware_sim::collect::collect(&plan, &out)?;
+    println!("wrote {} log files to {}", files.len(), out.display());
+    Ok(())
+}
+
+/// `firmware-sim plan`.
+fn plan(a: PlanArgs) -> Result<()> {
+    let PlanArgs {
+        plant,
+        task,
+        episodes,
+        horizon,
+        population,
+        elites,
+        iterations,
+        noise_beta,
+        seed,
+    } = a;
+    let mut p = plant::by_name(&plant, Some(&task))?;
+    let cfg = pacoh_core::control::icem::IcemConfig {
+        horizon,
+        population,
+        elites,
+        iterations,
+        noise_beta,
+        ..Default::default()
+    };
+    println!("episode,return,steps,seconds");
+    for (e, r) in firmware_sim::oracle::oracle_episodes(p.as_mut(), cfg, episodes, seed)?
+        .iter()
+        .enumerate()
+    {
+        println!("{e},{:.3},{},{:.3}", r.episode_return, r.steps, r.seconds);
+    }
+    Ok(())
+}
+
+/// `firmware-sim plants`.
+fn plants() -> Result<()> {
+    for name in plant::PLANTS {
+        let p = plant::by_name(name, None)?;
+        println!(
+            "{name}: state ({}), observation ({}), action ({}), dt {} s, {} steps",
+            p.state_names().join(", "),
+            p.obs_names().join(", "),
+            p.action_names().join(", "),
+            p.dt(),
+            p.max_steps()
+        );
+    }
+    println!(
+        "car settings: {}",
+        plant::car::hardware_task_names().join(", ")
+    );
+    println!(
+        "cartpole grid: train {}; test {}",
+        plant::cartpole::mlgp_train_tasks().join(", "),
+        plant::cartpole::mlgp_test_tasks().join(", ")
+    );
+    println!("every plant: default, random-<seed>");
+    Ok(())
+}
+
+fn run_qemu(a: &QemuArgs) -> Result<()> {
+    let QemuArgs {
+        image,
+        codegen,
+        timeout,
+        raw,
+    } = a;
+    let (timeout, raw) = (*timeout, *raw);
+    let bytes = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
     let img = ModelImage::parse(&bytes)
         .with_context(|| format!("{} is not a valid image", image.display()))?;
     let preset = Preset::of(img.arch())
         .with_context(|| format!("{} is not a firmware architecture", img.arch()))?;
-    let codegen = match codegen {
+    let codegen = match *codegen {
         CodegenArg::M4 => qemu::Codegen::M4Default,
         CodegenArg::Vmla => qemu::Codegen::Vmla,
     };
@@ -332,7 +364,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
         "booting it under qemu-system-arm with {} in the model slot ...",
         image.display()
     );
-    let run = qemu::run(&elf, Some(&image), Duration::from_secs(timeout))?;
+    let run = qemu::run(&elf, Some(image), Duration::from_secs(timeout))?;
     if raw {
         print!("{}", run.output);
     }
@@ -343,24 +375,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
         bail!("the firmware failed:\n{}", run.output.trim_end());
     }
     println!("firmware accepted {} ({})", image.display(), img.arch());
-    println!(
-        "probe  input (x, y, θ, v_x, v_y, ω, steer, throttle) → predicted next state (mean ± epistemic std)"
-    );
-    for r in &run.reports {
-        let mut x = [0.0f32; 8];
-        probe_input(r.k, &mut x);
-        let mean = golden::bits_to_f32(&r.mean);
-        let std = golden::bits_to_f32(&r.epistemic_std);
-        println!("{:>5}  {}", r.k, fmt(&x));
-        println!("       mean {}", fmt(&mean));
-        println!("       std  {}", fmt(&std));
-    }
-    golden::compare(&img, &run.reports)?;
-    println!(
-        "all {} predictions ({} numbers) are bit-identical to the x86 build of pacoh-core",
-        run.reports.len(),
-        run.reports.iter().map(|r| r.mean.len() * 2).sum::<usize>()
-    );
+    print_predictions(&img, &run)?;
     let sizes = firmware_sim::elf::sizes(&std::fs::read(&elf)?)?;
     println!(
         "firmware {}: flash {} bytes (text+rodata {}, data {}), static RAM {} bytes (data {}, bss {}); model image {} bytes in the slot",
@@ -374,26 +389,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
         bytes.len()
     );
     if img.actor().is_some() {
-        golden::compare_actions(&img, &run.actions)?;
-        println!(
-            "actor: all {} probe actions bit-identical to the x86 build of pacoh-core",
-            run.actions.len()
-        );
-        let a = run
-            .actor
-            .as_ref()
-            .context("the firmware printed no ACTOR line")?;
-        let instr = a.instructions();
-        println!(
-            "SAC policy step on the device ({}×{} {}, {} MACs): {:.0} instructions ({:.2} per MAC); {:.3} ms at 168 MHz and 1 instruction per cycle",
-            a.depth,
-            a.width,
-            a.activation,
-            a.macs,
-            instr,
-            instr / a.macs as f64,
-            instr / 168e3
-        );
+        print_actor(&img, &run)?;
     }
     if let Some(b) = run.bench {
         println!(
@@ -405,84 +401,7 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
             b.mlp_instructions_per_mac()
         );
         if !run.plans.is_empty() {
-            // The device's planned actions must be the host's, bit for bit, for every timed configuration.
-            golden::compare_plans(&img, &run.plans)?;
-            let per_forward = b.ensemble_instructions();
-            let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
-            println!(
-                "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
-                 ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
-                run.plans[0].dim,
-                b.particles,
-                budget / 168e3
-            );
-            println!(
-                "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>9} {:>8} {:>7}",
-                "population",
-                "horizon",
-                "iterations",
-                "elites",
-                "forwards",
-                "instructions",
-                "forwards%",
-                "ms",
-                "30 Hz"
-            );
-            for p in &run.plans {
-                let instr = p.instructions() as f64;
-                println!(
-                    "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13.0} {:>8.0}% {:>8.1} {:>7}",
-                    p.population,
-                    p.horizon,
-                    p.iterations,
-                    p.elites,
-                    p.forwards,
-                    instr,
-                    100.0 * p.forwards as f64 * per_forward / instr,
-                    instr / 168e3,
-                    if instr <= budget { "fits" } else { "no" }
-                );
-            }
-            match run
-                .plans
-                .iter()
-                .filter(|p| p.instructions() as f64 <= budget)
-                .max_by_key(|p| p.forwards)
-            {
-                Some(p) => println!(
-                    "largest timed configuration within 30 Hz (by model steps): population {}, horizon {}, {} iteration(s), {} elites: {} instructions ({:.0} % of the budget)",
-                    p.population,
-                    p.horizon,
-                    p.iterations,
-                    p.elites,
-                    p.instructions(),
-                    100.0 * p.instructions() as f64 / budget
-                ),
-                None => println!("no timed configuration fits 30 Hz"),
-            }
-            // The serial-link firmware (2×32 ensembles only) plans with DEVICE_PLAN.
-            let device = pacoh_core::device::presets::DEVICE_PLAN;
-            if img.arch().width == 32
-                && let Some(p) = run.plans.iter().find(|p| {
-                    [p.population, p.horizon, p.iterations, p.elites]
-                        == [
-                            device.population,
-                            device.horizon,
-                            device.iterations,
-                            device.elites,
-                        ]
-                        .map(|v| v as u64)
-                })
-            {
-                println!(
-                    "the firmware's control loop plans with population {}, horizon {}, {} iteration(s) (presets::DEVICE_PLAN): {} instructions, {:.0} % of the budget",
-                    p.population,
-                    p.horizon,
-                    p.iterations,
-                    p.instructions(),
-                    100.0 * p.instructions() as f64 / budget
-                );
-            }
+            print_plans(&img, &run.plans, &b)?;
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(
@@ -491,6 +410,136 @@ fn run_qemu(image: PathBuf, codegen: CodegenArg, timeout: u64, raw: bool) -> Res
                 b.calib_instructions
             );
         }
+    }
+    Ok(())
+}
+
+/// The firmware's predictions on the probe inputs, checked against the x86 build bit for bit.
+fn print_predictions(img: &ModelImage<'_>, run: &qemu::FirmwareRun) -> Result<()> {
+    println!(
+        "probe  input (x, y, θ, v_x, v_y, ω, steer, throttle) → predicted next state (mean ± epistemic std)"
+    );
+    for r in &run.reports {
+        let mut x = [0.0f32; 8];
+        probe_input(r.k, &mut x);
+        let mean = golden::bits_to_f32(&r.mean);
+        let std = golden::bits_to_f32(&r.epistemic_std);
+        println!("{:>5}  {}", r.k, fmt(&x));
+        println!("       mean {}", fmt(&mean));
+        println!("       std  {}", fmt(&std));
+    }
+    golden::compare(img, &run.reports)?;
+    println!(
+        "all {} predictions ({} numbers) are bit-identical to the x86 build of pacoh-core",
+        run.reports.len(),
+        run.reports.iter().map(|r| r.mean.len() * 2).sum::<usize>()
+    );
+    Ok(())
+}
+
+/// The SAC actor's probe actions (checked bit for bit) and its instruction count.
+fn print_actor(img: &ModelImage<'_>, run: &qemu::FirmwareRun) -> Result<()> {
+    golden::compare_actions(img, &run.actions)?;
+    println!(
+        "actor: all {} probe actions bit-identical to the x86 build of pacoh-core",
+        run.actions.len()
+    );
+    let a = run
+        .actor
+        .as_ref()
+        .context("the firmware printed no ACTOR line")?;
+    let instr = a.instructions();
+    println!(
+        "SAC policy step on the device ({}×{} {}, {} MACs): {:.0} instructions ({:.2} per MAC); {:.3} ms at 168 MHz and 1 instruction per cycle",
+        a.depth,
+        a.width,
+        a.activation,
+        a.macs,
+        instr,
+        instr / a.macs as f64,
+        instr / 168e3
+    );
+    Ok(())
+}
+
+/// The timed iCEM configurations: planned actions checked bit for bit, instructions against the 30 Hz budget.
+fn print_plans(img: &ModelImage<'_>, plans: &[qemu::PlanBench], b: &qemu::Bench) -> Result<()> {
+    // The device's planned actions must be the host's, bit for bit, for every timed configuration.
+    golden::compare_plans(img, plans)?;
+    let per_forward = b.ensemble_instructions();
+    let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+    println!(
+        "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
+         ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
+        plans[0].dim,
+        b.particles,
+        budget / 168e3
+    );
+    println!(
+        "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>9} {:>8} {:>7}",
+        "population",
+        "horizon",
+        "iterations",
+        "elites",
+        "forwards",
+        "instructions",
+        "forwards%",
+        "ms",
+        "30 Hz"
+    );
+    for p in plans {
+        let instr = p.instructions() as f64;
+        println!(
+            "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13.0} {:>8.0}% {:>8.1} {:>7}",
+            p.population,
+            p.horizon,
+            p.iterations,
+            p.elites,
+            p.forwards,
+            instr,
+            100.0 * p.forwards as f64 * per_forward / instr,
+            instr / 168e3,
+            if instr <= budget { "fits" } else { "no" }
+        );
+    }
+    match plans
+        .iter()
+        .filter(|p| p.instructions() as f64 <= budget)
+        .max_by_key(|p| p.forwards)
+    {
+        Some(p) => println!(
+            "largest timed configuration within 30 Hz (by model steps): population {}, horizon {}, {} iteration(s), {} elites: {} instructions ({:.0} % of the budget)",
+            p.population,
+            p.horizon,
+            p.iterations,
+            p.elites,
+            p.instructions(),
+            100.0 * p.instructions() as f64 / budget
+        ),
+        None => println!("no timed configuration fits 30 Hz"),
+    }
+    // The serial-link firmware (2×32 ensembles only) plans with DEVICE_PLAN.
+    let device = pacoh_core::device::presets::DEVICE_PLAN;
+    if img.arch().width == 32
+        && let Some(p) = plans.iter().find(|p| {
+            [p.population, p.horizon, p.iterations, p.elites]
+                == [
+                    device.population,
+                    device.horizon,
+                    device.iterations,
+                    device.elites,
+                ]
+                .map(|v| v as u64)
+        })
+    {
+        println!(
+            "the firmware's control loop plans with population {}, horizon {}, {} iteration(s) (presets::DEVICE_PLAN): {} instructions, {:.0} % of the budget",
+            p.population,
+            p.horizon,
+            p.iterations,
+            p.instructions(),
+            100.0 * p.instructions() as f64 / budget
+        );
     }
     Ok(())
 }

@@ -34,7 +34,7 @@
 //! - [`venue`]: where an episode runs (in process, the car's planner, the firmware over the link);
 //! - [`seeds`]: every seed of an experiment, derived in one place;
 //! - [`transition`]: the transitions agents learn from; [`priors`]: the tasks and meta-learned priors;
-//! - [`results`]: `episodes.csv`, `summary.csv`, the curves; [`run`]: running and resuming;
+//! - [`results`]: `episodes.csv`, `summary.csv`, the curves; [`run`](mod@run): running and resuming;
 //! - [`progress`]: the terminal's progress bars; [`plants`]: true dynamics and policy returns on a plant.
 
 pub mod agents;

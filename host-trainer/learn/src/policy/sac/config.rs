@@ -63,7 +63,7 @@ pub struct SacConfig {
     pub tau: f32,
     /// Transitions per gradient step (256, SB3's default).
     pub batch_size: usize,
-    /// Gradient steps of [`train`], and of each episode's training in `pacoh experiment` (warm-started, so
+    /// Gradient steps of [`train`](super::train), and of each episode's training in `pacoh experiment` (warm-started, so
     /// 20 episodes take 160k at the default; the reference trains 40k, 250k for the car; default 8 000).
     pub gradient_steps: usize,
     /// Imagined episodes per collection phase (the reference's 32 parallel model envs).

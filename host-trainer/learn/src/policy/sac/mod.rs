@@ -19,13 +19,13 @@
 //!     *after* their update (as SB3), whose input gradient [`crate::numerics::net::backward_input`] gives;
 //!   - temperature `−mean_B [log α · (log π(ã|s) + H̄)]` with target entropy `H̄ = −d_a`, where `d_a` counts
 //!     the **true** action dimensions only: the hallucinated η dimensions are excluded (reference).
-//!   - every loss is minimised with its own [`Adam`] (which ascends, so it gets the negated gradient).
+//!   - every loss is minimised with its own [`Adam`](crate::numerics::optim::Adam) (which ascends, so it gets the negated gradient).
 //! - **Data** (MBPO-style): every [`SacConfig::rollout_every`] gradient steps, [`SacConfig::rollouts`] imagined
 //!   episodes of up to [`SacConfig::rollout_len`] steps of the model, each started from a real state drawn
 //!   uniformly from the caller's `start_states`, with actions sampled from the current policy (uniform random
 //!   actions until [`SacConfig::learning_starts`] transitions were collected, as SB3's warm-up), go into a
 //!   FIFO replay buffer. Rewards come from [`pacoh_core::control::reward::Task`] on the *true* action part mapped to the
-//!   environment's bounds; a terminal state ([`Task::terminated`]) ends its rollout and masks the bootstrap
+//!   environment's bounds; a terminal state ([`Task::terminated`](pacoh_core::control::reward::Task::terminated)) ends its rollout and masks the bootstrap
 //!   (`d = 1`); reaching the step limit of a rollout does not (`d = 0`). A transition whose next state or
 //!   reward is not finite (a model far outside its data) is dropped and ends its rollout.
 //!   - The reference's model environment (`ModelBasedEnvironment`) never terminates, it only truncates at
@@ -34,9 +34,9 @@
 //!
 //! # Model and exploration ([`SacMode`])
 //!
-//! A rollout steps a [`BatchModel`]: the predictive mean `μ` and epistemic std `σ` of the next observation,
-//! in original units (the BNN posterior, or the true plant through [`PerPoint`]). The next state is formed
-//! by [`Exploration::next_state`] (one home for the formula):
+//! A rollout steps a [`BatchModel`](crate::dynamics::BatchModel): the predictive mean `μ` and epistemic std `σ` of the next observation,
+//! in original units (the BNN posterior, or the true plant through [`PerPoint`](crate::dynamics::PerPoint)). The next state is formed
+//! by [`Exploration::next_state`](pacoh_core::control::planning::Exploration::next_state) (one home for the formula):
 //! - greedy-sample: `μ + σ⊙ε`, `ε ~ N(0, I)` per transition (seeded);
 //! - greedy-mean: `μ`;
 //! - optimistic (H-UCRL, eq. 3): the actor has `m = d_a + d_s` outputs, the last `d_s` being the hallucinated
@@ -47,7 +47,7 @@
 //! The car's episode ends when it parks, and the simulator then pays 1.5 per remaining step: exactly what
 //! staying parked would earn, so that stopping is never a loss (`pacoh_core::control::reward`). In a discounted
 //! imagined episode the same idea is `bonus·γ/(1−γ)` for the step that reaches the goal (the discounted value
-//! of earning `bonus` = [`Task::goal_bonus`] for one step, forever after). Without it, termination would cut
+//! of earning `bonus` = [`Task::goal_bonus`](pacoh_core::control::reward::Task::goal_bonus) for one step, forever after). Without it, termination would cut
 //! off the reward the goal earns and SAC would learn to hover next to the spot rather than park.
 //! [`SacConfig::goal_bonus`] turns it off; tasks without a goal are unaffected.
 //!
