@@ -186,66 +186,8 @@ impl<'a> ModelImage<'a> {
     /// Decodes and validates the image at the start of `bytes`, ignoring whatever follows it (a flash slot
     /// is larger than the image it holds). [`ModelImage::total_len`] says where the image ends.
     pub fn parse_prefix(bytes: &'a [u8]) -> Result<Self, ImageError> {
-        let available = bytes.len();
-        let Some(magic) = bytes.first_chunk::<4>() else {
-            return Err(ImageError::Truncated {
-                needed: 4,
-                available,
-            });
-        };
-        if *magic != MAGIC {
-            return Err(ImageError::BadMagic { found: *magic });
-        }
-        let (pre, rest) =
-            postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
-        let (header, actor_arch, rest) = match pre.version {
-            FORMAT_VERSION_V1 => {
-                let (h, rest) = postcard::take_from_bytes::<HeaderV1>(rest)
-                    .map_err(|e| map_postcard(e, available))?;
-                (h, None, rest)
-            }
-            FORMAT_VERSION => {
-                let (h, rest) = postcard::take_from_bytes::<HeaderV2>(rest)
-                    .map_err(|e| map_postcard(e, available))?;
-                let v1 = HeaderV1 {
-                    arch: h.arch,
-                    norm: h.norm,
-                    sections: h.sections,
-                };
-                (v1, Some(h.actor), rest)
-            }
-            found => return Err(ImageError::UnsupportedVersion { found }),
-        };
-        let header_end = available - rest.len();
-        let payload_offset = header_end + padding(header_end);
-        let payload_len = header
-            .sections
-            .iter()
-            .try_fold(0usize, |acc, s| acc.checked_add(s.len as usize))
-            .ok_or(ImageError::SizeMismatch)?;
-        let total_len = payload_offset
-            .checked_add(payload_len)
-            .and_then(|n| n.checked_add(4))
-            .ok_or(ImageError::SizeMismatch)?;
-        let (Some(pad), Some(body), Some(crc_bytes)) = (
-            bytes.get(header_end..payload_offset),
-            bytes.get(..total_len - 4),
-            bytes.get(total_len - 4..total_len),
-        ) else {
-            return Err(ImageError::Truncated {
-                needed: total_len,
-                available,
-            });
-        };
-        if pad.iter().any(|&b| b != 0) {
-            return Err(ImageError::MalformedHeader);
-        }
-        let stored =
-            u32::from_le_bytes(crc_bytes.try_into().map_err(|_| ImageError::SizeMismatch)?);
-        let computed = IMAGE_CRC.checksum(body);
-        if stored != computed {
-            return Err(ImageError::CrcMismatch { stored, computed });
-        }
+        let (header, actor_arch, header_end) = read_header(bytes)?;
+        let (body, payload_offset, total_len, crc) = frame(bytes, &header, header_end)?;
         let arch = header.arch;
         arch.validate().map_err(ImageError::InvalidArch)?;
         header
@@ -255,46 +197,8 @@ impl<'a> ModelImage<'a> {
         if let Some(actor) = &actor_arch {
             actor.validate_for(&arch)?;
         }
-
-        let mut ensemble = None;
-        let mut aleatoric = None;
-        let mut actor = None;
-        let mut payload = body.get(payload_offset..).unwrap_or(&[]);
-        for s in &header.sections {
-            let (data, tail) = payload
-                .split_at_checked(s.len as usize)
-                .ok_or(ImageError::SizeMismatch)?;
-            payload = tail;
-            let (slot, expected_values) = match s.kind {
-                SECTION_ENSEMBLE => (
-                    &mut ensemble,
-                    usize::from(arch.particles) * arch.params_per_particle(),
-                ),
-                SECTION_ALEATORIC => (
-                    &mut aleatoric,
-                    usize::from(arch.particles) * usize::from(arch.output_dim),
-                ),
-                SECTION_ACTOR => match &actor_arch {
-                    Some(a) => (&mut actor, a.section_values()),
-                    None => return Err(ImageError::UnsupportedSection { kind: s.kind }),
-                },
-                kind => return Err(ImageError::UnsupportedSection { kind }),
-            };
-            if slot.is_some() {
-                return Err(ImageError::DuplicateSection { kind: s.kind });
-            }
-            if data.len() != expected_values * 4 {
-                return Err(ImageError::SizeMismatch);
-            }
-            let view = F32Slice::new(data);
-            if let Some(index) = view.iter().position(|v| !v.is_finite()) {
-                return Err(ImageError::NonFinite {
-                    kind: s.kind,
-                    index,
-                });
-            }
-            *slot = Some(view);
-        }
+        let payload = body.get(payload_offset..).unwrap_or(&[]);
+        let (ensemble, aleatoric, actor) = read_sections(&header, actor_arch.as_ref(), payload)?;
         let ensemble = ensemble.ok_or(ImageError::MissingSection {
             kind: SECTION_ENSEMBLE,
         })?;
@@ -317,7 +221,7 @@ impl<'a> ModelImage<'a> {
             actor,
             payload_offset,
             total_len,
-            crc: stored,
+            crc,
         })
     }
 
@@ -548,4 +452,133 @@ impl ImageContents<'_> {
         ModelImage::parse(out)?;
         Ok(total)
     }
+}
+/// The magic, the version and the header (version 2's actor architecture apart); where the header ends.
+fn read_header(bytes: &[u8]) -> Result<(HeaderV1, Option<ActorArch>, usize), ImageError> {
+    let available = bytes.len();
+    let Some(magic) = bytes.first_chunk::<4>() else {
+        return Err(ImageError::Truncated {
+            needed: 4,
+            available,
+        });
+    };
+    if *magic != MAGIC {
+        return Err(ImageError::BadMagic { found: *magic });
+    }
+    let (pre, rest) =
+        postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
+    let (header, actor_arch, rest) = match pre.version {
+        FORMAT_VERSION_V1 => {
+            let (h, rest) = postcard::take_from_bytes::<HeaderV1>(rest)
+                .map_err(|e| map_postcard(e, available))?;
+            (h, None, rest)
+        }
+        FORMAT_VERSION => {
+            let (h, rest) = postcard::take_from_bytes::<HeaderV2>(rest)
+                .map_err(|e| map_postcard(e, available))?;
+            let v1 = HeaderV1 {
+                arch: h.arch,
+                norm: h.norm,
+                sections: h.sections,
+            };
+            (v1, Some(h.actor), rest)
+        }
+        found => return Err(ImageError::UnsupportedVersion { found }),
+    };
+    Ok((header, actor_arch, available - rest.len()))
+}
+
+/// The image's frame after a header ending at `header_end`: the bytes the CRC covers, where the payload
+/// starts, the total length, and the CRC, checked (zero padding, lengths, CRC-32C).
+fn frame<'a>(
+    bytes: &'a [u8],
+    header: &HeaderV1,
+    header_end: usize,
+) -> Result<(&'a [u8], usize, usize, u32), ImageError> {
+    let available = bytes.len();
+    let payload_offset = header_end + padding(header_end);
+    let payload_len = header
+        .sections
+        .iter()
+        .try_fold(0usize, |acc, s| acc.checked_add(s.len as usize))
+        .ok_or(ImageError::SizeMismatch)?;
+    let total_len = payload_offset
+        .checked_add(payload_len)
+        .and_then(|n| n.checked_add(4))
+        .ok_or(ImageError::SizeMismatch)?;
+    let (Some(pad), Some(body), Some(crc_bytes)) = (
+        bytes.get(header_end..payload_offset),
+        bytes.get(..total_len - 4),
+        bytes.get(total_len - 4..total_len),
+    ) else {
+        return Err(ImageError::Truncated {
+            needed: total_len,
+            available,
+        });
+    };
+    if pad.iter().any(|&b| b != 0) {
+        return Err(ImageError::MalformedHeader);
+    }
+    let stored = u32::from_le_bytes(crc_bytes.try_into().map_err(|_| ImageError::SizeMismatch)?);
+    let computed = IMAGE_CRC.checksum(body);
+    if stored != computed {
+        return Err(ImageError::CrcMismatch { stored, computed });
+    }
+    Ok((body, payload_offset, total_len, stored))
+}
+
+/// The sections of the section table, each of its expected size, once each, every value finite.
+#[allow(clippy::type_complexity)] // the three optional sections, in header order of meaning
+fn read_sections<'a>(
+    header: &HeaderV1,
+    actor_arch: Option<&ActorArch>,
+    mut payload: &'a [u8],
+) -> Result<
+    (
+        Option<F32Slice<'a>>,
+        Option<F32Slice<'a>>,
+        Option<F32Slice<'a>>,
+    ),
+    ImageError,
+> {
+    let arch = header.arch;
+    let mut ensemble = None;
+    let mut aleatoric = None;
+    let mut actor = None;
+    for s in &header.sections {
+        let (data, tail) = payload
+            .split_at_checked(s.len as usize)
+            .ok_or(ImageError::SizeMismatch)?;
+        payload = tail;
+        let (slot, expected_values) = match s.kind {
+            SECTION_ENSEMBLE => (
+                &mut ensemble,
+                usize::from(arch.particles) * arch.params_per_particle(),
+            ),
+            SECTION_ALEATORIC => (
+                &mut aleatoric,
+                usize::from(arch.particles) * usize::from(arch.output_dim),
+            ),
+            SECTION_ACTOR => match actor_arch {
+                Some(a) => (&mut actor, a.section_values()),
+                None => return Err(ImageError::UnsupportedSection { kind: s.kind }),
+            },
+            kind => return Err(ImageError::UnsupportedSection { kind }),
+        };
+        if slot.is_some() {
+            return Err(ImageError::DuplicateSection { kind: s.kind });
+        }
+        if data.len() != expected_values * 4 {
+            return Err(ImageError::SizeMismatch);
+        }
+        let view = F32Slice::new(data);
+        if let Some(index) = view.iter().position(|v| !v.is_finite()) {
+            return Err(ImageError::NonFinite {
+                kind: s.kind,
+                index,
+            });
+        }
+        *slot = Some(view);
+    }
+    Ok((ensemble, aleatoric, actor))
 }
