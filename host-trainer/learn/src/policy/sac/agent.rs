@@ -320,76 +320,12 @@ impl Sac {
 
     /// One gradient step of critics, actor and temperature, then the Polyak update.
     fn gradient_step(&mut self) -> SacStats {
-        let (ds, m) = (self.ds, self.m);
         let n = self.cfg.batch_size;
-        let w = &mut self.work;
-        resize(&mut w.obs, ds, n);
-        resize(&mut w.next, ds, n);
-        resize(&mut w.q_in, ds + m, n);
-        resize(&mut w.q_next_in, ds + m, n);
-        w.rew.resize(n, 0.0);
-        w.done.resize(n, 0.0);
-        let buf = &self.buffer;
-        for b in 0..n {
-            let i = self.rng.random_range(0..buf.len);
-            for k in 0..ds {
-                let (mu, is) = (self.env.obs_mean[k], self.inv_std[k]);
-                let v = (buf.obs[i * ds + k] - mu) * is;
-                let v2 = (buf.next[i * ds + k] - mu) * is;
-                w.obs[(k, b)] = v;
-                w.q_in[(k, b)] = v;
-                w.next[(k, b)] = v2;
-                w.q_next_in[(k, b)] = v2;
-            }
-            for j in 0..m {
-                w.q_in[(ds + j, b)] = buf.act[i * m + j];
-            }
-            w.rew[b] = buf.rew[i];
-            w.done[b] = buf.done[i];
-        }
-        let rng = &mut self.rng;
-        w.next_eps.clear();
-        w.next_eps
-            .extend((0..m * n).map(|_| rng.sample::<f32, _>(StandardNormal)));
-        w.actor.eps.clear();
-        w.actor
-            .eps
-            .extend((0..m * n).map(|_| rng.sample::<f32, _>(StandardNormal)));
+        self.sample_batch();
         let alpha = self.log_alpha[0].exp();
+        self.compute_targets(alpha);
+        let w = &mut self.work;
         let cs = &self.critic_shape;
-
-        // TD targets from the target critics at a' ~ π(·|s')
-        net::forward(&self.actor_shape, &self.actor, &w.next, &mut w.next_tape);
-        squash(
-            w.next_tape.output(),
-            &w.next_eps,
-            m,
-            &mut w.next_act,
-            &mut w.next_logp,
-        );
-        for b in 0..n {
-            for j in 0..m {
-                w.q_next_in[(ds + j, b)] = w.next_act[b * m + j];
-            }
-        }
-        {
-            let [t0, t1] = &mut w.target_tapes;
-            let q_next_in = &w.q_next_in;
-            let [p0, p1] = &self.targets;
-            rayon::join(
-                || net::forward(cs, p0, q_next_in, t0),
-                || net::forward(cs, p1, q_next_in, t1),
-            );
-        }
-        td_targets(
-            &w.rew,
-            &w.done,
-            [w.target_tapes[0].output(), w.target_tapes[1].output()],
-            &w.next_logp,
-            alpha,
-            self.cfg.gamma,
-            &mut w.y,
-        );
 
         // critics
         let ((l0, mean_q), (l1, _)) = {
@@ -437,6 +373,84 @@ impl Sac {
             buffer_len: self.buffer.len,
             rollout_reward: self.rollout_reward,
         }
+    }
+
+    /// A batch from the replay buffer into the work matrices (standardised observations, critic inputs),
+    /// and the noise of the actor's samples at `s` and `s'`.
+    fn sample_batch(&mut self) {
+        let (ds, m) = (self.ds, self.m);
+        let n = self.cfg.batch_size;
+        let w = &mut self.work;
+        resize(&mut w.obs, ds, n);
+        resize(&mut w.next, ds, n);
+        resize(&mut w.q_in, ds + m, n);
+        resize(&mut w.q_next_in, ds + m, n);
+        w.rew.resize(n, 0.0);
+        w.done.resize(n, 0.0);
+        let buf = &self.buffer;
+        for b in 0..n {
+            let i = self.rng.random_range(0..buf.len);
+            for k in 0..ds {
+                let (mu, is) = (self.env.obs_mean[k], self.inv_std[k]);
+                let v = (buf.obs[i * ds + k] - mu) * is;
+                let v2 = (buf.next[i * ds + k] - mu) * is;
+                w.obs[(k, b)] = v;
+                w.q_in[(k, b)] = v;
+                w.next[(k, b)] = v2;
+                w.q_next_in[(k, b)] = v2;
+            }
+            for j in 0..m {
+                w.q_in[(ds + j, b)] = buf.act[i * m + j];
+            }
+            w.rew[b] = buf.rew[i];
+            w.done[b] = buf.done[i];
+        }
+        let rng = &mut self.rng;
+        w.next_eps.clear();
+        w.next_eps
+            .extend((0..m * n).map(|_| rng.sample::<f32, _>(StandardNormal)));
+        w.actor.eps.clear();
+        w.actor
+            .eps
+            .extend((0..m * n).map(|_| rng.sample::<f32, _>(StandardNormal)));
+    }
+
+    /// The TD targets from the target critics at `a' ~ π(·|s')`.
+    fn compute_targets(&mut self, alpha: f32) {
+        let (ds, m, n) = (self.ds, self.m, self.cfg.batch_size);
+        let w = &mut self.work;
+        let cs = &self.critic_shape;
+        net::forward(&self.actor_shape, &self.actor, &w.next, &mut w.next_tape);
+        squash(
+            w.next_tape.output(),
+            &w.next_eps,
+            m,
+            &mut w.next_act,
+            &mut w.next_logp,
+        );
+        for b in 0..n {
+            for j in 0..m {
+                w.q_next_in[(ds + j, b)] = w.next_act[b * m + j];
+            }
+        }
+        {
+            let [t0, t1] = &mut w.target_tapes;
+            let q_next_in = &w.q_next_in;
+            let [p0, p1] = &self.targets;
+            rayon::join(
+                || net::forward(cs, p0, q_next_in, t0),
+                || net::forward(cs, p1, q_next_in, t1),
+            );
+        }
+        td_targets(
+            &w.rew,
+            &w.done,
+            [w.target_tapes[0].output(), w.target_tapes[1].output()],
+            &w.next_logp,
+            alpha,
+            self.cfg.gamma,
+            &mut w.y,
+        );
     }
 }
 
