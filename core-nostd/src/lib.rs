@@ -62,6 +62,8 @@
 
 pub mod control;
 pub mod device;
+#[cfg(feature = "std")]
+pub mod files;
 pub mod image;
 pub mod link;
 pub mod model;

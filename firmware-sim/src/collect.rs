@@ -8,11 +8,11 @@
 //! options to `DIR/collect.toml`. Files are written to a temporary name and renamed, so an interrupted run
 //! leaves no half-written file.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use pacoh_core::control::rng::SplitMix64;
+use pacoh_core::files::{write_atomically, write_atomically_with};
 use pacoh_core::link::client::Link;
 use pacoh_core::link::logfile::{LogHeader, write_log};
 use pacoh_core::link::protocol::{PolicyKind, Request, Response};
@@ -134,19 +134,6 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
     })
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same folder.
-pub fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut std::fs::File) -> Result<()>,
-) -> Result<()> {
-    let tmp = path.with_extension("partial");
-    let mut f =
-        std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    write(&mut f)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
-}
-
 /// Runs the whole plan into `out`; returns the log files written.
 pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -162,10 +149,7 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
             );
         }
         let path = out.join(format!("{}.pcohlog", log.header.task));
-        write_atomic(&path, |f| {
-            write_log(f, &log.header, &log.records)?;
-            Ok(())
-        })?;
+        write_atomically_with(&path, |f| write_log(f, &log.header, &log.records))?;
         let mean: f64 = log.episodes.iter().map(|e| e.episode_return).sum::<f64>()
             / log.episodes.len().max(1) as f64;
         eprintln!(
@@ -190,9 +174,7 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
         }
         written.push(path);
     }
-    write_atomic(&out.join("episodes.csv"), |f| {
-        Ok(f.write_all(csv.as_bytes())?)
-    })?;
+    write_atomically(&out.join("episodes.csv"), csv.as_bytes())?;
     let policy = match plan.policy {
         PolicyKind::Random { beta, scale } => {
             format!("policy = \"random\"\nnoise_beta = {beta}\nnoise_scale = {scale}\n")
@@ -215,9 +197,7 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
         plan.max_steps
             .map_or("\"plant default\"".into(), |m| m.to_string()),
     );
-    write_atomic(&out.join("collect.toml"), |f| {
-        Ok(f.write_all(toml.as_bytes())?)
-    })?;
+    write_atomically(&out.join("collect.toml"), toml.as_bytes())?;
     Ok(written)
 }
 

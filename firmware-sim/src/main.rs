@@ -125,6 +125,9 @@ struct CollectArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+    /// Replace the logs of an earlier collection in the folder.
+    #[arg(long)]
+    force: bool,
 }
 
 /// The options of `firmware-sim plan`.
@@ -246,6 +249,7 @@ fn collect(a: CollectArgs) -> Result<()> {
         max_steps,
         seed,
         out,
+        force,
     } = a;
     let tasks = match random_tasks {
         Some(n) => random_task_names(n, seed),
@@ -265,10 +269,14 @@ fn collect(a: CollectArgs) -> Result<()> {
         PolicyArg::Zero => PolicyKind::Zero,
         PolicyArg::Scripted => PolicyKind::Scripted,
     };
-    // Check every name before any work.
+    // Check every name and every output before any work.
     for t in &tasks {
         plant::by_name(&plant, Some(t))?;
     }
+    let mut files: Vec<String> = tasks.iter().map(|t| format!("{t}.pcohlog")).collect();
+    files.extend(["episodes.csv".to_string(), "collect.toml".to_string()]);
+    let names: Vec<&str> = files.iter().map(String::as_str).collect();
+    pacoh_core::files::OutputRule::new::<&std::path::Path>([], force).files_in(&out, &names)?;
     let plan = CollectPlan {
         plant,
         tasks,

@@ -280,10 +280,16 @@ pub struct RolloutArgs {
     /// Add the plant's observation noise, drawn from this seed (default: noise-free observations).
     #[arg(long, value_name = "N")]
     pub noise_seed: Option<u64>,
+    /// Replace an existing trajectory file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Runs the `rollout` command: builds the plant, rolls it out and writes the CSV.
 pub fn run(args: &RolloutArgs) -> Result<()> {
+    if let Some(out) = &args.out {
+        pacoh_core::files::OutputRule::new([&args.actions], args.force).file(out)?;
+    }
     let mut p = plant::by_name(&args.plant, Some(&args.task))?;
     let init = match &args.init {
         Some(s) => parse_state(s, p.state_names())?,
@@ -292,12 +298,9 @@ pub fn run(args: &RolloutArgs) -> Result<()> {
     let actions = read_actions_csv(&args.actions, p.action_names())?;
     let traj = rollout(p.as_mut(), &init, &actions, args.noise_seed)?;
     match &args.out {
-        Some(path) => {
-            let f = std::fs::File::create(path)
-                .with_context(|| format!("cannot create {}", path.display()))?;
-            write_csv(&traj, std::io::BufWriter::new(f))
-                .with_context(|| format!("cannot write {}", path.display()))?;
-        }
+        Some(path) => pacoh_core::files::write_atomically_with(path, |w| {
+            write_csv(&traj, w).map_err(std::io::Error::other)
+        })?,
         None => {
             write_csv(&traj, std::io::stdout().lock()).context("cannot write to standard output")?
         }
@@ -476,9 +479,26 @@ mod tests {
             actions: actions.clone(),
             out: Some(out.clone()),
             noise_seed: None,
+            force: false,
         };
         run(&args).unwrap();
         let text = std::fs::read_to_string(&out).unwrap();
+        // The result is there: not replaced without --force, never written over the actions it read.
+        assert!(run(&args).unwrap_err().to_string().contains("--force"));
+        let over_input = RolloutArgs {
+            out: Some(actions.clone()),
+            force: true,
+            ..args.clone()
+        };
+        assert!(run(&over_input).unwrap_err().to_string().contains("inputs"));
+        assert_eq!(
+            std::fs::read_to_string(&actions).unwrap(),
+            "force\n1\n-1\n0\n"
+        );
+        let args = RolloutArgs {
+            force: true,
+            ..args
+        };
         assert_eq!(text.lines().count(), 4);
         assert!(text.starts_with("step,t,x,theta,x_dot,theta_dot,obs_x,"));
         // Errors: bad plant task, bad init, missing file.

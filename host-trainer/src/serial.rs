@@ -250,7 +250,7 @@ pub fn status(a: &StatusArgs) -> Result<()> {
 
 /// `pacoh flash`.
 pub fn flash(a: &FlashArgs) -> Result<()> {
-    let bytes = pacoh_learn::util::fs::read_file(&a.image)?;
+    let bytes = pacoh_core::files::read_file(&a.image)?;
     let image = ModelImage::parse(&bytes)
         .with_context(|| format!("{} is not a valid model image", a.image.display()))?;
     let arch = image.arch().to_string();
@@ -305,12 +305,7 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
             .map(|s| s.to_string_lossy().into_owned())
             .context("--out has no file name")?,
     };
-    if a.out.exists() && !a.force {
-        bail!(
-            "{} exists; pull into a new file (or pass --force to replace it)",
-            a.out.display()
-        );
-    }
+    pacoh_core::files::OutputRule::new::<&std::path::Path>([], a.force).file(&a.out)?;
     let mut link = connect(&a.port)?;
     let s = link.status()?;
     let from = a.from.unwrap_or(s.log_oldest);
@@ -333,7 +328,7 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
     };
     let mut buf = Vec::new();
     write_log(&mut buf, &header, &pulled.records)?;
-    pacoh_learn::util::fs::write_atomically(&a.out, &buf)?;
+    pacoh_core::files::write_atomically(&a.out, &buf)?;
     if !a.keep {
         link.release_logs(pulled.next_seq)?;
     }

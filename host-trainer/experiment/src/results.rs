@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 
 use crate::agents::AgentKind;
 use crate::config::ExperimentConfig;
-use pacoh_learn::util::fs::write_atomically;
+use pacoh_core::files::write_atomically;
 
 /// One row of the episodes CSV.
 #[derive(Clone, Debug, PartialEq)]

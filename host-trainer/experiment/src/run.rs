@@ -13,8 +13,8 @@ use crate::progress::Progress;
 use crate::results::{Row, read_rows, rows_csv, write_summary};
 use crate::seeds::Seeds;
 use crate::venue;
+use pacoh_core::files::write_atomically;
 use pacoh_learn::bayes::pacoh::Priors;
-use pacoh_learn::util::fs::write_atomically;
 
 /// One agent on one test task for every episode; `on_episode` sees each row as it is made.
 fn run_block(

@@ -31,7 +31,7 @@ use crate::bayes::svgd::Bandwidth;
 use crate::numerics::net::ActivationName;
 use crate::numerics::net::MlpShape;
 use crate::util::check::{MAX_COUNT, at_least_one, finite, positive};
-use crate::util::fs::write_atomically;
+use pacoh_core::files::write_atomically;
 
 /// The network every particle has.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

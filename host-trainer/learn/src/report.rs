@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use crate::bayes::bnn::Posterior;
 use crate::bayes::metrics::LEVELS;
 use crate::data::Task;
-use crate::util::fs::write_atomically;
+use pacoh_core::files::write_atomically;
 
 const SIZE: (u32, u32) = (640, 480);
 
@@ -55,7 +55,7 @@ fn render(
             .map_err(plot_err)?;
         root.present().map_err(plot_err)?;
     }
-    write_atomically(path, svg.as_bytes())
+    Ok(write_atomically(path, svg.as_bytes())?)
 }
 
 /// The calibration curve: the fraction of targets whose predictive CDF value is ≤ q against q, with the

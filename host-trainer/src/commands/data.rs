@@ -34,6 +34,9 @@ pub enum GenData {
         /// Query points per meta-test task.
         #[arg(long, default_value_t = 100)]
         query_points: usize,
+        /// Replace the files of an earlier run in the directory.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -48,7 +51,10 @@ pub fn gen_data(g: &GenData) -> Result<()> {
             test_tasks,
             context_points,
             query_points,
+            force,
         } => {
+            pacoh_core::files::OutputRule::new::<&std::path::Path>([], *force)
+                .files_in(out, &sinusoid::FILES)?;
             let spec = SinusoidSpec {
                 train_tasks: *train_tasks,
                 train_points: *train_points,

@@ -10,9 +10,9 @@ use pacoh_core::device::presets::{PRESETS, Preset};
 use pacoh_core::image::format::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
 use serde_json::json;
 
+use pacoh_core::files::{read_file, write_atomically};
 use pacoh_learn::formats::{export, images, model_file};
 use pacoh_learn::numerics::net::ActivationName as ActivationArg;
-use pacoh_learn::util::fs::{read_file, write_atomically};
 
 /// The options of `pacoh build-image`.
 #[derive(Debug, Args)]
@@ -44,6 +44,9 @@ pub struct BuildImageArgs {
     /// Output file (written atomically: nothing is left behind on failure).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace an existing image (never the model or policy it is built from).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The options of `pacoh inspect`.
@@ -71,6 +74,13 @@ pub struct PredictArgs {
 
 /// Runs `pacoh build-image`.
 pub fn build_image(a: &BuildImageArgs) -> Result<()> {
+    let inputs: Vec<&Path> = a
+        .model
+        .iter()
+        .chain(&a.policy)
+        .map(PathBuf::as_path)
+        .collect();
+    crate::commands::check_outputs(&inputs, a.force, &[&a.out])?;
     match &a.model {
         Some(model) => from_posterior(model, a.policy.as_deref(), &a.out),
         None => random_image(a),

@@ -18,7 +18,7 @@ use pacoh_learn::bayes::pacoh::{self, Priors};
 use pacoh_learn::data::{self, Dataset};
 use pacoh_learn::formats::model_file;
 
-use super::{Common, bar, check_fits, pick_task, show_paths, sibling, tick};
+use super::{Common, bar, check_fits, check_outputs, pick_task, show_paths, sibling, tick};
 
 /// `pacoh meta-train`.
 #[derive(Debug, Args)]
@@ -82,6 +82,9 @@ pub struct EvalArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Replace an existing plot.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `pacoh meta-eval`.
@@ -121,6 +124,9 @@ pub struct MetaEvalArgs {
 
 /// Runs `pacoh meta-train`.
 pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
+    let mut inputs: Vec<&Path> = a.data.iter().map(PathBuf::as_path).collect();
+    inputs.extend(a.common.config.as_deref());
+    check_outputs(&inputs, a.common.force, &[&a.out])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.meta_train.iterations = n;
@@ -229,6 +235,14 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
 
 /// Runs `pacoh adapt`.
 pub fn adapt(a: &AdaptArgs) -> Result<()> {
+    let mut inputs = vec![a.data.as_path()];
+    inputs.extend(
+        a.priors
+            .as_deref()
+            .into_iter()
+            .chain(a.common.config.as_deref()),
+    );
+    check_outputs(&inputs, a.common.force, &[&a.out])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.adapt.iterations = n;
@@ -282,6 +296,8 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 
 /// Runs `pacoh eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
+    let outputs: Vec<&Path> = a.plot.as_deref().into_iter().collect();
+    check_outputs(&[&a.model, &a.data], a.force, &outputs)?;
     let post = model_file::load_posterior(&a.model)?;
     let mut data = data::read_paths(std::slice::from_ref(&a.data))?;
     check_fits(&data, &post.shape, post.target, &a.data)?;
@@ -381,6 +397,15 @@ fn task_pairs<'d>(
 
 /// Runs `pacoh meta-eval`.
 pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
+    let mut inputs = vec![a.context.as_path(), a.query.as_path()];
+    inputs.extend(
+        a.priors
+            .as_deref()
+            .into_iter()
+            .chain(a.common.config.as_deref()),
+    );
+    let outputs: Vec<&Path> = a.out.iter().chain(&a.plot).map(PathBuf::as_path).collect();
+    check_outputs(&inputs, a.common.force, &outputs)?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.adapt.iterations = n;
@@ -464,10 +489,7 @@ fn report_meta_eval(
             })
             .collect();
         let doc = json!({"summary": summary, "per_task": per});
-        pacoh_learn::util::fs::write_atomically(
-            out,
-            serde_json::to_string_pretty(&doc)?.as_bytes(),
-        )?;
+        pacoh_core::files::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
         cfg.write_next_to(out)?;
     }
     if let Some(path) = &a.plot {

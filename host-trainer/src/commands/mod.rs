@@ -33,6 +33,9 @@ pub struct Common {
     /// Seed of every random draw (overrides the configuration's `seed`).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Replace existing results (a command never writes over its own inputs, with or without it).
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl Common {
@@ -84,6 +87,19 @@ pub(crate) fn show_paths(paths: &[PathBuf]) -> String {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// Checks every output of a command before its work starts, by the one rule of `pacoh_core::files`: not
+/// one of `inputs`, not an existing result unless `force`, its folder exists.
+pub(crate) fn check_outputs(inputs: &[&Path], force: bool, outputs: &[&Path]) -> Result<()> {
+    let rule = pacoh_core::files::OutputRule::new(inputs, force);
+    for (i, out) in outputs.iter().enumerate() {
+        if outputs[..i].contains(out) {
+            bail!("{} is named as two outputs", out.display());
+        }
+        rule.file(out)?;
+    }
+    Ok(())
 }
 
 /// Checks that a dataset fits a model: input and output dimensions, and what the outputs are.

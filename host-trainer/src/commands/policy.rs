@@ -10,7 +10,7 @@ use clap::Args;
 use pacoh_learn::data;
 use pacoh_learn::formats::model_file;
 
-use super::{Common, bar, check_fits, pick_task, tick};
+use super::{Common, bar, check_fits, check_outputs, pick_task, tick};
 
 /// `pacoh train-policy`.
 #[derive(Debug, Args)]
@@ -48,6 +48,9 @@ pub struct TrainPolicyArgs {
 /// `pacoh train-policy`: SAC on the posterior's model (`[sac]` of the configuration), rollouts from the
 /// target data's observations, the policy saved with the resolved configuration next to it.
 pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
+    let mut inputs = vec![a.model.as_path(), a.data.as_path()];
+    inputs.extend(a.common.config.as_deref());
+    check_outputs(&inputs, a.common.force, &[&a.out])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.steps {
         cfg.sac.gradient_steps = n;

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, Uniform};
 
-use crate::util::fs::write_atomically;
+use pacoh_core::files::write_atomically;
 
 /// How many tasks and points to draw.
 #[derive(Clone, Copy, Debug)]
@@ -108,6 +108,15 @@ fn params_csv(tasks: &[SinusoidTask]) -> String {
     s
 }
 
+/// The files [`generate`] writes.
+pub const FILES: [&str; 5] = [
+    "meta_train.csv",
+    "meta_test_context.csv",
+    "meta_test_query.csv",
+    "task_params_meta_train.csv",
+    "task_params_meta_test.csv",
+];
+
 /// Writes `meta_train.csv`, `meta_test_context.csv`, `meta_test_query.csv` and the tasks' parameters
 /// (`task_params_meta_train.csv`, `task_params_meta_test.csv`) into `dir` (created if needed); returns the
 /// files written. The same seed gives the same files.
@@ -131,15 +140,15 @@ pub fn generate(dir: &Path, spec: &SinusoidSpec, seed: u64) -> Result<Vec<String
         ctx.push((i, t.points(spec.context_points, &mut rng)));
         qry.push((i, t.points(spec.query_points, &mut rng)));
     }
-    let files = [
-        ("meta_train.csv", csv(&train_rows)),
-        ("meta_test_context.csv", csv(&ctx)),
-        ("meta_test_query.csv", csv(&qry)),
-        ("task_params_meta_train.csv", params_csv(&train)),
-        ("task_params_meta_test.csv", params_csv(&test)),
+    let texts = [
+        csv(&train_rows),
+        csv(&ctx),
+        csv(&qry),
+        params_csv(&train),
+        params_csv(&test),
     ];
     let mut written = Vec::new();
-    for (name, text) in files {
+    for (name, text) in FILES.into_iter().zip(texts) {
         write_atomically(&dir.join(name), text.as_bytes())?;
         written.push(name.to_string());
     }

@@ -15,7 +15,7 @@ use crate::bayes::bnn::Posterior;
 use crate::bayes::metrics::mean_std;
 use crate::bayes::pacoh::Priors;
 use crate::policy::sac::Policy;
-use crate::util::fs::write_atomically;
+use pacoh_core::files::write_atomically;
 
 /// Version of both file kinds written by this build.
 pub const FILE_VERSION: u16 = 1;
@@ -107,7 +107,7 @@ pub fn decode_policy(bytes: &[u8]) -> Result<Policy> {
 
 /// Writes a policy to `path` atomically.
 pub fn save_policy(path: &Path, p: &Policy) -> Result<()> {
-    write_atomically(path, &encode_policy(p)?)
+    Ok(write_atomically(path, &encode_policy(p)?)?)
 }
 
 /// Reads a policy from `path`.
@@ -118,7 +118,7 @@ pub fn load_policy(path: &Path) -> Result<Policy> {
 
 /// Writes priors to `path` atomically.
 pub fn save_priors(path: &Path, p: &Priors) -> Result<()> {
-    write_atomically(path, &encode_priors(p)?)
+    Ok(write_atomically(path, &encode_priors(p)?)?)
 }
 
 /// Reads priors from `path`.
@@ -129,7 +129,7 @@ pub fn load_priors(path: &Path) -> Result<Priors> {
 
 /// Writes a posterior to `path` atomically.
 pub fn save_posterior(path: &Path, p: &Posterior) -> Result<()> {
-    write_atomically(path, &encode_posterior(p)?)
+    Ok(write_atomically(path, &encode_posterior(p)?)?)
 }
 
 /// Reads a posterior from `path`.

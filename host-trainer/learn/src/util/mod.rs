@@ -1,9 +1,8 @@
-//! Small utilities every layer uses.
+//! Small utilities every layer uses (atomic writes and file reads are `pacoh_core::files`, shared with the
+//! simulator).
 //!
-//! - [`fs`]: atomic writes and file reads with the path in the error;
 //! - [`check`]: range checks of configuration values, one bound for every count;
 //! - [`toml`]: reading a TOML file into a configuration type, with the line of a bad key.
 
 pub mod check;
-pub mod fs;
 pub mod toml;
