@@ -1,6 +1,7 @@
-//! Files on the host (feature `std`): the one rule every command that writes follows, atomic writes, reads
-//! that name the file, and a quiet end on a closed pipe. Both host binaries (`pacoh`, `firmware-sim`) and
-//! the learning library write through this module.
+//! Files and the terminal on the host (feature `std`): the one rule every command that writes follows,
+//! atomic writes, reads that name the file, and the binaries' conventions for errors (one line, a quiet end
+//! on a closed pipe). Both host binaries (`pacoh`, `firmware-sim`) and the learning library use this
+//! module.
 //!
 //! The rule ([`OutputRule`]): a command never writes over one of its own inputs, never over an existing
 //! result unless told to (`--force`), and learns before it starts working whether it can write where it was
@@ -264,6 +265,29 @@ pub fn exit_quietly_on_broken_pipe() {
         }
         default(info);
     }));
+}
+
+/// The one line a usage error is reported as: the message before the usage block, joined, with a pointer
+/// to `--help`.
+pub fn usage_line(rendered: &str) -> String {
+    let msg: Vec<&str> = rendered
+        .lines()
+        .take_while(|l| !l.starts_with("Usage:"))
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    format!("{} (see --help)", msg.join(" "))
+}
+
+/// Reports a failed command the way both binaries do and returns its exit status: nothing and
+/// [`BROKEN_PIPE_STATUS`] for a closed pipe, otherwise `error: {message}` as one line on stderr and 1.
+pub fn report_failure(err: &(dyn std::error::Error + 'static), message: &str) -> u8 {
+    if is_broken_pipe(err) {
+        return BROKEN_PIPE_STATUS;
+    }
+    let one_line: String = message.lines().collect::<Vec<_>>().join("; ");
+    eprintln!("error: {one_line}");
+    1
 }
 
 #[cfg(test)]

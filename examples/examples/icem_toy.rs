@@ -46,8 +46,8 @@ fn main() -> anyhow::Result<()> {
         ..IcemConfig::default()
     };
     // The planner's memory is the caller's (an array on the car, a Vec here).
-    let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, 1)];
-    let mut icem = Icem::new(cfg, &[-1.0], &[1.0], 42, storage)?;
+    // On the car the storage is a static buffer (`Icem::new`); on the host the planner allocates it.
+    let mut icem = Icem::allocated(cfg, &[-1.0], &[1.0], 42)?;
     let mut obj = PointMass { state: (0.0, 0.0) };
     let mut action = [0.0f32];
     let ret = icem.plan(&mut obj, &mut action)?;

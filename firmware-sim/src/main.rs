@@ -179,13 +179,18 @@ struct QemuArgs {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    pacoh_core::files::exit_quietly_on_broken_pipe();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            eprintln!("{}", pacoh_core::files::usage_line(&e.to_string()));
+            return ExitCode::from(2);
+        }
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
+        Err(e) => ExitCode::from(pacoh_core::files::report_failure(&*e, &format!("{e:#}"))),
     }
 }
 

@@ -94,8 +94,7 @@ pub fn planner(
     seed: u64,
 ) -> Result<Icem<Vec<f32>>> {
     let dim = mode.plan_dim(action_dim, obs_dim);
-    let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, dim)];
-    Icem::new(cfg, &vec![-1.0; dim], &vec![1.0; dim], seed, storage)
+    Icem::allocated(cfg, &vec![-1.0; dim], &vec![1.0; dim], seed)
         .map_err(|e| anyhow::anyhow!("{e}"))
 }
 

@@ -104,6 +104,8 @@ impl VirtualMcu {
         if self.plant.obs_dim() != CAR_STATE_DIM || self.plant.action_dim() != CAR_ACTION_DIM {
             anyhow::bail!("on-board planning needs the car's dimensions (the firmware presets)");
         }
+        cfg.check(CAR_PLAN_DIM)
+            .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
         let storage =
             vec![
                 0.0f32;

@@ -39,6 +39,31 @@ fn collect_never_overwrites_a_collection_silently() {
     assert!(e.contains("twice"), "{e}");
     assert!(!out.join("random-1.pcohlog").exists());
     assert_eq!(std::fs::read(&log).unwrap(), before);
-    assert!(collect("default", &["--force", "--seed", "3"]).status.success());
+    assert!(
+        collect("default", &["--force", "--seed", "3"])
+            .status
+            .success()
+    );
     assert_ne!(std::fs::read(&log).unwrap(), before, "--force replaces it");
+}
+
+#[test]
+fn a_closed_standard_output_ends_the_program_quietly_and_usage_errors_are_one_line() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_firmware-sim"))
+        .arg("plants")
+        .stdout(writer)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(141), "{o:?}");
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = fsim(&["collect", "--episodes", "many"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert_eq!(err.lines().count(), 1, "{err}");
 }

@@ -71,42 +71,26 @@ pub enum Command {
     Predict(commands::image::PredictArgs),
 }
 
-/// Parses the command line, runs it, and turns any error into one line on stderr.
+/// Parses the command line, runs it, and turns any error into one line on stderr (a closed standard output
+/// ends the program quietly, with the status of a broken pipe).
 pub fn main() -> ExitCode {
+    pacoh_core::files::exit_quietly_on_broken_pipe();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => return usage_error(e),
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
+        Err(e) => ExitCode::from(pacoh_core::files::report_failure(&*e, &format!("{e:#}"))),
     }
 }
 
 /// Help and version go out as clap writes them; a usage error becomes its first line (status 2).
 pub fn usage_error(e: clap::Error) -> ExitCode {
-    use clap::error::ErrorKind::{
-        DisplayHelp, DisplayHelpOnMissingArgumentOrSubcommand, DisplayVersion,
-    };
-    if matches!(
-        e.kind(),
-        DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand
-    ) {
+    if !e.use_stderr() {
         e.exit();
     }
-    let msg = e.to_string();
-    eprintln!(
-        "{} (see --help)",
-        msg.lines()
-            .take_while(|l| !l.starts_with("Usage:"))
-            .map(str::trim)
-            .filter(|l| !l.is_empty())
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
+    eprintln!("{}", pacoh_core::files::usage_line(&e.to_string()));
     ExitCode::from(2)
 }
 

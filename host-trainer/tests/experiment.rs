@@ -374,3 +374,27 @@ fn help_lists_every_agent_with_its_line() {
         assert!(help.contains(k.spec().about()), "{k}'s line missing");
     }
 }
+
+#[test]
+fn huge_sizes_are_refused_before_anything_is_allocated() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x");
+    let out = out.to_str().unwrap();
+    for (flag, v, want) in [
+        ("--horizon", "100000000", "horizon"),
+        ("--horizon", "18446744073709551615", "horizon"),
+        ("--population", "100000000", "population"),
+        ("--seeds", "18446744073709551615", "seeds"),
+        ("--train-tasks", "18446744073709551615", "meta-training tasks"),
+        ("--episodes", "1000", "episodes"),
+        ("--meta-iterations", "0", "iterations"),
+    ] {
+        let o = common::pacoh(&["experiment", flag, v, "--out", out]);
+        let e = common::one_error_line(&o);
+        assert!(e.contains(want), "{flag} {v}: {e}");
+    }
+    assert!(!dir.path().join("x").exists(), "nothing written");
+    let o = common::pacoh(&["meta-train", "--data", out, "--out", "p.pacoh", "--iterations", "0"]);
+    let e = common::one_error_line(&o);
+    assert!(e.contains("iterations"), "{e}");
+}

@@ -147,3 +147,24 @@ fn no_command_writes_over_its_inputs_or_an_existing_result() {
     ok(&meta_train(&priors, &["--force"]));
     assert_eq!(snapshot(d), before);
 }
+
+#[test]
+fn a_closed_standard_output_ends_the_program_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let img = dir.path().join("car.img");
+    ok(&pacoh(&["build-image", "--random", "--out", s(&img)]));
+    // A pipe whose reader is gone before the program writes: every write fails with EPIPE.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .args(["inspect", s(&img)])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(141), "{o:?}");
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

@@ -61,6 +61,10 @@ use crate::control::rng::SplitMix64;
 
 /// Most planned dimensions (true actions and hallucinated controls).
 pub const MAX_PLAN_DIM: usize = 16;
+/// Largest population (sequences sampled at the first iteration): far above what any planner here uses,
+/// low enough that the storage of the longest horizon and the most dimensions stays near half a GB.
+pub const MAX_POPULATION: usize = 1 << 16;
+
 /// Longest horizon.
 pub const MAX_HORIZON: usize = 128;
 /// Most elites.
@@ -89,6 +93,40 @@ pub struct IcemConfig {
     pub noise_beta: f32,
     /// Fraction of the elites reused (shifted at iteration 0, kept at later ones).
     pub keep_fraction: f32,
+}
+
+impl IcemConfig {
+    /// Checks the configuration for `dim` planned dimensions, before any storage is allocated: horizon
+    /// 1..=[`MAX_HORIZON`], 1..=[`MAX_ELITES`] elites, a population of at least twice the elites and at most
+    /// [`MAX_POPULATION`], at least one iteration, 1..=[`MAX_PLAN_DIM`] dimensions, and the rates in range.
+    pub fn check(&self, dim: usize) -> Result<(), IcemError> {
+        if self.horizon == 0 || self.horizon > MAX_HORIZON {
+            return Err(IcemError::Horizon);
+        }
+        if dim == 0 || dim > MAX_PLAN_DIM {
+            return Err(IcemError::Bounds);
+        }
+        if self.elites == 0
+            || self.elites > MAX_ELITES
+            || self.population < 2 * self.elites
+            || self.population > MAX_POPULATION
+            || self.iterations == 0
+        {
+            return Err(IcemError::Population);
+        }
+        let unit = |v: f32| (0.0..=1.0).contains(&v);
+        let valid = self.decay >= 1.0
+            && self.decay.is_finite()
+            && unit(self.alpha)
+            && unit(self.keep_fraction)
+            && self.init_std > 0.0
+            && self.init_std.is_finite()
+            && self.noise_beta.abs() <= crate::control::noise::MAX_BETA;
+        if !valid {
+            return Err(IcemError::Setting);
+        }
+        Ok(())
+    }
 }
 
 impl Default for IcemConfig {
@@ -131,7 +169,7 @@ impl core::fmt::Display for IcemError {
             IcemError::Horizon => "iCEM horizon must be between 1 and 128",
             IcemError::Bounds => "iCEM action bounds must have 1 to 16 dimensions with low < high",
             IcemError::Population => {
-                "iCEM needs 1 ≤ elites ≤ 64, population ≥ 2·elites and iterations ≥ 1"
+                "iCEM needs 1 ≤ elites ≤ 64, 2·elites ≤ population ≤ 65536 and iterations ≥ 1"
             }
             IcemError::Setting => {
                 "iCEM decay must be ≥ 1, alpha and keep fraction in [0, 1], init std > 0"
@@ -193,6 +231,22 @@ struct Batch {
     last: bool,
 }
 
+#[cfg(feature = "std")]
+impl Icem<std::vec::Vec<f32>> {
+    /// A planner with its storage allocated on the heap (host side): the configuration is checked before
+    /// anything is allocated, so that a huge horizon or population is an error, not an abort.
+    pub fn allocated(
+        cfg: IcemConfig,
+        low: &[f32],
+        high: &[f32],
+        seed: u64,
+    ) -> Result<Self, IcemError> {
+        cfg.check(low.len())?;
+        let storage = std::vec![0.0; Self::storage_len(&cfg, low.len())];
+        Self::new(cfg, low, high, seed, storage)
+    }
+}
+
 impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
     /// Floats of storage needed for `cfg` with `dim` planned dimensions (`usize::MAX` if that overflows).
     pub fn storage_len(cfg: &IcemConfig, dim: usize) -> usize {
@@ -211,37 +265,15 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> Icem<S> {
         seed: u64,
         storage: S,
     ) -> Result<Self, IcemError> {
-        if cfg.horizon == 0 || cfg.horizon > MAX_HORIZON {
-            return Err(IcemError::Horizon);
-        }
         let dim = low.len();
-        if dim == 0
-            || dim > MAX_PLAN_DIM
-            || high.len() != dim
+        cfg.check(dim)?;
+        if high.len() != dim
             || low
                 .iter()
                 .zip(high)
                 .any(|(l, h)| l >= h || !l.is_finite() || !h.is_finite())
         {
             return Err(IcemError::Bounds);
-        }
-        if cfg.elites == 0
-            || cfg.elites > MAX_ELITES
-            || cfg.population < 2 * cfg.elites
-            || cfg.iterations == 0
-        {
-            return Err(IcemError::Population);
-        }
-        let unit = |v: f32| (0.0..=1.0).contains(&v);
-        let valid = cfg.decay >= 1.0
-            && cfg.decay.is_finite()
-            && unit(cfg.alpha)
-            && unit(cfg.keep_fraction)
-            && cfg.init_std > 0.0
-            && cfg.init_std.is_finite()
-            && cfg.noise_beta.abs() <= crate::control::noise::MAX_BETA;
-        if !valid {
-            return Err(IcemError::Setting);
         }
         // Sizes whose storage length would overflow are refused too.
         let layout = Layout::of(&cfg, dim)

@@ -99,6 +99,13 @@ pub struct ExperimentArgs {
     pub report: bool,
 }
 
+/// At most this many meta-training tasks.
+pub const MAX_TRAIN_TASKS: usize = 10_000;
+/// At most this many exploration episodes per meta-training task.
+pub const MAX_META_EPISODES: usize = 10_000;
+/// At most this many logged transitions per meta-training task (about 93 hours at 30 Hz).
+pub const MAX_META_TRANSITIONS: usize = 10_000_000;
+
 /// Who plans the episodes that run in process.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -388,6 +395,16 @@ impl ExperimentConfig {
         if e.seeds == 0 || e.episodes == 0 || (e.test_tasks == 0 && e.test_task_names.is_empty()) {
             bail!("experiment.seeds, episodes and test tasks must be at least 1");
         }
+        if e.train_tasks.max(e.train_task_names.len()) > MAX_TRAIN_TASKS
+            || e.meta_episodes as usize > MAX_META_EPISODES
+            || e.meta_transitions
+                .is_some_and(|n| n as usize > MAX_META_TRANSITIONS)
+        {
+            bail!(
+                "at most {MAX_TRAIN_TASKS} meta-training tasks, {MAX_META_EPISODES} meta_episodes and \
+                 {MAX_META_TRANSITIONS} meta_transitions per task"
+            );
+        }
         // Episode seeds must stay distinct (`seeds`).
         if e.episodes > MAX_EPISODES || e.test_tasks.max(e.test_task_names.len()) > MAX_TASKS {
             bail!("at most {MAX_EPISODES} episodes and {MAX_TASKS} test tasks per seed");
@@ -427,12 +444,11 @@ impl ExperimentConfig {
         let probe = plant::by_name(&e.env, None)?;
         let dim =
             Exploration::Optimistic { beta: 1.0 }.plan_dim(probe.action_dim(), probe.obs_dim());
-        pacoh_core::control::icem::Icem::new(
+        pacoh_core::control::icem::Icem::allocated(
             self.planner,
             &vec![-1.0; dim],
             &vec![1.0; dim],
             0,
-            vec![0.0; pacoh_core::control::icem::Icem::<Vec<f32>>::storage_len(&self.planner, dim)],
         )
         .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
         Ok(())

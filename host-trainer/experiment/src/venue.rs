@@ -160,6 +160,8 @@ pub struct CarPlannerInProcess {
 impl CarPlannerInProcess {
     /// The car's planner configured by `cfg`.
     pub fn new(cfg: IcemConfig) -> Result<Self> {
+        cfg.check(CAR_PLAN_DIM)
+            .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
         let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)];
         let planner =
             CarPlanner::new(cfg, storage, 0).map_err(|err| anyhow::anyhow!("planner: {err}"))?;

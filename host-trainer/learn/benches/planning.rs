@@ -122,8 +122,7 @@ fn bench(c: &mut Criterion) {
     let cfg = IcemConfig::default();
     g.bench_function("icem-car-p100-h16-3it", |b| {
         let dim = mode.plan_dim(2, 6);
-        let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, dim)];
-        let mut icem = Icem::new(cfg, &vec![-1.0; dim], &vec![1.0; dim], 3, storage).unwrap();
+        let mut icem = Icem::allocated(cfg, &vec![-1.0; dim], &vec![1.0; dim], 3).unwrap();
         let mut act = [0.0f32; 2];
         b.iter(|| {
             let mut obj = PosteriorObjective::new(&post, &start, 2, Task::car_parking(), mode, 1);

@@ -30,7 +30,7 @@ use crate::bayes::pacoh::MetaConfig;
 use crate::bayes::svgd::Bandwidth;
 use crate::numerics::net::ActivationName;
 use crate::numerics::net::MlpShape;
-use crate::util::check::{MAX_COUNT, at_least_one, finite, positive};
+use crate::util::check::{MAX_COUNT, at_least_one, finite, positive, steps};
 use pacoh_core::files::write_atomically;
 
 /// The network every particle has.
@@ -110,6 +110,8 @@ impl Config {
             }
         }
         let m = &self.meta_train;
+        steps(m.iterations, "meta_train.iterations")?;
+        steps(self.adapt.iterations, "adapt.iterations")?;
         at_least_one(m.priors, "meta_train.priors")?;
         at_least_one(m.samples_per_prior, "meta_train.samples_per_prior")?;
         at_least_one(m.meta_batch_size, "meta_train.meta_batch_size")?;

@@ -130,6 +130,7 @@ pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.meta_train.iterations = n;
+        cfg.check()?;
     }
     if a.save_every == Some(0) {
         bail!("--save-every must be at least 1");
@@ -246,6 +247,7 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.adapt.iterations = n;
+        cfg.check()?;
     }
     let data = data::read_paths(std::slice::from_ref(&a.data))?;
     let ti = pick_task(&data, a.task.as_deref(), &a.data)?;
@@ -409,6 +411,7 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.adapt.iterations = n;
+        cfg.check()?;
     }
     let ctx = data::read_paths(std::slice::from_ref(&a.context))?;
     let qry = data::read_paths(std::slice::from_ref(&a.query))?;

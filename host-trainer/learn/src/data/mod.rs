@@ -36,6 +36,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use nalgebra::DMatrix;
+use pacoh_core::model::arch::MAX_DIM;
 use pacoh_core::{NormStats, Target};
 use rand::Rng;
 use rand::seq::SliceRandom;
@@ -389,43 +390,56 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
     })
 }
 
-/// Which columns are what: transitions if there is an `episode` column, regression otherwise.
+/// Which columns are what: transitions if there is an `episode` column, regression otherwise. A model takes
+/// at most [`MAX_DIM`] inputs and outputs (the normalisation's and the image format's bound).
 fn layout_of(header: &[&str]) -> Result<Layout> {
-    Ok(
-        if let Some(episode) = header.iter().position(|h| *h == "episode") {
-            let (s, a, next) = (
-                numbered(header, "s"),
-                numbered(header, "a"),
-                numbered(header, "next_s"),
+    let joined = || header.join(",");
+    if let Some(episode) = header.iter().position(|h| *h == "episode") {
+        let (s, a, next) = (
+            numbered(header, "s"),
+            numbered(header, "a"),
+            numbered(header, "next_s"),
+        );
+        if s.is_empty() || a.is_empty() || next.len() != s.len() {
+            bail!(
+                "a transition file needs columns s0.., a0.. and as many next_s0.. as s columns; header {:?}",
+                joined()
             );
-            if s.is_empty() || a.is_empty() || next.len() != s.len() {
-                bail!(
-                    "a transition file needs columns s0.., a0.. and as many next_s0.. as s columns; header {:?}",
-                    header.join(",")
-                );
-            }
-            Layout::Transitions {
-                episode,
-                s,
-                a,
-                next,
-            }
-        } else {
-            let xs: Vec<usize> = (0..header.len())
-                .filter(|&i| header[i].starts_with('x'))
-                .collect();
-            let ys: Vec<usize> = (0..header.len())
-                .filter(|&i| header[i].starts_with('y'))
-                .collect();
-            if xs.is_empty() || ys.is_empty() {
-                bail!(
-                    "need input columns x… and output columns y… (or a transition file with an `episode` column); header {:?}",
-                    header.join(",")
-                );
-            }
-            Layout::Regression { xs, ys }
-        },
-    )
+        }
+        if s.len() + a.len() > MAX_DIM {
+            bail!(
+                "{} state and {} action columns: a model takes at most {MAX_DIM} inputs",
+                s.len(),
+                a.len()
+            );
+        }
+        return Ok(Layout::Transitions {
+            episode,
+            s,
+            a,
+            next,
+        });
+    }
+    let cols = |p: char| -> Vec<usize> {
+        (0..header.len())
+            .filter(|&i| header[i].starts_with(p))
+            .collect()
+    };
+    let (xs, ys) = (cols('x'), cols('y'));
+    if xs.is_empty() || ys.is_empty() {
+        bail!(
+            "need input columns x… and output columns y… (or a transition file with an `episode` column); header {:?}",
+            joined()
+        );
+    }
+    if xs.len() > MAX_DIM || ys.len() > MAX_DIM {
+        bail!(
+            "{} input and {} output columns: a model takes at most {MAX_DIM} of each",
+            xs.len(),
+            ys.len()
+        );
+    }
+    Ok(Layout::Regression { xs, ys })
 }
 
 /// Appends one data row (`fields`, at `at`) to `task`.
@@ -765,5 +779,18 @@ mod tests {
         let marked = parse_csv("\u{feff}task,x,y\r\n0,1,2\r\n0,3,4\r\n").unwrap();
         assert_eq!(marked.tasks, plain.tasks);
         assert_eq!(marked.input_names, ["x"]);
+    }
+
+    #[test]
+    fn more_columns_than_a_model_takes_are_refused_not_a_panic() {
+        let wide = |n: usize| {
+            let xs: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
+            let vals = vec!["1"; n].join(",");
+            format!("task,{},y\n0,{vals},2\n", xs.join(","))
+        };
+        let ok = parse_csv(&wide(MAX_DIM)).unwrap();
+        fit_normalization(&ok);
+        let e = parse_csv(&wide(MAX_DIM + 1)).unwrap_err().to_string();
+        assert!(e.contains("at most 64"), "{e}");
     }
 }

@@ -30,3 +30,14 @@ pub fn finite(v: f64, what: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// Upper bound of every step count (SVGD and gradient steps): days of training, far from an overflow.
+pub const MAX_STEPS: usize = 100_000_000;
+
+/// `v` is between 1 and [`MAX_STEPS`], or an error naming `what`.
+pub fn steps(v: usize, what: &str) -> Result<()> {
+    if v == 0 || v > MAX_STEPS {
+        bail!("{what} must be between 1 and {MAX_STEPS}, got {v}");
+    }
+    Ok(())
+}
