@@ -17,8 +17,8 @@ type Car = Device<RamFlash<[u8; 8192]>, 64>;
 
 fn cfg() -> DeviceConfig {
     DeviceConfig {
-        obs_dim: 3,
-        action_dim: 2,
+        obs_dim: 2,
+        action_dim: 1,
         expected_arch: Some(small_arch()),
         control_period_us: 33_333,
     }
@@ -378,13 +378,13 @@ fn logs_pull_completely_and_report_overflow() {
             1000,
         )
         .unwrap();
-        let mut obs = [0.0f32; 3];
+        let mut obs = [0.0f32; 2];
         for t in 0..steps {
             let last = t + 1 == steps;
             let a = car.control_step(&obs, last).unwrap();
             if let Some(a) = a {
                 assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
-                obs = [obs[0] + a[0], obs[1] + a[1], t as f32];
+                obs = [obs[0] + a[0], t as f32];
             }
         }
     };
@@ -450,7 +450,7 @@ fn policies_are_seeded_and_bounded() {
         let mut car = boot(RamFlash::erased());
         car.start_episode(policy, seed, 300).unwrap();
         let mut v = Vec::new();
-        while let Some(a) = car.control_step(&[0.0; 3], false).unwrap() {
+        while let Some(a) = car.control_step(&[0.0; 2], false).unwrap() {
             v.push(a);
         }
         v
@@ -475,9 +475,9 @@ fn policies_are_seeded_and_bounded() {
     // Observations of the wrong size or non-finite are refused.
     let mut car = boot(RamFlash::erased());
     car.start_episode(PolicyKind::Zero, 0, 10).unwrap();
-    assert_eq!(car.control_step(&[0.0; 2], false), Err(Refusal::BadRequest));
+    assert_eq!(car.control_step(&[0.0; 3], false), Err(Refusal::BadRequest));
     assert_eq!(
-        car.control_step(&[f32::NAN; 3], false),
+        car.control_step(&[f32::NAN; 2], false),
         Err(Refusal::BadRequest)
     );
 }

@@ -36,6 +36,14 @@ enum CodegenArg {
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
+enum ActivationArg {
+    /// max(x, 0).
+    Relu,
+    /// tanh(x).
+    Tanh,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
 enum PolicyArg {
     /// Colored-noise exploration (power-law exponent `--noise-beta`, std `--noise-scale`, clipped).
     Random,
@@ -86,6 +94,13 @@ struct ServeArgs {
     /// Exit after this many client connections have closed.
     #[arg(long)]
     max_clients: Option<usize>,
+    /// The car's firmware build: the architecture it accepts (car-2x32 or car-2x64; the serial-link
+    /// firmware is car-2x32). Other plants accept any valid image of their dimensions.
+    #[arg(long, default_value = "car-2x32")]
+    arch: String,
+    /// The activation of that build.
+    #[arg(long, value_enum, default_value = "relu")]
+    activation: ActivationArg,
 }
 
 /// The options of `firmware-sim collect`.
@@ -220,7 +235,16 @@ fn serve(a: ServeArgs) -> Result<()> {
         port,
         realtime,
         max_clients,
+        arch,
+        activation,
     } = a;
+    let preset = Preset::by_name(&arch).with_context(|| {
+        format!("unknown --arch {arch:?}; the firmware builds are car-2x32, car-2x64")
+    })?;
+    let activation = match activation {
+        ActivationArg::Relu => pacoh_core::Activation::Relu,
+        ActivationArg::Tanh => pacoh_core::Activation::Tanh,
+    };
     let p = plant::by_name(&plant, Some(&setting))?;
     let listener = firmware_sim::serve::bind(&port)?;
     eprintln!(
@@ -229,7 +253,10 @@ fn serve(a: ServeArgs) -> Result<()> {
         p.task(),
         port.display()
     );
-    let mut mcu = VirtualMcu::new(p, erased_flash());
+    let car = p.obs_dim() == pacoh_core::device::presets::CAR_STATE_DIM
+        && p.action_dim() == pacoh_core::device::presets::CAR_ACTION_DIM;
+    let expected = car.then(|| preset.arch(activation));
+    let mut mcu = VirtualMcu::with_arch(p, erased_flash(), expected);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let opts = ServeOptions {
         realtime,

@@ -20,6 +20,7 @@ use pacoh_core::device::firmware::{Device, DeviceConfig};
 use pacoh_core::device::flash::RamFlash;
 use pacoh_core::device::presets::CarPlanner;
 use pacoh_core::link::protocol::{FrameReader, PolicyKind, Request, decode_frame};
+use pacoh_core::{Activation, Arch, Target};
 
 use crate::plant::Plant;
 
@@ -68,18 +69,34 @@ pub struct VirtualMcu {
     planner: Option<CarPlanner<Vec<f32>>>,
 }
 
+/// The architecture the serial-link firmware is built for: the 2×32 car ensemble, ReLU, delta-state.
+pub fn serial_firmware_arch() -> Arch {
+    pacoh_core::device::presets::Car2x32::arch(Activation::Relu, Target::Delta)
+}
+
 /// The plant's reset seed for an episode seed (the policy uses the seed itself).
 pub fn plant_seed(seed: u64) -> u64 {
     seed ^ 0xA076_1D64_78BD_642F
 }
 
 impl VirtualMcu {
-    /// Boots a virtual MCU for `plant` over `flash`; it accepts any valid image.
+    /// Boots a virtual MCU for `plant` over `flash` as the firmware is built: the car accepts the serial-link
+    /// firmware's architecture only (car-2x32, ReLU, delta-state: [`serial_firmware_arch`]); another plant,
+    /// for which no firmware is built, any valid image of its dimensions.
     pub fn new(plant: Box<dyn Plant>, flash: SimFlash) -> Self {
+        let car = plant.obs_dim() == pacoh_core::device::presets::CAR_STATE_DIM
+            && plant.action_dim() == pacoh_core::device::presets::CAR_ACTION_DIM;
+        let arch = car.then(serial_firmware_arch);
+        Self::with_arch(plant, flash, arch)
+    }
+
+    /// Boots a virtual MCU whose firmware is built for `expected` (`None`: any valid image of the plant's
+    /// dimensions), which refuses every other image as the firmware does.
+    pub fn with_arch(plant: Box<dyn Plant>, flash: SimFlash, expected: Option<Arch>) -> Self {
         let cfg = DeviceConfig {
             obs_dim: plant.obs_dim(),
             action_dim: plant.action_dim(),
-            expected_arch: None,
+            expected_arch: expected,
             control_period_us: (plant.dt() * 1e6).round() as u32,
         };
         Self {

@@ -9,7 +9,7 @@ use pacoh_core::link::log::Transition;
 use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 use proptest::prelude::*;
 
-/// A small valid image (any architecture: the virtual MCU accepts every valid image).
+/// A small valid image of the car's dimensions (the session's virtual MCU accepts any architecture).
 fn image() -> Vec<u8> {
     use pacoh_core::{Activation, Arch, ImageContents, NormStats, Target};
     let arch = Arch {
@@ -47,9 +47,10 @@ struct Outcome {
 
 /// Flash, three episodes, pull everything: over a link with the given faults.
 fn session(corrupt: Vec<(usize, u8)>, lose: Vec<usize>) -> Result<Outcome, LinkError> {
-    let mcu = VirtualMcu::new(
+    let mcu = VirtualMcu::with_arch(
         by_name("car", Some("grippy-slick-0g-fast")).unwrap(),
         erased_flash(),
+        None,
     );
     let mut lb = Loopback::new(mcu);
     lb.corrupt = corrupt;

@@ -385,7 +385,11 @@ fn huge_sizes_are_refused_before_anything_is_allocated() {
         ("--horizon", "18446744073709551615", "horizon"),
         ("--population", "100000000", "population"),
         ("--seeds", "18446744073709551615", "seeds"),
-        ("--train-tasks", "18446744073709551615", "meta-training tasks"),
+        (
+            "--train-tasks",
+            "18446744073709551615",
+            "meta-training tasks",
+        ),
         ("--episodes", "1000", "episodes"),
         ("--meta-iterations", "0", "iterations"),
     ] {
@@ -394,7 +398,15 @@ fn huge_sizes_are_refused_before_anything_is_allocated() {
         assert!(e.contains(want), "{flag} {v}: {e}");
     }
     assert!(!dir.path().join("x").exists(), "nothing written");
-    let o = common::pacoh(&["meta-train", "--data", out, "--out", "p.pacoh", "--iterations", "0"]);
+    let o = common::pacoh(&[
+        "meta-train",
+        "--data",
+        out,
+        "--out",
+        "p.pacoh",
+        "--iterations",
+        "0",
+    ]);
     let e = common::one_error_line(&o);
     assert!(e.contains("iterations"), "{e}");
 }

@@ -509,6 +509,12 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         Ok(Response::Ack)
     }
 
+    /// Whether a model of `arch` maps this device's observation and action to its observation.
+    fn fits(&self, arch: &Arch) -> bool {
+        usize::from(arch.input_dim) == self.cfg.obs_dim + self.cfg.action_dim
+            && usize::from(arch.output_dim) == self.cfg.obs_dim
+    }
+
     fn flash_commit(&mut self) -> Result<Response, Refusal> {
         if self.episode.running {
             return Err(Refusal::Busy);
@@ -534,10 +540,16 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
             Some(arch) => ModelImage::parse_for(bytes, arch),
             None => ModelImage::parse(bytes),
         };
-        if let Err(e) = parsed {
+        // Whatever the build accepts, a model must map this car's observation and action to its observation.
+        let code = match &parsed {
+            Err(e) => Some(e.code()),
+            Ok(img) if !self.fits(img.arch()) => Some("arch-mismatch"),
+            Ok(_) => None,
+        };
+        if let Some(c) = code {
             self.flashing = None;
             let mut code = heapless::String::new();
-            let _ = code.push_str(e.code());
+            let _ = code.push_str(c);
             return Err(Refusal::ImageRejected { code });
         }
         let generation = self

@@ -10,7 +10,7 @@ use firmware_sim::oracle::run_episode;
 use firmware_sim::plant::{self, Plant};
 use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
 use pacoh_core::control::icem::{Icem, IcemConfig};
-use pacoh_core::device::presets::{CAR_PLAN_DIM, CarPlanner};
+use pacoh_core::device::presets::{CAR_PLAN_DIM, CarPlanner, PRESETS};
 use pacoh_core::link::client::Link;
 use pacoh_core::link::protocol::{PolicyKind, Request, Response};
 
@@ -54,8 +54,19 @@ pub fn for_agent(cfg: &ExperimentConfig, kind: AgentKind, task: &str) -> Result<
         }));
     }
     if e.via_firmware {
-        let mcu = VirtualMcu::new(plant::by_name(&e.env, Some(task))?, erased_flash())
-            .with_planner(cfg.planner)?;
+        // The car's firmware built for the experiment's networks (the config check allows the presets only).
+        let width = cfg.model.hidden.first().copied().unwrap_or(0);
+        let preset = PRESETS
+            .into_iter()
+            .find(|p| usize::from(p.width) == width)
+            .context("the car's firmware runs 2×32 or 2×64 ensembles")?;
+        let arch = preset.arch(cfg.model.activation.into());
+        let mcu = VirtualMcu::with_arch(
+            plant::by_name(&e.env, Some(task))?,
+            erased_flash(),
+            Some(arch),
+        )
+        .with_planner(cfg.planner)?;
         let mut link = Link::new(Loopback::new(mcu), 1);
         link.timeout = std::time::Duration::from_millis(50);
         return Ok(Box::new(Firmware {
