@@ -410,3 +410,42 @@ fn huge_sizes_are_refused_before_anything_is_allocated() {
     let e = common::one_error_line(&o);
     assert!(e.contains("iterations"), "{e}");
 }
+
+#[test]
+fn only_what_belongs_to_this_configuration_is_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    experiment(&a);
+    // An episodes.csv without its config.toml: whose episodes they are cannot be told.
+    let b = dir.path().join("b");
+    std::fs::create_dir_all(&b).unwrap();
+    std::fs::copy(a.join("episodes.csv"), b.join("episodes.csv")).unwrap();
+    let e =
+        run(Cli::try_parse_from(["pacoh", "experiment", "--out", b.to_str().unwrap()]).unwrap())
+            .unwrap_err();
+    assert!(
+        format!("{e:#}").contains("without its config.toml"),
+        "{e:#}"
+    );
+    // Priors of the same shape from another configuration (another number of meta-training steps).
+    let c = dir.path().join("c");
+    std::fs::create_dir_all(&c).unwrap();
+    std::fs::copy(a.join("priors-seed0.pacoh"), c.join("priors-seed0.pacoh")).unwrap();
+    let mut args = vec![
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "pacoh-rl",
+    ];
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    let at = args.iter().position(|a| *a == "--meta-iterations").unwrap();
+    args[at + 1] = "21";
+    args.extend(["--out", c.to_str().unwrap()]);
+    let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("not made by this configuration"),
+        "{e:#}"
+    );
+}

@@ -4,12 +4,15 @@
 
 use std::time::Instant;
 
+use std::path::{Path, PathBuf};
+
 use anyhow::{Context, Result, bail};
 use pacoh_learn::bayes::pacoh::Priors;
 use pacoh_learn::data::Dataset;
 use pacoh_learn::numerics::net::MlpShape;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
 
 use crate::config::{ExperimentConfig, ExperimentSection};
 use crate::seeds::Seeds;
@@ -54,14 +57,23 @@ pub fn priors_for(
     shape: &MlpShape,
     path: &std::path::Path,
 ) -> Result<Priors> {
-    if path.exists() {
-        let p = pacoh_learn::formats::model_file::load_priors(path)?;
-        if &p.shape == shape {
-            return Ok(p);
-        }
-    }
     let e = &cfg.experiment;
     let names = train_tasks(e, seed);
+    let source = sibling(path, ".source");
+    let fingerprint = fingerprint(cfg, seed, &names);
+    if path.exists() {
+        // Resume only priors proven to come from this configuration and seed.
+        let stored = std::fs::read_to_string(&source).unwrap_or_default();
+        let p = pacoh_learn::formats::model_file::load_priors(path)?;
+        if stored.trim() != fingerprint || &p.shape != shape {
+            bail!(
+                "{} was not made by this configuration and seed ({} missing or different); remove it or use another --out",
+                path.display(),
+                source.display()
+            );
+        }
+        return Ok(p);
+    }
     let plan = firmware_sim::collect::CollectPlan {
         plant: e.env.clone(),
         tasks: names.clone(),
@@ -113,5 +125,47 @@ pub fn priors_for(
         priors: p,
     };
     pacoh_learn::formats::model_file::save_priors(path, &priors)?;
+    pacoh_core::files::write_atomically(&source, format!("{fingerprint}\n").as_bytes())?;
     Ok(priors)
+}
+
+/// `path` with `suffix` after its file name.
+fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
+/// What the priors of `seed` are made from (the plant, the meta-training tasks and their data collection,
+/// the networks, PACOH-NN's settings, the seed), as a CRC-64 of its TOML: stored beside the priors, compared
+/// before they are reused.
+fn fingerprint(cfg: &ExperimentConfig, seed: u64, tasks: &[String]) -> String {
+    #[derive(Serialize)]
+    struct Source<'a> {
+        env: &'a str,
+        seed: u64,
+        tasks: &'a [String],
+        meta_episodes: u32,
+        meta_transitions: Option<u32>,
+        exploration_scale: f32,
+        model: &'a pacoh_learn::config::ModelConfig,
+        meta_train: &'a pacoh_learn::bayes::pacoh::MetaConfig,
+    }
+    let e = &cfg.experiment;
+    let text = toml::to_string(&Source {
+        env: &e.env,
+        seed,
+        tasks,
+        meta_episodes: e.meta_episodes,
+        meta_transitions: e.meta_transitions,
+        exploration_scale: e.exploration_scale,
+        model: &cfg.model,
+        meta_train: &cfg.meta_train,
+    })
+    .unwrap_or_default();
+    let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
+    format!("config-crc64 = \"{:016x}\"", crc.checksum(text.as_bytes()))
 }

@@ -98,6 +98,12 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
             );
         }
     }
+    if episodes_path.exists() && !config_path.exists() {
+        bail!(
+            "{} holds an episodes.csv without its config.toml: which configuration made those episodes cannot be told; use another --out",
+            a.out.display()
+        );
+    }
     let mut rows: Vec<Row> = Vec::new();
     if episodes_path.exists() {
         rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;

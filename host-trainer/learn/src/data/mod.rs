@@ -166,6 +166,8 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
     }
     let prefix = files.len() > 1;
     let mut out: Option<Dataset> = None;
+    // The same records in two files would count twice: refused, naming both files.
+    let mut seen: std::collections::HashMap<u64, (&PathBuf, String)> = Default::default();
     // The plant and control period of the first log: transitions of another plant or period are another
     // dynamics, never more data of the same task.
     let mut first_log: Option<(String, f32, &PathBuf)> = None;
@@ -190,6 +192,18 @@ pub fn read_paths(paths: &[PathBuf]) -> Result<Dataset> {
         } else {
             read_csv(f)?
         };
+        for task in &d.tasks {
+            let key = points_hash(task);
+            if let Some((f0, label0)) = seen.get(&key).filter(|(f0, _)| *f0 != f) {
+                bail!(
+                    "{} holds the same {} points as {} (task {label0}): remove one of the two files",
+                    f.display(),
+                    task.y.len() / d.output_names.len().max(1),
+                    f0.display()
+                );
+            }
+            seen.insert(key, (f, task.label.clone()));
+        }
         if let (true, Some(acc)) = (is_log, &mut out) {
             // Logs of the same task are more data of that task.
             acc.check_same_columns(&d, &f.display().to_string())?;
@@ -388,6 +402,17 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
         target,
         tasks,
     })
+}
+
+/// A hash of a task's points (inputs and outputs, bit for bit), to find the same data in two files.
+fn points_hash(t: &Task) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for v in t.x.iter().chain(&t.y) {
+        v.to_bits().hash(&mut h);
+    }
+    t.x.len().hash(&mut h);
+    h.finish()
 }
 
 /// Which columns are what: transitions if there is an `episode` column, regression otherwise. A model takes
@@ -688,7 +713,7 @@ mod tests {
         use pacoh_core::link::log::Transition;
         use pacoh_core::link::logfile::{LogHeader, write_log};
         let dir = tempfile::tempdir().unwrap();
-        let write = |name: &str, plant: &str, dt: f32| {
+        let write = |name: &str, plant: &str, dt: f32, shift: f32| {
             let header = LogHeader {
                 plant: plant.try_into().unwrap(),
                 task: "default".try_into().unwrap(),
@@ -701,9 +726,9 @@ mod tests {
                     let mut r = Transition::new(
                         k / 2,
                         k % 2,
-                        &[k as f32],
+                        &[k as f32 + shift],
                         &[0.5],
-                        &[k as f32 + 1.0],
+                        &[k as f32 + shift + 1.0],
                         k % 2 == 1,
                     )
                     .unwrap();
@@ -720,9 +745,9 @@ mod tests {
             .unwrap();
             path
         };
-        let a = write("a.pcohlog", "car", 1.0 / 30.0);
+        let a = write("a.pcohlog", "car", 1.0 / 30.0, 0.0);
         // The same 30 Hz written as the car does (`µs · 1e-6`, other bits): the same plant.
-        let b = write("b.pcohlog", "car", 33_333.0f32 * 1e-6);
+        let b = write("b.pcohlog", "car", 33_333.0f32 * 1e-6, 10.0);
         assert_ne!((1.0f32 / 30.0).to_bits(), (33_333.0f32 * 1e-6).to_bits());
         let d = read_paths(&[a.clone(), b]).unwrap();
         assert_eq!(d.tasks.len(), 1);
@@ -735,7 +760,7 @@ mod tests {
             ("c.pcohlog", "pendulum", 1.0 / 30.0),
             ("d.pcohlog", "car", 0.05),
         ] {
-            let other = write(name, plant, dt);
+            let other = write(name, plant, dt, 20.0);
             let e = read_paths(&[a.clone(), other]).unwrap_err();
             assert!(
                 format!("{e:#}").contains("logs of different plants or periods"),
@@ -792,5 +817,28 @@ mod tests {
         fit_normalization(&ok);
         let e = parse_csv(&wide(MAX_DIM + 1)).unwrap_err().to_string();
         assert!(e.contains("at most 64"), "{e}");
+    }
+
+    #[test]
+    fn the_same_records_in_two_files_are_refused() {
+        let dir = std::env::temp_dir().join(format!("pacoh-dup-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = "task,x,y\n0,1,2\n0,3,4\n";
+        std::fs::write(dir.join("a.csv"), text).unwrap();
+        std::fs::write(dir.join("b.csv"), text.replace("0,3,4", "0,3,5")).unwrap();
+        assert_eq!(
+            read_paths(std::slice::from_ref(&dir)).unwrap().tasks.len(),
+            2
+        );
+        std::fs::write(dir.join("c.csv"), text).unwrap();
+        let e = read_paths(std::slice::from_ref(&dir))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.csv") && e.contains("a.csv") && e.contains("same 2 points"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
