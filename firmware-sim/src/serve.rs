@@ -24,11 +24,18 @@ pub struct ServeOptions {
     pub max_clients: Option<usize>,
 }
 
-/// Binds `path` (removing a stale socket there, refusing any other file).
+/// Binds `path`: a stale socket there (nobody listening) is replaced; a live one (another simulated car,
+/// with its un-pulled log) and any other file are refused.
 pub fn bind(path: &Path) -> Result<UnixListener> {
     use std::os::unix::fs::FileTypeExt;
     if let Ok(meta) = std::fs::symlink_metadata(path) {
         if meta.file_type().is_socket() {
+            if std::os::unix::net::UnixStream::connect(path).is_ok() {
+                bail!(
+                    "a simulated car is already serving on {}; stop it first (or use another --port)",
+                    path.display()
+                );
+            }
             std::fs::remove_file(path)
                 .with_context(|| format!("cannot remove the stale socket {}", path.display()))?;
         } else {
@@ -114,4 +121,27 @@ fn session(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_live_socket_is_refused_and_a_stale_one_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let sock = dir.path().join("car.sock");
+        let live = bind(&sock).unwrap();
+        let e = bind(&sock).unwrap_err().to_string();
+        assert!(e.contains("already serving"), "{e}");
+        // The first server still owns its socket: a client reaches it.
+        assert!(std::os::unix::net::UnixStream::connect(&sock).is_ok());
+        drop(live);
+        // Nobody listens any more (the file stays behind): a new server may take it.
+        assert!(sock.exists());
+        let again = bind(&sock).unwrap();
+        drop(again);
+        std::fs::write(dir.path().join("file"), "x").unwrap();
+        assert!(bind(&dir.path().join("file")).is_err());
+    }
 }
