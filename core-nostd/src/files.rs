@@ -267,6 +267,16 @@ pub fn exit_quietly_on_broken_pipe() {
     }));
 }
 
+/// `value` as an error message quotes it: whole up to 40 characters, otherwise its start, an ellipsis and
+/// its length (a 10 MB field is not echoed back).
+pub fn shorten(value: &str) -> String {
+    const MAX: usize = 40;
+    match value.char_indices().nth(MAX) {
+        None => value.to_string(),
+        Some((at, _)) => format!("{}… ({} bytes)", &value[..at], value.len()),
+    }
+}
+
 /// The one line a usage error is reported as: the message before the usage block, joined, with a pointer
 /// to `--help`.
 pub fn usage_line(rendered: &str) -> String {
@@ -369,6 +379,17 @@ mod tests {
                 .contains("none")
         );
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn long_values_are_cut_short_values_kept() {
+        assert_eq!(shorten("1.5e3"), "1.5e3");
+        let long = "é".repeat(5_000_000);
+        let s = shorten(&long);
+        assert!(
+            s.chars().count() < 70 && s.ends_with("(10000000 bytes)"),
+            "{s}"
+        );
     }
 
     #[test]

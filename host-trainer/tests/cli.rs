@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 mod common;
-use common::{one_error_line, pacoh};
+use common::{ok, one_error_line, pacoh, s};
 
 fn dir() -> PathBuf {
     let d = std::env::temp_dir().join(format!("pacoh-cli-tests-{}", std::process::id()));
@@ -126,4 +126,54 @@ fn bad_options_leave_nothing_behind() {
     let o = pacoh(&["build-image", "--out", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(!out.exists());
+}
+
+#[test]
+fn inspect_and_predict_name_the_kind_of_file_they_were_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let logs = d.join("logs");
+    let plan = firmware_sim::collect::CollectPlan {
+        plant: "car".into(),
+        tasks: vec!["default".into()],
+        episodes: 1,
+        policy: pacoh_core::link::protocol::PolicyKind::Zero,
+        seed: 1,
+        max_steps: Some(10),
+        transitions: None,
+    };
+    firmware_sim::collect::collect(&plan, &logs).unwrap();
+    let log = logs.join("default.pcohlog");
+    let out = ok(&pacoh(&["inspect", s(&log)]));
+    assert!(
+        out.contains("transition log of plant car, task default, 10 records"),
+        "{out}"
+    );
+    let e = one_error_line(&pacoh(&["predict", s(&log), "--input", "0"]));
+    assert!(e.contains("is a transition log"), "{e}");
+    let post = d.join("post.pacoh");
+    let cfg = d.join("car.toml");
+    std::fs::write(&cfg, common::SMALL_CAR).unwrap();
+    ok(&pacoh(&[
+        "adapt",
+        "--data",
+        s(&logs),
+        "--out",
+        s(&post),
+        "--config",
+        s(&cfg),
+        "--iterations",
+        "2",
+    ]));
+    let e = one_error_line(&pacoh(&["predict", s(&post), "--input", "0"]));
+    assert!(
+        e.contains("is a posterior file") && e.contains("build-image --model"),
+        "{e}"
+    );
+    // A truncated log says so.
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = d.join("cut.pcohlog");
+    std::fs::write(&cut, &bytes[..bytes.len() - 5]).unwrap();
+    let e = one_error_line(&pacoh(&["inspect", s(&cut)]));
+    assert!(e.contains("truncated"), "{e}");
 }

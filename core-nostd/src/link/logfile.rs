@@ -200,8 +200,9 @@ mod io {
         }
         if reader.pending() > 0 {
             return Err(err(format!(
-                "{} bytes after the last entry",
-                reader.pending()
+                "truncated: the file ends inside entry {index} ({} bytes of it; the last complete entry is {})",
+                reader.pending(),
+                index.saturating_sub(1)
             )));
         }
         let header = header.ok_or_else(|| err("empty log file".into()))?;
@@ -267,9 +268,13 @@ mod tests {
         let (h, recs) = sample();
         let mut buf = Vec::new();
         write_log(&mut buf, &h, &recs).unwrap();
-        // Cut anywhere: an error, never a shorter dataset.
+        // Cut anywhere: an error, never a shorter dataset; cut inside a frame, it says so.
+        let ends: Vec<usize> = (0..buf.len()).filter(|&i| buf[i] == 0).collect();
         for cut in 0..buf.len() {
-            assert!(read_log(&mut &buf[..cut]).is_err(), "cut at {cut}");
+            let e = read_log(&mut &buf[..cut]).unwrap_err().to_string();
+            if cut > 8 && !ends.contains(&(cut - 1)) {
+                assert!(e.contains("truncated"), "cut at {cut}: {e}");
+            }
         }
         // Bytes after the end entry.
         let mut tail = buf.clone();

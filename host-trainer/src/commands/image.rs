@@ -10,6 +10,7 @@ use pacoh_core::device::presets::{PRESETS, Preset};
 use pacoh_core::image::format::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
 use serde_json::json;
 
+use pacoh_core::files::shorten;
 use pacoh_core::files::{read_file, write_atomically};
 use pacoh_learn::formats::{export, images, model_file};
 use pacoh_learn::numerics::net::ActivationName as ActivationArg;
@@ -191,8 +192,38 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let image = ModelImage::parse(&bytes)
-        .with_context(|| format!("{} is not a valid image", file.display()))?;
+    if bytes.starts_with(&pacoh_core::link::logfile::LOG_MAGIC) {
+        let log = pacoh_core::link::logfile::read_log(&mut &bytes[..])
+            .with_context(|| format!("{} is a damaged transition log", file.display()))?;
+        let h = &log.header;
+        let v = json!({
+            "kind": "transition log",
+            "plant": h.plant.as_str(),
+            "task": h.task.as_str(),
+            "obs_dim": h.obs_dim,
+            "action_dim": h.action_dim,
+            "dt": h.dt,
+            "records": log.records.len(),
+            "missing": log.missing,
+        });
+        if json {
+            println!("{}", serde_json::to_string_pretty(&v)?);
+        } else {
+            println!(
+                "{}: transition log of plant {}, task {}, {} records ({} missing), {} observations + {} actions at {} s",
+                file.display(),
+                h.plant,
+                h.task,
+                log.records.len(),
+                log.missing,
+                h.obs_dim,
+                h.action_dim,
+                h.dt
+            );
+        }
+        return Ok(());
+    }
+    let image = parse_image(file, &bytes)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&inspect_json(&image))?);
     } else {
@@ -201,12 +232,28 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     Ok(())
 }
 
+/// The model image in `bytes`, or an error that names what the file is instead.
+fn parse_image<'a>(file: &Path, bytes: &'a [u8]) -> Result<ModelImage<'a>> {
+    match model_file::file_kind(bytes) {
+        Some(kind) if kind != "model image" => bail!(
+            "{} is a {kind}, not a model image{}",
+            file.display(),
+            if kind.starts_with("posterior") {
+                format!(" (pacoh build-image --model {} makes one)", file.display())
+            } else {
+                String::new()
+            }
+        ),
+        _ => ModelImage::parse(bytes)
+            .with_context(|| format!("{} is not a valid image", file.display())),
+    }
+}
+
 /// Runs `pacoh predict`.
 pub fn predict(a: &PredictArgs) -> Result<()> {
     let (file, input, json) = (&a.file, &a.input, a.json);
     let bytes = read_file(file)?;
-    let image = ModelImage::parse(&bytes)
-        .with_context(|| format!("{} is not a valid image", file.display()))?;
+    let image = parse_image(file, &bytes)?;
     let x = parse_input(input)?;
     let p = images::predict(&image, &x)?;
     if json {
@@ -240,9 +287,9 @@ fn parse_input(s: &str) -> Result<Vec<f32>> {
             let v: f32 = t
                 .trim()
                 .parse()
-                .with_context(|| format!("--input: {t:?} is not a number"))?;
+                .with_context(|| format!("--input: {:?} is not a number", shorten(t)))?;
             if !v.is_finite() {
-                bail!("--input: {t:?} is not finite");
+                bail!("--input: {:?} is not finite", shorten(t));
             }
             Ok(v)
         })

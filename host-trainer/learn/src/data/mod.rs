@@ -36,6 +36,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use nalgebra::DMatrix;
+use pacoh_core::files::shorten;
 use pacoh_core::model::arch::MAX_DIM;
 use pacoh_core::{NormStats, Target};
 use rand::Rng;
@@ -348,7 +349,10 @@ pub fn parse_csv(text: &str) -> Result<Dataset> {
     };
     let header: Vec<&str> = header.split(',').map(str::trim).collect();
     let Some(task_col) = header.iter().position(|h| *h == "task") else {
-        bail!("no `task` column in the header {:?}", header.join(","));
+        bail!(
+            "no `task` column in the header {:?}",
+            shorten(&header.join(","))
+        );
     };
     let layout = layout_of(&header)?;
     let names = |cols: &[usize]| {
@@ -418,7 +422,7 @@ fn points_hash(t: &Task) -> u64 {
 /// Which columns are what: transitions if there is an `episode` column, regression otherwise. A model takes
 /// at most [`MAX_DIM`] inputs and outputs (the normalisation's and the image format's bound).
 fn layout_of(header: &[&str]) -> Result<Layout> {
-    let joined = || header.join(",");
+    let joined = || shorten(&header.join(","));
     if let Some(episode) = header.iter().position(|h| *h == "episode") {
         let (s, a, next) = (
             numbered(header, "s"),
@@ -481,16 +485,16 @@ fn push_row(
             format!(
                 "{}: column `{}`: `{}` is not a number",
                 at(),
-                header[i],
-                fields[i]
+                shorten(header[i]),
+                shorten(fields[i])
             )
         })?;
         if !v.is_finite() || !(v as f32).is_finite() {
             bail!(
                 "{}: column `{}`: {} is not a finite value",
                 at(),
-                header[i],
-                fields[i]
+                shorten(header[i]),
+                shorten(fields[i])
             );
         }
         Ok(v as f32)
@@ -514,7 +518,7 @@ fn push_row(
                 format!(
                     "{}: episode `{}` is not a non-negative integer",
                     at(),
-                    fields[*episode]
+                    shorten(fields[*episode])
                 )
             })?;
             for &i in s.iter().chain(a) {
@@ -841,4 +845,14 @@ mod tests {
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    #[test]
+    fn a_huge_bad_field_is_not_echoed_whole() {
+        let field = "a".repeat(10 << 20);
+        let e = parse_csv(&format!("task,x,y\n0,{field},2\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.len() < 200 && e.contains("not a number"), "{}", &e[..e.len().min(300)]);
+    }
+
 }

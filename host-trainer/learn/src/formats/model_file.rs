@@ -17,6 +17,24 @@ use crate::bayes::pacoh::Priors;
 use crate::policy::sac::Policy;
 use pacoh_core::files::write_atomically;
 
+/// What kind of product file `bytes` holds, by its magic: "priors file", "posterior file", "policy file",
+/// "transition log", "model image", or `None`.
+pub fn file_kind(bytes: &[u8]) -> Option<&'static str> {
+    [
+        (&PRIORS_MAGIC[..], "priors file (pacoh meta-train)"),
+        (&POSTERIOR_MAGIC[..], "posterior file (pacoh adapt)"),
+        (&POLICY_MAGIC[..], "policy file (pacoh train-policy)"),
+        (
+            &pacoh_core::link::logfile::LOG_MAGIC[..],
+            "transition log (pull-logs, collect)",
+        ),
+        (&pacoh_core::image::format::MAGIC[..], "model image"),
+    ]
+    .into_iter()
+    .find(|(m, _)| bytes.starts_with(m))
+    .map(|(_, k)| k)
+}
+
 /// Version of both file kinds written by this build.
 pub const FILE_VERSION: u16 = 1;
 /// Magic of a priors file.
