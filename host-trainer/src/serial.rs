@@ -330,7 +330,19 @@ pub fn pull_logs(a: &PullLogsArgs) -> Result<()> {
     write_log(&mut buf, &header, &pulled.records)?;
     pacoh_core::files::write_atomically(&a.out, &buf)?;
     if !a.keep {
-        link.release_logs(pulled.next_seq)?;
+        // The file is saved: a failure now loses nothing, and the user must know the records are still
+        // on the car.
+        link.release_logs(pulled.next_seq).with_context(|| {
+            format!(
+                "saved {} records ({}..{}) to {}, but could not free them on the car: they are still there \
+                 (pull again with --from {} or --keep)",
+                pulled.records.len(),
+                pulled.records[0].seq,
+                pulled.next_seq,
+                a.out.display(),
+                pulled.next_seq
+            )
+        })?;
     }
     let episodes: std::collections::BTreeSet<u32> =
         pulled.records.iter().map(|r| r.episode).collect();

@@ -177,3 +177,28 @@ fn inspect_and_predict_name_the_kind_of_file_they_were_given() {
     let e = one_error_line(&pacoh(&["inspect", s(&cut)]));
     assert!(e.contains("truncated"), "{e}");
 }
+
+#[test]
+fn a_port_that_never_answers_is_named_busy_or_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let sock = dir.path().join("busy.sock");
+    // Something holds the socket and reads every request, but the answers go elsewhere.
+    let listener = std::os::unix::net::UnixListener::bind(&sock).unwrap();
+    let holder = std::thread::spawn(move || {
+        let (mut c, _) = listener.accept().unwrap();
+        let mut sink = Vec::new();
+        let _ = std::io::Read::read_to_end(&mut c, &mut sink);
+    });
+    let o = pacoh(&[
+        "status",
+        "--port",
+        s(&sock),
+        "--timeout",
+        "0.05",
+        "--retries",
+        "1",
+    ]);
+    let e = one_error_line(&o);
+    assert!(e.contains("not one byte") && e.contains("busy"), "{e}");
+    holder.join().unwrap();
+}

@@ -32,6 +32,9 @@ pub enum LinkError {
     NoAnswer {
         /// Attempts made.
         attempts: u32,
+        /// Whether not one byte came back: nothing on the other end answers, or another program reads the
+        /// answers (the port is busy).
+        silent: bool,
     },
     /// The car refused the request.
     Refused(Refusal),
@@ -45,9 +48,15 @@ impl std::fmt::Display for LinkError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             LinkError::Io(e) => write!(f, "serial link: {e}"),
-            LinkError::NoAnswer { attempts } => {
-                write!(f, "no valid answer from the car after {attempts} attempts")
-            }
+            LinkError::NoAnswer {
+                attempts,
+                silent: false,
+            } => write!(f, "no valid answer from the car after {attempts} attempts"),
+            LinkError::NoAnswer { attempts, .. } => write!(
+                f,
+                "not one byte from the car after {attempts} attempts: it is off or on another port, or the \
+                 port is busy (another program, such as a second pacoh or a serial monitor, reads it)"
+            ),
             LinkError::Refused(r) => write!(f, "the car refused: {r}"),
             LinkError::Unexpected(r) => write!(f, "unexpected answer from the car: {r:?}"),
             LinkError::TooLong => f.write_str("request too long for one frame"),
@@ -70,6 +79,8 @@ pub struct LinkStats {
     pub resends: u32,
     /// Answers dropped because they did not decode.
     pub bad_frames: u32,
+    /// Bytes received.
+    pub bytes_received: u64,
 }
 
 /// Records pulled from the car.
@@ -156,6 +167,7 @@ impl<S: Read + Write> Link<S> {
             encode_frame(seq, req, &mut scratch, &mut wire[1..]).map_err(|_| LinkError::TooLong)?;
         let frame = &wire[..n + 1];
         let attempts = self.retries + 1;
+        let received = self.stats.bytes_received;
         for attempt in 0..attempts {
             if attempt > 0 {
                 self.stats.resends += 1;
@@ -166,7 +178,10 @@ impl<S: Read + Write> Link<S> {
                 return Ok(resp);
             }
         }
-        Err(LinkError::NoAnswer { attempts })
+        Err(LinkError::NoAnswer {
+            attempts,
+            silent: self.stats.bytes_received == received,
+        })
     }
 
     /// Waits for the answer to `seq`; `None` on timeout or a `BadFrame` answer (resend).
@@ -179,7 +194,10 @@ impl<S: Read + Write> Link<S> {
                     std::thread::sleep(Duration::from_millis(1));
                     continue;
                 }
-                Ok(n) => n,
+                Ok(n) => {
+                    self.stats.bytes_received += n as u64;
+                    n
+                }
                 Err(e)
                     if matches!(
                         e.kind(),

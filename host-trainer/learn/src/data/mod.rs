@@ -852,7 +852,10 @@ mod tests {
         let e = parse_csv(&format!("task,x,y\n0,{field},2\n"))
             .unwrap_err()
             .to_string();
-        assert!(e.len() < 200 && e.contains("not a number"), "{}", &e[..e.len().min(300)]);
+        assert!(
+            e.len() < 200 && e.contains("not a number"),
+            "{}",
+            &e[..e.len().min(300)]
+        );
     }
-
 }
