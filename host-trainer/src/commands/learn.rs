@@ -64,7 +64,7 @@ pub struct AdaptArgs {
     pub common: Common,
 }
 
-/// `pacoh eval`.
+/// `pacoh eval`. Memory: the data, plus the particles' predictions for 4 096 points at a time.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// Posterior file (from `pacoh adapt`).
@@ -296,6 +296,10 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
     json!({"rmse": m.rmse, "nll": m.nll, "calibration_error": m.calibration, "coverage": m.coverage})
 }
 
+/// Points predicted at a time by `pacoh eval`: its memory is the data (4 bytes per number, twice) plus
+/// the predictions of this many points (particles × points × outputs × 4 bytes).
+const EVAL_BATCH: usize = 4096;
+
 /// Runs `pacoh eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let outputs: Vec<&Path> = a.plot.as_deref().into_iter().collect();
@@ -317,8 +321,24 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             .flat_map(|t| t.y.iter().copied())
             .collect(),
     );
-    let pred = post.predict(&x);
-    let m = metrics::evaluate(&pred, &y);
+    // Batch by batch: the predictions of every particle for EVAL_BATCH points at a time.
+    let (di, d) = (post.shape.input_dim, post.shape.output_dim);
+    let mut sums = metrics::MetricsSum::default();
+    let mut lik_std = Vec::new();
+    for (xb, yb) in x.chunks(EVAL_BATCH * di).zip(y.chunks(EVAL_BATCH * d)) {
+        let pred = post.predict(xb);
+        sums.add(&pred, yb);
+        // the particles' learned likelihood std (data units, the same for every point), averaged over
+        // particles, per output
+        if lik_std.is_empty() {
+            lik_std = (0..d)
+                .map(|k| {
+                    pred.stds.iter().map(|s| f64::from(s[k])).sum::<f64>() / pred.stds.len() as f64
+                })
+                .collect();
+        }
+    }
+    let m = sums.finish();
     if let Some(path) = &a.plot {
         let all = data::Task {
             label: "all".into(),
@@ -340,11 +360,6 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         let title = format!("{} on {}{task}", name(&a.model), name(&a.data));
         pacoh_learn::report::predictions_svg(path, &post, &all, None, &title)?;
     }
-    // the particles' learned likelihood std (data units), averaged over particles, per output
-    let d = post.shape.output_dim;
-    let lik_std: Vec<f64> = (0..d)
-        .map(|k| pred.stds.iter().map(|s| f64::from(s[k])).sum::<f64>() / pred.stds.len() as f64)
-        .collect();
     if a.json {
         let mut v = metrics_json(&m);
         v["points"] = json!(data.n_points());

@@ -42,63 +42,95 @@ pub fn normal_cdf(z: f64) -> f64 {
 }
 
 /// The metrics of predictions `pred` against targets `y` (`n × output_dim`, row-major).
-#[allow(clippy::needless_range_loop)] // particles index several parallel arrays
 pub fn evaluate(pred: &ParticlePredictions, y: &[f32]) -> Metrics {
-    let np = pred.means.len();
-    let d = pred.means[0].nrows();
-    let n = pred.means[0].ncols();
-    assert_eq!(y.len(), n * d, "metrics: target count");
-    let levels = levels();
-    let mut sq = 0.0;
-    let mut nll = 0.0;
-    let mut below = vec![vec![0usize; levels.len()]; d];
-    let mut comp = vec![0.0f64; np];
-    for i in 0..n {
-        comp.fill(0.0);
-        for dd in 0..d {
-            let t = f64::from(y[i * d + dd]);
-            let mut mean = 0.0;
-            let mut cdf = 0.0;
-            for p in 0..np {
-                let mu = f64::from(pred.means[p][(dd, i)]);
-                let sd = f64::from(pred.stds[p][dd]);
-                mean += mu;
-                let z = (t - mu) / sd;
-                cdf += normal_cdf(z);
-                comp[p] += -0.5 * z * z - sd.ln() - crate::numerics::density::LN_SQRT_2PI;
-            }
-            mean /= np as f64;
-            cdf /= np as f64;
-            sq += (t - mean) * (t - mean);
-            for (b, &q) in below[dd].iter_mut().zip(&levels) {
-                if cdf <= q {
-                    *b += 1;
+    let mut acc = MetricsSum::default();
+    acc.add(pred, y);
+    acc.finish()
+}
+
+/// The sums behind [`Metrics`], added batch by batch of points (the same numbers as one [`evaluate`] of all
+/// of them): evaluating a large file needs the predictions of one batch at a time, not of every point.
+#[derive(Clone, Debug, Default)]
+pub struct MetricsSum {
+    sq: f64,
+    nll: f64,
+    /// Per output, per level: targets whose predictive CDF value is at most the level.
+    below: Vec<[usize; LEVELS]>,
+    n: usize,
+}
+
+impl MetricsSum {
+    /// Adds the predictions `pred` of a batch of points and their targets `y` (`n × output_dim`).
+    pub fn add(&mut self, pred: &ParticlePredictions, y: &[f32]) {
+        let np = pred.means.len();
+        let d = pred.means[0].nrows();
+        let n = pred.means[0].ncols();
+        assert_eq!(y.len(), n * d, "metrics: target count");
+        if self.below.is_empty() {
+            self.below = vec![[0; LEVELS]; d];
+        }
+        assert_eq!(self.below.len(), d, "metrics: output count");
+        let levels = levels();
+        let mut comp = vec![0.0f64; np];
+        for i in 0..n {
+            comp.fill(0.0);
+            for dd in 0..d {
+                let t = f64::from(y[i * d + dd]);
+                let mut mean = 0.0;
+                let mut cdf = 0.0;
+                for (p, c) in comp.iter_mut().enumerate() {
+                    let mu = f64::from(pred.means[p][(dd, i)]);
+                    let sd = f64::from(pred.stds[p][dd]);
+                    mean += mu;
+                    let z = (t - mu) / sd;
+                    cdf += normal_cdf(z);
+                    *c += -0.5 * z * z - sd.ln() - crate::numerics::density::LN_SQRT_2PI;
+                }
+                mean /= np as f64;
+                cdf /= np as f64;
+                self.sq += (t - mean) * (t - mean);
+                for (b, &q) in self.below[dd].iter_mut().zip(&levels) {
+                    if cdf <= q {
+                        *b += 1;
+                    }
                 }
             }
+            let mx = comp.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let lse = mx + comp.iter().map(|c| (c - mx).exp()).sum::<f64>().ln();
+            self.nll -= lse - (np as f64).ln();
         }
-        let mx = comp.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let lse = mx + comp.iter().map(|c| (c - mx).exp()).sum::<f64>().ln();
-        nll -= lse - (np as f64).ln();
+        self.n += n;
     }
-    let calibration = below
-        .iter()
-        .map(|b| {
-            b.iter()
-                .zip(&levels)
-                .map(|(&c, &q)| (c as f64 / n as f64 - q).abs())
+
+    /// The metrics of every point added.
+    pub fn finish(&self) -> Metrics {
+        let (n, d) = (self.n, self.below.len());
+        let levels = levels();
+        let calibration = self
+            .below
+            .iter()
+            .map(|b| {
+                b.iter()
+                    .zip(&levels)
+                    .map(|(&c, &q)| (c as f64 / n as f64 - q).abs())
+                    .sum::<f64>()
+                    / levels.len() as f64
+            })
+            .sum::<f64>()
+            / d as f64;
+        let coverage: [f64; LEVELS] = std::array::from_fn(|i| {
+            self.below
+                .iter()
+                .map(|b| b[i] as f64 / n as f64)
                 .sum::<f64>()
-                / levels.len() as f64
-        })
-        .sum::<f64>()
-        / d as f64;
-    let coverage: [f64; LEVELS] = std::array::from_fn(|i| {
-        below.iter().map(|b| b[i] as f64 / n as f64).sum::<f64>() / d as f64
-    });
-    Metrics {
-        coverage,
-        rmse: (sq / (n * d) as f64).sqrt(),
-        nll: nll / n as f64,
-        calibration,
+                / d as f64
+        });
+        Metrics {
+            coverage,
+            rmse: (self.sq / (n * d) as f64).sqrt(),
+            nll: self.nll / n as f64,
+            calibration,
+        }
     }
 }
 
@@ -207,5 +239,42 @@ mod tests {
         let m = evaluate(&pred, &[0.3]);
         assert!((m.nll - want).abs() < 1e-6, "{} vs {want}", m.nll);
         assert!((m.rmse - 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn metrics_summed_batch_by_batch_equal_those_of_all_points_at_once() {
+        use nalgebra::DMatrix;
+        let (np, d, n) = (3, 2, 37);
+        let mut rng = 7u64;
+        let mut u = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (rng >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        let means: Vec<DMatrix<f32>> = (0..np)
+            .map(|_| DMatrix::from_fn(d, n, |_, _| u()))
+            .collect();
+        let stds: Vec<Vec<f32>> = (0..np)
+            .map(|_| (0..d).map(|_| 0.3 + u().abs()).collect())
+            .collect();
+        let y: Vec<f32> = (0..n * d).map(|_| u()).collect();
+        let all = ParticlePredictions {
+            means: means.clone(),
+            stds: stds.clone(),
+        };
+        let whole = evaluate(&all, &y);
+        let mut sums = MetricsSum::default();
+        for (start, len) in [(0, 10), (10, 1), (11, 26)] {
+            let part = ParticlePredictions {
+                means: means
+                    .iter()
+                    .map(|m| m.columns(start, len).into_owned())
+                    .collect(),
+                stds: stds.clone(),
+            };
+            sums.add(&part, &y[start * d..(start + len) * d]);
+        }
+        assert_eq!(sums.finish(), whole);
     }
 }
