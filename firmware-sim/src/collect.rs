@@ -44,6 +44,44 @@ pub struct CollectPlan {
 /// once would otherwise never get there).
 pub const MAX_EPISODES_FOR_TRANSITIONS: u32 = 100_000;
 
+/// At most this many tasks in one collection.
+pub const MAX_TASKS: usize = 10_000;
+/// At most this many episodes per task.
+pub const MAX_EPISODES: u32 = 100_000;
+/// At most this many steps per episode.
+pub const MAX_STEPS: u32 = 1_000_000;
+/// At most this many transitions per task.
+pub const MAX_TRANSITIONS: u32 = 10_000_000;
+
+impl CollectPlan {
+    /// Checks the counts against their bounds ([`MAX_TASKS`], [`MAX_EPISODES`], [`MAX_STEPS`],
+    /// [`MAX_TRANSITIONS`]; none of them 0) before anything runs.
+    pub fn check(&self) -> Result<()> {
+        check_tasks(self.tasks.len())?;
+        if self.episodes == 0 || self.episodes > MAX_EPISODES {
+            bail!(
+                "episodes per task must be between 1 and {MAX_EPISODES}, got {}",
+                self.episodes
+            );
+        }
+        if let Some(m) = self.max_steps.filter(|&m| m == 0 || m > MAX_STEPS) {
+            bail!("the step limit must be between 1 and {MAX_STEPS}, got {m}");
+        }
+        if let Some(n) = self.transitions.filter(|&n| n == 0 || n > MAX_TRANSITIONS) {
+            bail!("transitions per task must be between 1 and {MAX_TRANSITIONS}, got {n}");
+        }
+        Ok(())
+    }
+}
+
+/// Refuses a task count outside 1..=[`MAX_TASKS`].
+pub fn check_tasks(n: usize) -> Result<()> {
+    if n == 0 || n > MAX_TASKS {
+        bail!("a collection takes between 1 and {MAX_TASKS} tasks, got {n}");
+    }
+    Ok(())
+}
+
 /// `n` random task names drawn from `seed` (`random-<u32>` each).
 pub fn random_task_names(n: usize, seed: u64) -> Vec<String> {
     let mut r = SplitMix64::new(seed ^ 0x7A5C_0FF3);
@@ -136,6 +174,7 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
 
 /// Runs the whole plan into `out`; returns the log files written.
 pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
+    plan.check()?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut written = Vec::new();
     let mut csv = String::from("plant,task,episode,seed,steps,return,terminated\n");

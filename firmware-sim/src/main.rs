@@ -284,7 +284,10 @@ fn collect(a: CollectArgs) -> Result<()> {
         force,
     } = a;
     let tasks = match random_tasks {
-        Some(n) => random_task_names(n, seed),
+        Some(n) => {
+            firmware_sim::collect::check_tasks(n)?;
+            random_task_names(n, seed)
+        }
         None if setting.is_empty() => {
             bail!("name the tasks: --setting NAME[,NAME...] or --random-tasks N")
         }
@@ -318,6 +321,7 @@ fn collect(a: CollectArgs) -> Result<()> {
         max_steps,
         transitions,
     };
+    plan.check()?;
     let files = firmware_sim::collect::collect(&plan, &out)?;
     println!("wrote {} log files to {}", files.len(), out.display());
     Ok(())

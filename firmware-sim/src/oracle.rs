@@ -98,6 +98,9 @@ pub fn planner(
         .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+/// At most this many episodes in one [`oracle_episodes`] call.
+pub const MAX_ORACLE_EPISODES: usize = 10_000;
+
 /// Runs `episodes` oracle episodes (iCEM on a copy of the true plant); returns their outcomes.
 pub fn oracle_episodes(
     plant: &mut dyn Plant,
@@ -105,6 +108,9 @@ pub fn oracle_episodes(
     episodes: usize,
     seed: u64,
 ) -> Result<Vec<EpisodeResult>> {
+    if episodes > MAX_ORACLE_EPISODES {
+        bail!("at most {MAX_ORACLE_EPISODES} oracle episodes, got {episodes}");
+    }
     let (da, ds) = (plant.action_dim(), plant.obs_dim());
     if ds > pacoh_core::control::MAX_OBS {
         bail!("observation too long for the planner");

@@ -65,6 +65,9 @@ pub const MAX_PLAN_DIM: usize = 16;
 /// low enough that the storage of the longest horizon and the most dimensions stays near half a GB.
 pub const MAX_POPULATION: usize = 1 << 16;
 
+/// Most iterations per control step.
+pub const MAX_ITERATIONS: usize = 100;
+
 /// Longest horizon.
 pub const MAX_HORIZON: usize = 128;
 /// Most elites.
@@ -98,7 +101,8 @@ pub struct IcemConfig {
 impl IcemConfig {
     /// Checks the configuration for `dim` planned dimensions, before any storage is allocated: horizon
     /// 1..=[`MAX_HORIZON`], 1..=[`MAX_ELITES`] elites, a population of at least twice the elites and at most
-    /// [`MAX_POPULATION`], at least one iteration, 1..=[`MAX_PLAN_DIM`] dimensions, and the rates in range.
+    /// [`MAX_POPULATION`], 1..=[`MAX_ITERATIONS`] iterations, 1..=[`MAX_PLAN_DIM`] dimensions, and the rates
+    /// in range.
     pub fn check(&self, dim: usize) -> Result<(), IcemError> {
         if self.horizon == 0 || self.horizon > MAX_HORIZON {
             return Err(IcemError::Horizon);
@@ -111,6 +115,7 @@ impl IcemConfig {
             || self.population < 2 * self.elites
             || self.population > MAX_POPULATION
             || self.iterations == 0
+            || self.iterations > MAX_ITERATIONS
         {
             return Err(IcemError::Population);
         }
@@ -169,7 +174,7 @@ impl core::fmt::Display for IcemError {
             IcemError::Horizon => "iCEM horizon must be between 1 and 128",
             IcemError::Bounds => "iCEM action bounds must have 1 to 16 dimensions with low < high",
             IcemError::Population => {
-                "iCEM needs 1 ≤ elites ≤ 64, 2·elites ≤ population ≤ 65536 and iterations ≥ 1"
+                "iCEM needs 1 ≤ elites ≤ 64, 2·elites ≤ population ≤ 65536 and 1 ≤ iterations ≤ 100"
             }
             IcemError::Setting => {
                 "iCEM decay must be ≥ 1, alpha and keep fraction in [0, 1], init std > 0"

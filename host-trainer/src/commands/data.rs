@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Subcommand;
 
 use pacoh_learn::data::sinusoid::{self, SinusoidSpec};
@@ -62,17 +62,7 @@ pub fn gen_data(g: &GenData) -> Result<()> {
                 context_points: *context_points,
                 query_points: *query_points,
             };
-            if [
-                spec.train_tasks,
-                spec.train_points,
-                spec.test_tasks,
-                spec.context_points,
-                spec.query_points,
-            ]
-            .contains(&0)
-            {
-                bail!("every task and point count must be at least 1");
-            }
+            spec.check()?;
             let files = sinusoid::generate(out, &spec, *seed)?;
             println!("wrote {} in {}", files.join(", "), out.display());
             Ok(())

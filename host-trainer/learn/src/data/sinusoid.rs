@@ -5,7 +5,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, Uniform};
@@ -108,6 +108,38 @@ fn params_csv(tasks: &[SinusoidTask]) -> String {
     s
 }
 
+/// At most this many points in one generated file (about 4 GB of CSV).
+pub const MAX_POINTS: usize = 100_000_000;
+
+impl SinusoidSpec {
+    /// Checks the counts before anything is drawn: every count at least 1, every file at most
+    /// [`MAX_POINTS`] points.
+    pub fn check(&self) -> Result<()> {
+        let counts = [
+            self.train_tasks,
+            self.train_points,
+            self.test_tasks,
+            self.context_points,
+            self.query_points,
+        ];
+        if counts.contains(&0) {
+            bail!("every task and point count must be at least 1");
+        }
+        for (tasks, points, what) in [
+            (self.train_tasks, self.train_points, "meta-training"),
+            (self.test_tasks, self.context_points, "context"),
+            (self.test_tasks, self.query_points, "query"),
+        ] {
+            if tasks.checked_mul(points).is_none_or(|n| n > MAX_POINTS) {
+                bail!(
+                    "{tasks} tasks × {points} {what} points: at most {MAX_POINTS} points per file"
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The files [`generate`] writes.
 pub const FILES: [&str; 5] = [
     "meta_train.csv",
@@ -121,6 +153,7 @@ pub const FILES: [&str; 5] = [
 /// (`task_params_meta_train.csv`, `task_params_meta_test.csv`) into `dir` (created if needed); returns the
 /// files written. The same seed gives the same files.
 pub fn generate(dir: &Path, spec: &SinusoidSpec, seed: u64) -> Result<Vec<String>> {
+    spec.check()?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let train: Vec<SinusoidTask> = (0..spec.train_tasks)

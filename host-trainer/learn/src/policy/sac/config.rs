@@ -145,9 +145,7 @@ impl SacConfig {
             bail!("sac.tau must lie in (0, 1], got {}", self.tau);
         }
         check_count(self.batch_size, "batch_size")?;
-        if self.gradient_steps == 0 {
-            bail!("sac.gradient_steps must be at least 1");
-        }
+        crate::util::check::steps(self.gradient_steps, "sac.gradient_steps")?;
         check_count(self.rollouts, "rollouts")?;
         check_count(self.rollout_len, "rollout_len")?;
         check_count(self.rollout_every, "rollout_every")?;
