@@ -286,8 +286,16 @@ pub struct Loopback {
     pub corrupt: Vec<(usize, u8)>,
     /// Fault injection: writes (requests) lost on the way to the MCU, by index among all writes.
     pub lose_writes: Vec<usize>,
+    /// Fault injection: answer bytes sent twice, by index among all answer bytes.
+    pub duplicate: Vec<usize>,
+    /// Fault injection: reads that find nothing although answers are pending (a slow link), by index
+    /// among all reads.
+    pub delay_reads: Vec<usize>,
+    /// Fault injection: the link is cut for good after this many writes (later writes and reads fail).
+    pub cut_after_writes: Option<usize>,
     sent: usize,
     writes: usize,
+    reads: usize,
 }
 
 impl Loopback {
@@ -298,14 +306,28 @@ impl Loopback {
             pending: VecDeque::new(),
             corrupt: Vec::new(),
             lose_writes: Vec::new(),
+            duplicate: Vec::new(),
+            delay_reads: Vec::new(),
+            cut_after_writes: None,
             sent: 0,
             writes: 0,
+            reads: 0,
         }
+    }
+}
+
+impl Loopback {
+    /// Counts bytes, writes and reads from here on, for the fault indices set after this call.
+    pub fn restart_counts(&mut self) {
+        (self.sent, self.writes, self.reads) = (0, 0, 0);
     }
 }
 
 impl Write for Loopback {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.cut_after_writes.is_some_and(|n| self.writes >= n) {
+            return Err(std::io::ErrorKind::BrokenPipe.into());
+        }
         self.writes += 1;
         if self.lose_writes.contains(&(self.writes - 1)) {
             return Ok(buf.len());
@@ -322,6 +344,9 @@ impl Write for Loopback {
                 .filter(|(i, _)| *i == self.sent)
                 .fold(0u8, |m, (_, x)| m | x);
             self.pending.push_back(b ^ mask);
+            if self.duplicate.contains(&self.sent) {
+                self.pending.push_back(b ^ mask);
+            }
             self.sent += 1;
         }
         Ok(buf.len())
@@ -334,7 +359,11 @@ impl Write for Loopback {
 
 impl Read for Loopback {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.pending.is_empty() {
+        if self.cut_after_writes.is_some_and(|n| self.writes >= n) && self.pending.is_empty() {
+            return Err(std::io::ErrorKind::BrokenPipe.into());
+        }
+        self.reads += 1;
+        if self.pending.is_empty() || self.delay_reads.contains(&(self.reads - 1)) {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::WouldBlock,
                 "no answer pending",

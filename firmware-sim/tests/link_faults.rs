@@ -129,3 +129,103 @@ proptest! {
         }
     }
 }
+
+/// A second image, other weights: the one the faulty session flashes over the first.
+fn image_b() -> Vec<u8> {
+    let mut a = image();
+    // Flip the first weight's sign bit and recompute the CRC: a valid image of other weights.
+    let img = pacoh_core::ModelImage::parse(&a).unwrap();
+    let at = img.payload_offset() + 3;
+    a[at] ^= 0x80;
+    let n = a.len();
+    let crc = pacoh_core::image::format::IMAGE_CRC.checksum(&a[..n - 4]);
+    a[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    a
+}
+
+/// The faults of one session.
+#[derive(Clone, Debug)]
+struct Faults {
+    corrupt: Vec<(usize, u8)>,
+    lose: Vec<usize>,
+    duplicate: Vec<usize>,
+    delay: Vec<usize>,
+    cut: Option<usize>,
+}
+
+/// Image A flashed over a clean link; then, over a link with `faults`, image B flashed, two episodes, all
+/// records pulled. Returns the CRCs of A and B, the active image's afterwards, the outcome of the faulty
+/// part (the records pulled) and the car's log.
+fn flash_over(
+    faults: Faults,
+) -> (
+    u32,
+    u32,
+    Option<u32>,
+    Result<Vec<Transition>, LinkError>,
+    Vec<Transition>,
+) {
+    let mcu = VirtualMcu::with_arch(
+        by_name("car", Some("default")).unwrap(),
+        erased_flash(),
+        None,
+    );
+    let mut link = Link::new(Loopback::new(mcu), 7);
+    link.timeout = std::time::Duration::from_millis(1);
+    link.retries = 6;
+    let (a, b) = (image(), image_b());
+    link.flash(&a, |_, _| {}).unwrap();
+    let crc = |img: &[u8]| pacoh_core::ModelImage::parse(img).unwrap().crc();
+    let lb = link.stream_mut();
+    lb.restart_counts();
+    lb.corrupt = faults.corrupt;
+    lb.lose_writes = faults.lose;
+    lb.duplicate = faults.duplicate;
+    lb.delay_reads = faults.delay;
+    lb.cut_after_writes = faults.cut;
+    let outcome = (|| {
+        link.flash(&b, |_, _| {})?;
+        for seed in 0..2 {
+            let r = link.request(&Request::StartEpisode {
+                policy: PolicyKind::Zero,
+                seed,
+                max_steps: 20,
+            })?;
+            assert!(matches!(r, Response::Ack | Response::Refused(_)), "{r:?}");
+        }
+        Ok(link.pull_logs(0)?.records)
+    })();
+    let mcu = &link.stream_mut().mcu;
+    let active = mcu.device().active_image().map(|i| i.crc());
+    let log = mcu.device().log().since(0).cloned().collect();
+    (crc(&a), crc(&b), active, outcome, log)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn a_cut_slow_duplicating_or_corrupting_link_never_activates_a_partial_image_nor_loses_records(
+        corrupt in proptest::collection::vec((0usize..3000, 1u8..=255), 0..6),
+        lose in proptest::collection::vec(0usize..40, 0..4),
+        duplicate in proptest::collection::vec(0usize..3000, 0..6),
+        delay in proptest::collection::vec(0usize..400, 0..20),
+        cut in proptest::option::weighted(0.3, 0usize..40),
+    ) {
+        let (a, b, active, outcome, log) =
+            flash_over(Faults { corrupt, lose, duplicate, delay, cut });
+        // The car runs a committed image: the old one or the new one, never anything in between.
+        prop_assert!(active == Some(a) || active == Some(b), "active {active:?}");
+        match outcome {
+            Ok(records) => {
+                prop_assert_eq!(active, Some(b));
+                // Every record the car holds, once each, in order.
+                prop_assert_eq!(&records, &log);
+                prop_assert!(records.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+            }
+            // Giving up (a cut link, too many faults in a row) is allowed; wrong data is not.
+            Err(LinkError::NoAnswer { .. } | LinkError::Io(_)) => {}
+            Err(e) => prop_assert!(false, "unexpected error {e}"),
+        }
+    }
+}

@@ -179,3 +179,84 @@ fn collected_logs_are_a_meta_training_dataset() {
     .unwrap();
     assert!(priors.exists());
 }
+
+/// A proxy on `front` to the car on `back` that cuts the connection when the host asks the car to release
+/// its log (after the host has written the pulled records to its file).
+fn cut_at_release(front: &Path, back: &Path) -> std::thread::JoinHandle<()> {
+    use std::io::{Read, Write};
+    use std::os::unix::net::{UnixListener, UnixStream};
+    let listener = UnixListener::bind(front).unwrap();
+    let back = back.to_path_buf();
+    std::thread::spawn(move || {
+        let (mut client, _) = listener.accept().unwrap();
+        let mut car = UnixStream::connect(&back).unwrap();
+        client
+            .set_read_timeout(Some(std::time::Duration::from_millis(5)))
+            .unwrap();
+        car.set_read_timeout(Some(std::time::Duration::from_millis(5)))
+            .unwrap();
+        let mut frames = pacoh_core::link::protocol::FrameReader::new();
+        let mut buf = [0u8; 4096];
+        loop {
+            if let Ok(n) = client.read(&mut buf) {
+                if n == 0 {
+                    return;
+                }
+                for &b in &buf[..n] {
+                    if let Some(Ok(frame)) = frames.push(b)
+                        && let Ok((_, Request::ReleaseLogs { .. })) =
+                            pacoh_core::link::protocol::decode_frame::<Request>(frame)
+                    {
+                        // The link drops: neither side hears from the other again.
+                        return;
+                    }
+                }
+                car.write_all(&buf[..n]).unwrap();
+            }
+            if let Ok(n) = car.read(&mut buf)
+                && n > 0
+            {
+                let _ = client.write_all(&buf[..n]);
+            }
+        }
+    })
+}
+
+#[test]
+fn a_pull_whose_link_drops_after_the_file_is_written_says_what_it_saved() {
+    let dir = tempfile::tempdir().unwrap();
+    let sock = dir.path().join("car.sock");
+    let (stop, server) = serve_car(&sock, "default");
+    let port = sock.to_str().unwrap();
+    pacoh(&["episode", "--port", port, "--seed", "1"]).unwrap();
+    let proxy = dir.path().join("proxy.sock");
+    let cutter = cut_at_release(&proxy, &sock);
+    let out = dir.path().join("default.pcohlog");
+    let e = pacoh(&[
+        "pull-logs",
+        "--port",
+        proxy.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--timeout",
+        "0.05",
+        "--retries",
+        "1",
+    ])
+    .unwrap_err();
+    cutter.join().unwrap();
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains("saved") && msg.contains("still there"),
+        "{msg}"
+    );
+    // The file holds every record, and the car still holds them too.
+    let saved = pacoh_learn::data::read_paths(std::slice::from_ref(&out)).unwrap();
+    let mut link = Link::new(open_port(&sock).unwrap(), 9);
+    let st = link.status().unwrap();
+    assert_eq!(st.log_oldest, 0, "nothing was released");
+    assert_eq!(saved.n_points(), (st.log_next - st.log_oldest) as usize);
+    stop.store(true, Ordering::Relaxed);
+    drop(link);
+    server.join().unwrap();
+}
