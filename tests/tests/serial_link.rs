@@ -205,7 +205,7 @@ fn cut_at_release(front: &Path, back: &Path) -> std::thread::JoinHandle<()> {
                 for &b in &buf[..n] {
                     if let Some(Ok(frame)) = frames.push(b)
                         && let Ok((_, Request::ReleaseLogs { .. })) =
-                            pacoh_core::link::protocol::decode_frame::<Request>(frame)
+                            pacoh_core::link::protocol::decode_frame::<Request<'_>>(frame)
                     {
                         // The link drops: neither side hears from the other again.
                         return;
