@@ -153,18 +153,20 @@ struct Faults {
     cut: Option<usize>,
 }
 
-/// Image A flashed over a clean link; then, over a link with `faults`, image B flashed, two episodes, all
-/// records pulled. Returns the CRCs of A and B, the active image's afterwards, the outcome of the faulty
-/// part (the records pulled) and the car's log.
-fn flash_over(
-    faults: Faults,
-) -> (
+/// What [`flash_over`] finds: the CRCs of images A and B, the active image's, the faulty part's outcome
+/// (the records pulled), and the car's log.
+type Flashed = (
     u32,
     u32,
     Option<u32>,
     Result<Vec<Transition>, LinkError>,
     Vec<Transition>,
-) {
+);
+
+/// Image A flashed over a clean link; then, over a link with `faults`, image B flashed, two episodes, all
+/// records pulled. Returns the CRCs of A and B, the active image's afterwards, the outcome of the faulty
+/// part (the records pulled) and the car's log.
+fn flash_over(faults: Faults) -> Flashed {
     let mcu = VirtualMcu::with_arch(
         by_name("car", Some("default")).unwrap(),
         erased_flash(),
