@@ -224,6 +224,17 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomically_with(path, |w| w.write_all(bytes))
 }
 
+/// `path` with `suffix` appended to its file name (`priors.pacoh` → `priors.pacoh.config.toml`): where a
+/// result's companions (its resolved configuration, its source, its checkpoints) go.
+pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
 /// Reads a whole file, naming the path in the error.
 pub fn read_file(path: &Path) -> io::Result<Vec<u8>> {
     std::fs::read(path)

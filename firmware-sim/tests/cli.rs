@@ -49,13 +49,10 @@ fn collect_never_overwrites_a_collection_silently() {
 
 #[test]
 fn a_closed_standard_output_ends_the_program_quietly_and_usage_errors_are_one_line() {
-    let (reader, writer) = std::io::pipe().unwrap();
-    drop(reader);
-    let o = Command::new(env!("CARGO_BIN_EXE_firmware-sim"))
-        .arg("plants")
-        .stdout(writer)
-        .output()
-        .unwrap();
+    let o = pacoh_tests::hostile::run_with_closed_stdout(
+        std::path::Path::new(env!("CARGO_BIN_EXE_firmware-sim")),
+        &["plants"],
+    );
     assert_eq!(o.status.code(), Some(141), "{o:?}");
     assert!(
         o.stderr.is_empty(),

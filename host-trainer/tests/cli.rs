@@ -133,17 +133,7 @@ fn inspect_and_predict_name_the_kind_of_file_they_were_given() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let logs = d.join("logs");
-    let plan = firmware_sim::collect::CollectPlan {
-        plant: "car".into(),
-        tasks: vec!["default".into()],
-        episodes: 1,
-        policy: pacoh_core::link::protocol::PolicyKind::Zero,
-        seed: 1,
-        max_steps: Some(10),
-        transitions: None,
-    };
-    firmware_sim::collect::collect(&plan, &logs).unwrap();
-    let log = logs.join("default.pcohlog");
+    let log = common::zero_car_log(&logs, 10);
     let out = ok(&pacoh(&["inspect", s(&log)]));
     assert!(
         out.contains("transition log of plant car, task default, 10 records"),

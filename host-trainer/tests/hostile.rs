@@ -15,18 +15,7 @@ fn workdir(dir: &Path) -> Workdir {
     let car_toml = dir.join("car.toml");
     std::fs::write(&car_toml, common::SMALL_CAR).unwrap();
     let data = dir.join("data");
-    ok(&pacoh(&[
-        "gen-data",
-        "sinusoid",
-        "--out",
-        s(&data),
-        "--train-tasks",
-        "3",
-        "--test-tasks",
-        "2",
-        "--query-points",
-        "10",
-    ]));
+    common::sinusoid_data(&data, "3", "2");
     let priors = dir.join("priors.pacoh");
     ok(&pacoh(&[
         "meta-train",
@@ -57,16 +46,7 @@ fn workdir(dir: &Path) -> Workdir {
         "5",
     ]));
     let logs = dir.join("logs");
-    let plan = firmware_sim::collect::CollectPlan {
-        plant: "car".into(),
-        tasks: vec!["default".into()],
-        episodes: 1,
-        policy: pacoh_core::link::protocol::PolicyKind::Zero,
-        seed: 1,
-        max_steps: Some(20),
-        transitions: None,
-    };
-    firmware_sim::collect::collect(&plan, &logs).unwrap();
+    let car_log = common::zero_car_log(&logs, 20);
     let car_post = dir.join("car-post.pacoh");
     ok(&pacoh(&[
         "adapt",
@@ -93,6 +73,8 @@ fn workdir(dir: &Path) -> Workdir {
         "--config",
         s(&car_toml),
     ]));
+    let exp_toml = dir.join("exp.toml");
+    std::fs::write(&exp_toml, EXPERIMENT).unwrap();
     let img = dir.join("car.img");
     ok(&pacoh(&["build-image", "--random", "--out", s(&img)]));
     Workdir {
@@ -104,14 +86,33 @@ fn workdir(dir: &Path) -> Workdir {
             ("qry", data.join("meta_test_query.csv")),
             ("priors", priors),
             ("post", post),
-            ("carlog", logs.join("default.pcohlog")),
+            ("carlog", car_log),
             ("carpost", car_post),
             ("policy", policy),
             ("cartoml", car_toml),
             ("img", img),
+            ("exptoml", exp_toml),
         ],
     }
 }
+
+/// The toy experiment's configuration file (its flags say the same sizes).
+const EXPERIMENT: &str = "
+[experiment]
+seeds = 1
+train_tasks = 2
+meta_episodes = 1
+test_tasks = 1
+episodes = 1
+[planner]
+horizon = 3
+population = 20
+iterations = 1
+[meta_train]
+iterations = 5
+[adapt]
+iterations = 5
+";
 
 const TEMPLATES: &[Template] = &[
     Template {
@@ -262,38 +263,6 @@ const TEMPLATES: &[Template] = &[
     },
     Template {
         args: &[
-            "experiment",
-            "--env",
-            "pendulum",
-            "--agents",
-            "pacoh-rl,oracle",
-            "--seeds",
-            "1",
-            "--train-tasks",
-            "2",
-            "--meta-episodes",
-            "1",
-            "--test-tasks",
-            "1",
-            "--episodes",
-            "1",
-            "--meta-iterations",
-            "5",
-            "--adapt-iterations",
-            "5",
-            "--horizon",
-            "3",
-            "--population",
-            "20",
-            "--iterations",
-            "1",
-            "--out",
-            "[exp]",
-        ],
-        valid: true,
-    },
-    Template {
-        args: &[
             "status",
             "--port",
             "car.sock",
@@ -347,6 +316,20 @@ const TEMPLATES: &[Template] = &[
     },
 ];
 
+/// The templates: [`TEMPLATES`] and the toy experiment (its sizes as flags, which override whatever a bad
+/// configuration file says: a mutated file never turns it into a long run).
+fn templates() -> Vec<Template> {
+    let mut exp = vec!["experiment", "--config", "{exptoml}", "--env", "pendulum"];
+    exp.extend(["--agents", "pacoh-rl,oracle", "--out", "[exp]"]);
+    exp.extend_from_slice(common::TOY_EXPERIMENT);
+    let mut all = TEMPLATES.to_vec();
+    all.push(Template {
+        args: exp.leak(),
+        valid: true,
+    });
+    all
+}
+
 #[test]
 fn every_subcommand_survives_bad_arguments_and_bad_files() {
     let dir = tempfile::tempdir().unwrap();
@@ -354,7 +337,7 @@ fn every_subcommand_survives_bad_arguments_and_bad_files() {
     run_suite(
         Path::new(env!("CARGO_BIN_EXE_pacoh")),
         &work,
-        TEMPLATES,
+        &templates(),
         120,
     );
 }

@@ -32,18 +32,7 @@ fn no_command_writes_over_its_inputs_or_an_existing_result() {
     let cfg = d.join("tiny.toml");
     std::fs::write(&cfg, common::TINY_SINUSOID).unwrap();
     let data = d.join("data");
-    ok(&pacoh(&[
-        "gen-data",
-        "sinusoid",
-        "--out",
-        s(&data),
-        "--train-tasks",
-        "4",
-        "--test-tasks",
-        "2",
-        "--query-points",
-        "10",
-    ]));
+    common::sinusoid_data(&data, "4", "2");
     let train = data.join("meta_train.csv");
     let ctx = data.join("meta_test_context.csv");
     let priors = d.join("priors.pacoh");
@@ -154,13 +143,10 @@ fn a_closed_standard_output_ends_the_program_quietly() {
     let img = dir.path().join("car.img");
     ok(&pacoh(&["build-image", "--random", "--out", s(&img)]));
     // A pipe whose reader is gone before the program writes: every write fails with EPIPE.
-    let (reader, writer) = std::io::pipe().unwrap();
-    drop(reader);
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pacoh"))
-        .args(["inspect", s(&img)])
-        .stdout(writer)
-        .output()
-        .unwrap();
+    let o = pacoh_tests::hostile::run_with_closed_stdout(
+        Path::new(env!("CARGO_BIN_EXE_pacoh")),
+        &["inspect", s(&img)],
+    );
     assert_eq!(o.status.code(), Some(141), "{o:?}");
     assert!(
         o.stderr.is_empty(),

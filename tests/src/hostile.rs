@@ -324,6 +324,18 @@ pub fn check_run(bin: &Path, dir: &Path, args: &[String], limit: Duration) -> Re
     Ok(())
 }
 
+/// Runs `bin` with `args` whose standard output is a pipe without a reader (closed before the program
+/// writes): what `pacoh status | head -0` does to it.
+pub fn run_with_closed_stdout(bin: &Path, args: &[&str]) -> std::process::Output {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    Command::new(bin)
+        .args(args)
+        .stdout(writer)
+        .output()
+        .unwrap()
+}
+
 /// A mutation for a template of `n` arguments.
 pub fn mutation() -> impl Strategy<Value = Mutation> {
     prop_oneof![

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use std::path::{Path, PathBuf};
+use pacoh_core::files::sibling;
 
 use anyhow::{Context, Result, bail};
 use pacoh_learn::bayes::pacoh::Priors;
@@ -127,16 +127,6 @@ pub fn priors_for(
     pacoh_learn::formats::model_file::save_priors(path, &priors)?;
     pacoh_core::files::write_atomically(&source, format!("{fingerprint}\n").as_bytes())?;
     Ok(priors)
-}
-
-/// `path` with `suffix` after its file name.
-fn sibling(path: &Path, suffix: &str) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(suffix);
-    path.with_file_name(name)
 }
 
 /// What the priors of `seed` are made from (the plant, the meta-training tasks and their data collection,

@@ -180,12 +180,7 @@ impl Config {
 
     /// Writes the resolved configuration next to `output` (as `<output>.config.toml`); returns its path.
     pub fn write_next_to(&self, output: &Path) -> Result<PathBuf> {
-        let mut name = output
-            .file_name()
-            .map(|n| n.to_os_string())
-            .unwrap_or_default();
-        name.push(".config.toml");
-        let path = output.with_file_name(name);
+        let path = pacoh_core::files::sibling(output, ".config.toml");
         write_atomically(&path, self.to_toml().as_bytes())?;
         Ok(path)
     }

@@ -18,7 +18,9 @@ use pacoh_learn::bayes::pacoh::{self, Priors};
 use pacoh_learn::data::{self, Dataset};
 use pacoh_learn::formats::model_file;
 
-use super::{Common, bar, check_fits, check_outputs, pick_task, show_paths, sibling, tick};
+use pacoh_core::files::sibling;
+
+use super::{Common, bar, check_fits, check_outputs, pick_task, show_paths, tick};
 
 /// `pacoh meta-train`.
 #[derive(Debug, Args)]

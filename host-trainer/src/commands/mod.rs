@@ -71,16 +71,6 @@ pub(crate) fn tick(pb: &ProgressBar, step: usize, total: usize, msg: impl FnOnce
     }
 }
 
-/// `path` with `suffix` appended to its file name (`priors.pacoh` → `priors.pacoh.step5000`).
-pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(suffix);
-    path.with_file_name(name)
-}
-
 pub(crate) fn show_paths(paths: &[PathBuf]) -> String {
     paths
         .iter()

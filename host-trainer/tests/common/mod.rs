@@ -92,3 +92,35 @@ learning_starts = 64
 rollouts = 8
 rollout_len = 8
 ";
+
+/// A car log of one episode of `steps` zero actions (task `default`) in the folder `dir`; the log's path.
+pub fn zero_car_log(dir: &Path, steps: u32) -> std::path::PathBuf {
+    let plan = firmware_sim::collect::CollectPlan {
+        plant: "car".into(),
+        tasks: vec!["default".into()],
+        episodes: 1,
+        policy: pacoh_core::link::protocol::PolicyKind::Zero,
+        seed: 1,
+        max_steps: Some(steps),
+        transitions: None,
+    };
+    firmware_sim::collect::collect(&plan, dir).unwrap();
+    dir.join("default.pcohlog")
+}
+
+/// Writes the sinusoid tasks of `pacoh gen-data` (seed 0; `train` meta-training tasks, `test` meta-test
+/// tasks with 10 query points each) into `dir`.
+pub fn sinusoid_data(dir: &Path, train: &str, test: &str) {
+    ok(&pacoh(&[
+        "gen-data",
+        "sinusoid",
+        "--out",
+        s(dir),
+        "--train-tasks",
+        train,
+        "--test-tasks",
+        test,
+        "--query-points",
+        "10",
+    ]));
+}
