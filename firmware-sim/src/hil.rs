@@ -35,6 +35,29 @@ pub fn episode_over_link<S: Read + Write>(
     seed: u64,
     max_steps: u32,
 ) -> Result<Trace> {
+    Ok(rewarded_episode_over_link(link, plant, policy, seed, max_steps)?.trace)
+}
+
+/// One episode over a link as a learner sees it: the trace, the reward of every step, and the last
+/// observation (the one after the last action).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LinkEpisode {
+    /// Observations, actions and states.
+    pub trace: Trace,
+    /// The reward of each step.
+    pub rewards: Vec<f64>,
+    /// The observation after the last action.
+    pub last_obs: Vec<f32>,
+}
+
+/// [`episode_over_link`], with the reward of every step and the last observation.
+pub fn rewarded_episode_over_link<S: Read + Write>(
+    link: &mut Link<S>,
+    plant: &mut dyn Plant,
+    policy: PolicyKind,
+    seed: u64,
+    max_steps: u32,
+) -> Result<LinkEpisode> {
     plant.reset(plant_seed(seed));
     match link.request(&Request::StartEpisode {
         policy,
@@ -45,6 +68,7 @@ pub fn episode_over_link<S: Read + Write>(
         r => bail!("the car did not start the episode: {r:?}"),
     }
     let mut trace = Trace::default();
+    let mut rewards = Vec::new();
     let mut done = false;
     loop {
         let obs: Vec<f32> = plant.observe_noisy().iter().map(|&v| v as f32).collect();
@@ -55,11 +79,19 @@ pub fn episode_over_link<S: Read + Write>(
         match link.request(&req)? {
             Response::Action(a) => {
                 let act: Vec<f64> = a.iter().map(|&v| f64::from(v)).collect();
-                done |= plant.step(&act).done;
+                let st = plant.step(&act);
+                done |= st.done;
                 trace.steps.push((obs, a.to_vec()));
                 trace.states.push(plant.state().to_vec());
+                rewards.push(st.reward);
             }
-            Response::Ack => return Ok(trace),
+            Response::Ack => {
+                return Ok(LinkEpisode {
+                    trace,
+                    rewards,
+                    last_obs: obs,
+                });
+            }
             r => bail!("unexpected answer to a control step: {r:?}"),
         }
     }

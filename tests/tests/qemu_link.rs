@@ -201,3 +201,48 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
         }
     }
 }
+
+/// `pacoh experiment --via-qemu`: the car's episodes on the Cortex-M4F firmware in QEMU give the returns of
+/// the car's planner in process (`--planner device`) when the experiment plans with the firmware's
+/// `DEVICE_PLAN`: the same firmware logic, the same bits.
+#[test]
+fn experiment_episodes_in_qemu_equal_the_cars_planner_in_process() {
+    use clap::Parser;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = pacoh_experiment::ExperimentConfig::default();
+    cfg.planner = pacoh_core::device::presets::DEVICE_PLAN;
+    let toml = dir.path().join("device-plan.toml");
+    std::fs::write(&toml, cfg.to_toml()).unwrap();
+    let run = |venue: &str, out: &str| {
+        let out = dir.path().join(out);
+        let mut args = vec!["pacoh", "experiment", "--config", toml.to_str().unwrap()];
+        args.extend(["--env", "car", "--agents", "pacoh-rl,hucrl", "--seeds", "1"]);
+        args.extend([
+            "--train-tasks",
+            "2",
+            "--meta-episodes",
+            "1",
+            "--test-tasks",
+            "1",
+        ]);
+        args.extend([
+            "--episodes",
+            "2",
+            "--meta-iterations",
+            "20",
+            "--adapt-iterations",
+            "20",
+        ]);
+        args.extend(venue.split(' '));
+        args.extend(["--out", out.to_str().unwrap()]);
+        pacoh_host::cli::run(pacoh_host::cli::Cli::try_parse_from(args).unwrap()).unwrap();
+        let text = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        text.lines()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect::<Vec<_>>()
+    };
+    let device = run("--planner device", "device");
+    let qemu = run("--via-qemu", "qemu");
+    assert_eq!(device.len(), 1 + 2 * 2);
+    assert_eq!(qemu, device);
+}

@@ -85,6 +85,11 @@ pub struct ExperimentArgs {
     /// serial protocol, planned by the car's own iCEM, the log pulled back.
     #[arg(long)]
     pub via_firmware: bool,
+    /// Run every episode on the Cortex-M4F firmware in QEMU (car only, 2×32 ReLU networks): the posterior
+    /// flashed over its UART, each control step one exchange with the firmware, which plans with its own
+    /// compiled-in iCEM (`presets::DEVICE_PLAN`, population 8, horizon 8, one iteration).
+    #[arg(long)]
+    pub via_qemu: bool,
     /// Who plans in process: host (the trainer's batched planner) or device (the car's planner on the model
     /// image, as --via-firmware does).
     #[arg(long, value_enum)]
@@ -159,6 +164,9 @@ pub struct ExperimentSection {
     /// the episode planned by the car, the log pulled back over the protocol (implies `planner = "device"`;
     /// the results equal those of `planner = "device"` in process).
     pub via_firmware: bool,
+    /// Run every episode on the Cortex-M4F firmware in QEMU (see `--via-qemu`; the results equal those of
+    /// `planner = "device"` with `[planner]` equal to the firmware's `DEVICE_PLAN`).
+    pub via_qemu: bool,
 }
 
 impl Default for ExperimentSection {
@@ -181,6 +189,7 @@ impl Default for ExperimentSection {
             exploration_scale: 0.5,
             planner: PlannerPlace::Host,
             via_firmware: false,
+            via_qemu: false,
         }
     }
 }
@@ -289,6 +298,9 @@ impl ExperimentConfig {
         if a.via_firmware {
             e.via_firmware = true;
         }
+        if a.via_qemu {
+            e.via_qemu = true;
+        }
         if let Some(p) = a.planner {
             e.planner = p;
         }
@@ -319,6 +331,15 @@ impl ExperimentConfig {
     /// What the car can run, when the episodes run on it.
     fn check_car(&self) -> Result<()> {
         let e = &self.experiment;
+        if e.via_qemu
+            && (e.via_firmware
+                || self.model.hidden != [32, 32]
+                || self.model.activation != pacoh_learn::numerics::net::ActivationName::Relu)
+        {
+            bail!(
+                "the firmware in QEMU is the serial-link build: model.hidden [32, 32], ReLU, and not with via_firmware"
+            );
+        }
         if self.on_car() {
             let hidden_ok = self.model.hidden == [32, 32] || self.model.hidden == [64, 64];
             let particles = self.meta_train.priors * self.adapt.particles_per_prior;
@@ -456,7 +477,8 @@ impl ExperimentConfig {
 
     /// Whether the episodes run on the car (its planner in process, or the virtual MCU).
     pub fn on_car(&self) -> bool {
-        self.experiment.via_firmware || self.experiment.planner == PlannerPlace::Device
+        let e = &self.experiment;
+        e.via_firmware || e.via_qemu || e.planner == PlannerPlace::Device
     }
 
     /// What the agents read of this configuration.

@@ -1,7 +1,8 @@
 //! Where an episode runs: in process on the host (the agent acts on every observation), in process with
 //! the car's own planner on the agent's exported model image, or through the virtual MCU over the serial
-//! protocol (the image flashed, the episode started and its log pulled back as on the real car). The last
-//! two give the same returns. (Episodes in QEMU run the Cortex-M build through `firmware-sim hil`, not here.)
+//! protocol (the image flashed, the episode started and its log pulled back as on the real car), or on the
+//! Cortex-M4F firmware in QEMU (each control step one exchange over its UART). The last three give the same
+//! returns when the planner is the firmware's.
 
 use std::time::Instant;
 
@@ -52,6 +53,9 @@ pub fn for_agent(cfg: &ExperimentConfig, kind: AgentKind, task: &str) -> Result<
         return Ok(Box::new(InProcess {
             like_the_car: cfg.on_car(),
         }));
+    }
+    if e.via_qemu {
+        return Ok(Box::new(Qemu::boot(task, kind, e.exploration_scale)?));
     }
     if e.via_firmware {
         // The car's firmware built for the experiment's networks (the config check allows the presets only).
@@ -281,6 +285,91 @@ impl Venue for Firmware {
         Ok(Episode {
             ret: summary.episode_return,
             steps: summary.steps as usize,
+            seconds: t0.elapsed().as_secs_f64(),
+            transitions,
+        })
+    }
+}
+
+/// On the Cortex-M4F firmware in QEMU (the serial-link build, 2×32 ReLU ensembles): the agent's image
+/// flashed over the emulated UART, the plant stepped here, each control step one exchange with the
+/// firmware, which plans with its compiled-in iCEM (`presets::DEVICE_PLAN`).
+pub struct Qemu {
+    link: Link<std::os::unix::net::UnixStream>,
+    /// The QEMU process (stopped when this is dropped).
+    _qemu: firmware_sim::hil::QemuLink,
+    exploration_scale: f32,
+}
+
+impl Qemu {
+    /// Builds the serial-link firmware (once; cargo caches it) and boots it for the episodes of `kind` on
+    /// test task `task`.
+    pub fn boot(task: &str, kind: AgentKind, exploration_scale: f32) -> Result<Self> {
+        let preset = pacoh_core::device::presets::Preset::by_name("car-2x32")
+            .context("the car-2x32 preset")?;
+        let elf = firmware_sim::qemu::build_link_firmware(preset)?;
+        let sock = std::env::temp_dir().join(format!(
+            "pacoh-qemu-{}-{task}-{}.sock",
+            std::process::id(),
+            kind.name()
+        ));
+        let qemu = firmware_sim::hil::spawn_qemu_link(&elf, &sock)?;
+        let mut link = Link::new(qemu.stream.try_clone()?, 1);
+        link.timeout = std::time::Duration::from_secs(5);
+        link.retries = 2;
+        Ok(Self {
+            link,
+            _qemu: qemu,
+            exploration_scale,
+        })
+    }
+}
+
+impl Venue for Qemu {
+    fn run(
+        &mut self,
+        agent: &mut dyn Agent,
+        plant: &mut dyn Plant,
+        episode_seed: u64,
+        progress: &Progress,
+    ) -> Result<Episode> {
+        let t0 = Instant::now();
+        let policy = match agent.export()? {
+            Some(img) => {
+                self.link.flash(&img, |_, _| {})?;
+                PolicyKind::Model {
+                    beta: agent.car_beta(),
+                }
+            }
+            None => PolicyKind::Random {
+                beta: 2.0,
+                scale: self.exploration_scale,
+            },
+        };
+        let max_steps = plant.max_steps() as u32;
+        let ep = firmware_sim::hil::rewarded_episode_over_link(
+            &mut self.link,
+            plant,
+            policy,
+            episode_seed,
+            max_steps,
+        )?;
+        let steps = &ep.trace.steps;
+        progress.episode.inc(steps.len() as u64);
+        let transitions = steps
+            .iter()
+            .enumerate()
+            .map(|(i, (obs, action))| Transition {
+                obs: obs.clone(),
+                action: action.clone(),
+                next_obs: steps
+                    .get(i + 1)
+                    .map_or(ep.last_obs.clone(), |s| s.0.clone()),
+            })
+            .collect();
+        Ok(Episode {
+            ret: ep.rewards.iter().sum(),
+            steps: steps.len(),
             seconds: t0.elapsed().as_secs_f64(),
             transitions,
         })
