@@ -209,8 +209,10 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
 fn experiment_episodes_in_qemu_equal_the_cars_planner_in_process() {
     use clap::Parser;
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = pacoh_experiment::ExperimentConfig::default();
-    cfg.planner = pacoh_core::device::presets::DEVICE_PLAN;
+    let cfg = pacoh_experiment::ExperimentConfig {
+        planner: pacoh_core::device::presets::DEVICE_PLAN,
+        ..Default::default()
+    };
     let toml = dir.path().join("device-plan.toml");
     std::fs::write(&toml, cfg.to_toml()).unwrap();
     let run = |venue: &str, out: &str| {
