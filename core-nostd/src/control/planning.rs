@@ -4,7 +4,7 @@
 //!
 //! How the next state is formed ([`Exploration`]):
 //! - **greedy**: the predictive mean `μ`;
-//! - **optimistic** (H-UCRL, seed 1 eq. 3): `μ + β·η⊙σ`, where the hallucinated controls `η ∈ [−1, 1]^{d_s}`
+//! - **optimistic** (H-UCRL; the PACOH-RL paper, Bhardwaj et al., 2024, eq. 3): `μ + β·η⊙σ`, where the hallucinated controls `η ∈ [−1, 1]^{d_s}`
 //!   are planned dimensions after the true actions; the reward sees the true actions only;
 //! - **sampled** (PETS-DS): `μ + σ⊙ε`, `ε ~ N(0, I)` drawn per step of every sequence.
 //!

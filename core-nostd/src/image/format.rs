@@ -17,7 +17,7 @@
 //!   likelihood std in normalised output units (> 0).
 //!
 //!
-//! Version 2 is version 1 plus a SAC actor (the policy the car runs instead of planning, seed 1 §IV): the
+//! Version 2 is version 1 plus a SAC actor (the policy the car runs instead of planning, the PACOH-RL paper §IV): the
 //! header's [`ActorArch`] and one more, required, section:
 //! - [`SECTION_ACTOR`]: the actor network `state_dim → width (×depth) → action_dim` in the layout of
 //!   [`crate::model::mlp`], then the `action_dim` lower and the `action_dim` upper action bounds (`low < high`), all

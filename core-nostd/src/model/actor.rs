@@ -1,5 +1,5 @@
 //! The SAC actor at deployment: the deterministic action `mid + half·tanh(μ(z))` of a model image's actor
-//! section (seed 1 §IV "Model-based control": the policy trained on the learned model runs on the car instead
+//! section (the PACOH-RL paper, Bhardwaj et al., 2024, §IV "Model-based control": the policy trained on the learned model runs on the car instead
 //! of the planner).
 //!
 //! `z` is the observation standardised by the state part of the image's input normalisation

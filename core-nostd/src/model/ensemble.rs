@@ -1,7 +1,8 @@
 //! The Bayesian-network ensemble: P particles (K·L posterior networks), predictive mean and epistemic std.
 //!
-//! Following seed 1 (PACOH-RL §III), the predictive mean is the mean of the particles' predictions and the
-//! epistemic variance is their mean squared deviation from it (population variance, divided by P, not P − 1),
+//! Following the PACOH-RL paper ("Data-Efficient Task Generalization via Probabilistic Model-based Meta
+//! Reinforcement Learning", Bhardwaj et al., 2024, §III), the predictive mean is the mean of the particles'
+//! predictions and the epistemic variance is their mean squared deviation from it (population variance, divided by P, not P − 1),
 //! computed per output in data units. When the image carries an aleatoric section (the learned likelihood std
 //! of each particle, in normalised output units), the aleatoric std of an output is
 //! `output_std · sqrt(mean_p σ_p²)`.
