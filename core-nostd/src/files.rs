@@ -160,6 +160,15 @@ impl OutputRule {
     /// Checks that `files` (distinct names) may be written into the folder `dir`, which is created if it
     /// does not exist (its parent must).
     pub fn files_in(&self, dir: &Path, files: &[&str]) -> Result<(), OutputError> {
+        if let Some((_, name)) = files
+            .iter()
+            .enumerate()
+            .find(|(i, name)| files.iter().take(*i).any(|f| f == *name))
+        {
+            return Err(OutputError::Twice {
+                output: dir.join(name),
+            });
+        }
         if dir.exists() && !dir.is_dir() {
             return Err(OutputError::WrongKind {
                 output: dir.to_path_buf(),
@@ -174,12 +183,7 @@ impl OutputRule {
                 _ => Ok(()),
             };
         }
-        for (i, name) in files.iter().enumerate() {
-            if files.iter().take(i).any(|f| f == name) {
-                return Err(OutputError::Twice {
-                    output: dir.join(name),
-                });
-            }
+        for name in files {
             self.file(&dir.join(name))?;
         }
         Ok(())
@@ -211,7 +215,7 @@ pub fn write_atomically_with(
     });
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
-        return Err(context("write", &tmp, e));
+        return Err(context("write", path, e));
     }
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
@@ -365,6 +369,11 @@ mod tests {
         assert!(rule.files_in(&d.join("no/such"), &["a"]).is_err());
         assert!(rule.files_in(&logs, &["car.pcohlog"]).is_err());
         assert!(rule.files_in(&d, &["n.pcohlog", "n.pcohlog"]).is_err());
+        assert!(
+            rule.files_in(&d.join("new"), &["n.pcohlog", "n.pcohlog"])
+                .is_err(),
+            "a new folder too"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -197,7 +197,8 @@ fn main() -> ExitCode {
     pacoh_core::files::exit_quietly_on_broken_pipe();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => e.exit(),
+        // Help and version, and the help of a bare `firmware-sim`, as clap writes them.
+        Err(e) if !e.use_stderr() || std::env::args_os().len() <= 1 => e.exit(),
         Err(e) => {
             eprintln!("{}", pacoh_core::files::usage_line(&e.to_string()));
             return ExitCode::from(2);

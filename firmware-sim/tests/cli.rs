@@ -37,6 +37,21 @@ fn collect_never_overwrites_a_collection_silently() {
     assert!(e.contains("--force"), "{e}");
     let e = one_error_line(&collect("random-1,random-1", &[]));
     assert!(e.contains("twice"), "{e}");
+    // Into a new folder too.
+    let fresh = dir.path().join("fresh");
+    let o = fsim(&[
+        "collect",
+        "--plant",
+        "pendulum",
+        "--setting",
+        "random-1,random-1",
+        "--episodes",
+        "1",
+        "--out",
+        fresh.to_str().unwrap(),
+    ]);
+    assert!(one_error_line(&o).contains("twice"));
+    assert!(!fresh.exists());
     assert!(!out.join("random-1.pcohlog").exists());
     assert_eq!(std::fs::read(&log).unwrap(), before);
     assert!(

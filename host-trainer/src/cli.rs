@@ -85,9 +85,11 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Help and version go out as clap writes them; a usage error becomes its first line (status 2).
+/// Help and version go out as clap writes them (so does the help of `pacoh` without arguments); a usage
+/// error becomes its first line (status 2).
 pub fn usage_error(e: clap::Error) -> ExitCode {
-    if !e.use_stderr() {
+    // Help and version, and the help of a bare `pacoh` (no arguments at all), as clap writes them.
+    if !e.use_stderr() || std::env::args_os().len() <= 1 {
         e.exit();
     }
     eprintln!("{}", pacoh_core::files::usage_line(&e.to_string()));

@@ -117,6 +117,23 @@ fn no_command_writes_over_its_inputs_or_an_existing_result() {
             "inputs",
         );
     }
+    // A result's companion (its resolved configuration) is an output too: never over an input.
+    let companion = d.join("post.pacoh.config.toml");
+    refused(
+        pacoh(&[
+            "adapt",
+            "--data",
+            s(&ctx),
+            "--task",
+            "0",
+            "--config",
+            s(&companion),
+            "--out",
+            s(&post),
+            "--force",
+        ]),
+        "inputs",
+    );
     // Over an existing result, without --force.
     refused(meta_train(&priors, &[]), "--force");
     refused(
@@ -152,5 +169,18 @@ fn a_closed_standard_output_ends_the_program_quietly() {
         o.stderr.is_empty(),
         "{}",
         String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn a_bare_pacoh_prints_its_help() {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("meta-train") && err.contains("experiment"),
+        "{err}"
     );
 }

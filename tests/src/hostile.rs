@@ -209,33 +209,23 @@ pub fn single_mutations(template: &Template) -> Vec<Mutation> {
     all
 }
 
-/// The arguments of `template` after `mutation`, for case number `case`.
-fn arguments(work: &Workdir, template: &Template, mutation: &Mutation, case: u64) -> Vec<String> {
-    let fill = |a: &str| {
-        if let Some(name) = a.strip_prefix('{').and_then(|s| s.strip_suffix('}')) {
-            return work.fixture(name).display().to_string();
-        }
-        // An output: a fresh name for every case, so that no case is refused only because an earlier one
-        // wrote there (the refusal of existing results has its own tests).
-        match a.strip_prefix('[').and_then(|s| s.strip_suffix(']')) {
-            Some(name) => format!("case{case}-{name}"),
-            None => a.to_string(),
-        }
-    };
-    let mut args: Vec<String> = template.args.iter().map(|a| fill(a)).collect();
+/// `words` (placeholders kept) after `mutation`: a bad file replaces a `{NAME}` by its path.
+fn mutate(work: &Workdir, words: &[String], mutation: &Mutation, case: u64) -> Vec<String> {
+    let mut args = words.to_vec();
+    let refs: Vec<&str> = words.iter().map(String::as_str).collect();
     let n = args.len();
     match *mutation {
         Mutation::Value(i, v) => {
             // The values of options and the positional words (not the subcommand, not file fixtures).
-            let spots = value_spots(template.args);
+            let spots = value_spots(&refs);
             if let Some(&at) = spots.get(i % spots.len().max(1)) {
                 args[at] = v.to_string();
             }
         }
         Mutation::File(i, kind) => {
-            let files = file_spots(template.args);
+            let files = file_spots(&refs);
             if let Some(&k) = files.get(i % files.len().max(1)) {
-                let name = template.args[k].trim_matches(|c| c == '{' || c == '}');
+                let name = refs[k].trim_matches(|c| c == '{' || c == '}');
                 args[k] = work.bad_file(kind, name, case).display().to_string();
             }
         }
@@ -248,6 +238,38 @@ fn arguments(work: &Workdir, template: &Template, mutation: &Mutation, case: u64
         }
     }
     args
+}
+
+/// `words` with the placeholders filled: fixtures by their paths, outputs by names of case `case`.
+fn fill(work: &Workdir, words: &[String], case: u64) -> Vec<String> {
+    words
+        .iter()
+        .map(|a| {
+            if let Some(name) = a.strip_prefix('{').and_then(|s| s.strip_suffix('}')) {
+                return work.fixture(name).display().to_string();
+            }
+            // An output: a fresh name for every case, so that no case is refused only because an earlier
+            // one wrote there (the refusal of existing results has its own tests).
+            match a.strip_prefix('[').and_then(|s| s.strip_suffix(']')) {
+                Some(name) => format!("case{case}-{name}"),
+                None => a.clone(),
+            }
+        })
+        .collect()
+}
+
+/// The arguments of `template` after `mutations` (in order), for case number `case`.
+fn arguments(
+    work: &Workdir,
+    template: &Template,
+    mutations: &[&Mutation],
+    case: u64,
+) -> Vec<String> {
+    let mut words: Vec<String> = template.args.iter().map(|a| a.to_string()).collect();
+    for m in mutations {
+        words = mutate(work, &words, m, case);
+    }
+    fill(work, &words, case)
 }
 
 /// Every file below `dir` and its bytes.
@@ -355,8 +377,8 @@ pub fn run_suite(bin: &Path, work: &Workdir, templates: &[Template], cases: u32)
         .and_then(|v| v.parse().ok())
         .unwrap_or(cases);
     for (i, t) in templates.iter().enumerate() {
-        let args = arguments(work, t, &Mutation::UnknownFlag, 0);
-        let args = &args[..args.len() - 1];
+        let args = arguments(work, t, &[], 0);
+        let args = &args[..];
         let status = Command::new(bin)
             .args(args)
             .current_dir(&work.dir)
@@ -375,7 +397,7 @@ pub fn run_suite(bin: &Path, work: &Workdir, templates: &[Template], cases: u32)
     for t in templates {
         for m in single_mutations(t) {
             case += 1;
-            let args = arguments(work, t, &m, case);
+            let args = arguments(work, t, &[&m], case);
             if let Err(e) = check_run(bin, &work.dir, &args, Duration::from_secs(60)) {
                 panic!("{e}");
             }
@@ -389,11 +411,8 @@ pub fn run_suite(bin: &Path, work: &Workdir, templates: &[Template], cases: u32)
     };
     proptest!(cfg, |(t in 0..templates.len(), m in mutation(), m2 in mutation())| {
         let case = counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        // Two mutations: the second on the arguments the first left (as a template of its own).
-        let first = arguments(work, &templates[t], &m, case);
-        let words: Vec<&'static str> = first.iter().map(|a| &*a.clone().leak()).collect();
-        let second = Template { args: words.leak(), valid: false };
-        let args = arguments(work, &second, &m2, case);
+        // Two mutations: the second on what the first left (placeholders kept, so both may be bad files).
+        let args = arguments(work, &templates[t], &[&m, &m2], case);
         let r = check_run(bin, &work.dir, &args, Duration::from_secs(60));
         prop_assert!(r.is_ok(), "{}", r.unwrap_err());
     });

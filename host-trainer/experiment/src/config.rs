@@ -164,8 +164,8 @@ pub struct ExperimentSection {
     /// the episode planned by the car, the log pulled back over the protocol (implies `planner = "device"`;
     /// the results equal those of `planner = "device"` in process).
     pub via_firmware: bool,
-    /// Run every episode on the Cortex-M4F firmware in QEMU (see `--via-qemu`; the results equal those of
-    /// `planner = "device"` with `[planner]` equal to the firmware's `DEVICE_PLAN`).
+    /// Run every episode on the Cortex-M4F firmware in QEMU (see `--via-qemu`; `[planner]` is then the
+    /// firmware's `DEVICE_PLAN`, and the results equal those of `planner = "device"` with it).
     pub via_qemu: bool,
 }
 
@@ -258,6 +258,10 @@ impl ExperimentConfig {
             None => Self::default(),
             Some(p) => pacoh_learn::util::toml::load(p)?,
         };
+        // The firmware in QEMU plans with its compiled-in planner: the experiment (and its oracle) use it too.
+        if a.via_qemu || c.experiment.via_qemu {
+            c.planner = pacoh_core::device::presets::DEVICE_PLAN;
+        }
         let e = &mut c.experiment;
         if let Some(v) = &a.env {
             e.env = v.clone();
@@ -331,6 +335,11 @@ impl ExperimentConfig {
     /// What the car can run, when the episodes run on it.
     fn check_car(&self) -> Result<()> {
         let e = &self.experiment;
+        if e.via_qemu && self.planner != pacoh_core::device::presets::DEVICE_PLAN {
+            bail!(
+                "the firmware in QEMU plans with its compiled-in planner (population 8, horizon 8, 1 iteration, 4 elites): leave --horizon, --population and --iterations out with --via-qemu"
+            );
+        }
         if e.via_qemu
             && (e.via_firmware
                 || self.model.hidden != [32, 32]
@@ -367,7 +376,7 @@ impl ExperimentConfig {
         }
         if self.on_car() && e.action_cost.is_some() {
             bail!(
-                "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\" without via_firmware"
+                "the car's planner scores with the default control cost: experiment.action_cost needs planner = \"host\" without via_firmware or via_qemu"
             );
         }
         if let Some(g) = e
@@ -382,7 +391,7 @@ impl ExperimentConfig {
             })
         {
             bail!(
-                "{} samples next states, which the car's planner does not do: use planner = \"host\" without via_firmware",
+                "{} samples next states, which the car's planner does not do: use planner = \"host\" without via_firmware or via_qemu",
                 g.name()
             );
         }

@@ -124,8 +124,9 @@ pub fn priors_for(
         target: pacoh_core::Target::Delta,
         priors: p,
     };
-    pacoh_learn::formats::model_file::save_priors(path, &priors)?;
+    // The fingerprint first: a kill between the two writes leaves no priors without their proof.
     pacoh_core::files::write_atomically(&source, format!("{fingerprint}\n").as_bytes())?;
+    pacoh_learn::formats::model_file::save_priors(path, &priors)?;
     Ok(priors)
 }
 

@@ -129,7 +129,7 @@ fn in_process(
         });
     }
     if let Some(e) = failed {
-        return Err(e.context(format!("episode {episode_seed}")));
+        return Err(e.context(format!("the episode of seed {episode_seed}")));
     }
     Ok(Episode {
         ret: r.episode_return,
@@ -238,9 +238,10 @@ impl Venue for Firmware {
         episode_seed: u64,
         _progress: &Progress,
     ) -> Result<Episode> {
+        let image = agent.export()?;
         let t0 = Instant::now();
         let l = &mut self.link;
-        let policy = match agent.export()? {
+        let policy = match image {
             Some(img) => {
                 l.flash(&img, |_, _| {})?;
                 PolicyKind::Model {
@@ -333,8 +334,9 @@ impl Venue for Qemu {
         episode_seed: u64,
         progress: &Progress,
     ) -> Result<Episode> {
+        let image = agent.export()?;
         let t0 = Instant::now();
-        let policy = match agent.export()? {
+        let policy = match image {
             Some(img) => {
                 self.link.flash(&img, |_, _| {})?;
                 PolicyKind::Model {

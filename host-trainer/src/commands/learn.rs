@@ -124,19 +124,31 @@ pub struct MetaEvalArgs {
     pub common: Common,
 }
 
+/// At most this many checkpoints of one meta-training run (`--save-every`).
+const MAX_CHECKPOINTS: usize = 10_000;
+
 /// Runs `pacoh meta-train`.
 pub fn meta_train(a: &MetaTrainArgs) -> Result<()> {
     let mut inputs: Vec<&Path> = a.data.iter().map(PathBuf::as_path).collect();
     inputs.extend(a.common.config.as_deref());
-    check_outputs(&inputs, a.common.force, &[&a.out])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.meta_train.iterations = n;
         cfg.check()?;
     }
-    if a.save_every == Some(0) {
-        bail!("--save-every must be at least 1");
+    // The result, its resolved configuration and its checkpoints: all checked before the work.
+    let mut outputs = vec![a.out.clone(), sibling(&a.out, ".config.toml")];
+    if let Some(every) = a.save_every {
+        let n = cfg.meta_train.iterations / every.max(1);
+        if every == 0 || n > MAX_CHECKPOINTS {
+            bail!(
+                "--save-every must be at least 1 and write at most {MAX_CHECKPOINTS} checkpoints"
+            );
+        }
+        outputs.extend((1..=n).map(|k| sibling(&a.out, &format!(".step{}", k * every))));
     }
+    let outputs: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
+    check_outputs(&inputs, a.common.force, &outputs)?;
     let data = data::read_paths(&a.data)?;
     let (norm, tasks) = data::normalize_all(&data);
     let shape = cfg.model.shape(data.input_dim(), data.output_dim());
@@ -245,7 +257,8 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
             .into_iter()
             .chain(a.common.config.as_deref()),
     );
-    check_outputs(&inputs, a.common.force, &[&a.out])?;
+    let config = sibling(&a.out, ".config.toml");
+    check_outputs(&inputs, a.common.force, &[&a.out, &config])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {
         cfg.adapt.iterations = n;
@@ -423,7 +436,14 @@ pub fn meta_eval(a: &MetaEvalArgs) -> Result<()> {
             .into_iter()
             .chain(a.common.config.as_deref()),
     );
-    let outputs: Vec<&Path> = a.out.iter().chain(&a.plot).map(PathBuf::as_path).collect();
+    let config = a.out.as_deref().map(|o| sibling(o, ".config.toml"));
+    let outputs: Vec<&Path> = a
+        .out
+        .iter()
+        .chain(&config)
+        .chain(&a.plot)
+        .map(PathBuf::as_path)
+        .collect();
     check_outputs(&inputs, a.common.force, &outputs)?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.iterations {

@@ -50,7 +50,8 @@ pub struct TrainPolicyArgs {
 pub fn train_policy(a: &TrainPolicyArgs) -> Result<()> {
     let mut inputs = vec![a.model.as_path(), a.data.as_path()];
     inputs.extend(a.common.config.as_deref());
-    check_outputs(&inputs, a.common.force, &[&a.out])?;
+    let config = pacoh_core::files::sibling(&a.out, ".config.toml");
+    check_outputs(&inputs, a.common.force, &[&a.out, &config])?;
     let mut cfg = a.common.resolve()?;
     if let Some(n) = a.steps {
         cfg.sac.gradient_steps = n;
