@@ -118,9 +118,9 @@ impl Workdir {
             .unwrap_or_else(|| panic!("no fixture {name}"))
     }
 
-    /// Makes the bad file `kind` standing in for the fixture `name`; its path.
-    fn bad_file(&self, kind: BadFile, name: &str, case: u64) -> PathBuf {
-        let p = self.dir.join(format!("bad-{case}"));
+    /// Makes the bad file `kind` standing in for the fixture `name` at argument `at` of case `case`; its path.
+    fn bad_file(&self, kind: BadFile, name: &str, case: u64, at: usize) -> PathBuf {
+        let p = self.dir.join(format!("bad-{case}-{at}"));
         let src = self.fixture(name);
         let bytes = || std::fs::read(src).unwrap_or_default();
         match kind {
@@ -226,7 +226,7 @@ fn mutate(work: &Workdir, words: &[String], mutation: &Mutation, case: u64) -> V
             let files = file_spots(&refs);
             if let Some(&k) = files.get(i % files.len().max(1)) {
                 let name = refs[k].trim_matches(|c| c == '{' || c == '}');
-                args[k] = work.bad_file(kind, name, case).display().to_string();
+                args[k] = work.bad_file(kind, name, case, k).display().to_string();
             }
         }
         Mutation::UnknownFlag => args.push("--no-such-option".into()),
