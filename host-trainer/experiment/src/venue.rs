@@ -139,6 +139,23 @@ fn in_process(
     })
 }
 
+/// What the car runs in an episode: the agent's `image`, flashed over `link`, planned with optimism `beta`;
+/// or, while the agent has no model, the car's colored-noise exploration of std `scale`.
+fn car_policy<S: std::io::Read + std::io::Write>(
+    link: &mut Link<S>,
+    image: Option<Vec<u8>>,
+    beta: f32,
+    scale: f32,
+) -> Result<PolicyKind> {
+    Ok(match image {
+        Some(img) => {
+            link.flash(&img, |_, _| {})?;
+            PolicyKind::Model { beta }
+        }
+        None => PolicyKind::Random { beta: 2.0, scale },
+    })
+}
+
 /// In process on the host: the agent acts on every observation.
 pub struct InProcess {
     /// The plant resets (and the last observation is read) as on the car, so that the episodes match those
@@ -241,18 +258,7 @@ impl Venue for Firmware {
         let image = agent.export()?;
         let t0 = Instant::now();
         let l = &mut self.link;
-        let policy = match image {
-            Some(img) => {
-                l.flash(&img, |_, _| {})?;
-                PolicyKind::Model {
-                    beta: agent.car_beta(),
-                }
-            }
-            None => PolicyKind::Random {
-                beta: 2.0,
-                scale: self.exploration_scale,
-            },
-        };
+        let policy = car_policy(l, image, agent.car_beta(), self.exploration_scale)?;
         match l.call(&Request::StartEpisode {
             policy,
             seed: episode_seed,
@@ -336,18 +342,12 @@ impl Venue for Qemu {
     ) -> Result<Episode> {
         let image = agent.export()?;
         let t0 = Instant::now();
-        let policy = match image {
-            Some(img) => {
-                self.link.flash(&img, |_, _| {})?;
-                PolicyKind::Model {
-                    beta: agent.car_beta(),
-                }
-            }
-            None => PolicyKind::Random {
-                beta: 2.0,
-                scale: self.exploration_scale,
-            },
-        };
+        let policy = car_policy(
+            &mut self.link,
+            image,
+            agent.car_beta(),
+            self.exploration_scale,
+        )?;
         let max_steps = plant.max_steps() as u32;
         let ep = firmware_sim::hil::rewarded_episode_over_link(
             &mut self.link,
