@@ -2,10 +2,12 @@
 //!
 //! - [`matmul`]: packing-free register-blocked products at the small shapes of these networks;
 //! - [`net`]: the batched MLP (shape, forward, hand-written backward over [`matmul`]);
+//! - [`curvature`]: the mean squared error's gradient and exact Hessian-vector products (second-order MAML);
 //! - [`optim`]: the Adam optimiser;
 //! - [`density`]: Gaussian log-densities and the learned-std likelihood;
 //! - [`normal`]: fast standard-normal `f32` draws.
 
+pub mod curvature;
 pub mod density;
 pub mod matmul;
 pub mod net;

@@ -129,9 +129,14 @@ impl Tape {
         // `forward` always pushes one matrix per layer, and a shape has at least two layers.
         &self.outs[self.outs.len() - 1]
     }
+
+    /// The output of layer `l` of the last forward pass (after the activation for hidden layers).
+    pub(crate) fn layer_output(&self, l: usize) -> &DMatrix<f32> {
+        &self.outs[l]
+    }
 }
 
-fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
+pub(crate) fn resize(m: &mut DMatrix<f32>, r: usize, c: usize) {
     if m.shape() != (r, c) {
         *m = DMatrix::zeros(r, c);
     }
@@ -220,7 +225,7 @@ pub fn backward_input(
 
 /// `da = Wᵀ·dz` for the weights `w` (`fo × fi`, column-major) of one layer: `Wᵀ` copied into `wt`
 /// (`fi × fo`, column-major; a small copy next to the product), then one product.
-fn weights_t_times(
+pub(crate) fn weights_t_times(
     w: &[f32],
     fi: usize,
     fo: usize,
