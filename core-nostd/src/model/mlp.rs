@@ -142,14 +142,14 @@ fn axpy(acc: &mut [f32], w: &[f32], x: f32) {
 
 /// The parameters of one dense layer `IN → OUT`: exactly `IN·OUT` weights (panel layout) and `OUT` biases.
 #[derive(Clone, Copy, Debug)]
-struct DenseParams<'a, const IN: usize, const OUT: usize> {
-    weights: F32Slice<'a>,
-    bias: F32Slice<'a>,
+pub(crate) struct DenseParams<'a, const IN: usize, const OUT: usize> {
+    pub(crate) weights: F32Slice<'a>,
+    pub(crate) bias: F32Slice<'a>,
 }
 
 impl<'a, const IN: usize, const OUT: usize> DenseParams<'a, IN, OUT> {
     /// The layer at the front of `values` and what follows it; `None` if `values` is too short.
-    fn take(values: F32Slice<'a>) -> Option<(Self, F32Slice<'a>)> {
+    pub(crate) fn take(values: F32Slice<'a>) -> Option<(Self, F32Slice<'a>)> {
         let (weights, rest) = values.split_at(IN * OUT)?;
         let (bias, rest) = rest.split_at(OUT)?;
         Some((Self { weights, bias }, rest))
@@ -159,7 +159,7 @@ impl<'a, const IN: usize, const OUT: usize> DenseParams<'a, IN, OUT> {
 /// One dense layer `y = W x + b`. Every output accumulates its bias and then its terms in input order, on
 /// both storage paths.
 #[inline]
-fn dense<const IN: usize, const OUT: usize>(
+pub(crate) fn dense<const IN: usize, const OUT: usize>(
     layer: DenseParams<'_, IN, OUT>,
     x: &[f32; IN],
     y: &mut [f32; OUT],
@@ -242,10 +242,10 @@ impl<const H: usize> MlpScratch<H> {
 /// for its particles) makes one, so [`MlpParams::forward`] has nothing left to check.
 #[derive(Clone, Copy, Debug)]
 pub struct MlpParams<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize> {
-    first: DenseParams<'a, IN, H>,
+    pub(crate) first: DenseParams<'a, IN, H>,
     /// The `D − 1` layers `H → H`, back to back.
-    hidden: F32Slice<'a>,
-    last: DenseParams<'a, H, OUT>,
+    pub(crate) hidden: F32Slice<'a>,
+    pub(crate) last: DenseParams<'a, H, OUT>,
 }
 
 impl<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize>
@@ -286,6 +286,25 @@ impl<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize>
             },
             rest,
         ))
+    }
+
+    /// Copies every parameter value into `out`, in the layout order of the module docs (as far as `out`
+    /// reaches).
+    pub(crate) fn copy_to(&self, out: &mut [f32]) {
+        let parts = [
+            self.first.weights,
+            self.first.bias,
+            self.hidden,
+            self.last.weights,
+            self.last.bias,
+        ];
+        let mut dst = out.iter_mut();
+        for part in parts {
+            // The part first: a zip that ends on it takes nothing more from `dst`.
+            for (v, d) in part.iter().zip(dst.by_ref()) {
+                *d = v;
+            }
+        }
     }
 
     /// Forward pass: `y` from `x`, both in the network's own (normalised) units, the activation after every

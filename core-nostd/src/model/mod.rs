@@ -8,6 +8,7 @@
 //! - [`ensemble`]: the P-particle ensemble with predictive mean, epistemic and aleatoric std, delta-state
 //!   prediction;
 //! - [`actor`]: the SAC actor's deterministic action;
+//! - [`adapt`]: GrBAL's adaptation step (one SGD step of one network on a window of transitions);
 //! - [`math`]: branch-free, vectorisable `exp` and `tanh` (the networks' activation).
 //!
 //! The layer knows nothing of where weights come from: a model is built from `f32` views and statistics
@@ -15,6 +16,7 @@
 //! decoded images to them (`Ensemble::from_image`, `Actor::from_image`). It uses no other layer.
 
 pub mod actor;
+pub mod adapt;
 pub mod arch;
 pub mod ensemble;
 pub mod math;

@@ -136,6 +136,17 @@ impl<const IN: usize, const OUT: usize> Normalizer<IN, OUT> {
         }
     }
 
+    /// `u = (y − mean) / std` for the outputs (a target in the network's units).
+    pub fn normalize_output(&self, y: &[f32; OUT], u: &mut [f32; OUT]) {
+        for ((u, y), (m, s)) in u
+            .iter_mut()
+            .zip(y)
+            .zip(self.output_mean.iter().zip(&self.output_std))
+        {
+            *u = (y - m) / s;
+        }
+    }
+
     /// `y = mean + std · u` for the outputs, in place.
     pub fn denormalize_output(&self, y: &mut [f32; OUT]) {
         for (y, (m, s)) in y
