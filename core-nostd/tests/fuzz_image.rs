@@ -124,7 +124,7 @@ proptest! {
 
     #[test]
     fn mutated_images_never_panic(
-        which in 0usize..4,
+        which in 0usize..5,
         muts in proptest::collection::vec(mutation(), 1..4),
         header_only in any::<bool>(),
         refix_crc in any::<bool>(),
@@ -133,6 +133,7 @@ proptest! {
             0 => valid_image(&small_arch(), false),
             1 => valid_image(&small_arch(), true),
             2 => valid_actor_image(true),
+            3 => valid_grbal_image(&car_arch(), 0.003, 32),
             _ => valid_image(&car_arch(), false),
         };
         for m in &muts {
@@ -146,8 +147,12 @@ proptest! {
     }
 
     #[test]
-    fn single_bit_flips_are_always_detected(at in any::<usize>(), bit in 0u8..8, actor in any::<bool>()) {
-        let mut img = if actor { valid_actor_image(true) } else { valid_image(&small_arch(), true) };
+    fn single_bit_flips_are_always_detected(at in any::<usize>(), bit in 0u8..8, kind in 0u8..3) {
+        let mut img = match kind {
+            0 => valid_actor_image(true),
+            1 => valid_grbal_image(&small_arch(), 0.01, 8),
+            _ => valid_image(&small_arch(), true),
+        };
         let n = img.len();
         img[at % n] ^= 1 << bit;
         prop_assert!(ModelImage::parse(&img).is_err());

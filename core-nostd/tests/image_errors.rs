@@ -8,7 +8,10 @@ use pacoh_core::model::arch::ArchError;
 use pacoh_core::model::norm::NormError;
 use pacoh_core::{ImageError, ModelImage};
 use pacoh_core::{
-    image::format::{HeaderV2, SECTION_ACTOR, SECTION_ALEATORIC, SECTION_ENSEMBLE},
+    image::format::{
+        FORMAT_VERSION_GRBAL, GrbalSpec, HeaderV2, MAX_GRBAL_WINDOW, SECTION_ACTOR,
+        SECTION_ALEATORIC, SECTION_ENSEMBLE, SECTION_GRBAL,
+    },
     model::actor::ActorArch,
 };
 
@@ -52,7 +55,7 @@ fn wrong_magic() {
 fn unsupported_version() {
     let a = small_arch();
     let mut p = pre();
-    p.version = 3;
+    p.version = 4;
     let b = assemble(
         &p,
         &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
@@ -61,7 +64,7 @@ fn unsupported_version() {
     );
     assert_eq!(
         ModelImage::parse(&b).err(),
-        Some(ImageError::UnsupportedVersion { found: 3 })
+        Some(ImageError::UnsupportedVersion { found: 4 })
     );
     // a version-1 header marked as version 2 lacks the actor: it does not decode as a v2 header
     p.version = 2;
@@ -512,6 +515,7 @@ fn encoder_refuses_actor_parts_of_the_wrong_lengths() {
                 low,
                 high,
             }),
+            grbal: None,
         };
         assert_eq!(c.encoded_len().err(), Some(ImageError::SizeMismatch));
     }
@@ -528,6 +532,7 @@ fn encoder_refuses_what_the_decoder_would() {
         weights: &w,
         aleatoric_std: None,
         actor: None,
+        grbal: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     assert!(matches!(
@@ -572,6 +577,7 @@ fn every_error_has_a_distinct_code_and_a_message() {
         ImageError::NonFinite { kind: 1, index: 0 },
         ImageError::NonPositiveStd { index: 0 },
         ImageError::InvalidActor,
+        ImageError::InvalidGrbal,
         ImageError::BufferTooSmall { needed: 1 },
     ];
     let codes: std::collections::HashSet<_> = errs.iter().map(|e| e.code()).collect();
@@ -580,4 +586,221 @@ fn every_error_has_a_distinct_code_and_a_message() {
         let msg = e.to_string();
         assert!(!msg.is_empty() && !msg.contains('\n'), "{msg}");
     }
+}
+
+fn one_particle(a: pacoh_core::Arch) -> pacoh_core::Arch {
+    pacoh_core::Arch { particles: 1, ..a }
+}
+
+/// A version-3 image assembled by hand: `arch`'s ensemble and the given GrBAL section bytes.
+fn grbal_by_hand(version: u16, arch: pacoh_core::Arch, section: &[u8]) -> Vec<u8> {
+    let mut p = pre();
+    p.version = version;
+    let mut payload = floats(ens_len(&arch), 0.1);
+    payload.extend_from_slice(section);
+    assemble(
+        &p,
+        &header(
+            arch,
+            &[
+                (SECTION_ENSEMBLE, ens_len(&arch) * 4),
+                (SECTION_GRBAL, section.len()),
+            ],
+        ),
+        &payload,
+        false,
+    )
+}
+
+#[test]
+fn grbal_images_round_trip_as_version_3() {
+    let b = valid_grbal_image(&car_arch(), 0.003, 32);
+    let img = ModelImage::parse(&b).unwrap();
+    assert_eq!(img.version(), FORMAT_VERSION_GRBAL);
+    assert_eq!(
+        img.grbal(),
+        Some(GrbalSpec {
+            inner_lr: 0.003,
+            window: 32
+        })
+    );
+    assert_eq!(img.arch().particles, 1);
+    assert_eq!(
+        img.ensemble_weights().len(),
+        car_arch().params_per_particle()
+    );
+    assert!(img.actor().is_none());
+    // By hand, the same bytes.
+    let w: Vec<u8> = weights(car_arch().params_per_particle())
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let mut payload = w;
+    payload.extend(grbal_section(0.003, 32));
+    let mut p = pre();
+    p.version = FORMAT_VERSION_GRBAL;
+    let a = one_particle(car_arch());
+    let by_hand = assemble(
+        &p,
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, a.params_per_particle() * 4),
+                (SECTION_GRBAL, 8),
+            ],
+        ),
+        &payload,
+        false,
+    );
+    assert_eq!(by_hand, b);
+    // Ensemble images keep their versions.
+    assert!(
+        ModelImage::parse(&valid_image(&small_arch(), false))
+            .unwrap()
+            .grbal()
+            .is_none()
+    );
+}
+
+#[test]
+fn grbal_sections_outside_version_3_and_bad_grbal_images_are_refused() {
+    let a = one_particle(small_arch());
+    let ok = grbal_section(0.01, 8);
+    assert!(ModelImage::parse(&grbal_by_hand(3, a, &ok)).is_ok());
+    // A GrBAL section in a version-1 image: what a version-1 decoder also says of it.
+    assert_eq!(
+        ModelImage::parse(&grbal_by_hand(1, a, &ok)).err(),
+        Some(ImageError::UnsupportedSection {
+            kind: SECTION_GRBAL
+        })
+    );
+    // Version 3 without its section.
+    let mut p = pre();
+    p.version = 3;
+    let no_section = assemble(
+        &p,
+        &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
+        &floats(ens_len(&a), 0.1),
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&no_section).err(),
+        Some(ImageError::MissingSection {
+            kind: SECTION_GRBAL
+        })
+    );
+    // More than one network.
+    assert_eq!(
+        ModelImage::parse(&grbal_by_hand(3, small_arch(), &ok)).err(),
+        Some(ImageError::InvalidGrbal)
+    );
+    for (lr, m) in [
+        (0.0f32, 8u32),
+        (-0.01, 8),
+        (f32::NAN, 8),
+        (f32::INFINITY, 8),
+        (0.01, 0),
+        (0.01, MAX_GRBAL_WINDOW + 1),
+        (0.01, u32::MAX),
+    ] {
+        assert_eq!(
+            ModelImage::parse(&grbal_by_hand(3, a, &grbal_section(lr, m))).err(),
+            Some(ImageError::InvalidGrbal),
+            "α {lr}, M {m}"
+        );
+    }
+    assert_eq!(
+        ModelImage::parse(&grbal_by_hand(3, a, &ok[..4])).err(),
+        Some(ImageError::SizeMismatch)
+    );
+    let mut twice = ok.clone();
+    twice.extend_from_slice(&ok);
+    let mut p = pre();
+    p.version = 3;
+    let mut payload = floats(ens_len(&a), 0.1);
+    payload.extend_from_slice(&twice);
+    let dup = assemble(
+        &p,
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, ens_len(&a) * 4),
+                (SECTION_GRBAL, 8),
+                (SECTION_GRBAL, 8),
+            ],
+        ),
+        &payload,
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&dup).err(),
+        Some(ImageError::DuplicateSection {
+            kind: SECTION_GRBAL
+        })
+    );
+}
+
+#[test]
+fn the_encoder_refuses_bad_grbal_contents() {
+    let norm = pacoh_core::NormStats::identity(3, 2);
+    let one = one_particle(small_arch());
+    let w1 = weights(one.params_per_particle());
+    let many = small_arch();
+    let w = weights(ens_len(&many));
+    let actor = small_actor();
+    let aw = weights(actor.params());
+    let good = GrbalSpec {
+        inner_lr: 0.1,
+        window: 4,
+    };
+    let cases: [(pacoh_core::Arch, &[f32], GrbalSpec, bool); 4] = [
+        (many, &w, good, false),
+        (
+            one,
+            &w1,
+            GrbalSpec {
+                inner_lr: 0.0,
+                ..good
+            },
+            false,
+        ),
+        (one, &w1, GrbalSpec { window: 0, ..good }, false),
+        (one, &w1, good, true),
+    ];
+    for (arch, weights, grbal, with_actor) in cases {
+        let c = pacoh_core::ImageContents {
+            arch: &arch,
+            norm: &norm,
+            weights,
+            aleatoric_std: None,
+            actor: with_actor.then_some(pacoh_core::ActorContents {
+                arch: &actor,
+                weights: &aw,
+                low: &[-1.0],
+                high: &[1.0],
+            }),
+            grbal: Some(grbal),
+        };
+        assert_eq!(
+            c.encoded_len().err(),
+            Some(ImageError::InvalidGrbal),
+            "{grbal:?}"
+        );
+    }
+}
+
+#[test]
+fn a_car_firmware_takes_grbal_images_of_its_network_and_refuses_others() {
+    let car = car_arch();
+    let b = valid_grbal_image(&car, 0.003, 32);
+    assert!(ModelImage::parse_for(&b, &car).is_ok());
+    let wide = pacoh_core::device::presets::PRESETS[1].arch(car.activation);
+    let other = valid_grbal_image(&wide, 0.003, 32);
+    assert_eq!(
+        ModelImage::parse_for(&other, &car).err(),
+        Some(ImageError::ArchMismatch {
+            expected: one_particle(car),
+            found: one_particle(wide)
+        })
+    );
 }

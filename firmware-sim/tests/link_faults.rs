@@ -31,6 +31,7 @@ fn image() -> Vec<u8> {
         weights: &w,
         aleatoric_std: None,
         actor: None,
+        grbal: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     c.encode(&mut buf).unwrap();

@@ -92,6 +92,7 @@ mod tests {
                 low,
                 high,
             }),
+            grbal: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();
@@ -169,6 +170,7 @@ mod tests {
             weights: &model,
             aleatoric_std: None,
             actor: None,
+            grbal: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();

@@ -82,6 +82,9 @@ pub enum ImageError {
     /// model's state and its output the model's action inputs), or an action bound has `low ≥ high` (or
     /// bounds so large that their midpoint or half-width overflows).
     InvalidActor,
+    /// A GrBAL image (version 3) whose ensemble is not exactly one network, that carries an actor, or whose
+    /// step size α is not finite and positive or whose window M is not in `1..=MAX_GRBAL_WINDOW`.
+    InvalidGrbal,
     /// The output buffer given to the encoder is too small.
     BufferTooSmall {
         /// Bytes the image needs.
@@ -97,7 +100,7 @@ impl core::fmt::Display for ImageError {
             UnsupportedVersion { found } => {
                 write!(
                     f,
-                    "unsupported image format version {found} (this build reads versions 1 and 2)"
+                    "unsupported image format version {found} (this build reads versions 1 to 3)"
                 )
             }
             Truncated { needed, available } => {
@@ -140,6 +143,11 @@ impl core::fmt::Display for ImageError {
                 f,
                 "the actor does not fit the model (input = state, output = action) or has low ≥ high bounds"
             ),
+            InvalidGrbal => write!(
+                f,
+                "invalid GrBAL image: it needs one network, no actor, a finite step size > 0 and a window of 1 to {} transitions",
+                crate::image::format::MAX_GRBAL_WINDOW
+            ),
             BufferTooSmall { needed } => write!(f, "output buffer too small: needs {needed} bytes"),
         }
     }
@@ -168,6 +176,7 @@ impl ImageError {
             NonFinite { .. } => "non-finite",
             NonPositiveStd { .. } => "non-positive-std",
             InvalidActor => "invalid-actor",
+            InvalidGrbal => "invalid-grbal",
             BufferTooSmall { .. } => "buffer-too-small",
         }
     }

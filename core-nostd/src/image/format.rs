@@ -1,9 +1,9 @@
-//! The model-image format, versions 1 and 2: how trained weights travel from the host to the car.
+//! The model-image format, versions 1 to 3: how trained weights travel from the host to the car.
 //!
 //! ```text
 //! offset  what
-//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1 or 2 }
-//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }          (version 1)
+//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1, 2 or 3 }
+//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }   (versions 1 and 3)
 //!      or postcard HeaderV2 { arch, norm, actor: ActorArch, sections }                             (version 2)
 //! …       0–3 zero bytes so that the payload starts at a multiple of 4 from the image start
 //! …       payload: the sections' bytes, back to back, in header order
@@ -32,6 +32,19 @@
 //! this decoder refuses an actor section inside a version-1 image ([`ImageError::UnsupportedSection`]). Any
 //! other kind is refused with [`ImageError::UnsupportedSection`].
 //!
+//! Version 3 is a GrBAL image ("Learning to Adapt in Dynamic, Real-World Environments through
+//! Meta-Reinforcement Learning", Nagabandi et al., ICLR 2019): the meta-learned network θ as an ensemble of
+//! exactly one particle, adapted on the car before every control step ([`crate::model::adapt`]), with
+//! version 1's header and one more, required, section:
+//! - [`SECTION_GRBAL`]: 8 bytes, the inner step size α (little-endian `f32`, finite and > 0) and the
+//!   adaptation window M (little-endian `u32`, 1 ≤ M ≤ [`MAX_GRBAL_WINDOW`]) ([`GrbalSpec`]).
+//!
+//! A GrBAL image carries no actor. Version-1 and version-2 decoders refuse it cleanly
+//! ([`ImageError::UnsupportedVersion`]), this decoder refuses a GrBAL section in any other version
+//! ([`ImageError::UnsupportedSection`]) and a version-3 image whose ensemble is not one particle or whose α
+//! or M is out of range ([`ImageError::InvalidGrbal`]). Whether the car's log ring holds M transitions is
+//! the firmware's check ([`crate::device::firmware`]), not the format's.
+//!
 //! Decoding ([`ModelImage::parse`], [`ModelImage::parse_prefix`] for flash slots with erased bytes after the
 //! image) checks, in this order: magic, version, header, lengths, CRC, architecture, normalisation, sections,
 //! and finally that every number is finite. It borrows the payload: weights are read in place afterwards.
@@ -48,8 +61,10 @@ use crate::model::weights::F32Slice;
 
 /// The four magic bytes every image starts with.
 pub const MAGIC: [u8; 4] = *b"PCOH";
-/// The newest format version this build writes and reads (images with an actor).
+/// The format version of images with a SAC actor.
 pub const FORMAT_VERSION: u16 = 2;
+/// The format version of GrBAL images (one network, adapted on the car).
+pub const FORMAT_VERSION_GRBAL: u16 = 3;
 /// The format version of images without an actor (what planning-only firmware reads).
 pub const FORMAT_VERSION_V1: u16 = 1;
 /// Section kind: the ensemble's weights.
@@ -58,6 +73,10 @@ pub const SECTION_ENSEMBLE: u16 = 1;
 pub const SECTION_ALEATORIC: u16 = 2;
 /// Section kind: the SAC actor (version 2 only).
 pub const SECTION_ACTOR: u16 = 3;
+/// Section kind: GrBAL's step size and window (version 3 only).
+pub const SECTION_GRBAL: u16 = 4;
+/// Largest adaptation window a GrBAL image may declare (a bound of the format; a car holds fewer).
+pub const MAX_GRBAL_WINDOW: u32 = 1 << 16;
 /// Most sections a header may list.
 pub const MAX_SECTIONS: usize = 8;
 /// An upper bound of the encoded preamble + header length (used to size encoder buffers).
@@ -134,6 +153,45 @@ pub struct HeaderV2 {
     pub sections: heapless::Vec<SectionEntry, MAX_SECTIONS>,
 }
 
+/// GrBAL's run-time adaptation as a version-3 image declares it: before every control step, one SGD step
+/// of size `inner_lr` on the last `window` transitions of the episode ([`crate::model::adapt`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GrbalSpec {
+    /// The inner step size α (finite, > 0).
+    pub inner_lr: f32,
+    /// The adaptation window M (1 ≤ M ≤ [`MAX_GRBAL_WINDOW`]).
+    pub window: u32,
+}
+
+impl GrbalSpec {
+    /// Checks the ranges of the module docs ([`ImageError::InvalidGrbal`] otherwise).
+    pub fn validate(&self) -> Result<(), ImageError> {
+        let ok = self.inner_lr.is_finite()
+            && self.inner_lr > 0.0
+            && (1..=MAX_GRBAL_WINDOW).contains(&self.window);
+        if ok {
+            Ok(())
+        } else {
+            Err(ImageError::InvalidGrbal)
+        }
+    }
+
+    fn from_section(data: &[u8]) -> Result<Self, ImageError> {
+        let (Some(lr), Some(window)) = (
+            data.first_chunk::<4>(),
+            data.get(4..).and_then(<[u8]>::first_chunk::<4>),
+        ) else {
+            return Err(ImageError::SizeMismatch);
+        };
+        let spec = Self {
+            inner_lr: f32::from_le_bytes(*lr),
+            window: u32::from_le_bytes(*window),
+        };
+        spec.validate()?;
+        Ok(spec)
+    }
+}
+
 /// A validated actor section, borrowing the image's payload.
 #[derive(Clone, Copy, Debug)]
 pub struct ActorView<'a> {
@@ -154,6 +212,7 @@ pub struct ModelImage<'a> {
     ensemble: F32Slice<'a>,
     aleatoric: Option<F32Slice<'a>>,
     actor: Option<ActorView<'a>>,
+    grbal: Option<GrbalSpec>,
     payload_offset: usize,
     total_len: usize,
     crc: u32,
@@ -186,7 +245,7 @@ impl<'a> ModelImage<'a> {
     /// Decodes and validates the image at the start of `bytes`, ignoring whatever follows it (a flash slot
     /// is larger than the image it holds). [`ModelImage::total_len`] says where the image ends.
     pub fn parse_prefix(bytes: &'a [u8]) -> Result<Self, ImageError> {
-        let (header, actor_arch, header_end) = read_header(bytes)?;
+        let (header, version, actor_arch, header_end) = read_header(bytes)?;
         let (body, payload_offset, total_len, crc) = frame(bytes, &header, header_end)?;
         let arch = header.arch;
         arch.validate().map_err(ImageError::InvalidArch)?;
@@ -198,10 +257,22 @@ impl<'a> ModelImage<'a> {
             actor.validate_for(&arch)?;
         }
         let payload = body.get(payload_offset..).unwrap_or(&[]);
-        let (ensemble, aleatoric, actor) = read_sections(&header, actor_arch.as_ref(), payload)?;
+        let sections = read_sections(&header, version, actor_arch.as_ref(), payload)?;
+        let (ensemble, aleatoric, actor) = (sections.ensemble, sections.aleatoric, sections.actor);
         let ensemble = ensemble.ok_or(ImageError::MissingSection {
             kind: SECTION_ENSEMBLE,
         })?;
+        let grbal = match (version, sections.grbal) {
+            (FORMAT_VERSION_GRBAL, None) => {
+                return Err(ImageError::MissingSection {
+                    kind: SECTION_GRBAL,
+                });
+            }
+            (_, g) => g,
+        };
+        if grbal.is_some() && arch.particles != 1 {
+            return Err(ImageError::InvalidGrbal);
+        }
         if let Some(index) = aleatoric.and_then(|a| a.iter().position(|v| v <= 0.0)) {
             return Err(ImageError::NonPositiveStd { index });
         }
@@ -219,18 +290,28 @@ impl<'a> ModelImage<'a> {
             ensemble,
             aleatoric,
             actor,
+            grbal,
             payload_offset,
             total_len,
             crc,
         })
     }
 
-    /// [`ModelImage::parse_prefix`], then refuse any architecture other than `expected`.
+    /// [`ModelImage::parse_prefix`], then refuse any architecture other than `expected`: for a GrBAL image
+    /// (one network), `expected` with one particle, since a firmware built for an ensemble of networks of
+    /// that shape adapts and plans on one of them.
     pub fn parse_for(bytes: &'a [u8], expected: &Arch) -> Result<Self, ImageError> {
         let image = Self::parse_prefix(bytes)?;
-        if image.arch() != expected {
+        let expected = match image.grbal {
+            Some(_) => Arch {
+                particles: 1,
+                ..*expected
+            },
+            None => *expected,
+        };
+        if *image.arch() != expected {
             return Err(ImageError::ArchMismatch {
-                expected: *expected,
+                expected,
                 found: *image.arch(),
             });
         }
@@ -267,13 +348,14 @@ impl<'a> ModelImage<'a> {
         self.actor
     }
 
+    /// GrBAL's adaptation, if this is a GrBAL image (version 3).
+    pub fn grbal(&self) -> Option<GrbalSpec> {
+        self.grbal
+    }
+
     /// The format version the image was written in.
     pub fn version(&self) -> u16 {
-        if self.actor.is_some() {
-            FORMAT_VERSION
-        } else {
-            FORMAT_VERSION_V1
-        }
+        version_of(self.actor.is_some(), self.grbal.is_some())
     }
 
     /// Offset of the payload from the image start (a multiple of 4).
@@ -342,6 +424,17 @@ pub struct ImageContents<'w> {
     pub aleatoric_std: Option<&'w [f32]>,
     /// The SAC actor, if any (the image is then written in version 2).
     pub actor: Option<ActorContents<'w>>,
+    /// GrBAL's adaptation, if this is a GrBAL image (version 3: one particle, no actor).
+    pub grbal: Option<GrbalSpec>,
+}
+
+/// The lowest format version that holds an actor (`actor`) or a GrBAL section (`grbal`).
+fn version_of(actor: bool, grbal: bool) -> u16 {
+    match (actor, grbal) {
+        (_, true) => FORMAT_VERSION_GRBAL,
+        (true, false) => FORMAT_VERSION,
+        (false, false) => FORMAT_VERSION_V1,
+    }
 }
 
 impl ImageContents<'_> {
@@ -367,6 +460,13 @@ impl ImageContents<'_> {
             }
             push(SECTION_ACTOR, a.weights.len() + a.low.len() + a.high.len())?;
         }
+        if let Some(g) = &self.grbal {
+            if self.actor.is_some() || self.arch.particles != 1 {
+                return Err(ImageError::InvalidGrbal);
+            }
+            g.validate()?;
+            push(SECTION_GRBAL, GRBAL_VALUES)?;
+        }
         Ok(HeaderV1 {
             arch: *self.arch,
             norm: self.norm.clone(),
@@ -379,11 +479,7 @@ impl ImageContents<'_> {
         let header = self.header()?;
         let pre = Preamble {
             magic: MAGIC,
-            version: if self.actor.is_some() {
-                FORMAT_VERSION
-            } else {
-                FORMAT_VERSION_V1
-            },
+            version: version_of(self.actor.is_some(), self.grbal.is_some()),
         };
         let n_pre = postcard::to_slice(&pre, head)
             .map_err(|_| ImageError::MalformedHeader)?
@@ -412,6 +508,7 @@ impl ImageContents<'_> {
             + self
                 .actor
                 .map_or(0, |a| a.weights.len() + a.low.len() + a.high.len())
+            + self.grbal.map_or(0, |_| GRBAL_VALUES)
     }
 
     /// Length of the encoded image in bytes.
@@ -437,11 +534,14 @@ impl ImageContents<'_> {
         let actor = self
             .actor
             .map_or([&[][..]; 3], |a| [a.weights, a.low, a.high]);
+        // The window's `u32` travels as the `f32` of the same bits: the same four little-endian bytes.
+        let grbal = self.grbal.map(|g| [g.inner_lr, f32::from_bits(g.window)]);
         let values = self
             .weights
             .iter()
             .chain(self.aleatoric_std.unwrap_or(&[]))
-            .chain(actor.into_iter().flatten());
+            .chain(actor.into_iter().flatten())
+            .chain(grbal.iter().flatten());
         let (_, payload) = out.split_at_mut(payload_offset);
         for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(values) {
             *dst = v.to_le_bytes();
@@ -453,8 +553,11 @@ impl ImageContents<'_> {
         Ok(total)
     }
 }
-/// The magic, the version and the header (version 2's actor architecture apart); where the header ends.
-fn read_header(bytes: &[u8]) -> Result<(HeaderV1, Option<ActorArch>, usize), ImageError> {
+/// The values of a GrBAL section (α and M, four bytes each).
+const GRBAL_VALUES: usize = 2;
+
+/// The magic, the header (version 2's actor architecture apart), the version and where the header ends.
+fn read_header(bytes: &[u8]) -> Result<(HeaderV1, u16, Option<ActorArch>, usize), ImageError> {
     let available = bytes.len();
     let Some(magic) = bytes.first_chunk::<4>() else {
         return Err(ImageError::Truncated {
@@ -468,7 +571,7 @@ fn read_header(bytes: &[u8]) -> Result<(HeaderV1, Option<ActorArch>, usize), Ima
     let (pre, rest) =
         postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
     let (header, actor_arch, rest) = match pre.version {
-        FORMAT_VERSION_V1 => {
+        FORMAT_VERSION_V1 | FORMAT_VERSION_GRBAL => {
             let (h, rest) = postcard::take_from_bytes::<HeaderV1>(rest)
                 .map_err(|e| map_postcard(e, available))?;
             (h, None, rest)
@@ -485,7 +588,7 @@ fn read_header(bytes: &[u8]) -> Result<(HeaderV1, Option<ActorArch>, usize), Ima
         }
         found => return Err(ImageError::UnsupportedVersion { found }),
     };
-    Ok((header, actor_arch, available - rest.len()))
+    Ok((header, pre.version, actor_arch, available - rest.len()))
 }
 
 /// The image's frame after a header ending at `header_end`: the bytes the CRC covers, where the payload
@@ -527,29 +630,45 @@ fn frame<'a>(
     Ok((body, payload_offset, total_len, stored))
 }
 
-/// The sections of the section table, each of its expected size, once each, every value finite.
-#[allow(clippy::type_complexity)] // the three optional sections, in header order of meaning
+/// The sections an image's table lists, as [`read_sections`] found them.
+struct Sections<'a> {
+    ensemble: Option<F32Slice<'a>>,
+    aleatoric: Option<F32Slice<'a>>,
+    actor: Option<F32Slice<'a>>,
+    grbal: Option<GrbalSpec>,
+}
+
+/// The sections of the section table, each of its expected size, once each, every value finite (the GrBAL
+/// section: α and M in range).
 fn read_sections<'a>(
     header: &HeaderV1,
+    version: u16,
     actor_arch: Option<&ActorArch>,
     mut payload: &'a [u8],
-) -> Result<
-    (
-        Option<F32Slice<'a>>,
-        Option<F32Slice<'a>>,
-        Option<F32Slice<'a>>,
-    ),
-    ImageError,
-> {
+) -> Result<Sections<'a>, ImageError> {
     let arch = header.arch;
     let mut ensemble = None;
     let mut aleatoric = None;
     let mut actor = None;
+    let mut grbal = None;
     for s in &header.sections {
         let (data, tail) = payload
             .split_at_checked(s.len as usize)
             .ok_or(ImageError::SizeMismatch)?;
         payload = tail;
+        if s.kind == SECTION_GRBAL {
+            if version != FORMAT_VERSION_GRBAL {
+                return Err(ImageError::UnsupportedSection { kind: s.kind });
+            }
+            if grbal.is_some() {
+                return Err(ImageError::DuplicateSection { kind: s.kind });
+            }
+            if data.len() != GRBAL_VALUES * 4 {
+                return Err(ImageError::SizeMismatch);
+            }
+            grbal = Some(GrbalSpec::from_section(data)?);
+            continue;
+        }
         let (slot, expected_values) = match s.kind {
             SECTION_ENSEMBLE => (
                 &mut ensemble,
@@ -580,5 +699,10 @@ fn read_sections<'a>(
         }
         *slot = Some(view);
     }
-    Ok((ensemble, aleatoric, actor))
+    Ok(Sections {
+        ensemble,
+        aleatoric,
+        actor,
+        grbal,
+    })
 }

@@ -39,6 +39,7 @@ pub fn valid_image(arch: &Arch, aleatoric: bool) -> Vec<u8> {
         weights: &w,
         aleatoric_std: aleatoric.then_some(&ale[..]),
         actor: None,
+        grbal: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -101,6 +102,7 @@ pub fn valid_actor_image(aleatoric: bool) -> Vec<u8> {
             low: &[-1.0],
             high: &[2.0],
         }),
+        grbal: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -141,4 +143,33 @@ pub fn header(arch: Arch, sections: &[(u16, usize)]) -> HeaderV1 {
 /// `n` little-endian copies of `v`.
 pub fn floats(n: usize, v: f32) -> Vec<u8> {
     std::iter::repeat_n(v.to_le_bytes(), n).flatten().collect()
+}
+
+/// A valid GrBAL image (version 3) for `arch` with one particle, step size `inner_lr` and window `window`.
+pub fn valid_grbal_image(arch: &Arch, inner_lr: f32, window: u32) -> Vec<u8> {
+    let arch = Arch {
+        particles: 1,
+        ..*arch
+    };
+    let w = weights(arch.params_per_particle());
+    let norm = NormStats::identity(arch.input_dim.into(), arch.output_dim.into());
+    let c = ImageContents {
+        arch: &arch,
+        norm: &norm,
+        weights: &w,
+        aleatoric_std: None,
+        actor: None,
+        grbal: Some(pacoh_core::image::format::GrbalSpec { inner_lr, window }),
+    };
+    let mut buf = vec![0u8; c.encoded_len().unwrap()];
+    let n = c.encode(&mut buf).unwrap();
+    assert_eq!(n, buf.len());
+    buf
+}
+
+/// The bytes of a GrBAL section: α, then M.
+pub fn grbal_section(inner_lr: f32, window: u32) -> Vec<u8> {
+    let mut b = inner_lr.to_le_bytes().to_vec();
+    b.extend_from_slice(&window.to_le_bytes());
+    b
 }

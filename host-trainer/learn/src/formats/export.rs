@@ -143,6 +143,7 @@ pub fn image_with_actor(p: &Posterior, actor: Option<ActorExport<'_>>) -> Result
                 low: a.low,
                 high: a.high,
             }),
+        grbal: None,
     })
 }
 

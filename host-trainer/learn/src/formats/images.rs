@@ -67,6 +67,7 @@ pub fn random_actor_image(arch: &Arch, actor: &ActorArch, seed: u64) -> Result<V
             low: &vec![-1.0; a],
             high: &vec![1.0; a],
         }),
+        grbal: None,
     })
 }
 
@@ -82,6 +83,7 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
         weights: &weights,
         aleatoric_std: ale.as_deref(),
         actor: None,
+        grbal: None,
     })
 }
 
