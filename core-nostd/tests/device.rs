@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{car_arch, small_arch, valid_image};
+use common::{car_arch, small_arch, valid_grbal_image, valid_image};
 use pacoh_core::device::firmware::{Device, DeviceConfig};
 use pacoh_core::device::flash::{RamFlash, Slot};
 use pacoh_core::image::format::IMAGE_CRC;
@@ -562,7 +562,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
     fresh.reset(1);
     let mut b = [0.0f32; 2];
     let image = pacoh_core::ModelImage::parse(&img).unwrap();
-    assert!(fresh.act(&image, &state, 0.25, &mut b));
+    assert!(fresh.act(&image, &state, 0.25, Default::default(), &mut b));
     assert_eq!(a.as_slice(), &b);
 }
 
@@ -595,4 +595,133 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     }
     // Too little storage is refused, not a panic.
     assert!(car_plan_step(COMPACT_PLAN, &ens, &PLAN_PROBE_STATE, &mut storage[..10]).is_none());
+}
+
+/// Wraps the car's planner and records, for every action, the sequence numbers of the window it saw.
+struct Recording<'p> {
+    inner: pacoh_core::device::presets::CarPlanner<&'p mut [f32]>,
+    windows: Vec<Vec<u32>>,
+    adapted: Vec<Vec<f32>>,
+    grbal: Vec<f32>,
+}
+
+impl pacoh_core::device::firmware::ModelPolicy for Recording<'_> {
+    fn accepts(&self, image: &pacoh_core::ModelImage<'_>) -> bool {
+        self.inner.accepts(image)
+    }
+    fn reset(&mut self, seed: u64) {
+        self.inner.reset(seed)
+    }
+    fn act(
+        &mut self,
+        image: &pacoh_core::ModelImage<'_>,
+        obs: &[f32],
+        beta: f32,
+        recent: pacoh_core::link::log::Recent<'_>,
+        out: &mut [f32],
+    ) -> bool {
+        let m = image.grbal().unwrap().window as usize;
+        self.windows
+            .push(recent.last(m).iter().map(|t| t.seq).collect());
+        // θ' of this step, computed beside the planner with the same core step.
+        let (w, _) =
+            pacoh_core::device::grbal::adapt_car::<32>(image, recent, &mut self.grbal).unwrap();
+        self.adapted.push(w.to_vec());
+        self.inner.act(image, obs, beta, recent, out)
+    }
+}
+
+#[test]
+fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
+    use pacoh_core::device::firmware::{GRBAL_WINDOW_CODE, ModelPolicy};
+    use pacoh_core::device::grbal::grbal_storage_len;
+    use pacoh_core::device::presets::{COMPACT_PLAN_STORAGE, CarPlanner, DEVICE_PLAN};
+    type BigCar = Device<RamFlash<[u8; 65536]>, 64>;
+    let cfg = DeviceConfig {
+        obs_dim: 6,
+        action_dim: 2,
+        expected_arch: Some(car_arch()),
+        control_period_us: 33_333,
+    };
+    let mut car: Box<BigCar> = Box::new(Device::boot(RamFlash::erased(), cfg));
+    // A window larger than the 64-record ring is refused at commit, with its code; nothing is activated.
+    let too_long = valid_grbal_image(&car_arch(), 0.01, 65);
+    let answers: Vec<Response> = flash_requests(&too_long)
+        .iter()
+        .map(|r| car.handle(r))
+        .collect();
+    assert!(answers.iter().any(|r| matches!(r,
+        Response::Refused(Refusal::ImageRejected { code }) if code.as_str() == GRBAL_WINDOW_CODE)));
+    assert!(car.active_image().is_none());
+    let img = valid_grbal_image(&car_arch(), 0.01, 3);
+    for r in flash_requests(&img) {
+        assert_eq!(car.handle(&r), Response::Ack);
+    }
+    let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    let model = PolicyKind::Model { beta: 0.0 };
+    // A planner without GrBAL memory (or too little for M = 3) does not take the image.
+    {
+        let mut bare = CarPlanner::new(DEVICE_PLAN, &mut storage[..], 0).unwrap();
+        assert_eq!(
+            car.start_episode_with(model, 1, 3, &mut bare),
+            Err(Refusal::NoModel)
+        );
+        let mut small = vec![0.0f32; grbal_storage_len(32, 2)];
+        let mut short = CarPlanner::new(DEVICE_PLAN, &mut storage[..], 0)
+            .unwrap()
+            .with_grbal(&mut small[..]);
+        assert_eq!(
+            car.start_episode_with(model, 1, 3, &mut short),
+            Err(Refusal::NoModel)
+        );
+    }
+    let mut gstore = vec![0.0f32; grbal_storage_len(32, 3)];
+    let mut planner = Recording {
+        inner: CarPlanner::new(DEVICE_PLAN, &mut storage[..], 0)
+            .unwrap()
+            .with_grbal(&mut gstore[..]),
+        windows: Vec::new(),
+        adapted: Vec::new(),
+        grbal: vec![0.0f32; grbal_storage_len(32, 3)],
+    };
+    let mut state = [-1.04f32, -1.42, 1.5, 0.0, 0.0, 0.0];
+    let mut run = |car: &mut BigCar, planner: &mut Recording<'_>, steps: u32, seed: u64| {
+        car.start_episode_with(model, seed, steps, planner).unwrap();
+        while let Some(a) = car.control_step_with(&state, false, planner).unwrap() {
+            state[0] += 0.1 * a[0];
+            state[3] += 0.05 * a[1];
+        }
+    };
+    run(&mut car, &mut planner, 2, 1);
+    run(&mut car, &mut planner, 5, 2);
+    // Episode 1 logged records 0, 1; episode 2 records 2..=6: each step sees at most 3 of its own episode.
+    let want: Vec<Vec<u32>> = vec![
+        vec![],
+        vec![0],
+        vec![],
+        vec![2],
+        vec![2, 3],
+        vec![2, 3, 4],
+        vec![3, 4, 5],
+    ];
+    assert_eq!(planner.windows, want);
+    // θ' = θ at an episode's first step; it moves once there is data.
+    let image = pacoh_core::ModelImage::parse(&img).unwrap();
+    let theta: Vec<f32> = image.ensemble_weights().iter().collect();
+    assert_eq!(planner.adapted[2], theta);
+    assert_ne!(planner.adapted[3], theta);
+    assert_ne!(planner.adapted[5], planner.adapted[6]);
+    // The device's actions are those of the planner on its own: a fresh planner reset with the seed, fed
+    // the same windows, plans the same first two actions of episode 2.
+    let mut s2 = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    let mut g2 = vec![0.0f32; grbal_storage_len(32, 3)];
+    let mut fresh = CarPlanner::new(DEVICE_PLAN, &mut s2[..], 0)
+        .unwrap()
+        .with_grbal(&mut g2[..]);
+    fresh.reset(2);
+    let logged: Vec<_> = car.log().since(2).cloned().collect();
+    assert_ne!(logged[0].obs.as_slice(), &[-1.04f32, -1.42, 1.5, 0.0, 0.0, 0.0]);
+    let mut a = [0.0f32; 2];
+    assert!(fresh.act(&image, &logged[0].obs, 0.0, Default::default(), &mut a));
+    assert_eq!(logged[0].action.as_slice(), &a);
 }

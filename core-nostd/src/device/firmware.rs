@@ -39,7 +39,7 @@ use crate::link::protocol::{
 use crate::model::arch::Arch;
 use crate::{
     control::{ActionVec, MAX_ACTION, MAX_OBS, ObsVec},
-    link::log::{LogRing, Transition},
+    link::log::{LogRing, Recent, Transition},
 };
 
 /// Acts on a model image: what [`PolicyKind::Model`] episodes run ([`crate::device::presets::CarPlanner`] for the car:
@@ -50,7 +50,16 @@ pub trait ModelPolicy {
     /// A new episode starts, with randomness from `seed` (forget the warm start).
     fn reset(&mut self, seed: u64);
     /// Writes the action for `obs` planned on `image` with optimism `beta` into `out`; `false` if it cannot.
-    fn act(&mut self, image: &ModelImage<'_>, obs: &[f32], beta: f32, out: &mut [f32]) -> bool;
+    /// `recent` holds the transitions of the running episode so far, oldest first (what the ring still
+    /// holds of them), which a GrBAL image adapts on.
+    fn act(
+        &mut self,
+        image: &ModelImage<'_>,
+        obs: &[f32],
+        beta: f32,
+        recent: Recent<'_>,
+        out: &mut [f32],
+    ) -> bool;
 }
 
 /// No planning: [`PolicyKind::Model`] episodes are refused.
@@ -62,10 +71,14 @@ impl ModelPolicy for NoModel {
         false
     }
     fn reset(&mut self, _: u64) {}
-    fn act(&mut self, _: &ModelImage<'_>, _: &[f32], _: f32, _: &mut [f32]) -> bool {
+    fn act(&mut self, _: &ModelImage<'_>, _: &[f32], _: f32, _: Recent<'_>, _: &mut [f32]) -> bool {
         false
     }
 }
+
+/// The code of [`Refusal::ImageRejected`] for a GrBAL image whose adaptation window is larger than the
+/// car's log ring.
+pub const GRBAL_WINDOW_CODE: &str = "grbal-window-exceeds-log";
 
 /// Longest block of exploration noise: an episode draws one block as long as itself, longer episodes a fresh
 /// block every this many steps.
@@ -317,9 +330,10 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
             PolicyKind::Model { beta } => {
                 let mut a = [0.0f32; MAX_ACTION];
                 let dim = self.cfg.action_dim;
+                let recent = self.log.episode_tail(e.started.saturating_sub(1));
                 let planned = self.active_image().is_some_and(|img| {
                     a.get_mut(..dim)
-                        .is_some_and(|out| model.act(&img, obs, beta, out))
+                        .is_some_and(|out| model.act(&img, obs, beta, recent, out))
                 });
                 // A model that cannot plan (never after the start check) drives nothing.
                 let mut v = ActionVec::new();
@@ -544,6 +558,10 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         let code = match &parsed {
             Err(e) => Some(e.code()),
             Ok(img) if !self.fits(img.arch()) => Some("arch-mismatch"),
+            // A GrBAL image adapts on its last M transitions, which the log ring must hold.
+            Ok(img) if img.grbal().is_some_and(|g| g.window as usize > LOG) => {
+                Some(GRBAL_WINDOW_CODE)
+            }
             Ok(_) => None,
         };
         if let Some(c) = code {

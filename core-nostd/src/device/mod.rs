@@ -3,6 +3,7 @@
 //! - [`firmware`]: the board-independent firmware ([`firmware::Device`]: controller step, transition log,
 //!   model slots, the protocol's car side), run by the virtual MCU and by the Cortex-M firmware;
 //! - [`flash`]: the two model slots and the fail-safe boot rule;
+//! - [`grbal`]: GrBAL on the car: adapting the image's network on the log ring before every step;
 //! - [`presets`]: the car ensembles, actors and planner configurations the firmware is built for;
 //! - [`probe`]: golden-test inputs and the firmware's report format.
 //!
@@ -11,5 +12,6 @@
 
 pub mod firmware;
 pub mod flash;
+pub mod grbal;
 pub mod presets;
 pub mod probe;

@@ -233,7 +233,27 @@ pub fn car_plan_step<const H: usize>(
     state: &[f32; CAR_STATE_DIM],
     storage: &mut [f32],
 ) -> Option<([f32; CAR_ACTION_DIM], u32)> {
-    use crate::control::planning::{EnsembleModel, Exploration, ModelObjective};
+    use crate::control::planning::Exploration;
+    plan_once(
+        cfg,
+        ensemble,
+        state,
+        Exploration::Optimistic { beta: CAR_BETA },
+        storage,
+    )
+}
+
+/// One control step of a fresh planner configured by `cfg` (seed 1, [`CAR_PLAN_DIM`] planned dimensions)
+/// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward: the
+/// action and the number of ensemble forwards ([`car_plan_step`] and GrBAL's timed step).
+pub(crate) fn plan_once<const H: usize, const P: usize>(
+    cfg: crate::control::icem::IcemConfig,
+    ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
+    state: &[f32; CAR_STATE_DIM],
+    mode: crate::control::planning::Exploration,
+    storage: &mut [f32],
+) -> Option<([f32; CAR_ACTION_DIM], u32)> {
+    use crate::control::planning::{EnsembleModel, ModelObjective};
     let low = [-1.0f32; CAR_PLAN_DIM];
     let high = [1.0f32; CAR_PLAN_DIM];
     let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
@@ -245,7 +265,7 @@ pub fn car_plan_step<const H: usize>(
             state,
             CAR_ACTION_DIM,
             crate::control::reward::Task::car_parking(),
-            Exploration::Optimistic { beta: CAR_BETA },
+            mode,
         )?;
         icem.plan(&mut obj, &mut action).ok()?;
     }
@@ -255,10 +275,13 @@ pub fn car_plan_step<const H: usize>(
 /// The car's policy for [`crate::link::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC
 /// actor if it carries one ([`act_car`]; β is then ignored: optimism was part of the actor's training), else
 /// iCEM (warm-started from step to step) on its ensemble, whichever preset it is, with the reverse-parking
-/// reward, optimistic over 6 hallucinated controls (greedy when β = 0). Storage `S` as in
-/// [`crate::control::icem::Icem`].
+/// reward, optimistic over 6 hallucinated controls (greedy when β = 0). A GrBAL image (one network of a
+/// preset's shape, [`crate::device::grbal`]) is adapted on the episode's recent transitions before every
+/// step, then planned on greedily whatever β (GrBAL has no epistemic σ), when the planner was given the
+/// memory for it ([`CarPlanner::with_grbal`]). Storage `S` as in [`crate::control::icem::Icem`].
 pub struct CarPlanner<S> {
     icem: crate::control::icem::Icem<S>,
+    grbal: Option<S>,
 }
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
@@ -272,16 +295,61 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
         let high = [1.0f32; CAR_PLAN_DIM];
         Ok(Self {
             icem: crate::control::icem::Icem::new(cfg, &low, &high, seed, storage)?,
+            grbal: None,
         })
     }
 
-    fn plan<const H: usize>(
+    /// The planner with `storage` for GrBAL images: it accepts those whose adaptation window fits,
+    /// [`crate::device::grbal::grbal_storage_len`]`(width, M) ≤ storage.len()`.
+    pub fn with_grbal(mut self, storage: S) -> Self {
+        self.grbal = Some(storage);
+        self
+    }
+
+    /// Whether the GrBAL memory holds the adaptation of `image`'s network.
+    fn grbal_fits(&self, image: &ModelImage<'_>) -> bool {
+        let (Some(spec), Some(storage)) = (image.grbal(), self.grbal.as_ref()) else {
+            return false;
+        };
+        let net = Arch {
+            particles: CAR_PARTICLES as u16,
+            ..*image.arch()
+        };
+        Preset::of(&net).is_some_and(|p| {
+            crate::device::grbal::grbal_storage_len(p.width.into(), spec.window as usize)
+                <= storage.as_ref().len()
+        })
+    }
+
+    /// Adapts the GrBAL image's network of width `H` on `recent`, then plans greedily on it.
+    fn adapt_and_plan<const H: usize>(
         &mut self,
-        ensemble: &CarEnsemble<'_, H>,
+        image: &ModelImage<'_>,
         obs: &[f32],
-        beta: f32,
+        recent: crate::link::log::Recent<'_>,
         out: &mut [f32],
     ) -> bool {
+        use crate::device::grbal::{adapt_car, adapted_net};
+        let Some(storage) = self.grbal.as_mut() else {
+            return false;
+        };
+        let Some((adapted, _)) = adapt_car::<H>(image, recent, storage.as_mut()) else {
+            return false;
+        };
+        adapted_net::<H>(image, adapted)
+            .is_some_and(|net| plan(&mut self.icem, &net, obs, 0.0, out))
+    }
+}
+
+/// iCEM on a car network ensemble of `P` particles from `obs`: optimistic with `beta > 0`, greedy otherwise.
+fn plan<S: AsMut<[f32]> + AsRef<[f32]>, const H: usize, const P: usize>(
+    icem: &mut crate::control::icem::Icem<S>,
+    ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
+    obs: &[f32],
+    beta: f32,
+    out: &mut [f32],
+) -> bool {
+    {
         use crate::control::planning::{EnsembleModel, Exploration, ModelObjective};
         let mut model = EnsembleModel::new(ensemble);
         let mode = if beta > 0.0 {
@@ -298,12 +366,15 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
         ) else {
             return false;
         };
-        self.icem.plan(&mut obj, out).is_ok()
+        icem.plan(&mut obj, out).is_ok()
     }
 }
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for CarPlanner<S> {
     fn accepts(&self, image: &ModelImage<'_>) -> bool {
+        if image.grbal().is_some() {
+            return image.arch().target == Target::Delta && self.grbal_fits(image);
+        }
         Preset::of(image.arch()).is_some()
             && image.arch().target == Target::Delta
             && (image.actor().is_none() || is_car_actor(image))
@@ -314,7 +385,14 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for Ca
         self.icem.reseed(seed);
     }
 
-    fn act(&mut self, image: &ModelImage<'_>, obs: &[f32], beta: f32, out: &mut [f32]) -> bool {
+    fn act(
+        &mut self,
+        image: &ModelImage<'_>,
+        obs: &[f32],
+        beta: f32,
+        recent: crate::link::log::Recent<'_>,
+        out: &mut [f32],
+    ) -> bool {
         let (Ok(obs), Ok(out)) = (
             <&[f32; CAR_STATE_DIM]>::try_from(obs),
             <&mut [f32; CAR_ACTION_DIM]>::try_from(out),
@@ -324,9 +402,17 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for Ca
         if image.actor().is_some() {
             return act_car(image, obs).map(|a| *out = a).is_ok();
         }
+        if image.grbal().is_some() {
+            return match image.arch().width {
+                32 => self.adapt_and_plan::<32>(image, obs, recent, out),
+                64 => self.adapt_and_plan::<64>(image, obs, recent, out),
+                _ => false,
+            };
+        }
+        let icem = &mut self.icem;
         match Preset::of(image.arch()).map(|p| p.width) {
-            Some(32) => Car2x32::from_image(image).is_ok_and(|e| self.plan(&e, obs, beta, out)),
-            Some(64) => Car2x64::from_image(image).is_ok_and(|e| self.plan(&e, obs, beta, out)),
+            Some(32) => Car2x32::from_image(image).is_ok_and(|e| plan(icem, &e, obs, beta, out)),
+            Some(64) => Car2x64::from_image(image).is_ok_and(|e| plan(icem, &e, obs, beta, out)),
             _ => false,
         }
     }

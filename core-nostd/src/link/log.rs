@@ -142,11 +142,64 @@ impl<const N: usize> LogRing<N> {
         self.records.iter().filter(move |t| t.seq >= from)
     }
 
+    /// The records of episode `episode` at the end of the ring (its newest ones, oldest first): during an
+    /// episode, the transitions it has logged so far that the ring still holds.
+    pub fn episode_tail(&self, episode: u32) -> Recent<'_> {
+        let n = self
+            .records
+            .iter()
+            .rev()
+            .take_while(|t| t.episode == episode)
+            .count();
+        let (older, newer) = self.records.as_slices();
+        Recent::new(older, newer).last(n)
+    }
+
     /// Frees every record with sequence number `< upto` (the host has stored them).
     pub fn release(&mut self, upto: u32) {
         while self.records.front().is_some_and(|t| t.seq < upto) {
             let _ = self.records.pop_front();
         }
+    }
+}
+
+/// A run of consecutive records, oldest first, borrowed from a ring (which may hold them in two pieces) or
+/// from any slice: what a controller adapts on ([`crate::device::firmware::ModelPolicy::act`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Recent<'a> {
+    older: &'a [Transition],
+    newer: &'a [Transition],
+}
+
+impl<'a> Recent<'a> {
+    /// The records of `older`, then those of `newer`.
+    pub fn new(older: &'a [Transition], newer: &'a [Transition]) -> Self {
+        Self { older, newer }
+    }
+
+    /// Number of records.
+    pub fn len(&self) -> usize {
+        self.older.len() + self.newer.len()
+    }
+
+    /// No records.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The last `min(m, len)` records.
+    pub fn last(self, m: usize) -> Self {
+        let skip = self.len().saturating_sub(m);
+        let from_older = skip.min(self.older.len());
+        Self {
+            older: self.older.get(from_older..).unwrap_or_default(),
+            newer: self.newer.get(skip - from_older..).unwrap_or_default(),
+        }
+    }
+
+    /// The records, oldest first.
+    pub fn iter(&self) -> impl Iterator<Item = &'a Transition> + use<'a> {
+        self.older.iter().chain(self.newer)
     }
 }
 
@@ -187,6 +240,34 @@ mod tests {
         log.release(100);
         assert!(log.is_empty());
         assert_eq!(log.oldest_seq(), 5);
+    }
+
+    #[test]
+    fn the_episode_tail_is_the_newest_records_of_one_episode() {
+        let mut log = LogRing::<5>::new();
+        for (episode, step) in [(0, 0), (0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0)] {
+            log.push(Transition::new(episode, step, &[0.0], &[0.0], &[1.0], false).unwrap());
+        }
+        // The ring wrapped: it holds (1,1), (1,2), (1,3), (2,0) after (1,0) went; episode 2 has one.
+        assert_eq!(log.episode_tail(2).len(), 1);
+        let t = log.episode_tail(2);
+        assert_eq!(t.iter().map(|t| t.seq).collect::<Vec<_>>(), [6]);
+        assert!(log.episode_tail(1).is_empty(), "not the episode at the end");
+        let all = {
+            let (a, b) = log.records.as_slices();
+            Recent::new(a, b)
+        };
+        let seqs = |r: Recent<'_>| r.iter().map(|t| t.seq).collect::<Vec<_>>();
+        assert_eq!(seqs(all), [2, 3, 4, 5, 6]);
+        assert_eq!(seqs(all.last(3)), [4, 5, 6]);
+        assert_eq!(seqs(all.last(9)), [2, 3, 4, 5, 6]);
+        assert!(all.last(0).is_empty());
+        // Split anywhere between its two pieces, the same records.
+        let flat: Vec<Transition> = all.iter().cloned().collect();
+        for split in 0..=flat.len() {
+            let r = Recent::new(&flat[..split], &flat[split..]);
+            assert_eq!(seqs(r.last(3)), [4, 5, 6]);
+        }
     }
 
     #[test]
