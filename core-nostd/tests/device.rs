@@ -720,7 +720,10 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
         .with_grbal(&mut g2[..]);
     fresh.reset(2);
     let logged: Vec<_> = car.log().since(2).cloned().collect();
-    assert_ne!(logged[0].obs.as_slice(), &[-1.04f32, -1.42, 1.5, 0.0, 0.0, 0.0]);
+    assert_ne!(
+        logged[0].obs.as_slice(),
+        &[-1.04f32, -1.42, 1.5, 0.0, 0.0, 0.0]
+    );
     let mut a = [0.0f32; 2];
     assert!(fresh.act(&image, &logged[0].obs, 0.0, Default::default(), &mut a));
     assert_eq!(logged[0].action.as_slice(), &a);

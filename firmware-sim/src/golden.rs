@@ -120,6 +120,82 @@ pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> 
     Ok(())
 }
 
+/// What the x86 build computes for a GrBAL image on the firmware's probe window (the first
+/// `min(M, window)` probe transitions): the adaptation alone, then one control step per
+/// [`pacoh_core::device::presets::TIMED_PLANS`] entry.
+pub fn expected_grbal(
+    image: &ModelImage<'_>,
+    window: usize,
+) -> Result<(u32, usize, Vec<pacoh_core::device::grbal::GrbalStep>)> {
+    use pacoh_core::device::grbal::{grbal_plan_step, grbal_storage_len, probe_transition};
+    use pacoh_core::device::presets::{COMPACT_PLAN_STORAGE, PLAN_PROBE_STATE, TIMED_PLANS};
+    let records: Vec<_> = (0..window as u32).map(probe_transition).collect();
+    let recent = pacoh_core::link::log::Recent::new(&records, &[]);
+    let width = usize::from(image.arch().width);
+    let mut storage = vec![0.0f32; grbal_storage_len(width, window)];
+    let mut plan = vec![0.0f32; COMPACT_PLAN_STORAGE];
+    let step = |c, storage: &mut [f32], plan: &mut [f32]| match width {
+        32 => grbal_plan_step::<32>(c, image, recent, &PLAN_PROBE_STATE, storage, plan),
+        64 => grbal_plan_step::<64>(c, image, recent, &PLAN_PROBE_STATE, storage, plan),
+        _ => None,
+    };
+    let steps = TIMED_PLANS
+        .into_iter()
+        .map(|c| step(c, &mut storage, &mut plan))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| anyhow::anyhow!("the host could not adapt and plan on this GrBAL image"))?;
+    let first = steps
+        .first()
+        .ok_or_else(|| anyhow::anyhow!("no planner configurations"))?;
+    Ok((first.weights_crc, first.points, steps))
+}
+
+/// Checks the firmware's `GRBAL` and `GPLAN` lines against the x86 build bit for bit: the adapted weights'
+/// CRC, the window's points, and every planned action and forward count.
+pub fn compare_grbal(
+    image: &ModelImage<'_>,
+    window: usize,
+    adapt: &crate::qemu::GrbalBench,
+    plans: &[(crate::qemu::PlanBench, crate::qemu::GrbalBench)],
+) -> Result<()> {
+    let (crc, points, steps) = expected_grbal(image, window)?;
+    if (adapt.crc, adapt.points) != (crc, points as u64) {
+        bail!(
+            "the device adapted on {} points to weights of CRC {:08x}, the host on {points} to {crc:08x}",
+            adapt.points,
+            adapt.crc
+        );
+    }
+    if plans.len() != steps.len() {
+        bail!(
+            "the firmware timed {} GrBAL steps, not {}",
+            plans.len(),
+            steps.len()
+        );
+    }
+    for ((p, g), s) in plans.iter().zip(&steps) {
+        let host = (
+            s.action.map(f32::to_bits),
+            u64::from(s.forwards),
+            s.weights_crc,
+        );
+        if (p.action, p.forwards, g.crc) != host {
+            bail!(
+                "population {} horizon {}: the device planned {:08x?} ({} forwards, θ' {:08x}), the host {:08x?} ({} forwards, θ' {:08x})",
+                p.population,
+                p.horizon,
+                p.action,
+                p.forwards,
+                g.crc,
+                host.0,
+                host.1,
+                host.2
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Decodes report bits back to numbers, for display.
 pub fn bits_to_f32(bits: &[u32]) -> Vec<f32> {
     bits.iter().map(|b| f32::from_bits(*b)).collect()

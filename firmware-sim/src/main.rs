@@ -397,8 +397,17 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
     let bytes = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
     let img = ModelImage::parse(&bytes)
         .with_context(|| format!("{} is not a valid image", image.display()))?;
-    let preset = Preset::of(img.arch())
-        .with_context(|| format!("{} is not a firmware architecture", img.arch()))?;
+    // A GrBAL image is one network of a firmware ensemble's shape.
+    let net = pacoh_core::Arch {
+        particles: pacoh_core::device::presets::CAR_PARTICLES as u16,
+        ..*img.arch()
+    };
+    let preset = Preset::of(if img.grbal().is_some() {
+        &net
+    } else {
+        img.arch()
+    })
+    .with_context(|| format!("{} is not a firmware architecture", img.arch()))?;
     let codegen = match *codegen {
         CodegenArg::M4 => qemu::Codegen::M4Default,
         CodegenArg::Vmla => qemu::Codegen::Vmla,
@@ -420,6 +429,9 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
         bail!("the firmware failed:\n{}", run.output.trim_end());
     }
     println!("firmware accepted {} ({})", image.display(), img.arch());
+    if let Some(spec) = img.grbal() {
+        return print_grbal(&img, spec, &run);
+    }
     print_predictions(&img, &run)?;
     let sizes = firmware_sim::elf::sizes(&std::fs::read(&elf)?)?;
     println!(
@@ -455,6 +467,77 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
                 b.calib_instructions
             );
         }
+    }
+    Ok(())
+}
+
+/// A GrBAL image's adaptation and control steps on the device, checked against the x86 build bit for bit,
+/// with their instruction counts against the 30 Hz budget.
+fn print_grbal(
+    img: &ModelImage<'_>,
+    spec: pacoh_core::image::format::GrbalSpec,
+    run: &qemu::FirmwareRun,
+) -> Result<()> {
+    use pacoh_core::device::grbal::GRBAL_PROBE_WINDOW;
+    use pacoh_core::device::presets::{CONTROL_BUDGET_INSTRUCTIONS, DEVICE_PLAN};
+    let adapt = run
+        .grbal
+        .context("the firmware printed no GRBAL line for the GrBAL image")?;
+    golden::compare_grbal(img, GRBAL_PROBE_WINDOW, &adapt, &run.grbal_plans)?;
+    let budget = CONTROL_BUDGET_INSTRUCTIONS;
+    println!(
+        "GrBAL: α {}, M {}; the adapted weights (CRC {:08x}) and all {} planned actions are bit-identical to the x86 build of pacoh-core",
+        spec.inner_lr,
+        spec.window,
+        adapt.crc,
+        run.grbal_plans.len()
+    );
+    println!(
+        "instructions (qemu -icount shift=0): one adaptation step on {} transitions {} ({:.1} % of the {budget} of a 30 Hz period at 168 MHz)",
+        adapt.points,
+        adapt.instructions(),
+        100.0 * adapt.instructions() as f64 / budget as f64
+    );
+    println!("control step (adapt + greedy iCEM on the adapted network):");
+    println!("population horizon iterations elites  forwards  instructions  of budget");
+    for (p, g) in &run.grbal_plans {
+        println!(
+            "{:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>8.1} %{}",
+            p.population,
+            p.horizon,
+            p.iterations,
+            p.elites,
+            p.forwards,
+            g.instructions(),
+            100.0 * g.instructions() as f64 / budget as f64,
+            if (p.population, p.horizon, p.iterations, p.elites)
+                == (
+                    DEVICE_PLAN.population as u64,
+                    DEVICE_PLAN.horizon as u64,
+                    DEVICE_PLAN.iterations as u64,
+                    DEVICE_PLAN.elites as u64
+                )
+            {
+                "  (DEVICE_PLAN)"
+            } else {
+                ""
+            }
+        );
+    }
+    match run
+        .grbal_plans
+        .iter()
+        .filter(|(_, g)| g.instructions() <= budget)
+        .max_by_key(|(p, _)| p.forwards)
+    {
+        Some((p, g)) => println!(
+            "largest timed configuration within the 30 Hz budget: population {}, horizon {}, {} iteration(s): {} instructions",
+            p.population,
+            p.horizon,
+            p.iterations,
+            g.instructions()
+        ),
+        None => println!("no timed configuration fits the 30 Hz budget"),
     }
     Ok(())
 }

@@ -214,6 +214,77 @@ pub struct FirmwareRun {
     pub actions: Vec<[u32; 2]>,
     /// The `ACTOR` line (images with a SAC actor).
     pub actor: Option<ActorBench>,
+    /// The `GRBAL` line (GrBAL images): the adaptation step alone.
+    pub grbal: Option<GrbalBench>,
+    /// The `GPLAN` lines (GrBAL images): one control step (adapt + greedy plan) per
+    /// [`pacoh_core::device::presets::TIMED_PLANS`] entry, with the points and the adapted weights' CRC.
+    pub grbal_plans: Vec<(PlanBench, GrbalBench)>,
+}
+
+/// GrBAL's adaptation on the device, as the firmware's `GRBAL` line (or a `GPLAN` line's extra fields)
+/// reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GrbalBench {
+    /// SysTick ticks (of the adaptation alone on a `GRBAL` line, of adapt + plan on a `GPLAN` line).
+    pub ticks: u64,
+    /// Points of the window adapted on.
+    pub points: u64,
+    /// CRC-32C of the adapted weights' little-endian bytes.
+    pub crc: u32,
+}
+
+impl GrbalBench {
+    /// Instructions.
+    pub fn instructions(&self) -> u64 {
+        self.ticks * INSTRUCTIONS_PER_TICK
+    }
+}
+
+/// The `key value` fields of a line starting with `tag` (hexadecimal values for `crc` and the two of
+/// `action`, decimal otherwise); `None` for another line or a field that does not parse.
+fn fields(line: &str, tag: &str) -> Option<(std::collections::HashMap<String, u64>, [u32; 2])> {
+    let mut t = line.split_ascii_whitespace();
+    if t.next()? != tag {
+        return None;
+    }
+    let mut fields = std::collections::HashMap::new();
+    let mut action = [0u32; 2];
+    while let Some(k) = t.next() {
+        match k {
+            "action" => {
+                for a in &mut action {
+                    *a = u32::from_str_radix(t.next()?, 16).ok()?;
+                }
+            }
+            "crc" => {
+                fields.insert(k.to_string(), u64::from_str_radix(t.next()?, 16).ok()?);
+            }
+            _ => {
+                fields.insert(k.to_string(), t.next()?.parse::<u64>().ok()?);
+            }
+        }
+    }
+    Some((fields, action))
+}
+
+fn parse_grbal(line: &str) -> Option<GrbalBench> {
+    let (f, _) = fields(line, "GRBAL")?;
+    Some(GrbalBench {
+        ticks: *f.get("ticks")?,
+        points: *f.get("points")?,
+        crc: u32::try_from(*f.get("crc")?).ok()?,
+    })
+}
+
+fn parse_grbal_plan(line: &str) -> Option<(PlanBench, GrbalBench)> {
+    let (f, action) = fields(line, "GPLAN")?;
+    let plan = PlanBench::from_fields(&f, action)?;
+    let g = GrbalBench {
+        ticks: plan.ticks,
+        points: *f.get("points")?,
+        crc: u32::try_from(*f.get("crc")?).ok()?,
+    };
+    Some((plan, g))
 }
 
 /// One SAC policy step on the device, as the firmware's `ACTOR` line reports it.
@@ -304,21 +375,14 @@ impl PlanBench {
     }
 
     fn parse(line: &str) -> Option<PlanBench> {
-        let mut t = line.split_ascii_whitespace();
-        if t.next()? != "PLAN" {
-            return None;
-        }
-        let mut fields = std::collections::HashMap::new();
-        let mut action = [0u32; 2];
-        while let Some(k) = t.next() {
-            if k == "action" {
-                for a in &mut action {
-                    *a = u32::from_str_radix(t.next()?, 16).ok()?;
-                }
-            } else {
-                fields.insert(k, t.next()?.parse::<u64>().ok()?);
-            }
-        }
+        let (fields, action) = fields(line, "PLAN")?;
+        Self::from_fields(&fields, action)
+    }
+
+    fn from_fields(
+        fields: &std::collections::HashMap<String, u64>,
+        action: [u32; 2],
+    ) -> Option<PlanBench> {
         let f = |k: &str| fields.get(k).copied();
         Some(PlanBench {
             ticks: f("ticks")?,
@@ -343,6 +407,8 @@ impl FirmwareRun {
             plans: Vec::new(),
             actions: Vec::new(),
             actor: None,
+            grbal: None,
+            grbal_plans: Vec::new(),
             output: String::new(),
         };
         for line in output.lines() {
@@ -357,6 +423,10 @@ impl FirmwareRun {
                 run.plans.push(p);
             } else if let Some(a) = ActorBench::parse(line) {
                 run.actor = Some(a);
+            } else if let Some(g) = parse_grbal(line) {
+                run.grbal = Some(g);
+            } else if let Some(p) = parse_grbal_plan(line) {
+                run.grbal_plans.push(p);
             } else if let Some((k, a)) = parse_act(line)
                 && k as usize == run.actions.len()
             {

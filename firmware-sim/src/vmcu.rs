@@ -128,8 +128,13 @@ impl VirtualMcu {
                 0.0f32;
                 pacoh_core::control::icem::Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)
             ];
-        self.planner =
-            Some(CarPlanner::new(cfg, storage, 0).map_err(|e| anyhow::anyhow!("planner: {e}"))?);
+        // GrBAL images adapt on up to a whole log ring of transitions, for either car width.
+        let grbal = vec![0.0f32; pacoh_core::device::grbal::grbal_storage_len(64, LOG_CAPACITY)];
+        self.planner = Some(
+            CarPlanner::new(cfg, storage, 0)
+                .map_err(|e| anyhow::anyhow!("planner: {e}"))?
+                .with_grbal(grbal),
+        );
         Ok(self)
     }
 

@@ -23,6 +23,10 @@ use crate::model::mlp::{MlpParams, mlp_params};
 use crate::model::norm::Normalizer;
 use crate::model::weights::F32Slice;
 
+/// Transitions of the probe window ([`probe_transition`]) the firmware adapts a GrBAL image on when it
+/// times it (at most M of them).
+pub const GRBAL_PROBE_WINDOW: usize = 64;
+
 /// One car network (a GrBAL image's θ or θ') as an ensemble of one particle, hidden width `H`.
 pub type CarNet<'a, const H: usize> = Ensemble<'a, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, 1>;
 

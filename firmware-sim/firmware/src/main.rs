@@ -15,6 +15,12 @@
 //!    probe observations (`ACT k a₀ a₁`, bit patterns) and times one policy step (`ACTOR` line); then exits
 //!    with status 0.
 //!
+//! A GrBAL image (format version 3: one network of this firmware's shape, `pacoh_core::device::grbal`)
+//! instead gets its adaptation timed on a window of the first `min(M, GRBAL_PROBE_WINDOW)` probe
+//! transitions (`GRBAL` line: ticks, points, the CRC-32C of the adapted weights), then one control step
+//! (adapt + greedy plan) for each of `presets::TIMED_PLANS` (`GPLAN` lines, with the action's bits), and
+//! the calibration (`BENCH` line without the ensemble's figures).
+//!
 //! A panic or a hard fault prints a line and exits QEMU with a failure status: it never hangs.
 //!
 //! With feature `serial-link` it instead serves the serial protocol on UART0 (see `link.rs`): the car's
@@ -64,6 +70,8 @@ const PROBES: u32 = 16;
 const CALIB_LOOPS: u32 = 100_000;
 /// Forward passes per timing run.
 const BENCH_REPS: u32 = 20;
+/// Transitions of the probe window a GrBAL image adapts on (at most its M of them).
+const GRBAL_PROBE_WINDOW: usize = pacoh_core::device::grbal::GRBAL_PROBE_WINDOW;
 
 /// The model slot as bytes.
 fn model_slot() -> &'static [u8] {
@@ -122,6 +130,17 @@ fn probe_main() -> ! {
         "pacoh-firmware: expects {}",
         CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta)
     );
+    let syst = &mut cp.SYST;
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(0x00FF_FFFF);
+    syst.enable_counter();
+    if let Ok(img) = ModelImage::parse_for(
+        model_slot(),
+        &CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta),
+    ) && img.grbal().is_some()
+    {
+        exit(grbal_probe(&mut out, syst, &img))
+    }
     let image = match ModelImage::parse_prefix(model_slot())
         .and_then(|img| CarEnsemble::from_image(&img).map(|e| (img, e)))
     {
@@ -158,10 +177,6 @@ fn probe_main() -> ! {
     }
 
     // Timing (meaningful under -icount shift=0: 40 instructions per SysTick tick at 25 MHz).
-    let syst = &mut cp.SYST;
-    syst.set_clock_source(SystClkSource::Core);
-    syst.set_reload(0x00FF_FFFF);
-    syst.enable_counter();
     probe_input(0, &mut x);
     let empty = ticks(syst, || {
         for _ in 0..BENCH_REPS {
@@ -169,12 +184,7 @@ fn probe_main() -> ! {
         }
     });
     // Calibration: a loop of exactly 2 instructions per iteration (subs, bne).
-    let calib = ticks(syst, || {
-        // SAFETY: a register-only countdown loop; touches no memory and no other register.
-        unsafe {
-            core::arch::asm!("2:", "subs {0}, #1", "bne 2b", inout(reg) CALIB_LOOPS => _, options(nomem, nostack));
-        }
-    });
+    let calib = calibration(syst);
     let ens = ticks(syst, || {
         for _ in 0..BENCH_REPS {
             ensemble.predict(core::hint::black_box(&x), &mut scratch, &mut pred);
@@ -240,6 +250,88 @@ fn probe_main() -> ! {
         img.arch().particles
     );
     exit(true)
+}
+
+/// SysTick ticks of a loop of exactly `2 · CALIB_LOOPS` instructions (subs, bne).
+fn calibration(syst: &mut SYST) -> u32 {
+    ticks(syst, || {
+        // SAFETY: a register-only countdown loop; touches no memory and no other register.
+        unsafe {
+            core::arch::asm!("2:", "subs {0}, #1", "bne 2b", inout(reg) CALIB_LOOPS => _, options(nomem, nostack));
+        }
+    })
+}
+
+/// Times a GrBAL image's adaptation and control steps (`GRBAL`, `GPLAN` and `BENCH` lines); `false` if it
+/// cannot adapt or plan (a window larger than [`GRBAL_PROBE_WINDOW`]).
+fn grbal_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> bool {
+    use pacoh_core::device::grbal::{adapt_car, grbal_plan_step, probe_transition, weights_crc};
+    use pacoh_core::device::presets::{COMPACT_PLAN_STORAGE, PLAN_PROBE_STATE, TIMED_PLANS};
+    let _ = writeln!(
+        out,
+        "OK grbal image {} bytes crc {:#010x} arch {}",
+        img.total_len(),
+        img.crc(),
+        img.arch()
+    );
+    let window: [pacoh_core::link::log::Transition; GRBAL_PROBE_WINDOW] =
+        core::array::from_fn(|k| probe_transition(k as u32));
+    let recent = pacoh_core::link::log::Recent::new(&window, &[]);
+    let mut storage =
+        [0.0f32; pacoh_core::device::grbal::grbal_storage_len(WIDTH, GRBAL_PROBE_WINDOW)];
+    let mut adapted = None;
+    let t = ticks(syst, || {
+        adapted = adapt_car::<WIDTH>(img, recent, &mut storage).map(|(w, n)| (weights_crc(w), n));
+    });
+    let Some((crc, points)) = adapted else {
+        let _ = writeln!(
+            out,
+            "ERR grbal-window the probe adapts on at most {GRBAL_PROBE_WINDOW} transitions"
+        );
+        return false;
+    };
+    let m = img.grbal().map_or(0, |g| g.window);
+    let _ = writeln!(
+        out,
+        "GRBAL ticks {t} window {m} points {points} crc {crc:08x}"
+    );
+    let mut plan_storage = [0.0f32; COMPACT_PLAN_STORAGE];
+    for c in TIMED_PLANS {
+        let mut step = None;
+        let t = ticks(syst, || {
+            step = grbal_plan_step::<WIDTH>(
+                c,
+                img,
+                recent,
+                &PLAN_PROBE_STATE,
+                &mut storage,
+                &mut plan_storage,
+            );
+        });
+        let Some(s) = step else { return false };
+        let _ = writeln!(
+            out,
+            "GPLAN ticks {t} forwards {} population {} horizon {} iterations {} elites {} dim {} points {} crc {:08x} action {:08x} {:08x}",
+            s.forwards,
+            c.population,
+            c.horizon,
+            c.iterations,
+            c.elites,
+            pacoh_core::device::presets::CAR_PLAN_DIM,
+            s.points,
+            s.weights_crc,
+            s.action[0].to_bits(),
+            s.action[1].to_bits()
+        );
+    }
+    let calib = calibration(syst);
+    let _ = writeln!(
+        out,
+        "BENCH reps 1 calib_instructions {} calib_ticks {calib} empty_ticks 0 ensemble_ticks 0 mlp_ticks 0 macs_per_particle {} particles 1",
+        2 * CALIB_LOOPS,
+        img.arch().macs_per_particle()
+    );
+    true
 }
 
 /// Reports and times the image's car actor (`ACT` and `ACTOR` lines); `false` if it is not a car actor.

@@ -184,7 +184,9 @@ impl Venue for InProcess {
 }
 
 /// In process with the car's own planner (`pacoh_core::device::presets::CarPlanner`) on the agent's model image;
-/// the agent acts itself only while it has no model (exploration).
+/// the agent acts itself only while it has no model (exploration). A GrBAL image adapts on the episode's
+/// transitions as the firmware logs them (the observation, the action applied, the next observation), with
+/// memory for a window as long as the virtual MCU's log ring.
 pub struct CarPlannerInProcess {
     planner: CarPlanner<Vec<f32>>,
 }
@@ -195,8 +197,14 @@ impl CarPlannerInProcess {
         cfg.check(CAR_PLAN_DIM)
             .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
         let storage = vec![0.0f32; Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM)];
-        let planner =
-            CarPlanner::new(cfg, storage, 0).map_err(|err| anyhow::anyhow!("planner: {err}"))?;
+        let grbal =
+            vec![
+                0.0f32;
+                pacoh_core::device::grbal::grbal_storage_len(64, firmware_sim::vmcu::LOG_CAPACITY)
+            ];
+        let planner = CarPlanner::new(cfg, storage, 0)
+            .map_err(|err| anyhow::anyhow!("planner: {err}"))?
+            .with_grbal(grbal);
         Ok(Self { planner })
     }
 }
@@ -218,6 +226,9 @@ impl Venue for CarPlannerInProcess {
             .transpose()?;
         let beta = agent.car_beta();
         let planner = &mut self.planner;
+        // The episode's records as the car's log holds them, for a GrBAL image's adaptation.
+        let mut log: Vec<pacoh_core::link::log::Transition> = Vec::new();
+        let mut prev: Option<(Vec<f32>, Vec<f32>)> = None;
         in_process(
             plant,
             episode_seed,
@@ -225,12 +236,20 @@ impl Venue for CarPlannerInProcess {
             progress,
             |obs, p, t, act| match &parsed {
                 Some(img) => {
+                    if let Some((o, a)) = prev.take() {
+                        log.extend(pacoh_core::link::log::Transition::new(
+                            0, t as u32, &o, &a, obs, false,
+                        ));
+                    }
+                    let recent = pacoh_core::link::log::Recent::new(&log, &[]);
                     // The firmware holds still when it cannot plan, and so does this copy of it.
-                    if !pacoh_core::device::firmware::ModelPolicy::act(planner, img, obs, beta, act)
-                    {
+                    if !pacoh_core::device::firmware::ModelPolicy::act(
+                        planner, img, obs, beta, recent, act,
+                    ) {
                         act.iter_mut().for_each(|v| *v = 0.0);
                     }
                     act.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
+                    prev = Some((obs.to_vec(), act.to_vec()));
                     Ok(())
                 }
                 None => agent.act(obs, p, t, act),
@@ -375,5 +394,135 @@ impl Venue for Qemu {
             seconds: t0.elapsed().as_secs_f64(),
             transitions,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pacoh_learn::grbal::GrbalModel;
+    use pacoh_learn::numerics::net::MlpShape;
+    use rand::SeedableRng;
+
+    /// An agent whose car image is a fixed GrBAL image (random θ), as the `grbal` agent exports.
+    struct FixedImage(Vec<u8>);
+
+    impl Agent for FixedImage {
+        fn prepare(&mut self, _: usize, _: &Progress) -> Result<bool> {
+            Ok(false)
+        }
+        fn begin_episode(&mut self, _: u64, _: u64) -> Result<()> {
+            Ok(())
+        }
+        fn act(&mut self, _: &[f32], _: &dyn Plant, _: usize, _: &mut [f32]) -> Result<()> {
+            bail!("the car plans every action")
+        }
+        fn export(&self) -> Result<Option<Vec<u8>>> {
+            Ok(Some(self.0.clone()))
+        }
+        fn car_beta(&self) -> f32 {
+            0.0
+        }
+        fn refit(&mut self, _: &[Transition]) -> bool {
+            false
+        }
+    }
+
+    fn grbal_image(window: usize) -> Vec<u8> {
+        let shape = MlpShape {
+            input_dim: 8,
+            hidden: vec![32, 32],
+            output_dim: 6,
+            activation: pacoh_core::Activation::Relu,
+        };
+        let mut params = vec![0.0f32; shape.n_params()];
+        shape.glorot_init(&mut rand::rngs::StdRng::seed_from_u64(5), &mut params);
+        let norm = pacoh_core::NormStats::from_slices(
+            &[0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0],
+            &[1.0, 1.0, 1.5, 1.0, 0.5, 2.0, 0.6, 0.6],
+            &[0.0; 6],
+            &[0.05, 0.05, 0.1, 0.2, 0.1, 0.3],
+        )
+        .unwrap();
+        let model = GrbalModel {
+            shape,
+            norm,
+            params,
+            inner_lr: 0.05,
+            window,
+        };
+        pacoh_learn::formats::export::grbal_image(&model).unwrap()
+    }
+
+    #[test]
+    fn a_grbal_image_gives_the_same_episode_in_process_and_on_the_virtual_mcu() {
+        let cfg = pacoh_core::device::presets::DEVICE_PLAN;
+        let progress = Progress::new(1);
+        let arch = PRESETS[0].arch(pacoh_core::Activation::Relu);
+        let mut agent = FixedImage(grbal_image(8));
+        let mut inproc = CarPlannerInProcess::new(cfg).unwrap();
+        let mut plant = plant::by_name("car", None).unwrap();
+        let a = inproc
+            .run(&mut agent, plant.as_mut(), 7, &progress)
+            .unwrap();
+        let mcu = VirtualMcu::with_arch(
+            plant::by_name("car", None).unwrap(),
+            erased_flash(),
+            Some(arch),
+        )
+        .with_planner(cfg)
+        .unwrap();
+        let mut link = Link::new(Loopback::new(mcu), 1);
+        link.timeout = std::time::Duration::from_millis(50);
+        let mut fw = Firmware {
+            link,
+            next_seq: 0,
+            exploration_scale: 0.5,
+        };
+        let mut plant = plant::by_name("car", None).unwrap();
+        let b = fw.run(&mut agent, plant.as_mut(), 7, &progress).unwrap();
+        assert!(a.steps > 10, "{} steps", a.steps);
+        assert_eq!((a.ret, a.steps), (b.ret, b.steps));
+        assert_eq!(a.transitions.len(), b.transitions.len());
+        for (x, y) in a.transitions.iter().zip(&b.transitions) {
+            assert_eq!(
+                (&x.obs, &x.action, &x.next_obs),
+                (&y.obs, &y.action, &y.next_obs)
+            );
+        }
+        // The adaptation is part of what ran: the same θ with a 20 times larger step drives differently.
+        let mut other = FixedImage({
+            let mut m = grbal_image(8);
+            let img = pacoh_core::ModelImage::parse(&m).unwrap();
+            assert_eq!(img.grbal().unwrap().window, 8);
+            m = {
+                let spec = img.grbal().unwrap();
+                let w: Vec<f32> = img.ensemble_weights().iter().collect();
+                let c = pacoh_core::ImageContents {
+                    arch: img.arch(),
+                    norm: img.norm(),
+                    weights: &w,
+                    aleatoric_std: None,
+                    actor: None,
+                    grbal: Some(pacoh_core::image::format::GrbalSpec {
+                        inner_lr: spec.inner_lr * 20.0,
+                        ..spec
+                    }),
+                };
+                pacoh_learn::formats::export::encode(&c).unwrap()
+            };
+            m
+        });
+        let mut plant = plant::by_name("car", None).unwrap();
+        let c = inproc
+            .run(&mut other, plant.as_mut(), 7, &progress)
+            .unwrap();
+        let actions = |e: &Episode| {
+            e.transitions
+                .iter()
+                .map(|t| t.action.clone())
+                .collect::<Vec<_>>()
+        };
+        assert_ne!(actions(&a), actions(&c));
     }
 }

@@ -59,6 +59,47 @@ pub fn arch_of(p: &Posterior) -> Result<Arch> {
     Ok(arch)
 }
 
+/// The model image of a GrBAL model (format version 3): its one network θ in the image layout as an
+/// ensemble of one particle, its normalisation, and the GrBAL section (step size α, window M), which the
+/// car adapts on before every control step (`pacoh_core::device::grbal`). Refused when the image format
+/// cannot describe the network, or α or M is out of the format's range.
+pub fn grbal_image(m: &crate::grbal::GrbalModel) -> Result<Vec<u8>> {
+    if m.params.len() != m.shape.n_params() {
+        bail!(
+            "the GrBAL network has {} parameters, its shape needs {}",
+            m.params.len(),
+            m.shape.n_params()
+        );
+    }
+    let (input_dim, output_dim, width, depth) = image_sizes(&m.shape, "GrBAL")?;
+    let arch = Arch {
+        input_dim,
+        output_dim,
+        width,
+        depth,
+        activation: m.shape.activation,
+        particles: 1,
+        target: pacoh_core::Target::Delta,
+    };
+    arch.validate()
+        .map_err(|e| anyhow::anyhow!("the image format cannot hold this network: {e}"))?;
+    let window = u32::try_from(m.window)
+        .map_err(|_| anyhow::anyhow!("the GrBAL window {} does not fit the image", m.window))?;
+    let mut weights = Vec::with_capacity(m.params.len());
+    to_image_layout(&m.shape, &m.params, &mut weights);
+    encode(&ImageContents {
+        arch: &arch,
+        norm: &m.norm,
+        weights: &weights,
+        aleatoric_std: None,
+        actor: None,
+        grbal: Some(pacoh_core::image::format::GrbalSpec {
+            inner_lr: m.inner_lr,
+            window,
+        }),
+    })
+}
+
 /// One particle's network parameters from the training layout into the image layout.
 pub fn to_image_layout(shape: &MlpShape, params: &[f32], out: &mut Vec<f32>) {
     let mut off = 0;
@@ -441,5 +482,96 @@ mod tests {
                 .to_string()
                 .contains("one width")
         );
+    }
+
+    #[test]
+    fn the_cars_grbal_step_is_the_hosts_sgd_step() {
+        use crate::grbal::GrbalModel;
+        use crate::numerics::net::{Tape, backward, forward};
+        use nalgebra::DMatrix;
+        use pacoh_core::link::log::{Recent, Transition};
+        use rand::{Rng, SeedableRng};
+        for act in [pacoh_core::Activation::Relu, pacoh_core::Activation::Tanh] {
+            let shape = MlpShape {
+                input_dim: 8,
+                hidden: vec![32, 32],
+                output_dim: 6,
+                activation: act,
+            };
+            let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+            let mut params = vec![0.0f32; shape.n_params()];
+            shape.glorot_init(&mut rng, &mut params);
+            // Non-zero biases, so that the update of every parameter is exercised.
+            for p in params.iter_mut() {
+                *p += rng.random_range(-0.05..0.05);
+            }
+            let norm = pacoh_core::NormStats::from_slices(
+                &[0.1, -0.2, 0.3, 0.5, 0.0, 0.0, 0.1, -0.1],
+                &[1.0, 1.2, 1.5, 1.0, 0.5, 2.0, 0.6, 0.6],
+                &[0.01, 0.0, -0.02, 0.0, 0.01, 0.0],
+                &[0.05, 0.05, 0.1, 0.2, 0.1, 0.3],
+            )
+            .unwrap();
+            let m = GrbalModel {
+                shape: shape.clone(),
+                norm: norm.clone(),
+                params: params.clone(),
+                inner_lr: 0.003,
+                window: 32,
+            };
+            let bytes = grbal_image(&m).unwrap();
+            let image = pacoh_core::ModelImage::parse(&bytes).unwrap();
+            // 40 records: the window is the last 32.
+            let records: Vec<Transition> = (0..40)
+                .map(|k| {
+                    let obs: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let a: Vec<f32> = (0..2).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let next: Vec<f32> = obs
+                        .iter()
+                        .map(|o| o + rng.random_range(-0.2..0.2))
+                        .collect();
+                    Transition::new(0, k, &obs, &a, &next, false).unwrap()
+                })
+                .collect();
+            let mut storage = vec![0.0f32; pacoh_core::device::grbal::grbal_storage_len(32, 32)];
+            let (adapted, n) = pacoh_core::device::grbal::adapt_car::<32>(
+                &image,
+                Recent::new(&records, &[]),
+                &mut storage,
+            )
+            .unwrap();
+            assert_eq!(n, 32);
+            let mut core = Vec::new();
+            from_image_layout(&shape, adapted, &mut core);
+            // The host: θ − α ∇L with the batched forward and backward, in the training layout.
+            let window = &records[8..];
+            let x = DMatrix::from_fn(8, 32, |r, c| {
+                let t = &window[c];
+                let v = if r < 6 { t.obs[r] } else { t.action[r - 6] };
+                (v - norm.input_mean[r]) / norm.input_std[r]
+            });
+            let y = DMatrix::from_fn(6, 32, |r, c| {
+                let t = &window[c];
+                (t.next_obs[r] - t.obs[r] - norm.output_mean[r]) / norm.output_std[r]
+            });
+            let mut tape = Tape::default();
+            forward(&shape, &params, &x, &mut tape);
+            let d_out = (tape.output() - &y) * (2.0 / (32.0 * 6.0));
+            let mut grad = vec![0.0f32; params.len()];
+            backward(&shape, &params, &x, &mut tape, &d_out, &mut grad);
+            let host: Vec<f32> = params
+                .iter()
+                .zip(&grad)
+                .map(|(p, g)| p - 0.003 * g)
+                .collect();
+            let moved = params.iter().zip(&host).filter(|(a, b)| a != b).count();
+            assert!(moved > params.len() / 2, "{moved} parameters moved");
+            for (i, (c, h)) in core.iter().zip(&host).enumerate() {
+                assert!(
+                    (c - h).abs() <= 1e-5 * h.abs().max(1e-2),
+                    "{act:?} parameter {i}: car {c}, host {h}"
+                );
+            }
+        }
     }
 }
