@@ -201,3 +201,57 @@ fn hard_fault_ends_qemu_with_a_failure() {
     assert!(!run.success);
     assert!(run.output.contains("HARDFAULT"), "{}", run.output);
 }
+
+/// A GrBAL image (format version 3) of the car's 2×32 network with random θ, step size 0.003, window M.
+fn grbal_image(act: Activation, window: usize) -> Vec<u8> {
+    let shape = pacoh_learn::numerics::net::MlpShape {
+        input_dim: 8,
+        hidden: vec![32, 32],
+        output_dim: 6,
+        activation: act,
+    };
+    let one = pacoh_core::Arch {
+        particles: 1,
+        ..preset("car-2x32").arch(act)
+    };
+    let params = pacoh_learn::formats::images::random_weights(&one, 1);
+    let model = pacoh_learn::grbal::GrbalModel {
+        norm: pacoh_core::NormStats::identity(8, 6),
+        shape,
+        params,
+        inner_lr: 0.003,
+        window,
+    };
+    pacoh_learn::formats::export::grbal_image(&model).unwrap()
+}
+
+#[test]
+fn grbal_adaptation_and_control_steps_are_bit_identical_under_qemu() {
+    for act in [Activation::Relu, Activation::Tanh] {
+        let bytes = grbal_image(act, 32);
+        let path = write_tmp(&format!("grbal-{act:?}.img"), &bytes);
+        let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
+        let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
+        assert!(run.success, "firmware failed:\n{}", run.output);
+        let img = ModelImage::parse(&bytes).unwrap();
+        let adapt = run.grbal.expect("GRBAL line");
+        assert_eq!(adapt.points, 32);
+        golden::compare_grbal(
+            &img,
+            pacoh_core::device::grbal::GRBAL_PROBE_WINDOW,
+            &adapt,
+            &run.grbal_plans,
+        )
+        .unwrap();
+        assert_eq!(
+            run.grbal_plans.len(),
+            pacoh_core::device::presets::TIMED_PLANS.len()
+        );
+    }
+    // The 2×64 firmware refuses the 2×32 GrBAL image with the architecture's code.
+    let path = write_tmp("grbal-2x32-on-2x64.img", &grbal_image(Activation::Relu, 32));
+    let elf = qemu::build_firmware(preset("car-2x64"), qemu::Codegen::M4Default).unwrap();
+    let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
+    assert!(!run.success);
+    assert_eq!(run.error.map(|e| e.0).as_deref(), Some("arch-mismatch"));
+}

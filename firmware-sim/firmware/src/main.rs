@@ -134,12 +134,18 @@ fn probe_main() -> ! {
     syst.set_clock_source(SystClkSource::Core);
     syst.set_reload(0x00FF_FFFF);
     syst.enable_counter();
-    if let Ok(img) = ModelImage::parse_for(
-        model_slot(),
-        &CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta),
-    ) && img.grbal().is_some()
+    // A GrBAL image: one network of this firmware's shape (either activation), adapted before planning.
+    if let Ok(img) = ModelImage::parse_prefix(model_slot())
+        && img.grbal().is_some()
     {
-        exit(grbal_probe(&mut out, syst, &img))
+        let own = CarEnsemble::arch(img.arch().activation, pacoh_core::Target::Delta);
+        match ModelImage::parse_for(model_slot(), &own) {
+            Ok(img) => exit(grbal_probe(&mut out, syst, &img)),
+            Err(e) => {
+                let _ = writeln!(out, "ERR {} {}", e.code(), e);
+                exit(false)
+            }
+        }
     }
     let image = match ModelImage::parse_prefix(model_slot())
         .and_then(|img| CarEnsemble::from_image(&img).map(|e| (img, e)))
