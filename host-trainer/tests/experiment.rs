@@ -449,3 +449,72 @@ fn only_what_belongs_to_this_configuration_is_resumed() {
         "{e:#}"
     );
 }
+
+#[test]
+fn grbal_meta_trains_once_per_seed_resumes_and_refuses_too_long_segments() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("g");
+    let go = |extra: &[&str]| {
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--agents",
+            "grbal",
+        ];
+        args.extend_from_slice(common::TOY_EXPERIMENT);
+        args.extend(["--grbal-iterations", "30", "--out", out.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        run(Cli::try_parse_from(args).unwrap())
+    };
+    go(&[]).unwrap();
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().filter(|l| l.starts_with("grbal,")).count(), 2);
+    let net = out.join("grbal-seed0.pacoh");
+    let m = pacoh_learn::formats::model_file::load_grbal(&net).unwrap();
+    assert_eq!((m.window, m.inner_lr), (32, 0.003));
+    assert!(out.join("grbal-seed0.pacoh.source").exists());
+    // only PACOH-RL's agents need priors
+    assert!(!out.join("priors-seed0.pacoh").exists());
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("[grbal]") && config.contains("first_order = false"));
+    // a rerun resumes the network and the episodes: the same file, the same rows
+    let before = std::fs::read(&net).unwrap();
+    std::fs::remove_file(out.join("episodes.csv")).unwrap();
+    go(&[]).unwrap();
+    assert_eq!(std::fs::read(&net).unwrap(), before);
+    let returns = |csv: &str| -> Vec<String> {
+        csv.lines()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    let again = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(returns(&again), returns(&csv));
+    // a network whose fingerprint does not match is not reused
+    std::fs::write(out.join("grbal-seed0.pacoh.source"), "other\n").unwrap();
+    std::fs::remove_file(out.join("episodes.csv")).unwrap();
+    let e = go(&[]).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("was not made by this configuration"),
+        "{e:#}"
+    );
+    // a segment longer than the meta-training episodes is refused before anything is written
+    let fresh = dir.path().join("short");
+    let mut args = vec![
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "grbal",
+    ];
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    args.extend(["--meta-transitions", "40", "--out", fresh.to_str().unwrap()]);
+    let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("grbal.past + grbal.future"),
+        "{e:#}"
+    );
+    assert!(!fresh.exists(), "nothing written");
+}

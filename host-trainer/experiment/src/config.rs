@@ -1,5 +1,5 @@
 //! The experiment's configuration: `pacoh experiment`'s flags, the TOML file they override (sections
-//! `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`, `[sac]`), and every check that runs
+//! `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`, `[sac]`, `[grbal]`), and every check that runs
 //! before anything is computed.
 
 use std::path::PathBuf;
@@ -12,17 +12,18 @@ use pacoh_core::control::planning::Exploration;
 use pacoh_learn::bayes::bnn::PosteriorConfig;
 use pacoh_learn::bayes::pacoh::MetaConfig;
 use pacoh_learn::config::{Config, ModelConfig};
+use pacoh_learn::grbal::train::GrbalConfig;
 use pacoh_learn::policy::sac::SacConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::agents::{AgentKind, AgentParams};
+use crate::agents::{AgentKind, AgentParams, MetaModel};
 use crate::seeds::{MAX_EPISODES, MAX_SEEDS, MAX_TASKS};
 
 /// `pacoh experiment`: a `--config` file and flags that override it.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
     /// TOML configuration (sections `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`,
-    /// `[sac]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
+    /// `[sac]`, `[grbal]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole.
@@ -65,6 +66,9 @@ pub struct ExperimentArgs {
     /// SVGD steps of each posterior re-fit.
     #[arg(long)]
     pub adapt_iterations: Option<usize>,
+    /// GrBAL's meta-training steps (MAML).
+    #[arg(long)]
+    pub grbal_iterations: Option<usize>,
     /// Optimism β of PACOH-RL (default: the environment's, from the reference).
     #[arg(long)]
     pub beta: Option<f32>,
@@ -210,6 +214,8 @@ pub struct ExperimentConfig {
     pub adapt: PosteriorConfig,
     /// SAC of the `-sac` agents (`gradient_steps` per episode).
     pub sac: SacConfig,
+    /// GrBAL.
+    pub grbal: GrbalConfig,
 }
 
 impl Default for ExperimentConfig {
@@ -238,6 +244,7 @@ impl Default for ExperimentConfig {
                 ..PosteriorConfig::default()
             },
             sac: pacoh_learn::policy::sac::SacConfig::default(),
+            grbal: GrbalConfig::default(),
         }
     }
 }
@@ -275,7 +282,7 @@ impl ExperimentConfig {
         set!(seeds => e.seeds, train_tasks => e.train_tasks, meta_episodes => e.meta_episodes,
              episodes => e.episodes, horizon => c.planner.horizon, population => c.planner.population,
              iterations => c.planner.iterations, meta_iterations => c.meta_train.iterations,
-             adapt_iterations => c.adapt.iterations);
+             adapt_iterations => c.adapt.iterations, grbal_iterations => c.grbal.iterations);
         let e = &mut c.experiment;
         if let Some(v) = a.test_tasks {
             e.test_tasks = v;
@@ -322,6 +329,7 @@ impl ExperimentConfig {
         self.check_car()?;
         self.check_tasks()?;
         self.check_numbers()?;
+        self.grbal.check()?;
         Config {
             seed: 0,
             model: self.model.clone(),
@@ -445,6 +453,19 @@ impl ExperimentConfig {
                 e.seeds
             );
         }
+        if self.needs(MetaModel::Grbal) {
+            let probe = plant::by_name(&e.env, None)?;
+            let longest = e
+                .meta_transitions
+                .map_or(probe.max_steps(), |n| (n as usize).min(probe.max_steps()));
+            let len = self.grbal.segment_len();
+            if len > longest {
+                bail!(
+                    "a GrBAL segment of {len} transitions (grbal.past + grbal.future) is longer than the meta-training episodes of {} ({longest} steps)",
+                    e.env
+                );
+            }
+        }
         let meta = self.meta_learning();
         if meta
             && ((e.train_tasks == 0 && e.train_task_names.is_empty())
@@ -498,15 +519,21 @@ impl ExperimentConfig {
             model: &self.model,
             adapt: &self.adapt,
             sac: &self.sac,
+            grbal: &self.grbal,
             exploration_scale: e.exploration_scale,
             beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
             hucrl_beta: e.hucrl_beta,
         }
     }
 
-    /// Whether any agent needs meta-learned priors.
+    /// Whether any agent meta-learns.
     pub fn meta_learning(&self) -> bool {
         self.experiment.agents.iter().any(|g| g.meta_learns())
+    }
+
+    /// Whether any agent needs the meta-learned model `m`.
+    pub fn needs(&self, m: MetaModel) -> bool {
+        self.experiment.agents.iter().any(|g| g.meta_model() == m)
     }
 
     /// As TOML.

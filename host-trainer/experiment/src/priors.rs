@@ -1,6 +1,7 @@
-//! The tasks of an experiment seed and its meta-learned priors: the meta-training tasks' data collected
-//! with the colored-noise exploration (as the car's data collection does), normalised, and PACOH-NN run on
-//! it; the priors are saved in the experiment folder and loaded on a rerun.
+//! The tasks of an experiment seed and its meta-learned models: the meta-training tasks' data collected
+//! with the colored-noise exploration (as the car's data collection does), normalised, and PACOH-NN's
+//! priors or GrBAL's network learned from it; each is saved in the experiment folder with the fingerprint
+//! of what made it, and loaded on a rerun.
 
 use std::time::Instant;
 
@@ -9,12 +10,15 @@ use pacoh_core::files::sibling;
 use anyhow::{Context, Result, bail};
 use pacoh_learn::bayes::pacoh::Priors;
 use pacoh_learn::data::Dataset;
+use pacoh_learn::grbal::GrbalModel;
+use pacoh_learn::grbal::train::GrbalConfig;
 use pacoh_learn::numerics::net::MlpShape;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::config::{ExperimentConfig, ExperimentSection};
+use crate::progress::Progress;
 use crate::seeds::Seeds;
 
 /// The test tasks of `seed`.
@@ -50,30 +54,37 @@ pub fn check_disjoint(e: &ExperimentSection, seed: u64) -> Result<()> {
     Ok(())
 }
 
-/// Collects the meta-training data of `seed` and meta-learns the priors (or loads them from `path`).
-pub fn priors_for(
-    cfg: &ExperimentConfig,
+/// The meta-training data of one seed, collected on first use (a rerun whose meta-learned models are all
+/// on disk collects nothing).
+pub struct MetaData<'c> {
+    cfg: &'c ExperimentConfig,
     seed: u64,
-    shape: &MlpShape,
-    path: &std::path::Path,
-) -> Result<Priors> {
+    data: Option<Dataset>,
+}
+
+impl<'c> MetaData<'c> {
+    /// The data of `seed` under `cfg`, not collected yet.
+    pub fn new(cfg: &'c ExperimentConfig, seed: u64) -> Self {
+        Self {
+            cfg,
+            seed,
+            data: None,
+        }
+    }
+
+    /// The meta-training tasks' transitions, collected with the colored-noise exploration.
+    fn get(&mut self) -> Result<&Dataset> {
+        if self.data.is_none() {
+            self.data = Some(collect(self.cfg, self.seed)?);
+        }
+        self.data.as_ref().context("no meta-training data")
+    }
+}
+
+/// Collects the meta-training transitions of `seed`, one dataset task per meta-training task.
+fn collect(cfg: &ExperimentConfig, seed: u64) -> Result<Dataset> {
     let e = &cfg.experiment;
     let names = train_tasks(e, seed);
-    let source = sibling(path, ".source");
-    let fingerprint = fingerprint(cfg, seed, &names);
-    if path.exists() {
-        // Resume only priors proven to come from this configuration and seed.
-        let stored = std::fs::read_to_string(&source).unwrap_or_default();
-        let p = pacoh_learn::formats::model_file::load_priors(path)?;
-        if stored.trim() != fingerprint || &p.shape != shape {
-            bail!(
-                "{} was not made by this configuration and seed ({} missing or different); remove it or use another --out",
-                path.display(),
-                source.display()
-            );
-        }
-        return Ok(p);
-    }
     let plan = firmware_sim::collect::CollectPlan {
         plant: e.env.clone(),
         tasks: names.clone(),
@@ -100,40 +111,154 @@ pub fn priors_for(
             Some(m) => m.tasks.extend(d.tasks),
         }
     }
-    let meta = meta.context("no meta-training task")?;
-    let (norm, tasks) = pacoh_learn::data::normalize_all(&meta);
-    let mut rng = ChaCha8Rng::seed_from_u64(Seeds::new(seed).meta_train());
-    let t0 = Instant::now();
-    let p = pacoh_learn::bayes::pacoh::meta_train(
-        shape,
-        &cfg.meta_train,
-        &tasks,
-        &mut rng,
-        |_, _, _| {},
-    );
-    eprintln!(
-        "seed {seed}: meta-trained {} priors on {} transitions of {} tasks in {:.1} s",
-        p.len(),
-        meta.n_points(),
-        names.len(),
-        t0.elapsed().as_secs_f64()
-    );
-    let priors = Priors {
-        shape: shape.clone(),
-        norm,
-        target: pacoh_core::Target::Delta,
-        priors: p,
-    };
-    // The fingerprint first: a kill between the two writes leaves no priors without their proof.
-    pacoh_core::files::write_atomically(&source, format!("{fingerprint}\n").as_bytes())?;
-    pacoh_learn::formats::model_file::save_priors(path, &priors)?;
-    Ok(priors)
+    meta.context("no meta-training task")
 }
 
-/// What the priors of `seed` are made from (the plant, the meta-training tasks and their data collection,
-/// the networks, PACOH-NN's settings, the seed), as a CRC-64 of its TOML: stored beside the priors, compared
-/// before they are reused.
-fn fingerprint(cfg: &ExperimentConfig, seed: u64, tasks: &[String]) -> String {
+/// What a meta-learned model file is made by, and how it travels to and from disk.
+struct Stored<T> {
+    what: &'static str,
+    save: fn(&std::path::Path, &T) -> Result<()>,
+    load: fn(&std::path::Path) -> Result<T>,
+    shape: fn(&T) -> &MlpShape,
+}
+
+/// The model at `path` when it was made by this configuration and seed (`fingerprint`, stored beside it),
+/// otherwise `make`'s, saved there after its fingerprint.
+fn resume_or_make<T>(
+    path: &std::path::Path,
+    fingerprint: &str,
+    shape: &MlpShape,
+    stored: Stored<T>,
+    make: impl FnOnce() -> Result<T>,
+) -> Result<T> {
+    let source = sibling(path, ".source");
+    if path.exists() {
+        // Resume only models proven to come from this configuration and seed.
+        let text = std::fs::read_to_string(&source).unwrap_or_default();
+        let m = (stored.load)(path)?;
+        if text.trim() != fingerprint || (stored.shape)(&m) != shape {
+            bail!(
+                "{} was not made by this configuration and seed ({} missing or different); remove it or use another --out",
+                path.display(),
+                source.display()
+            );
+        }
+        return Ok(m);
+    }
+    let m = make()?;
+    // The fingerprint first: a kill between the two writes leaves no model without its proof.
+    pacoh_core::files::write_atomically(&source, format!("{fingerprint}\n").as_bytes())
+        .with_context(|| format!("cannot write the {}' fingerprint", stored.what))?;
+    (stored.save)(path, &m)?;
+    Ok(m)
+}
+
+/// The priors of `seed`: loaded from `path`, or PACOH-NN run on the meta-training data and saved there.
+pub fn priors_for(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    shape: &MlpShape,
+    path: &std::path::Path,
+    data: &mut MetaData<'_>,
+) -> Result<Priors> {
+    let names = train_tasks(&cfg.experiment, seed);
+    let fp = fingerprint(cfg, seed, &names, Learner::Pacoh(&cfg.meta_train));
+    let stored = Stored {
+        what: "priors",
+        save: pacoh_learn::formats::model_file::save_priors,
+        load: pacoh_learn::formats::model_file::load_priors,
+        shape: |p: &Priors| &p.shape,
+    };
+    resume_or_make(path, &fp, shape, stored, || {
+        let meta = data.get()?;
+        let (norm, tasks) = pacoh_learn::data::normalize_all(meta);
+        let mut rng = ChaCha8Rng::seed_from_u64(Seeds::new(seed).meta_train());
+        let t0 = Instant::now();
+        let p = pacoh_learn::bayes::pacoh::meta_train(
+            shape,
+            &cfg.meta_train,
+            &tasks,
+            &mut rng,
+            |_, _, _| {},
+        );
+        eprintln!(
+            "seed {seed}: meta-trained {} priors on {} transitions of {} tasks in {:.1} s",
+            p.len(),
+            meta.n_points(),
+            names.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        Ok(Priors {
+            shape: shape.clone(),
+            norm,
+            target: pacoh_core::Target::Delta,
+            priors: p,
+        })
+    })
+}
+
+/// GrBAL's network of `seed`: loaded from `path`, or meta-trained with MAML on the same meta-training data
+/// as the priors (the same normalisation) and saved there; `progress` shows the meta-steps.
+pub fn grbal_for(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    shape: &MlpShape,
+    path: &std::path::Path,
+    data: &mut MetaData<'_>,
+    progress: &Progress,
+) -> Result<GrbalModel> {
+    let names = train_tasks(&cfg.experiment, seed);
+    let fp = fingerprint(cfg, seed, &names, Learner::Grbal(&cfg.grbal));
+    let stored = Stored {
+        what: "GrBAL network",
+        save: pacoh_learn::formats::model_file::save_grbal,
+        load: pacoh_learn::formats::model_file::load_grbal,
+        shape: |m: &GrbalModel| &m.shape,
+    };
+    resume_or_make(path, &fp, shape, stored, || {
+        let meta = data.get()?;
+        let norm = pacoh_learn::data::fit_normalization(meta);
+        let mut rng = ChaCha8Rng::seed_from_u64(Seeds::new(seed).grbal_meta_train());
+        let g = &cfg.grbal;
+        progress.start(
+            format!(
+                "seed {seed}: GrBAL meta-training ({} order)",
+                if g.first_order { "first" } else { "second" }
+            ),
+            g.iterations,
+        );
+        let t0 = Instant::now();
+        let mut last = 0.0;
+        let m = pacoh_learn::grbal::train::meta_train(shape, g, meta, &norm, &mut rng, |_, l| {
+            last = l;
+            progress.tick();
+        })?;
+        progress.println(&format!(
+            "seed {seed}: GrBAL meta-trained {} steps on {} transitions of {} tasks in {:.1} s (last outer loss {last:.4})",
+            g.iterations,
+            meta.n_points(),
+            names.len(),
+            t0.elapsed().as_secs_f64()
+        ));
+        Ok(m)
+    })
+}
+
+/// The meta-learner whose settings a fingerprint covers.
+enum Learner<'a> {
+    Pacoh(&'a pacoh_learn::bayes::pacoh::MetaConfig),
+    Grbal(&'a GrbalConfig),
+}
+
+/// What a meta-learned model of `seed` is made from (the plant, the meta-training tasks and their data
+/// collection, the networks, the learner's settings, the seed), as a CRC-64 of its TOML: stored beside the
+/// model, compared before it is reused.
+fn fingerprint(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    tasks: &[String],
+    learner: Learner<'_>,
+) -> String {
     #[derive(Serialize)]
     struct Source<'a> {
         env: &'a str,
@@ -143,9 +268,14 @@ fn fingerprint(cfg: &ExperimentConfig, seed: u64, tasks: &[String]) -> String {
         meta_transitions: Option<u32>,
         exploration_scale: f32,
         model: &'a pacoh_learn::config::ModelConfig,
-        meta_train: &'a pacoh_learn::bayes::pacoh::MetaConfig,
+        meta_train: Option<&'a pacoh_learn::bayes::pacoh::MetaConfig>,
+        grbal: Option<&'a GrbalConfig>,
     }
     let e = &cfg.experiment;
+    let (meta_train, grbal) = match learner {
+        Learner::Pacoh(m) => (Some(m), None),
+        Learner::Grbal(g) => (None, Some(g)),
+    };
     let text = toml::to_string(&Source {
         env: &e.env,
         seed,
@@ -154,7 +284,8 @@ fn fingerprint(cfg: &ExperimentConfig, seed: u64, tasks: &[String]) -> String {
         meta_transitions: e.meta_transitions,
         exploration_scale: e.exploration_scale,
         model: &cfg.model,
-        meta_train: &cfg.meta_train,
+        meta_train,
+        grbal,
     })
     .unwrap_or_default();
     let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);

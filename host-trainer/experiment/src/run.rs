@@ -1,4 +1,4 @@
-//! Running (or resuming) an experiment: for every seed its priors, then every agent on every test task,
+//! Running (or resuming) an experiment: for every seed its meta-learned models, then every agent on every test task,
 //! episode after episode, the rows written after every agent × task block.
 
 use std::time::Instant;
@@ -6,22 +6,23 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use firmware_sim::plant;
 
-use crate::agents::{AgentCtx, AgentKind};
+use crate::agents::{AgentCtx, AgentKind, MetaModel};
 use crate::config::{ExperimentArgs, ExperimentConfig};
-use crate::priors::{check_disjoint, priors_for, test_tasks};
+use crate::priors::{MetaData, check_disjoint, grbal_for, priors_for, test_tasks};
 use crate::progress::Progress;
 use crate::results::{Row, read_rows, rows_csv, write_summary};
 use crate::seeds::Seeds;
 use crate::venue;
 use pacoh_core::files::write_atomically;
 use pacoh_learn::bayes::pacoh::Priors;
+use pacoh_learn::grbal::GrbalModel;
 
 /// One agent on one test task for every episode; `on_episode` sees each row as it is made.
 fn run_block(
     cfg: &ExperimentConfig,
     kind: AgentKind,
     (seeds, task_index, task): (Seeds, usize, &str),
-    priors: Option<&Priors>,
+    meta: (Option<&Priors>, Option<&GrbalModel>),
     progress: &Progress,
     mut on_episode: impl FnMut(&Row),
 ) -> Result<Vec<Row>> {
@@ -35,7 +36,8 @@ fn run_block(
         seeds,
         task_index,
         task,
-        priors,
+        priors: meta.0,
+        grbal: meta.1,
         plant: plant.as_mut(),
     })?;
     let mut venue = venue::for_agent(cfg, kind, task)?;
@@ -128,19 +130,26 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         (0..e.seeds).map(|s| test_tasks(e, s).len()).sum::<usize>() * e.agents.len();
     let progress = Progress::new((blocks * e.episodes) as u64);
     for seed in 0..e.seeds {
-        let priors = if cfg.meta_learning() {
+        let mut data = MetaData::new(&cfg, seed);
+        let priors = if cfg.needs(MetaModel::PacohPriors) {
             progress
                 .run
                 .set_message(format!("seed {seed}: meta-training"));
-            Some(priors_for(
-                &cfg,
-                seed,
-                &shape,
-                &a.out.join(format!("priors-seed{seed}.pacoh")),
-            )?)
+            let path = a.out.join(format!("priors-seed{seed}.pacoh"));
+            Some(priors_for(&cfg, seed, &shape, &path, &mut data)?)
         } else {
             None
         };
+        let grbal = if cfg.needs(MetaModel::Grbal) {
+            progress
+                .run
+                .set_message(format!("seed {seed}: GrBAL meta-training"));
+            let path = a.out.join(format!("grbal-seed{seed}.pacoh"));
+            Some(grbal_for(&cfg, seed, &shape, &path, &mut data, &progress)?)
+        } else {
+            None
+        };
+        drop(data);
         for (ti, task) in test_tasks(e, seed).iter().enumerate() {
             for &kind in &e.agents {
                 let agent = kind.name();
@@ -152,7 +161,8 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 // A partial block is run again from its first episode.
                 rows.retain(|r| !done(r));
                 let coords = (Seeds::new(seed), ti, task.as_str());
-                let new = run_block(&cfg, kind, coords, priors.as_ref(), &progress, |r| {
+                let meta = (priors.as_ref(), grbal.as_ref());
+                let new = run_block(&cfg, kind, coords, meta, &progress, |r| {
                     progress.run.inc(1);
                     progress.run.set_message(format!(
                         "seed {seed} {task} {agent} ep {}: {:.2}",

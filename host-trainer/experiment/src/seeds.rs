@@ -56,6 +56,11 @@ impl Seeds {
         self.seed
     }
 
+    /// Seed of GrBAL's meta-training run (its initialisation and segment draws).
+    pub fn grbal_meta_train(self) -> u64 {
+        3000 + self.seed
+    }
+
     /// Seed of an agent's generator on test task `task` (networks drawn from the priors, posterior re-fits),
     /// and of its SAC agent.
     pub fn agent(self, task: usize) -> u64 {

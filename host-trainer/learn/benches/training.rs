@@ -12,8 +12,16 @@
 //!   inputs); `gemm/mm_nn-32x32xN`: the same product by [`pacoh_learn::numerics::matmul::mm_nn`], the kernel the
 //!   networks use (the faster of the two is the machine's matrix-product rate to compare a step with).
 //!
+//! - `grbal_meta_step/…`: one GrBAL meta-step (16 segments of M = K = 32 transitions) of the car's network
+//!   (8 → 2×32 → 6), second and first order, and of the PACOH-RL re-implementation's size (8 → 4×200 → 6);
+//!   `grbal_adapt_step/…`: GrBAL's run-time inner step on a window of 32 transitions; `gemm/mm_nn-200x200x32`:
+//!   the product at the reference size's hidden layers.
+//!
 //! Throughput is reported in FLOP/s: for a step, `2 · 3 · MACs per point · points · networks` (forward plus
-//! a backward pass of twice the forward's cost); for `gemm`, `2 · 32 · 32 · n`.
+//! a backward pass of twice the forward's cost); for a GrBAL meta-step `2 · 12 · MACs per point · 32 ·
+//! segments` in second order (forward and backward on M and on K, 3 + 3 products per layer, and the
+//! Hessian-vector product's R-forward and R-backward passes, 2 + 4), `2 · 6 · …` in first order; for `gemm`,
+//! `2 · m · k · n`.
 //!
 //! The steps are timed on a rayon worker thread, as `pacoh meta-train`, `adapt` and `meta-eval` run them
 //! ([`pacoh_learn::bayes::svgd::on_worker`]).
@@ -29,6 +37,9 @@ use pacoh_learn::bayes::pacoh::{MetaConfig, MetaLearner, init_priors};
 use pacoh_learn::bayes::svgd::on_worker;
 use pacoh_learn::data::NormTask;
 use pacoh_learn::data::sinusoid::SinusoidTask;
+use pacoh_learn::data::{Dataset, Task};
+use pacoh_learn::grbal::train::{GrbalConfig, MetaTrainer, Segments};
+use pacoh_learn::grbal::{Adaptation, GrbalModel};
 use pacoh_learn::numerics::matmul;
 use pacoh_learn::numerics::net::MlpShape;
 use pacoh_learn::numerics::normal;
@@ -172,10 +183,106 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+/// A car-like transition dataset (8 inputs → 6 state changes) of 4 tasks × 2 episodes × 200 steps.
+fn transitions(rng: &mut ChaCha8Rng) -> Dataset {
+    let tasks = (0..4)
+        .map(|i| Task {
+            label: format!("t{i}"),
+            x: (0..400 * 8)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect(),
+            y: (0..400 * 6)
+                .map(|_| rng.random_range(-0.1f32..0.1))
+                .collect(),
+            episodes: Some((0..400).map(|j| j / 200).collect()),
+        })
+        .collect();
+    Dataset {
+        input_names: (0..8).map(|k| format!("x{k}")).collect(),
+        output_names: (0..6).map(|k| format!("s{k}")).collect(),
+        target: pacoh_core::Target::Delta,
+        tasks,
+    }
+}
+
+fn bench_grbal(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let data = transitions(&mut rng);
+    let norm = pacoh_learn::data::fit_normalization(&data);
+    let shape = |hidden: Vec<usize>| MlpShape {
+        input_dim: 8,
+        hidden,
+        output_dim: 6,
+        activation: Activation::Relu,
+    };
+    let mut g = c.benchmark_group("gemm");
+    let w = DMatrix::from_fn(200, 200, |_, _| rng.random_range(-1.0f32..1.0));
+    let a = DMatrix::from_fn(200, 32, |_, _| rng.random_range(-1.0f32..1.0));
+    let mut z = DMatrix::zeros(200, 32);
+    g.throughput(Throughput::Elements(2 * 200 * 200 * 32));
+    g.bench_function("mm_nn-200x200x32", |b| {
+        b.iter(|| {
+            matmul::mm_nn(
+                200,
+                32,
+                200,
+                w.as_slice(),
+                matmul::Strided::col_major(a.as_slice(), 200),
+                z.as_mut_slice(),
+                false,
+            )
+        })
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("grbal_meta_step");
+    let cfg = GrbalConfig::default();
+    let segs = Segments::new(&data, &norm, cfg.segment_len()).expect("segments");
+    for (name, hidden, first_order) in [
+        ("car-2x32", vec![32, 32], false),
+        ("car-2x32-first-order", vec![32, 32], true),
+        ("ref-4x200", vec![200; 4], false),
+    ] {
+        let s = shape(hidden);
+        let cfg = GrbalConfig {
+            first_order,
+            ..cfg.clone()
+        };
+        let mut trainer = MetaTrainer::new(&s, &cfg, &mut rng).expect("trainer");
+        let units = if first_order { 6 } else { 12 };
+        g.throughput(Throughput::Elements(
+            (2 * units * s.macs_per_point() * 32 * cfg.segments) as u64,
+        ));
+        g.bench_function(name, |b| {
+            b.iter_custom(|n| on_worker(|| timed(n, || trainer.step(&segs, &mut rng))))
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("grbal_adapt_step");
+    let s = shape(vec![32, 32]);
+    let mut params = vec![0.0; s.n_params()];
+    s.glorot_init(&mut rng, &mut params);
+    let model = GrbalModel {
+        shape: s.clone(),
+        norm,
+        params,
+        inner_lr: 0.003,
+        window: 32,
+    };
+    let (x, y) = (&data.tasks[0].x[..32 * 8], &data.tasks[0].y[..32 * 6]);
+    let mut work = Adaptation::default();
+    g.throughput(Throughput::Elements(step_flops(&s, 32, 1)));
+    g.bench_function("car-2x32-window-32", |b| {
+        b.iter(|| model.adapt(x, y, &mut work))
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).warm_up_time(std::time::Duration::from_secs(1))
         .measurement_time(std::time::Duration::from_secs(3));
-    targets = bench
+    targets = bench, bench_grbal
 }
 criterion_main!(benches);

@@ -19,12 +19,15 @@ use pacoh_core::control::planning::Exploration;
 use pacoh_learn::bayes::bnn::PosteriorConfig;
 use pacoh_learn::bayes::pacoh::Priors;
 use pacoh_learn::config::ModelConfig;
+use pacoh_learn::grbal::GrbalModel;
+use pacoh_learn::grbal::train::GrbalConfig;
 use pacoh_learn::policy::sac::SacConfig;
 
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 use crate::transition::Transition;
 
+mod grbal;
 mod hucrl;
 mod model_based;
 mod oracle;
@@ -34,14 +37,25 @@ mod pacoh_rl_sac;
 mod pets_ds;
 mod pets_sac;
 
+/// What an agent meta-learns from the meta-training tasks before it meets a test task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MetaModel {
+    /// Nothing: it learns on the test task alone.
+    Nothing,
+    /// PACOH-NN's priors over BNN weights.
+    PacohPriors,
+    /// GrBAL's MAML-meta-learned initial network.
+    Grbal,
+}
+
 /// What an agent is, known before it runs.
 pub trait AgentSpec: Sync {
     /// Its name on the command line and in the results.
     fn name(&self) -> &'static str;
     /// One line saying what it is.
     fn about(&self) -> &'static str;
-    /// Whether it needs the meta-learned priors.
-    fn meta_learns(&self) -> bool;
+    /// What it meta-learns on the meta-training tasks.
+    fn meta_model(&self) -> MetaModel;
     /// Whether it trains a SAC policy on its model (and runs that instead of planning).
     fn trains_policy(&self) -> bool {
         false
@@ -69,6 +83,8 @@ pub struct AgentParams<'a> {
     pub sac: &'a SacConfig,
     /// Std of the colored-noise exploration of an agent without a model.
     pub exploration_scale: f32,
+    /// GrBAL's meta-training and run-time adaptation.
+    pub grbal: &'a GrbalConfig,
     /// PACOH-RL's optimism β.
     pub beta: f32,
     /// H-UCRL's optimism β.
@@ -86,8 +102,10 @@ pub struct AgentCtx<'a, 'p> {
     pub task_index: usize,
     /// Name of the test task.
     pub task: &'a str,
-    /// The meta-learned priors of this seed (when any agent of the experiment meta-learns).
+    /// The meta-learned priors of this seed (when an agent of the experiment needs them).
     pub priors: Option<&'a Priors>,
+    /// GrBAL's meta-learned network of this seed (when an agent of the experiment needs it).
+    pub grbal: Option<&'a GrbalModel>,
     /// The test task's plant.
     pub plant: &'p mut dyn Plant,
 }
@@ -144,6 +162,7 @@ registry! {
     PetsDs => pets_ds::PETS_DS,
     PacohRlSac => pacoh_rl_sac::PACOH_RL_SAC,
     PetsSac => pets_sac::PETS_SAC,
+    Grbal => grbal::Grbal,
     Oracle => oracle::Oracle,
 }
 
@@ -152,9 +171,13 @@ impl AgentKind {
     pub fn name(self) -> &'static str {
         self.spec().name()
     }
-    /// Whether it needs the meta-learned priors.
+    /// What it meta-learns.
+    pub fn meta_model(self) -> MetaModel {
+        self.spec().meta_model()
+    }
+    /// Whether it meta-learns anything.
     pub fn meta_learns(self) -> bool {
-        self.spec().meta_learns()
+        self.meta_model() != MetaModel::Nothing
     }
     /// Whether it trains a SAC policy.
     pub fn trains_policy(self) -> bool {

@@ -21,7 +21,7 @@ use pacoh_learn::policy::sac::{EnvSpec, Policy, Sac};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{Agent, AgentCtx, AgentParams, AgentSpec};
+use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 use crate::transition::{Transition, dataset_of};
@@ -88,8 +88,11 @@ impl AgentSpec for ModelBased {
     fn about(&self) -> &'static str {
         self.about
     }
-    fn meta_learns(&self) -> bool {
-        self.prior == Prior::MetaLearned
+    fn meta_model(&self) -> MetaModel {
+        match self.prior {
+            Prior::MetaLearned => MetaModel::PacohPriors,
+            Prior::Fixed => MetaModel::Nothing,
+        }
     }
     fn trains_policy(&self) -> bool {
         self.sac
@@ -142,6 +145,7 @@ impl<'a> ModelAgent<'a> {
             task,
             priors,
             plant,
+            ..
         } = ctx;
         let (ds, da) = (plant.obs_dim(), plant.action_dim());
         let shape = p.model.shape(ds + da, ds);

@@ -7,7 +7,7 @@ use firmware_sim::plant::Plant;
 use pacoh_core::control::icem::Icem;
 use pacoh_core::control::planning::{Exploration, ModelObjective};
 
-use super::{Agent, AgentCtx, AgentParams, AgentSpec};
+use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
 use crate::transition::Transition;
 
@@ -21,8 +21,8 @@ impl AgentSpec for Oracle {
     fn about(&self) -> &'static str {
         "iCEM on the true plant: the upper bound the learners are measured against"
     }
-    fn meta_learns(&self) -> bool {
-        false
+    fn meta_model(&self) -> MetaModel {
+        MetaModel::Nothing
     }
     fn exploration(&self, _: &AgentParams<'_>) -> Option<Exploration> {
         None

@@ -1,7 +1,7 @@
-//! Versioned files for meta-learned priors (`pacoh meta-train`), trained posteriors (`pacoh adapt`) and SAC
-//! policies (`pacoh train-policy`).
+//! Versioned files for meta-learned priors (`pacoh meta-train`), trained posteriors (`pacoh adapt`), SAC
+//! policies (`pacoh train-policy`) and GrBAL's meta-learned networks (`pacoh experiment` with `grbal`).
 //!
-//! Layout: 8-byte magic (`PCOHPRIO`, `PCOHPOST` or `PCOHPOLI`), format version (u16, little-endian), the contents
+//! Layout: 8-byte magic (`PCOHPRIO`, `PCOHPOST`, `PCOHPOLI` or `PCOHGRBL`), format version (u16, little-endian), the contents
 //! as postcard, then a CRC-32C (little-endian) of everything before it. Every `f32` is stored bit for bit,
 //! so a file loads back exactly. Files are written atomically (temporary file, then rename).
 
@@ -14,6 +14,7 @@ use serde::de::DeserializeOwned;
 use crate::bayes::bnn::Posterior;
 use crate::bayes::metrics::mean_std;
 use crate::bayes::pacoh::Priors;
+use crate::grbal::GrbalModel;
 use crate::policy::sac::Policy;
 use pacoh_core::files::write_atomically;
 
@@ -24,6 +25,7 @@ pub fn file_kind(bytes: &[u8]) -> Option<&'static str> {
         (&PRIORS_MAGIC[..], "priors file (pacoh meta-train)"),
         (&POSTERIOR_MAGIC[..], "posterior file (pacoh adapt)"),
         (&POLICY_MAGIC[..], "policy file (pacoh train-policy)"),
+        (&GRBAL_MAGIC[..], "GrBAL network file (pacoh experiment)"),
         (
             &pacoh_core::link::logfile::LOG_MAGIC[..],
             "transition log (pull-logs, collect)",
@@ -43,6 +45,8 @@ pub const PRIORS_MAGIC: [u8; 8] = *b"PCOHPRIO";
 pub const POSTERIOR_MAGIC: [u8; 8] = *b"PCOHPOST";
 /// Magic of a policy file.
 pub const POLICY_MAGIC: [u8; 8] = *b"PCOHPOLI";
+/// Magic of a GrBAL network file.
+pub const GRBAL_MAGIC: [u8; 8] = *b"PCOHGRBL";
 
 const CRC: crc::Crc<u32> = pacoh_core::image::format::IMAGE_CRC;
 
@@ -66,6 +70,8 @@ fn decode<T: DeserializeOwned>(magic: [u8; 8], what: &str, bytes: &[u8]) -> Resu
             " (it is a posterior file)"
         } else if bytes[..8] == POLICY_MAGIC {
             " (it is a policy file)"
+        } else if bytes[..8] == GRBAL_MAGIC {
+            " (it is a GrBAL network file)"
         } else if bytes[..4] == pacoh_core::image::format::MAGIC {
             " (it is a model image)"
         } else {
@@ -123,6 +129,29 @@ pub fn decode_policy(bytes: &[u8]) -> Result<Policy> {
     Ok(p)
 }
 
+/// Serialises a GrBAL network.
+pub fn encode_grbal(m: &GrbalModel) -> Result<Vec<u8>> {
+    encode(GRBAL_MAGIC, m)
+}
+
+/// Parses a GrBAL network file's bytes.
+pub fn decode_grbal(bytes: &[u8]) -> Result<GrbalModel> {
+    let m: GrbalModel = decode(GRBAL_MAGIC, "GrBAL network", bytes)?;
+    m.validate()?;
+    Ok(m)
+}
+
+/// Writes a GrBAL network to `path` atomically.
+pub fn save_grbal(path: &Path, m: &GrbalModel) -> Result<()> {
+    Ok(write_atomically(path, &encode_grbal(m)?)?)
+}
+
+/// Reads a GrBAL network from `path`.
+pub fn load_grbal(path: &Path) -> Result<GrbalModel> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    decode_grbal(&bytes).with_context(|| path.display().to_string())
+}
+
 /// Writes a policy to `path` atomically.
 pub fn save_policy(path: &Path, p: &Policy) -> Result<()> {
     Ok(write_atomically(path, &encode_policy(p)?)?)
@@ -166,6 +195,13 @@ pub fn summary(bytes: &[u8]) -> Result<serde_json::Value> {
             json!({"kind": "policy", "version": FILE_VERSION, "shape": p.shape, "parameters": p.params.len(),
                   "state_dim": p.state_dim, "action_dim": p.action_dim, "mode": p.mode,
                   "low": p.low, "high": p.high}),
+        );
+    }
+    if bytes.starts_with(&GRBAL_MAGIC) {
+        let m = decode_grbal(bytes)?;
+        return Ok(
+            json!({"kind": "GrBAL network", "version": FILE_VERSION, "shape": m.shape,
+                  "parameters": m.params.len(), "inner_lr": m.inner_lr, "window": m.window}),
         );
     }
     if bytes.starts_with(&PRIORS_MAGIC) {
@@ -225,6 +261,11 @@ pub fn summary_text(v: &serde_json::Value) -> String {
                 v["priors"].as_array().map_or(0, Vec::len),
                 v["priors"]
             )
+        } else if v["kind"] == "GrBAL network" {
+            format!(
+                "meta-learned initial weights adapted by one step of size {} on the last {} transitions",
+                v["inner_lr"], v["window"]
+            )
         } else if v["kind"] == "policy" {
             format!(
                 "SAC actor (means and log-stds), {} observations → {} actions in [{}, {}], trained {}",
@@ -263,6 +304,47 @@ mod tests {
             norm: NormStats::from_slices(&[0.1], &[2.5], &[5.0], &[1.5]).unwrap(),
             target: Target::Absolute,
             priors: vec![g(0.0), g(1.0)],
+        }
+    }
+
+    #[test]
+    fn grbal_networks_round_trip_and_bad_ones_are_refused() {
+        let p = priors();
+        let m = GrbalModel {
+            shape: p.shape.clone(),
+            norm: p.norm.clone(),
+            params: p.priors[0].mean[..p.shape.n_params()].to_vec(),
+            inner_lr: 0.003,
+            window: 32,
+        };
+        let bytes = encode_grbal(&m).unwrap();
+        assert_eq!(decode_grbal(&bytes).unwrap(), m);
+        assert_eq!(
+            file_kind(&bytes),
+            Some("GrBAL network file (pacoh experiment)")
+        );
+        let text = summary_text(&summary(&bytes).unwrap());
+        assert!(
+            text.contains("GrBAL network file") && text.contains("last 32"),
+            "{text}"
+        );
+        let err = decode_priors(&bytes).unwrap_err().to_string();
+        assert!(err.contains("it is a GrBAL network file"), "{err}");
+        for bad in [
+            GrbalModel {
+                window: 0,
+                ..m.clone()
+            },
+            GrbalModel {
+                inner_lr: -1.0,
+                ..m.clone()
+            },
+            GrbalModel {
+                params: vec![0.0; 3],
+                ..m.clone()
+            },
+        ] {
+            assert!(decode_grbal(&encode_grbal(&bad).unwrap()).is_err());
         }
     }
 

@@ -86,3 +86,28 @@ impl GrbalModel {
         }
     }
 }
+
+impl GrbalModel {
+    /// Checks a model read from a file: a usable shape and normalisation, one weight per parameter, every
+    /// number finite, α > 0 and a window of at least one transition.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        crate::bayes::bnn::check_shape_and_norm(&self.shape, &self.norm)?;
+        if self.params.len() != self.shape.n_params() {
+            anyhow::bail!(
+                "the GrBAL network has {} weights, its shape needs {}",
+                self.params.len(),
+                self.shape.n_params()
+            );
+        }
+        if !self.params.iter().all(|v| v.is_finite()) {
+            anyhow::bail!("the GrBAL network has a non-finite weight");
+        }
+        if !(self.inner_lr.is_finite() && self.inner_lr > 0.0) {
+            anyhow::bail!("GrBAL's inner step size must be > 0, got {}", self.inner_lr);
+        }
+        if self.window == 0 {
+            anyhow::bail!("GrBAL's adaptation window must hold at least one transition");
+        }
+        Ok(())
+    }
+}
