@@ -193,7 +193,9 @@ fn through_the_firmware_equals_the_cars_planner_in_process() {
             "--env",
             "car",
             "--agents",
-            "pacoh-rl,hucrl",
+            "pacoh-rl,hucrl,grbal",
+            "--grbal-iterations",
+            "30",
         ];
         args.extend_from_slice(common::TOY_EXPERIMENT);
         args.extend(["--out", out.to_str().unwrap()]);
@@ -206,7 +208,7 @@ fn through_the_firmware_equals_the_cars_planner_in_process() {
     };
     let device = go("--planner device", "device");
     let firmware = go("--via-firmware", "firmware");
-    assert_eq!(device.len(), 1 + 2 * 2);
+    assert_eq!(device.len(), 1 + 3 * 2);
     assert_eq!(device, firmware);
     // The car's planner runs the firmware's ensembles only.
     let e = run(Cli::try_parse_from([

@@ -42,9 +42,6 @@ impl AgentSpec for Grbal {
     fn exploration(&self, _: &AgentParams<'_>) -> Option<Exploration> {
         Some(Exploration::Greedy)
     }
-    fn runs_on_the_car(&self) -> bool {
-        false
-    }
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
         let model = ctx
             .grbal
@@ -132,8 +129,9 @@ impl Agent for GrbalAgent<'_> {
         Ok(())
     }
 
+    /// The meta-learned θ with α and M: the car adapts it itself before every step.
     fn export(&self) -> Result<Option<Vec<u8>>> {
-        Ok(None)
+        pacoh_learn::formats::export::grbal_image(&self.model).map(Some)
     }
 
     fn car_beta(&self) -> f32 {
