@@ -520,3 +520,56 @@ fn grbal_meta_trains_once_per_seed_resumes_and_refuses_too_long_segments() {
     );
     assert!(!fresh.exists(), "nothing written");
 }
+
+#[test]
+fn extending_a_finished_experiment_runs_only_the_new_agent_and_equals_a_run_of_all() {
+    let dir = tempfile::tempdir().unwrap();
+    let go = |agents: &str, name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--agents",
+            agents,
+        ];
+        args.extend_from_slice(common::TOY_EXPERIMENT);
+        args.extend(["--grbal-iterations", "30", "--out", out.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        run(Cli::try_parse_from(args).unwrap()).map(|()| {
+            let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+            let mut rows: Vec<String> = csv
+                .lines()
+                .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+                .collect();
+            rows.sort();
+            rows
+        })
+    };
+    let old = go("pets-ds,oracle", "old", &[]).unwrap();
+    let from = dir.path().join("old");
+    let from = from.to_str().unwrap();
+    let extended = go("pets-ds,oracle,grbal", "ext", &["--extend", from]).unwrap();
+    let all = go("pets-ds,oracle,grbal", "all", &[]).unwrap();
+    assert_eq!(extended, all);
+    assert_eq!(extended.len(), old.len() + 2);
+    for r in &old {
+        assert!(extended.contains(r), "{r} not taken over");
+    }
+    // the episodes taken over are copied, not rerun: the old folder's wall times are in the new one
+    let times =
+        |name: &str| std::fs::read_to_string(dir.path().join(name).join("episodes.csv")).unwrap();
+    let pets_line = |csv: &str| {
+        csv.lines()
+            .find(|l| l.starts_with("pets-ds,"))
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(pets_line(&times("ext")), pets_line(&times("old")));
+    // another configuration, or a folder with episodes, is refused
+    let e = go("pets-ds,grbal", "other", &["--extend", from, "--beta", "3"]).unwrap_err();
+    assert!(format!("{e:#}").contains("another configuration"), "{e:#}");
+    let e = go("pets-ds,oracle,grbal", "all", &["--extend", from]).unwrap_err();
+    assert!(format!("{e:#}").contains("holds episodes already"), "{e:#}");
+}

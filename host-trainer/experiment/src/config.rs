@@ -102,6 +102,11 @@ pub struct ExperimentArgs {
     /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
     pub out: PathBuf,
+    /// Take over the episodes of an earlier experiment folder whose configuration is this one's except for
+    /// its agents (e.g. one more agent beside a finished comparison): the rows of the agents both list are
+    /// copied, only the others run. OUT must hold no episodes yet.
+    #[arg(long, value_name = "DIR")]
+    pub extend: Option<PathBuf>,
     /// Run nothing: write summary.csv and returns.svg from the episodes in OUT so far (a partial or
     /// interrupted run; the same options as the run).
     #[arg(long)]
@@ -529,6 +534,17 @@ impl ExperimentConfig {
     /// Whether any agent meta-learns.
     pub fn meta_learning(&self) -> bool {
         self.experiment.agents.iter().any(|g| g.meta_learns())
+    }
+
+    /// Whether `other` is this configuration except for its agents (and the settings of agents only this
+    /// one runs: GrBAL's section when `other` has no GrBAL agent).
+    pub fn same_but_agents(&self, other: &ExperimentConfig) -> bool {
+        let mut probe = self.clone();
+        probe.experiment.agents = other.experiment.agents.clone();
+        if !other.needs(MetaModel::Grbal) {
+            probe.grbal = other.grbal.clone();
+        }
+        &probe == other
     }
 
     /// Whether any agent needs the meta-learned model `m`.

@@ -17,6 +17,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::agents::MetaModel;
 use crate::config::{ExperimentConfig, ExperimentSection};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
@@ -112,6 +113,71 @@ fn collect(cfg: &ExperimentConfig, seed: u64) -> Result<Dataset> {
         }
     }
     meta.context("no meta-training task")
+}
+
+/// The meta-learned models of one seed, each made (or loaded from the experiment folder) when the first
+/// block that needs it runs: a resumed run whose remaining blocks need none of them touches none.
+pub struct SeedModels<'c> {
+    cfg: &'c ExperimentConfig,
+    seed: u64,
+    shape: MlpShape,
+    out: std::path::PathBuf,
+    data: MetaData<'c>,
+    /// PACOH-NN's priors, once made.
+    pub priors: Option<Priors>,
+    /// GrBAL's network, once made.
+    pub grbal: Option<GrbalModel>,
+}
+
+impl<'c> SeedModels<'c> {
+    /// The models of `seed` for networks of `shape`, kept in the experiment folder `out`.
+    pub fn new(
+        cfg: &'c ExperimentConfig,
+        seed: u64,
+        shape: &MlpShape,
+        out: &std::path::Path,
+    ) -> Self {
+        Self {
+            cfg,
+            seed,
+            shape: shape.clone(),
+            out: out.to_path_buf(),
+            data: MetaData::new(cfg, seed),
+            priors: None,
+            grbal: None,
+        }
+    }
+
+    /// Makes (or loads) the model `m` unless it is there already.
+    pub fn ensure(&mut self, m: MetaModel, progress: &Progress) -> Result<()> {
+        let (cfg, seed, shape) = (self.cfg, self.seed, &self.shape);
+        match m {
+            MetaModel::Nothing => {}
+            MetaModel::PacohPriors if self.priors.is_none() => {
+                progress
+                    .run
+                    .set_message(format!("seed {seed}: meta-training"));
+                let path = self.out.join(format!("priors-seed{seed}.pacoh"));
+                self.priors = Some(priors_for(cfg, seed, shape, &path, &mut self.data)?);
+            }
+            MetaModel::Grbal if self.grbal.is_none() => {
+                progress
+                    .run
+                    .set_message(format!("seed {seed}: GrBAL meta-training"));
+                let path = self.out.join(format!("grbal-seed{seed}.pacoh"));
+                self.grbal = Some(grbal_for(
+                    cfg,
+                    seed,
+                    shape,
+                    &path,
+                    &mut self.data,
+                    progress,
+                )?);
+            }
+            MetaModel::PacohPriors | MetaModel::Grbal => {}
+        }
+        Ok(())
+    }
 }
 
 /// What a meta-learned model file is made by, and how it travels to and from disk.

@@ -6,9 +6,9 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use firmware_sim::plant;
 
-use crate::agents::{AgentCtx, AgentKind, MetaModel};
+use crate::agents::{AgentCtx, AgentKind};
 use crate::config::{ExperimentArgs, ExperimentConfig};
-use crate::priors::{MetaData, check_disjoint, grbal_for, priors_for, test_tasks};
+use crate::priors::{SeedModels, check_disjoint, test_tasks};
 use crate::progress::Progress;
 use crate::results::{Row, read_rows, rows_csv, write_summary};
 use crate::seeds::Seeds;
@@ -80,6 +80,36 @@ fn run_block(
     Ok(rows)
 }
 
+/// The episodes of the experiment folder `old` that an experiment of `cfg` takes over: those of the agents
+/// both run, when `old`'s configuration is `cfg`'s but for its agents.
+fn taken_over(cfg: &ExperimentConfig, old: &std::path::Path) -> Result<Vec<Row>> {
+    let path = old.join("config.toml");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("--extend: cannot read {}", path.display()))?;
+    let theirs: ExperimentConfig = toml::from_str(&text).with_context(|| {
+        format!(
+            "--extend: {} is not an experiment configuration",
+            path.display()
+        )
+    })?;
+    if !cfg.same_but_agents(&theirs) {
+        bail!(
+            "--extend: {} was run with another configuration than this one (beyond its agents); pass it with --config and change only --agents",
+            path.display()
+        );
+    }
+    let episodes = old.join("episodes.csv");
+    let rows = read_rows(
+        &std::fs::read_to_string(&episodes)
+            .with_context(|| format!("--extend: cannot read {}", episodes.display()))?,
+    )?;
+    let ours: Vec<&str> = cfg.experiment.agents.iter().map(|k| k.name()).collect();
+    Ok(rows
+        .into_iter()
+        .filter(|r| ours.contains(&r.agent.as_str()))
+        .collect())
+}
+
 /// Runs (or resumes) the experiment.
 pub fn run(a: &ExperimentArgs) -> Result<()> {
     let cfg = ExperimentConfig::resolve(a)?;
@@ -110,6 +140,15 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if episodes_path.exists() {
         rows = read_rows(&std::fs::read_to_string(&episodes_path)?)?;
     }
+    if let Some(old) = &a.extend {
+        if !rows.is_empty() {
+            bail!(
+                "{} holds episodes already: --extend starts a new folder",
+                a.out.display()
+            );
+        }
+        rows = taken_over(&cfg, old)?;
+    }
     if a.report {
         if rows.is_empty() {
             bail!("{} holds no episodes to report", a.out.display());
@@ -122,6 +161,10 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         }
     }
     write_atomically(&config_path, cfg.to_toml().as_bytes())?;
+    if a.extend.is_some() {
+        // the rows taken over are this folder's from now on
+        write_atomically(&episodes_path, rows_csv(&e.env, &rows).as_bytes())?;
+    }
     let probe = plant::by_name(&e.env, None)?;
     let shape = cfg
         .model
@@ -130,26 +173,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         (0..e.seeds).map(|s| test_tasks(e, s).len()).sum::<usize>() * e.agents.len();
     let progress = Progress::new((blocks * e.episodes) as u64);
     for seed in 0..e.seeds {
-        let mut data = MetaData::new(&cfg, seed);
-        let priors = if cfg.needs(MetaModel::PacohPriors) {
-            progress
-                .run
-                .set_message(format!("seed {seed}: meta-training"));
-            let path = a.out.join(format!("priors-seed{seed}.pacoh"));
-            Some(priors_for(&cfg, seed, &shape, &path, &mut data)?)
-        } else {
-            None
-        };
-        let grbal = if cfg.needs(MetaModel::Grbal) {
-            progress
-                .run
-                .set_message(format!("seed {seed}: GrBAL meta-training"));
-            let path = a.out.join(format!("grbal-seed{seed}.pacoh"));
-            Some(grbal_for(&cfg, seed, &shape, &path, &mut data, &progress)?)
-        } else {
-            None
-        };
-        drop(data);
+        let mut models = SeedModels::new(&cfg, seed, &shape, &a.out);
         for (ti, task) in test_tasks(e, seed).iter().enumerate() {
             for &kind in &e.agents {
                 let agent = kind.name();
@@ -161,7 +185,8 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 // A partial block is run again from its first episode.
                 rows.retain(|r| !done(r));
                 let coords = (Seeds::new(seed), ti, task.as_str());
-                let meta = (priors.as_ref(), grbal.as_ref());
+                models.ensure(kind.meta_model(), &progress)?;
+                let meta = (models.priors.as_ref(), models.grbal.as_ref());
                 let new = run_block(&cfg, kind, coords, meta, &progress, |r| {
                     progress.run.inc(1);
                     progress.run.set_message(format!(
