@@ -192,3 +192,70 @@ fn a_port_that_never_answers_is_named_busy_or_off() {
     assert!(e.contains("not one byte") && e.contains("busy"), "{e}");
     holder.join().unwrap();
 }
+
+#[test]
+fn inspect_shows_a_grbal_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let img = dir.path().join("grbal.img");
+    let arch = pacoh_core::Arch {
+        particles: 1,
+        ..pacoh_core::device::presets::Preset::by_name("car-2x32")
+            .unwrap()
+            .arch(pacoh_core::Activation::Tanh)
+    };
+    let model = pacoh_learn::grbal::GrbalModel {
+        shape: pacoh_learn::numerics::net::MlpShape {
+            input_dim: 8,
+            hidden: vec![32, 32],
+            output_dim: 6,
+            activation: pacoh_core::Activation::Tanh,
+        },
+        norm: pacoh_core::NormStats::identity(8, 6),
+        params: pacoh_learn::formats::images::random_weights(&arch, 4),
+        inner_lr: 0.0025,
+        window: 48,
+    };
+    std::fs::write(
+        &img,
+        pacoh_learn::formats::export::grbal_image(&model).unwrap(),
+    )
+    .unwrap();
+    let text = ok(&pacoh(&["inspect", s(&img)]));
+    let params = 8 * 32 + 32 + 32 * 32 + 32 + 32 * 6 + 6;
+    let macs = 8 * 32 + 32 * 32 + 32 * 6;
+    for want in [
+        "format version 3".to_string(),
+        "firmware preset: car-2x32".to_string(),
+        "section 4 (grbal): 8 bytes".to_string(),
+        "GrBAL          one network adapted on the last M = 48 transitions with step α = 0.0025"
+            .to_string(),
+        format!("network 8→2×32→6 tanh (delta-state), {params} parameters, {macs} MACs per forward"),
+    ] {
+        assert!(text.contains(&want), "{want:?} not in\n{text}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&pacoh(&["inspect", "--json", s(&img)]))).unwrap();
+    assert_eq!(v["version"], 3);
+    assert_eq!(v["arch"]["firmware_preset"], "car-2x32");
+    assert_eq!(v["grbal"]["window"], 48);
+    assert_eq!(v["grbal"]["inner_lr"].as_f64().unwrap() as f32, 0.0025);
+    assert_eq!(v["grbal"]["network"]["width"], 32);
+    assert_eq!(v["grbal"]["network"]["activation"], "tanh");
+    assert_eq!(v["grbal"]["network"]["params"], params);
+    assert_eq!(v["grbal"]["network"]["macs"], macs);
+    assert!(v["actor"].is_null());
+    // A planning image has no GrBAL section.
+    let plain = dir.path().join("plain.img");
+    ok(&pacoh(&[
+        "build-image",
+        "--random",
+        "--seed",
+        "2",
+        "--out",
+        s(&plain),
+    ]));
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&pacoh(&["inspect", "--json", s(&plain)]))).unwrap();
+    assert!(v["grbal"].is_null());
+    assert!(!ok(&pacoh(&["inspect", s(&plain)])).contains("GrBAL"));
+}

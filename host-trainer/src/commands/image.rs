@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use pacoh_core::ModelImage;
 use pacoh_core::device::presets::{PRESETS, Preset};
-use pacoh_core::image::format::{SECTION_ALEATORIC, SECTION_ENSEMBLE};
+use pacoh_core::image::format::{GrbalSpec, SECTION_ALEATORIC, SECTION_ENSEMBLE, SECTION_GRBAL};
 use serde_json::json;
 
 use pacoh_core::files::shorten;
@@ -301,8 +301,41 @@ fn section_name(kind: u16) -> &'static str {
         SECTION_ENSEMBLE => "ensemble-weights",
         SECTION_ALEATORIC => "aleatoric-std",
         pacoh_core::image::format::SECTION_ACTOR => "sac-actor",
+        SECTION_GRBAL => "grbal",
         _ => "unknown",
     }
+}
+
+/// The firmware preset that runs `image`: its ensemble's, or for a GrBAL image (one network) the preset
+/// whose particles have that network's shape (a firmware reads one of them).
+fn image_preset(image: &ModelImage<'_>) -> Option<Preset> {
+    let a = image.arch();
+    match image.grbal() {
+        Some(_) => Preset::of(&pacoh_core::Arch {
+            particles: pacoh_core::device::presets::CAR_PARTICLES as u16,
+            ..*a
+        }),
+        None => Preset::of(a),
+    }
+}
+
+/// One line on a GrBAL image's run-time adaptation and its network.
+fn grbal_text(image: &ModelImage<'_>, g: &GrbalSpec) -> String {
+    let a = image.arch();
+    format!(
+        "GrBAL          one network adapted on the last M = {} transitions with step α = {} before every \
+         control step, then planned on greedily\n  network {}→{}×{}→{} {} ({}), {} parameters, {} MACs per forward\n",
+        g.window,
+        g.inner_lr,
+        a.input_dim,
+        a.depth,
+        a.width,
+        a.output_dim,
+        a.activation.name(),
+        a.target.name(),
+        a.params_per_particle(),
+        a.macs_per_particle()
+    )
 }
 
 fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
@@ -335,7 +368,7 @@ fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
             "activation": a.activation.name(),
             "particles": a.particles,
             "target": a.target.name(),
-            "firmware_preset": Preset::of(a).map(|p| p.name),
+            "firmware_preset": image_preset(image).map(|p| p.name),
         },
         "params_per_particle": a.params_per_particle(),
         "params_total": a.params_per_particle() * usize::from(a.particles),
@@ -361,6 +394,22 @@ fn inspect_json(image: &ModelImage<'_>) -> serde_json::Value {
                 "low": act.low.iter().collect::<Vec<_>>(),
                 "high": act.high.iter().collect::<Vec<_>>(),
                 "car_firmware_runs_it": pacoh_core::device::presets::is_car_actor(image),
+            })
+        }),
+        "grbal": image.grbal().map(|g| {
+            json!({
+                "inner_lr": g.inner_lr,
+                "window": g.window,
+                "network": {
+                    "input_dim": a.input_dim,
+                    "width": a.width,
+                    "depth": a.depth,
+                    "output_dim": a.output_dim,
+                    "activation": a.activation.name(),
+                    "target": a.target.name(),
+                    "params": a.params_per_particle(),
+                    "macs": a.macs_per_particle(),
+                },
             })
         }),
     })
@@ -391,7 +440,7 @@ fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
     );
     s += &format!(
         "  firmware preset: {}\n",
-        Preset::of(a).map_or("none (no firmware build runs it)", |p| p.name)
+        image_preset(image).map_or("none (no firmware build runs it)", |p| p.name)
     );
     s += &format!(
         "parameters     {} per particle, {} in all\n",
@@ -445,6 +494,9 @@ fn inspect_text(file: &std::path::Path, image: &ModelImage<'_>) -> String {
                 "no car firmware runs this actor"
             }
         );
+    }
+    if let Some(g) = image.grbal() {
+        s += &grbal_text(image, &g);
     }
     s += &format!("CRC-32C        {:#010x} ok\n", image.crc());
     s
