@@ -91,11 +91,7 @@ impl MseCurvature {
             let (gw, gb) = grad[o..o + fi * fo + fo].split_at_mut(fi * fo);
             let d = &self.d[l];
             row_sums(d, gb);
-            let a = if l == 0 {
-                x
-            } else {
-                self.tape.layer_output(l - 1)
-            };
+            let a = layer_input(&self.tape, x, l);
             mm_nn(
                 fo,
                 fi,
@@ -167,11 +163,7 @@ impl MseCurvature {
             for col in rz.as_mut_slice().chunks_exact_mut(fo) {
                 col.copy_from_slice(vb);
             }
-            let a = if l == 0 {
-                x
-            } else {
-                self.tape.layer_output(l - 1)
-            };
+            let a = layer_input(&self.tape, x, l);
             mm_nn(
                 fo,
                 n,
@@ -212,11 +204,7 @@ impl MseCurvature {
             end = o;
             let (ow, ob) = out[o..o + fi * fo + fo].split_at_mut(fi * fo);
             row_sums(&self.rd, ob);
-            let a = if l == 0 {
-                x
-            } else {
-                self.tape.layer_output(l - 1)
-            };
+            let a = layer_input(&self.tape, x, l);
             mm_nn(
                 fo,
                 fi,
@@ -266,6 +254,12 @@ impl MseCurvature {
             std::mem::swap(&mut self.rd, &mut self.rd_next);
         }
     }
+}
+
+/// The input of layer `l` in the forward pass on `x` that `tape` holds: `x` for the first layer, the
+/// previous layer's output otherwise.
+fn layer_input<'s>(tape: &'s Tape, x: &'s DMatrix<f32>, l: usize) -> &'s DMatrix<f32> {
+    if l == 0 { x } else { tape.layer_output(l - 1) }
 }
 
 /// `σ'` of a hidden unit from its output `a = σ(z)`.
