@@ -197,29 +197,15 @@ fn a_port_that_never_answers_is_named_busy_or_off() {
 fn inspect_shows_a_grbal_image() {
     let dir = tempfile::tempdir().unwrap();
     let img = dir.path().join("grbal.img");
-    let arch = pacoh_core::Arch {
-        particles: 1,
-        ..pacoh_core::device::presets::Preset::by_name("car-2x32")
-            .unwrap()
-            .arch(pacoh_core::Activation::Tanh)
-    };
-    let model = pacoh_learn::grbal::GrbalModel {
-        shape: pacoh_learn::numerics::net::MlpShape {
-            input_dim: 8,
-            hidden: vec![32, 32],
-            output_dim: 6,
-            activation: pacoh_core::Activation::Tanh,
-        },
-        norm: pacoh_core::NormStats::identity(8, 6),
-        params: pacoh_learn::formats::images::random_weights(&arch, 4),
-        inner_lr: 0.0025,
-        window: 48,
-    };
-    std::fs::write(
-        &img,
-        pacoh_learn::formats::export::grbal_image(&model).unwrap(),
+    let car = pacoh_core::device::presets::Preset::by_name("car-2x32").unwrap();
+    let bytes = pacoh_learn::formats::images::random_grbal_image(
+        &car.arch(pacoh_core::Activation::Tanh),
+        4,
+        0.0025,
+        48,
     )
     .unwrap();
+    std::fs::write(&img, bytes).unwrap();
     let text = ok(&pacoh(&["inspect", s(&img)]));
     let params = 8 * 32 + 32 + 32 * 32 + 32 + 32 * 6 + 6;
     let macs = 8 * 32 + 32 * 32 + 32 * 6;
@@ -229,7 +215,9 @@ fn inspect_shows_a_grbal_image() {
         "section 4 (grbal): 8 bytes".to_string(),
         "GrBAL          one network adapted on the last M = 48 transitions with step α = 0.0025"
             .to_string(),
-        format!("network 8→2×32→6 tanh (delta-state), {params} parameters, {macs} MACs per forward"),
+        format!(
+            "network 8→2×32→6 tanh (delta-state), {params} parameters, {macs} MACs per forward"
+        ),
     ] {
         assert!(text.contains(&want), "{want:?} not in\n{text}");
     }

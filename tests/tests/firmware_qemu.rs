@@ -204,25 +204,13 @@ fn hard_fault_ends_qemu_with_a_failure() {
 
 /// A GrBAL image (format version 3) of the car's 2×32 network with random θ, step size 0.003, window M.
 fn grbal_image(act: Activation, window: usize) -> Vec<u8> {
-    let shape = pacoh_learn::numerics::net::MlpShape {
-        input_dim: 8,
-        hidden: vec![32, 32],
-        output_dim: 6,
-        activation: act,
-    };
-    let one = pacoh_core::Arch {
-        particles: 1,
-        ..preset("car-2x32").arch(act)
-    };
-    let params = pacoh_learn::formats::images::random_weights(&one, 1);
-    let model = pacoh_learn::grbal::GrbalModel {
-        norm: pacoh_core::NormStats::identity(8, 6),
-        shape,
-        params,
-        inner_lr: 0.003,
+    pacoh_learn::formats::images::random_grbal_image(
+        &preset("car-2x32").arch(act),
+        1,
+        0.003,
         window,
-    };
-    pacoh_learn::formats::export::grbal_image(&model).unwrap()
+    )
+    .unwrap()
 }
 
 #[test]

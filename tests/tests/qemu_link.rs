@@ -202,49 +202,108 @@ fn a_sac_actor_episode_on_the_cortex_m_equals_the_virtual_mcu() {
     }
 }
 
+/// The first seven columns of `episodes.csv` (agent, seed, task, episode, return, …) of a toy `pacoh experiment`
+/// on the car with `agents` (and `extra` flags), planned with the firmware's `DEVICE_PLAN`, in `venue`
+/// (`--planner device` or `--via-qemu`).
+fn device_plan_episodes(
+    dir: &std::path::Path,
+    agents: &str,
+    extra: &[&str],
+    venue: &str,
+) -> Vec<String> {
+    use clap::Parser;
+    let cfg = pacoh_experiment::ExperimentConfig {
+        planner: pacoh_core::device::presets::DEVICE_PLAN,
+        ..Default::default()
+    };
+    let toml = dir.join("device-plan.toml");
+    std::fs::write(&toml, cfg.to_toml()).unwrap();
+    let out = dir.join(venue.trim_start_matches('-').replace(' ', "-"));
+    let mut args = vec!["pacoh", "experiment", "--config", toml.to_str().unwrap()];
+    args.extend(["--env", "car", "--agents", agents, "--seeds", "1"]);
+    args.extend([
+        "--train-tasks",
+        "2",
+        "--meta-episodes",
+        "1",
+        "--test-tasks",
+        "1",
+    ]);
+    args.extend([
+        "--episodes",
+        "2",
+        "--meta-iterations",
+        "20",
+        "--adapt-iterations",
+        "20",
+    ]);
+    args.extend_from_slice(extra);
+    args.extend(venue.split(' '));
+    args.extend(["--out", out.to_str().unwrap()]);
+    pacoh_host::cli::run(pacoh_host::cli::Cli::try_parse_from(args).unwrap()).unwrap();
+    let text = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    text.lines()
+        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+        .collect::<Vec<_>>()
+}
+
 /// `pacoh experiment --via-qemu`: the car's episodes on the Cortex-M4F firmware in QEMU give the returns of
 /// the car's planner in process (`--planner device`) when the experiment plans with the firmware's
 /// `DEVICE_PLAN`: the same firmware logic, the same bits.
 #[test]
 fn experiment_episodes_in_qemu_equal_the_cars_planner_in_process() {
-    use clap::Parser;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = pacoh_experiment::ExperimentConfig {
-        planner: pacoh_core::device::presets::DEVICE_PLAN,
-        ..Default::default()
-    };
-    let toml = dir.path().join("device-plan.toml");
-    std::fs::write(&toml, cfg.to_toml()).unwrap();
-    let run = |venue: &str, out: &str| {
-        let out = dir.path().join(out);
-        let mut args = vec!["pacoh", "experiment", "--config", toml.to_str().unwrap()];
-        args.extend(["--env", "car", "--agents", "pacoh-rl,hucrl", "--seeds", "1"]);
-        args.extend([
-            "--train-tasks",
-            "2",
-            "--meta-episodes",
-            "1",
-            "--test-tasks",
-            "1",
-        ]);
-        args.extend([
-            "--episodes",
-            "2",
-            "--meta-iterations",
-            "20",
-            "--adapt-iterations",
-            "20",
-        ]);
-        args.extend(venue.split(' '));
-        args.extend(["--out", out.to_str().unwrap()]);
-        pacoh_host::cli::run(pacoh_host::cli::Cli::try_parse_from(args).unwrap()).unwrap();
-        let text = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-        text.lines()
-            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
-            .collect::<Vec<_>>()
-    };
-    let device = run("--planner device", "device");
-    let qemu = run("--via-qemu", "qemu");
+    let run = |venue| device_plan_episodes(dir.path(), "pacoh-rl,hucrl", &[], venue);
+    let device = run("--planner device");
+    let qemu = run("--via-qemu");
     assert_eq!(device.len(), 1 + 2 * 2);
     assert_eq!(qemu, device);
+}
+
+/// `pacoh experiment --agents grbal --via-qemu`: the firmware adapts the GrBAL image's network on the
+/// episode's transitions from its log ring before every step and plans on it, as the car's planner in process
+/// adapts on the same records: the same returns.
+#[test]
+fn grbal_episodes_in_qemu_equal_the_cars_planner_in_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let extra = ["--grbal-iterations", "30"];
+    let run = |venue| device_plan_episodes(dir.path(), "grbal", &extra, venue);
+    let device = run("--planner device");
+    let qemu = run("--via-qemu");
+    assert_eq!(device.len(), 1 + 2);
+    assert!(
+        device.iter().skip(1).all(|l| l.starts_with("grbal,")),
+        "{device:?}"
+    );
+    assert_eq!(qemu, device);
+}
+
+/// The serial-link firmware adapts GrBAL images on windows up to its whole log ring
+/// (`presets::SERIAL_LINK_LOG`): an image with that window plans in QEMU as on the virtual MCU, bit for bit,
+/// and one with a longer window is refused when it is flashed, with its code, and never activated.
+#[test]
+fn the_firmware_plans_grbal_windows_up_to_its_log_and_refuses_longer_ones_at_flash() {
+    use pacoh_core::device::firmware::GRBAL_WINDOW_CODE;
+    use pacoh_core::device::presets::SERIAL_LINK_LOG;
+    use pacoh_core::link::client::LinkError;
+    use pacoh_core::link::protocol::Refusal;
+    let arch = Preset::by_name("car-2x32")
+        .unwrap()
+        .arch(pacoh_core::Activation::Relu);
+    let image =
+        |window| pacoh_learn::formats::images::random_grbal_image(&arch, 3, 0.003, window).unwrap();
+    model_episode_equals_the_virtual_mcu(&image(SERIAL_LINK_LOG), 6);
+
+    let elf = build_link_firmware(Preset::by_name("car-2x32").unwrap()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
+    let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
+    link.timeout = std::time::Duration::from_secs(20);
+    match link.flash(&image(SERIAL_LINK_LOG + 1), |_, _| {}) {
+        Err(LinkError::Refused(Refusal::ImageRejected { code })) => {
+            assert_eq!(code.as_str(), GRBAL_WINDOW_CODE)
+        }
+        r => panic!("a window longer than the log was not refused: {r:?}"),
+    }
+    assert_eq!(link.status().unwrap().active_slot, None);
 }

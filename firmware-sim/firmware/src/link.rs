@@ -26,12 +26,10 @@ const RX_FULL: u32 = 2;
 const SLOTS: usize = 0x000C_0000;
 /// Bytes per slot: half the model region.
 pub const SLOT_LEN: usize = 128 * 1024;
-/// Log records held.
-const LOG: usize = 256;
-/// The longest GrBAL adaptation window this firmware reserves memory for (35 KB for 2×32 networks): two
-/// seconds of driving at 30 Hz. A GrBAL image with a longer window (up to the log's 256) is flashed but its
-/// model episodes are refused (`NoModel`).
-const GRBAL_WINDOW: usize = 64;
+/// Log records held. GrBAL images adapt on up to this many of them: the firmware reserves the adaptation
+/// memory for its whole ring (119 KB for a 2×32 network), so that every GrBAL image a flash commit takes
+/// (its window at most the ring, `grbal-window-exceeds-log` otherwise) can plan.
+const LOG: usize = pacoh_core::device::presets::SERIAL_LINK_LOG;
 
 // Both slots must hold an image of this firmware's architecture (the 2×64 ensemble's 185 KB does not fit a
 // 128 KiB half of the model region: that build would refuse every image).
@@ -139,9 +137,8 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     let mut reader = FrameReader::new();
     // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
     let mut storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
-    // GrBAL images adapt their network on up to GRBAL_WINDOW transitions before every step.
-    let mut grbal =
-        [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, GRBAL_WINDOW)];
+    // GrBAL images adapt their network on up to a whole log ring of transitions before every step.
+    let mut grbal = [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, LOG)];
     let mut planner = pacoh_core::device::presets::CarPlanner::new(
         pacoh_core::device::presets::DEVICE_PLAN,
         &mut storage[..],

@@ -87,6 +87,29 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
     })
 }
 
+/// An untrained GrBAL image (format version 3) of the network `arch` describes (its particle count is
+/// ignored: a GrBAL image holds one network): Glorot weights as [`random_weights`], identity
+/// normalisation, step size `inner_lr` and window `window`, through [`crate::formats::export::grbal_image`].
+pub fn random_grbal_image(arch: &Arch, seed: u64, inner_lr: f32, window: usize) -> Result<Vec<u8>> {
+    let one = Arch {
+        particles: 1,
+        ..*arch
+    };
+    let (input_dim, output_dim) = (usize::from(arch.input_dim), usize::from(arch.output_dim));
+    crate::formats::export::grbal_image(&crate::grbal::GrbalModel {
+        shape: crate::numerics::net::MlpShape {
+            input_dim,
+            hidden: vec![usize::from(arch.width); usize::from(arch.depth)],
+            output_dim,
+            activation: arch.activation,
+        },
+        norm: NormStats::identity(input_dim, output_dim),
+        params: random_weights(&one, seed),
+        inner_lr,
+        window,
+    })
+}
+
 /// A prediction of an image's ensemble: per output, the mean, the epistemic std and (if the image has one) the
 /// aleatoric std.
 #[derive(Clone, Debug, PartialEq)]
