@@ -42,6 +42,10 @@ pub enum Command {
     /// observations; `[sac]` of the configuration) and save it; `pacoh build-image --policy` puts its actor on
     /// the car.
     TrainPolicy(commands::policy::TrainPolicyArgs),
+    /// Meta-learn GrBAL's network with MAML (one gradient step on the last M transitions adapts it to the
+    /// dynamics at hand) from the tasks of a transition dataset and save it; `pacoh build-image --model` turns
+    /// it into the image the car adapts on before every control step.
+    GrbalTrain(commands::grbal::GrbalTrainArgs),
     /// Write a model image: from a trained posterior (`--model`, any architecture the format describes),
     /// or `--random`, an untrained ensemble with the car's dimensions (state 6 + action 2 → state change
     /// 6, 9 particles).
@@ -105,6 +109,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::MetaEval(a) => commands::learn::meta_eval(&a),
         Command::GenData(g) => commands::data::gen_data(&g),
         Command::TrainPolicy(a) => commands::policy::train_policy(&a),
+        Command::GrbalTrain(a) => commands::grbal::grbal_train(&a),
         Command::Experiment(a) => pacoh_experiment::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),

@@ -452,21 +452,28 @@ fn only_what_belongs_to_this_configuration_is_resumed() {
     );
 }
 
+/// The arguments of a toy GrBAL experiment on the pendulum into `out`.
+fn toy_grbal(out: &std::path::Path) -> Vec<&str> {
+    let mut args = vec![
+        "pacoh",
+        "experiment",
+        "--env",
+        "pendulum",
+        "--agents",
+        "grbal",
+    ];
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    args.extend(["--out", out.to_str().unwrap()]);
+    args
+}
+
 #[test]
 fn grbal_meta_trains_once_per_seed_resumes_and_refuses_too_long_segments() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("g");
     let go = |extra: &[&str]| {
-        let mut args = vec![
-            "pacoh",
-            "experiment",
-            "--env",
-            "pendulum",
-            "--agents",
-            "grbal",
-        ];
-        args.extend_from_slice(common::TOY_EXPERIMENT);
-        args.extend(["--grbal-iterations", "30", "--out", out.to_str().unwrap()]);
+        let mut args = toy_grbal(&out);
+        args.extend(["--grbal-iterations", "30"]);
         args.extend_from_slice(extra);
         run(Cli::try_parse_from(args).unwrap())
     };
@@ -503,22 +510,33 @@ fn grbal_meta_trains_once_per_seed_resumes_and_refuses_too_long_segments() {
     );
     // a segment longer than the meta-training episodes is refused before anything is written
     let fresh = dir.path().join("short");
-    let mut args = vec![
-        "pacoh",
-        "experiment",
-        "--env",
-        "pendulum",
-        "--agents",
-        "grbal",
-    ];
-    args.extend_from_slice(common::TOY_EXPERIMENT);
-    args.extend(["--meta-transitions", "40", "--out", fresh.to_str().unwrap()]);
+    let mut args = toy_grbal(&fresh);
+    args.extend(["--meta-transitions", "40"]);
     let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
     assert!(
         format!("{e:#}").contains("grbal.past + grbal.future"),
         "{e:#}"
     );
     assert!(!fresh.exists(), "nothing written");
+    // on the car, the adaptation window must fit the car's log ring
+    let toml = dir.path().join("long-window.toml");
+    std::fs::write(&toml, "[grbal]\npast = 3000\n").unwrap();
+    for place in ["--planner device", "--via-firmware", "--via-qemu"] {
+        let mut args = vec!["pacoh", "experiment", "--env", "car", "--agents", "grbal"];
+        args.extend([
+            "--config",
+            toml.to_str().unwrap(),
+            "--out",
+            fresh.to_str().unwrap(),
+        ]);
+        args.extend(place.split(' '));
+        let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("larger than the car's log ring"),
+            "{place}: {e:#}"
+        );
+        assert!(!fresh.exists(), "nothing written");
+    }
 }
 
 #[test]

@@ -334,13 +334,13 @@ impl ExperimentConfig {
         self.check_car()?;
         self.check_tasks()?;
         self.check_numbers()?;
-        self.grbal.check()?;
         Config {
             seed: 0,
             model: self.model.clone(),
             meta_train: self.meta_train.clone(),
             adapt: self.adapt.clone(),
             sac: self.sac.clone(),
+            grbal: self.grbal.clone(),
         }
         .check()
     }
@@ -369,6 +369,20 @@ impl ExperimentConfig {
                 bail!(
                     "the car's planner runs the firmware's ensembles: env car, model.hidden [32, 32] or [64, 64], \
                      9 particles (meta_train.priors × adapt.particles_per_prior and adapt.particles)"
+                );
+            }
+        }
+        if self.on_car() && self.needs(MetaModel::Grbal) {
+            // the car adapts on its own log ring: the QEMU build's, or the virtual MCU's
+            let ring = if e.via_qemu {
+                pacoh_core::device::presets::SERIAL_LINK_LOG
+            } else {
+                firmware_sim::vmcu::LOG_CAPACITY
+            };
+            if self.grbal.past > ring {
+                bail!(
+                    "grbal.past = {} is larger than the car's log ring ({ring} transitions): the car adapts on the last grbal.past transitions it logged",
+                    self.grbal.past
                 );
             }
         }

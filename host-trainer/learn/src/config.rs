@@ -18,6 +18,11 @@
 //! [sac]                        # SAC on the model (see `sac::SacConfig`), for `pacoh train-policy`
 //! actor_hidden = [64, 64]
 //! gradient_steps = 40000
+//! [grbal]                      # GrBAL's MAML (see `grbal::train::GrbalConfig`), for `pacoh grbal-train`
+//! past = 32
+//! future = 32
+//! inner_lr = 0.003
+//! first_order = false
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -78,6 +83,8 @@ pub struct Config {
     pub adapt: PosteriorConfig,
     /// SAC on a trained model (`pacoh train-policy`).
     pub sac: crate::policy::sac::SacConfig,
+    /// GrBAL's meta-training (`pacoh grbal-train`).
+    pub grbal: crate::grbal::train::GrbalConfig,
 }
 
 fn bandwidth(b: Bandwidth, what: &str) -> Result<()> {
@@ -101,6 +108,7 @@ impl Config {
     /// Checks every value.
     pub fn check(&self) -> Result<()> {
         self.sac.check()?;
+        self.grbal.check()?;
         if self.model.hidden.is_empty() || self.model.hidden.len() > 64 {
             bail!("model.hidden must list 1 to 64 layer widths");
         }

@@ -18,7 +18,9 @@ use pacoh_learn::numerics::net::ActivationName as ActivationArg;
 /// The options of `pacoh build-image`.
 #[derive(Debug, Args)]
 pub struct BuildImageArgs {
-    /// A posterior file from `pacoh adapt`: its particles, normalisation and likelihood stds.
+    /// A posterior file from `pacoh adapt` (its particles, normalisation and likelihood stds), or a GrBAL
+    /// network file from `pacoh grbal-train` (format version 3: the network, α and M; the car adapts it on
+    /// its last M transitions before every step).
     #[arg(long, conflicts_with = "random", required_unless_present = "random")]
     pub model: Option<PathBuf>,
     /// With --model: a policy file from `pacoh train-policy`; its actor goes into the image (format
@@ -88,10 +90,10 @@ pub fn build_image(a: &BuildImageArgs) -> Result<()> {
     }
 }
 
-/// The image of the posterior in `model` (with the actor of the policy in `policy`).
-fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()> {
+/// The image bytes of the posterior in `model` (with the actor of the policy in `policy`).
+fn posterior_bytes(model: &Path, policy: Option<&Path>) -> Result<Vec<u8>> {
     let post = model_file::load_posterior(model)?;
-    let bytes = match &policy {
+    Ok(match &policy {
         None => export::posterior_image(&post)?,
         Some(path) => {
             let pol = model_file::load_policy(path)?;
@@ -122,6 +124,24 @@ fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()>
                 }),
             )?
         }
+    })
+}
+
+/// The image of the posterior or GrBAL network in `model` (with the actor of the policy in `policy`).
+fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()> {
+    let head = pacoh_core::files::read_file(model)?;
+    let bytes = if head.starts_with(&model_file::GRBAL_MAGIC) {
+        if policy.is_some() {
+            bail!(
+                "{} is a GrBAL network: the car plans on it, it runs no SAC actor (leave --policy out)",
+                model.display()
+            );
+        }
+        export::grbal_image(
+            &model_file::decode_grbal(&head).with_context(|| model.display().to_string())?,
+        )?
+    } else {
+        posterior_bytes(model, policy)?
     };
     let image = ModelImage::parse(&bytes)?;
     write_atomically(out, &bytes)?;
@@ -140,6 +160,9 @@ fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()>
             } else {
                 ""
             }
+        )) + &image.grbal().map_or(String::new(), |g| format!(
+            "; GrBAL: the car adapts it on its last {} transitions with step {} before every step",
+            g.window, g.inner_lr
         ))
     );
     Ok(())
@@ -183,6 +206,7 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     if bytes.starts_with(&model_file::PRIORS_MAGIC)
         || bytes.starts_with(&model_file::POSTERIOR_MAGIC)
         || bytes.starts_with(&model_file::POLICY_MAGIC)
+        || bytes.starts_with(&model_file::GRBAL_MAGIC)
     {
         let v = model_file::summary(&bytes).with_context(|| file.display().to_string())?;
         if json {

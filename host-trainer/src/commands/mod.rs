@@ -2,10 +2,11 @@
 //!
 //! - `meta-train`, `adapt`, `eval`, `meta-eval` in [`learn`];
 //! - `train-policy` in [`policy`];
+//! - `grbal-train` in [`grbal`];
 //! - `build-image`, `inspect`, `predict` in [`image`];
 //! - `gen-data` in [`data`].
 //!
-//! `meta-train`, `adapt`, `meta-eval` and `train-policy` take `--config` and `--seed`, give the same numbers
+//! `meta-train`, `adapt`, `meta-eval`, `train-policy` and `grbal-train` take `--config` and `--seed`, give the same numbers
 //! for the same seed, show a progress bar on a terminal, and write the resolved configuration next to their
 //! output (`<output>.config.toml`; for `meta-eval`, next to its `--out` file). Every output is written
 //! atomically.
@@ -20,6 +21,7 @@ use pacoh_learn::config::Config;
 use pacoh_learn::data::Dataset;
 
 pub mod data;
+pub mod grbal;
 pub mod image;
 pub mod learn;
 pub mod policy;

@@ -25,7 +25,7 @@ pub fn file_kind(bytes: &[u8]) -> Option<&'static str> {
         (&PRIORS_MAGIC[..], "priors file (pacoh meta-train)"),
         (&POSTERIOR_MAGIC[..], "posterior file (pacoh adapt)"),
         (&POLICY_MAGIC[..], "policy file (pacoh train-policy)"),
-        (&GRBAL_MAGIC[..], "GrBAL network file (pacoh experiment)"),
+        (&GRBAL_MAGIC[..], "GrBAL network file (pacoh grbal-train, pacoh experiment)"),
         (
             &pacoh_core::link::logfile::LOG_MAGIC[..],
             "transition log (pull-logs, collect)",
@@ -321,7 +321,7 @@ mod tests {
         assert_eq!(decode_grbal(&bytes).unwrap(), m);
         assert_eq!(
             file_kind(&bytes),
-            Some("GrBAL network file (pacoh experiment)")
+            Some("GrBAL network file (pacoh grbal-train, pacoh experiment)")
         );
         let text = summary_text(&summary(&bytes).unwrap());
         assert!(
