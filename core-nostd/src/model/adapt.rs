@@ -226,113 +226,146 @@ impl<'s, const IN: usize, const H: usize, const OUT: usize> Window<'s, IN, H, OU
     /// activations were last needed by layer `k + 1`. The deltas are formed with the layer's weights before
     /// they are updated.
     fn backward(&mut self, activation: Activation, n: usize, lr: f32, adapted: &mut [f32]) {
-        let rows = self.capacity * H;
-        let blocks = self.hidden.as_flattened_mut();
-        let depth = (blocks.len() / rows.max(1)).saturating_sub(1);
+        let cap = self.capacity;
+        let blocks = &mut *self.hidden;
+        let depth = (blocks.len() / cap.max(1)).saturating_sub(1);
         let (first, rest) = adapted.split_at_mut(dense_params(IN, H).min(adapted.len()));
         let (hidden, last) = rest.split_at_mut(rest.len().saturating_sub(dense_params(H, OUT)));
         let mut params = hidden.chunks_exact_mut(dense_params(H, H));
         for k in (1..=depth).rev() {
-            let layer = if k == depth {
-                &mut *last
+            let (below, above) = blocks.split_at_mut(k * cap);
+            let input = below.get((k - 1) * cap..).unwrap_or_default();
+            let (out, deltas) = above.split_at_mut(cap.min(above.len()));
+            let out = out.get_mut(..n).unwrap_or_default();
+            if k == depth {
+                layer_step::<H, OUT>(activation, input, self.residuals, n, out, lr, last);
             } else {
-                match params.next_back() {
-                    Some(p) => p,
-                    None => return,
-                }
-            };
-            let (below, above) = blocks.split_at_mut(k * rows);
-            let input = below.get((k - 1) * rows..).unwrap_or_default();
-            let (out, deltas) = above.split_at_mut(rows.min(above.len()));
-            let deltas: &[f32] = if k == depth {
-                self.residuals.as_flattened()
-            } else {
-                deltas
-            };
-            let fan_out = if k == depth { OUT } else { H };
-            let out = out.get_mut(..n * H).unwrap_or_default();
-            layer_step(activation, H, fan_out, input, deltas, n, out, lr, layer);
+                let Some(layer) = params.next_back() else {
+                    return;
+                };
+                layer_step::<H, H>(activation, input, deltas, n, out, lr, layer);
+            }
         }
-        let deltas = blocks.get(rows..2 * rows).unwrap_or_default();
-        let x = self.inputs.as_flattened();
-        layer_step(activation, IN, H, x, deltas, n, &mut [], lr, first);
+        let deltas = blocks.get(cap..2 * cap).unwrap_or_default();
+        layer_step::<IN, H>(activation, self.inputs, deltas, n, &mut [], lr, first);
     }
 }
 
-/// One layer `fan_in → fan_out` of the backward pass over `n` points: `inputs` (`n × fan_in`, the layer's
-/// input per point) and `deltas` (`n × fan_out`, `∂L/∂` of its pre-activation outputs). First the deltas of
-/// its input, `(Wᵀ δ) ⊙ act'(input)`, into `input_deltas` (`n × fan_in`; skipped when empty), with the
-/// weights of `params` as they are on entry; then `params` (`W` in panels, then the biases) takes the SGD
-/// step `p ← p − lr·∂L/∂p`.
-#[allow(clippy::too_many_arguments)]
-fn layer_step(
+/// One layer `FI → FO` of the backward pass over `n` points: `inputs` (the layer's input per point) and
+/// `deltas` (`∂L/∂` of its pre-activation outputs per point). First the deltas of its input,
+/// `(Wᵀ δ) ⊙ act'(input)`, into `input_deltas` (skipped when empty), with the weights of `params` as they
+/// are on entry; then `params` (`W` in panels, then the biases: [`dense_params`]`(FI, FO)` values, nothing
+/// happens otherwise) takes the SGD step `p ← p − lr·∂L/∂p`.
+///
+/// The sizes are the layer's constants and the panels fixed arrays, so that the loops need no bounds
+/// checks; each sum runs in the same order as in the naive formulation: `Wᵀδ` over the rows from 0,
+/// each gradient over the points from 0.
+fn layer_step<const FI: usize, const FO: usize>(
     activation: Activation,
-    fan_in: usize,
-    fan_out: usize,
-    inputs: &[f32],
-    deltas: &[f32],
+    inputs: &[[f32; FI]],
+    deltas: &[[f32; FO]],
     n: usize,
-    input_deltas: &mut [f32],
+    input_deltas: &mut [[f32; FI]],
     lr: f32,
     params: &mut [f32],
 ) {
-    let inputs = inputs.get(..n * fan_in).unwrap_or_default();
-    let deltas = deltas.get(..n * fan_out).unwrap_or_default();
-    let (weights, bias) = params.split_at_mut((fan_in * fan_out).min(params.len()));
-    let points = || {
-        inputs
-            .chunks_exact(fan_in)
-            .zip(deltas.chunks_exact(fan_out))
-    };
-    if !input_deltas.is_empty() {
-        for ((a, d), out) in points().zip(input_deltas.chunks_exact_mut(fan_in)) {
-            out.fill(0.0);
-            for (p, panel) in weights.chunks(fan_in * PANEL).enumerate() {
-                let rows = panel.len() / fan_in;
-                let dp = d.get(p * PANEL..).unwrap_or_default();
-                for (o, column) in out.iter_mut().zip(panel.chunks_exact(rows)) {
-                    let mut s = *o;
-                    for (w, dk) in column.iter().zip(dp) {
-                        s += w * dk;
-                    }
-                    *o = s;
+    let inputs = inputs.get(..n).unwrap_or_default();
+    let deltas = deltas.get(..n).unwrap_or_default();
+    if params.len() != dense_params(FI, FO) {
+        return;
+    }
+    let full = FO / PANEL;
+    let rows = FO - full * PANEL;
+    let (panels, rest) = params.split_at_mut(full * PANEL * FI);
+    let (tail, bias) = rest.split_at_mut(rows * FI);
+    // Full panels as fixed arrays: panel `p` is `FI` columns of its 8 rows.
+    let panels = panels.as_chunks_mut::<PANEL>().0.as_chunks_mut::<FI>().0;
+    for ((a, d), out) in inputs.iter().zip(deltas).zip(input_deltas.iter_mut()) {
+        let (dp, dt) = d.as_chunks::<PANEL>();
+        *out = [0.0; FI];
+        for (panel, &dk) in panels.iter().zip(dp) {
+            // The panel's 8 deltas in registers for all its columns.
+            for (o, column) in out.iter_mut().zip(panel) {
+                let mut s = *o;
+                for (w, x) in column.iter().zip(dk) {
+                    s += w * x;
+                }
+                *o = s;
+            }
+        }
+        if rows > 0 {
+            for (o, column) in out.iter_mut().zip(tail.chunks_exact(rows)) {
+                let mut s = *o;
+                for (w, x) in column.iter().zip(dt) {
+                    s += w * x;
+                }
+                *o = s;
+            }
+        }
+        match activation {
+            Activation::Relu => {
+                for (o, &h) in out.iter_mut().zip(a) {
+                    *o = if h <= 0.0 { 0.0 } else { *o };
                 }
             }
-            match activation {
-                Activation::Relu => {
-                    for (o, &h) in out.iter_mut().zip(a) {
-                        *o = if h <= 0.0 { 0.0 } else { *o };
-                    }
-                }
-                Activation::Tanh => {
-                    for (o, &h) in out.iter_mut().zip(a) {
-                        *o *= 1.0 - h * h;
-                    }
+            Activation::Tanh => {
+                for (o, &h) in out.iter_mut().zip(a) {
+                    *o *= 1.0 - h * h;
                 }
             }
         }
     }
-    for (p, panel) in weights.chunks_mut(fan_in * PANEL).enumerate() {
-        let rows = panel.len() / fan_in;
-        for (c, column) in panel.chunks_exact_mut(rows.max(1)).enumerate() {
-            let mut g = [0.0f32; PANEL];
-            for (a, d) in points() {
-                let x = a.get(c).copied().unwrap_or(0.0);
-                for (gk, dk) in g.iter_mut().zip(d.get(p * PANEL..).unwrap_or_default()) {
-                    *gk += dk * x;
-                }
-            }
-            for (w, gk) in column.iter_mut().zip(g) {
-                *w -= lr * gk;
-            }
+    let points = || inputs.iter().zip(deltas);
+    for (p, panel) in panels.iter_mut().enumerate().take(full) {
+        fn panel_of<const FO: usize>(d: &[f32; FO], p: usize) -> Option<&[f32]> {
+            d.as_chunks::<PANEL>().0.get(p).map(|v| v.as_slice())
+        }
+        // Two columns at a time: each point's 8 deltas are loaded once for 16 multiply-adds.
+        let (pairs, odd) = panel.as_chunks_mut::<2>();
+        for (c, [c0, c1]) in pairs.iter_mut().enumerate() {
+            let x = |a: &[f32; FI]| a.as_chunks::<2>().0.get(c).copied();
+            let pts = points().filter_map(|(a, d)| Some((x(a)?, panel_of(d, p)?)));
+            sgd_columns([c0, c1], pts, lr);
+        }
+        for column in odd {
+            let pts = points().filter_map(|(a, d)| Some(([*a.last()?], panel_of(d, p)?)));
+            sgd_columns([column], pts, lr);
         }
     }
-    for (r, b) in bias.iter_mut().enumerate() {
+    for (c, column) in tail.chunks_exact_mut(rows.max(1)).enumerate().take(FI) {
+        let pts = points().filter_map(|(a, d)| Some(([*a.get(c)?], d.as_chunks::<PANEL>().1)));
+        sgd_columns([column], pts, lr);
+    }
+    for (r, b) in bias.iter_mut().enumerate().take(FO) {
         let mut g = 0.0f32;
-        for d in deltas.chunks_exact(fan_out) {
+        for d in deltas {
             g += d.get(r).copied().unwrap_or(0.0);
         }
         *b -= lr * g;
+    }
+}
+
+/// The SGD step of `C` columns of one weight panel: `w[k] ← w[k] − lr·Σ d_k·x` over `points`, each the
+/// column inputs `x` (one per column) and the panel's deltas `d` (as many as a column has rows), the sums
+/// from 0 in point order. Inlined into fixed-size callers, so that the accumulators stay in registers.
+#[inline(always)]
+fn sgd_columns<'d, const C: usize>(
+    columns: [&mut [f32]; C],
+    points: impl Iterator<Item = ([f32; C], &'d [f32])>,
+    lr: f32,
+) {
+    let mut g = [[0.0f32; PANEL]; C];
+    for (x, d) in points {
+        for (gc, xc) in g.iter_mut().zip(x) {
+            for (gk, &dk) in gc.iter_mut().zip(d) {
+                *gk += dk * xc;
+            }
+        }
+    }
+    for (column, gc) in columns.into_iter().zip(g) {
+        for (w, gk) in column.iter_mut().zip(gc) {
+            *w -= lr * gk;
+        }
     }
 }
 
