@@ -21,6 +21,7 @@ fn cfg() -> DeviceConfig {
         action_dim: 1,
         expected_arch: Some(small_arch()),
         control_period_us: 33_333,
+        grbal_window: 0,
     }
 }
 
@@ -532,6 +533,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
         action_dim: 2,
         expected_arch: None,
         control_period_us: 33_333,
+        grbal_window: 0,
     };
     let mut car: Box<BigCar> = Box::new(Device::boot(RamFlash::erased(), cfg));
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
@@ -642,7 +644,25 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
         action_dim: 2,
         expected_arch: Some(car_arch()),
         control_period_us: 33_333,
+        grbal_window: 64,
     };
+    // A window within the ring but beyond the build's adaptation memory is refused at commit too.
+    let mut lean: Box<BigCar> = Box::new(Device::boot(
+        RamFlash::erased(),
+        DeviceConfig {
+            grbal_window: 8,
+            ..cfg.clone()
+        },
+    ));
+    let refused = |car: &mut BigCar, img: &[u8]| {
+        flash_requests(img).iter().map(|r| car.handle(r)).any(|r| matches!(r,
+            Response::Refused(Refusal::ImageRejected { code }) if code.as_str() == GRBAL_WINDOW_CODE))
+    };
+    assert!(refused(&mut lean, &valid_grbal_image(&car_arch(), 0.01, 9)));
+    assert!(!refused(
+        &mut lean,
+        &valid_grbal_image(&car_arch(), 0.01, 8)
+    ));
     let mut car: Box<BigCar> = Box::new(Device::boot(RamFlash::erased(), cfg));
     // A window larger than the 64-record ring is refused at commit, with its code; nothing is activated.
     let too_long = valid_grbal_image(&car_arch(), 0.01, 65);

@@ -98,6 +98,8 @@ impl VirtualMcu {
             action_dim: plant.action_dim(),
             expected_arch: expected,
             control_period_us: (plant.dt() * 1e6).round() as u32,
+            // `with_planner` reserves the adaptation memory of a whole log ring
+            grbal_window: LOG_CAPACITY,
         };
         Self {
             device: Box::new(Device::boot(flash, cfg)),

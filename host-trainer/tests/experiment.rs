@@ -532,7 +532,7 @@ fn grbal_meta_trains_once_per_seed_resumes_and_refuses_too_long_segments() {
         args.extend(place.split(' '));
         let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
         assert!(
-            format!("{e:#}").contains("larger than the car's log ring"),
+            format!("{e:#}").contains("larger than what the car adapts on"),
             "{place}: {e:#}"
         );
         assert!(!fresh.exists(), "nothing written");

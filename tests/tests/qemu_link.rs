@@ -278,13 +278,13 @@ fn grbal_episodes_in_qemu_equal_the_cars_planner_in_process() {
     assert_eq!(qemu, device);
 }
 
-/// The serial-link firmware adapts GrBAL images on windows up to its whole log ring
-/// (`presets::SERIAL_LINK_LOG`): an image with that window plans in QEMU as on the virtual MCU, bit for bit,
-/// and one with a longer window is refused when it is flashed, with its code, and never activated.
+/// The serial-link firmware adapts GrBAL images on windows up to the memory it reserves for them
+/// (`presets::SERIAL_LINK_GRBAL_WINDOW`): an image with that window plans in QEMU as on the virtual MCU, bit
+/// for bit, and one with a longer window is refused when it is flashed, with its code, and never activated.
 #[test]
-fn the_firmware_plans_grbal_windows_up_to_its_log_and_refuses_longer_ones_at_flash() {
+fn the_firmware_plans_grbal_windows_up_to_its_memory_and_refuses_longer_ones_at_flash() {
     use pacoh_core::device::firmware::GRBAL_WINDOW_CODE;
-    use pacoh_core::device::presets::SERIAL_LINK_LOG;
+    use pacoh_core::device::presets::SERIAL_LINK_GRBAL_WINDOW as WINDOW;
     use pacoh_core::link::client::LinkError;
     use pacoh_core::link::protocol::Refusal;
     let arch = Preset::by_name("car-2x32")
@@ -292,18 +292,19 @@ fn the_firmware_plans_grbal_windows_up_to_its_log_and_refuses_longer_ones_at_fla
         .arch(pacoh_core::Activation::Relu);
     let image =
         |window| pacoh_learn::formats::images::random_grbal_image(&arch, 3, 0.003, window).unwrap();
-    model_episode_equals_the_virtual_mcu(&image(SERIAL_LINK_LOG), 6);
+    // longer than the window, so that the last steps adapt on a full one
+    model_episode_equals_the_virtual_mcu(&image(WINDOW), WINDOW as u32 + 6);
 
     let elf = build_link_firmware(Preset::by_name("car-2x32").unwrap()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
     let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
     link.timeout = std::time::Duration::from_secs(20);
-    match link.flash(&image(SERIAL_LINK_LOG + 1), |_, _| {}) {
+    match link.flash(&image(WINDOW + 1), |_, _| {}) {
         Err(LinkError::Refused(Refusal::ImageRejected { code })) => {
             assert_eq!(code.as_str(), GRBAL_WINDOW_CODE)
         }
-        r => panic!("a window longer than the log was not refused: {r:?}"),
+        r => panic!("a window longer than the firmware's memory was not refused: {r:?}"),
     }
     assert_eq!(link.status().unwrap().active_slot, None);
 }

@@ -16,7 +16,9 @@
 //! use pacoh_core::device::firmware::{Device, DeviceConfig};
 //! use pacoh_core::device::flash::RamFlash;
 //! use pacoh_core::link::protocol::PolicyKind;
-//! let cfg = DeviceConfig { obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000 };
+//! let cfg = DeviceConfig {
+//!     obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000, grbal_window: 0,
+//! };
 //! let mut car = Device::<RamFlash<[u8; 4096]>, 64>::boot(RamFlash::erased(), cfg);
 //! car.start_episode(PolicyKind::Zero, 1, 3).unwrap();
 //! let mut steps = 0;
@@ -77,7 +79,7 @@ impl ModelPolicy for NoModel {
 }
 
 /// The code of [`Refusal::ImageRejected`] for a GrBAL image whose adaptation window is larger than the
-/// car's log ring.
+/// car's log ring or than its adaptation memory ([`DeviceConfig::grbal_window`]).
 pub const GRBAL_WINDOW_CODE: &str = "grbal-window-exceeds-log";
 
 /// Longest block of exploration noise: an episode draws one block as long as itself, longer episodes a fresh
@@ -95,6 +97,10 @@ pub struct DeviceConfig {
     pub expected_arch: Option<Arch>,
     /// Control period in microseconds (reported in the status, stored in pulled logs).
     pub control_period_us: u32,
+    /// The longest GrBAL adaptation window the build has memory for (0: no GrBAL image); a GrBAL image
+    /// with a longer window, or one longer than the log ring, is refused at the commit
+    /// ([`GRBAL_WINDOW_CODE`]).
+    pub grbal_window: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -558,8 +564,13 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         let code = match &parsed {
             Err(e) => Some(e.code()),
             Ok(img) if !self.fits(img.arch()) => Some("arch-mismatch"),
-            // A GrBAL image adapts on its last M transitions, which the log ring must hold.
-            Ok(img) if img.grbal().is_some_and(|g| g.window as usize > LOG) => {
+            // A GrBAL image adapts on its last M transitions, which the log ring and the adaptation memory
+            // must hold.
+            Ok(img)
+                if img
+                    .grbal()
+                    .is_some_and(|g| g.window as usize > LOG.min(self.cfg.grbal_window)) =>
+            {
                 Some(GRBAL_WINDOW_CODE)
             }
             Ok(_) => None,

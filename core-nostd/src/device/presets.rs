@@ -166,12 +166,15 @@ pub const COMPACT_PLAN: crate::control::icem::IcemConfig = crate::control::icem:
 /// the control step; [`COMPACT_PLAN`] takes 45 M (README, `firmware-sim qemu`).
 pub const DEVICE_PLAN: crate::control::icem::IcemConfig = sweep_config(8, 8, 1, 4);
 /// Transition records the serial-link firmware's log ring holds (`firmware-sim/firmware`, feature
-/// `serial-link`). It is also the longest GrBAL window that firmware adapts on: it reserves
-/// [`crate::device::grbal::grbal_storage_len`]`(32, SERIAL_LINK_LOG)` floats, memory for its whole ring, so
-/// that every GrBAL image it takes plans, and it refuses a longer window when the image is flashed
-/// ([`crate::device::firmware::GRBAL_WINDOW_CODE`]). A host checks a GrBAL window against this before it runs
-/// episodes on that firmware.
+/// `serial-link`).
 pub const SERIAL_LINK_LOG: usize = 256;
+/// The longest GrBAL window the serial-link firmware adapts on: it reserves
+/// [`crate::device::grbal::grbal_storage_len`]`(32, SERIAL_LINK_GRBAL_WINDOW)` floats (34 KB; its whole log
+/// ring would take 119 KB of the M4F's 192 KiB RAM) and refuses a longer window when the image is flashed
+/// ([`crate::device::firmware::GRBAL_WINDOW_CODE`]), so that every GrBAL image it takes plans. Twice the
+/// PACOH-RL re-implementation's M = 32. A host checks a GrBAL window against this before it runs episodes on
+/// that firmware.
+pub const SERIAL_LINK_GRBAL_WINDOW: usize = 64;
 /// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
 pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
 /// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::control::icem::Icem::storage_len`]).

@@ -26,10 +26,11 @@ const RX_FULL: u32 = 2;
 const SLOTS: usize = 0x000C_0000;
 /// Bytes per slot: half the model region.
 pub const SLOT_LEN: usize = 128 * 1024;
-/// Log records held. GrBAL images adapt on up to this many of them: the firmware reserves the adaptation
-/// memory for its whole ring (119 KB for a 2×32 network), so that every GrBAL image a flash commit takes
-/// (its window at most the ring, `grbal-window-exceeds-log` otherwise) can plan.
+/// Log records held.
 const LOG: usize = pacoh_core::device::presets::SERIAL_LINK_LOG;
+/// The longest GrBAL window adapted on: the memory reserved for it (a flash commit refuses longer windows
+/// with `grbal-window-exceeds-log`, so that every GrBAL image it takes can plan).
+const GRBAL_WINDOW: usize = pacoh_core::device::presets::SERIAL_LINK_GRBAL_WINDOW;
 
 // Both slots must hold an image of this firmware's architecture (the 2×64 ensemble's 185 KB does not fit a
 // 128 KiB half of the model region: that build would refuse every image).
@@ -132,13 +133,15 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
             pacoh_core::Target::Delta,
         )),
         control_period_us,
+        grbal_window: GRBAL_WINDOW,
     };
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();
     // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
     let mut storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
-    // GrBAL images adapt their network on up to a whole log ring of transitions before every step.
-    let mut grbal = [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, LOG)];
+    // GrBAL images adapt their network on up to GRBAL_WINDOW transitions before every step.
+    let mut grbal =
+        [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, GRBAL_WINDOW)];
     let mut planner = pacoh_core::device::presets::CarPlanner::new(
         pacoh_core::device::presets::DEVICE_PLAN,
         &mut storage[..],

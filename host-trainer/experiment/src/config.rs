@@ -373,15 +373,15 @@ impl ExperimentConfig {
             }
         }
         if self.on_car() && self.needs(MetaModel::Grbal) {
-            // the car adapts on its own log ring: the QEMU build's, or the virtual MCU's
+            // the car adapts on its own log ring: the QEMU build's memory for it, or the virtual MCU's
             let ring = if e.via_qemu {
-                pacoh_core::device::presets::SERIAL_LINK_LOG
+                pacoh_core::device::presets::SERIAL_LINK_GRBAL_WINDOW
             } else {
                 firmware_sim::vmcu::LOG_CAPACITY
             };
             if self.grbal.past > ring {
                 bail!(
-                    "grbal.past = {} is larger than the car's log ring ({ring} transitions): the car adapts on the last grbal.past transitions it logged",
+                    "grbal.past = {} is larger than what the car adapts on ({ring} transitions of its log): it adapts on the last grbal.past transitions it logged",
                     self.grbal.past
                 );
             }
