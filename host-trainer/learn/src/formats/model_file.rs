@@ -25,7 +25,10 @@ pub fn file_kind(bytes: &[u8]) -> Option<&'static str> {
         (&PRIORS_MAGIC[..], "priors file (pacoh meta-train)"),
         (&POSTERIOR_MAGIC[..], "posterior file (pacoh adapt)"),
         (&POLICY_MAGIC[..], "policy file (pacoh train-policy)"),
-        (&GRBAL_MAGIC[..], "GrBAL network file (pacoh grbal-train, pacoh experiment)"),
+        (
+            &GRBAL_MAGIC[..],
+            "GrBAL network file (pacoh grbal-train, pacoh experiment)",
+        ),
         (
             &pacoh_core::link::logfile::LOG_MAGIC[..],
             "transition log (pull-logs, collect)",
