@@ -317,7 +317,7 @@ enum Learner<'a> {
 }
 
 /// What a meta-learned model of `seed` is made from (the plant, the meta-training tasks and their data
-/// collection, the networks, the learner's settings, the seed), as a CRC-64 of its TOML: stored beside the
+/// collection, the networks, the learner's meta-training settings, the seed), as a CRC-64 of its TOML: stored beside the
 /// model, compared before it is reused.
 fn fingerprint(
     cfg: &ExperimentConfig,
@@ -338,9 +338,14 @@ fn fingerprint(
         grbal: Option<&'a GrbalConfig>,
     }
     let e = &cfg.experiment;
+    // What happens after the meta-training (GrBAL's re-fits on a test task) does not make the model.
+    let meta_only = |g: &GrbalConfig| GrbalConfig {
+        refit_iterations: 0,
+        ..g.clone()
+    };
     let (meta_train, grbal) = match learner {
         Learner::Pacoh(m) => (Some(m), None),
-        Learner::Grbal(g) => (None, Some(g)),
+        Learner::Grbal(g) => (None, Some(meta_only(g))),
     };
     let text = toml::to_string(&Source {
         env: &e.env,
@@ -351,9 +356,36 @@ fn fingerprint(
         exploration_scale: e.exploration_scale,
         model: &cfg.model,
         meta_train,
-        grbal,
+        grbal: grbal.as_ref(),
     })
     .unwrap_or_default();
     let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
     format!("config-crc64 = \"{:016x}\"", crc.checksum(text.as_bytes()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_grbal_fingerprint_covers_its_meta_training_not_its_refits() {
+        let cfg = ExperimentConfig::default();
+        let tasks = ["a".to_string(), "b".to_string()];
+        let fp = |c: &ExperimentConfig| fingerprint(c, 0, &tasks, Learner::Grbal(&c.grbal));
+        let mut refits = cfg.clone();
+        refits.grbal.refit_iterations = 500;
+        assert_eq!(fp(&refits), fp(&cfg));
+        let mut other = cfg.clone();
+        other.grbal.past = 16;
+        assert_ne!(fp(&other), fp(&cfg));
+        assert_ne!(
+            fingerprint(&cfg, 1, &tasks, Learner::Grbal(&cfg.grbal)),
+            fp(&cfg)
+        );
+        // PACOH-NN's priors and GrBAL's network of one seed are told apart
+        assert_ne!(
+            fingerprint(&cfg, 0, &tasks, Learner::Pacoh(&cfg.meta_train)),
+            fp(&cfg)
+        );
+    }
 }
