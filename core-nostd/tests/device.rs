@@ -677,6 +677,17 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
     for r in flash_requests(&img) {
         assert_eq!(car.handle(&r), Response::Ack);
     }
+    // A build with less adaptation memory does not boot it (the commit's rule at boot too), the same flash
+    // boots it again where it fits.
+    let lean_cfg = DeviceConfig {
+        grbal_window: 2,
+        ..car.config().clone()
+    };
+    let full_cfg = car.config().clone();
+    let lean: Box<BigCar> = Box::new(Device::boot(car.into_flash(), lean_cfg));
+    assert!(lean.active_image().is_none());
+    let mut car: Box<BigCar> = Box::new(Device::boot(lean.into_flash(), full_cfg));
+    assert!(car.active_image().is_some());
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
     let model = PolicyKind::Model { beta: 0.0 };
     // A planner without GrBAL memory (or too little for M = 3) does not take the image.
@@ -725,6 +736,20 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
         vec![3, 4, 5],
     ];
     assert_eq!(planner.windows, want);
+    // Logs released while an episode runs keep the window its adaptation reads.
+    car.start_episode_with(model, 3, 6, &mut planner).unwrap();
+    for k in 0..6 {
+        if k == 4 {
+            let upto_seq = car.log().next_seq();
+            assert_eq!(
+                car.handle(&Request::ReleaseLogs { upto_seq }),
+                Response::Ack
+            );
+        }
+        car.control_step_with(&state, false, &mut planner).unwrap();
+    }
+    // episode 3 logged records 7..=12; the steps after the release still see three of them
+    assert_eq!(planner.windows[12], vec![9, 10, 11]);
     // θ' = θ at an episode's first step; it moves once there is data.
     let image = pacoh_core::ModelImage::parse(&img).unwrap();
     let theta: Vec<f32> = image.ensemble_weights().iter().collect();

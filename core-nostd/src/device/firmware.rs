@@ -103,6 +103,29 @@ pub struct DeviceConfig {
     pub grbal_window: usize,
 }
 
+impl DeviceConfig {
+    /// Why this car refuses the valid image `img` with a log ring of `log` records — the code of
+    /// [`Refusal::ImageRejected`] — or `None` when it takes it: whatever the build accepts, a model must map the
+    /// car's observation and action to its observation (`arch-mismatch`), and a GrBAL image's window must fit
+    /// the log ring and the adaptation memory ([`GRBAL_WINDOW_CODE`]). A flash commit and the boot selection
+    /// both ask.
+    pub fn refusal(&self, img: &ModelImage<'_>, log: usize) -> Option<&'static str> {
+        let arch = img.arch();
+        if usize::from(arch.input_dim) != self.obs_dim + self.action_dim
+            || usize::from(arch.output_dim) != self.obs_dim
+        {
+            return Some("arch-mismatch");
+        }
+        if img
+            .grbal()
+            .is_some_and(|g| g.window as usize > log.min(self.grbal_window))
+        {
+            return Some(GRBAL_WINDOW_CODE);
+        }
+        None
+    }
+}
+
 #[derive(Clone, Debug)]
 struct FlashSession {
     slot: Slot,
@@ -147,7 +170,9 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
     pub fn boot(flash: F, mut cfg: DeviceConfig) -> Self {
         cfg.obs_dim = cfg.obs_dim.min(MAX_OBS);
         cfg.action_dim = cfg.action_dim.min(MAX_ACTION);
-        let (active, slots) = flash::select_boot(&flash, cfg.expected_arch.as_ref());
+        let (active, slots) = flash::select_boot(&flash, cfg.expected_arch.as_ref(), &|img| {
+            cfg.refusal(img, LOG).is_none()
+        });
         Self {
             cfg,
             flash,
@@ -449,7 +474,15 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 if *upto_seq > self.log.next_seq() {
                     return Err(Refusal::BadRequest);
                 }
-                self.log.release(*upto_seq);
+                // While an episode runs, its GrBAL adaptation reads the last records of the log: the last
+                // `grbal_window` stay until the episode ends.
+                let upto = if self.episode.running {
+                    let keep = LOG.min(self.cfg.grbal_window) as u32;
+                    (*upto_seq).min(self.log.next_seq().saturating_sub(keep))
+                } else {
+                    *upto_seq
+                };
+                self.log.release(upto);
                 Ok(Response::Ack)
             }
             Request::FlashBegin { len, crc } => self.flash_begin(*len, *crc),
@@ -459,8 +492,11 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
                 if self.episode.running {
                     return Err(Refusal::Busy);
                 }
+                let cfg = &self.cfg;
                 let (active, slots) =
-                    flash::select_boot(&self.flash, self.cfg.expected_arch.as_ref());
+                    flash::select_boot(&self.flash, cfg.expected_arch.as_ref(), &|img| {
+                        cfg.refusal(img, LOG).is_none()
+                    });
                 self.active = active;
                 self.slots = slots;
                 Ok(Response::Ack)
@@ -529,12 +565,6 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         Ok(Response::Ack)
     }
 
-    /// Whether a model of `arch` maps this device's observation and action to its observation.
-    fn fits(&self, arch: &Arch) -> bool {
-        usize::from(arch.input_dim) == self.cfg.obs_dim + self.cfg.action_dim
-            && usize::from(arch.output_dim) == self.cfg.obs_dim
-    }
-
     fn flash_commit(&mut self) -> Result<Response, Refusal> {
         if self.episode.running {
             return Err(Refusal::Busy);
@@ -560,20 +590,9 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
             Some(arch) => ModelImage::parse_for(bytes, arch),
             None => ModelImage::parse(bytes),
         };
-        // Whatever the build accepts, a model must map this car's observation and action to its observation.
         let code = match &parsed {
             Err(e) => Some(e.code()),
-            Ok(img) if !self.fits(img.arch()) => Some("arch-mismatch"),
-            // A GrBAL image adapts on its last M transitions, which the log ring and the adaptation memory
-            // must hold.
-            Ok(img)
-                if img
-                    .grbal()
-                    .is_some_and(|g| g.window as usize > LOG.min(self.cfg.grbal_window)) =>
-            {
-                Some(GRBAL_WINDOW_CODE)
-            }
-            Ok(_) => None,
+            Ok(img) => self.cfg.refusal(img, LOG),
         };
         if let Some(c) = code {
             self.flashing = None;
@@ -597,8 +616,11 @@ impl<F: Flash, const LOG: usize> Device<F, LOG> {
         self.flash
             .program(s.slot, at, &trailer.to_bytes())
             .map_err(|_| Refusal::FlashFault)?;
+        let cfg = &self.cfg;
         if let Some(st) = self.slots.get_mut(s.slot.index()) {
-            *st = flash::inspect(&self.flash, s.slot, self.cfg.expected_arch.as_ref());
+            *st = flash::inspect(&self.flash, s.slot, cfg.expected_arch.as_ref(), &|img| {
+                cfg.refusal(img, LOG).is_none()
+            });
         }
         Ok(Response::Ack)
     }

@@ -143,8 +143,14 @@ pub fn image_capacity<F: Flash + ?Sized>(flash: &F) -> usize {
     flash.slot_len().saturating_sub(TRAILER_LEN)
 }
 
-/// The slot's state: valid (trailer and image check, architecture matches `expected` if given) or not.
-pub fn inspect<F: Flash + ?Sized>(flash: &F, slot: Slot, expected: Option<&Arch>) -> SlotStatus {
+/// The slot's state: valid (trailer and image check, architecture matches `expected` if given, and `admit`
+/// takes the parsed image) or not.
+pub fn inspect<F: Flash + ?Sized>(
+    flash: &F,
+    slot: Slot,
+    expected: Option<&Arch>,
+    admit: &dyn Fn(&ModelImage<'_>) -> bool,
+) -> SlotStatus {
     let bytes = flash.slot(slot);
     let cap = image_capacity(flash);
     let Some(trailer) = bytes.get(cap..).and_then(Trailer::from_bytes) else {
@@ -161,24 +167,26 @@ pub fn inspect<F: Flash + ?Sized>(flash: &F, slot: Slot, expected: Option<&Arch>
         None => ModelImage::parse(image),
     };
     match parsed {
-        Ok(img) => SlotStatus {
+        Ok(img) if admit(&img) => SlotStatus {
             valid: true,
             generation: trailer.generation,
             len: trailer.len,
             crc: img.crc(),
         },
-        Err(_) => SlotStatus::default(),
+        _ => SlotStatus::default(),
     }
 }
 
-/// Boot selection: the valid slot with the highest generation, and both slots' states.
+/// Boot selection: the valid slot with the highest generation, and both slots' states; a slot whose image
+/// `admit` refuses (the device's own checks, [`crate::device::firmware::DeviceConfig::refusal`]) is not valid.
 pub fn select_boot<F: Flash + ?Sized>(
     flash: &F,
     expected: Option<&Arch>,
+    admit: &dyn Fn(&ModelImage<'_>) -> bool,
 ) -> (Option<Slot>, [SlotStatus; 2]) {
     let st = [
-        inspect(flash, Slot::A, expected),
-        inspect(flash, Slot::B, expected),
+        inspect(flash, Slot::A, expected, admit),
+        inspect(flash, Slot::B, expected, admit),
     ];
     let best = Slot::ALL
         .into_iter()
@@ -346,7 +354,7 @@ mod tests {
     #[test]
     fn empty_flash_boots_nothing() {
         let f = RamFlash::<[u8; 256]>::erased();
-        let (boot, st) = select_boot(&f, None);
+        let (boot, st) = select_boot(&f, None, &|_| true);
         assert_eq!(boot, None);
         assert!(!st[0].valid && !st[1].valid);
     }

@@ -41,7 +41,7 @@ fn run_block(
         plant: plant.as_mut(),
     })?;
     let mut venue = venue::for_agent(cfg, kind, task)?;
-    let mut transitions = Vec::new();
+    let mut history = crate::transition::History::default();
     let mut rows = Vec::new();
     for k in 0..e.episodes {
         let t0 = Instant::now();
@@ -56,9 +56,9 @@ fn run_block(
         );
         let episode_seed = seeds.episode(task_index, k);
         let ep = venue.run(agent.as_mut(), plant.as_mut(), episode_seed, progress)?;
-        transitions.extend(ep.transitions);
+        history.push_episode(ep.transitions);
         let t1 = Instant::now();
-        let fit_seconds = if agent.refit(&transitions) {
+        let fit_seconds = if agent.refit(&history) {
             t1.elapsed().as_secs_f64()
         } else {
             0.0

@@ -423,7 +423,7 @@ mod tests {
         fn car_beta(&self) -> f32 {
             0.0
         }
-        fn refit(&mut self, _: &[Transition]) -> bool {
+        fn refit(&mut self, _: &crate::transition::History) -> bool {
             false
         }
     }

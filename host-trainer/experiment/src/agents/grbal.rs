@@ -24,7 +24,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
-use crate::transition::{Transition, dataset_of};
+use crate::transition::History;
 
 /// The `grbal` agent.
 pub struct Grbal;
@@ -43,26 +43,7 @@ impl AgentSpec for Grbal {
         Some(Exploration::Greedy)
     }
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
-        let model = ctx
-            .grbal
-            .context("the grbal agent needs its meta-learned network")?
-            .clone();
-        let plant = ctx.plant;
-        Ok(Box::new(GrbalAgent {
-            p: ctx.params,
-            task: ctx.task,
-            ds: plant.obs_dim(),
-            da: plant.action_dim(),
-            reward: plant.reward_task(),
-            model,
-            work: Adaptation::default(),
-            inputs: Vec::new(),
-            deltas: Vec::new(),
-            last: None,
-            icem: None,
-            noise: SplitMix64::new(0),
-            rng: ChaCha8Rng::seed_from_u64(ctx.seeds.agent(ctx.task_index)),
-        }))
+        Ok(Box::new(GrbalAgent::new(ctx)?))
     }
 }
 
@@ -84,6 +65,55 @@ struct GrbalAgent<'a> {
     icem: Option<Icem<Vec<f32>>>,
     noise: SplitMix64,
     rng: ChaCha8Rng,
+}
+
+impl<'a> GrbalAgent<'a> {
+    /// GrBAL on the test task of `ctx`, from the seed's meta-learned network.
+    fn new(ctx: AgentCtx<'a, '_>) -> Result<Self> {
+        let model = ctx
+            .grbal
+            .context("the grbal agent needs its meta-learned network")?
+            .clone();
+        let plant = ctx.plant;
+        Ok(Self {
+            p: ctx.params,
+            task: ctx.task,
+            ds: plant.obs_dim(),
+            da: plant.action_dim(),
+            reward: plant.reward_task(),
+            model,
+            work: Adaptation::default(),
+            inputs: Vec::new(),
+            deltas: Vec::new(),
+            last: None,
+            icem: None,
+            noise: SplitMix64::new(0),
+            rng: ChaCha8Rng::seed_from_u64(ctx.seeds.agent(ctx.task_index)),
+        })
+    }
+
+    /// The adaptation window now: see [`last_window`].
+    #[cfg(test)]
+    fn window(&self) -> (&[f32], &[f32]) {
+        last_window(&self.inputs, &self.deltas, self.model.window, self.ds)
+    }
+}
+
+/// The last min(`m`, n) of the n transitions whose inputs (state and action) and state changes (`ds` per
+/// transition) are `inputs` and `deltas`, row by row.
+fn last_window<'v>(
+    inputs: &'v [f32],
+    deltas: &'v [f32],
+    m: usize,
+    ds: usize,
+) -> (&'v [f32], &'v [f32]) {
+    let n = deltas.len() / ds;
+    let m = m.min(n);
+    let di = inputs.len() / n.max(1);
+    (
+        &inputs[inputs.len() - m * di..],
+        &deltas[deltas.len() - m * ds..],
+    )
 }
 
 impl Agent for GrbalAgent<'_> {
@@ -112,13 +142,8 @@ impl Agent for GrbalAgent<'_> {
             self.inputs.extend(o.iter().chain(&a));
             self.deltas.extend(obs.iter().zip(&o).map(|(n, p)| n - p));
         }
-        let m = self.model.window.min(self.deltas.len() / self.ds);
-        let (ni, no) = (self.inputs.len(), self.deltas.len());
-        self.model.adapt(
-            &self.inputs[ni - m * (self.ds + self.da)..],
-            &self.deltas[no - m * self.ds..],
-            &mut self.work,
-        );
+        let (inputs, deltas) = last_window(&self.inputs, &self.deltas, self.model.window, self.ds);
+        self.model.adapt(inputs, deltas, &mut self.work);
         let post = self.model.posterior(&self.work.params);
         let icem = self.icem.as_mut().context("an episode has not begun")?;
         let seed = self.noise.next_u64();
@@ -138,25 +163,13 @@ impl Agent for GrbalAgent<'_> {
         0.0
     }
 
-    fn refit(&mut self, transitions: &[Transition]) -> bool {
+    fn refit(&mut self, history: &History) -> bool {
         let cfg = self.p.grbal;
         if cfg.refit_iterations == 0 {
             return false;
         }
-        let mut data = dataset_of(self.task, transitions, self.ds, self.da);
-        // episode numbers from the breaks in the chain of observations, so that no segment spans two
-        let mut episode = 0u32;
-        let episodes = transitions
-            .iter()
-            .enumerate()
-            .map(|(i, t)| {
-                if i > 0 && transitions[i - 1].next_obs != t.obs {
-                    episode += 1;
-                }
-                episode
-            })
-            .collect();
-        data.tasks[0].episodes = Some(episodes);
+        // with its episode numbers, so that no segment spans two episodes
+        let data = history.dataset(self.task, self.ds, self.da);
         // too short a history for one segment: nothing to refine yet
         let Ok(segs) = Segments::new(&data, &self.model.norm, cfg.segment_len()) else {
             return false;
@@ -168,5 +181,70 @@ impl Agent for GrbalAgent<'_> {
         }
         self.model.params = trainer.params;
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ExperimentConfig;
+    use crate::seeds::Seeds;
+
+    #[test]
+    fn every_step_adapts_on_the_last_m_transitions_of_its_own_episode() {
+        let cfg = ExperimentConfig::default();
+        let mut plant = firmware_sim::plant::by_name("pendulum", None).unwrap();
+        let (ds, da) = (plant.obs_dim(), plant.action_dim());
+        let shape = cfg.model.shape(ds + da, ds);
+        let mut params = vec![0.0; shape.n_params()];
+        shape.glorot_init(&mut ChaCha8Rng::seed_from_u64(1), &mut params);
+        let norm = pacoh_core::NormStats::from_slices(
+            &vec![0.0; ds + da],
+            &vec![1.0; ds + da],
+            &vec![0.0; ds],
+            &vec![1.0; ds],
+        )
+        .unwrap();
+        let model = GrbalModel {
+            shape,
+            norm,
+            params,
+            inner_lr: 0.01,
+            window: 3,
+        };
+        let mut cfg = cfg;
+        cfg.planner.population = 8;
+        cfg.planner.horizon = 2;
+        cfg.planner.iterations = 1;
+        cfg.planner.elites = 2;
+        let mut agent = GrbalAgent::new(AgentCtx {
+            params: cfg.agent_params(),
+            seeds: Seeds::new(0),
+            task_index: 0,
+            task: "default",
+            priors: None,
+            grbal: Some(&model),
+            plant: plant.as_mut(),
+        })
+        .unwrap();
+        let mut sizes = Vec::new();
+        for episode in 0..2u64 {
+            agent.begin_episode(episode, episode).unwrap();
+            for t in 0..6 {
+                let obs: Vec<f32> = (0..ds).map(|k| (t * 10 + k) as f32).collect();
+                let mut act = vec![0.0; da];
+                agent.act(&obs, plant.as_ref(), t, &mut act).unwrap();
+                let (inputs, deltas) = agent.window();
+                sizes.push(deltas.len() / ds);
+                if let Some(first) = inputs.first() {
+                    // the window's oldest transition starts at the observation of step t − m
+                    let m = deltas.len() / ds;
+                    assert_eq!(*first, ((t - m) * 10) as f32);
+                }
+                // θ' is θ only while the window is empty
+                assert_eq!(agent.work.params == model.params, deltas.is_empty());
+            }
+        }
+        assert_eq!(sizes, [0, 1, 2, 3, 3, 3, 0, 1, 2, 3, 3, 3]);
     }
 }

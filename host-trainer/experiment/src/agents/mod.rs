@@ -25,7 +25,7 @@ use pacoh_learn::policy::sac::SacConfig;
 
 use crate::progress::Progress;
 use crate::seeds::Seeds;
-use crate::transition::Transition;
+use crate::transition::History;
 
 mod grbal;
 mod hucrl;
@@ -126,8 +126,9 @@ pub trait Agent {
     fn export(&self) -> Result<Option<Vec<u8>>>;
     /// The optimism β of the car's planner on that image.
     fn car_beta(&self) -> f32;
-    /// After an episode, with all of the task's transitions so far; `true` if it re-fitted a model.
-    fn refit(&mut self, transitions: &[Transition]) -> bool;
+    /// After an episode, with all of the task's transitions so far, episode by episode; `true` if it
+    /// re-fitted a model.
+    fn refit(&mut self, history: &History) -> bool;
 }
 
 macro_rules! registry {

@@ -24,7 +24,7 @@ use rand_chacha::ChaCha8Rng;
 use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
-use crate::transition::{Transition, dataset_of};
+use crate::transition::{History, dataset_of};
 
 /// Start states of the SAC rollouts before any real data of the test task exists (a meta agent's first
 /// episode): observations of this many resets of the plant, the initial-state distribution a user knows.
@@ -282,7 +282,8 @@ impl Agent for ModelAgent<'_> {
         }
     }
 
-    fn refit(&mut self, transitions: &[Transition]) -> bool {
+    fn refit(&mut self, history: &History) -> bool {
+        let transitions = history.transitions();
         let data = dataset_of(self.task, transitions, self.ds, self.da);
         let adapt = self.p.adapt;
         self.post = Some(match self.priors {

@@ -9,7 +9,7 @@ use pacoh_core::control::planning::{Exploration, ModelObjective};
 
 use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
-use crate::transition::Transition;
+use crate::transition::History;
 
 /// The `oracle` agent.
 pub struct Oracle;
@@ -87,7 +87,7 @@ impl Agent for OracleAgent {
         0.0
     }
 
-    fn refit(&mut self, _: &[Transition]) -> bool {
+    fn refit(&mut self, _: &History) -> bool {
         false
     }
 }

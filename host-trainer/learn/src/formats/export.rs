@@ -564,6 +564,20 @@ mod tests {
                 .zip(&grad)
                 .map(|(p, g)| p - 0.003 * g)
                 .collect();
+            // … and what the host agent runs, `GrbalModel::adapt` on the window's rows in data units
+            let inputs: Vec<f32> = window
+                .iter()
+                .flat_map(|t| t.obs.iter().chain(t.action.iter()).copied())
+                .collect();
+            let deltas: Vec<f32> = window
+                .iter()
+                .flat_map(|t| t.next_obs.iter().zip(t.obs.iter()).map(|(n, o)| n - o))
+                .collect();
+            let mut work = crate::grbal::Adaptation::default();
+            m.adapt(&inputs, &deltas, &mut work);
+            for (a, h) in work.params.iter().zip(&host) {
+                assert!((a - h).abs() <= 1e-6 * h.abs().max(1e-2), "{a} vs {h}");
+            }
             let moved = params.iter().zip(&host).filter(|(a, b)| a != b).count();
             assert!(moved > params.len() / 2, "{moved} parameters moved");
             for (i, (c, h)) in core.iter().zip(&host).enumerate() {

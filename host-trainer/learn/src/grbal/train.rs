@@ -275,24 +275,32 @@ impl MetaTrainer {
         for g in &mut self.grad {
             *g /= b;
         }
-        let norm = self
-            .grad
-            .iter()
-            .map(|&g| f64::from(g) * f64::from(g))
-            .sum::<f64>()
-            .sqrt();
-        let scale = if norm > self.cfg.clip {
-            (self.cfg.clip / norm) as f32
-        } else {
-            1.0
-        };
-        let wd = self.cfg.weight_decay as f32;
-        for (g, &t) in self.grad.iter_mut().zip(&self.params) {
-            // Adam ascends: the negated, clipped, decayed gradient
-            *g = -(*g * scale + wd * t);
-        }
+        descent_direction(
+            &mut self.grad,
+            &self.params,
+            self.cfg.clip,
+            self.cfg.weight_decay as f32,
+        );
         self.adam.ascend(&mut self.params, &self.grad);
         loss / f64::from(b)
+    }
+}
+
+/// Turns the mean meta-gradient `grad` at `params` into the direction Adam ascends: clipped to the global
+/// norm `clip`, plus the L2 weight decay `wd·θ`, negated.
+fn descent_direction(grad: &mut [f32], params: &[f32], clip: f64, wd: f32) {
+    let norm = grad
+        .iter()
+        .map(|&g| f64::from(g) * f64::from(g))
+        .sum::<f64>()
+        .sqrt();
+    let scale = if norm > clip {
+        (clip / norm) as f32
+    } else {
+        1.0
+    };
+    for (g, &t) in grad.iter_mut().zip(params) {
+        *g = -(*g * scale + wd * t);
     }
 }
 
@@ -325,6 +333,7 @@ pub fn meta_train<R: Rng>(
 mod tests {
     use super::*;
     use crate::data::Task;
+    use crate::numerics::naive::{naive_grad, naive_loss};
     use pacoh_core::{Activation, Target};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -339,64 +348,11 @@ mod tests {
     }
 
     /// The outer loss of one segment in f64, `L(θ − α∇L(θ; M); K)` (the function whose derivative the
-    /// meta-gradient is), the inner gradient by central differences.
+    /// meta-gradient is), the inner gradient by the naive f64 backpropagation.
     fn outer_loss(s: &MlpShape, theta: &[f64], w: &SegmentWork, alpha: f64) -> f64 {
         let g = naive_grad(s, theta, &w.xm, &w.ym);
         let adapted: Vec<f64> = theta.iter().zip(&g).map(|(t, g)| t - alpha * g).collect();
         naive_loss(s, &adapted, &w.xk, &w.yk)
-    }
-
-    fn naive_forward(s: &MlpShape, p: &[f64], x: &[f64]) -> Vec<Vec<f64>> {
-        let mut acts = vec![x.to_vec()];
-        let mut off = 0;
-        for l in 0..s.n_layers() {
-            let (fi, fo) = s.layer(l);
-            let h = acts[l].clone();
-            let z: Vec<f64> = (0..fo)
-                .map(|r| {
-                    let z = p[off + fi * fo + r]
-                        + (0..fi).map(|c| p[off + c * fo + r] * h[c]).sum::<f64>();
-                    if l + 1 == s.n_layers() {
-                        z
-                    } else if s.activation == Activation::Tanh {
-                        z.tanh()
-                    } else {
-                        z.max(0.0)
-                    }
-                })
-                .collect();
-            off += fi * fo + fo;
-            acts.push(z);
-        }
-        acts
-    }
-
-    fn naive_loss(s: &MlpShape, p: &[f64], x: &DMatrix<f32>, y: &DMatrix<f32>) -> f64 {
-        let mut sum = 0.0;
-        for j in 0..x.ncols() {
-            let xj: Vec<f64> = x.column(j).iter().map(|&v| f64::from(v)).collect();
-            let out = naive_forward(s, p, &xj);
-            for (o, &t) in out[s.n_layers()].iter().zip(y.column(j).iter()) {
-                sum += (o - f64::from(t)).powi(2);
-            }
-        }
-        sum / (x.ncols() * s.output_dim) as f64
-    }
-
-    /// ∇L by central differences of the f64 loss (the inner step's gradient inside the outer loss).
-    fn naive_grad(s: &MlpShape, p: &[f64], x: &DMatrix<f32>, y: &DMatrix<f32>) -> Vec<f64> {
-        let h = 1e-6;
-        let mut q = p.to_vec();
-        (0..p.len())
-            .map(|k| {
-                q[k] = p[k] + h;
-                let up = naive_loss(s, &q, x, y);
-                q[k] = p[k] - h;
-                let dn = naive_loss(s, &q, x, y);
-                q[k] = p[k];
-                (up - dn) / (2.0 * h)
-            })
-            .collect()
     }
 
     fn segment(s: &MlpShape, seed: u64) -> (Vec<f32>, SegmentWork) {
@@ -555,22 +511,46 @@ mod tests {
             before += w.outer.gradient(&s, &m.params, &w.xk, &w.yk, &mut g);
         }
         assert!(after < before, "adapted {after} vs unadapted {before}");
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let one = pool.install(|| {
-            meta_train(
-                &s,
-                &cfg,
-                &data,
-                &norm,
-                &mut ChaCha8Rng::seed_from_u64(1),
-                |_, _| {},
-            )
-            .unwrap()
-        });
-        assert_eq!(one.params, m.params, "thread count changed the numbers");
+        // explicit pools: the numbers of one thread and of four, whatever the machine has
+        for threads in [1, 4] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let other = pool.install(|| {
+                meta_train(
+                    &s,
+                    &cfg,
+                    &data,
+                    &norm,
+                    &mut ChaCha8Rng::seed_from_u64(1),
+                    |_, _| {},
+                )
+                .unwrap()
+            });
+            assert_eq!(
+                other.params, m.params,
+                "{threads} threads changed the numbers"
+            );
+        }
+    }
+
+    #[test]
+    fn the_meta_gradient_is_clipped_to_its_global_norm_then_decayed() {
+        // ‖(3, 4)‖ = 5 > clip 2: scaled to (1.2, 1.6), then + 0.1·θ, negated
+        let mut g = [3.0f32, 4.0];
+        descent_direction(&mut g, &[1.0, -2.0], 2.0, 0.1);
+        assert!(
+            (g[0] + 1.3).abs() < 1e-6 && (g[1] + 1.4).abs() < 1e-6,
+            "{g:?}"
+        );
+        // under the clip: unscaled
+        let mut g = [0.3f32, -0.4];
+        descent_direction(&mut g, &[0.0, 10.0], 2.0, 0.01);
+        assert!(
+            (g[0] + 0.3).abs() < 1e-6 && (g[1] - 0.3).abs() < 1e-6,
+            "{g:?}"
+        );
     }
 
     #[test]

@@ -10,6 +10,8 @@
 pub mod curvature;
 pub mod density;
 pub mod matmul;
+#[cfg(test)]
+pub(crate) mod naive;
 pub mod net;
 pub mod normal;
 pub mod optim;
