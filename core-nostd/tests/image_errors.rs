@@ -741,6 +741,36 @@ fn grbal_sections_outside_version_3_and_bad_grbal_images_are_refused() {
 }
 
 #[test]
+fn a_grbal_image_carries_no_actor() {
+    // version 3 with an actor section after its GrBAL section: refused, never parsed as either
+    let a = one_particle(small_arch());
+    let mut p = pre();
+    p.version = 3;
+    let mut payload = floats(ens_len(&a), 0.1);
+    payload.extend(grbal_section(0.01, 8));
+    payload.extend(floats(16, 0.1));
+    let with_actor = assemble(
+        &p,
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, ens_len(&a) * 4),
+                (SECTION_GRBAL, 8),
+                (SECTION_ACTOR, 64),
+            ],
+        ),
+        &payload,
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&with_actor).err(),
+        Some(ImageError::UnsupportedSection {
+            kind: SECTION_ACTOR
+        })
+    );
+}
+
+#[test]
 fn the_encoder_refuses_bad_grbal_contents() {
     let norm = pacoh_core::NormStats::identity(3, 2);
     let one = one_particle(small_arch());

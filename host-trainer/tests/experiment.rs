@@ -590,4 +590,18 @@ fn extending_a_finished_experiment_runs_only_the_new_agent_and_equals_a_run_of_a
     assert!(format!("{e:#}").contains("another configuration"), "{e:#}");
     let e = go("pets-ds,oracle,grbal", "all", &["--extend", from]).unwrap_err();
     assert!(format!("{e:#}").contains("holds episodes already"), "{e:#}");
+    // sections only agents the old run did not have read may differ ([sac] here)
+    let sac = dir.path().join("sac.toml");
+    std::fs::write(&sac, "[sac]\ngradient_steps = 7\n").unwrap();
+    let with = go(
+        "pets-ds,oracle,grbal",
+        "sac",
+        &["--extend", from, "--config", sac.to_str().unwrap()],
+    );
+    assert_eq!(with.unwrap(), all);
+    // --extend is no report
+    let rep = dir.path().join("rep");
+    let mut args = toy_grbal(&rep);
+    args.extend(["--extend", from, "--report"]);
+    assert!(Cli::try_parse_from(args).is_err());
 }

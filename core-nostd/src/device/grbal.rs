@@ -14,7 +14,7 @@
 
 use crate::control::icem::IcemConfig;
 use crate::control::planning::Exploration;
-use crate::device::presets::{CAR_ACTION_DIM, CAR_DEPTH, CAR_INPUT_DIM, CAR_STATE_DIM, plan_once};
+use crate::device::car::{CAR_ACTION_DIM, CAR_DEPTH, CAR_INPUT_DIM, CAR_STATE_DIM, plan_once};
 use crate::image::format::{IMAGE_CRC, ModelImage};
 use crate::link::log::{Recent, Transition};
 use crate::model::adapt::adapt_scratch_len;

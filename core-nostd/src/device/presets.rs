@@ -9,16 +9,10 @@ use crate::model::actor::{Actor, ActorScratch};
 use crate::model::arch::{Activation, Arch, Target};
 use crate::model::ensemble::{Ensemble, EnsembleScratch, Prediction};
 
-/// Car state dimension.
-pub const CAR_STATE_DIM: usize = 6;
-/// Car action dimension.
-pub const CAR_ACTION_DIM: usize = 2;
-/// Inputs of the car ensemble: the state, then the action.
-pub const CAR_INPUT_DIM: usize = CAR_STATE_DIM + CAR_ACTION_DIM;
-/// Hidden layers of every car network (the ensemble's particles and the actor).
-pub const CAR_DEPTH: usize = 2;
-/// Particles of the car ensemble (K = 3 priors × L = 3 posterior particles each).
-pub const CAR_PARTICLES: usize = 9;
+use crate::device::car::plan_once;
+pub use crate::device::car::{
+    CAR_ACTION_DIM, CAR_DEPTH, CAR_INPUT_DIM, CAR_PARTICLES, CAR_PLAN_DIM, CAR_STATE_DIM,
+};
 
 /// A car ensemble with [`CAR_DEPTH`] hidden layers of `H` units.
 pub type CarEnsemble<'a, const H: usize> =
@@ -169,14 +163,12 @@ pub const DEVICE_PLAN: crate::control::icem::IcemConfig = sweep_config(8, 8, 1, 
 /// `serial-link`).
 pub const SERIAL_LINK_LOG: usize = 256;
 /// The longest GrBAL window the serial-link firmware adapts on: it reserves
-/// [`crate::device::grbal::grbal_storage_len`]`(32, SERIAL_LINK_GRBAL_WINDOW)` floats (34 KB; its whole log
-/// ring would take 119 KB of the M4F's 192 KiB RAM) and refuses a longer window when the image is flashed
-/// ([`crate::device::firmware::GRBAL_WINDOW_CODE`]), so that every GrBAL image it takes plans. Twice the
-/// PACOH-RL re-implementation's M = 32. A host checks a GrBAL window against this before it runs episodes on
-/// that firmware.
+/// [`crate::device::grbal::grbal_storage_len`]`(32, SERIAL_LINK_GRBAL_WINDOW)` floats (memory for its whole
+/// log ring would not leave the planners room in the M4F's RAM: `docs/performance.md`) and refuses a longer
+/// window when the image is flashed ([`crate::device::firmware::GRBAL_WINDOW_CODE`]), so that every GrBAL
+/// image it takes plans. Twice the PACOH-RL re-implementation's M = 32. A host checks a GrBAL window against
+/// this before it runs episodes on that firmware.
 pub const SERIAL_LINK_GRBAL_WINDOW: usize = 64;
-/// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
-pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
 /// Storage floats of [`COMPACT_PLAN`] with [`CAR_PLAN_DIM`] dimensions ([`crate::control::icem::Icem::storage_len`]).
 pub const COMPACT_PLAN_STORAGE: usize =
     (3 + COMPACT_PLAN.population + COMPACT_PLAN.elites) * COMPACT_PLAN.horizon * CAR_PLAN_DIM
@@ -251,35 +243,6 @@ pub fn car_plan_step<const H: usize>(
         Exploration::Optimistic { beta: CAR_BETA },
         storage,
     )
-}
-
-/// One control step of a fresh planner configured by `cfg` (seed 1, [`CAR_PLAN_DIM`] planned dimensions)
-/// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward: the
-/// action and the number of ensemble forwards ([`car_plan_step`] and GrBAL's timed step).
-pub(crate) fn plan_once<const H: usize, const P: usize>(
-    cfg: crate::control::icem::IcemConfig,
-    ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
-    state: &[f32; CAR_STATE_DIM],
-    mode: crate::control::planning::Exploration,
-    storage: &mut [f32],
-) -> Option<([f32; CAR_ACTION_DIM], u32)> {
-    use crate::control::planning::{EnsembleModel, ModelObjective};
-    let low = [-1.0f32; CAR_PLAN_DIM];
-    let high = [1.0f32; CAR_PLAN_DIM];
-    let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
-    let mut model = EnsembleModel::new(ensemble);
-    let mut action = [0.0f32; CAR_ACTION_DIM];
-    {
-        let mut obj = ModelObjective::new(
-            &mut model,
-            state,
-            CAR_ACTION_DIM,
-            crate::control::reward::Task::car_parking(),
-            mode,
-        )?;
-        icem.plan(&mut obj, &mut action).ok()?;
-    }
-    Some((action, model.forwards))
 }
 
 /// The car's policy for [`crate::link::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC

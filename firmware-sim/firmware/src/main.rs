@@ -16,8 +16,9 @@
 //!    with status 0.
 //!
 //! A GrBAL image (format version 3: one network of this firmware's shape, `pacoh_core::device::grbal`)
-//! instead gets its adaptation timed on a window of the first `min(M, GRBAL_PROBE_WINDOW)` probe
-//! transitions (`GRBAL` line: ticks, points, the CRC-32C of the adapted weights), then one control step
+//! instead gets its adaptation timed on the last `M` of `GRBAL_PROBE_WINDOW` probe transitions (an image
+//! with a longer window is refused: `ERR grbal-window`; `GRBAL` line: ticks, points, the CRC-32C of the
+//! adapted weights), then one control step
 //! (adapt + greedy plan) for each of `presets::TIMED_PLANS` (`GPLAN` lines, with the action's bits), and
 //! the calibration (`BENCH` line without the ensemble's figures).
 //!

@@ -104,8 +104,9 @@ pub struct ExperimentArgs {
     pub out: PathBuf,
     /// Take over the episodes of an earlier experiment folder whose configuration is this one's except for
     /// its agents (e.g. one more agent beside a finished comparison): the rows of the agents both list are
-    /// copied, only the others run. OUT must hold no episodes yet.
-    #[arg(long, value_name = "DIR")]
+    /// copied, only the others run. OUT must hold no episodes yet (an interrupted extension resumes
+    /// without --extend). Which build made the rows taken over is not checked: say so with the results.
+    #[arg(long, value_name = "DIR", conflicts_with = "report")]
     pub extend: Option<PathBuf>,
     /// Run nothing: write summary.csv and returns.svg from the episodes in OUT so far (a partial or
     /// interrupted run; the same options as the run).
@@ -550,13 +551,20 @@ impl ExperimentConfig {
         self.experiment.agents.iter().any(|g| g.meta_learns())
     }
 
-    /// Whether `other` is this configuration except for its agents (and the settings of agents only this
-    /// one runs: GrBAL's section when `other` has no GrBAL agent).
+    /// Whether `other` is this configuration except for its agents and for the sections that only agents
+    /// `other` does not run read (`[grbal]` without a GrBAL agent, `[meta_train]` without a PACOH-NN one,
+    /// `[sac]` without a SAC one).
     pub fn same_but_agents(&self, other: &ExperimentConfig) -> bool {
         let mut probe = self.clone();
         probe.experiment.agents = other.experiment.agents.clone();
         if !other.needs(MetaModel::Grbal) {
             probe.grbal = other.grbal.clone();
+        }
+        if !other.needs(MetaModel::PacohPriors) {
+            probe.meta_train = other.meta_train.clone();
+        }
+        if !other.experiment.agents.iter().any(|g| g.trains_policy()) {
+            probe.sac = other.sac.clone();
         }
         &probe == other
     }

@@ -295,7 +295,15 @@ pub fn grbal_for(
         );
         let t0 = Instant::now();
         let mut last = 0.0;
-        let m = pacoh_learn::grbal::train::meta_train(shape, g, meta, &norm, &mut rng, |_, l| {
+        let segs = pacoh_learn::grbal::train::Segments::new(meta, &norm, g.segment_len())?;
+        if !segs.left_out().is_empty() {
+            progress.println(&format!(
+                "seed {seed}: GrBAL leaves out the meta-training tasks without an episode of {} transitions: {}",
+                g.segment_len(),
+                segs.left_out().join(", ")
+            ));
+        }
+        let m = pacoh_learn::grbal::train::meta_train(shape, g, &segs, &mut rng, |_, l| {
             last = l;
             progress.tick();
         })?;

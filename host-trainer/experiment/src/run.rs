@@ -143,7 +143,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if let Some(old) = &a.extend {
         if !rows.is_empty() {
             bail!(
-                "{} holds episodes already: --extend starts a new folder",
+                "{} holds episodes already: --extend starts a new folder (rerun without --extend to resume it)",
                 a.out.display()
             );
         }

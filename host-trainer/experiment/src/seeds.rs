@@ -126,6 +126,7 @@ mod tests {
     #[test]
     fn per_task_and_per_reset_seeds_never_collide() {
         let (mut agents, mut resets, mut names) = (HashSet::new(), HashSet::new(), HashSet::new());
+        let mut grbal = HashSet::new();
         for s in 0..200 {
             let seeds = Seeds::new(s);
             for t in 0..MAX_TASKS {
@@ -136,6 +137,9 @@ mod tests {
             }
             assert!(names.insert(seeds.train_tasks()));
             assert_ne!(seeds.train_tasks(), seeds.test_tasks(None));
+            assert!(grbal.insert(seeds.grbal_meta_train()));
+            // GrBAL's meta-training draws apart from PACOH-NN's of the same seed
+            assert_ne!(seeds.grbal_meta_train(), seeds.meta_train());
         }
         // The car's reset mixing is a bijection: different episodes, different resets.
         let mixed: HashSet<u64> = (0..10_000).map(|e| Seeds::reset(e, true)).collect();

@@ -75,7 +75,15 @@ pub fn grbal_train(a: &GrbalTrainArgs) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let t0 = Instant::now();
     let mut last = f64::NAN;
-    let m = train::meta_train(&shape, g, &data, &norm, &mut rng, |i, loss| {
+    let segs = train::Segments::new(&data, &norm, g.segment_len())?;
+    if !segs.left_out().is_empty() {
+        eprintln!(
+            "warning: tasks without an episode of {} transitions (grbal.past + grbal.future) are left out: {}",
+            g.segment_len(),
+            segs.left_out().join(", ")
+        );
+    }
+    let m = train::meta_train(&shape, g, &segs, &mut rng, |i, loss| {
         last = loss;
         tick(&pb, i, g.iterations, || format!("outer loss {loss:.4}"));
     })?;

@@ -102,7 +102,10 @@ impl GrbalConfig {
 /// segment of the requested length lies inside one episode.
 #[derive(Clone, Debug)]
 pub struct Segments {
+    norm: NormStats,
     tasks: Vec<NormTask>,
+    /// Labels of the tasks without a segment (no episode long enough).
+    left_out: Vec<String>,
     /// Per task, the columns where a segment may start (tasks without one are left out).
     starts: Vec<Vec<usize>>,
     len: usize,
@@ -115,6 +118,7 @@ impl Segments {
     pub fn new(data: &Dataset, norm: &NormStats, len: usize) -> Result<Self> {
         let mut tasks = Vec::new();
         let mut starts = Vec::new();
+        let mut left_out = Vec::new();
         let mut longest = 0usize;
         for (i, t) in data.tasks.iter().enumerate() {
             let n = data.task_len(i);
@@ -134,7 +138,9 @@ impl Segments {
                     run_start = j;
                 }
             }
-            if !s.is_empty() {
+            if s.is_empty() {
+                left_out.push(t.label.clone());
+            } else {
                 tasks.push(normalize_task(norm, t));
                 starts.push(s);
             }
@@ -144,7 +150,18 @@ impl Segments {
                 "a GrBAL segment of {len} transitions (grbal.past + grbal.future) is longer than every episode of the meta-training data (the longest has {longest})"
             );
         }
-        Ok(Self { tasks, starts, len })
+        Ok(Self {
+            norm: norm.clone(),
+            tasks,
+            left_out,
+            starts,
+            len,
+        })
+    }
+
+    /// The tasks left out because none of their episodes holds a segment (a caller says so).
+    pub fn left_out(&self) -> &[String] {
+        &self.left_out
     }
 
     /// Number of tasks with at least one segment.
@@ -304,25 +321,30 @@ fn descent_direction(grad: &mut [f32], params: &[f32], clip: f64, wd: f32) {
     }
 }
 
-/// Meta-trains GrBAL on `data` (transition tasks) in the units of `norm`: `cfg.iterations` meta-steps,
-/// `on_step(step, outer loss)` after each.
+/// Meta-trains GrBAL on the segments `segs` (of `cfg.segment_len()` transitions, [`Segments::new`]):
+/// `cfg.iterations` meta-steps, `on_step(step, outer loss)` after each.
 pub fn meta_train<R: Rng>(
     shape: &MlpShape,
     cfg: &GrbalConfig,
-    data: &Dataset,
-    norm: &NormStats,
+    segs: &Segments,
     rng: &mut R,
     mut on_step: impl FnMut(usize, f64),
 ) -> Result<GrbalModel> {
-    let segs = Segments::new(data, norm, cfg.segment_len())?;
+    if segs.len != cfg.segment_len() {
+        bail!(
+            "segments of {} transitions for grbal.past + grbal.future = {}",
+            segs.len,
+            cfg.segment_len()
+        );
+    }
     let mut trainer = MetaTrainer::new(shape, cfg, rng)?;
     for it in 0..cfg.iterations {
-        let loss = trainer.step(&segs, rng);
+        let loss = trainer.step(segs, rng);
         on_step(it, loss);
     }
     Ok(GrbalModel {
         shape: shape.clone(),
-        norm: norm.clone(),
+        norm: segs.norm.clone(),
         params: trainer.params,
         inner_lr: cfg.inner_lr as f32,
         window: cfg.past,
@@ -456,6 +478,16 @@ mod tests {
         let want: Vec<usize> = (0..3).flat_map(|e| e * 10..=e * 10 + 6).collect();
         assert_eq!(segs.starts[0], want);
         assert_eq!(segs.n_tasks(), 2);
+        // a task whose episodes are all too short is left out, by name
+        let mut mixed = data.clone();
+        mixed.tasks[1].x.truncate(3 * 2);
+        mixed.tasks[1].y.truncate(3);
+        mixed.tasks[1].episodes.as_mut().unwrap().truncate(3);
+        let segs = Segments::new(&mixed, &norm, 4).unwrap();
+        assert_eq!(
+            (segs.n_tasks(), segs.left_out()),
+            (1, &["c1".to_string()][..])
+        );
         let err = Segments::new(&data, &norm, 11).unwrap_err().to_string();
         assert!(
             err.contains("11 transitions") && err.contains("longest has 10"),
@@ -483,11 +515,12 @@ mod tests {
             ..GrbalConfig::default()
         };
         let mut losses = Vec::new();
+        let segs = Segments::new(&data, &norm, 16).unwrap();
+        assert!(segs.left_out().is_empty());
         let m = meta_train(
             &s,
             &cfg,
-            &data,
-            &norm,
+            &segs,
             &mut ChaCha8Rng::seed_from_u64(1),
             |_, l| losses.push(l),
         )
@@ -497,7 +530,6 @@ mod tests {
         assert!(late < 0.5 * early, "outer loss {early} → {late}");
         assert_eq!(m.window, 8);
         // what GrBAL is for: after meta-training, the inner step on M lowers the loss on the next K
-        let segs = Segments::new(&data, &norm, 16).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let (mut before, mut after) = (0.0, 0.0);
         let mut w = SegmentWork::default();
@@ -521,8 +553,7 @@ mod tests {
                 meta_train(
                     &s,
                     &cfg,
-                    &data,
-                    &norm,
+                    &segs,
                     &mut ChaCha8Rng::seed_from_u64(1),
                     |_, _| {},
                 )

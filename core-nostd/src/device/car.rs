@@ -1,0 +1,46 @@
+//! The car's dimensions, below every part of the device layer that plans for it ([`crate::device::presets`],
+//! [`crate::device::grbal`]), and the one planning step they share.
+
+use crate::model::ensemble::Ensemble;
+
+/// Car state dimension.
+pub const CAR_STATE_DIM: usize = 6;
+/// Car action dimension.
+pub const CAR_ACTION_DIM: usize = 2;
+/// Inputs of the car ensemble: the state, then the action.
+pub const CAR_INPUT_DIM: usize = CAR_STATE_DIM + CAR_ACTION_DIM;
+/// Hidden layers of every car network (the ensemble's particles and the actor).
+pub const CAR_DEPTH: usize = 2;
+/// Particles of the car ensemble (K = 3 priors × L = 3 posterior particles each).
+pub const CAR_PARTICLES: usize = 9;
+/// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
+pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
+
+/// One control step of a fresh planner configured by `cfg` (seed 1, [`CAR_PLAN_DIM`] planned dimensions)
+/// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward: the
+/// action and the number of ensemble forwards ([`crate::device::presets::car_plan_step`] and GrBAL's timed step).
+pub(crate) fn plan_once<const H: usize, const P: usize>(
+    cfg: crate::control::icem::IcemConfig,
+    ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
+    state: &[f32; CAR_STATE_DIM],
+    mode: crate::control::planning::Exploration,
+    storage: &mut [f32],
+) -> Option<([f32; CAR_ACTION_DIM], u32)> {
+    use crate::control::planning::{EnsembleModel, ModelObjective};
+    let low = [-1.0f32; CAR_PLAN_DIM];
+    let high = [1.0f32; CAR_PLAN_DIM];
+    let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
+    let mut model = EnsembleModel::new(ensemble);
+    let mut action = [0.0f32; CAR_ACTION_DIM];
+    {
+        let mut obj = ModelObjective::new(
+            &mut model,
+            state,
+            CAR_ACTION_DIM,
+            crate::control::reward::Task::car_parking(),
+            mode,
+        )?;
+        icem.plan(&mut obj, &mut action).ok()?;
+    }
+    Some((action, model.forwards))
+}
