@@ -4,7 +4,7 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::model::mlp::weight_index;
-use pacoh_core::{Arch, ImageContents};
+use pacoh_core::{Arch, ImageContents, Target};
 
 use crate::bayes::bnn::Posterior;
 use crate::numerics::net::MlpShape;
@@ -44,18 +44,25 @@ fn image_sizes(s: &MlpShape, what: &str) -> Result<(u16, u16, u16, u8)> {
 /// The image architecture of a posterior; refused when the image format cannot describe it (hidden layers
 /// of different widths, sizes beyond the format's limits).
 pub fn arch_of(p: &Posterior) -> Result<Arch> {
-    let (input_dim, output_dim, width, depth) = image_sizes(&p.shape, "model")?;
+    let particles = small(p.particles.len(), "particle count")?;
+    network_arch(&p.shape, particles, p.target, "model")
+}
+
+/// The image architecture of `particles` networks of `shape` predicting `target`, checked against the
+/// format's limits (`what` names the networks in the error).
+fn network_arch(shape: &MlpShape, particles: u16, target: Target, what: &str) -> Result<Arch> {
+    let (input_dim, output_dim, width, depth) = image_sizes(shape, what)?;
     let arch = Arch {
         input_dim,
         output_dim,
         width,
         depth,
-        activation: p.shape.activation,
-        particles: small(p.particles.len(), "particle count")?,
-        target: p.target,
+        activation: shape.activation,
+        particles,
+        target,
     };
     arch.validate()
-        .map_err(|e| anyhow::anyhow!("the image format cannot hold this model: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("the image format cannot hold this {what}: {e}"))?;
     Ok(arch)
 }
 
@@ -71,18 +78,7 @@ pub fn grbal_image(m: &crate::grbal::GrbalModel) -> Result<Vec<u8>> {
             m.shape.n_params()
         );
     }
-    let (input_dim, output_dim, width, depth) = image_sizes(&m.shape, "GrBAL")?;
-    let arch = Arch {
-        input_dim,
-        output_dim,
-        width,
-        depth,
-        activation: m.shape.activation,
-        particles: 1,
-        target: pacoh_core::Target::Delta,
-    };
-    arch.validate()
-        .map_err(|e| anyhow::anyhow!("the image format cannot hold this network: {e}"))?;
+    let arch = network_arch(&m.shape, 1, Target::Delta, "GrBAL network")?;
     let window = u32::try_from(m.window)
         .map_err(|_| anyhow::anyhow!("the GrBAL window {} does not fit the image", m.window))?;
     let mut weights = Vec::with_capacity(m.params.len());
