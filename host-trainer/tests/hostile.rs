@@ -77,6 +77,20 @@ fn workdir(dir: &Path) -> Workdir {
     std::fs::write(&exp_toml, EXPERIMENT).unwrap();
     let img = dir.join("car.img");
     ok(&pacoh(&["build-image", "--random", "--out", s(&img)]));
+    let grbal_toml = dir.join("grbal.toml");
+    std::fs::write(&grbal_toml, GRBAL).unwrap();
+    let grbal = dir.join("grbal.pacoh");
+    ok(&pacoh(&[
+        "grbal-train",
+        "--data",
+        s(&logs),
+        "--out",
+        s(&grbal),
+        "--config",
+        s(&grbal_toml),
+        "--iterations",
+        "2",
+    ]));
     Workdir {
         dir: dir.to_path_buf(),
         files: vec![
@@ -92,6 +106,8 @@ fn workdir(dir: &Path) -> Workdir {
             ("cartoml", car_toml),
             ("img", img),
             ("exptoml", exp_toml),
+            ("grbaltoml", grbal_toml),
+            ("grbal", grbal),
         ],
     }
 }
@@ -114,7 +130,35 @@ iterations = 5
 iterations = 5
 ";
 
+/// A tiny GrBAL configuration: the car's 2×32 network, segments of 4 + 4 transitions.
+const GRBAL: &str = "
+[model]
+hidden = [32, 32]
+[grbal]
+past = 4
+future = 4
+segments = 2
+";
+
 const TEMPLATES: &[Template] = &[
+    Template {
+        args: &[
+            "grbal-train",
+            "--data",
+            "{carlog}",
+            "--out",
+            "[o9.pacoh]",
+            "--config",
+            "{grbaltoml}",
+            "--iterations",
+            "3",
+        ],
+        valid: true,
+    },
+    Template {
+        args: &["build-image", "--model", "{grbal}", "--out", "[o10.img]"],
+        valid: true,
+    },
     Template {
         args: &[
             "meta-train",

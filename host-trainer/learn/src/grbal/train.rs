@@ -26,6 +26,10 @@ use crate::numerics::optim::{Adam, AdamConfig};
 use crate::util::check::{at_least_one, positive, steps};
 use pacoh_core::NormStats;
 
+/// Most segments per meta-step: each holds four parameter-sized buffers, so that a step of the largest
+/// networks stays within a few GiB (the references use 10 and 16).
+pub const MAX_SEGMENTS: usize = 4096;
+
 /// GrBAL's settings (the `[grbal]` section); the defaults are the PACOH-RL re-implementation's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -75,7 +79,12 @@ impl GrbalConfig {
     pub fn check(&self) -> Result<()> {
         at_least_one(self.past, "grbal.past")?;
         at_least_one(self.future, "grbal.future")?;
-        at_least_one(self.segments, "grbal.segments")?;
+        if self.segments == 0 || self.segments > MAX_SEGMENTS {
+            bail!(
+                "grbal.segments must be between 1 and {MAX_SEGMENTS}, got {}",
+                self.segments
+            );
+        }
         positive(self.inner_lr, "grbal.inner_lr")?;
         positive(self.lr, "grbal.lr")?;
         positive(self.clip, "grbal.clip")?;
