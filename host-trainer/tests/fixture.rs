@@ -1,7 +1,7 @@
 //! The numbers the product computes, pinned: small `pacoh experiment` runs of every environment, agent and
 //! place an episode runs (host planner, `--planner device`, `--via-firmware`, the SAC agents), and the
 //! `meta-train` / `adapt` / `train-policy` / `build-image` outputs on fixed seeds, compared with the fixture
-//! recorded before the workspace was reshaped (`tests/fixtures/numbers/`).
+//! recorded before the workspace was reshaped (`tests/fixtures/numbers/`; the GrBAL cases when GrBAL came).
 //!
 //! Episodes are compared on `agent,env,seed,task,episode,return,steps` (the wall times vary); the files of
 //! the learning commands by their CRC-64 and length. Set `PACOH_BLESS=1` to rewrite the fixture (only when a
@@ -49,7 +49,10 @@ fn numbers(episodes: &Path) -> String {
         .collect()
 }
 
+/// Small SAC runs, and GrBAL with re-fits after its episodes (recorded when GrBAL came, 2026-12-18).
 const SAC: &str = "
+[grbal]
+refit_iterations = 20
 [sac]
 actor_hidden = [32, 32]
 critic_hidden = [32, 32]
@@ -103,6 +106,22 @@ fn car_via_firmware() {
         "car",
         "pacoh-rl,hucrl,pets-sac,oracle",
         &["--via-firmware"],
+    );
+}
+
+#[test]
+fn grbal_on_the_host_and_on_the_cars_planner() {
+    experiment(
+        "grbal-pendulum",
+        "pendulum",
+        "grbal",
+        &["--grbal-iterations", "50"],
+    );
+    experiment(
+        "grbal-car-device",
+        "car",
+        "grbal",
+        &["--grbal-iterations", "50", "--planner", "device"],
     );
 }
 

@@ -186,10 +186,16 @@ impl Segments {
     }
 }
 
-/// Columns `from..from + n` of a normalised task into `(x, y)`.
+/// Columns `from..from + n` of a normalised task into `(x, y)` (their buffers reused from step to step).
 fn columns(t: &NormTask, from: usize, n: usize, x: &mut DMatrix<f32>, y: &mut DMatrix<f32>) {
-    *x = t.x.columns(from, n).into_owned();
-    *y = t.y.columns(from, n).into_owned();
+    for (dst, src) in [(x, &t.x), (y, &t.y)] {
+        let rows = src.nrows();
+        if dst.shape() != (rows, n) {
+            *dst = DMatrix::zeros(rows, n);
+        }
+        dst.as_mut_slice()
+            .copy_from_slice(&src.as_slice()[from * rows..(from + n) * rows]);
+    }
 }
 
 /// The buffers of one segment's part of a meta-step.
