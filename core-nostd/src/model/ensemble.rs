@@ -192,7 +192,9 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         out.aleatoric_std = self.aleatoric.map(|sig| {
             let mut a = [0.0f32; OUT];
             for particle in sig.chunks(OUT) {
-                for (acc, s) in a.iter_mut().zip(particle.iter()) {
+                let mut p = [0.0f32; OUT];
+                particle.copy_into(&mut p);
+                for (acc, s) in a.iter_mut().zip(p) {
                     *acc += s * s;
                 }
             }

@@ -164,9 +164,7 @@ pub(crate) fn dense<const IN: usize, const OUT: usize>(
     x: &[f32; IN],
     y: &mut [f32; OUT],
 ) {
-    for (yo, b) in y.iter_mut().zip(layer.bias.iter()) {
-        *yo = b;
-    }
+    layer.bias.copy_into(y);
     let (panels, tail) = y.as_chunks_mut::<PANEL>();
     let mut blocks = layer.weights.chunks(IN * PANEL);
     for (acc, block) in panels.iter_mut().zip(&mut blocks) {

@@ -69,6 +69,25 @@ impl<'a> F32Slice<'a> {
         Chunks { rest: *self, n }
     }
 
+    /// Copies the first `min(self.len(), N)` values into `out`, with one match on the storage (the
+    /// per-element branching of [`F32Slice::iter`] costs a few instructions per value on the Cortex-M4F, and a
+    /// fixed-size target lets the loop's length be known at compile time).
+    #[inline(always)]
+    pub fn copy_into<const N: usize>(&self, out: &mut [f32; N]) {
+        match self {
+            F32Slice::Aligned(f) => {
+                for (o, &v) in out.iter_mut().zip(*f) {
+                    *o = v;
+                }
+            }
+            F32Slice::Bytes(b) => {
+                for (o, c) in out.iter_mut().zip(b.as_chunks::<4>().0) {
+                    *o = f32::from_le_bytes(*c);
+                }
+            }
+        }
+    }
+
     /// Iterates over the values in order.
     pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
         let (aligned, bytes): (&'a [f32], &'a [u8]) = match *self {
