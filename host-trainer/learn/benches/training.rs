@@ -272,9 +272,10 @@ fn bench_grbal(c: &mut Criterion) {
     };
     let (x, y) = (&data.tasks[0].x[..32 * 8], &data.tasks[0].y[..32 * 6]);
     let mut work = Adaptation::default();
+    let mut adapted = vec![0.0f32; model.params.len()];
     g.throughput(Throughput::Elements(step_flops(&s, 32, 1)));
     g.bench_function("car-2x32-window-32", |b| {
-        b.iter(|| model.adapt(x, y, &mut work))
+        b.iter(|| model.adapt(x, y, &mut work, &mut adapted))
     });
     g.finish();
 }

@@ -57,6 +57,8 @@ struct GrbalAgent<'a> {
     /// The meta-learned initial network (refined after episodes when `refit_iterations > 0`).
     model: GrbalModel,
     work: Adaptation,
+    /// The adapted network as the planner's one-particle posterior, θ' written into it in place every step.
+    post: pacoh_learn::bayes::bnn::Posterior,
     /// The current episode's transitions: inputs (state, action) and state changes, row by row.
     inputs: Vec<f32>,
     deltas: Vec<f32>,
@@ -75,6 +77,7 @@ impl<'a> GrbalAgent<'a> {
             .context("the grbal agent needs its meta-learned network")?
             .clone();
         let plant = ctx.plant;
+        let post = model.posterior(&model.params);
         Ok(Self {
             p: ctx.params,
             task: ctx.task,
@@ -83,6 +86,7 @@ impl<'a> GrbalAgent<'a> {
             reward: plant.reward_task(),
             model,
             work: Adaptation::default(),
+            post,
             inputs: Vec::new(),
             deltas: Vec::new(),
             last: None,
@@ -143,12 +147,19 @@ impl Agent for GrbalAgent<'_> {
             self.deltas.extend(obs.iter().zip(&o).map(|(n, p)| n - p));
         }
         let (inputs, deltas) = last_window(&self.inputs, &self.deltas, self.model.window, self.ds);
-        self.model.adapt(inputs, deltas, &mut self.work);
-        let post = self.model.posterior(&self.work.params);
+        let n = self.model.params.len();
+        let adapted = &mut self.post.particles[0][..n];
+        self.model.adapt(inputs, deltas, &mut self.work, adapted);
         let icem = self.icem.as_mut().context("an episode has not begun")?;
         let seed = self.noise.next_u64();
-        let mut obj =
-            PosteriorObjective::new(&post, obs, self.da, self.reward, Exploration::Greedy, seed);
+        let mut obj = PosteriorObjective::new(
+            &self.post,
+            obs,
+            self.da,
+            self.reward,
+            Exploration::Greedy,
+            seed,
+        );
         icem.plan(&mut obj, act)?;
         self.last = Some((obs.to_vec(), act.to_vec()));
         Ok(())
@@ -242,7 +253,8 @@ mod tests {
                     assert_eq!(*first, ((t - m) * 10) as f32);
                 }
                 // θ' is θ only while the window is empty
-                assert_eq!(agent.work.params == model.params, deltas.is_empty());
+                let adapted = &agent.post.particles[0][..model.params.len()];
+                assert_eq!(adapted == &model.params[..], deltas.is_empty());
             }
         }
         assert_eq!(sizes, [0, 1, 2, 3, 3, 3, 0, 1, 2, 3, 3, 3]);

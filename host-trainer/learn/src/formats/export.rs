@@ -570,8 +570,9 @@ mod tests {
                 .flat_map(|t| t.next_obs.iter().zip(t.obs.iter()).map(|(n, o)| n - o))
                 .collect();
             let mut work = crate::grbal::Adaptation::default();
-            m.adapt(&inputs, &deltas, &mut work);
-            for (a, h) in work.params.iter().zip(&host) {
+            let mut adapted = vec![0.0f32; params.len()];
+            m.adapt(&inputs, &deltas, &mut work, &mut adapted);
+            for (a, h) in adapted.iter().zip(&host) {
                 assert!((a - h).abs() <= 1e-6 * h.abs().max(1e-2), "{a} vs {h}");
             }
             let moved = params.iter().zip(&host).filter(|(a, b)| a != b).count();

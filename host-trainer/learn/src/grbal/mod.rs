@@ -36,19 +36,24 @@ pub struct GrbalModel {
     pub window: usize,
 }
 
-/// The buffers of the run-time adaptation step, and its result.
+/// The buffers of the run-time adaptation step, kept from step to step.
 #[derive(Clone, Debug, Default)]
 pub struct Adaptation {
     curv: crate::numerics::curvature::MseCurvature,
     grad: Vec<f32>,
-    /// The adapted weights θ' of the last [`GrbalModel::adapt`] (training layout).
-    pub params: Vec<f32>,
 }
 
 impl GrbalModel {
     /// One inner step on the transitions `inputs` (`n × (state + action)` row-major, data units) with state
-    /// changes `deltas` (`n × state`): `work.params = θ − α∇L(θ; window)`. With no transition, `θ' = θ`.
-    pub fn adapt(&self, inputs: &[f32], deltas: &[f32], work: &mut Adaptation) {
+    /// changes `deltas` (`n × state`): `adapted = θ − α∇L(θ; window)` (training layout, `θ`'s length). With
+    /// no transition, `θ' = θ`.
+    pub fn adapt(
+        &self,
+        inputs: &[f32],
+        deltas: &[f32],
+        work: &mut Adaptation,
+        adapted: &mut [f32],
+    ) {
         let (di, d_o) = (self.shape.input_dim, self.shape.output_dim);
         let n = inputs.len() / di.max(1);
         assert_eq!(
@@ -56,8 +61,7 @@ impl GrbalModel {
             n * d_o,
             "GrbalModel::adapt: deltas for every input"
         );
-        work.params.clear();
-        work.params.extend_from_slice(&self.params);
+        adapted.copy_from_slice(&self.params);
         if n == 0 {
             return;
         }
@@ -68,13 +72,15 @@ impl GrbalModel {
         work.grad.resize(self.params.len(), 0.0);
         work.curv
             .gradient(&self.shape, &self.params, &x, &y, &mut work.grad);
-        for (p, &g) in work.params.iter_mut().zip(&work.grad) {
+        for (p, &g) in adapted.iter_mut().zip(&work.grad) {
             *p -= self.inner_lr * g;
         }
     }
 
     /// The network `params` (θ or an adapted θ') as a one-particle posterior: what the planners take. Its
     /// spread is zero and its likelihood std is 1 in normalised units (unused when planning on the mean).
+    /// The network's weights are the first `shape.n_params()` values of its only particle, where
+    /// [`GrbalModel::adapt`] can write θ' in place.
     pub fn posterior(&self, params: &[f32]) -> crate::bayes::bnn::Posterior {
         let mut particle = params.to_vec();
         particle.resize(params.len() + self.shape.output_dim, 0.0);
