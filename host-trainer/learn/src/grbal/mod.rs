@@ -41,6 +41,9 @@ pub struct GrbalModel {
 pub struct Adaptation {
     curv: crate::numerics::curvature::MseCurvature,
     grad: Vec<f32>,
+    /// The window in normalised units, one column per transition.
+    x: nalgebra::DMatrix<f32>,
+    y: nalgebra::DMatrix<f32>,
 }
 
 impl GrbalModel {
@@ -65,13 +68,22 @@ impl GrbalModel {
         if n == 0 {
             return;
         }
-        let x = crate::data::normalize_inputs(&self.norm, inputs);
-        let y = nalgebra::DMatrix::from_fn(d_o, n, |r, c| {
-            (deltas[c * d_o + r] - self.norm.output_mean[r]) / self.norm.output_std[r]
-        });
+        let norm = &self.norm;
+        let fill = |m: &mut nalgebra::DMatrix<f32>, rows: &[f32], mean: &[f32], std: &[f32]| {
+            let d = mean.len();
+            if m.shape() != (d, n) {
+                *m = nalgebra::DMatrix::zeros(d, n);
+            }
+            // row-major transitions are the column-major columns
+            for ((v, &r), k) in m.as_mut_slice().iter_mut().zip(rows).zip((0..d).cycle()) {
+                *v = (r - mean[k]) / std[k];
+            }
+        };
+        fill(&mut work.x, inputs, &norm.input_mean, &norm.input_std);
+        fill(&mut work.y, deltas, &norm.output_mean, &norm.output_std);
         work.grad.resize(self.params.len(), 0.0);
-        work.curv
-            .gradient(&self.shape, &self.params, &x, &y, &mut work.grad);
+        let Adaptation { curv, grad, x, y } = work;
+        curv.gradient(&self.shape, &self.params, x, y, grad);
         for (p, &g) in adapted.iter_mut().zip(&work.grad) {
             *p -= self.inner_lr * g;
         }
