@@ -59,6 +59,10 @@ pub enum Command {
     /// OUT/config.toml. With only --out: the built-in default (the car; PACOH-RL, H-UCRL and the oracle;
     /// 3 seeds × 2 test settings × 10 episodes; a few minutes on 2 cores).
     Experiment(pacoh_experiment::ExperimentArgs),
+    /// Grids of experiments (seeds × tasks × agents × environments × any configuration key) as manifests of
+    /// independent jobs: `plan` them, run them as Slurm job arrays (`slurm --submit`) or here (`local -j N`),
+    /// follow them (`status`), and `merge` them into the files `pacoh experiment` writes.
+    Sweep(pacoh_experiment::sweep::SweepArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
@@ -111,6 +115,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::TrainPolicy(a) => commands::policy::train_policy(&a),
         Command::GrbalTrain(a) => commands::grbal::grbal_train(&a),
         Command::Experiment(a) => pacoh_experiment::run(&a),
+        Command::Sweep(a) => pacoh_experiment::sweep::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),

@@ -321,9 +321,16 @@ impl ExperimentConfig {
         if let Some(p) = a.planner {
             e.planner = p;
         }
+        c.completed()
+    }
+
+    /// The configuration as it runs: PACOH-RL's β set to the environment's when absent, every value checked
+    /// (the last step of [`ExperimentConfig::resolve`], and of every cell of a sweep).
+    pub fn completed(mut self) -> Result<Self> {
+        let e = &mut self.experiment;
         e.beta = Some(e.beta.unwrap_or_else(|| default_beta(&e.env)));
-        c.check()?;
-        Ok(c)
+        self.check()?;
+        Ok(self)
     }
 
     /// Checks every value.

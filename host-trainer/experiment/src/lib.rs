@@ -35,7 +35,8 @@
 //! - [`seeds`]: every seed of an experiment, derived in one place;
 //! - [`transition`]: the transitions agents learn from; [`priors`]: the tasks and meta-learned priors;
 //! - [`results`]: `episodes.csv`, `summary.csv`, the curves; [`run`](mod@run): running and resuming;
-//! - [`progress`]: the terminal's progress bars; [`plants`]: true dynamics and policy returns on a plant.
+//! - [`progress`]: the terminal's progress bars; [`plants`]: true dynamics and policy returns on a plant;
+//! - [`sweep`]: grids of experiments as manifests of independent jobs, for Slurm job arrays or a local runner.
 
 pub mod agents;
 pub mod config;
@@ -45,6 +46,7 @@ pub mod progress;
 pub mod results;
 pub mod run;
 pub mod seeds;
+pub mod sweep;
 pub mod transition;
 pub mod venue;
 

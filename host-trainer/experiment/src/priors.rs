@@ -3,6 +3,7 @@
 //! priors or GrBAL's network learned from it; each is saved in the experiment folder with the fingerprint
 //! of what made it, and loaded on a rerun.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use pacoh_core::files::sibling;
@@ -121,7 +122,7 @@ pub struct SeedModels<'c> {
     cfg: &'c ExperimentConfig,
     seed: u64,
     shape: MlpShape,
-    out: std::path::PathBuf,
+    paths: ModelPaths,
     data: MetaData<'c>,
     /// PACOH-NN's priors, once made.
     pub priors: Option<Priors>,
@@ -129,19 +130,47 @@ pub struct SeedModels<'c> {
     pub grbal: Option<GrbalModel>,
 }
 
+/// Where the meta-learned models of one seed are kept.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ModelPaths {
+    /// PACOH-NN's priors.
+    pub priors: PathBuf,
+    /// GrBAL's network.
+    pub grbal: PathBuf,
+}
+
+impl ModelPaths {
+    /// The files of `seed` in the experiment folder `out` (`priors-seed{seed}.pacoh`, `grbal-seed{seed}.pacoh`).
+    pub fn in_folder(out: &Path, seed: u64) -> Self {
+        Self {
+            priors: out.join(format!("priors-seed{seed}.pacoh")),
+            grbal: out.join(format!("grbal-seed{seed}.pacoh")),
+        }
+    }
+
+    /// The file of the model `m` (`None` for [`MetaModel::Nothing`]).
+    pub fn of(&self, m: MetaModel) -> Option<&Path> {
+        match m {
+            MetaModel::Nothing => None,
+            MetaModel::PacohPriors => Some(&self.priors),
+            MetaModel::Grbal => Some(&self.grbal),
+        }
+    }
+}
+
 impl<'c> SeedModels<'c> {
     /// The models of `seed` for networks of `shape`, kept in the experiment folder `out`.
-    pub fn new(
-        cfg: &'c ExperimentConfig,
-        seed: u64,
-        shape: &MlpShape,
-        out: &std::path::Path,
-    ) -> Self {
+    pub fn new(cfg: &'c ExperimentConfig, seed: u64, shape: &MlpShape, out: &Path) -> Self {
+        Self::at(cfg, seed, shape, ModelPaths::in_folder(out, seed))
+    }
+
+    /// The models of `seed` for networks of `shape`, kept at `paths` (a sweep's shared model files).
+    pub fn at(cfg: &'c ExperimentConfig, seed: u64, shape: &MlpShape, paths: ModelPaths) -> Self {
         Self {
             cfg,
             seed,
             shape: shape.clone(),
-            out: out.to_path_buf(),
+            paths,
             data: MetaData::new(cfg, seed),
             priors: None,
             grbal: None,
@@ -157,22 +186,15 @@ impl<'c> SeedModels<'c> {
                 progress
                     .run
                     .set_message(format!("seed {seed}: meta-training"));
-                let path = self.out.join(format!("priors-seed{seed}.pacoh"));
-                self.priors = Some(priors_for(cfg, seed, shape, &path, &mut self.data)?);
+                let path = &self.paths.priors;
+                self.priors = Some(priors_for(cfg, seed, shape, path, &mut self.data)?);
             }
             MetaModel::Grbal if self.grbal.is_none() => {
                 progress
                     .run
                     .set_message(format!("seed {seed}: GrBAL meta-training"));
-                let path = self.out.join(format!("grbal-seed{seed}.pacoh"));
-                self.grbal = Some(grbal_for(
-                    cfg,
-                    seed,
-                    shape,
-                    &path,
-                    &mut self.data,
-                    progress,
-                )?);
+                let path = &self.paths.grbal;
+                self.grbal = Some(grbal_for(cfg, seed, shape, path, &mut self.data, progress)?);
             }
             MetaModel::PacohPriors | MetaModel::Grbal => {}
         }
@@ -183,15 +205,15 @@ impl<'c> SeedModels<'c> {
 /// What a meta-learned model file is made by, and how it travels to and from disk.
 struct Stored<T> {
     what: &'static str,
-    save: fn(&std::path::Path, &T) -> Result<()>,
-    load: fn(&std::path::Path) -> Result<T>,
+    save: fn(&Path, &T) -> Result<()>,
+    load: fn(&Path) -> Result<T>,
     shape: fn(&T) -> &MlpShape,
 }
 
 /// The model at `path` when it was made by this configuration and seed (`fingerprint`, stored beside it),
 /// otherwise `make`'s, saved there after its fingerprint.
 fn resume_or_make<T>(
-    path: &std::path::Path,
+    path: &Path,
     fingerprint: &str,
     shape: &MlpShape,
     stored: Stored<T>,
@@ -224,7 +246,7 @@ pub fn priors_for(
     cfg: &ExperimentConfig,
     seed: u64,
     shape: &MlpShape,
-    path: &std::path::Path,
+    path: &Path,
     data: &mut MetaData<'_>,
 ) -> Result<Priors> {
     let names = train_tasks(&cfg.experiment, seed);
@@ -269,7 +291,7 @@ pub fn grbal_for(
     cfg: &ExperimentConfig,
     seed: u64,
     shape: &MlpShape,
-    path: &std::path::Path,
+    path: &Path,
     data: &mut MetaData<'_>,
     progress: &Progress,
 ) -> Result<GrbalModel> {
@@ -316,6 +338,18 @@ pub fn grbal_for(
         ));
         Ok(m)
     })
+}
+
+/// The fingerprint of the model `m` of `seed` under `cfg` (`None` for [`MetaModel::Nothing`]): two
+/// configurations whose fingerprints agree make the same model, so a sweep meta-trains it once.
+pub fn model_fingerprint(cfg: &ExperimentConfig, seed: u64, m: MetaModel) -> Option<String> {
+    let names = train_tasks(&cfg.experiment, seed);
+    let learner = match m {
+        MetaModel::Nothing => return None,
+        MetaModel::PacohPriors => Learner::Pacoh(&cfg.meta_train),
+        MetaModel::Grbal => Learner::Grbal(&cfg.grbal),
+    };
+    Some(fingerprint(cfg, seed, &names, learner))
 }
 
 /// The meta-learner whose settings a fingerprint covers.

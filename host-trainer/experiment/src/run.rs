@@ -17,8 +17,10 @@ use pacoh_core::files::write_atomically;
 use pacoh_learn::bayes::pacoh::Priors;
 use pacoh_learn::grbal::GrbalModel;
 
-/// One agent on one test task for every episode; `on_episode` sees each row as it is made.
-fn run_block(
+/// One agent on one test task for every episode (the seed's meta-learned models in `meta`); `on_episode`
+/// sees each row as it is made. The smallest unit of an experiment that can run on its own: each episode
+/// depends on the re-fits after the ones before it.
+pub fn run_block(
     cfg: &ExperimentConfig,
     kind: AgentKind,
     (seeds, task_index, task): (Seeds, usize, &str),

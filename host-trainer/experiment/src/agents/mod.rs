@@ -38,7 +38,8 @@ mod pets_ds;
 mod pets_sac;
 
 /// What an agent meta-learns from the meta-training tasks before it meets a test task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum MetaModel {
     /// Nothing: it learns on the test task alone.
     Nothing,

@@ -1,0 +1,195 @@
+//! `pacoh sweep merge` and `pacoh sweep status`.
+//!
+//! The merge writes, per cell, the folder a single `pacoh experiment` of that cell's configuration would
+//! have written (`cells/<id>/`: `config.toml`, `episodes.csv` with the rows in the experiment's order — seed,
+//! test task, agent, episode — `summary.csv`, `curves.csv`, `returns.svg`), and at the top of the sweep
+//! folder one `episodes.csv` and one `summary.csv` of every cell, the varied keys as their leading columns
+//! (none for a sweep of one cell, whose top-level files are then the cell's own). It refuses while jobs are
+//! not done, naming them, unless asked for a partial merge.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use pacoh_core::files::write_atomically;
+
+use super::plan::{Manifest, Work, value_cell};
+use super::state::{self, State};
+use crate::results::{Row, read_rows, rows_csv, write_summary};
+
+/// A list of job indices as ranges (`0-3,7`).
+pub fn ranges(v: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < v.len() {
+        let mut j = i;
+        while j + 1 < v.len() && v[j + 1] == v[j] + 1 {
+            j += 1;
+        }
+        out.push(if i == j {
+            v[i].to_string()
+        } else {
+            format!("{}-{}", v[i], v[j])
+        });
+        i = j + 1;
+    }
+    out.join(",")
+}
+
+/// `pacoh sweep status`: every job's state, counted, and each job that is not done on its own line.
+pub fn status(dir: &Path) -> Result<()> {
+    let m = Manifest::load(dir)?;
+    let states = state::states(dir, &m);
+    let count = |n: &str| states.iter().filter(|s| s.name() == n).count();
+    println!(
+        "{}: {} jobs ({} cells × {} seeds): {} done, {} running, {} failed, {} missing",
+        dir.display(),
+        m.jobs.len(),
+        m.cells.len(),
+        m.seeds.len(),
+        count("done"),
+        count("running"),
+        count("failed"),
+        count("missing")
+    );
+    for (j, s) in m.jobs.iter().zip(&states) {
+        let why = match s {
+            State::Done(_) | State::Missing => String::new(),
+            State::Running(r) => format!(": process {} on {}", r.pid, r.host),
+            State::Failed(e) => format!(": {e}"),
+        };
+        if !matches!(s, State::Done(_)) {
+            println!("{:>7} {:<8} {}{why}", j.index, s.name(), m.describe(j));
+        }
+    }
+    let done: Vec<f64> = states
+        .iter()
+        .filter_map(|s| match s {
+            State::Done(d) => Some(d.seconds),
+            _ => None,
+        })
+        .collect();
+    if !done.is_empty() {
+        println!(
+            "wall time of the done jobs: {:.1} s in all, {:.1} s per job",
+            done.iter().sum::<f64>(),
+            done.iter().sum::<f64>() / done.len() as f64
+        );
+    }
+    Ok(())
+}
+
+/// `pacoh sweep merge`: the merged results of the done jobs; with `partial` false, only when every job is done.
+pub fn merge(dir: &Path, partial: bool) -> Result<()> {
+    let m = Manifest::load(dir)?;
+    let states = state::states(dir, &m);
+    let not_done: Vec<usize> = m
+        .jobs
+        .iter()
+        .zip(&states)
+        .filter(|(_, s)| !matches!(s, State::Done(_)))
+        .map(|(j, _)| j.index)
+        .collect();
+    if !not_done.is_empty() && !partial {
+        bail!(
+            "cannot merge {}: {} of {} jobs are not done (jobs {}); `pacoh sweep status {}` says why, --partial merges the done ones",
+            dir.display(),
+            not_done.len(),
+            m.jobs.len(),
+            ranges(&not_done),
+            dir.display()
+        );
+    }
+    let mut all_episodes = String::new();
+    let mut all_summary = String::new();
+    let prefix_header: String = m.varied.iter().map(|k| format!("{k},")).collect();
+    for (ci, cell) in m.cells.iter().enumerate() {
+        let cfg = &cell.config;
+        let e = &cfg.experiment;
+        // the experiment's order: seed, test task, agent (the manifest's order within a cell)
+        let mut rows: Vec<Row> = Vec::new();
+        for (j, s) in m.jobs.iter().zip(&states) {
+            if j.cell != ci || !matches!(s, State::Done(_)) {
+                continue;
+            }
+            if let Work::Episodes { .. } = j.work {
+                let path = state::output(dir, j);
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                rows.extend(read_rows(&text)?);
+            }
+        }
+        let out = dir.join("cells").join(&cell.id);
+        std::fs::create_dir_all(&out)
+            .with_context(|| format!("cannot create {}", out.display()))?;
+        write_atomically(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
+        let csv = rows_csv(&e.env, &rows);
+        write_atomically(&out.join("episodes.csv"), csv.as_bytes())?;
+        let label: Vec<String> = cell
+            .values
+            .iter()
+            .map(|(k, v)| format!("{k} = {}", value_cell(v)))
+            .collect();
+        println!(
+            "cell {} ({}): {} episodes",
+            cell.id,
+            label.join(", "),
+            rows.len()
+        );
+        if rows.is_empty() {
+            continue;
+        }
+        write_summary(cfg, &out, &rows)?;
+        let prefix: String = m
+            .varied
+            .iter()
+            .map(|k| {
+                format!(
+                    "{},",
+                    cell.values.get(k).map(value_cell).unwrap_or_default()
+                )
+            })
+            .collect();
+        let summary = std::fs::read_to_string(out.join("summary.csv"))?;
+        for (file, text) in [(&mut all_episodes, csv), (&mut all_summary, summary)] {
+            let mut lines = text.lines();
+            let header = lines.next().unwrap_or_default();
+            if file.is_empty() {
+                let cell_col = if m.varied.is_empty() { "" } else { "cell," };
+                file.push_str(&format!("{cell_col}{prefix_header}{header}\n"));
+            }
+            for l in lines {
+                let cell_col = if m.varied.is_empty() {
+                    String::new()
+                } else {
+                    format!("{},", cell.id)
+                };
+                file.push_str(&format!("{cell_col}{prefix}{l}\n"));
+            }
+        }
+    }
+    write_atomically(&dir.join("episodes.csv"), all_episodes.as_bytes())?;
+    write_atomically(&dir.join("summary.csv"), all_summary.as_bytes())?;
+    if let [only] = m.cells.as_slice() {
+        // one cell: its plots at the top too
+        for f in ["curves.csv", "returns.svg"] {
+            let from = dir.join("cells").join(&only.id).join(f);
+            if from.exists() {
+                std::fs::copy(&from, dir.join(f))?;
+            }
+        }
+    }
+    let how = if not_done.is_empty() {
+        "every job".to_string()
+    } else {
+        format!(
+            "{} of {} jobs (partial)",
+            m.jobs.len() - not_done.len(),
+            m.jobs.len()
+        )
+    };
+    eprintln!(
+        "merged {how} into {} (episodes.csv, summary.csv; per cell: cells/<id>/)",
+        dir.display()
+    );
+    Ok(())
+}
