@@ -295,7 +295,8 @@ fn a_sweep_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_output() {
     );
     assert!(out.contains("0 meta and 1 episodes jobs to run"), "{out}");
     cluster.drain();
-    let merged = std::fs::read_to_string(dir.join("episodes.csv")).expect(&cluster.log());
+    let merged = std::fs::read_to_string(dir.join("episodes.csv"))
+        .unwrap_or_else(|_| panic!("no merged episodes.csv\n{}", cluster.log()));
     // the same grid in one process
     let single = work.path().join("single");
     let cell_config = dir.join("cells/c000/config.toml");
