@@ -59,7 +59,8 @@ fn the_local_runner_equals_one_experiment_and_redoes_only_a_damaged_job() {
     let dir = plan(t.path(), TOY, "toy");
     let status = ok(&pacoh(&["sweep", "status", s(&dir)]));
     assert!(
-        status.contains("6 jobs (1 cells × 2 seeds): 0 done, 0 running, 0 failed, 6 missing"),
+        status.contains("6 jobs (1 cells × 2 seeds): 0 done, 0 running, 0 failed, 6 missing")
+            && status.contains("missing: jobs 0-5"),
         "{status}"
     );
     // an episodes job before its meta job refuses, naming it

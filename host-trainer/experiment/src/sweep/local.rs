@@ -59,6 +59,15 @@ impl Drop for Lock {
     }
 }
 
+/// Prints `line` above the bar (or plainly, when the bar is hidden: output to a file or a pipe).
+fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 /// What the workers share.
 struct Queue {
     /// Jobs not started yet.
@@ -149,10 +158,13 @@ pub fn local(dir: &Path, workers: usize) -> Result<()> {
                                 q.finished[i] = Some(false);
                                 q.failed.push(i);
                                 bar.inc(1);
-                                bar.println(format!(
-                                    "job {i} skipped: a job it needs failed ({})",
-                                    m.describe(&m.jobs[i])
-                                ));
+                                say(
+                                    &bar,
+                                    format!(
+                                        "job {i} skipped: a job it needs failed ({})",
+                                        m.describe(&m.jobs[i])
+                                    ),
+                                );
                                 wake.notify_all();
                                 continue;
                             }
@@ -180,13 +192,19 @@ pub fn local(dir: &Path, workers: usize) -> Result<()> {
                     q.finished[i] = Some(ok);
                     let what = m.describe(&m.jobs[i]);
                     if ok {
-                        bar.println(format!(
-                            "job {i} done in {:.1} s: {what}",
-                            t0.elapsed().as_secs_f64()
-                        ));
+                        say(
+                            &bar,
+                            format!(
+                                "job {i} done in {:.1} s: {what}",
+                                t0.elapsed().as_secs_f64()
+                            ),
+                        );
                     } else {
                         q.failed.push(i);
-                        bar.println(format!("job {i} failed: {what} (log: {})", log.display()));
+                        say(
+                            &bar,
+                            format!("job {i} failed: {what} (log: {})", log.display()),
+                        );
                     }
                     bar.inc(1);
                     wake.notify_all();

@@ -51,15 +51,20 @@ pub fn status(dir: &Path) -> Result<()> {
         count("failed"),
         count("missing")
     );
+    // running and failed jobs one per line (with the process, or why), the missing ones as ranges
     for (j, s) in m.jobs.iter().zip(&states) {
         let why = match s {
-            State::Done(_) | State::Missing => String::new(),
-            State::Running(r) => format!(": process {} on {}", r.pid, r.host),
-            State::Failed(e) => format!(": {e}"),
+            State::Done(_) | State::Missing => continue,
+            State::Running(r) => format!("process {} on {}", r.pid, r.host),
+            State::Failed(e) => e.clone(),
         };
-        if !matches!(s, State::Done(_)) {
-            println!("{:>7} {:<8} {}{why}", j.index, s.name(), m.describe(j));
-        }
+        println!("{:>7} {:<8} {}: {why}", j.index, s.name(), m.describe(j));
+    }
+    let missing: Vec<usize> = (0..m.jobs.len())
+        .filter(|&i| states[i] == State::Missing)
+        .collect();
+    if !missing.is_empty() {
+        println!("missing: jobs {}", ranges(&missing));
     }
     let done: Vec<f64> = states
         .iter()

@@ -54,7 +54,8 @@ pub struct Cell {
     /// Its name (`c000`, `c001`, …): its merged results go to `cells/<id>/`.
     pub id: String,
     /// The values of the varied keys in this cell, as the sweep file wrote them (every varied key of the
-    /// sweep, the base's value where this cell's grid does not vary it).
+    /// sweep: the base's value, or the default, where this cell's grid does not vary it; absent where the
+    /// key is an option left unset).
     pub values: BTreeMap<String, toml::Value>,
     /// The resolved configuration.
     pub config: ExperimentConfig,
@@ -270,9 +271,14 @@ impl Manifest {
                     .clone()
                     .try_into()
                     .with_context(|| format!("{what}: not an experiment configuration"))?;
+                // a key this cell's grid does not vary: the value the configuration resolves to
+                let resolved = toml::Table::try_from(&config).unwrap_or_default();
                 let values = varied
                     .iter()
-                    .filter_map(|k| get_dotted(&table, k).map(|v| (k.clone(), v.clone())))
+                    .filter_map(|k| {
+                        let v = get_dotted(&table, k).or_else(|| get_dotted(&resolved, k));
+                        v.map(|v| (k.clone(), v.clone()))
+                    })
                     .collect();
                 cells.push((id, values, config, what));
             }
