@@ -66,21 +66,70 @@ pub fn status(dir: &Path) -> Result<()> {
     if !missing.is_empty() {
         println!("missing: jobs {}", ranges(&missing));
     }
-    let done: Vec<f64> = states
-        .iter()
-        .filter_map(|s| match s {
-            State::Done(d) => Some(d.seconds),
-            _ => None,
-        })
-        .collect();
-    if !done.is_empty() {
-        println!(
-            "wall time of the done jobs: {:.1} s in all, {:.1} s per job",
-            done.iter().sum::<f64>(),
-            done.iter().sum::<f64>() / done.len() as f64
-        );
-    }
+    print_costs(&m, &states);
     Ok(())
+}
+
+/// A job's kind for the cost table: the meta-learned model, or the agent with its environment.
+fn kind(m: &Manifest, j: &super::plan::Job) -> String {
+    let env = &m.cells[j.cell].config.experiment.env;
+    match &j.work {
+        Work::Meta { model, .. } => format!("meta {} ({env})", model_name(*model)),
+        Work::Episodes { agent, .. } => format!("episodes {agent} ({env})"),
+    }
+}
+
+/// A meta-learned model's name in messages.
+pub fn model_name(m: crate::agents::MetaModel) -> &'static str {
+    match m {
+        crate::agents::MetaModel::PacohPriors => "PACOH-NN priors",
+        crate::agents::MetaModel::Grbal => "GrBAL network",
+        crate::agents::MetaModel::Nothing => "nothing",
+    }
+}
+
+/// The cost model of the sweep: per kind of job, the measured wall time of the done ones (the threads each
+/// ran with are the runner's: `RAYON_NUM_THREADS`) and the estimate for the rest at that rate.
+fn print_costs(m: &Manifest, states: &[State]) {
+    use std::collections::BTreeMap;
+    // kind → (done seconds, done count, not-done count)
+    let mut kinds: BTreeMap<String, (f64, usize, usize)> = BTreeMap::new();
+    for (j, s) in m.jobs.iter().zip(states) {
+        let e = kinds.entry(kind(m, j)).or_default();
+        match s {
+            State::Done(d) => {
+                e.0 += d.seconds;
+                e.1 += 1;
+            }
+            _ => e.2 += 1,
+        }
+    }
+    if kinds.values().all(|k| k.1 == 0) {
+        return;
+    }
+    println!("wall time per job (measured on the done ones), and the rest at that rate:");
+    let (mut done_s, mut left_s, mut unknown) = (0.0, 0.0, 0);
+    for (k, (secs, n, left)) in &kinds {
+        if *n == 0 {
+            println!("  {k:<40} {left:>6} to run, no measurement yet");
+            unknown += left;
+            continue;
+        }
+        let mean = secs / *n as f64;
+        done_s += secs;
+        left_s += mean * *left as f64;
+        println!("  {k:<40} {n:>6} done, {mean:>8.1} s per job, {left:>6} to run");
+    }
+    println!(
+        "  done: {:.2} h of job time; to run: about {:.2} h{}",
+        done_s / 3600.0,
+        left_s / 3600.0,
+        if unknown > 0 {
+            format!(" plus {unknown} jobs of kinds not measured yet")
+        } else {
+            String::new()
+        }
+    );
 }
 
 /// `pacoh sweep merge`: the merged results of the done jobs; with `partial` false, only when every job is done.

@@ -453,11 +453,7 @@ impl Manifest {
         let cell = &self.cells[j.cell].id;
         match &j.work {
             Work::Meta { model, seed, .. } => {
-                let m = match model {
-                    MetaModel::PacohPriors => "PACOH-NN priors",
-                    MetaModel::Grbal => "GrBAL network",
-                    MetaModel::Nothing => "nothing",
-                };
+                let m = super::merge::model_name(*model);
                 format!("meta {m}, seed {seed} (cell {cell})")
             }
             Work::Episodes {
