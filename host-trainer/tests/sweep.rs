@@ -228,6 +228,11 @@ fn bad_input_is_one_clear_line() {
     assert!(script.contains("#SBATCH --array=2-5%3"), "{script}");
     assert!(script.contains("#SBATCH --partition=short"), "{script}");
     assert!(dir.join("slurm/meta.sbatch").exists() && dir.join("slurm/merge.sbatch").exists());
+    // a second local runner while one holds the folder (this test process stands in for it)
+    std::fs::write(dir.join("local.lock"), format!("{}\n", std::process::id())).unwrap();
+    let err = one_error_line(&pacoh(&["sweep", "local", s(&dir)]));
+    assert!(err.contains("another `pacoh sweep local`"), "{err}");
+    std::fs::remove_file(dir.join("local.lock")).unwrap();
     // a manifest edited by hand
     let m = dir.join("manifest.toml");
     let text = std::fs::read_to_string(&m).unwrap();
