@@ -202,7 +202,12 @@ pub fn write_atomically_with(
             format!("{} is not a file path", path.display()),
         )
     })?;
-    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
+    // One temporary name per process: two processes writing one file never share (and tear) a temporary.
+    let tmp = path.with_file_name(format!(
+        ".{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
     let context = |what: &str, p: &Path, e: io::Error| {
         io::Error::new(e.kind(), format!("cannot {what} {}: {e}", p.display()))
     };

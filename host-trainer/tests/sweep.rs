@@ -119,6 +119,17 @@ fn the_local_runner_equals_one_experiment_and_redoes_only_a_damaged_job() {
     assert!(log.contains("1 of 6 jobs to run"), "{log}");
     let merged = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
     assert_eq!(results(&merged), results(&reference));
+    // an episodes job made from another output of its meta job than the one there now is not done
+    let done = dir.join("jobs/00002/done.toml");
+    let text = std::fs::read_to_string(&done).unwrap();
+    let crc0 = std::fs::read_to_string(dir.join("jobs/00000/done.toml")).unwrap();
+    let crc0 = crc0.lines().find(|l| l.starts_with("output_crc")).unwrap();
+    let crc0 = crc0.split('"').nth(1).unwrap();
+    assert!(text.contains(crc0), "{text}");
+    std::fs::write(&done, text.replace(crc0, "0000000000000000")).unwrap();
+    let status = ok(&pacoh(&["sweep", "status", s(&dir)]));
+    assert!(status.contains("made from an output of job 0"), "{status}");
+    std::fs::write(&done, text).unwrap();
     // a done job run again does nothing
     let o = pacoh(&["sweep", "run", s(&dir), "--index", "3"]);
     assert!(String::from_utf8_lossy(&ok_err(&o)).contains("done already"));
@@ -226,13 +237,31 @@ fn bad_input_is_one_clear_line() {
     assert!(out.contains("2 meta and 4 episodes jobs to run"), "{out}");
     let script = std::fs::read_to_string(dir.join("slurm/episodes.sbatch")).unwrap();
     assert!(script.contains("#SBATCH --array=2-5%3"), "{script}");
-    assert!(script.contains("#SBATCH --partition=short"), "{script}");
+    assert!(script.contains("#SBATCH --partition=\"short\""), "{script}");
+    // every job runs the binary copied into the sweep folder
+    let pinned = dir.join("bin/pacoh");
+    assert!(
+        script.contains(&format!("exec '{}' sweep run", pinned.display())),
+        "{script}"
+    );
+    assert_eq!(
+        std::fs::read(&pinned).unwrap(),
+        std::fs::read(env!("CARGO_BIN_EXE_pacoh")).unwrap()
+    );
     assert!(dir.join("slurm/meta.sbatch").exists() && dir.join("slurm/merge.sbatch").exists());
-    // a second local runner while one holds the folder (this test process stands in for it)
-    std::fs::write(dir.join("local.lock"), format!("{}\n", std::process::id())).unwrap();
+    // a second local runner while one holds the folder's lock (this test process stands in for it)
+    let lock = std::fs::File::create(dir.join("local.lock")).unwrap();
+    lock.lock().unwrap();
     let err = one_error_line(&pacoh(&["sweep", "local", s(&dir)]));
     assert!(err.contains("another `pacoh sweep local`"), "{err}");
-    std::fs::remove_file(dir.join("local.lock")).unwrap();
+    drop(lock);
+    // a job whose lock is held is running: a second run refuses
+    std::fs::create_dir_all(dir.join("jobs/00000")).unwrap();
+    let lock = std::fs::File::create(dir.join("jobs/00000/lock")).unwrap();
+    lock.lock().unwrap();
+    let err = one_error_line(&pacoh(&["sweep", "run", s(&dir), "--index", "0"]));
+    assert!(err.contains("job 0 is running already"), "{err}");
+    drop(lock);
     // a manifest edited by hand
     let m = dir.join("manifest.toml");
     let text = std::fs::read_to_string(&m).unwrap();

@@ -1,9 +1,10 @@
 //! `pacoh sweep run DIR --index I`: one job of the manifest, as a scheduler runs it.
 //!
 //! A job that is done already does nothing; one whose dependencies are not done refuses; one running
-//! elsewhere (its `running.toml` names a live process) refuses. Otherwise it claims its state folder,
-//! removes what an earlier attempt left, computes, writes its output atomically and then `done.toml`.
-//! A failure writes `failed.txt` (the error), so `pacoh sweep status` can say why.
+//! elsewhere (its job lock is held) refuses. Otherwise it takes the lock for its whole run, removes what an
+//! earlier attempt left, computes, writes its output atomically and then `done.toml` (with its
+//! dependencies' output CRCs and the binary's identity). A failure, a panic included, writes `failed.txt`
+//! (the error on one line), so `pacoh sweep status` can say why.
 
 use std::path::Path;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -13,18 +14,57 @@ use firmware_sim::plant;
 use pacoh_core::files::{sibling, write_atomically};
 
 use super::plan::{Job, Manifest, Work, crc64_hex, model_paths};
-use super::state::{self, DONE, Done, FAILED, RUNNING, Running, State};
-use crate::agents::MetaModel;
+use super::state::{self, DONE, Done, FAILED, LOCK, RUNNING, Running, State};
 use crate::priors::SeedModels;
 use crate::progress::Progress;
 use crate::results::rows_csv;
 use crate::run::run_block;
 use crate::seeds::Seeds;
 
-/// Claims `job`'s state folder: writes `running.toml` exclusively, replacing a stale one (dead process).
-fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<()> {
+/// Takes the job lock of `job` (held until the returned file is dropped; released by the kernel if the
+/// process dies) and writes `running.toml`; `None` when the job turned out to be done once the lock was held.
+fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<Option<std::fs::File>> {
     let f = state::folder(dir, job);
     std::fs::create_dir_all(&f).with_context(|| format!("cannot create {}", f.display()))?;
+    let lock_path = f.join(LOCK);
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .with_context(|| format!("cannot open {}", lock_path.display()))?;
+    match lock.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let who = match state::state(dir, m, job) {
+                State::Running(r) => format!(" (process {} on {})", r.pid, r.host),
+                _ => String::new(),
+            };
+            bail!(
+                "job {} is running already{who}: two runs of one job never overlap",
+                job.index
+            );
+        }
+        // a file system without locks: the running marker alone guards the job
+        Err(std::fs::TryLockError::Error(e)) => {
+            if let State::Running(r) = state::state(dir, m, job) {
+                bail!(
+                    "job {} is running already (process {} on {})",
+                    job.index,
+                    r.pid,
+                    r.host
+                );
+            }
+            eprintln!(
+                "warning: cannot lock {} ({e}); going on without the lock",
+                lock_path.display()
+            );
+        }
+    }
+    // under the lock: another run may have finished it meanwhile
+    if let State::Done(_) = state::state(dir, m, job) {
+        return Ok(None);
+    }
     let me = Running {
         pid: std::process::id(),
         host: state::host_name(),
@@ -36,34 +76,45 @@ fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<()> {
             .zip(std::env::var("SLURM_ARRAY_TASK_ID").ok())
             .map(|(j, t)| format!("{j}_{t}")),
     };
-    let path = f.join(RUNNING);
-    for _ in 0..2 {
-        match std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&path)
-        {
-            Ok(mut file) => {
-                use std::io::Write;
-                file.write_all(toml::to_string(&me)?.as_bytes())?;
-                return Ok(());
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                if let State::Running(r) = state::state(dir, m, job) {
-                    bail!(
-                        "job {} is running already (process {} on {}): two runs of one job never overlap",
-                        job.index,
-                        r.pid,
-                        r.host
-                    );
+    write_atomically(&f.join(RUNNING), toml::to_string(&me)?.as_bytes())?;
+    Ok(Some(lock))
+}
+
+/// The output CRCs of `job`'s dependencies, or an error naming the first that is not done. Under Slurm
+/// the check is retried for a minute: a shared file system may show another node's `done.toml` late.
+fn dependencies(dir: &Path, m: &Manifest, job: &Job) -> Result<Vec<String>> {
+    let patience = if std::env::var_os("SLURM_JOB_ID").is_some() {
+        60
+    } else {
+        0
+    };
+    let t0 = Instant::now();
+    loop {
+        let mut crcs = Vec::new();
+        let mut missing = None;
+        for &a in &job.after {
+            match state::state(dir, m, &m.jobs[a]) {
+                State::Done(d) => crcs.push(d.output_crc),
+                s => {
+                    missing = Some((a, s));
+                    break;
                 }
-                // a stale marker: its process is gone
-                std::fs::remove_file(&path).ok();
             }
-            Err(e) => return Err(e).with_context(|| format!("cannot write {}", path.display())),
         }
+        let Some((a, s)) = missing else {
+            return Ok(crcs);
+        };
+        if t0.elapsed().as_secs() >= patience {
+            bail!(
+                "job {} needs job {a} ({}) first, which is {}: run it (`pacoh sweep run {} --index {a}`)",
+                job.index,
+                m.describe(&m.jobs[a]),
+                s.name(),
+                dir.display()
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_secs(2));
     }
-    bail!("cannot claim {}", path.display())
 }
 
 /// Runs job `index` of the sweep in `dir`.
@@ -74,18 +125,11 @@ pub fn run_job(dir: &Path, index: usize) -> Result<()> {
         eprintln!("job {index} is done already: {}", m.describe(job));
         return Ok(());
     }
-    for &a in &job.after {
-        let s = state::state(dir, &m, &m.jobs[a]);
-        if !matches!(s, State::Done(_)) {
-            bail!(
-                "job {index} needs job {a} ({}) first, which is {}: run it (`pacoh sweep run {} --index {a}`)",
-                m.describe(&m.jobs[a]),
-                s.name(),
-                dir.display()
-            );
-        }
-    }
-    claim(dir, &m, job)?;
+    let after = dependencies(dir, &m, job)?;
+    let Some(lock) = claim(dir, &m, job)? else {
+        eprintln!("job {index} is done already: {}", m.describe(job));
+        return Ok(());
+    };
     let f = state::folder(dir, job);
     let out = state::output(dir, job);
     // what an earlier attempt left: never taken for a result
@@ -99,22 +143,35 @@ pub fn run_job(dir: &Path, index: usize) -> Result<()> {
     }
     eprintln!("job {index}: {}", m.describe(job));
     let t0 = Instant::now();
-    let result = compute(dir, &m, job).and_then(|bytes| {
+    let computed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compute(dir, &m, job)))
+        .unwrap_or_else(|p| {
+            let what = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(anyhow::anyhow!("panicked: {what}"))
+        });
+    let result = computed.and_then(|bytes| {
         write_atomically(&out, &bytes)?;
         let done = Done {
             hash: job.hash.clone(),
             output_crc: crc64_hex(&bytes),
             seconds: t0.elapsed().as_secs_f64(),
+            after: Some(after),
+            binary: Some(state::binary_id()),
         };
         write_atomically(&f.join(DONE), toml::to_string(&done)?.as_bytes())?;
         Ok(())
     });
     if let Err(e) = &result {
-        write_atomically(&f.join(FAILED), format!("{e:#}\n").as_bytes()).ok();
+        let line = state::one_line(&format!("{e:#}"));
+        write_atomically(&f.join(FAILED), format!("{line}\n").as_bytes()).ok();
     } else {
         eprintln!("job {index}: done in {:.1} s", t0.elapsed().as_secs_f64());
     }
     std::fs::remove_file(f.join(RUNNING)).ok();
+    drop(lock);
     result
 }
 
@@ -147,7 +204,14 @@ fn compute(dir: &Path, m: &Manifest, job: &Job) -> Result<Vec<u8>> {
             let progress = Progress::new(e.episodes as u64);
             let mut models = SeedModels::at(cfg, *seed, &shape, model_paths(dir, cfg, *seed));
             let need = agent.meta_model();
-            if need != MetaModel::Nothing {
+            if let Some(path) = model_paths(dir, cfg, *seed).of(need) {
+                // loaded, never made here: making it is its meta job's work
+                if !path.exists() {
+                    bail!(
+                        "the model {} of this job's meta job is missing: redo that job",
+                        path.display()
+                    );
+                }
                 models.ensure(need, &progress)?;
             }
             let meta = (models.priors.as_ref(), models.grbal.as_ref());

@@ -3,7 +3,7 @@
 //! started once the jobs it depends on are done; done jobs are skipped, failed and missing ones run; the merge
 //! follows when every job is done. One local runner per sweep folder at a time (`local.lock`).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
@@ -11,51 +11,51 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::merge::{merge, ranges};
+use super::merge::{merge, ranges_capped};
 use super::plan::Manifest;
 use super::state::{self, State};
 
-/// The lock of a local runner: removed when dropped.
-struct Lock(PathBuf);
+/// The lock of a local runner (`local.lock`, held with `flock` while it runs; released by the kernel however
+/// it ends).
+struct Lock(#[allow(dead_code)] std::fs::File);
 
 impl Lock {
-    /// Takes `dir/local.lock`, refusing while another live runner holds it.
+    /// Takes `dir/local.lock`, refusing while another runner holds it.
     fn take(dir: &Path) -> Result<Self> {
+        use std::io::Write;
         let path = dir.join("local.lock");
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(mut f) => {
-                    use std::io::Write;
-                    writeln!(f, "{}", std::process::id())?;
-                    return Ok(Self(path));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let pid = std::fs::read_to_string(&path).unwrap_or_default();
-                    let pid = pid.trim();
-                    if !pid.is_empty() && Path::new(&format!("/proc/{pid}")).exists() {
-                        bail!(
-                            "another `pacoh sweep local` (process {pid}) runs {} already",
-                            dir.display()
-                        );
-                    }
-                    std::fs::remove_file(&path).ok();
-                }
-                Err(e) => {
-                    return Err(e).with_context(|| format!("cannot write {}", path.display()));
-                }
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        match f.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let who = std::fs::read_to_string(&path).unwrap_or_default();
+                bail!(
+                    "another `pacoh sweep local` ({}) runs {} already",
+                    who.trim(),
+                    dir.display()
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                eprintln!(
+                    "warning: cannot lock {} ({e}); going on without the lock",
+                    path.display()
+                );
             }
         }
-        bail!("cannot take {}", path.display())
-    }
-}
-
-impl Drop for Lock {
-    fn drop(&mut self) {
-        std::fs::remove_file(&self.0).ok();
+        f.set_len(0)?;
+        writeln!(
+            f,
+            "process {} on {}",
+            std::process::id(),
+            state::host_name()
+        )?;
+        Ok(Self(f))
     }
 }
 
@@ -219,7 +219,7 @@ pub fn local(dir: &Path, workers: usize) -> Result<()> {
         bail!(
             "{} of {todo} jobs failed or were skipped (jobs {}; logs in {}); `pacoh sweep local` again retries them",
             failed.len(),
-            ranges(&failed),
+            ranges_capped(&failed, 20),
             dir.join("logs").display()
         );
     }

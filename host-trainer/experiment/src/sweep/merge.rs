@@ -35,6 +35,37 @@ pub fn ranges(v: &[usize]) -> String {
     out.join(",")
 }
 
+/// [`ranges`] of at most `cap` ranges, then how many more jobs (error messages stay one readable line).
+pub fn ranges_capped(v: &[usize], cap: usize) -> String {
+    let all = ranges(v);
+    let parts: Vec<&str> = all.split(',').collect();
+    if parts.len() <= cap {
+        return all;
+    }
+    let shown = parts[..cap].join(",");
+    let last_shown: usize = parts[cap - 1]
+        .rsplit('-')
+        .next()
+        .and_then(|x| x.parse().ok())
+        .unwrap_or(0);
+    let more = v.iter().filter(|&&i| i > last_shown).count();
+    format!("{shown}, … and {more} more")
+}
+
+/// How many different binaries made the done jobs (a merge of one sweep should have one).
+fn binaries(states: &[State]) -> usize {
+    let mut b: Vec<&str> = states
+        .iter()
+        .filter_map(|s| match s {
+            State::Done(d) => d.binary.as_deref(),
+            _ => None,
+        })
+        .collect();
+    b.sort_unstable();
+    b.dedup();
+    b.len()
+}
+
 /// `pacoh sweep status`: every job's state, counted, and each job that is not done on its own line.
 pub fn status(dir: &Path) -> Result<()> {
     let m = Manifest::load(dir)?;
@@ -67,6 +98,12 @@ pub fn status(dir: &Path) -> Result<()> {
         println!("missing: jobs {}", ranges(&missing));
     }
     print_costs(&m, &states);
+    if binaries(&states) > 1 {
+        println!(
+            "warning: the done jobs were made by {} different pacoh binaries (done.toml, `binary`)",
+            binaries(&states)
+        );
+    }
     Ok(())
 }
 
@@ -149,7 +186,7 @@ pub fn merge(dir: &Path, partial: bool) -> Result<()> {
             dir.display(),
             not_done.len(),
             m.jobs.len(),
-            ranges(&not_done),
+            ranges_capped(&not_done, 20),
             dir.display()
         );
     }
@@ -190,6 +227,10 @@ pub fn merge(dir: &Path, partial: bool) -> Result<()> {
             rows.len()
         );
         if rows.is_empty() {
+            // nothing of this cell is done: no summary (and none left from an earlier merge)
+            for f in ["summary.csv", "curves.csv", "returns.svg"] {
+                std::fs::remove_file(out.join(f)).ok();
+            }
             continue;
         }
         write_summary(cfg, &out, &rows)?;
@@ -220,6 +261,18 @@ pub fn merge(dir: &Path, partial: bool) -> Result<()> {
                 file.push_str(&format!("{cell_col}{prefix}{l}\n"));
             }
         }
+    }
+    if all_episodes.is_empty() {
+        // no episode done yet: the header alone
+        let cell_col = if m.varied.is_empty() { "" } else { "cell," };
+        let header = rows_csv("", &[]);
+        all_episodes = format!("{cell_col}{prefix_header}{header}");
+    }
+    if binaries(&states) > 1 {
+        eprintln!(
+            "warning: the merged jobs were made by {} different pacoh binaries (see their done.toml)",
+            binaries(&states)
+        );
     }
     write_atomically(&dir.join("episodes.csv"), all_episodes.as_bytes())?;
     write_atomically(&dir.join("summary.csv"), all_summary.as_bytes())?;

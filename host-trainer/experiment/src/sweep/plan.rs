@@ -46,7 +46,7 @@ pub const MANIFEST: &str = "manifest.toml";
 /// The copy of the sweep file that made the manifest.
 pub const SOURCE: &str = "sweep.toml";
 /// At most this many jobs in one sweep.
-pub const MAX_JOBS: usize = 1_000_000;
+pub const MAX_JOBS: usize = 100_000;
 
 /// One experiment configuration of the grid.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -271,16 +271,7 @@ impl Manifest {
                     .clone()
                     .try_into()
                     .with_context(|| format!("{what}: not an experiment configuration"))?;
-                // a key this cell's grid does not vary: the value the configuration resolves to
-                let resolved = toml::Table::try_from(&config).unwrap_or_default();
-                let values = varied
-                    .iter()
-                    .filter_map(|k| {
-                        let v = get_dotted(&table, k).or_else(|| get_dotted(&resolved, k));
-                        v.map(|v| (k.clone(), v.clone()))
-                    })
-                    .collect();
-                cells.push((id, values, config, what));
+                cells.push((id, table, config, what));
             }
         }
         let seeds: Vec<u64> = match sweep.seeds {
@@ -299,9 +290,18 @@ impl Manifest {
             bail!("{}: the sweep has no seeds", source.display());
         };
         let mut done_cells = Vec::new();
-        for (id, values, mut config, what) in cells {
+        for (id, table, mut config, what) in cells {
             config.experiment.seeds = last + 1;
             let config = config.completed().with_context(|| what.clone())?;
+            // a key this cell's grid does not vary: the value the configuration resolves to
+            let resolved = toml::Table::try_from(&config).unwrap_or_default();
+            let values = varied
+                .iter()
+                .filter_map(|k| {
+                    let v = get_dotted(&table, k).or_else(|| get_dotted(&resolved, k));
+                    v.map(|v| (k.clone(), v.clone()))
+                })
+                .collect();
             if config.meta_learning() {
                 for &s in &seeds {
                     check_disjoint(&config.experiment, s).with_context(|| what.clone())?;
@@ -463,7 +463,7 @@ impl Manifest {
     }
 }
 
-/// The hash of job `j` of a cell configured as `cfg`.
+/// The hash of job `j` of a cell configured as `cfg`: its work, its dependencies and the whole configuration.
 fn job_hash(j: &Job, cfg: &ExperimentConfig) -> String {
     #[derive(Serialize)]
     struct What<'a> {

@@ -1,6 +1,9 @@
 //! `pacoh sweep slurm DIR`: the jobs not done yet as `sbatch --array` scripts (array index = manifest row),
-//! the meta jobs' array first, the episodes' array after it (`--dependency=afterok`), and a merge job after
-//! both; with `--submit`, submitted through `sbatch` and the job ids printed.
+//! the meta jobs' array first, the episodes' array after it (`--dependency=afterany`: an episodes job whose
+//! meta job failed fails at once on its own, the others run, as the local runner does), and a merge job
+//! after both (`--dependency=afterok`, cancelled if any job fails); with `--submit`, submitted through
+//! `sbatch` and the job ids printed (and kept in `slurm/submitted.toml` after each submission). The binary
+//! is copied into the sweep folder (`bin/pacoh`) so that every job of the sweep runs the same one.
 //!
 //! Slurm caps array indices (`MaxArraySize`, 1001 by default): rows at or above `--max-array-size` go into
 //! further arrays whose script adds an offset to `SLURM_ARRAY_TASK_ID`, so each array task still runs one
@@ -34,16 +37,27 @@ pub struct SlurmArgs {
     /// Memory per job (`sbatch --mem`, e.g. `4G`).
     #[arg(long)]
     pub mem: Option<String>,
+    /// Time limit of the meta-training jobs (default: --time).
+    #[arg(long)]
+    pub meta_time: Option<String>,
+    /// CPUs of the meta-training jobs (default: --cpus-per-task).
+    #[arg(long)]
+    pub meta_cpus_per_task: Option<usize>,
+    /// Memory of the meta-training jobs (default: --mem).
+    #[arg(long)]
+    pub meta_mem: Option<String>,
     /// Account (`sbatch --account`).
     #[arg(long)]
     pub account: Option<String>,
-    /// At most this many tasks of an array at once (`--array=…%N`).
+    /// At most this many tasks of each array at once (`--array=…%N`; a sweep split into several arrays by
+    /// --max-array-size runs up to N per array).
     #[arg(long)]
     pub throttle: Option<usize>,
     /// The cluster's `MaxArraySize`: array indices stay below it.
     #[arg(long, default_value_t = 1001)]
     pub max_array_size: usize,
-    /// The `pacoh` binary the jobs run (default: this one); it must be reachable from the compute nodes.
+    /// The `pacoh` binary the jobs run, as it is (default: this one, copied to DIR/bin/pacoh); it must run
+    /// on the compute nodes (see docs/sweeps.md on the instruction set).
     #[arg(long)]
     pub pacoh: Option<PathBuf>,
     /// Submit the scripts (otherwise they are only written, and the `sbatch` lines printed).
@@ -86,23 +100,82 @@ fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
 }
 
-/// The `#SBATCH` lines shared by every script.
-fn common(a: &SlurmArgs, name: &str, log: &Path) -> String {
+/// A value of an `#SBATCH` line: double-quoted (sbatch reads the quotes); `"`, `\` and line breaks refused.
+fn sbatch_value(v: &str) -> Result<String> {
+    if v.contains(['"', '\\', '\n']) {
+        bail!("the Slurm option value {v:?} holds a quote, a backslash or a line break");
+    }
+    Ok(format!("\"{v}\""))
+}
+
+/// The resources of one kind of job.
+struct Resources<'a> {
+    time: Option<&'a str>,
+    mem: Option<&'a str>,
+    cpus: usize,
+}
+
+/// The `#SBATCH` lines shared by every script; `log` is the log file's pattern in the folder `logs`.
+fn common(
+    a: &SlurmArgs,
+    name: &str,
+    (logs, log): (&Path, &str),
+    r: &Resources<'_>,
+) -> Result<String> {
+    // a `%` in the folder would read as a file-name pattern: written `%%`
+    let output = format!("{}/{log}", logs.display().to_string().replace('%', "%%"));
     let mut s = format!(
-        "#!/bin/bash\n#SBATCH --job-name={name}\n#SBATCH --output={}\n",
-        log.display()
+        "#!/bin/bash\n#SBATCH --job-name={}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
+        sbatch_value(name)?,
+        sbatch_value(&output)?,
+        r.cpus
     );
     for (flag, v) in [
-        ("partition", &a.partition),
-        ("time", &a.time),
-        ("mem", &a.mem),
-        ("account", &a.account),
+        ("partition", a.partition.as_deref()),
+        ("time", r.time),
+        ("mem", r.mem),
+        ("account", a.account.as_deref()),
     ] {
         if let Some(v) = v {
-            s.push_str(&format!("#SBATCH --{flag}={v}\n"));
+            s.push_str(&format!("#SBATCH --{flag}={}\n", sbatch_value(v)?));
         }
     }
-    s
+    Ok(s)
+}
+
+/// The ids of an earlier submission (`slurm/submitted.toml`) that Slurm still has pending or running.
+fn still_queued(scripts: &Path) -> Vec<String> {
+    let Ok(text) = std::fs::read_to_string(scripts.join("submitted.toml")) else {
+        return Vec::new();
+    };
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Vec::new();
+    };
+    table
+        .values()
+        .filter_map(|v| v.as_str())
+        .filter(|id| {
+            Command::new("squeue")
+                .args(["-h", "-r", "-j", id, "-o", "%T"])
+                .output()
+                .is_ok_and(|o| o.status.success() && !o.stdout.trim_ascii().is_empty())
+        })
+        .map(str::to_string)
+        .collect()
+}
+
+/// Copies this binary into `dir/bin/pacoh` (atomically: running jobs keep the file they started from) and
+/// returns its path.
+fn pinned_binary(dir: &Path) -> Result<PathBuf> {
+    use std::os::unix::fs::PermissionsExt;
+    let exe = std::env::current_exe().context("cannot find the pacoh binary")?;
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin)?;
+    let to = bin.join("pacoh");
+    let bytes = std::fs::read(&exe).with_context(|| format!("cannot read {}", exe.display()))?;
+    write_atomically(&to, &bytes)?;
+    std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o755))?;
+    Ok(to)
 }
 
 /// Runs `sbatch --parsable` with `args` and returns the job id.
@@ -142,35 +215,30 @@ fn sbatch(args: &[String]) -> Result<String> {
 }
 
 /// `pacoh sweep slurm`.
-pub fn slurm(a: &SlurmArgs) -> Result<()> {
-    if a.max_array_size == 0 || a.cpus_per_task == 0 || a.throttle == Some(0) {
-        bail!("--max-array-size, --cpus-per-task and --throttle must be at least 1");
-    }
-    let dir = super::plan::absolute(&a.dir)?;
-    let m = Manifest::load(&dir)?;
-    let exe = match &a.pacoh {
-        Some(p) => super::plan::absolute(p)?,
-        None => std::env::current_exe().context("cannot find the pacoh binary")?,
-    };
-    let states = state::states(&dir, &m);
-    let running: Vec<usize> = (0..m.jobs.len())
-        .filter(|&i| matches!(states[i], State::Running(_)))
-        .collect();
-    let todo = |meta: bool| -> Vec<usize> {
-        m.jobs
-            .iter()
-            .zip(&states)
-            .filter(|(j, s)| {
-                matches!(j.work, Work::Meta { .. }) == meta
-                    && matches!(s, State::Failed(_) | State::Missing)
-            })
-            .map(|(j, _)| j.index)
-            .collect()
-    };
-    let (meta, episodes) = (todo(true), todo(false));
-    if !running.is_empty() {
-        eprintln!("jobs {} run already: not submitted again", ranges(&running));
-    }
+/// The jobs of `m` of one kind (meta or episodes) that are failed or missing.
+fn to_run(m: &Manifest, states: &[State], meta: bool) -> Vec<usize> {
+    m.jobs
+        .iter()
+        .zip(states)
+        .filter(|(j, s)| {
+            matches!(j.work, Work::Meta { .. }) == meta
+                && matches!(s, State::Failed(_) | State::Missing)
+        })
+        .map(|(j, _)| j.index)
+        .collect()
+}
+
+/// The scripts of `pacoh sweep slurm`: the arrays in submission order (name, path, whether meta) and the
+/// merge script.
+type Scripts = (Vec<(String, PathBuf, bool)>, PathBuf);
+
+/// Writes the array scripts of `meta` and `episodes` and the merge script into `dir/slurm`.
+fn write_scripts(
+    a: &SlurmArgs,
+    dir: &Path,
+    exe: &Path,
+    (meta, episodes): (&[usize], &[usize]),
+) -> Result<Scripts> {
     let scripts = dir.join("slurm");
     let logs = dir.join("logs");
     std::fs::create_dir_all(&scripts)?;
@@ -178,23 +246,32 @@ pub fn slurm(a: &SlurmArgs) -> Result<()> {
     let throttle = a.throttle.map_or(String::new(), |t| format!("%{t}"));
     let dir_q = quote(&dir.to_string_lossy());
     let exe_q = quote(&exe.to_string_lossy());
-    let mut plan: Vec<(String, PathBuf, bool)> = Vec::new(); // (name, script, is meta)
-    for (kind, rows) in [("meta", &meta), ("episodes", &episodes)] {
+    let mut plan = Vec::new();
+    for (kind, rows) in [("meta", meta), ("episodes", episodes)] {
+        let r = if kind == "meta" {
+            Resources {
+                time: a.meta_time.as_deref().or(a.time.as_deref()),
+                mem: a.meta_mem.as_deref().or(a.mem.as_deref()),
+                cpus: a.meta_cpus_per_task.unwrap_or(a.cpus_per_task),
+            }
+        } else {
+            Resources {
+                time: a.time.as_deref(),
+                mem: a.mem.as_deref(),
+                cpus: a.cpus_per_task,
+            }
+        };
         for arr in arrays(kind, rows, a.max_array_size) {
             let spec: Vec<usize> = arr.rows.iter().map(|r| r - arr.offset).collect();
-            let mut s = common(
-                a,
-                &format!("pacoh-sweep-{}", arr.name),
-                &logs.join("slurm-%A_%a.log"),
-            );
+            let name = format!("pacoh-sweep-{}", arr.name);
+            let mut s = common(a, &name, (&logs, "slurm-%A_%a.log"), &r)?;
             s.push_str(&format!(
-                "#SBATCH --array={}{throttle}\n#SBATCH --cpus-per-task={}\n\
+                "#SBATCH --array={}{throttle}\n\
                  # one manifest row per array task: row = SLURM_ARRAY_TASK_ID + {}\n\
                  set -euo pipefail\n\
                  export RAYON_NUM_THREADS=\"${{SLURM_CPUS_PER_TASK:-1}}\"\n\
                  exec {exe_q} sweep run {dir_q} --index \"$((SLURM_ARRAY_TASK_ID + {}))\"\n",
                 ranges(&spec),
-                a.cpus_per_task,
                 arr.offset,
                 arr.offset
             ));
@@ -203,55 +280,50 @@ pub fn slurm(a: &SlurmArgs) -> Result<()> {
             plan.push((arr.name, path, kind == "meta"));
         }
     }
-    let mut s = common(a, "pacoh-sweep-merge", &logs.join("slurm-merge-%j.log"));
+    let one = Resources {
+        time: a.time.as_deref(),
+        mem: a.mem.as_deref(),
+        cpus: 1,
+    };
+    let mut s = common(a, "pacoh-sweep-merge", (&logs, "slurm-merge-%j.log"), &one)?;
     s.push_str(&format!(
-        "#SBATCH --cpus-per-task=1\nset -euo pipefail\nexec {exe_q} sweep merge {dir_q}\n"
+        "set -euo pipefail\nexec {exe_q} sweep merge {dir_q}\n"
     ));
     let merge_script = scripts.join("merge.sbatch");
     write_atomically(&merge_script, s.as_bytes())?;
-    println!(
-        "{}: {} meta and {} episodes jobs to run; scripts in {}",
-        dir.display(),
-        meta.len(),
-        episodes.len(),
-        scripts.display()
-    );
-    if !a.submit {
-        let names: Vec<String> = plan.iter().map(|(n, _, _)| n.clone()).collect();
-        println!(
-            "submit them in this order (each array after the ones before it), then the merge:"
-        );
-        for (n, p, _) in &plan {
-            println!(
-                "  sbatch --parsable [--dependency=afterok:<ids of the arrays before>] {}  # {n}",
-                p.display()
-            );
-        }
-        println!(
-            "  sbatch --dependency=afterok:<ids of {}> --kill-on-invalid-dep=yes {}",
-            if names.is_empty() {
-                "none".into()
-            } else {
-                names.join(", ")
-            },
-            merge_script.display()
-        );
-        println!("or run `pacoh sweep slurm {} --submit`", a.dir.display());
-        return Ok(());
-    }
+    Ok((plan, merge_script))
+}
+
+/// Submits the scripts in order, each array after the ones it needs, the merge after all; the ids go to
+/// `slurm/submitted.toml` after each submission.
+fn submit((plan, merge_script): &Scripts, scripts: &Path) -> Result<()> {
     let mut meta_ids: Vec<String> = Vec::new();
     let mut all_ids: Vec<String> = Vec::new();
     let mut log = String::new();
-    for (name, path, is_meta) in &plan {
-        let mut args = Vec::new();
-        if !is_meta && !meta_ids.is_empty() {
-            args.push(format!("--dependency=afterok:{}", meta_ids.join(":")));
-            args.push("--kill-on-invalid-dep=yes".into());
-        }
-        args.push(path.to_string_lossy().into_owned());
-        let id = sbatch(&args)?;
+    let record = |name: &str, id: &str, log: &mut String| -> Result<()> {
         println!("submitted {name}: job {id}");
         log.push_str(&format!("{name} = \"{id}\"\n"));
+        Ok(write_atomically(
+            &scripts.join("submitted.toml"),
+            log.as_bytes(),
+        )?)
+    };
+    for (name, path, is_meta) in plan {
+        let mut args = Vec::new();
+        if !is_meta && !meta_ids.is_empty() {
+            // each episodes job checks its own meta job: one failed meta job stops only its dependants
+            args.push(format!("--dependency=afterany:{}", meta_ids.join(":")));
+        }
+        args.push(path.to_string_lossy().into_owned());
+        let id = sbatch(&args).map_err(|e| {
+            let before = if all_ids.is_empty() {
+                "none".to_string()
+            } else {
+                all_ids.join(" ")
+            };
+            anyhow::anyhow!("{e:#} (submitted before it: {before}; `scancel` them to start over)")
+        })?;
+        record(name, &id, &mut log)?;
         if *is_meta {
             meta_ids.push(id.clone());
         }
@@ -264,9 +336,69 @@ pub fn slurm(a: &SlurmArgs) -> Result<()> {
     }
     args.push(merge_script.to_string_lossy().into_owned());
     let id = sbatch(&args)?;
-    println!("submitted merge: job {id}");
-    log.push_str(&format!("merge = \"{id}\"\n"));
-    write_atomically(&scripts.join("submitted.toml"), log.as_bytes())?;
+    record("merge", &id, &mut log)
+}
+
+/// `pacoh sweep slurm`.
+pub fn slurm(a: &SlurmArgs) -> Result<()> {
+    if a.max_array_size == 0
+        || a.cpus_per_task == 0
+        || a.throttle == Some(0)
+        || a.meta_cpus_per_task == Some(0)
+    {
+        bail!(
+            "--max-array-size, --cpus-per-task, --meta-cpus-per-task and --throttle must be at least 1"
+        );
+    }
+    let dir = super::plan::absolute(&a.dir)?;
+    let m = Manifest::load(&dir)?;
+    let scripts = dir.join("slurm");
+    if a.submit {
+        let queued = still_queued(&scripts);
+        if !queued.is_empty() {
+            bail!(
+                "jobs of an earlier submission are still queued or running (Slurm ids {}): wait for them, or `scancel` them, before submitting again",
+                queued.join(", ")
+            );
+        }
+    }
+    let states = state::states(&dir, &m);
+    let running: Vec<usize> = (0..m.jobs.len())
+        .filter(|&i| matches!(states[i], State::Running(_)))
+        .collect();
+    if !running.is_empty() {
+        eprintln!("jobs {} run already: not submitted again", ranges(&running));
+    }
+    let (meta, episodes) = (to_run(&m, &states, true), to_run(&m, &states, false));
+    let exe = match &a.pacoh {
+        Some(p) => super::plan::absolute(p)?,
+        None => pinned_binary(&dir)?,
+    };
+    let written = write_scripts(a, &dir, &exe, (&meta, &episodes))?;
+    println!(
+        "{}: {} meta and {} episodes jobs to run; scripts in {}",
+        dir.display(),
+        meta.len(),
+        episodes.len(),
+        scripts.display()
+    );
+    if a.submit {
+        return submit(&written, &scripts);
+    }
+    println!("submit the meta arrays, then the episodes arrays after them, then the merge:");
+    for (n, p, is_meta) in &written.0 {
+        let dep = if *is_meta {
+            ""
+        } else {
+            "--dependency=afterany:<meta array ids> "
+        };
+        println!("  sbatch --parsable {dep}{}  # {n}", p.display());
+    }
+    println!(
+        "  sbatch --dependency=afterok:<every array id> --kill-on-invalid-dep=yes {}",
+        written.1.display()
+    );
+    println!("or add --submit to this command");
     Ok(())
 }
 
@@ -289,5 +421,13 @@ mod tests {
             assert!(arr.rows.iter().all(|r| r - arr.offset < 10));
         }
         assert_eq!(ranges(&[0, 1, 2, 5, 7, 8]), "0-2,5,7-8");
+        let spread: Vec<usize> = (0..100).step_by(2).collect();
+        assert_eq!(
+            super::super::merge::ranges_capped(&spread, 3),
+            "0,2,4, … and 47 more"
+        );
+        assert_eq!(super::super::merge::ranges_capped(&[1, 2, 3], 3), "1-3");
+        assert!(sbatch_value("a\"b").is_err());
+        assert_eq!(sbatch_value("1:00:00").unwrap(), "\"1:00:00\"");
     }
 }

@@ -48,7 +48,26 @@ pub struct Done {
     pub output_crc: String,
     /// Its wall time (s).
     pub seconds: f64,
+    /// The output CRCs of the jobs it depended on, when it started (a job made from a model that was redone
+    /// since is not done). Absent in markers written before this was recorded.
+    #[serde(default)]
+    pub after: Option<Vec<String>>,
+    /// The binary that ran it ([`binary_id`]).
+    #[serde(default)]
+    pub binary: Option<String>,
 }
+
+/// The running binary: its package version and the CRC-64 of its file (jobs of one merge should share it).
+pub fn binary_id() -> String {
+    let crc = std::env::current_exe()
+        .and_then(std::fs::read)
+        .map_or_else(|_| "unknown".into(), |b| crc64_hex(&b));
+    format!("pacoh {} ({crc})", env!("CARGO_PKG_VERSION"))
+}
+
+/// The job lock in a state folder: held (`flock`) by the process that runs the job, released by the kernel
+/// when it ends, however it ends.
+pub const LOCK: &str = "lock";
 
 /// Where a job stands.
 #[derive(Clone, Debug, PartialEq)]
@@ -90,11 +109,32 @@ pub fn alive(r: &Running) -> bool {
         return Path::new(&format!("/proc/{}", r.pid)).exists();
     }
     match &r.slurm {
-        Some(id) => std::process::Command::new("squeue")
+        // `squeue` lists a task while it is pending or running, prints nothing for an ended one still in
+        // the controller's memory, and fails once the controller has forgotten it: both mean gone
+        Some(id) => match std::process::Command::new("squeue")
             .args(["-h", "-j", id, "-o", "%T"])
             .output()
-            .map(|o| !o.status.success() || !o.stdout.trim_ascii().is_empty())
-            .unwrap_or(true),
+        {
+            Ok(o) => {
+                o.status.success()
+                    && String::from_utf8_lossy(&o.stdout).lines().any(|l| {
+                        matches!(
+                            l.trim(),
+                            "PENDING"
+                                | "RUNNING"
+                                | "CONFIGURING"
+                                | "COMPLETING"
+                                | "SUSPENDED"
+                                | "REQUEUED"
+                                | "RESIZING"
+                                | "SIGNALING"
+                                | "STAGE_OUT"
+                        )
+                    })
+            }
+            // no `squeue` here: it cannot be told, so it is taken to run
+            Err(_) => true,
+        },
         None => true,
     }
 }
@@ -137,9 +177,25 @@ pub fn state(dir: &Path, m: &Manifest, job: &Job) -> State {
         };
     }
     if let Ok(e) = std::fs::read_to_string(f.join(FAILED)) {
-        return State::Failed(e.trim().to_string());
+        return State::Failed(one_line(&e));
     }
     State::Missing
+}
+
+/// `text` on one line (its lines joined by `; `).
+pub fn one_line(text: &str) -> String {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// The output CRC of job `index` when it is done (its marker only: the output itself is checked by
+/// [`state`]).
+pub fn done_crc(dir: &Path, m: &Manifest, index: usize) -> Option<String> {
+    let j = m.jobs.get(index)?;
+    marker::<Done>(&folder(dir, j).join(DONE)).map(|d| d.output_crc)
 }
 
 /// The done marker of `job` when its output is intact, otherwise why not.
@@ -160,6 +216,13 @@ fn check_done(dir: &Path, m: &Manifest, job: &Job) -> Result<Done> {
             "output {} damaged (not what the job wrote: truncated or replaced)",
             out.display()
         );
+    }
+    if let Some(after) = &d.after {
+        for (&a, crc) in job.after.iter().zip(after) {
+            if done_crc(dir, m, a).as_ref() != Some(crc) {
+                bail!("made from an output of job {a} that was redone or removed since: redo it");
+            }
+        }
     }
     if let Work::Episodes {
         seed, task, agent, ..
