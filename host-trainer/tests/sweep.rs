@@ -262,6 +262,21 @@ fn bad_input_is_one_clear_line() {
     let err = one_error_line(&pacoh(&["sweep", "run", s(&dir), "--index", "0"]));
     assert!(err.contains("job 0 is running already"), "{err}");
     drop(lock);
+    // a subset of the jobs, with the jobs they need, then a partial merge
+    let err = one_error_line(&pacoh(&["sweep", "local", s(&dir), "--only", "2,9"]));
+    assert!(err.contains("job index 9 is out of range"), "{err}");
+    let o = pacoh(&["sweep", "local", s(&dir), "--only", "2"]);
+    let log = String::from_utf8_lossy(&ok_err(&o)).into_owned();
+    assert!(
+        log.contains("2 of 6 jobs to run") && log.contains("partial"),
+        "{log}"
+    );
+    let status = ok(&pacoh(&["sweep", "status", s(&dir)]));
+    assert!(
+        status.contains("2 done, 0 running, 0 failed, 4 missing")
+            && status.contains("missing: jobs 1,3-5"),
+        "{status}"
+    );
     // a manifest edited by hand
     let m = dir.join("manifest.toml");
     let text = std::fs::read_to_string(&m).unwrap();

@@ -78,8 +78,9 @@ struct Queue {
     failed: Vec<usize>,
 }
 
-/// `pacoh sweep local`: runs every job not done yet with `workers` processes, then merges.
-pub fn local(dir: &Path, workers: usize) -> Result<()> {
+/// `pacoh sweep local`: runs every job not done yet (of `only` and their dependencies, when given) with
+/// `workers` processes, then merges (partially, when jobs outside `only` are not done).
+pub fn local(dir: &Path, workers: usize, only: Option<&[usize]>) -> Result<()> {
     if workers == 0 {
         bail!("-j must be at least 1");
     }
@@ -104,8 +105,21 @@ pub fn local(dir: &Path, workers: usize) -> Result<()> {
         .iter()
         .map(|s| matches!(s, State::Done(_)).then_some(true))
         .collect();
+    let mut wanted = vec![only.is_none(); m.jobs.len()];
+    for &i in only.unwrap_or_default() {
+        m.job(i)?;
+        wanted[i] = true;
+    }
+    // the dependencies of a wanted job are wanted (they come before it in the manifest)
+    for i in (0..m.jobs.len()).rev() {
+        if wanted[i] {
+            for &a in &m.jobs[i].after {
+                wanted[a] = true;
+            }
+        }
+    }
     let pending: Vec<usize> = (0..m.jobs.len())
-        .filter(|&i| finished[i].is_none())
+        .filter(|&i| wanted[i] && finished[i].is_none())
         .collect();
     let todo = pending.len();
     std::fs::create_dir_all(dir.join("logs"))?;
@@ -223,5 +237,8 @@ pub fn local(dir: &Path, workers: usize) -> Result<()> {
             dir.join("logs").display()
         );
     }
-    merge(&dir, false)
+    let all_done = state::states(&dir, &m)
+        .iter()
+        .all(|s| matches!(s, State::Done(_)));
+    merge(&dir, !all_done)
 }

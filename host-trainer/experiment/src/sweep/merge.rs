@@ -35,6 +35,31 @@ pub fn ranges(v: &[usize]) -> String {
     out.join(",")
 }
 
+/// Parses job ranges as [`ranges`] writes them (`0-3,7`).
+pub fn parse_ranges(text: &str) -> Result<Vec<usize>> {
+    let mut out = Vec::new();
+    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let num = |s: &str| -> Result<usize> {
+            s.trim()
+                .parse()
+                .with_context(|| format!("`{part}` is not a job index or a range like 3-7"))
+        };
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (num(a)?, num(b)?);
+                if a > b {
+                    bail!("the range `{part}` runs backwards");
+                }
+                out.extend(a..=b);
+            }
+            None => out.push(num(part)?),
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    Ok(out)
+}
+
 /// [`ranges`] of at most `cap` ranges, then how many more jobs (error messages stay one readable line).
 pub fn ranges_capped(v: &[usize], cap: usize) -> String {
     let all = ranges(v);

@@ -69,6 +69,10 @@ pub enum SweepCommand {
         /// Jobs at a time (each gets cores / N threads unless RAYON_NUM_THREADS is set).
         #[arg(short = 'j', long, default_value_t = 1)]
         jobs: usize,
+        /// Only these jobs (manifest rows, e.g. `2-25,40`) and the jobs they depend on; a partial merge
+        /// follows unless every job of the sweep is done.
+        #[arg(long)]
+        only: Option<String>,
     },
     /// List the jobs that are running, failed (with why) or missing, and count the done ones.
     Status {
@@ -108,7 +112,10 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         }
         SweepCommand::Run { dir, index } => job::run_job(dir, *index),
         SweepCommand::Slurm(s) => slurm::slurm(s),
-        SweepCommand::Local { dir, jobs } => local::local(dir, *jobs),
+        SweepCommand::Local { dir, jobs, only } => {
+            let only = only.as_deref().map(merge::parse_ranges).transpose()?;
+            local::local(dir, *jobs, only.as_deref())
+        }
         SweepCommand::Status { dir } => merge::status(dir),
         SweepCommand::Merge { dir, partial } => merge::merge(dir, *partial),
     }

@@ -427,6 +427,10 @@ mod tests {
             "0,2,4, … and 47 more"
         );
         assert_eq!(super::super::merge::ranges_capped(&[1, 2, 3], 3), "1-3");
+        let v = [0, 1, 2, 5, 7, 8, 40];
+        assert_eq!(super::super::merge::parse_ranges(&ranges(&v)).unwrap(), v);
+        assert!(super::super::merge::parse_ranges("3-1").is_err());
+        assert!(super::super::merge::parse_ranges("a").is_err());
         assert!(sbatch_value("a\"b").is_err());
         assert_eq!(sbatch_value("1:00:00").unwrap(), "\"1:00:00\"");
     }
