@@ -79,7 +79,7 @@ pub enum SweepCommand {
         /// The sweep folder.
         dir: PathBuf,
     },
-    /// Merge the done jobs into episodes.csv, summary.csv and the plots (per cell in cells/<id>/);
+    /// Merge the done jobs into episodes.csv, summary.csv and the plots (per cell in `cells/<id>/`);
     /// refused while jobs are not done, unless --partial.
     Merge {
         /// The sweep folder.
