@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{ok, one_error_line, pacoh, s};
+use common::{computed_columns, ok, one_error_line, pacoh, s};
 
 /// The toy car grid of one cell: 2 seeds × (PACOH-RL, the oracle), 2 episodes.
 const TOY: &str = r#"
@@ -29,14 +29,6 @@ iterations = 20
 [adapt]
 iterations = 20
 "#;
-
-/// The columns the computation determines (all but the wall times).
-fn results(csv: &str) -> String {
-    csv.lines()
-        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
-        .collect::<Vec<_>>()
-        .join("\n")
-}
 
 fn plan(dir: &Path, text: &str, name: &str) -> std::path::PathBuf {
     let file = dir.join(format!("{name}.toml"));
@@ -81,7 +73,7 @@ fn the_local_runner_equals_one_experiment_and_redoes_only_a_damaged_job() {
         s(&single),
     ]));
     let reference = std::fs::read_to_string(single.join("episodes.csv")).unwrap();
-    assert_eq!(results(&merged), results(&reference));
+    assert_eq!(computed_columns(&merged), computed_columns(&reference));
     assert_eq!(merged.lines().count(), 1 + 2 * 2 * 2);
     // the priors of a meta job are those the experiment made
     let meta: Vec<_> = std::fs::read_dir(dir.join("meta"))
@@ -118,7 +110,7 @@ fn the_local_runner_equals_one_experiment_and_redoes_only_a_damaged_job() {
     let log = String::from_utf8_lossy(&again.stderr);
     assert!(log.contains("1 of 6 jobs to run"), "{log}");
     let merged = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
-    assert_eq!(results(&merged), results(&reference));
+    assert_eq!(computed_columns(&merged), computed_columns(&reference));
     // an episodes job made from another output of its meta job than the one there now is not done
     let done = dir.join("jobs/00002/done.toml");
     let text = std::fs::read_to_string(&done).unwrap();

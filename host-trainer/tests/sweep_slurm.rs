@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use common::s;
+use common::{computed_columns, s};
 
 /// A single-node Slurm cluster in a temporary folder.
 struct Cluster {
@@ -217,14 +217,6 @@ iterations = 100
 iterations = 300
 "#;
 
-/// The columns of an episodes CSV that the computation determines (all but the three wall times).
-fn results(csv: &str) -> String {
-    csv.lines()
-        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
-        .collect::<Vec<_>>()
-        .join("\n")
-}
-
 /// The id after `submitted NAME: job ` in `pacoh sweep slurm`'s output.
 fn job_id(out: &str, name: &str) -> Option<String> {
     let prefix = format!("submitted {name}: job ");
@@ -311,7 +303,7 @@ fn a_sweep_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_output() {
         "experiment",
     );
     let reference = std::fs::read_to_string(single.join("episodes.csv")).unwrap();
-    assert_eq!(results(&merged), results(&reference));
+    assert_eq!(computed_columns(&merged), computed_columns(&reference));
     assert_eq!(merged.lines().count(), 1 + 2 * 2 * 3);
     // a truncated output is redone, never merged
     let victim = dir.join("jobs/00003/episodes.csv");
@@ -333,7 +325,7 @@ fn a_sweep_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_output() {
     assert!(out.contains("0 meta and 1 episodes jobs to run"), "{out}");
     cluster.drain();
     let merged = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
-    assert_eq!(results(&merged), results(&reference));
+    assert_eq!(computed_columns(&merged), computed_columns(&reference));
     let status = ok(cluster.pacoh(&["sweep", "status", s(&dir)]), "status");
     assert!(
         status.contains("6 done, 0 running, 0 failed, 0 missing"),

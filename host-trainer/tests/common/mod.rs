@@ -124,3 +124,12 @@ pub fn sinusoid_data(dir: &Path, train: &str, test: &str) {
         "10",
     ]));
 }
+
+/// The columns of an episodes CSV that the computation determines (all but the three wall times, which
+/// differ between any two runs): what a sweep's merge and a single experiment must agree on byte for byte.
+pub fn computed_columns(csv: &str) -> String {
+    csv.lines()
+        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+        .collect::<Vec<_>>()
+        .join("\n")
+}

@@ -14,7 +14,7 @@ use firmware_sim::plant;
 use pacoh_core::files::{sibling, write_atomically};
 
 use super::plan::{Job, Manifest, Work, crc64_hex, model_paths};
-use super::state::{self, DONE, Done, FAILED, LOCK, RUNNING, Running, State};
+use super::state::{self, DONE, Done, FAILED, LOCK, Locked, RUNNING, Running, State};
 use crate::priors::SeedModels;
 use crate::progress::Progress;
 use crate::results::rows_csv;
@@ -27,15 +27,9 @@ fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<Option<std::fs::File>> {
     let f = state::folder(dir, job);
     std::fs::create_dir_all(&f).with_context(|| format!("cannot create {}", f.display()))?;
     let lock_path = f.join(LOCK);
-    let lock = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&lock_path)
-        .with_context(|| format!("cannot open {}", lock_path.display()))?;
-    match lock.try_lock() {
-        Ok(()) => {}
-        Err(std::fs::TryLockError::WouldBlock) => {
+    let lock = match state::try_lock(&lock_path)? {
+        Locked::Held(f) => f,
+        Locked::Busy => {
             let who = match state::state(dir, m, job) {
                 State::Running(r) => format!(" (process {} on {})", r.pid, r.host),
                 _ => String::new(),
@@ -46,7 +40,7 @@ fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<Option<std::fs::File>> {
             );
         }
         // a file system without locks: the running marker alone guards the job
-        Err(std::fs::TryLockError::Error(e)) => {
+        Locked::Unsupported(f, e) => {
             if let State::Running(r) = state::state(dir, m, job) {
                 bail!(
                     "job {} is running already (process {} on {})",
@@ -59,8 +53,9 @@ fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<Option<std::fs::File>> {
                 "warning: cannot lock {} ({e}); going on without the lock",
                 lock_path.display()
             );
+            f
         }
-    }
+    };
     // under the lock: another run may have finished it meanwhile
     if let State::Done(_) = state::state(dir, m, job) {
         return Ok(None);

@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::merge::{merge, ranges_capped};
 use super::plan::Manifest;
-use super::state::{self, State};
+use super::state::{self, Locked, State};
 
 /// The lock of a local runner (`local.lock`, held with `flock` while it runs; released by the kernel however
 /// it ends).
@@ -24,16 +24,9 @@ impl Lock {
     fn take(dir: &Path) -> Result<Self> {
         use std::io::Write;
         let path = dir.join("local.lock");
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .read(true)
-            .write(true)
-            .open(&path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
-        match f.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
+        let mut f = match state::try_lock(&path)? {
+            Locked::Held(f) => f,
+            Locked::Busy => {
                 let who = std::fs::read_to_string(&path).unwrap_or_default();
                 bail!(
                     "another `pacoh sweep local` ({}) runs {} already",
@@ -41,13 +34,14 @@ impl Lock {
                     dir.display()
                 );
             }
-            Err(std::fs::TryLockError::Error(e)) => {
+            Locked::Unsupported(f, e) => {
                 eprintln!(
                     "warning: cannot lock {} ({e}); going on without the lock",
                     path.display()
                 );
+                f
             }
-        }
+        };
         f.set_len(0)?;
         writeln!(
             f,
