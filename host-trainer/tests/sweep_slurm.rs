@@ -243,7 +243,8 @@ fn a_sweep_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_output() {
         cluster.pacoh(&["sweep", "plan", "--config", s(&sweep), "--out", s(&dir)]),
         "plan",
     );
-    // rows: 0, 1 meta (seeds 0, 1); 2 pacoh-rl seed 0, 3 oracle seed 0, 4 pacoh-rl seed 1, 5 oracle seed 1
+    // rows: 0 and 1 the meta jobs of the two seeds; 2 and 3 PACOH-RL and the oracle on the first seed's task,
+    // 4 and 5 the same on the second seed's
     let out = ok(
         cluster.pacoh(&["sweep", "slurm", s(&dir), "--submit", "--throttle", "2"]),
         "sweep slurm",
@@ -253,7 +254,7 @@ fn a_sweep_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_output() {
         job_id(&out, "meta").is_some() && job_id(&out, "merge").is_some(),
         "{out}"
     );
-    // cancel array task 4 (PACOH-RL on seed 1) while it runs
+    // cancel array task 4 (PACOH-RL on the second seed's task) while it runs
     let victim = dir.join("jobs/00004/running.toml");
     wait_for("job 4 to start", Duration::from_secs(300), || {
         victim.exists()

@@ -16,7 +16,7 @@ pub const CAR_PARTICLES: usize = 9;
 /// Planned dimensions of the car's optimistic planner: 2 actions and 6 hallucinated controls.
 pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
 
-/// One control step of a fresh planner configured by `cfg` (seed 1, [`CAR_PLAN_DIM`] planned dimensions)
+/// One control step of a fresh planner configured by `cfg` (its seed one, [`CAR_PLAN_DIM`] planned dimensions)
 /// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward: the
 /// action and the number of ensemble forwards ([`crate::device::presets::car_plan_step`] and GrBAL's timed step).
 pub(crate) fn plan_once<const H: usize, const P: usize>(

@@ -225,7 +225,7 @@ const fn sweep_config(
     }
 }
 
-/// One optimistic control step of a planner configured by `cfg` (seed 1, a fresh planner) on `ensemble` from
+/// One optimistic control step of a planner configured by `cfg` (a fresh planner whose seed is one) on `ensemble` from
 /// `state`, reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is
 /// shorter than [`crate::control::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
 /// host's golden values both call this.
