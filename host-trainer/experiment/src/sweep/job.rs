@@ -148,7 +148,10 @@ pub fn run_job(dir: &Path, index: usize) -> Result<()> {
             Err(anyhow::anyhow!("panicked: {what}"))
         });
     let result = computed.and_then(|bytes| {
-        write_atomically(&out, &bytes)?;
+        // a meta job's model file is written (atomically, its fingerprint first) by the meta-training itself
+        if !matches!(job.work, Work::Meta { .. }) {
+            write_atomically(&out, &bytes)?;
+        }
         let done = Done {
             hash: job.hash.clone(),
             output_crc: crc64_hex(&bytes),
@@ -184,7 +187,6 @@ fn compute(dir: &Path, m: &Manifest, job: &Job) -> Result<Vec<u8>> {
             let mut models = SeedModels::at(cfg, *seed, &shape, model_paths(dir, cfg, *seed));
             models.ensure(*model, &progress)?;
             progress.finish();
-            // the model file is written by the meta-training itself (with its fingerprint beside it)
             let path = dir.join(file);
             let bytes = std::fs::read(&path)
                 .with_context(|| format!("meta-training wrote no {}", path.display()))?;
