@@ -21,6 +21,7 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::bayes::ensemble::Ensemble;
 use crate::bayes::svgd::{self, Bandwidth};
 use crate::data::{EpochStream, NormTask, gather, normalize_inputs};
 use crate::numerics::density::{
@@ -247,7 +248,8 @@ impl Posterior {
     /// The dynamics model's predictive mean and epistemic std of the next state (the PACOH-RL paper §III: mean and
     /// population std of the particles' predictions; a delta-state model adds the state) for `n` points:
     /// `states` `n × d_s` and `actions` `n × d_a`, row-major, data units; `mean` and `std` `n × d_s`.
-    /// Every particle's network runs on the whole batch at once (rayon across particles).
+    /// Packs the particles ([`Ensemble`]) and splits the points over rayon's threads; a caller that
+    /// predicts many batches with one posterior keeps an [`Ensemble`] instead.
     pub fn next_state_moments(
         &self,
         states: &[f32],
@@ -256,40 +258,13 @@ impl Posterior {
         mean: &mut [f32],
         std: &mut [f32],
     ) {
-        let ds = self.shape.output_dim;
-        let da = self.shape.input_dim - ds;
-        let norm = &self.norm;
-        let p = self.shape.n_params();
-        let x = DMatrix::from_fn(ds + da, n, |r, i| {
-            let v = if r < ds {
-                states[i * ds + r]
-            } else {
-                actions[i * da + r - ds]
-            };
-            (v - norm.input_mean[r]) / norm.input_std[r]
-        });
-        let preds: Vec<DMatrix<f32>> = self
-            .particles
-            .par_iter()
-            .map(|th| {
-                let mut tape = Tape::default();
-                net::forward(&self.shape, &th[..p], &x, &mut tape);
-                tape.output().clone()
-            })
-            .collect();
-        let np = preds.len() as f32;
-        let delta = matches!(self.target, Target::Delta);
-        for i in 0..n {
-            for k in 0..ds {
-                let ys = preds
-                    .iter()
-                    .map(|m| norm.output_mean[k] + norm.output_std[k] * m[(k, i)]);
-                let mu = ys.clone().sum::<f32>() / np;
-                let var = ys.map(|y| (y - mu) * (y - mu)).sum::<f32>() / np;
-                mean[i * ds + k] = mu + if delta { states[i * ds + k] } else { 0.0 };
-                std[i * ds + k] = var.sqrt();
-            }
-        }
+        self.ensemble()
+            .next_state_moments_par(states, actions, n, mean, std);
+    }
+
+    /// The particles packed for batched next-state prediction (planning).
+    pub fn ensemble(&self) -> Ensemble {
+        Ensemble::new(&self.shape, &self.norm, self.target, &self.particles)
     }
 }
 

@@ -7,6 +7,7 @@
 //! - [`objective`]: the posterior as a batched iCEM planning objective (greedy, optimistic, sampled).
 
 pub mod bnn;
+pub mod ensemble;
 pub mod metrics;
 pub mod objective;
 pub mod pacoh;

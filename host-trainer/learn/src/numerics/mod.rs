@@ -15,3 +15,4 @@ pub(crate) mod naive;
 pub mod net;
 pub mod normal;
 pub mod optim;
+pub mod panel;
