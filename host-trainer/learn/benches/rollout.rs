@@ -7,8 +7,9 @@
 //! Also the machine's multiply-add peak: independent fused multiply-add chains in registers on one
 //! thread and on two at once, the ceiling every rate here is a share of.
 //!
-//! Run: `cargo bench -p pacoh-learn --bench rollout [-- REPS]` (rayon's threads from
-//! `RAYON_NUM_THREADS`). Prints one line per shape: min and median milliseconds per rollout over REPS
+//! Run: `cargo bench -p pacoh-learn --bench rollout [-- REPS] [SHAPE]` (rayon's threads from
+//! `RAYON_NUM_THREADS`; SHAPE, a part of a shape's label such as `4x200` or `N=32`, runs the matching
+//! shapes only and skips the peak and layer lines). Prints one line per shape: min and median milliseconds per rollout over REPS
 //! (default 5) after one warm-up, model steps per second and GFLOP/s (`2 · MACs · 9 · N · H` of the
 //! dense layers only, the anchor's count).
 #![allow(missing_docs)]
@@ -62,12 +63,15 @@ fn fma_peak(secs: f64) -> f64 {
 }
 
 fn main() {
-    let reps: usize = std::env::args()
+    let args: Vec<String> = std::env::args()
         .skip(1)
-        .find_map(|a| a.parse().ok())
-        .unwrap_or(5);
+        .filter(|a| a != "--bench")
+        .collect();
+    let reps: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(5);
+    // a shape label such as "2x32" or "N=500" keeps the matching shapes only
+    let filter = args.iter().find(|a| a.parse::<usize>().is_err());
     let threads = rayon::current_num_threads();
-    if cfg!(target_feature = "fma") {
+    if cfg!(target_feature = "fma") && filter.is_none() {
         let one = fma_peak(0.5);
         let two: f64 = std::thread::scope(|s| {
             let hs: Vec<_> = (0..2).map(|_| s.spawn(|| fma_peak(0.5))).collect();
@@ -80,8 +84,9 @@ fn main() {
         );
     }
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    // One layer's product over 32 panels (512 points), repeated: the kernel alone, hot in cache.
-    for (fi, fo) in [(200usize, 200usize), (64, 64), (32, 32), (8, 200), (200, 6)] {
+    // One layer's product over 32 panels (512 points), repeated: the kernel alone.
+    let layers = [(200usize, 200usize), (64, 64), (32, 32), (8, 200), (200, 6)];
+    for (fi, fo) in layers.into_iter().filter(|_| filter.is_none()) {
         let w: Vec<f32> = (0..fi * fo)
             .map(|_| rng.random_range(-0.1f32..0.1))
             .collect();
@@ -91,13 +96,13 @@ fn main() {
         let x: Vec<f32> = (0..panels * fi * LANES)
             .map(|_| rng.random_range(-1.0f32..1.0))
             .collect();
-        let mut z = vec![0.0f32; panels * fo * LANES];
+        let mut z = vec![0.0f32; panels * layer.rows() * LANES];
         let reps = (20_000_000 / (fi * fo * panels)).max(1);
         let t0 = Instant::now();
         for _ in 0..reps {
             for (xp, zp) in x
                 .chunks_exact(fi * LANES)
-                .zip(z.chunks_exact_mut(fo * LANES))
+                .zip(z.chunks_exact_mut(layer.rows() * LANES))
             {
                 layer.apply(xp, zp);
             }
@@ -112,6 +117,10 @@ fn main() {
         );
     }
     for (depth, width, n, h) in SHAPES {
+        let label = format!("P=9 6+2->{depth}x{width}->6 N={n} H={h}");
+        if filter.is_some_and(|f| !label.contains(f.as_str())) {
+            continue;
+        }
         let shape = MlpShape {
             input_dim: 8,
             hidden: vec![width; depth],
@@ -151,7 +160,7 @@ fn main() {
         let steps = (n * h) as f64;
         let flops = 2.0 * (shape.macs_per_point() * 9) as f64 * steps;
         println!(
-            "ours threads={threads} P=9 6+2->{depth}x{width}->6 N={n} H={h}: min {:.3} ms, median {:.3} ms/rollout, {:.0} model steps/s, {:.1} GFLOP/s",
+            "ours threads={threads} {label}: min {:.3} ms, median {:.3} ms/rollout, {:.0} model steps/s, {:.1} GFLOP/s",
             min * 1e3,
             med * 1e3,
             steps / med,

@@ -27,8 +27,10 @@ pub struct Ensemble {
     norm: NormStats,
     /// Every particle's layers, input layer first.
     particles: Vec<Vec<PackedLayer>>,
-    /// The widest layer output (the hidden buffers' rows).
+    /// The rows of the widest hidden layer's output panels.
     width: usize,
+    /// The rows of an output panel ([`PackedLayer::rows`] of the output layer).
+    out_rows: usize,
 }
 
 /// Scratch space of one thread's [`Ensemble::next_state_moments`]: a group of input panels, two hidden
@@ -51,7 +53,7 @@ impl Ensemble {
     pub fn new(shape: &MlpShape, norm: &NormStats, target: Target, particles: &[Vec<f32>]) -> Self {
         assert!(!particles.is_empty(), "Ensemble: no particles");
         let n_layers = shape.n_layers();
-        let particles = particles
+        let particles: Vec<Vec<PackedLayer>> = particles
             .iter()
             .map(|theta| {
                 let mut off = 0;
@@ -72,8 +74,13 @@ impl Ensemble {
             da: shape.input_dim - shape.output_dim,
             delta: matches!(target, Target::Delta),
             norm: norm.clone(),
+            width: particles[0][..n_layers - 1]
+                .iter()
+                .map(PackedLayer::rows)
+                .max()
+                .unwrap_or(0),
+            out_rows: particles[0][n_layers - 1].rows(),
             particles,
-            width: shape.hidden.iter().copied().max().unwrap_or(0),
         }
     }
 
@@ -94,7 +101,7 @@ impl Ensemble {
         Workspace {
             input: vec![0.0; GROUP * fi * LANES],
             hidden: std::array::from_fn(|_| vec![0.0; GROUP * self.width * LANES]),
-            outputs: vec![0.0; p * GROUP * self.ds * LANES],
+            outputs: vec![0.0; p * GROUP * self.out_rows * LANES],
         }
     }
 
@@ -200,11 +207,18 @@ impl Ensemble {
             hidden,
             outputs,
         } = ws;
-        let out_len = GROUP * self.ds * LANES;
+        let out_len = GROUP * self.out_rows * LANES;
         for (layers, out) in self.particles.iter().zip(outputs.chunks_exact_mut(out_len)) {
             let last = layers.len() - 1;
             for (l, layer) in layers.iter().enumerate() {
-                let (fi, fo) = (layer.fan_in() * LANES, layer.fan_out() * LANES);
+                // panel strides: the input's rows, or the previous layer's whole blocks
+                let fi = LANES
+                    * if l == 0 {
+                        layer.fan_in()
+                    } else {
+                        layers[l - 1].rows()
+                    };
+                let fo = layer.rows() * LANES;
                 let [h0, h1] = &mut *hidden;
                 let (src, dst): (&[f32], &mut [f32]) = match (l, l == last, l % 2) {
                     (0, true, _) => (input, &mut *out),
@@ -237,9 +251,10 @@ impl Ensemble {
         let ds = self.ds;
         let norm = &self.norm;
         let np = self.particles.len() as f32;
-        let out_len = GROUP * ds * LANES;
+        let rows = self.out_rows;
+        let out_len = GROUP * rows * LANES;
         let y = |p: usize, i: usize, k: usize| {
-            let z = ws.outputs[p * out_len + ((i / LANES) * ds + k) * LANES + i % LANES];
+            let z = ws.outputs[p * out_len + ((i / LANES) * rows + k) * LANES + i % LANES];
             norm.output_mean[k] + norm.output_std[k] * z
         };
         for i in 0..pts {

@@ -107,8 +107,15 @@ impl PackedLayer {
         self.fan_out
     }
 
-    /// `out = act(W · x + b)` for one panel: `x` holds `fan_in × LANES` values, `out` `fan_out × LANES`
-    /// (see the module docs for the layout).
+    /// Rows of an output panel: `fan_out` rounded up to whole register blocks (the rows beyond `fan_out`
+    /// hold the activation of zero, and the next layer does not read them).
+    pub fn rows(&self) -> usize {
+        self.fan_out.div_ceil(MR) * MR
+    }
+
+    /// `out = act(W · x + b)` for one panel: `x` holds `fan_in × LANES` values (or more: the rest is not
+    /// read), `out` [`PackedLayer::rows`]` × LANES`, whole register blocks (see the module docs for the
+    /// layout).
     ///
     /// # Panics
     /// If `x` or `out` is shorter than that.
@@ -129,26 +136,15 @@ impl PackedLayer {
     fn run(&self, x: &[f32], out: &mut [f32], act: impl Fn(f32) -> f32 + Copy) {
         let (fi, fo) = (self.fan_in, self.fan_out);
         let (xs, _) = x[..fi * LANES].as_chunks::<LANES>();
-        let (outs, _) = out[..fo * LANES].as_chunks_mut::<LANES>();
-        let full = fo / MR;
+        let (outs, _) = out[..self.rows() * LANES].as_chunks_mut::<LANES>();
         let blocks = self
             .weights
             .chunks_exact(fi * MR)
             .zip(self.bias.as_chunks::<MR>().0);
-        for (blk, (wp, bias)) in blocks.enumerate() {
+        for ((wp, bias), dst) in blocks.zip(outs.as_chunks_mut::<MR>().0) {
             let (ws, _) = wp.as_chunks::<MR>();
             // by value, so that the accumulators stay in registers through the epilogue
-            let acc = block(xs, ws, bias).map(|row| row.map(act));
-            if blk < full {
-                let dst: &mut [[f32; LANES]; MR] = (&mut outs[blk * MR..(blk + 1) * MR])
-                    .try_into()
-                    .expect("a full block");
-                *dst = acc;
-            } else {
-                let dst = &mut outs[blk * MR..];
-                let rows = dst.len();
-                dst.copy_from_slice(&acc[..rows]);
-            }
+            *dst = block(xs, ws, bias).map(|row| row.map(act));
         }
     }
 }
@@ -174,10 +170,12 @@ mod tests {
                         .collect();
                     let layer = PackedLayer::new(fi, fo, &w, &b, act);
                     // the output is written only where it belongs: a sentinel after it stays
-                    let mut out = vec![f32::NAN; fo * LANES + 1];
-                    out[fo * LANES] = 1234.5;
+                    let rows = layer.rows();
+                    assert!(rows >= fo && rows % MR == 0 && rows < fo + MR);
+                    let mut out = vec![f32::NAN; rows * LANES + 1];
+                    out[rows * LANES] = 1234.5;
                     layer.apply(&x, &mut out);
-                    assert_eq!(out[fo * LANES], 1234.5, "wrote past the panel");
+                    assert_eq!(out[rows * LANES], 1234.5, "wrote past the panel");
                     for r in 0..fo {
                         for l in 0..LANES {
                             let z: f64 = f64::from(b[r])
