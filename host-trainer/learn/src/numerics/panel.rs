@@ -134,7 +134,7 @@ impl PackedLayer {
     /// [`PackedLayer::apply`] with the activation `act` applied to every row of a block before its store.
     #[inline(always)]
     fn run(&self, x: &[f32], out: &mut [f32], act: impl Fn(f32) -> f32 + Copy) {
-        let (fi, fo) = (self.fan_in, self.fan_out);
+        let fi = self.fan_in;
         let (xs, _) = x[..fi * LANES].as_chunks::<LANES>();
         let (outs, _) = out[..self.rows() * LANES].as_chunks_mut::<LANES>();
         let blocks = self
@@ -171,7 +171,7 @@ mod tests {
                     let layer = PackedLayer::new(fi, fo, &w, &b, act);
                     // the output is written only where it belongs: a sentinel after it stays
                     let rows = layer.rows();
-                    assert!(rows >= fo && rows % MR == 0 && rows < fo + MR);
+                    assert!(rows >= fo && rows.is_multiple_of(MR) && rows < fo + MR);
                     let mut out = vec![f32::NAN; rows * LANES + 1];
                     out[rows * LANES] = 1234.5;
                     layer.apply(&x, &mut out);
