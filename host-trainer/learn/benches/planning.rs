@@ -1,12 +1,14 @@
 //! Planner throughput on the host: one iCEM batch of the car's model (9 particles 8 → 2×32 → 6, the
 //! firmware's ensemble) scored over 100 sequences × horizon 16 by the batched posterior objective, next to
-//! nalgebra's `W·A` at the hidden shape (32×32 times 32×100) in the same run; and one whole control step
+//! the layer products at its shapes (32×32, 32×8 and 6×32 weights times 100 points) by nalgebra's `gemm`,
+//! the trainer's `mm_nn` and the planner's packed panel layer (bias and ReLU included, 7 panels of 16
+//! points) in the same run; and one whole control step
 //! (iCEM, population 100, 3 iterations, optimistic). The same batch with `tanh` units, and the activation
 //! itself over one layer's outputs (32 × 900) by `libm::tanhf` and by `pacoh_core::model::math::tanh`.
 //!
 //! FLOPs: `2 · MACs per model step · particles · sequences · horizon` for a batch.
 //!
-//! Run: `cargo bench -p pacoh-host --bench planning`.
+//! Run: `cargo bench -p pacoh-learn --bench planning`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -19,6 +21,7 @@ use pacoh_learn::bayes::bnn::{Posterior, PosteriorConfig, fixed_prior_init};
 use pacoh_learn::bayes::objective::PosteriorObjective;
 use pacoh_learn::numerics::matmul::{self, Strided};
 use pacoh_learn::numerics::net::MlpShape;
+use pacoh_learn::numerics::panel::{LANES, PackedLayer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -90,6 +93,23 @@ fn bench(c: &mut Criterion) {
                     false,
                 );
                 std::hint::black_box(&z);
+            })
+        });
+        let layer = PackedLayer::new(k, m, w.as_slice(), &vec![0.1; m], Some(Activation::Relu));
+        let panels = n.div_ceil(LANES);
+        let x: Vec<f32> = (0..panels * k * LANES)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        let mut out = vec![0.0f32; panels * layer.rows() * LANES];
+        g.bench_function(format!("panel-{m}x{k}x{n}"), |b| {
+            b.iter(|| {
+                for (xp, zp) in x
+                    .chunks_exact(k * LANES)
+                    .zip(out.chunks_exact_mut(layer.rows() * LANES))
+                {
+                    layer.apply(xp, zp);
+                }
+                std::hint::black_box(&out);
             })
         });
     }

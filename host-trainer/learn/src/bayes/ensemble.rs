@@ -239,7 +239,9 @@ impl Ensemble {
         }
     }
 
-    /// Mean and population std over the particles of the group's `pts` points, in data units.
+    /// Mean and population std over the particles of the group's `pts` points, in data units: the
+    /// sums run over the particles in order, lane by lane, so that every point's moments are the same
+    /// bits as one point's alone.
     fn moments(
         &self,
         ws: &Workspace,
@@ -249,26 +251,37 @@ impl Ensemble {
         std: &mut [f32],
     ) {
         let ds = self.ds;
-        let norm = &self.norm;
         let np = self.particles.len() as f32;
-        let rows = self.out_rows;
-        let out_len = GROUP * rows * LANES;
-        let y = |p: usize, i: usize, k: usize| {
-            let z = ws.outputs[p * out_len + ((i / LANES) * rows + k) * LANES + i % LANES];
-            norm.output_mean[k] + norm.output_std[k] * z
-        };
-        for i in 0..pts {
+        let panel_len = self.out_rows * LANES;
+        let out_len = GROUP * panel_len;
+        for q in 0..pts.div_ceil(LANES) {
+            let lanes = (pts - q * LANES).min(LANES);
             for k in 0..ds {
-                let mu = (0..self.particles.len()).map(|p| y(p, i, k)).sum::<f32>() / np;
-                let var = (0..self.particles.len())
-                    .map(|p| {
-                        let d = y(p, i, k) - mu;
-                        d * d
-                    })
-                    .sum::<f32>()
-                    / np;
-                mean[i * ds + k] = mu + if self.delta { states[i * ds + k] } else { 0.0 };
-                std[i * ds + k] = var.sqrt();
+                let (om, os) = (self.norm.output_mean[k], self.norm.output_std[k]);
+                let at = q * panel_len + k * LANES;
+                let ys = ws.outputs.chunks_exact(out_len).map(|out| {
+                    let z: &[f32; LANES] = out[at..at + LANES].try_into().expect("a panel row");
+                    z.map(|z| om + os * z)
+                });
+                let mut mu = [0.0f32; LANES];
+                for y in ys.clone() {
+                    for (m, y) in mu.iter_mut().zip(y) {
+                        *m += y;
+                    }
+                }
+                let mu = mu.map(|m| m / np);
+                let mut var = [0.0f32; LANES];
+                for y in ys {
+                    for ((v, y), m) in var.iter_mut().zip(y).zip(mu) {
+                        *v += (y - m) * (y - m);
+                    }
+                }
+                for l in 0..lanes {
+                    let i = q * LANES + l;
+                    let base = if self.delta { states[i * ds + k] } else { 0.0 };
+                    mean[i * ds + k] = mu[l] + base;
+                    std[i * ds + k] = (var[l] / np).sqrt();
+                }
             }
         }
     }

@@ -1,6 +1,8 @@
 //! Numerics: the building blocks every learner runs on.
 //!
 //! - [`matmul`]: packing-free register-blocked products at the small shapes of these networks;
+//! - [`panel`]: the planner's dense layers, weights packed once, points as vector lanes, bias and
+//!   activation fused;
 //! - [`net`]: the batched MLP (shape, forward, hand-written backward over [`matmul`]);
 //! - [`curvature`]: the mean squared error's gradient and exact Hessian-vector products (second-order MAML);
 //! - [`optim`]: the Adam optimiser;
