@@ -103,12 +103,7 @@ fn bench(c: &mut Criterion) {
         let mut out = vec![0.0f32; panels * layer.rows() * LANES];
         g.bench_function(format!("panel-{m}x{k}x{n}"), |b| {
             b.iter(|| {
-                for (xp, zp) in x
-                    .chunks_exact(k * LANES)
-                    .zip(out.chunks_exact_mut(layer.rows() * LANES))
-                {
-                    layer.apply(xp, zp);
-                }
+                layer.apply(&x, k, &mut out, panels);
                 std::hint::black_box(&out);
             })
         });

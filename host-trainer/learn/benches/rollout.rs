@@ -100,12 +100,7 @@ fn main() {
         let reps = (20_000_000 / (fi * fo * panels)).max(1);
         let t0 = Instant::now();
         for _ in 0..reps {
-            for (xp, zp) in x
-                .chunks_exact(fi * LANES)
-                .zip(z.chunks_exact_mut(layer.rows() * LANES))
-            {
-                layer.apply(xp, zp);
-            }
+            layer.apply(&x, fi, &mut z, panels);
             std::hint::black_box(&z);
         }
         let secs = t0.elapsed().as_secs_f64();

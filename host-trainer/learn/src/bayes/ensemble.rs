@@ -211,14 +211,12 @@ impl Ensemble {
         for (layers, out) in self.particles.iter().zip(outputs.chunks_exact_mut(out_len)) {
             let last = layers.len() - 1;
             for (l, layer) in layers.iter().enumerate() {
-                // panel strides: the input's rows, or the previous layer's whole blocks
-                let fi = LANES
-                    * if l == 0 {
-                        layer.fan_in()
-                    } else {
-                        layers[l - 1].rows()
-                    };
-                let fo = layer.rows() * LANES;
+                // the input panels' rows: the input's width, or the previous layer's whole blocks
+                let x_rows = if l == 0 {
+                    layer.fan_in()
+                } else {
+                    layers[l - 1].rows()
+                };
                 let [h0, h1] = &mut *hidden;
                 let (src, dst): (&[f32], &mut [f32]) = match (l, l == last, l % 2) {
                     (0, true, _) => (input, &mut *out),
@@ -228,13 +226,7 @@ impl Ensemble {
                     (_, false, 1) => (h0, h1),
                     (_, false, _) => (h1, h0),
                 };
-                for (x, z) in src
-                    .chunks_exact(fi)
-                    .zip(dst.chunks_exact_mut(fo))
-                    .take(panels)
-                {
-                    layer.apply(x, z);
-                }
+                layer.apply(src, x_rows, dst, panels);
             }
         }
     }

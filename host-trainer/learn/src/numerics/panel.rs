@@ -37,7 +37,13 @@ fn fma(a: f32, b: f32, c: f32) -> f32 {
 /// being the entries of `xs` (one row of `LANES` points each) and `ws` (`MR` packed weights each).
 #[inline(always)]
 fn block(xs: &[[f32; LANES]], ws: &[[f32; MR]], bias: &[f32; MR]) -> [[f32; LANES]; MR] {
-    let mut acc = bias.map(|b| [b; LANES]);
+    // element by element (`array::map` was left as a call returning through memory)
+    let mut acc = [[0.0f32; LANES]; MR];
+    for (row, &b) in acc.iter_mut().zip(bias) {
+        for v in row {
+            *v = b;
+        }
+    }
     for (xp, w) in xs.iter().zip(ws) {
         for t in 0..MR {
             let wt = w[t];
@@ -113,38 +119,68 @@ impl PackedLayer {
         self.fan_out.div_ceil(MR) * MR
     }
 
-    /// `out = act(W · x + b)` for one panel: `x` holds `fan_in × LANES` values (or more: the rest is not
-    /// read), `out` [`PackedLayer::rows`]` × LANES`, whole register blocks (see the module docs for the
-    /// layout).
+    /// `out = act(W · x + b)` for `panels` panels: input panel `q` is `x[q·x_rows·LANES ..]`, of which
+    /// the first `fan_in × LANES` values are read (`x_rows ≥ fan_in`: the previous layer's
+    /// [`PackedLayer::rows`], or the input's width); output panel `q` is
+    /// `out[q·rows·LANES .. (q+1)·rows·LANES]` with `rows` = [`PackedLayer::rows`], whole register blocks
+    /// (see the module docs for the layout).
     ///
     /// # Panics
-    /// If `x` or `out` is shorter than that.
-    #[inline]
-    pub fn apply(&self, x: &[f32], out: &mut [f32]) {
+    /// If `x_rows < fan_in`, or `x` or `out` is shorter than that.
+    // Not inlined, and over all the panels of a layer at once: compiled once, the same code in every
+    // caller (inlined per panel, the register blocks came out differently in different callers, some with
+    // the accumulators on the stack).
+    #[inline(never)]
+    pub fn apply(&self, x: &[f32], x_rows: usize, out: &mut [f32], panels: usize) {
+        assert!(x_rows >= self.fan_in, "PackedLayer::apply: input rows");
+        let (x, out) = (
+            &x[..panels * x_rows * LANES],
+            &mut out[..panels * self.rows() * LANES],
+        );
         // The activation chosen once per layer, so that each variant's epilogue is straight-line code on
         // the accumulators.
         match self.activation {
-            None => self.run(x, out, |v| v),
+            None => self.run(x, x_rows, out, |v| v),
             // a select, not `max` (which would turn NaN into 0)
-            Some(Activation::Relu) => self.run(x, out, |v| if v < 0.0 { 0.0 } else { v }),
-            Some(Activation::Tanh) => self.run(x, out, pacoh_core::model::math::tanh),
+            Some(Activation::Relu) => self.run(x, x_rows, out, |v| if v < 0.0 { 0.0 } else { v }),
+            Some(Activation::Tanh) => self.run(x, x_rows, out, pacoh_core::model::math::tanh),
         }
     }
 
     /// [`PackedLayer::apply`] with the activation `act` applied to every row of a block before its store.
     #[inline(always)]
-    fn run(&self, x: &[f32], out: &mut [f32], act: impl Fn(f32) -> f32 + Copy) {
+    fn run(&self, x: &[f32], x_rows: usize, out: &mut [f32], act: impl Fn(f32) -> f32 + Copy) {
         let fi = self.fan_in;
-        let (xs, _) = x[..fi * LANES].as_chunks::<LANES>();
-        let (outs, _) = out[..self.rows() * LANES].as_chunks_mut::<LANES>();
+        let rows = self.rows();
+        for (xp, op) in x
+            .chunks_exact(x_rows * LANES)
+            .zip(out.chunks_exact_mut(rows * LANES))
+        {
+            self.panel(&xp[..fi * LANES], op, act);
+        }
+    }
+
+    /// One panel of [`PackedLayer::run`].
+    #[inline(always)]
+    fn panel(&self, x: &[f32], out: &mut [f32], act: impl Fn(f32) -> f32 + Copy) {
+        let fi = self.fan_in;
+        let (xs, _) = x.as_chunks::<LANES>();
+        let (outs, _) = out.as_chunks_mut::<LANES>();
         let blocks = self
             .weights
             .chunks_exact(fi * MR)
             .zip(self.bias.as_chunks::<MR>().0);
         for ((wp, bias), dst) in blocks.zip(outs.as_chunks_mut::<MR>().0) {
             let (ws, _) = wp.as_chunks::<MR>();
-            // by value, so that the accumulators stay in registers through the epilogue
-            *dst = block(xs, ws, bias).map(|row| row.map(act));
+            // The activation on the way out, element by element: a copy of the whole block (or
+            // `array::map` on it) became a call to `memmove` through a stack copy.
+            let acc = block(xs, ws, bias);
+            #[allow(clippy::needless_range_loop)] // constant indices keep `acc` in registers
+            for t in 0..MR {
+                for l in 0..LANES {
+                    dst[t][l] = act(acc[t][l]);
+                }
+            }
         }
     }
 }
@@ -174,7 +210,7 @@ mod tests {
                     assert!(rows >= fo && rows.is_multiple_of(MR) && rows < fo + MR);
                     let mut out = vec![f32::NAN; rows * LANES + 1];
                     out[rows * LANES] = 1234.5;
-                    layer.apply(&x, &mut out);
+                    layer.apply(&x, fi, &mut out, 1);
                     assert_eq!(out[rows * LANES], 1234.5, "wrote past the panel");
                     for r in 0..fo {
                         for l in 0..LANES {
