@@ -40,6 +40,14 @@ impl SplitMix64 {
         mix(self.state)
     }
 
+    /// The generator as it will be after `n` more calls of [`SplitMix64::next_u64`] (each output depends
+    /// on its position only): lets several threads take their draws of one stream.
+    pub const fn advanced(&self, n: u64) -> Self {
+        Self {
+            state: self.state.wrapping_add(n.wrapping_mul(GOLDEN_GAMMA)),
+        }
+    }
+
     /// Fills `out` with the next `out.len()` outputs of [`SplitMix64::next_u64`] (the same numbers). Each
     /// output depends on its position only, so the loop vectorises.
     pub fn fill(&mut self, out: &mut [u64]) {
@@ -172,6 +180,23 @@ mod tests {
             );
             assert!(gs.abs() <= 1.0 && gc.abs() <= 1.0);
         }
+    }
+
+    #[test]
+    fn advancing_skips_exactly_that_many_draws() {
+        let mut r = SplitMix64::new(42);
+        for n in [0u64, 1, 2, 7, 1000] {
+            let mut stepped = r.clone();
+            for _ in 0..n {
+                stepped.next_u64();
+            }
+            assert_eq!(r.advanced(n), stepped, "{n}");
+        }
+        let ahead = r.advanced(3);
+        r.normal();
+        r.normal();
+        assert_eq!(r.advanced(0), SplitMix64::new(42).advanced(4));
+        assert_ne!(ahead, r);
     }
 
     #[test]

@@ -255,14 +255,15 @@ impl Ensemble {
                     let z: &[f32; LANES] = out[at..at + LANES].try_into().expect("a panel row");
                     z.map(|z| om + os * z)
                 });
-                let mut mu = [0.0f32; LANES];
+                // sums from −0.0, as `Iterator::sum` of `f32` starts
+                let mut mu = [-0.0f32; LANES];
                 for y in ys.clone() {
                     for (m, y) in mu.iter_mut().zip(y) {
                         *m += y;
                     }
                 }
                 let mu = mu.map(|m| m / np);
-                let mut var = [0.0f32; LANES];
+                let mut var = [-0.0f32; LANES];
                 for y in ys {
                     for ((v, y), m) in var.iter_mut().zip(y).zip(mu) {
                         *v += (y - m) * (y - m);

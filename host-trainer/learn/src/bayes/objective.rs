@@ -2,10 +2,15 @@
 //! the packed particles ([`Ensemble`]); the next state is the mean, the optimistic `μ + β·η⊙σ` (H-UCRL)
 //! or a draw from `N(μ, σ²)` (PETS-DS), as [`Exploration`] says.
 //!
-//! The population is split over rayon's threads in whole panels, each thread rolling its sequences out
-//! over the whole horizon (one synchronisation per batch, not per step). Every sequence's sampled mode
-//! draws from a generator of its own, seeded from the batch's seed and its index, so the returns are the
-//! same bits on any number of threads.
+//! The packed layers add the products in the order of the training's forward pass (bias first, then the
+//! inputs in order, one fused multiply-add each), so the moments are the same bits as
+//! `net::forward` gives.
+//!
+//! The population of a batch is split over rayon's threads in whole panels, each thread rolling its
+//! sequences out over the whole horizon (one synchronisation per batch, not per step). The sampled mode
+//! takes its draws from one stream in the order of a sequential rollout (step, then sequence, then state
+//! component), each thread jumping to its draws' positions ([`SplitMix64::advanced`]), so the returns are
+//! the same bits on any number of threads, and the same as one sequence after the other.
 
 use pacoh_core::control::icem::Objective;
 use pacoh_core::control::planning::Exploration;
@@ -46,8 +51,10 @@ struct Batch<'a> {
     start: &'a [f32],
     task: RewardTask,
     mode: Exploration,
-    /// The sampled mode's seed for this batch.
-    seed: u64,
+    /// The sampled mode's stream at the batch's first draw.
+    rng: SplitMix64,
+    /// Sequences in the batch (the draws' stride per step).
+    n: usize,
     seqs: &'a [f32],
     h: usize,
     dim: usize,
@@ -110,11 +117,10 @@ impl Chunk {
         }
         self.alive[..n].fill(true);
         out.fill(0.0);
-        let mut rngs: Vec<SplitMix64> = (0..n)
-            .map(|i| {
-                SplitMix64::new(SplitMix64::new(b.seed.wrapping_add((i0 + i) as u64)).next_u64())
-            })
-            .collect();
+        // the stream's position of a draw: two uniforms per normal (Box–Muller)
+        let draw = |t: usize, i: usize, k: usize| {
+            b.rng.advanced((2 * ((t * b.n + i0 + i) * ds + k)) as u64)
+        };
         for t in 0..h {
             let step = |i: usize| &b.seqs[((i0 + i) * h + t) * dim..((i0 + i) * h + t + 1) * dim];
             for (i, a) in self.actions.chunks_exact_mut(da).take(n).enumerate() {
@@ -133,12 +139,8 @@ impl Chunk {
                 let next = &mut self.states[i * ds..(i + 1) * ds];
                 for (k, nk) in next.iter_mut().enumerate() {
                     let e = eta.get(k).copied().unwrap_or(0.0);
-                    *nk = b.mode.next_state(
-                        self.mean[i * ds + k],
-                        self.std[i * ds + k],
-                        e,
-                        &mut rngs[i],
-                    );
+                    let (m, sd) = (self.mean[i * ds + k], self.std[i * ds + k]);
+                    *nk = b.mode.next_state(m, sd, e, &mut draw(t, i, k));
                 }
                 if self.alive[i] {
                     *ret += b.task.reward(next, action);
@@ -165,11 +167,16 @@ impl Objective for PosteriorObjective {
             start: &self.start,
             task: self.task,
             mode: self.mode,
-            seed: self.rng.next_u64(),
+            rng: self.rng.clone(),
+            n,
             seqs,
             h,
             dim,
         };
+        if matches!(self.mode, Exploration::Sampled { .. }) {
+            let ds = self.ens.state_dim();
+            self.rng = self.rng.advanced((2 * h * n * ds) as u64);
+        }
         out[..n]
             .par_chunks_mut(per)
             .zip(self.chunks.par_iter_mut())
@@ -237,10 +244,10 @@ mod tests {
             };
             let one = run(1);
             assert_eq!(one, run(3), "{mode:?}");
-            if matches!(mode, Exploration::Sampled { .. }) {
-                continue;
-            }
-            // the sequential reference: one sequence at a time through the posterior
+            // the sequential reference: one sequence at a time through the posterior, the sampled
+            // mode's draws taken from one stream in the order step, sequence, component (of the second
+            // batch: the first took 2·h·n·6 draws)
+            let second = SplitMix64::new(8).advanced((2 * h * n * 6) as u64);
             for i in [0usize, 16, 36] {
                 let mut s = start.to_vec();
                 let mut ret = 0.0f32;
@@ -251,10 +258,10 @@ mod tests {
                     let (a, eta) = st.split_at(2);
                     let (mut mean, mut std) = ([0.0f32; 6], [0.0f32; 6]);
                     post.next_state_moments(&s, a, 1, &mut mean, &mut std);
-                    let mut dummy = SplitMix64::new(0);
                     for k in 0..6 {
                         let e = eta.get(k).copied().unwrap_or(0.0);
-                        s[k] = mode.next_state(mean[k], std[k], e, &mut dummy);
+                        let mut at = second.advanced((2 * ((t * n + i) * 6 + k)) as u64);
+                        s[k] = mode.next_state(mean[k], std[k], e, &mut at);
                     }
                     if alive {
                         ret += task.reward(&s, a);
