@@ -8,9 +8,10 @@
 //! and broadcasting four entries of `b`, with fused multiply-adds where the target has them (then the
 //! products are rounded once, as in `matrixmultiply`'s own kernels).
 
-/// `a · b + c` with one rounding where the target has fused multiply-add, two otherwise.
+/// `a · b + c` with one rounding where the target has fused multiply-add, two otherwise (the products'
+/// kernels here and in [`crate::numerics::panel`]).
 #[inline(always)]
-fn fma(a: f32, b: f32, c: f32) -> f32 {
+pub(crate) fn fma(a: f32, b: f32, c: f32) -> f32 {
     if cfg!(target_feature = "fma") {
         a.mul_add(b, c)
     } else {

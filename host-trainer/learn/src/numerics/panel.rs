@@ -17,21 +17,13 @@
 
 use pacoh_core::Activation;
 
+use crate::numerics::matmul::fma;
+
 /// Points per panel: the vector lanes of a register block (two AVX2 registers of eight `f32`).
 pub const LANES: usize = 16;
 
 /// Output units per register block.
 pub const MR: usize = 6;
-
-/// `a · b + c` with one rounding where the target has fused multiply-add, two otherwise.
-#[inline(always)]
-fn fma(a: f32, b: f32, c: f32) -> f32 {
-    if cfg!(target_feature = "fma") {
-        a.mul_add(b, c)
-    } else {
-        a * b + c
-    }
-}
 
 /// The register block: `bias + W·x` for one block of `MR` rows over one panel, the inner dimension
 /// being the entries of `xs` (one row of `LANES` points each) and `ws` (`MR` packed weights each).
