@@ -218,7 +218,10 @@ impl Agent for ModelAgent<'_> {
             format!("{} episode {}: SAC gradient steps", self.name, k + 1),
             self.p.sac.gradient_steps,
         );
-        sac.train_steps(pm, starts, self.p.sac.gradient_steps, |_| progress.tick())?;
+        // packed once for the round's rollouts, not per rollout step
+        sac.train_steps(&pm.ensemble(), starts, self.p.sac.gradient_steps, |_| {
+            progress.tick()
+        })?;
         learner.policy = Some(sac.policy());
         Ok(true)
     }

@@ -280,6 +280,29 @@ impl Ensemble {
     }
 }
 
+/// The packed particles as the model SAC's rollouts step: packed once, then every batch through
+/// [`Ensemble::next_state_moments_par`] (a `Posterior` as a `BatchModel` packs on every call).
+impl crate::dynamics::BatchModel for Ensemble {
+    fn state_dim(&self) -> usize {
+        self.ds
+    }
+
+    fn action_dim(&self) -> usize {
+        self.da
+    }
+
+    fn next_state_moments(
+        &self,
+        states: &[f32],
+        actions: &[f32],
+        n: usize,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) {
+        self.next_state_moments_par(states, actions, n, mean, std);
+    }
+}
+
 /// Points per thread when `n` points are split over `threads`: whole panels, as even as they go.
 pub fn chunk_points(n: usize, threads: usize) -> usize {
     let panels = n.div_ceil(LANES).max(1);
