@@ -380,14 +380,14 @@ impl<'a> PosteriorSvgd<'a> {
             })
             .sum::<f64>()
             / n_part as f64;
-        svgd::weighted_direction(
-            &self.x,
-            &self.scores,
+        svgd::ascend(
+            &mut self.x,
+            &mut self.scores,
             self.cfg.bandwidth,
             self.cfg.repulsion,
+            &mut self.adam,
             &mut self.dir,
         );
-        self.adam.ascend(self.x.as_mut_slice(), self.dir.as_slice());
         objective
     }
 

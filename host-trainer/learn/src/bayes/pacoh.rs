@@ -527,9 +527,14 @@ impl<'a> MetaLearner<'a> {
         let (x, y, segs, ids) = self.meta_batch(rng);
         self.draw_noise(rng);
         let (log_prob, mll) = self.estimate(&x, &y, &segs, &ids);
-        svgd::direction(&self.phi, &self.score, self.cfg.bandwidth, &mut self.dir);
-        self.adam
-            .ascend(self.phi.as_mut_slice(), self.dir.as_slice());
+        svgd::ascend(
+            &mut self.phi,
+            &mut self.score,
+            self.cfg.bandwidth,
+            1.0,
+            &mut self.adam,
+            &mut self.dir,
+        );
         let k = log_prob.len() as f64;
         StepStats {
             log_prob: log_prob.iter().sum::<f64>() / k,

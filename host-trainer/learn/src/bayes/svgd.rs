@@ -17,7 +17,9 @@
 //! reference's weighting; on the sinusoid benchmark both give the same figures within noise).
 
 use crate::numerics::matmul::{Strided, mm_nn};
+use crate::numerics::optim::Adam;
 use nalgebra::DMatrix;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Runs `op` (an SVGD loop) on one of rayon's worker threads: the parallel regions of every step then
@@ -39,10 +41,13 @@ pub enum Bandwidth {
     Median,
 }
 
+/// Lanes of the partial sums of a squared distance.
+const L: usize = 16;
+
 /// `‖a − b‖²`, with 16 independent partial sums so that the loop vectorises.
 fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
-    let mut acc = [0.0f32; 16];
-    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let mut acc = [0.0f32; L];
+    let (ca, cb) = (a.chunks_exact(L), b.chunks_exact(L));
     let tail: f64 = ca
         .remainder()
         .iter()
@@ -50,7 +55,7 @@ fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
         .map(|(&u, &v)| f64::from(u - v).powi(2))
         .sum();
     for (u, v) in ca.zip(cb) {
-        for k in 0..16 {
+        for k in 0..L {
             let d = u[k] - v[k];
             acc[k] += d * d;
         }
@@ -61,11 +66,19 @@ fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
 /// The RBF kernel matrix of the particles (columns of `x`) and the `h²` it used.
 pub fn kernel_matrix(x: &DMatrix<f32>, bandwidth: Bandwidth) -> (DMatrix<f64>, f64) {
     let n = x.ncols();
-    let mut d2 = DMatrix::<f64>::zeros(n, n);
     let cols: Vec<&[f32]> = x.as_slice().chunks_exact(x.nrows().max(1)).collect();
-    for i in 0..n {
-        for j in i + 1..n {
-            let s = sq_dist(cols[i], cols[j]);
+    // row i: the distances to the particles after it
+    let rows: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            cols[i + 1..]
+                .iter()
+                .map(|b| sq_dist(cols[i], b))
+                .collect::<Vec<f64>>()
+        })
+        .collect();
+    let mut d2 = DMatrix::<f64>::zeros(n, n);
+    for (i, row) in rows.iter().enumerate() {
+        for (j, &s) in (i + 1..n).zip(row) {
             d2[(i, j)] = s;
             d2[(j, i)] = s;
         }
@@ -73,10 +86,7 @@ pub fn kernel_matrix(x: &DMatrix<f32>, bandwidth: Bandwidth) -> (DMatrix<f64>, f
     let h2 = match bandwidth {
         Bandwidth::Fixed(h) => h * h,
         Bandwidth::Median => {
-            let mut off: Vec<f64> = (0..n)
-                .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
-                .map(|(i, j)| d2[(i, j)])
-                .collect();
+            let mut off: Vec<f64> = rows.concat();
             if off.is_empty() {
                 1.0
             } else {
@@ -92,6 +102,72 @@ pub fn kernel_matrix(x: &DMatrix<f32>, bandwidth: Bandwidth) -> (DMatrix<f64>, f
         }
     };
     (d2.map(|d| (-d / (2.0 * h2)).exp()), h2)
+}
+
+/// What every particle's direction needs, prepared once per step: the kernel with eq. (1)'s `1/N` folded
+/// in (`n × n`, column-major, f32), the repulsion's diagonal `Σ_j k_ij / N · repulsion / h²` per particle,
+/// and `repulsion / h²`.
+struct Kernel {
+    kf: Vec<f32>,
+    diag: Vec<f32>,
+    inv_h2: f32,
+    h2: f64,
+}
+
+impl Kernel {
+    fn new(x: &DMatrix<f32>, bandwidth: Bandwidth, repulsion: f64) -> Self {
+        let n = x.ncols();
+        let (k, h2) = kernel_matrix(x, bandwidth);
+        let inv_h2 = (repulsion / h2) as f32;
+        Self {
+            kf: k.iter().map(|&v| (v / n as f64) as f32).collect(),
+            diag: (0..n)
+                .map(|i| (k.column(i).sum() / n as f64) as f32 * inv_h2)
+                .collect(),
+            inv_h2,
+            h2,
+        }
+    }
+
+    /// `m ← m − x/h²` (the scores turned into the left factor of the direction's product).
+    fn scores_to_factor(&self, x: &DMatrix<f32>, m: &mut DMatrix<f32>) {
+        let inv_h2 = self.inv_h2;
+        for (v, &a) in m.as_mut_slice().iter_mut().zip(x.as_slice()) {
+            *v -= inv_h2 * a;
+        }
+    }
+
+    /// The direction of the particles `j0..j0 + x.len()/d` (`x`, their columns) into `out` (the same
+    /// columns): `factor · K[:, j] + x_j · diag_j`.
+    fn direction_of(&self, factor: &[f32], d: usize, j0: usize, x: &[f32], out: &mut [f32]) {
+        let n = self.diag.len();
+        let cols = x.len() / d.max(1);
+        // by the networks' kernel: nalgebra's packs both operands on every call, and the product is thin
+        // (D × N times N × cols)
+        mm_nn(
+            d,
+            cols,
+            n,
+            factor,
+            Strided::col_major(&self.kf[j0 * n..], n),
+            out,
+            false,
+        );
+        for ((o, xi), &ks) in out
+            .chunks_exact_mut(d.max(1))
+            .zip(x.chunks_exact(d.max(1)))
+            .zip(&self.diag[j0..])
+        {
+            for (o, &a) in o.iter_mut().zip(xi) {
+                *o += a * ks;
+            }
+        }
+    }
+}
+
+/// Particles per group of [`ascend`]'s parallel pass: the particles split evenly over rayon's threads.
+fn group_size(n: usize) -> usize {
+    n.div_ceil(rayon::current_num_threads().max(1)).max(1)
 }
 
 /// The SVGD direction `Ψ` (same shape as `x`: one particle per column) for scores `scores`; returns the
@@ -118,46 +194,62 @@ pub fn weighted_direction(
     if out.shape() != x.shape() {
         *out = DMatrix::zeros(x.nrows(), x.ncols());
     }
-    let n = x.ncols();
-    let (k, h2) = kernel_matrix(x, bandwidth);
-    // the 1/N of eq. (1) folded into the kernel
-    let kf = k.map(|v| (v / n as f64) as f32);
+    let kernel = Kernel::new(x, bandwidth, repulsion);
     // S·K + (X·diag(K·1) − X·K)/h² = (S − X/h²)·K + X·diag(K·1)/h²: one product instead of two
-    let inv_h2 = (repulsion / h2) as f32;
-    let mut m = scores.clone();
-    for (v, &a) in m.as_mut_slice().iter_mut().zip(x.as_slice()) {
-        *v -= inv_h2 * a;
-    }
-    // by the networks' kernel: nalgebra's packs both operands on every call, and the product is thin
-    // (D × N times N × N)
-    let d = x.nrows();
-    mm_nn(
-        d,
-        n,
-        n,
-        m.as_slice(),
-        Strided::col_major(kf.as_slice(), n),
+    let mut factor = scores.clone();
+    kernel.scores_to_factor(x, &mut factor);
+    kernel.direction_of(
+        factor.as_slice(),
+        x.nrows(),
+        0,
+        x.as_slice(),
         out.as_mut_slice(),
-        false,
     );
-    for (i, (o, xi)) in out
-        .as_mut_slice()
-        .chunks_exact_mut(d.max(1))
-        .zip(x.as_slice().chunks_exact(d.max(1)))
-        .enumerate()
-    {
-        let ks = (k.column(i).sum() / n as f64) as f32 * inv_h2;
-        for (o, &a) in o.iter_mut().zip(xi) {
-            *o += a * ks;
-        }
+    kernel.h2
+}
+
+/// One SVGD step: the direction of [`weighted_direction`] handed to `adam` as an ascent direction
+/// ([`Adam::ascend`] on `x`), fused into one pass over the particles. The particles are split into one
+/// group per rayon thread; each group computes its columns of the direction (into `dir`) and applies Adam
+/// to them while they are in cache. `scores` is overwritten (it is the product's left factor). The same
+/// bits as `weighted_direction` followed by `Adam::ascend`, for any number of threads. Returns the `h²`
+/// used.
+pub fn ascend(
+    x: &mut DMatrix<f32>,
+    scores: &mut DMatrix<f32>,
+    bandwidth: Bandwidth,
+    repulsion: f64,
+    adam: &mut Adam,
+    dir: &mut DMatrix<f32>,
+) -> f64 {
+    assert_eq!(x.shape(), scores.shape(), "svgd: scores shape");
+    if dir.shape() != x.shape() {
+        *dir = DMatrix::zeros(x.nrows(), x.ncols());
     }
-    h2
+    let d = x.nrows();
+    let kernel = Kernel::new(x, bandwidth, repulsion);
+    kernel.scores_to_factor(x, scores);
+    let (step, m, v) = adam.begin_step();
+    assert_eq!(m.len(), x.len(), "Adam: parameter count changed");
+    let width = d.max(1) * group_size(x.ncols());
+    let factor = scores.as_slice();
+    x.as_mut_slice()
+        .par_chunks_mut(width)
+        .zip(dir.as_mut_slice().par_chunks_mut(width))
+        .zip(m.par_chunks_mut(width))
+        .zip(v.par_chunks_mut(width))
+        .enumerate()
+        .for_each(|(g, (((x, dir), m), v))| {
+            kernel.direction_of(factor, d, g * width / d.max(1), x, dir);
+            step.apply(x, dir, m, v);
+        });
+    kernel.h2
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::numerics::optim::{Adam, AdamConfig};
+    use crate::numerics::optim::AdamConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -205,6 +297,48 @@ mod tests {
                 for k in 0..d {
                     let (a, b) = (f64::from(out[(k, i)]), want[i][k]);
                     assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_step_is_direction_then_adam_bit_for_bit_on_any_thread_count() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // particle counts around the groups per thread;
+        // dimensions around the 16 lanes and the product's row blocks
+        for (n, d) in [(1, 9), (2, 16), (3, 33), (5, 70), (15, 131), (9, 40)] {
+            let x0 = DMatrix::from_fn(d, n, |_, _| rng.random_range(-1.0f32..1.0));
+            let s0 = DMatrix::from_fn(d, n, |_, _| rng.random_range(-3.0f32..3.0));
+            for bw in [Bandwidth::Median, Bandwidth::Fixed(1.5)] {
+                // the reference: the unfused direction, then Adam, twice (the second step has moments)
+                let mut want = x0.clone();
+                let mut adam = Adam::new(AdamConfig::with_lr(0.01), d * n);
+                let mut out = DMatrix::zeros(d, n);
+                for _ in 0..2 {
+                    weighted_direction(&want, &s0, bw, 0.5, &mut out);
+                    adam.ascend(want.as_mut_slice(), out.as_slice());
+                }
+                for threads in [1, 2, 3] {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
+                    let got = pool.install(|| {
+                        let mut x = x0.clone();
+                        let mut adam = Adam::new(AdamConfig::with_lr(0.01), d * n);
+                        let mut dir = DMatrix::zeros(0, 0);
+                        for _ in 0..2 {
+                            let mut s = s0.clone();
+                            ascend(&mut x, &mut s, bw, 0.5, &mut adam, &mut dir);
+                        }
+                        x
+                    });
+                    let same = got
+                        .iter()
+                        .zip(want.iter())
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "n {n}, d {d}, {bw:?}, {threads} threads");
                 }
             }
         }

@@ -52,20 +52,49 @@ impl Adam {
     pub fn ascend(&mut self, x: &mut [f32], direction: &[f32]) {
         assert_eq!(x.len(), self.m.len(), "Adam: parameter count changed");
         assert_eq!(direction.len(), self.m.len(), "Adam: direction length");
+        let (step, m, v) = self.begin_step();
+        step.apply(x, direction, m, v);
+    }
+
+    /// Starts one step without applying it: the step's constants and the two moment vectors, so that a
+    /// caller can apply the step part by part ([`AdamStep::apply`] on matching slices of `x`, the
+    /// direction and both moments), for example each part right after its direction is computed. Applied
+    /// to every coordinate once, it is exactly [`Adam::ascend`].
+    pub fn begin_step(&mut self) -> (AdamStep, &mut [f32], &mut [f32]) {
         self.t += 1;
         let c = &self.cfg;
         // bias corrections folded into the step size, in f32 so that the loop vectorises
         let bc1 = 1.0 - c.beta1.powi(self.t);
         let bc2 = 1.0 - c.beta2.powi(self.t);
-        let step = (c.lr * bc2.sqrt() / bc1) as f32;
-        let eps = c.eps as f32;
-        let (b1, b2) = (c.beta1 as f32, c.beta2 as f32);
-        for (((xi, &g), m), v) in x
-            .iter_mut()
-            .zip(direction)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
+        let step = AdamStep {
+            step: (c.lr * bc2.sqrt() / bc1) as f32,
+            eps: c.eps as f32,
+            b1: c.beta1 as f32,
+            b2: c.beta2 as f32,
+        };
+        (step, &mut self.m, &mut self.v)
+    }
+}
+
+/// One Adam step's constants (from [`Adam::begin_step`]), to apply to a part of the parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    step: f32,
+    eps: f32,
+    b1: f32,
+    b2: f32,
+}
+
+impl AdamStep {
+    /// Updates the moments `m`, `v` and the parameters `x` of one part along `direction` (all four the
+    /// same length: the same coordinates of the parameters, the direction and the moments).
+    pub fn apply(&self, x: &mut [f32], direction: &[f32], m: &mut [f32], v: &mut [f32]) {
+        assert!(
+            direction.len() == x.len() && m.len() == x.len() && v.len() == x.len(),
+            "Adam: part lengths"
+        );
+        let Self { step, eps, b1, b2 } = *self;
+        for (((xi, &g), m), v) in x.iter_mut().zip(direction).zip(m).zip(v) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *xi += step * *m / (v.sqrt() + eps);
