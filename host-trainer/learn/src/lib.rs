@@ -13,6 +13,7 @@
 //! - [`bayes`]: SVGD, BNN posteriors (fixed or meta-learned prior), PACOH-NN, predictive metrics, the
 //!   posterior as a planning objective;
 //! - [`policy`]: Soft Actor-Critic on a learned model;
+//! - [`gp`]: sparse variational GP dynamics with latent task variables (ML-GP) and its kernels;
 //! - [`grbal`]: GrBAL's MAML-meta-learned dynamics network, its meta-training and per-step adaptation;
 //! - [`formats`]: prior, posterior and policy files, model-image export and reading;
 //! - [`config`]: the learners' TOML configuration; [`report`]: SVG plots of predictions and returns.
@@ -29,6 +30,7 @@ pub mod config;
 pub mod data;
 pub mod dynamics;
 pub mod formats;
+pub mod gp;
 pub mod grbal;
 pub mod numerics;
 pub mod policy;
