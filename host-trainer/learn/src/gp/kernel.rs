@@ -73,7 +73,11 @@ impl ArdSe {
         mut ga: Option<&mut DMatrix<f64>>,
         mut gb: Option<&mut DMatrix<f64>>,
     ) {
-        assert_eq!(k.shape(), (a.ncols(), b.ncols()), "kernel backward: K shape");
+        assert_eq!(
+            k.shape(),
+            (a.ncols(), b.ncols()),
+            "kernel backward: K shape"
+        );
         assert_eq!(kbar.shape(), k.shape(), "kernel backward: adjoint shape");
         let inv_len2: Vec<f64> = self.log_len.iter().map(|l| (-2.0 * l).exp()).collect();
         for j in 0..b.ncols() {
