@@ -63,6 +63,7 @@ impl ArdSe {
 
     /// Adds into `g` the gradient of `Σ_ij kbar_ij K_ij` (`k` = [`ArdSe::matrix`]`(a, b)`) with respect to
     /// the kernel's parameters, and into `ga` / `gb` (same shapes as `a` / `b`) with respect to the points.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
         a: &DMatrix<f64>,

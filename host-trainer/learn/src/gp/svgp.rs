@@ -423,12 +423,11 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// A model, inputs, targets, each point's task and the latent noise.
+    type Setup = (Svgp, DMatrix<f64>, DMatrix<f64>, Vec<usize>, Vec<Vec<f64>>);
+
     /// A random model with `tasks` tasks, its data and latent noise.
-    fn setup(
-        latent: usize,
-        tasks: usize,
-        rng: &mut ChaCha8Rng,
-    ) -> (Svgp, DMatrix<f64>, DMatrix<f64>, Vec<usize>, Vec<Vec<f64>>) {
+    fn setup(latent: usize, tasks: usize, rng: &mut ChaCha8Rng) -> Setup {
         let (d0, m, n, outs) = (3, 6, 14, 2);
         let z = DMatrix::from_fn(d0 + latent, m, |_, _| rng.random_range(-1.0..1.0));
         let mut model = Svgp::new(d0, latent, outs, tasks, z, 0.3);
