@@ -15,4 +15,5 @@
 
 pub mod chol;
 pub mod kernel;
+pub mod moments;
 pub mod svgp;

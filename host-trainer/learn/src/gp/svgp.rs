@@ -314,6 +314,26 @@ impl Svgp {
     }
 }
 
+impl OutputGp {
+    /// The predictive mean and variance of `f` (noise-free) at the points `xin` (columns, extended
+    /// inputs): `aᵀm` and `s² − aᵀa + aᵀSa` with `a = L_zz⁻¹ k_z(x)`.
+    pub fn predict(
+        &self,
+        xin: &DMatrix<f64>,
+    ) -> Result<(DVector<f64>, DVector<f64>), NotPositiveDefinite> {
+        let (lz, _) = chol::jittered(&self.kernel.matrix(&self.z, &self.z), BASE_JITTER)?;
+        let a = lz
+            .solve_lower_triangular(&self.kernel.matrix(&self.z, xin))
+            .expect("svgp: a Cholesky factor is non-singular");
+        let b = self.l.lower_triangle().tr_mul(&a);
+        let s2 = self.kernel.variance();
+        let var = DVector::from_fn(xin.ncols(), |c, _| {
+            s2 - a.column(c).norm_squared() + b.column(c).norm_squared()
+        });
+        Ok((a.tr_mul(&self.m), var))
+    }
+}
+
 /// A parameter's group (for reports and per-group checks).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Group {

@@ -1,0 +1,331 @@
+//! Exact moment matching of the sparse GPs under a Gaussian input, as PILCO ("PILCO: A Model-Based and
+//! Data-Efficient Approach to Policy Search", M. P. Deisenroth, C. E. Rasmussen, ICML 2011) does for full
+//! GPs and ML-GP's controller for its sparse ones: for `x ~ N(μ, Σ)`, the mean and covariance of the
+//! outputs `f(x)` (all output dimensions jointly, the inducing distribution integrated out) and the
+//! input–output covariance `Cov[x, f(x)]`.
+//!
+//! With the whitened `q(v) = N(m, LLᵀ)` of each output, the unwhitened weights are `β = L_zz⁻ᵀ m` and the
+//! variance correction `R = L_zz⁻ᵀ (I − LLᵀ) L_zz⁻¹`, so that at a point `E f = k_z(x)ᵀ β` and
+//! `var f = s² − k_z(x)ᵀ R k_z(x)`. Under `N(μ, Σ)`, with `Λ = diag(ℓ²)` and `ν_i = z_i − μ`:
+//!
+//! ```text
+//! E f_a      = Σ_i β_ai q_ai,   q_ai = s_a² |ΣΛ_a⁻¹ + I|^{−½} exp(−½ ν_iᵀ (Σ + Λ_a)⁻¹ ν_i)
+//! E f_a f_b  = β_aᵀ Q_ab β_b + δ_ab (s_a² − tr(R_a Q_aa))
+//! Q_ab,ij    = k_a(z_i, μ) k_b(z_j, μ) |R_ab|^{−½} exp(½ w_ijᵀ R_ab⁻¹ Σ w_ij),
+//!              R_ab = Σ(Λ_a⁻¹ + Λ_b⁻¹) + I,  w_ij = Λ_a⁻¹ ν_i + Λ_b⁻¹ ν_j
+//! Cov[x, f_a] = Σ (Σ + Λ_a)⁻¹ Σ_i β_ai q_ai ν_i
+//! ```
+//!
+//! The exponents are added in logarithms before one `exp` per entry (large length-scale ratios overflow
+//! otherwise).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::chol::{self, NotPositiveDefinite};
+use super::svgp::{BASE_JITTER, OutputGp};
+
+/// One output prepared for prediction: inducing inputs, kernel, `β` and `R`.
+#[derive(Clone, Debug)]
+struct Prepared {
+    z: DMatrix<f64>,
+    log_var: f64,
+    /// `ℓ_q²`
+    len2: DVector<f64>,
+    beta: DVector<f64>,
+    r: DMatrix<f64>,
+}
+
+/// The outputs' GPs prepared for predictions at points and under Gaussian inputs.
+#[derive(Clone, Debug)]
+pub struct Predictor {
+    outputs: Vec<Prepared>,
+}
+
+/// The moments of the outputs under a Gaussian input.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Moments {
+    /// `E f` (one entry per output).
+    pub mean: DVector<f64>,
+    /// `Cov[f]` (outputs × outputs).
+    pub cov: DMatrix<f64>,
+    /// `Cov[x, f]` (input coordinates × outputs).
+    pub input_cov: DMatrix<f64>,
+}
+
+impl Predictor {
+    /// Prepares every output: one Cholesky factor of its `K_zz` and two triangular solves.
+    pub fn new(outputs: &[OutputGp]) -> Result<Self, NotPositiveDefinite> {
+        let outputs = outputs
+            .iter()
+            .map(|o| {
+                let mm = o.z.ncols();
+                let (lz, _) = chol::jittered(&o.kernel.matrix(&o.z, &o.z), BASE_JITTER)?;
+                let inv_t = |b: &DMatrix<f64>| {
+                    lz.tr_solve_lower_triangular(b)
+                        .expect("moments: a Cholesky factor is non-singular")
+                };
+                let beta = inv_t(&DMatrix::from_column_slice(mm, 1, o.m.as_slice()));
+                let ls = o.l.lower_triangle();
+                let core = DMatrix::identity(mm, mm) - &ls * ls.transpose();
+                // L_zz⁻ᵀ C L_zz⁻¹ = L_zz⁻ᵀ (L_zz⁻ᵀ Cᵀ)ᵀ, C symmetric
+                let r = inv_t(&inv_t(&core).transpose());
+                Ok(Prepared {
+                    z: o.z.clone(),
+                    log_var: o.kernel.log_var,
+                    len2: DVector::from_iterator(
+                        o.kernel.dim(),
+                        o.kernel.log_len.iter().map(|l| (2.0 * l).exp()),
+                    ),
+                    beta: beta.column(0).into_owned(),
+                    r: 0.5 * (&r + r.transpose()),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self { outputs })
+    }
+
+    /// Output dimensions.
+    pub fn outputs(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// Input coordinates.
+    pub fn input_dim(&self) -> usize {
+        self.outputs.first().map_or(0, |o| o.z.nrows())
+    }
+
+    /// The predictive mean and (noise-free) variance of every output at the point `x`.
+    pub fn point(&self, x: &DVector<f64>) -> (DVector<f64>, DVector<f64>) {
+        let n = self.outputs.len();
+        let (mut mean, mut var) = (DVector::zeros(n), DVector::zeros(n));
+        for (a, o) in self.outputs.iter().enumerate() {
+            let k = DVector::from_fn(o.z.ncols(), |i, _| {
+                let d2: f64 = (0..x.len())
+                    .map(|q| (o.z[(q, i)] - x[q]).powi(2) / o.len2[q])
+                    .sum();
+                (o.log_var - 0.5 * d2).exp()
+            });
+            mean[a] = k.dot(&o.beta);
+            var[a] = o.log_var.exp() - k.dot(&(&o.r * &k));
+        }
+        (mean, var)
+    }
+
+    /// The outputs' moments under the input `N(mu, sigma)`.
+    pub fn moments(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> Moments {
+        let dq = self.input_dim();
+        assert!(
+            mu.len() == dq && sigma.shape() == (dq, dq),
+            "moments: an input of {dq} coordinates"
+        );
+        let n = self.outputs.len();
+        let ident = DMatrix::<f64>::identity(dq, dq);
+        let mut mean = DVector::zeros(n);
+        let mut input_cov = DMatrix::zeros(dq, n);
+        // per output: ν (dq × M), Λ⁻¹ν, ln k(z_i, μ)
+        let mut nus = Vec::with_capacity(n);
+        for (a, o) in self.outputs.iter().enumerate() {
+            let mm = o.z.ncols();
+            let nu = DMatrix::from_fn(dq, mm, |q, i| o.z[(q, i)] - mu[q]);
+            let lam = DMatrix::from_diagonal(&o.len2);
+            let s_lam = sigma + &lam;
+            let ch = s_lam
+                .clone()
+                .cholesky()
+                .expect("moments: Σ + Λ is positive definite");
+            let solved = ch.solve(&nu);
+            // |ΣΛ⁻¹ + I| = |Σ + Λ| / |Λ|
+            let log_det = 2.0 * ch.l().diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
+            let q = DVector::from_fn(mm, |i, _| {
+                let quad = nu.column(i).dot(&solved.column(i));
+                (o.log_var - 0.5 * log_det - 0.5 * quad).exp()
+            });
+            let bq = o.beta.component_mul(&q);
+            mean[a] = bq.sum();
+            // Σ (Σ + Λ)⁻¹ Σ_i β_i q_i ν_i
+            let weighted = &nu * &bq;
+            input_cov.set_column(a, &(sigma * ch.solve(&weighted)));
+            let inv_lam_nu = DMatrix::from_fn(dq, mm, |q, i| nu[(q, i)] / o.len2[q]);
+            let log_k = DVector::from_fn(mm, |i, _| {
+                o.log_var - 0.5 * nu.column(i).dot(&inv_lam_nu.column(i))
+            });
+            nus.push((inv_lam_nu, log_k));
+        }
+        let mut cov = DMatrix::zeros(n, n);
+        for a in 0..n {
+            for b in a..n {
+                let (oa, ob) = (&self.outputs[a], &self.outputs[b]);
+                let (wa, ka) = &nus[a];
+                let (wb, kb) = &nus[b];
+                let inv_sum = DMatrix::from_diagonal(&DVector::from_fn(dq, |q, _| {
+                    1.0 / oa.len2[q] + 1.0 / ob.len2[q]
+                }));
+                let r = sigma * inv_sum + &ident;
+                let lu = r.clone().lu();
+                let t = lu.solve(sigma).expect("moments: R is non-singular");
+                let t = 0.5 * (&t + t.transpose());
+                let log_det_r = lu.determinant().ln();
+                // ½ w_ijᵀ T w_ij = ½ (aᵢᵀTaᵢ + bⱼᵀTbⱼ) + aᵢᵀ T bⱼ
+                let ta = &t * wa;
+                let tb = &t * wb;
+                let cross = wa.tr_mul(&tb);
+                let qa: Vec<f64> = (0..wa.ncols())
+                    .map(|i| wa.column(i).dot(&ta.column(i)))
+                    .collect();
+                let qb: Vec<f64> = (0..wb.ncols())
+                    .map(|j| wb.column(j).dot(&tb.column(j)))
+                    .collect();
+                let qm = DMatrix::from_fn(wa.ncols(), wb.ncols(), |i, j| {
+                    (ka[i] + kb[j] - 0.5 * log_det_r + 0.5 * (qa[i] + qb[j]) + cross[(i, j)]).exp()
+                });
+                let mut e = oa.beta.dot(&(&qm * &ob.beta));
+                if a == b {
+                    e += oa.log_var.exp() - oa.r.dot(&qm);
+                }
+                let c = e - mean[a] * mean[b];
+                cov[(a, b)] = c;
+                cov[(b, a)] = c;
+            }
+        }
+        Moments {
+            mean,
+            cov,
+            input_cov,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::kernel::ArdSe;
+    use crate::gp::svgp::Svgp;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::StandardNormal;
+
+    fn model(rng: &mut ChaCha8Rng) -> Svgp {
+        let (dq, m) = (3, 8);
+        let z = DMatrix::from_fn(dq, m, |_, _| rng.random_range(-1.5..1.5));
+        let mut model = Svgp::new(dq, 0, 2, 1, z, 0.1);
+        for o in &mut model.outputs {
+            o.kernel = ArdSe {
+                log_var: rng.random_range(-0.3..0.3),
+                log_len: (0..dq).map(|_| rng.random_range(-0.2..0.5)).collect(),
+            };
+            o.z.iter_mut()
+                .for_each(|v| *v += rng.random_range(-0.2..0.2));
+            o.m.iter_mut()
+                .for_each(|v| *v = rng.random_range(-1.5..1.5));
+            for j in 0..m {
+                for i in j..m {
+                    o.l[(i, j)] = if i == j {
+                        rng.random_range(0.2..0.6)
+                    } else {
+                        rng.random_range(-0.1..0.1)
+                    };
+                }
+            }
+        }
+        model
+    }
+
+    #[test]
+    fn point_predictions_match_the_whitened_form() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let m = model(&mut rng);
+        let p = Predictor::new(&m.outputs).unwrap();
+        let xs = DMatrix::from_fn(3, 5, |_, _| rng.random_range(-1.0..1.0));
+        for (a, o) in m.outputs.iter().enumerate() {
+            let (mean, var) = o.predict(&xs).unwrap();
+            for c in 0..5 {
+                let (pm, pv) = p.point(&xs.column(c).into_owned());
+                assert!((pm[a] - mean[c]).abs() < 1e-9, "{} vs {}", pm[a], mean[c]);
+                assert!((pv[a] - var[c]).abs() < 1e-9, "{} vs {}", pv[a], var[c]);
+            }
+        }
+    }
+
+    #[test]
+    fn moments_match_monte_carlo_propagation_of_the_same_gp() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let m = model(&mut rng);
+        let p = Predictor::new(&m.outputs).unwrap();
+        let mu = DVector::from_column_slice(&[0.2, -0.3, 0.1]);
+        let a = DMatrix::from_fn(3, 3, |_, _| rng.random_range(-0.4..0.4));
+        let sigma = &a * a.transpose() + DMatrix::identity(3, 3) * 0.05;
+        let got = p.moments(&mu, &sigma);
+        // samples x ~ N(μ, Σ); f(x) ~ N(mean(x), var(x)) independently per output
+        let ch = sigma.clone().cholesky().unwrap();
+        let n = 200_000;
+        let (mut s1, mut s2, mut sx) = (
+            DVector::<f64>::zeros(2),
+            DMatrix::<f64>::zeros(2, 2),
+            DMatrix::<f64>::zeros(3, 2),
+        );
+        let mut fs = Vec::with_capacity(n);
+        for _ in 0..n {
+            let e = DVector::from_fn(3, |_, _| rng.sample::<f64, _>(StandardNormal));
+            let x = &mu + ch.l() * e;
+            let (fm, fv) = p.point(&x);
+            let f = DVector::from_fn(2, |k, _| {
+                fm[k] + fv[k].max(0.0).sqrt() * rng.sample::<f64, _>(StandardNormal)
+            });
+            s1 += &f;
+            fs.push((x, f));
+        }
+        let mean = s1 / n as f64;
+        for (x, f) in &fs {
+            let df = f - &mean;
+            s2 += &df * df.transpose();
+            sx += (x - &mu) * df.transpose();
+        }
+        let cov = s2 / (n - 1) as f64;
+        let xcov = sx / (n - 1) as f64;
+        for k in 0..2 {
+            // standard errors: √(var/n) for the mean, ~√(2/n)·var for the variance
+            let se = (cov[(k, k)] / n as f64).sqrt();
+            assert!(
+                (got.mean[k] - mean[k]).abs() < 5.0 * se,
+                "mean {k}: {} vs MC {}",
+                got.mean[k],
+                mean[k]
+            );
+        }
+        for (i, j) in [(0, 0), (0, 1), (1, 1)] {
+            let tol = 5.0 * (2.0 / n as f64).sqrt() * (cov[(i, i)] * cov[(j, j)]).sqrt();
+            assert!(
+                (got.cov[(i, j)] - cov[(i, j)]).abs() < tol,
+                "cov ({i},{j}): {} vs MC {}",
+                got.cov[(i, j)],
+                cov[(i, j)]
+            );
+        }
+        for q in 0..3 {
+            for k in 0..2 {
+                let tol = 5.0 * (sigma[(q, q)] * cov[(k, k)] / n as f64).sqrt();
+                assert!(
+                    (got.input_cov[(q, k)] - xcov[(q, k)]).abs() < tol,
+                    "input cov ({q},{k}): {} vs MC {}",
+                    got.input_cov[(q, k)],
+                    xcov[(q, k)]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_nearly_certain_input_gives_the_point_prediction() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let m = model(&mut rng);
+        let p = Predictor::new(&m.outputs).unwrap();
+        let mu = DVector::from_column_slice(&[0.4, 0.0, -0.6]);
+        let got = p.moments(&mu, &(DMatrix::identity(3, 3) * 1e-12));
+        let (pm, pv) = p.point(&mu);
+        for k in 0..2 {
+            assert!((got.mean[k] - pm[k]).abs() < 1e-6);
+            assert!((got.cov[(k, k)] - pv[k]).abs() < 1e-6);
+        }
+        assert!(got.cov[(0, 1)].abs() < 1e-6 && got.input_cov.abs().max() < 1e-9);
+    }
+}
