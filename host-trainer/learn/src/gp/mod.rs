@@ -6,7 +6,9 @@
 //! - [`kernel`]: the ARD squared-exponential kernel and its gradients;
 //! - [`chol`]: Cholesky factorisation with a jitter schedule, and the backward pass through it;
 //! - [`svgp`]: the model (one whitened sparse variational GP per output dimension, inputs extended by the
-//!   task's latent variable `h`), its evidence lower bound on a batch and the ELBO's gradient.
+//!   task's latent variable `h`), its evidence lower bound on a batch and the ELBO's gradient;
+//! - [`moments`]: exact moment matching of the GPs under a Gaussian input (mean, covariance, input–output
+//!   covariance), what the model-predictive controller propagates over its horizon.
 //!
 //! Everything is in f64: the Cholesky factors of 180 × 180 kernel matrices need it. The gradients are
 //! written by hand (the house style; the backward pass is a fixed chain of kernel, Cholesky, triangular
