@@ -9,6 +9,7 @@
 //!   task's latent variable `h`), its evidence lower bound on a batch and the ELBO's gradient;
 //! - [`moments`]: exact moment matching of the GPs under a Gaussian input (mean, covariance, input–output
 //!   covariance), what the model-predictive controller propagates over its horizon.
+//! - [`train`]: fitting by Adam on the ELBO over mini-batches of episodes, and a new task's `q(h)` alone.
 //!
 //! Everything is in f64: the Cholesky factors of 180 × 180 kernel matrices need it. The gradients are
 //! written by hand (the house style; the backward pass is a fixed chain of kernel, Cholesky, triangular
@@ -19,3 +20,4 @@ pub mod chol;
 pub mod kernel;
 pub mod moments;
 pub mod svgp;
+pub mod train;

@@ -27,29 +27,63 @@ impl AdamConfig {
     }
 }
 
-/// Adam's state for one flat parameter vector.
+/// The floating-point types Adam runs in: f32 for the networks, f64 for the Gaussian processes.
+pub trait AdamFloat:
+    Copy
+    + std::fmt::Debug
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+    + std::ops::AddAssign
+{
+    /// The value of `v` in this type (rounded for f32).
+    fn of(v: f64) -> Self;
+    /// The square root.
+    fn sqrt(self) -> Self;
+}
+
+impl AdamFloat for f32 {
+    fn of(v: f64) -> Self {
+        v as f32
+    }
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+}
+
+impl AdamFloat for f64 {
+    fn of(v: f64) -> Self {
+        v
+    }
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+}
+
+/// Adam's state for one flat parameter vector of `T`s (f32 unless named).
 #[derive(Clone, Debug)]
-pub struct Adam {
+pub struct Adam<T: AdamFloat = f32> {
     cfg: AdamConfig,
-    m: Vec<f32>,
-    v: Vec<f32>,
+    m: Vec<T>,
+    v: Vec<T>,
     t: i32,
 }
 
-impl Adam {
+impl<T: AdamFloat> Adam<T> {
     /// Fresh state for `n` parameters.
     pub fn new(cfg: AdamConfig, n: usize) -> Self {
         Self {
             cfg,
-            m: vec![0.0; n],
-            v: vec![0.0; n],
+            m: vec![T::of(0.0); n],
+            v: vec![T::of(0.0); n],
             t: 0,
         }
     }
 
     /// One step that **ascends** along `direction` (a gradient of something to maximise, or an SVGD
     /// direction), in Keras' form (the reference's optimiser): `x += lr·√(1−β₂ᵗ)/(1−β₁ᵗ) · m / (√v + ε)`.
-    pub fn ascend(&mut self, x: &mut [f32], direction: &[f32]) {
+    pub fn ascend(&mut self, x: &mut [T], direction: &[T]) {
         assert_eq!(x.len(), self.m.len(), "Adam: parameter count changed");
         assert_eq!(direction.len(), self.m.len(), "Adam: direction length");
         let (step, m, v) = self.begin_step();
@@ -60,17 +94,17 @@ impl Adam {
     /// caller can apply the step part by part ([`AdamStep::apply`] on matching slices of `x`, the
     /// direction and both moments), for example each part right after its direction is computed. Applied
     /// to every coordinate once, it is exactly [`Adam::ascend`].
-    pub fn begin_step(&mut self) -> (AdamStep, &mut [f32], &mut [f32]) {
+    pub fn begin_step(&mut self) -> (AdamStep<T>, &mut [T], &mut [T]) {
         self.t += 1;
         let c = &self.cfg;
-        // bias corrections folded into the step size, in f32 so that the loop vectorises
+        // bias corrections folded into the step size, in T so that the loop vectorises
         let bc1 = 1.0 - c.beta1.powi(self.t);
         let bc2 = 1.0 - c.beta2.powi(self.t);
         let step = AdamStep {
-            step: (c.lr * bc2.sqrt() / bc1) as f32,
-            eps: c.eps as f32,
-            b1: c.beta1 as f32,
-            b2: c.beta2 as f32,
+            step: T::of(c.lr * bc2.sqrt() / bc1),
+            eps: T::of(c.eps),
+            b1: T::of(c.beta1),
+            b2: T::of(c.beta2),
         };
         (step, &mut self.m, &mut self.v)
     }
@@ -78,25 +112,26 @@ impl Adam {
 
 /// One Adam step's constants (from [`Adam::begin_step`]), to apply to a part of the parameters.
 #[derive(Clone, Copy, Debug)]
-pub struct AdamStep {
-    step: f32,
-    eps: f32,
-    b1: f32,
-    b2: f32,
+pub struct AdamStep<T: AdamFloat = f32> {
+    step: T,
+    eps: T,
+    b1: T,
+    b2: T,
 }
 
-impl AdamStep {
+impl<T: AdamFloat> AdamStep<T> {
     /// Updates the moments `m`, `v` and the parameters `x` of one part along `direction` (all four the
     /// same length: the same coordinates of the parameters, the direction and the moments).
-    pub fn apply(&self, x: &mut [f32], direction: &[f32], m: &mut [f32], v: &mut [f32]) {
+    pub fn apply(&self, x: &mut [T], direction: &[T], m: &mut [T], v: &mut [T]) {
         assert!(
             direction.len() == x.len() && m.len() == x.len() && v.len() == x.len(),
             "Adam: part lengths"
         );
         let Self { step, eps, b1, b2 } = *self;
+        let one = T::of(1.0);
         for (((xi, &g), m), v) in x.iter_mut().zip(direction).zip(m).zip(v) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
+            *m = b1 * *m + (one - b1) * g;
+            *v = b2 * *v + (one - b2) * g * g;
             *xi += step * *m / (v.sqrt() + eps);
         }
     }

@@ -1,0 +1,447 @@
+//! Fitting the latent-variable sparse GP ([`Svgp`]) as ML-GP does: the whole model by Adam on the ELBO
+//! over mini-batches of episodes (the meta-training update), and, for a new task, only that task's
+//! `q(h)` on its own transitions with everything else fixed (the online inference of the latent variable).
+//!
+//! The defaults are the reference code's (`run_pilco.py` of "Meta Reinforcement Learning with Latent
+//! Variable Gaussian Processes", Sæmundsson, Hofmann, Deisenroth, UAI 2018): `dim h = 2`, 180 inducing
+//! points, Adam 1e-2, 5 000 steps per model update on batches of 5 episodes, 100 inference steps.
+
+use nalgebra::DMatrix;
+use rand::Rng;
+use rand::seq::IndexedRandom;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+use super::svgp::{Batch, GpError, Svgp};
+use crate::numerics::optim::{Adam, AdamConfig};
+
+/// One task's transitions by episode: `(inputs, targets)` with one point per column, both already
+/// standardised (inputs `input_dim × n`, targets `outputs × n`).
+#[derive(Clone, Debug, Default)]
+pub struct GpTask {
+    /// The task's name (in errors and reports).
+    pub label: String,
+    /// The episodes.
+    pub episodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+}
+
+impl GpTask {
+    /// Points over all episodes.
+    pub fn len(&self) -> usize {
+        self.episodes.iter().map(|(x, _)| x.ncols()).sum()
+    }
+
+    /// Whether the task has no transitions.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// The fitting settings (defaults: the reference's).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GpConfig {
+    /// Inducing points per output (`M`; fewer when the data has fewer points).
+    pub inducing: usize,
+    /// Dimension of the latent task variable `h` (0: SGP-ML / SGP-I).
+    pub latent_dim: usize,
+    /// Adam's step size.
+    pub lr: f64,
+    /// Adam steps per model update.
+    pub steps: usize,
+    /// Adam steps of a new task's `q(h)` inference.
+    pub infer_steps: usize,
+    /// Episodes per mini-batch.
+    pub batch_episodes: usize,
+    /// The noise variance the model starts from (on standardised targets).
+    pub initial_noise: f64,
+}
+
+impl Default for GpConfig {
+    fn default() -> Self {
+        Self {
+            inducing: 180,
+            latent_dim: 2,
+            lr: 1e-2,
+            steps: 5000,
+            infer_steps: 100,
+            batch_episodes: 5,
+            initial_noise: 0.1,
+        }
+    }
+}
+
+/// A fit that stopped: at which step, on which tasks' batch, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitError {
+    /// The Adam step (from 0).
+    pub step: usize,
+    /// The labels of the tasks in the failing batch.
+    pub tasks: Vec<String>,
+    /// What the bound reported.
+    pub source: GpError,
+}
+
+impl fmt::Display for FitError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "GP fit, step {}, batch of task(s) {}: {}",
+            self.step,
+            self.tasks.join(", "),
+            self.source
+        )
+    }
+}
+
+impl std::error::Error for FitError {}
+
+/// A fresh model for `tasks`: `M = min(cfg.inducing, points)` inducing inputs at distinct data points
+/// drawn at random (their latent coordinates standard normal), unit kernels, `cfg.initial_noise`, and
+/// `q(h_p) = N(n_p, 0.1 I)` with standard-normal `n_p` (the reference's start). Errors when there is no
+/// transition at all.
+pub fn init_model<R: Rng>(tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) -> anyhow::Result<Svgp> {
+    let points: Vec<(usize, usize, usize)> = tasks
+        .iter()
+        .enumerate()
+        .flat_map(|(p, t)| {
+            t.episodes
+                .iter()
+                .enumerate()
+                .flat_map(move |(e, (x, _))| (0..x.ncols()).map(move |c| (p, e, c)))
+        })
+        .collect();
+    let Some(&(p0, e0, _)) = points.first() else {
+        anyhow::bail!("GP fit: no transitions in any task");
+    };
+    let (x0, y0) = &tasks[p0].episodes[e0];
+    let (input_dim, outputs) = (x0.nrows(), y0.nrows());
+    for t in tasks {
+        for (x, y) in &t.episodes {
+            anyhow::ensure!(
+                x.nrows() == input_dim && y.nrows() == outputs && x.ncols() == y.ncols(),
+                "GP fit: task {} has an episode of {}×{} inputs and {}×{} targets, expected {input_dim} and {outputs} rows",
+                t.label,
+                x.nrows(),
+                x.ncols(),
+                y.nrows(),
+                y.ncols()
+            );
+        }
+    }
+    anyhow::ensure!(cfg.inducing > 0, "GP fit: zero inducing points");
+    let m = cfg.inducing.min(points.len());
+    let chosen: Vec<_> = points.choose_multiple(rng, m).copied().collect();
+    let q = input_dim + cfg.latent_dim;
+    let mut z = DMatrix::zeros(q, m);
+    for (i, &(p, e, c)) in chosen.iter().enumerate() {
+        for r in 0..input_dim {
+            z[(r, i)] = tasks[p].episodes[e].0[(r, c)];
+        }
+        for r in input_dim..q {
+            z[(r, i)] = rng.sample(StandardNormal);
+        }
+    }
+    let mut model = Svgp::new(
+        input_dim,
+        cfg.latent_dim,
+        outputs,
+        tasks.len(),
+        z,
+        cfg.initial_noise,
+    );
+    for t in &mut model.tasks {
+        t.mean
+            .iter_mut()
+            .for_each(|v| *v = rng.sample(StandardNormal));
+    }
+    Ok(model)
+}
+
+/// Which parameters a fit moves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Moving {
+    /// Everything (a model update).
+    All,
+    /// Only `q(h)` of the task at this index, on that task's transitions alone (inference on a new task).
+    Latent(usize),
+}
+
+/// Runs `steps` Adam steps on the ELBO, moving `moving`; `progress(step, elbo)` after every step.
+/// Returns the bound at every step. A bound that cannot be computed stops the fit with the step and the
+/// batch's tasks named, and leaves `model` at its last good parameters.
+pub fn fit<R: Rng>(
+    model: &mut Svgp,
+    tasks: &[GpTask],
+    cfg: &GpConfig,
+    moving: Moving,
+    steps: usize,
+    rng: &mut R,
+    mut progress: impl FnMut(usize, f64),
+) -> Result<Vec<f64>, FitError> {
+    assert_eq!(model.tasks.len(), tasks.len(), "GP fit: one q(h) per task");
+    let episodes: Vec<(usize, usize)> = match moving {
+        Moving::All => tasks
+            .iter()
+            .enumerate()
+            .flat_map(|(p, t)| (0..t.episodes.len()).map(move |e| (p, e)))
+            .collect(),
+        Moving::Latent(p) => (0..tasks[p].episodes.len()).map(|e| (p, e)).collect(),
+    };
+    let total: usize = episodes
+        .iter()
+        .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
+        .sum();
+    let mut theta = model.flat();
+    let mask: Vec<bool> = match moving {
+        Moving::All => vec![true; theta.len()],
+        Moving::Latent(p) => latent_mask(model, p),
+    };
+    let mut adam: Adam<f64> = Adam::new(AdamConfig::with_lr(cfg.lr), theta.len());
+    let mut trace = Vec::with_capacity(steps);
+    let per_batch = match moving {
+        Moving::All => cfg.batch_episodes.max(1),
+        Moving::Latent(_) => episodes.len(),
+    };
+    for step in 0..steps {
+        let batch: Vec<(usize, usize)> = episodes
+            .choose_multiple(rng, per_batch.min(episodes.len()))
+            .copied()
+            .collect();
+        let (x, y, task) = gather(tasks, &batch, model.input_dim, model.outputs.len());
+        let eps: Vec<Vec<f64>> = (0..tasks.len())
+            .map(|_| {
+                (0..model.latent_dim)
+                    .map(|_| rng.sample(StandardNormal))
+                    .collect()
+            })
+            .collect();
+        let scale = if x.ncols() == 0 {
+            0.0
+        } else {
+            total as f64 / x.ncols() as f64
+        };
+        let b = Batch {
+            x: &x,
+            y: &y,
+            task: &task,
+            scale,
+        };
+        let mut g = model.zeros_like();
+        let bound = model
+            .elbo(b, &eps, Some(&mut g))
+            .map_err(|source| FitError {
+                step,
+                tasks: batch_labels(tasks, &batch),
+                source,
+            })?;
+        let mut dir = g.flat();
+        for (d, &keep) in dir.iter_mut().zip(&mask) {
+            if !keep {
+                *d = 0.0;
+            }
+        }
+        if dir.iter().any(|v| !v.is_finite()) {
+            return Err(FitError {
+                step,
+                tasks: batch_labels(tasks, &batch),
+                source: GpError::NonFinite,
+            });
+        }
+        adam.ascend(&mut theta, &dir);
+        model.set_flat(&theta);
+        trace.push(bound.value);
+        progress(step, bound.value);
+    }
+    Ok(trace)
+}
+
+/// Which entries of the flat vector are task `p`'s `q(h)` (the latent entries come last, task after task,
+/// `2 · latent_dim` each: see [`Svgp::visit_mut`]).
+fn latent_mask(model: &Svgp, p: usize) -> Vec<bool> {
+    let n = model.flat().len();
+    let per_task = 2 * model.latent_dim;
+    let first = n - per_task * model.tasks.len() + p * per_task;
+    (0..n).map(|i| i >= first && i < first + per_task).collect()
+}
+
+/// The labels of a batch's tasks, each once, in order.
+fn batch_labels(tasks: &[GpTask], batch: &[(usize, usize)]) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for &(p, _) in batch {
+        if !out.contains(&tasks[p].label) {
+            out.push(tasks[p].label.clone());
+        }
+    }
+    out
+}
+
+/// The batch's episodes side by side: inputs, targets and each point's task.
+fn gather(
+    tasks: &[GpTask],
+    batch: &[(usize, usize)],
+    input_dim: usize,
+    outputs: usize,
+) -> (DMatrix<f64>, DMatrix<f64>, Vec<usize>) {
+    let n: usize = batch
+        .iter()
+        .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
+        .sum();
+    let (mut x, mut y) = (DMatrix::zeros(input_dim, n), DMatrix::zeros(outputs, n));
+    let mut task = Vec::with_capacity(n);
+    let mut c0 = 0;
+    for &(p, e) in batch {
+        let (ex, ey) = &tasks[p].episodes[e];
+        x.columns_mut(c0, ex.ncols()).copy_from(ex);
+        y.columns_mut(c0, ey.ncols()).copy_from(ey);
+        task.extend(std::iter::repeat_n(p, ex.ncols()));
+        c0 += ex.ncols();
+    }
+    (x, y, task)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Tasks `y = sin(2x + φ_p)` with a per-task phase: what a latent variable can explain and a pooled
+    /// model cannot.
+    fn phase_task(phase: f64, episodes: usize, points: usize, rng: &mut ChaCha8Rng) -> GpTask {
+        GpTask {
+            label: format!("phase {phase:.2}"),
+            episodes: (0..episodes)
+                .map(|_| {
+                    let x = DMatrix::from_fn(1, points, |_, _| rng.random_range(-2.0..2.0));
+                    let y = x.map(|v| (2.0 * v + phase).sin() + 0.05 * rng.random_range(-1.0..1.0));
+                    (x, y)
+                })
+                .collect(),
+        }
+    }
+
+    fn rmse(model: &Svgp, task: usize, x: &DMatrix<f64>, y: &DMatrix<f64>) -> f64 {
+        // the latent at its mean
+        let h: Vec<Vec<f64>> = model.tasks.iter().map(|t| t.mean.clone()).collect();
+        let xin = model.extended_inputs(x, &vec![task; x.ncols()], &h);
+        let (mean, _) = model.outputs[0].predict(&xin).unwrap();
+        (mean
+            .iter()
+            .zip(y.iter())
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / y.len() as f64)
+            .sqrt()
+    }
+
+    #[test]
+    fn the_latent_variable_learns_what_tells_tasks_apart_and_is_inferred_on_a_new_task() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let phases = [-1.2, -0.6, 0.0, 0.6, 1.2, 1.8];
+        let train: Vec<GpTask> = phases
+            .iter()
+            .map(|&p| phase_task(p, 2, 15, &mut rng))
+            .collect();
+        let new = phase_task(1.5, 1, 6, &mut rng);
+        let test = phase_task(1.5, 1, 40, &mut rng);
+        let mut errors = Vec::new();
+        for latent in [1, 0] {
+            let cfg = GpConfig {
+                inducing: 25,
+                latent_dim: latent,
+                lr: 2e-2,
+                steps: 1500,
+                infer_steps: 200,
+                batch_episodes: 4,
+                initial_noise: 0.1,
+            };
+            let mut tasks = train.clone();
+            tasks.push(GpTask {
+                label: "new".into(),
+                ..Default::default()
+            });
+            let mut model = init_model(&tasks, &cfg, &mut rng).unwrap();
+            let trace = fit(
+                &mut model,
+                &tasks,
+                &cfg,
+                Moving::All,
+                cfg.steps,
+                &mut rng,
+                |_, _| {},
+            )
+            .unwrap();
+            let early: f64 = trace[..50].iter().sum::<f64>() / 50.0;
+            let late: f64 = trace[trace.len() - 50..].iter().sum::<f64>() / 50.0;
+            assert!(
+                late > early,
+                "latent {latent}: the bound fell, {early} → {late}"
+            );
+            // the new task: six points, then only its q(h)
+            let p = tasks.len() - 1;
+            tasks[p] = new.clone();
+            let before = model.clone();
+            fit(
+                &mut model,
+                &tasks,
+                &cfg,
+                Moving::Latent(p),
+                cfg.infer_steps,
+                &mut rng,
+                |_, _| {},
+            )
+            .unwrap();
+            // nothing but the new task's q(h) moved
+            let (a, b) = (before.flat(), model.flat());
+            let moved: Vec<usize> = (0..a.len()).filter(|&i| a[i] != b[i]).collect();
+            assert!(moved.len() <= 2 * latent, "moved {moved:?}");
+            errors.push(rmse(&model, p, &test.episodes[0].0, &test.episodes[0].1));
+        }
+        let (ml_gp, pooled) = (errors[0], errors[1]);
+        // measured on four seeds: 0.04–0.07 against 0.59–0.69
+        assert!(ml_gp < 0.3 * pooled, "ML-GP {ml_gp} vs pooled {pooled}");
+    }
+
+    #[test]
+    fn bad_data_is_refused_with_the_task_named() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let cfg = GpConfig::default();
+        assert!(init_model(&[GpTask::default()], &cfg, &mut rng).is_err());
+        let t = GpTask {
+            label: "odd".into(),
+            episodes: vec![
+                (DMatrix::zeros(2, 3), DMatrix::zeros(1, 3)),
+                (DMatrix::zeros(3, 3), DMatrix::zeros(1, 3)),
+            ],
+        };
+        let e = init_model(&[t], &cfg, &mut rng).unwrap_err().to_string();
+        assert!(e.contains("task odd"), "{e}");
+        // one point in one task, and an empty task beside it: fits
+        let tasks = vec![
+            GpTask {
+                label: "one".into(),
+                episodes: vec![(
+                    DMatrix::from_element(1, 1, 0.5),
+                    DMatrix::from_element(1, 1, 0.2),
+                )],
+            },
+            GpTask::default(),
+        ];
+        let small = GpConfig { steps: 20, ..cfg };
+        let mut model = init_model(&tasks, &small, &mut rng).unwrap();
+        assert_eq!(model.outputs[0].z.ncols(), 1);
+        let trace = fit(
+            &mut model,
+            &tasks,
+            &small,
+            Moving::All,
+            20,
+            &mut rng,
+            |_, _| {},
+        )
+        .unwrap();
+        assert!(trace.iter().all(|v| v.is_finite()));
+    }
+}
