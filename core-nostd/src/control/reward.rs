@@ -47,6 +47,13 @@
 //!     largest with the pole upright over `x = 0` whatever the true length, and the planner needs no task
 //!     knowledge.
 //!   - `c` default [`CARTPOLE_ACTION_COST`] = 0.01 (the PETS/rllib cart-pole action cost).
+//! - **Double-pendulum swing-up** (the second plant of "Meta Reinforcement Learning with Latent Variable
+//!   Gaussian Processes", Sæmundsson, Hofmann, Deisenroth, UAI 2018, PILCO's double pendulum): observation
+//!   `[cos θ₁, sin θ₁, cos θ₂, sin θ₂, θ̇₁, θ̇₂]` with absolute link angles, **θ = 0 upright**, so the outer
+//!   tip is at `(l₁ sin θ₁ + l₂ sin θ₂, l₁ cos θ₁ + l₂ cos θ₂)` and the goal at `(0, l₁ + l₂)`; action
+//!   `[τ₁, τ₂]`. Dense: `exp(−‖tip − goal‖² / 0.5²) − c·Σa²`, with the **nominal** link lengths
+//!   [`DOUBLE_PENDULUM_LINK_LENGTH`] (as the cart-pole's, the reward needs no task knowledge) and `c`
+//!   default [`DOUBLE_PENDULUM_ACTION_COST`].
 //!
 //! # Tolerances
 //!
@@ -107,6 +114,13 @@ pub const CARTPOLE_LENGTH_SCALE: f32 = 0.6;
 pub const CARTPOLE_ACTION_COST: f32 = 0.01;
 /// Half-length (m) of the track region in which the sparse cart-pole pays.
 pub const CARTPOLE_RAIL_HALF_LENGTH: f32 = 2.5;
+
+/// Nominal length (m) of each double-pendulum link the reward assumes for the tip position.
+pub const DOUBLE_PENDULUM_LINK_LENGTH: f32 = 0.5;
+/// Length scale (m) of the dense double-pendulum reward's squared-exponential.
+pub const DOUBLE_PENDULUM_LENGTH_SCALE: f32 = 0.5;
+/// Default action-cost weight of the double pendulum.
+pub const DOUBLE_PENDULUM_ACTION_COST: f32 = 0.01;
 
 /// `ln(0.1)`: the rllib Gaussian tolerance is `0.1^{z²} = exp(ln(0.1)·z²)`.
 const LN_0_1: f32 = -core::f32::consts::LN_10;
@@ -337,6 +351,23 @@ pub fn cartpole_sparse_reward(obs: &[f32; 5], action: &[f32; 1], action_cost: f3
         - action_cost * sq_norm(action)
 }
 
+/// The dense double-pendulum reward on `[cos θ₁, sin θ₁, cos θ₂, sin θ₂, θ̇₁, θ̇₂]` (θ = 0 upright):
+/// `exp(−‖tip − (0, 2l)‖² / 0.5²) − action_cost·Σa²` with both links of the nominal length `l`.
+///
+/// ```
+/// # use pacoh_core::control::reward::double_pendulum_reward;
+/// // Both links upright: the maximum, 1.
+/// assert_eq!(double_pendulum_reward(&[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], &[0.0, 0.0], 0.01), 1.0);
+/// ```
+pub fn double_pendulum_reward(obs: &[f32; 6], action: &[f32; 2], action_cost: f32) -> f32 {
+    let [c1, s1, c2, s2, ..] = *obs;
+    let l = DOUBLE_PENDULUM_LINK_LENGTH;
+    let dx = l * s1 + l * s2;
+    let dy = l * c1 + l * c2 - 2.0 * l;
+    let scale2 = DOUBLE_PENDULUM_LENGTH_SCALE * DOUBLE_PENDULUM_LENGTH_SCALE;
+    libm::expf(-(dx * dx + dy * dy) / scale2) - action_cost * sq_norm(action)
+}
+
 /// A task: which reward and termination apply, with their parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Task {
@@ -360,6 +391,12 @@ pub enum Task {
         action_cost: f32,
         /// Pole length (m) the dense reward assumes (default the nominal [`CARTPOLE_POLE_LENGTH`]).
         pole_length: f32,
+    },
+    /// Double-pendulum swing-up; observation `[cos θ₁, sin θ₁, cos θ₂, sin θ₂, θ̇₁, θ̇₂]` (θ = 0 upright),
+    /// action `[τ₁, τ₂]`.
+    DoublePendulum {
+        /// Weight of `Σa²` (default [`DOUBLE_PENDULUM_ACTION_COST`]).
+        action_cost: f32,
     },
 }
 
@@ -397,6 +434,13 @@ impl Task {
         }
     }
 
+    /// The double-pendulum swing-up with the default action cost.
+    pub const fn double_pendulum() -> Self {
+        Task::DoublePendulum {
+            action_cost: DOUBLE_PENDULUM_ACTION_COST,
+        }
+    }
+
     /// The same task with the weight of its action term set to `cost` (the car's `ctrl_cost`, the
     /// pendulum's and cart-pole's `action_cost`).
     ///
@@ -421,6 +465,7 @@ impl Task {
                 action_cost: cost,
                 pole_length,
             },
+            Task::DoublePendulum { .. } => Task::DoublePendulum { action_cost: cost },
         }
     }
 
@@ -430,13 +475,14 @@ impl Task {
             Task::CarParking { .. } => 6,
             Task::Pendulum { .. } => 3,
             Task::CartPole { .. } => 5,
+            Task::DoublePendulum { .. } => 6,
         }
     }
 
     /// Number of true action components (any further components, such as hallucinated controls, are ignored).
     pub const fn action_dim(&self) -> usize {
         match self {
-            Task::CarParking { .. } => 2,
+            Task::CarParking { .. } | Task::DoublePendulum { .. } => 2,
             Task::Pendulum { .. } | Task::CartPole { .. } => 1,
         }
     }
@@ -475,17 +521,22 @@ impl Task {
                     cartpole_dense_reward(&o, &a, pole_length, action_cost)
                 }
             }
+            Task::DoublePendulum { action_cost } => {
+                double_pendulum_reward(&head(next_obs)?, &head(action)?, action_cost)
+            }
         })
     }
 
     /// The episode ends at `obs` before its step limit: for the car, goal reached or out of bounds; the
-    /// pendulum and the cart-pole never terminate early. `true` if `obs` is too short.
+    /// pendulums and the cart-pole never terminate early. `true` if `obs` is too short.
     pub fn terminated(&self, obs: &[f32]) -> bool {
         match self {
             Task::CarParking { .. } => {
                 head(obs).is_none_or(|o| car_goal_reached(&o) || car_out_of_bounds(&o))
             }
-            Task::Pendulum { .. } | Task::CartPole { .. } => obs.len() < self.obs_dim(),
+            Task::Pendulum { .. } | Task::CartPole { .. } | Task::DoublePendulum { .. } => {
+                obs.len() < self.obs_dim()
+            }
         }
     }
 
@@ -497,7 +548,7 @@ impl Task {
                 Some(o) if car_goal_reached(&o) => car_goal_bonus(max_steps, steps_taken),
                 _ => 0.0,
             },
-            Task::Pendulum { .. } | Task::CartPole { .. } => 0.0,
+            Task::Pendulum { .. } | Task::CartPole { .. } | Task::DoublePendulum { .. } => 0.0,
         }
     }
 }

@@ -8,14 +8,16 @@
 //! - [`car`]: the RC car (blended kinematic/dynamic bicycle with Pacejka tyres), reverse parking;
 //! - [`pendulum`]: Gymnasium's Pendulum-v1 swing-up, dense and sparse;
 //! - [`cartpole`]: a cart with a uniform-rod pole, swing-up, dense and sparse;
+//! - [`double_pendulum`]: two uniform rods in series with two torques, swing-up (ML-GP's second plant);
 //! - [`rk4`]: the classic Runge–Kutta step the car and the cart-pole integrate with.
 //!
 //! # Names
 //!
 //! [`by_name`] builds a plant from its name ([`PLANTS`]) and a task name. Every plant knows `default` (its
 //! nominal parameters) and `random-<seed>` (a draw from its task distribution, reproducible from the seed);
-//! the car adds 24 hardware-like settings ([`car::hardware_task_names`]) and the cart-pole the ML-GP grid
-//! ([`cartpole::mlgp_train_tasks`], [`cartpole::mlgp_test_tasks`]). [`Plant::task`] returns a name that
+//! the car adds 24 hardware-like settings ([`car::hardware_task_names`]), the cart-pole and the double
+//! pendulum the ML-GP grids ([`cartpole::mlgp_train_tasks`], [`double_pendulum::mlgp_train_tasks`] and
+//! their `mlgp_test_tasks`). [`Plant::task`] returns a name that
 //! [`by_name`] accepts back.
 //!
 //! # Randomness
@@ -37,6 +39,7 @@ use rand_chacha::ChaCha8Rng;
 
 pub mod car;
 pub mod cartpole;
+pub mod double_pendulum;
 pub mod pendulum;
 pub mod rk4;
 
@@ -115,6 +118,7 @@ pub const PLANTS: &[&str] = &[
     "sparse-pendulum",
     "cartpole",
     "sparse-cartpole",
+    "double-pendulum",
 ];
 
 /// Builds plant `plant` running task `task` (`None`: `default`).
@@ -135,6 +139,9 @@ pub fn by_name(plant: &str, task: Option<&str>) -> Result<Box<dyn Plant>> {
         "cartpole" | "sparse-cartpole" => Box::new(cartpole::CartPole::new(
             cartpole::CartPoleTask::parse(task)?,
             plant == "sparse-cartpole",
+        )),
+        "double-pendulum" => Box::new(double_pendulum::DoublePendulum::new(
+            double_pendulum::DoublePendulumTask::parse(task)?,
         )),
         _ => bail!("unknown plant '{plant}' (valid: {})", PLANTS.join(", ")),
     })

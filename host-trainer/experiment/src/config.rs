@@ -26,7 +26,7 @@ pub struct ExperimentArgs {
     /// `[sac]`, `[grbal]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole.
+    /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole, double-pendulum.
     #[arg(long)]
     pub env: Option<String>,
     /// Agents, comma-separated.
