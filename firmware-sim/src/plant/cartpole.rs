@@ -43,6 +43,12 @@
 //! - Observation `[x, cos θ, sin θ, ẋ, θ̇]`, optionally noisy ([`CartPole::with_obs_noise`], default none).
 //! - Rewards: `cartpole` the dense tip-distance reward, `sparse-cartpole` the binary one, both with the
 //!   nominal pole length (the planner needs no task knowledge; see `pacoh_core::control::reward`).
+//! - **ML-GP's mode** (`cartpole-mlgp`, [`CartPole::mlgp`]), the setting of "Meta Reinforcement Learning with
+//!   Latent Variable Gaussian Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018): 10 Hz (RK4 in 20
+//!   substeps of 5 ms), 30 steps per episode (3 s), force `F = u·15` N (the paper's limit), the same start
+//!   and dense reward. Its success criterion, the tip within 8 cm of the upright tip above the track's
+//!   centre for at least the last 10 steps, is [`CartPoleParams::tip_distance`] against
+//!   [`MLGP_SUCCESS_RADIUS`].
 //!
 //! # Tasks ([`CartPoleTask`])
 //!
@@ -68,6 +74,10 @@ use super::{
 pub const MAX_STEPS: usize = 200;
 /// Standard deviation of the reset noise on each state component.
 pub const INIT_STD: f64 = 0.1;
+/// Steps per episode in ML-GP's mode (3 s at 10 Hz).
+pub const MLGP_MAX_STEPS: usize = 30;
+/// ML-GP's success radius (m) around the upright tip.
+pub const MLGP_SUCCESS_RADIUS: f64 = 0.08;
 
 /// Physical parameters of the cart-pole (SI units).
 #[derive(Clone, Debug, PartialEq)]
@@ -138,6 +148,14 @@ impl CartPoleParams {
             + self.pole_mass * h * theta.cos() * xd * thd
             + 0.5 * j * thd * thd
             - self.pole_mass * self.g * h * theta.cos()
+    }
+
+    /// The tip's distance from the upright tip above the track's centre, `(0, L)` (ML-GP's success
+    /// criterion).
+    pub fn tip_distance(&self, s: &[f64; 4]) -> f64 {
+        let [x, theta, ..] = *s;
+        let l = self.pole_length;
+        (x + l * theta.sin()).hypot(-l * theta.cos() - l)
     }
 
     /// Horizontal momentum of cart and pole (kg m/s).
@@ -254,6 +272,7 @@ pub struct CartPole {
     task: CartPoleTask,
     params: CartPoleParams,
     sparse: bool,
+    mlgp: bool,
     reward: Task,
     core: PlantCore<4, 5>,
 }
@@ -265,9 +284,24 @@ impl CartPole {
             params: task.params(),
             task,
             sparse,
+            mlgp: false,
             reward: Task::cart_pole(sparse),
             core: PlantCore::new([0.0; 4], [0.0; 5]),
         }
+    }
+
+    /// The cart-pole in `task` in ML-GP's mode (module docs): 10 Hz, 30 steps, 15 N, the dense reward.
+    pub fn mlgp(task: CartPoleTask) -> Self {
+        let mut p = Self::new(task, false);
+        p.params.dt = 0.1;
+        p.params.substeps = 20;
+        p.params.max_force = 15.0;
+        p.mlgp = true;
+        p
+    }
+
+    fn episode_steps(&self) -> usize {
+        if self.mlgp { MLGP_MAX_STEPS } else { MAX_STEPS }
     }
 
     /// Adds Gaussian noise of this std to each observation component in [`Plant::observe_noisy`].
@@ -294,7 +328,9 @@ impl Plant for CartPole {
     }
 
     fn name(&self) -> &'static str {
-        if self.sparse {
+        if self.mlgp {
+            "cartpole-mlgp"
+        } else if self.sparse {
             "sparse-cartpole"
         } else {
             "cartpole"
@@ -330,7 +366,7 @@ impl Plant for CartPole {
         self.core.restart(state, seed);
     }
 
-    core_methods!("cartpole", MAX_STEPS);
+    core_methods!("cartpole", |p| p.episode_steps());
 
     fn observe(&self) -> Vec<f64> {
         observation(&self.core.state).to_vec()
@@ -344,7 +380,8 @@ impl Plant for CartPole {
         self.core.advance(state);
         let obs = to_f32(&observation(&self.core.state));
         let reward = self.reward.reward(&obs, &[a as f32]);
-        self.core.outcome(&self.reward, &obs, reward, MAX_STEPS)
+        self.core
+            .outcome(&self.reward, &obs, reward, self.episode_steps())
     }
 }
 
@@ -565,5 +602,35 @@ mod tests {
         let mut c = CartPole::new(CartPoleTask::Default, false);
         c.reset(3);
         assert!(c.state().iter().all(|v| v.abs() < 0.5) && c.state() != [0.0; 4]);
+    }
+
+    #[test]
+    fn mlgp_mode_runs_thirty_steps_at_ten_hertz_with_fifteen_newtons() {
+        let mut p = CartPole::mlgp(CartPoleTask::parse("m0.7-l0.5").unwrap());
+        assert_eq!(
+            (p.name(), p.dt(), p.max_steps()),
+            ("cartpole-mlgp", 0.1, 30)
+        );
+        assert_eq!(p.params().max_force, 15.0);
+        // full force from rest for one period: at first ẍ = F / (m_c + m_p − (m_p h)²/J) = F / (m_c + m_p/4)
+        // (the hanging rod swings back), so x ≈ ½ ẍ dt²
+        p.set_state(&[0.0; 4]).unwrap();
+        p.step(&[1.0]);
+        let x = p.state()[0];
+        let free = 0.5 * 15.0 / (0.5 + 0.7 / 4.0) * 0.01;
+        assert!((x - free).abs() < 0.1 * free, "{x} vs {free}");
+        p.reset(2);
+        let dones: Vec<bool> = (0..MLGP_MAX_STEPS).map(|_| p.step(&[0.2]).done).collect();
+        assert!(dones[..MLGP_MAX_STEPS - 1].iter().all(|d| !d) && dones[MLGP_MAX_STEPS - 1]);
+        // the success distance: zero upright over the centre, twice the length hanging down
+        let q = p.params();
+        assert!(q.tip_distance(&[0.0, PI, 0.0, 0.0]) < 1e-12);
+        assert!((q.tip_distance(&[0.0; 4]) - 2.0 * q.pole_length).abs() < 1e-12);
+        // the original mode is unchanged
+        let c = CartPole::new(CartPoleTask::Default, false);
+        assert_eq!(
+            (c.dt(), c.max_steps(), c.params().max_force),
+            (0.05, MAX_STEPS, 10.0)
+        );
     }
 }

@@ -118,6 +118,7 @@ pub const PLANTS: &[&str] = &[
     "sparse-pendulum",
     "cartpole",
     "sparse-cartpole",
+    "cartpole-mlgp",
     "double-pendulum",
 ];
 
@@ -140,6 +141,9 @@ pub fn by_name(plant: &str, task: Option<&str>) -> Result<Box<dyn Plant>> {
             cartpole::CartPoleTask::parse(task)?,
             plant == "sparse-cartpole",
         )),
+        "cartpole-mlgp" => Box::new(cartpole::CartPole::mlgp(cartpole::CartPoleTask::parse(
+            task,
+        )?)),
         "double-pendulum" => Box::new(double_pendulum::DoublePendulum::new(
             double_pendulum::DoublePendulumTask::parse(task)?,
         )),
@@ -277,18 +281,30 @@ impl<const N: usize, const M: usize> PlantCore<N, M> {
 
 /// The [`Plant`] methods every plant implements alike, for a plant with the fields `core` (its
 /// [`PlantCore`]), `task` (with a `name()` that [`by_name`] accepts back) and `reward` (the [`Task`]):
-/// [`Plant::task`], [`Plant::max_steps`] (`$max_steps`), [`Plant::reward_task`], [`Plant::set_action_cost`],
+/// [`Plant::task`], [`Plant::max_steps`] (`$max_steps`, a constant or `|plant| expression`),
+/// [`Plant::reward_task`], [`Plant::set_action_cost`],
 /// [`Plant::seed_noise`],
 /// [`Plant::state`], [`Plant::set_state`] (its errors name the plant `$name`), [`Plant::steps`],
 /// [`Plant::observe_noisy`] and [`Plant::boxed_clone`].
 macro_rules! core_methods {
-    ($name:literal, $max_steps:expr) => {
-        fn task(&self) -> String {
-            self.task.name()
+    ($name:literal, |$plant:ident| $max_steps:expr) => {
+        fn max_steps(&self) -> usize {
+            let $plant = self;
+            $max_steps
         }
 
+        core_methods!(@common $name);
+    };
+    ($name:literal, $max_steps:expr) => {
         fn max_steps(&self) -> usize {
             $max_steps
+        }
+
+        core_methods!(@common $name);
+    };
+    (@common $name:literal) => {
+        fn task(&self) -> String {
+            self.task.name()
         }
 
         fn reward_task(&self) -> ::pacoh_core::control::reward::Task {
