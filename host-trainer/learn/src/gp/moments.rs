@@ -50,6 +50,10 @@ pub struct Moments {
     pub cov: DMatrix<f64>,
     /// `Cov[x, f]` (input coordinates × outputs).
     pub input_cov: DMatrix<f64>,
+    /// `Σ⁻¹ Cov[x, f]`, computed without inverting `Σ` (`(Σ + Λ_a)⁻¹ Σ_i β_ai q_ai ν_i`), so that it exists
+    /// for a singular input covariance: what chains the covariance through a map of the input
+    /// (`Cov[s, f] = Cov[s, x] Σ⁻¹ Cov[x, f]`).
+    pub input_cov_factor: DMatrix<f64>,
 }
 
 impl Predictor {
@@ -122,6 +126,7 @@ impl Predictor {
         let ident = DMatrix::<f64>::identity(dq, dq);
         let mut mean = DVector::zeros(n);
         let mut input_cov = DMatrix::zeros(dq, n);
+        let mut input_cov_factor = DMatrix::zeros(dq, n);
         // per output: ν (dq × M), Λ⁻¹ν, ln k(z_i, μ)
         let mut nus = Vec::with_capacity(n);
         for (a, o) in self.outputs.iter().enumerate() {
@@ -144,7 +149,9 @@ impl Predictor {
             mean[a] = bq.sum();
             // Σ (Σ + Λ)⁻¹ Σ_i β_i q_i ν_i
             let weighted = &nu * &bq;
-            input_cov.set_column(a, &(sigma * ch.solve(&weighted)));
+            let factor = ch.solve(&weighted);
+            input_cov.set_column(a, &(sigma * &factor));
+            input_cov_factor.set_column(a, &factor);
             let inv_lam_nu = DMatrix::from_fn(dq, mm, |q, i| nu[(q, i)] / o.len2[q]);
             let log_k = DVector::from_fn(mm, |i, _| {
                 o.log_var - 0.5 * nu.column(i).dot(&inv_lam_nu.column(i))
@@ -191,6 +198,7 @@ impl Predictor {
             mean,
             cov,
             input_cov,
+            input_cov_factor,
         }
     }
 }
