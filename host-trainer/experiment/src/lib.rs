@@ -36,10 +36,13 @@
 //! - [`transition`]: the transitions agents learn from; [`priors`]: the tasks and meta-learned priors;
 //! - [`results`]: `episodes.csv`, `summary.csv`, the curves; [`run`](mod@run): running and resuming;
 //! - [`progress`]: the terminal's progress bars; [`plants`]: true dynamics and policy returns on a plant;
+//! - [`mlgp`]: the plants of ML-GP's protocol as its moment-matching controller sees them, and the oracle's
+//!   mean dynamics;
 //! - [`sweep`]: grids of experiments as manifests of independent jobs, for Slurm job arrays or a local runner.
 
 pub mod agents;
 pub mod config;
+pub mod mlgp;
 pub mod plants;
 pub mod priors;
 pub mod progress;

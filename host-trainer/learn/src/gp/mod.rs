@@ -9,6 +9,7 @@
 //!   task's latent variable `h`), its evidence lower bound on a batch and the ELBO's gradient;
 //! - [`moments`]: exact moment matching of the GPs under a Gaussian input (mean, covariance, input–output
 //!   covariance), what the model-predictive controller propagates over its horizon.
+//! - [`mpc`]: the controller, iCEM and a projected-gradient polish on the moment-matched expected cost;
 //! - [`propagate`]: a Gaussian state carried through one model step (angles to sine and cosine, the action
 //!   and the task's latent joined, standardised, moment-matched, `s' = s + Δ`);
 //! - [`train`]: fitting by Adam on the ELBO over mini-batches of episodes, and a new task's `q(h)` alone.
@@ -21,6 +22,7 @@
 pub mod chol;
 pub mod kernel;
 pub mod moments;
+pub mod mpc;
 pub mod propagate;
 pub mod svgp;
 pub mod train;

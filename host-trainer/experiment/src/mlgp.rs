@@ -1,0 +1,139 @@
+//! The plants of "Meta Reinforcement Learning with Latent Variable Gaussian Processes" (Sæmundsson,
+//! Hofmann, Deisenroth, UAI 2018) as its controller sees them: which state components are angles, the
+//! squared tip distance as a cost quadratic in the state's features, the paper's success criterion, and
+//! the true plant's mean dynamics as a [`MomentModel`] (the oracle's model).
+//!
+//! Two plants take part: `cartpole-mlgp` (the cart-pole in the paper's mode) and `double-pendulum`.
+//! The cost uses the task's true lengths; the paper's `W` comes from the pole length too.
+
+use std::sync::Mutex;
+
+use anyhow::{Result, bail};
+use firmware_sim::plant::Plant;
+use firmware_sim::plant::cartpole::{self, CartPole, CartPoleTask};
+use firmware_sim::plant::double_pendulum::{self, DoublePendulum, DoublePendulumTask};
+use nalgebra::{DMatrix, DVector};
+use pacoh_learn::gp::mpc::{MomentModel, QuadraticCost};
+use pacoh_learn::gp::propagate::StateMap;
+
+/// Steps at the end of an episode the tip must stay within the success radius (the paper's 10).
+pub const SUCCESS_STEPS: usize = 10;
+
+/// A plant and task of ML-GP's protocol, with what its controller needs.
+pub struct GpPlant {
+    /// The plant, in its task.
+    pub plant: Box<dyn Plant>,
+    /// Angles of the state (their sine and cosine are the GP's inputs).
+    pub map: StateMap,
+    /// The squared distance of the tip from its goal, in the state's features.
+    pub cost: QuadraticCost,
+    /// The success radius (m) around the goal.
+    pub radius: f64,
+}
+
+impl GpPlant {
+    /// `plant` (`cartpole-mlgp` or `double-pendulum`) in `task`.
+    pub fn new(plant: &str, task: &str) -> Result<Self> {
+        Ok(match plant {
+            "cartpole-mlgp" => {
+                let p = CartPole::mlgp(CartPoleTask::parse(task)?);
+                let l = p.params().pole_length;
+                // state [x, θ, ẋ, θ̇]; features [x, ẋ, θ̇, sin θ, cos θ]; tip (x + l sin θ, −l cos θ), goal (0, l)
+                let map = StateMap {
+                    state_dim: 4,
+                    angles: vec![1],
+                };
+                let rows = vec![
+                    (vec![1.0, 0.0, 0.0, l, 0.0], 0.0),
+                    (vec![0.0, 0.0, 0.0, 0.0, -l], -l),
+                ];
+                Self {
+                    plant: Box::new(p),
+                    cost: QuadraticCost {
+                        map: map.clone(),
+                        rows,
+                    },
+                    map,
+                    radius: cartpole::MLGP_SUCCESS_RADIUS,
+                }
+            }
+            "double-pendulum" => {
+                let p = DoublePendulum::new(DoublePendulumTask::parse(task)?);
+                let (l1, l2) = (p.params().l1, p.params().l2);
+                // state [θ₁, θ₂, θ̇₁, θ̇₂]; features [θ̇₁, θ̇₂, sin θ₁, cos θ₁, sin θ₂, cos θ₂]
+                let map = StateMap {
+                    state_dim: 4,
+                    angles: vec![0, 1],
+                };
+                let rows = vec![
+                    (vec![0.0, 0.0, l1, 0.0, l2, 0.0], 0.0),
+                    (vec![0.0, 0.0, 0.0, l1, 0.0, l2], -(l1 + l2)),
+                ];
+                Self {
+                    plant: Box::new(p),
+                    cost: QuadraticCost {
+                        map: map.clone(),
+                        rows,
+                    },
+                    map,
+                    radius: double_pendulum::SUCCESS_RADIUS,
+                }
+            }
+            _ => bail!("ML-GP's protocol runs on cartpole-mlgp and double-pendulum, not '{plant}'"),
+        })
+    }
+
+    /// The tip's distance from its goal at state `s` (the square root of the cost).
+    pub fn tip_distance(&self, s: &[f64]) -> f64 {
+        self.cost.at(s).sqrt()
+    }
+
+    /// Whether an episode's states (after each step) meet the paper's criterion: the tip within the
+    /// radius for at least the last [`SUCCESS_STEPS`] steps.
+    pub fn solved(&self, states: &[Vec<f64>]) -> bool {
+        states.len() >= SUCCESS_STEPS
+            && states[states.len() - SUCCESS_STEPS..]
+                .iter()
+                .all(|s| self.tip_distance(s) <= self.radius)
+    }
+}
+
+/// The true plant's mean dynamics as a moment model: the mean goes through one plant step, the
+/// covariance stays zero. Copies of the plant, one per rayon thread, so that a population is rolled out
+/// in parallel.
+pub struct PlantMean {
+    copies: Vec<Mutex<Box<dyn Plant>>>,
+}
+
+impl PlantMean {
+    /// The mean dynamics of `plant` (its task; copies are made).
+    pub fn new(plant: &dyn Plant) -> Self {
+        let n = rayon::current_num_threads().max(1);
+        Self {
+            copies: (0..n).map(|_| Mutex::new(plant.boxed_clone())).collect(),
+        }
+    }
+}
+
+impl MomentModel for PlantMean {
+    fn state_dim(&self) -> usize {
+        self.copies[0].lock().expect("a plant copy").state_dim()
+    }
+
+    fn step(
+        &self,
+        mu: &DVector<f64>,
+        _sigma: &DMatrix<f64>,
+        action: &[f64],
+    ) -> (DVector<f64>, DMatrix<f64>) {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.copies.len();
+        let mut p = self.copies[i].lock().expect("a plant copy");
+        let n = mu.len();
+        if p.set_state(mu.as_slice()).is_err() {
+            // a diverged rollout: a state the cost ranks last
+            return (DVector::from_element(n, f64::NAN), DMatrix::zeros(n, n));
+        }
+        p.step(action);
+        (DVector::from_column_slice(p.state()), DMatrix::zeros(n, n))
+    }
+}

@@ -1,0 +1,356 @@
+//! ML-GP's controller: model-predictive control on moment-matched predictions. Every control step plans
+//! an open-loop action sequence over the horizon that minimises the expected cost of the predicted state
+//! distributions, `Σ_t E[c(s_t)]`, applies its first action and plans again at the next step (warm
+//! started).
+//!
+//! The reference optimises with SLSQP over the moment-matching gradients. Here the optimiser is iCEM
+//! (`pacoh_core::control::icem`) on the moment-matched expected cost, followed by a projected-gradient
+//! polish of iCEM's best sequence ([`MpcConfig::polish_steps`] steps with backtracking on the action
+//! bounds, the gradient by forward differences). iCEM finds the swing-up; its sampling noise alone is too
+//! coarse to hold a pendulum within centimetres of upright, which the polish fixes. Neither needs the
+//! moment matching's own gradient. The cost is quadratic in the
+//! state's features ([`QuadraticCost`], the tip distance's square for the plants here), so its
+//! expectation under a Gaussian state is exact: `Σ_k w_kᵀ Σ_φ w_k + (w_kᵀ μ_φ + c_k)²`, which is
+//! `tr(WΣ) + (μ − x*)ᵀ W (μ − x*)` in the features.
+
+use nalgebra::{DMatrix, DVector};
+use pacoh_core::control::icem::{Icem, IcemConfig, IcemError, Objective};
+use rayon::prelude::*;
+
+use super::propagate::{GpDynamics, StateMap};
+
+/// A model that carries a Gaussian state through one control step: a GP by moment matching
+/// ([`GpDynamics`]), or the true plant's mean dynamics for the oracle (the covariance stays zero).
+pub trait MomentModel: Send + Sync {
+    /// State components.
+    fn state_dim(&self) -> usize;
+    /// The next state's mean and covariance from `N(mu, sigma)` under `action` (each component in
+    /// [−1, 1]).
+    fn step(
+        &self,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+        action: &[f64],
+    ) -> (DVector<f64>, DMatrix<f64>);
+}
+
+impl MomentModel for GpDynamics {
+    fn state_dim(&self) -> usize {
+        self.map.state_dim
+    }
+
+    fn step(
+        &self,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+        action: &[f64],
+    ) -> (DVector<f64>, DMatrix<f64>) {
+        GpDynamics::step(self, mu, sigma, action)
+    }
+}
+
+/// `c(s) = Σ_k (w_kᵀ φ(s) + c_k)²` on the features `φ` of a [`StateMap`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuadraticCost {
+    /// The state map whose features the rows weigh.
+    pub map: StateMap,
+    /// `(w_k, c_k)`: feature weights (one per feature) and the offset.
+    pub rows: Vec<(Vec<f64>, f64)>,
+}
+
+impl QuadraticCost {
+    /// The cost at a state.
+    pub fn at(&self, s: &[f64]) -> f64 {
+        let f = self.map.features(s);
+        self.rows
+            .iter()
+            .map(|(w, c)| (w.iter().zip(&f).map(|(a, b)| a * b).sum::<f64>() + c).powi(2))
+            .sum()
+    }
+
+    /// The expected cost under `s ~ N(mu, sigma)`.
+    pub fn expected(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> f64 {
+        let (fm, fc, _) = self.map.moments(mu, sigma);
+        self.rows
+            .iter()
+            .map(|(w, c)| {
+                let w = DVector::from_column_slice(w);
+                w.dot(&(&fc * &w)) + (w.dot(&fm) + c).powi(2)
+            })
+            .sum()
+    }
+}
+
+/// The expected cost of every sequence of a population, rolled out through a [`MomentModel`] from a
+/// Gaussian state; iCEM's objective (the return is minus the cost).
+struct Rollouts<'a, M: MomentModel> {
+    model: &'a M,
+    cost: &'a QuadraticCost,
+    mu: DVector<f64>,
+    sigma: DMatrix<f64>,
+}
+
+impl<M: MomentModel> Objective for Rollouts<'_, M> {
+    fn returns(&mut self, seqs: &[f32], n: usize, horizon: usize, dim: usize, out: &mut [f32]) {
+        let per = horizon * dim;
+        out[..n]
+            .par_iter_mut()
+            .zip(seqs.par_chunks(per))
+            .for_each(|(r, seq)| {
+                let (mut mu, mut sigma) = (self.mu.clone(), self.sigma.clone());
+                let mut total = 0.0;
+                let mut action = vec![0.0; dim];
+                for step in seq.chunks_exact(dim) {
+                    for (a, &v) in action.iter_mut().zip(step) {
+                        *a = f64::from(v);
+                    }
+                    (mu, sigma) = self.model.step(&mu, &sigma, &action);
+                    total += self.cost.expected(&mu, &sigma);
+                }
+                *r = if total.is_finite() {
+                    -total as f32
+                } else {
+                    f32::MIN
+                };
+            });
+    }
+}
+
+/// The controller's settings: iCEM's, and the polish after it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MpcConfig {
+    /// iCEM over the horizon.
+    pub icem: IcemConfig,
+    /// Projected-gradient steps on iCEM's best sequence (0: iCEM alone).
+    pub polish_steps: usize,
+}
+
+impl MpcConfig {
+    /// ML-GP's horizon (10 steps) with iCEM's other defaults and 10 polish steps.
+    pub fn mlgp() -> Self {
+        Self {
+            icem: IcemConfig {
+                horizon: 10,
+                population: 100,
+                elites: 10,
+                iterations: 3,
+                ..IcemConfig::default()
+            },
+            polish_steps: 10,
+        }
+    }
+}
+
+/// The controller: iCEM over `action_dim`-dimensional actions in [−1, 1] on a model's expected cost,
+/// then a projected-gradient polish.
+#[derive(Clone, Debug)]
+pub struct MomentMpc {
+    icem: Icem<Vec<f32>>,
+    action_dim: usize,
+    polish_steps: usize,
+}
+
+/// The expected cost of one action sequence (step-major, `dim` per step) from `N(mu, sigma)`.
+fn sequence_cost<M: MomentModel>(
+    model: &M,
+    cost: &QuadraticCost,
+    mu: &DVector<f64>,
+    sigma: &DMatrix<f64>,
+    seq: &[f64],
+    dim: usize,
+) -> f64 {
+    let (mut m, mut s) = (mu.clone(), sigma.clone());
+    let mut total = 0.0;
+    for a in seq.chunks_exact(dim) {
+        (m, s) = model.step(&m, &s, a);
+        total += cost.expected(&m, &s);
+    }
+    if total.is_finite() {
+        total
+    } else {
+        f64::INFINITY
+    }
+}
+
+impl MomentMpc {
+    /// A controller planning with `cfg`, its sampling noise from `seed`.
+    pub fn new(cfg: MpcConfig, action_dim: usize, seed: u64) -> Result<Self, IcemError> {
+        let low = vec![-1.0f32; action_dim];
+        let high = vec![1.0f32; action_dim];
+        Ok(Self {
+            icem: Icem::allocated(cfg.icem, &low, &high, seed)?,
+            action_dim,
+            polish_steps: cfg.polish_steps,
+        })
+    }
+
+    /// Forgets the warm start (at the start of an episode).
+    pub fn reset(&mut self) {
+        self.icem.reset();
+    }
+
+    /// Plans from the state `N(mu, sigma)` and returns the first action and the planned expected cost.
+    pub fn act<M: MomentModel>(
+        &mut self,
+        model: &M,
+        cost: &QuadraticCost,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+    ) -> (Vec<f64>, f64) {
+        assert_eq!(mu.len(), model.state_dim(), "MPC: state dimension");
+        let mut objective = Rollouts {
+            model,
+            cost,
+            mu: mu.clone(),
+            sigma: sigma.clone(),
+        };
+        let mut a = vec![0.0f32; self.action_dim];
+        self.icem
+            .plan(&mut objective, &mut a)
+            .expect("MPC: a Vec storage keeps its length");
+        let best: Vec<f64> = self
+            .icem
+            .best()
+            .expect("MPC: a Vec storage keeps its length")
+            .iter()
+            .map(|&v| f64::from(v))
+            .collect();
+        let (seq, c) = self.polish(model, cost, mu, sigma, best);
+        (seq[..self.action_dim].to_vec(), c)
+    }
+
+    /// Projected gradient descent on the sequence's expected cost within [−1, 1], from `seq`: forward
+    /// differences (one rollout per coordinate, in parallel), a step that doubles after every accepted
+    /// move and halves (at most 12 times) until the cost falls by Armijo's rule.
+    fn polish<M: MomentModel>(
+        &self,
+        model: &M,
+        cost: &QuadraticCost,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+        mut seq: Vec<f64>,
+    ) -> (Vec<f64>, f64) {
+        let dim = self.action_dim;
+        let f = |x: &[f64]| sequence_cost(model, cost, mu, sigma, x, dim);
+        let mut fx = f(&seq);
+        let mut step = 1.0;
+        const H: f64 = 1e-5;
+        for _ in 0..self.polish_steps {
+            if !fx.is_finite() {
+                break;
+            }
+            let grad: Vec<f64> = (0..seq.len())
+                .into_par_iter()
+                .map(|i| {
+                    let mut x = seq.clone();
+                    // step inwards at the bounds
+                    let h = if x[i] + H > 1.0 { -H } else { H };
+                    x[i] += h;
+                    (f(&x) - fx) / h
+                })
+                .collect();
+            let mut moved = false;
+            for _ in 0..12 {
+                let cand: Vec<f64> = seq
+                    .iter()
+                    .zip(&grad)
+                    .map(|(x, g)| (x - step * g).clamp(-1.0, 1.0))
+                    .collect();
+                let decrease: f64 = seq
+                    .iter()
+                    .zip(&cand)
+                    .zip(&grad)
+                    .map(|((x, c), g)| g * (x - c))
+                    .sum();
+                let fc = f(&cand);
+                if fc <= fx - 1e-4 * decrease && decrease > 0.0 {
+                    (seq, fx) = (cand, fc);
+                    step *= 2.0;
+                    moved = true;
+                    break;
+                }
+                step *= 0.5;
+            }
+            if !moved {
+                break;
+            }
+        }
+        (seq, fx)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A double integrator `x' = x + v dt, v' = v + a dt` as a moment model (exact: linear).
+    struct Integrator;
+
+    impl MomentModel for Integrator {
+        fn state_dim(&self) -> usize {
+            2
+        }
+
+        fn step(
+            &self,
+            mu: &DVector<f64>,
+            sigma: &DMatrix<f64>,
+            action: &[f64],
+        ) -> (DVector<f64>, DMatrix<f64>) {
+            let dt = 0.1;
+            let a = DMatrix::from_row_slice(2, 2, &[1.0, dt, 0.0, 1.0]);
+            let b = DVector::from_column_slice(&[0.0, dt * action[0]]);
+            (&a * mu + b, &a * sigma * a.transpose())
+        }
+    }
+
+    #[test]
+    fn the_expected_cost_is_exact_for_a_quadratic_in_the_features() {
+        let map = StateMap {
+            state_dim: 2,
+            angles: vec![1],
+        };
+        // (x + 0.5 sin θ)² + (0.5 cos θ − 0.5)²
+        let cost = QuadraticCost {
+            map,
+            rows: vec![(vec![1.0, 0.5, 0.0], 0.0), (vec![0.0, 0.0, 0.5], -0.5)],
+        };
+        let s = [0.3, 1.1];
+        let want = (0.3 + 0.5 * 1.1f64.sin()).powi(2) + (0.5 * 1.1f64.cos() - 0.5).powi(2);
+        assert!((cost.at(&s) - want).abs() < 1e-12);
+        let mu = DVector::from_column_slice(&s);
+        assert!((cost.expected(&mu, &DMatrix::zeros(2, 2)) - want).abs() < 1e-12);
+        // uncertainty costs: E[c] grows with the variance
+        let sigma = DMatrix::from_diagonal(&DVector::from_column_slice(&[0.05, 0.2]));
+        assert!(cost.expected(&mu, &sigma) > want);
+    }
+
+    #[test]
+    fn mpc_drives_a_double_integrator_to_the_origin() {
+        let cost = QuadraticCost {
+            map: StateMap {
+                state_dim: 2,
+                angles: vec![],
+            },
+            rows: vec![(vec![1.0, 0.0], 0.0), (vec![0.0, 0.3], 0.0)],
+        };
+        let cfg = MpcConfig {
+            icem: IcemConfig {
+                horizon: 10,
+                population: 64,
+                elites: 8,
+                iterations: 3,
+                ..IcemConfig::default()
+            },
+            polish_steps: 5,
+        };
+        let mut mpc = MomentMpc::new(cfg, 1, 3).unwrap();
+        let mut s = DVector::from_column_slice(&[1.0, 0.0]);
+        let zero = DMatrix::zeros(2, 2);
+        for _ in 0..60 {
+            let (a, _) = mpc.act(&Integrator, &cost, &s, &zero);
+            s = Integrator.step(&s, &zero, &a).0;
+        }
+        assert!(s[0].abs() < 0.1 && s[1].abs() < 0.2, "{s}");
+    }
+}
