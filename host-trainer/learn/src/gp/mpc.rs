@@ -4,11 +4,12 @@
 //! started).
 //!
 //! The reference optimises with SLSQP over the moment-matching gradients. Here the optimiser is iCEM
-//! (`pacoh_core::control::icem`) on the moment-matched expected cost, followed by a projected-gradient
-//! polish of iCEM's best sequence ([`MpcConfig::polish_steps`] steps with backtracking on the action
-//! bounds, the gradient by forward differences). iCEM finds the swing-up; its sampling noise alone is too
-//! coarse to hold a pendulum within centimetres of upright, which the polish fixes. Neither needs the
-//! moment matching's own gradient. The cost is quadratic in the
+//! (`pacoh_core::control::icem`) on the moment-matched expected cost, followed by a Levenberg–Marquardt
+//! polish of iCEM's best sequence on the cost's residuals ([`MpcConfig::polish_steps`] steps, projected on the action
+//! bounds, the Jacobian by forward differences), started from the better of iCEM's best and the last
+//! polished sequence shifted by a step (the reference warm-starts its optimiser too). iCEM finds the swing-up; its sampling noise alone is too
+//! coarse to hold a pendulum within centimetres of upright. Neither needs the moment matching's own
+//! gradient. The cost is quadratic in the
 //! state's features ([`QuadraticCost`], the tip distance's square for the plants here), so its
 //! expectation under a Gaussian state is exact: `Σ_k w_kᵀ Σ_φ w_k + (w_kᵀ μ_φ + c_k)²`, which is
 //! `tr(WΣ) + (μ − x*)ᵀ W (μ − x*)` in the features.
@@ -68,6 +69,17 @@ impl QuadraticCost {
             .sum()
     }
 
+    /// Residuals whose squares add up to the expected cost under `s ~ N(mu, sigma)`: per row,
+    /// `w_kᵀ μ_φ + c_k` and `√(w_kᵀ Σ_φ w_k)` (what the Gauss–Newton polish works on).
+    pub fn residuals(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>, out: &mut Vec<f64>) {
+        let (fm, fc, _) = self.map.moments(mu, sigma);
+        for (w, c) in &self.rows {
+            let w = DVector::from_column_slice(w);
+            out.push(w.dot(&fm) + c);
+            out.push(w.dot(&(&fc * &w)).max(0.0).sqrt());
+        }
+    }
+
     /// The expected cost under `s ~ N(mu, sigma)`.
     pub fn expected(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> f64 {
         let (fm, fc, _) = self.map.moments(mu, sigma);
@@ -121,17 +133,18 @@ impl<M: MomentModel> Objective for Rollouts<'_, M> {
 pub struct MpcConfig {
     /// iCEM over the horizon.
     pub icem: IcemConfig,
-    /// Projected-gradient steps on iCEM's best sequence (0: iCEM alone).
+    /// Levenberg–Marquardt steps on iCEM's best sequence (0: iCEM alone).
     pub polish_steps: usize,
 }
 
 impl MpcConfig {
-    /// ML-GP's horizon (10 steps) with iCEM's other defaults and 10 polish steps.
+    /// ML-GP's horizon (10 steps), iCEM with 200 sequences, 10 elites and 3 iterations, and 10 polish
+    /// steps: what solves every oracle task of the tests, four starts each.
     pub fn mlgp() -> Self {
         Self {
             icem: IcemConfig {
                 horizon: 10,
-                population: 100,
+                population: 200,
                 elites: 10,
                 iterations: 3,
                 ..IcemConfig::default()
@@ -142,34 +155,35 @@ impl MpcConfig {
 }
 
 /// The controller: iCEM over `action_dim`-dimensional actions in [−1, 1] on a model's expected cost,
-/// then a projected-gradient polish.
+/// then a Levenberg–Marquardt polish.
 #[derive(Clone, Debug)]
 pub struct MomentMpc {
     icem: Icem<Vec<f32>>,
     action_dim: usize,
     polish_steps: usize,
+    /// The last polished sequence, shifted by one step: the warm start of the next polish.
+    warm: Option<Vec<f64>>,
 }
 
-/// The expected cost of one action sequence (step-major, `dim` per step) from `N(mu, sigma)`.
-fn sequence_cost<M: MomentModel>(
+/// The residuals of one action sequence (step-major, `dim` per step) from `N(mu, sigma)`: every step's
+/// [`QuadraticCost::residuals`] in order; `None` when a rollout diverges.
+fn sequence_residuals<M: MomentModel>(
     model: &M,
     cost: &QuadraticCost,
     mu: &DVector<f64>,
     sigma: &DMatrix<f64>,
     seq: &[f64],
     dim: usize,
-) -> f64 {
+) -> Option<DVector<f64>> {
     let (mut m, mut s) = (mu.clone(), sigma.clone());
-    let mut total = 0.0;
+    let mut r = Vec::new();
     for a in seq.chunks_exact(dim) {
         (m, s) = model.step(&m, &s, a);
-        total += cost.expected(&m, &s);
+        cost.residuals(&m, &s, &mut r);
     }
-    if total.is_finite() {
-        total
-    } else {
-        f64::INFINITY
-    }
+    r.iter()
+        .all(|v| v.is_finite())
+        .then(|| DVector::from_vec(r))
 }
 
 impl MomentMpc {
@@ -181,12 +195,14 @@ impl MomentMpc {
             icem: Icem::allocated(cfg.icem, &low, &high, seed)?,
             action_dim,
             polish_steps: cfg.polish_steps,
+            warm: None,
         })
     }
 
     /// Forgets the warm start (at the start of an episode).
     pub fn reset(&mut self) {
         self.icem.reset();
+        self.warm = None;
     }
 
     /// Plans from the state `N(mu, sigma)` and returns the first action and the planned expected cost.
@@ -215,13 +231,29 @@ impl MomentMpc {
             .iter()
             .map(|&v| f64::from(v))
             .collect();
-        let (seq, c) = self.polish(model, cost, mu, sigma, best);
-        (seq[..self.action_dim].to_vec(), c)
+        // polish the better of iCEM's best and the last polished sequence shifted (the warm start)
+        let dim = self.action_dim;
+        let start = match self.warm.take() {
+            Some(w) if self.polish_steps > 0 => {
+                let score = |x: &[f64]| {
+                    sequence_residuals(model, cost, mu, sigma, x, dim)
+                        .map_or(f64::INFINITY, |r| r.norm_squared())
+                };
+                if score(&w) < score(&best) { w } else { best }
+            }
+            _ => best,
+        };
+        let (seq, c) = self.polish(model, cost, mu, sigma, start);
+        let mut next = seq[dim..].to_vec();
+        next.extend_from_slice(&seq[seq.len() - dim..]);
+        self.warm = Some(next);
+        (seq[..dim].to_vec(), c)
     }
 
-    /// Projected gradient descent on the sequence's expected cost within [−1, 1], from `seq`: forward
-    /// differences (one rollout per coordinate, in parallel), a step that doubles after every accepted
-    /// move and halves (at most 12 times) until the cost falls by Armijo's rule.
+    /// Levenberg–Marquardt on the sequence's residuals (their squares add up to the expected cost),
+    /// projected on [−1, 1]: the Jacobian by forward differences (one rollout per action coordinate, in
+    /// parallel), the damping divided by 3 after an accepted step and multiplied by 4 after a rejected
+    /// one. Returns the sequence and its expected cost.
     fn polish<M: MomentModel>(
         &self,
         model: &M,
@@ -231,51 +263,62 @@ impl MomentMpc {
         mut seq: Vec<f64>,
     ) -> (Vec<f64>, f64) {
         let dim = self.action_dim;
-        let f = |x: &[f64]| sequence_cost(model, cost, mu, sigma, x, dim);
-        let mut fx = f(&seq);
-        let mut step = 1.0;
-        const H: f64 = 1e-5;
+        let res = |x: &[f64]| sequence_residuals(model, cost, mu, sigma, x, dim);
+        let Some(mut r) = res(&seq) else {
+            return (seq, f64::INFINITY);
+        };
+        let n = seq.len();
+        let mut lambda = 1e-3;
+        const H: f64 = 1e-6;
         for _ in 0..self.polish_steps {
-            if !fx.is_finite() {
-                break;
-            }
-            let grad: Vec<f64> = (0..seq.len())
+            let cols: Vec<Option<DVector<f64>>> = (0..n)
                 .into_par_iter()
                 .map(|i| {
                     let mut x = seq.clone();
                     // step inwards at the bounds
                     let h = if x[i] + H > 1.0 { -H } else { H };
                     x[i] += h;
-                    (f(&x) - fx) / h
+                    res(&x).map(|rx| (rx - &r) / h)
                 })
                 .collect();
+            let Some(cols) = cols.into_iter().collect::<Option<Vec<_>>>() else {
+                break;
+            };
+            let j = DMatrix::from_columns(&cols);
+            let jtj = j.tr_mul(&j);
+            let g = j.tr_mul(&r);
+            let f0 = r.norm_squared();
             let mut moved = false;
-            for _ in 0..12 {
+            for _ in 0..8 {
+                let mut a = jtj.clone();
+                for i in 0..n {
+                    a[(i, i)] += lambda * (jtj[(i, i)] + 1e-9);
+                }
+                let Some(delta) = a.cholesky().map(|c| c.solve(&(-&g))) else {
+                    lambda *= 4.0;
+                    continue;
+                };
                 let cand: Vec<f64> = seq
                     .iter()
-                    .zip(&grad)
-                    .map(|(x, g)| (x - step * g).clamp(-1.0, 1.0))
+                    .zip(delta.iter())
+                    .map(|(x, d)| (x + d).clamp(-1.0, 1.0))
                     .collect();
-                let decrease: f64 = seq
-                    .iter()
-                    .zip(&cand)
-                    .zip(&grad)
-                    .map(|((x, c), g)| g * (x - c))
-                    .sum();
-                let fc = f(&cand);
-                if fc <= fx - 1e-4 * decrease && decrease > 0.0 {
-                    (seq, fx) = (cand, fc);
-                    step *= 2.0;
-                    moved = true;
-                    break;
+                match res(&cand) {
+                    Some(rc) if rc.norm_squared() < f0 => {
+                        (seq, r) = (cand, rc);
+                        lambda = (lambda / 3.0).max(1e-9);
+                        moved = true;
+                        break;
+                    }
+                    _ => lambda *= 4.0,
                 }
-                step *= 0.5;
             }
             if !moved {
                 break;
             }
         }
-        (seq, fx)
+        let c = r.norm_squared();
+        (seq, c)
     }
 }
 
