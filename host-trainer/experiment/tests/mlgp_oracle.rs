@@ -34,7 +34,10 @@ fn oracle_episode(plant: &str, task: &str, seed: u64) -> (bool, f64) {
 fn the_oracle_controller_solves_every_cart_pole_test_task() {
     for (i, task) in cartpole::mlgp_test_tasks().iter().enumerate() {
         let (ok, worst) = oracle_episode("cartpole-mlgp", task, 10 + i as u64);
-        assert!(ok, "{task}: not solved, worst tip distance of the last 10 steps {worst:.3} m");
+        assert!(
+            ok,
+            "{task}: not solved, worst tip distance of the last 10 steps {worst:.3} m"
+        );
     }
 }
 
@@ -42,6 +45,41 @@ fn the_oracle_controller_solves_every_cart_pole_test_task() {
 fn the_oracle_controller_solves_every_double_pendulum_test_task() {
     for (i, task) in double_pendulum::mlgp_test_tasks().iter().enumerate() {
         let (ok, worst) = oracle_episode("double-pendulum", task, 20 + i as u64);
-        assert!(ok, "{task}: not solved, worst tip distance of the last 10 steps {worst:.3} m");
+        assert!(
+            ok,
+            "{task}: not solved, worst tip distance of the last 10 steps {worst:.3} m"
+        );
+    }
+}
+
+/// Every training and test task of both plants from three starts, as CSV on stderr
+/// (`results/mlgp/oracle-grid.csv`): `cargo test --release -p pacoh-experiment --test mlgp_oracle --
+/// --ignored --nocapture oracle_grid`.
+#[test]
+#[ignore = "about 60 s in release; writes the committed oracle grid"]
+fn oracle_grid() {
+    eprintln!("plant,task,start_seed,solved,worst_tip_last10_m,seconds");
+    for (plant, tasks) in [
+        (
+            "cartpole-mlgp",
+            [cartpole::mlgp_train_tasks(), cartpole::mlgp_test_tasks()].concat(),
+        ),
+        (
+            "double-pendulum",
+            [
+                double_pendulum::mlgp_train_tasks(),
+                double_pendulum::mlgp_test_tasks(),
+            ]
+            .concat(),
+        ),
+    ] {
+        for task in &tasks {
+            for seed in [101u64, 102, 103] {
+                let t0 = std::time::Instant::now();
+                let (ok, worst) = oracle_episode(plant, task, seed);
+                let secs = t0.elapsed().as_secs_f64();
+                eprintln!("{plant},{task},{seed},{ok},{worst:.4},{secs:.2}");
+            }
+        }
     }
 }

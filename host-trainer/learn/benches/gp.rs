@@ -1,0 +1,112 @@
+//! The ML-GP model's hot paths at the reference's sizes, next to nalgebra's matrix product at the same
+//! shapes in the same run:
+//!
+//! - `elbo_step/m180-n150-q8-d4`: one ELBO evaluation with its gradient (the model update's Adam step) for
+//!   the cart-pole: 4 outputs, 180 inducing points, a batch of 5 episodes × 30 steps, inputs of 6 features
+//!   and actions plus a 2-D latent;
+//! - `moments/m180-q8-d4`: one moment-matched prediction of the 4 outputs under a Gaussian input;
+//! - `mpc_rollout/h10`: one 10-step moment-matched rollout through `GpDynamics` (one sequence of iCEM's
+//!   population);
+//! - `gemm/180x180x150`: nalgebra's product at the ELBO's main shape (`L_zz⁻¹ K_zx` is a triangular solve
+//!   of that size).
+//!
+//! Run: `cargo bench -p pacoh-learn --bench gp`.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use nalgebra::{DMatrix, DVector};
+use pacoh_learn::gp::kernel::ArdSe;
+use pacoh_learn::gp::moments::Predictor;
+use pacoh_learn::gp::propagate::{GpDynamics, Scaling, StateMap};
+use pacoh_learn::gp::svgp::{Batch, Svgp};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn model(rng: &mut ChaCha8Rng, d0: usize, latent: usize, outputs: usize, m: usize) -> Svgp {
+    let q = d0 + latent;
+    let z = DMatrix::from_fn(q, m, |_, _| rng.random_range(-2.0..2.0));
+    let mut s = Svgp::new(d0, latent, outputs, 6, z, 0.1);
+    for o in &mut s.outputs {
+        o.kernel = ArdSe {
+            log_var: 0.0,
+            log_len: (0..q).map(|_| rng.random_range(0.0..0.7)).collect(),
+        };
+        o.m.iter_mut()
+            .for_each(|v| *v = rng.random_range(-1.0..1.0));
+        for j in 0..m {
+            o.l[(j, j)] = 0.5;
+        }
+    }
+    s
+}
+
+fn bench(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let (d0, latent, outputs, m, n) = (6, 2, 4, 180, 150);
+    let svgp = model(&mut rng, d0, latent, outputs, m);
+    let x = DMatrix::from_fn(d0, n, |_, _| rng.random_range(-2.0..2.0));
+    let y = DMatrix::from_fn(outputs, n, |_, _| rng.random_range(-1.0..1.0));
+    let task: Vec<usize> = (0..n).map(|i| i / 30).collect();
+    let eps: Vec<Vec<f64>> = (0..6).map(|_| vec![0.3, -0.2]).collect();
+    let mut g = c.benchmark_group("elbo_step");
+    g.sample_size(20);
+    g.bench_function("m180-n150-q8-d4", |b| {
+        b.iter(|| {
+            let mut grad = svgp.zeros_like();
+            let batch = Batch {
+                x: &x,
+                y: &y,
+                task: &task,
+                scale: 10.0,
+            };
+            svgp.elbo(batch, &eps, Some(&mut grad)).unwrap()
+        })
+    });
+    g.finish();
+
+    let p = Predictor::new(&svgp.outputs).unwrap();
+    let mu = DVector::from_fn(d0 + latent, |_, _| rng.random_range(-0.5..0.5));
+    let a = DMatrix::from_fn(d0 + latent, d0 + latent, |_, _| rng.random_range(-0.2..0.2));
+    let sigma = &a * a.transpose();
+    let mut g = c.benchmark_group("moments");
+    g.bench_function("m180-q8-d4", |b| b.iter(|| p.moments(&mu, &sigma)));
+    g.finish();
+
+    // the cart-pole's dynamics: state 4 (one angle), features 5, action 1, latent 2 → 8 inputs
+    let dyn_model = model(&mut rng, 6, 2, 4, m);
+    let dy = GpDynamics::new(
+        StateMap {
+            state_dim: 4,
+            angles: vec![1],
+        },
+        1,
+        Scaling::identity(8, 4),
+        &dyn_model.outputs,
+        Some(dyn_model.tasks[0].clone()),
+    )
+    .unwrap();
+    let s0 = DVector::from_column_slice(&[0.0, 3.0, 0.1, -0.2]);
+    let z0 = DMatrix::zeros(4, 4);
+    let mut g = c.benchmark_group("mpc_rollout");
+    g.bench_function("h10", |b| {
+        b.iter(|| {
+            let (mut mu, mut sg) = (s0.clone(), z0.clone());
+            for t in 0..10 {
+                (mu, sg) = dy.step(&mu, &sg, &[0.1 * t as f64 - 0.5]);
+            }
+            mu
+        })
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("gemm");
+    let a = DMatrix::<f64>::from_fn(180, 180, |_, _| rng.random_range(-1.0..1.0));
+    let bm = DMatrix::<f64>::from_fn(180, 150, |_, _| rng.random_range(-1.0..1.0));
+    let mut out = DMatrix::<f64>::zeros(180, 150);
+    g.throughput(Throughput::Elements(2 * 180 * 180 * 150));
+    g.bench_function("180x180x150", |b| b.iter(|| out.gemm(1.0, &a, &bm, 0.0)));
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
