@@ -22,6 +22,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::chol::{self, NotPositiveDefinite};
+use crate::numerics::exp::exp_in_place;
 use super::svgp::{BASE_JITTER, OutputGp};
 
 /// One output prepared for prediction: inducing inputs, kernel, `β` and `R`.
@@ -175,19 +176,28 @@ impl Predictor {
                 // ½ w_ijᵀ T w_ij = ½ (aᵢᵀTaᵢ + bⱼᵀTbⱼ) + aᵢᵀ T bⱼ
                 let ta = &t * wa;
                 let tb = &t * wb;
-                let cross = wa.tr_mul(&tb);
-                let qa: Vec<f64> = (0..wa.ncols())
-                    .map(|i| wa.column(i).dot(&ta.column(i)))
+                // by the packed product: nalgebra's tr_mul is a loop of dot products
+                let cross = wa.transpose() * &tb;
+                let (ma, mb) = (wa.ncols(), wb.ncols());
+                let u: Vec<f64> = (0..ma)
+                    .map(|i| ka[i] + 0.5 * wa.column(i).dot(&ta.column(i)) - 0.5 * log_det_r)
                     .collect();
-                let qb: Vec<f64> = (0..wb.ncols())
-                    .map(|j| wb.column(j).dot(&tb.column(j)))
-                    .collect();
-                let qm = DMatrix::from_fn(wa.ncols(), wb.ncols(), |i, j| {
-                    (ka[i] + kb[j] - 0.5 * log_det_r + 0.5 * (qa[i] + qb[j]) + cross[(i, j)]).exp()
-                });
-                let mut e = oa.beta.dot(&(&qm * &ob.beta));
+                // Q_ab column by column, never stored: βaᵀ Q βb and, on the diagonal, tr(R Q)
+                let (mut e, mut tr) = (0.0, 0.0);
+                let mut col = vec![0.0; ma];
+                for j in 0..mb {
+                    let vj = kb[j] + 0.5 * wb.column(j).dot(&tb.column(j));
+                    for ((c, &ui), &x) in col.iter_mut().zip(&u).zip(cross.column(j).iter()) {
+                        *c = ui + vj + x;
+                    }
+                    exp_in_place(&mut col);
+                    e += dot(&col, oa.beta.as_slice()) * ob.beta[j];
+                    if a == b {
+                        tr += dot(&col, oa.r.column(j).as_slice());
+                    }
+                }
                 if a == b {
-                    e += oa.log_var.exp() - oa.r.dot(&qm);
+                    e += oa.log_var.exp() - tr;
                 }
                 let c = e - mean[a] * mean[b];
                 cov[(a, b)] = c;
@@ -201,6 +211,24 @@ impl Predictor {
             input_cov_factor,
         }
     }
+}
+
+/// `Σ aᵢ bᵢ` with eight partial sums (so that the loop vectorises).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 #[cfg(test)]

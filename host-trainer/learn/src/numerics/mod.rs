@@ -7,10 +7,12 @@
 //! - [`curvature`]: the mean squared error's gradient and exact Hessian-vector products (second-order MAML);
 //! - [`optim`]: the Adam optimiser;
 //! - [`density`]: Gaussian log-densities and the learned-std likelihood;
+//! - [`exp`]: a vectorisable `eˣ` over f64 slices (the Gaussian processes' moment matching);
 //! - [`normal`]: fast standard-normal `f32` draws.
 
 pub mod curvature;
 pub mod density;
+pub mod exp;
 pub mod matmul;
 #[cfg(test)]
 pub(crate) mod naive;
