@@ -137,3 +137,122 @@ impl MomentModel for PlantMean {
         (DVector::from_column_slice(p.state()), DMatrix::zeros(n, n))
     }
 }
+
+/// One episode's record: the states before and after every step, and the actions.
+#[derive(Clone, Debug, Default)]
+pub struct Trial {
+    /// `states[t]` before step `t`; one more than `actions` (the last is after the last step).
+    pub states: Vec<Vec<f64>>,
+    /// The actions applied.
+    pub actions: Vec<Vec<f64>>,
+}
+
+impl Trial {
+    /// The states after each step (what [`GpPlant::solved`] reads).
+    pub fn after_steps(&self) -> &[Vec<f64>] {
+        &self.states[1..]
+    }
+}
+
+/// Runs one episode of `gp.plant` from the reset of `seed`, choosing each action with `policy(state)`.
+pub fn run_trial(gp: &mut GpPlant, seed: u64, mut policy: impl FnMut(&[f64]) -> Vec<f64>) -> Trial {
+    gp.plant.reset(seed);
+    let mut trial = Trial {
+        states: vec![gp.plant.state().to_vec()],
+        actions: Vec::new(),
+    };
+    for _ in 0..gp.plant.max_steps() {
+        let a = policy(gp.plant.state());
+        gp.plant.step(&a);
+        trial.actions.push(a);
+        trial.states.push(gp.plant.state().to_vec());
+    }
+    trial
+}
+
+/// A task's trials as the GP's data: inputs (features and action) and targets (state changes), one
+/// episode each, not yet standardised.
+pub fn transitions(map: &StateMap, trials: &[Trial]) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+    trials
+        .iter()
+        .map(|t| {
+            let n = t.actions.len();
+            let nf = map.feature_dim();
+            let na = t.actions.first().map_or(0, Vec::len);
+            let mut x = DMatrix::zeros(nf + na, n);
+            let mut y = DMatrix::zeros(map.state_dim, n);
+            for c in 0..n {
+                for (r, v) in map.features(&t.states[c]).into_iter().enumerate() {
+                    x[(r, c)] = v;
+                }
+                for (r, &v) in t.actions[c].iter().enumerate() {
+                    x[(nf + r, c)] = v;
+                }
+                for r in 0..map.state_dim {
+                    y[(r, c)] = t.states[c + 1][r] - t.states[c][r];
+                }
+            }
+            (x, y)
+        })
+        .collect()
+}
+
+/// The standardisation of all tasks' data (per coordinate mean and std, std floored at 1e-6), with
+/// `latent_dim` latent inputs left as they are (mean 0, std 1), and the data standardised by it.
+pub fn standardise(
+    data: &[Vec<(DMatrix<f64>, DMatrix<f64>)>],
+    latent_dim: usize,
+) -> (
+    pacoh_learn::gp::propagate::Scaling,
+    Vec<Vec<(DMatrix<f64>, DMatrix<f64>)>>,
+) {
+    let all: Vec<&(DMatrix<f64>, DMatrix<f64>)> = data.iter().flatten().collect();
+    let stats = |rows: usize, pick: &dyn Fn(&(DMatrix<f64>, DMatrix<f64>)) -> &DMatrix<f64>| {
+        let n: usize = all.iter().map(|e| pick(e).ncols()).sum::<usize>().max(1);
+        let mean = DVector::from_fn(rows, |r, _| {
+            all.iter().map(|e| pick(e).row(r).sum()).sum::<f64>() / n as f64
+        });
+        let std = DVector::from_fn(rows, |r, _| {
+            let v = all
+                .iter()
+                .map(|e| {
+                    pick(e)
+                        .row(r)
+                        .iter()
+                        .map(|x| (x - mean[r]).powi(2))
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+                / n as f64;
+            v.sqrt().max(1e-6)
+        });
+        (mean, std)
+    };
+    let (nx, ny) = all.first().map_or((0, 0), |e| (e.0.nrows(), e.1.nrows()));
+    let (xm, xs) = stats(nx, &|e| &e.0);
+    let (ym, ys) = stats(ny, &|e| &e.1);
+    let scaled = data
+        .iter()
+        .map(|task| {
+            task.iter()
+                .map(|(x, y)| {
+                    (
+                        DMatrix::from_fn(x.nrows(), x.ncols(), |r, c| (x[(r, c)] - xm[r]) / xs[r]),
+                        DMatrix::from_fn(y.nrows(), y.ncols(), |r, c| (y[(r, c)] - ym[r]) / ys[r]),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let pad = |v: DVector<f64>, fill: f64| {
+        let n = v.len();
+        DVector::from_fn(n + latent_dim, |r, _| if r < n { v[r] } else { fill })
+    };
+    let scaling = pacoh_learn::gp::propagate::Scaling {
+        in_mean: pad(xm, 0.0),
+        in_std: pad(xs, 1.0),
+        out_mean: ym,
+        out_std: ys,
+    };
+    (scaling, scaled)
+}

@@ -22,8 +22,8 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::chol::{self, NotPositiveDefinite};
-use crate::numerics::exp::exp_in_place;
 use super::svgp::{BASE_JITTER, OutputGp};
+use crate::numerics::exp::exp_in_place;
 
 /// One output prepared for prediction: inducing inputs, kernel, `β` and `R`.
 #[derive(Clone, Debug)]

@@ -10,8 +10,8 @@
 
 /// `1.5 · 2⁵²`: adding it rounds a float of magnitude below 2⁵¹ to an integer, kept in the low bits.
 const ROUND: f64 = 6_755_399_441_055_744.0;
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 
 /// Replaces every `x` of `xs` by `eˣ` (relative error a few ulp; see the module docs for the range).
 pub fn exp_in_place(xs: &mut [f64]) {
@@ -68,7 +68,9 @@ mod tests {
     #[test]
     fn matches_the_library_exponential_to_a_few_ulp() {
         let mut worst: f64 = 0.0;
-        let xs: Vec<f64> = (0..200_001).map(|i| -700.0 + 1409.0 * i as f64 / 200_000.0).collect();
+        let xs: Vec<f64> = (0..200_001)
+            .map(|i| -700.0 + 1409.0 * i as f64 / 200_000.0)
+            .collect();
         let mut got = xs.clone();
         exp_in_place(&mut got);
         for (x, g) in xs.iter().zip(&got) {

@@ -1,0 +1,83 @@
+//! The learning loop end to end at a small scale: SGP-I (one sparse GP on one task, ML-GP's latent-free
+//! baseline: sparse PILCO-style MPC) from one random trial, refitted after every trial, until the paper's
+//! success criterion holds. Run by hand:
+//! `cargo test --release -p pacoh-experiment --test mlgp_learning -- --ignored --nocapture`.
+
+use nalgebra::{DMatrix, DVector};
+use pacoh_experiment::mlgp::{GpPlant, run_trial, standardise, transitions};
+use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
+use pacoh_learn::gp::propagate::GpDynamics;
+use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn learn(
+    plant: &str,
+    task: &str,
+    inducing: usize,
+    steps: usize,
+    max_trials: usize,
+) -> Option<usize> {
+    let mut gp = GpPlant::new(plant, task).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let ad = gp.plant.action_dim();
+    let mut trials = vec![run_trial(&mut gp, 1, |_| {
+        (0..ad).map(|_| rng.random_range(-1.0..1.0)).collect()
+    })];
+    let n = gp.plant.state_dim();
+    for k in 1..=max_trials {
+        let t0 = std::time::Instant::now();
+        let data = transitions(&gp.map, &trials);
+        let (scaling, scaled) = standardise(&[data], 0);
+        let tasks = vec![GpTask {
+            label: task.into(),
+            episodes: scaled.into_iter().next().unwrap(),
+        }];
+        let cfg = GpConfig {
+            inducing,
+            latent_dim: 0,
+            steps,
+            ..GpConfig::default()
+        };
+        let mut model = init_model(&tasks, &cfg, &mut rng).unwrap();
+        let trace = fit(
+            &mut model,
+            &tasks,
+            &cfg,
+            Moving::All,
+            steps,
+            &mut rng,
+            |_, _| {},
+        )
+        .unwrap();
+        let fit_s = t0.elapsed().as_secs_f64();
+        let dynamics = GpDynamics::new(gp.map.clone(), ad, scaling, &model.outputs, None).unwrap();
+        let mut mpc = MomentMpc::new(MpcConfig::mlgp(), ad, 100 + k as u64).unwrap();
+        let cost = gp.cost.clone();
+        let zero = DMatrix::zeros(n, n);
+        let trial = run_trial(&mut gp, 100 + k as u64, |s| {
+            mpc.act(&dynamics, &cost, &DVector::from_column_slice(s), &zero)
+                .0
+        });
+        let last = gp.tip_distance(trial.states.last().unwrap());
+        let solved = gp.solved(trial.after_steps());
+        eprintln!(
+            "{plant} {task} trial {k}: ELBO {:.1} → {:.1}, fit {fit_s:.1} s, episode {:.1} s, final tip {last:.3} m, solved {solved}",
+            trace[0],
+            trace[trace.len() - 1],
+            t0.elapsed().as_secs_f64() - fit_s
+        );
+        if solved {
+            return Some(k);
+        }
+        trials.push(trial);
+    }
+    None
+}
+
+#[test]
+#[ignore = "minutes in release; the learning loop end to end"]
+fn sgp_i_learns_the_cart_pole_swing_up() {
+    let k = learn("cartpole-mlgp", "m0.7-l0.5", 50, 1500, 8);
+    assert!(k.is_some(), "not solved in 8 trials");
+}
