@@ -81,3 +81,36 @@ fn sgp_i_learns_the_cart_pole_swing_up() {
     let k = learn("cartpole-mlgp", "m0.7-l0.5", 50, 1500, 8);
     assert!(k.is_some(), "not solved in 8 trials");
 }
+
+/// The paper's protocol for one initialisation at a small scale (50 inducing points, 1 500 Adam steps
+/// per update, 8 trials at most), ML-GP on the cart-pole: prints every trial and the outcomes.
+#[test]
+#[ignore = "about 20 minutes in release; one initialisation of the protocol"]
+fn ml_gp_protocol_one_initialisation_on_the_cart_pole() {
+    use firmware_sim::plant::cartpole;
+    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig};
+    let cfg = ProtocolConfig {
+        gp: GpConfig {
+            inducing: 50,
+            steps: 1500,
+            ..GpConfig::default()
+        },
+        mpc: MpcConfig::mlgp(),
+        max_trials: 8,
+    };
+    let t0 = std::time::Instant::now();
+    let out = protocol::run(
+        "cartpole-mlgp",
+        &cartpole::mlgp_train_tasks(),
+        &cartpole::mlgp_test_tasks(),
+        GpModelKind::MlGp,
+        &cfg,
+        1,
+        |line| eprintln!("[{:6.0} s] {line}", t0.elapsed().as_secs_f64()),
+    )
+    .unwrap();
+    for o in &out {
+        eprintln!("{o:?}");
+    }
+    assert!(out.iter().any(|o| o.solved_at.is_some()), "nothing solved");
+}

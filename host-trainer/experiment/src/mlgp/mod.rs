@@ -14,7 +14,9 @@ use firmware_sim::plant::cartpole::{self, CartPole, CartPoleTask};
 use firmware_sim::plant::double_pendulum::{self, DoublePendulum, DoublePendulumTask};
 use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentModel, QuadraticCost};
-use pacoh_learn::gp::propagate::StateMap;
+use pacoh_learn::gp::propagate::{Scaling, StateMap};
+
+pub mod protocol;
 
 /// Steps at the end of an episode the tip must stay within the success radius (the paper's 10).
 pub const SUCCESS_STEPS: usize = 10;
@@ -138,6 +140,10 @@ impl MomentModel for PlantMean {
     }
 }
 
+/// One episode as the GP's data: inputs (features and action, one column per step) and targets (state
+/// changes).
+pub type Episode = (DMatrix<f64>, DMatrix<f64>);
+
 /// One episode's record: the states before and after every step, and the actions.
 #[derive(Clone, Debug, Default)]
 pub struct Trial {
@@ -172,7 +178,7 @@ pub fn run_trial(gp: &mut GpPlant, seed: u64, mut policy: impl FnMut(&[f64]) -> 
 
 /// A task's trials as the GP's data: inputs (features and action) and targets (state changes), one
 /// episode each, not yet standardised.
-pub fn transitions(map: &StateMap, trials: &[Trial]) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+pub fn transitions(map: &StateMap, trials: &[Trial]) -> Vec<Episode> {
     trials
         .iter()
         .map(|t| {
@@ -199,15 +205,9 @@ pub fn transitions(map: &StateMap, trials: &[Trial]) -> Vec<(DMatrix<f64>, DMatr
 
 /// The standardisation of all tasks' data (per coordinate mean and std, std floored at 1e-6), with
 /// `latent_dim` latent inputs left as they are (mean 0, std 1), and the data standardised by it.
-pub fn standardise(
-    data: &[Vec<(DMatrix<f64>, DMatrix<f64>)>],
-    latent_dim: usize,
-) -> (
-    pacoh_learn::gp::propagate::Scaling,
-    Vec<Vec<(DMatrix<f64>, DMatrix<f64>)>>,
-) {
-    let all: Vec<&(DMatrix<f64>, DMatrix<f64>)> = data.iter().flatten().collect();
-    let stats = |rows: usize, pick: &dyn Fn(&(DMatrix<f64>, DMatrix<f64>)) -> &DMatrix<f64>| {
+pub fn standardise(data: &[Vec<Episode>], latent_dim: usize) -> (Scaling, Vec<Vec<Episode>>) {
+    let all: Vec<&Episode> = data.iter().flatten().collect();
+    let stats = |rows: usize, pick: &dyn Fn(&Episode) -> &DMatrix<f64>| {
         let n: usize = all.iter().map(|e| pick(e).ncols()).sum::<usize>().max(1);
         let mean = DVector::from_fn(rows, |r, _| {
             all.iter().map(|e| pick(e).row(r).sum()).sum::<f64>() / n as f64
@@ -231,28 +231,31 @@ pub fn standardise(
     let (nx, ny) = all.first().map_or((0, 0), |e| (e.0.nrows(), e.1.nrows()));
     let (xm, xs) = stats(nx, &|e| &e.0);
     let (ym, ys) = stats(ny, &|e| &e.1);
-    let scaled = data
-        .iter()
-        .map(|task| {
-            task.iter()
-                .map(|(x, y)| {
-                    (
-                        DMatrix::from_fn(x.nrows(), x.ncols(), |r, c| (x[(r, c)] - xm[r]) / xs[r]),
-                        DMatrix::from_fn(y.nrows(), y.ncols(), |r, c| (y[(r, c)] - ym[r]) / ys[r]),
-                    )
-                })
-                .collect()
-        })
-        .collect();
     let pad = |v: DVector<f64>, fill: f64| {
         let n = v.len();
         DVector::from_fn(n + latent_dim, |r, _| if r < n { v[r] } else { fill })
     };
-    let scaling = pacoh_learn::gp::propagate::Scaling {
+    let scaling = Scaling {
         in_mean: pad(xm, 0.0),
         in_std: pad(xs, 1.0),
         out_mean: ym,
         out_std: ys,
     };
+    let scaled = data
+        .iter()
+        .map(|task| task.iter().map(|e| scale(&scaling, e)).collect())
+        .collect();
     (scaling, scaled)
+}
+
+/// One episode's data standardised by `scaling` (its inputs' first coordinates, its outputs).
+pub fn scale(scaling: &Scaling, (x, y): &Episode) -> Episode {
+    (
+        DMatrix::from_fn(x.nrows(), x.ncols(), |r, c| {
+            (x[(r, c)] - scaling.in_mean[r]) / scaling.in_std[r]
+        }),
+        DMatrix::from_fn(y.nrows(), y.ncols(), |r, c| {
+            (y[(r, c)] - scaling.out_mean[r]) / scaling.out_std[r]
+        }),
+    )
 }
