@@ -66,8 +66,8 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::rk4::rk4;
 use super::{
-    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods,
-    log_uniform_factor, parse_random, rng, to_f32,
+    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods, grid_name,
+    grid_names, log_uniform_factor, parse_grid, parse_random, rng, to_f32,
 };
 
 /// Steps per episode.
@@ -187,17 +187,6 @@ const TRAIN_GRID: ([f64; 3], [f64; 2]) = ([0.4, 0.6, 0.8], [0.6, 0.8]);
 /// ML-GP's test grid.
 const TEST_GRID: ([f64; 2], [f64; 2]) = ([0.7, 0.9], [0.5, 0.7]);
 
-fn grid_names(masses: &[f64], lengths: &[f64]) -> Vec<String> {
-    masses
-        .iter()
-        .flat_map(|&mass| {
-            lengths
-                .iter()
-                .map(move |&length| CartPoleTask::Grid { mass, length }.name())
-        })
-        .collect()
-}
-
 /// ML-GP's six cart-pole training tasks, `m0.4-l0.6` ... `m0.8-l0.8`.
 pub fn mlgp_train_tasks() -> Vec<String> {
     grid_names(&TRAIN_GRID.0, &TRAIN_GRID.1)
@@ -217,12 +206,7 @@ impl CartPoleTask {
         if let Some(seed) = parse_random(name) {
             return Ok(CartPoleTask::Random(seed));
         }
-        let grid = name
-            .strip_prefix('m')
-            .and_then(|r| r.split_once("-l"))
-            .and_then(|(m, l)| Some((m.parse::<f64>().ok()?, l.parse::<f64>().ok()?)))
-            .filter(|&(m, l)| m.is_finite() && l.is_finite() && m > 0.0 && l > 0.0);
-        match grid {
+        match parse_grid(name) {
             Some((mass, length)) => Ok(CartPoleTask::Grid { mass, length }),
             None => bail!(
                 "unknown cart-pole task '{name}' (valid: default, random-<seed>, or m<pole mass>-l<pole length> \
@@ -236,7 +220,7 @@ impl CartPoleTask {
         match self {
             CartPoleTask::Default => "default".into(),
             CartPoleTask::Random(seed) => format!("random-{seed}"),
-            CartPoleTask::Grid { mass, length } => format!("m{mass}-l{length}"),
+            CartPoleTask::Grid { mass, length } => grid_name(*mass, *length),
         }
     }
 

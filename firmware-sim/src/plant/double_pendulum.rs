@@ -50,8 +50,8 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::rk4::rk4;
 use super::{
-    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods,
-    log_uniform_factor, parse_random, rng, to_f32,
+    Plant, PlantCore, RESET_STREAM, Step, TASK_STREAM, action_component, core_methods, grid_name,
+    grid_names, log_uniform_factor, parse_grid, parse_random, rng, to_f32,
 };
 
 /// Steps per episode (3 s at 10 Hz).
@@ -181,17 +181,6 @@ const TRAIN_GRID: ([f64; 2], [f64; 3]) = ([0.5, 0.7], [0.4, 0.5, 0.7]);
 /// ML-GP's test grid.
 const TEST_GRID: ([f64; 2], [f64; 2]) = ([0.6, 0.8], [0.6, 0.8]);
 
-fn grid_names(masses: &[f64], lengths: &[f64]) -> Vec<String> {
-    masses
-        .iter()
-        .flat_map(|&mass| {
-            lengths
-                .iter()
-                .map(move |&length| DoublePendulumTask::Grid { mass, length }.name())
-        })
-        .collect()
-}
-
 /// ML-GP's six double-pendulum training tasks, `m0.5-l0.4` ... `m0.7-l0.7`.
 pub fn mlgp_train_tasks() -> Vec<String> {
     grid_names(&TRAIN_GRID.0, &TRAIN_GRID.1)
@@ -211,12 +200,7 @@ impl DoublePendulumTask {
         if let Some(seed) = parse_random(name) {
             return Ok(Self::Random(seed));
         }
-        let grid = name
-            .strip_prefix('m')
-            .and_then(|r| r.split_once("-l"))
-            .and_then(|(m, l)| Some((m.parse::<f64>().ok()?, l.parse::<f64>().ok()?)))
-            .filter(|&(m, l)| m.is_finite() && l.is_finite() && m > 0.0 && l > 0.0);
-        match grid {
+        match parse_grid(name) {
             Some((mass, length)) => Ok(Self::Grid { mass, length }),
             None => bail!(
                 "unknown double-pendulum task '{name}' (valid: default, random-<seed>, or \
@@ -230,7 +214,7 @@ impl DoublePendulumTask {
         match self {
             Self::Default => "default".into(),
             Self::Random(seed) => format!("random-{seed}"),
-            Self::Grid { mass, length } => format!("m{mass}-l{length}"),
+            Self::Grid { mass, length } => grid_name(*mass, *length),
         }
     }
 

@@ -170,6 +170,28 @@ pub(crate) fn parse_random(task: &str) -> Option<u64> {
     task.strip_prefix("random-")?.parse().ok()
 }
 
+/// The `(mass, length)` of a grid task's name `m<mass>-l<length>`, both finite and positive (the ML-GP
+/// grids of the cart-pole and the double pendulum).
+pub(crate) fn parse_grid(name: &str) -> Option<(f64, f64)> {
+    name.strip_prefix('m')
+        .and_then(|r| r.split_once("-l"))
+        .and_then(|(m, l)| Some((m.parse::<f64>().ok()?, l.parse::<f64>().ok()?)))
+        .filter(|&(m, l)| m.is_finite() && l.is_finite() && m > 0.0 && l > 0.0)
+}
+
+/// The name of the grid task `(mass, length)`, which [`parse_grid`] reads back.
+pub(crate) fn grid_name(mass: f64, length: f64) -> String {
+    format!("m{mass}-l{length}")
+}
+
+/// The names of a grid's tasks, masses × lengths, mass by mass.
+pub(crate) fn grid_names(masses: &[f64], lengths: &[f64]) -> Vec<String> {
+    masses
+        .iter()
+        .flat_map(|&m| lengths.iter().map(move |&l| grid_name(m, l)))
+        .collect()
+}
+
 /// A multiplicative factor `base^U(−limit, limit)`, the reference's task randomisation.
 pub(crate) fn log_uniform_factor(rng: &mut ChaCha8Rng, base: f64, limit: f64) -> f64 {
     use rand::Rng;

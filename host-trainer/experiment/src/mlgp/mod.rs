@@ -36,52 +36,47 @@ pub struct GpPlant {
 impl GpPlant {
     /// `plant` (`cartpole-mlgp` or `double-pendulum`) in `task`.
     pub fn new(plant: &str, task: &str) -> Result<Self> {
-        Ok(match plant {
+        // (the plant, its angles, the tip cost's rows on the features, the success radius)
+        let (p, angles, rows, radius): (Box<dyn Plant>, _, _, _) = match plant {
             "cartpole-mlgp" => {
                 let p = CartPole::mlgp(CartPoleTask::parse(task)?);
                 let l = p.params().pole_length;
                 // state [x, θ, ẋ, θ̇]; features [x, ẋ, θ̇, sin θ, cos θ]; tip (x + l sin θ, −l cos θ), goal (0, l)
-                let map = StateMap {
-                    state_dim: 4,
-                    angles: vec![1],
-                };
                 let rows = vec![
                     (vec![1.0, 0.0, 0.0, l, 0.0], 0.0),
                     (vec![0.0, 0.0, 0.0, 0.0, -l], -l),
                 ];
-                Self {
-                    plant: Box::new(p),
-                    cost: QuadraticCost {
-                        map: map.clone(),
-                        rows,
-                    },
-                    map,
-                    radius: cartpole::MLGP_SUCCESS_RADIUS,
-                }
+                (Box::new(p), vec![1], rows, cartpole::MLGP_SUCCESS_RADIUS)
             }
             "double-pendulum" => {
                 let p = DoublePendulum::new(DoublePendulumTask::parse(task)?);
                 let (l1, l2) = (p.params().l1, p.params().l2);
                 // state [θ₁, θ₂, θ̇₁, θ̇₂]; features [θ̇₁, θ̇₂, sin θ₁, cos θ₁, sin θ₂, cos θ₂]
-                let map = StateMap {
-                    state_dim: 4,
-                    angles: vec![0, 1],
-                };
                 let rows = vec![
                     (vec![0.0, 0.0, l1, 0.0, l2, 0.0], 0.0),
                     (vec![0.0, 0.0, 0.0, l1, 0.0, l2], -(l1 + l2)),
                 ];
-                Self {
-                    plant: Box::new(p),
-                    cost: QuadraticCost {
-                        map: map.clone(),
-                        rows,
-                    },
-                    map,
-                    radius: double_pendulum::SUCCESS_RADIUS,
-                }
+                (
+                    Box::new(p),
+                    vec![0, 1],
+                    rows,
+                    double_pendulum::SUCCESS_RADIUS,
+                )
             }
             _ => bail!("ML-GP's protocol runs on cartpole-mlgp and double-pendulum, not '{plant}'"),
+        };
+        let map = StateMap {
+            state_dim: p.state_dim(),
+            angles,
+        };
+        Ok(Self {
+            plant: p,
+            cost: QuadraticCost {
+                map: map.clone(),
+                rows,
+            },
+            map,
+            radius,
         })
     }
 
