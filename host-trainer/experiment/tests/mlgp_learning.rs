@@ -114,3 +114,58 @@ fn ml_gp_protocol_one_initialisation_on_the_cart_pole() {
     }
     assert!(out.iter().any(|o| o.solved_at.is_some()), "nothing solved");
 }
+
+/// The protocol's bookkeeping for every model at a toy scale (seconds): one outcome per task in order,
+/// at most `max_trials` trials each, a tip distance per trial, `solved_at` the first solving trial, the
+/// single shot true exactly when the first test trial solved it.
+#[test]
+fn the_protocol_keeps_its_books_for_every_model() {
+    use pacoh_core::control::icem::IcemConfig;
+    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig};
+    let cfg = ProtocolConfig {
+        gp: GpConfig {
+            inducing: 8,
+            latent_dim: 1,
+            steps: 30,
+            infer_steps: 5,
+            ..GpConfig::default()
+        },
+        mpc: MpcConfig {
+            icem: IcemConfig {
+                horizon: 3,
+                population: 8,
+                elites: 2,
+                iterations: 1,
+                ..IcemConfig::default()
+            },
+            polish_steps: 1,
+        },
+        max_trials: 2,
+    };
+    let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
+    let test = ["m0.6-l0.6".to_string()];
+    for kind in [GpModelKind::MlGp, GpModelKind::SgpMl, GpModelKind::SgpI] {
+        let mut lines = 0;
+        let out = protocol::run("double-pendulum", &train, &test, kind, &cfg, 3, |_| {
+            lines += 1
+        })
+        .unwrap();
+        let names: Vec<&str> = out.iter().map(|o| o.task.as_str()).collect();
+        assert_eq!(names, ["m0.5-l0.4", "m0.7-l0.5", "m0.6-l0.6"], "{kind:?}");
+        let mut trials = 0;
+        for o in &out {
+            let n = o.final_tips.len();
+            assert!((1..=2).contains(&n), "{kind:?} {}: {n} trials", o.task);
+            // a task stops at its first success
+            if let Some(k) = o.solved_at {
+                assert_eq!(k, n, "{kind:?} {}", o.task);
+            } else {
+                assert_eq!(n, 2, "{kind:?} {}: unsolved but stopped early", o.task);
+            }
+            assert_eq!(o.single_shot, o.test && o.solved_at == Some(1), "{kind:?}");
+            assert!(o.final_tips.iter().all(|t| t.is_finite() && *t >= 0.0));
+            trials += n;
+        }
+        assert_eq!(lines, trials, "{kind:?}: one log line per trial");
+    }
+}

@@ -209,7 +209,7 @@ impl Fitted {
 }
 
 /// Fits the model(s) on every task's trials so far: one global model (ML-GP with one `q(h)` per task,
-/// SGP-ML without), or one per task with data (SGP-I; tasks without data get an empty slot).
+/// SGP-ML without), or one per task (SGP-I; a task without data gets a copy of the first task's model).
 fn fit_all(
     tasks: &[TaskState],
     kind: GpModelKind,
@@ -251,18 +251,19 @@ fn fit_all(
             Ok((model, scaling))
         };
     let models = match kind {
-        GpModelKind::SgpI => data
-            .iter()
-            .zip(&labels)
-            .map(|(d, l)| {
-                if d.is_empty() {
-                    // no data yet: a placeholder never planned with (its task's first trial uses another's)
-                    fit_one(&data[..1], &labels[..1], rng)
-                } else {
-                    fit_one(std::slice::from_ref(d), &[l], rng)
-                }
-            })
-            .collect::<Result<_>>()?,
+        GpModelKind::SgpI => {
+            let mut models: Vec<(Svgp, Scaling)> = Vec::with_capacity(data.len());
+            for (d, l) in data.iter().zip(&labels) {
+                let m = match models.first() {
+                    // no data yet: a copy of the first task's, never planned with (its task's first
+                    // trial uses a training task's model)
+                    Some(first) if d.is_empty() => first.clone(),
+                    _ => fit_one(std::slice::from_ref(d), &[l], rng)?,
+                };
+                models.push(m);
+            }
+            models
+        }
         _ => vec![fit_one(&data, &labels, rng)?],
     };
     Ok(Fitted { models })
