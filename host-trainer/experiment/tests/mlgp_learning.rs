@@ -83,7 +83,8 @@ fn sgp_i_learns_the_cart_pole_swing_up() {
 }
 
 /// The paper's protocol for one initialisation at a small scale (50 inducing points, 1 500 Adam steps
-/// per update, 8 trials at most), ML-GP on the cart-pole: prints every trial and the outcomes.
+/// per update, 8 trials at most) on the cart-pole: prints every trial and the outcomes. The model is
+/// ML-GP, or the one `MLGP_MODEL` names (`ml-gp`, `sgp-ml`, `sgp-i`).
 #[test]
 #[ignore = "about 20 minutes in release; one initialisation of the protocol"]
 fn ml_gp_protocol_one_initialisation_on_the_cart_pole() {
@@ -103,7 +104,12 @@ fn ml_gp_protocol_one_initialisation_on_the_cart_pole() {
         "cartpole-mlgp",
         &cartpole::mlgp_train_tasks(),
         &cartpole::mlgp_test_tasks(),
-        GpModelKind::MlGp,
+        match std::env::var("MLGP_MODEL").as_deref() {
+            Ok("sgp-ml") => GpModelKind::SgpMl,
+            Ok("sgp-i") => GpModelKind::SgpI,
+            Ok("ml-gp") | Err(_) => GpModelKind::MlGp,
+            Ok(other) => panic!("MLGP_MODEL: unknown model '{other}' (ml-gp, sgp-ml, sgp-i)"),
+        },
         &cfg,
         1,
         |line| eprintln!("[{:6.0} s] {line}", t0.elapsed().as_secs_f64()),
