@@ -1,7 +1,9 @@
 //! ML-GP's controller (iCEM and a Levenberg–Marquardt polish on the moment-matched expected tip cost,
 //! horizon 10, `MpcConfig::mlgp`) on the true plants' mean dynamics solves the paper's test tasks by the
 //! paper's criterion: the tip within 8 cm (cart-pole) or 22 cm (double pendulum) of its goal for at least
-//! the last 10 of 30 steps.
+//! the last 10 of 30 steps. Each test task runs from one start (fixed seeds). Not every start succeeds:
+//! over three other starts per task, cart-pole `m0.9-l0.7` fails two of three
+//! (`results/mlgp/oracle-grid.csv`, from `oracle_grid` below).
 
 use firmware_sim::plant::{cartpole, double_pendulum};
 use nalgebra::{DMatrix, DVector};

@@ -336,7 +336,8 @@ fn single_shot(
             let trial = run_trial(&mut t.gp, rng.random(), |s| {
                 // the state reached by the last action (or the start)
                 so_far.states.push(s.to_vec());
-                if !so_far.actions.is_empty() {
+                // after a failed inference, plan on with the last q(h) the fit left (its last good one)
+                if failure.is_none() && !so_far.actions.is_empty() {
                     // q(h) of this task alone, on the transitions of this trial so far
                     let data = transitions(&map, std::slice::from_ref(&so_far));
                     let mut gtasks: Vec<GpTask> =

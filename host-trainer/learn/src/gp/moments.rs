@@ -116,7 +116,9 @@ impl Predictor {
         (mean, var)
     }
 
-    /// The outputs' moments under the input `N(mu, sigma)`.
+    /// The outputs' moments under the input `N(mu, sigma)`. An input the formulas cannot take (a
+    /// non-finite entry, or a `Σ` so far from positive semi-definite that `Σ + Λ` has no Cholesky
+    /// factor) gives NaN moments, never a panic: a rollout that diverged ranks last in the controller.
     pub fn moments(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> Moments {
         let dq = self.input_dim();
         assert!(
@@ -124,6 +126,15 @@ impl Predictor {
             "moments: an input of {dq} coordinates"
         );
         let n = self.outputs.len();
+        let nan = || Moments {
+            mean: DVector::from_element(n, f64::NAN),
+            cov: DMatrix::from_element(n, n, f64::NAN),
+            input_cov: DMatrix::from_element(dq, n, f64::NAN),
+            input_cov_factor: DMatrix::from_element(dq, n, f64::NAN),
+        };
+        if mu.iter().chain(sigma.iter()).any(|v| !v.is_finite()) {
+            return nan();
+        }
         let ident = DMatrix::<f64>::identity(dq, dq);
         let mut mean = DVector::zeros(n);
         let mut input_cov = DMatrix::zeros(dq, n);
@@ -135,10 +146,9 @@ impl Predictor {
             let nu = DMatrix::from_fn(dq, mm, |q, i| o.z[(q, i)] - mu[q]);
             let lam = DMatrix::from_diagonal(&o.len2);
             let s_lam = sigma + &lam;
-            let ch = s_lam
-                .clone()
-                .cholesky()
-                .expect("moments: Σ + Λ is positive definite");
+            let Some(ch) = s_lam.clone().cholesky() else {
+                return nan();
+            };
             let solved = ch.solve(&nu);
             // |ΣΛ⁻¹ + I| = |Σ + Λ| / |Λ|
             let log_det = 2.0 * ch.l().diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
@@ -170,7 +180,9 @@ impl Predictor {
                 }));
                 let r = sigma * inv_sum + &ident;
                 let lu = r.clone().lu();
-                let t = lu.solve(sigma).expect("moments: R is non-singular");
+                let Some(t) = lu.solve(sigma) else {
+                    return nan();
+                };
                 let t = 0.5 * (&t + t.transpose());
                 let log_det_r = lu.determinant().ln();
                 // ½ w_ijᵀ T w_ij = ½ (aᵢᵀTaᵢ + bⱼᵀTbⱼ) + aᵢᵀ T bⱼ
@@ -348,6 +360,19 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn an_impossible_input_gives_nan_moments_not_a_panic() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let m = model(&mut rng);
+        let p = Predictor::new(&m.outputs).unwrap();
+        let mu = DVector::zeros(3);
+        // far from positive semi-definite: Σ + Λ has no Cholesky factor
+        let bad = DMatrix::identity(3, 3) * -50.0;
+        assert!(p.moments(&mu, &bad).mean.iter().all(|v| v.is_nan()));
+        let nan = DMatrix::from_element(3, 3, f64::NAN);
+        assert!(p.moments(&mu, &nan).cov.iter().all(|v| v.is_nan()));
     }
 
     #[test]

@@ -139,7 +139,8 @@ pub struct MpcConfig {
 
 impl MpcConfig {
     /// ML-GP's horizon (10 steps), iCEM with 200 sequences, 10 elites and 3 iterations, and 10 polish
-    /// steps: what solves every oracle task of the tests, four starts each.
+    /// steps: on the true dynamics it solves 30 of 30 double-pendulum and 26 of 30 cart-pole episodes of
+    /// the paper's grids (`results/mlgp/oracle-grid.csv`).
     pub fn mlgp() -> Self {
         Self {
             icem: IcemConfig {

@@ -204,6 +204,8 @@ pub fn fit<R: Rng>(
         Moving::All => cfg.batch_episodes.max(1),
         Moving::Latent(_) => episodes.len(),
     };
+    // the parameters of the last bound that could be computed: where the model is left on an error
+    let mut good = theta.clone();
     for step in 0..steps {
         let batch: Vec<(usize, usize)> = episodes
             .choose_multiple(rng, per_batch.min(episodes.len()))
@@ -229,13 +231,17 @@ pub fn fit<R: Rng>(
             scale,
         };
         let mut g = model.zeros_like();
-        let bound = model
-            .elbo(b, &eps, Some(&mut g))
-            .map_err(|source| FitError {
-                step,
-                tasks: batch_labels(tasks, &batch),
-                source,
-            })?;
+        let bound = match model.elbo(b, &eps, Some(&mut g)) {
+            Ok(bound) => bound,
+            Err(source) => {
+                model.set_flat(&good);
+                return Err(FitError {
+                    step,
+                    tasks: batch_labels(tasks, &batch),
+                    source,
+                });
+            }
+        };
         let mut dir = g.flat();
         for (d, &keep) in dir.iter_mut().zip(&mask) {
             if !keep {
@@ -243,12 +249,14 @@ pub fn fit<R: Rng>(
             }
         }
         if dir.iter().any(|v| !v.is_finite()) {
+            model.set_flat(&theta);
             return Err(FitError {
                 step,
                 tasks: batch_labels(tasks, &batch),
                 source: GpError::NonFinite,
             });
         }
+        good.copy_from_slice(&theta);
         adam.ascend(&mut theta, &dir);
         model.set_flat(&theta);
         trace.push(bound.value);
