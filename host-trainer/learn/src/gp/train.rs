@@ -242,7 +242,9 @@ pub fn fit<R: Rng>(
                 });
             }
         };
-        let mut dir = g.flat();
+        // the gradient in the flat layout, read straight out of its container (no copy of the model)
+        let mut dir = Vec::with_capacity(theta.len());
+        g.visit_mut(|_, v| dir.push(*v));
         for (d, &keep) in dir.iter_mut().zip(&mask) {
             if !keep {
                 *d = 0.0;
