@@ -63,6 +63,15 @@ pub enum Command {
     /// independent jobs: `plan` them, run them as Slurm job arrays (`slurm --submit`) or here (`local -j N`),
     /// follow them (`status`), and `merge` them into the files `pacoh experiment` writes.
     Sweep(pacoh_experiment::sweep::SweepArgs),
+    /// ML-GP's benchmark ("Meta Reinforcement Learning with Latent Variable Gaussian Processes",
+    /// Sæmundsson, Hofmann, Deisenroth, UAI 2018): its protocol (meta-training passes over the training
+    /// tasks, then the test tasks with a single shot first) for ML-GP, SGP-ML and SGP-I over random
+    /// initialisations, one resumable job per model and initialisation (OUT/jobs/); then its Tables 1–2
+    /// (OUT/table.csv, table.md: train and test interaction time, single-shot success, ± standard error)
+    /// and Figs. 6–7 (OUT/curve.csv, success.svg). Paper scale (180 inducing points, 5 000 Adam steps per
+    /// update, 15 trials, 20 initialisations) takes hours per initialisation on 2 cores; the planner uses
+    /// RAYON_NUM_THREADS threads.
+    GpBenchmark(pacoh_experiment::mlgp::benchmark::GpBenchmarkArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
@@ -116,6 +125,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::GrbalTrain(a) => commands::grbal::grbal_train(&a),
         Command::Experiment(a) => pacoh_experiment::run(&a),
         Command::Sweep(a) => pacoh_experiment::sweep::run(&a),
+        Command::GpBenchmark(a) => pacoh_experiment::mlgp::benchmark::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),

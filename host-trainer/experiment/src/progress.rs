@@ -15,13 +15,18 @@ pub struct Progress {
 impl Progress {
     /// Bars for a run of `episodes` episodes in all.
     pub fn new(episodes: u64) -> Self {
+        Self::counting(episodes, "episodes")
+    }
+
+    /// Bars for a run of `total` units of `unit` (the first bar's), e.g. jobs.
+    pub fn counting(total: u64, unit: &str) -> Self {
         let style = |t: &str| {
             ProgressStyle::with_template(t).unwrap_or_else(|_| ProgressStyle::default_bar())
         };
         let multi = MultiProgress::new();
-        let run = multi.add(ProgressBar::new(episodes).with_style(style(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, eta {eta} {msg}",
-        )));
+        let run = multi.add(ProgressBar::new(total).with_style(style(&format!(
+            "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit}, eta {{eta}} {{msg}}"
+        ))));
         let episode = multi
             .add(ProgressBar::new(0).with_style(style("         [{bar:30}] {pos}/{len} {msg}")));
         Self {

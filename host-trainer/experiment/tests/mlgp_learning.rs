@@ -82,52 +82,13 @@ fn sgp_i_learns_the_cart_pole_swing_up() {
     assert!(k.is_some(), "not solved in 8 trials");
 }
 
-/// The paper's protocol for one initialisation at a small scale (50 inducing points, 1 500 Adam steps
-/// per update, 8 trials at most) on the cart-pole: prints every trial and the outcomes. The model is
-/// ML-GP, or the one `MLGP_MODEL` names (`ml-gp`, `sgp-ml`, `sgp-i`).
-#[test]
-#[ignore = "about 20 minutes in release; one initialisation of the protocol"]
-fn ml_gp_protocol_one_initialisation_on_the_cart_pole() {
-    use firmware_sim::plant::cartpole;
-    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig};
-    let cfg = ProtocolConfig {
-        gp: GpConfig {
-            inducing: 50,
-            steps: 1500,
-            ..GpConfig::default()
-        },
-        mpc: MpcConfig::mlgp(),
-        max_trials: 8,
-    };
-    let t0 = std::time::Instant::now();
-    let out = protocol::run(
-        "cartpole-mlgp",
-        &cartpole::mlgp_train_tasks(),
-        &cartpole::mlgp_test_tasks(),
-        match std::env::var("MLGP_MODEL").as_deref() {
-            Ok("sgp-ml") => GpModelKind::SgpMl,
-            Ok("sgp-i") => GpModelKind::SgpI,
-            Ok("ml-gp") | Err(_) => GpModelKind::MlGp,
-            Ok(other) => panic!("MLGP_MODEL: unknown model '{other}' (ml-gp, sgp-ml, sgp-i)"),
-        },
-        &cfg,
-        1,
-        |line| eprintln!("[{:6.0} s] {line}", t0.elapsed().as_secs_f64()),
-    )
-    .unwrap();
-    for o in &out {
-        eprintln!("{o:?}");
-    }
-    assert!(out.iter().any(|o| o.solved_at.is_some()), "nothing solved");
-}
-
 /// The protocol's bookkeeping for every model at a toy scale (seconds): one outcome per task in order,
 /// at most `max_trials` trials each, a tip distance per trial, `solved_at` the first solving trial, the
 /// single shot true exactly when the first test trial solved it.
 #[test]
 fn the_protocol_keeps_its_books_for_every_model() {
     use pacoh_core::control::icem::IcemConfig;
-    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig};
+    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig, TrialKind};
     let cfg = ProtocolConfig {
         gp: GpConfig {
             inducing: 8,
@@ -147,6 +108,7 @@ fn the_protocol_keeps_its_books_for_every_model() {
             polish_steps: 1,
         },
         max_trials: 2,
+        sgp_i_all_pairs: true,
     };
     let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
     let test = ["m0.6-l0.6".to_string()];
@@ -160,8 +122,48 @@ fn the_protocol_keeps_its_books_for_every_model() {
         assert_eq!(names, ["m0.5-l0.4", "m0.7-l0.5", "m0.6-l0.6"], "{kind:?}");
         let mut trials = 0;
         for o in &out {
-            let n = o.final_tips.len();
+            let attempts = o
+                .trials
+                .iter()
+                .filter(|t| t.kind == TrialKind::Attempt)
+                .count();
+            let n = o.trials.len() - attempts;
             assert!((1..=2).contains(&n), "{kind:?} {}: {n} trials", o.task);
+            // the kinds in order: random or single shot, its attempts, then MPC
+            let first = if o.test {
+                TrialKind::SingleShot
+            } else {
+                TrialKind::Random
+            };
+            assert_eq!(o.trials[0].kind, first, "{kind:?} {}", o.task);
+            let extra = if o.test && kind == GpModelKind::SgpI {
+                train.len() - 1
+            } else {
+                0
+            };
+            assert_eq!(attempts, extra, "{kind:?} {}", o.task);
+            assert!(
+                o.trials[1 + extra..]
+                    .iter()
+                    .all(|t| t.kind == TrialKind::Mpc),
+                "{kind:?} {}",
+                o.task
+            );
+            // SGP-I names the training task whose model planned its single shot and attempts
+            let with: Vec<Option<&str>> = o.trials[..1 + extra]
+                .iter()
+                .map(|t| t.planned_with.as_deref())
+                .collect();
+            if o.test && kind == GpModelKind::SgpI {
+                assert_eq!(with, [Some("m0.5-l0.4"), Some("m0.7-l0.5")], "{kind:?}");
+            } else {
+                assert!(with.iter().all(Option::is_none), "{kind:?} {}", o.task);
+            }
+            assert_eq!(o.single_shots().len(), if o.test { 1 + extra } else { 0 });
+            assert_eq!(
+                o.single_shots().first().copied(),
+                o.test.then_some(o.single_shot)
+            );
             // a task stops at its first success
             if let Some(k) = o.solved_at {
                 assert_eq!(k, n, "{kind:?} {}", o.task);
@@ -169,9 +171,16 @@ fn the_protocol_keeps_its_books_for_every_model() {
                 assert_eq!(n, 2, "{kind:?} {}: unsolved but stopped early", o.task);
             }
             assert_eq!(o.single_shot, o.test && o.solved_at == Some(1), "{kind:?}");
-            assert!(o.final_tips.iter().all(|t| t.is_finite() && *t >= 0.0));
-            trials += n;
+            assert!(
+                o.trials
+                    .iter()
+                    .all(|t| t.final_tip.is_finite() && t.final_tip >= 0.0 && t.seconds >= 0.0)
+            );
+            trials += o.trials.len();
         }
-        assert_eq!(lines, trials, "{kind:?}: one log line per trial");
+        assert_eq!(
+            lines, trials,
+            "{kind:?}: one log line per trial and attempt"
+        );
     }
 }

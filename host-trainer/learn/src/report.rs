@@ -204,6 +204,12 @@ pub type Curve = (String, Vec<(usize, f64, f64)>);
 
 /// Return per episode, one line per agent with a ±std band (Fig. 2 of the PACOH-RL paper).
 pub fn returns_svg(path: &Path, curves: &[Curve], title: &str) -> Result<()> {
+    lines_svg(path, curves, title, ("episode", "return"))
+}
+
+/// Curves over a step axis (`(step, value, band)` points, the band drawn as value ± band), one line each
+/// with its band, axes labelled `(x, y)`; the paper's agents in fixed colours.
+pub fn lines_svg(path: &Path, curves: &[Curve], title: &str, labels: (&str, &str)) -> Result<()> {
     let pts = curves.iter().flat_map(|(_, c)| c.iter());
     let (mut lo, mut hi, mut last) = (f64::MAX, f64::MIN, 1usize);
     for &(k, m, s) in pts {
@@ -216,7 +222,7 @@ pub fn returns_svg(path: &Path, curves: &[Curve], title: &str) -> Result<()> {
     }
     let pad = 0.05 * (hi - lo).max(1e-6);
     let ranges = (1.0..(last as f64).max(2.0), (lo - pad)..(hi + pad));
-    render(path, title, ranges, ("episode", "return"), |chart| {
+    render(path, title, ranges, labels, |chart| {
         for (i, (name, c)) in curves.iter().enumerate() {
             // The paper's agents in fixed colours (the oracle black), anything else from a palette.
             let color = match name.as_str() {

@@ -16,6 +16,7 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentModel, QuadraticCost};
 use pacoh_learn::gp::propagate::{Scaling, StateMap};
 
+pub mod benchmark;
 pub mod protocol;
 
 /// Steps at the end of an episode the tip must stay within the success radius (the paper's 10).

@@ -6,8 +6,9 @@
 //! - **test**: every test task's first trial is the **single shot**. ML-GP infers the task's `q(h)`
 //!   online during it: before each step, a fit of that `q(h)` alone on the trial's transitions so far.
 //!   SGP-ML plans with the pooled model. SGP-I has no model of a new task, so training task `i mod n`'s
-//!   model attempts test task `i`. The same passes follow, the model refitted on the training and test
-//!   data together.
+//!   model makes test task `i`'s first trial; with [`ProtocolConfig::sgp_i_all_pairs`] every other
+//!   training task's model attempts it too, scored for the single-shot rate (the paper's definition) and
+//!   not learnt from. The same passes follow, the model refitted on the training and test data together.
 //! - Stop when every task is solved or after `max_trials` trials of each.
 //!
 //! A task's outcome is the number of trials until it is solved (the random trial counts) and whether its
@@ -22,18 +23,34 @@ use pacoh_learn::gp::svgp::Svgp;
 use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
 
 use super::{Episode, GpPlant, Trial, run_trial, scale, standardise, transitions};
 
 /// Which model of the comparison.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum GpModelKind {
-    /// One latent-variable sparse GP over all tasks.
+    /// One latent-variable sparse GP over all tasks (`ml-gp`).
     MlGp,
-    /// One sparse GP over all tasks pooled, without `h`.
+    /// One sparse GP over all tasks pooled, without `h` (`sgp-ml`).
     SgpMl,
-    /// One sparse GP per task, on its own data.
+    /// One sparse GP per task, on its own data (`sgp-i`).
     SgpI,
+}
+
+impl GpModelKind {
+    /// The model's name on the command line and in the results (`ml-gp`, `sgp-ml`, `sgp-i`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::MlGp => "ml-gp",
+            Self::SgpMl => "sgp-ml",
+            Self::SgpI => "sgp-i",
+        }
+    }
 }
 
 /// The protocol's settings.
@@ -45,6 +62,51 @@ pub struct ProtocolConfig {
     pub mpc: MpcConfig,
     /// Trials per task at most (the paper's 15).
     pub max_trials: usize,
+    /// SGP-I's single shot as the paper defines it: every training task's model attempts every test task
+    /// (the attempts are scored, not learnt from; the model of training task `i mod n` makes test task
+    /// `i`'s first trial either way). Off: that first trial alone is scored.
+    pub sgp_i_all_pairs: bool,
+}
+
+/// What one trial was.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrialKind {
+    /// A training task's first trial, uniform random actions.
+    Random,
+    /// A test task's first trial, on the model of the training tasks alone.
+    SingleShot,
+    /// A trial planned on the model refitted after the last pass.
+    Mpc,
+    /// SGP-I only: one more training task's model attempting a test task, scored for the single-shot
+    /// rate and not added to the data.
+    Attempt,
+}
+
+impl TrialKind {
+    /// Its name in the results (`random`, `single-shot`, `mpc`, `attempt`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Random => "random",
+            Self::SingleShot => "single-shot",
+            Self::Mpc => "mpc",
+            Self::Attempt => "attempt",
+        }
+    }
+}
+
+/// One trial's result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrialOutcome {
+    /// What it was.
+    pub kind: TrialKind,
+    /// For an SGP-I single shot or attempt: the training task whose model planned it.
+    pub planned_with: Option<String>,
+    /// The tip's distance from its goal after the last step (m).
+    pub final_tip: f64,
+    /// Whether it met the paper's success criterion.
+    pub success: bool,
+    /// Wall time of the trial, its model update before it not included (s).
+    pub seconds: f64,
 }
 
 /// What happened on one task.
@@ -58,8 +120,21 @@ pub struct TaskOutcome {
     pub solved_at: Option<usize>,
     /// For a test task: its first trial solved it.
     pub single_shot: bool,
-    /// The tip distance (m) at the end of every trial.
-    pub final_tips: Vec<f64>,
+    /// Every trial, in order (its SGP-I attempts after its first trial, not counted as trials).
+    pub trials: Vec<TrialOutcome>,
+}
+
+impl TaskOutcome {
+    /// The single-shot successes the paper averages: the first trial's, or for SGP-I with
+    /// [`ProtocolConfig::sgp_i_all_pairs`] that and every attempt's. Empty for a training task.
+    pub fn single_shots(&self) -> Vec<bool> {
+        self.trials
+            .iter()
+            .enumerate()
+            .filter(|(i, t)| self.test && (*i == 0 || t.kind == TrialKind::Attempt))
+            .map(|(_, t)| t.success)
+            .collect()
+    }
 }
 
 struct TaskState {
@@ -97,7 +172,7 @@ pub fn run(
                     test,
                     solved_at: None,
                     single_shot: false,
-                    final_tips: Vec::new(),
+                    trials: Vec::new(),
                 },
             })
         })
@@ -113,10 +188,11 @@ pub fn run(
         let ad = t.gp.plant.action_dim();
         let reset = rng.random();
         let mut noise = ChaCha8Rng::seed_from_u64(rng.random());
+        let started = Instant::now();
         let trial = run_trial(&mut t.gp, reset, |_| {
             (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
         });
-        record(t, trial, &mut log, "random");
+        record(t, trial, &mut log, TrialKind::Random, None, started);
     }
     passes(
         &mut tasks,
@@ -130,9 +206,31 @@ pub fn run(
     // test: the single shot, on the model of the training data
     let fitted = fit_all(&tasks, kind, latent, &cfg.gp, &mut rng)?;
     for p in n_train..tasks.len() {
+        let started = Instant::now();
         let trial = single_shot(&mut tasks, &fitted, p, n_train, kind, cfg, &mut rng)?;
-        let solved = record(&mut tasks[p], trial, &mut log, "single shot");
+        let with = (kind == GpModelKind::SgpI).then(|| (p - n_train) % n_train);
+        let label = with.map(|k| tasks[k].outcome.task.clone());
+        let solved = record(
+            &mut tasks[p],
+            trial,
+            &mut log,
+            TrialKind::SingleShot,
+            label,
+            started,
+        );
         tasks[p].outcome.single_shot = solved;
+        if let Some(first) = with.filter(|_| cfg.sgp_i_all_pairs) {
+            for k in (0..n_train).filter(|&k| k != first) {
+                let started = Instant::now();
+                let (model, scaling) = &fitted.models[k];
+                let trial = mpc_trial(&mut tasks[p], model, scaling, None, cfg, &mut rng)?;
+                let label = tasks[k].outcome.task.clone();
+                let t = &mut tasks[p];
+                let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
+                log(&describe(t, &outcome));
+                t.outcome.trials.push(outcome);
+            }
+        }
     }
     let all = tasks.len();
     passes(
@@ -147,22 +245,58 @@ pub fn run(
     Ok(tasks.into_iter().map(|t| t.outcome).collect())
 }
 
-/// Adds `trial` to the task, marks it solved if it is; returns whether it solved the task.
-fn record(t: &mut TaskState, trial: Trial, log: &mut impl FnMut(&str), what: &str) -> bool {
-    let tip =
-        t.gp.tip_distance(trial.states.last().expect("a trial has states"));
-    let solved = t.gp.solved(trial.after_steps());
+/// The outcome of `trial` on task `t`, begun at `started`.
+fn judge(
+    t: &TaskState,
+    trial: &Trial,
+    kind: TrialKind,
+    planned_with: Option<String>,
+    started: Instant,
+) -> TrialOutcome {
+    TrialOutcome {
+        kind,
+        planned_with,
+        final_tip: t
+            .gp
+            .tip_distance(trial.states.last().expect("a trial has states")),
+        success: t.gp.solved(trial.after_steps()),
+        seconds: started.elapsed().as_secs_f64(),
+    }
+}
+
+/// One log line for `o`, the next outcome of task `t`.
+fn describe(t: &TaskState, o: &TrialOutcome) -> String {
+    format!(
+        "{} trial {} ({}{}): final tip {:.3} m{}",
+        t.outcome.task,
+        t.trials.len() + usize::from(o.kind != TrialKind::Attempt),
+        o.kind.name(),
+        o.planned_with
+            .as_ref()
+            .map_or(String::new(), |w| format!(", {w}'s model")),
+        o.final_tip,
+        if o.success { ", solved" } else { "" }
+    )
+}
+
+/// Adds `trial` (begun at `started`) to the task, marks it solved if it is; returns whether it solved
+/// the task.
+fn record(
+    t: &mut TaskState,
+    trial: Trial,
+    log: &mut impl FnMut(&str),
+    kind: TrialKind,
+    planned_with: Option<String>,
+    started: Instant,
+) -> bool {
+    let outcome = judge(t, &trial, kind, planned_with, started);
+    log(&describe(t, &outcome));
+    let solved = outcome.success;
     t.trials.push(trial);
-    t.outcome.final_tips.push(tip);
+    t.outcome.trials.push(outcome);
     if solved && t.outcome.solved_at.is_none() {
         t.outcome.solved_at = Some(t.trials.len());
     }
-    log(&format!(
-        "{} trial {} ({what}): final tip {tip:.3} m{}",
-        t.outcome.task,
-        t.trials.len(),
-        if solved { ", solved" } else { "" }
-    ));
     solved
 }
 
@@ -191,8 +325,9 @@ fn passes(
         for p in todo {
             let (model, scaling) = fitted.for_task(kind, p);
             let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
+            let started = Instant::now();
             let trial = mpc_trial(&mut tasks[p], model, scaling, lat, cfg, rng)?;
-            record(&mut tasks[p], trial, log, "MPC");
+            record(&mut tasks[p], trial, log, TrialKind::Mpc, None, started);
         }
     }
 }

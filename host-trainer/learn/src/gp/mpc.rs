@@ -128,8 +128,11 @@ impl<M: MomentModel> Objective for Rollouts<'_, M> {
     }
 }
 
-/// The controller's settings: iCEM's, and the polish after it.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// The controller's settings: iCEM's, and the polish after it. As a configuration file section
+/// (`[mpc]`, with `[mpc.icem]`), absent keys keep [`MpcConfig::mlgp`]'s values and unknown keys are
+/// refused.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct MpcConfig {
     /// iCEM over the horizon.
     pub icem: IcemConfig,
@@ -152,6 +155,13 @@ impl MpcConfig {
             },
             polish_steps: 10,
         }
+    }
+}
+
+impl Default for MpcConfig {
+    /// [`MpcConfig::mlgp`].
+    fn default() -> Self {
+        Self::mlgp()
     }
 }
 

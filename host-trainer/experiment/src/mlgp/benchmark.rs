@@ -1,0 +1,761 @@
+//! `pacoh gp-benchmark`: the protocol of "Meta Reinforcement Learning with Latent Variable Gaussian
+//! Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018) for several models and random initialisations,
+//! and its Tables 1–2 and Figs. 6–7 from the results.
+//!
+//! One **job** is one model on one initialisation ([`protocol::run`]). Its trials go to
+//! `OUT/jobs/<model>-init<NN>.csv`, written in one piece when the job ends, so a job is either done or
+//! absent; its log lines go to `OUT/jobs/<model>-init<NN>.log` as they happen. A rerun into the same
+//! folder skips the done jobs (a file that does not read back as a whole job is run again). `--init I`
+//! runs one initialisation only: the unit of an array job on a cluster.
+//!
+//! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
+//! initialisations:
+//!
+//! - **train** and **test**: the interaction time until a task is solved (trials × the episode's
+//!   seconds), averaged over the training or the test tasks; a task never solved counts at
+//!   `max_trials` trials, the number of trials it had;
+//! - **single shot**: the success rate of the test tasks' first trials, on the model of the training tasks
+//!   (for SGP-I, with `sgp_i_all_pairs`, over every training task's model on every test task).
+//!
+//! `OUT/curve.csv` and `OUT/success.svg`: the share of tasks solved within k trials (k = 1…`max_trials`),
+//! mean ± standard error over initialisations, for the test and the training tasks.
+//! `OUT/config.toml` is the resolved configuration; a rerun with other settings into the same folder is
+//! refused.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail, ensure};
+use firmware_sim::plant::{cartpole, double_pendulum};
+use pacoh_core::files::write_atomically;
+use pacoh_learn::gp::mpc::MpcConfig;
+use pacoh_learn::gp::train::GpConfig;
+use serde::{Deserialize, Serialize};
+
+use super::GpPlant;
+use super::protocol::{self, GpModelKind, ProtocolConfig, TaskOutcome};
+use crate::progress::Progress;
+
+/// `pacoh gp-benchmark`'s flags.
+#[derive(Debug, clap::Args)]
+pub struct GpBenchmarkArgs {
+    /// Output folder: config.toml, jobs/, table.csv, table.md, curve.csv, success.svg.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs), `[gp]`
+    /// (inducing, latent_dim, lr, steps, infer_steps, batch_episodes, initial_noise), `[mpc]`
+    /// (polish_steps, and `[mpc.icem]`); absent keys keep their defaults (the paper's); OUT/config.toml of
+    /// an earlier run is such a file.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Models, comma-separated: ml-gp, sgp-ml, sgp-i.
+    #[arg(long, value_delimiter = ',')]
+    pub models: Option<Vec<GpModelKind>>,
+    /// Random initialisations 1..=N (the paper's 20).
+    #[arg(long)]
+    pub inits: Option<usize>,
+    /// Run only initialisation I (every model), then write the tables from all done jobs: one array task
+    /// on a cluster.
+    #[arg(long, conflicts_with = "report")]
+    pub init: Option<usize>,
+    /// Base seed: initialisation i runs from seed + i.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Trials per task at most (the paper's 15).
+    #[arg(long)]
+    pub max_trials: Option<usize>,
+    /// Inducing points per output GP (the paper's 180).
+    #[arg(long)]
+    pub inducing: Option<usize>,
+    /// Adam steps per model update (the paper's 5 000).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Run nothing: write the tables and the curves from the jobs done so far.
+    #[arg(long)]
+    pub report: bool,
+}
+
+/// The `[benchmark]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BenchmarkSection {
+    /// `cartpole` or `double-pendulum`.
+    pub env: String,
+    /// The models compared.
+    pub models: Vec<GpModelKind>,
+    /// Initialisations 1..=`inits`.
+    pub inits: usize,
+    /// Initialisation i runs from seed `seed + i`.
+    pub seed: u64,
+    /// Trials per task at most.
+    pub max_trials: usize,
+    /// SGP-I's single shot over every (training model, test task) pair, as the paper defines it.
+    pub sgp_i_all_pairs: bool,
+}
+
+impl Default for BenchmarkSection {
+    fn default() -> Self {
+        Self {
+            env: "cartpole".into(),
+            models: vec![GpModelKind::MlGp, GpModelKind::SgpMl, GpModelKind::SgpI],
+            inits: 20,
+            seed: 0,
+            max_trials: 15,
+            sgp_i_all_pairs: true,
+        }
+    }
+}
+
+/// The whole configuration (`OUT/config.toml`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BenchmarkConfig {
+    /// What runs.
+    pub benchmark: BenchmarkSection,
+    /// The GP fits.
+    pub gp: GpConfig,
+    /// The controller.
+    pub mpc: MpcConfig,
+}
+
+impl BenchmarkConfig {
+    /// The configuration of `a`: its file (or the defaults), then its flags; checked.
+    pub fn resolve(a: &GpBenchmarkArgs) -> Result<Self> {
+        let mut c: Self = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("{}", p.display()))?
+            }
+            None => Self::default(),
+        };
+        let b = &mut c.benchmark;
+        if let Some(v) = &a.env {
+            b.env.clone_from(v);
+        }
+        if let Some(v) = &a.models {
+            b.models.clone_from(v);
+        }
+        b.inits = a.inits.unwrap_or(b.inits);
+        b.seed = a.seed.unwrap_or(b.seed);
+        b.max_trials = a.max_trials.unwrap_or(b.max_trials);
+        c.gp.inducing = a.inducing.unwrap_or(c.gp.inducing);
+        c.gp.steps = a.steps.unwrap_or(c.gp.steps);
+        c.check()?;
+        Ok(c)
+    }
+
+    /// Refuses settings the protocol cannot run.
+    pub fn check(&self) -> Result<()> {
+        let b = &self.benchmark;
+        plant_of(&b.env)?;
+        ensure!(!b.models.is_empty(), "[benchmark] models: none given");
+        ensure!(b.inits >= 1, "[benchmark] inits must be at least 1");
+        ensure!(
+            b.max_trials >= 1,
+            "[benchmark] max_trials must be at least 1"
+        );
+        ensure!(self.gp.inducing >= 1, "[gp] inducing must be at least 1");
+        ensure!(
+            self.gp.batch_episodes >= 1,
+            "[gp] batch_episodes must be at least 1"
+        );
+        ensure!(
+            self.gp.lr > 0.0 && self.gp.lr.is_finite(),
+            "[gp] lr must be positive"
+        );
+        ensure!(
+            self.gp.initial_noise > 0.0 && self.gp.initial_noise.is_finite(),
+            "[gp] initial_noise must be positive"
+        );
+        Ok(())
+    }
+
+    /// What decides a job's results: everything but the list of models and the number of
+    /// initialisations (a run may be extended by more of either).
+    fn identity(&self) -> Self {
+        let mut c = self.clone();
+        c.benchmark.models.clear();
+        c.benchmark.inits = 0;
+        c
+    }
+
+    /// The protocol's settings.
+    pub fn protocol(&self) -> ProtocolConfig {
+        ProtocolConfig {
+            gp: self.gp.clone(),
+            mpc: self.mpc,
+            max_trials: self.benchmark.max_trials,
+            sgp_i_all_pairs: self.benchmark.sgp_i_all_pairs,
+        }
+    }
+}
+
+/// The plant's name and its training and test tasks for `env`.
+pub fn plant_of(env: &str) -> Result<(&'static str, Vec<String>, Vec<String>)> {
+    Ok(match env {
+        "cartpole" | "cartpole-mlgp" => (
+            "cartpole-mlgp",
+            cartpole::mlgp_train_tasks(),
+            cartpole::mlgp_test_tasks(),
+        ),
+        "double-pendulum" => (
+            "double-pendulum",
+            double_pendulum::mlgp_train_tasks(),
+            double_pendulum::mlgp_test_tasks(),
+        ),
+        _ => bail!("--env: ML-GP's benchmark runs on cartpole and double-pendulum, not '{env}'"),
+    })
+}
+
+/// One row of a job's CSV: one trial (or SGP-I attempt) of one task.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrialRow {
+    /// The model.
+    pub model: String,
+    /// The initialisation.
+    pub init: usize,
+    /// The task.
+    pub task: String,
+    /// Whether it is a test task.
+    pub test: bool,
+    /// The trial's number (from 1; an attempt carries 1, the single shot's).
+    pub trial: usize,
+    /// `random`, `single-shot`, `mpc` or `attempt`.
+    pub kind: String,
+    /// The training task whose model planned it (SGP-I's single shots and attempts), or empty.
+    pub planned_with: String,
+    /// The tip's distance from its goal at the end (m).
+    pub final_tip: f64,
+    /// Whether it met the success criterion.
+    pub success: bool,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+const HEADER: &str = "model,init,task,split,trial,kind,planned_with,final_tip_m,success,seconds";
+
+/// A job's CSV: its rows, then a comment line with the job's wall time.
+pub fn job_csv(model: GpModelKind, init: usize, out: &[TaskOutcome], wall: f64) -> String {
+    let mut csv = format!("{HEADER}\n");
+    for o in out {
+        let mut trial = 0;
+        for t in &o.trials {
+            if t.kind != protocol::TrialKind::Attempt {
+                trial += 1;
+            }
+            let _ = writeln!(
+                csv,
+                "{},{init},{},{},{trial},{},{},{:.4},{},{:.2}",
+                model.name(),
+                o.task,
+                if o.test { "test" } else { "train" },
+                t.kind.name(),
+                t.planned_with.as_deref().unwrap_or(""),
+                t.final_tip,
+                u8::from(t.success),
+                t.seconds
+            );
+        }
+    }
+    let _ = writeln!(csv, "# wall_seconds={wall:.1}");
+    csv
+}
+
+/// One job read back: its rows and wall time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Job {
+    /// Its trials.
+    pub rows: Vec<TrialRow>,
+    /// Its wall time (s).
+    pub wall: f64,
+}
+
+/// Reads a job's CSV; refuses one that is not a whole job of `model` on `init` over `tasks` (every
+/// task present, the wall-time line last).
+pub fn read_job(text: &str, model: GpModelKind, init: usize, tasks: &[String]) -> Result<Job> {
+    let mut lines = text.lines();
+    ensure!(lines.next() == Some(HEADER), "not a job of gp-benchmark");
+    let mut rows = Vec::new();
+    let mut wall = None;
+    for (i, l) in lines.enumerate() {
+        ensure!(wall.is_none(), "line {}: after the wall-time line", i + 2);
+        if let Some(w) = l.strip_prefix("# wall_seconds=") {
+            wall = Some(w.parse::<f64>().context("the wall-time line")?);
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').collect();
+        ensure!(f.len() == 10, "line {}: expected 10 fields", i + 2);
+        let num = |k: usize| -> Result<f64> {
+            f[k].parse()
+                .with_context(|| format!("line {}: field {} is not a number", i + 2, k + 1))
+        };
+        let row = TrialRow {
+            model: f[0].into(),
+            init: num(1)? as usize,
+            task: f[2].into(),
+            test: match f[3] {
+                "test" => true,
+                "train" => false,
+                s => bail!("line {}: split '{s}'", i + 2),
+            },
+            trial: num(4)? as usize,
+            kind: f[5].into(),
+            planned_with: f[6].into(),
+            final_tip: num(7)?,
+            success: num(8)? != 0.0,
+            seconds: num(9)?,
+        };
+        ensure!(
+            row.model == model.name() && row.init == init,
+            "line {}: a row of {} on initialisation {}",
+            i + 2,
+            row.model,
+            row.init
+        );
+        rows.push(row);
+    }
+    let wall = wall.context("the wall-time line is missing (the job did not finish)")?;
+    for t in tasks {
+        ensure!(rows.iter().any(|r| &r.task == t), "task {t} is missing");
+    }
+    Ok(Job { rows, wall })
+}
+
+/// One job's figures: train and test time (s), the single-shot successes, and per task split the number
+/// of trials each task took and whether it was solved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JobFigures {
+    /// Mean interaction time to solve a training task (s).
+    pub train_s: f64,
+    /// Mean interaction time to solve a test task (s).
+    pub test_s: f64,
+    /// Single-shot success rate.
+    pub single_shot: f64,
+    /// `(trials, solved)` of each training task.
+    pub train_tasks: Vec<(usize, bool)>,
+    /// `(trials, solved)` of each test task.
+    pub test_tasks: Vec<(usize, bool)>,
+}
+
+/// The figures of one job's rows; `episode_s` is one trial's interaction time.
+pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
+    let mut per_task: BTreeMap<(bool, &str), (usize, bool)> = BTreeMap::new();
+    let mut shots = (0usize, 0usize);
+    // keep the tasks in their order of appearance
+    let mut order: Vec<(bool, &str)> = Vec::new();
+    for r in rows {
+        let key = (r.test, r.task.as_str());
+        if !per_task.contains_key(&key) {
+            order.push(key);
+        }
+        let e = per_task.entry(key).or_insert((0, false));
+        if r.kind != "attempt" {
+            e.0 += 1;
+            e.1 |= r.success;
+        }
+        if r.test && r.trial == 1 {
+            shots.0 += 1;
+            shots.1 += usize::from(r.success);
+        }
+    }
+    let split = |test: bool| -> Vec<(usize, bool)> {
+        order
+            .iter()
+            .filter(|k| k.0 == test)
+            .map(|k| per_task[k])
+            .collect()
+    };
+    let (train_tasks, test_tasks) = (split(false), split(true));
+    let time = |t: &[(usize, bool)]| {
+        episode_s * t.iter().map(|&(n, _)| n as f64).sum::<f64>() / t.len().max(1) as f64
+    };
+    JobFigures {
+        train_s: time(&train_tasks),
+        test_s: time(&test_tasks),
+        single_shot: shots.1 as f64 / shots.0.max(1) as f64,
+        train_tasks,
+        test_tasks,
+    }
+}
+
+/// Mean and standard error (sample std / √n; NaN for fewer than 2 values).
+pub fn mean_se(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (m, f64::NAN);
+    }
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+    (m, (var / n).sqrt())
+}
+
+/// The share of tasks solved within `k` trials for k = 1..=`max_trials`.
+pub fn solved_within(tasks: &[(usize, bool)], max_trials: usize) -> Vec<f64> {
+    (1..=max_trials)
+        .map(|k| {
+            tasks.iter().filter(|&&(n, s)| s && n <= k).count() as f64 / tasks.len().max(1) as f64
+        })
+        .collect()
+}
+
+fn job_path(out: &Path, model: GpModelKind, init: usize) -> PathBuf {
+    out.join("jobs")
+        .join(format!("{}-init{init:02}.csv", model.name()))
+}
+
+/// The job of `model` on `init` in `out`, if it is done (its file reads back as a whole job).
+fn done(out: &Path, model: GpModelKind, init: usize, tasks: &[String]) -> Result<Job> {
+    let path = job_path(out, model, init);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    read_job(&text, model, init, tasks)
+}
+
+/// Runs `pacoh gp-benchmark`.
+pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
+    let cfg = BenchmarkConfig::resolve(a)?;
+    let b = &cfg.benchmark;
+    if let Some(i) = a.init {
+        ensure!(
+            (1..=b.inits).contains(&i),
+            "--init {i}: initialisations are 1..={}",
+            b.inits
+        );
+    }
+    if !a.report {
+        std::fs::create_dir_all(a.out.join("jobs"))
+            .with_context(|| format!("creating {}", a.out.display()))?;
+    }
+    let cfg_path = a.out.join("config.toml");
+    if let Ok(text) = std::fs::read_to_string(&cfg_path) {
+        let old: BenchmarkConfig = toml::from_str(&text)
+            .with_context(|| format!("{} (an earlier run's)", cfg_path.display()))?;
+        ensure!(
+            old.identity() == cfg.identity(),
+            "{} holds a run of other settings (see its config.toml); use another --out, or pass \
+             --config {} to go on with it",
+            a.out.display(),
+            cfg_path.display()
+        );
+    }
+    if !a.report {
+        write_atomically(
+            &cfg_path,
+            toml::to_string(&cfg)
+                .context("the configuration")?
+                .as_bytes(),
+        )?;
+    }
+    let (plant, train, test) = plant_of(&b.env)?;
+    let tasks: Vec<String> = train.iter().chain(&test).cloned().collect();
+    let inits: Vec<usize> = match a.init {
+        Some(i) => vec![i],
+        None => (1..=b.inits).collect(),
+    };
+    let mut todo = Vec::new();
+    for &init in &inits {
+        for &model in &b.models {
+            let path = job_path(&a.out, model, init);
+            if let Err(e) = done(&a.out, model, init, &tasks) {
+                if path.exists() {
+                    eprintln!("{}: {e:#}; running it again", path.display());
+                }
+                todo.push((model, init));
+            }
+        }
+    }
+    if !a.report && !todo.is_empty() {
+        let protocol_cfg = cfg.protocol();
+        let bar = Progress::counting(todo.len() as u64, "jobs");
+        for &(model, init) in &todo {
+            // another process (another --init, or a cluster's array task) may have done it meanwhile
+            if done(&a.out, model, init, &tasks).is_ok() {
+                bar.println(&format!(
+                    "{} initialisation {init}: done meanwhile, skipped",
+                    model.name()
+                ));
+                bar.run.inc(1);
+                continue;
+            }
+            let log_path = job_path(&a.out, model, init).with_extension("log");
+            let mut log = std::fs::File::create(&log_path)
+                .with_context(|| format!("creating {}", log_path.display()))?;
+            bar.start(
+                format!("trials of {} initialisation {init}", model.name()),
+                tasks.len() * b.max_trials,
+            );
+            let t0 = Instant::now();
+            let out = protocol::run(
+                plant,
+                &train,
+                &test,
+                model,
+                &protocol_cfg,
+                b.seed + init as u64,
+                |line| {
+                    let _ = writeln!(log, "[{:7.1} s] {line}", t0.elapsed().as_secs_f64());
+                    bar.tick();
+                },
+            )
+            .with_context(|| format!("{} on initialisation {init}", model.name()))?;
+            let wall = t0.elapsed().as_secs_f64();
+            write_atomically(
+                &job_path(&a.out, model, init),
+                job_csv(model, init, &out, wall).as_bytes(),
+            )?;
+            bar.println(&format!(
+                "{} initialisation {init}: done in {wall:.0} s",
+                model.name()
+            ));
+            bar.run.inc(1);
+        }
+        bar.finish();
+    }
+    report(&a.out, &cfg, plant, &tasks)
+}
+
+/// Writes the table and the curves from the done jobs of `cfg`'s models and initialisations, and prints
+/// the table.
+fn report(out: &Path, cfg: &BenchmarkConfig, plant: &str, tasks: &[String]) -> Result<()> {
+    let b = &cfg.benchmark;
+    let probe = GpPlant::new(plant, &tasks[0])?;
+    let episode_s = probe.plant.max_steps() as f64 * probe.plant.dt();
+    let mut table = String::from(
+        "model,inits,train_s,train_s_se,test_s,test_s_se,single_shot,single_shot_se,\
+         train_solved,test_solved,wall_s_per_init\n",
+    );
+    let mut md = format!(
+        "{} ({} s episodes; mean ± standard error over initialisations)\n\n\
+         | model | inits | train (s) | test (s) | single shot | train solved | test solved | wall per init (s) |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        b.env, episode_s
+    );
+    let mut curve = String::from("model,split,trial,solved_share,se,inits\n");
+    let mut plots: Vec<pacoh_learn::report::Curve> = Vec::new();
+    for &model in &b.models {
+        let jobs: Vec<Job> = (1..=b.inits)
+            .filter_map(|init| done(out, model, init, tasks).ok())
+            .collect();
+        if jobs.is_empty() {
+            continue;
+        }
+        let figs: Vec<JobFigures> = jobs.iter().map(|j| figures(&j.rows, episode_s)).collect();
+        let col = |f: &dyn Fn(&JobFigures) -> f64| mean_se(&figs.iter().map(f).collect::<Vec<_>>());
+        let (tr, tr_se) = col(&|f| f.train_s);
+        let (te, te_se) = col(&|f| f.test_s);
+        let (ss, ss_se) = col(&|f| f.single_shot);
+        let share = |pick: &dyn Fn(&JobFigures) -> &[(usize, bool)]| {
+            let (s, n) = figs
+                .iter()
+                .flat_map(pick)
+                .fold((0, 0), |(s, n), t| (s + usize::from(t.1), n + 1));
+            format!("{s}/{n}")
+        };
+        let (tr_ok, te_ok) = (share(&|f| &f.train_tasks), share(&|f| &f.test_tasks));
+        let wall = jobs.iter().map(|j| j.wall).sum::<f64>() / jobs.len() as f64;
+        let _ = writeln!(
+            table,
+            "{},{},{tr:.2},{tr_se:.2},{te:.2},{te_se:.2},{ss:.3},{ss_se:.3},{tr_ok},{te_ok},{wall:.0}",
+            model.name(),
+            jobs.len()
+        );
+        let pm = |m: f64, se: f64, digits: usize| {
+            if se.is_nan() {
+                format!("{m:.digits$}")
+            } else {
+                format!("{m:.digits$} ± {se:.digits$}")
+            }
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {tr_ok} | {te_ok} | {wall:.0} |",
+            model.name(),
+            jobs.len(),
+            pm(tr, tr_se, 1),
+            pm(te, te_se, 1),
+            pm(ss, ss_se, 2)
+        );
+        for (split, pick) in [
+            (
+                "test",
+                (|f: &JobFigures| f.test_tasks.clone()) as fn(&JobFigures) -> _,
+            ),
+            ("train", |f: &JobFigures| f.train_tasks.clone()),
+        ] {
+            let per_init: Vec<Vec<f64>> = figs
+                .iter()
+                .map(|f| solved_within(&pick(f), b.max_trials))
+                .collect();
+            let mut points = Vec::new();
+            for k in 0..b.max_trials {
+                let (m, se) = mean_se(&per_init.iter().map(|v| v[k]).collect::<Vec<_>>());
+                let _ = writeln!(
+                    curve,
+                    "{},{split},{},{m:.4},{},{}",
+                    model.name(),
+                    k + 1,
+                    if se.is_nan() {
+                        String::new()
+                    } else {
+                        format!("{se:.4}")
+                    },
+                    jobs.len()
+                );
+                if split == "test" {
+                    points.push((k + 1, m, if se.is_nan() { 0.0 } else { se }));
+                }
+            }
+            if split == "test" {
+                plots.push((model.name().to_string(), points));
+            }
+        }
+    }
+    if plots.is_empty() {
+        bail!("no job of this benchmark is done yet in {}", out.display());
+    }
+    write_atomically(&out.join("table.csv"), table.as_bytes())?;
+    write_atomically(&out.join("table.md"), md.as_bytes())?;
+    write_atomically(&out.join("curve.csv"), curve.as_bytes())?;
+    pacoh_learn::report::lines_svg(
+        &out.join("success.svg"),
+        &plots,
+        &format!(
+            "{}: test tasks solved within k trials (mean ± s.e. over initialisations)",
+            b.env
+        ),
+        ("trial", "share of test tasks solved"),
+    )?;
+    print!("{md}");
+    std::io::stdout().flush()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mlgp::protocol::{TrialKind, TrialOutcome};
+
+    fn trial(kind: TrialKind, success: bool, with: Option<&str>) -> TrialOutcome {
+        TrialOutcome {
+            kind,
+            planned_with: with.map(str::to_string),
+            final_tip: if success { 0.05 } else { 0.5 },
+            success,
+            seconds: 1.5,
+        }
+    }
+
+    fn outcomes() -> Vec<TaskOutcome> {
+        use TrialKind::*;
+        vec![
+            // a training task solved at its third trial
+            TaskOutcome {
+                task: "a".into(),
+                test: false,
+                solved_at: Some(3),
+                single_shot: false,
+                trials: vec![
+                    trial(Random, false, None),
+                    trial(Mpc, false, None),
+                    trial(Mpc, true, None),
+                ],
+            },
+            // a training task never solved in 4 trials
+            TaskOutcome {
+                task: "b".into(),
+                test: false,
+                solved_at: None,
+                single_shot: false,
+                trials: vec![
+                    trial(Random, false, None),
+                    trial(Mpc, false, None),
+                    trial(Mpc, false, None),
+                    trial(Mpc, false, None),
+                ],
+            },
+            // a test task: single shot fails on a's model, the attempt on b's succeeds, solved at 2
+            TaskOutcome {
+                task: "c".into(),
+                test: true,
+                solved_at: Some(2),
+                single_shot: false,
+                trials: vec![
+                    trial(SingleShot, false, Some("a")),
+                    trial(Attempt, true, Some("b")),
+                    trial(Mpc, true, None),
+                ],
+            },
+            // a test task solved by its single shot
+            TaskOutcome {
+                task: "d".into(),
+                test: true,
+                solved_at: Some(1),
+                single_shot: true,
+                trials: vec![trial(SingleShot, true, Some("b"))],
+            },
+        ]
+    }
+
+    /// A job's CSV reads back to the same trials, and the figures are the hand-counted ones.
+    #[test]
+    fn a_job_round_trips_and_its_figures_are_counted_as_the_paper_counts() {
+        let tasks: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
+        let csv = job_csv(GpModelKind::SgpI, 3, &outcomes(), 12.5);
+        let job = read_job(&csv, GpModelKind::SgpI, 3, &tasks).unwrap();
+        assert_eq!(job.wall, 12.5);
+        assert_eq!(job.rows.len(), 3 + 4 + 3 + 1);
+        let c: Vec<(usize, &str, &str)> = job
+            .rows
+            .iter()
+            .filter(|r| r.task == "c")
+            .map(|r| (r.trial, r.kind.as_str(), r.planned_with.as_str()))
+            .collect();
+        assert_eq!(
+            c,
+            [(1, "single-shot", "a"), (1, "attempt", "b"), (2, "mpc", "")]
+        );
+        let f = figures(&job.rows, 3.0);
+        // train: (3 + 4) / 2 trials × 3 s; test: (2 + 1) / 2 × 3 s
+        assert_eq!(f.train_s, 10.5);
+        assert_eq!(f.test_s, 4.5);
+        // single shots: c on a (fail), c on b (success), d on b (success)
+        assert!((f.single_shot - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(f.train_tasks, [(3, true), (4, false)]);
+        assert_eq!(f.test_tasks, [(2, true), (1, true)]);
+        assert_eq!(solved_within(&f.test_tasks, 3), [0.5, 1.0, 1.0]);
+        assert_eq!(solved_within(&f.train_tasks, 4), [0.0, 0.0, 0.5, 0.5]);
+    }
+
+    /// A truncated job, another model's or initialisation's, or one missing a task is refused.
+    #[test]
+    fn an_unfinished_or_foreign_job_is_refused() {
+        let tasks: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
+        let csv = job_csv(GpModelKind::MlGp, 1, &outcomes(), 1.0);
+        assert!(read_job(&csv, GpModelKind::MlGp, 1, &tasks).is_ok());
+        let cut = &csv[..csv.rfind("# wall").unwrap()];
+        assert!(read_job(cut, GpModelKind::MlGp, 1, &tasks).is_err());
+        let half = &csv[..csv.len() / 2];
+        assert!(read_job(half, GpModelKind::MlGp, 1, &tasks).is_err());
+        assert!(read_job(&csv, GpModelKind::SgpMl, 1, &tasks).is_err());
+        assert!(read_job(&csv, GpModelKind::MlGp, 2, &tasks).is_err());
+        let more: Vec<String> = ["a", "b", "c", "d", "e"].map(String::from).to_vec();
+        assert!(read_job(&csv, GpModelKind::MlGp, 1, &more).is_err());
+    }
+
+    /// The standard error is the sample std over √n.
+    #[test]
+    fn mean_and_standard_error() {
+        let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        // sample variance 5/3, over n = 4
+        assert!((se - (5.0f64 / 3.0 / 4.0).sqrt()).abs() < 1e-12);
+        assert!(mean_se(&[7.0]).1.is_nan());
+    }
+}

@@ -1,0 +1,148 @@
+//! `pacoh gp-benchmark` end to end at toy scale: the files, the table's rows, resuming without rerunning
+//! a done job, `--init` running the same job as the whole run, a damaged job run again, and the refusals.
+
+use std::path::Path;
+
+use clap::Parser;
+use pacoh_host::cli::{Cli, run};
+
+const TOY: &str = r#"
+[benchmark]
+env = "double-pendulum"
+models = ["ml-gp", "sgp-i"]
+inits = 2
+max_trials = 2
+
+[gp]
+inducing = 8
+steps = 30
+infer_steps = 5
+
+[mpc]
+polish_steps = 1
+
+[mpc.icem]
+horizon = 3
+population = 8
+elites = 2
+iterations = 1
+"#;
+
+fn bench(dir: &Path, extra: &[&str]) -> anyhow::Result<()> {
+    let config = dir.join("toy.toml");
+    std::fs::write(&config, TOY).unwrap();
+    let mut args = vec![
+        "pacoh",
+        "gp-benchmark",
+        "--config",
+        config.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    run(Cli::try_parse_from(args).unwrap())
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// A job's rows without the wall times (which differ from run to run).
+fn without_times(csv: &str) -> Vec<String> {
+    csv.lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+#[test]
+fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = out.to_str().unwrap();
+    bench(dir.path(), &["--out", o]).unwrap();
+    for f in [
+        "config.toml",
+        "table.csv",
+        "table.md",
+        "curve.csv",
+        "success.svg",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let table = read(&out.join("table.csv"));
+    let rows: Vec<Vec<&str>> = table
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    for (r, model) in rows.iter().zip(["ml-gp", "sgp-i"]) {
+        assert_eq!((r[0], r[1]), (model, "2"), "{table}");
+        // at most 2 trials of 3 s per task, so both times lie in [3, 6] s
+        for c in [2, 4] {
+            let t: f64 = r[c].parse().unwrap();
+            assert!((3.0..=6.0).contains(&t), "{table}");
+        }
+        // 2 initialisations × 6 training and 4 test tasks
+        assert!(r[8].ends_with("/12") && r[9].ends_with("/8"), "{table}");
+    }
+    // the curve: 2 models × 2 splits × 2 trials
+    assert_eq!(read(&out.join("curve.csv")).lines().count(), 1 + 8);
+    // SGP-I's single shots: every training model on every test task, 6 × 4 rows per initialisation
+    let sgp_i = read(&out.join("jobs/sgp-i-init01.csv"));
+    let shots = sgp_i
+        .lines()
+        .filter(|l| l.contains(",test,1,single-shot,") || l.contains(",test,1,attempt,"))
+        .count();
+    assert_eq!(shots, 24);
+
+    // a rerun runs nothing: the job files (with their wall times) stay as they were
+    let before = read(&out.join("jobs/ml-gp-init02.csv"));
+    bench(dir.path(), &["--out", o]).unwrap();
+    assert_eq!(read(&out.join("jobs/ml-gp-init02.csv")), before);
+
+    // --init 2 alone, elsewhere, runs the same jobs to the same trials
+    let two = dir.path().join("two");
+    bench(dir.path(), &["--out", two.to_str().unwrap(), "--init", "2"]).unwrap();
+    assert!(!two.join("jobs/ml-gp-init01.csv").exists());
+    for model in ["ml-gp", "sgp-i"] {
+        let job = format!("jobs/{model}-init02.csv");
+        assert_eq!(
+            without_times(&read(&two.join(&job))),
+            without_times(&read(&out.join(&job))),
+            "{model}"
+        );
+    }
+    assert!(read(&two.join("table.csv")).contains("ml-gp,1,"));
+
+    // a damaged job is run again, to the same trials
+    let job = out.join("jobs/sgp-i-init02.csv");
+    let whole = read(&job);
+    std::fs::write(&job, &whole[..whole.len() / 2]).unwrap();
+    bench(dir.path(), &["--out", o]).unwrap();
+    assert_eq!(without_times(&read(&job)), without_times(&whole));
+
+    // other settings into the same folder are refused, and the folder is left as it was
+    let e = bench(dir.path(), &["--out", o, "--steps", "31"]).unwrap_err();
+    assert!(format!("{e:#}").contains("other settings"), "{e:#}");
+    assert!(read(&out.join("config.toml")).contains("steps = 30"));
+    // more initialisations of the same settings are not other settings (--report runs nothing)
+    bench(dir.path(), &["--out", o, "--inits", "3", "--report"]).unwrap();
+    assert!(!out.join("jobs/ml-gp-init03.csv").exists());
+}
+
+#[test]
+fn bad_benchmark_input_is_refused_with_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = dir.path().join("out");
+    let o = o.to_str().unwrap();
+    let err = |extra: &[&str]| format!("{:#}", bench(dir.path(), extra).unwrap_err());
+    assert!(err(&["--out", o, "--env", "car"]).contains("cartpole and double-pendulum"));
+    assert!(err(&["--out", o, "--init", "3"]).contains("1..=2"));
+    assert!(err(&["--out", o, "--inducing", "0"]).contains("inducing"));
+    assert!(err(&["--out", o, "--max-trials", "0"]).contains("max_trials"));
+    assert!(err(&["--out", o, "--report"]).contains("no job"));
+    assert!(
+        Cli::try_parse_from(["pacoh", "gp-benchmark", "--out", o, "--models", "gp"]).is_err(),
+        "an unknown model parses"
+    );
+}
