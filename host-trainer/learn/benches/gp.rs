@@ -8,7 +8,16 @@
 //! - `mpc_rollout/h10`: one 10-step moment-matched rollout through `GpDynamics` (one sequence of iCEM's
 //!   population);
 //! - `gemm/180x180x150`: nalgebra's product at the ELBO's main shape (`L_zz⁻¹ K_zx` is a triangular solve
-//!   of that size).
+//!   of that size);
+//! - `elbo_value/…` and `moments/…` with `naive-` names: the same by `pacoh_learn::gp::naive` (the
+//!   equations as they read, explicit inverses, every matrix formed), in the same run; `elbo_value/fast`
+//!   is the bound without its gradient.
+//!
+//! The share of the matrix-product rate counts the dense work by shape (2 FLOP per multiply-add): per
+//! output of the ELBO step, the Cholesky factor M³/3, the forward solve M²N, `LᵀA` 2M²N, and in the
+//! backward pass `L B̄` and `A B̄ᵀ` 2M²N each, the transposed solve M²N, `K̄_zx Aᵀ` 2M²N and the
+//! Cholesky adjoint ≈ M³; per output pair of the moments, `w_aᵀ T w_b` 2M²D and M² exponentials (counted
+//! as one FLOP each, which flatters the rate).
 //!
 //! Run: `cargo bench -p pacoh-learn --bench gp`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
@@ -17,6 +26,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::kernel::ArdSe;
 use pacoh_learn::gp::moments::Predictor;
+use pacoh_learn::gp::naive;
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling, StateMap};
 use pacoh_learn::gp::svgp::{Batch, Svgp};
 use rand::{Rng, SeedableRng};
@@ -64,12 +74,32 @@ fn bench(c: &mut Criterion) {
     });
     g.finish();
 
+    let mut g = c.benchmark_group("elbo_value");
+    g.sample_size(20);
+    let batch = || Batch {
+        x: &x,
+        y: &y,
+        task: &task,
+        scale: 10.0,
+    };
+    g.bench_function("fast-m180-n150-q8-d4", |b| {
+        b.iter(|| svgp.elbo(batch(), &eps, None).unwrap())
+    });
+    g.bench_function("naive-m180-n150-q8-d4", |b| {
+        b.iter(|| naive::elbo(&svgp, batch(), &eps).unwrap())
+    });
+    g.finish();
+
     let p = Predictor::new(&svgp.outputs).unwrap();
     let mu = DVector::from_fn(d0 + latent, |_, _| rng.random_range(-0.5..0.5));
     let a = DMatrix::from_fn(d0 + latent, d0 + latent, |_, _| rng.random_range(-0.2..0.2));
     let sigma = &a * a.transpose();
     let mut g = c.benchmark_group("moments");
     g.bench_function("m180-q8-d4", |b| b.iter(|| p.moments(&mu, &sigma)));
+    g.sample_size(10);
+    g.bench_function("naive-m180-q8-d4", |b| {
+        b.iter(|| naive::moments(&svgp.outputs, &mu, &sigma).unwrap())
+    });
     g.finish();
 
     // the cart-pole's dynamics: state 4 (one angle), features 5, action 1, latent 2 → 8 inputs

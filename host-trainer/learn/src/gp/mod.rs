@@ -12,7 +12,9 @@
 //! - [`mpc`]: the controller, iCEM and a projected-gradient polish on the moment-matched expected cost;
 //! - [`propagate`]: a Gaussian state carried through one model step (angles to sine and cosine, the action
 //!   and the task's latent joined, standardised, moment-matched, `s' = s + Δ`);
-//! - [`train`]: fitting by Adam on the ELBO over mini-batches of episodes, and a new task's `q(h)` alone.
+//! - [`train`]: fitting by Adam on the ELBO over mini-batches of episodes, and a new task's `q(h)` alone;
+//! - [`naive`]: the bound and the moments as the equations read (explicit inverses, every matrix formed),
+//!   the reference the fast paths are tested and benchmarked against.
 //!
 //! Everything is in f64: the Cholesky factors of 180 × 180 kernel matrices need it. The gradients are
 //! written by hand (the house style; the backward pass is a fixed chain of kernel, Cholesky, triangular
@@ -23,6 +25,7 @@ pub mod chol;
 pub mod kernel;
 pub mod moments;
 pub mod mpc;
+pub mod naive;
 pub mod propagate;
 pub mod svgp;
 pub mod train;

@@ -118,7 +118,7 @@ impl std::error::Error for GpError {}
 /// The relative jitter of `K_zz`'s first factorisation (see [`chol::jittered`]).
 pub const BASE_JITTER: f64 = 1e-8;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
+pub(super) const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 impl Svgp {
     /// A model of `outputs` GPs on `input_dim + latent_dim` inputs with the `M` inducing inputs `z`
