@@ -20,10 +20,11 @@ use super::chol::{self, NotPositiveDefinite};
 use super::moments::Moments;
 use super::svgp::{BASE_JITTER, Batch, LN_2PI, OutputGp, Svgp};
 
+/// `K_zz` (jittered), its inverse, and `L_zz`.
+type KzzParts = (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>);
+
 /// `K_zz` with the jitter the fast paths' Cholesky factor needed, its inverse, and `L_zz`.
-fn kzz_parts(
-    o: &OutputGp,
-) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>), NotPositiveDefinite> {
+fn kzz_parts(o: &OutputGp) -> Result<KzzParts, NotPositiveDefinite> {
     let mm = o.z.ncols();
     let k = o.kernel.matrix(&o.z, &o.z);
     let (lz, jitter) = chol::jittered(&k, BASE_JITTER)?;
