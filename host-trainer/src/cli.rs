@@ -72,6 +72,12 @@ pub enum Command {
     /// update, 15 trials, 20 initialisations) takes hours per initialisation on 2 cores; the planner uses
     /// RAYON_NUM_THREADS threads.
     GpBenchmark(pacoh_experiment::mlgp::benchmark::GpBenchmarkArgs),
+    /// ML-GP's model-quality experiment (the same paper's §4.1, Fig. 3): ML-GP and the sparse GP without
+    /// a latent variable fitted on six cart-poles under one fixed control sequence, then one-step RMSE
+    /// and NLL on 14 held-out cart-poles (ML-GP inferring the new task's latent from the first steps and
+    /// online after each), against the number of inducing points. Writes OUT/summary.csv, OUT/rmse.svg,
+    /// OUT/nll.svg and one resumable file per model and size under OUT/runs/.
+    GpPrediction(pacoh_experiment::mlgp::prediction::GpPredictionArgs),
     /// Show the car's status over its serial port: episode, log, both model slots.
     Status(serial::StatusArgs),
     /// Flash a model image into the car's inactive slot over its serial port, then activate it (an
@@ -126,6 +132,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Experiment(a) => pacoh_experiment::run(&a),
         Command::Sweep(a) => pacoh_experiment::sweep::run(&a),
         Command::GpBenchmark(a) => pacoh_experiment::mlgp::benchmark::run(&a),
+        Command::GpPrediction(a) => pacoh_experiment::mlgp::prediction::run(&a),
         Command::Status(a) => serial::status(&a),
         Command::Flash(a) => serial::flash(&a),
         Command::PullLogs(a) => serial::pull_logs(&a),

@@ -146,3 +146,69 @@ fn bad_benchmark_input_is_refused_with_a_clear_error() {
         "an unknown model parses"
     );
 }
+
+/// `pacoh gp-prediction` at toy scale: one row per held-out trajectory, the summary per model and size,
+/// the plots; a rerun reuses the done runs; other settings into the same folder are refused.
+#[test]
+fn the_prediction_experiment_scores_every_held_out_trajectory_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pred");
+    let o = out.to_str().unwrap();
+    let args = |extra: &[&str]| {
+        let mut v = vec![
+            "pacoh",
+            "gp-prediction",
+            "--out",
+            o,
+            "--inducing",
+            "4,6",
+            "--seeds",
+            "2",
+            "--length",
+            "14",
+            "--observed",
+            "4",
+            "--steps",
+            "20",
+            "--infer-steps",
+            "5",
+            "--online-steps",
+            "2",
+        ];
+        v.extend_from_slice(extra);
+        Cli::try_parse_from(v).unwrap()
+    };
+    run(args(&[])).unwrap();
+    let summary = read(&out.join("summary.csv"));
+    let rows: Vec<Vec<&str>> = summary
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let keys: Vec<(&str, &str)> = rows.iter().map(|r| (r[0], r[1])).collect();
+    assert_eq!(
+        keys,
+        [("ml-gp", "4"), ("ml-gp", "6"), ("sgp", "4"), ("sgp", "6")]
+    );
+    for r in &rows {
+        let rmse: f64 = r[2].parse().unwrap();
+        let nll: f64 = r[4].parse().unwrap();
+        assert!(
+            rmse > 0.0 && rmse.is_finite() && nll.is_finite(),
+            "{summary}"
+        );
+    }
+    // 14 held-out tasks × 2 starts
+    let run_file = out.join("runs/ml-gp-m4.csv");
+    let first = read(&run_file);
+    assert_eq!(first.lines().count(), 1 + 28);
+    assert!(out.join("rmse.svg").exists() && out.join("nll.svg").exists());
+    // a damaged run is redone; the others are reused as they are
+    std::fs::write(&run_file, &first[..first.len() / 2]).unwrap();
+    let other = read(&out.join("runs/sgp-m6.csv"));
+    run(args(&[])).unwrap();
+    assert_eq!(read(&run_file), first);
+    assert_eq!(read(&out.join("runs/sgp-m6.csv")), other);
+    let e = run(args(&["--seed", "3"])).unwrap_err();
+    assert!(format!("{e:#}").contains("other settings"), "{e:#}");
+}

@@ -6,30 +6,19 @@
 //! (`results/mlgp/oracle-grid.csv`, from `oracle_grid` below).
 
 use firmware_sim::plant::{cartpole, double_pendulum};
-use nalgebra::{DMatrix, DVector};
-use pacoh_experiment::mlgp::{GpPlant, PlantMean};
-use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
+use pacoh_experiment::mlgp::{GpPlant, oracle_trial};
 
 /// One oracle episode: solved, and the worst tip distance of the last 10 steps.
 fn oracle_episode(plant: &str, task: &str, seed: u64) -> (bool, f64) {
     let mut gp = GpPlant::new(plant, task).unwrap();
-    let model = PlantMean::new(gp.plant.as_ref());
-    let mut mpc = MomentMpc::new(MpcConfig::mlgp(), gp.plant.action_dim(), seed).unwrap();
-    gp.plant.reset(seed);
-    let n = gp.plant.state_dim();
-    let zero = DMatrix::zeros(n, n);
-    let mut states = Vec::new();
-    for _ in 0..gp.plant.max_steps() {
-        let s = DVector::from_column_slice(gp.plant.state());
-        let (a, _) = mpc.act(&model, &gp.cost, &s, &zero);
-        gp.plant.step(&a);
-        states.push(gp.plant.state().to_vec());
-    }
+    let steps = gp.plant.max_steps();
+    let trial = oracle_trial(&mut gp, seed, steps);
+    let states = trial.after_steps();
     let worst = states[states.len() - 10..]
         .iter()
         .map(|s| gp.tip_distance(s))
         .fold(0.0, f64::max);
-    (gp.solved(&states), worst)
+    (gp.solved(states), worst)
 }
 
 #[test]

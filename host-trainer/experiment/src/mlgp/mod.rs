@@ -13,10 +13,11 @@ use firmware_sim::plant::Plant;
 use firmware_sim::plant::cartpole::{self, CartPole, CartPoleTask};
 use firmware_sim::plant::double_pendulum::{self, DoublePendulum, DoublePendulumTask};
 use nalgebra::{DMatrix, DVector};
-use pacoh_learn::gp::mpc::{MomentModel, QuadraticCost};
+use pacoh_learn::gp::mpc::{MomentModel, MomentMpc, MpcConfig, QuadraticCost};
 use pacoh_learn::gp::propagate::{Scaling, StateMap};
 
 pub mod benchmark;
+pub mod prediction;
 pub mod protocol;
 
 /// Steps at the end of an episode the tip must stay within the success radius (the paper's 10).
@@ -136,6 +137,21 @@ impl MomentModel for PlantMean {
     }
 }
 
+/// `steps` steps of ML-GP's controller on the true plant's mean dynamics ([`PlantMean`]) from the reset
+/// of `seed`: the oracle's trial.
+pub fn oracle_trial(gp: &mut GpPlant, seed: u64, steps: usize) -> Trial {
+    let model = PlantMean::new(gp.plant.as_ref());
+    let mut mpc = MomentMpc::new(MpcConfig::mlgp(), gp.plant.action_dim(), seed)
+        .expect("MpcConfig::mlgp is a valid controller");
+    let n = gp.plant.state_dim();
+    let zero = DMatrix::zeros(n, n);
+    let cost = gp.cost.clone();
+    run_steps(gp, seed, steps, |s| {
+        mpc.act(&model, &cost, &DVector::from_column_slice(s), &zero)
+            .0
+    })
+}
+
 /// One episode as the GP's data: inputs (features and action, one column per step) and targets (state
 /// changes).
 pub type Episode = (DMatrix<f64>, DMatrix<f64>);
@@ -157,13 +173,25 @@ impl Trial {
 }
 
 /// Runs one episode of `gp.plant` from the reset of `seed`, choosing each action with `policy(state)`.
-pub fn run_trial(gp: &mut GpPlant, seed: u64, mut policy: impl FnMut(&[f64]) -> Vec<f64>) -> Trial {
+pub fn run_trial(gp: &mut GpPlant, seed: u64, policy: impl FnMut(&[f64]) -> Vec<f64>) -> Trial {
+    let steps = gp.plant.max_steps();
+    run_steps(gp, seed, steps, policy)
+}
+
+/// Runs `steps` steps of `gp.plant` (past its episode length if need be) from the reset of `seed`,
+/// choosing each action with `policy(state)`.
+pub fn run_steps(
+    gp: &mut GpPlant,
+    seed: u64,
+    steps: usize,
+    mut policy: impl FnMut(&[f64]) -> Vec<f64>,
+) -> Trial {
     gp.plant.reset(seed);
     let mut trial = Trial {
         states: vec![gp.plant.state().to_vec()],
         actions: Vec::new(),
     };
-    for _ in 0..gp.plant.max_steps() {
+    for _ in 0..steps {
         let a = policy(gp.plant.state());
         gp.plant.step(&a);
         trial.actions.push(a);
