@@ -605,3 +605,74 @@ fn extending_a_finished_experiment_runs_only_the_new_agent_and_equals_a_run_of_a
     args.extend(["--extend", from, "--report"]);
     assert!(Cli::try_parse_from(args).is_err());
 }
+
+/// The GP agents (ML-GP, SGP-ML) at toy scale: meta-trained on the same meta-training transitions as
+/// the others, an episode row each, finite returns, the same returns from the same seed, and the `[gp]`
+/// section in the resolved configuration.
+#[test]
+fn the_gp_agents_run_beside_the_others_and_are_reproducible() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("gp.toml");
+    std::fs::write(
+        &config,
+        "[gp]\nrefit_steps = 10\ninfer_every = 5\n[gp.fit]\ninducing = 8\nsteps = 30\ninfer_steps = 5\n",
+    )
+    .unwrap();
+    let returns = |out: &std::path::Path| {
+        let mut args = vec!["pacoh", "experiment", "--env", "pendulum"];
+        args.extend([
+            "--agents",
+            "ml-gp,sgp-ml",
+            "--config",
+            config.to_str().unwrap(),
+        ]);
+        args.extend_from_slice(common::TOY_EXPERIMENT);
+        args.extend(["--out", out.to_str().unwrap()]);
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        csv.lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (
+                    f[0].to_string(),
+                    f[4].to_string(),
+                    f[5].parse::<f64>().unwrap(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let a = returns(&dir.path().join("a"));
+    let agents: Vec<&str> = a.iter().map(|r| r.0.as_str()).collect();
+    assert_eq!(agents, ["ml-gp", "ml-gp", "sgp-ml", "sgp-ml"]);
+    assert!(a.iter().all(|r| r.2.is_finite()), "{a:?}");
+    assert_eq!(returns(&dir.path().join("b")), a);
+    let resolved = std::fs::read_to_string(dir.path().join("a/config.toml")).unwrap();
+    assert!(resolved.contains("[gp.fit]") && resolved.contains("infer_every = 5"));
+    // settings no GP fit can run with are refused before anything runs, naming the key
+    for (bad, key) in [
+        ("[gp]\ninfer_every = 0\n", "gp.infer_every"),
+        ("[gp.fit]\ninducing = 0\n", "gp.fit.inducing"),
+        ("[gp.fit]\nlr = -1.0\n", "gp.fit.lr"),
+    ] {
+        std::fs::write(&config, bad).unwrap();
+        let out = dir.path().join("bad");
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--agents",
+            "ml-gp",
+        ];
+        args.extend([
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
+        assert!(format!("{e:#}").contains(key), "{key}: {e:#}");
+        assert!(!out.join("episodes.csv").exists());
+    }
+}

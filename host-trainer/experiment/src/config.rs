@@ -1,5 +1,5 @@
 //! The experiment's configuration: `pacoh experiment`'s flags, the TOML file they override (sections
-//! `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`, `[sac]`, `[grbal]`), and every check that runs
+//! `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`, `[sac]`, `[grbal]`, `[gp]`), and every check that runs
 //! before anything is computed.
 
 use std::path::PathBuf;
@@ -17,13 +17,14 @@ use pacoh_learn::policy::sac::SacConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::agents::{AgentKind, AgentParams, MetaModel};
+use crate::mlgp::meta::GpAgentConfig;
 use crate::seeds::{MAX_EPISODES, MAX_SEEDS, MAX_TASKS};
 
 /// `pacoh experiment`: a `--config` file and flags that override it.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
     /// TOML configuration (sections `[experiment]`, `[planner]`, `[model]`, `[meta_train]`, `[adapt]`,
-    /// `[sac]`, `[grbal]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
+    /// `[sac]`, `[grbal]`, `[gp]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole, double-pendulum.
@@ -222,6 +223,8 @@ pub struct ExperimentConfig {
     pub sac: SacConfig,
     /// GrBAL.
     pub grbal: GrbalConfig,
+    /// The GP agents (ML-GP, SGP-ML): `[gp]` and `[gp.fit]`.
+    pub gp: GpAgentConfig,
 }
 
 impl Default for ExperimentConfig {
@@ -251,6 +254,7 @@ impl Default for ExperimentConfig {
             },
             sac: pacoh_learn::policy::sac::SacConfig::default(),
             grbal: GrbalConfig::default(),
+            gp: GpAgentConfig::default(),
         }
     }
 }
@@ -529,6 +533,15 @@ impl ExperimentConfig {
             0,
         )
         .map_err(|err| anyhow::anyhow!("planner: {err}"))?;
+        if self.needs(MetaModel::LatentGp) || self.needs(MetaModel::PooledGp) {
+            self.gp
+                .fit
+                .check()
+                .map_err(|err| anyhow::anyhow!("gp.fit.{err}"))?;
+            if self.gp.infer_every == 0 {
+                bail!("gp.infer_every must be at least 1");
+            }
+        }
         Ok(())
     }
 
@@ -550,6 +563,7 @@ impl ExperimentConfig {
             exploration_scale: e.exploration_scale,
             beta: e.beta.unwrap_or_else(|| default_beta(&e.env)),
             hucrl_beta: e.hucrl_beta,
+            gp: &self.gp,
         }
     }
 
@@ -560,7 +574,7 @@ impl ExperimentConfig {
 
     /// Whether `other` is this configuration except for its agents and for the sections that only agents
     /// `other` does not run read (`[grbal]` without a GrBAL agent, `[meta_train]` without a PACOH-NN one,
-    /// `[sac]` without a SAC one).
+    /// `[sac]` without a SAC one, `[gp]` without a GP one).
     pub fn same_but_agents(&self, other: &ExperimentConfig) -> bool {
         let mut probe = self.clone();
         probe.experiment.agents = other.experiment.agents.clone();
@@ -572,6 +586,9 @@ impl ExperimentConfig {
         }
         if !other.experiment.agents.iter().any(|g| g.trains_policy()) {
             probe.sac = other.sac.clone();
+        }
+        if !other.needs(MetaModel::LatentGp) && !other.needs(MetaModel::PooledGp) {
+            probe.gp = other.gp.clone();
         }
         &probe == other
     }

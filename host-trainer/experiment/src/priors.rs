@@ -20,6 +20,7 @@ use serde::Serialize;
 
 use crate::agents::MetaModel;
 use crate::config::{ExperimentConfig, ExperimentSection};
+use crate::mlgp::meta::MetaGp;
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 
@@ -128,6 +129,21 @@ pub struct SeedModels<'c> {
     pub priors: Option<Priors>,
     /// GrBAL's network, once made.
     pub grbal: Option<GrbalModel>,
+    /// ML-GP's GP, once made (in memory: it has no file).
+    pub latent_gp: Option<MetaGp>,
+    /// SGP-ML's GP, once made (in memory).
+    pub pooled_gp: Option<MetaGp>,
+}
+
+/// The meta-learned models one agent is built with (what it needs of them is there, the rest `None`).
+#[derive(Clone, Copy, Default)]
+pub struct Meta<'m> {
+    /// PACOH-NN's priors.
+    pub priors: Option<&'m Priors>,
+    /// GrBAL's network.
+    pub grbal: Option<&'m GrbalModel>,
+    /// The GP of a GP agent (ML-GP's or SGP-ML's).
+    pub gp: Option<&'m MetaGp>,
 }
 
 /// Where the meta-learned models of one seed are kept.
@@ -151,7 +167,7 @@ impl ModelPaths {
     /// The file of the model `m` (`None` for [`MetaModel::Nothing`]).
     pub fn of(&self, m: MetaModel) -> Option<&Path> {
         match m {
-            MetaModel::Nothing => None,
+            MetaModel::Nothing | MetaModel::LatentGp | MetaModel::PooledGp => None,
             MetaModel::PacohPriors => Some(&self.priors),
             MetaModel::Grbal => Some(&self.grbal),
         }
@@ -174,6 +190,22 @@ impl<'c> SeedModels<'c> {
             data: MetaData::new(cfg, seed),
             priors: None,
             grbal: None,
+            latent_gp: None,
+            pooled_gp: None,
+        }
+    }
+
+    /// The models an agent that needs `m` is built with: the priors and GrBAL's network as they are
+    /// (made or not), the GP that `m` names.
+    pub fn for_agent(&self, m: MetaModel) -> Meta<'_> {
+        Meta {
+            priors: self.priors.as_ref(),
+            grbal: self.grbal.as_ref(),
+            gp: match m {
+                MetaModel::LatentGp => self.latent_gp.as_ref(),
+                MetaModel::PooledGp => self.pooled_gp.as_ref(),
+                _ => None,
+            },
         }
     }
 
@@ -196,7 +228,17 @@ impl<'c> SeedModels<'c> {
                 let path = &self.paths.grbal;
                 self.grbal = Some(grbal_for(cfg, seed, shape, path, &mut self.data, progress)?);
             }
-            MetaModel::PacohPriors | MetaModel::Grbal => {}
+            MetaModel::LatentGp if self.latent_gp.is_none() => {
+                let latent = cfg.gp.fit.latent_dim;
+                self.latent_gp = Some(gp_for(cfg, seed, latent, &mut self.data, progress)?);
+            }
+            MetaModel::PooledGp if self.pooled_gp.is_none() => {
+                self.pooled_gp = Some(gp_for(cfg, seed, 0, &mut self.data, progress)?);
+            }
+            MetaModel::PacohPriors
+            | MetaModel::Grbal
+            | MetaModel::LatentGp
+            | MetaModel::PooledGp => {}
         }
         Ok(())
     }
@@ -340,12 +382,46 @@ pub fn grbal_for(
     })
 }
 
+/// The GP of `seed` with `latent_dim` latent dimensions (ML-GP's, or 0: SGP-ML's), fitted on the
+/// meta-training data; `progress` shows its Adam steps.
+fn gp_for(
+    cfg: &ExperimentConfig,
+    seed: u64,
+    latent_dim: usize,
+    data: &mut MetaData<'_>,
+    progress: &Progress,
+) -> Result<MetaGp> {
+    let meta = data.get()?;
+    let what = if latent_dim > 0 { "ML-GP" } else { "SGP-ML" };
+    let fit = &cfg.gp.fit;
+    progress.start(format!("seed {seed}: {what} meta-training"), fit.steps);
+    let t0 = Instant::now();
+    let gp = MetaGp::fit(
+        meta,
+        latent_dim,
+        fit,
+        Seeds::new(seed).gp_meta_train(),
+        |_, _| progress.tick(),
+    )
+    .with_context(|| format!("seed {seed}: {what}"))?;
+    progress.println(&format!(
+        "seed {seed}: {what} fitted {} Adam steps, {} inducing points, on {} transitions of {} tasks in {:.1} s",
+        fit.steps,
+        gp.model.outputs.first().map_or(0, |o| o.z.ncols()),
+        meta.n_points(),
+        meta.tasks.len(),
+        t0.elapsed().as_secs_f64()
+    ));
+    Ok(gp)
+}
+
 /// The fingerprint of the model `m` of `seed` under `cfg` (`None` for [`MetaModel::Nothing`]): two
 /// configurations whose fingerprints agree make the same model, so a sweep meta-trains it once.
 pub fn model_fingerprint(cfg: &ExperimentConfig, seed: u64, m: MetaModel) -> Option<String> {
     let names = train_tasks(&cfg.experiment, seed);
     let learner = match m {
-        MetaModel::Nothing => return None,
+        // the GPs have no file to share: each job that needs one fits it
+        MetaModel::Nothing | MetaModel::LatentGp | MetaModel::PooledGp => return None,
         MetaModel::PacohPriors => Learner::Pacoh(&cfg.meta_train),
         MetaModel::Grbal => Learner::Grbal(&cfg.grbal),
     };

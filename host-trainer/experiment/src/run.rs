@@ -8,14 +8,12 @@ use firmware_sim::plant;
 
 use crate::agents::{AgentCtx, AgentKind};
 use crate::config::{ExperimentArgs, ExperimentConfig};
-use crate::priors::{SeedModels, check_disjoint, test_tasks};
+use crate::priors::{Meta, SeedModels, check_disjoint, test_tasks};
 use crate::progress::Progress;
 use crate::results::{Row, read_rows, rows_csv, write_summary};
 use crate::seeds::Seeds;
 use crate::venue;
 use pacoh_core::files::write_atomically;
-use pacoh_learn::bayes::pacoh::Priors;
-use pacoh_learn::grbal::GrbalModel;
 
 /// One agent on one test task for every episode (the seed's meta-learned models in `meta`); `on_episode`
 /// sees each row as it is made. The smallest unit of an experiment that can run on its own: each episode
@@ -24,7 +22,7 @@ pub fn run_block(
     cfg: &ExperimentConfig,
     kind: AgentKind,
     (seeds, task_index, task): (Seeds, usize, &str),
-    meta: (Option<&Priors>, Option<&GrbalModel>),
+    meta: Meta<'_>,
     progress: &Progress,
     mut on_episode: impl FnMut(&Row),
 ) -> Result<Vec<Row>> {
@@ -38,8 +36,9 @@ pub fn run_block(
         seeds,
         task_index,
         task,
-        priors: meta.0,
-        grbal: meta.1,
+        priors: meta.priors,
+        grbal: meta.grbal,
+        gp: meta.gp,
         plant: plant.as_mut(),
     })?;
     let mut venue = venue::for_agent(cfg, kind, task)?;
@@ -188,7 +187,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 rows.retain(|r| !done(r));
                 let coords = (Seeds::new(seed), ti, task.as_str());
                 models.ensure(kind.meta_model(), &progress)?;
-                let meta = (models.priors.as_ref(), models.grbal.as_ref());
+                let meta = models.for_agent(kind.meta_model());
                 let new = run_block(&cfg, kind, coords, meta, &progress, |r| {
                     progress.run.inc(1);
                     progress.run.set_message(format!(

@@ -61,6 +61,11 @@ impl Seeds {
         3000 + self.seed
     }
 
+    /// Seed of the GP agents' meta-training fit (its inducing points and mini-batches).
+    pub fn gp_meta_train(self) -> u64 {
+        4000 + self.seed
+    }
+
     /// Seed of an agent's generator on test task `task` (networks drawn from the priors, posterior re-fits),
     /// and of its SAC agent.
     pub fn agent(self, task: usize) -> u64 {
@@ -140,6 +145,8 @@ mod tests {
             assert!(grbal.insert(seeds.grbal_meta_train()));
             // GrBAL's meta-training draws apart from PACOH-NN's of the same seed
             assert_ne!(seeds.grbal_meta_train(), seeds.meta_train());
+            assert_ne!(seeds.gp_meta_train(), seeds.grbal_meta_train());
+            assert_ne!(seeds.gp_meta_train(), seeds.meta_train());
         }
         // The car's reset mixing is a bijection: different episodes, different resets.
         let mixed: HashSet<u64> = (0..10_000).map(|e| Seeds::reset(e, true)).collect();

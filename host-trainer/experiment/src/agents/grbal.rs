@@ -235,6 +235,7 @@ mod tests {
             task: "default",
             priors: None,
             grbal: Some(&model),
+            gp: None,
             plant: plant.as_mut(),
         })
         .unwrap();

@@ -23,12 +23,15 @@ use pacoh_learn::grbal::GrbalModel;
 use pacoh_learn::grbal::train::GrbalConfig;
 use pacoh_learn::policy::sac::SacConfig;
 
+use crate::mlgp::meta::{GpAgentConfig, MetaGp};
 use crate::progress::Progress;
 use crate::seeds::Seeds;
 use crate::transition::History;
 
+mod gp_based;
 mod grbal;
 mod hucrl;
+mod ml_gp;
 mod model_based;
 mod oracle;
 mod pacoh_rl;
@@ -36,6 +39,7 @@ mod pacoh_rl_greedy;
 mod pacoh_rl_sac;
 mod pets_ds;
 mod pets_sac;
+mod sgp_ml;
 
 /// What an agent meta-learns from the meta-training tasks before it meets a test task.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -47,6 +51,10 @@ pub enum MetaModel {
     PacohPriors,
     /// GrBAL's MAML-meta-learned initial network.
     Grbal,
+    /// ML-GP's sparse GP with a latent task variable, fitted on the meta-training transitions.
+    LatentGp,
+    /// SGP-ML's sparse GP on the meta-training transitions pooled.
+    PooledGp,
 }
 
 /// What an agent is, known before it runs.
@@ -90,6 +98,8 @@ pub struct AgentParams<'a> {
     pub beta: f32,
     /// H-UCRL's optimism β.
     pub hucrl_beta: f32,
+    /// The GP agents' fits and online inference.
+    pub gp: &'a GpAgentConfig,
 }
 
 /// What an agent is built from: its parameters, where in the experiment it runs, and the plant of its test
@@ -107,6 +117,8 @@ pub struct AgentCtx<'a, 'p> {
     pub priors: Option<&'a Priors>,
     /// GrBAL's meta-learned network of this seed (when an agent of the experiment needs it).
     pub grbal: Option<&'a GrbalModel>,
+    /// The meta-learned GP this agent needs, of this seed (a GP agent's: ML-GP's or SGP-ML's).
+    pub gp: Option<&'a MetaGp>,
     /// The test task's plant.
     pub plant: &'p mut dyn Plant,
 }
@@ -165,6 +177,8 @@ registry! {
     PacohRlSac => pacoh_rl_sac::PACOH_RL_SAC,
     PetsSac => pets_sac::PETS_SAC,
     Grbal => grbal::Grbal,
+    MlGp => ml_gp::ML_GP,
+    SgpMl => sgp_ml::SGP_ML,
     Oracle => oracle::Oracle,
 }
 

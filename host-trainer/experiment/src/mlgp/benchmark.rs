@@ -161,20 +161,7 @@ impl BenchmarkConfig {
             b.max_trials >= 1,
             "[benchmark] max_trials must be at least 1"
         );
-        ensure!(self.gp.inducing >= 1, "[gp] inducing must be at least 1");
-        ensure!(
-            self.gp.batch_episodes >= 1,
-            "[gp] batch_episodes must be at least 1"
-        );
-        ensure!(
-            self.gp.lr > 0.0 && self.gp.lr.is_finite(),
-            "[gp] lr must be positive"
-        );
-        ensure!(
-            self.gp.initial_noise > 0.0 && self.gp.initial_noise.is_finite(),
-            "[gp] initial_noise must be positive"
-        );
-        Ok(())
+        self.gp.check().map_err(|e| anyhow::anyhow!("[gp] {e}"))
     }
 
     /// What decides a job's results: everything but the list of models and the number of

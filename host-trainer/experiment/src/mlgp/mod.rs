@@ -17,6 +17,7 @@ use pacoh_learn::gp::mpc::{MomentModel, MomentMpc, MpcConfig, QuadraticCost};
 use pacoh_learn::gp::propagate::{Scaling, StateMap};
 
 pub mod benchmark;
+pub mod meta;
 pub mod prediction;
 pub mod protocol;
 

@@ -209,9 +209,10 @@ fn compute(dir: &Path, m: &Manifest, job: &Job) -> Result<Vec<u8>> {
                         path.display()
                     );
                 }
-                models.ensure(need, &progress)?;
             }
-            let meta = (models.priors.as_ref(), models.grbal.as_ref());
+            // a model without a file (the GP agents') is made here, in memory
+            models.ensure(need, &progress)?;
+            let meta = models.for_agent(need);
             let rows = run_block(
                 cfg,
                 *agent,

@@ -146,6 +146,8 @@ pub fn model_name(m: crate::agents::MetaModel) -> &'static str {
     match m {
         crate::agents::MetaModel::PacohPriors => "PACOH-NN priors",
         crate::agents::MetaModel::Grbal => "GrBAL network",
+        crate::agents::MetaModel::LatentGp => "ML-GP's GP",
+        crate::agents::MetaModel::PooledGp => "SGP-ML's GP",
         crate::agents::MetaModel::Nothing => "nothing",
     }
 }

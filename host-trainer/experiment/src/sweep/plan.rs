@@ -210,7 +210,7 @@ pub fn value_cell(v: &toml::Value) -> String {
 pub fn meta_file(cfg: &ExperimentConfig, seed: u64, m: MetaModel) -> Option<String> {
     let fp = model_fingerprint(cfg, seed, m)?;
     let name = match m {
-        MetaModel::Nothing => return None,
+        MetaModel::Nothing | MetaModel::LatentGp | MetaModel::PooledGp => return None,
         MetaModel::PacohPriors => "priors",
         MetaModel::Grbal => "grbal",
     };

@@ -116,6 +116,40 @@ impl Predictor {
         (mean, var)
     }
 
+    /// [`Predictor::point`] into caller-owned buffers (`scratch` is reused, so a warm caller allocates
+    /// nothing): every output's predictive mean at `x` into `mean`, and, when `var` is given, its
+    /// noise-free variance into it (the `M²` part; skipped without).
+    pub fn point_into(
+        &self,
+        x: &[f64],
+        scratch: &mut Vec<f64>,
+        mean: &mut [f64],
+        mut var: Option<&mut [f64]>,
+    ) {
+        let k = scratch;
+        for (a, o) in self.outputs.iter().enumerate() {
+            let mm = o.z.ncols();
+            k.clear();
+            k.extend((0..mm).map(|i| {
+                let zi = o.z.column(i);
+                let mut d2 = 0.0;
+                for q in 0..x.len() {
+                    let d = zi[q] - x[q];
+                    d2 += d * d / o.len2[q];
+                }
+                o.log_var - 0.5 * d2
+            }));
+            exp_in_place(k);
+            mean[a] = dot(k, o.beta.as_slice());
+            if let Some(v) = var.as_deref_mut() {
+                let quad: f64 = (0..mm)
+                    .map(|j| k[j] * dot(k, o.r.column(j).as_slice()))
+                    .sum();
+                v[a] = o.log_var.exp() - quad;
+            }
+        }
+    }
+
     /// The outputs' moments under the input `N(mu, sigma)`. An input the formulas cannot take (a
     /// non-finite entry, or a `Σ` so far from positive semi-definite that `Σ + Λ` has no Cholesky
     /// factor) gives NaN moments, never a panic: a rollout that diverged ranks last in the controller.
@@ -276,6 +310,28 @@ mod tests {
             }
         }
         model
+    }
+
+    #[test]
+    fn the_allocation_free_point_prediction_equals_the_plain_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let s = model(&mut rng);
+        let p = Predictor::new(&s.outputs).unwrap();
+        let dq = p.input_dim();
+        for _ in 0..5 {
+            let x = DVector::from_fn(dq, |_, _| rng.random_range(-1.5..1.5));
+            let (m, v) = p.point(&x);
+            let (mut m2, mut v2) = (vec![0.0; p.outputs()], vec![0.0; p.outputs()]);
+            let mut scratch = Vec::new();
+            p.point_into(x.as_slice(), &mut scratch, &mut m2, Some(&mut v2));
+            let mut m3 = vec![0.0; p.outputs()];
+            p.point_into(x.as_slice(), &mut scratch, &mut m3, None);
+            for a in 0..p.outputs() {
+                assert!((m[a] - m2[a]).abs() < 1e-12 * (1.0 + m[a].abs()));
+                assert!((v[a] - v2[a]).abs() < 1e-12 * (1.0 + v[a].abs()));
+                assert_eq!(m2[a], m3[a]);
+            }
+        }
     }
 
     #[test]

@@ -72,6 +72,29 @@ impl Default for GpConfig {
     }
 }
 
+impl GpConfig {
+    /// Refuses settings no fit can run with, naming the key: no inducing points, empty batches, a step
+    /// size or a starting noise that is not a positive number.
+    pub fn check(&self) -> Result<(), String> {
+        if self.inducing == 0 {
+            return Err("inducing must be at least 1".into());
+        }
+        if self.batch_episodes == 0 {
+            return Err("batch_episodes must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return Err(format!("lr must be a positive number, got {}", self.lr));
+        }
+        if !(self.initial_noise > 0.0 && self.initial_noise.is_finite()) {
+            return Err(format!(
+                "initial_noise must be a positive number, got {}",
+                self.initial_noise
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A fit that stopped: at which step, on which tasks' batch, and why.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitError {
