@@ -654,6 +654,7 @@ fn the_gp_agents_run_beside_the_others_and_are_reproducible() {
         ("[gp]\ninfer_every = 0\n", "gp.infer_every"),
         ("[gp.fit]\ninducing = 0\n", "gp.fit.inducing"),
         ("[gp.fit]\nlr = -1.0\n", "gp.fit.lr"),
+        ("[gp.fit]\nlatent_dim = 0\n", "gp.fit.latent_dim"),
     ] {
         std::fs::write(&config, bad).unwrap();
         let out = dir.path().join("bad");

@@ -77,11 +77,32 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
     assert_eq!(rows.len(), 2, "{table}");
     for (r, model) in rows.iter().zip(["ml-gp", "sgp-i"]) {
         assert_eq!((r[0], r[1]), (model, "2"), "{table}");
-        // at most 2 trials of 3 s per task, so both times lie in [3, 6] s
-        for c in [2, 4] {
-            let t: f64 = r[c].parse().unwrap();
-            assert!((3.0..=6.0).contains(&t), "{table}");
+        // the figures recounted from the jobs' rows: trials (attempts aside) × 3 s over the tasks of
+        // a split, averaged over the two initialisations; single shots over every first-trial row
+        let (mut train, mut test, mut shots) = (0.0, 0.0, 0.0);
+        for init in ["01", "02"] {
+            let job = read(&out.join(format!("jobs/{model}-init{init}.csv")));
+            let trials = |split: &str| {
+                job.lines()
+                    .filter(|l| l.contains(&format!(",{split},")) && !l.contains(",attempt,"))
+                    .count() as f64
+            };
+            train += 3.0 * trials("train") / 6.0 / 2.0;
+            test += 3.0 * trials("test") / 4.0 / 2.0;
+            let first: Vec<&str> = job.lines().filter(|l| l.contains(",test,1,")).collect();
+            let ok = first
+                .iter()
+                .filter(|l| l.split(',').nth(8) == Some("1"))
+                .count();
+            shots += ok as f64 / first.len() as f64 / 2.0;
         }
+        let num = |c: usize| r[c].parse::<f64>().unwrap();
+        assert!((num(2) - train).abs() < 0.006, "{table}: train {train}");
+        assert!((num(4) - test).abs() < 0.006, "{table}: test {test}");
+        assert!(
+            (num(6) - shots).abs() < 0.0006,
+            "{table}: single shot {shots}"
+        );
         // 2 initialisations × 6 training and 4 test tasks
         assert!(r[8].ends_with("/12") && r[9].ends_with("/8"), "{table}");
     }
@@ -124,10 +145,48 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
     // other settings into the same folder are refused, and the folder is left as it was
     let e = bench(dir.path(), &["--out", o, "--steps", "31"]).unwrap_err();
     assert!(format!("{e:#}").contains("other settings"), "{e:#}");
-    assert!(read(&out.join("config.toml")).contains("steps = 30"));
+    assert!(read(&out.join("config.toml")).contains("\nsteps = 30\n"));
     // more initialisations of the same settings are not other settings (--report runs nothing)
     bench(dir.path(), &["--out", o, "--inits", "3", "--report"]).unwrap();
     assert!(!out.join("jobs/ml-gp-init03.csv").exists());
+    // a job held by a live process (this one) is skipped; the table still covers every done job,
+    // whatever models this run names
+    std::fs::write(
+        out.join("jobs/ml-gp-init03.lock"),
+        format!("{}@{}", std::process::id(), hostname()),
+    )
+    .unwrap();
+    bench(
+        dir.path(),
+        &["--out", o, "--inits", "3", "--models", "ml-gp"],
+    )
+    .unwrap();
+    assert!(!out.join("jobs/ml-gp-init03.csv").exists());
+    let table = read(&out.join("table.csv"));
+    assert!(
+        table.contains("\nml-gp,2,") && table.contains("\nsgp-i,2,"),
+        "{table}"
+    );
+    // a lock whose process is gone is taken over
+    std::fs::write(
+        out.join("jobs/ml-gp-init03.lock"),
+        format!("{}@{}", u32::MAX, hostname()),
+    )
+    .unwrap();
+    bench(
+        dir.path(),
+        &["--out", o, "--inits", "3", "--models", "ml-gp"],
+    )
+    .unwrap();
+    assert!(out.join("jobs/ml-gp-init03.csv").exists());
+    assert!(!out.join("jobs/ml-gp-init03.lock").exists());
+    assert!(read(&out.join("table.csv")).contains("\nml-gp,3,"));
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_default()
 }
 
 #[test]

@@ -223,7 +223,10 @@ pub struct ExperimentConfig {
     pub sac: SacConfig,
     /// GrBAL.
     pub grbal: GrbalConfig,
-    /// The GP agents (ML-GP, SGP-ML): `[gp]` and `[gp.fit]`.
+    /// The GP agents (ML-GP, SGP-ML): `[gp]` and `[gp.fit]`. Left out of the written TOML while it has
+    /// its defaults, so that configurations and sweep manifests from before the GP agents keep their
+    /// contents and hashes.
+    #[serde(skip_serializing_if = "GpAgentConfig::is_default")]
     pub gp: GpAgentConfig,
 }
 
@@ -540,6 +543,9 @@ impl ExperimentConfig {
                 .map_err(|err| anyhow::anyhow!("gp.fit.{err}"))?;
             if self.gp.infer_every == 0 {
                 bail!("gp.infer_every must be at least 1");
+            }
+            if self.needs(MetaModel::LatentGp) && self.gp.fit.latent_dim == 0 {
+                bail!("gp.fit.latent_dim must be at least 1 for ml-gp (with 0 it is sgp-ml)");
             }
         }
         Ok(())

@@ -12,6 +12,11 @@
 //! - `pacoh-rl-sac`: meta-learned priors, a SAC policy trained on the posterior (greedy, next states sampled
 //!   from `N(μ, σ²)` as configured in `[sac]`) runs the episode instead of the planner (the paper's §V-B, Fig. 7);
 //! - `pets-sac`: the same with the fixed-prior BNN (no meta-learning);
+//! - `grbal`: GrBAL's MAML-meta-learned network, adapted by one gradient step before every step;
+//! - `ml-gp`, `sgp-ml`: the sparse GP of "Meta Reinforcement Learning with Latent Variable Gaussian
+//!   Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018) meta-learned on the same meta-training
+//!   transitions, with a latent task variable inferred online (ML-GP) or pooled without one (SGP-ML);
+//!   iCEM on the GP's mean;
 //! - `oracle`: iCEM on the true plant.
 //!
 //! The SAC agents keep one SAC agent per test task and train it further after every re-fit
@@ -36,8 +41,9 @@
 //! - [`transition`]: the transitions agents learn from; [`priors`]: the tasks and meta-learned priors;
 //! - [`results`]: `episodes.csv`, `summary.csv`, the curves; [`run`](mod@run): running and resuming;
 //! - [`progress`]: the terminal's progress bars; [`plants`]: true dynamics and policy returns on a plant;
-//! - [`mlgp`]: the plants of ML-GP's protocol as its moment-matching controller sees them, and the oracle's
-//!   mean dynamics;
+//! - [`mlgp`]: the plants of ML-GP's protocol as its moment-matching controller sees them, the oracle's
+//!   mean dynamics, the protocol and `pacoh gp-benchmark`, `pacoh gp-prediction`, and the GP agents'
+//!   meta-learned GP;
 //! - [`sweep`]: grids of experiments as manifests of independent jobs, for Slurm job arrays or a local runner.
 
 pub mod agents;

@@ -125,7 +125,8 @@ impl<'a> GpAgent<'a> {
                 y: y.clone(),
                 episodes: None,
             };
-            all.extend(task_episodes(&t, self.ds + self.da, self.ds));
+            // the agent's own buffers: whole points by construction
+            all.extend(task_episodes(&t, self.ds + self.da, self.ds).unwrap_or_default());
         }
         all
     }
@@ -238,7 +239,10 @@ impl Agent for GpAgent<'_> {
 
     fn refit(&mut self, history: &History) -> bool {
         let d = history.dataset("test", self.ds, self.da);
-        self.past = task_episodes(&d.tasks[0], self.ds + self.da, self.ds);
+        let Ok(past) = task_episodes(&d.tasks[0], self.ds + self.da, self.ds) else {
+            return false;
+        };
+        self.past = past;
         let tasks = self.meta.with_test(&self.past);
         let cfg = pacoh_learn::gp::train::GpConfig {
             latent_dim: self.model.latent_dim,

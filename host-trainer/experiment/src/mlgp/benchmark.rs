@@ -131,16 +131,23 @@ impl BenchmarkConfig {
             Some(p) => {
                 let text = std::fs::read_to_string(p)
                     .with_context(|| format!("reading {}", p.display()))?;
-                toml::from_str(&text).with_context(|| format!("{}", p.display()))?
+                Self::from_toml(&text).with_context(|| format!("{}", p.display()))?
             }
             None => Self::default(),
         };
+        if let Some(v) = &a.models {
+            // each model once, in the order given
+            let mut models: Vec<GpModelKind> = Vec::new();
+            for m in v {
+                if !models.contains(m) {
+                    models.push(*m);
+                }
+            }
+            c.benchmark.models = models;
+        }
         let b = &mut c.benchmark;
         if let Some(v) = &a.env {
             b.env.clone_from(v);
-        }
-        if let Some(v) = &a.models {
-            b.models.clone_from(v);
         }
         b.inits = a.inits.unwrap_or(b.inits);
         b.seed = a.seed.unwrap_or(b.seed);
@@ -149,6 +156,30 @@ impl BenchmarkConfig {
         c.gp.steps = a.steps.unwrap_or(c.gp.steps);
         c.check()?;
         Ok(c)
+    }
+
+    /// The configuration of a TOML text: its keys over the defaults, table by table, so that a partial
+    /// `[mpc.icem]` keeps `MpcConfig::mlgp`'s other values (not `IcemConfig`'s defaults); unknown keys
+    /// are refused.
+    pub fn from_toml(text: &str) -> Result<Self> {
+        fn merge(base: &mut toml::Value, over: toml::Value) {
+            match (base, over) {
+                (toml::Value::Table(b), toml::Value::Table(o)) => {
+                    for (k, v) in o {
+                        match b.get_mut(&k) {
+                            Some(bv) => merge(bv, v),
+                            None => {
+                                b.insert(k, v);
+                            }
+                        }
+                    }
+                }
+                (b, o) => *b = o,
+            }
+        }
+        let mut base = toml::Value::try_from(Self::default()).context("the defaults")?;
+        merge(&mut base, toml::from_str(text)?);
+        Ok(base.try_into()?)
     }
 
     /// Refuses settings the protocol cannot run.
@@ -161,6 +192,14 @@ impl BenchmarkConfig {
             b.max_trials >= 1,
             "[benchmark] max_trials must be at least 1"
         );
+        ensure!(
+            self.gp.latent_dim >= 1 || !b.models.contains(&GpModelKind::MlGp),
+            "[gp] latent_dim must be at least 1 for ml-gp (with 0 it is sgp-ml)"
+        );
+        let (plant, train, _) = plant_of(&b.env)?;
+        let ad = GpPlant::new(plant, &train[0])?.plant.action_dim();
+        pacoh_learn::gp::mpc::MomentMpc::new(self.mpc, ad, 0)
+            .map_err(|e| anyhow::anyhow!("[mpc.icem] {e}"))?;
         self.gp.check().map_err(|e| anyhow::anyhow!("[gp] {e}"))
     }
 
@@ -171,6 +210,13 @@ impl BenchmarkConfig {
         c.benchmark.models.clear();
         c.benchmark.inits = 0;
         c
+    }
+
+    /// A fingerprint of what decides a job's results ([`BenchmarkConfig::identity`] as TOML, CRC-64),
+    /// written into every job's file.
+    pub fn fingerprint(&self) -> Result<String> {
+        let text = toml::to_string(&self.identity()).context("the configuration")?;
+        Ok(crate::sweep::plan::crc64_hex(text.as_bytes()))
     }
 
     /// The protocol's settings.
@@ -228,8 +274,15 @@ pub struct TrialRow {
 
 const HEADER: &str = "model,init,task,split,trial,kind,planned_with,final_tip_m,success,seconds";
 
-/// A job's CSV: its rows, then a comment line with the job's wall time.
-pub fn job_csv(model: GpModelKind, init: usize, out: &[TaskOutcome], wall: f64) -> String {
+/// A job's CSV: its rows, then a comment line with the fingerprint of the settings that made it, then one
+/// with the job's wall time.
+pub fn job_csv(
+    model: GpModelKind,
+    init: usize,
+    out: &[TaskOutcome],
+    settings: &str,
+    wall: f64,
+) -> String {
     let mut csv = format!("{HEADER}\n");
     for o in out {
         let mut trial = 0;
@@ -251,6 +304,7 @@ pub fn job_csv(model: GpModelKind, init: usize, out: &[TaskOutcome], wall: f64) 
             );
         }
     }
+    let _ = writeln!(csv, "# settings={settings}");
     let _ = writeln!(csv, "# wall_seconds={wall:.1}");
     csv
 }
@@ -264,9 +318,16 @@ pub struct Job {
     pub wall: f64,
 }
 
-/// Reads a job's CSV; refuses one that is not a whole job of `model` on `init` over `tasks` (every
-/// task present, the wall-time line last).
-pub fn read_job(text: &str, model: GpModelKind, init: usize, tasks: &[String]) -> Result<Job> {
+/// Reads a job's CSV; refuses one that is not a whole job of `model` on `init` over exactly `tasks`
+/// (every task present and no other, known trial kinds, the wall-time line last) made with the settings
+/// fingerprinted `settings` (a job written before jobs carried the fingerprint is taken as it is).
+pub fn read_job(
+    text: &str,
+    model: GpModelKind,
+    init: usize,
+    tasks: &[String],
+    settings: &str,
+) -> Result<Job> {
     let mut lines = text.lines();
     ensure!(lines.next() == Some(HEADER), "not a job of gp-benchmark");
     let mut rows = Vec::new();
@@ -275,6 +336,13 @@ pub fn read_job(text: &str, model: GpModelKind, init: usize, tasks: &[String]) -
         ensure!(wall.is_none(), "line {}: after the wall-time line", i + 2);
         if let Some(w) = l.strip_prefix("# wall_seconds=") {
             wall = Some(w.parse::<f64>().context("the wall-time line")?);
+            continue;
+        }
+        if let Some(f) = l.strip_prefix("# settings=") {
+            ensure!(
+                f == settings,
+                "made with other settings (fingerprint {f}, these {settings})"
+            );
             continue;
         }
         let f: Vec<&str> = l.split(',').collect();
@@ -299,6 +367,20 @@ pub fn read_job(text: &str, model: GpModelKind, init: usize, tasks: &[String]) -
             success: num(8)? != 0.0,
             seconds: num(9)?,
         };
+        ensure!(
+            tasks.contains(&row.task),
+            "line {}: task {} is not one of this benchmark's",
+            i + 2,
+            row.task
+        );
+        ensure!(
+            protocol::TrialKind::ALL
+                .iter()
+                .any(|k| k.name() == row.kind),
+            "line {}: unknown trial kind '{}'",
+            i + 2,
+            row.kind
+        );
         ensure!(
             row.model == model.name() && row.init == init,
             "line {}: a row of {} on initialisation {}",
@@ -397,12 +479,65 @@ fn job_path(out: &Path, model: GpModelKind, init: usize) -> PathBuf {
         .join(format!("{}-init{init:02}.csv", model.name()))
 }
 
-/// The job of `model` on `init` in `out`, if it is done (its file reads back as a whole job).
-fn done(out: &Path, model: GpModelKind, init: usize, tasks: &[String]) -> Result<Job> {
+/// The job of `model` on `init` in `out`, if it is done (its file reads back as a whole job of these
+/// tasks and settings).
+fn done(
+    out: &Path,
+    (model, init): (GpModelKind, usize),
+    tasks: &[String],
+    settings: &str,
+) -> Result<Job> {
     let path = job_path(out, model, init);
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    read_job(&text, model, init, tasks)
+    read_job(&text, model, init, tasks, settings)
+}
+
+/// A job's claim on its folder: `jobs/<model>-init<NN>.lock`, holding `pid@host`, removed when dropped.
+struct Lock(PathBuf);
+
+impl Lock {
+    /// Claims the job at `csv` for this process; `Ok(None)` when a live process (or one on another
+    /// host) holds it. A lock of this host whose process is gone is taken over.
+    fn take(csv: &Path) -> Result<Option<Self>> {
+        let path = csv.with_extension("lock");
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_default();
+        let me = format!("{}@{host}", std::process::id());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    f.write_all(me.as_bytes())?;
+                    return Ok(Some(Self(path)));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let stale = holder.split_once('@').is_some_and(|(pid, h)| {
+                        h == host && !Path::new(&format!("/proc/{pid}")).exists()
+                    });
+                    if !stale {
+                        return Ok(None);
+                    }
+                    std::fs::remove_file(&path).ok();
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| format!("creating {}", path.display()));
+                }
+            }
+        }
+        Ok(None)
+    }
+}
+
+impl Drop for Lock {
+    fn drop(&mut self) {
+        std::fs::remove_file(&self.0).ok();
+    }
 }
 
 /// Runs `pacoh gp-benchmark`.
@@ -422,7 +557,7 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
     }
     let cfg_path = a.out.join("config.toml");
     if let Ok(text) = std::fs::read_to_string(&cfg_path) {
-        let old: BenchmarkConfig = toml::from_str(&text)
+        let old = BenchmarkConfig::from_toml(&text)
             .with_context(|| format!("{} (an earlier run's)", cfg_path.display()))?;
         ensure!(
             old.identity() == cfg.identity(),
@@ -440,6 +575,7 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
                 .as_bytes(),
         )?;
     }
+    let settings = cfg.fingerprint()?;
     let (plant, train, test) = plant_of(&b.env)?;
     let tasks: Vec<String> = train.iter().chain(&test).cloned().collect();
     let inits: Vec<usize> = match a.init {
@@ -450,7 +586,7 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
     for &init in &inits {
         for &model in &b.models {
             let path = job_path(&a.out, model, init);
-            if let Err(e) = done(&a.out, model, init, &tasks) {
+            if let Err(e) = done(&a.out, (model, init), &tasks, &settings) {
                 if path.exists() {
                     eprintln!("{}: {e:#}; running it again", path.display());
                 }
@@ -458,26 +594,30 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
             }
         }
     }
+    let mut failed = Vec::new();
     if !a.report && !todo.is_empty() {
         let protocol_cfg = cfg.protocol();
         let bar = Progress::counting(todo.len() as u64, "jobs");
         for &(model, init) in &todo {
-            // another process (another --init, or a cluster's array task) may have done it meanwhile
-            if done(&a.out, model, init, &tasks).is_ok() {
-                bar.println(&format!(
-                    "{} initialisation {init}: done meanwhile, skipped",
-                    model.name()
-                ));
+            let name = format!("{} initialisation {init}", model.name());
+            let csv = job_path(&a.out, model, init);
+            // another process (another --init, or a cluster's array task) may have done it meanwhile,
+            // or be running it
+            let lock = Lock::take(&csv)?;
+            if lock.is_none() || done(&a.out, (model, init), &tasks, &settings).is_ok() {
+                let why = if lock.is_none() {
+                    "being run elsewhere"
+                } else {
+                    "done meanwhile"
+                };
+                bar.println(&format!("{name}: {why}, skipped"));
                 bar.run.inc(1);
                 continue;
             }
-            let log_path = job_path(&a.out, model, init).with_extension("log");
+            let log_path = csv.with_extension("log");
             let mut log = std::fs::File::create(&log_path)
                 .with_context(|| format!("creating {}", log_path.display()))?;
-            bar.start(
-                format!("trials of {} initialisation {init}", model.name()),
-                tasks.len() * b.max_trials,
-            );
+            bar.start(format!("trials of {name}"), tasks.len() * b.max_trials);
             let t0 = Instant::now();
             let out = protocol::run(
                 plant,
@@ -490,27 +630,64 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
                     let _ = writeln!(log, "[{:7.1} s] {line}", t0.elapsed().as_secs_f64());
                     bar.tick();
                 },
-            )
-            .with_context(|| format!("{} on initialisation {init}", model.name()))?;
+            );
             let wall = t0.elapsed().as_secs_f64();
-            write_atomically(
-                &job_path(&a.out, model, init),
-                job_csv(model, init, &out, wall).as_bytes(),
-            )?;
-            bar.println(&format!(
-                "{} initialisation {init}: done in {wall:.0} s",
-                model.name()
-            ));
+            let failure = csv.with_extension("failed");
+            match out {
+                Ok(out) => {
+                    write_atomically(&csv, job_csv(model, init, &out, &settings, wall).as_bytes())?;
+                    std::fs::remove_file(&failure).ok();
+                    bar.println(&format!("{name}: done in {wall:.0} s"));
+                }
+                Err(e) => {
+                    // the other jobs go on; this one is run again next time
+                    write_atomically(&failure, format!("{e:#}\n").as_bytes())?;
+                    bar.println(&format!("{name}: failed after {wall:.0} s: {e:#}"));
+                    failed.push(name);
+                }
+            }
             bar.run.inc(1);
         }
         bar.finish();
     }
-    report(&a.out, &cfg, plant, &tasks)
+    report(&a.out, &cfg, plant, &tasks, &settings)?;
+    if !failed.is_empty() {
+        bail!(
+            "{} job(s) failed (see their .failed files in {}): {}",
+            failed.len(),
+            a.out.join("jobs").display(),
+            failed.join("; ")
+        );
+    }
+    Ok(())
 }
 
-/// Writes the table and the curves from the done jobs of `cfg`'s models and initialisations, and prints
-/// the table.
-fn report(out: &Path, cfg: &BenchmarkConfig, plant: &str, tasks: &[String]) -> Result<()> {
+/// The `(model, initialisation)` of every job file in `out/jobs/`, in model then initialisation order.
+fn jobs_found(out: &Path) -> Vec<(GpModelKind, usize)> {
+    let mut found: Vec<(GpModelKind, usize)> = std::fs::read_dir(out.join("jobs"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let (model, init) = name.strip_suffix(".csv")?.rsplit_once("-init")?;
+            let model = <GpModelKind as clap::ValueEnum>::from_str(model, false).ok()?;
+            Some((model, init.parse().ok()?))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// Writes the table and the curves from every done job in `out/jobs/` (whatever models and
+/// initialisations this run named), and prints the table.
+fn report(
+    out: &Path,
+    cfg: &BenchmarkConfig,
+    plant: &str,
+    tasks: &[String],
+    settings: &str,
+) -> Result<()> {
     let b = &cfg.benchmark;
     let probe = GpPlant::new(plant, &tasks[0])?;
     let episode_s = probe.plant.max_steps() as f64 * probe.plant.dt();
@@ -526,9 +703,14 @@ fn report(out: &Path, cfg: &BenchmarkConfig, plant: &str, tasks: &[String]) -> R
     );
     let mut curve = String::from("model,split,trial,solved_share,se,inits\n");
     let mut plots: Vec<pacoh_learn::report::Curve> = Vec::new();
-    for &model in &b.models {
-        let jobs: Vec<Job> = (1..=b.inits)
-            .filter_map(|init| done(out, model, init, tasks).ok())
+    let found = jobs_found(out);
+    let mut models: Vec<GpModelKind> = found.iter().map(|j| j.0).collect();
+    models.dedup();
+    for model in models {
+        let jobs: Vec<Job> = found
+            .iter()
+            .filter(|j| j.0 == model)
+            .filter_map(|&j| done(out, j, tasks, settings).ok())
             .collect();
         if jobs.is_empty() {
             continue;
@@ -694,8 +876,8 @@ mod tests {
     #[test]
     fn a_job_round_trips_and_its_figures_are_counted_as_the_paper_counts() {
         let tasks: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
-        let csv = job_csv(GpModelKind::SgpI, 3, &outcomes(), 12.5);
-        let job = read_job(&csv, GpModelKind::SgpI, 3, &tasks).unwrap();
+        let csv = job_csv(GpModelKind::SgpI, 3, &outcomes(), "f00d", 12.5);
+        let job = read_job(&csv, GpModelKind::SgpI, 3, &tasks, "f00d").unwrap();
         assert_eq!(job.wall, 12.5);
         assert_eq!(job.rows.len(), 3 + 4 + 3 + 1);
         let c: Vec<(usize, &str, &str)> = job
@@ -720,20 +902,46 @@ mod tests {
         assert_eq!(solved_within(&f.train_tasks, 4), [0.0, 0.0, 0.5, 0.5]);
     }
 
-    /// A truncated job, another model's or initialisation's, or one missing a task is refused.
+    /// A truncated job, another model's, initialisation's or settings', one missing a task or holding
+    /// another, or one with an unknown trial kind is refused.
     #[test]
     fn an_unfinished_or_foreign_job_is_refused() {
         let tasks: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
-        let csv = job_csv(GpModelKind::MlGp, 1, &outcomes(), 1.0);
-        assert!(read_job(&csv, GpModelKind::MlGp, 1, &tasks).is_ok());
+        let csv = job_csv(GpModelKind::MlGp, 1, &outcomes(), "f00d", 1.0);
+        let read = |text: &str, model, init, tasks: &[String], settings| {
+            read_job(text, model, init, tasks, settings).is_ok()
+        };
+        assert!(read(&csv, GpModelKind::MlGp, 1, &tasks, "f00d"));
         let cut = &csv[..csv.rfind("# wall").unwrap()];
-        assert!(read_job(cut, GpModelKind::MlGp, 1, &tasks).is_err());
+        assert!(!read(cut, GpModelKind::MlGp, 1, &tasks, "f00d"));
         let half = &csv[..csv.len() / 2];
-        assert!(read_job(half, GpModelKind::MlGp, 1, &tasks).is_err());
-        assert!(read_job(&csv, GpModelKind::SgpMl, 1, &tasks).is_err());
-        assert!(read_job(&csv, GpModelKind::MlGp, 2, &tasks).is_err());
+        assert!(!read(half, GpModelKind::MlGp, 1, &tasks, "f00d"));
+        assert!(!read(&csv, GpModelKind::SgpMl, 1, &tasks, "f00d"));
+        assert!(!read(&csv, GpModelKind::MlGp, 2, &tasks, "f00d"));
+        assert!(!read(&csv, GpModelKind::MlGp, 1, &tasks, "beef"));
         let more: Vec<String> = ["a", "b", "c", "d", "e"].map(String::from).to_vec();
-        assert!(read_job(&csv, GpModelKind::MlGp, 1, &more).is_err());
+        assert!(!read(&csv, GpModelKind::MlGp, 1, &more, "f00d"));
+        let fewer: Vec<String> = ["a", "b", "c"].map(String::from).to_vec();
+        assert!(!read(&csv, GpModelKind::MlGp, 1, &fewer, "f00d"));
+        let odd = csv.replacen(",mpc,", ",nap,", 1);
+        assert!(!read(&odd, GpModelKind::MlGp, 1, &tasks, "f00d"));
+        // a job from before the fingerprint line is taken as it is
+        let legacy = csv.replace("# settings=f00d\n", "");
+        assert!(read(&legacy, GpModelKind::MlGp, 1, &tasks, "beef"));
+    }
+
+    /// A partial `[mpc.icem]` keeps the paper controller's other values; unknown keys are refused.
+    #[test]
+    fn a_partial_section_keeps_the_other_defaults() {
+        let c =
+            BenchmarkConfig::from_toml("[mpc.icem]\nhorizon = 3\n[gp]\ninducing = 7\n").unwrap();
+        assert_eq!(c.mpc.icem.horizon, 3);
+        assert_eq!(c.mpc.icem.population, MpcConfig::mlgp().icem.population);
+        assert_eq!(c.mpc.polish_steps, MpcConfig::mlgp().polish_steps);
+        assert_eq!(c.gp.inducing, 7);
+        assert_eq!(c.gp.steps, GpConfig::default().steps);
+        assert_eq!(c.benchmark, BenchmarkSection::default());
+        assert!(BenchmarkConfig::from_toml("[gp]\ninduce = 7\n").is_err());
     }
 
     /// The standard error is the sample std over √n.

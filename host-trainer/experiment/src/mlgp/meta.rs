@@ -46,16 +46,37 @@ impl Default for GpAgentConfig {
     }
 }
 
+impl GpAgentConfig {
+    /// Whether every value is the default's.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// A dataset task's transitions as the GP's episodes (inputs: observation and action; targets: the
-/// observation's change), split where its episode number changes (one episode without numbers).
-pub fn task_episodes(task: &pacoh_learn::data::Task, dx: usize, dy: usize) -> Vec<Episode> {
+/// observation's change), split where its episode number changes (one episode without numbers);
+/// refuses inputs, targets or episode numbers of other lengths than `dx`, `dy` and one per point.
+pub fn task_episodes(task: &pacoh_learn::data::Task, dx: usize, dy: usize) -> Result<Vec<Episode>> {
     let n = task.y.len() / dy.max(1);
+    anyhow::ensure!(
+        task.y.len() == n * dy && task.x.len() == n * dx,
+        "task {}: {} inputs and {} targets are not {n} points of {dx} and {dy}",
+        task.label,
+        task.x.len(),
+        task.y.len()
+    );
     let mut bounds = vec![0];
     if let Some(e) = &task.episodes {
+        anyhow::ensure!(
+            e.len() == n,
+            "task {}: {} episode numbers for {n} points",
+            task.label,
+            e.len()
+        );
         bounds.extend((1..n).filter(|&i| e[i] != e[i - 1]));
     }
     bounds.push(n);
-    bounds
+    Ok(bounds
         .windows(2)
         .filter(|w| w[1] > w[0])
         .map(|w| {
@@ -65,7 +86,7 @@ pub fn task_episodes(task: &pacoh_learn::data::Task, dx: usize, dy: usize) -> Ve
                 DMatrix::from_fn(dy, len, |r, c| f64::from(task.y[(w[0] + c) * dy + r])),
             )
         })
-        .collect()
+        .collect())
 }
 
 /// A GP meta-learned on the meta-training tasks, ready for a test task.
@@ -94,7 +115,7 @@ impl MetaGp {
             .tasks
             .iter()
             .map(|t| task_episodes(t, dx, dy))
-            .collect();
+            .collect::<Result<_>>()?;
         data.push(Vec::new());
         let (scaling, scaled) = standardise(&data, latent_dim);
         let tasks: Vec<GpTask> = scaled
@@ -168,7 +189,7 @@ mod tests {
             y: (0..5).map(|v| 10.0 * v as f32).collect(),
             episodes: Some(vec![0, 0, 3, 3, 4]),
         };
-        let eps = task_episodes(&t, 2, 1);
+        let eps = task_episodes(&t, 2, 1).unwrap();
         let sizes: Vec<usize> = eps.iter().map(|e| e.0.ncols()).collect();
         assert_eq!(sizes, [2, 2, 1]);
         // the second episode: points 2 and 3, inputs (4, 5) and (6, 7) as columns
@@ -180,12 +201,19 @@ mod tests {
         let whole = task_episodes(
             &pacoh_learn::data::Task {
                 episodes: None,
-                ..t
+                ..t.clone()
             },
             2,
             1,
-        );
+        )
+        .unwrap();
         assert_eq!(whole.len(), 1);
+        let short = pacoh_learn::data::Task {
+            episodes: Some(vec![0, 0]),
+            ..t.clone()
+        };
+        assert!(task_episodes(&short, 2, 1).is_err());
+        assert!(task_episodes(&t, 3, 1).is_err());
         assert_eq!(whole[0].0.ncols(), 5);
     }
 }

@@ -341,15 +341,20 @@ fn run_path(out: &Path, kind: PredModel, m: usize) -> PathBuf {
     out.join("runs").join(format!("{}-m{m}.csv", kind.name()))
 }
 
-/// Reads a model's scores back; `None` unless it is whole (`expected` rows).
-fn read_run(path: &Path, expected: usize) -> Option<Vec<Score>> {
+/// Reads a model's scores back; `None` unless it is whole: one row of `kind` with `m` inducing points for
+/// every test trajectory of `expected` (task and start seed), in order.
+fn read_run(
+    path: &Path,
+    (kind, m): (PredModel, usize),
+    expected: &[(String, u64, Trial)],
+) -> Option<Vec<Score>> {
     let text = std::fs::read_to_string(path).ok()?;
     let mut lines = text.lines();
     (lines.next()? == HEADER).then_some(())?;
     let rows: Option<Vec<Score>> = lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (f.len() == 6).then_some(())?;
+            (f.len() == 6 && f[0] == kind.name() && f[1] == m.to_string()).then_some(())?;
             Some(Score {
                 task: f[2].into(),
                 seed: f[3].parse().ok()?,
@@ -358,7 +363,12 @@ fn read_run(path: &Path, expected: usize) -> Option<Vec<Score>> {
             })
         })
         .collect();
-    rows.filter(|r| r.len() == expected)
+    rows.filter(|r| {
+        r.len() == expected.len()
+            && r.iter()
+                .zip(expected)
+                .all(|(s, (task, seed, _))| &s.task == task && s.seed == *seed)
+    })
 }
 
 /// Runs `pacoh gp-prediction`.
@@ -432,7 +442,7 @@ pub fn run(a: &GpPredictionArgs) -> Result<()> {
     for &m in &cfg.inducing {
         for kind in models {
             let path = run_path(&a.out, kind, m);
-            let scores = match read_run(&path, test.len()) {
+            let scores = match read_run(&path, (kind, m), &test) {
                 Some(s) => s,
                 None => {
                     let s = run_model(kind, m, &cfg, &train, &test, &progress)?;

@@ -83,6 +83,9 @@ pub enum TrialKind {
 }
 
 impl TrialKind {
+    /// Every kind.
+    pub const ALL: [TrialKind; 4] = [Self::Random, Self::SingleShot, Self::Mpc, Self::Attempt];
+
     /// Its name in the results (`random`, `single-shot`, `mpc`, `attempt`).
     pub fn name(self) -> &'static str {
         match self {
@@ -178,6 +181,10 @@ pub fn run(
         })
         .collect::<Result<_>>()?;
     let n_train = train_tasks.len();
+    anyhow::ensure!(
+        n_train > 0,
+        "ML-GP protocol: no training task (the test tasks need a model of some)"
+    );
     let latent = if kind == GpModelKind::MlGp {
         cfg.gp.latent_dim
     } else {
@@ -471,7 +478,8 @@ fn single_shot(
             let trial = run_trial(&mut t.gp, rng.random(), |s| {
                 // the state reached by the last action (or the start)
                 so_far.states.push(s.to_vec());
-                // after a failed inference, plan on with the last q(h) the fit left (its last good one)
+                // after a failed inference, finish the trial on the last q(h) the fit left (its last
+                // good one); the job then fails with that inference's error
                 if failure.is_none() && !so_far.actions.is_empty() {
                     // q(h) of this task alone, on the transitions of this trial so far
                     let data = transitions(&map, std::slice::from_ref(&so_far));
