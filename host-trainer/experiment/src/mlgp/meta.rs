@@ -9,7 +9,7 @@ use nalgebra::DMatrix;
 use pacoh_learn::data::Dataset;
 use pacoh_learn::gp::propagate::Scaling;
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
+use pacoh_learn::gp::train::{GpConfig, GpTask, fit_new};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -133,17 +133,7 @@ impl MetaGp {
             ..cfg.clone()
         };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut model = init_model(&tasks, &cfg, &mut rng)?;
-        fit(
-            &mut model,
-            &tasks,
-            &cfg,
-            Moving::All,
-            cfg.steps,
-            &mut rng,
-            progress,
-        )
-        .context("meta-training the GP")?;
+        let model = fit_new(&tasks, &cfg, &mut rng, progress).context("meta-training the GP")?;
         Ok(Self {
             model,
             scaling,

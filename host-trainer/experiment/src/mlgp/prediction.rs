@@ -34,7 +34,7 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_core::files::write_atomically;
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
+use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, fit_new};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -291,18 +291,9 @@ fn run_model(
         ..cfg.gp.clone()
     };
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut model = init_model(&tasks, &gcfg, &mut rng)?;
     progress.start(format!("{} M={inducing}: fit", kind.name()), gcfg.steps);
-    fit(
-        &mut model,
-        &tasks,
-        &gcfg,
-        Moving::All,
-        gcfg.steps,
-        &mut rng,
-        |_, _| progress.tick(),
-    )
-    .with_context(|| format!("gp-prediction: fitting {} with M = {inducing}", kind.name()))?;
+    let model = fit_new(&tasks, &gcfg, &mut rng, |_, _| progress.tick())
+        .with_context(|| format!("gp-prediction: fitting {} with M = {inducing}", kind.name()))?;
     progress.start(
         format!("{} M={inducing}: test trajectories", kind.name()),
         test.len(),

@@ -20,7 +20,7 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
+use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, fit_new};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -379,17 +379,8 @@ fn fit_all(
                 latent_dim: latent,
                 ..gp.clone()
             };
-            let mut model = init_model(&gtasks, &cfg, rng)?;
-            fit(
-                &mut model,
-                &gtasks,
-                &cfg,
-                Moving::All,
-                cfg.steps,
-                rng,
-                |_, _| {},
-            )
-            .context("ML-GP protocol: a model update failed")?;
+            let model = fit_new(&gtasks, &cfg, rng, |_, _| {})
+                .context("ML-GP protocol: a model update failed")?;
             Ok((model, scaling))
         };
     let models = match kind {

@@ -95,6 +95,27 @@ impl GpConfig {
     }
 }
 
+/// A fresh model for `tasks` ([`init_model`]) fitted on all of them for `cfg.steps` Adam steps
+/// ([`fit`] with [`Moving::All`]); `progress` sees every step.
+pub fn fit_new<R: Rng>(
+    tasks: &[GpTask],
+    cfg: &GpConfig,
+    rng: &mut R,
+    progress: impl FnMut(usize, f64),
+) -> anyhow::Result<Svgp> {
+    let mut model = init_model(tasks, cfg, rng)?;
+    fit(
+        &mut model,
+        tasks,
+        cfg,
+        Moving::All,
+        cfg.steps,
+        rng,
+        progress,
+    )?;
+    Ok(model)
+}
+
 /// A fit that stopped: at which step, on which tasks' batch, and why.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitError {
