@@ -212,8 +212,8 @@ impl BenchmarkConfig {
         c
     }
 
-    /// A fingerprint of what decides a job's results ([`BenchmarkConfig::identity`] as TOML, CRC-64),
-    /// written into every job's file.
+    /// A fingerprint of what decides a job's results (everything but the models and the number of
+    /// initialisations, as TOML, CRC-64), written into every job's file.
     pub fn fingerprint(&self) -> Result<String> {
         let text = toml::to_string(&self.identity()).context("the configuration")?;
         Ok(crate::sweep::plan::crc64_hex(text.as_bytes()))
