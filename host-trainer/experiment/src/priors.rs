@@ -477,8 +477,10 @@ fn fingerprint(
         grbal: grbal.as_ref(),
     })
     .unwrap_or_default();
-    let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
-    format!("config-crc64 = \"{:016x}\"", crc.checksum(text.as_bytes()))
+    format!(
+        "config-crc64 = \"{}\"",
+        pacoh_learn::util::hash::crc64_hex(text.as_bytes())
+    )
 }
 
 #[cfg(test)]

@@ -20,7 +20,7 @@ use pacoh_core::control::reward::Task as RewardTask;
 use pacoh_learn::gp::moments::Predictor;
 use pacoh_learn::gp::propagate::Scaling;
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{Moving, fit};
+use pacoh_learn::gp::train::{GpTask, Moving, fit, infer_latent};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -189,22 +189,17 @@ impl Agent for GpAgent<'_> {
                 .extend(obs.iter().zip(&o).map(|(n, p)| n - p));
         }
         if self.latent && t > 0 && t.is_multiple_of(self.cfg.infer_every) {
-            let tasks = self.meta.only_test(&self.test_data());
-            let slot = self.meta.slot();
+            let task = GpTask {
+                label: "test".into(),
+                episodes: self.meta.scaled(&self.test_data()),
+            };
             let cfg = pacoh_learn::gp::train::GpConfig {
                 latent_dim: self.model.latent_dim,
                 ..self.cfg.fit.clone()
             };
-            fit(
-                &mut self.model,
-                &tasks,
-                &cfg,
-                Moving::Latent(slot),
-                cfg.infer_steps,
-                &mut self.rng,
-                |_, _| {},
-            )
-            .context("inferring the test task's latent")?;
+            let (slot, steps) = (self.meta.slot(), cfg.infer_steps);
+            infer_latent(&mut self.model, slot, task, &cfg, steps, &mut self.rng)
+                .context("inferring the test task's latent")?;
         }
         let h = if self.latent {
             &self.model.tasks[self.meta.slot()].mean[..]

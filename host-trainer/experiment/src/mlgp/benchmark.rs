@@ -216,7 +216,7 @@ impl BenchmarkConfig {
     /// initialisations, as TOML, CRC-64), written into every job's file.
     pub fn fingerprint(&self) -> Result<String> {
         let text = toml::to_string(&self.identity()).context("the configuration")?;
-        Ok(crate::sweep::plan::crc64_hex(text.as_bytes()))
+        Ok(pacoh_learn::util::hash::crc64_hex(text.as_bytes()))
     }
 
     /// The protocol's settings.

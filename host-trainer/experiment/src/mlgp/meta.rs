@@ -146,22 +146,16 @@ impl MetaGp {
         self.tasks.len() - 1
     }
 
+    /// Episodes of the test task standardised as the meta-training data were.
+    pub fn scaled(&self, test: &[Episode]) -> Vec<Episode> {
+        test.iter().map(|e| scale(&self.scaling, e)).collect()
+    }
+
     /// The meta-training tasks' data with `test` (unstandardised episodes) in the test slot.
     pub fn with_test(&self, test: &[Episode]) -> Vec<GpTask> {
         let mut tasks = self.tasks.clone();
         let slot = self.slot();
-        tasks[slot].episodes = test.iter().map(|e| scale(&self.scaling, e)).collect();
-        tasks
-    }
-
-    /// Only `test` in the test slot, every other task empty (what inferring the slot's `q(h)` reads).
-    pub fn only_test(&self, test: &[Episode]) -> Vec<GpTask> {
-        let mut tasks: Vec<GpTask> = (0..self.tasks.len()).map(|_| GpTask::default()).collect();
-        let slot = self.slot();
-        tasks[slot] = GpTask {
-            label: "test".into(),
-            episodes: test.iter().map(|e| scale(&self.scaling, e)).collect(),
-        };
+        tasks[slot].episodes = self.scaled(test);
         tasks
     }
 }

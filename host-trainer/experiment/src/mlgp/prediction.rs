@@ -34,7 +34,7 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_core::files::write_atomically;
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, fit_new};
+use pacoh_learn::gp::train::{GpConfig, GpTask, fit_new, infer_latent};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -221,23 +221,13 @@ fn score_trajectory(
                     actions: trial.actions[..upto].to_vec(),
                 };
                 let data: Vec<Episode> = transitions(&gp.map, std::slice::from_ref(&seen));
-                let mut tasks: Vec<GpTask> =
-                    (0..m.tasks.len()).map(|_| GpTask::default()).collect();
-                tasks[slot] = GpTask {
+                let task = GpTask {
                     label: "test".into(),
                     episodes: data.iter().map(|e| scale(scaling, e)).collect(),
                 };
-                fit(
-                    m,
-                    &tasks,
-                    &cfg.gp,
-                    Moving::Latent(slot),
-                    steps,
-                    &mut rng,
-                    |_, _| {},
-                )
-                .map(|_| ())
-                .context("gp-prediction: inferring a test task's latent")
+                infer_latent(m, slot, task, &cfg.gp, steps, &mut rng)
+                    .map(|_| ())
+                    .context("gp-prediction: inferring a test task's latent")
             };
             infer(&mut m, cfg.observed, cfg.gp.infer_steps)?;
             for t in cfg.observed..trial.actions.len() {

@@ -20,7 +20,7 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
 use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, fit_new};
+use pacoh_learn::gp::train::{GpConfig, GpTask, fit_new, infer_latent};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -474,21 +474,12 @@ fn single_shot(
                 if failure.is_none() && !so_far.actions.is_empty() {
                     // q(h) of this task alone, on the transitions of this trial so far
                     let data = transitions(&map, std::slice::from_ref(&so_far));
-                    let mut gtasks: Vec<GpTask> =
-                        (0..model.tasks.len()).map(|_| GpTask::default()).collect();
-                    gtasks[p] = GpTask {
+                    let task = GpTask {
                         label: label.clone(),
                         episodes: data.iter().map(|e| scale(scaling, e)).collect(),
                     };
-                    if let Err(e) = fit(
-                        &mut model,
-                        &gtasks,
-                        &cfg.gp,
-                        Moving::Latent(p),
-                        cfg.gp.infer_steps,
-                        &mut irng,
-                        |_, _| {},
-                    ) {
+                    let steps = cfg.gp.infer_steps;
+                    if let Err(e) = infer_latent(&mut model, p, task, &cfg.gp, steps, &mut irng) {
                         failure.get_or_insert(e);
                     }
                 }

@@ -13,13 +13,14 @@ use anyhow::{Context, Result, bail};
 use firmware_sim::plant;
 use pacoh_core::files::{sibling, write_atomically};
 
-use super::plan::{Job, Manifest, Work, crc64_hex, model_paths};
+use super::plan::{Job, Manifest, Work, model_paths};
 use super::state::{self, DONE, Done, FAILED, LOCK, Locked, RUNNING, Running, State};
 use crate::priors::SeedModels;
 use crate::progress::Progress;
 use crate::results::rows_csv;
 use crate::run::run_block;
 use crate::seeds::Seeds;
+use pacoh_learn::util::hash::crc64_hex;
 
 /// Takes the job lock of `job` (held until the returned file is dropped; released by the kernel if the
 /// process dies) and writes `running.toml`; `None` when the job turned out to be done once the lock was held.

@@ -40,6 +40,7 @@ use serde::{Deserialize, Serialize};
 use crate::agents::{AgentKind, MetaModel};
 use crate::config::ExperimentConfig;
 use crate::priors::{ModelPaths, check_disjoint, model_fingerprint, test_tasks};
+use pacoh_learn::util::hash::crc64_hex;
 
 /// The manifest's file name in a sweep folder.
 pub const MANIFEST: &str = "manifest.toml";
@@ -133,12 +134,6 @@ struct SweepSection {
 enum SeedList {
     Count(u64),
     List(Vec<u64>),
-}
-
-/// CRC-64 (ECMA-182) of `text`, as 16 hex digits.
-pub fn crc64_hex(bytes: &[u8]) -> String {
-    let crc = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
-    format!("{:016x}", crc.checksum(bytes))
 }
 
 /// Sets the dotted `key` (`section.key`) of `table` to `value`.

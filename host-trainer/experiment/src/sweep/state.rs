@@ -14,8 +14,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-use super::plan::{Job, Manifest, Work, crc64_hex};
+use super::plan::{Job, Manifest, Work};
 use crate::results::read_rows;
+use pacoh_learn::util::hash::crc64_hex;
 
 /// The running marker.
 pub const RUNNING: &str = "running.toml";

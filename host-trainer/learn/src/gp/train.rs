@@ -116,6 +116,30 @@ pub fn fit_new<R: Rng>(
     Ok(model)
 }
 
+/// Infers task `slot`'s `q(h)` alone from `task`'s transitions, everything else fixed: [`fit`] with
+/// [`Moving::Latent`] for `steps` Adam steps, every other task empty (what a new task's online inference
+/// does).
+pub fn infer_latent<R: Rng>(
+    model: &mut Svgp,
+    slot: usize,
+    task: GpTask,
+    cfg: &GpConfig,
+    steps: usize,
+    rng: &mut R,
+) -> Result<Vec<f64>, FitError> {
+    let mut tasks: Vec<GpTask> = (0..model.tasks.len()).map(|_| GpTask::default()).collect();
+    tasks[slot] = task;
+    fit(
+        model,
+        &tasks,
+        cfg,
+        Moving::Latent(slot),
+        steps,
+        rng,
+        |_, _| {},
+    )
+}
+
 /// A fit that stopped: at which step, on which tasks' batch, and why.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitError {
