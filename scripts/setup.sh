@@ -26,3 +26,11 @@ if ! command -v slurmctld >/dev/null 2>&1 || ! command -v munged >/dev/null 2>&1
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
 fi
 command -v slurmctld >/dev/null 2>&1 || { echo "setup: slurm-wlm still missing" >&2; exit 1; }
+# MuJoCo for the MuJoCo plants (cargo feature `mujoco`): the shared library from the PyPI `mujoco` wheel (3.17.0,
+# the version `mujoco-rs 7.0.0+mj-3.17.0` binds), the MJCF models from the PyPI `gymnasium` wheel, unpacked into
+# .mujoco/ (not committed; .cargo/config.toml points the build at .mujoco/lib and links with an rpath to it), and
+# a Python environment with both packages for the test that steps Gymnasium's own environments beside ours.
+# PACOH_SKIP_MUJOCO=1 skips it (nothing MuJoCo is then built or tested).
+if [ "${PACOH_SKIP_MUJOCO:-0}" != 1 ]; then
+  bash scripts/setup-mujoco.sh
+fi

@@ -55,6 +55,28 @@
 //!   [`DOUBLE_PENDULUM_LINK_LENGTH`] (as the cart-pole's, the reward needs no task knowledge) and `c`
 //!   default [`DOUBLE_PENDULUM_ACTION_COST`].
 //!
+//! - **MuJoCo plants** (the `firmware-sim` feature `mujoco`; Gymnasium's models, the PACOH-RL paper's
+//!   randomised half-cheetah and sparse pusher, and the direction tasks of the meta-RL robustness study):
+//!   - Half-cheetah ([`Task::HalfCheetah`]): observation `[v_x, qpos[1..9], qvel[0..9]]` (18; `v_x` the
+//!     torso's displacement over the control period divided by it, as Gymnasium's `x_velocity`), action the 6
+//!     joint torques; `r = d·v_x − c·Σa²` with the direction `d` = +1 (the randomised half-cheetah) or ±1
+//!     (Half-Cheetah-Direction); `c` default [`HALF_CHEETAH_ACTION_COST`] = 0.1 (Gymnasium's and the PACOH-RL
+//!     reference's), [`CHEETAH_DIR_ACTION_COST`] = 0.05 for the direction tasks (`0.5·0.1` in PEARL's
+//!     `HalfCheetahDirEnv`).
+//!   - Pusher ([`Task::Pusher`]): observation `[qpos[0..7], qvel[0..7], tip, object, goal]` (23, Gymnasium's
+//!     order), action the 7 arm torques normalised to [−1, 1] (MuJoCo's control is `2a`). Dense (Gymnasium's
+//!     Pusher-v5): `−‖obj − goal‖ − 0.5·‖obj − tip‖ − c·Σa²`; sparse (the PACOH-RL reference's
+//!     `SparsePusherReward`): `tol(‖obj − tip‖; [0, 0.05], margin 0.3) · (0.5 + 0.5·tol(‖obj − goal‖;
+//!     [0, 0.15], margin 0.1)) − c·Σa²` with the rllib Gaussian tolerance. `c` default
+//!     [`PUSHER_ACTION_COST`] = 0.4 on the normalised action, the references' 0.1 on MuJoCo's control. The
+//!     reference scores the observation *before* the step; here, as for every task, the one reached.
+//!   - Ant-Direction ([`Task::AntDirection`]): observation `[v_x, v_y, qpos[2..15], qvel[0..14], f]` (107;
+//!     `v` the torso's displacement over the control period divided by it, `f` the 13 bodies' external
+//!     contact wrenches clipped to [−1, 1], Gymnasium's Ant-v5 `cfrc_ext[1:]`), action 8 torques;
+//!     `r = (cos φ, sin φ)·v + 1[healthy] − c·Σa² − 5·10⁻⁴·Σf²` with the goal angle φ; healthy and not
+//!     terminated while the torso height `qpos[2]` (observation component 2) lies in [0.2, 1.0];
+//!     `c` default [`ANT_ACTION_COST`] = 0.5 (Gymnasium's Ant-v5 and PEARL's `AntDirEnv`).
+//!
 //! # Tolerances
 //!
 //! [`long_tail_tolerance`] (dm_control's `tolerance(..., sigmoid='long_tail')`) and [`gaussian_tolerance`]
@@ -121,6 +143,29 @@ pub const DOUBLE_PENDULUM_LINK_LENGTH: f32 = 0.5;
 pub const DOUBLE_PENDULUM_LENGTH_SCALE: f32 = 0.5;
 /// Default action-cost weight of the double pendulum.
 pub const DOUBLE_PENDULUM_ACTION_COST: f32 = 0.01;
+
+/// Default action-cost weight of the randomised half-cheetah (Gymnasium's and the PACOH-RL reference's).
+pub const HALF_CHEETAH_ACTION_COST: f32 = 0.1;
+/// Default action-cost weight of Half-Cheetah-Direction (`0.5·0.1`, PEARL's `HalfCheetahDirEnv`).
+pub const CHEETAH_DIR_ACTION_COST: f32 = 0.05;
+/// Default action-cost weight of the pusher on the normalised action (0.1 on MuJoCo's control `2a`).
+pub const PUSHER_ACTION_COST: f32 = 0.4;
+/// Default action-cost weight of Ant-Direction (Gymnasium's Ant-v5, PEARL's `AntDirEnv`).
+pub const ANT_ACTION_COST: f32 = 0.5;
+/// Weight of Ant-Direction's contact cost on the clipped contact wrenches (Gymnasium's Ant-v5).
+pub const ANT_CONTACT_COST: f32 = 5e-4;
+/// Ant-Direction's reward per healthy step.
+pub const ANT_HEALTHY_REWARD: f32 = 1.0;
+/// The torso heights (m) within which the ant is healthy.
+pub const ANT_HEALTHY_Z: [f32; 2] = [0.2, 1.0];
+/// Observation length of the half-cheetah.
+pub const HALF_CHEETAH_OBS: usize = 18;
+/// Observation length of the pusher.
+pub const PUSHER_OBS: usize = 23;
+/// Observation length of the ant.
+pub const ANT_OBS: usize = 107;
+/// Where the ant's clipped contact wrenches start in its observation.
+pub const ANT_CONTACT_START: usize = 29;
 
 /// `ln(0.1)`: the rllib Gaussian tolerance is `0.1^{z²} = exp(ln(0.1)·z²)`.
 const LN_0_1: f32 = -core::f32::consts::LN_10;
@@ -368,6 +413,83 @@ pub fn double_pendulum_reward(obs: &[f32; 6], action: &[f32; 2], action_cost: f3
     libm::expf(-(dx * dx + dy * dy) / scale2) - action_cost * sq_norm(action)
 }
 
+/// Euclidean distance between the 3-vectors at `obs[i..i + 3]` and `obs[j..j + 3]`.
+fn distance3(obs: &[f32], i: usize, j: usize) -> f32 {
+    let d2: f32 = (0..3).map(|k| obs[i + k] - obs[j + k]).map(|d| d * d).sum();
+    libm::sqrtf(d2)
+}
+
+/// Per-step reward of the half-cheetah running in direction `direction` (±1) on the observation reached
+/// (`obs[0]` its forward velocity) and the 6 torques: `direction·v_x − action_cost·Σa²`.
+///
+/// ```
+/// # use pacoh_core::control::reward::half_cheetah_reward;
+/// assert_eq!(half_cheetah_reward(2.0, &[0.5; 6], 1.0, 0.1), 2.0 - 0.1 * 1.5);
+/// ```
+pub fn half_cheetah_reward(v_x: f32, action: &[f32; 6], direction: f32, action_cost: f32) -> f32 {
+    direction * v_x - action_cost * sq_norm(action)
+}
+
+/// Per-step reward of the pusher on the observation reached (23 values, tip, object and goal at 14, 17 and
+/// 20) and the 7 normalised torques; dense or sparse (module docs).
+///
+/// ```
+/// # use pacoh_core::control::reward::pusher_reward;
+/// let mut obs = [0.0f32; 23];
+/// obs[17] = 0.3; // the object 0.3 m from the tip and the goal, both at the origin
+/// assert!((pusher_reward(&obs, &[0.0; 7], false, 0.4) + 0.3 + 0.15).abs() < 1e-6);
+/// // Sparse: one margin from the tip (0.05 + 0.3 is the bound plus the margin) is worth 0.1 of the reach.
+/// obs[17] = 0.35;
+/// let r = pusher_reward(&obs, &[0.0; 7], true, 0.4);
+/// assert!((r - 0.1 * (0.5 + 0.5 * 0.1f32.powf(4.0))).abs() < 1e-6);
+/// ```
+pub fn pusher_reward(obs: &[f32; 23], action: &[f32; 7], sparse: bool, action_cost: f32) -> f32 {
+    let (tip, object, goal) = (14, 17, 20);
+    let to_tip = distance3(obs, object, tip);
+    let to_goal = distance3(obs, object, goal);
+    let state = if sparse {
+        gaussian_tolerance(to_tip, 0.0, 0.05, 0.3)
+            * (0.5 + 0.5 * gaussian_tolerance(to_goal, 0.0, 0.15, 0.1))
+    } else {
+        -to_goal - 0.5 * to_tip
+    };
+    state - action_cost * sq_norm(action)
+}
+
+/// Whether the ant's torso height `z` lies in [`ANT_HEALTHY_Z`].
+pub fn ant_healthy(z: f32) -> bool {
+    (ANT_HEALTHY_Z[0]..=ANT_HEALTHY_Z[1]).contains(&z)
+}
+
+/// Per-step reward of Ant-Direction on the observation reached ([`ANT_OBS`] values) and the 8 torques, the
+/// goal direction at angle `angle` (rad): velocity along it, plus the healthy reward, less the action and
+/// contact costs (module docs).
+///
+/// ```
+/// # use pacoh_core::control::reward::{ant_direction_reward, ANT_OBS};
+/// let mut obs = [0.0f32; ANT_OBS];
+/// obs[..3].copy_from_slice(&[0.0, 2.0, 0.5]); // 2 m/s along +y, torso 0.5 m up
+/// let r = ant_direction_reward(&obs, &[0.0; 8], core::f32::consts::FRAC_PI_2, 0.5, 5e-4);
+/// assert!((r - 3.0).abs() < 1e-6);
+/// ```
+pub fn ant_direction_reward(
+    obs: &[f32; ANT_OBS],
+    action: &[f32; 8],
+    angle: f32,
+    action_cost: f32,
+    contact_cost: f32,
+) -> f32 {
+    let forward = libm::cosf(angle) * obs[0] + libm::sinf(angle) * obs[1];
+    let healthy = if ant_healthy(obs[2]) {
+        ANT_HEALTHY_REWARD
+    } else {
+        0.0
+    };
+    forward + healthy
+        - action_cost * sq_norm(action)
+        - contact_cost * sq_norm(&obs[ANT_CONTACT_START..])
+}
+
 /// A task: which reward and termination apply, with their parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Task {
@@ -397,6 +519,30 @@ pub enum Task {
     DoublePendulum {
         /// Weight of `Σa²` (default [`DOUBLE_PENDULUM_ACTION_COST`]).
         action_cost: f32,
+    },
+    /// MuJoCo half-cheetah running along `direction`·x; observation [`HALF_CHEETAH_OBS`] values, 6 torques.
+    HalfCheetah {
+        /// +1 forwards, −1 backwards.
+        direction: f32,
+        /// Weight of `Σa²` (defaults [`HALF_CHEETAH_ACTION_COST`], [`CHEETAH_DIR_ACTION_COST`]).
+        action_cost: f32,
+    },
+    /// MuJoCo pusher: the arm's tip brings the object to the goal; observation [`PUSHER_OBS`] values, 7
+    /// normalised torques.
+    Pusher {
+        /// The reference's sparse reach-then-fetch reward instead of Gymnasium's dense one.
+        sparse: bool,
+        /// Weight of `Σa²` on the normalised action (default [`PUSHER_ACTION_COST`]).
+        action_cost: f32,
+    },
+    /// MuJoCo ant running towards the goal angle; observation [`ANT_OBS`] values, 8 torques.
+    AntDirection {
+        /// Goal direction (rad, counter-clockwise from +x).
+        angle: f32,
+        /// Weight of `Σa²` (default [`ANT_ACTION_COST`]).
+        action_cost: f32,
+        /// Weight of the clipped contact wrenches' `Σf²` (default [`ANT_CONTACT_COST`]).
+        contact_cost: f32,
     },
 }
 
@@ -441,6 +587,36 @@ impl Task {
         }
     }
 
+    /// The half-cheetah running forwards (`direction` 1, the randomised half-cheetah) or in a direction ±1
+    /// (Half-Cheetah-Direction), with that family's default action cost.
+    pub const fn half_cheetah(direction: f32, direction_task: bool) -> Self {
+        Task::HalfCheetah {
+            direction,
+            action_cost: if direction_task {
+                CHEETAH_DIR_ACTION_COST
+            } else {
+                HALF_CHEETAH_ACTION_COST
+            },
+        }
+    }
+
+    /// The pusher, dense or sparse, with the default action cost.
+    pub const fn pusher(sparse: bool) -> Self {
+        Task::Pusher {
+            sparse,
+            action_cost: PUSHER_ACTION_COST,
+        }
+    }
+
+    /// Ant-Direction towards `angle` (rad), with the default costs.
+    pub const fn ant_direction(angle: f32) -> Self {
+        Task::AntDirection {
+            angle,
+            action_cost: ANT_ACTION_COST,
+            contact_cost: ANT_CONTACT_COST,
+        }
+    }
+
     /// The same task with the weight of its action term set to `cost` (the car's `ctrl_cost`, the
     /// pendulum's and cart-pole's `action_cost`).
     ///
@@ -466,6 +642,23 @@ impl Task {
                 pole_length,
             },
             Task::DoublePendulum { .. } => Task::DoublePendulum { action_cost: cost },
+            Task::HalfCheetah { direction, .. } => Task::HalfCheetah {
+                direction,
+                action_cost: cost,
+            },
+            Task::Pusher { sparse, .. } => Task::Pusher {
+                sparse,
+                action_cost: cost,
+            },
+            Task::AntDirection {
+                angle,
+                contact_cost,
+                ..
+            } => Task::AntDirection {
+                angle,
+                action_cost: cost,
+                contact_cost,
+            },
         }
     }
 
@@ -476,6 +669,9 @@ impl Task {
             Task::Pendulum { .. } => 3,
             Task::CartPole { .. } => 5,
             Task::DoublePendulum { .. } => 6,
+            Task::HalfCheetah { .. } => HALF_CHEETAH_OBS,
+            Task::Pusher { .. } => PUSHER_OBS,
+            Task::AntDirection { .. } => ANT_OBS,
         }
     }
 
@@ -484,6 +680,9 @@ impl Task {
         match self {
             Task::CarParking { .. } | Task::DoublePendulum { .. } => 2,
             Task::Pendulum { .. } | Task::CartPole { .. } => 1,
+            Task::HalfCheetah { .. } => 6,
+            Task::Pusher { .. } => 7,
+            Task::AntDirection { .. } => 8,
         }
     }
 
@@ -524,19 +723,46 @@ impl Task {
             Task::DoublePendulum { action_cost } => {
                 double_pendulum_reward(&head(next_obs)?, &head(action)?, action_cost)
             }
+            Task::HalfCheetah {
+                direction,
+                action_cost,
+            } => {
+                let o: [f32; HALF_CHEETAH_OBS] = head(next_obs)?;
+                half_cheetah_reward(o[0], &head(action)?, direction, action_cost)
+            }
+            Task::Pusher {
+                sparse,
+                action_cost,
+            } => pusher_reward(&head(next_obs)?, &head(action)?, sparse, action_cost),
+            Task::AntDirection {
+                angle,
+                action_cost,
+                contact_cost,
+            } => ant_direction_reward(
+                &head(next_obs)?,
+                &head(action)?,
+                angle,
+                action_cost,
+                contact_cost,
+            ),
         })
     }
 
-    /// The episode ends at `obs` before its step limit: for the car, goal reached or out of bounds; the
-    /// pendulums and the cart-pole never terminate early. `true` if `obs` is too short.
+    /// The episode ends at `obs` before its step limit: for the car, goal reached or out of bounds; for the
+    /// ant, the torso outside [`ANT_HEALTHY_Z`] (or a non-finite component); the pendulums, the cart-pole,
+    /// the half-cheetah and the pusher never terminate early. `true` if `obs` is too short.
     pub fn terminated(&self, obs: &[f32]) -> bool {
         match self {
             Task::CarParking { .. } => {
                 head(obs).is_none_or(|o| car_goal_reached(&o) || car_out_of_bounds(&o))
             }
-            Task::Pendulum { .. } | Task::CartPole { .. } | Task::DoublePendulum { .. } => {
-                obs.len() < self.obs_dim()
-            }
+            Task::AntDirection { .. } => head::<ANT_OBS>(obs)
+                .is_none_or(|o| !ant_healthy(o[2]) || o.iter().any(|v| !v.is_finite())),
+            Task::Pendulum { .. }
+            | Task::CartPole { .. }
+            | Task::DoublePendulum { .. }
+            | Task::HalfCheetah { .. }
+            | Task::Pusher { .. } => obs.len() < self.obs_dim(),
         }
     }
 
@@ -548,7 +774,12 @@ impl Task {
                 Some(o) if car_goal_reached(&o) => car_goal_bonus(max_steps, steps_taken),
                 _ => 0.0,
             },
-            Task::Pendulum { .. } | Task::CartPole { .. } | Task::DoublePendulum { .. } => 0.0,
+            Task::Pendulum { .. }
+            | Task::CartPole { .. }
+            | Task::DoublePendulum { .. }
+            | Task::HalfCheetah { .. }
+            | Task::Pusher { .. }
+            | Task::AntDirection { .. } => 0.0,
         }
     }
 }

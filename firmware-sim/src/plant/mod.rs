@@ -40,6 +40,8 @@ use rand_chacha::ChaCha8Rng;
 pub mod car;
 pub mod cartpole;
 pub mod double_pendulum;
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
 pub mod pendulum;
 pub mod rk4;
 
@@ -107,20 +109,54 @@ pub trait Plant: Send {
     fn step(&mut self, action: &[f64]) -> Step;
     /// The internal state whose noise-free observation is `obs` (angles from their cosine and sine).
     fn state_from_obs(&self, obs: &[f64]) -> Vec<f64>;
+    /// Why the current episode ended before its time, if the simulation failed (a MuJoCo plant that
+    /// diverged): its last step did not happen, so runners drop it and keep the transitions before it.
+    fn fault(&self) -> Option<String> {
+        None
+    }
     /// A copy of this plant, state and task included.
     fn boxed_clone(&self) -> Box<dyn Plant>;
 }
 
-/// The plant names [`by_name`] accepts.
-pub const PLANTS: &[&str] = &[
-    "car",
-    "pendulum",
-    "sparse-pendulum",
-    "cartpole",
-    "sparse-cartpole",
-    "cartpole-mlgp",
-    "double-pendulum",
+/// The native plant names, followed by `$extra`.
+macro_rules! plant_names {
+    ($($extra:literal),*) => {
+        &[
+            "car",
+            "pendulum",
+            "sparse-pendulum",
+            "cartpole",
+            "sparse-cartpole",
+            "cartpole-mlgp",
+            "double-pendulum",
+            $($extra),*
+        ]
+    };
+}
+
+/// The MuJoCo plants, which [`by_name`] builds when the crate has its `mujoco` feature.
+pub const MUJOCO_PLANTS: &[&str] = &[
+    "half-cheetah",
+    "pusher",
+    "sparse-pusher",
+    "cheetah-dir",
+    "ant-dir",
 ];
+
+/// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built with
+/// the `mujoco` feature.
+#[cfg(not(feature = "mujoco"))]
+pub const PLANTS: &[&str] = plant_names!();
+/// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built with
+/// the `mujoco` feature.
+#[cfg(feature = "mujoco")]
+pub const PLANTS: &[&str] = plant_names!(
+    "half-cheetah",
+    "pusher",
+    "sparse-pusher",
+    "cheetah-dir",
+    "ant-dir"
+);
 
 /// Builds plant `plant` running task `task` (`None`: `default`).
 ///
@@ -147,6 +183,26 @@ pub fn by_name(plant: &str, task: Option<&str>) -> Result<Box<dyn Plant>> {
         "double-pendulum" => Box::new(double_pendulum::DoublePendulum::new(
             double_pendulum::DoublePendulumTask::parse(task)?,
         )),
+        #[cfg(feature = "mujoco")]
+        "half-cheetah" | "cheetah-dir" => Box::new(mujoco::MujocoPlant::new(
+            mujoco::Kind::HalfCheetah {
+                directions: plant == "cheetah-dir",
+            },
+            task,
+        )?),
+        #[cfg(feature = "mujoco")]
+        "pusher" | "sparse-pusher" => Box::new(mujoco::MujocoPlant::new(
+            mujoco::Kind::Pusher {
+                sparse: plant == "sparse-pusher",
+            },
+            task,
+        )?),
+        #[cfg(feature = "mujoco")]
+        "ant-dir" => Box::new(mujoco::MujocoPlant::new(mujoco::Kind::Ant, task)?),
+        _ if MUJOCO_PLANTS.contains(&plant) => bail!(
+            "'{plant}' is a MuJoCo plant and this build has none: run `bash scripts/setup.sh` and build with \
+             `--features mujoco`"
+        ),
         _ => bail!("unknown plant '{plant}' (valid: {})", PLANTS.join(", ")),
     })
 }
