@@ -27,10 +27,10 @@ if [ ! -f "$dir/assets/half_cheetah.xml" ]; then
   unzip -q -j "$(wheel gymnasium "$GYM_VERSION")" 'gymnasium/envs/mujoco/assets/*.xml' -d "$tmp"
   chmod 755 "$tmp"; rm -rf "$dir/assets"; mv "$tmp" "$dir/assets"
 fi
-if [ ! -x "$dir/venv/bin/python" ] || ! "$dir/venv/bin/python" -c "import gymnasium, mujoco" 2>/dev/null; then
+if [ ! -x "$dir/venv/bin/python" ] || ! "$dir/venv/bin/python" -c "import gymnasium.envs.mujoco, mujoco" 2>/dev/null; then
   echo "setup: a Python environment with mujoco and gymnasium in $dir/venv" >&2
   rm -rf "$dir/venv.tmp"
   python3 -m venv "$dir/venv.tmp"
-  "$dir/venv.tmp/bin/pip" install --quiet "$(wheel mujoco "$MJ_VERSION")" "$(wheel gymnasium "$GYM_VERSION")"
+  "$dir/venv.tmp/bin/pip" install --quiet "$(wheel mujoco "$MJ_VERSION")" "$(wheel gymnasium "$GYM_VERSION")" imageio packaging
   rm -rf "$dir/venv"; mv "$dir/venv.tmp" "$dir/venv"
 fi

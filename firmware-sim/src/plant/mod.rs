@@ -486,7 +486,15 @@ mod tests {
                     .collect::<Vec<_>>()
             };
             assert_eq!(run("random-7"), run("random-7"), "{name}");
-            assert_ne!(run("random-7"), run("random-8"), "{name}");
+            // Another seed, other physics or another reward (a direction task has two of them).
+            let reward = |t: &str| by_name(name, Some(t)).unwrap().reward_task();
+            assert!(
+                (8..12).any(|k| {
+                    let t = format!("random-{k}");
+                    run(&t) != run("random-7") || reward(&t) != reward("random-7")
+                }),
+                "{name}"
+            );
         }
     }
 

@@ -87,9 +87,31 @@ fn load_nominal(file: &str) -> Result<MjModel> {
 static NOMINAL: LazyLock<Mutex<Vec<(&'static str, Arc<MjModel>)>>> =
     LazyLock::new(Default::default);
 
+/// MuJoCo's warnings and errors, on standard error (once each per process) instead of its default console
+/// (standard output, where a rollout writes its CSV) and `MUJOCO_LOG.TXT` in the working directory; its
+/// information messages are dropped.
+fn log_to_stderr(message: &mujoco_rs::wrappers::mj_logging::MjLogMessage) {
+    use mujoco_rs::wrappers::mj_logging::MjtLogLevel;
+    static SEEN: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    if (message.level() as i32) < MjtLogLevel::mjLOG_WARNING as i32 {
+        return;
+    }
+    let text = message.subject().to_string();
+    let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
+    if !seen.contains(&text) {
+        eprintln!("MuJoCo: {text}");
+        seen.push(text);
+    }
+}
+
 /// The nominal model of `file`, parsed on first use.
 fn nominal(file: &'static str) -> Result<Arc<MjModel>> {
     let mut cache = NOMINAL.lock().unwrap_or_else(|e| e.into_inner());
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    // SAFETY: every use of MuJoCo in this crate goes through a model this function returns, so before its
+    // first return no other thread runs MuJoCo; the cache's lock is held.
+    #[allow(unsafe_code)]
+    HOOK.call_once(|| unsafe { mujoco_rs::logging::set_log_handler(log_to_stderr) });
     if let Some((_, m)) = cache.iter().find(|(f, _)| *f == file) {
         return Ok(m.clone());
     }
@@ -213,19 +235,25 @@ impl Sim {
         for (i, (c, [lo, hi])) in self.data.ctrl_mut().iter_mut().zip(ranges).enumerate() {
             *c = lo + (action_component(action, i) + 1.0) * 0.5 * (hi - lo);
         }
-        let bad = MjtWarning::mjWARN_BADQACC as usize;
-        let before = self.data.warning()[bad].number;
+        let bad = [
+            (MjtWarning::mjWARN_BADQPOS, "position"),
+            (MjtWarning::mjWARN_BADQVEL, "velocity"),
+            (MjtWarning::mjWARN_BADQACC, "acceleration"),
+        ];
+        let count = |d: &MjData<Arc<MjModel>>| bad.map(|(w, _)| d.warning()[w as usize].number);
+        let before = count(&self.data);
         for _ in 0..FRAME_SKIP {
             self.data.step();
         }
         if self.forces {
             self.data.rne_post_constraint();
         }
-        let w = &self.data.warning()[bad];
-        if w.number != before {
+        let after = count(&self.data);
+        if let Some(k) = (0..bad.len()).find(|&k| after[k] != before[k]) {
+            let (w, what) = bad[k];
             return Err(format!(
-                "MuJoCo reported an unstable acceleration at dof {}",
-                w.lastinfo
+                "MuJoCo reported an unstable {what} at dof {}",
+                self.data.warning()[w as usize].lastinfo
             ));
         }
         if let Some(i) = self.qpos().iter().chain(self.qvel()).position(|v| !v.is_finite()) {
