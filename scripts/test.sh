@@ -6,20 +6,24 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 step() { echo; echo "==> $*"; }
+# The MuJoCo plants are built and tested unless setup skipped MuJoCo (PACOH_SKIP_MUJOCO=1).
+mujoco=(--features firmware-sim/mujoco)
+[ "${PACOH_SKIP_MUJOCO:-0}" = 1 ] && mujoco=()
 step "rustfmt"
 cargo fmt --all --check
 (cd firmware-sim/firmware && cargo fmt --check)
 step "clippy (host workspace, all targets; firmware)"
-cargo clippy --workspace --all-targets --quiet -- -D warnings
+cargo clippy --workspace --all-targets "${mujoco[@]}" --quiet -- -D warnings
+cargo clippy -p firmware-sim -p pacoh-host --quiet -- -D warnings   # and without MuJoCo
 (cd firmware-sim/firmware && cargo clippy --release --quiet -- -D warnings && cargo clippy --release --quiet --features serial-link -- -D warnings)
 step "pacoh-core for thumbv7em-none-eabihf (no std, no alloc)"
 cargo build -p pacoh-core --target thumbv7em-none-eabihf --release --quiet
 step "docs"
-RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${mujoco[@]}" --quiet
 step "tests (host, and the firmware under QEMU)"
-cargo test --workspace
+cargo test --workspace "${mujoco[@]}"
 step "examples (each asserts its result)"
-for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet -p pacoh-examples --example "$ex"; done
+for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet "${mujoco[@]}" -p pacoh-examples --example "$ex"; done
 step "bounded fuzz of the image decoder and of the car's protocol side (${PACOH_FUZZ_CASES:=100000} cases per property)"
 PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image --test device
 echo; echo "all checks passed"

@@ -60,6 +60,9 @@ fn vmcu(c: &mut Criterion) {
     g.throughput(Throughput::Elements(STEPS as u64));
     for &name in PLANTS {
         let p = plant::by_name(name, Some("random-1")).unwrap();
+        if firmware_sim::vmcu::check_fits(p.as_ref()).is_err() {
+            continue;
+        }
         let max = p.max_steps() as u32;
         let mut mcu = VirtualMcu::new(p, erased_flash());
         let mut seed = 0u64;

@@ -124,6 +124,7 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
         action_dim: p.action_dim() as u8,
         dt: p.dt() as f32,
     };
+    crate::vmcu::check_fits(p.as_ref())?;
     let mcu = VirtualMcu::new(p, erased_flash());
     let mut link = Link::new(Loopback::new(mcu), 1);
     link.timeout = std::time::Duration::from_millis(20);

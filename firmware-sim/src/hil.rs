@@ -104,6 +104,7 @@ pub fn episode_on_vmcu(
     seed: u64,
     max_steps: u32,
 ) -> Result<Trace> {
+    crate::vmcu::check_fits(plant.as_ref())?;
     let mut mcu = VirtualMcu::new(plant, erased_flash());
     mcu.trace = Some(Vec::new());
     mcu.start_episode(policy, seed, max_steps)

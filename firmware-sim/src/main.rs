@@ -70,6 +70,14 @@ enum Cmd {
     Plan(PlanArgs),
     /// List the plants and their named tasks.
     Plants,
+    /// Print the tasks of an Ant-Direction task set, comma-separated, for `pacoh experiment
+    /// --train-task-names` or `--test-task-names`: SPEC is `<count>[@<seed>][:<from>-<to>]`, `count` goal
+    /// angles drawn once from `seed` (default 0), uniformly on [from, to) degrees (default the circle).
+    #[cfg(feature = "mujoco")]
+    TaskSet {
+        /// The set, e.g. `15` (15 fixed directions), `40@1:0-90` (the study's quarter-range training split).
+        spec: String,
+    },
     /// Flash IMAGE into the firmware's model slot, boot it under QEMU (mps2-an386, Cortex-M4F), print its
     /// predictions on the probe inputs and its instruction counts, and check that every predicted number
     /// equals the x86 build's bit for bit. Builds the firmware for the image's architecture first.
@@ -225,6 +233,12 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Rollout(args) => firmware_sim::rollout::run(&args),
         Cmd::Plan(a) => plan(a),
         Cmd::Plants => plants(),
+        #[cfg(feature = "mujoco")]
+        Cmd::TaskSet { spec } => {
+            let set = plant::mujoco::ant::TaskSet::parse(&spec)?;
+            println!("{}", set.names().join(","));
+            Ok(())
+        }
     }
 }
 
@@ -247,6 +261,7 @@ fn serve(a: ServeArgs) -> Result<()> {
         ActivationArg::Tanh => pacoh_core::Activation::Tanh,
     };
     let p = plant::by_name(&plant, Some(&setting))?;
+    firmware_sim::vmcu::check_fits(p.as_ref())?;
     let listener = firmware_sim::serve::bind(&port)?;
     eprintln!(
         "simulated {} ({}) listening on {}; Ctrl-C stops",
@@ -383,6 +398,17 @@ fn plants() -> Result<()> {
         plant::cartpole::mlgp_test_tasks().join(", ")
     );
     println!("every plant: default, random-<seed>");
+    if cfg!(feature = "mujoco") {
+        println!("cheetah-dir: forward (the default), backward");
+        println!(
+            "ant-dir: angle<degrees> (default angle0); task sets: `firmware-sim task-set <count>[@<seed>][:<from>-<to>]`"
+        );
+    } else {
+        println!(
+            "MuJoCo plants ({}): not in this build (`bash scripts/setup.sh`, then build with `--features mujoco`)",
+            plant::MUJOCO_PLANTS.join(", ")
+        );
+    }
     Ok(())
 }
 

@@ -72,6 +72,10 @@ pub fn run_episode(
         let obs: Vec<f32> = plant.observe_noisy().iter().map(|&v| v as f32).collect();
         let a: Vec<f64> = act(&obs, plant).iter().map(|&v| f64::from(v)).collect();
         let st = plant.step(&a);
+        if plant.fault().is_some() {
+            // The step did not happen (a diverged simulation): the episode ends before it.
+            break;
+        }
         ret += st.reward;
         steps += 1;
         if st.done {

@@ -79,6 +79,22 @@ pub fn plant_seed(seed: u64) -> u64 {
     seed ^ 0xA076_1D64_78BD_642F
 }
 
+/// Whether `plant` fits the car's controller: at most [`pacoh_core::control::MAX_OBS`] observation and
+/// [`pacoh_core::control::MAX_ACTION`] action components (the MuJoCo plants do not); the error says which.
+pub fn check_fits(plant: &dyn Plant) -> anyhow::Result<()> {
+    use pacoh_core::control::{MAX_ACTION, MAX_OBS};
+    if plant.obs_dim() > MAX_OBS || plant.action_dim() > MAX_ACTION {
+        anyhow::bail!(
+            "{} has {} observation and {} action components; the car's controller (and so the virtual MCU) \
+             holds at most {MAX_OBS} and {MAX_ACTION}",
+            plant.name(),
+            plant.obs_dim(),
+            plant.action_dim()
+        );
+    }
+    Ok(())
+}
+
 impl VirtualMcu {
     /// Boots a virtual MCU for `plant` over `flash` as the firmware is built: the car accepts the serial-link
     /// firmware's architecture only (car-2x32, ReLU, delta-state: [`serial_firmware_arch`]); another plant,

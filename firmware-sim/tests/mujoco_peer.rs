@@ -8,7 +8,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
-use firmware_sim::plant::{self, Plant};
+use firmware_sim::plant;
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 
@@ -23,7 +23,10 @@ fn python() -> Option<PathBuf> {
         "{} missing under CI: scripts/setup.sh should have made it",
         p.display()
     );
-    eprintln!("skipped: {} missing (run `bash scripts/setup.sh`)", p.display());
+    eprintln!(
+        "skipped: {} missing (run `bash scripts/setup.sh`)",
+        p.display()
+    );
     None
 }
 
@@ -72,7 +75,11 @@ fn side_by_side(
     let (qpos, qvel) = (p.state()[..nq].to_vec(), p.state()[nq..nq + nv].to_vec());
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let actions: Vec<Vec<f64>> = (0..100)
-        .map(|_| (0..p.action_dim()).map(|_| r.random_range(-1.0..1.0)).collect())
+        .map(|_| {
+            (0..p.action_dim())
+                .map(|_| r.random_range(-1.0..1.0))
+                .collect()
+        })
         .collect();
     let ctrl: Vec<Vec<f64>> = actions
         .iter()
@@ -102,7 +109,10 @@ fn side_by_side(
 /// Largest absolute difference of two equally long vectors.
 fn max_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -116,7 +126,10 @@ fn half_cheetah_steps_as_gymnasiums_half_cheetah_v5() {
         assert_eq!(max_diff(&ours[1..], theirs), 0.0, "step {t}");
         assert_eq!(ours[0], info["x_velocity"].as_f64().unwrap(), "step {t}");
         // Our rewards are computed in f32.
-        assert!((reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()), "step {t}: {reward} vs {their_reward}");
+        assert!(
+            (reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()),
+            "step {t}: {reward} vs {their_reward}"
+        );
     }
     // The cheetah moved: a comparison of two resting bodies would prove little.
     assert!(rows.iter().map(|r| r.0[0].abs()).fold(0.0, f64::max) > 0.1);
@@ -130,7 +143,10 @@ fn pusher_steps_as_gymnasiums_pusher_v5() {
     assert_eq!(rows.len(), 100);
     for (t, (ours, reward, theirs, their_reward, _)) in rows.iter().enumerate() {
         assert_eq!(max_diff(ours, theirs), 0.0, "step {t}");
-        assert!((reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()), "step {t}: {reward} vs {their_reward}");
+        assert!(
+            (reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()),
+            "step {t}: {reward} vs {their_reward}"
+        );
     }
     let tip_moved = max_diff(&rows[0].0[14..17], &rows[99].0[14..17]);
     assert!(tip_moved > 0.01, "{tip_moved}");
@@ -146,6 +162,9 @@ fn ant_dir_at_angle_zero_steps_as_gymnasiums_ant_v5() {
         assert_eq!(max_diff(&ours[2..], theirs), 0.0, "step {t}");
         assert_eq!(ours[0], info["x_velocity"].as_f64().unwrap(), "step {t}");
         assert_eq!(ours[1], info["y_velocity"].as_f64().unwrap(), "step {t}");
-        assert!((reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()), "step {t}: {reward} vs {their_reward}");
+        assert!(
+            (reward - their_reward).abs() < 1e-5 * (1.0 + their_reward.abs()),
+            "step {t}: {reward} vs {their_reward}"
+        );
     }
 }

@@ -59,10 +59,11 @@ use core::num::NonZeroUsize;
 use crate::control::noise::colored_noise;
 use crate::control::rng::SplitMix64;
 
-/// Most planned dimensions (true actions and hallucinated controls).
-pub const MAX_PLAN_DIM: usize = 16;
+/// Most planned dimensions (true actions and hallucinated controls): 32 holds the optimistic planner of
+/// the MuJoCo pusher (7 torques and 23 hallucinated controls).
+pub const MAX_PLAN_DIM: usize = 32;
 /// Largest population (sequences sampled at the first iteration): far above what any planner here uses,
-/// low enough that the storage of the longest horizon and the most dimensions stays near half a GB.
+/// low enough that the storage of the longest horizon and the most dimensions stays near 1 GB.
 pub const MAX_POPULATION: usize = 1 << 16;
 
 /// Most iterations per control step.

@@ -116,6 +116,14 @@ fn in_process(
         last = Some((obs.to_vec(), a.clone()));
         a
     });
+    // A plant whose simulation diverged did not take its last step: that step is no transition.
+    if let Some(why) = plant.fault() {
+        last = None;
+        progress.println(&format!(
+            "warning: {why}; its {} transitions before are kept",
+            transitions.len()
+        ));
+    }
     if let Some((o, a)) = last.take() {
         let next = if like_the_car {
             plant.observe_noisy()

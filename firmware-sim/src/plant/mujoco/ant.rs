@@ -71,7 +71,10 @@ fn angle_degrees(name: &str) -> Result<f64> {
     if let Some(seed) = parse_random(name) {
         return Ok(rng(seed, TASK_STREAM).random_range(0.0..360.0));
     }
-    match name.strip_prefix("angle").and_then(|d| d.parse::<f64>().ok()) {
+    match name
+        .strip_prefix("angle")
+        .and_then(|d| d.parse::<f64>().ok())
+    {
         Some(d) if d.is_finite() => Ok(d.rem_euclid(360.0)),
         _ => bail!("unknown ant-dir task '{name}' (valid: default, angle<degrees>, random-<seed>)"),
     }
@@ -113,7 +116,9 @@ pub struct TaskSet {
 impl TaskSet {
     /// Parses `<count>[@<seed>][:<from>-<to>]` (seed 0 and the whole circle when absent).
     pub fn parse(spec: &str) -> Result<Self> {
-        let bad = || format!("task set '{spec}': expected <count>[@<seed>][:<from>-<to>], e.g. 15@0:0-90");
+        let bad = || {
+            format!("task set '{spec}': expected <count>[@<seed>][:<from>-<to>], e.g. 15@0:0-90")
+        };
         let (head, range) = match spec.split_once(':') {
             Some((h, r)) => (h, Some(r)),
             None => (spec, None),
@@ -127,12 +132,20 @@ impl TaskSet {
             None => [0.0, 360.0],
             Some(r) => {
                 let (a, b) = r.split_once('-').with_context(bad)?;
-                [a.parse::<f64>().with_context(bad)?, b.parse::<f64>().with_context(bad)?]
+                [
+                    a.parse::<f64>().with_context(bad)?,
+                    b.parse::<f64>().with_context(bad)?,
+                ]
             }
         };
-        if count == 0 || !(0.0..360.0).contains(&degrees[0]) || !(degrees[0] < degrees[1] && degrees[1] <= 360.0)
+        if count == 0
+            || !(0.0..360.0).contains(&degrees[0])
+            || !(degrees[0] < degrees[1] && degrees[1] <= 360.0)
         {
-            bail!("{}: needs at least one task and 0 <= from < to <= 360", bad());
+            bail!(
+                "{}: needs at least one task and 0 <= from < to <= 360",
+                bad()
+            );
         }
         Ok(Self {
             count,

@@ -70,9 +70,9 @@ pub fn assets_dir() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(".mujoco/assets"))
 }
 
-/// The model in `file` of [`assets_dir`], as loaded (nominal parameters).
-fn load_nominal(file: &str) -> Result<MjModel> {
-    let path = assets_dir().join(file);
+/// The model in `file` of `dir`, as loaded (nominal parameters).
+fn load_nominal(dir: &std::path::Path, file: &str) -> Result<MjModel> {
+    let path = dir.join(file);
     if !path.is_file() {
         bail!(
             "MuJoCo model file {} not found: run `bash scripts/setup.sh` (or point PACOH_MUJOCO_ASSETS at \
@@ -115,7 +115,7 @@ fn nominal(file: &'static str) -> Result<Arc<MjModel>> {
     if let Some((_, m)) = cache.iter().find(|(f, _)| *f == file) {
         return Ok(m.clone());
     }
-    let m = Arc::new(load_nominal(file)?);
+    let m = Arc::new(load_nominal(&assets_dir(), file)?);
     cache.push((file, m.clone()));
     Ok(m)
 }
@@ -256,7 +256,12 @@ impl Sim {
                 self.data.warning()[w as usize].lastinfo
             ));
         }
-        if let Some(i) = self.qpos().iter().chain(self.qvel()).position(|v| !v.is_finite()) {
+        if let Some(i) = self
+            .qpos()
+            .iter()
+            .chain(self.qvel())
+            .position(|v| !v.is_finite())
+        {
             return Err(format!("state component {i} is not finite"));
         }
         Ok(())
@@ -376,6 +381,11 @@ impl MujocoPlant {
         let (qpos, qvel) = (p.sim.qpos0(), vec![0.0; p.sim.qvel().len()]);
         p.start(&qpos, &qvel);
         Ok(p)
+    }
+
+    /// The MuJoCo model this plant steps: Gymnasium's, with the task's physics.
+    pub fn model(&self) -> &MjModel {
+        self.sim.model()
     }
 
     /// The model's position and velocity dimensions.
@@ -641,5 +651,396 @@ impl Plant for MujocoPlant {
 
     fn boxed_clone(&self) -> Box<dyn Plant> {
         Box::new(self.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{MUJOCO_PLANTS, by_name};
+
+    /// `steps` steps of a fixed action pattern from reset `seed`: rewards and states.
+    fn run(p: &mut dyn Plant, seed: u64, steps: usize) -> Vec<(f64, Vec<f64>)> {
+        p.reset(seed);
+        (0..steps)
+            .map(|k| {
+                let a: Vec<f64> = (0..p.action_dim())
+                    .map(|i| (0.7 * k as f64 + i as f64).sin())
+                    .collect();
+                let r = p.step(&a).reward;
+                (r, p.state().to_vec())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn episodes_are_determined_by_the_seed() {
+        for &name in MUJOCO_PLANTS {
+            let mut p = by_name(name, Some("random-3")).unwrap();
+            let a = run(p.as_mut(), 4, 20);
+            assert_eq!(a, run(p.as_mut(), 4, 20), "{name}");
+            let mut q = by_name(name, Some("random-3")).unwrap();
+            assert_eq!(a, run(q.as_mut(), 4, 20), "{name}: a second plant");
+            assert_ne!(a, run(p.as_mut(), 5, 20), "{name}: another reset");
+            // A clone goes on exactly as the original.
+            p.reset(6);
+            p.step(&vec![0.3; p.action_dim()]);
+            let mut c = p.boxed_clone();
+            let act = vec![-0.4; p.action_dim()];
+            assert_eq!(p.step(&act), c.step(&act), "{name}");
+            assert_eq!(p.state(), c.state(), "{name}");
+        }
+    }
+
+    /// Mean and standard deviation of each component over `rows`.
+    fn moments(rows: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
+        let n = rows.len() as f64;
+        let d = rows[0].len();
+        let mean: Vec<f64> = (0..d)
+            .map(|i| rows.iter().map(|r| r[i]).sum::<f64>() / n)
+            .collect();
+        let std = (0..d)
+            .map(|i| (rows.iter().map(|r| (r[i] - mean[i]).powi(2)).sum::<f64>() / n).sqrt())
+            .collect();
+        (mean, std)
+    }
+
+    #[test]
+    fn locomotion_resets_are_gymnasiums_noise_around_the_reference_pose() {
+        for (name, nq, nv) in [("half-cheetah", 9, 9), ("ant-dir", 15, 14)] {
+            let mut p = by_name(name, None).unwrap();
+            let qpos0 = p.reset_mean()[..nq].to_vec();
+            let draws: Vec<Vec<f64>> = (0..400)
+                .map(|seed| {
+                    p.reset(seed);
+                    p.state()[..nq + nv].to_vec()
+                })
+                .collect();
+            let (mean, std) = moments(&draws);
+            for i in 0..nq {
+                // U(−0.1, 0.1): within the bounds, mean 0, std 0.1/√3.
+                assert!(
+                    draws.iter().all(|d| (d[i] - qpos0[i]).abs() <= 0.1),
+                    "{name} qpos {i}"
+                );
+                assert!(
+                    (mean[i] - qpos0[i]).abs() < 0.012,
+                    "{name} qpos {i}: {}",
+                    mean[i]
+                );
+                assert!(
+                    (std[i] - 0.1 / 3f64.sqrt()).abs() < 0.008,
+                    "{name} qpos {i}: {}",
+                    std[i]
+                );
+            }
+            for i in nq..nq + nv {
+                // 0.1·N(0, 1).
+                assert!(mean[i].abs() < 0.02, "{name} qvel {i}: {}", mean[i]);
+                assert!((std[i] - 0.1).abs() < 0.012, "{name} qvel {i}: {}", std[i]);
+            }
+            assert_eq!(p.steps(), 0);
+        }
+    }
+
+    #[test]
+    fn pusher_resets_put_the_object_in_its_box_away_from_the_goal() {
+        let mut p = by_name("pusher", None).unwrap();
+        let mut objects = Vec::new();
+        for seed in 0..300 {
+            p.reset(seed);
+            let s = p.state();
+            let (object, goal) = ([s[7], s[8]], [s[9], s[10]]);
+            assert!((-0.3..=0.0).contains(&object[0]) && (-0.2..=0.2).contains(&object[1]));
+            assert!(object[0].hypot(object[1]) > 0.17, "{object:?}");
+            assert_eq!(goal, [0.0, 0.0]);
+            assert!(s[11..18].iter().all(|v| v.abs() <= 0.005));
+            assert_eq!(&s[18..22], &[0.0; 4]);
+            objects.push(object.to_vec());
+        }
+        // Rejection leaves no draw within 0.17 m, so the mean moves away from the goal (x mean < −0.15).
+        let (mean, _) = moments(&objects);
+        assert!(mean[0] < -0.16 && mean[1].abs() < 0.03, "{mean:?}");
+        // The observed object is the body at its slides' offset from its rest position.
+        let obs = p.observe();
+        let rest = p.reset_mean();
+        let (dy, dx) = (p.state()[7] - rest[7], p.state()[8] - rest[8]);
+        assert!((obs[17] - rest[25] - dx).abs() < 1e-12 && (obs[18] - rest[26] - dy).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rewards_at_known_states() {
+        // Half-cheetah: with no action the reward is the forward velocity, which is x's change over dt.
+        let mut p = by_name("half-cheetah", None).unwrap();
+        p.reset(1);
+        let x0 = p.state()[0];
+        let r = p.step(&[0.0; 6]).reward;
+        let v = (p.state()[0] - x0) / p.dt();
+        assert_eq!(p.observe()[0], v);
+        assert_eq!(r, f64::from(v as f32));
+        // Backwards on cheetah-dir pays the opposite, less the (smaller) action cost.
+        let mut back = by_name("cheetah-dir", Some("backward")).unwrap();
+        back.reset(1);
+        let a = [0.5; 6];
+        let rb = back.step(&a).reward;
+        let vb = back.observe()[0];
+        assert!((rb - (-vb - 0.05 * 1.5)).abs() < 1e-5, "{rb} {vb}");
+        // Pusher: the dense reward from the observed positions.
+        let mut p = by_name("pusher", None).unwrap();
+        p.reset(2);
+        let r = p.step(&[0.0; 7]).reward;
+        let o = p.observe();
+        let d = |i: usize, j: usize| {
+            ((0..3).map(|k| (o[i + k] - o[j + k]).powi(2)).sum::<f64>()).sqrt()
+        };
+        assert!((r + d(17, 20) + 0.5 * d(17, 14)).abs() < 1e-5, "{r}");
+        // Sparse pusher: far from the object (it starts ≥ 0.17 m from the goal, the tip further) it pays
+        // almost nothing; the action cost is 0.4·Σa².
+        let mut s = by_name("sparse-pusher", None).unwrap();
+        s.reset(2);
+        let r0 = s.step(&[0.0; 7]).reward;
+        assert!((0.0..0.5).contains(&r0), "{r0}");
+        // Ant: standing still and healthy at the start, the step pays about the healthy reward.
+        let mut ant = by_name("ant-dir", Some("angle90")).unwrap();
+        ant.reset(3);
+        let st = ant.step(&[0.0; 8]);
+        let o = ant.observe();
+        assert!(!st.done);
+        let expected = o[1] + 1.0 - 5e-4 * o[29..].iter().map(|f| f * f).sum::<f64>();
+        assert!(
+            (st.reward - expected).abs() < 1e-4,
+            "{} vs {expected}",
+            st.reward
+        );
+    }
+
+    #[test]
+    fn the_ant_terminates_outside_its_healthy_heights() {
+        let mut ant = by_name("ant-dir", None).unwrap();
+        ant.reset(0);
+        let mut s = ant.state().to_vec();
+        s[2] = 1.5; // torso above 1 m (falling, but not 0.5 m in one step)
+        ant.set_state(&s).unwrap();
+        assert!(
+            ant.reward_task()
+                .terminated(&ant.observe().iter().map(|&v| v as f32).collect::<Vec<_>>())
+        );
+        assert!(ant.step(&[0.0; 8]).done);
+    }
+
+    #[test]
+    fn random_tasks_scale_each_parameter_within_the_references_range() {
+        for &name in &["half-cheetah", "pusher"] {
+            let build = |task: &str| MujocoPlant::new(kind_of(name), task).unwrap();
+            let (n, r) = (build("default"), build("random-11"));
+            let ratios = |a: &[f64], b: &[f64]| -> Vec<f64> {
+                a.iter()
+                    .zip(b)
+                    .filter(|(x, _)| **x != 0.0)
+                    .map(|(x, y)| y / x)
+                    .collect()
+            };
+            let (nm, rm) = (n.model(), r.model());
+            for (what, ratios, base) in [
+                (
+                    "mass",
+                    ratios(nm.body_mass(), rm.body_mass()),
+                    BODY_FACTOR_BASE,
+                ),
+                (
+                    "inertia",
+                    ratios(
+                        nm.body_inertia().as_flattened(),
+                        rm.body_inertia().as_flattened(),
+                    ),
+                    BODY_FACTOR_BASE,
+                ),
+                (
+                    "friction",
+                    ratios(
+                        nm.geom_friction().as_flattened(),
+                        rm.geom_friction().as_flattened(),
+                    ),
+                    BODY_FACTOR_BASE,
+                ),
+                (
+                    "damping",
+                    ratios(nm.dof_damping(), rm.dof_damping()),
+                    DAMPING_FACTOR_BASE,
+                ),
+            ] {
+                assert!(ratios.len() >= 3, "{name} {what}");
+                let (lo, hi) = (base.powf(-FACTOR_LIMIT), base.powf(FACTOR_LIMIT));
+                assert!(
+                    ratios.iter().all(|q| (lo..=hi).contains(q)),
+                    "{name} {what}: {ratios:?}"
+                );
+                // One factor per element, not one for all.
+                assert!(
+                    ratios.iter().any(|q| (q - ratios[0]).abs() > 1e-6),
+                    "{name} {what}"
+                );
+            }
+            // The nominal model is left alone, and a zero (the world's mass) stays zero.
+            assert_eq!(rm.body_mass()[0], 0.0);
+            assert_eq!(nm.body_mass(), build("default").model().body_mass());
+        }
+        // Over many tasks the exponents cover their range: log_1.5 of the first body's mass factor.
+        let n = MujocoPlant::new(Kind::HalfCheetah { directions: false }, "default").unwrap();
+        let exps: Vec<f64> = (0..200)
+            .map(|k| {
+                let r = MujocoPlant::new(
+                    Kind::HalfCheetah { directions: false },
+                    &format!("random-{k}"),
+                )
+                .unwrap();
+                (r.model().body_mass()[1] / n.model().body_mass()[1]).ln() / BODY_FACTOR_BASE.ln()
+            })
+            .collect();
+        let (lo, hi) = exps
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &e| (a.min(e), b.max(e)));
+        assert!(lo < -2.7 && hi > 2.7, "{lo} {hi}");
+        let mean = exps.iter().sum::<f64>() / exps.len() as f64;
+        assert!(mean.abs() < 0.4, "{mean}");
+    }
+
+    /// The kind of a MuJoCo plant's name.
+    fn kind_of(name: &str) -> Kind {
+        match name {
+            "half-cheetah" => Kind::HalfCheetah { directions: false },
+            "cheetah-dir" => Kind::HalfCheetah { directions: true },
+            "pusher" => Kind::Pusher { sparse: false },
+            "sparse-pusher" => Kind::Pusher { sparse: true },
+            _ => Kind::Ant,
+        }
+    }
+
+    #[test]
+    fn the_state_of_an_observation_observes_the_same() {
+        for &name in MUJOCO_PLANTS {
+            let mut p = by_name(name, Some("random-2")).unwrap();
+            p.reset(8);
+            for _ in 0..5 {
+                p.step(&vec![0.6; p.action_dim()]);
+            }
+            let obs = p.observe();
+            let mut q = p.boxed_clone();
+            q.set_state(&p.state_from_obs(&obs)).unwrap();
+            assert_eq!(q.observe(), obs, "{name}");
+        }
+        // Half-cheetah: x does not matter, so from the state of the observation it steps the same.
+        let mut p = by_name("half-cheetah", None).unwrap();
+        p.reset(8);
+        p.step(&[0.6; 6]);
+        let mut q = p.boxed_clone();
+        let s = p.state().to_vec();
+        p.set_state(&s).unwrap();
+        q.set_state(&p.state_from_obs(&p.observe())).unwrap();
+        p.step(&[-0.2; 6]);
+        q.step(&[-0.2; 6]);
+        let (a, b) = (p.observe(), q.observe());
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-9),
+            "{a:?} {b:?}"
+        );
+    }
+
+    #[test]
+    fn a_diverging_simulation_ends_the_episode_and_keeps_its_last_state() {
+        let mut p = by_name("half-cheetah", None).unwrap();
+        p.reset(0);
+        let mut s = p.state().to_vec();
+        s[12] = 1e12; // a joint spinning absurdly fast
+        p.set_state(&s).unwrap();
+        let st = p.step(&[0.0; 6]);
+        assert!(st.done && st.reward == 0.0, "{st:?}");
+        let why = p.fault().expect("a fault");
+        assert!(
+            why.contains("diverged at step 1") && why.contains("MuJoCo"),
+            "{why}"
+        );
+        assert_eq!(p.state(), &s[..], "the last finite state is kept");
+        assert_eq!(p.steps(), 0);
+        // The episode stays over until the next reset.
+        assert!(p.step(&[0.0; 6]).done);
+        p.reset(0);
+        assert!(p.fault().is_none());
+        assert!(!p.step(&[0.0; 6]).done);
+    }
+
+    #[test]
+    fn a_missing_model_file_says_what_to_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = load_nominal(dir.path(), "half_cheetah.xml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("half_cheetah.xml") && e.contains("bash scripts/setup.sh"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn task_names_round_trip_and_bad_ones_name_the_choices() {
+        for (plant, task) in [
+            ("cheetah-dir", "backward"),
+            ("cheetah-dir", "random-4"),
+            ("ant-dir", "angle45"),
+            ("ant-dir", "random-9"),
+            ("sparse-pusher", "random-1"),
+        ] {
+            assert_eq!(by_name(plant, Some(task)).unwrap().task(), task);
+        }
+        assert_eq!(
+            by_name("ant-dir", Some("angle450")).unwrap().reward_task(),
+            by_name("ant-dir", Some("angle90")).unwrap().reward_task()
+        );
+        for (plant, task, hint) in [
+            ("cheetah-dir", "sideways", "backward"),
+            ("ant-dir", "angleX", "angle<degrees>"),
+            ("half-cheetah", "forward", "random-<seed>"),
+        ] {
+            let e = by_name(plant, Some(task)).err().unwrap().to_string();
+            assert!(e.contains(task) && e.contains(hint), "{e}");
+        }
+        // Random directions take both signs; random angles spread over the circle.
+        let dirs: Vec<f32> = (0..20)
+            .map(|k| {
+                match by_name("cheetah-dir", Some(&format!("random-{k}")))
+                    .unwrap()
+                    .reward_task()
+                {
+                    Task::HalfCheetah { direction, .. } => direction,
+                    t => panic!("{t:?}"),
+                }
+            })
+            .collect();
+        assert!(dirs.contains(&1.0) && dirs.contains(&-1.0));
+    }
+
+    #[test]
+    fn task_sets_are_fixed_draws_within_their_range() {
+        let set = ant::TaskSet::parse("30@4:0-90").unwrap();
+        let names = set.names();
+        assert_eq!(names, set.names());
+        assert_ne!(names, ant::TaskSet::parse("30@5:0-90").unwrap().names());
+        let degrees: Vec<f64> = names
+            .iter()
+            .map(|n| n["angle".len()..].parse().unwrap())
+            .collect();
+        assert!(
+            degrees.iter().all(|d| (0.0..90.0).contains(d)),
+            "{degrees:?}"
+        );
+        assert!(degrees.iter().any(|&d| d < 30.0) && degrees.iter().any(|&d| d > 60.0));
+        for n in &names {
+            by_name("ant-dir", Some(n)).unwrap();
+        }
+        for bad in ["0", "x", "5@y", "5:90-10", "5:0-400", "5:10"] {
+            let e = ant::TaskSet::parse(bad).unwrap_err().to_string();
+            assert!(e.contains(bad) && e.contains("<count>"), "{e}");
+        }
     }
 }
