@@ -413,9 +413,9 @@ pub fn double_pendulum_reward(obs: &[f32; 6], action: &[f32; 2], action_cost: f3
     libm::expf(-(dx * dx + dy * dy) / scale2) - action_cost * sq_norm(action)
 }
 
-/// Euclidean distance between the 3-vectors at `obs[i..i + 3]` and `obs[j..j + 3]`.
-fn distance3(obs: &[f32], i: usize, j: usize) -> f32 {
-    let d2: f32 = (0..3).map(|k| obs[i + k] - obs[j + k]).map(|d| d * d).sum();
+/// Euclidean distance between two points.
+fn distance3(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let d2: f32 = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum();
     libm::sqrtf(d2)
 }
 
@@ -444,9 +444,11 @@ pub fn half_cheetah_reward(v_x: f32, action: &[f32; 6], direction: f32, action_c
 /// assert!((r - 0.1 * (0.5 + 0.5 * 0.1f32.powf(4.0))).abs() < 1e-6);
 /// ```
 pub fn pusher_reward(obs: &[f32; 23], action: &[f32; 7], sparse: bool, action_cost: f32) -> f32 {
-    let (tip, object, goal) = (14, 17, 20);
-    let to_tip = distance3(obs, object, tip);
-    let to_goal = distance3(obs, object, goal);
+    let tip = [obs[14], obs[15], obs[16]];
+    let object = [obs[17], obs[18], obs[19]];
+    let goal = [obs[20], obs[21], obs[22]];
+    let to_tip = distance3(object, tip);
+    let to_goal = distance3(object, goal);
     let state = if sparse {
         gaussian_tolerance(to_tip, 0.0, 0.05, 0.3)
             * (0.5 + 0.5 * gaussian_tolerance(to_goal, 0.0, 0.15, 0.1))

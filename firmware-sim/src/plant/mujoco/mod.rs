@@ -83,9 +83,11 @@ fn load_nominal(dir: &std::path::Path, file: &str) -> Result<MjModel> {
     MjModel::from_xml(&path).with_context(|| format!("loading the MuJoCo model {}", path.display()))
 }
 
+/// Parsed models by file name.
+type ModelCache = Vec<(&'static str, Arc<MjModel>)>;
+
 /// Every nominal model, parsed once per process (a random task copies one and changes the copy).
-static NOMINAL: LazyLock<Mutex<Vec<(&'static str, Arc<MjModel>)>>> =
-    LazyLock::new(Default::default);
+static NOMINAL: LazyLock<Mutex<ModelCache>> = LazyLock::new(Default::default);
 
 /// MuJoCo's warnings and errors, on standard error (once each per process) instead of its default console
 /// (standard output, where a rollout writes its CSV) and `MUJOCO_LOG.TXT` in the working directory; its
@@ -620,26 +622,23 @@ impl Plant for MujocoPlant {
         let (nq, nv) = self.dims();
         match self.kind {
             Kind::HalfCheetah { .. } => {
-                let mut s = vec![0.0; nq + nv + 1];
-                for i in 1..nq + nv {
-                    s[i] = g(i);
-                }
-                s[nq + nv] = g(0);
+                // x (not observed) at 0.
+                let mut s: Vec<f64> = (0..nq + nv)
+                    .map(|i| if i == 0 { 0.0 } else { g(i) })
+                    .collect();
+                s.push(g(0));
                 s
             }
             Kind::Pusher { .. } => pusher::state_from_obs(&self.sim, &self.bodies, obs),
             Kind::Ant => {
-                let mut s = vec![0.0; self.state_dim()];
                 // qpos[2..], qvel from the observation; x, y (not observed) at 0, and the torso's frame
                 // position there too.
-                for i in 2..nq + nv {
-                    s[i] = g(i);
-                }
-                s[nq + nv] = g(0);
-                s[nq + nv + 1] = g(1);
-                for (k, v) in s[nq + nv + 4..].iter_mut().enumerate() {
-                    *v = g(nq + nv + k);
-                }
+                let mut s: Vec<f64> = (0..nq + nv)
+                    .map(|i| if i < 2 { 0.0 } else { g(i) })
+                    .collect();
+                s.extend([g(0), g(1), 0.0, 0.0]);
+                s.extend((nq + nv..obs.len().max(nq + nv)).map(g));
+                s.resize(self.state_dim(), 0.0);
                 s
             }
         }
