@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use anyhow::{Result, bail};
-use pacoh_core::control::icem::{Icem, IcemConfig};
+use pacoh_core::control::icem::{Icem, IcemConfig, Objective};
 use pacoh_core::control::planning::{DynamicsModel, Exploration, ModelObjective};
 
 use crate::plant::Plant;
@@ -102,6 +102,74 @@ pub fn planner(
         .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+/// The true plant itself as an iCEM objective: every sequence is played on a copy of the plant from its
+/// current state (the whole state, not its observation), its return the plant's own rewards until the
+/// episode would end. The oracle plans with this where the observation is wider than the core's
+/// [`ModelObjective`] holds ([`pacoh_core::control::MAX_OBS`]: the MuJoCo plants), and with
+/// [`PlantModel`] behind [`ModelObjective`] otherwise.
+pub struct PlantObjective<'a> {
+    plant: &'a dyn Plant,
+    action: Vec<f64>,
+}
+
+impl<'a> PlantObjective<'a> {
+    /// The objective of `plant` as it is now.
+    pub fn new(plant: &'a dyn Plant) -> Self {
+        Self {
+            plant,
+            action: vec![0.0; plant.action_dim()],
+        }
+    }
+}
+
+impl Objective for PlantObjective<'_> {
+    fn returns(&mut self, seqs: &[f32], n: usize, horizon: usize, dim: usize, out: &mut [f32]) {
+        let da = self.action.len();
+        for (i, ret) in out.iter_mut().enumerate().take(n) {
+            let mut p = self.plant.boxed_clone();
+            let mut total = 0.0;
+            for step in seqs[i * horizon * dim..(i + 1) * horizon * dim].chunks_exact(dim) {
+                for (a, &s) in self.action.iter_mut().zip(&step[..da]) {
+                    *a = f64::from(s);
+                }
+                let st = p.step(&self.action);
+                total += st.reward;
+                if st.done {
+                    break;
+                }
+            }
+            *ret = total as f32;
+        }
+    }
+}
+
+/// One greedy oracle plan for `plant` (its observation `obs`) into `act`: on the true plant through
+/// [`PlantModel`] where the core's model objective holds the observation, else on [`PlantObjective`].
+pub fn oracle_plan(
+    icem: &mut Icem<Vec<f32>>,
+    plant: &dyn Plant,
+    obs: &[f32],
+    act: &mut [f32],
+) -> Result<()> {
+    if plant.obs_dim() > pacoh_core::control::MAX_OBS {
+        icem.plan(&mut PlantObjective::new(plant), act)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        return Ok(());
+    }
+    let mut model = PlantModel::new(plant);
+    if let Some(mut obj) = ModelObjective::new(
+        &mut model,
+        obs,
+        plant.action_dim(),
+        plant.reward_task(),
+        Exploration::Greedy,
+    ) {
+        icem.plan(&mut obj, act)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(())
+}
+
 /// At most this many episodes in one [`oracle_episodes`] call.
 pub const MAX_ORACLE_EPISODES: usize = 10_000;
 
@@ -116,21 +184,13 @@ pub fn oracle_episodes(
         bail!("at most {MAX_ORACLE_EPISODES} oracle episodes, got {episodes}");
     }
     let (da, ds) = (plant.action_dim(), plant.obs_dim());
-    if ds > pacoh_core::control::MAX_OBS {
-        bail!("observation too long for the planner");
-    }
-    let task = plant.reward_task();
     let mut out = Vec::new();
     for e in 0..episodes {
         let mut icem = planner(cfg, da, ds, Exploration::Greedy, seed ^ e as u64)?;
         let mut failed = None;
         let r = run_episode(plant, seed.wrapping_add(e as u64), |obs, p| {
-            let mut model = PlantModel::new(p);
             let mut a = vec![0.0f32; da];
-            if let Some(mut obj) =
-                ModelObjective::new(&mut model, obs, da, task, Exploration::Greedy)
-                && let Err(err) = icem.plan(&mut obj, &mut a)
-            {
+            if let Err(err) = oracle_plan(&mut icem, p, obs, &mut a) {
                 failed.get_or_insert(err);
             }
             a
@@ -147,6 +207,27 @@ pub fn oracle_episodes(
 mod tests {
     use super::*;
     use crate::plant::by_name;
+
+    #[test]
+    fn the_plant_objective_returns_what_the_plant_earns() {
+        let mut p = by_name("cartpole", Some("random-2")).unwrap();
+        p.reset(3);
+        let (h, dim) = (6, 3); // one true action, two more planned dimensions that the plant ignores
+        let seqs: Vec<f32> = (0..2 * h * dim)
+            .map(|k| ((k as f32) * 0.37).sin())
+            .collect();
+        let mut out = [0.0f32; 2];
+        PlantObjective::new(p.as_ref()).returns(&seqs, 2, h, dim, &mut out);
+        for (i, &r) in out.iter().enumerate() {
+            let mut q = p.boxed_clone();
+            let manual: f64 = (0..h)
+                .map(|t| q.step(&[f64::from(seqs[(i * h + t) * dim])]).reward)
+                .sum();
+            assert_eq!(r, manual as f32);
+        }
+        // The plant itself is left where it was.
+        assert_eq!(p.steps(), 0);
+    }
 
     #[test]
     fn the_plant_model_predicts_the_plant() {

@@ -1,11 +1,11 @@
 //! The oracle: iCEM on a copy of the true plant in its current state (greedy, no learning), with the same
 //! start states and sensor noise as the agents it is compared with. It always runs in process.
 
-use anyhow::{Result, bail};
-use firmware_sim::oracle::{PlantModel, planner};
+use anyhow::Result;
+use firmware_sim::oracle::{oracle_plan, planner};
 use firmware_sim::plant::Plant;
 use pacoh_core::control::icem::Icem;
-use pacoh_core::control::planning::{Exploration, ModelObjective};
+use pacoh_core::control::planning::Exploration;
 
 use super::{Agent, AgentCtx, AgentParams, AgentSpec, MetaModel};
 use crate::progress::Progress;
@@ -32,9 +32,6 @@ impl AgentSpec for Oracle {
     }
     fn build<'a>(&self, ctx: AgentCtx<'a, '_>) -> Result<Box<dyn Agent + 'a>> {
         let plant = ctx.plant;
-        if plant.obs_dim() > pacoh_core::control::MAX_OBS {
-            bail!("observation too long for the planner");
-        }
         Ok(Box::new(OracleAgent {
             cfg: ctx.params.planner,
             da: plant.action_dim(),
@@ -68,13 +65,8 @@ impl Agent for OracleAgent {
     }
 
     fn act(&mut self, obs: &[f32], plant: &dyn Plant, _t: usize, act: &mut [f32]) -> Result<()> {
-        let mut model = PlantModel::new(plant);
-        let task = plant.reward_task();
-        if let (Some(icem), Some(mut obj)) = (
-            self.icem.as_mut(),
-            ModelObjective::new(&mut model, obs, self.da, task, Exploration::Greedy),
-        ) {
-            icem.plan(&mut obj, act)?;
+        if let Some(icem) = self.icem.as_mut() {
+            oracle_plan(icem, plant, obs, act)?;
         }
         Ok(())
     }
