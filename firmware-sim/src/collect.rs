@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use pacoh_core::control::rng::SplitMix64;
+use pacoh_core::device::firmware::NOISE_BLOCK;
 use pacoh_core::files::{write_atomically, write_atomically_with};
 use pacoh_core::link::client::Link;
 use pacoh_core::link::logfile::{LogHeader, write_log};
@@ -38,6 +39,95 @@ pub struct CollectPlan {
     /// Instead of `episodes`: run episodes until at least this many transitions are logged per task and keep
     /// exactly this many (a duration of driving: 7 200 transitions are 4 minutes at 30 Hz).
     pub transitions: Option<u32>,
+}
+
+/// One transition of an in-process collection ([`collect_task_in_process`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Logged {
+    /// The episode (counted from 0 within the task).
+    pub episode: u32,
+    /// The observation the action was chosen on.
+    pub obs: Vec<f32>,
+    /// The action.
+    pub action: Vec<f32>,
+    /// The observation after it.
+    pub next_obs: Vec<f32>,
+}
+
+/// [`collect_task`] for a plant wider than the car's controller (the MuJoCo plants), in process: the same
+/// episodes (seeds, resets) and the same exploration as the car's controller runs for
+/// [`PolicyKind::Random`] (colored-noise blocks of at most [`NOISE_BLOCK`] steps from the episode's seed,
+/// scaled and clipped to [−1, 1]; [`PolicyKind::Zero`] holds still), recorded as transitions instead of a
+/// log. Other policies are refused; a diverged episode ends before its failed step
+/// ([`plant::Plant::fault`]).
+pub fn collect_task_in_process(plan: &CollectPlan, t: usize) -> Result<Vec<Logged>> {
+    use pacoh_core::control::noise::colored_noise;
+    let mut p = plant::by_name(&plan.plant, Some(&plan.tasks[t]))?;
+    let max_steps = plan.max_steps.map_or(p.max_steps(), |m| m as usize);
+    let (beta, scale) = match plan.policy {
+        PolicyKind::Random { beta, scale } => (beta, scale),
+        PolicyKind::Zero => (0.0, 0.0),
+        other => bail!("in-process collection runs the random and zero policies, not {other:?}"),
+    };
+    let da = p.action_dim();
+    let mut out = Vec::new();
+    let enough = |e: u32, n: usize| match plan.transitions {
+        None => e >= plan.episodes,
+        Some(want) => n >= want as usize,
+    };
+    let mut e = 0u32;
+    while !enough(e, out.len()) {
+        if e >= MAX_EPISODES_FOR_TRANSITIONS {
+            bail!(
+                "task {}: too few transitions after {e} episodes",
+                plan.tasks[t]
+            );
+        }
+        let seed = episode_seed(plan.seed, t, e);
+        let mut rng = SplitMix64::new(seed);
+        p.reset(crate::vmcu::plant_seed(seed));
+        let mut noise = vec![[0.0f32; NOISE_BLOCK]; da];
+        let mut obs: Vec<f32> = p.observe_noisy().iter().map(|&v| v as f32).collect();
+        for step in 0..max_steps {
+            let k = step % NOISE_BLOCK;
+            if k == 0 {
+                let left = (max_steps - step).clamp(1, NOISE_BLOCK);
+                for row in &mut noise {
+                    colored_noise(beta, &mut rng, &mut row[..left]);
+                }
+            }
+            let action: Vec<f32> = noise
+                .iter()
+                .map(|row| {
+                    let v = scale * row[k];
+                    if v.is_finite() {
+                        v.clamp(-1.0, 1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let st = p.step(&action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>());
+            if p.fault().is_some() {
+                break;
+            }
+            let next: Vec<f32> = p.observe_noisy().iter().map(|&v| v as f32).collect();
+            out.push(Logged {
+                episode: e,
+                obs: std::mem::replace(&mut obs, next.clone()),
+                action,
+                next_obs: next,
+            });
+            if st.done {
+                break;
+            }
+        }
+        e += 1;
+    }
+    if let Some(want) = plan.transitions {
+        out.truncate(want as usize);
+    }
+    Ok(out)
 }
 
 /// Most episodes one task may take to reach [`CollectPlan::transitions`] (a plant that ends every episode at
@@ -244,6 +334,39 @@ pub fn collect(plan: &CollectPlan, out: &Path) -> Result<Vec<PathBuf>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_in_process_collection_is_the_virtual_mcus_episode_for_episode() {
+        // Same episodes, same colored noise, same resets: the records the car would log (a noisy car, two
+        // tasks, an episode limit inside the first noise block and one across it).
+        for (plant, max_steps) in [("car", Some(40)), ("pendulum", Some(300))] {
+            let plan = CollectPlan {
+                plant: plant.into(),
+                tasks: vec!["random-3".into(), "random-4".into()],
+                episodes: 2,
+                policy: PolicyKind::Random {
+                    beta: 2.0,
+                    scale: 0.7,
+                },
+                seed: 11,
+                max_steps,
+                transitions: None,
+            };
+            for t in 0..2 {
+                let log = collect_task(&plan, t).unwrap();
+                let rows = collect_task_in_process(&plan, t).unwrap();
+                assert_eq!(rows.len(), log.records.len(), "{plant}");
+                for (r, l) in rows.iter().zip(&log.records) {
+                    assert_eq!(r.obs, l.obs.to_vec(), "{plant}");
+                    assert_eq!(r.action, l.action.to_vec(), "{plant}");
+                    assert_eq!(r.next_obs, l.next_obs.to_vec(), "{plant}");
+                }
+                let episodes: std::collections::BTreeSet<u32> =
+                    rows.iter().map(|r| r.episode).collect();
+                assert_eq!(episodes.len(), 2);
+            }
+        }
+    }
 
     #[test]
     fn episode_seeds_are_distinct_across_seeds_tasks_and_episodes() {

@@ -101,14 +101,29 @@ fn collect(cfg: &ExperimentConfig, seed: u64) -> Result<Dataset> {
         transitions: e.meta_transitions,
     };
     let mut meta: Option<Dataset> = None;
+    let probe = firmware_sim::plant::by_name(&e.env, None)?;
+    // A plant wider than the car's controller (the MuJoCo plants) is explored in process, with the same
+    // episodes and the same colored noise.
+    let on_the_car = firmware_sim::vmcu::check_fits(probe.as_ref()).is_ok();
     for t in 0..names.len() {
-        let log = firmware_sim::collect::collect_task(&plan, t)?;
-        let lf = pacoh_core::link::logfile::LogFile {
-            header: log.header,
-            records: log.records,
-            missing: 0,
+        let d = if on_the_car {
+            let log = firmware_sim::collect::collect_task(&plan, t)?;
+            let lf = pacoh_core::link::logfile::LogFile {
+                header: log.header,
+                records: log.records,
+                missing: 0,
+            };
+            pacoh_learn::data::log_dataset(&lf)?
+        } else {
+            let rows = firmware_sim::collect::collect_task_in_process(&plan, t)?;
+            pacoh_learn::data::transitions_dataset(
+                &names[t],
+                probe.obs_dim(),
+                probe.action_dim(),
+                rows.iter()
+                    .map(|r| (r.episode, &r.obs[..], &r.action[..], &r.next_obs[..])),
+            )?
         };
-        let d = pacoh_learn::data::log_dataset(&lf)?;
         match &mut meta {
             None => meta = Some(d),
             Some(m) => m.tasks.extend(d.tasks),

@@ -270,26 +270,48 @@ pub fn read_log_file(path: &Path) -> Result<Dataset> {
 
 /// The transition dataset of a log file's contents.
 pub fn log_dataset(log: &pacoh_core::link::logfile::LogFile) -> Result<Dataset> {
-    let (ds, da) = (
+    transitions_dataset(
+        &log.header.task,
         usize::from(log.header.obs_dim),
         usize::from(log.header.action_dim),
-    );
-    if log.records.is_empty() {
-        bail!("the log holds no transitions");
-    }
+        log.records
+            .iter()
+            .map(|r| (r.episode, &r.obs[..], &r.action[..], &r.next_obs[..])),
+    )
+}
+
+/// One dataset task labelled `label` from transitions `(episode, obs, action, next_obs)` of `ds` observation
+/// and `da` action components: inputs `[obs, action]`, targets the change `next_obs − obs`, as
+/// [`log_dataset`] reads a log. Errors when there is no transition or one has other lengths.
+pub fn transitions_dataset<'a>(
+    label: &str,
+    ds: usize,
+    da: usize,
+    rows: impl IntoIterator<Item = (u32, &'a [f32], &'a [f32], &'a [f32])>,
+) -> Result<Dataset> {
     let mut task = Task {
-        label: log.header.task.to_string(),
-        x: Vec::with_capacity(log.records.len() * (ds + da)),
-        y: Vec::with_capacity(log.records.len() * ds),
-        episodes: Some(Vec::with_capacity(log.records.len())),
+        label: label.to_string(),
+        x: Vec::new(),
+        y: Vec::new(),
+        episodes: Some(Vec::new()),
     };
-    for r in &log.records {
-        task.x.extend(r.obs.iter().chain(&r.action));
-        task.y
-            .extend(r.next_obs.iter().zip(&r.obs).map(|(n, o)| n - o));
-        if let Some(e) = task.episodes.as_mut() {
-            e.push(r.episode);
+    for (episode, obs, action, next_obs) in rows {
+        if obs.len() != ds || next_obs.len() != ds || action.len() != da {
+            bail!(
+                "task {label}: a transition of {}, {} and {} values, not {ds}, {da} and {ds}",
+                obs.len(),
+                action.len(),
+                next_obs.len()
+            );
         }
+        task.x.extend(obs.iter().chain(action));
+        task.y.extend(next_obs.iter().zip(obs).map(|(n, o)| n - o));
+        if let Some(e) = task.episodes.as_mut() {
+            e.push(episode);
+        }
+    }
+    if task.x.is_empty() {
+        bail!("the log holds no transitions");
     }
     let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}{i}")).collect::<Vec<_>>();
     let mut input_names = names("s", ds);
