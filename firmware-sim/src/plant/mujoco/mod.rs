@@ -337,7 +337,8 @@ impl MjTask {
     }
 }
 
-/// A MuJoCo plant: one of [`Kind`] in one task.
+/// A MuJoCo plant (half-cheetah, pusher or ant, see the module docs) in one task; built by
+/// [`super::by_name`].
 #[derive(Clone, Debug)]
 pub struct MujocoPlant {
     kind: Kind,
