@@ -27,7 +27,8 @@ pub struct ExperimentArgs {
     /// `[sac]`, `[grbal]`, `[gp]`; absent keys keep their defaults; `DIR/config.toml` of an earlier run is such a file).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole, double-pendulum.
+    /// Environment: car, pendulum, sparse-pendulum, cartpole, sparse-cartpole, cartpole-mlgp, double-pendulum;
+    /// in a build with the feature `mujoco` also half-cheetah, pusher, sparse-pusher, cheetah-dir, ant-dir.
     #[arg(long)]
     pub env: Option<String>,
     /// Agents, comma-separated.

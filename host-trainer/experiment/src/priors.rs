@@ -105,7 +105,7 @@ fn collect(cfg: &ExperimentConfig, seed: u64) -> Result<Dataset> {
     // A plant wider than the car's controller (the MuJoCo plants) is explored in process, with the same
     // episodes and the same colored noise.
     let on_the_car = firmware_sim::vmcu::check_fits(probe.as_ref()).is_ok();
-    for t in 0..names.len() {
+    for (t, name) in names.iter().enumerate() {
         let d = if on_the_car {
             let log = firmware_sim::collect::collect_task(&plan, t)?;
             let lf = pacoh_core::link::logfile::LogFile {
@@ -117,7 +117,7 @@ fn collect(cfg: &ExperimentConfig, seed: u64) -> Result<Dataset> {
         } else {
             let rows = firmware_sim::collect::collect_task_in_process(&plan, t)?;
             pacoh_learn::data::transitions_dataset(
-                &names[t],
+                name,
                 probe.obs_dim(),
                 probe.action_dim(),
                 rows.iter()

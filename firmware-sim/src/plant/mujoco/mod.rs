@@ -970,6 +970,30 @@ mod tests {
     }
 
     #[test]
+    fn a_rollout_replays_actions_on_a_mujoco_plant() {
+        let mut p = by_name("sparse-pusher", Some("random-1")).unwrap();
+        let init = p.reset_mean();
+        let actions: Vec<Vec<f64>> = (0..30).map(|k| vec![(k as f64 * 0.2).sin(); 7]).collect();
+        let traj = crate::rollout::rollout(p.as_mut(), &init, &actions, None).unwrap();
+        let mut csv = Vec::new();
+        crate::rollout::write_csv(&traj, &mut csv).unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        let header = text.lines().next().unwrap();
+        assert!(
+            header.contains("qpos_obj_slidex") && header.contains("obs_tips_arm_x"),
+            "{header}"
+        );
+        assert!(header.ends_with("shoulder_pan,shoulder_lift,upper_arm_roll,elbow_flex,forearm_roll,wrist_flex,wrist_roll,reward,done"), "{header}");
+        assert!(text.lines().count() > 30);
+        // The same actions from the same state give the same trajectory.
+        let mut q = by_name("sparse-pusher", Some("random-1")).unwrap();
+        let again = crate::rollout::rollout(q.as_mut(), &init, &actions, None).unwrap();
+        let mut csv2 = Vec::new();
+        crate::rollout::write_csv(&again, &mut csv2).unwrap();
+        assert_eq!(text.as_bytes(), &csv2[..]);
+    }
+
+    #[test]
     fn a_missing_model_file_says_what_to_run() {
         let dir = tempfile::tempdir().unwrap();
         let e = load_nominal(dir.path(), "half_cheetah.xml")
