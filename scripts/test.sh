@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 step() { echo; echo "==> $*"; }
 # The MuJoCo plants are built and tested unless setup skipped MuJoCo (PACOH_SKIP_MUJOCO=1).
-mujoco=(--features firmware-sim/mujoco)
+mujoco=(--features firmware-sim/mujoco,pacoh-host/mujoco)
 [ "${PACOH_SKIP_MUJOCO:-0}" = 1 ] && mujoco=()
 step "rustfmt"
 cargo fmt --all --check

@@ -677,3 +677,33 @@ fn the_gp_agents_run_beside_the_others_and_are_reproducible() {
         assert!(!out.join("episodes.csv").exists());
     }
 }
+
+/// The MuJoCo plants in the closed loop: the meta-training data collected in process (wider than the car's
+/// controller), PACOH-RL planning with 24 optimistic dimensions on the half-cheetah, the oracle on the true
+/// plant; rows for every agent, the same returns for the same seed.
+#[cfg(feature = "mujoco")]
+#[test]
+fn the_half_cheetah_runs_in_the_closed_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let go = |out: &std::path::Path| {
+        let mut args = vec!["pacoh", "experiment", "--env", "half-cheetah"];
+        args.extend(["--agents", "pacoh-rl,pets-ds,oracle"]);
+        args.extend_from_slice(common::TOY_EXPERIMENT);
+        args.extend(["--out", out.to_str().unwrap()]);
+        run(Cli::try_parse_from(args).unwrap()).unwrap();
+        std::fs::read_to_string(out.join("episodes.csv")).unwrap()
+    };
+    let a = go(&dir.path().join("a"));
+    let rows: Vec<Vec<&str>> = a.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3 * 2);
+    for r in &rows {
+        assert_eq!((r[1], r[6]), ("half-cheetah", "250"), "{r:?}");
+        assert!(r[5].parse::<f64>().unwrap().is_finite());
+    }
+    let returns = |s: &str| -> Vec<String> {
+        s.lines()
+            .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_eq!(returns(&a), returns(&go(&dir.path().join("b"))));
+}
