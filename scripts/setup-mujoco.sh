@@ -11,7 +11,15 @@ MJ_VERSION=3.17.0
 GYM_VERSION=1.4.0
 dir=.mujoco
 mkdir -p "$dir/wheels"
-wheel() { ls "$dir"/wheels/"$1"-"$2"-*.whl 2>/dev/null | head -n 1; }
+py=$(python3 -c 'import sys; print(f"cp{sys.version_info[0]}{sys.version_info[1]}")')
+# wheel NAME VERSION: the cached wheel (MuJoCo's for this Python), or nothing.
+wheel() {
+  local tag="py3"; [ "$1" = mujoco ] && tag="$py"
+  ls "$dir"/wheels/"$1"-"$2"-"$tag"-*.whl 2>/dev/null | head -n 1
+}
+# Temporary folders of an interrupted run go with it.
+tmp=""
+trap 'if [ -n "$tmp" ]; then rm -rf "$tmp"; fi' EXIT
 # extract WHEEL PREFIX SUFFIX DEST: the wheel's members under PREFIX ending in SUFFIX, flat into DEST.
 extract() {
   python3 - "$@" <<'PY'
@@ -34,12 +42,13 @@ if [ ! -f "$dir/lib/libmujoco.so.$MJ_VERSION" ]; then
   tmp=$(mktemp -d "$dir/lib.XXXXXX")
   extract "$(wheel mujoco "$MJ_VERSION")" "mujoco/libmujoco.so.$MJ_VERSION" "" "$tmp"
   ln -s "libmujoco.so.$MJ_VERSION" "$tmp/libmujoco.so"
-  chmod 755 "$tmp"; rm -rf "$dir/lib"; mv "$tmp" "$dir/lib"
+  chmod 755 "$tmp"; rm -rf "$dir/lib"; mv "$tmp" "$dir/lib"; tmp=""
 fi
-if [ ! -f "$dir/assets/half_cheetah.xml" ]; then
+if [ ! -f "$dir/assets/.gymnasium-$GYM_VERSION" ]; then
   tmp=$(mktemp -d "$dir/assets.XXXXXX")
   extract "$(wheel gymnasium "$GYM_VERSION")" gymnasium/envs/mujoco/assets/ .xml "$tmp"
-  chmod 755 "$tmp"; rm -rf "$dir/assets"; mv "$tmp" "$dir/assets"
+  touch "$tmp/.gymnasium-$GYM_VERSION"
+  chmod 755 "$tmp"; rm -rf "$dir/assets"; mv "$tmp" "$dir/assets"; tmp=""
 fi
 if [ ! -x "$dir/venv/bin/python" ] || ! "$dir/venv/bin/python" -c "import gymnasium.envs.mujoco, mujoco" 2>/dev/null; then
   echo "setup: a Python environment with mujoco and gymnasium in $dir/venv" >&2

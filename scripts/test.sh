@@ -7,23 +7,25 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 step() { echo; echo "==> $*"; }
 # The MuJoCo plants are built and tested unless setup skipped MuJoCo (PACOH_SKIP_MUJOCO=1).
+# Doctests get no rustflags, so not the rpath of .cargo/config.toml: they find the library on LD_LIBRARY_PATH.
 mujoco=(--features firmware-sim/mujoco,pacoh-host/mujoco)
+export LD_LIBRARY_PATH="$PWD/.mujoco/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 [ "${PACOH_SKIP_MUJOCO:-0}" = 1 ] && mujoco=()
 step "rustfmt"
 cargo fmt --all --check
 (cd firmware-sim/firmware && cargo fmt --check)
 step "clippy (host workspace, all targets; firmware)"
-cargo clippy --workspace --all-targets "${mujoco[@]}" --quiet -- -D warnings
+cargo clippy --workspace --all-targets ${mujoco[@]+"${mujoco[@]}"} --quiet -- -D warnings
 cargo clippy -p firmware-sim -p pacoh-host --quiet -- -D warnings   # and without MuJoCo
 (cd firmware-sim/firmware && cargo clippy --release --quiet -- -D warnings && cargo clippy --release --quiet --features serial-link -- -D warnings)
 step "pacoh-core for thumbv7em-none-eabihf (no std, no alloc)"
 cargo build -p pacoh-core --target thumbv7em-none-eabihf --release --quiet
 step "docs"
-RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${mujoco[@]}" --quiet
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps ${mujoco[@]+"${mujoco[@]}"} --quiet
 step "tests (host, and the firmware under QEMU)"
-cargo test --workspace "${mujoco[@]}"
+cargo test --workspace ${mujoco[@]+"${mujoco[@]}"}
 step "examples (each asserts its result)"
-for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet "${mujoco[@]}" -p pacoh-examples --example "$ex"; done
+for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet -p pacoh-examples --example "$ex"; done
 step "bounded fuzz of the image decoder and of the car's protocol side (${PACOH_FUZZ_CASES:=100000} cases per property)"
 PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image --test device
 echo; echo "all checks passed"

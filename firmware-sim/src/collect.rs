@@ -108,7 +108,11 @@ pub fn collect_task_in_process(plan: &CollectPlan, t: usize) -> Result<Vec<Logge
                 })
                 .collect();
             let st = p.step(&action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>());
-            if p.fault().is_some() {
+            if let Some(why) = p.fault() {
+                eprintln!(
+                    "warning: task {}, episode {e}: {why}; its earlier transitions are kept",
+                    plan.tasks[t]
+                );
                 break;
             }
             let next: Vec<f32> = p.observe_noisy().iter().map(|&v| v as f32).collect();
@@ -338,7 +342,7 @@ mod tests {
     #[test]
     fn the_in_process_collection_is_the_virtual_mcus_episode_for_episode() {
         // Same episodes, same colored noise, same resets: the records the car would log (a noisy car, two
-        // tasks, an episode limit inside the first noise block and one across it).
+        // tasks, a short episode limit and the pendulum's own 250 steps, each within one noise block).
         for (plant, max_steps) in [("car", Some(40)), ("pendulum", Some(300))] {
             let plan = CollectPlan {
                 plant: plant.into(),

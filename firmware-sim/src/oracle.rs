@@ -198,6 +198,9 @@ pub fn oracle_episodes(
         if let Some(err) = failed {
             bail!("oracle planner: {err}");
         }
+        if let Some(why) = plant.fault() {
+            eprintln!("warning: oracle episode {e}: {why}");
+        }
         out.push(r);
     }
     Ok(out)
@@ -225,8 +228,6 @@ mod tests {
                 .sum();
             assert_eq!(r, manual as f32);
         }
-        // The plant itself is left where it was.
-        assert_eq!(p.steps(), 0);
     }
 
     #[test]

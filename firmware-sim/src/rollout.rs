@@ -118,6 +118,13 @@ pub fn rollout(
     };
     for (k, a) in actions.iter().enumerate() {
         let step = plant.step(a);
+        if let Some(why) = plant.fault() {
+            // The step did not happen: the trajectory ends before it.
+            eprintln!("warning: {why}; the {k} steps before it are written");
+            t.done = true;
+            t.unused_actions = actions.len() - k;
+            break;
+        }
         t.states.push(plant.state().to_vec());
         t.observations.push(if noise.is_some() {
             plant.observe_noisy()

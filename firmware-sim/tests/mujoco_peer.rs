@@ -73,11 +73,16 @@ fn side_by_side(
     let mut p = plant::by_name(plant, None).unwrap();
     p.reset(5);
     let (qpos, qvel) = (p.state()[..nq].to_vec(), p.state()[nq..nq + nv].to_vec());
+    // Arbitrary f64 actions (not only a uniform draw's dyadic grid): MuJoCo's control must be exactly
+    // `ctrl_scale·a`, as Gymnasium passes it.
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let actions: Vec<Vec<f64>> = (0..100)
-        .map(|_| {
+        .map(|k| {
             (0..p.action_dim())
-                .map(|_| r.random_range(-1.0..1.0))
+                .map(|i| {
+                    let wave = 0.9 * (0.37 * (k * 7 + i) as f64).sin();
+                    (wave + r.random_range(-0.1..0.1)).clamp(-1.0, 1.0)
+                })
                 .collect()
         })
         .collect();

@@ -707,3 +707,38 @@ fn the_half_cheetah_runs_in_the_closed_loop() {
     };
     assert_eq!(returns(&a), returns(&go(&dir.path().join("b"))));
 }
+
+/// Ant-Direction runs its oracle; a model-based agent (a network of 107 + 8 inputs, beyond the model
+/// format's 64) is refused with the reason.
+#[cfg(feature = "mujoco")]
+#[test]
+fn ant_dir_runs_its_oracle_and_refuses_network_agents() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ant");
+    let mut args = vec!["pacoh", "experiment", "--env", "ant-dir"];
+    args.extend(["--agents", "oracle"]);
+    args.extend_from_slice(common::TOY_EXPERIMENT);
+    args.extend(["--out", out.to_str().unwrap()]);
+    run(Cli::try_parse_from(args.clone()).unwrap()).unwrap();
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2, "{csv}");
+    assert!(
+        csv.lines().skip(1).all(|l| l.contains(",ant-dir,")),
+        "{csv}"
+    );
+    for agent in ["pets-ds", "hucrl"] {
+        let other = dir.path().join(agent);
+        let a = [
+            "pacoh",
+            "experiment",
+            "--env",
+            "ant-dir",
+            "--agents",
+            agent,
+            "--out",
+            other.to_str().unwrap(),
+        ];
+        let e = format!("{:#}", run(Cli::try_parse_from(a).unwrap()).unwrap_err());
+        assert!(e.contains(agent) && e.contains("at most 64"), "{e}");
+    }
+}

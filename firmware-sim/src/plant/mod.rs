@@ -118,44 +118,35 @@ pub trait Plant: Send {
     fn boxed_clone(&self) -> Box<dyn Plant>;
 }
 
-/// The native plant names, followed by `$extra`.
-macro_rules! plant_names {
-    ($($extra:literal),*) => {
-        &[
-            "car",
-            "pendulum",
-            "sparse-pendulum",
-            "cartpole",
-            "sparse-cartpole",
-            "cartpole-mlgp",
-            "double-pendulum",
-            $($extra),*
-        ]
+/// The plant lists from one list of names each: [`NATIVE_PLANTS`], [`MUJOCO_PLANTS`] and [`PLANTS`].
+macro_rules! plant_lists {
+    (native: [$($n:literal),* $(,)?], mujoco: [$($m:literal),* $(,)?]) => {
+        /// The native plants (no MuJoCo).
+        pub const NATIVE_PLANTS: &[&str] = &[$($n),*];
+        /// The MuJoCo plants, which [`by_name`] builds when the crate has its `mujoco` feature.
+        pub const MUJOCO_PLANTS: &[&str] = &[$($m),*];
+        /// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built
+        /// with the `mujoco` feature.
+        #[cfg(not(feature = "mujoco"))]
+        pub const PLANTS: &[&str] = &[$($n),*];
+        /// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built
+        /// with the `mujoco` feature.
+        #[cfg(feature = "mujoco")]
+        pub const PLANTS: &[&str] = &[$($n,)* $($m),*];
     };
 }
 
-/// The MuJoCo plants, which [`by_name`] builds when the crate has its `mujoco` feature.
-pub const MUJOCO_PLANTS: &[&str] = &[
-    "half-cheetah",
-    "pusher",
-    "sparse-pusher",
-    "cheetah-dir",
-    "ant-dir",
-];
-
-/// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built with
-/// the `mujoco` feature.
-#[cfg(not(feature = "mujoco"))]
-pub const PLANTS: &[&str] = plant_names!();
-/// The plant names [`by_name`] accepts: the native plants, then the [`MUJOCO_PLANTS`] where built with
-/// the `mujoco` feature.
-#[cfg(feature = "mujoco")]
-pub const PLANTS: &[&str] = plant_names!(
-    "half-cheetah",
-    "pusher",
-    "sparse-pusher",
-    "cheetah-dir",
-    "ant-dir"
+plant_lists!(
+    native: [
+        "car",
+        "pendulum",
+        "sparse-pendulum",
+        "cartpole",
+        "sparse-cartpole",
+        "cartpole-mlgp",
+        "double-pendulum",
+    ],
+    mujoco: ["half-cheetah", "pusher", "sparse-pusher", "cheetah-dir", "ant-dir"]
 );
 
 /// Builds plant `plant` running task `task` (`None`: `default`).

@@ -528,8 +528,30 @@ impl ExperimentConfig {
             }
         }
         let probe = plant::by_name(&e.env, None)?;
-        let dim =
-            Exploration::Optimistic { beta: 1.0 }.plan_dim(probe.action_dim(), probe.obs_dim());
+        // The widest planner an agent of this run builds (optimistic ones plan the hallucinated controls too),
+        // and the networks of the model-based ones (the model format's width limit).
+        let params = self.agent_params();
+        let (ds, da) = (probe.obs_dim(), probe.action_dim());
+        let max = pacoh_core::model::arch::MAX_DIM;
+        if let Some(a) = e.agents.iter().find(|a| {
+            a.exploration(&params).is_some()
+                && a.meta_model() != MetaModel::LatentGp
+                && a.meta_model() != MetaModel::PooledGp
+        }) && ds + da > max
+        {
+            bail!(
+                "{a} learns a network of {ds} + {da} inputs on {}; the model format holds at most {max} (run its \
+                 oracle, or a plant with fewer components)",
+                e.env
+            );
+        }
+        let dim = e
+            .agents
+            .iter()
+            .filter_map(|a| a.exploration(&params))
+            .map(|x| x.plan_dim(probe.action_dim(), probe.obs_dim()))
+            .max()
+            .unwrap_or(probe.action_dim());
         pacoh_core::control::icem::Icem::allocated(
             self.planner,
             &vec![-1.0; dim],

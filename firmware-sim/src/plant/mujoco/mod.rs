@@ -18,7 +18,7 @@
 //! # Semantics shared by every MuJoCo plant
 //!
 //! - One control step is `frame_skip` = 5 MuJoCo steps (Gymnasium's), with the normalised action `a ∈ [−1, 1]`
-//!   mapped onto each actuator's control range (`ctrl = lo + (a + 1)/2·(hi − lo)`; the pusher's is ±2).
+//!   mapped onto each actuator's control range (`ctrl = (lo + hi)/2 + a·(hi − lo)/2`, exactly `a` for the symmetric ranges; the pusher's is ±2).
 //! - Observations follow Gymnasium's v5 environments, body positions included: Gymnasium reads
 //!   `data.xpos` after `mj_step`, which holds the kinematics of the last sub-step's *start*; the plants read
 //!   the same values, so the observation is not a function of `qpos` alone and the plant's state carries
@@ -40,7 +40,7 @@ use anyhow::{Context, Result, bail};
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_data::MjtWarning;
 use mujoco_rs::wrappers::mj_model::MjtObjBase;
-use pacoh_core::control::reward::Task;
+use pacoh_core::control::reward::{ANT_CONTACT_START, Task};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -89,22 +89,34 @@ type ModelCache = Vec<(&'static str, Arc<MjModel>)>;
 /// Every nominal model, parsed once per process (a random task copies one and changes the copy).
 static NOMINAL: LazyLock<Mutex<ModelCache>> = LazyLock::new(Default::default);
 
-/// MuJoCo's warnings and errors, on standard error (once each per process) instead of its default console
-/// (standard output, where a rollout writes its CSV) and `MUJOCO_LOG.TXT` in the working directory; its
-/// information messages are dropped.
+/// MuJoCo's warnings and errors, on standard error instead of its default console (standard output, where a
+/// rollout writes its CSV) and `MUJOCO_LOG.TXT` in the working directory: each kind once per process (a
+/// message's text up to MuJoCo's `Time = …` suffix, at most [`MAX_LOGGED`] kinds); information messages
+/// are dropped.
 fn log_to_stderr(message: &mujoco_rs::wrappers::mj_logging::MjLogMessage) {
     use mujoco_rs::wrappers::mj_logging::MjtLogLevel;
+    use std::io::Write;
     static SEEN: Mutex<Vec<String>> = Mutex::new(Vec::new());
     if (message.level() as i32) < MjtLogLevel::mjLOG_WARNING as i32 {
         return;
     }
-    let text = message.subject().to_string();
+    let text = message.subject();
+    let kind = text
+        .split(" Time =")
+        .next()
+        .unwrap_or(text)
+        .trim()
+        .to_string();
     let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
-    if !seen.contains(&text) {
-        eprintln!("MuJoCo: {text}");
-        seen.push(text);
+    if seen.len() < MAX_LOGGED && !seen.contains(&kind) {
+        // A closed standard error is no reason to stop a simulation.
+        let _ = writeln!(std::io::stderr(), "MuJoCo: {text}");
+        seen.push(kind);
     }
 }
+
+/// Most kinds of MuJoCo message [`log_to_stderr`] prints.
+const MAX_LOGGED: usize = 32;
 
 /// The nominal model of `file`, parsed on first use.
 fn nominal(file: &'static str) -> Result<Arc<MjModel>> {
@@ -235,7 +247,8 @@ impl Sim {
     fn step(&mut self, action: &[f64]) -> Result<(), String> {
         let ranges: Vec<[f64; 2]> = self.model().actuator_ctrlrange().to_vec();
         for (i, (c, [lo, hi])) in self.data.ctrl_mut().iter_mut().zip(ranges).enumerate() {
-            *c = lo + (action_component(action, i) + 1.0) * 0.5 * (hi - lo);
+            // Centre plus half-range times a: exactly `a` (or `2a`) for a symmetric range.
+            *c = 0.5 * (lo + hi) + action_component(action, i) * (0.5 * (hi - lo));
         }
         let bad = [
             (MjtWarning::mjWARN_BADQPOS, "position"),
@@ -638,7 +651,7 @@ impl Plant for MujocoPlant {
                     .map(|i| if i < 2 { 0.0 } else { g(i) })
                     .collect();
                 s.extend([g(0), g(1), 0.0, 0.0]);
-                s.extend((nq + nv..obs.len().max(nq + nv)).map(g));
+                s.extend((ANT_CONTACT_START..obs.len().max(ANT_CONTACT_START)).map(g));
                 s.resize(self.state_dim(), 0.0);
                 s
             }
