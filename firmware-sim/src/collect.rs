@@ -71,18 +71,8 @@ pub fn collect_task_in_process(plan: &CollectPlan, t: usize) -> Result<Vec<Logge
     };
     let da = p.action_dim();
     let mut out = Vec::new();
-    let enough = |e: u32, n: usize| match plan.transitions {
-        None => e >= plan.episodes,
-        Some(want) => n >= want as usize,
-    };
     let mut e = 0u32;
-    while !enough(e, out.len()) {
-        if e >= MAX_EPISODES_FOR_TRANSITIONS {
-            bail!(
-                "task {}: too few transitions after {e} episodes",
-                plan.tasks[t]
-            );
-        }
+    while !plan.enough(t, e, out.len())? {
         let seed = episode_seed(plan.seed, t, e);
         let mut rng = SplitMix64::new(seed);
         p.reset(crate::vmcu::plant_seed(seed));
@@ -148,6 +138,23 @@ pub const MAX_STEPS: u32 = 1_000_000;
 pub const MAX_TRANSITIONS: u32 = 10_000_000;
 
 impl CollectPlan {
+    /// Whether task `t` has what the plan asks for after `episodes` episodes that logged `transitions`;
+    /// an error once [`MAX_EPISODES_FOR_TRANSITIONS`] episodes fell short of [`CollectPlan::transitions`].
+    fn enough(&self, t: usize, episodes: u32, transitions: usize) -> Result<bool> {
+        let done = match self.transitions {
+            None => episodes >= self.episodes,
+            Some(want) => transitions >= want as usize,
+        };
+        if !done && episodes >= MAX_EPISODES_FOR_TRANSITIONS {
+            bail!(
+                "task {}: {transitions} transitions after {episodes} episodes, fewer than the {} asked for",
+                self.tasks[t],
+                self.transitions.unwrap_or(0)
+            );
+        }
+        Ok(done)
+    }
+
     /// Checks the counts against their bounds ([`MAX_TASKS`], [`MAX_EPISODES`], [`MAX_STEPS`],
     /// [`MAX_TRANSITIONS`]; none of them 0) before anything runs.
     pub fn check(&self) -> Result<()> {
@@ -225,19 +232,8 @@ pub fn collect_task(plan: &CollectPlan, t: usize) -> Result<TaskLog> {
     let mut records = Vec::new();
     let mut missing = 0;
     let mut next = 0u32;
-    let enough = |e: u32, n: usize| match plan.transitions {
-        None => e >= plan.episodes,
-        Some(want) => n >= want as usize,
-    };
     let mut e = 0u32;
-    while !enough(e, records.len()) {
-        if e >= MAX_EPISODES_FOR_TRANSITIONS {
-            bail!(
-                "task {task}: {} transitions after {e} episodes, fewer than the {} asked for",
-                records.len(),
-                plan.transitions.unwrap_or(0)
-            );
-        }
+    while !plan.enough(t, e, records.len())? {
         let seed = episode_seed(plan.seed, t, e);
         match link.request(&Request::StartEpisode {
             policy: plan.policy,

@@ -27,17 +27,7 @@ use crate::plant::parse_random;
 pub const MAX_STEPS: usize = 150;
 /// The bodies the observation reads, in its order.
 pub(crate) const BODIES: [&str; 3] = ["tips_arm", "object", "goal"];
-/// The arm's joints, in actuator order.
-pub(crate) const ACTION_NAMES: &[&str] = &[
-    "shoulder_pan",
-    "shoulder_lift",
-    "upper_arm_roll",
-    "elbow_flex",
-    "forearm_roll",
-    "wrist_flex",
-    "wrist_roll",
-];
-/// The joints, in `qpos` order.
+/// The joints, in `qpos` order: the arm's 7, then the object's and the goal's slides.
 const JOINTS: [&str; 11] = [
     "shoulder_pan",
     "shoulder_lift",
@@ -51,6 +41,8 @@ const JOINTS: [&str; 11] = [
     "goal_slidey",
     "goal_slidex",
 ];
+/// The arm's joints, in actuator order.
+pub(crate) const ACTION_NAMES: &[&str] = JOINTS.split_at(7).0;
 /// Closest start of the object to the goal (m).
 const MIN_GOAL_DISTANCE: f64 = 0.17;
 
