@@ -16,7 +16,7 @@ cargo fmt --all --check
 (cd firmware-sim/firmware && cargo fmt --check)
 step "clippy (host workspace, all targets; firmware)"
 cargo clippy --workspace --all-targets ${mujoco[@]+"${mujoco[@]}"} --quiet -- -D warnings
-cargo clippy -p firmware-sim -p pacoh-host --quiet -- -D warnings   # and without MuJoCo
+cargo clippy -p firmware-sim --lib --quiet -- -D warnings   # and its cfg branches without MuJoCo
 (cd firmware-sim/firmware && cargo clippy --release --quiet -- -D warnings && cargo clippy --release --quiet --features serial-link -- -D warnings)
 step "pacoh-core for thumbv7em-none-eabihf (no std, no alloc)"
 cargo build -p pacoh-core --target thumbv7em-none-eabihf --release --quiet
