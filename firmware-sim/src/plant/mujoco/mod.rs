@@ -177,14 +177,21 @@ pub(crate) struct Sim {
     data: MjData<Arc<MjModel>>,
     /// Whether each step also computes the bodies' contact wrenches (`mj_rnePostConstraint`).
     forces: bool,
+    /// Each actuator's control range as (centre, half-width), read once from the model.
+    ctrl: Arc<[(f64, f64)]>,
 }
 
 impl Sim {
     /// A simulation of `model` at its reference configuration.
     fn new(model: Arc<MjModel>, forces: bool) -> Self {
+        let ctrl = model
+            .actuator_ctrlrange()
+            .iter()
+            .map(|&[lo, hi]| (0.5 * (lo + hi), 0.5 * (hi - lo)))
+            .collect();
         let mut data = MjData::new(model);
         data.forward();
-        Self { data, forces }
+        Self { data, forces, ctrl }
     }
 
     /// The model.
@@ -245,10 +252,15 @@ impl Sim {
     /// One control step of normalised action `action`; `Err` with MuJoCo's reason when the simulation
     /// diverged (the data are then MuJoCo's reset, not to be observed).
     fn step(&mut self, action: &[f64]) -> Result<(), String> {
-        let ranges: Vec<[f64; 2]> = self.model().actuator_ctrlrange().to_vec();
-        for (i, (c, [lo, hi])) in self.data.ctrl_mut().iter_mut().zip(ranges).enumerate() {
+        for (i, (c, &(mid, half))) in self
+            .data
+            .ctrl_mut()
+            .iter_mut()
+            .zip(self.ctrl.iter())
+            .enumerate()
+        {
             // Centre plus half-range times a: exactly `a` (or `2a`) for a symmetric range.
-            *c = 0.5 * (lo + hi) + action_component(action, i) * (0.5 * (hi - lo));
+            *c = mid + action_component(action, i) * half;
         }
         let bad = [
             (MjtWarning::mjWARN_BADQPOS, "position"),
