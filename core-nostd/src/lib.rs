@@ -72,5 +72,5 @@ pub use image::error::ImageError;
 pub use image::format::{ActorContents, ImageContents, ModelImage};
 pub use model::actor::ActorArch;
 pub use model::arch::{Activation, Arch, Target};
-pub use model::ensemble::{Ensemble, EnsembleScratch, Prediction};
+pub use model::ensemble::{Ensemble, EnsembleBlockScratch, EnsembleScratch, Prediction};
 pub use model::norm::NormStats;

@@ -571,6 +571,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
 #[test]
 fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     use pacoh_core::control::icem::Icem;
+    use pacoh_core::control::planning::Block;
     use pacoh_core::device::presets::{
         CAR_PLAN_DIM, COMPACT_PLAN, COMPACT_PLAN_STORAGE, Car2x32, PLAN_PROBE_STATE, TIMED_PLANS,
         car_plan_step,
@@ -588,7 +589,8 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
     assert!(TIMED_PLANS.contains(&pacoh_core::device::presets::DEVICE_PLAN));
     for cfg in TIMED_PLANS {
         assert!(Icem::<Vec<f32>>::storage_len(&cfg, CAR_PLAN_DIM) <= COMPACT_PLAN_STORAGE);
-        let (a, forwards) = car_plan_step(cfg, &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();
+        let (a, forwards) =
+            car_plan_step(cfg, Block::default(), &ens, &PLAN_PROBE_STATE, &mut storage).unwrap();
         assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
         // At most every sequence of every iteration over the whole horizon (populations decay, terminated
         // rollouts stop early).
@@ -596,7 +598,16 @@ fn every_timed_plan_configuration_fits_the_compact_storage_and_plans() {
         assert!(forwards > 0);
     }
     // Too little storage is refused, not a panic.
-    assert!(car_plan_step(COMPACT_PLAN, &ens, &PLAN_PROBE_STATE, &mut storage[..10]).is_none());
+    assert!(
+        car_plan_step(
+            COMPACT_PLAN,
+            Block::default(),
+            &ens,
+            &PLAN_PROBE_STATE,
+            &mut storage[..10]
+        )
+        .is_none()
+    );
 }
 
 /// Wraps the car's planner and records, for every action, the sequence numbers of the window it saw.

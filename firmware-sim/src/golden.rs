@@ -3,6 +3,7 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::ModelImage;
+use pacoh_core::control::planning::Block;
 use pacoh_core::device::presets::{CarInput, act_car, predict_car};
 use pacoh_core::device::probe::{Report, probe_input};
 
@@ -65,8 +66,14 @@ pub fn compare_actions(image: &ModelImage<'_>, got: &[[u32; 2]]) -> Result<()> {
 }
 
 /// Checks the firmware's `PLAN` lines: one per [`pacoh_core::device::presets::TIMED_PLANS`] entry, with its sizes,
-/// and the planned action and number of forwards of the x86 build bit for bit.
-pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> Result<()> {
+/// and the planned action and number of forwards of the x86 build bit for bit (the host planning one input
+/// at a time, whatever block the firmware used); then its `BPLAN` lines (`block_plans`), the compact
+/// configuration in other blocks, the same way.
+pub fn compare_plans(
+    image: &ModelImage<'_>,
+    got: &[crate::qemu::PlanBench],
+    block_plans: &[crate::qemu::PlanBench],
+) -> Result<()> {
     let configs = pacoh_core::device::presets::TIMED_PLANS;
     if got.len() != configs.len() {
         bail!(
@@ -76,46 +83,65 @@ pub fn compare_plans(image: &ModelImage<'_>, got: &[crate::qemu::PlanBench]) -> 
         );
     }
     let mut storage = vec![0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
+    let compact = pacoh_core::device::presets::COMPACT_PLAN;
+    let pairs = got
+        .iter()
+        .zip(configs)
+        .chain(block_plans.iter().map(|g| (g, compact)));
+    for (g, c) in pairs {
+        compare_plan(image, g, c, &mut storage)?;
+    }
+    Ok(())
+}
+
+/// One timed control step `g` against the x86 build's with configuration `c`.
+fn compare_plan(
+    image: &ModelImage<'_>,
+    g: &crate::qemu::PlanBench,
+    c: pacoh_core::control::icem::IcemConfig,
+    storage: &mut [f32],
+) -> Result<()> {
     let state = &pacoh_core::device::presets::PLAN_PROBE_STATE;
-    for (g, c) in got.iter().zip(configs) {
-        let sizes = [
+    let sizes = [
+        c.population,
+        c.horizon,
+        c.iterations,
+        c.elites,
+        pacoh_core::device::presets::CAR_PLAN_DIM,
+    ]
+    .map(|v| v as u64);
+    if [g.population, g.horizon, g.iterations, g.elites, g.dim] != sizes {
+        bail!("the firmware timed {g:?}, expected the configuration {c:?}");
+    }
+    let host = match image.arch().width {
+        32 => pacoh_core::device::presets::car_plan_step(
+            c,
+            Block::One,
+            &pacoh_core::device::presets::Car2x32::from_image(image)?,
+            state,
+            storage,
+        ),
+        _ => pacoh_core::device::presets::car_plan_step(
+            c,
+            Block::One,
+            &pacoh_core::device::presets::Car2x64::from_image(image)?,
+            state,
+            storage,
+        ),
+    };
+    let Some((action, forwards)) = host else {
+        bail!("the host could not plan with {c:?}");
+    };
+    if action.map(f32::to_bits) != g.action || u64::from(forwards) != g.forwards {
+        bail!(
+            "population {} horizon {} block {}: the device planned {:08x?} with {} forwards, the host {:08x?} with {forwards}",
             c.population,
             c.horizon,
-            c.iterations,
-            c.elites,
-            pacoh_core::device::presets::CAR_PLAN_DIM,
-        ]
-        .map(|v| v as u64);
-        if [g.population, g.horizon, g.iterations, g.elites, g.dim] != sizes {
-            bail!("the firmware timed {g:?}, expected the configuration {c:?}");
-        }
-        let host = match image.arch().width {
-            32 => pacoh_core::device::presets::car_plan_step(
-                c,
-                &pacoh_core::device::presets::Car2x32::from_image(image)?,
-                state,
-                &mut storage,
-            ),
-            _ => pacoh_core::device::presets::car_plan_step(
-                c,
-                &pacoh_core::device::presets::Car2x64::from_image(image)?,
-                state,
-                &mut storage,
-            ),
-        };
-        let Some((action, forwards)) = host else {
-            bail!("the host could not plan with {c:?}");
-        };
-        if action.map(f32::to_bits) != g.action || u64::from(forwards) != g.forwards {
-            bail!(
-                "population {} horizon {}: the device planned {:08x?} with {} forwards, the host {:08x?} with {forwards}",
-                c.population,
-                c.horizon,
-                g.action,
-                g.forwards,
-                action.map(f32::to_bits)
-            );
-        }
+            g.block,
+            g.action,
+            g.forwards,
+            action.map(f32::to_bits)
+        );
     }
     Ok(())
 }

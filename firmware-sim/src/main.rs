@@ -483,8 +483,18 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
             b.mlp_instructions(),
             b.mlp_instructions_per_mac()
         );
+        let macs = (b.macs_per_particle * b.particles) as f64;
+        for k in &run.blocks {
+            let per = k.instructions_per_input(b.empty_ticks);
+            println!(
+                "  ensemble forward in blocks of {}: {per:.0} instructions per input ({:.2} per MAC), {:.2}× the one-input forward",
+                k.size,
+                per / macs,
+                b.ensemble_instructions() / per
+            );
+        }
         if !run.plans.is_empty() {
-            print_plans(&img, &run.plans, &b)?;
+            print_plans(&img, &run, &b)?;
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(
@@ -617,18 +627,36 @@ fn print_actor(img: &ModelImage<'_>, run: &qemu::FirmwareRun) -> Result<()> {
 }
 
 /// The timed iCEM configurations: planned actions checked bit for bit, instructions against the 30 Hz budget.
-fn print_plans(img: &ModelImage<'_>, plans: &[qemu::PlanBench], b: &qemu::Bench) -> Result<()> {
+fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -> Result<()> {
+    let plans = &run.plans;
     // The device's planned actions must be the host's, bit for bit, for every timed configuration.
-    golden::compare_plans(img, plans)?;
-    let per_forward = b.ensemble_instructions();
+    golden::compare_plans(img, plans, &run.block_plans)?;
+    // Instructions per forward in the planner's block.
+    let per_forward = run
+        .blocks
+        .iter()
+        .find(|k| k.size == plans[0].block)
+        .map_or(b.ensemble_instructions(), |k| {
+            k.instructions_per_input(b.empty_ticks)
+        });
     let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
     println!(
-        "iCEM control steps on the device ({} planned dims, optimistic, {} particles), planned actions bit-identical to the x86 build; \
+        "iCEM control steps on the device ({} planned dims, optimistic, {} particles, the ensemble in blocks of {}), planned actions bit-identical to the x86 build; \
          ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
         plans[0].dim,
         b.particles,
+        plans[0].block,
         budget / 168e3
     );
+    for p in &run.block_plans {
+        println!(
+            "  the compact step in blocks of {}: {} instructions ({:.2}× the blocks of {})",
+            p.block,
+            p.instructions(),
+            p.instructions() as f64 / plans[0].instructions() as f64,
+            plans[0].block
+        );
+    }
     println!(
         "  {:>10} {:>7} {:>10} {:>6} {:>9} {:>13} {:>9} {:>8} {:>7}",
         "population",

@@ -208,8 +208,12 @@ pub struct FirmwareRun {
     /// The `BENCH` line.
     pub bench: Option<Bench>,
     /// The `PLAN` lines: the compact planner's control step, then the sweep
-    /// ([`pacoh_core::device::presets::TIMED_PLANS`]).
+    /// ([`pacoh_core::device::presets::TIMED_PLANS`]), in the firmware's block.
     pub plans: Vec<PlanBench>,
+    /// The `BPLAN` lines: the compact planner's control step again in the other blocks (1, then 2).
+    pub block_plans: Vec<PlanBench>,
+    /// The `BLOCK` lines: the ensemble forward on blocks of 2 and 4 inputs.
+    pub blocks: Vec<BlockBench>,
     /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
     pub actions: Vec<[u32; 2]>,
     /// The `ACTOR` line (images with a SAC actor).
@@ -347,6 +351,36 @@ fn parse_act(line: &str) -> Option<(u32, [u32; 2])> {
     Some((k, [a0, a1]))
 }
 
+/// The ensemble forward on a block of inputs ([`pacoh_core::Ensemble::predict_block`]), as the firmware's
+/// `BLOCK` line reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockBench {
+    /// Inputs per block.
+    pub size: u64,
+    /// Blocks timed.
+    pub reps: u64,
+    /// SysTick ticks of the `reps` blocks.
+    pub ticks: u64,
+}
+
+impl BlockBench {
+    /// Instructions per input (one ensemble forward's share of a block), the empty loop's `empty_ticks`
+    /// subtracted.
+    pub fn instructions_per_input(&self, empty_ticks: u64) -> f64 {
+        (self.ticks.saturating_sub(empty_ticks) * INSTRUCTIONS_PER_TICK) as f64
+            / (self.reps * self.size).max(1) as f64
+    }
+
+    fn parse(line: &str) -> Option<BlockBench> {
+        let (f, _) = fields(line, "BLOCK")?;
+        Some(BlockBench {
+            size: *f.get("size")?,
+            reps: *f.get("reps")?,
+            ticks: *f.get("ticks")?,
+        })
+    }
+}
+
 /// One iCEM control step on the device, as the firmware's `PLAN` line reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PlanBench {
@@ -364,6 +398,8 @@ pub struct PlanBench {
     pub elites: u64,
     /// Planned dimensions.
     pub dim: u64,
+    /// Inputs per ensemble block the planner evaluated (1 on lines that do not say).
+    pub block: u64,
     /// The action's bit patterns.
     pub action: [u32; 2],
 }
@@ -374,8 +410,8 @@ impl PlanBench {
         self.ticks * INSTRUCTIONS_PER_TICK
     }
 
-    fn parse(line: &str) -> Option<PlanBench> {
-        let (fields, action) = fields(line, "PLAN")?;
+    fn parse(line: &str, tag: &str) -> Option<PlanBench> {
+        let (fields, action) = fields(line, tag)?;
         Self::from_fields(&fields, action)
     }
 
@@ -392,6 +428,7 @@ impl PlanBench {
             iterations: f("iterations")?,
             elites: f("elites")?,
             dim: f("dim")?,
+            block: f("block").unwrap_or(1),
             action,
         })
     }
@@ -405,6 +442,8 @@ impl FirmwareRun {
             reports: Vec::new(),
             bench: None,
             plans: Vec::new(),
+            block_plans: Vec::new(),
+            blocks: Vec::new(),
             actions: Vec::new(),
             actor: None,
             grbal: None,
@@ -419,8 +458,12 @@ impl FirmwareRun {
                 run.reports.push(r);
             } else if let Some(b) = Bench::parse(line) {
                 run.bench = Some(b);
-            } else if let Some(p) = PlanBench::parse(line) {
+            } else if let Some(p) = PlanBench::parse(line, "PLAN") {
                 run.plans.push(p);
+            } else if let Some(p) = PlanBench::parse(line, "BPLAN") {
+                run.block_plans.push(p);
+            } else if let Some(b) = BlockBench::parse(line) {
+                run.blocks.push(b);
             } else if let Some(a) = ActorBench::parse(line) {
                 run.actor = Some(a);
             } else if let Some(g) = parse_grbal(line) {

@@ -56,7 +56,7 @@ fn assert_bit_identical(
     );
     // The device's iCEM control steps plan the same actions as the host, bit for bit, for the compact
     // configuration and every smaller one it times.
-    golden::compare_plans(&img, &run.plans).unwrap();
+    golden::compare_plans(&img, &run.plans, &run.block_plans).unwrap();
     let compact = run.plans[0];
     assert!(
         compact.forwards > 0 && compact.forwards <= (32 + 25 + 20) * 10,
@@ -74,6 +74,18 @@ fn assert_bit_identical(
         }
     }
     assert!(run.plans[1..].iter().all(|p| p.ticks < compact.ticks));
+    // The planner evaluates the ensemble in blocks of 4 (each weight loaded once for 4 inputs; the firmware
+    // checked the block predictions against the one-input ones): fewer instructions per input than one
+    // input at a time, and the compact step in blocks of 1 and 2 (same action, checked above) takes more.
+    assert_eq!(compact.block, 4);
+    let sizes: Vec<u64> = run.blocks.iter().map(|k| k.size).collect();
+    assert_eq!(sizes, [2, 4]);
+    let per_input = |k: &qemu::BlockBench| k.instructions_per_input(bench.empty_ticks);
+    assert!(per_input(&run.blocks[1]) < per_input(&run.blocks[0]));
+    assert!(per_input(&run.blocks[0]) < bench.ensemble_instructions());
+    let blocks: Vec<u64> = run.block_plans.iter().map(|p| p.block).collect();
+    assert_eq!(blocks, [1, 2]);
+    assert!(run.block_plans.iter().all(|p| p.ticks > compact.ticks));
 }
 
 #[test]

@@ -17,10 +17,12 @@ pub const CAR_PARTICLES: usize = 9;
 pub const CAR_PLAN_DIM: usize = CAR_ACTION_DIM + CAR_STATE_DIM;
 
 /// One control step of a fresh planner configured by `cfg` (its seed one, [`CAR_PLAN_DIM`] planned dimensions)
-/// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward: the
-/// action and the number of ensemble forwards ([`crate::device::presets::car_plan_step`] and GrBAL's timed step).
+/// on any car network ensemble of `P` particles from `state` in mode `mode`, reverse-parking reward, the
+/// model evaluated in blocks of `block` (the same bits for every block): the action and the number of
+/// ensemble forwards ([`crate::device::presets::car_plan_step`] and GrBAL's timed step).
 pub(crate) fn plan_once<const H: usize, const P: usize>(
     cfg: crate::control::icem::IcemConfig,
+    block: crate::control::planning::Block,
     ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
     state: &[f32; CAR_STATE_DIM],
     mode: crate::control::planning::Exploration,
@@ -30,7 +32,7 @@ pub(crate) fn plan_once<const H: usize, const P: usize>(
     let low = [-1.0f32; CAR_PLAN_DIM];
     let high = [1.0f32; CAR_PLAN_DIM];
     let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
-    let mut model = EnsembleModel::new(ensemble);
+    let mut model = EnsembleModel::new(ensemble).with_block(block);
     let mut action = [0.0f32; CAR_ACTION_DIM];
     {
         let mut obj = ModelObjective::new(

@@ -144,7 +144,14 @@ pub fn grbal_plan_step<const H: usize>(
 ) -> Option<GrbalStep> {
     let (adapted, points) = adapt_car::<H>(image, recent, storage)?;
     let net = adapted_net::<H>(image, adapted)?;
-    let (action, forwards) = plan_once(cfg, &net, state, Exploration::Greedy, plan_storage)?;
+    let (action, forwards) = plan_once(
+        cfg,
+        crate::control::planning::Block::default(),
+        &net,
+        state,
+        Exploration::Greedy,
+        plan_storage,
+    )?;
     Some(GrbalStep {
         action,
         forwards,

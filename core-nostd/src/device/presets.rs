@@ -226,11 +226,13 @@ const fn sweep_config(
 }
 
 /// One optimistic control step of a planner configured by `cfg` (a fresh planner whose seed is one) on `ensemble` from
-/// `state`, reverse-parking reward: the action and the number of ensemble forwards. `None` if `storage` is
-/// shorter than [`crate::control::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the
-/// host's golden values both call this.
+/// `state`, reverse-parking reward, the ensemble evaluated in blocks of `block` (the same bits for every
+/// block): the action and the number of ensemble forwards. `None` if `storage` is shorter than
+/// [`crate::control::icem::Icem::storage_len`] or `cfg` is invalid. The firmware's timed steps and the host's
+/// golden values both call this.
 pub fn car_plan_step<const H: usize>(
     cfg: crate::control::icem::IcemConfig,
+    block: crate::control::planning::Block,
     ensemble: &CarEnsemble<'_, H>,
     state: &[f32; CAR_STATE_DIM],
     storage: &mut [f32],
@@ -238,6 +240,7 @@ pub fn car_plan_step<const H: usize>(
     use crate::control::planning::Exploration;
     plan_once(
         cfg,
+        block,
         ensemble,
         state,
         Exploration::Optimistic { beta: CAR_BETA },

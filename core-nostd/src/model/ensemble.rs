@@ -16,6 +16,7 @@
 //! fail and never panics.
 
 use crate::model::arch::{Activation, Arch, Target};
+use crate::model::block::{MlpBlockScratch, transpose_in};
 use crate::model::mlp::{LayoutError, MlpParams, MlpScratch};
 use crate::model::norm::Normalizer;
 use crate::model::weights::F32Slice;
@@ -65,6 +66,45 @@ impl<const IN: usize, const OUT: usize, const H: usize, const P: usize>
             z: [0.0; IN],
             mlp: MlpScratch::new(),
             particles: [[0.0; OUT]; P],
+        }
+    }
+}
+
+/// Caller-provided working memory of [`Ensemble::predict_block`] for blocks of `B` inputs.
+#[derive(Clone, Debug)]
+pub struct EnsembleBlockScratch<
+    const IN: usize,
+    const OUT: usize,
+    const H: usize,
+    const P: usize,
+    const B: usize,
+> {
+    zt: [[f32; B]; IN],
+    mlp: MlpBlockScratch<H, B>,
+    yt: [[f32; B]; OUT],
+    /// Each member's particles' predictions in data units, filled by the last [`Ensemble::predict_block`]
+    /// call.
+    pub particles: [[[f32; OUT]; P]; B],
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const P: usize, const B: usize> Default
+    for EnsembleBlockScratch<IN, OUT, H, P, B>
+{
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const P: usize, const B: usize>
+    EnsembleBlockScratch<IN, OUT, H, P, B>
+{
+    /// Zeroed buffers.
+    pub const fn new() -> Self {
+        Self {
+            zt: [[0.0; B]; IN],
+            mlp: MlpBlockScratch::new(),
+            yt: [[0.0; B]; OUT],
+            particles: [[[0.0; OUT]; P]; B],
         }
     }
 }
@@ -169,17 +209,54 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             net.forward(self.activation, &scratch.z, &mut scratch.mlp, y);
             self.norm.denormalize_output(y);
         }
+        self.summarise(input, &scratch.particles, out);
+    }
+
+    /// [`Ensemble::predict`] for `B` inputs at once (each particle's weights loaded once for the block,
+    /// [`crate::model::block`]): `out[b]` for `inputs[b]`, bit for bit what `predict` gives for it.
+    pub fn predict_block<const B: usize>(
+        &self,
+        inputs: &[[f32; IN]; B],
+        scratch: &mut EnsembleBlockScratch<IN, OUT, H, P, B>,
+        out: &mut [Prediction<OUT>; B],
+    ) {
+        let mut z = [[0.0f32; IN]; B];
+        for (zb, x) in z.iter_mut().zip(inputs) {
+            self.norm.normalize_input(x, zb);
+        }
+        transpose_in(&z, &mut scratch.zt);
+        for (p, net) in self.particles().enumerate() {
+            net.forward_block_t(
+                self.activation,
+                &scratch.zt,
+                &mut scratch.mlp,
+                &mut scratch.yt,
+            );
+            for (member, particles) in scratch.particles.iter_mut().enumerate() {
+                let Some(y) = particles.get_mut(p) else {
+                    continue;
+                };
+                for (d, col) in y.iter_mut().zip(&scratch.yt) {
+                    if let Some(&v) = col.get(member) {
+                        *d = v;
+                    }
+                }
+                self.norm.denormalize_output(y);
+            }
+        }
+        for ((o, x), particles) in out.iter_mut().zip(inputs).zip(&scratch.particles) {
+            self.summarise(x, particles, o);
+        }
+    }
+
+    /// Mean, epistemic and aleatoric std of one input from its particles' predictions (data units).
+    fn summarise(&self, input: &[f32; IN], particles: &[[f32; OUT]; P], out: &mut Prediction<OUT>) {
         let inv_p = 1.0 / P as f32;
         // A delta-state model has more inputs than outputs (checked by `new`): `state` is its first OUT inputs.
         let state = input.iter().copied().chain(core::iter::repeat(0.0));
         let outputs = out.mean.iter_mut().zip(out.epistemic_std.iter_mut());
         for (o, ((m, s), x)) in outputs.zip(state).enumerate() {
-            let column = || {
-                scratch
-                    .particles
-                    .iter()
-                    .filter_map(move |y| y.get(o).copied())
-            };
+            let column = || particles.iter().filter_map(move |y| y.get(o).copied());
             let mean = column().sum::<f32>() * inv_p;
             let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
             let shift = match self.target {
@@ -203,5 +280,79 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             }
             a
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::norm::NormStats;
+
+    fn bytes(n: usize, seed: u32, offset: usize) -> std::vec::Vec<u8> {
+        let mut s = seed;
+        let mut out = std::vec![0u8; offset];
+        for _ in 0..n {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            let v = (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// The car's shape (8 → 2×32 → 6, 9 particles), delta-state, with standardisation and aleatoric stds:
+    /// every member of a block equals its one-input prediction bit for bit, on aligned and unaligned weights.
+    fn block_equals_one_by_one<const B: usize>(activation: Activation, offset: usize) {
+        type Car<'a> = Ensemble<'a, 8, 6, 32, 2, 9>;
+        let w = bytes(9 * MlpParams::<8, 32, 2, 6>::LEN, 11 + B as u32, offset);
+        let sig = bytes(9 * 6, 5, offset);
+        let stats = NormStats::from_slices(
+            &[0.1, -0.2, 0.0, 0.5, 0.3, -0.1, 0.0, 0.2],
+            &[1.5, 0.7, 2.0, 1.0, 0.9, 1.1, 0.5, 0.8],
+            &[0.01, -0.02, 0.0, 0.05, 0.0, 0.1],
+            &[0.2, 0.3, 0.1, 0.4, 0.25, 0.15],
+        )
+        .unwrap();
+        let norm = Normalizer::new(&stats).unwrap();
+        let ens = Car::new(
+            F32Slice::new(&w[offset..]),
+            Some(F32Slice::new(&sig[offset..])),
+            activation,
+            Target::Delta,
+            norm,
+        )
+        .unwrap();
+        let inputs: [[f32; 8]; B] = core::array::from_fn(|b| {
+            core::array::from_fn(|j| ((b * 5 + j * 3) % 13) as f32 * 0.41 - 2.3)
+        });
+        let mut out = [Prediction::default(); B];
+        ens.predict_block(&inputs, &mut EnsembleBlockScratch::new(), &mut out);
+        for (x, got) in inputs.iter().zip(&out) {
+            let mut want = Prediction::default();
+            ens.predict(x, &mut EnsembleScratch::new(), &mut want);
+            assert_eq!(want.mean.map(f32::to_bits), got.mean.map(f32::to_bits));
+            assert_eq!(
+                want.epistemic_std.map(f32::to_bits),
+                got.epistemic_std.map(f32::to_bits)
+            );
+            assert_eq!(
+                want.aleatoric_std.map(|a| a.map(f32::to_bits)),
+                got.aleatoric_std.map(|a| a.map(f32::to_bits))
+            );
+            assert!(want.epistemic_std.iter().all(|s| *s > 0.0));
+        }
+    }
+
+    #[test]
+    fn block_predictions_equal_one_input_predictions_bit_for_bit() {
+        for activation in [Activation::Relu, Activation::Tanh] {
+            for offset in [0, 2] {
+                block_equals_one_by_one::<1>(activation, offset);
+                block_equals_one_by_one::<2>(activation, offset);
+                block_equals_one_by_one::<3>(activation, offset);
+                block_equals_one_by_one::<4>(activation, offset);
+            }
+        }
     }
 }

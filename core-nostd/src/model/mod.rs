@@ -4,6 +4,8 @@
 //! - [`weights`]: read-in-place views of little-endian `f32` arrays (flash, files), any alignment;
 //! - [`mlp`]: the dense MLP forward over a parameter view checked once ([`mlp::MlpParams`]; const-generic
 //!   sizes, caller-provided scratch, panel-major weights);
+//! - [`block`]: the same forward for a block of inputs at once, each weight loaded once for all of them
+//!   (bit for bit the one-input results);
 //! - [`norm`]: input/output standardisation;
 //! - [`ensemble`]: the P-particle ensemble with predictive mean, epistemic and aleatoric std, delta-state
 //!   prediction;
@@ -18,6 +20,7 @@
 pub mod actor;
 pub mod adapt;
 pub mod arch;
+pub mod block;
 pub mod ensemble;
 pub mod math;
 pub mod mlp;

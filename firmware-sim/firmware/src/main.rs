@@ -39,6 +39,7 @@ use core::fmt::Write;
 use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::{ExceptionFrame, entry, exception};
 use cortex_m_semihosting::{debug, hio};
+use pacoh_core::control::planning::Block;
 use pacoh_core::device::probe::{probe_input, write_report};
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
@@ -71,6 +72,8 @@ const PROBES: u32 = 16;
 const CALIB_LOOPS: u32 = 100_000;
 /// Forward passes per timing run.
 const BENCH_REPS: u32 = 20;
+/// The block of inputs the planner evaluates the ensemble in (`Ensemble::predict_block`).
+const PLAN_BLOCK: Block = Block::Four;
 /// Transitions of the probe window a GrBAL image adapts on (at most its M of them).
 const GRBAL_PROBE_WINDOW: usize = pacoh_core::device::grbal::GRBAL_PROBE_WINDOW;
 
@@ -218,14 +221,50 @@ fn probe_main() -> ! {
             core::hint::black_box(&y);
         }
     });
-    // One iCEM control step on the ensemble: the compact on-device configuration (`presets::COMPACT_PLAN`),
-    // then each smaller configuration of `presets::PLAN_SWEEP`, one `PLAN` line each.
+    // The ensemble forward on blocks of 2 and 4 inputs (`Ensemble::predict_block`), one `BLOCK` line each
+    // (the block of 1 is `ensemble_ticks` above).
+    let xs2 = [x; 2];
+    let xs4 = [x; 4];
+    let mut preds2 = [Prediction::default(); 2];
+    let mut preds4 = [Prediction::default(); 4];
+    let mut block2 = pacoh_core::EnsembleBlockScratch::new();
+    let mut block4 = pacoh_core::EnsembleBlockScratch::new();
+    let t2 = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            ensemble.predict_block(core::hint::black_box(&xs2), &mut block2, &mut preds2);
+            core::hint::black_box(&preds2);
+        }
+    });
+    let t4 = ticks(syst, || {
+        for _ in 0..BENCH_REPS {
+            ensemble.predict_block(core::hint::black_box(&xs4), &mut block4, &mut preds4);
+            core::hint::black_box(&preds4);
+        }
+    });
+    let same = |p: &Prediction<OUT>| p.mean == pred.mean && p.epistemic_std == pred.epistemic_std;
+    if !preds2.iter().chain(&preds4).all(same) {
+        let _ = writeln!(
+            out,
+            "ERR block the block forward differs from the one-input forward"
+        );
+        exit(false)
+    }
+    for (size, t) in [(2, t2), (4, t4)] {
+        let _ = writeln!(out, "BLOCK size {size} reps {BENCH_REPS} ticks {t}");
+    }
+    // One iCEM control step on the ensemble, in blocks of PLAN_BLOCK: the compact on-device configuration
+    // (`presets::COMPACT_PLAN`), then each smaller configuration of `presets::PLAN_SWEEP`, one `PLAN` line
+    // each; then the compact one again in blocks of 1 and 2 (`BPLAN` lines).
     let mut plan_storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
-    for c in pacoh_core::device::presets::TIMED_PLANS {
+    let timed = pacoh_core::device::presets::TIMED_PLANS.map(|c| ("PLAN", c, PLAN_BLOCK));
+    let compact = pacoh_core::device::presets::COMPACT_PLAN;
+    let others = [Block::One, Block::Two].map(|b| ("BPLAN", compact, b));
+    for (tag, c, block) in timed.into_iter().chain(others) {
         let mut planned = None;
         let plan = ticks(syst, || {
             planned = pacoh_core::device::presets::car_plan_step(
                 c,
+                block,
                 &ensemble,
                 &pacoh_core::device::presets::PLAN_PROBE_STATE,
                 &mut plan_storage,
@@ -236,12 +275,13 @@ fn probe_main() -> ! {
         };
         let _ = writeln!(
             out,
-            "PLAN ticks {plan} forwards {forwards} population {} horizon {} iterations {} elites {} dim {} action {:08x} {:08x}",
+            "{tag} ticks {plan} forwards {forwards} population {} horizon {} iterations {} elites {} dim {} block {} action {:08x} {:08x}",
             c.population,
             c.horizon,
             c.iterations,
             c.elites,
             pacoh_core::device::presets::CAR_PLAN_DIM,
+            block.size(),
             action[0].to_bits(),
             action[1].to_bits()
         );
@@ -318,13 +358,14 @@ fn grbal_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>)
         let Some(s) = step else { return false };
         let _ = writeln!(
             out,
-            "GPLAN ticks {t} forwards {} population {} horizon {} iterations {} elites {} dim {} points {} crc {:08x} action {:08x} {:08x}",
+            "GPLAN ticks {t} forwards {} population {} horizon {} iterations {} elites {} dim {} block {} points {} crc {:08x} action {:08x} {:08x}",
             s.forwards,
             c.population,
             c.horizon,
             c.iterations,
             c.elites,
             pacoh_core::device::presets::CAR_PLAN_DIM,
+            Block::default().size(),
             s.points,
             s.weights_crc,
             s.action[0].to_bits(),
