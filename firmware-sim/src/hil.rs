@@ -127,6 +127,16 @@ pub struct QemuLink {
     child: Child,
     /// The connected socket.
     pub stream: UnixStream,
+    /// The latest `STACK` line the firmware printed on semihosting stdout.
+    stack: std::sync::Arc<std::sync::Mutex<Option<crate::qemu::StackMark>>>,
+}
+
+impl QemuLink {
+    /// The firmware's stack high-water mark so far (it reports one whenever the mark rises after an
+    /// answered frame); `None` before the first frame.
+    pub fn stack(&self) -> Option<crate::qemu::StackMark> {
+        self.stack.lock().ok().and_then(|m| *m)
+    }
 }
 
 impl Drop for QemuLink {
@@ -155,13 +165,29 @@ pub fn spawn_qemu_link(elf: &Path, sock: &Path) -> Result<QemuLink> {
         .arg("-kernel")
         .arg(elf)
         .stdin(Stdio::null())
-        .stdout(Stdio::null())
+        .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .context("cannot start qemu-system-arm (install it: apt-get install qemu-system-arm)")?;
+    let mut child = child;
+    let stack = std::sync::Arc::new(std::sync::Mutex::new(None));
+    if let Some(out) = child.stdout.take() {
+        let mark = std::sync::Arc::clone(&stack);
+        // Ends when QEMU does (the pipe closes).
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                if let (Some(m), Ok(mut slot)) = (crate::qemu::StackMark::parse(&line), mark.lock())
+                {
+                    *slot = Some(m);
+                }
+            }
+        });
+    }
     let mut q = QemuLink {
         child,
         stream: UnixStream::pair()?.0,
+        stack,
     };
     let t0 = Instant::now();
     loop {

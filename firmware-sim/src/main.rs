@@ -474,6 +474,7 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
     if img.actor().is_some() {
         print_actor(&img, &run)?;
     }
+    print_stack(&run)?;
     if let Some(b) = run.bench {
         println!(
             "instructions (qemu -icount shift=0): ensemble forward {:.0} ({:.2} per MAC over {} MACs), one particle {:.0} ({:.2} per MAC)",
@@ -520,6 +521,7 @@ fn print_grbal(
         .grbal
         .context("the firmware printed no GRBAL line for the GrBAL image")?;
     golden::compare_grbal(img, GRBAL_PROBE_WINDOW, &adapt, &run.grbal_plans)?;
+    print_stack(run)?;
     let budget = CONTROL_BUDGET_INSTRUCTIONS;
     println!(
         "GrBAL: α {}, M {}; the adapted weights (CRC {:08x}) and all {} planned actions are bit-identical to the x86 build of pacoh-core",
@@ -575,6 +577,18 @@ fn print_grbal(
         ),
         None => println!("no timed configuration fits the 30 Hz budget"),
     }
+    Ok(())
+}
+
+/// The firmware's stack high-water mark after its heaviest work.
+fn print_stack(run: &qemu::FirmwareRun) -> Result<()> {
+    let m = run.stack.context("the firmware printed no STACK line")?;
+    println!(
+        "stack high-water mark after the heaviest work: {} of {} bytes ({:.0} %)",
+        m.used,
+        m.size,
+        100.0 * m.used as f64 / m.size.max(1) as f64
+    );
     Ok(())
 }
 

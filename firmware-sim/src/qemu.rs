@@ -214,6 +214,8 @@ pub struct FirmwareRun {
     pub block_plans: Vec<PlanBench>,
     /// The `BLOCK` lines: the ensemble forward on blocks of 2 and 4 inputs.
     pub blocks: Vec<BlockBench>,
+    /// The `STACK` line: the stack's high-water mark after the heaviest work.
+    pub stack: Option<StackMark>,
     /// The actor's actions on the probe observations (`ACT` lines), bit patterns, in probe order.
     pub actions: Vec<[u32; 2]>,
     /// The `ACTOR` line (images with a SAC actor).
@@ -351,6 +353,35 @@ fn parse_act(line: &str) -> Option<(u32, [u32; 2])> {
     Some((k, [a0, a1]))
 }
 
+/// The stack the probe firmware may use at most (its `STACK` line after the compact planner, the
+/// actor and GrBAL's adaptation; the tests hold every probe build to it): a quarter of the M4F board's
+/// 192 KiB of RAM.
+pub const PROBE_STACK_BUDGET: u64 = 48 * 1024;
+/// The stack the serial-link firmware may use at most (its control loop holds the log ring, the planner's
+/// and GrBAL's storage): 112 KiB of the 192 KiB of RAM.
+pub const LINK_STACK_BUDGET: u64 = 112 * 1024;
+
+/// The stack's high-water mark since boot, as the firmware's `STACK` line reports it (the firmware paints
+/// the stack at boot and reads the lowest word written).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StackMark {
+    /// Bytes of stack written since boot.
+    pub used: u64,
+    /// Bytes the stack has (from the end of the static data to the top of RAM).
+    pub size: u64,
+}
+
+impl StackMark {
+    /// Parses a `STACK used N size M` line.
+    pub fn parse(line: &str) -> Option<StackMark> {
+        let (f, _) = fields(line, "STACK")?;
+        Some(StackMark {
+            used: *f.get("used")?,
+            size: *f.get("size")?,
+        })
+    }
+}
+
 /// The ensemble forward on a block of inputs ([`pacoh_core::Ensemble::predict_block`]), as the firmware's
 /// `BLOCK` line reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -444,6 +475,7 @@ impl FirmwareRun {
             plans: Vec::new(),
             block_plans: Vec::new(),
             blocks: Vec::new(),
+            stack: None,
             actions: Vec::new(),
             actor: None,
             grbal: None,
@@ -464,6 +496,8 @@ impl FirmwareRun {
                 run.block_plans.push(p);
             } else if let Some(b) = BlockBench::parse(line) {
                 run.blocks.push(b);
+            } else if let Some(m) = StackMark::parse(line) {
+                run.stack = Some(m);
             } else if let Some(a) = ActorBench::parse(line) {
                 run.actor = Some(a);
             } else if let Some(g) = parse_grbal(line) {

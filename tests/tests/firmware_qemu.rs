@@ -86,6 +86,13 @@ fn assert_bit_identical(
     let blocks: Vec<u64> = run.block_plans.iter().map(|p| p.block).collect();
     assert_eq!(blocks, [1, 2]);
     assert!(run.block_plans.iter().all(|p| p.ticks > compact.ticks));
+    // The stack's high-water mark after the heaviest work: the planner's storage and scratch at least, and
+    // within the stated budget.
+    let mark = run.stack.expect("STACK line");
+    assert!(
+        mark.used > 8_000 && mark.used <= qemu::PROBE_STACK_BUDGET,
+        "{mark:?}"
+    );
 }
 
 #[test]

@@ -93,6 +93,20 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
     link.flash(img, |_, _| {}).unwrap();
     let mut plant = by_name("car", Some(setting)).unwrap();
     let got = episode_over_link(&mut link, plant.as_mut(), policy, seed, steps).unwrap();
+    // The control loop's stack high-water mark (reported after the frame that raised it) within its budget.
+    let t0 = std::time::Instant::now();
+    while q.stack().is_none_or(|m| m.used < 60_000) && t0.elapsed().as_secs() < 5 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let mark = q.stack().expect("the firmware reported its stack");
+    eprintln!(
+        "serial-link firmware stack: {} of {} bytes",
+        mark.used, mark.size
+    );
+    assert!(
+        mark.used > 60_000 && mark.used <= firmware_sim::qemu::LINK_STACK_BUDGET,
+        "{mark:?}"
+    );
 
     let mcu = VirtualMcu::new(by_name("car", Some(setting)).unwrap(), erased_flash())
         .with_planner(pacoh_core::device::presets::DEVICE_PLAN)

@@ -148,6 +148,7 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
         0,
     )
     .map(|p| p.with_grbal(&mut grbal[..]));
+    let mut deepest = 0;
     loop {
         let Some(b) = uart_get() else { continue };
         if let Some(frame) = reader.push(b) {
@@ -157,6 +158,18 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
             };
             for &o in answer {
                 uart_put(o);
+            }
+            // The stack's high-water mark, on semihosting stdout whenever it rises (QEMU's stand-in for
+            // a debugger reading it).
+            let (used, size) = crate::stack::used();
+            if used > deepest {
+                deepest = used;
+                if let Ok(mut out) = cortex_m_semihosting::hio::hstdout() {
+                    let _ = core::fmt::Write::write_fmt(
+                        &mut out,
+                        format_args!("STACK used {used} size {size}\n"),
+                    );
+                }
             }
         }
     }

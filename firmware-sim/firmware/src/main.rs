@@ -28,9 +28,14 @@
 //! firmware logic, for hardware-in-the-loop episodes driven from the host, planning with
 //! `presets::DEVICE_PLAN` (the configuration that fits its 30 Hz loop).
 //!
-//! This is the only place in the project with `unsafe` code: reading the model slot as a byte slice
-//! (see `model_slot`), the `HardFault` handler signature that cortex-m-rt requires, and in `link.rs` the
-//! UART registers and the slot memory.
+//! After the heaviest work (the planner configurations) it prints the stack's high-water mark since boot
+//! (`STACK` line; `stack.rs` paints the stack at boot); the serial-link build prints one whenever the mark
+//! rises after an answered frame.
+//!
+//! This is the only place in the project with `unsafe` code besides MuJoCo's log handler: reading the model
+//! slot as a byte slice (see `model_slot`), the `HardFault` handler signature that cortex-m-rt requires, in
+//! `stack.rs` the painting and reading of the unused stack, and in `link.rs` the UART registers and the slot
+//! memory.
 #![no_std]
 #![no_main]
 
@@ -46,6 +51,7 @@ use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
 
 #[cfg(feature = "serial-link")]
 mod link;
+mod stack;
 
 /// The one ensemble architecture this firmware is built for (`pacoh_core::device::presets`).
 #[cfg(not(feature = "width64"))]
@@ -106,6 +112,8 @@ fn ticks(syst: &mut SYST, mut f: impl FnMut()) -> u32 {
 
 #[entry]
 fn main() -> ! {
+    // Everything below this frame is painted, so that the high-water mark can be read later.
+    stack::paint();
     #[cfg(feature = "serial-link")]
     {
         let mut out = hio::hstdout();
@@ -289,6 +297,7 @@ fn probe_main() -> ! {
     if img.actor().is_some() && !actor_probe(&mut out, syst, &img, empty) {
         exit(false)
     }
+    report_stack(&mut out);
     let _ = writeln!(
         out,
         "BENCH reps {BENCH_REPS} calib_instructions {} calib_ticks {calib} empty_ticks {empty} ensemble_ticks {ens} mlp_ticks {single} macs_per_particle {} particles {}",
@@ -297,6 +306,12 @@ fn probe_main() -> ! {
         img.arch().particles
     );
     exit(true)
+}
+
+/// Prints the stack's high-water mark since boot (`STACK` line: bytes used, bytes the stack has).
+fn report_stack(out: &mut impl Write) {
+    let (used, size) = stack::used();
+    let _ = writeln!(out, "STACK used {used} size {size}");
 }
 
 /// SysTick ticks of a loop of exactly `2 · CALIB_LOOPS` instructions (subs, bne).
@@ -372,6 +387,7 @@ fn grbal_probe(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>)
             s.action[1].to_bits()
         );
     }
+    report_stack(out);
     let calib = calibration(syst);
     let _ = writeln!(
         out,
