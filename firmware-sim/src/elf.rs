@@ -1,5 +1,5 @@
-//! Flash and RAM use of a firmware ELF, read from its section headers (what `size -A` shows), so that no
-//! binutils are needed.
+//! Flash and RAM use of a firmware ELF, read from its section headers (what `size -A` shows), and the
+//! address of a symbol, read from its symbol table, so that no binutils are needed.
 
 use anyhow::{Context, Result, bail};
 
@@ -70,6 +70,49 @@ pub fn sizes(elf: &[u8]) -> Result<Sizes> {
         }
     }
     Ok(s)
+}
+
+const SHT_SYMTAB: u32 = 2;
+
+/// The address of the symbol `name` (for a Thumb function, without the Thumb bit), from the ELF's symbol
+/// table; an error if it has none or no such symbol.
+pub fn symbol(elf: &[u8], name: &str) -> Result<u32> {
+    if elf.get(..4) != Some(b"\x7fELF") || elf.get(4) != Some(&1) || elf.get(5) != Some(&1) {
+        bail!("not a 32-bit little-endian ELF file");
+    }
+    let shoff = u32_at(elf, 0x20)? as usize;
+    let shentsize = usize::from(u16_at(elf, 0x2E)?);
+    let shnum = usize::from(u16_at(elf, 0x30)?);
+    let section = |i: usize| -> Result<(u32, usize, usize, usize)> {
+        let h = shoff + i * shentsize;
+        Ok((
+            u32_at(elf, h + 4)?,
+            u32_at(elf, h + 16)? as usize,
+            u32_at(elf, h + 20)? as usize,
+            u32_at(elf, h + 24)? as usize,
+        ))
+    };
+    for i in 0..shnum {
+        let (ty, off, size, link) = section(i)?;
+        if ty != SHT_SYMTAB {
+            continue;
+        }
+        let (_, stroff, strsize, _) = section(link)?;
+        let strtab = elf
+            .get(stroff..stroff + strsize)
+            .context("ELF string table truncated")?;
+        for e in (off..off + size).step_by(16) {
+            let name_at = u32_at(elf, e)? as usize;
+            let value = u32_at(elf, e + 4)?;
+            let sym = strtab
+                .get(name_at..)
+                .and_then(|t| t.split(|&b| b == 0).next());
+            if sym == Some(name.as_bytes()) {
+                return Ok(value & !1);
+            }
+        }
+    }
+    bail!("the ELF has no symbol {name}")
 }
 
 #[cfg(test)]

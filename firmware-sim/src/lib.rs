@@ -14,10 +14,12 @@
 //! - [`oracle`]: iCEM on the true plant (the ceiling) and the shared episode loop;
 //! - [`hil`]: hardware in the loop: the plant here, the controller step in QEMU over the serial protocol;
 //! - [`qemu`]: build the firmware, boot it with an image in its model slot, parse what it prints;
-//! - [`elf`]: flash and RAM use of the firmware;
+//! - [`elf`]: flash and RAM use of the firmware, and its symbols;
+//! - [`cycles`]: Cortex-M4 cycle estimates of the firmware's hot kernels from QEMU's execution trace;
 //! - [`golden`]: compute the same probe predictions on the host and compare them.
 
 pub mod collect;
+pub mod cycles;
 pub mod elf;
 pub mod golden;
 pub mod hil;

@@ -199,6 +199,10 @@ struct QemuArgs {
     /// Print the raw firmware output too.
     #[arg(long)]
     raw: bool,
+    /// Skip the profile run (the Cortex-M4 cycle estimates of the hot kernels from QEMU's execution
+    /// trace).
+    #[arg(long)]
+    no_cycles: bool,
 }
 
 fn main() -> ExitCode {
@@ -418,6 +422,7 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
         codegen,
         timeout,
         raw,
+        no_cycles,
     } = a;
     let (timeout, raw) = (*timeout, *raw);
     let bytes = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
@@ -496,6 +501,16 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
         }
         if !run.plans.is_empty() {
             print_plans(&img, &run, &b)?;
+        }
+        if !*no_cycles {
+            eprintln!("profiling the kernels under QEMU's execution trace ...");
+            let p = qemu::profile_on(
+                &qemu::MPS2_AN386,
+                &elf,
+                image,
+                Duration::from_secs(timeout.max(120)),
+            )?;
+            print_profile(&p, &run.plans);
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(
@@ -578,6 +593,75 @@ fn print_grbal(
         None => println!("no timed configuration fits the 30 Hz budget"),
     }
     Ok(())
+}
+
+/// The profile run: instructions (SysTick and trace) and estimated Cortex-M4 cycles per kernel, the hottest
+/// loop of each, and the planner steps' cycles at the profiled control step's cycles per instruction.
+fn print_profile(p: &qemu::Profile, plans: &[qemu::PlanBench]) {
+    println!(
+        "Cortex-M4 cycle estimates (firmware_sim::cycles: the TRM's timings over QEMU's trace of one run of each kernel):"
+    );
+    println!(
+        "  {:<13} {:>8} {:>13} {:>12} {:>10} {:>9} {:>10} {:>6}   hottest block: instr / cycles / products per pass",
+        "kernel",
+        "MACs",
+        "instr (tick)",
+        "instr (trace)",
+        "cycles",
+        "instr/MAC",
+        "cycles/MAC",
+        "CPI"
+    );
+    for k in &p.kernels {
+        let s = &k.segment;
+        let per = |v: u64| {
+            if k.macs > 0 {
+                format!("{:.2}", v as f64 / k.macs as f64)
+            } else {
+                "-".into()
+            }
+        };
+        let hot = s.hottest.as_ref().map_or(String::new(), |h| {
+            format!(
+                "{} / {:.1} / {} ({} passes)",
+                h.insns.len(),
+                h.cycles_per_run,
+                h.products,
+                h.runs
+            )
+        });
+        println!(
+            "  {:<13} {:>8} {:>13} {:>12} {:>10} {:>9} {:>10} {:>6.2}   {hot}",
+            k.name,
+            k.macs,
+            k.ticks * qemu::INSTRUCTIONS_PER_TICK,
+            s.instructions,
+            s.cycles,
+            per(s.instructions),
+            per(s.cycles),
+            s.cycles as f64 / s.instructions.max(1) as f64
+        );
+    }
+    let Some(step) = p.kernels.iter().find(|k| k.name == "control-step") else {
+        return;
+    };
+    let cpi = step.segment.cycles as f64 / step.segment.instructions.max(1) as f64;
+    let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+    println!(
+        "  planner steps at the control step's {cpi:.2} cycles per instruction, against 30 Hz at 168 MHz ({budget:.0} cycles):"
+    );
+    for q in plans {
+        let cycles = q.instructions() as f64 * cpi;
+        println!(
+            "    {:>3} × {:>2} × {} : {:>11.0} cycles, {:>6.1} ms {}",
+            q.population,
+            q.horizon,
+            q.iterations,
+            cycles,
+            cycles / 168e3,
+            if cycles <= budget { "fits" } else { "" }
+        );
+    }
 }
 
 /// The firmware's stack high-water mark after its heaviest work.

@@ -515,6 +515,108 @@ impl FirmwareRun {
     }
 }
 
+/// One kernel of the firmware's profile mode: its `PROF` line and its share of QEMU's trace.
+#[derive(Clone, Debug)]
+pub struct KernelProfile {
+    /// Name (`mlp-b1`, `mlp-b2`, `mlp-b4`, `ensemble-b1`, `ensemble-b4`, `control-step`).
+    pub name: String,
+    /// SysTick ticks of the kernel between its marks (the firmware's own count).
+    pub ticks: u64,
+    /// Multiply-adds of the network layers it computes (0 for the control step).
+    pub macs: u64,
+    /// Its segment of the trace: instructions, estimated cycles, hottest block.
+    pub segment: crate::cycles::Segment,
+}
+
+/// The firmware's profile run: every kernel, and the control step's planner configuration.
+#[derive(Clone, Debug)]
+pub struct Profile {
+    /// The kernels in the order the firmware ran them.
+    pub kernels: Vec<KernelProfile>,
+    /// `(population, horizon, iterations, forwards)` of the profiled control step.
+    pub plan: Option<[u64; 4]>,
+}
+
+/// Runs `elf` in its profile mode with `image` in the model slot under QEMU's execution trace (on
+/// `machine`, as [`run_on`]) and prices every kernel's instructions ([`crate::cycles`]).
+pub fn profile_on(
+    machine: &[&str],
+    elf: &Path,
+    image: &Path,
+    timeout: Duration,
+) -> Result<Profile> {
+    let mark = crate::elf::symbol(
+        &std::fs::read(elf).with_context(|| format!("cannot read {}", elf.display()))?,
+        "pacoh_profile_mark",
+    )?;
+    let dir = tempfile::tempdir()?;
+    let log = dir.path().join("trace.log");
+    let run = run_with(
+        machine,
+        elf,
+        Some(image),
+        timeout,
+        &[
+            "-semihosting-config",
+            "enable=on,target=native,arg=pacoh-firmware,arg=profile",
+            "-d",
+            "in_asm,exec,nochain",
+            "-D",
+            log.to_str().context("temporary path is not UTF-8")?,
+        ],
+    )?;
+    if let Some((code, msg)) = &run.error {
+        bail!("the firmware refused the image: {code}: {msg}");
+    }
+    if !run.success {
+        bail!("the profile run failed:\n{}", run.output.trim_end());
+    }
+    let file = std::fs::File::open(&log).context("QEMU wrote no trace")?;
+    let segments = crate::cycles::analyse(std::io::BufReader::new(file), mark)?;
+    let mut kernels = Vec::new();
+    let mut plan = None;
+    for line in run.output.lines() {
+        let mut t = line.split_ascii_whitespace();
+        match t.next() {
+            Some("PROF") => {
+                let k: usize = t.next().context("PROF line without index")?.parse()?;
+                let name = t.next().context("PROF line without name")?.to_string();
+                let (f, _) = fields(&format!("PROF {}", t.collect::<Vec<_>>().join(" ")), "PROF")
+                    .context("malformed PROF line")?;
+                let segment = segments
+                    .get(k)
+                    .cloned()
+                    .with_context(|| format!("no trace segment for kernel {k} ({name})"))?;
+                kernels.push(KernelProfile {
+                    name,
+                    ticks: *f.get("ticks").context("PROF line without ticks")?,
+                    macs: *f.get("macs").context("PROF line without macs")?,
+                    segment,
+                });
+            }
+            Some("PROFPLAN") => {
+                let (f, _) = fields(line, "PROFPLAN").context("malformed PROFPLAN line")?;
+                let g = |k: &str| f.get(k).copied().unwrap_or(0);
+                plan = Some([
+                    g("population"),
+                    g("horizon"),
+                    g("iterations"),
+                    g("forwards"),
+                ]);
+            }
+            _ => {}
+        }
+    }
+    if kernels.len() != segments.len() {
+        bail!(
+            "{} PROF lines but {} trace segments",
+            kernels.len(),
+            segments.len()
+        );
+    }
+    Ok(Profile { kernels, plan })
+}
+
 /// The board the firmware is built for: MPS2 AN386, a Cortex-M4 with FPU.
 pub const MPS2_AN386: [&str; 4] = ["-machine", "mps2-an386", "-cpu", "cortex-m4"];
 
@@ -531,6 +633,23 @@ pub fn run_on(
     image: Option<&Path>,
     timeout: Duration,
 ) -> Result<FirmwareRun> {
+    run_with(
+        machine,
+        elf,
+        image,
+        timeout,
+        &["-semihosting-config", "enable=on,target=native"],
+    )
+}
+
+/// [`run_on`] with `extra` QEMU arguments (the semihosting configuration among them).
+fn run_with(
+    machine: &[&str],
+    elf: &Path,
+    image: Option<&Path>,
+    timeout: Duration,
+    extra: &[&str],
+) -> Result<FirmwareRun> {
     let mut cmd = Command::new("qemu-system-arm");
     cmd.args(machine);
     cmd.args([
@@ -539,11 +658,10 @@ pub fn run_on(
         "none",
         "-serial",
         "none",
-        "-semihosting-config",
-        "enable=on,target=native",
         "-icount",
         "shift=0",
     ]);
+    cmd.args(extra);
     if let Some(img) = image {
         let len = std::fs::metadata(img)
             .with_context(|| format!("cannot read {}", img.display()))?

@@ -262,3 +262,52 @@ fn grbal_adaptation_and_control_steps_are_bit_identical_under_qemu() {
     assert!(!run.success);
     assert_eq!(run.error.map(|e| e.0).as_deref(), Some("arch-mismatch"));
 }
+
+#[test]
+fn the_cycle_model_counts_what_qemu_counts() {
+    // The profile run's trace, cut at the firmware's marks: each kernel's instruction count from the
+    // disassembled blocks must be QEMU's own (its SysTick count, 40 instructions per tick, plus the marks'
+    // calls), so that the cycle estimate prices the code that ran.
+    let p = preset("car-2x32");
+    let bytes = image(p, Activation::Relu, 11, None);
+    let path = write_tmp("profile-2x32.img", &bytes);
+    let elf = qemu::build_firmware(p, qemu::Codegen::M4Default).unwrap();
+    let prof = qemu::profile_on(&qemu::MPS2_AN386, &elf, &path, Duration::from_secs(300)).unwrap();
+    let names: Vec<&str> = prof.kernels.iter().map(|k| k.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "mlp-b1",
+            "mlp-b2",
+            "mlp-b4",
+            "ensemble-b1",
+            "ensemble-b4",
+            "control-step"
+        ]
+    );
+    for k in &prof.kernels {
+        let counted = k.ticks * qemu::INSTRUCTIONS_PER_TICK;
+        let traced = k.segment.instructions;
+        assert!(
+            counted.abs_diff(traced) <= 128,
+            "{}: SysTick {counted}, trace {traced}",
+            k.name
+        );
+        // Every instruction costs at least a cycle, and the loads, the taken branches and the rest more.
+        assert!(k.segment.cycles > traced, "{}: {:?}", k.name, k.segment);
+        let classes: u64 = k.segment.by_class.iter().map(|(_, n)| n).sum();
+        assert_eq!(classes, traced);
+    }
+    let per_mac = |name: &str| {
+        let k = prof.kernels.iter().find(|k| k.name == name).unwrap();
+        k.segment.cycles as f64 / k.macs as f64
+    };
+    // Blocks of 4 inputs take fewer cycles per multiply-add than one input at a time.
+    assert!(per_mac("mlp-b4") < per_mac("mlp-b1"));
+    assert!(per_mac("ensemble-b4") < per_mac("ensemble-b1"));
+    // The hottest block of a dense layer is its inner loop: products in every pass.
+    let hot = prof.kernels[2].segment.hottest.as_ref().unwrap();
+    assert!(hot.products >= 16 && hot.runs > 10, "{hot:?}");
+    let plan = prof.plan.unwrap();
+    assert!(plan[3] > 0);
+}

@@ -51,6 +51,7 @@ use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
 
 #[cfg(feature = "serial-link")]
 mod link;
+mod profile;
 mod stack;
 
 /// The one ensemble architecture this firmware is built for (`pacoh_core::device::presets`).
@@ -78,6 +79,8 @@ const PROBES: u32 = 16;
 const CALIB_LOOPS: u32 = 100_000;
 /// Forward passes per timing run.
 const BENCH_REPS: u32 = 20;
+/// The planner configuration of this build's control loop (`presets::DEVICE_PLAN`).
+const DEVICE_PLAN: pacoh_core::control::icem::IcemConfig = pacoh_core::device::presets::DEVICE_PLAN;
 /// The block of inputs the planner evaluates the ensemble in (`Ensemble::predict_block`).
 const PLAN_BLOCK: Block = Block::Four;
 /// Transitions of the probe window a GrBAL image adapts on (at most its M of them).
@@ -169,6 +172,10 @@ fn probe_main() -> ! {
         }
     };
     let (img, ensemble) = image;
+    if profile::requested() {
+        let _ = writeln!(out, "OK profile");
+        exit(profile::run(&mut out, syst, &img));
+    }
     let _ = writeln!(
         out,
         "OK image {} bytes crc {:#010x} arch {} weights {}",
