@@ -198,12 +198,106 @@ pub fn m4_cycles(class: Class, operands: &str) -> u64 {
     }
 }
 
+/// Registers an operand list names (`r0`–`r12`, `sp`, `lr`, `pc`, `s0`–`s31`, `d0`–`d15`), a `d` register
+/// as its two `s` halves, in order of appearance.
+fn registers(operands: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for tok in operands.split(|c: char| !(c.is_ascii_alphanumeric())) {
+        let t = tok.to_ascii_lowercase();
+        let num = |p: &str| t.strip_prefix(p).and_then(|n| n.parse::<u32>().ok());
+        if matches!(t.as_str(), "sp" | "lr" | "pc" | "fp" | "ip" | "sb" | "sl") {
+            out.push(t.clone());
+        } else if let Some(n) = num("r").filter(|n| *n <= 15) {
+            out.push(format!("r{n}"));
+        } else if let Some(n) = num("s").filter(|n| *n <= 31) {
+            out.push(format!("s{n}"));
+        } else if let Some(n) = num("d").filter(|n| *n <= 15) {
+            out.push(format!("s{}", 2 * n));
+            out.push(format!("s{}", 2 * n + 1));
+        }
+    }
+    out
+}
+
+/// The registers an instruction writes (its first operand; both halves of a `d` register), for
+/// instructions that write one; stores, compares, branches and multiple transfers write none the model
+/// tracks.
+fn destinations(i: &Insn, class: Class) -> Vec<String> {
+    let m = i.mnemonic.as_str();
+    let writes_none = matches!(class, Class::Branch | Class::LoadStoreMultiple)
+        || m.starts_with("str")
+        || m.starts_with("vstr")
+        || m.starts_with("cmp")
+        || m.starts_with("cmn")
+        || m.starts_with("tst")
+        || m.starts_with("teq")
+        || m.starts_with("vcmp")
+        || m.starts_with("it");
+    if writes_none {
+        return Vec::new();
+    }
+    registers(i.operands.split(',').next().unwrap_or(""))
+}
+
+/// Whether two neighbouring instructions may issue in the same cycle in the Cortex-M7 model of
+/// [`m7_block_cycles`].
+fn m7_pairs(a: (&Insn, Class), b: (&Insn, Class)) -> bool {
+    use Class::*;
+    let memory = |c: Class| matches!(c, LoadStore | LoadStoreMultiple);
+    let float = |c: Class| matches!(c, FpMac | FpMul | Fp | FpDivSqrt);
+    let slow = |c: Class| matches!(c, FpDivSqrt | Divide | LoadStoreMultiple);
+    if (memory(a.1) && memory(b.1)) || (float(a.1) && float(b.1)) || slow(a.1) || slow(b.1) {
+        return false;
+    }
+    if a.1 == Branch || matches!(a.0.mnemonic.as_str(), m if m.starts_with("it")) {
+        return false;
+    }
+    // The second may not read what the first writes.
+    let read = registers(&b.0.operands);
+    !destinations(a.0, a.1).iter().any(|d| read.contains(d))
+}
+
+/// Estimated Cortex-M7 cycles of one pass through `insns`, in order: at most two instructions issue per
+/// cycle, as a pair when [`m7_pairs`] allows (not two memory accesses, not two floating-point operations,
+/// no division or multiple transfer, not after a branch or `IT`, the second not reading the first's
+/// result); division and square root 14 cycles, integer division [`M4_DIVIDE`], a multiple transfer
+/// `1 + ⌈words/2⌉` (64-bit memory interface), every branch predicted (no refill). Arm publishes no
+/// per-instruction timings for the Cortex-M7; this is a model of its dual issue, not a measurement.
+pub fn m7_block_cycles(insns: &[Insn]) -> u64 {
+    let classes: Vec<Class> = insns
+        .iter()
+        .map(|i| classify(&i.mnemonic, &i.operands))
+        .collect();
+    let single = |i: &Insn, c: Class| match c {
+        Class::FpDivSqrt => 14,
+        Class::Divide => M4_DIVIDE,
+        Class::LoadStoreMultiple => 1 + list_words(&i.operands).div_ceil(2),
+        _ => 1,
+    };
+    let mut cycles = 0;
+    let mut k = 0;
+    while let (Some(a), Some(&ca)) = (insns.get(k), classes.get(k)) {
+        if let (Some(b), Some(&cb)) = (insns.get(k + 1), classes.get(k + 1))
+            && m7_pairs((a, ca), (b, cb))
+        {
+            cycles += 1;
+            k += 2;
+        } else {
+            cycles += single(a, ca);
+            k += 1;
+        }
+    }
+    cycles
+}
+
 /// A translated block: its instructions, priced once.
 #[derive(Clone, Debug)]
 struct Tb {
     insns: Vec<Insn>,
     /// Cycles with no pipelining into its first instruction and no taken branch.
     cycles: u64,
+    /// Cortex-M7 cycles of one pass ([`m7_block_cycles`]).
+    m7_cycles: u64,
     /// Its first instruction is a single load or store.
     first_ls: bool,
     /// Its last instruction is a single load or store.
@@ -236,6 +330,7 @@ impl Tb {
         let end = insns.last().map_or(0, |i| i.addr + i.size);
         Tb {
             cycles,
+            m7_cycles: m7_block_cycles(&insns),
             first_ls: classes.first() == Some(&Class::LoadStore),
             last_ls: classes.last() == Some(&Class::LoadStore),
             ends_in_branch: classes.last() == Some(&Class::Branch),
@@ -269,6 +364,8 @@ pub struct Segment {
     pub instructions: u64,
     /// Estimated Cortex-M4 cycles.
     pub cycles: u64,
+    /// Estimated Cortex-M7 cycles ([`m7_block_cycles`] of every block run).
+    pub m7_cycles: u64,
     /// Instructions per [`Class`].
     pub by_class: Vec<(Class, u64)>,
     /// The block that executed the most instructions.
@@ -280,6 +377,7 @@ pub struct Segment {
 struct Tally {
     instructions: u64,
     cycles: u64,
+    m7_cycles: u64,
     runs: HashMap<usize, (u64, u64)>,
 }
 
@@ -416,6 +514,7 @@ impl State<'_> {
         }
         t.instructions += tb.insns.len() as u64;
         t.cycles += c;
+        t.m7_cycles += tb.m7_cycles;
         let r = t.runs.entry(id).or_default();
         r.0 += 1;
         r.1 += c;
@@ -450,6 +549,7 @@ fn finish(t: Tally, tbs: &[Tb]) -> Segment {
     Segment {
         instructions: t.instructions,
         cycles: t.cycles,
+        m7_cycles: t.m7_cycles,
         by_class,
         hottest,
     }
@@ -521,6 +621,41 @@ mod tests {
             classify("ldrd", "r6, r4, [r10, #4]"),
             Class::LoadStoreMultiple
         );
+    }
+
+    fn insn(m: &str, o: &str) -> Insn {
+        Insn {
+            addr: 0,
+            size: 2,
+            mnemonic: m.into(),
+            operands: o.into(),
+        }
+    }
+
+    #[test]
+    fn the_m7_model_pairs_independent_memory_and_arithmetic() {
+        // A load with an independent multiply: one cycle; a load feeding the multiply: two.
+        let free = [insn("vldr", "s0, [r0]"), insn("vmul.f32", "s2, s4, s6")];
+        let dep = [insn("vldr", "s0, [r0]"), insn("vmul.f32", "s2, s0, s6")];
+        assert_eq!(m7_block_cycles(&free), 1);
+        assert_eq!(m7_block_cycles(&dep), 2);
+        // Two loads, two floating-point operations: never paired.
+        let loads = [insn("vldr", "s0, [r0]"), insn("ldr", "r1, [r2]")];
+        let fps = [
+            insn("vmul.f32", "s0, s1, s2"),
+            insn("vadd.f32", "s4, s5, s6"),
+        ];
+        assert_eq!(m7_block_cycles(&loads), 2);
+        assert_eq!(m7_block_cycles(&fps), 2);
+        // A double register counts as its halves: d1 is s2 and s3.
+        let d = [insn("vldr", "d1, [r0]"), insn("vadd.f32", "s4, s3, s6")];
+        assert_eq!(m7_block_cycles(&d), 2);
+        // The integer ALUs pair; a divide does not.
+        assert_eq!(
+            m7_block_cycles(&[insn("adds", "r0, #1"), insn("subs", "r1, #1")]),
+            1
+        );
+        assert_eq!(m7_block_cycles(&[insn("vdiv.f32", "s0, s1, s2")]), 14);
     }
 
     #[test]

@@ -146,19 +146,22 @@ impl Drop for QemuLink {
     }
 }
 
-/// Boots `elf` (built with feature `serial-link`) under QEMU with UART0 on the socket `sock`, and connects.
+/// Boots `elf` (the Cortex-M4F build with feature `serial-link`) under QEMU with UART0 on the socket
+/// `sock`, and connects.
 pub fn spawn_qemu_link(elf: &Path, sock: &Path) -> Result<QemuLink> {
+    spawn_qemu_link_on(pacoh_core::device::presets::McuTarget::CortexM4F, elf, sock)
+}
+
+/// [`spawn_qemu_link`] for a build of `target`, on its QEMU machine.
+pub fn spawn_qemu_link_on(
+    target: pacoh_core::device::presets::McuTarget,
+    elf: &Path,
+    sock: &Path,
+) -> Result<QemuLink> {
     let _ = std::fs::remove_file(sock);
     let child = Command::new("qemu-system-arm")
-        .args([
-            "-machine",
-            "mps2-an386",
-            "-cpu",
-            "cortex-m4",
-            "-nographic",
-            "-monitor",
-            "none",
-        ])
+        .args(crate::qemu::machine(target))
+        .args(["-nographic", "-monitor", "none"])
         .args(["-semihosting-config", "enable=on,target=native"])
         .arg("-serial")
         .arg(format!("unix:{},server=on,wait=off", sock.display()))

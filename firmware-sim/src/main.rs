@@ -36,6 +36,23 @@ enum CodegenArg {
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
+enum TargetArg {
+    /// A Cortex-M4F at 168 MHz (QEMU's mps2-an386): the car's.
+    CortexM4f,
+    /// A Cortex-M7 at 480 MHz (QEMU's mps2-an500).
+    CortexM7,
+}
+
+impl TargetArg {
+    fn mcu(self) -> pacoh_core::device::presets::McuTarget {
+        match self {
+            TargetArg::CortexM4f => pacoh_core::device::presets::McuTarget::CortexM4F,
+            TargetArg::CortexM7 => pacoh_core::device::presets::McuTarget::CortexM7,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
 enum ActivationArg {
     /// max(x, 0).
     Relu,
@@ -193,6 +210,9 @@ struct QemuArgs {
     /// Firmware code generation.
     #[arg(long, value_enum, default_value = "m4")]
     codegen: CodegenArg,
+    /// The microcontroller to build for and boot.
+    #[arg(long, value_enum, default_value = "cortex-m4f")]
+    target: TargetArg,
     /// Wall-clock limit for the QEMU run, in seconds.
     #[arg(long, default_value_t = 60)]
     timeout: u64,
@@ -420,10 +440,12 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
     let QemuArgs {
         image,
         codegen,
+        target,
         timeout,
         raw,
         no_cycles,
     } = a;
+    let target = target.mcu();
     let (timeout, raw) = (*timeout, *raw);
     let bytes = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
     let img = ModelImage::parse(&bytes)
@@ -444,12 +466,17 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
         CodegenArg::Vmla => qemu::Codegen::Vmla,
     };
     eprintln!("building the {} firmware ...", preset.name);
-    let elf = qemu::build_firmware(preset, codegen)?;
+    let elf = qemu::build_firmware_for(target, preset, codegen)?;
     eprintln!(
         "booting it under qemu-system-arm with {} in the model slot ...",
         image.display()
     );
-    let run = qemu::run(&elf, Some(image), Duration::from_secs(timeout))?;
+    let run = qemu::run_on(
+        qemu::machine(target),
+        &elf,
+        Some(image),
+        Duration::from_secs(timeout),
+    )?;
     if raw {
         print!("{}", run.output);
     }
@@ -505,12 +532,12 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
         if !*no_cycles {
             eprintln!("profiling the kernels under QEMU's execution trace ...");
             let p = qemu::profile_on(
-                &qemu::MPS2_AN386,
+                qemu::machine(target),
                 &elf,
                 image,
                 Duration::from_secs(timeout.max(120)),
             )?;
-            print_profile(&p, &run.plans);
+            print_profile(target, &p, &run.plans);
         }
         if b.calib_ticks * qemu::INSTRUCTIONS_PER_TICK != b.calib_instructions {
             bail!(
@@ -597,12 +624,25 @@ fn print_grbal(
 
 /// The profile run: instructions (SysTick and trace) and estimated Cortex-M4 cycles per kernel, the hottest
 /// loop of each, and the planner steps' cycles at the profiled control step's cycles per instruction.
-fn print_profile(p: &qemu::Profile, plans: &[qemu::PlanBench]) {
+fn print_profile(
+    target: pacoh_core::device::presets::McuTarget,
+    p: &qemu::Profile,
+    plans: &[qemu::PlanBench],
+) {
+    use pacoh_core::device::presets::McuTarget;
+    let m7 = target == McuTarget::CortexM7;
+    let cycles_of = |s: &firmware_sim::cycles::Segment| if m7 { s.m7_cycles } else { s.cycles };
     println!(
-        "Cortex-M4 cycle estimates (firmware_sim::cycles: the TRM's timings over QEMU's trace of one run of each kernel):"
+        "{} cycle estimates (firmware_sim::cycles over QEMU's trace of one run of each kernel: {}):",
+        target.name(),
+        if m7 {
+            "a dual-issue model; Arm publishes no Cortex-M7 instruction timings"
+        } else {
+            "the Cortex-M4 TRM's timings"
+        }
     );
     println!(
-        "  {:<13} {:>8} {:>13} {:>12} {:>10} {:>9} {:>10} {:>6}   hottest block: instr / cycles / products per pass",
+        "  {:<13} {:>8} {:>13} {:>12} {:>10} {:>9} {:>10} {:>6}   hottest block: instr / M4 cycles / products per pass",
         "kernel",
         "MACs",
         "instr (tick)",
@@ -636,19 +676,20 @@ fn print_profile(p: &qemu::Profile, plans: &[qemu::PlanBench]) {
             k.macs,
             k.ticks * qemu::INSTRUCTIONS_PER_TICK,
             s.instructions,
-            s.cycles,
+            cycles_of(s),
             per(s.instructions),
-            per(s.cycles),
-            s.cycles as f64 / s.instructions.max(1) as f64
+            per(cycles_of(s)),
+            cycles_of(s) as f64 / s.instructions.max(1) as f64
         );
     }
     let Some(step) = p.kernels.iter().find(|k| k.name == "control-step") else {
         return;
     };
-    let cpi = step.segment.cycles as f64 / step.segment.instructions.max(1) as f64;
-    let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+    let cpi = cycles_of(&step.segment) as f64 / step.segment.instructions.max(1) as f64;
+    let budget = target.control_budget_cycles() as f64;
+    let mhz = target.clock_hz() as f64 / 1e6;
     println!(
-        "  planner steps at the control step's {cpi:.2} cycles per instruction, against 30 Hz at 168 MHz ({budget:.0} cycles):"
+        "  planner steps at the control step's {cpi:.2} cycles per instruction, against 30 Hz at {mhz:.0} MHz ({budget:.0} cycles):"
     );
     for q in plans {
         let cycles = q.instructions() as f64 * cpi;
@@ -658,7 +699,7 @@ fn print_profile(p: &qemu::Profile, plans: &[qemu::PlanBench]) {
             q.horizon,
             q.iterations,
             cycles,
-            cycles / 168e3,
+            cycles / (mhz * 1e3),
             if cycles <= budget { "fits" } else { "" }
         );
     }

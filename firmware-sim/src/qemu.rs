@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use pacoh_core::device::presets::Preset;
+use pacoh_core::device::presets::{McuTarget, Preset};
 use pacoh_core::device::probe::{Report, parse_report};
 
 /// Address of the firmware's model slot (`MODEL_SLOT` in the firmware, the region after `FLASH` in its
@@ -45,13 +45,16 @@ pub enum Codegen {
 }
 
 impl Codegen {
-    fn rustflags(self) -> &'static str {
-        match self {
-            Codegen::M4Default => "-C link-arg=-Tlink.x -C target-cpu=cortex-m4",
-            Codegen::Vmla => {
-                "-C link-arg=-Tlink.x -C target-cpu=cortex-m4 -C target-feature=-slowfpvmlx"
-            }
-        }
+    fn rustflags(self, target: McuTarget) -> String {
+        let cpu = match target {
+            McuTarget::CortexM4F => "cortex-m4",
+            McuTarget::CortexM7 => "cortex-m7",
+        };
+        let extra = match self {
+            Codegen::M4Default => "",
+            Codegen::Vmla => " -C target-feature=-slowfpvmlx",
+        };
+        format!("-C link-arg=-Tlink.x -C target-cpu={cpu}{extra}")
     }
 
     fn name(self) -> &'static str {
@@ -62,22 +65,43 @@ impl Codegen {
     }
 }
 
-/// Builds the firmware for `preset` (release profile) and returns the ELF's path.
+/// Builds the Cortex-M4F firmware for `preset` (release profile) and returns the ELF's path.
 pub fn build_firmware(preset: Preset, codegen: Codegen) -> Result<PathBuf> {
-    build(preset, codegen, false)
+    build(McuTarget::CortexM4F, preset, codegen, false)
 }
 
-/// Builds the serial-link firmware (feature `serial-link`: the protocol on UART0, see [`crate::hil`]).
+/// Builds the firmware for `target` and `preset` (release profile) and returns the ELF's path.
+pub fn build_firmware_for(target: McuTarget, preset: Preset, codegen: Codegen) -> Result<PathBuf> {
+    build(target, preset, codegen, false)
+}
+
+/// Builds the Cortex-M4F serial-link firmware (feature `serial-link`: the protocol on UART0, see
+/// [`crate::hil`]).
 pub fn build_link_firmware(preset: Preset) -> Result<PathBuf> {
-    build(preset, Codegen::M4Default, true)
+    build(McuTarget::CortexM4F, preset, Codegen::M4Default, true)
 }
 
-fn build(preset: Preset, codegen: Codegen, link: bool) -> Result<PathBuf> {
+/// Builds the serial-link firmware for `target`.
+pub fn build_link_firmware_for(target: McuTarget, preset: Preset) -> Result<PathBuf> {
+    build(target, preset, Codegen::M4Default, true)
+}
+
+/// The QEMU machine of `target`: `-machine`/`-cpu` arguments for [`run_on`] and [`profile_on`].
+pub fn machine(target: McuTarget) -> &'static [&'static str; 4] {
+    match target {
+        McuTarget::CortexM4F => &MPS2_AN386,
+        McuTarget::CortexM7 => &MPS2_AN500,
+    }
+}
+
+fn build(target: McuTarget, preset: Preset, codegen: Codegen, link: bool) -> Result<PathBuf> {
     let dir = firmware_dir();
+    let m7 = target == McuTarget::CortexM7;
     let target_dir = dir.join("target").join(format!(
-        "{}-{}{}",
+        "{}-{}{}{}",
         preset.name,
         codegen.name(),
+        if m7 { "-m7" } else { "" },
         if link { "-link" } else { "" }
     ));
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
@@ -91,6 +115,9 @@ fn build(preset: Preset, codegen: Codegen, link: bool) -> Result<PathBuf> {
     }
     if link {
         features.push("serial-link");
+    }
+    if m7 {
+        features.push("cortex-m7");
     }
     if !features.is_empty() {
         cmd.args(["--features", &features.join(",")]);
@@ -106,7 +133,7 @@ fn build(preset: Preset, codegen: Codegen, link: bool) -> Result<PathBuf> {
     ] {
         cmd.env_remove(var);
     }
-    cmd.env("RUSTFLAGS", codegen.rustflags());
+    cmd.env("RUSTFLAGS", codegen.rustflags(target));
     let status = cmd
         .status()
         .context("cannot run cargo to build the firmware")?;
@@ -617,8 +644,10 @@ pub fn profile_on(
     Ok(Profile { kernels, plan })
 }
 
-/// The board the firmware is built for: MPS2 AN386, a Cortex-M4 with FPU.
+/// The board the Cortex-M4F firmware is built for: MPS2 AN386, a Cortex-M4 with FPU.
 pub const MPS2_AN386: [&str; 4] = ["-machine", "mps2-an386", "-cpu", "cortex-m4"];
+/// The board the Cortex-M7 firmware is built for: MPS2 AN500, a Cortex-M7 (the same memory map and UART).
+pub const MPS2_AN500: [&str; 4] = ["-machine", "mps2-an500", "-cpu", "cortex-m7"];
 
 /// Boots `elf` under QEMU with `image` (if any) in the model slot and waits at most `timeout`.
 pub fn run(elf: &Path, image: Option<&Path>, timeout: Duration) -> Result<FirmwareRun> {

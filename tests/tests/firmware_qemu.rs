@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use firmware_sim::{golden, qemu};
-use pacoh_core::device::presets::Preset;
+use pacoh_core::device::presets::{McuTarget, Preset};
 use pacoh_core::{Activation, ModelImage};
 
 const TIMEOUT: Duration = Duration::from_secs(120);
@@ -34,11 +34,30 @@ fn assert_bit_identical(
     ale: Option<f32>,
     codegen: qemu::Codegen,
 ) {
+    assert_bit_identical_on(McuTarget::CortexM4F, preset_name, act, ale, codegen);
+}
+
+fn assert_bit_identical_on(
+    target: McuTarget,
+    preset_name: &str,
+    act: Activation,
+    ale: Option<f32>,
+    codegen: qemu::Codegen,
+) {
     let p = preset(preset_name);
     let bytes = image(p, act, 11, ale);
-    let path = write_tmp(&format!("{preset_name}-{act:?}-{codegen:?}.img"), &bytes);
-    let elf = qemu::build_firmware(p, codegen).unwrap();
-    let run = qemu::run(&elf, Some(&path), TIMEOUT).unwrap();
+    let path = write_tmp(
+        &format!("{preset_name}-{act:?}-{codegen:?}-{}.img", target.name()),
+        &bytes,
+    );
+    let elf = qemu::build_firmware_for(target, p, codegen).unwrap();
+    let run = qemu::run_on(qemu::machine(target), &elf, Some(&path), TIMEOUT).unwrap();
+    assert!(
+        run.output
+            .starts_with(&format!("pacoh-firmware: {} ", target.name())),
+        "{}",
+        run.output
+    );
     assert!(run.success, "firmware failed:\n{}", run.output);
     assert_eq!(run.error, None);
     assert_eq!(run.reports.len(), 16, "{}", run.output);
@@ -120,6 +139,27 @@ fn car_2x64_vmla_build_matches_x86_bit_for_bit() {
 }
 
 #[test]
+fn the_cortex_m7_build_matches_x86_bit_for_bit_and_refuses_bad_images() {
+    // The same code built for the Cortex-M7 (its cost model emits VMLA, not fused: the same bits) on
+    // QEMU's mps2-an500: predictions, block forwards and planned actions equal the x86 build's.
+    let t = McuTarget::CortexM7;
+    assert_bit_identical_on(
+        t,
+        "car-2x32",
+        Activation::Tanh,
+        Some(0.05),
+        qemu::Codegen::M4Default,
+    );
+    let mut bytes = image(preset("car-2x32"), Activation::Relu, 3, None);
+    let at = ModelImage::parse(&bytes).unwrap().payload_offset() + 1000;
+    bytes[at] ^= 0x10;
+    assert_eq!(refusal_on(t, Some(&bytes), "corrupt.img").0, "crc-mismatch");
+    let wide = image(preset("car-2x64"), Activation::Relu, 3, None);
+    assert_eq!(refusal_on(t, Some(&wide), "wide.img").0, "arch-mismatch");
+    assert_eq!(refusal_on(t, None, "none").0, "bad-magic");
+}
+
+#[test]
 fn car_actor_matches_x86_bit_for_bit() {
     // the default (2×32) firmware runs 2×32 and 2×64 actors; an actor image still carries its ensemble
     let p = preset("car-2x32");
@@ -155,9 +195,14 @@ fn car_actor_matches_x86_bit_for_bit() {
 }
 
 fn refusal(bytes: Option<&[u8]>, name: &str) -> (String, String) {
-    let elf = qemu::build_firmware(preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
-    let path = bytes.map(|b| write_tmp(name, b));
-    let run = qemu::run(&elf, path.as_deref(), TIMEOUT).unwrap();
+    refusal_on(McuTarget::CortexM4F, bytes, name)
+}
+
+fn refusal_on(target: McuTarget, bytes: Option<&[u8]>, name: &str) -> (String, String) {
+    let elf =
+        qemu::build_firmware_for(target, preset("car-2x32"), qemu::Codegen::M4Default).unwrap();
+    let path = bytes.map(|b| write_tmp(&format!("{}-{name}", target.name()), b));
+    let run = qemu::run_on(qemu::machine(target), &elf, path.as_deref(), TIMEOUT).unwrap();
     assert!(
         !run.success,
         "firmware accepted a bad image:\n{}",

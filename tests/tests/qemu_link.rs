@@ -7,7 +7,7 @@
 use firmware_sim::hil::{episode_on_vmcu, episode_over_link, spawn_qemu_link};
 use firmware_sim::plant::by_name;
 use firmware_sim::qemu::build_link_firmware;
-use pacoh_core::device::presets::Preset;
+use pacoh_core::device::presets::{McuTarget, Preset};
 use pacoh_core::link::client::Link;
 use pacoh_core::link::protocol::PolicyKind;
 
@@ -79,15 +79,22 @@ fn an_episode_through_qemu_equals_the_virtual_mcu() {
 /// Flashes `img` into the serial-link firmware in QEMU and into the virtual MCU, runs a `PolicyKind::Model`
 /// episode of `steps` steps on both, and checks that observations and actions are the same bits.
 fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>, Vec<f32>)> {
+    model_episode_on(McuTarget::CortexM4F, img, steps)
+}
+
+/// [`model_episode_equals_the_virtual_mcu`] with the serial-link firmware of `target`, planning with its
+/// `device_plan`.
+fn model_episode_on(target: McuTarget, img: &[u8], steps: u32) -> Vec<(Vec<f32>, Vec<f32>)> {
     use firmware_sim::vmcu::{Loopback, VirtualMcu, erased_flash};
     use pacoh_core::link::protocol::{Request, Response};
     let preset = Preset::by_name("car-2x32").unwrap();
     let policy = PolicyKind::Model { beta: 0.25 };
     let (setting, seed) = ("grippy-grippy-0g-fast", 9u64);
 
-    let elf = build_link_firmware(preset).unwrap();
+    let elf = firmware_sim::qemu::build_link_firmware_for(target, preset).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let q = spawn_qemu_link(&elf, &dir.path().join("uart0.sock")).unwrap();
+    let q = firmware_sim::hil::spawn_qemu_link_on(target, &elf, &dir.path().join("uart0.sock"))
+        .unwrap();
     let mut link = Link::new(q.stream.try_clone().unwrap(), 1);
     link.timeout = std::time::Duration::from_secs(20);
     link.flash(img, |_, _| {}).unwrap();
@@ -109,7 +116,7 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
     );
 
     let mcu = VirtualMcu::new(by_name("car", Some(setting)).unwrap(), erased_flash())
-        .with_planner(pacoh_core::device::presets::DEVICE_PLAN)
+        .with_planner(target.device_plan())
         .unwrap();
     let mut lb = Link::new(Loopback::new(mcu), 1);
     lb.flash(img, |_, _| {}).unwrap();
@@ -130,6 +137,24 @@ fn model_episode_equals_the_virtual_mcu(img: &[u8], steps: u32) -> Vec<(Vec<f32>
         .iter()
         .map(|(o, a)| (o.to_vec(), a.to_vec()))
         .collect()
+}
+
+#[test]
+fn a_planned_episode_on_the_cortex_m7_equals_the_virtual_mcu() {
+    // The Cortex-M7 build plans with its own preset (`DEVICE_PLAN_M7`: population 24, horizon 10, 2
+    // iterations) over the same UART protocol, bit for bit with the virtual MCU planning with it.
+    let preset = Preset::by_name("car-2x32").unwrap();
+    let img = pacoh_learn::formats::images::random_image(
+        &preset.arch(pacoh_core::Activation::Relu),
+        5,
+        None,
+    )
+    .unwrap();
+    assert_ne!(
+        McuTarget::CortexM7.device_plan(),
+        McuTarget::CortexM4F.device_plan()
+    );
+    model_episode_on(McuTarget::CortexM7, &img, 6);
 }
 
 #[test]

@@ -159,6 +159,58 @@ pub const COMPACT_PLAN: crate::control::icem::IcemConfig = crate::control::icem:
 /// period at 168 MHz and one instruction per cycle, leaving room for slower real cycles and the rest of
 /// the control step; [`COMPACT_PLAN`] takes 45 M (README, `firmware-sim qemu`).
 pub const DEVICE_PLAN: crate::control::icem::IcemConfig = sweep_config(8, 8, 1, 4);
+/// The iCEM configuration the Cortex-M7 build's control loop plans with ([`McuTarget::CortexM7`]).
+pub const DEVICE_PLAN_M7: crate::control::icem::IcemConfig = sweep_config(24, 10, 2, 4);
+
+/// A microcontroller the firmware is built for: its clock, its 30 Hz cycle budget and the planner
+/// configuration its control loop runs (chosen at build time: the firmware's feature `cortex-m7`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum McuTarget {
+    /// A Cortex-M4F at 168 MHz (STM32F4 class; QEMU's `mps2-an386`).
+    CortexM4F,
+    /// A Cortex-M7 at 480 MHz (STM32H7 class, as flight controllers use; QEMU's `mps2-an500`).
+    CortexM7,
+}
+
+impl McuTarget {
+    /// Every target, the car's first.
+    pub const ALL: [McuTarget; 2] = [McuTarget::CortexM4F, McuTarget::CortexM7];
+
+    /// The name used on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            McuTarget::CortexM4F => "cortex-m4f",
+            McuTarget::CortexM7 => "cortex-m7",
+        }
+    }
+
+    /// Looks a target up by [`McuTarget::name`].
+    pub fn by_name(name: &str) -> Option<McuTarget> {
+        Self::ALL.into_iter().find(|t| t.name() == name)
+    }
+
+    /// Core clock in Hz.
+    pub const fn clock_hz(self) -> u64 {
+        match self {
+            McuTarget::CortexM4F => 168_000_000,
+            McuTarget::CortexM7 => 480_000_000,
+        }
+    }
+
+    /// Cycles of one 30 Hz control period.
+    pub const fn control_budget_cycles(self) -> u64 {
+        self.clock_hz() / 30
+    }
+
+    /// The planner configuration of this target's control loop.
+    pub const fn device_plan(self) -> crate::control::icem::IcemConfig {
+        match self {
+            McuTarget::CortexM4F => DEVICE_PLAN,
+            McuTarget::CortexM7 => DEVICE_PLAN_M7,
+        }
+    }
+}
+
 /// Transition records the serial-link firmware's log ring holds (`firmware-sim/firmware`, feature
 /// `serial-link`).
 pub const SERIAL_LINK_LOG: usize = 256;
@@ -186,9 +238,12 @@ pub const CONTROL_BUDGET_INSTRUCTIONS: u64 = 168_000_000 / 30;
 /// [`CAR_PLAN_DIM`] dimensions), from large to small, to find the largest that fits a control period: each
 /// fits in [`COMPACT_PLAN_STORAGE`]. `(population, horizon, iterations, elites)`; the rest as
 /// [`COMPACT_PLAN`].
-pub const PLAN_SWEEP: [crate::control::icem::IcemConfig; 7] = [
+pub const PLAN_SWEEP: [crate::control::icem::IcemConfig; 10] = [
+    sweep_config(32, 10, 2, 4),
+    sweep_config(24, 10, 2, 4),
     sweep_config(16, 10, 2, 4),
     sweep_config(16, 8, 1, 4),
+    sweep_config(10, 10, 1, 4),
     sweep_config(8, 10, 1, 4),
     sweep_config(12, 6, 1, 4),
     sweep_config(8, 8, 1, 4),
@@ -200,8 +255,8 @@ pub const PLAN_SWEEP: [crate::control::icem::IcemConfig; 7] = [
 /// [`PLAN_SWEEP`].
 // Evaluated at compile time: an index out of bounds would fail the build, not panic on the car.
 #[allow(clippy::indexing_slicing)]
-pub const TIMED_PLANS: [crate::control::icem::IcemConfig; 8] = {
-    let mut all = [COMPACT_PLAN; 8];
+pub const TIMED_PLANS: [crate::control::icem::IcemConfig; 11] = {
+    let mut all = [COMPACT_PLAN; 11];
     let mut k = 0;
     while k < PLAN_SWEEP.len() {
         all[k + 1] = PLAN_SWEEP[k];

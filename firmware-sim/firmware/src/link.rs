@@ -137,17 +137,14 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     };
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();
-    // Model episodes plan with the iCEM configuration that fits the 30 Hz loop (`presets::DEVICE_PLAN`).
+    // Model episodes plan with the iCEM configuration that fits the target's 30 Hz loop.
     let mut storage = [0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
     // GrBAL images adapt their network on up to GRBAL_WINDOW transitions before every step.
     let mut grbal =
         [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, GRBAL_WINDOW)];
-    let mut planner = pacoh_core::device::presets::CarPlanner::new(
-        pacoh_core::device::presets::DEVICE_PLAN,
-        &mut storage[..],
-        0,
-    )
-    .map(|p| p.with_grbal(&mut grbal[..]));
+    let mut planner =
+        pacoh_core::device::presets::CarPlanner::new(crate::DEVICE_PLAN, &mut storage[..], 0)
+            .map(|p| p.with_grbal(&mut grbal[..]));
     let mut deepest = 0;
     loop {
         let Some(b) = uart_get() else { continue };

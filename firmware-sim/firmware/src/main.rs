@@ -1,4 +1,6 @@
-//! PACOH-RL firmware for a Cortex-M4F, run under `qemu-system-arm -machine mps2-an386`.
+//! PACOH-RL firmware for a Cortex-M4F, run under `qemu-system-arm -machine mps2-an386`, or (feature
+//! `cortex-m7`, built with `-C target-cpu=cortex-m7`) for a Cortex-M7 under `-machine mps2-an500`: the
+//! same memory map, the same code, each target's planner configuration (`presets::McuTarget`).
 //!
 //! What it does at boot:
 //! 1. reads the model slot (`MODEL_SLOT`, filled by the host's flashing step — under QEMU by
@@ -26,7 +28,7 @@
 //!
 //! With feature `serial-link` it instead serves the serial protocol on UART0 (see `link.rs`): the car's
 //! firmware logic, for hardware-in-the-loop episodes driven from the host, planning with
-//! `presets::DEVICE_PLAN` (the configuration that fits its 30 Hz loop).
+//! its target's `presets::McuTarget::device_plan` (the configuration that fits its 30 Hz loop).
 //!
 //! After the heaviest work (the planner configurations) it prints the stack's high-water mark since boot
 //! (`STACK` line; `stack.rs` paints the stack at boot); the serial-link build prints one whenever the mark
@@ -45,6 +47,7 @@ use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::{ExceptionFrame, entry, exception};
 use cortex_m_semihosting::{debug, hio};
 use pacoh_core::control::planning::Block;
+use pacoh_core::device::presets::McuTarget;
 use pacoh_core::device::probe::{probe_input, write_report};
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
@@ -79,8 +82,15 @@ const PROBES: u32 = 16;
 const CALIB_LOOPS: u32 = 100_000;
 /// Forward passes per timing run.
 const BENCH_REPS: u32 = 20;
-/// The planner configuration of this build's control loop (`presets::DEVICE_PLAN`).
-const DEVICE_PLAN: pacoh_core::control::icem::IcemConfig = pacoh_core::device::presets::DEVICE_PLAN;
+/// The microcontroller this build is for (feature `cortex-m7`, with `-C target-cpu=cortex-m7`).
+const TARGET: McuTarget = if cfg!(feature = "cortex-m7") {
+    McuTarget::CortexM7
+} else {
+    McuTarget::CortexM4F
+};
+/// The planner configuration of this build's control loop (`presets::DEVICE_PLAN`, or
+/// `presets::DEVICE_PLAN_M7` on the Cortex-M7).
+const DEVICE_PLAN: pacoh_core::control::icem::IcemConfig = TARGET.device_plan();
 /// The block of inputs the planner evaluates the ensemble in (`Ensemble::predict_block`).
 const PLAN_BLOCK: Block = Block::Four;
 /// Transitions of the probe window a GrBAL image adapts on (at most its M of them).
@@ -142,7 +152,8 @@ fn probe_main() -> ! {
     };
     let _ = writeln!(
         out,
-        "pacoh-firmware: expects {}",
+        "pacoh-firmware: {} expects {}",
+        TARGET.name(),
         CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta)
     );
     let syst = &mut cp.SYST;
