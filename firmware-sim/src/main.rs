@@ -488,7 +488,7 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
     }
     println!("firmware accepted {} ({})", image.display(), img.arch());
     if let Some(spec) = img.grbal() {
-        return print_grbal(&img, spec, &run);
+        return print_grbal(target, &img, spec, &run);
     }
     print_predictions(&img, &run)?;
     let sizes = firmware_sim::elf::sizes(&std::fs::read(&elf)?)?;
@@ -527,7 +527,7 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
             );
         }
         if !run.plans.is_empty() {
-            print_plans(&img, &run, &b)?;
+            print_plans(target, &img, &run, &b)?;
         }
         if !*no_cycles {
             eprintln!("profiling the kernels under QEMU's execution trace ...");
@@ -553,18 +553,19 @@ fn run_qemu(a: &QemuArgs) -> Result<()> {
 /// A GrBAL image's adaptation and control steps on the device, checked against the x86 build bit for bit,
 /// with their instruction counts against the 30 Hz budget.
 fn print_grbal(
+    target: pacoh_core::device::presets::McuTarget,
     img: &ModelImage<'_>,
     spec: pacoh_core::image::format::GrbalSpec,
     run: &qemu::FirmwareRun,
 ) -> Result<()> {
     use pacoh_core::device::grbal::GRBAL_PROBE_WINDOW;
-    use pacoh_core::device::presets::{CONTROL_BUDGET_INSTRUCTIONS, DEVICE_PLAN};
+    let device_plan = target.device_plan();
     let adapt = run
         .grbal
         .context("the firmware printed no GRBAL line for the GrBAL image")?;
     golden::compare_grbal(img, GRBAL_PROBE_WINDOW, &adapt, &run.grbal_plans)?;
     print_stack(run)?;
-    let budget = CONTROL_BUDGET_INSTRUCTIONS;
+    let budget = target.control_budget_cycles();
     println!(
         "GrBAL: α {}, M {}; the adapted weights (CRC {:08x}) and all {} planned actions are bit-identical to the x86 build of pacoh-core",
         spec.inner_lr,
@@ -573,10 +574,11 @@ fn print_grbal(
         run.grbal_plans.len()
     );
     println!(
-        "instructions (qemu -icount shift=0): one adaptation step on {} transitions {} ({:.1} % of the {budget} of a 30 Hz period at 168 MHz)",
+        "instructions (qemu -icount shift=0): one adaptation step on {} transitions {} ({:.1} % of the {budget} of a 30 Hz period on the {})",
         adapt.points,
         adapt.instructions(),
-        100.0 * adapt.instructions() as f64 / budget as f64
+        100.0 * adapt.instructions() as f64 / budget as f64,
+        target.name()
     );
     println!("control step (adapt + greedy iCEM on the adapted network):");
     println!("population horizon iterations elites  forwards  instructions  of budget");
@@ -592,13 +594,13 @@ fn print_grbal(
             100.0 * g.instructions() as f64 / budget as f64,
             if (p.population, p.horizon, p.iterations, p.elites)
                 == (
-                    DEVICE_PLAN.population as u64,
-                    DEVICE_PLAN.horizon as u64,
-                    DEVICE_PLAN.iterations as u64,
-                    DEVICE_PLAN.elites as u64
+                    device_plan.population as u64,
+                    device_plan.horizon as u64,
+                    device_plan.iterations as u64,
+                    device_plan.elites as u64
                 )
             {
-                "  (DEVICE_PLAN)"
+                "  (the control loop's)"
             } else {
                 ""
             }
@@ -766,7 +768,12 @@ fn print_actor(img: &ModelImage<'_>, run: &qemu::FirmwareRun) -> Result<()> {
 }
 
 /// The timed iCEM configurations: planned actions checked bit for bit, instructions against the 30 Hz budget.
-fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -> Result<()> {
+fn print_plans(
+    target: pacoh_core::device::presets::McuTarget,
+    img: &ModelImage<'_>,
+    run: &qemu::FirmwareRun,
+    b: &qemu::Bench,
+) -> Result<()> {
     let plans = &run.plans;
     // The device's planned actions must be the host's, bit for bit, for every timed configuration.
     golden::compare_plans(img, plans, &run.block_plans)?;
@@ -778,14 +785,18 @@ fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -
         .map_or(b.ensemble_instructions(), |k| {
             k.instructions_per_input(b.empty_ticks)
         });
-    let budget = pacoh_core::device::presets::CONTROL_BUDGET_INSTRUCTIONS as f64;
+    // At one instruction per cycle (the cycle estimates of the profile run follow).
+    let budget = target.control_budget_cycles() as f64;
+    let khz = target.clock_hz() as f64 / 1e3;
     println!(
-        "iCEM control steps on the device ({} planned dims, optimistic, {} particles, the ensemble in blocks of {}), planned actions bit-identical to the x86 build; \
-         ms at 168 MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
+        "iCEM control steps on the {} ({} planned dims, optimistic, {} particles, the ensemble in blocks of {}), planned actions bit-identical to the x86 build; \
+         ms at {:.0} MHz assuming 1 instruction per cycle; the 30 Hz budget is {:.1} ms = {budget:.0} instructions:",
+        target.name(),
         plans[0].dim,
         b.particles,
         plans[0].block,
-        budget / 168e3
+        khz / 1e3,
+        budget / khz
     );
     for p in &run.block_plans {
         println!(
@@ -819,7 +830,7 @@ fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -
             p.forwards,
             instr,
             100.0 * p.forwards as f64 * per_forward / instr,
-            instr / 168e3,
+            instr / khz,
             if instr <= budget { "fits" } else { "no" }
         );
     }
@@ -839,8 +850,8 @@ fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -
         ),
         None => println!("no timed configuration fits 30 Hz"),
     }
-    // The serial-link firmware (2×32 ensembles only) plans with DEVICE_PLAN.
-    let device = pacoh_core::device::presets::DEVICE_PLAN;
+    // The serial-link firmware (2×32 ensembles only) plans with its target's device plan.
+    let device = target.device_plan();
     if img.arch().width == 32
         && let Some(p) = plans.iter().find(|p| {
             [p.population, p.horizon, p.iterations, p.elites]
@@ -854,7 +865,7 @@ fn print_plans(img: &ModelImage<'_>, run: &qemu::FirmwareRun, b: &qemu::Bench) -
         })
     {
         println!(
-            "the firmware's control loop plans with population {}, horizon {}, {} iteration(s) (presets::DEVICE_PLAN): {} instructions, {:.0} % of the budget",
+            "the firmware's control loop plans with population {}, horizon {}, {} iteration(s) (its McuTarget::device_plan): {} instructions, {:.0} % of the budget",
             p.population,
             p.horizon,
             p.iterations,
