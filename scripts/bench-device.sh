@@ -21,6 +21,6 @@ done
     echo
     echo "## firmware-sim qemu $1.img --target $2 --codegen $3"
     target/release/firmware-sim qemu "$tmp/$1.img" --target "$2" --codegen "$3" 2>&1 \
-      | grep -v -E '^ +[0-9]+  |^       (mean|std) |^probe  '
+      | grep -v -E '^ {4}[0-9]  |^ {3}[0-9]{2}  |^       (mean|std) |^probe  '
   done
 } | tee "$out"
