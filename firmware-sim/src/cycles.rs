@@ -258,7 +258,7 @@ fn m7_pairs(a: (&Insn, Class), b: (&Insn, Class)) -> bool {
 }
 
 /// Estimated Cortex-M7 cycles of one pass through `insns`, in order: at most two instructions issue per
-/// cycle, as a pair when [`m7_pairs`] allows (not two memory accesses, not two floating-point operations,
+/// cycle, as a pair when `m7_pairs` allows (not two memory accesses, not two floating-point operations,
 /// no division or multiple transfer, not after a branch or `IT`, the second not reading the first's
 /// result); division and square root 14 cycles, integer division [`M4_DIVIDE`], a multiple transfer
 /// `1 + ⌈words/2⌉` (64-bit memory interface), every branch predicted (no refill). Arm publishes no
