@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every check: formatting, lints, the host build and tests (the QEMU firmware tests and the numbers fixture
-# among them), the no_std build for the Cortex-M4F, the examples, and a bounded fuzz of the image decoder and
-# of the car's protocol side.
+# Every check: formatting, lints, the host build and tests (the QEMU firmware tests, the numbers fixture, the
+# examples and a bounded fuzz of the image decoder and of the car's protocol side among them), the no_std build
+# for the Cortex-M4F.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -22,10 +22,8 @@ step "pacoh-core for thumbv7em-none-eabihf (no std, no alloc)"
 cargo build -p pacoh-core --target thumbv7em-none-eabihf --release --quiet
 step "docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps ${mujoco[@]+"${mujoco[@]}"} --quiet
-step "tests (host, and the firmware under QEMU)"
-cargo test --workspace ${mujoco[@]+"${mujoco[@]}"}
-step "examples (each asserts its result)"
-for ex in model_image icem_toy sinusoid; do cargo run --profile test --quiet -p pacoh-examples --example "$ex"; done
-step "bounded fuzz of the image decoder and of the car's protocol side (${PACOH_FUZZ_CASES:=100000} cases per property)"
-PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --release -p pacoh-core --test fuzz_image --test device
+# The examples run as tests (each asserts its result); the bounded fuzz of the image decoder and of the car's
+# protocol side runs inside the same pass, with PACOH_FUZZ_CASES cases per property.
+step "tests (host, the examples, the firmware under QEMU, ${PACOH_FUZZ_CASES:=100000} fuzz cases per property)"
+PACOH_FUZZ_CASES=$PACOH_FUZZ_CASES cargo test --workspace ${mujoco[@]+"${mujoco[@]}"}
 echo; echo "all checks passed"

@@ -2,8 +2,8 @@
 //! accepts is consistent (prefix and exact decoding agree, the payload is aligned, a forward pass runs),
 //! and every single-bit corruption of a valid image is refused.
 //!
-//! The number of cases comes from `PACOH_FUZZ_CASES` (default 512 per property); CI runs this file with a
-//! large count in release mode as its bounded fuzzing step. Mutations start from valid images and half of
+//! The number of cases comes from `PACOH_FUZZ_CASES` (default 512 per property); CI's test pass runs it
+//! with 100 000 (`scripts/test.sh`) as its bounded fuzzing step. Mutations start from valid images and half of
 //! them get their CRC recomputed, so that they reach the validation behind the CRC check.
 
 mod common;

@@ -70,3 +70,9 @@ fn main() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// `cargo test` runs the example: its assertions are the test.
+#[test]
+fn runs() {
+    main().unwrap();
+}

@@ -48,3 +48,9 @@ fn main() -> anyhow::Result<()> {
     assert!(out.epistemic_std.iter().all(|&s| s > 0.0 && s.is_finite()));
     Ok(())
 }
+
+/// `cargo test` runs the example: its assertions are the test.
+#[test]
+fn runs() {
+    main().unwrap();
+}

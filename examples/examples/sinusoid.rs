@@ -79,3 +79,9 @@ fn main() -> anyhow::Result<()> {
     assert!(m.rmse < std, "worse than the data's mean");
     Ok(())
 }
+
+/// `cargo test` runs the example: its assertions are the test.
+#[test]
+fn runs() {
+    main().unwrap();
+}
