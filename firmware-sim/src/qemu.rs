@@ -562,6 +562,9 @@ pub struct Profile {
     pub kernels: Vec<KernelProfile>,
     /// `(population, horizon, iterations, forwards)` of the profiled control step.
     pub plan: Option<[u64; 4]>,
+    /// The quantised first particle's outputs on the profile's probe input (`QOUT` line, bit patterns),
+    /// for a ReLU image.
+    pub quant_out: Option<Vec<u32>>,
 }
 
 /// Runs `elf` in its profile mode with `image` in the model slot under QEMU's execution trace (on
@@ -602,9 +605,17 @@ pub fn profile_on(
     let segments = crate::cycles::analyse(std::io::BufReader::new(file), mark)?;
     let mut kernels = Vec::new();
     let mut plan = None;
+    let mut quant_out = None;
     for line in run.output.lines() {
         let mut t = line.split_ascii_whitespace();
         match t.next() {
+            Some("QOUT") => {
+                quant_out = Some(
+                    t.map(|v| u32::from_str_radix(v, 16))
+                        .collect::<Result<Vec<_>, _>>()
+                        .context("malformed QOUT line")?,
+                );
+            }
             Some("PROF") => {
                 let k: usize = t.next().context("PROF line without index")?.parse()?;
                 let name = t.next().context("PROF line without name")?.to_string();
@@ -641,7 +652,11 @@ pub fn profile_on(
             segments.len()
         );
     }
-    Ok(Profile { kernels, plan })
+    Ok(Profile {
+        kernels,
+        plan,
+        quant_out,
+    })
 }
 
 /// The board the Cortex-M4F firmware is built for: MPS2 AN386, a Cortex-M4 with FPU.

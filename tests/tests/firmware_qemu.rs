@@ -325,11 +325,28 @@ fn the_cycle_model_counts_what_qemu_counts() {
             "mlp-b1",
             "mlp-b2",
             "mlp-b4",
+            "mlp-i16",
             "ensemble-b1",
             "ensemble-b4",
             "control-step"
         ]
     );
+    // The 16-bit fixed-point copy of the first particle: the same bits as the x86 build of it.
+    let img = ModelImage::parse(&bytes).unwrap();
+    let one = img
+        .ensemble_weights()
+        .split_at(img.arch().params_per_particle())
+        .unwrap()
+        .0;
+    let net = pacoh_core::model::mlp::MlpParams::<8, 32, 2, 6>::new(one).unwrap();
+    let mut q = pacoh_core::model::quant::QuantMlp::<8, 32, 2, 6>::zeroed();
+    q.quantise(&net, Activation::Relu, 8.0).unwrap();
+    let mut x = [0.0f32; 8];
+    pacoh_core::device::probe::probe_input(1, &mut x);
+    let mut y = [0.0f32; 6];
+    q.forward(&x, &mut y);
+    assert!(y.iter().any(|v| *v != 0.0));
+    assert_eq!(prof.quant_out, Some(y.map(f32::to_bits).to_vec()));
     for k in &prof.kernels {
         let counted = k.ticks * qemu::INSTRUCTIONS_PER_TICK;
         let traced = k.segment.instructions;

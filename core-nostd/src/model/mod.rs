@@ -7,6 +7,8 @@
 //! - [`block`]: the same forward for a block of inputs at once, each weight loaded once for all of them
 //!   (bit for bit the one-input results);
 //! - [`norm`]: input/output standardisation;
+//! - [`quant`]: a 16-bit fixed-point copy of an MLP (integer weights and activations, 32-bit accumulators),
+//!   the groundwork of the integer path;
 //! - [`ensemble`]: the P-particle ensemble with predictive mean, epistemic and aleatoric std, delta-state
 //!   prediction;
 //! - [`actor`]: the SAC actor's deterministic action;
@@ -25,4 +27,5 @@ pub mod ensemble;
 pub mod math;
 pub mod mlp;
 pub mod norm;
+pub mod quant;
 pub mod weights;

@@ -2,7 +2,8 @@
 //! [`pacoh_profile_mark`], timed with SysTick, so that the host can cut QEMU's execution trace of this run
 //! (`-d in_asm,exec,nochain`) into one segment per kernel and estimate its cycles from the executed
 //! instructions (`firmware_sim::cycles`). One `PROF` line per kernel: its index, name, SysTick ticks and
-//! multiply-adds.
+//! multiply-adds. For a ReLU image the kernels include the 16-bit fixed-point copy of the first particle
+//! (`pacoh_core::model::quant`), whose outputs the `QOUT` line reports as bit patterns.
 
 use core::fmt::Write;
 
@@ -12,9 +13,15 @@ use pacoh_core::device::presets::{CAR_STATE_DIM, PLAN_PROBE_STATE};
 use pacoh_core::device::probe::probe_input;
 use pacoh_core::model::block::MlpBlockScratch;
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
+use pacoh_core::model::quant::QuantMlp;
 use pacoh_core::{EnsembleBlockScratch, EnsembleScratch, ModelImage, Prediction};
 
 use crate::{CarEnsemble, DEPTH, IN, OUT, WIDTH, ticks};
+
+/// The declared input range of the quantised network, in standard deviations of the normalised inputs.
+pub const QUANT_RANGE: f32 = 8.0;
+/// The probe input the kernels run on (`probe_input(PROFILE_PROBE, …)`).
+pub const PROFILE_PROBE: u32 = 1;
 
 /// Whether the semihosting command line holds the word `profile`.
 pub fn requested() -> bool {
@@ -58,7 +65,7 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
     };
     let act = img.arch().activation;
     let mut x = [0.0f32; IN];
-    probe_input(1, &mut x);
+    probe_input(PROFILE_PROBE, &mut x);
     let macs = img.arch().macs_per_particle() as u32;
     let particles = img.arch().particles as u32;
     let mut k = 0u32;
@@ -86,6 +93,16 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         one.forward_block(act, core::hint::black_box(&[x; 4]), &mut s4, &mut y4);
         core::hint::black_box(&y4);
     });
+    // The 16-bit fixed-point copy of the first particle (ReLU images), inputs within ±QUANT_RANGE.
+    let mut q = QuantMlp::<IN, WIDTH, DEPTH, OUT>::zeroed();
+    let mut yq = [0.0f32; OUT];
+    let quantised = q.quantise(&one, act, QUANT_RANGE).is_ok();
+    if quantised {
+        report("mlp-i16", macs, &mut || {
+            q.forward(core::hint::black_box(&x), &mut yq);
+            core::hint::black_box(&yq);
+        });
+    }
     let (mut p, mut es) = (Prediction::default(), EnsembleScratch::new());
     report("ensemble-b1", particles * macs, &mut || {
         ensemble.predict(core::hint::black_box(&x), &mut es, &mut p);
@@ -115,5 +132,12 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         "PROFPLAN population {} horizon {} iterations {} forwards {forwards}",
         c.population, c.horizon, c.iterations
     );
+    if quantised {
+        let _ = write!(out, "QOUT");
+        for v in yq {
+            let _ = write!(out, " {:08x}", v.to_bits());
+        }
+        let _ = writeln!(out);
+    }
     true
 }
