@@ -110,6 +110,9 @@ pub fn classify(mnemonic: &str, operands: &str) -> Class {
         || m.starts_with("tbb")
         || m.starts_with("tbh")
         || (m.starts_with('b') && m.len() <= 4 && is_condition(&m[1..]))
+        || ["bx", "blx", "bl"]
+            .iter()
+            .any(|p| m.strip_prefix(p).is_some_and(is_condition))
     {
         Class::Branch
     } else if m.starts_with("sdiv") || m.starts_with("udiv") {
@@ -177,6 +180,11 @@ fn list_words(operands: &str) -> u64 {
         .max(1)
 }
 
+/// Whether a single load or store is a load.
+fn is_load(mnemonic: &str) -> bool {
+    mnemonic.starts_with("ldr") || mnemonic.starts_with("vldr")
+}
+
 /// The number of a register name (`s16` → `16`).
 fn reg_number(r: &str) -> &str {
     r.trim_start_matches(|c: char| c.is_ascii_alphabetic())
@@ -184,10 +192,14 @@ fn reg_number(r: &str) -> &str {
 
 /// Cycles of one instruction on a Cortex-M4 (technical reference manual, r0p1: Table 3-1 for the core,
 /// Table 7-1 for the FPU), not counting a taken branch's refill ([`M4_BRANCH_REFILL`]) and the pipelining
-/// of neighbouring single loads and stores (a single load or store right after another costs 1, not 2),
-/// which [`analyse`] adds from the execution order.
-pub fn m4_cycles(class: Class, operands: &str) -> u64 {
+/// of neighbouring single loads and stores (a single load or store right after a single *load* costs 1, not
+/// 2; nothing pipelines after a store), which [`analyse`] adds from the execution order.
+pub fn m4_cycles(class: Class, mnemonic: &str, operands: &str) -> u64 {
+    let m = mnemonic.split('.').next().unwrap_or(mnemonic);
     match class {
+        // A return that pops or loads the pc: 1 + N (2 for a single load), the refill on top.
+        Class::Branch if m.starts_with("pop") || m.starts_with("ldm") => 1 + list_words(operands),
+        Class::Branch if m.starts_with("ldr") || m.starts_with("tbb") || m.starts_with("tbh") => 2,
         Class::LoadStore => 2,
         Class::LoadStoreMultiple => 1 + list_words(operands),
         Class::FpMac => 3,
@@ -246,6 +258,10 @@ fn m7_pairs(a: (&Insn, Class), b: (&Insn, Class)) -> bool {
     let memory = |c: Class| matches!(c, LoadStore | LoadStoreMultiple);
     let float = |c: Class| matches!(c, FpMac | FpMul | Fp | FpDivSqrt);
     let slow = |c: Class| matches!(c, FpDivSqrt | Divide | LoadStoreMultiple);
+    let returns = |i: &Insn| i.mnemonic.starts_with("pop") || i.mnemonic.starts_with("ldm");
+    if returns(a.0) || returns(b.0) {
+        return false;
+    }
     if (memory(a.1) && memory(b.1)) || (float(a.1) && float(b.1)) || slow(a.1) || slow(b.1) {
         return false;
     }
@@ -272,6 +288,9 @@ pub fn m7_block_cycles(insns: &[Insn]) -> u64 {
         Class::FpDivSqrt => 14,
         Class::Divide => M4_DIVIDE,
         Class::LoadStoreMultiple => 1 + list_words(&i.operands).div_ceil(2),
+        Class::Branch if i.mnemonic.starts_with("pop") || i.mnemonic.starts_with("ldm") => {
+            1 + list_words(&i.operands).div_ceil(2)
+        }
         _ => 1,
     };
     let mut cycles = 0;
@@ -300,7 +319,7 @@ struct Tb {
     m7_cycles: u64,
     /// Its first instruction is a single load or store.
     first_ls: bool,
-    /// Its last instruction is a single load or store.
+    /// Its last instruction is a single load (a single load or store after it pipelines).
     last_ls: bool,
     /// Its last instruction is a branch.
     ends_in_branch: bool,
@@ -317,22 +336,23 @@ impl Tb {
             .map(|i| classify(&i.mnemonic, &i.operands))
             .collect();
         let mut cycles = 0;
-        let mut prev_ls = false;
+        let mut prev_load = false;
         for (i, c) in insns.iter().zip(&classes) {
             let ls = *c == Class::LoadStore;
-            cycles += if ls && prev_ls {
+            cycles += if ls && prev_load {
                 1
             } else {
-                m4_cycles(*c, &i.operands)
+                m4_cycles(*c, &i.mnemonic, &i.operands)
             };
-            prev_ls = ls;
+            prev_load = ls && is_load(&i.mnemonic);
         }
         let end = insns.last().map_or(0, |i| i.addr + i.size);
         Tb {
             cycles,
             m7_cycles: m7_block_cycles(&insns),
             first_ls: classes.first() == Some(&Class::LoadStore),
-            last_ls: classes.last() == Some(&Class::LoadStore),
+            last_ls: classes.last() == Some(&Class::LoadStore)
+                && insns.last().is_some_and(|i| is_load(&i.mnemonic)),
             ends_in_branch: classes.last() == Some(&Class::Branch),
             end,
             products: classes
@@ -395,30 +415,33 @@ pub fn analyse(log: impl BufRead, mark: u32) -> Result<Vec<Segment>> {
     // An execution is counted only once the next line shows it was not stopped before it ran: QEMU logs
     // `Trace` before a block and `Stopped execution of TB chain before` when its instruction budget ran out
     // first (the block then runs again, logged anew).
-    let mut exec: Option<(u64, u32)> = None;
+    let mut exec: Option<(usize, u32)> = None;
     for line in log.lines() {
         let line = line.context("cannot read QEMU's log")?;
         if line.starts_with("Stopped execution of TB chain before") {
             exec = None;
             continue;
         }
-        let next = parse_exec(&line);
-        if next.is_some()
-            && let Some((host, pc)) = exec.take()
-        {
-            let mut state = State {
-                tbs: &tbs,
-                latest: &latest,
-                by_host: &mut by_host,
-                segments: &mut segments,
-                open: &mut open,
-                prev: &mut prev,
-                mark,
+        if let Some((host, pc)) = parse_exec(&line) {
+            // The block a host pointer stands for is fixed when its `Trace` line is read: a block
+            // translated later at the same address (a shorter one after a stop) is another block.
+            let id = match by_host.get(&host) {
+                Some(&id)
+                    if tbs.get(id).and_then(|t| t.insns.first()).map(|i| i.addr) == Some(pc) =>
+                {
+                    id
+                }
+                _ => {
+                    let Some(&id) = latest.get(&pc) else {
+                        bail!("QEMU executed a block at {pc:#010x} it never disassembled");
+                    };
+                    by_host.insert(host, id);
+                    id
+                }
             };
-            state.execute(host, pc)?;
-        }
-        if next.is_some() {
-            exec = next;
+            if let Some((id, pc)) = exec.replace((id, pc)) {
+                execute(&tbs, &mut segments, &mut open, &mut prev, mark, id, pc);
+            }
             continue;
         }
         if line.starts_with("IN:") {
@@ -438,17 +461,8 @@ pub fn analyse(log: impl BufRead, mark: u32) -> Result<Vec<Segment>> {
             }
         }
     }
-    if let Some((host, pc)) = exec.take() {
-        let mut state = State {
-            tbs: &tbs,
-            latest: &latest,
-            by_host: &mut by_host,
-            segments: &mut segments,
-            open: &mut open,
-            prev: &mut prev,
-            mark,
-        };
-        state.execute(host, pc)?;
+    if let Some((id, pc)) = exec.take() {
+        execute(&tbs, &mut segments, &mut open, &mut prev, mark, id, pc);
     }
     if open.is_some() {
         bail!("the trace ends inside a profiled kernel");
@@ -456,70 +470,49 @@ pub fn analyse(log: impl BufRead, mark: u32) -> Result<Vec<Segment>> {
     Ok(segments)
 }
 
-/// What [`analyse`] keeps between executions.
-struct State<'s> {
-    tbs: &'s [Tb],
-    latest: &'s HashMap<u32, usize>,
-    by_host: &'s mut HashMap<u64, usize>,
-    segments: &'s mut Vec<Segment>,
-    open: &'s mut Option<Tally>,
-    prev: &'s mut Option<usize>,
+/// One execution of block `id` at `pc`: opens or closes a segment at the marker, else adds the block's
+/// instructions and cycles to the open segment.
+fn execute(
+    tbs: &[Tb],
+    segments: &mut Vec<Segment>,
+    open: &mut Option<Tally>,
+    prev: &mut Option<usize>,
     mark: u32,
-}
-
-impl State<'_> {
-    /// One execution of the block at `pc` (QEMU's host pointer `host`).
-    fn execute(&mut self, host: u64, pc: u32) -> Result<()> {
-        let tbs = self.tbs;
-        let id = match self.by_host.get(&host) {
-            Some(&id) if tbs.get(id).and_then(|t| t.insns.first()).map(|i| i.addr) == Some(pc) => {
-                id
-            }
-            _ => {
-                let Some(&id) = self.latest.get(&pc) else {
-                    bail!("QEMU executed a block at {pc:#010x} it never disassembled");
-                };
-                self.by_host.insert(host, id);
-                id
-            }
-        };
-        if pc == self.mark {
-            match self.open.take() {
-                None => *self.open = Some(Tally::default()),
-                Some(t) => self.segments.push(finish(t, tbs)),
-            }
-            *self.prev = None;
-            return Ok(());
+    id: usize,
+    pc: u32,
+) {
+    if pc == mark {
+        match open.take() {
+            None => *open = Some(Tally::default()),
+            Some(t) => segments.push(finish(t, tbs)),
         }
-        let prev = self
-            .prev
-            .replace(id)
-            .and_then(|p| tbs.get(p).map(|tb| (p, tb)));
-        let (Some(t), Some(tb)) = (self.open.as_mut(), tbs.get(id)) else {
-            return Ok(());
-        };
-        let mut c = tb.cycles;
-        if tb.first_ls && prev.is_some_and(|(_, p)| p.last_ls) {
-            c -= 1;
-        }
-        // The previous block's branch was taken if this block does not start where it ended.
-        if let Some((p, ptb)) = prev
-            && ptb.ends_in_branch
-            && ptb.end != pc
-        {
-            t.cycles += M4_BRANCH_REFILL;
-            if let Some(r) = t.runs.get_mut(&p) {
-                r.1 += M4_BRANCH_REFILL;
-            }
-        }
-        t.instructions += tb.insns.len() as u64;
-        t.cycles += c;
-        t.m7_cycles += tb.m7_cycles;
-        let r = t.runs.entry(id).or_default();
-        r.0 += 1;
-        r.1 += c;
-        Ok(())
+        *prev = None;
+        return;
     }
+    let before = prev.replace(id).and_then(|p| tbs.get(p).map(|tb| (p, tb)));
+    let (Some(t), Some(tb)) = (open.as_mut(), tbs.get(id)) else {
+        return;
+    };
+    let mut c = tb.cycles;
+    if tb.first_ls && before.is_some_and(|(_, p)| p.last_ls) {
+        c -= 1;
+    }
+    // The previous block's branch was taken if this block does not start where it ended.
+    if let Some((p, ptb)) = before
+        && ptb.ends_in_branch
+        && ptb.end != pc
+    {
+        t.cycles += M4_BRANCH_REFILL;
+        if let Some(r) = t.runs.get_mut(&p) {
+            r.1 += M4_BRANCH_REFILL;
+        }
+    }
+    t.instructions += tb.insns.len() as u64;
+    t.cycles += c;
+    t.m7_cycles += tb.m7_cycles;
+    let r = t.runs.entry(id).or_default();
+    r.0 += 1;
+    r.1 += c;
 }
 
 fn finish(t: Tally, tbs: &[Tb]) -> Segment {
@@ -597,7 +590,7 @@ mod tests {
 
     #[test]
     fn classes_and_m4_timings_follow_the_manual() {
-        let c = |m: &str, o: &str| m4_cycles(classify(m, o), o);
+        let c = |m: &str, o: &str| m4_cycles(classify(m, o), m, o);
         assert_eq!(c("vmla.f32", "s0, s1, s2"), 3);
         assert_eq!(c("vmul.f32", "s0, s1, s2"), 1);
         assert_eq!(c("vadd.f32", "s0, s1, s2"), 1);
@@ -615,6 +608,11 @@ mod tests {
         assert_eq!(classify("bic", "r9, r4, #63"), Class::Alu);
         assert_eq!(classify("bfc", "r0, #0, #4"), Class::Alu);
         assert_eq!(classify("pop", "{r4, pc}"), Class::Branch);
+        assert_eq!(c("pop", "{r4, r5, r6, r7, pc}"), 6);
+        assert_eq!(c("ldr", "pc, [sp], #4"), 2);
+        assert_eq!(c("tbb", "[pc, r0]"), 2);
+        assert_eq!(classify("bxeq", "lr"), Class::Branch);
+        assert_eq!(classify("bleq", "#0x100"), Class::Branch);
         assert_eq!(classify("ldr", "pc, [sp], #4"), Class::Branch);
         assert_eq!(classify("movhs", "r0, #32"), Class::Alu);
         assert_eq!(

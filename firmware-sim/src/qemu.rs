@@ -545,7 +545,8 @@ impl FirmwareRun {
 /// One kernel of the firmware's profile mode: its `PROF` line and its share of QEMU's trace.
 #[derive(Clone, Debug)]
 pub struct KernelProfile {
-    /// Name (`mlp-b1`, `mlp-b2`, `mlp-b4`, `ensemble-b1`, `ensemble-b4`, `control-step`).
+    /// Name (`mlp-b1`, `mlp-b2`, `mlp-b4`, `mlp-i16` for ReLU images, `ensemble-b1`, `ensemble-b4`,
+    /// `control-step`).
     pub name: String,
     /// SysTick ticks of the kernel between its marks (the firmware's own count).
     pub ticks: u64,

@@ -36,7 +36,9 @@ use crate::control::rng::SplitMix64;
 use crate::control::{MAX_OBS, ObsVec};
 use crate::model::ensemble::{Ensemble, EnsembleBlockScratch, EnsembleScratch, Prediction};
 
-/// A dynamics model: the next observation's predictive mean and epistemic std.
+/// A dynamics model: the next observation's predictive mean and epistemic std. Predictions must be pure:
+/// the same query gives the same answer whatever was asked before (the planner asks its queries time step
+/// by time step across several sequences, not sequence by sequence).
 pub trait DynamicsModel {
     /// Writes the mean and epistemic std of the observation after `action` from `obs`.
     fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]);

@@ -14,10 +14,11 @@
 //! The activation range of every layer is chosen at quantisation so that no accumulator can overflow: with
 //! `|x_q| ≤ X` guaranteed (the inputs are clamped to the declared range, the hidden activations saturated),
 //! `|acc[r]| ≤ |b_q[r]| + X · Σ_j |w_q[r][j]|`; [`QuantMlp::quantise`] picks the largest `X ≤ 32767` that keeps
-//! this below 2³¹ for every row and refuses the network ([`QuantError`], with the layer) when the declared
-//! range leaves fewer than [`MIN_BITS`] bits. Hidden ranges come from interval bounds of the layer before
-//! (`|y[r]| ≤ |b[r]| + Σ_j |w[r][j]| · R`), a bound that is never exceeded, so nothing saturates for inputs in
-//! the declared range.
+//! the weight terms within three quarters of 2³¹ for every row, requires `|b_q[r]| < 2²⁹` (the last quarter),
+//! and refuses the network ([`QuantError`], with the layer) when the declared range leaves fewer than
+//! [`MIN_BITS`] bits. Hidden ranges come from interval bounds of the layer before
+//! (`|y[r]| ≤ |b[r]| + Σ_j |w[r][j]| · R`); the rounding of weights and biases can exceed them by a few units,
+//! which the saturation absorbs. On an error the network is left partly overwritten: use it only after `Ok`.
 //!
 //! Only ReLU networks: `tanh` has no exact integer form here (a table would be the next step).
 
@@ -234,7 +235,8 @@ fn quantise_layer<const IN: usize, const OUT: usize>(
     {
         *sc = s_r * s_x;
         let v = libm::roundf(bias(r) / *sc);
-        if v.is_nan() || v.abs() > (i32::MAX / 4) as f32 {
+        // Strictly below 2²⁹: with the weight terms below ¾·2³¹ the sum stays below 2³¹.
+        if v.is_nan() || v.abs() >= (1u32 << 29) as f32 {
             return Err(QuantError::Overflow { layer, max_input });
         }
         *bq = v as i32;

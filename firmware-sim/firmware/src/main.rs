@@ -248,9 +248,14 @@ fn probe_main() -> ! {
         }
     });
     // The ensemble forward on blocks of 2 and 4 inputs (`Ensemble::predict_block`), one `BLOCK` line each
-    // (the block of 1 is `ensemble_ticks` above).
-    let xs2 = [x; 2];
-    let xs4 = [x; 4];
+    // (the block of 1 is `ensemble_ticks` above), on the first four probe inputs.
+    let probes: [[f32; IN]; 4] = core::array::from_fn(|k| {
+        let mut p = [0.0f32; IN];
+        probe_input(k as u32, &mut p);
+        p
+    });
+    let xs2 = [probes[0], probes[1]];
+    let xs4 = probes;
     let mut preds2 = [Prediction::default(); 2];
     let mut preds4 = [Prediction::default(); 4];
     let mut block2 = pacoh_core::EnsembleBlockScratch::new();
@@ -267,8 +272,22 @@ fn probe_main() -> ! {
             core::hint::black_box(&preds4);
         }
     });
-    let same = |p: &Prediction<OUT>| p.mean == pred.mean && p.epistemic_std == pred.epistemic_std;
-    if !preds2.iter().chain(&preds4).all(same) {
+    // Every member bit for bit its one-input prediction.
+    let bits = |p: &Prediction<OUT>| {
+        (
+            p.mean.map(f32::to_bits),
+            p.epistemic_std.map(f32::to_bits),
+            p.aleatoric_std.map(|a| a.map(f32::to_bits)),
+        )
+    };
+    let mut one = Prediction::default();
+    let mut same = true;
+    for (k, x) in probes.iter().enumerate() {
+        ensemble.predict(x, &mut scratch, &mut one);
+        let mut members = preds4.get(k).into_iter().chain(preds2.get(k));
+        same &= members.all(|p| bits(p) == bits(&one));
+    }
+    if !same {
         let _ = writeln!(
             out,
             "ERR block the block forward differs from the one-input forward"
