@@ -15,7 +15,7 @@ for arch in car-2x32 car-2x64; do
   target/release/pacoh build-image --random --seed 1 --arch "$arch" --out "$tmp/$arch.img" >/dev/null
 done
 {
-  echo "# $(date -u +%FT%TZ) commit $(git rev-parse --short HEAD)$(git diff --quiet || echo +dirty); $(rustc --version); $(qemu-system-arm --version | head -1)"
+  echo "# $(date -u +%FT%TZ) commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ":(exclude)$out" || echo +dirty); $(rustc --version); $(qemu-system-arm --version | head -1)"
   for run in "car-2x32 cortex-m4f m4" "car-2x32 cortex-m4f vmla" "car-2x64 cortex-m4f m4" "car-2x32 cortex-m7 m4" "car-2x64 cortex-m7 m4"; do
     set -- $run
     echo
