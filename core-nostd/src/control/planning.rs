@@ -536,15 +536,7 @@ mod tests {
     /// A random 2×32 car ensemble (8 → 6, 9 particles, delta-state), its weights as bytes.
     fn car_weights() -> std::vec::Vec<u8> {
         let n = 9 * crate::model::mlp::mlp_params(8, 32, 2, 6);
-        let mut s = 0x9e37_79b9u32;
-        (0..n)
-            .flat_map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5).to_le_bytes()
-            })
-            .collect()
+        crate::model::testing::xorshift_bytes(n, 0x9e37_79b9, 1.0, 0)
     }
 
     #[test]

@@ -376,17 +376,7 @@ mod tests {
     use crate::model::norm::NormStats;
     use crate::model::weights::F32Slice;
 
-    fn values(n: usize, seed: u32, scale: f32) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                scale * ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5)
-            })
-            .collect()
-    }
+    use crate::model::testing::xorshift_values as values;
 
     fn bytes(v: &[f32]) -> Vec<u8> {
         v.iter().flat_map(|x| x.to_le_bytes()).collect()

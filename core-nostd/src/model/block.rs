@@ -282,24 +282,16 @@ mod tests {
     use super::*;
     use crate::model::mlp::{MlpScratch, mlp_params};
 
-    fn params(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-            })
-            .collect()
-    }
-
     /// Every member of a block forward equals the one-input forward, bit for bit.
     fn check<const IN: usize, const H: usize, const D: usize, const OUT: usize, const B: usize>(
         act: Activation,
         offset: usize,
     ) {
-        let p = params(mlp_params(IN, H, D, OUT), (IN * 31 + H + B) as u32);
+        let p = crate::model::testing::xorshift_values(
+            mlp_params(IN, H, D, OUT),
+            (IN * 31 + H + B) as u32,
+            1.0,
+        );
         let mut buf = vec![0u8; p.len() * 4 + 4];
         for (i, v) in p.iter().enumerate() {
             buf[offset + 4 * i..offset + 4 * i + 4].copy_from_slice(&v.to_le_bytes());

@@ -287,26 +287,19 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
 mod tests {
     use super::*;
     use crate::model::norm::NormStats;
-
-    fn bytes(n: usize, seed: u32, offset: usize) -> std::vec::Vec<u8> {
-        let mut s = seed;
-        let mut out = std::vec![0u8; offset];
-        for _ in 0..n {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            let v = (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out
-    }
+    use crate::model::testing::xorshift_bytes;
 
     /// The car's shape (8 → 2×32 → 6, 9 particles), delta-state, with standardisation and aleatoric stds:
     /// every member of a block equals its one-input prediction bit for bit, on aligned and unaligned weights.
     fn block_equals_one_by_one<const B: usize>(activation: Activation, offset: usize) {
         type Car<'a> = Ensemble<'a, 8, 6, 32, 2, 9>;
-        let w = bytes(9 * MlpParams::<8, 32, 2, 6>::LEN, 11 + B as u32, offset);
-        let sig = bytes(9 * 6, 5, offset);
+        let w = xorshift_bytes(
+            9 * MlpParams::<8, 32, 2, 6>::LEN,
+            11 + B as u32,
+            1.0,
+            offset,
+        );
+        let sig = xorshift_bytes(9 * 6, 5, 1.0, offset);
         let stats = NormStats::from_slices(
             &[0.1, -0.2, 0.0, 0.5, 0.3, -0.1, 0.0, 0.2],
             &[1.5, 0.7, 2.0, 1.0, 0.9, 1.1, 0.5, 0.8],

@@ -365,22 +365,10 @@ mod tests {
         h
     }
 
-    fn params(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-            })
-            .collect()
-    }
-
     #[test]
     fn forward_matches_naive_loops() {
         for act in [Activation::Relu, Activation::Tanh] {
-            let p = params(mlp_params(5, 19, 3, 4), 7);
+            let p = crate::model::testing::xorshift_values(mlp_params(5, 19, 3, 4), 7, 1.0);
             let x = [0.3f32, -1.2, 2.0, 0.0, 0.7];
             let mut y = [0.0f32; 4];
             let mut s = MlpScratch::<19>::new();
@@ -397,7 +385,7 @@ mod tests {
 
     #[test]
     fn aligned_and_byte_paths_are_bit_identical() {
-        let p = params(mlp_params(8, 20, 2, 6), 3);
+        let p = crate::model::testing::xorshift_values(mlp_params(8, 20, 2, 6), 3, 1.0);
         let mut buf = vec![0u8; p.len() * 4 + 4];
         let x = [0.5f32, -0.25, 1.0, 2.0, -3.0, 0.1, 0.9, -0.7];
         let mut outs = Vec::new();

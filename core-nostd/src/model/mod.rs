@@ -29,3 +29,6 @@ pub mod mlp;
 pub mod norm;
 pub mod quant;
 pub mod weights;
+
+#[cfg(test)]
+pub(crate) mod testing;

@@ -414,21 +414,9 @@ mod tests {
     use crate::model::mlp::{MlpScratch, mlp_params};
     use crate::model::weights::F32Slice;
 
-    fn bytes(n: usize, seed: u32, scale: f32) -> std::vec::Vec<u8> {
-        let mut s = seed;
-        (0..n)
-            .flat_map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (scale * ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5)).to_le_bytes()
-            })
-            .collect()
-    }
-
     #[test]
     fn the_integer_network_follows_the_float_one() {
-        let b = bytes(mlp_params(8, 32, 2, 6), 3, 0.8);
+        let b = crate::model::testing::xorshift_bytes(mlp_params(8, 32, 2, 6), 3, 0.8, 0);
         let net = MlpParams::<8, 32, 2, 6>::new(F32Slice::new(&b)).unwrap();
         let mut q = QuantMlp::<8, 32, 2, 6>::zeroed();
         q.quantise(&net, Activation::Relu, 4.0).unwrap();
@@ -453,7 +441,7 @@ mod tests {
 
     #[test]
     fn refusals_name_their_reason_and_layer() {
-        let b = bytes(mlp_params(8, 32, 2, 6), 3, 0.8);
+        let b = crate::model::testing::xorshift_bytes(mlp_params(8, 32, 2, 6), 3, 0.8, 0);
         let net = MlpParams::<8, 32, 2, 6>::new(F32Slice::new(&b)).unwrap();
         let mut q = QuantMlp::<8, 32, 2, 6>::zeroed();
         assert_eq!(
