@@ -25,6 +25,7 @@ fn image_bytes(width: u16) -> Vec<u8> {
         aleatoric_std: None,
         actor: None,
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     c.encode(&mut buf).unwrap();

@@ -10,7 +10,7 @@ use pacoh_core::{ImageError, ModelImage};
 use pacoh_core::{
     image::format::{
         FORMAT_VERSION_GRBAL, GrbalSpec, HeaderV2, MAX_GRBAL_WINDOW, SECTION_ACTOR,
-        SECTION_ALEATORIC, SECTION_ENSEMBLE, SECTION_GRBAL,
+        SECTION_ALEATORIC, SECTION_ENSEMBLE, SECTION_GRBAL, SECTION_QUANT,
     },
     model::actor::ActorArch,
 };
@@ -55,6 +55,18 @@ fn wrong_magic() {
 fn unsupported_version() {
     let a = small_arch();
     let mut p = pre();
+    p.version = 5;
+    let b = assemble(
+        &p,
+        &header(a, &[(SECTION_ENSEMBLE, ens_len(&a) * 4)]),
+        &floats(ens_len(&a), 0.1),
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::UnsupportedVersion { found: 5 })
+    );
+    // Version 4 names its integer section: without it the image is incomplete.
     p.version = 4;
     let b = assemble(
         &p,
@@ -64,7 +76,9 @@ fn unsupported_version() {
     );
     assert_eq!(
         ModelImage::parse(&b).err(),
-        Some(ImageError::UnsupportedVersion { found: 4 })
+        Some(ImageError::MissingSection {
+            kind: SECTION_QUANT
+        })
     );
     // a version-1 header marked as version 2 lacks the actor: it does not decode as a v2 header
     p.version = 2;
@@ -516,6 +530,7 @@ fn encoder_refuses_actor_parts_of_the_wrong_lengths() {
                 high,
             }),
             grbal: None,
+            quant: None,
         };
         assert_eq!(c.encoded_len().err(), Some(ImageError::SizeMismatch));
     }
@@ -533,6 +548,7 @@ fn encoder_refuses_what_the_decoder_would() {
         aleatoric_std: None,
         actor: None,
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     assert!(matches!(
@@ -578,6 +594,10 @@ fn every_error_has_a_distinct_code_and_a_message() {
         ImageError::NonPositiveStd { index: 0 },
         ImageError::InvalidActor,
         ImageError::InvalidGrbal,
+        ImageError::InvalidQuant {
+            particle: 0,
+            error: pacoh_core::model::quant::QuantError::Activation,
+        },
         ImageError::BufferTooSmall { needed: 1 },
     ];
     let codes: std::collections::HashSet<_> = errs.iter().map(|e| e.code()).collect();
@@ -810,6 +830,7 @@ fn the_encoder_refuses_bad_grbal_contents() {
                 high: &[1.0],
             }),
             grbal: Some(grbal),
+            quant: None,
         };
         assert_eq!(
             c.encoded_len().err(),
@@ -831,6 +852,118 @@ fn a_car_firmware_takes_grbal_images_of_its_network_and_refuses_others() {
         Some(ImageError::ArchMismatch {
             expected: one_particle(car),
             found: one_particle(wide)
+        })
+    );
+}
+
+/// The car 2×32 ensemble of `valid_image` and its integer copy (interval ranges for inputs within ±4).
+fn integer_parts() -> (Vec<f32>, Vec<u8>) {
+    use pacoh_core::model::quant::{QuantNet, interval_ranges, quantise};
+    let a = car_arch();
+    let w = weights(ens_len(&a));
+    let len = QuantNet::<8, 32, 2, 6>::LEN;
+    let mut q = vec![0u8; 9 * len];
+    let per = a.params_per_particle();
+    for (p, dst) in q.chunks_mut(len).enumerate() {
+        let bytes: Vec<u8> = w[p * per..(p + 1) * per]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let net = pacoh_core::model::mlp::MlpParams::<8, 32, 2, 6>::new(
+            pacoh_core::model::weights::F32Slice::new(&bytes),
+        )
+        .unwrap();
+        let mut r = [0.0f32; 3];
+        interval_ranges(&net, 4.0, &mut r).unwrap();
+        quantise(&net, pacoh_core::Activation::Relu, &r, dst).unwrap();
+    }
+    (w, q)
+}
+
+fn integer_image(arch: &pacoh_core::Arch, w: &[f32], q: &[u8]) -> Result<Vec<u8>, ImageError> {
+    let norm = pacoh_core::NormStats::identity(8, 6);
+    let c = pacoh_core::ImageContents {
+        arch,
+        norm: &norm,
+        weights: w,
+        aleatoric_std: None,
+        actor: None,
+        grbal: None,
+        quant: Some(q),
+    };
+    let mut buf = vec![0u8; c.encoded_len()?];
+    c.encode(&mut buf)?;
+    Ok(buf)
+}
+
+#[test]
+fn integer_images_are_version_4_and_their_integer_copy_is_checked() {
+    let a = car_arch();
+    let (w, q) = integer_parts();
+    let img = integer_image(&a, &w, &q).unwrap();
+    let m = ModelImage::parse(&img).unwrap();
+    assert_eq!(m.version(), 4);
+    assert_eq!(m.quant(), Some(&q[..]));
+    // The integer ensemble binds and predicts close to the f32 one.
+    let e = Car2x32::from_image(&m).unwrap();
+    let qe = pacoh_core::device::presets::QuantCarEnsemble::<32>::from_image(&m).unwrap();
+    let x = [0.3f32, -0.2, 0.1, 0.5, 0.0, -0.4, 0.2, -0.1];
+    let (mut pf, mut pq) = (
+        pacoh_core::Prediction::default(),
+        pacoh_core::Prediction::default(),
+    );
+    e.predict(&x, &mut pacoh_core::EnsembleScratch::new(), &mut pf);
+    qe.predict::<pacoh_core::model::quant::Portable>(&x, &mut [[0.0; 6]; 9], &mut pq);
+    for d in 0..6 {
+        assert!((pf.mean[d] - pq.mean[d]).abs() < 0.05, "{pf:?} {pq:?}");
+    }
+    assert_ne!(pf.mean, pq.mean);
+    // The f32 ensemble's image has no integer copy to bind.
+    let plain = valid_image(&a, false);
+    assert_eq!(
+        pacoh_core::device::presets::QuantCarEnsemble::<32>::from_image(
+            &ModelImage::parse(&plain).unwrap()
+        )
+        .err(),
+        Some(ImageError::MissingSection {
+            kind: SECTION_QUANT
+        })
+    );
+    // A tanh model has no integer copy.
+    let tanh = pacoh_core::Arch {
+        activation: pacoh_core::Activation::Tanh,
+        ..a
+    };
+    assert!(matches!(
+        integer_image(&tanh, &w, &q),
+        Err(ImageError::InvalidQuant { particle: 0, .. })
+    ));
+    // A wrong length, and a particle whose bytes could wrap an accumulator (its first layer's X raised
+    // to the 16-bit maximum), are refused.
+    assert_eq!(
+        integer_image(&a, &w, &q[..q.len() - 4]).err(),
+        Some(ImageError::SizeMismatch)
+    );
+    let mut bad = q.clone();
+    let third = 2 * pacoh_core::model::quant::QuantNet::<8, 32, 2, 6>::LEN;
+    bad[third + 4..third + 8].copy_from_slice(&32_767i32.to_le_bytes());
+    assert!(matches!(
+        integer_image(&a, &w, &bad),
+        Err(ImageError::InvalidQuant {
+            particle: 2,
+            error: pacoh_core::model::quant::QuantError::Overflow { layer: 0, .. }
+        })
+    ));
+    // An integer section inside a version-1 image is refused.
+    let mut v1 = img.clone();
+    let at = v1.windows(2).position(|p| p == [b'P', b'C']).unwrap() + 4;
+    assert_eq!(v1[at], 4);
+    v1[at] = 1;
+    fix_crc(&mut v1);
+    assert_eq!(
+        ModelImage::parse(&v1).err(),
+        Some(ImageError::UnsupportedSection {
+            kind: SECTION_QUANT
         })
     );
 }

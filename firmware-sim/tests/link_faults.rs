@@ -32,6 +32,7 @@ fn image() -> Vec<u8> {
         aleatoric_std: None,
         actor: None,
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     c.encode(&mut buf).unwrap();

@@ -20,6 +20,7 @@ fn image(arch: &Arch) -> Vec<u8> {
         aleatoric_std: None,
         actor: None,
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();

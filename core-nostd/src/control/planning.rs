@@ -35,6 +35,7 @@ use crate::control::reward::Task;
 use crate::control::rng::SplitMix64;
 use crate::control::{MAX_OBS, ObsVec};
 use crate::model::ensemble::{Ensemble, EnsembleBlockScratch, EnsembleScratch, Prediction};
+use crate::model::quant::{DualMac, Portable, QuantEnsemble};
 
 /// A dynamics model: the next observation's predictive mean and epistemic std. Predictions must be pure:
 /// the same query gives the same answer whatever was asked before (the planner asks its queries time step
@@ -143,12 +144,7 @@ impl<'e, 'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, 
         let mut x = [0.0f32; IN];
         fill_input::<IN, OUT>(&mut x, obs, action);
         self.ensemble.predict(&x, &mut self.scratch, &mut self.pred);
-        mean.iter_mut()
-            .zip(&self.pred.mean)
-            .for_each(|(d, s)| *d = *s);
-        std.iter_mut()
-            .zip(&self.pred.epistemic_std)
-            .for_each(|(d, s)| *d = *s);
+        copy_prediction(&self.pred, mean, std);
     }
 
     /// `B` queries through one [`Ensemble::predict_block`].
@@ -166,11 +162,64 @@ impl<'e, 'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, 
         let mut scratch = EnsembleBlockScratch::<IN, OUT, H, P, B>::new();
         self.ensemble.predict_block(&x, &mut scratch, &mut preds);
         for ((p, m), s) in preds.iter().zip(mean.iter_mut()).zip(std.iter_mut()) {
-            m.iter_mut().zip(&p.mean).for_each(|(d, v)| *d = *v);
-            s.iter_mut()
-                .zip(&p.epistemic_std)
-                .for_each(|(d, v)| *d = *v);
+            copy_prediction(p, m, s);
         }
+    }
+}
+
+/// A prediction's mean and epistemic std into `mean` and `std`, as far as they reach.
+fn copy_prediction<const OUT: usize>(p: &Prediction<OUT>, mean: &mut [f32], std: &mut [f32]) {
+    mean.iter_mut().zip(&p.mean).for_each(|(d, v)| *d = *v);
+    std.iter_mut()
+        .zip(&p.epistemic_std)
+        .for_each(|(d, v)| *d = *v);
+}
+
+/// The integer copy of an ensemble ([`QuantEnsemble`]) as a [`DynamicsModel`], its multiply-adds by the
+/// kernel `K`: the input and outputs of [`EnsembleModel`], one query at a time.
+pub struct QuantModel<
+    'e,
+    'a,
+    const IN: usize,
+    const OUT: usize,
+    const H: usize,
+    const D: usize,
+    const P: usize,
+    K = Portable,
+> {
+    ensemble: &'e QuantEnsemble<'a, IN, OUT, H, D, P>,
+    particles: [[f32; OUT]; P],
+    pred: Prediction<OUT>,
+    kernel: core::marker::PhantomData<K>,
+    /// Forward passes made.
+    pub forwards: u32,
+}
+
+impl<'e, 'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize, K>
+    QuantModel<'e, 'a, IN, OUT, H, D, P, K>
+{
+    /// Wraps `ensemble`.
+    pub fn new(ensemble: &'e QuantEnsemble<'a, IN, OUT, H, D, P>) -> Self {
+        Self {
+            ensemble,
+            particles: [[0.0; OUT]; P],
+            pred: Prediction::default(),
+            kernel: core::marker::PhantomData,
+            forwards: 0,
+        }
+    }
+}
+
+impl<const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize, K: DualMac>
+    DynamicsModel for QuantModel<'_, '_, IN, OUT, H, D, P, K>
+{
+    fn predict(&mut self, obs: &[f32], action: &[f32], mean: &mut [f32], std: &mut [f32]) {
+        let mut x = [0.0f32; IN];
+        fill_input::<IN, OUT>(&mut x, obs, action);
+        self.ensemble
+            .predict::<K>(&x, &mut self.particles, &mut self.pred);
+        copy_prediction(&self.pred, mean, std);
+        self.forwards = self.forwards.wrapping_add(1);
     }
 }
 

@@ -3,11 +3,13 @@
 //! The car's dynamics model maps state (x, y, θ, v_x, v_y, ω) and action (steering, throttle) to the change
 //! of the state, with K·L = 9 particles and two hidden layers.
 
+use crate::control::planning::{EnsembleModel, QuantModel};
 use crate::image::error::ImageError;
 use crate::image::format::ModelImage;
 use crate::model::actor::{Actor, ActorScratch};
 use crate::model::arch::{Activation, Arch, Target};
 use crate::model::ensemble::{Ensemble, EnsembleScratch, Prediction};
+use crate::model::quant::{DualMac, Portable, QuantEnsemble};
 
 use crate::device::car::plan_once;
 pub use crate::device::car::{
@@ -21,6 +23,9 @@ pub type CarEnsemble<'a, const H: usize> =
 pub type Car2x32<'a> = CarEnsemble<'a, 32>;
 /// The car ensemble with two hidden layers of 64 units.
 pub type Car2x64<'a> = CarEnsemble<'a, 64>;
+/// The integer copy of a car ensemble with [`CAR_DEPTH`] hidden layers of `H` units (version-4 images).
+pub type QuantCarEnsemble<'a, const H: usize> =
+    QuantEnsemble<'a, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, CAR_PARTICLES>;
 
 /// A named firmware architecture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -310,9 +315,10 @@ pub fn car_plan_step<const H: usize>(
 /// preset's shape, [`crate::device::grbal`]) is adapted on the episode's recent transitions before every
 /// step, then planned on greedily whatever β (GrBAL has no epistemic σ), when the planner was given the
 /// memory for it ([`CarPlanner::with_grbal`]). Storage `S` as in [`crate::control::icem::Icem`].
-pub struct CarPlanner<S> {
+pub struct CarPlanner<S, K = Portable> {
     icem: crate::control::icem::Icem<S>,
     grbal: Option<S>,
+    kernel: core::marker::PhantomData<K>,
 }
 
 impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
@@ -327,7 +333,20 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
         Ok(Self {
             icem: crate::control::icem::Icem::new(cfg, &low, &high, seed, storage)?,
             grbal: None,
+            kernel: core::marker::PhantomData,
         })
+    }
+}
+
+impl<S: AsMut<[f32]> + AsRef<[f32]>, K> CarPlanner<S, K> {
+    /// The planner computing the multiply-adds of integer images (version 4) with the kernel `K2` (a
+    /// firmware's `SMLAD`; the same bits as [`Portable`]).
+    pub fn with_kernel<K2>(self) -> CarPlanner<S, K2> {
+        CarPlanner {
+            icem: self.icem,
+            grbal: self.grbal,
+            kernel: core::marker::PhantomData,
+        }
     }
 
     /// The planner with `storage` for GrBAL images: it accepts those whose adaptation window fits,
@@ -368,28 +387,27 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> CarPlanner<S> {
             return false;
         };
         adapted_net::<H>(image, adapted)
-            .is_some_and(|net| plan(&mut self.icem, &net, obs, 0.0, out))
+            .is_some_and(|net| plan(&mut self.icem, &mut EnsembleModel::new(&net), obs, 0.0, out))
     }
 }
 
-/// iCEM on a car network ensemble of `P` particles from `obs`: optimistic with `beta > 0`, greedy otherwise.
-fn plan<S: AsMut<[f32]> + AsRef<[f32]>, const H: usize, const P: usize>(
+/// iCEM on a car model from `obs`: optimistic with `beta > 0`, greedy otherwise.
+fn plan<S: AsMut<[f32]> + AsRef<[f32]>>(
     icem: &mut crate::control::icem::Icem<S>,
-    ensemble: &Ensemble<'_, CAR_INPUT_DIM, CAR_STATE_DIM, H, CAR_DEPTH, P>,
+    model: &mut impl crate::control::planning::DynamicsModel,
     obs: &[f32],
     beta: f32,
     out: &mut [f32],
 ) -> bool {
     {
-        use crate::control::planning::{EnsembleModel, Exploration, ModelObjective};
-        let mut model = EnsembleModel::new(ensemble);
+        use crate::control::planning::{Exploration, ModelObjective};
         let mode = if beta > 0.0 {
             Exploration::Optimistic { beta }
         } else {
             Exploration::Greedy
         };
         let Some(mut obj) = ModelObjective::new(
-            &mut model,
+            model,
             obs,
             CAR_ACTION_DIM,
             crate::control::reward::Task::car_parking(),
@@ -401,7 +419,9 @@ fn plan<S: AsMut<[f32]> + AsRef<[f32]>, const H: usize, const P: usize>(
     }
 }
 
-impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for CarPlanner<S> {
+impl<S: AsMut<[f32]> + AsRef<[f32]>, K: DualMac> crate::device::firmware::ModelPolicy
+    for CarPlanner<S, K>
+{
     fn accepts(&self, image: &ModelImage<'_>) -> bool {
         if image.grbal().is_some() {
             return image.arch().target == Target::Delta && self.grbal_fits(image);
@@ -441,9 +461,35 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>> crate::device::firmware::ModelPolicy for Ca
             };
         }
         let icem = &mut self.icem;
-        match Preset::of(image.arch()).map(|p| p.width) {
-            Some(32) => Car2x32::from_image(image).is_ok_and(|e| plan(icem, &e, obs, beta, out)),
-            Some(64) => Car2x64::from_image(image).is_ok_and(|e| plan(icem, &e, obs, beta, out)),
+        let width = Preset::of(image.arch()).map(|p| p.width);
+        if image.quant().is_some() {
+            return match width {
+                Some(32) => QuantCarEnsemble::<32>::from_image(image).is_ok_and(|e| {
+                    plan(
+                        icem,
+                        &mut QuantModel::<_, _, _, _, _, K>::new(&e),
+                        obs,
+                        beta,
+                        out,
+                    )
+                }),
+                Some(64) => QuantCarEnsemble::<64>::from_image(image).is_ok_and(|e| {
+                    plan(
+                        icem,
+                        &mut QuantModel::<_, _, _, _, _, K>::new(&e),
+                        obs,
+                        beta,
+                        out,
+                    )
+                }),
+                _ => false,
+            };
+        }
+        match width {
+            Some(32) => Car2x32::from_image(image)
+                .is_ok_and(|e| plan(icem, &mut EnsembleModel::new(&e), obs, beta, out)),
+            Some(64) => Car2x64::from_image(image)
+                .is_ok_and(|e| plan(icem, &mut EnsembleModel::new(&e), obs, beta, out)),
             _ => false,
         }
     }

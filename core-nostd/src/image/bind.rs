@@ -1,14 +1,15 @@
 //! Building the model layer's networks from a decoded image: the image layer's side of
-//! [`Ensemble::new`] and [`Actor::new`].
+//! [`Ensemble::new`], [`QuantEnsemble::new`] and [`Actor::new`].
 //!
 //! [`ModelImage::parse`] has already checked every size against the image's own architecture; binding
 //! checks that this architecture is the one the caller's types are compiled for.
 
 use crate::image::error::ImageError;
-use crate::image::format::{ModelImage, SECTION_ACTOR};
+use crate::image::format::{ModelImage, SECTION_ACTOR, SECTION_QUANT};
 use crate::model::actor::Actor;
 use crate::model::ensemble::Ensemble;
 use crate::model::norm::Normalizer;
+use crate::model::quant::QuantEnsemble;
 
 impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
     Ensemble<'a, IN, OUT, H, D, P>
@@ -32,6 +33,27 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             norm,
         )
         .map_err(|_| ImageError::SizeMismatch)
+    }
+}
+
+impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, const P: usize>
+    QuantEnsemble<'a, IN, OUT, H, D, P>
+{
+    /// Binds the integer copy of a validated image (version 4) to this compiled architecture:
+    /// [`ImageError::MissingSection`] if the image has none, [`ImageError::ArchMismatch`] as
+    /// [`Ensemble::from_image`].
+    pub fn from_image(image: &ModelImage<'a>) -> Result<Self, ImageError> {
+        let found = *image.arch();
+        let expected = Ensemble::<IN, OUT, H, D, P>::arch(found.activation, found.target);
+        if found != expected {
+            return Err(ImageError::ArchMismatch { expected, found });
+        }
+        let nets = image.quant().ok_or(ImageError::MissingSection {
+            kind: SECTION_QUANT,
+        })?;
+        let norm = Normalizer::new(image.norm()).ok_or(ImageError::SizeMismatch)?;
+        Self::new(nets, image.aleatoric_std(), found.target, norm)
+            .map_err(|error| ImageError::InvalidQuant { particle: 0, error })
     }
 }
 
@@ -93,6 +115,7 @@ mod tests {
                 high,
             }),
             grbal: None,
+            quant: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();
@@ -171,6 +194,7 @@ mod tests {
             aleatoric_std: None,
             actor: None,
             grbal: None,
+            quant: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();

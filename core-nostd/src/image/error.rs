@@ -85,6 +85,14 @@ pub enum ImageError {
     /// A GrBAL image (version 3) whose ensemble is not exactly one network, that carries an actor, or whose
     /// step size α is not finite and positive or whose window M is not in `1..=MAX_GRBAL_WINDOW`.
     InvalidGrbal,
+    /// The integer copy of a version-4 image does not hold (a `tanh` model, or a particle whose encoding is
+    /// malformed or could overflow its accumulators).
+    InvalidQuant {
+        /// The particle, 0 = the first.
+        particle: u16,
+        /// What is wrong with it.
+        error: crate::model::quant::QuantError,
+    },
     /// The output buffer given to the encoder is too small.
     BufferTooSmall {
         /// Bytes the image needs.
@@ -100,7 +108,7 @@ impl core::fmt::Display for ImageError {
             UnsupportedVersion { found } => {
                 write!(
                     f,
-                    "unsupported image format version {found} (this build reads versions 1 to 3)"
+                    "unsupported image format version {found} (this build reads versions 1 to 4)"
                 )
             }
             Truncated { needed, available } => {
@@ -148,6 +156,9 @@ impl core::fmt::Display for ImageError {
                 "invalid GrBAL image: it needs one network, no actor, a finite step size > 0 and a window of 1 to {} transitions",
                 crate::image::format::MAX_GRBAL_WINDOW
             ),
+            InvalidQuant { particle, error } => {
+                write!(f, "invalid integer copy of particle {particle}: {error}")
+            }
             BufferTooSmall { needed } => write!(f, "output buffer too small: needs {needed} bytes"),
         }
     }
@@ -177,6 +188,7 @@ impl ImageError {
             NonPositiveStd { .. } => "non-positive-std",
             InvalidActor => "invalid-actor",
             InvalidGrbal => "invalid-grbal",
+            InvalidQuant { .. } => "invalid-quant",
             BufferTooSmall { .. } => "buffer-too-small",
         }
     }

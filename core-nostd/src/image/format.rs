@@ -67,6 +67,8 @@ pub const FORMAT_VERSION: u16 = 2;
 pub const FORMAT_VERSION_GRBAL: u16 = 3;
 /// The format version of images without an actor (what planning-only firmware reads).
 pub const FORMAT_VERSION_V1: u16 = 1;
+/// The format version of images that carry the ensemble's 16-bit integer copy as well.
+pub const FORMAT_VERSION_QUANT: u16 = 4;
 /// Section kind: the ensemble's weights.
 pub const SECTION_ENSEMBLE: u16 = 1;
 /// Section kind: per-particle aleatoric std.
@@ -75,6 +77,8 @@ pub const SECTION_ALEATORIC: u16 = 2;
 pub const SECTION_ACTOR: u16 = 3;
 /// Section kind: GrBAL's step size and window (version 3 only).
 pub const SECTION_GRBAL: u16 = 4;
+/// Section kind: the ensemble's 16-bit integer copy (version 4 only).
+pub const SECTION_QUANT: u16 = 5;
 /// Largest adaptation window a GrBAL image may declare (a bound of the format; a car holds fewer).
 pub const MAX_GRBAL_WINDOW: u32 = 1 << 16;
 /// Most sections a header may list.
@@ -213,6 +217,7 @@ pub struct ModelImage<'a> {
     aleatoric: Option<F32Slice<'a>>,
     actor: Option<ActorView<'a>>,
     grbal: Option<GrbalSpec>,
+    quant: Option<&'a [u8]>,
     payload_offset: usize,
     total_len: usize,
     crc: u32,
@@ -273,6 +278,14 @@ impl<'a> ModelImage<'a> {
         if grbal.is_some() && arch.particles != 1 {
             return Err(ImageError::InvalidGrbal);
         }
+        let quant = match (version, sections.quant) {
+            (FORMAT_VERSION_QUANT, None) => {
+                return Err(ImageError::MissingSection {
+                    kind: SECTION_QUANT,
+                });
+            }
+            (_, q) => q,
+        };
         if let Some(index) = aleatoric.and_then(|a| a.iter().position(|v| v <= 0.0)) {
             return Err(ImageError::NonPositiveStd { index });
         }
@@ -291,6 +304,7 @@ impl<'a> ModelImage<'a> {
             aleatoric,
             actor,
             grbal,
+            quant,
             payload_offset,
             total_len,
             crc,
@@ -353,9 +367,19 @@ impl<'a> ModelImage<'a> {
         self.grbal
     }
 
+    /// The ensemble's 16-bit integer copy, if the image carries one (version 4): `particles` encodings of
+    /// [`crate::model::quant::net_len`] bytes back to back, each checked ([`crate::model::quant::check_net`]).
+    pub fn quant(&self) -> Option<&'a [u8]> {
+        self.quant
+    }
+
     /// The format version the image was written in.
     pub fn version(&self) -> u16 {
-        version_of(self.actor.is_some(), self.grbal.is_some())
+        version_of(
+            self.actor.is_some(),
+            self.grbal.is_some(),
+            self.quant.is_some(),
+        )
     }
 
     /// Offset of the payload from the image start (a multiple of 4).
@@ -426,14 +450,19 @@ pub struct ImageContents<'w> {
     pub actor: Option<ActorContents<'w>>,
     /// GrBAL's adaptation, if this is a GrBAL image (version 3: one particle, no actor).
     pub grbal: Option<GrbalSpec>,
+    /// The ensemble's 16-bit integer copy ([`crate::model::quant`], `particles` encodings back to back),
+    /// if any (the image is then written in version 4: ReLU, no actor, no GrBAL section).
+    pub quant: Option<&'w [u8]>,
 }
 
-/// The lowest format version that holds an actor (`actor`) or a GrBAL section (`grbal`).
-fn version_of(actor: bool, grbal: bool) -> u16 {
-    match (actor, grbal) {
-        (_, true) => FORMAT_VERSION_GRBAL,
-        (true, false) => FORMAT_VERSION,
-        (false, false) => FORMAT_VERSION_V1,
+/// The lowest format version that holds an actor (`actor`), a GrBAL section (`grbal`) or an integer copy
+/// (`quant`; the encoder refuses it beside the other two).
+fn version_of(actor: bool, grbal: bool, quant: bool) -> u16 {
+    match (actor, grbal, quant) {
+        (_, true, _) => FORMAT_VERSION_GRBAL,
+        (true, false, _) => FORMAT_VERSION,
+        (false, false, true) => FORMAT_VERSION_QUANT,
+        (false, false, false) => FORMAT_VERSION_V1,
     }
 }
 
@@ -467,6 +496,17 @@ impl ImageContents<'_> {
             g.validate()?;
             push(SECTION_GRBAL, GRBAL_VALUES)?;
         }
+        if let Some(q) = self.quant {
+            if self.actor.is_some() || self.grbal.is_some() {
+                return Err(ImageError::UnsupportedSection {
+                    kind: SECTION_QUANT,
+                });
+            }
+            if q.len() % 4 != 0 {
+                return Err(ImageError::SizeMismatch);
+            }
+            push(SECTION_QUANT, q.len() / 4)?;
+        }
         Ok(HeaderV1 {
             arch: *self.arch,
             norm: self.norm.clone(),
@@ -479,7 +519,11 @@ impl ImageContents<'_> {
         let header = self.header()?;
         let pre = Preamble {
             magic: MAGIC,
-            version: version_of(self.actor.is_some(), self.grbal.is_some()),
+            version: version_of(
+                self.actor.is_some(),
+                self.grbal.is_some(),
+                self.quant.is_some(),
+            ),
         };
         let n_pre = postcard::to_slice(&pre, head)
             .map_err(|_| ImageError::MalformedHeader)?
@@ -509,6 +553,7 @@ impl ImageContents<'_> {
                 .actor
                 .map_or(0, |a| a.weights.len() + a.low.len() + a.high.len())
             + self.grbal.map_or(0, |_| GRBAL_VALUES)
+            + self.quant.map_or(0, |q| q.len() / 4)
     }
 
     /// Length of the encoded image in bytes.
@@ -543,7 +588,20 @@ impl ImageContents<'_> {
             .chain(actor.into_iter().flatten())
             .chain(grbal.iter().flatten());
         let (_, payload) = out.split_at_mut(payload_offset);
-        for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(values) {
+        // The integer copy (version 4, after the ensemble and the aleatoric stds) travels as its own bytes.
+        let quant = self
+            .quant
+            .unwrap_or(&[])
+            .as_chunks::<4>()
+            .0
+            .iter()
+            .map(|w| f32::from_le_bytes(*w));
+        for (dst, v) in payload
+            .as_chunks_mut::<4>()
+            .0
+            .iter_mut()
+            .zip(values.copied().chain(quant))
+        {
             *dst = v.to_le_bytes();
         }
         let (body, crc_slot) = out.split_at_mut(total - 4);
@@ -571,7 +629,7 @@ fn read_header(bytes: &[u8]) -> Result<(HeaderV1, u16, Option<ActorArch>, usize)
     let (pre, rest) =
         postcard::take_from_bytes::<Preamble>(bytes).map_err(|e| map_postcard(e, available))?;
     let (header, actor_arch, rest) = match pre.version {
-        FORMAT_VERSION_V1 | FORMAT_VERSION_GRBAL => {
+        FORMAT_VERSION_V1 | FORMAT_VERSION_GRBAL | FORMAT_VERSION_QUANT => {
             let (h, rest) = postcard::take_from_bytes::<HeaderV1>(rest)
                 .map_err(|e| map_postcard(e, available))?;
             (h, None, rest)
@@ -636,6 +694,7 @@ struct Sections<'a> {
     aleatoric: Option<F32Slice<'a>>,
     actor: Option<F32Slice<'a>>,
     grbal: Option<GrbalSpec>,
+    quant: Option<&'a [u8]>,
 }
 
 /// The sections of the section table, each of its expected size, once each, every value finite (the GrBAL
@@ -651,6 +710,7 @@ fn read_sections<'a>(
     let mut aleatoric = None;
     let mut actor = None;
     let mut grbal = None;
+    let mut quant = None;
     for s in &header.sections {
         let (data, tail) = payload
             .split_at_checked(s.len as usize)
@@ -667,6 +727,16 @@ fn read_sections<'a>(
                 return Err(ImageError::SizeMismatch);
             }
             grbal = Some(GrbalSpec::from_section(data)?);
+            continue;
+        }
+        if s.kind == SECTION_QUANT {
+            if version != FORMAT_VERSION_QUANT {
+                return Err(ImageError::UnsupportedSection { kind: s.kind });
+            }
+            if quant.is_some() {
+                return Err(ImageError::DuplicateSection { kind: s.kind });
+            }
+            quant = Some(check_quant(&arch, data)?);
             continue;
         }
         let (slot, expected_values) = match s.kind {
@@ -704,5 +774,33 @@ fn read_sections<'a>(
         aleatoric,
         actor,
         grbal,
+        quant,
     })
+}
+
+/// Checks a version-4 integer section against the architecture: ReLU, `particles` encodings of the
+/// architecture's shape, each one sound ([`crate::model::quant::check_net`]).
+fn check_quant<'a>(arch: &Arch, data: &'a [u8]) -> Result<&'a [u8], ImageError> {
+    use crate::model::quant::{check_net, net_len};
+    let (i, w, d, o) = (
+        usize::from(arch.input_dim),
+        usize::from(arch.width),
+        usize::from(arch.depth),
+        usize::from(arch.output_dim),
+    );
+    let invalid = |particle: usize, error| ImageError::InvalidQuant {
+        particle: particle as u16,
+        error,
+    };
+    if arch.activation != crate::model::arch::Activation::Relu {
+        return Err(invalid(0, crate::model::quant::QuantError::Activation));
+    }
+    let len = net_len(i, w, d, o);
+    if data.len() != usize::from(arch.particles) * len {
+        return Err(ImageError::SizeMismatch);
+    }
+    for (p, net) in data.chunks(len.max(1)).enumerate() {
+        check_net(net, i, w, d, o).map_err(|e| invalid(p, e))?;
+    }
+    Ok(data)
 }

@@ -209,7 +209,14 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             net.forward(self.activation, &scratch.z, &mut scratch.mlp, y);
             self.norm.denormalize_output(y);
         }
-        self.summarise(input, &scratch.particles, out);
+        summarise(
+            self.target,
+            self.aleatoric,
+            &self.norm,
+            input,
+            &scratch.particles,
+            out,
+        );
     }
 
     /// [`Ensemble::predict`] for `B` inputs at once (each particle's weights loaded once for the block,
@@ -245,42 +252,50 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             }
         }
         for ((o, x), particles) in out.iter_mut().zip(inputs).zip(&scratch.particles) {
-            self.summarise(x, particles, o);
+            summarise(self.target, self.aleatoric, &self.norm, x, particles, o);
         }
     }
+}
 
-    /// Mean, epistemic and aleatoric std of one input from its particles' predictions (data units).
-    fn summarise(&self, input: &[f32; IN], particles: &[[f32; OUT]; P], out: &mut Prediction<OUT>) {
-        let inv_p = 1.0 / P as f32;
-        // A delta-state model has more inputs than outputs (checked by `new`): `state` is its first OUT inputs.
-        let state = input.iter().copied().chain(core::iter::repeat(0.0));
-        let outputs = out.mean.iter_mut().zip(out.epistemic_std.iter_mut());
-        for (o, ((m, s), x)) in outputs.zip(state).enumerate() {
-            let column = || particles.iter().filter_map(move |y| y.get(o).copied());
-            let mean = column().sum::<f32>() * inv_p;
-            let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
-            let shift = match self.target {
-                Target::Delta => x,
-                Target::Absolute => 0.0,
-            };
-            *m = shift + mean;
-            *s = libm::sqrtf(var);
-        }
-        out.aleatoric_std = self.aleatoric.map(|sig| {
-            let mut a = [0.0f32; OUT];
-            for particle in sig.chunks(OUT) {
-                let mut p = [0.0f32; OUT];
-                particle.copy_into(&mut p);
-                for (acc, s) in a.iter_mut().zip(p) {
-                    *acc += s * s;
-                }
-            }
-            for (acc, scale) in a.iter_mut().zip(self.norm.output_std()) {
-                *acc = scale * libm::sqrtf(*acc * inv_p);
-            }
-            a
-        });
+/// Mean, epistemic and aleatoric std of one input from its particles' predictions (data units): the
+/// summary every ensemble gives (this module's and the integer one of [`crate::model::quant`]).
+pub(crate) fn summarise<const IN: usize, const OUT: usize, const P: usize>(
+    target: Target,
+    aleatoric: Option<F32Slice<'_>>,
+    norm: &Normalizer<IN, OUT>,
+    input: &[f32; IN],
+    particles: &[[f32; OUT]; P],
+    out: &mut Prediction<OUT>,
+) {
+    let inv_p = 1.0 / P as f32;
+    // A delta-state model has more inputs than outputs (checked by `new`): `state` is its first OUT inputs.
+    let state = input.iter().copied().chain(core::iter::repeat(0.0));
+    let outputs = out.mean.iter_mut().zip(out.epistemic_std.iter_mut());
+    for (o, ((m, s), x)) in outputs.zip(state).enumerate() {
+        let column = || particles.iter().filter_map(move |y| y.get(o).copied());
+        let mean = column().sum::<f32>() * inv_p;
+        let var = column().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_p;
+        let shift = match target {
+            Target::Delta => x,
+            Target::Absolute => 0.0,
+        };
+        *m = shift + mean;
+        *s = libm::sqrtf(var);
     }
+    out.aleatoric_std = aleatoric.map(|sig| {
+        let mut a = [0.0f32; OUT];
+        for particle in sig.chunks(OUT) {
+            let mut p = [0.0f32; OUT];
+            particle.copy_into(&mut p);
+            for (acc, s) in a.iter_mut().zip(p) {
+                *acc += s * s;
+            }
+        }
+        for (acc, scale) in a.iter_mut().zip(norm.output_std()) {
+            *acc = scale * libm::sqrtf(*acc * inv_p);
+        }
+        a
+    });
 }
 
 #[cfg(test)]

@@ -40,6 +40,7 @@ pub fn valid_image(arch: &Arch, aleatoric: bool) -> Vec<u8> {
         aleatoric_std: aleatoric.then_some(&ale[..]),
         actor: None,
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -103,6 +104,7 @@ pub fn valid_actor_image(aleatoric: bool) -> Vec<u8> {
             high: &[2.0],
         }),
         grbal: None,
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -160,6 +162,7 @@ pub fn valid_grbal_image(arch: &Arch, inner_lr: f32, window: u32) -> Vec<u8> {
         aleatoric_std: None,
         actor: None,
         grbal: Some(pacoh_core::image::format::GrbalSpec { inner_lr, window }),
+        quant: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();

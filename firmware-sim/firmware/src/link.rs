@@ -144,7 +144,10 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
         [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, GRBAL_WINDOW)];
     let mut planner =
         pacoh_core::device::presets::CarPlanner::new(crate::DEVICE_PLAN, &mut storage[..], 0)
-            .map(|p| p.with_grbal(&mut grbal[..]));
+            .map(|p| {
+                p.with_grbal(&mut grbal[..])
+                    .with_kernel::<crate::dsp::Smlad>()
+            });
     let mut deepest = 0;
     loop {
         let Some(b) = uart_get() else { continue };

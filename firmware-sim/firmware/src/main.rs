@@ -52,6 +52,7 @@ use pacoh_core::device::probe::{probe_input, write_report};
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
 use pacoh_core::{EnsembleScratch, ModelImage, Prediction};
 
+mod dsp;
 #[cfg(feature = "serial-link")]
 mod link;
 mod profile;

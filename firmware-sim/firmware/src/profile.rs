@@ -13,7 +13,7 @@ use pacoh_core::device::presets::{CAR_STATE_DIM, PLAN_PROBE_STATE};
 use pacoh_core::device::probe::probe_input;
 use pacoh_core::model::block::MlpBlockScratch;
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
-use pacoh_core::model::quant::QuantMlp;
+use pacoh_core::model::quant::{Portable, QuantNet, interval_ranges, quantise};
 use pacoh_core::{EnsembleBlockScratch, EnsembleScratch, ModelImage, Prediction};
 
 use crate::{CarEnsemble, DEPTH, IN, OUT, WIDTH, ticks};
@@ -93,16 +93,26 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         one.forward_block(act, core::hint::black_box(&[x; 4]), &mut s4, &mut y4);
         core::hint::black_box(&y4);
     });
-    // The 16-bit fixed-point copy of the first particle (ReLU images), inputs within ±QUANT_RANGE.
-    let mut q = QuantMlp::<IN, WIDTH, DEPTH, OUT>::zeroed();
+    // The 16-bit fixed-point copy of the first particle (ReLU images), inputs within ±QUANT_RANGE and
+    // the hidden ranges their interval bounds: through SMLAD, and through the portable kernel.
+    let mut bytes = [0u8; QuantNet::<IN, WIDTH, DEPTH, OUT>::LEN];
+    let mut ranges = [0.0f32; DEPTH + 1];
+    let quantised = interval_ranges(&one, QUANT_RANGE, &mut ranges)
+        .and_then(|()| quantise(&one, act, &ranges, &mut bytes))
+        .and_then(|()| QuantNet::<IN, WIDTH, DEPTH, OUT>::new(&bytes));
     let mut yq = [0.0f32; OUT];
-    let quantised = q.quantise(&one, act, QUANT_RANGE).is_ok();
-    if quantised {
+    let mut yp = [0.0f32; OUT];
+    if let Ok(q) = quantised {
         report("mlp-i16", macs, &mut || {
-            q.forward(core::hint::black_box(&x), &mut yq);
+            q.forward::<crate::dsp::Smlad>(core::hint::black_box(&x), &mut yq);
             core::hint::black_box(&yq);
         });
+        report("mlp-i16-portable", macs, &mut || {
+            q.forward::<Portable>(core::hint::black_box(&x), &mut yp);
+            core::hint::black_box(&yp);
+        });
     }
+    let quantised = quantised.is_ok() && yq.map(f32::to_bits) == yp.map(f32::to_bits);
     let (mut p, mut es) = (Prediction::default(), EnsembleScratch::new());
     report("ensemble-b1", particles * macs, &mut || {
         ensemble.predict(core::hint::black_box(&x), &mut es, &mut p);

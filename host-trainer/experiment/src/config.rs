@@ -100,6 +100,11 @@ pub struct ExperimentArgs {
     /// image, as --via-firmware does).
     #[arg(long, value_enum)]
     pub planner: Option<PlannerPlace>,
+    /// With `--planner device`: plan on the 16-bit integer copy of each exported image (format version 4,
+    /// its ranges calibrated on the task's transitions so far), and print, after every episode, how the
+    /// integer ensemble predicts that episode's transitions against the f32 one.
+    #[arg(long)]
+    pub integer: bool,
     /// Output folder: episodes.csv (every episode; a rerun with the same folder resumes after the last
     /// complete agent × task), summary.csv, returns.svg, config.toml, the priors of every seed.
     #[arg(long)]
@@ -179,6 +184,9 @@ pub struct ExperimentSection {
     /// Run every episode on the Cortex-M4F firmware in QEMU (see `--via-qemu`; `[planner]` is then the
     /// firmware's `DEVICE_PLAN`, and the results equal those of `planner = "device"` with it).
     pub via_qemu: bool,
+    /// With `planner = "device"` in process: the car plans on the 16-bit integer copy of each exported image
+    /// (`pacoh_learn::formats::integer`, calibrated on the task's transitions so far); ReLU presets only.
+    pub integer: bool,
 }
 
 impl Default for ExperimentSection {
@@ -202,6 +210,7 @@ impl Default for ExperimentSection {
             planner: PlannerPlace::Host,
             via_firmware: false,
             via_qemu: false,
+            integer: false,
         }
     }
 }
@@ -329,6 +338,9 @@ impl ExperimentConfig {
         if let Some(p) = a.planner {
             e.planner = p;
         }
+        if a.integer {
+            e.integer = true;
+        }
         c.completed()
     }
 
@@ -364,6 +376,16 @@ impl ExperimentConfig {
     /// What the car can run, when the episodes run on it.
     fn check_car(&self) -> Result<()> {
         let e = &self.experiment;
+        if e.integer
+            && (e.planner != PlannerPlace::Device
+                || e.via_firmware
+                || e.via_qemu
+                || self.model.activation != pacoh_learn::numerics::net::ActivationName::Relu)
+        {
+            bail!(
+                "experiment.integer plans on the integer copy of the car's image in process: it needs planner = \"device\", ReLU networks, and neither via_firmware nor via_qemu"
+            );
+        }
         if e.via_qemu && self.planner != pacoh_core::device::presets::DEVICE_PLAN {
             bail!(
                 "the firmware in QEMU plans with its compiled-in planner (population 8, horizon 8, 1 iteration, 4 elites): leave --horizon, --population and --iterations out with --via-qemu"

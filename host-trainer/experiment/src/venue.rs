@@ -79,7 +79,8 @@ pub fn for_agent(cfg: &ExperimentConfig, kind: AgentKind, task: &str) -> Result<
             exploration_scale: e.exploration_scale,
         }));
     }
-    Ok(Box::new(CarPlannerInProcess::new(cfg.planner)?))
+    let venue = CarPlannerInProcess::new(cfg.planner)?;
+    Ok(Box::new(if e.integer { venue.integer() } else { venue }))
 }
 
 /// Runs one episode in process, `act` choosing every action; the last observation is read from the sensors
@@ -197,6 +198,9 @@ impl Venue for InProcess {
 /// memory for a window as long as the virtual MCU's log ring.
 pub struct CarPlannerInProcess {
     planner: CarPlanner<Vec<f32>>,
+    /// The integer path: the model inputs of the task's transitions so far (the calibration data of the
+    /// next image's integer copy), `None` when planning on the f32 ensemble.
+    integer: Option<Vec<Vec<f32>>>,
 }
 
 impl CarPlannerInProcess {
@@ -213,7 +217,62 @@ impl CarPlannerInProcess {
         let planner = CarPlanner::new(cfg, storage, 0)
             .map_err(|err| anyhow::anyhow!("planner: {err}"))?
             .with_grbal(grbal);
-        Ok(Self { planner })
+        Ok(Self {
+            planner,
+            integer: None,
+        })
+    }
+
+    /// The planner on the integer copy of every image (format version 4), calibrated on the transitions
+    /// this venue ran before.
+    pub fn integer(mut self) -> Self {
+        self.integer = Some(Vec::new());
+        self
+    }
+
+    /// The image the car runs: the agent's, or its integer copy.
+    fn device_image(&self, image: Option<Vec<u8>>) -> Result<Option<Vec<u8>>> {
+        match (&self.integer, image) {
+            (Some(inputs), Some(img)) => {
+                let plain = pacoh_core::ModelImage::parse(&img)?;
+                if plain.actor().is_some() || plain.grbal().is_some() {
+                    return Ok(Some(img));
+                }
+                pacoh_learn::formats::integer::integer_image(
+                    &img,
+                    inputs,
+                    pacoh_learn::formats::integer::DEFAULT_MARGIN,
+                )
+                .map(Some)
+            }
+            (_, image) => Ok(image),
+        }
+    }
+
+    /// After an integer episode: its transitions (which the image never saw) scored with both ensembles,
+    /// one line to the progress output, and their inputs kept for the next calibration.
+    fn after_integer_episode(&mut self, image: Option<&[u8]>, ep: &Episode, progress: &Progress) {
+        let Some(inputs) = self.integer.as_mut() else {
+            return;
+        };
+        let samples: Vec<(Vec<f32>, Vec<f32>)> = ep
+            .transitions
+            .iter()
+            .map(|t| {
+                let x: Vec<f32> = t.obs.iter().chain(&t.action).copied().collect();
+                (x, t.next_obs.clone())
+            })
+            .collect();
+        if let Some(img) =
+            image.filter(|i| pacoh_core::ModelImage::parse(i).is_ok_and(|m| m.quant().is_some()))
+            && let Ok(a) = pacoh_learn::formats::integer::integer_accuracy(img, &samples)
+        {
+            progress.println(&format!(
+                "integer model on the episode's {} transitions (units of the output std): RMSE f32 {:.4} int {:.4}; mean gap {:.5}; epistemic std f32 {:.4}, gap {:.5}",
+                a.transitions, a.rmse_f32, a.rmse_int, a.mean_gap, a.std_f32, a.std_gap
+            ));
+        }
+        inputs.extend(samples.into_iter().map(|(x, _)| x));
     }
 }
 
@@ -225,7 +284,7 @@ impl Venue for CarPlannerInProcess {
         episode_seed: u64,
         progress: &Progress,
     ) -> Result<Episode> {
-        let image = agent.export()?;
+        let image = self.device_image(agent.export()?)?;
         agent.begin_episode(episode_seed, Seeds::reset(episode_seed, true))?;
         pacoh_core::device::firmware::ModelPolicy::reset(&mut self.planner, episode_seed);
         let parsed = image
@@ -237,7 +296,7 @@ impl Venue for CarPlannerInProcess {
         // The episode's records as the car's log holds them, for a GrBAL image's adaptation.
         let mut log: Vec<pacoh_core::link::log::Transition> = Vec::new();
         let mut prev: Option<(Vec<f32>, Vec<f32>)> = None;
-        in_process(
+        let ep = in_process(
             plant,
             episode_seed,
             true,
@@ -262,7 +321,9 @@ impl Venue for CarPlannerInProcess {
                 }
                 None => agent.act(obs, p, t, act),
             },
-        )
+        )?;
+        self.after_integer_episode(image.as_deref(), &ep, progress);
+        Ok(ep)
     }
 }
 
@@ -516,6 +577,7 @@ mod tests {
                         inner_lr: spec.inner_lr * 20.0,
                         ..spec
                     }),
+                    quant: None,
                 };
                 pacoh_learn::formats::export::encode(&c).unwrap()
             };

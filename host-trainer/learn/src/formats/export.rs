@@ -93,6 +93,7 @@ pub fn grbal_image(m: &crate::grbal::GrbalModel) -> Result<Vec<u8>> {
             inner_lr: m.inner_lr,
             window,
         }),
+        quant: None,
     })
 }
 
@@ -181,6 +182,7 @@ pub fn image_with_actor(p: &Posterior, actor: Option<ActorExport<'_>>) -> Result
                 high: a.high,
             }),
         grbal: None,
+        quant: None,
     })
 }
 

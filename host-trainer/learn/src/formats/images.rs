@@ -68,6 +68,7 @@ pub fn random_actor_image(arch: &Arch, actor: &ActorArch, seed: u64) -> Result<V
             high: &vec![1.0; a],
         }),
         grbal: None,
+        quant: None,
     })
 }
 
@@ -84,6 +85,7 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
         aleatoric_std: ale.as_deref(),
         actor: None,
         grbal: None,
+        quant: None,
     })
 }
 
