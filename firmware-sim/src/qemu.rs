@@ -545,8 +545,8 @@ impl FirmwareRun {
 /// One kernel of the firmware's profile mode: its `PROF` line and its share of QEMU's trace.
 #[derive(Clone, Debug)]
 pub struct KernelProfile {
-    /// Name (`mlp-b1`, `mlp-b2`, `mlp-b4`, `mlp-i16` for ReLU images, `ensemble-b1`, `ensemble-b4`,
-    /// `control-step`).
+    /// Name (`mlp-b1`, `mlp-b2`, `mlp-b4`, `ensemble-b1`, `ensemble-b4`, `control-step`; for an image
+    /// with its integer copy also `mlp-i16` (SMLAD), `mlp-i16-portable`, `ensemble-i16`, `control-step-i16`).
     pub name: String,
     /// SysTick ticks of the kernel between its marks (the firmware's own count).
     pub ticks: u64,
@@ -563,9 +563,13 @@ pub struct Profile {
     pub kernels: Vec<KernelProfile>,
     /// `(population, horizon, iterations, forwards)` of the profiled control step.
     pub plan: Option<[u64; 4]>,
-    /// The quantised first particle's outputs on the profile's probe input (`QOUT` line, bit patterns),
-    /// for a ReLU image.
+    /// The integer copy's first particle's outputs on the profile's probe input through SMLAD (`QOUT`
+    /// line, bit patterns), for an image with its integer copy.
     pub quant_out: Option<Vec<u32>>,
+    /// Whether the portable kernel gave the same bits as SMLAD on the device (the `QOUT` line's last word).
+    pub quant_kernels_agree: Option<bool>,
+    /// The integer control step's action (bit patterns) and ensemble forwards (`QPLAN` line).
+    pub quant_plan: Option<([u32; 2], u64)>,
 }
 
 /// Runs `elf` in its profile mode with `image` in the model slot under QEMU's execution trace (on
@@ -607,15 +611,32 @@ pub fn profile_on(
     let mut kernels = Vec::new();
     let mut plan = None;
     let mut quant_out = None;
+    let mut quant_kernels_agree = None;
+    let mut quant_plan = None;
     for line in run.output.lines() {
         let mut t = line.split_ascii_whitespace();
         match t.next() {
             Some("QOUT") => {
+                let words: Vec<&str> = t.collect();
+                let (agree, bits) = words.split_last().context("empty QOUT line")?;
+                quant_kernels_agree = Some(*agree == "same");
                 quant_out = Some(
-                    t.map(|v| u32::from_str_radix(v, 16))
+                    bits.iter()
+                        .map(|v| u32::from_str_radix(v, 16))
                         .collect::<Result<Vec<_>, _>>()
                         .context("malformed QOUT line")?,
                 );
+            }
+            Some("QPLAN") => {
+                let w: Vec<&str> = t.collect();
+                let parsed = match w.as_slice() {
+                    [a, b, "forwards", f] => Some((
+                        [u32::from_str_radix(a, 16)?, u32::from_str_radix(b, 16)?],
+                        f.parse::<u64>()?,
+                    )),
+                    _ => None,
+                };
+                quant_plan = Some(parsed.context("malformed QPLAN line")?);
             }
             Some("PROF") => {
                 let k: usize = t.next().context("PROF line without index")?.parse()?;
@@ -657,6 +678,8 @@ pub fn profile_on(
         kernels,
         plan,
         quant_out,
+        quant_kernels_agree,
+        quant_plan,
     })
 }
 

@@ -314,7 +314,13 @@ fn the_cycle_model_counts_what_qemu_counts() {
     // disassembled blocks must be QEMU's own (its SysTick count, 40 instructions per tick, plus the marks'
     // calls), so that the cycle estimate prices the code that ran.
     let p = preset("car-2x32");
-    let bytes = image(p, Activation::Relu, 11, None);
+    // A version-4 image: the f32 ensemble and its integer copy (calibrated on synthetic inputs only).
+    let bytes = pacoh_learn::formats::integer::integer_image(
+        &image(p, Activation::Relu, 11, None),
+        &[],
+        pacoh_learn::formats::integer::DEFAULT_MARGIN,
+    )
+    .unwrap();
     let path = write_tmp("profile-2x32.img", &bytes);
     let elf = qemu::build_firmware(p, qemu::Codegen::M4Default).unwrap();
     let prof = qemu::profile_on(&qemu::MPS2_AN386, &elf, &path, Duration::from_secs(300)).unwrap();
@@ -326,27 +332,40 @@ fn the_cycle_model_counts_what_qemu_counts() {
             "mlp-b2",
             "mlp-b4",
             "mlp-i16",
+            "mlp-i16-portable",
+            "ensemble-i16",
             "ensemble-b1",
             "ensemble-b4",
-            "control-step"
+            "control-step",
+            "control-step-i16"
         ]
     );
-    // The 16-bit fixed-point copy of the first particle: the same bits as the x86 build of it.
+    // The integer copy's first particle through SMLAD: the same bits as the portable kernel on the device
+    // and as the x86 build.
+    use pacoh_core::model::quant::{Portable, QuantNet};
     let img = ModelImage::parse(&bytes).unwrap();
-    let one = img
-        .ensemble_weights()
-        .split_at(img.arch().params_per_particle())
-        .unwrap()
-        .0;
-    let net = pacoh_core::model::mlp::MlpParams::<8, 32, 2, 6>::new(one).unwrap();
-    let mut q = pacoh_core::model::quant::QuantMlp::<8, 32, 2, 6>::zeroed();
-    q.quantise(&net, Activation::Relu, 8.0).unwrap();
+    let (net, _) = QuantNet::<8, 32, 2, 6>::take(img.quant().unwrap()).unwrap();
     let mut x = [0.0f32; 8];
     pacoh_core::device::probe::probe_input(1, &mut x);
     let mut y = [0.0f32; 6];
-    q.forward(&x, &mut y);
+    net.forward::<Portable>(&x, &mut y);
     assert!(y.iter().any(|v| *v != 0.0));
     assert_eq!(prof.quant_out, Some(y.map(f32::to_bits).to_vec()));
+    assert_eq!(prof.quant_kernels_agree, Some(true));
+    // The integer control step: the same action bits as x86's portable planner on the same image.
+    let q = pacoh_core::device::presets::QuantCarEnsemble::<32>::from_image(&img).unwrap();
+    let mut storage = vec![0.0f32; pacoh_core::device::presets::COMPACT_PLAN_STORAGE];
+    let (a, forwards) = pacoh_core::device::presets::car_plan_step_integer::<32, Portable>(
+        pacoh_core::device::presets::DEVICE_PLAN,
+        &q,
+        &pacoh_core::device::presets::PLAN_PROBE_STATE,
+        &mut storage,
+    )
+    .unwrap();
+    assert_eq!(
+        prof.quant_plan,
+        Some((a.map(f32::to_bits), u64::from(forwards)))
+    );
     for k in &prof.kernels {
         let counted = k.ticks * qemu::INSTRUCTIONS_PER_TICK;
         let traced = k.segment.instructions;
@@ -364,8 +383,10 @@ fn the_cycle_model_counts_what_qemu_counts() {
         let k = prof.kernels.iter().find(|k| k.name == name).unwrap();
         k.segment.cycles as f64 / k.macs as f64
     };
-    // Blocks of 4 inputs take fewer cycles per multiply-add than one input at a time.
+    // Blocks of 4 inputs take fewer cycles per multiply-add than one input at a time, and SMLAD fewer than
+    // the portable integer kernel.
     assert!(per_mac("mlp-b4") < per_mac("mlp-b1"));
+    assert!(per_mac("mlp-i16") < per_mac("mlp-i16-portable"));
     assert!(per_mac("ensemble-b4") < per_mac("ensemble-b1"));
     // The hottest block of a dense layer is its inner loop: products in every pass.
     let hot = prof.kernels[2].segment.hottest.as_ref().unwrap();

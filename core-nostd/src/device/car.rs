@@ -28,21 +28,33 @@ pub(crate) fn plan_once<const H: usize, const P: usize>(
     mode: crate::control::planning::Exploration,
     storage: &mut [f32],
 ) -> Option<([f32; CAR_ACTION_DIM], u32)> {
-    use crate::control::planning::{EnsembleModel, ModelObjective};
+    let mut model = crate::control::planning::EnsembleModel::new(ensemble).with_block(block);
+    let action = plan_step(cfg, &mut model, state, mode, storage)?;
+    Some((action, model.forwards))
+}
+
+/// One control step of a fresh planner configured by `cfg` (its seed one) on the car model `model` from
+/// `state` in mode `mode`, reverse-parking reward: the action. `None` if `storage` is too short or `cfg`
+/// is invalid.
+pub(crate) fn plan_step(
+    cfg: crate::control::icem::IcemConfig,
+    model: &mut impl crate::control::planning::DynamicsModel,
+    state: &[f32; CAR_STATE_DIM],
+    mode: crate::control::planning::Exploration,
+    storage: &mut [f32],
+) -> Option<[f32; CAR_ACTION_DIM]> {
+    use crate::control::planning::ModelObjective;
     let low = [-1.0f32; CAR_PLAN_DIM];
     let high = [1.0f32; CAR_PLAN_DIM];
     let mut icem = crate::control::icem::Icem::new(cfg, &low, &high, 1, storage).ok()?;
-    let mut model = EnsembleModel::new(ensemble).with_block(block);
     let mut action = [0.0f32; CAR_ACTION_DIM];
-    {
-        let mut obj = ModelObjective::new(
-            &mut model,
-            state,
-            CAR_ACTION_DIM,
-            crate::control::reward::Task::car_parking(),
-            mode,
-        )?;
-        icem.plan(&mut obj, &mut action).ok()?;
-    }
-    Some((action, model.forwards))
+    let mut obj = ModelObjective::new(
+        model,
+        state,
+        CAR_ACTION_DIM,
+        crate::control::reward::Task::car_parking(),
+        mode,
+    )?;
+    icem.plan(&mut obj, &mut action).ok()?;
+    Some(action)
 }

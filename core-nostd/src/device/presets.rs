@@ -308,6 +308,26 @@ pub fn car_plan_step<const H: usize>(
     )
 }
 
+/// [`car_plan_step`] on the integer copy of a car ensemble (format version 4), its multiply-adds by the
+/// kernel `K` (the same bits for every kernel): the action and the number of ensemble forwards.
+pub fn car_plan_step_integer<const H: usize, K: DualMac>(
+    cfg: crate::control::icem::IcemConfig,
+    ensemble: &QuantCarEnsemble<'_, H>,
+    state: &[f32; CAR_STATE_DIM],
+    storage: &mut [f32],
+) -> Option<([f32; CAR_ACTION_DIM], u32)> {
+    use crate::control::planning::Exploration;
+    let mut model = QuantModel::<_, _, _, _, _, K>::new(ensemble);
+    let action = crate::device::car::plan_step(
+        cfg,
+        &mut model,
+        state,
+        Exploration::Optimistic { beta: CAR_BETA },
+        storage,
+    )?;
+    Some((action, model.forwards))
+}
+
 /// The car's policy for [`crate::link::protocol::PolicyKind::Model`] episodes, chosen by the active image: its SAC
 /// actor if it carries one ([`act_car`]; β is then ignored: optimism was part of the actor's training), else
 /// iCEM (warm-started from step to step) on its ensemble, whichever preset it is, with the reverse-parking

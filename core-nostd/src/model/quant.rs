@@ -32,7 +32,8 @@
 //!         | weights: ⌈OUT/4⌉ panels × ⌈IN/2⌉ pairs × 4 rows of u32 (a row's inputs 2j, 2j+1 as the low and
 //!           the high half; the rows of a panel side by side, so one pair of inputs serves four rows; rows
 //!           past OUT and the high half past an odd IN are zero)
-//!         | bias: OUT × i32 | mult: OUT × i32 (M_r, hidden layers; 0 in the last) | scale: OUT × f32 (s_r s_x)
+//!         | bias: R × i32 | mult: R × i32 (M_r, hidden layers; 0 in the last) | scale: R × f32 (s_r s_x),
+//!           with R = 4⌈OUT/4⌉ rows (those past OUT zero)
 //! ```
 //!
 //! Everything little-endian, every field 4 bytes. [`QuantNet::new`] checks what the arithmetic relies on
@@ -63,6 +64,8 @@ pub const QUANT_ROWS: usize = 4;
 pub const MAX_QUANT_INPUTS: usize = 64;
 /// Pairs of 16-bit values per row at most.
 const MAX_PAIRS: usize = MAX_QUANT_INPUTS / 2;
+/// Panels of a layer at most (a layer has at most [`MAX_QUANT_INPUTS`] outputs too).
+const MAX_PANELS: usize = MAX_QUANT_INPUTS / QUANT_ROWS;
 
 /// Why a network cannot be quantised, or why bytes are not a quantised network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -72,7 +75,7 @@ pub enum QuantError {
     Activation,
     /// A declared range is not a positive finite number, or there are not `D + 1` of them.
     Range,
-    /// A layer has more than [`MAX_QUANT_INPUTS`] inputs.
+    /// A layer has more than [`MAX_QUANT_INPUTS`] inputs or outputs.
     TooWide,
     /// A weight or bias is not finite.
     NotFinite {
@@ -152,7 +155,8 @@ fn pack(lo: i16, hi: i16) -> u32 {
 
 /// Bytes of one quantised layer `fan_in → fan_out` (see the module docs).
 pub const fn layer_len(fan_in: usize, fan_out: usize) -> usize {
-    4 + 4 * fan_out.div_ceil(QUANT_ROWS) * QUANT_ROWS * fan_in.div_ceil(2) + 12 * fan_out
+    let rows = fan_out.div_ceil(QUANT_ROWS) * QUANT_ROWS;
+    4 + 4 * rows * fan_in.div_ceil(2) + 12 * rows
 }
 
 /// Bytes of one quantised network `input → width (×depth) → output`.
@@ -186,77 +190,85 @@ fn put(b: &mut [u8], at: usize, v: [u8; 4]) {
     }
 }
 
-/// One layer's fields within its bytes (offsets only; the layer was checked by [`check_layer`]).
+/// One layer's fields within its bytes (the layer was checked by [`check_layer`]).
 #[derive(Clone, Copy, Debug)]
 struct LayerView<'a> {
     max_input: i32,
     /// `panels × pairs × 4` words.
     weights: &'a [u8],
-    /// `bias | mult | scale`, `fan_out` words each.
-    tail: &'a [u8],
-    fan_out: usize,
+    /// `fan_out` words each.
+    bias: &'a [u8],
+    mult: &'a [u8],
+    scale: &'a [u8],
 }
 
 impl<'a> LayerView<'a> {
     fn split(b: &'a [u8], fan_in: usize, fan_out: usize) -> Option<(Self, &'a [u8])> {
         let (layer, rest) = b.split_at_checked(layer_len(fan_in, fan_out))?;
-        let wlen = 4 * fan_out.div_ceil(QUANT_ROWS) * QUANT_ROWS * fan_in.div_ceil(2);
+        let rows = fan_out.div_ceil(QUANT_ROWS) * QUANT_ROWS;
         let (head, body) = layer.split_at_checked(4)?;
-        let (weights, tail) = body.split_at_checked(wlen)?;
+        let (weights, tail) = body.split_at_checked(4 * rows * fan_in.div_ceil(2))?;
+        let (bias, tail) = tail.split_at_checked(4 * rows)?;
+        let (mult, scale) = tail.split_at_checked(4 * rows)?;
         Some((
             Self {
                 max_input: read_i32(head, 0),
                 weights,
-                tail,
-                fan_out,
+                bias,
+                mult,
+                scale,
             },
             rest,
         ))
     }
 
     fn bias(&self, r: usize) -> i32 {
-        if r < self.fan_out {
-            read_i32(self.tail, 4 * r)
-        } else {
-            0
-        }
+        read_i32(self.bias, 4 * r)
     }
 
     fn mult(&self, r: usize) -> i32 {
-        read_i32(self.tail, 4 * (self.fan_out + r))
+        read_i32(self.mult, 4 * r)
     }
 
     fn scale(&self, r: usize) -> f32 {
-        read_f32(self.tail, 4 * (2 * self.fan_out + r))
+        read_f32(self.scale, 4 * r)
     }
 
-    /// `acc[r] = b_q[r] + Σ w_q[r][·] x_q[·]` for the layer's rows, `x` packed in pairs (`pairs` words).
+    /// `acc[r] = b_q[r] + Σ w_q[r][·] x_q[·]` for the layer's rows, padded to whole panels, `x` packed in
+    /// pairs (`pairs` words).
     #[inline]
-    fn accumulate<K: DualMac>(&self, x: &[u32], acc: &mut [i32]) {
+    fn accumulate<K: DualMac>(&self, x: &[u32], acc: &mut [[i32; QUANT_ROWS]]) {
         let pairs = x.len();
-        for (p, (panel, out)) in self
-            .weights
-            .chunks_exact(16 * pairs.max(1))
-            .zip(acc.chunks_mut(QUANT_ROWS))
-            .enumerate()
+        let (x2, x1) = x.as_chunks::<2>();
+        let panels = self.weights.chunks_exact(16 * pairs.max(1));
+        for ((panel, out), bias) in panels
+            .zip(acc.iter_mut())
+            .zip(self.bias.as_chunks::<16>().0)
         {
-            let r0 = p * QUANT_ROWS;
-            let mut s = [
-                self.bias(r0),
-                self.bias(r0 + 1),
-                self.bias(r0 + 2),
-                self.bias(r0 + 3),
-            ];
-            for (w, &xk) in panel.as_chunks::<16>().0.iter().zip(x) {
+            let mut s: [i32; QUANT_ROWS] =
+                core::array::from_fn(|i| i32::from_le_bytes(word(bias, 4 * i)));
+            // Two pairs of inputs per pass: eight weights, eight products for four rows.
+            let (w2, w1) = panel.as_chunks::<32>();
+            for (w, xs) in w2.iter().zip(x2) {
+                let at = |i: usize| u32::from_le_bytes(word(w, 4 * i));
+                s[0] = K::dual_mac(s[0], at(0), xs[0]);
+                s[1] = K::dual_mac(s[1], at(1), xs[0]);
+                s[2] = K::dual_mac(s[2], at(2), xs[0]);
+                s[3] = K::dual_mac(s[3], at(3), xs[0]);
+                s[0] = K::dual_mac(s[0], at(4), xs[1]);
+                s[1] = K::dual_mac(s[1], at(5), xs[1]);
+                s[2] = K::dual_mac(s[2], at(6), xs[1]);
+                s[3] = K::dual_mac(s[3], at(7), xs[1]);
+            }
+            // An odd number of pairs leaves one.
+            if let (Some(&xk), Some(w)) = (x1.first(), w1.first_chunk::<16>()) {
                 let at = |i: usize| u32::from_le_bytes(word(w, 4 * i));
                 s[0] = K::dual_mac(s[0], at(0), xk);
                 s[1] = K::dual_mac(s[1], at(1), xk);
                 s[2] = K::dual_mac(s[2], at(2), xk);
                 s[3] = K::dual_mac(s[3], at(3), xk);
             }
-            for (d, v) in out.iter_mut().zip(s) {
-                *d = v;
-            }
+            *out = s;
         }
     }
 }
@@ -310,7 +322,7 @@ pub fn check_net(
     depth: usize,
     output: usize,
 ) -> Result<(), QuantError> {
-    if input > MAX_QUANT_INPUTS || width > MAX_QUANT_INPUTS {
+    if input > MAX_QUANT_INPUTS || width > MAX_QUANT_INPUTS || output > MAX_QUANT_INPUTS {
         return Err(QuantError::TooWide);
     }
     if depth == 0 || b.len() != net_len(input, width, depth, output) {
@@ -373,55 +385,71 @@ impl<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize>
         let Some(first) = next(IN, H) else { return };
         let max = first.max_input;
         let quantise = |v: f32| {
-            let t = libm::roundf(v * inv);
-            // NaN goes to 0.
-            if t >= max as f32 {
-                max as i16
-            } else if t <= -(max as f32) {
-                -max as i16
-            } else if !t.is_nan() {
-                t as i16
-            } else {
-                0
-            }
+            // Rounding half away from zero: below 2^15 in magnitude `t ± 0.5` is exact, and beyond that
+            // the value saturates anyway; `as` saturates too and sends NaN to 0.
+            let t = v * inv;
+            ((t + 0.5f32.copysign(t)) as i32).clamp(-max, max) as i16
         };
         let mut xq = [0u32; MAX_PAIRS];
         for (k, w) in xq.iter_mut().enumerate().take(IN.div_ceil(2)) {
             let at = |j: usize| x.get(j).map_or(0, |&v| quantise(v));
             *w = pack(at(2 * k), at(2 * k + 1));
         }
-        let mut acc = [0i32; MAX_QUANT_INPUTS];
+        let mut acc = [[0i32; QUANT_ROWS]; MAX_PANELS];
         let mut layer = first;
         let mut input = xq;
         let mut pairs = IN.div_ceil(2);
+        let panels = |n: usize| n.div_ceil(QUANT_ROWS);
         for l in 1..=D {
             let fo = if l == D { OUT } else { H };
             let Some(n) = next(H, fo) else { return };
-            layer.accumulate::<K>(input.get(..pairs).unwrap_or(&[]), &mut acc[..H]);
-            requantise_into(&acc[..H], &layer, n.max_input, &mut input);
+            let (Some(x), Some(a)) = (input.get(..pairs), acc.get_mut(..panels(H))) else {
+                return;
+            };
+            layer.accumulate::<K>(x, a);
+            requantise_into(acc.as_flattened(), H, &layer, n.max_input, &mut input);
             pairs = H.div_ceil(2);
             layer = n;
         }
-        let mut out = [0i32; OUT];
-        layer.accumulate::<K>(input.get(..pairs).unwrap_or(&[]), &mut out);
-        for (r, (d, &a)) in y.iter_mut().zip(&out).enumerate() {
-            *d = a as f32 * layer.scale(r);
+        let (Some(x), Some(a)) = (input.get(..pairs), acc.get_mut(..panels(OUT))) else {
+            return;
+        };
+        layer.accumulate::<K>(x, a);
+        let scales = layer.scale.as_chunks::<4>().0;
+        for ((d, &a), s) in y.iter_mut().zip(acc.as_flattened()).zip(scales) {
+            *d = a as f32 * f32::from_le_bytes(*s);
         }
     }
 }
 
 /// A hidden layer's accumulators through ReLU and requantisation (`sat(round(acc · M_r / 2^30))` into
 /// `[0, max]`), packed in pairs into `h`.
-fn requantise_into(acc: &[i32], layer: &LayerView<'_>, max: i32, h: &mut [u32; MAX_PAIRS]) {
-    let mut vals = acc.iter().enumerate().map(|(r, &a)| {
-        let v = (i64::from(a.max(0)) * i64::from(layer.mult(r)) + (1i64 << (MULT_BITS - 1)))
+fn requantise_into(
+    acc: &[i32],
+    n: usize,
+    layer: &LayerView<'_>,
+    max: i32,
+    h: &mut [u32; MAX_PAIRS],
+) {
+    let acc = acc.get(..n).unwrap_or(acc);
+    // Both factors are non-negative (ReLU; multipliers checked), so the product is an unsigned one.
+    let one = |a: i32, m: &[u8; 4]| -> i16 {
+        let v = (u64::from(a.max(0) as u32) * u64::from(i32::from_le_bytes(*m) as u32)
+            + (1u64 << (MULT_BITS - 1)))
             >> MULT_BITS;
-        v.clamp(0, i64::from(max)) as i16
-    });
-    for w in h.iter_mut().take(acc.len().div_ceil(2)) {
-        let lo = vals.next().unwrap_or(0);
-        let hi = vals.next().unwrap_or(0);
-        *w = pack(lo, hi);
+        v.min(max as u64) as i16
+    };
+    let (a2, a1) = acc.as_chunks::<2>();
+    let (m2, m1) = layer.mult.as_chunks::<8>();
+    for ((w, a), m) in h.iter_mut().zip(a2).zip(m2) {
+        let (lo, hi) = m.split_at(4);
+        let (Ok(lo), Ok(hi)) = (<&[u8; 4]>::try_from(lo), <&[u8; 4]>::try_from(hi)) else {
+            continue;
+        };
+        *w = pack(one(a[0], lo), one(a[1], hi));
+    }
+    if let (Some(&a), Some(m), Some(w)) = (a1.first(), m1.first_chunk::<4>(), h.get_mut(a2.len())) {
+        *w = pack(one(a, m), 0);
     }
 }
 
@@ -517,9 +545,10 @@ impl<const IN: usize, const OUT: usize> FloatLayer<'_, IN, OUT> {
                 let v = f64::from(scale) / f64::from(s_next) * f64::from(1u32 << MULT_BITS);
                 libm::round(v).clamp(0.0, f64::from(i32::MAX)) as i32
             });
+            let rows = panels * QUANT_ROWS;
             put(out, tail + 4 * r, (bq as i32).to_le_bytes());
-            put(out, tail + 4 * (OUT + r), mult.to_le_bytes());
-            put(out, tail + 4 * (2 * OUT + r), scale.to_le_bytes());
+            put(out, tail + 4 * (rows + r), mult.to_le_bytes());
+            put(out, tail + 4 * (2 * rows + r), scale.to_le_bytes());
         }
         Ok(())
     }
@@ -554,10 +583,13 @@ pub fn quantise<const IN: usize, const H: usize, const D: usize, const OUT: usiz
     if activation != Activation::Relu {
         return Err(QuantError::Activation);
     }
-    if IN > MAX_QUANT_INPUTS || H > MAX_QUANT_INPUTS {
+    if IN > MAX_QUANT_INPUTS || H > MAX_QUANT_INPUTS || OUT > MAX_QUANT_INPUTS {
         return Err(QuantError::TooWide);
     }
-    if ranges.len() != D + 1 || !ranges.iter().all(|r| r.is_finite() && *r > 0.0) {
+    if D > crate::model::arch::MAX_DEPTH
+        || ranges.len() != D + 1
+        || !ranges.iter().all(|r| r.is_finite() && *r > 0.0)
+    {
         return Err(QuantError::Range);
     }
     if out.len() != net_len(IN, H, D, OUT) {
@@ -948,7 +980,7 @@ mod tests {
             ),
             // A multiplier in the output layer.
             (
-                last + 4 + 16 * 2 * 16 + 4 * 6,
+                last + 4 + 16 * 2 * 16 + 4 * 8,
                 1i32.to_le_bytes(),
                 QuantError::Malformed { layer: 2 },
             ),

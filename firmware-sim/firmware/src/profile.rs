@@ -2,24 +2,28 @@
 //! [`pacoh_profile_mark`], timed with SysTick, so that the host can cut QEMU's execution trace of this run
 //! (`-d in_asm,exec,nochain`) into one segment per kernel and estimate its cycles from the executed
 //! instructions (`firmware_sim::cycles`). One `PROF` line per kernel: its index, name, SysTick ticks and
-//! multiply-adds. For a ReLU image the kernels include the 16-bit fixed-point copy of the first particle
-//! (`pacoh_core::model::quant`), whose outputs the `QOUT` line reports as bit patterns.
+//! multiply-adds. For an image with the ensemble's 16-bit integer copy (format version 4,
+//! `pacoh_core::model::quant`) the kernels include its first particle through `SMLAD` ([`crate::dsp`]) and
+//! through the portable kernel, the integer ensemble and an integer control step: the `QOUT` line reports
+//! the first particle's outputs as bit patterns (and whether both kernels gave the same bits), the `QPLAN`
+//! line the integer control step's action bits and forwards.
 
 use core::fmt::Write;
 
 use cortex_m::peripheral::SYST;
 use pacoh_core::control::planning::Block;
-use pacoh_core::device::presets::{CAR_STATE_DIM, PLAN_PROBE_STATE};
+use pacoh_core::device::presets::{CAR_PARTICLES, CAR_STATE_DIM, PLAN_PROBE_STATE};
 use pacoh_core::device::probe::probe_input;
 use pacoh_core::model::block::MlpBlockScratch;
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
-use pacoh_core::model::quant::{Portable, QuantNet, interval_ranges, quantise};
+use pacoh_core::device::presets::{QuantCarEnsemble, car_plan_step_integer};
+use pacoh_core::model::quant::{Portable, QuantNet};
+
+use crate::dsp::Smlad;
 use pacoh_core::{EnsembleBlockScratch, EnsembleScratch, ModelImage, Prediction};
 
 use crate::{CarEnsemble, DEPTH, IN, OUT, WIDTH, ticks};
 
-/// The declared input range of the quantised network, in standard deviations of the normalised inputs.
-pub const QUANT_RANGE: f32 = 8.0;
 /// The probe input the kernels run on (`probe_input(PROFILE_PROBE, …)`).
 pub const PROFILE_PROBE: u32 = 1;
 
@@ -93,18 +97,17 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         one.forward_block(act, core::hint::black_box(&[x; 4]), &mut s4, &mut y4);
         core::hint::black_box(&y4);
     });
-    // The 16-bit fixed-point copy of the first particle (ReLU images), inputs within ±QUANT_RANGE and
-    // the hidden ranges their interval bounds: through SMLAD, and through the portable kernel.
-    let mut bytes = [0u8; QuantNet::<IN, WIDTH, DEPTH, OUT>::LEN];
-    let mut ranges = [0.0f32; DEPTH + 1];
-    let quantised = interval_ranges(&one, QUANT_RANGE, &mut ranges)
-        .and_then(|()| quantise(&one, act, &ranges, &mut bytes))
-        .and_then(|()| QuantNet::<IN, WIDTH, DEPTH, OUT>::new(&bytes));
-    let mut yq = [0.0f32; OUT];
-    let mut yp = [0.0f32; OUT];
-    if let Ok(q) = quantised {
+    // The image's 16-bit integer copy (format version 4), if it carries one: its first particle through
+    // SMLAD and through the portable kernel, the ensemble and a control step through SMLAD.
+    let integer = QuantCarEnsemble::<WIDTH>::from_image(img).ok();
+    let first = img
+        .quant()
+        .and_then(|q| QuantNet::<IN, WIDTH, DEPTH, OUT>::take(q).ok())
+        .map(|(net, _)| net);
+    let (mut yq, mut yp) = ([0.0f32; OUT], [0.0f32; OUT]);
+    if let Some(q) = first {
         report("mlp-i16", macs, &mut || {
-            q.forward::<crate::dsp::Smlad>(core::hint::black_box(&x), &mut yq);
+            q.forward::<Smlad>(core::hint::black_box(&x), &mut yq);
             core::hint::black_box(&yq);
         });
         report("mlp-i16-portable", macs, &mut || {
@@ -112,7 +115,13 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
             core::hint::black_box(&yp);
         });
     }
-    let quantised = quantised.is_ok() && yq.map(f32::to_bits) == yp.map(f32::to_bits);
+    if let Some(e) = &integer {
+        let (mut p, mut each) = (Prediction::default(), [[0.0f32; OUT]; CAR_PARTICLES]);
+        report("ensemble-i16", particles * macs, &mut || {
+            e.predict::<Smlad>(core::hint::black_box(&x), &mut each, &mut p);
+            core::hint::black_box(&p);
+        });
+    }
     let (mut p, mut es) = (Prediction::default(), EnsembleScratch::new());
     report("ensemble-b1", particles * macs, &mut || {
         ensemble.predict(core::hint::black_box(&x), &mut es, &mut p);
@@ -136,18 +145,28 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         )
         .map_or(0, |(_, f)| f);
     });
+    let mut planned = None;
+    if let Some(e) = &integer {
+        report("control-step-i16", 0, &mut || {
+            planned = car_plan_step_integer::<WIDTH, Smlad>(crate::DEVICE_PLAN, e, &state, &mut storage);
+        });
+    }
     let c = crate::DEVICE_PLAN;
     let _ = writeln!(
         out,
         "PROFPLAN population {} horizon {} iterations {} forwards {forwards}",
         c.population, c.horizon, c.iterations
     );
-    if quantised {
+    if first.is_some() {
+        // The portable kernel's outputs must be SMLAD's, bit for bit.
         let _ = write!(out, "QOUT");
         for v in yq {
             let _ = write!(out, " {:08x}", v.to_bits());
         }
-        let _ = writeln!(out);
+        let _ = writeln!(out, " {}", if yq.map(f32::to_bits) == yp.map(f32::to_bits) { "same" } else { "differ" });
+    }
+    if let Some((a, f)) = planned {
+        let _ = writeln!(out, "QPLAN {:08x} {:08x} forwards {f}", a[0].to_bits(), a[1].to_bits());
     }
     true
 }

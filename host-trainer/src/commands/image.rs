@@ -44,6 +44,17 @@ pub struct BuildImageArgs {
     /// and output.
     #[arg(long, allow_negative_numbers = true, conflicts_with = "model")]
     pub aleatoric_std: Option<f32>,
+    /// Add the ensemble's 16-bit integer copy (format version 4; ReLU car presets, planning images): the
+    /// car then plans on it with its DSP multiply-adds (`SMLAD`). Its activation ranges are calibrated on
+    /// the inputs of --calibrate and on synthetic inputs within ±2.5 standard deviations, padded twofold
+    /// (the input's at least ±4); values beyond them saturate. Refused, naming the particle and the layer,
+    /// where a layer's 32-bit accumulators cannot hold its range.
+    #[arg(long)]
+    pub integer: bool,
+    /// With --integer: transition data (files or folders, as `pacoh adapt --data`; e.g. the data the
+    /// posterior was adapted on) whose inputs calibrate the integer copy's ranges.
+    #[arg(long, requires = "integer", value_name = "DATA")]
+    pub calibrate: Vec<PathBuf>,
     /// Output file (written atomically: nothing is left behind on failure).
     #[arg(long)]
     pub out: PathBuf,
@@ -81,12 +92,44 @@ pub fn build_image(a: &BuildImageArgs) -> Result<()> {
         .model
         .iter()
         .chain(&a.policy)
+        .chain(&a.calibrate)
         .map(PathBuf::as_path)
         .collect();
     crate::commands::check_outputs(&inputs, a.force, &[&a.out])?;
+    let integer = a
+        .integer
+        .then(|| calibration_inputs(&a.calibrate))
+        .transpose()?;
     match &a.model {
-        Some(model) => from_posterior(model, a.policy.as_deref(), &a.out),
-        None => random_image(a),
+        Some(model) => from_posterior(model, a.policy.as_deref(), integer.as_deref(), &a.out),
+        None => random_image(a, integer.as_deref()),
+    }
+}
+
+/// The model inputs of the calibration data (none without files).
+fn calibration_inputs(paths: &[PathBuf]) -> Result<Vec<Vec<f32>>> {
+    if paths.is_empty() {
+        return Ok(Vec::new());
+    }
+    let data = pacoh_learn::data::read_paths(paths).context("--calibrate")?;
+    let dim = data.input_names.len().max(1);
+    Ok(data
+        .tasks
+        .iter()
+        .flat_map(|t| t.x.chunks(dim).map(<[f32]>::to_vec))
+        .collect())
+}
+
+/// `bytes`, or its integer copy (format version 4) calibrated on `integer` when given.
+fn maybe_integer(bytes: Vec<u8>, integer: Option<&[Vec<f32>]>) -> Result<Vec<u8>> {
+    match integer {
+        None => Ok(bytes),
+        Some(inputs) => pacoh_learn::formats::integer::integer_image(
+            &bytes,
+            inputs,
+            pacoh_learn::formats::integer::DEFAULT_MARGIN,
+        )
+        .context("--integer"),
     }
 }
 
@@ -128,7 +171,12 @@ fn posterior_bytes(model: &Path, policy: Option<&Path>) -> Result<Vec<u8>> {
 }
 
 /// The image of the posterior or GrBAL network in `model` (with the actor of the policy in `policy`).
-fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()> {
+fn from_posterior(
+    model: &Path,
+    policy: Option<&Path>,
+    integer: Option<&[Vec<f32>]>,
+    out: &Path,
+) -> Result<()> {
     let head = pacoh_core::files::read_file(model)?;
     let bytes = if head.starts_with(&model_file::GRBAL_MAGIC) {
         if policy.is_some() {
@@ -143,6 +191,7 @@ fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()>
     } else {
         posterior_bytes(model, policy)?
     };
+    let bytes = maybe_integer(bytes, integer)?;
     let image = ModelImage::parse(&bytes)?;
     write_atomically(out, &bytes)?;
     println!(
@@ -163,13 +212,17 @@ fn from_posterior(model: &Path, policy: Option<&Path>, out: &Path) -> Result<()>
         )) + &image.grbal().map_or(String::new(), |g| format!(
             "; GrBAL: the car adapts it on its last {} transitions with step {} before every step",
             g.window, g.inner_lr
-        ))
+        )) + if image.quant().is_some() {
+            "; with its 16-bit integer copy (the car plans on it)"
+        } else {
+            ""
+        }
     );
     Ok(())
 }
 
 /// An untrained image of one of the firmware's architectures.
-fn random_image(a: &BuildImageArgs) -> Result<()> {
+fn random_image(a: &BuildImageArgs, integer: Option<&[Vec<f32>]>) -> Result<()> {
     let BuildImageArgs {
         seed,
         arch,
@@ -189,12 +242,13 @@ fn random_image(a: &BuildImageArgs) -> Result<()> {
         bail!("--aleatoric-std must be a finite number > 0, got {s}");
     }
     let arch = preset.arch(activation.into());
-    let bytes = images::random_image(&arch, seed, aleatoric_std)?;
+    let bytes = maybe_integer(images::random_image(&arch, seed, aleatoric_std)?, integer)?;
     write_atomically(out, &bytes)?;
     println!(
-        "wrote {} ({} bytes): {arch}, seed {seed}",
+        "wrote {} ({} bytes, format version {}): {arch}, seed {seed}",
         out.display(),
-        bytes.len()
+        bytes.len(),
+        ModelImage::parse(&bytes)?.version()
     );
     Ok(())
 }
@@ -326,6 +380,7 @@ fn section_name(kind: u16) -> &'static str {
         SECTION_ALEATORIC => "aleatoric-std",
         pacoh_core::image::format::SECTION_ACTOR => "sac-actor",
         SECTION_GRBAL => "grbal",
+        pacoh_core::image::format::SECTION_QUANT => "integer-ensemble (16-bit)",
         _ => "unknown",
     }
 }

@@ -5,7 +5,8 @@
 //! Calibration: for every particle, the largest magnitude of the normalised input and of each hidden
 //! layer's activations over the calibration inputs and a fixed set of synthetic inputs (uniform within
 //! ±[`SYNTHETIC_SPAN`] standard deviations, so that an image has ranges before any data), each padded by
-//! the margin and at least [`MIN_RANGE`]. Values beyond a range saturate on the car.
+//! the margin and at least [`MIN_RANGE`] (the input's at least [`MIN_INPUT_RANGE`]). Values beyond a range
+//! saturate on the car.
 
 use anyhow::{Context, Result, bail};
 use pacoh_core::device::presets::{CAR_DEPTH, CAR_INPUT_DIM, CAR_PARTICLES, CAR_STATE_DIM, Preset};
@@ -15,7 +16,9 @@ use pacoh_core::model::quant::{Portable, QuantEnsemble, QuantNet, observe_ranges
 use pacoh_core::{Activation, Ensemble, EnsembleScratch, ImageContents, ModelImage, Prediction};
 
 /// The default padding of the calibrated ranges (the largest value seen times this).
-pub const DEFAULT_MARGIN: f32 = 1.25;
+pub const DEFAULT_MARGIN: f32 = 2.0;
+/// The smallest range of the normalised input (standard deviations): inputs within it never saturate.
+pub const MIN_INPUT_RANGE: f32 = 4.0;
 /// Half-width, in standard deviations of the normalised inputs, of the synthetic calibration inputs.
 pub const SYNTHETIC_SPAN: f32 = 2.5;
 /// The smallest range a layer is given (normalised units; a layer dead on the calibration data).
@@ -111,6 +114,7 @@ fn particles<const H: usize>(
         for r in &mut ranges {
             *r = (*r * margin).max(MIN_RANGE);
         }
+        ranges[0] = ranges[0].max(MIN_INPUT_RANGE);
         quantise(&net, Activation::Relu, &ranges, dst)
             .map_err(|e| anyhow::anyhow!("particle {p}: {e}"))?;
     }
