@@ -36,7 +36,7 @@
 //! let weights = vec![0.0f32; 2 * arch.params_per_particle()];
 //! let norm = NormStats::identity(8, 6);
 //! let contents = ImageContents { arch: &arch, norm: &norm, weights: &weights, aleatoric_std: None,
-//!                                 actor: None, grbal: None, quant: None };
+//!                                 actor: None, grbal: None, quant: None, target: None };
 //! let mut buf = vec![0u8; contents.encoded_len().unwrap()];
 //! contents.encode(&mut buf).unwrap();
 //! let image = ModelImage::parse(&buf).unwrap();

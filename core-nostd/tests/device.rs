@@ -22,6 +22,7 @@ fn cfg() -> DeviceConfig {
         expected_arch: Some(small_arch()),
         control_period_us: 33_333,
         grbal_window: 0,
+        target: None,
     }
 }
 
@@ -534,6 +535,7 @@ fn model_episodes_plan_on_the_active_image_or_are_refused() {
         expected_arch: None,
         control_period_us: 33_333,
         grbal_window: 0,
+        target: None,
     };
     let mut car: Box<BigCar> = Box::new(Device::boot(RamFlash::erased(), cfg));
     let mut storage = vec![0.0f32; COMPACT_PLAN_STORAGE];
@@ -656,12 +658,14 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
         expected_arch: Some(car_arch()),
         control_period_us: 33_333,
         grbal_window: 64,
+        target: None,
     };
     // A window within the ring but beyond the build's adaptation memory is refused at commit too.
     let mut lean: Box<BigCar> = Box::new(Device::boot(
         RamFlash::erased(),
         DeviceConfig {
             grbal_window: 8,
+            target: None,
             ..cfg.clone()
         },
     ));
@@ -692,6 +696,7 @@ fn grbal_episodes_adapt_on_the_last_m_transitions_of_the_episode() {
     // boots it again where it fits.
     let lean_cfg = DeviceConfig {
         grbal_window: 2,
+        target: None,
         ..car.config().clone()
     };
     let full_cfg = car.config().clone();

@@ -531,6 +531,7 @@ fn encoder_refuses_actor_parts_of_the_wrong_lengths() {
             }),
             grbal: None,
             quant: None,
+            target: None,
         };
         assert_eq!(c.encoded_len().err(), Some(ImageError::SizeMismatch));
     }
@@ -549,6 +550,7 @@ fn encoder_refuses_what_the_decoder_would() {
         actor: None,
         grbal: None,
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     assert!(matches!(
@@ -831,6 +833,7 @@ fn the_encoder_refuses_bad_grbal_contents() {
             }),
             grbal: Some(grbal),
             quant: None,
+            target: None,
         };
         assert_eq!(
             c.encoded_len().err(),
@@ -890,6 +893,7 @@ fn integer_image(arch: &pacoh_core::Arch, w: &[f32], q: &[u8]) -> Result<Vec<u8>
         actor: None,
         grbal: None,
         quant: Some(q),
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len()?];
     c.encode(&mut buf)?;
@@ -966,4 +970,87 @@ fn integer_images_are_version_4_and_their_integer_copy_is_checked() {
             kind: SECTION_QUANT
         })
     );
+}
+
+#[test]
+fn an_image_may_name_its_target_once_and_the_device_refuses_another() {
+    use pacoh_core::device::firmware::{DeviceConfig, TARGET_CODE};
+    use pacoh_core::device::presets::McuTarget;
+    let a = car_arch();
+    let w = weights(ens_len(&a));
+    let norm = pacoh_core::NormStats::identity(8, 6);
+    let encode = |target: Option<u32>| {
+        let c = pacoh_core::ImageContents {
+            arch: &a,
+            norm: &norm,
+            weights: &w,
+            aleatoric_std: None,
+            actor: None,
+            grbal: None,
+            quant: None,
+            target,
+        };
+        let mut buf = vec![0u8; c.encoded_len()?];
+        c.encode(&mut buf)?;
+        Ok::<_, ImageError>(buf)
+    };
+    let m7 = encode(Some(McuTarget::CortexM7.code())).unwrap();
+    let img = ModelImage::parse(&m7).unwrap();
+    assert_eq!(img.target(), Some(2));
+    assert_eq!(img.version(), 1);
+    assert_eq!(McuTarget::by_code(2), Some(McuTarget::CortexM7));
+    assert_eq!(encode(Some(0)).err(), Some(ImageError::SizeMismatch));
+    let cfg = |target: Option<McuTarget>| DeviceConfig {
+        obs_dim: 6,
+        action_dim: 2,
+        expected_arch: None,
+        control_period_us: 33_333,
+        grbal_window: 0,
+        target: target.map(McuTarget::code),
+    };
+    assert_eq!(cfg(Some(McuTarget::CortexM4F)).refusal(&img, 64), Some(TARGET_CODE));
+    assert_eq!(cfg(Some(McuTarget::CortexM7)).refusal(&img, 64), None);
+    assert_eq!(cfg(None).refusal(&img, 64), None);
+    let plain = encode(None).unwrap();
+    let plain = ModelImage::parse(&plain).unwrap();
+    assert_eq!(plain.target(), None);
+    assert_eq!(cfg(Some(McuTarget::CortexM4F)).refusal(&plain, 64), None);
+    // Twice, or of another length, is refused.
+    let p = pre();
+    let n = ens_len(&a);
+    let mut payload = floats(n, 0.1);
+    payload.extend(2u32.to_le_bytes());
+    payload.extend(2u32.to_le_bytes());
+    let b = assemble(
+        &p,
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, n * 4),
+                (pacoh_core::image::format::SECTION_TARGET, 4),
+                (pacoh_core::image::format::SECTION_TARGET, 4),
+            ],
+        ),
+        &payload,
+        false,
+    );
+    assert_eq!(
+        ModelImage::parse(&b).err(),
+        Some(ImageError::DuplicateSection {
+            kind: pacoh_core::image::format::SECTION_TARGET
+        })
+    );
+    let b = assemble(
+        &p,
+        &header(
+            a,
+            &[
+                (SECTION_ENSEMBLE, n * 4),
+                (pacoh_core::image::format::SECTION_TARGET, 8),
+            ],
+        ),
+        &payload,
+        false,
+    );
+    assert_eq!(ModelImage::parse(&b).err(), Some(ImageError::SizeMismatch));
 }

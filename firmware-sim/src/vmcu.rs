@@ -116,6 +116,7 @@ impl VirtualMcu {
             control_period_us: (plant.dt() * 1e6).round() as u32,
             // `with_planner` reserves the adaptation memory of a whole log ring
             grbal_window: LOG_CAPACITY,
+            target: None,
         };
         Self {
             device: Box::new(Device::boot(flash, cfg)),

@@ -33,6 +33,7 @@ fn image() -> Vec<u8> {
         actor: None,
         grbal: None,
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     c.encode(&mut buf).unwrap();

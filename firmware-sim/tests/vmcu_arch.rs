@@ -21,6 +21,7 @@ fn image(arch: &Arch) -> Vec<u8> {
         actor: None,
         grbal: None,
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();

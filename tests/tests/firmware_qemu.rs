@@ -157,6 +157,33 @@ fn the_cortex_m7_build_matches_x86_bit_for_bit_and_refuses_bad_images() {
     let wide = image(preset("car-2x64"), Activation::Relu, 3, None);
     assert_eq!(refusal_on(t, Some(&wide), "wide.img").0, "arch-mismatch");
     assert_eq!(refusal_on(t, None, "none").0, "bad-magic");
+    let m4f = tagged(&image(preset("car-2x32"), Activation::Relu, 3, None), McuTarget::CortexM4F);
+    assert_eq!(refusal_on(t, Some(&m4f), "m4f.img").0, "target-mismatch");
+}
+
+/// `bytes` re-encoded naming `target` as the microcontroller it is meant for.
+fn tagged(bytes: &[u8], target: McuTarget) -> Vec<u8> {
+    let img = ModelImage::parse(bytes).unwrap();
+    let w: Vec<f32> = img.ensemble_weights().iter().collect();
+    pacoh_learn::formats::export::encode(&pacoh_core::ImageContents {
+        arch: img.arch(),
+        norm: img.norm(),
+        weights: &w,
+        aleatoric_std: None,
+        actor: None,
+        grbal: None,
+        quant: None,
+        target: Some(target.code()),
+    })
+    .unwrap()
+}
+
+#[test]
+fn an_image_for_the_other_targets_preset_is_refused_with_its_code() {
+    let base = image(preset("car-2x32"), Activation::Relu, 3, None);
+    let (code, msg) = refusal(Some(&tagged(&base, McuTarget::CortexM7)), "m7.img");
+    assert_eq!(code, "target-mismatch", "{msg}");
+    assert!(msg.contains("cortex-m4f"), "{msg}");
 }
 
 #[test]

@@ -257,7 +257,8 @@ fn device_plan_episodes(
     };
     let toml = dir.join("device-plan.toml");
     std::fs::write(&toml, cfg.to_toml()).unwrap();
-    let out = dir.join(venue.trim_start_matches('-').replace(' ', "-"));
+    let name = format!("{venue}{}", extra.concat());
+    let out = dir.join(name.trim_start_matches('-').replace(' ', "-"));
     let mut args = vec!["pacoh", "experiment", "--config", toml.to_str().unwrap()];
     args.extend(["--env", "car", "--agents", agents, "--seeds", "1"]);
     args.extend([
@@ -297,6 +298,20 @@ fn experiment_episodes_in_qemu_equal_the_cars_planner_in_process() {
     let qemu = run("--via-qemu");
     assert_eq!(device.len(), 1 + 2 * 2);
     assert_eq!(qemu, device);
+}
+
+/// `pacoh experiment --integer --via-qemu`: the firmware plans on the images' 16-bit integer copies with
+/// SMLAD and gives the returns of the car's planner in process on the same copies (portable integer code):
+/// the same bits; and the integer path is not the f32 one.
+#[test]
+fn integer_episodes_in_qemu_equal_the_cars_planner_in_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], venue| device_plan_episodes(dir.path(), "pacoh-rl,hucrl", extra, venue);
+    let device = run(&["--integer"], "--planner device");
+    let qemu = run(&["--integer"], "--via-qemu");
+    assert_eq!(device.len(), 1 + 2 * 2);
+    assert_eq!(qemu, device);
+    assert_ne!(run(&[], "--planner device"), device);
 }
 
 /// `pacoh experiment --agents grbal --via-qemu`: the firmware adapts the GrBAL image's network on the

@@ -17,7 +17,7 @@
 //! use pacoh_core::device::flash::RamFlash;
 //! use pacoh_core::link::protocol::PolicyKind;
 //! let cfg = DeviceConfig {
-//!     obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000, grbal_window: 0,
+//!     obs_dim: 2, action_dim: 1, expected_arch: None, control_period_us: 50_000, grbal_window: 0, target: None,
 //! };
 //! let mut car = Device::<RamFlash<[u8; 4096]>, 64>::boot(RamFlash::erased(), cfg);
 //! car.start_episode(PolicyKind::Zero, 1, 3).unwrap();
@@ -82,6 +82,10 @@ impl ModelPolicy for NoModel {
 /// car's log ring or than its adaptation memory ([`DeviceConfig::grbal_window`]).
 pub const GRBAL_WINDOW_CODE: &str = "grbal-window-exceeds-log";
 
+/// The code of [`Refusal::ImageRejected`] for an image meant for another microcontroller target (its
+/// planning preset is not this build's).
+pub const TARGET_CODE: &str = "target-mismatch";
+
 /// Longest block of exploration noise: an episode draws one block as long as itself, longer episodes a fresh
 /// block every this many steps.
 pub const NOISE_BLOCK: usize = 256;
@@ -101,13 +105,18 @@ pub struct DeviceConfig {
     /// with a longer window, or one longer than the log ring, is refused at the commit
     /// ([`GRBAL_WINDOW_CODE`]).
     pub grbal_window: usize,
+    /// The code of the microcontroller target this build is (`crate::device::presets::McuTarget::code`;
+    /// `None`: any): an image that names another target ([`ModelImage::target`]) is refused
+    /// ([`TARGET_CODE`]).
+    pub target: Option<u32>,
 }
 
 impl DeviceConfig {
     /// Why this car refuses the valid image `img` with a log ring of `log` records — the code of
     /// [`Refusal::ImageRejected`] — or `None` when it takes it: whatever the build accepts, a model must map the
-    /// car's observation and action to its observation (`arch-mismatch`), and a GrBAL image's window must fit
-    /// the log ring and the adaptation memory ([`GRBAL_WINDOW_CODE`]). A flash commit and the boot selection
+    /// car's observation and action to its observation (`arch-mismatch`), a GrBAL image's window must fit
+    /// the log ring and the adaptation memory ([`GRBAL_WINDOW_CODE`]), and an image that names a target
+    /// must name this build's ([`TARGET_CODE`]). A flash commit and the boot selection
     /// both ask.
     pub fn refusal(&self, img: &ModelImage<'_>, log: usize) -> Option<&'static str> {
         let arch = img.arch();
@@ -121,6 +130,11 @@ impl DeviceConfig {
             .is_some_and(|g| g.window as usize > log.min(self.grbal_window))
         {
             return Some(GRBAL_WINDOW_CODE);
+        }
+        if let (Some(mine), Some(theirs)) = (self.target, img.target())
+            && mine != theirs
+        {
+            return Some(TARGET_CODE);
         }
         None
     }

@@ -194,6 +194,20 @@ impl McuTarget {
         Self::ALL.into_iter().find(|t| t.name() == name)
     }
 
+    /// The code an image names the target by (`crate::image::format::SECTION_TARGET`): 1 for the
+    /// Cortex-M4F, 2 for the Cortex-M7.
+    pub const fn code(self) -> u32 {
+        match self {
+            McuTarget::CortexM4F => 1,
+            McuTarget::CortexM7 => 2,
+        }
+    }
+
+    /// The target of a [`McuTarget::code`].
+    pub fn by_code(code: u32) -> Option<McuTarget> {
+        Self::ALL.into_iter().find(|t| t.code() == code)
+    }
+
     /// Core clock in Hz.
     pub const fn clock_hz(self) -> u64 {
         match self {

@@ -116,6 +116,7 @@ mod tests {
             }),
             grbal: None,
             quant: None,
+            target: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();
@@ -195,6 +196,7 @@ mod tests {
             actor: None,
             grbal: None,
             quant: None,
+            target: None,
         };
         let mut out = vec![0u8; c.encoded_len().unwrap()];
         c.encode(&mut out).unwrap();

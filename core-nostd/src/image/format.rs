@@ -79,6 +79,9 @@ pub const SECTION_ACTOR: u16 = 3;
 pub const SECTION_GRBAL: u16 = 4;
 /// Section kind: the ensemble's 16-bit integer copy (version 4 only).
 pub const SECTION_QUANT: u16 = 5;
+/// Section kind: the microcontroller target whose planning preset the image is meant for (any version;
+/// optional): 4 bytes, a non-zero little-endian `u32` code (`crate::device::presets::McuTarget::code`).
+pub const SECTION_TARGET: u16 = 6;
 /// Largest adaptation window a GrBAL image may declare (a bound of the format; a car holds fewer).
 pub const MAX_GRBAL_WINDOW: u32 = 1 << 16;
 /// Most sections a header may list.
@@ -218,6 +221,7 @@ pub struct ModelImage<'a> {
     actor: Option<ActorView<'a>>,
     grbal: Option<GrbalSpec>,
     quant: Option<&'a [u8]>,
+    target: Option<u32>,
     payload_offset: usize,
     total_len: usize,
     crc: u32,
@@ -305,6 +309,7 @@ impl<'a> ModelImage<'a> {
             actor,
             grbal,
             quant,
+            target: sections.target,
             payload_offset,
             total_len,
             crc,
@@ -371,6 +376,12 @@ impl<'a> ModelImage<'a> {
     /// [`crate::model::quant::net_len`] bytes back to back, each checked ([`crate::model::quant::check_net`]).
     pub fn quant(&self) -> Option<&'a [u8]> {
         self.quant
+    }
+
+    /// The code of the microcontroller target the image is meant for, if it names one
+    /// ([`SECTION_TARGET`]); a firmware built for another refuses it.
+    pub fn target(&self) -> Option<u32> {
+        self.target
     }
 
     /// The format version the image was written in.
@@ -453,6 +464,9 @@ pub struct ImageContents<'w> {
     /// The ensemble's 16-bit integer copy ([`crate::model::quant`], `particles` encodings back to back),
     /// if any (the image is then written in version 4: ReLU, no actor, no GrBAL section).
     pub quant: Option<&'w [u8]>,
+    /// The code of the microcontroller target the image is meant for ([`SECTION_TARGET`], non-zero), if
+    /// any.
+    pub target: Option<u32>,
 }
 
 /// The lowest format version that holds an actor (`actor`), a GrBAL section (`grbal`) or an integer copy
@@ -507,6 +521,12 @@ impl ImageContents<'_> {
             }
             push(SECTION_QUANT, q.len() / 4)?;
         }
+        if let Some(t) = self.target {
+            if t == 0 {
+                return Err(ImageError::SizeMismatch);
+            }
+            push(SECTION_TARGET, 1)?;
+        }
         Ok(HeaderV1 {
             arch: *self.arch,
             norm: self.norm.clone(),
@@ -554,6 +574,7 @@ impl ImageContents<'_> {
                 .map_or(0, |a| a.weights.len() + a.low.len() + a.high.len())
             + self.grbal.map_or(0, |_| GRBAL_VALUES)
             + self.quant.map_or(0, |q| q.len() / 4)
+            + usize::from(self.target.is_some())
     }
 
     /// Length of the encoded image in bytes.
@@ -600,7 +621,12 @@ impl ImageContents<'_> {
             .as_chunks_mut::<4>()
             .0
             .iter_mut()
-            .zip(values.copied().chain(quant))
+            .zip(
+                values
+                    .copied()
+                    .chain(quant)
+                    .chain(self.target.map(f32::from_bits)),
+            )
         {
             *dst = v.to_le_bytes();
         }
@@ -695,6 +721,7 @@ struct Sections<'a> {
     actor: Option<F32Slice<'a>>,
     grbal: Option<GrbalSpec>,
     quant: Option<&'a [u8]>,
+    target: Option<u32>,
 }
 
 /// The sections of the section table, each of its expected size, once each, every value finite (the GrBAL
@@ -711,6 +738,7 @@ fn read_sections<'a>(
     let mut actor = None;
     let mut grbal = None;
     let mut quant = None;
+    let mut target = None;
     for s in &header.sections {
         let (data, tail) = payload
             .split_at_checked(s.len as usize)
@@ -737,6 +765,19 @@ fn read_sections<'a>(
                 return Err(ImageError::DuplicateSection { kind: s.kind });
             }
             quant = Some(check_quant(&arch, data)?);
+            continue;
+        }
+        if s.kind == SECTION_TARGET {
+            if target.is_some() {
+                return Err(ImageError::DuplicateSection { kind: s.kind });
+            }
+            let code = data
+                .first_chunk::<4>()
+                .filter(|_| data.len() == 4)
+                .map(|b| u32::from_le_bytes(*b))
+                .filter(|&c| c != 0)
+                .ok_or(ImageError::SizeMismatch)?;
+            target = Some(code);
             continue;
         }
         let (slot, expected_values) = match s.kind {
@@ -775,6 +816,7 @@ fn read_sections<'a>(
         actor,
         grbal,
         quant,
+        target,
     })
 }
 

@@ -41,6 +41,7 @@ pub fn valid_image(arch: &Arch, aleatoric: bool) -> Vec<u8> {
         actor: None,
         grbal: None,
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -105,6 +106,7 @@ pub fn valid_actor_image(aleatoric: bool) -> Vec<u8> {
         }),
         grbal: None,
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();
@@ -163,6 +165,7 @@ pub fn valid_grbal_image(arch: &Arch, inner_lr: f32, window: u32) -> Vec<u8> {
         actor: None,
         grbal: Some(pacoh_core::image::format::GrbalSpec { inner_lr, window }),
         quant: None,
+        target: None,
     };
     let mut buf = vec![0u8; c.encoded_len().unwrap()];
     let n = c.encode(&mut buf).unwrap();

@@ -134,6 +134,7 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
         )),
         control_period_us,
         grbal_window: GRBAL_WINDOW,
+        target: Some(crate::TARGET.code()),
     };
     let mut device = Device::<RegionFlash, LOG>::boot(RegionFlash, cfg);
     let mut reader = FrameReader::new();

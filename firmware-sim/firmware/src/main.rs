@@ -7,7 +7,8 @@
 //!    `-device loader,file=IMAGE,addr=0x000C0000`) and validates the image with `pacoh-core`'s decoder, for the
 //!    one architecture this firmware is compiled for (the car's ensemble, 8 → 6, 9 particles, 2 hidden layers
 //!    of 32, or 64 with feature `width64`);
-//! 2. on any error prints `ERR <code> <message>` and exits with status 1;
+//! 2. on any error prints `ERR <code> <message>` and exits with status 1 (an image that names another
+//!    microcontroller target than this build's: `ERR target-mismatch`);
 //! 3. otherwise runs the ensemble on the fixed probe inputs (`pacoh_core::device::probe`) and prints one
 //!    `P k m … s … a …` line per probe (exact f32 bit patterns) for the host to compare with its own build;
 //! 4. times the ensemble forward and one iCEM control step on it for each of `presets::TIMED_PLANS` (the
@@ -157,6 +158,20 @@ fn probe_main() -> ! {
         TARGET.name(),
         CarEnsemble::arch(pacoh_core::Activation::Relu, pacoh_core::Target::Delta)
     );
+    // An image meant for another target's planning preset is refused with its code.
+    if let Ok(img) = ModelImage::parse_prefix(model_slot())
+        && let Some(theirs) = img.target()
+        && theirs != TARGET.code()
+    {
+        let _ = writeln!(
+            out,
+            "ERR {} the image is meant for target {theirs}, this firmware is {} (code {})",
+            pacoh_core::device::firmware::TARGET_CODE,
+            TARGET.name(),
+            TARGET.code()
+        );
+        exit(false)
+    }
     let syst = &mut cp.SYST;
     syst.set_clock_source(SystClkSource::Core);
     syst.set_reload(0x00FF_FFFF);

@@ -100,9 +100,10 @@ pub struct ExperimentArgs {
     /// image, as --via-firmware does).
     #[arg(long, value_enum)]
     pub planner: Option<PlannerPlace>,
-    /// With `--planner device`: plan on the 16-bit integer copy of each exported image (format version 4,
-    /// its ranges calibrated on the task's transitions so far), and print, after every episode, how the
-    /// integer ensemble predicts that episode's transitions against the f32 one.
+    /// With --planner device, --via-firmware or --via-qemu: the car plans on the 16-bit integer copy of
+    /// each exported image (format version 4, its ranges calibrated on the task's transitions so far), and
+    /// after every episode one line says how the integer ensemble predicted that episode's transitions
+    /// against the f32 one.
     #[arg(long)]
     pub integer: bool,
     /// Output folder: episodes.csv (every episode; a rerun with the same folder resumes after the last
@@ -184,8 +185,9 @@ pub struct ExperimentSection {
     /// Run every episode on the Cortex-M4F firmware in QEMU (see `--via-qemu`; `[planner]` is then the
     /// firmware's `DEVICE_PLAN`, and the results equal those of `planner = "device"` with it).
     pub via_qemu: bool,
-    /// With `planner = "device"` in process: the car plans on the 16-bit integer copy of each exported image
-    /// (`pacoh_learn::formats::integer`, calibrated on the task's transitions so far); ReLU presets only.
+    /// The car plans on the 16-bit integer copy of each exported image (`pacoh_learn::formats::integer`,
+    /// calibrated on the task's transitions so far): with `planner = "device"`, `via_firmware` or
+    /// `via_qemu`; ReLU presets only.
     pub integer: bool,
 }
 
@@ -377,13 +379,11 @@ impl ExperimentConfig {
     fn check_car(&self) -> Result<()> {
         let e = &self.experiment;
         if e.integer
-            && (e.planner != PlannerPlace::Device
-                || e.via_firmware
-                || e.via_qemu
+            && (!(e.planner == PlannerPlace::Device || e.via_firmware || e.via_qemu)
                 || self.model.activation != pacoh_learn::numerics::net::ActivationName::Relu)
         {
             bail!(
-                "experiment.integer plans on the integer copy of the car's image in process: it needs planner = \"device\", ReLU networks, and neither via_firmware nor via_qemu"
+                "experiment.integer runs the integer copy of the car's image on the car's planner: it needs planner = \"device\" (or via_firmware, via_qemu) and ReLU networks"
             );
         }
         if e.via_qemu && self.planner != pacoh_core::device::presets::DEVICE_PLAN {

@@ -54,8 +54,11 @@ pub fn for_agent(cfg: &ExperimentConfig, kind: AgentKind, task: &str) -> Result<
             like_the_car: cfg.on_car(),
         }));
     }
+    let integer = e.integer.then(IntegerPath::default);
     if e.via_qemu {
-        return Ok(Box::new(Qemu::boot(task, kind, e.exploration_scale)?));
+        let mut q = Qemu::boot(task, kind, e.exploration_scale)?;
+        q.integer = integer;
+        return Ok(Box::new(q));
     }
     if e.via_firmware {
         // The car's firmware built for the experiment's networks (the config check allows the presets only).
@@ -77,10 +80,12 @@ pub fn for_agent(cfg: &ExperimentConfig, kind: AgentKind, task: &str) -> Result<
             link,
             next_seq: 0,
             exploration_scale: e.exploration_scale,
+            integer,
         }));
     }
-    let venue = CarPlannerInProcess::new(cfg.planner)?;
-    Ok(Box::new(if e.integer { venue.integer() } else { venue }))
+    let mut venue = CarPlannerInProcess::new(cfg.planner)?;
+    venue.integer = integer;
+    Ok(Box::new(venue))
 }
 
 /// Runs one episode in process, `act` choosing every action; the last observation is read from the sensors
@@ -198,9 +203,8 @@ impl Venue for InProcess {
 /// memory for a window as long as the virtual MCU's log ring.
 pub struct CarPlannerInProcess {
     planner: CarPlanner<Vec<f32>>,
-    /// The integer path: the model inputs of the task's transitions so far (the calibration data of the
-    /// next image's integer copy), `None` when planning on the f32 ensemble.
-    integer: Option<Vec<Vec<f32>>>,
+    /// The integer path, `None` when planning on the f32 ensemble.
+    integer: Option<IntegerPath>,
 }
 
 impl CarPlannerInProcess {
@@ -223,38 +227,42 @@ impl CarPlannerInProcess {
         })
     }
 
-    /// The planner on the integer copy of every image (format version 4), calibrated on the transitions
-    /// this venue ran before.
+    /// The planner on the integer copy of every image ([`IntegerPath`]).
     pub fn integer(mut self) -> Self {
-        self.integer = Some(Vec::new());
+        self.integer = Some(IntegerPath::default());
         self
     }
+}
 
-    /// The image the car runs: the agent's, or its integer copy.
-    fn device_image(&self, image: Option<Vec<u8>>) -> Result<Option<Vec<u8>>> {
-        match (&self.integer, image) {
-            (Some(inputs), Some(img)) => {
-                let plain = pacoh_core::ModelImage::parse(&img)?;
-                if plain.actor().is_some() || plain.grbal().is_some() {
-                    return Ok(Some(img));
-                }
-                pacoh_learn::formats::integer::integer_image(
-                    &img,
-                    inputs,
-                    pacoh_learn::formats::integer::DEFAULT_MARGIN,
-                )
-                .map(Some)
-            }
-            (_, image) => Ok(image),
+/// The integer path of the car's venues (`experiment.integer`): every exported planning image replaced by
+/// its integer copy (format version 4, `pacoh_learn::formats::integer`), calibrated on the model inputs of
+/// the transitions the venue ran before; after every episode, the integer and the f32 ensembles of the image
+/// it ran scored on that episode's transitions (which the image never saw), one line to the progress output.
+#[derive(Clone, Debug, Default)]
+pub struct IntegerPath {
+    inputs: Vec<Vec<f32>>,
+}
+
+impl IntegerPath {
+    /// The image the car runs: `image`'s integer copy, or `image` itself when it carries an actor or is a
+    /// GrBAL image (those have no integer form).
+    pub fn image(&self, image: Option<Vec<u8>>) -> Result<Option<Vec<u8>>> {
+        let Some(img) = image else { return Ok(None) };
+        let plain = pacoh_core::ModelImage::parse(&img)?;
+        if plain.actor().is_some() || plain.grbal().is_some() {
+            return Ok(Some(img));
         }
+        pacoh_learn::formats::integer::integer_image(
+            &img,
+            &self.inputs,
+            pacoh_learn::formats::integer::DEFAULT_MARGIN,
+        )
+        .map(Some)
     }
 
-    /// After an integer episode: its transitions (which the image never saw) scored with both ensembles,
-    /// one line to the progress output, and their inputs kept for the next calibration.
-    fn after_integer_episode(&mut self, image: Option<&[u8]>, ep: &Episode, progress: &Progress) {
-        let Some(inputs) = self.integer.as_mut() else {
-            return;
-        };
+    /// After an episode that ran `image`: the accuracy line, and the episode's inputs kept for the next
+    /// calibration.
+    pub fn after_episode(&mut self, image: Option<&[u8]>, ep: &Episode, progress: &Progress) {
         let samples: Vec<(Vec<f32>, Vec<f32>)> = ep
             .transitions
             .iter()
@@ -272,7 +280,15 @@ impl CarPlannerInProcess {
                 a.transitions, a.rmse_f32, a.rmse_int, a.mean_gap, a.std_f32, a.std_gap
             ));
         }
-        inputs.extend(samples.into_iter().map(|(x, _)| x));
+        self.inputs.extend(samples.into_iter().map(|(x, _)| x));
+    }
+}
+
+/// The image an episode runs, through the integer path when there is one.
+fn episode_image(integer: Option<&IntegerPath>, image: Option<Vec<u8>>) -> Result<Option<Vec<u8>>> {
+    match integer {
+        Some(path) => path.image(image),
+        None => Ok(image),
     }
 }
 
@@ -284,7 +300,7 @@ impl Venue for CarPlannerInProcess {
         episode_seed: u64,
         progress: &Progress,
     ) -> Result<Episode> {
-        let image = self.device_image(agent.export()?)?;
+        let image = episode_image(self.integer.as_ref(), agent.export()?)?;
         agent.begin_episode(episode_seed, Seeds::reset(episode_seed, true))?;
         pacoh_core::device::firmware::ModelPolicy::reset(&mut self.planner, episode_seed);
         let parsed = image
@@ -322,7 +338,9 @@ impl Venue for CarPlannerInProcess {
                 None => agent.act(obs, p, t, act),
             },
         )?;
-        self.after_integer_episode(image.as_deref(), &ep, progress);
+        if let Some(path) = self.integer.as_mut() {
+            path.after_episode(image.as_deref(), &ep, progress);
+        }
         Ok(ep)
     }
 }
@@ -333,6 +351,8 @@ pub struct Firmware {
     link: Link<Loopback>,
     next_seq: u32,
     exploration_scale: f32,
+    /// The integer path, if the experiment runs it.
+    pub integer: Option<IntegerPath>,
 }
 
 impl Venue for Firmware {
@@ -341,12 +361,12 @@ impl Venue for Firmware {
         agent: &mut dyn Agent,
         plant: &mut dyn Plant,
         episode_seed: u64,
-        _progress: &Progress,
+        progress: &Progress,
     ) -> Result<Episode> {
-        let image = agent.export()?;
+        let image = episode_image(self.integer.as_ref(), agent.export()?)?;
         let t0 = Instant::now();
         let l = &mut self.link;
-        let policy = car_policy(l, image, agent.car_beta(), self.exploration_scale)?;
+        let policy = car_policy(l, image.clone(), agent.car_beta(), self.exploration_scale)?;
         match l.call(&Request::StartEpisode {
             policy,
             seed: episode_seed,
@@ -377,12 +397,16 @@ impl Venue for Firmware {
             .last()
             .cloned()
             .context("the virtual MCU reported no episode")?;
-        Ok(Episode {
+        let ep = Episode {
             ret: summary.episode_return,
             steps: summary.steps as usize,
             seconds: t0.elapsed().as_secs_f64(),
             transitions,
-        })
+        };
+        if let Some(path) = self.integer.as_mut() {
+            path.after_episode(image.as_deref(), &ep, progress);
+        }
+        Ok(ep)
     }
 }
 
@@ -394,6 +418,8 @@ pub struct Qemu {
     /// The QEMU process (stopped when this is dropped).
     _qemu: firmware_sim::hil::QemuLink,
     exploration_scale: f32,
+    /// The integer path, if the experiment runs it.
+    pub integer: Option<IntegerPath>,
 }
 
 impl Qemu {
@@ -416,6 +442,7 @@ impl Qemu {
             link,
             _qemu: qemu,
             exploration_scale,
+            integer: None,
         })
     }
 }
@@ -428,11 +455,11 @@ impl Venue for Qemu {
         episode_seed: u64,
         progress: &Progress,
     ) -> Result<Episode> {
-        let image = agent.export()?;
+        let image = episode_image(self.integer.as_ref(), agent.export()?)?;
         let t0 = Instant::now();
         let policy = car_policy(
             &mut self.link,
-            image,
+            image.clone(),
             agent.car_beta(),
             self.exploration_scale,
         )?;
@@ -457,12 +484,16 @@ impl Venue for Qemu {
                     .map_or(ep.last_obs.clone(), |s| s.0.clone()),
             })
             .collect();
-        Ok(Episode {
+        let out = Episode {
             ret: ep.rewards.iter().sum(),
             steps: steps.len(),
             seconds: t0.elapsed().as_secs_f64(),
             transitions,
-        })
+        };
+        if let Some(path) = self.integer.as_mut() {
+            path.after_episode(image.as_deref(), &out, progress);
+        }
+        Ok(out)
     }
 }
 
@@ -578,6 +609,7 @@ mod tests {
                         ..spec
                     }),
                     quant: None,
+                    target: None,
                 };
                 pacoh_learn::formats::export::encode(&c).unwrap()
             };

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use pacoh_core::ModelImage;
-use pacoh_core::device::presets::{PRESETS, Preset};
+use pacoh_core::device::presets::{McuTarget, PRESETS, Preset};
 use pacoh_core::image::format::{GrbalSpec, SECTION_ALEATORIC, SECTION_ENSEMBLE, SECTION_GRBAL};
 use serde_json::json;
 
@@ -55,6 +55,11 @@ pub struct BuildImageArgs {
     /// posterior was adapted on) whose inputs calibrate the integer copy's ranges.
     #[arg(long, requires = "integer", value_name = "DATA")]
     pub calibrate: Vec<PathBuf>,
+    /// Name the microcontroller target whose planning preset the image is meant for (`cortex-m4f` or
+    /// `cortex-m7`): the other target's firmware refuses it (`target-mismatch`). Without it any firmware
+    /// takes the image.
+    #[arg(long, value_name = "TARGET")]
+    pub target: Option<String>,
     /// Output file (written atomically: nothing is left behind on failure).
     #[arg(long)]
     pub out: PathBuf,
@@ -96,14 +101,73 @@ pub fn build_image(a: &BuildImageArgs) -> Result<()> {
         .map(PathBuf::as_path)
         .collect();
     crate::commands::check_outputs(&inputs, a.force, &[&a.out])?;
+    let target = a
+        .target
+        .as_deref()
+        .map(|name| {
+            McuTarget::by_name(name).with_context(|| {
+                format!(
+                    "unknown --target {name:?}; the firmware is built for {}",
+                    McuTarget::ALL.map(McuTarget::name).join(", ")
+                )
+            })
+        })
+        .transpose()?;
     let integer = a
         .integer
         .then(|| calibration_inputs(&a.calibrate))
         .transpose()?;
+    let finish = |bytes: Vec<u8>| -> Result<Vec<u8>> {
+        let bytes = maybe_integer(bytes, integer.as_deref())?;
+        match target {
+            None => Ok(bytes),
+            Some(t) => with_target(&bytes, t),
+        }
+    };
     match &a.model {
-        Some(model) => from_posterior(model, a.policy.as_deref(), integer.as_deref(), &a.out),
-        None => random_image(a, integer.as_deref()),
+        Some(model) => from_posterior(model, a.policy.as_deref(), &finish, &a.out),
+        None => random_image(a, &finish),
     }
+}
+
+/// `bytes` naming `target` as the microcontroller it is meant for.
+fn with_target(bytes: &[u8], target: McuTarget) -> Result<Vec<u8>> {
+    let img = ModelImage::parse(bytes)?;
+    let weights: Vec<f32> = img.ensemble_weights().iter().collect();
+    let aleatoric: Option<Vec<f32>> = img.aleatoric_std().map(|a| a.iter().collect());
+    let actor = img.actor().map(|a| {
+        (
+            a.arch,
+            a.weights.iter().collect::<Vec<f32>>(),
+            a.low.iter().collect::<Vec<f32>>(),
+            a.high.iter().collect::<Vec<f32>>(),
+        )
+    });
+    export::encode(&pacoh_core::ImageContents {
+        arch: img.arch(),
+        norm: img.norm(),
+        weights: &weights,
+        aleatoric_std: aleatoric.as_deref(),
+        actor: actor.as_ref().map(|(arch, w, low, high)| pacoh_core::ActorContents {
+            arch,
+            weights: w,
+            low,
+            high,
+        }),
+        grbal: img.grbal(),
+        quant: img.quant(),
+        target: Some(target.code()),
+    })
+}
+
+/// `; meant for the <target>` when the image names one.
+fn target_note(image: &ModelImage<'_>) -> String {
+    image.target().map_or(String::new(), |code| {
+        format!(
+            "; meant for the {} (other firmware refuses it)",
+            McuTarget::by_code(code).map_or("unknown target", McuTarget::name)
+        )
+    })
 }
 
 /// The model inputs of the calibration data (none without files).
@@ -174,7 +238,7 @@ fn posterior_bytes(model: &Path, policy: Option<&Path>) -> Result<Vec<u8>> {
 fn from_posterior(
     model: &Path,
     policy: Option<&Path>,
-    integer: Option<&[Vec<f32>]>,
+    finish: &dyn Fn(Vec<u8>) -> Result<Vec<u8>>,
     out: &Path,
 ) -> Result<()> {
     let head = pacoh_core::files::read_file(model)?;
@@ -191,7 +255,7 @@ fn from_posterior(
     } else {
         posterior_bytes(model, policy)?
     };
-    let bytes = maybe_integer(bytes, integer)?;
+    let bytes = finish(bytes)?;
     let image = ModelImage::parse(&bytes)?;
     write_atomically(out, &bytes)?;
     println!(
@@ -216,13 +280,13 @@ fn from_posterior(
             "; with its 16-bit integer copy (the car plans on it)"
         } else {
             ""
-        }
+        } + &target_note(&image)
     );
     Ok(())
 }
 
 /// An untrained image of one of the firmware's architectures.
-fn random_image(a: &BuildImageArgs, integer: Option<&[Vec<f32>]>) -> Result<()> {
+fn random_image(a: &BuildImageArgs, finish: &dyn Fn(Vec<u8>) -> Result<Vec<u8>>) -> Result<()> {
     let BuildImageArgs {
         seed,
         arch,
@@ -242,13 +306,15 @@ fn random_image(a: &BuildImageArgs, integer: Option<&[Vec<f32>]>) -> Result<()> 
         bail!("--aleatoric-std must be a finite number > 0, got {s}");
     }
     let arch = preset.arch(activation.into());
-    let bytes = maybe_integer(images::random_image(&arch, seed, aleatoric_std)?, integer)?;
+    let bytes = finish(images::random_image(&arch, seed, aleatoric_std)?)?;
     write_atomically(out, &bytes)?;
+    let image = ModelImage::parse(&bytes)?;
     println!(
-        "wrote {} ({} bytes, format version {}): {arch}, seed {seed}",
+        "wrote {} ({} bytes, format version {}): {arch}, seed {seed}{}",
         out.display(),
         bytes.len(),
-        ModelImage::parse(&bytes)?.version()
+        image.version(),
+        target_note(&image)
     );
     Ok(())
 }
@@ -381,6 +447,7 @@ fn section_name(kind: u16) -> &'static str {
         pacoh_core::image::format::SECTION_ACTOR => "sac-actor",
         SECTION_GRBAL => "grbal",
         pacoh_core::image::format::SECTION_QUANT => "integer-ensemble (16-bit)",
+        pacoh_core::image::format::SECTION_TARGET => "target",
         _ => "unknown",
     }
 }

@@ -94,6 +94,7 @@ pub fn grbal_image(m: &crate::grbal::GrbalModel) -> Result<Vec<u8>> {
             window,
         }),
         quant: None,
+        target: None,
     })
 }
 
@@ -183,6 +184,7 @@ pub fn image_with_actor(p: &Posterior, actor: Option<ActorExport<'_>>) -> Result
             }),
         grbal: None,
         quant: None,
+        target: None,
     })
 }
 

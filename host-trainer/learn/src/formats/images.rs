@@ -69,6 +69,7 @@ pub fn random_actor_image(arch: &Arch, actor: &ActorArch, seed: u64) -> Result<V
         }),
         grbal: None,
         quant: None,
+        target: None,
     })
 }
 
@@ -86,6 +87,7 @@ pub fn random_image(arch: &Arch, seed: u64, aleatoric_std: Option<f32>) -> Resul
         actor: None,
         grbal: None,
         quant: None,
+        target: None,
     })
 }
 

@@ -61,6 +61,7 @@ pub fn integer_image(image: &[u8], inputs: &[Vec<f32>], margin: f32) -> Result<V
         actor: None,
         grbal: None,
         quant: Some(&quant),
+        target: img.target(),
     })
 }
 
@@ -304,6 +305,7 @@ mod tests {
             actor: None,
             grbal: None,
             quant: None,
+            target: None,
         })
         .unwrap();
         let err = integer_image(&bad, &[], DEFAULT_MARGIN).unwrap_err();
