@@ -1008,7 +1008,10 @@ fn an_image_may_name_its_target_once_and_the_device_refuses_another() {
         grbal_window: 0,
         target: target.map(McuTarget::code),
     };
-    assert_eq!(cfg(Some(McuTarget::CortexM4F)).refusal(&img, 64), Some(TARGET_CODE));
+    assert_eq!(
+        cfg(Some(McuTarget::CortexM4F)).refusal(&img, 64),
+        Some(TARGET_CODE)
+    );
     assert_eq!(cfg(Some(McuTarget::CortexM7)).refusal(&img, 64), None);
     assert_eq!(cfg(None).refusal(&img, 64), None);
     let plain = encode(None).unwrap();

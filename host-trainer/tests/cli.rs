@@ -101,6 +101,63 @@ fn invalid_images_give_one_line_and_status_1() {
 }
 
 #[test]
+fn build_image_writes_the_integer_copy_and_the_target() {
+    let d = tempfile::tempdir().unwrap();
+    let img = d.path().join("int.img");
+    let o = pacoh(&[
+        "build-image",
+        "--random",
+        "--integer",
+        "--target",
+        "cortex-m7",
+        "--out",
+        img.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        text.contains("format version 4") && text.contains("cortex-m7"),
+        "{text}"
+    );
+    let bytes = std::fs::read(&img).unwrap();
+    let m = pacoh_core::ModelImage::parse(&bytes).unwrap();
+    assert_eq!(m.version(), 4);
+    assert_eq!(m.target(), Some(2));
+    assert_eq!(m.quant().map(<[u8]>::len), Some(9 * 3952));
+    let o = pacoh(&["inspect", img.to_str().unwrap()]);
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        text.contains("integer-ensemble") && text.contains("(target)"),
+        "{text}"
+    );
+    // A tanh ensemble has no integer copy; an unknown target is named; nothing is written.
+    let never = d.path().join("never.img");
+    let err = one_error_line(&pacoh(&[
+        "build-image",
+        "--random",
+        "--activation",
+        "tanh",
+        "--integer",
+        "--out",
+        never.to_str().unwrap(),
+    ]));
+    assert!(err.contains("ReLU"), "{err}");
+    let err = one_error_line(&pacoh(&[
+        "build-image",
+        "--random",
+        "--target",
+        "cortex-m0",
+        "--out",
+        never.to_str().unwrap(),
+    ]));
+    assert!(
+        err.contains("cortex-m0") && err.contains("cortex-m7"),
+        "{err}"
+    );
+    assert!(!never.exists());
+}
+
+#[test]
 fn bad_options_leave_nothing_behind() {
     let d = dir();
     let out = d.join("never.img");

@@ -70,6 +70,34 @@ fn every_agent_runs_and_the_results_are_reproducible() {
 }
 
 #[test]
+fn the_integer_path_is_refused_off_the_cars_planner_and_for_tanh_networks() {
+    let dir = tempfile::tempdir().unwrap();
+    let fresh = dir.path().join("fresh");
+    let out = fresh.to_str().unwrap();
+    let tanh = dir.path().join("tanh.toml");
+    std::fs::write(&tanh, "[model]\nactivation = \"tanh\"\n").unwrap();
+    let tanh = tanh.to_str().unwrap();
+    for extra in [&[][..], &["--planner", "device", "--config", tanh][..]] {
+        let mut args = vec![
+            "pacoh",
+            "experiment",
+            "--env",
+            "car",
+            "--integer",
+            "--out",
+            out,
+        ];
+        args.extend_from_slice(extra);
+        let e = run(Cli::try_parse_from(args).unwrap()).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("experiment.integer"),
+            "{extra:?}: {e:#}"
+        );
+        assert!(!fresh.exists(), "nothing written");
+    }
+}
+
+#[test]
 fn unknown_agents_and_envs_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();

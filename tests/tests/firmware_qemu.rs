@@ -157,7 +157,10 @@ fn the_cortex_m7_build_matches_x86_bit_for_bit_and_refuses_bad_images() {
     let wide = image(preset("car-2x64"), Activation::Relu, 3, None);
     assert_eq!(refusal_on(t, Some(&wide), "wide.img").0, "arch-mismatch");
     assert_eq!(refusal_on(t, None, "none").0, "bad-magic");
-    let m4f = tagged(&image(preset("car-2x32"), Activation::Relu, 3, None), McuTarget::CortexM4F);
+    let m4f = tagged(
+        &image(preset("car-2x32"), Activation::Relu, 3, None),
+        McuTarget::CortexM4F,
+    );
     assert_eq!(refusal_on(t, Some(&m4f), "m4f.img").0, "target-mismatch");
 }
 

@@ -306,7 +306,8 @@ fn experiment_episodes_in_qemu_equal_the_cars_planner_in_process() {
 #[test]
 fn integer_episodes_in_qemu_equal_the_cars_planner_in_process() {
     let dir = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str], venue| device_plan_episodes(dir.path(), "pacoh-rl,hucrl", extra, venue);
+    let run =
+        |extra: &[&str], venue| device_plan_episodes(dir.path(), "pacoh-rl,hucrl", extra, venue);
     let device = run(&["--integer"], "--planner device");
     let qemu = run(&["--integer"], "--via-qemu");
     assert_eq!(device.len(), 1 + 2 * 2);

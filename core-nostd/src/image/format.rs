@@ -617,17 +617,12 @@ impl ImageContents<'_> {
             .0
             .iter()
             .map(|w| f32::from_le_bytes(*w));
-        for (dst, v) in payload
-            .as_chunks_mut::<4>()
-            .0
-            .iter_mut()
-            .zip(
-                values
-                    .copied()
-                    .chain(quant)
-                    .chain(self.target.map(f32::from_bits)),
-            )
-        {
+        for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(
+            values
+                .copied()
+                .chain(quant)
+                .chain(self.target.map(f32::from_bits)),
+        ) {
             *dst = v.to_le_bytes();
         }
         let (body, crc_slot) = out.split_at_mut(total - 4);

@@ -596,33 +596,30 @@ pub fn quantise<const IN: usize, const H: usize, const D: usize, const OUT: usiz
         return Err(QuantError::Malformed { layer: D + 1 });
     }
     let (first, hidden, last) = float_layers(net);
-    // X of every layer (from its weights alone), then the input scale of every layer.
-    let mut xs = [0i32; crate::model::arch::MAX_DEPTH + 1];
-    xs[0] = first.max_input(0)?;
-    let (hidden_x, _) = xs.split_at_mut(D);
     let hidden: heapless::Vec<FloatLayer<'_, H, H>, { crate::model::arch::MAX_DEPTH }> =
         hidden.collect();
-    for ((l, layer), x) in hidden.iter().enumerate().zip(hidden_x.iter_mut().skip(1)) {
-        *x = layer.max_input(l + 1)?;
-    }
-    xs[D] = last.max_input(D)?;
-    let sx = |l: usize| ranges.get(l).copied().unwrap_or(1.0) / xs[l] as f32;
-    let first_x = xs[0];
-    put(out, 0, (first_x as f32 / ranges[0]).to_le_bytes());
-    let mut at = 4;
-    let mut slice = |len: usize| {
-        let s = at;
-        at += len;
-        s..at
-    };
-    let r = slice(layer_len(IN, H));
-    first.write(&mut out[r], 0, xs[0], sx(0), Some(sx(1)))?;
+    // X of every layer (from its weights alone), then the input scale of every layer.
+    let mut xs: heapless::Vec<i32, { crate::model::arch::MAX_DEPTH + 1 }> = heapless::Vec::new();
+    let mut push = |x: i32| xs.push(x).map_err(|_| QuantError::Range);
+    push(first.max_input(0)?)?;
     for (l, layer) in hidden.iter().enumerate() {
-        let r = slice(layer_len(H, H));
-        layer.write(&mut out[r], l + 1, xs[l + 1], sx(l + 1), Some(sx(l + 2)))?;
+        push(layer.max_input(l + 1)?)?;
     }
-    let r = slice(layer_len(H, OUT));
-    last.write(&mut out[r], D, xs[D], sx(D), None)
+    push(last.max_input(D)?)?;
+    let x_of = |l: usize| xs.get(l).copied().unwrap_or(1);
+    let sx = |l: usize| ranges.get(l).copied().unwrap_or(1.0) / x_of(l) as f32;
+    let first_range = ranges.first().copied().unwrap_or(1.0);
+    put(out, 0, (x_of(0) as f32 / first_range).to_le_bytes());
+    let bad = QuantError::Malformed { layer: D + 1 };
+    let (_, rest) = out.split_at_mut_checked(4).ok_or(bad)?;
+    let (dst, mut rest) = rest.split_at_mut_checked(layer_len(IN, H)).ok_or(bad)?;
+    first.write(dst, 0, x_of(0), sx(0), Some(sx(1)))?;
+    for (l, layer) in hidden.iter().enumerate() {
+        let (dst, tail) = rest.split_at_mut_checked(layer_len(H, H)).ok_or(bad)?;
+        layer.write(dst, l + 1, x_of(l + 1), sx(l + 1), Some(sx(l + 2)))?;
+        rest = tail;
+    }
+    last.write(rest, D, x_of(D), sx(D), None)
 }
 
 /// Ranges nothing can exceed for inputs within `±input_range`: interval bounds layer by layer,
@@ -641,7 +638,9 @@ pub fn interval_ranges<const IN: usize, const H: usize, const D: usize, const OU
         })
     };
     let (first, hidden, _) = float_layers(net);
-    ranges[0] = input_range;
+    if let Some(r0) = ranges.first_mut() {
+        *r0 = input_range;
+    }
     let mut r = bound(&|a, b| first.w(a, b), &|a| first.b(a), IN, H, input_range);
     if let Some(d) = ranges.get_mut(1) {
         *d = r;
@@ -818,7 +817,7 @@ mod tests {
                     v.weights,
                     4 * (((r / 4) * pairs + j / 2) * 4 + r % 4),
                 ));
-                if j % 2 == 0 {
+                if j.is_multiple_of(2) {
                     (w as u16 as i16) as i64
                 } else {
                     ((w as i32) >> 16) as i64

@@ -555,6 +555,55 @@ mod tests {
     }
 
     #[test]
+    fn the_integer_path_gives_the_same_episode_in_process_and_on_the_virtual_mcu() {
+        let cfg = pacoh_core::device::presets::DEVICE_PLAN;
+        let progress = Progress::new(1);
+        let arch = PRESETS[0].arch(pacoh_core::Activation::Relu);
+        let image = pacoh_learn::formats::images::random_image(&arch, 3, None).unwrap();
+        let mut agent = FixedImage(image);
+        let episode = |integer: bool, agent: &mut FixedImage| {
+            let mut v = CarPlannerInProcess::new(cfg).unwrap();
+            if integer {
+                v = v.integer();
+            }
+            let mut plant = plant::by_name("car", None).unwrap();
+            v.run(agent, plant.as_mut(), 5, &progress).unwrap()
+        };
+        let a = episode(true, &mut agent);
+        let mcu = VirtualMcu::with_arch(
+            plant::by_name("car", None).unwrap(),
+            erased_flash(),
+            Some(arch),
+        )
+        .with_planner(cfg)
+        .unwrap();
+        let mut link = Link::new(Loopback::new(mcu), 1);
+        link.timeout = std::time::Duration::from_millis(50);
+        let mut fw = Firmware {
+            link,
+            next_seq: 0,
+            exploration_scale: 0.5,
+            integer: Some(IntegerPath::default()),
+        };
+        let mut plant = plant::by_name("car", None).unwrap();
+        let b = fw.run(&mut agent, plant.as_mut(), 5, &progress).unwrap();
+        assert!(a.steps > 10, "{} steps", a.steps);
+        assert_eq!((a.ret, a.steps), (b.ret, b.steps));
+        // The car ran the image's integer copy (version 4); the f32 image is not changed.
+        let img = agent.0.clone();
+        let ran = episode_image(Some(&IntegerPath::default()), Some(img.clone()))
+            .unwrap()
+            .unwrap();
+        assert_eq!(pacoh_core::ModelImage::parse(&ran).unwrap().version(), 4);
+        assert_eq!(episode_image(None, Some(img.clone())).unwrap(), Some(img));
+        // The calibration keeps the inputs of the episodes run.
+        let mut path = IntegerPath::default();
+        path.after_episode(None, &a, &progress);
+        assert_eq!(path.inputs.len(), a.transitions.len());
+        assert_eq!(path.inputs[0].len(), 8);
+    }
+
+    #[test]
     fn a_grbal_image_gives_the_same_episode_in_process_and_on_the_virtual_mcu() {
         let cfg = pacoh_core::device::presets::DEVICE_PLAN;
         let progress = Progress::new(1);
@@ -578,6 +627,7 @@ mod tests {
             link,
             next_seq: 0,
             exploration_scale: 0.5,
+            integer: None,
         };
         let mut plant = plant::by_name("car", None).unwrap();
         let b = fw.run(&mut agent, plant.as_mut(), 7, &progress).unwrap();

@@ -148,12 +148,14 @@ fn with_target(bytes: &[u8], target: McuTarget) -> Result<Vec<u8>> {
         norm: img.norm(),
         weights: &weights,
         aleatoric_std: aleatoric.as_deref(),
-        actor: actor.as_ref().map(|(arch, w, low, high)| pacoh_core::ActorContents {
-            arch,
-            weights: w,
-            low,
-            high,
-        }),
+        actor: actor
+            .as_ref()
+            .map(|(arch, w, low, high)| pacoh_core::ActorContents {
+                arch,
+                weights: w,
+                low,
+                high,
+            }),
         grbal: img.grbal(),
         quant: img.quant(),
         target: Some(target.code()),
