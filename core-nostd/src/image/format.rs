@@ -1,9 +1,9 @@
-//! The model-image format, versions 1 to 3: how trained weights travel from the host to the car.
+//! The model-image format, versions 1 to 4: how trained weights travel from the host to the car.
 //!
 //! ```text
 //! offset  what
-//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1, 2 or 3 }
-//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }   (versions 1 and 3)
+//! 0       postcard Preamble { magic: [u8; 4] = b"PCOH", version: u16 (varint) = 1, 2, 3 or 4 }
+//! …       postcard HeaderV1 { arch: Arch, norm: NormStats, sections: Vec<SectionEntry, 8> }   (versions 1, 3, 4)
 //!      or postcard HeaderV2 { arch, norm, actor: ActorArch, sections }                             (version 2)
 //! …       0–3 zero bytes so that the payload starts at a multiple of 4 from the image start
 //! …       payload: the sections' bytes, back to back, in header order
@@ -44,6 +44,23 @@
 //! ([`ImageError::UnsupportedSection`]) and a version-3 image whose ensemble is not one particle or whose α
 //! or M is out of range ([`ImageError::InvalidGrbal`]). Whether the car's log ring holds M transitions is
 //! the firmware's check ([`crate::device::firmware`]), not the format's.
+//!
+//! Version 4 is version 1 plus the ensemble's 16-bit integer copy, which the car plans on with its DSP
+//! multiply-adds ([`crate::model::quant`]), as one more, required, section:
+//! - [`SECTION_QUANT`]: `particles` encodings of [`crate::model::quant::net_len`] bytes back to back, in the
+//!   layout of [`crate::model::quant`]; each is checked ([`crate::model::quant::check_net`]: the overflow bound
+//!   of every row against its input range, bias bounds, multipliers, scales), so that no image can make an
+//!   accumulator wrap ([`ImageError::InvalidQuant`], naming the particle, otherwise).
+//!
+//! A version-4 image is a ReLU ensemble without actor or GrBAL section; versions 1 to 3 decoders refuse it
+//! cleanly ([`ImageError::UnsupportedVersion`]), and this decoder refuses the integer section in any other
+//! version ([`ImageError::UnsupportedSection`]). The `f32` section stays: the host tools, the `f32` planner
+//! and the accuracy comparison read it.
+//!
+//! Any version may carry, once, [`SECTION_TARGET`]: 4 bytes, the non-zero code of the microcontroller whose
+//! planning preset the image is meant for (`crate::device::presets::McuTarget::code`); a firmware built for
+//! another target refuses the image (`crate::device::firmware::TARGET_CODE`). Decoders from before it refuse
+//! it as an [`ImageError::UnsupportedSection`].
 //!
 //! Decoding ([`ModelImage::parse`], [`ModelImage::parse_prefix`] for flash slots with erased bytes after the
 //! image) checks, in this order: magic, version, header, lengths, CRC, architecture, normalisation, sections,
