@@ -884,6 +884,16 @@ fn integer_parts() -> (Vec<f32>, Vec<u8>) {
 }
 
 fn integer_image(arch: &pacoh_core::Arch, w: &[f32], q: &[u8]) -> Result<Vec<u8>, ImageError> {
+    car_image(arch, w, Some(q), None)
+}
+
+/// A car image of `arch` with weights `w`, its integer copy `quant` and target code `target`, if given.
+fn car_image(
+    arch: &pacoh_core::Arch,
+    w: &[f32],
+    quant: Option<&[u8]>,
+    target: Option<u32>,
+) -> Result<Vec<u8>, ImageError> {
     let norm = pacoh_core::NormStats::identity(8, 6);
     let c = pacoh_core::ImageContents {
         arch,
@@ -892,8 +902,8 @@ fn integer_image(arch: &pacoh_core::Arch, w: &[f32], q: &[u8]) -> Result<Vec<u8>
         aleatoric_std: None,
         actor: None,
         grbal: None,
-        quant: Some(q),
-        target: None,
+        quant,
+        target,
     };
     let mut buf = vec![0u8; c.encoded_len()?];
     c.encode(&mut buf)?;
@@ -978,22 +988,7 @@ fn an_image_may_name_its_target_once_and_the_device_refuses_another() {
     use pacoh_core::device::presets::McuTarget;
     let a = car_arch();
     let w = weights(ens_len(&a));
-    let norm = pacoh_core::NormStats::identity(8, 6);
-    let encode = |target: Option<u32>| {
-        let c = pacoh_core::ImageContents {
-            arch: &a,
-            norm: &norm,
-            weights: &w,
-            aleatoric_std: None,
-            actor: None,
-            grbal: None,
-            quant: None,
-            target,
-        };
-        let mut buf = vec![0u8; c.encoded_len()?];
-        c.encode(&mut buf)?;
-        Ok::<_, ImageError>(buf)
-    };
+    let encode = |target: Option<u32>| car_image(&a, &w, None, target);
     let m7 = encode(Some(McuTarget::CortexM7.code())).unwrap();
     let img = ModelImage::parse(&m7).unwrap();
     assert_eq!(img.target(), Some(2));

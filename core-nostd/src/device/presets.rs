@@ -425,6 +425,25 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>, K> CarPlanner<S, K> {
     }
 }
 
+/// iCEM on the integer copy (width `H`, multiply-adds by `K`) of the car image `image` from `obs`.
+fn plan_integer<const H: usize, S: AsMut<[f32]> + AsRef<[f32]>, K: DualMac>(
+    icem: &mut crate::control::icem::Icem<S>,
+    image: &ModelImage<'_>,
+    obs: &[f32],
+    beta: f32,
+    out: &mut [f32],
+) -> bool {
+    QuantCarEnsemble::<H>::from_image(image).is_ok_and(|e| {
+        plan(
+            icem,
+            &mut QuantModel::<_, _, _, _, _, K>::new(&e),
+            obs,
+            beta,
+            out,
+        )
+    })
+}
+
 /// iCEM on a car model from `obs`: optimistic with `beta > 0`, greedy otherwise.
 fn plan<S: AsMut<[f32]> + AsRef<[f32]>>(
     icem: &mut crate::control::icem::Icem<S>,
@@ -498,24 +517,8 @@ impl<S: AsMut<[f32]> + AsRef<[f32]>, K: DualMac> crate::device::firmware::ModelP
         let width = Preset::of(image.arch()).map(|p| p.width);
         if image.quant().is_some() {
             return match width {
-                Some(32) => QuantCarEnsemble::<32>::from_image(image).is_ok_and(|e| {
-                    plan(
-                        icem,
-                        &mut QuantModel::<_, _, _, _, _, K>::new(&e),
-                        obs,
-                        beta,
-                        out,
-                    )
-                }),
-                Some(64) => QuantCarEnsemble::<64>::from_image(image).is_ok_and(|e| {
-                    plan(
-                        icem,
-                        &mut QuantModel::<_, _, _, _, _, K>::new(&e),
-                        obs,
-                        beta,
-                        out,
-                    )
-                }),
+                Some(32) => plan_integer::<32, S, K>(icem, image, obs, beta, out),
+                Some(64) => plan_integer::<64, S, K>(icem, image, obs, beta, out),
                 _ => false,
             };
         }

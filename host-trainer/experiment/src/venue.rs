@@ -554,6 +554,29 @@ mod tests {
         pacoh_learn::formats::export::grbal_image(&model).unwrap()
     }
 
+    /// The car's venue through a virtual MCU of `arch` planning with `cfg`.
+    fn on_virtual_mcu(
+        arch: pacoh_core::Arch,
+        cfg: IcemConfig,
+        integer: Option<IntegerPath>,
+    ) -> Firmware {
+        let mcu = VirtualMcu::with_arch(
+            plant::by_name("car", None).unwrap(),
+            erased_flash(),
+            Some(arch),
+        )
+        .with_planner(cfg)
+        .unwrap();
+        let mut link = Link::new(Loopback::new(mcu), 1);
+        link.timeout = std::time::Duration::from_millis(50);
+        Firmware {
+            link,
+            next_seq: 0,
+            exploration_scale: 0.5,
+            integer,
+        }
+    }
+
     #[test]
     fn the_integer_path_gives_the_same_episode_in_process_and_on_the_virtual_mcu() {
         let cfg = pacoh_core::device::presets::DEVICE_PLAN;
@@ -570,21 +593,7 @@ mod tests {
             v.run(agent, plant.as_mut(), 5, &progress).unwrap()
         };
         let a = episode(true, &mut agent);
-        let mcu = VirtualMcu::with_arch(
-            plant::by_name("car", None).unwrap(),
-            erased_flash(),
-            Some(arch),
-        )
-        .with_planner(cfg)
-        .unwrap();
-        let mut link = Link::new(Loopback::new(mcu), 1);
-        link.timeout = std::time::Duration::from_millis(50);
-        let mut fw = Firmware {
-            link,
-            next_seq: 0,
-            exploration_scale: 0.5,
-            integer: Some(IntegerPath::default()),
-        };
+        let mut fw = on_virtual_mcu(arch, cfg, Some(IntegerPath::default()));
         let mut plant = plant::by_name("car", None).unwrap();
         let b = fw.run(&mut agent, plant.as_mut(), 5, &progress).unwrap();
         assert!(a.steps > 10, "{} steps", a.steps);
@@ -614,21 +623,7 @@ mod tests {
         let a = inproc
             .run(&mut agent, plant.as_mut(), 7, &progress)
             .unwrap();
-        let mcu = VirtualMcu::with_arch(
-            plant::by_name("car", None).unwrap(),
-            erased_flash(),
-            Some(arch),
-        )
-        .with_planner(cfg)
-        .unwrap();
-        let mut link = Link::new(Loopback::new(mcu), 1);
-        link.timeout = std::time::Duration::from_millis(50);
-        let mut fw = Firmware {
-            link,
-            next_seq: 0,
-            exploration_scale: 0.5,
-            integer: None,
-        };
+        let mut fw = on_virtual_mcu(arch, cfg, None);
         let mut plant = plant::by_name("car", None).unwrap();
         let b = fw.run(&mut agent, plant.as_mut(), 7, &progress).unwrap();
         assert!(a.steps > 10, "{} steps", a.steps);
