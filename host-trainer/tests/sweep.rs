@@ -290,12 +290,15 @@ fn bad_input_is_one_clear_line() {
     assert!(err.contains("not empty"), "{err}");
 }
 
-/// A manifest planned before the GP agents existed still loads with its recorded hash: the `[gp]` section
-/// is written only when it differs from its defaults.
+/// Manifests planned before the GP agents and the integer path existed still load with their recorded
+/// hashes: the `[gp]` section and `experiment.integer` are written only when they differ from their defaults.
 #[test]
 fn a_manifest_from_before_the_gp_section_still_loads() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/sweeps/car-fig2");
-    let m = pacoh_experiment::sweep::plan::Manifest::load(&dir).unwrap();
-    assert!(!m.cells.is_empty());
-    assert!(!m.cells[0].config.to_toml().contains("[gp"));
+    for sweep in ["car-fig2", "sparse-pendulum-optimism"] {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/sweeps").join(sweep);
+        let m = pacoh_experiment::sweep::plan::Manifest::load(&dir).unwrap();
+        assert!(!m.cells.is_empty());
+        let text = m.cells[0].config.to_toml();
+        assert!(!text.contains("[gp") && !text.contains("integer"), "{sweep}");
+    }
 }

@@ -187,7 +187,9 @@ pub struct ExperimentSection {
     pub via_qemu: bool,
     /// The car plans on the 16-bit integer copy of each exported image (`pacoh_learn::formats::integer`,
     /// calibrated on the task's transitions so far): with `planner = "device"`, `via_firmware` or
-    /// `via_qemu`; ReLU presets only.
+    /// `via_qemu`; ReLU presets only. Not written when false, so that the configurations (and sweep
+    /// manifests, whose hashes cover them) of runs from before it read and hash as they did.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub integer: bool,
 }
 
