@@ -154,6 +154,17 @@ fn build_image_writes_the_integer_copy_and_the_target() {
         err.contains("cortex-m0") && err.contains("cortex-m7"),
         "{err}"
     );
+    // A 2×64 image with its integer copy would not fit a car's model slot.
+    let err = one_error_line(&pacoh(&[
+        "build-image",
+        "--random",
+        "--arch",
+        "car-2x64",
+        "--integer",
+        "--out",
+        never.to_str().unwrap(),
+    ]));
+    assert!(err.contains("model slot"), "{err}");
     assert!(!never.exists());
 }
 

@@ -77,7 +77,14 @@ fn the_integer_path_is_refused_off_the_cars_planner_and_for_tanh_networks() {
     let tanh = dir.path().join("tanh.toml");
     std::fs::write(&tanh, "[model]\nactivation = \"tanh\"\n").unwrap();
     let tanh = tanh.to_str().unwrap();
-    for extra in [&[][..], &["--planner", "device", "--config", tanh][..]] {
+    let wide = dir.path().join("wide.toml");
+    std::fs::write(&wide, "[model]\nhidden = [64, 64]\n").unwrap();
+    let wide = wide.to_str().unwrap();
+    for extra in [
+        &[][..],
+        &["--planner", "device", "--config", tanh][..],
+        &["--via-firmware", "--config", wide][..],
+    ] {
         let mut args = vec![
             "pacoh",
             "experiment",

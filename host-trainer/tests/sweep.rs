@@ -295,10 +295,15 @@ fn bad_input_is_one_clear_line() {
 #[test]
 fn a_manifest_from_before_the_gp_section_still_loads() {
     for sweep in ["car-fig2", "sparse-pendulum-optimism"] {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/sweeps").join(sweep);
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../results/sweeps")
+            .join(sweep);
         let m = pacoh_experiment::sweep::plan::Manifest::load(&dir).unwrap();
         assert!(!m.cells.is_empty());
         let text = m.cells[0].config.to_toml();
-        assert!(!text.contains("[gp") && !text.contains("integer"), "{sweep}");
+        assert!(
+            !text.contains("[gp") && !text.contains("integer"),
+            "{sweep}"
+        );
     }
 }

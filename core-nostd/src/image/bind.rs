@@ -52,7 +52,8 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
             kind: SECTION_QUANT,
         })?;
         let norm = Normalizer::new(image.norm()).ok_or(ImageError::SizeMismatch)?;
-        Self::new(nets, image.aleatoric_std(), found.target, norm)
+        // The decoder checked every particle's encoding (`ModelImage` is only made by it).
+        Self::from_checked(nets, image.aleatoric_std(), found.target, norm)
             .map_err(|error| ImageError::InvalidQuant { particle: 0, error })
     }
 }

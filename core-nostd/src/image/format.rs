@@ -626,21 +626,19 @@ impl ImageContents<'_> {
             .chain(actor.into_iter().flatten())
             .chain(grbal.iter().flatten());
         let (_, payload) = out.split_at_mut(payload_offset);
-        // The integer copy (version 4, after the ensemble and the aleatoric stds) travels as its own bytes.
-        let quant = self
+        // The integer copy (version 4, after the ensemble and the aleatoric stds) and the target code travel
+        // as their own bytes, after the values.
+        let bytes = self
             .quant
             .unwrap_or(&[])
             .as_chunks::<4>()
             .0
             .iter()
-            .map(|w| f32::from_le_bytes(*w));
-        for (dst, v) in payload.as_chunks_mut::<4>().0.iter_mut().zip(
-            values
-                .copied()
-                .chain(quant)
-                .chain(self.target.map(f32::from_bits)),
-        ) {
-            *dst = v.to_le_bytes();
+            .copied()
+            .chain(self.target.map(u32::to_le_bytes));
+        let words = values.map(|v| v.to_le_bytes()).chain(bytes);
+        for (dst, w) in payload.as_chunks_mut::<4>().0.iter_mut().zip(words) {
+            *dst = w;
         }
         let (body, crc_slot) = out.split_at_mut(total - 4);
         let crc = IMAGE_CRC.checksum(body);
@@ -850,7 +848,7 @@ fn check_quant<'a>(arch: &Arch, data: &'a [u8]) -> Result<&'a [u8], ImageError> 
         return Err(invalid(0, crate::model::quant::QuantError::Activation));
     }
     let len = net_len(i, w, d, o);
-    if data.len() != usize::from(arch.particles) * len {
+    if Some(data.len()) != usize::from(arch.particles).checked_mul(len) {
         return Err(ImageError::SizeMismatch);
     }
     for (p, net) in data.chunks(len.max(1)).enumerate() {

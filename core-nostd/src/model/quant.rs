@@ -309,6 +309,20 @@ fn check_layer(
             return Err(bad);
         }
     }
+    // The rows that pad the last panel are zero, weights and all, as the encoder writes them: the kernels
+    // compute them too, so they must not be able to wrap either.
+    let rows = fan_out.div_ceil(QUANT_ROWS) * QUANT_ROWS;
+    for r in fan_out..rows {
+        let (panel, i) = (r / QUANT_ROWS, r % QUANT_ROWS);
+        let weights_zero = (0..pairs)
+            .all(|k| word(v.weights, 4 * ((panel * pairs + k) * QUANT_ROWS + i)) == [0; 4]);
+        let tail_zero = [v.bias, v.mult, v.scale]
+            .iter()
+            .all(|a| word(a, 4 * r) == [0; 4]);
+        if !(weights_zero && tail_zero) {
+            return Err(bad);
+        }
+    }
     Ok(x)
 }
 
@@ -385,8 +399,9 @@ impl<'a, const IN: usize, const H: usize, const D: usize, const OUT: usize>
         let Some(first) = next(IN, H) else { return };
         let max = first.max_input;
         let quantise = |v: f32| {
-            // Rounding half away from zero: below 2^15 in magnitude `t ± 0.5` is exact, and beyond that
-            // the value saturates anyway; `as` saturates too and sends NaN to 0.
+            // Rounding half away from zero by `t ± 0.5` and truncation (the same IEEE operations on every
+            // build; it differs from `roundf` only where the sum itself rounds up, just below one half,
+            // e.g. 0.49999997 → 1); `as` saturates and sends NaN to 0, then the clamp to ±X.
             let t = v * inv;
             ((t + 0.5f32.copysign(t)) as i32).clamp(-max, max) as i16
         };
@@ -439,16 +454,15 @@ fn requantise_into(
             >> MULT_BITS;
         v.min(max as u64) as i16
     };
+    // One multiplier per row (the array is padded to whole panels: pair rows with it, not its length).
+    let mults = layer.mult.as_chunks::<4>().0;
     let (a2, a1) = acc.as_chunks::<2>();
-    let (m2, m1) = layer.mult.as_chunks::<8>();
-    for ((w, a), m) in h.iter_mut().zip(a2).zip(m2) {
-        let (lo, hi) = m.split_at(4);
-        let (Ok(lo), Ok(hi)) = (<&[u8; 4]>::try_from(lo), <&[u8; 4]>::try_from(hi)) else {
-            continue;
-        };
-        *w = pack(one(a[0], lo), one(a[1], hi));
+    let (m2, m1) = mults.split_at(a2.len().min(mults.len() / 2) * 2);
+    for ((w, a), m) in h.iter_mut().zip(a2).zip(m2.as_chunks::<2>().0) {
+        *w = pack(one(a[0], &m[0]), one(a[1], &m[1]));
     }
-    if let (Some(&a), Some(m), Some(w)) = (a1.first(), m1.first_chunk::<4>(), h.get_mut(a2.len())) {
+    // An odd width: the last row alone, the high half zero.
+    if let (Some(&a), Some(m), Some(w)) = (a1.first(), m1.first(), h.get_mut(a2.len())) {
         *w = pack(one(a, m), 0);
     }
 }
@@ -541,10 +555,19 @@ impl<const IN: usize, const OUT: usize> FloatLayer<'_, IN, OUT> {
             {
                 return Err(QuantError::Overflow { layer, max_input });
             }
-            let mult = next_sx.map_or(0, |s_next| {
-                let v = f64::from(scale) / f64::from(s_next) * f64::from(1u32 << MULT_BITS);
-                libm::round(v).clamp(0.0, f64::from(i32::MAX)) as i32
-            });
+            let mult = match next_sx {
+                None => 0,
+                Some(s_next) => {
+                    let v = libm::round(
+                        f64::from(scale) / f64::from(s_next) * f64::from(1u32 << MULT_BITS),
+                    );
+                    // A ratio of 2 or more does not fit the multiplier: the next range is too narrow.
+                    if !(0.0..=f64::from(i32::MAX)).contains(&v) {
+                        return Err(QuantError::Overflow { layer, max_input });
+                    }
+                    v as i32
+                }
+            };
             let rows = panels * QUANT_ROWS;
             put(out, tail + 4 * r, (bq as i32).to_le_bytes());
             put(out, tail + 4 * (rows + r), mult.to_le_bytes());
@@ -732,6 +755,32 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         })
     }
 
+    /// [`QuantEnsemble::new`] for encodings a decoded image has checked already (its quantised section):
+    /// only the lengths and the target are checked again, so that a control step does not re-check every
+    /// particle.
+    pub(crate) fn from_checked(
+        nets: &'a [u8],
+        aleatoric_std: Option<F32Slice<'a>>,
+        target: Target,
+        norm: Normalizer<IN, OUT>,
+    ) -> Result<Self, QuantError> {
+        if nets.len() != P * QuantNet::<IN, H, D, OUT>::LEN
+            || (target == Target::Delta && IN <= OUT)
+            || aleatoric_std.is_some_and(|a| a.len() != P * OUT)
+            || IN > MAX_QUANT_INPUTS
+            || H > MAX_QUANT_INPUTS
+            || OUT > MAX_QUANT_INPUTS
+        {
+            return Err(QuantError::Malformed { layer: D + 1 });
+        }
+        Ok(Self {
+            nets,
+            aleatoric: aleatoric_std,
+            target,
+            norm,
+        })
+    }
+
     /// Predicts mean, epistemic std and (if present) aleatoric std for `input` (data units) with the
     /// multiply-add kernel `K`; `particles` receives each particle's prediction (data units, the change for
     /// delta models).
@@ -860,6 +909,45 @@ mod tests {
         assert!(worst > 0.0);
     }
 
+    /// The largest error of a quantised `IN → H (×D) → OUT` network against its `f32` forward, relative to
+    /// the outputs' largest magnitude, on inputs within ±3.
+    fn relative_error<const IN: usize, const H: usize, const D: usize, const OUT: usize>() -> f32 {
+        let b = crate::model::testing::xorshift_bytes(mlp_params(IN, H, D, OUT), 5, 0.8, 0);
+        let net = MlpParams::<IN, H, D, OUT>::new(F32Slice::new(&b)).unwrap();
+        let mut ranges = vec![0.0f32; D + 1];
+        interval_ranges(&net, 3.0, &mut ranges).unwrap();
+        let mut bytes = vec![0u8; QuantNet::<IN, H, D, OUT>::LEN];
+        quantise(&net, Activation::Relu, &ranges, &mut bytes).unwrap();
+        let q = QuantNet::<IN, H, D, OUT>::new(&bytes).unwrap();
+        let (mut worst, mut spread) = (0.0f32, 0.0f32);
+        for k in 0..100 {
+            let x: [f32; IN] = core::array::from_fn(|j| ((k * 7 + j * 13) % 31) as f32 / 5.0 - 3.0);
+            let (mut want, mut got) = ([0.0f32; OUT], [0.0f32; OUT]);
+            net.forward(Activation::Relu, &x, &mut MlpScratch::new(), &mut want);
+            q.forward::<Portable>(&x, &mut got);
+            for (a, b) in want.iter().zip(&got) {
+                worst = worst.max((a - b).abs());
+                spread = spread.max(a.abs());
+            }
+        }
+        worst / spread
+    }
+
+    #[test]
+    fn odd_and_uneven_shapes_follow_the_float_network() {
+        // Odd widths (the last activation of a hidden layer alone in its pair), odd inputs, outputs that
+        // leave a panel partly empty, and a third hidden layer.
+        let errors = [
+            relative_error::<8, 5, 2, 6>(),
+            relative_error::<7, 7, 2, 3>(),
+            relative_error::<3, 6, 3, 5>(),
+            relative_error::<8, 32, 2, 6>(),
+        ];
+        for e in errors {
+            assert!(e < 0.02, "{errors:?}");
+        }
+    }
+
     #[test]
     fn calibrated_ranges_are_tighter_and_more_accurate_than_interval_bounds() {
         let b = crate::model::testing::xorshift_bytes(mlp_params(8, 32, 2, 6), 3, 0.8, 0);
@@ -936,9 +1024,13 @@ mod tests {
             quantise(&float_net(&big), Activation::Relu, &r, &mut out),
             Err(QuantError::Overflow { layer: 0, .. })
         ));
-        // A tiny declared range of the second hidden layer's inputs puts its biases out of reach.
+        // A tiny declared range of a hidden layer's activations: the multipliers into it do not fit 32 bits.
         assert!(matches!(
             quantise(&net, Activation::Relu, &[4.0, 1e-9, 6.0], &mut out),
+            Err(QuantError::Overflow { layer: 0, .. })
+        ));
+        assert!(matches!(
+            quantise(&net, Activation::Relu, &[4.0, 6.0, 1e-9], &mut out),
             Err(QuantError::Overflow { layer: 1, .. })
         ));
         assert!(matches!(
@@ -957,7 +1049,7 @@ mod tests {
         let first = 4;
         let second = first + layer_len(8, 32);
         let last = second + layer_len(32, 32);
-        let cases: [(usize, [u8; 4], QuantError); 5] = [
+        let cases: [(usize, [u8; 4], QuantError); 6] = [
             // The second layer's X raised to the 16-bit maximum: its rows' weight sums no longer fit.
             (
                 second,
@@ -980,6 +1072,12 @@ mod tests {
             // A multiplier in the output layer.
             (
                 last + 4 + 16 * 2 * 16 + 4 * 8,
+                1i32.to_le_bytes(),
+                QuantError::Malformed { layer: 2 },
+            ),
+            // A weight in a row that pads the last layer's second panel (row 6 of 8).
+            (
+                last + 4 + 16 * 16 + 4 * 2,
                 1i32.to_le_bytes(),
                 QuantError::Malformed { layer: 2 },
             ),

@@ -388,6 +388,11 @@ impl ExperimentConfig {
                 "experiment.integer runs the integer copy of the car's image on the car's planner: it needs planner = \"device\" (or via_firmware, via_qemu) and ReLU networks"
             );
         }
+        if e.integer && e.via_firmware && self.model.hidden != [32, 32] {
+            bail!(
+                "experiment.integer through the firmware: a 2×64 image with its integer copy (292 KB) does not fit the car's model slot; use model.hidden [32, 32] or planner = \"device\" in process"
+            );
+        }
         if e.via_qemu && self.planner != pacoh_core::device::presets::DEVICE_PLAN {
             bail!(
                 "the firmware in QEMU plans with its compiled-in planner (population 8, horizon 8, 1 iteration, 4 elites): leave --horizon, --population and --iterations out with --via-qemu"

@@ -190,12 +190,23 @@ fn calibration_inputs(paths: &[PathBuf]) -> Result<Vec<Vec<f32>>> {
 fn maybe_integer(bytes: Vec<u8>, integer: Option<&[Vec<f32>]>) -> Result<Vec<u8>> {
     match integer {
         None => Ok(bytes),
-        Some(inputs) => pacoh_learn::formats::integer::integer_image(
-            &bytes,
-            inputs,
-            pacoh_learn::formats::integer::DEFAULT_MARGIN,
-        )
-        .context("--integer"),
+        Some(inputs) => {
+            let int = pacoh_learn::formats::integer::integer_image(
+                &bytes,
+                inputs,
+                pacoh_learn::formats::integer::DEFAULT_MARGIN,
+            )
+            .context("--integer")?;
+            let slot = firmware_sim::vmcu::SLOT_LEN - pacoh_core::device::flash::TRAILER_LEN;
+            if int.len() > slot {
+                bail!(
+                    "--integer: the image with its integer copy is {} bytes, more than a car's {slot}-byte model slot (without it {} bytes); the integer copy fits the car-2x32 preset",
+                    int.len(),
+                    bytes.len()
+                );
+            }
+            Ok(int)
+        }
     }
 }
 

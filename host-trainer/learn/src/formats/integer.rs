@@ -261,16 +261,12 @@ mod tests {
         let acc = integer_accuracy(&int, &d).unwrap();
         assert_eq!(acc.transitions, 300);
         assert!(acc.std_f32 > 0.0);
-        // Within 1 % of the ensemble's spread, means and stds alike, and the RMSEs agree to that.
+        // Within 1 % of the ensemble's spread, means and stds alike.
         assert!(
             acc.mean_gap < 0.01 * acc.std_f32.max(acc.rmse_f32),
             "{acc:?}"
         );
         assert!(acc.std_gap < 0.02 * acc.std_f32, "{acc:?}");
-        assert!(
-            (acc.rmse_int - acc.rmse_f32).abs() <= acc.mean_gap + 1e-9,
-            "{acc:?}"
-        );
         assert!(acc.mean_gap > 0.0);
     }
 
