@@ -12,7 +12,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 cargo build --release -q -p pacoh-host -p firmware-sim
 # The 2×32 image carries its 16-bit integer copy (format version 4: the integer kernels are profiled too);
-# the 2×64 one does not (with it, 294 KB, it would not fit the 256 KB model slot beside the f32 weights).
+# the 2×64 one does not (with it, 291 672 bytes, it would not fit the 256 KiB model slot beside the f32 weights).
 target/release/pacoh build-image --random --seed 1 --arch car-2x32 --integer --out "$tmp/car-2x32.img" >/dev/null
 target/release/pacoh build-image --random --seed 1 --arch car-2x64 --out "$tmp/car-2x64.img" >/dev/null
 {

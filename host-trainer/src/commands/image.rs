@@ -47,7 +47,7 @@ pub struct BuildImageArgs {
     /// Add the ensemble's 16-bit integer copy (format version 4; ReLU car presets, planning images): the
     /// car then plans on it with its DSP multiply-adds (`SMLAD`). Its activation ranges are calibrated on
     /// the inputs of --calibrate and on synthetic inputs within ±2.5 standard deviations, padded twofold
-    /// (the input's at least ±4); values beyond them saturate. Refused, naming the particle and the layer,
+    /// (so the input's range is at least ±5 standard deviations); values beyond them saturate. Refused, naming the particle and the layer,
     /// where a layer's 32-bit accumulators cannot hold its range.
     #[arg(long)]
     pub integer: bool,
