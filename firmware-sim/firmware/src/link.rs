@@ -144,11 +144,12 @@ pub fn run(obs_dim: usize, action_dim: usize, control_period_us: u32) -> ! {
     let mut grbal =
         [0.0f32; pacoh_core::device::grbal::grbal_storage_len(crate::WIDTH, GRBAL_WINDOW)];
     let mut planner =
-        pacoh_core::device::presets::CarPlanner::new(crate::DEVICE_PLAN, &mut storage[..], 0)
-            .map(|p| {
+        pacoh_core::device::presets::CarPlanner::new(crate::DEVICE_PLAN, &mut storage[..], 0).map(
+            |p| {
                 p.with_grbal(&mut grbal[..])
                     .with_kernel::<crate::dsp::Smlad>()
-            });
+            },
+        );
     let mut deepest = 0;
     loop {
         let Some(b) = uart_get() else { continue };

@@ -13,10 +13,10 @@ use core::fmt::Write;
 use cortex_m::peripheral::SYST;
 use pacoh_core::control::planning::Block;
 use pacoh_core::device::presets::{CAR_PARTICLES, CAR_STATE_DIM, PLAN_PROBE_STATE};
+use pacoh_core::device::presets::{QuantCarEnsemble, car_plan_step_integer};
 use pacoh_core::device::probe::probe_input;
 use pacoh_core::model::block::MlpBlockScratch;
 use pacoh_core::model::mlp::{MlpParams, MlpScratch};
-use pacoh_core::device::presets::{QuantCarEnsemble, car_plan_step_integer};
 use pacoh_core::model::quant::{Portable, QuantNet};
 
 use crate::dsp::Smlad;
@@ -148,7 +148,8 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
     let mut planned = None;
     if let Some(e) = &integer {
         report("control-step-i16", 0, &mut || {
-            planned = car_plan_step_integer::<WIDTH, Smlad>(crate::DEVICE_PLAN, e, &state, &mut storage);
+            planned =
+                car_plan_step_integer::<WIDTH, Smlad>(crate::DEVICE_PLAN, e, &state, &mut storage);
         });
     }
     let c = crate::DEVICE_PLAN;
@@ -163,10 +164,23 @@ pub fn run(out: &mut impl Write, syst: &mut SYST, img: &ModelImage<'static>) -> 
         for v in yq {
             let _ = write!(out, " {:08x}", v.to_bits());
         }
-        let _ = writeln!(out, " {}", if yq.map(f32::to_bits) == yp.map(f32::to_bits) { "same" } else { "differ" });
+        let _ = writeln!(
+            out,
+            " {}",
+            if yq.map(f32::to_bits) == yp.map(f32::to_bits) {
+                "same"
+            } else {
+                "differ"
+            }
+        );
     }
     if let Some((a, f)) = planned {
-        let _ = writeln!(out, "QPLAN {:08x} {:08x} forwards {f}", a[0].to_bits(), a[1].to_bits());
+        let _ = writeln!(
+            out,
+            "QPLAN {:08x} {:08x} forwards {f}",
+            a[0].to_bits(),
+            a[1].to_bits()
+        );
     }
     true
 }
