@@ -130,6 +130,30 @@ fn build_image_writes_the_integer_copy_and_the_target() {
         text.contains("integer-ensemble") && text.contains("(target)"),
         "{text}"
     );
+    // `predict` shows the integer copy's prediction beside the f32 one: close, not equal.
+    let o = pacoh(&[
+        "predict",
+        "--json",
+        img.to_str().unwrap(),
+        "--input",
+        "0.1,0.2,0.3,0.4,0.5,0.6,-0.5,0.5",
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let values = |x: &serde_json::Value| -> Vec<f64> {
+        x.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (f, q) = (values(&v["mean"]), values(&v["integer"]["mean"]));
+    assert_eq!(q.len(), 6);
+    assert!(
+        f.iter().zip(&q).all(|(a, b)| (a - b).abs() < 0.01),
+        "{f:?} {q:?}"
+    );
+    assert_ne!(f, q);
     // A tanh ensemble has no integer copy; an unknown target is named; nothing is written.
     let never = d.path().join("never.img");
     let err = one_error_line(&pacoh(&[

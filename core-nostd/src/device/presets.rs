@@ -144,6 +144,38 @@ pub fn predict_car(
     Ok(out)
 }
 
+/// [`predict_car`] with the image's 16-bit integer copy (format version 4, portable kernel: the bits the car's
+/// `SMLAD`s give): `None` when the image carries none.
+pub fn predict_car_integer(
+    image: &ModelImage<'_>,
+    input: &CarInput,
+) -> Result<Option<Prediction<CAR_STATE_DIM>>, ImageError> {
+    if image.quant().is_none() {
+        return Ok(None);
+    }
+    let mut out = Prediction::default();
+    let mut particles = [[0.0f32; CAR_STATE_DIM]; CAR_PARTICLES];
+    match Preset::of(image.arch()).map(|p| p.width) {
+        Some(32) => QuantCarEnsemble::<32>::from_image(image)?.predict::<Portable>(
+            input,
+            &mut particles,
+            &mut out,
+        ),
+        Some(64) => QuantCarEnsemble::<64>::from_image(image)?.predict::<Portable>(
+            input,
+            &mut particles,
+            &mut out,
+        ),
+        _ => {
+            return Err(ImageError::ArchMismatch {
+                expected: PRESETS[0].arch(image.arch().activation),
+                found: *image.arch(),
+            });
+        }
+    }
+    Ok(Some(out))
+}
+
 /// The compact iCEM configuration that the firmware times (population 32, horizon 10, 3 iterations, 4
 /// elites; the other settings are iCEM's defaults) and whose storage it reserves: eight times too slow for
 /// the car's 30 Hz loop on the Cortex-M4F, where the firmware plans with [`DEVICE_PLAN`] instead.

@@ -419,6 +419,7 @@ pub fn predict(a: &PredictArgs) -> Result<()> {
             "mean": p.mean,
             "epistemic_std": p.epistemic_std,
             "aleatoric_std": p.aleatoric_std,
+            "integer": p.integer.as_ref().map(|(m, s)| json!({"mean": m, "epistemic_std": s})),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
@@ -432,6 +433,12 @@ pub fn predict(a: &PredictArgs) -> Result<()> {
                 "{o:>6} {:>9.6} {:>15.6} {:>15}",
                 p.mean[o], p.epistemic_std[o], ale
             );
+        }
+        if let Some((mean, std)) = &p.integer {
+            println!("the 16-bit integer copy (what the car plans on):");
+            for (o, (m, s)) in mean.iter().zip(std).enumerate() {
+                println!("{o:>6} {m:>9.6} {s:>15.6}");
+            }
         }
     }
     Ok(())

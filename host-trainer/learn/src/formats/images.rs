@@ -124,6 +124,9 @@ pub struct ImagePrediction {
     pub epistemic_std: Vec<f32>,
     /// Aleatoric std.
     pub aleatoric_std: Option<Vec<f32>>,
+    /// The mean and epistemic std of the image's 16-bit integer copy (format version 4: what the car plans
+    /// on), if it carries one.
+    pub integer: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// Runs the image's ensemble on one input: with `pacoh-core`'s own code (what the firmware computes, bit for
@@ -140,10 +143,12 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction>
     if pacoh_core::device::presets::Preset::of(arch).is_some() {
         let x: CarInput = input.try_into().context("car input")?;
         let p = predict_car(image, &x)?;
+        let integer = pacoh_core::device::presets::predict_car_integer(image, &x)?;
         return Ok(ImagePrediction {
             mean: p.mean.to_vec(),
             epistemic_std: p.epistemic_std.to_vec(),
             aleatoric_std: p.aleatoric_std.map(|a| a.to_vec()),
+            integer: integer.map(|q| (q.mean.to_vec(), q.epistemic_std.to_vec())),
         });
     }
     let post = crate::formats::export::posterior_from_image(image);
@@ -172,6 +177,7 @@ pub fn predict(image: &ModelImage<'_>, input: &[f32]) -> Result<ImagePrediction>
         mean,
         epistemic_std: epi,
         aleatoric_std,
+        integer: None,
     })
 }
 
