@@ -737,22 +737,11 @@ impl<'a, const IN: usize, const OUT: usize, const H: usize, const D: usize, cons
         target: Target,
         norm: Normalizer<IN, OUT>,
     ) -> Result<Self, QuantError> {
-        let shape = QuantError::Malformed { layer: D + 1 };
-        if nets.len() != P * QuantNet::<IN, H, D, OUT>::LEN
-            || (target == Target::Delta && IN <= OUT)
-            || aleatoric_std.is_some_and(|a| a.len() != P * OUT)
-        {
-            return Err(shape);
-        }
+        let ensemble = Self::from_checked(nets, aleatoric_std, target, norm)?;
         for net in nets.chunks(QuantNet::<IN, H, D, OUT>::LEN) {
             QuantNet::<IN, H, D, OUT>::new(net)?;
         }
-        Ok(Self {
-            nets,
-            aleatoric: aleatoric_std,
-            target,
-            norm,
-        })
+        Ok(ensemble)
     }
 
     /// [`QuantEnsemble::new`] for encodings a decoded image has checked already (its quantised section):

@@ -133,33 +133,7 @@ pub fn build_image(a: &BuildImageArgs) -> Result<()> {
 /// `bytes` naming `target` as the microcontroller it is meant for.
 fn with_target(bytes: &[u8], target: McuTarget) -> Result<Vec<u8>> {
     let img = ModelImage::parse(bytes)?;
-    let weights: Vec<f32> = img.ensemble_weights().iter().collect();
-    let aleatoric: Option<Vec<f32>> = img.aleatoric_std().map(|a| a.iter().collect());
-    let actor = img.actor().map(|a| {
-        (
-            a.arch,
-            a.weights.iter().collect::<Vec<f32>>(),
-            a.low.iter().collect::<Vec<f32>>(),
-            a.high.iter().collect::<Vec<f32>>(),
-        )
-    });
-    export::encode(&pacoh_core::ImageContents {
-        arch: img.arch(),
-        norm: img.norm(),
-        weights: &weights,
-        aleatoric_std: aleatoric.as_deref(),
-        actor: actor
-            .as_ref()
-            .map(|(arch, w, low, high)| pacoh_core::ActorContents {
-                arch,
-                weights: w,
-                low,
-                high,
-            }),
-        grbal: img.grbal(),
-        quant: img.quant(),
-        target: Some(target.code()),
-    })
+    export::reencode(&img, img.quant(), Some(target.code()))
 }
 
 /// `; meant for the <target>` when the image names one.

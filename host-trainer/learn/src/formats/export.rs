@@ -4,7 +4,7 @@
 
 use anyhow::{Result, bail};
 use pacoh_core::model::mlp::weight_index;
-use pacoh_core::{Arch, ImageContents, Target};
+use pacoh_core::{Arch, ImageContents, ModelImage, Target};
 
 use crate::bayes::bnn::Posterior;
 use crate::numerics::net::MlpShape;
@@ -15,6 +15,38 @@ pub fn encode(contents: &ImageContents<'_>) -> Result<Vec<u8>> {
     let n = contents.encode(&mut buf)?;
     buf.truncate(n);
     Ok(buf)
+}
+
+/// `image` written again with the integer copy `quant` and the target code `target` in place of its own
+/// (everything else kept: ensemble, aleatoric stds, actor, GrBAL section).
+pub fn reencode(
+    image: &ModelImage<'_>,
+    quant: Option<&[u8]>,
+    target: Option<u32>,
+) -> Result<Vec<u8>> {
+    let weights: Vec<f32> = image.ensemble_weights().iter().collect();
+    let aleatoric: Option<Vec<f32>> = image.aleatoric_std().map(|a| a.iter().collect());
+    let actor = image.actor().map(|a| {
+        let values = |v: pacoh_core::model::weights::F32Slice<'_>| v.iter().collect::<Vec<f32>>();
+        (a.arch, values(a.weights), values(a.low), values(a.high))
+    });
+    encode(&ImageContents {
+        arch: image.arch(),
+        norm: image.norm(),
+        weights: &weights,
+        aleatoric_std: aleatoric.as_deref(),
+        actor: actor
+            .as_ref()
+            .map(|(arch, weights, low, high)| pacoh_core::ActorContents {
+                arch,
+                weights,
+                low,
+                high,
+            }),
+        grbal: image.grbal(),
+        quant,
+        target,
+    })
 }
 
 /// A count as the image format's 16-bit field; `what` names it in the error.

@@ -13,7 +13,7 @@ use pacoh_core::device::presets::{CAR_DEPTH, CAR_INPUT_DIM, CAR_PARTICLES, CAR_S
 use pacoh_core::model::mlp::MlpParams;
 use pacoh_core::model::norm::Normalizer;
 use pacoh_core::model::quant::{Portable, QuantEnsemble, QuantNet, observe_ranges, quantise};
-use pacoh_core::{Activation, Ensemble, EnsembleScratch, ImageContents, ModelImage, Prediction};
+use pacoh_core::{Activation, Ensemble, EnsembleScratch, ModelImage, Prediction};
 
 /// The default padding of the calibrated ranges (the largest value seen times this).
 pub const DEFAULT_MARGIN: f32 = 2.0;
@@ -51,18 +51,7 @@ pub fn integer_image(image: &[u8], inputs: &[Vec<f32>], margin: f32) -> Result<V
             img.arch()
         ),
     };
-    let weights: Vec<f32> = img.ensemble_weights().iter().collect();
-    let aleatoric: Option<Vec<f32>> = img.aleatoric_std().map(|a| a.iter().collect());
-    crate::formats::export::encode(&ImageContents {
-        arch: img.arch(),
-        norm: img.norm(),
-        weights: &weights,
-        aleatoric_std: aleatoric.as_deref(),
-        actor: None,
-        grbal: None,
-        quant: Some(&quant),
-        target: img.target(),
-    })
+    crate::formats::export::reencode(&img, Some(&quant), img.target())
 }
 
 /// A uniform draw in `[0, 1)`.
@@ -293,7 +282,7 @@ mod tests {
         let mut w: Vec<f32> = m.ensemble_weights().iter().collect();
         let first_bias = CAR_INPUT_DIM * 32;
         w[MlpParams::<8, 32, 2, 6>::LEN + first_bias] = 1e30;
-        let bad = crate::formats::export::encode(&ImageContents {
+        let bad = crate::formats::export::encode(&pacoh_core::ImageContents {
             arch: m.arch(),
             norm: m.norm(),
             weights: &w,
