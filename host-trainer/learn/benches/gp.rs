@@ -5,6 +5,7 @@
 //!   the cart-pole: 4 outputs, 180 inducing points, a batch of 5 episodes × 30 steps, inputs of 6 features
 //!   and actions plus a 2-D latent;
 //! - `moments/m180-q8-d4`: one moment-matched prediction of the 4 outputs under a Gaussian input;
+//!   `moments/m50-q8-d4` the same with 50 inducing points (the scale of `results/mlgp/cartpole-m50/`);
 //! - `mpc_rollout/h10`: one 10-step moment-matched rollout through `GpDynamics` (one sequence of iCEM's
 //!   population);
 //! - `gemm/180x180x150`: nalgebra's product at the ELBO's main shape (`L_zz⁻¹ K_zx` is a triangular solve
@@ -96,6 +97,10 @@ fn bench(c: &mut Criterion) {
     let sigma = &a * a.transpose();
     let mut g = c.benchmark_group("moments");
     g.bench_function("m180-q8-d4", |b| b.iter(|| p.moments(&mu, &sigma)));
+    // its own generator, so that the models after it are those of the earlier runs
+    let small = model(&mut ChaCha8Rng::seed_from_u64(1), d0, latent, outputs, 50);
+    let p50 = Predictor::new(&small.outputs).unwrap();
+    g.bench_function("m50-q8-d4", |b| b.iter(|| p50.moments(&mu, &sigma)));
     g.sample_size(10);
     g.bench_function("naive-m180-q8-d4", |b| {
         b.iter(|| naive::moments(&svgp.outputs, &mu, &sigma).unwrap())

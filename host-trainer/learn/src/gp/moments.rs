@@ -183,18 +183,24 @@ impl Predictor {
             let Some(ch) = s_lam.clone().cholesky() else {
                 return nan();
             };
-            let solved = ch.solve(&nu);
+            // (Σ + Λ)⁻¹ = L⁻ᵀL⁻¹: the dq × dq inverse factor once, then one product for all M
+            // columns (a triangular solve per column costs more than the product at these sizes)
+            let l = ch.l();
+            let Some(l_inv) = l.solve_lower_triangular(&ident) else {
+                return nan();
+            };
+            let whitened = &l_inv * &nu;
             // |ΣΛ⁻¹ + I| = |Σ + Λ| / |Λ|
-            let log_det = 2.0 * ch.l().diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
+            let log_det = 2.0 * l.diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
             let q = DVector::from_fn(mm, |i, _| {
-                let quad = nu.column(i).dot(&solved.column(i));
+                let quad = whitened.column(i).norm_squared();
                 (o.log_var - 0.5 * log_det - 0.5 * quad).exp()
             });
             let bq = o.beta.component_mul(&q);
             mean[a] = bq.sum();
             // Σ (Σ + Λ)⁻¹ Σ_i β_i q_i ν_i
             let weighted = &nu * &bq;
-            let factor = ch.solve(&weighted);
+            let factor = l_inv.tr_mul(&(&l_inv * &weighted));
             input_cov.set_column(a, &(sigma * &factor));
             input_cov_factor.set_column(a, &factor);
             let inv_lam_nu = DMatrix::from_fn(dq, mm, |q, i| nu[(q, i)] / o.len2[q]);
@@ -233,7 +239,8 @@ impl Predictor {
                 let mut col = vec![0.0; ma];
                 for j in 0..mb {
                     let vj = kb[j] + 0.5 * wb.column(j).dot(&tb.column(j));
-                    for ((c, &ui), &x) in col.iter_mut().zip(&u).zip(cross.column(j).iter()) {
+                    // slices, not nalgebra's strided iterator: this loop then vectorises
+                    for ((c, &ui), &x) in col.iter_mut().zip(&u).zip(cross.column(j).as_slice()) {
                         *c = ui + vj + x;
                     }
                     exp_in_place(&mut col);
