@@ -4,7 +4,8 @@ An independent NumPy re-derivation (not the product's code) of the sparse pendul
 `firmware-sim/src/plant/pendulum.rs` and `pacoh_core::control::reward::pendulum_sparse_reward`: Gym's
 Pendulum-v1 equations (symplectic Euler, dt 0.05 s, |ω| ≤ 8, torque ±2 N m at full action), the reward
 tol(cos θ; [0.95, 1], 0.3)·tol(ω; [−0.5, 0.5], 0.5) + c·(tol(a; ±0.1, 0.1) − 1) with rllib's tolerance
-0.1^((d/margin)²), all in float32 like the product. For each task, horizon H and action cost c it searches
+0.1^((d/margin)²): the state in float64 and the reward in float32, like the product, but without the
+product's cut-off of the tolerance at 37.9 squared margins (so this reward is never below the product's). For each task, horizon H and action cost c it searches
 the H-step objective from θ = π + 0.01, ω = 0 with a large cross-entropy search (3 restarts × 60 iterations
 × 3 000 sequences, a tenth of them bang-bang) and prints the best objective found: a lower bound on the
 optimum. Far from upright the objective is flat (the reward is below 1e-30 and vanishes in float32), which
