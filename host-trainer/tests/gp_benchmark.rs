@@ -1,5 +1,6 @@
 //! `pacoh gp-benchmark` end to end at toy scale: the files, the table's rows, resuming without rerunning
-//! a done job, `--init` running the same job as the whole run, a damaged job run again, and the refusals.
+//! a done job, `--init` running the same job as the whole run, a damaged job run again, a killed job
+//! going on from its checkpoint, and the refusals.
 
 use std::path::Path;
 
@@ -181,6 +182,78 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
     assert!(out.join("jobs/ml-gp-init03.csv").exists());
     assert!(!out.join("jobs/ml-gp-init03.lock").exists());
     assert!(read(&out.join("table.csv")).contains("\nml-gp,3,"));
+}
+
+/// A job killed midway (SIGKILL of the `pacoh` process once its first checkpoint is on disk) goes on
+/// from that checkpoint when run again, to the trials of an uninterrupted run, and leaves no checkpoint;
+/// a damaged checkpoint is started over, to the same trials.
+#[test]
+fn a_killed_job_goes_on_from_its_checkpoint_to_the_same_trials() {
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let one = ["--init", "1", "--models", "ml-gp"];
+    let whole = dir.path().join("whole");
+    bench(
+        dir.path(),
+        &[&["--out", whole.to_str().unwrap()][..], &one].concat(),
+    )
+    .unwrap();
+    let job = "jobs/ml-gp-init01.csv";
+    let expected = without_times(&read(&whole.join(job)));
+
+    let killed = dir.path().join("killed");
+    let ckpt = killed.join("jobs/ml-gp-init01.checkpoint");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .args(["gp-benchmark", "--config"])
+        .arg(dir.path().join("toy.toml"))
+        .arg("--out")
+        .arg(&killed)
+        .args(one)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    while !ckpt.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the job ended without a checkpoint"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        !killed.join(job).exists(),
+        "the job finished before it was killed: the test's job is too small"
+    );
+    bench(
+        dir.path(),
+        &[&["--out", killed.to_str().unwrap()][..], &one].concat(),
+    )
+    .unwrap();
+    let log = read(&killed.join("jobs/ml-gp-init01.log"));
+    assert!(log.contains("resumed from"), "{log}");
+    assert_eq!(without_times(&read(&killed.join(job))), expected);
+    assert!(!ckpt.exists(), "a done job's checkpoint is removed");
+    // every trial is logged once: the lines before the kill and after the resume
+    let trials = expected.len() - 1;
+    assert_eq!(
+        log.lines().filter(|l| l.contains(" trial ")).count(),
+        trials,
+        "{log}"
+    );
+
+    // a damaged checkpoint: started over, to the same trials
+    let damaged = dir.path().join("damaged");
+    std::fs::create_dir_all(damaged.join("jobs")).unwrap();
+    std::fs::write(damaged.join("jobs/ml-gp-init01.checkpoint"), b"\x01\x02").unwrap();
+    bench(
+        dir.path(),
+        &[&["--out", damaged.to_str().unwrap()][..], &one].concat(),
+    )
+    .unwrap();
+    assert_eq!(without_times(&read(&damaged.join(job))), expected);
+    assert!(!read(&damaged.join("jobs/ml-gp-init01.log")).contains("resumed"));
 }
 
 fn hostname() -> String {

@@ -4,6 +4,7 @@
 //! `cargo test --release -p pacoh-experiment --test mlgp_learning -- --ignored --nocapture`.
 
 use nalgebra::{DMatrix, DVector};
+use pacoh_experiment::mlgp::protocol::ProtocolConfig;
 use pacoh_experiment::mlgp::{GpPlant, run_trial, standardise, transitions};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::GpDynamics;
@@ -82,14 +83,10 @@ fn sgp_i_learns_the_cart_pole_swing_up() {
     assert!(k.is_some(), "not solved in 8 trials");
 }
 
-/// The protocol's bookkeeping for every model at a toy scale (seconds): one outcome per task in order,
-/// at most `max_trials` trials each, a tip distance per trial, `solved_at` the first solving trial, the
-/// single shot true exactly when the first test trial solved it.
-#[test]
-fn the_protocol_keeps_its_books_for_every_model() {
+/// The protocol at a toy scale (seconds per job in the test profile).
+fn toy() -> ProtocolConfig {
     use pacoh_core::control::icem::IcemConfig;
-    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, ProtocolConfig, TrialKind};
-    let cfg = ProtocolConfig {
+    ProtocolConfig {
         gp: GpConfig {
             inducing: 8,
             latent_dim: 1,
@@ -109,7 +106,16 @@ fn the_protocol_keeps_its_books_for_every_model() {
         },
         max_trials: 2,
         sgp_i_all_pairs: true,
-    };
+    }
+}
+
+/// The protocol's bookkeeping for every model at a toy scale (seconds): one outcome per task in order,
+/// at most `max_trials` trials each, a tip distance per trial, `solved_at` the first solving trial, the
+/// single shot true exactly when the first test trial solved it.
+#[test]
+fn the_protocol_keeps_its_books_for_every_model() {
+    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, TrialKind};
+    let cfg = toy();
     let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
     let test = ["m0.6-l0.6".to_string()];
     for kind in [GpModelKind::MlGp, GpModelKind::SgpMl, GpModelKind::SgpI] {
@@ -182,5 +188,71 @@ fn the_protocol_keeps_its_books_for_every_model() {
             lines, trials,
             "{kind:?}: one log line per trial and attempt"
         );
+    }
+}
+
+/// A job stopped at any of its checkpoints and resumed from it (through its postcard bytes) ends with
+/// the uninterrupted run's trials to the bit (their wall times aside) and logs the rest of its lines;
+/// a checkpoint of another job (another seed) is refused.
+#[test]
+fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
+    use pacoh_experiment::mlgp::protocol::{self, Checkpoint, GpModelKind, Job, TaskOutcome};
+    let cfg = ProtocolConfig {
+        max_trials: 3,
+        ..toy()
+    };
+    let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
+    let test = ["m0.6-l0.6".to_string()];
+    // the outcomes without wall times
+    let strip = |out: Vec<TaskOutcome>| {
+        out.into_iter()
+            .map(|mut o| {
+                o.trials.iter_mut().for_each(|t| t.seconds = 0.0);
+                o
+            })
+            .collect::<Vec<_>>()
+    };
+    for kind in [GpModelKind::MlGp, GpModelKind::SgpI] {
+        let job = Job {
+            plant: "double-pendulum",
+            train: &train,
+            test: &test,
+            kind,
+            seed: 5,
+        };
+        let mut saved: Vec<(Vec<u8>, usize)> = Vec::new();
+        let mut lines = Vec::new();
+        let whole = protocol::resume(
+            &job,
+            &cfg,
+            None,
+            |c| {
+                saved.push((postcard::to_stdvec(c).unwrap(), c.trials()));
+                Ok(())
+            },
+            |l| lines.push(l.to_string()),
+        )
+        .unwrap();
+        let whole = strip(whole);
+        // one checkpoint before each model update of the training and the test passes
+        assert!(saved.len() >= 2, "{kind:?}: {} checkpoints", saved.len());
+        for (k, (bytes, done)) in saved.iter().enumerate() {
+            let from: Checkpoint = postcard::from_bytes(bytes).unwrap();
+            let mut rest = Vec::new();
+            let out = protocol::resume(
+                &job,
+                &cfg,
+                Some(from),
+                |_| Ok(()),
+                |l| rest.push(l.to_string()),
+            )
+            .unwrap();
+            assert_eq!(strip(out), whole, "{kind:?}, from checkpoint {k}");
+            assert_eq!(rest, lines[*done..], "{kind:?}, from checkpoint {k}");
+        }
+        let from: Checkpoint = postcard::from_bytes(&saved[0].0).unwrap();
+        let other = Job { seed: 6, ..job };
+        let e = protocol::resume(&other, &cfg, Some(from), |_| Ok(()), |_| {}).unwrap_err();
+        assert!(format!("{e:#}").contains("another job"), "{e:#}");
     }
 }

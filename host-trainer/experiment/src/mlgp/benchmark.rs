@@ -2,11 +2,14 @@
 //! Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018) for several models and random initialisations,
 //! and its Tables 1–2 and Figs. 6–7 from the results.
 //!
-//! One **job** is one model on one initialisation ([`protocol::run`]). Its trials go to
+//! One **job** is one model on one initialisation ([`protocol::resume`]). Its trials go to
 //! `OUT/jobs/<model>-init<NN>.csv`, written in one piece when the job ends, so a job is either done or
 //! absent; its log lines go to `OUT/jobs/<model>-init<NN>.log` as they happen. A rerun into the same
-//! folder skips the done jobs (a file that does not read back as a whole job is run again). `--init I`
-//! runs one initialisation only: the unit of an array job on a cluster.
+//! folder skips the done jobs (a file that does not read back as a whole job is run again). A running
+//! job keeps `OUT/jobs/<model>-init<NN>.checkpoint` (rewritten atomically before every model update,
+//! removed when the job is done): a job stopped midway (killed, out of time on a cluster) goes on from
+//! its last model update when run again, to the same trials. `--init I` runs one initialisation only:
+//! the unit of an array job on a cluster.
 //!
 //! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
 //! initialisations:
@@ -474,6 +477,49 @@ pub fn solved_within(tasks: &[(usize, bool)], max_trials: usize) -> Vec<f64> {
         .collect()
 }
 
+/// A running job's checkpoint on disk (`jobs/<model>-init<NN>.checkpoint`, postcard): the protocol's
+/// state with the job it belongs to and the wall time spent up to it.
+#[derive(Debug, Serialize, Deserialize)]
+struct SavedJob {
+    /// [`SAVED_FORMAT`].
+    format: u32,
+    settings: String,
+    model: GpModelKind,
+    init: usize,
+    tasks: Vec<String>,
+    wall: f64,
+    checkpoint: protocol::Checkpoint,
+}
+
+/// The layout of [`SavedJob`]; a file of another is started over.
+const SAVED_FORMAT: u32 = 1;
+
+/// The checkpoint of `model` on `init` at `path`: `Ok(None)` when there is none, an error when it does
+/// not read back or belongs to other settings (the job then starts over).
+fn saved(
+    path: &Path,
+    (model, init): (GpModelKind, usize),
+    tasks: &[String],
+    settings: &str,
+) -> Result<Option<SavedJob>> {
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let s: SavedJob = postcard::from_bytes(&bytes).context("not a checkpoint of this version")?;
+    ensure!(
+        s.format == SAVED_FORMAT,
+        "a checkpoint of layout {}, not {SAVED_FORMAT}",
+        s.format
+    );
+    ensure!(
+        s.settings == settings && s.model == model && s.init == init && s.tasks == tasks,
+        "a checkpoint of other settings, model, initialisation or tasks"
+    );
+    Ok(Some(s))
+}
+
 fn job_path(out: &Path, model: GpModelKind, init: usize) -> PathBuf {
     out.join("jobs")
         .join(format!("{}-init{init:02}.csv", model.name()))
@@ -615,28 +661,69 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
                 continue;
             }
             let log_path = csv.with_extension("log");
-            let mut log = std::fs::File::create(&log_path)
-                .with_context(|| format!("creating {}", log_path.display()))?;
+            let ckpt = csv.with_extension("checkpoint");
+            let from = saved(&ckpt, (model, init), &tasks, &settings).unwrap_or_else(|e| {
+                bar.println(&format!("{}: {e:#}; starting over", ckpt.display()));
+                None
+            });
+            let before = from.as_ref().map_or(0.0, |s| s.wall);
+            let mut log = std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(from.is_some())
+                .truncate(from.is_none())
+                .open(&log_path)
+                .with_context(|| format!("opening {}", log_path.display()))?;
             bar.start(format!("trials of {name}"), tasks.len() * b.max_trials);
+            if let Some(s) = &from {
+                let done = s.checkpoint.trials();
+                (0..done).for_each(|_| bar.tick());
+                let _ = writeln!(
+                    log,
+                    "[{before:7.1} s] resumed from {} after {done} trials",
+                    ckpt.display()
+                );
+                bar.println(&format!("{name}: resumed after {done} trials"));
+            }
             let t0 = Instant::now();
-            let out = protocol::run(
+            let job = protocol::Job {
                 plant,
-                &train,
-                &test,
-                model,
+                train: &train,
+                test: &test,
+                kind: model,
+                seed: b.seed + init as u64,
+            };
+            let out = protocol::resume(
+                &job,
                 &protocol_cfg,
-                b.seed + init as u64,
+                from.map(|s| s.checkpoint),
+                |c| {
+                    let s = SavedJob {
+                        format: SAVED_FORMAT,
+                        settings: settings.clone(),
+                        model,
+                        init,
+                        tasks: tasks.clone(),
+                        wall: before + t0.elapsed().as_secs_f64(),
+                        checkpoint: c.clone(),
+                    };
+                    let bytes = postcard::to_stdvec(&s).context("encoding the checkpoint")?;
+                    write_atomically(&ckpt, &bytes)
+                        .with_context(|| format!("writing {}", ckpt.display()))
+                },
                 |line| {
-                    let _ = writeln!(log, "[{:7.1} s] {line}", t0.elapsed().as_secs_f64());
+                    let at = before + t0.elapsed().as_secs_f64();
+                    let _ = writeln!(log, "[{at:7.1} s] {line}");
                     bar.tick();
                 },
             );
-            let wall = t0.elapsed().as_secs_f64();
+            let wall = before + t0.elapsed().as_secs_f64();
             let failure = csv.with_extension("failed");
             match out {
                 Ok(out) => {
                     write_atomically(&csv, job_csv(model, init, &out, &settings, wall).as_bytes())?;
                     std::fs::remove_file(&failure).ok();
+                    std::fs::remove_file(&ckpt).ok();
                     bar.println(&format!("{name}: done in {wall:.0} s"));
                 }
                 Err(e) => {

@@ -158,7 +158,7 @@ pub fn oracle_trial(gp: &mut GpPlant, seed: u64, steps: usize) -> Trial {
 pub type Episode = (DMatrix<f64>, DMatrix<f64>);
 
 /// One episode's record: the states before and after every step, and the actions.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
     /// `states[t]` before step `t`; one more than `actions` (the last is after the last step).
     pub states: Vec<Vec<f64>>,

@@ -14,6 +14,9 @@
 //! A task's outcome is the number of trials until it is solved (the random trial counts) and whether its
 //! first test trial solved it. The paper's TRAIN and TEST times are those trial counts × the episode's
 //! 3 s, averaged over tasks, with an unsolved task counted at `max_trials`.
+//!
+//! A job can stop and go on: [`resume`] hands a [`Checkpoint`] out before every model update, and runs
+//! on from one to the same outcomes as an uninterrupted run.
 
 use anyhow::{Context, Result};
 use nalgebra::{DMatrix, DVector};
@@ -69,7 +72,8 @@ pub struct ProtocolConfig {
 }
 
 /// What one trial was.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TrialKind {
     /// A training task's first trial, uniform random actions.
     Random,
@@ -98,7 +102,7 @@ impl TrialKind {
 }
 
 /// One trial's result.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrialOutcome {
     /// What it was.
     pub kind: TrialKind,
@@ -113,7 +117,7 @@ pub struct TrialOutcome {
 }
 
 /// What happened on one task.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TaskOutcome {
     /// The task's name.
     pub task: String,
@@ -151,6 +155,92 @@ struct Fitted {
     models: Vec<(Svgp, Scaling)>,
 }
 
+/// One job of the protocol: a model on a plant's training and test tasks, from one initialisation.
+#[derive(Clone, Copy, Debug)]
+pub struct Job<'a> {
+    /// The plant (`cartpole-mlgp` or `double-pendulum`).
+    pub plant: &'a str,
+    /// The training tasks, in order.
+    pub train: &'a [String],
+    /// The test tasks, in order.
+    pub test: &'a [String],
+    /// The model.
+    pub kind: GpModelKind,
+    /// The initialisation's seed.
+    pub seed: u64,
+}
+
+/// Which phase a [`Checkpoint`] was taken in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+enum Stage {
+    /// Meta-training: the random trials are done, MPC passes over the training tasks go on.
+    Train,
+    /// Test: the single shots are done, MPC passes over the test tasks go on.
+    Test,
+}
+
+/// The random generator's position: ChaCha8's seed, stream and word position.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct RngState {
+    seed: [u8; 32],
+    stream: u64,
+    word_pos: u128,
+}
+
+impl RngState {
+    fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+        }
+    }
+
+    fn restore(&self) -> ChaCha8Rng {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos);
+        rng
+    }
+}
+
+/// A job's state between two MPC passes (taken before each model update): every task's trials and
+/// outcomes so far, the phase and the random generator's position. [`resume`] from it continues the
+/// job exactly as if it had not stopped (the trials' wall times aside). It is serde data; the benchmark
+/// keeps it as `jobs/<model>-init<NN>.checkpoint`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    kind: GpModelKind,
+    seed: u64,
+    stage: Stage,
+    rng: RngState,
+    tasks: Vec<(Vec<Trial>, TaskOutcome)>,
+}
+
+impl Checkpoint {
+    /// The trials and SGP-I attempts done so far over every task (the log lines written before it).
+    pub fn trials(&self) -> usize {
+        self.tasks.iter().map(|(_, o)| o.trials.len()).sum()
+    }
+
+    /// Whether it belongs to `job` (its model, seed and tasks, in order).
+    fn belongs_to(&self, job: &Job<'_>) -> bool {
+        self.kind == job.kind
+            && self.seed == job.seed
+            && self.tasks.len() == job.train.len() + job.test.len()
+            && self
+                .tasks
+                .iter()
+                .zip(job.train.iter().chain(job.test))
+                .zip(
+                    (0..job.train.len())
+                        .map(|_| false)
+                        .chain(job.test.iter().map(|_| true)),
+                )
+                .all(|(((_, o), name), test)| o.task == *name && o.test == test)
+    }
+}
+
 /// Runs the protocol for `kind` on `plant` with initialisation `seed`; `log` receives one line per trial.
 pub fn run(
     plant: &str,
@@ -159,16 +249,47 @@ pub fn run(
     kind: GpModelKind,
     cfg: &ProtocolConfig,
     seed: u64,
+    log: impl FnMut(&str),
+) -> Result<Vec<TaskOutcome>> {
+    let job = Job {
+        plant,
+        train: train_tasks,
+        test: test_tasks,
+        kind,
+        seed,
+    };
+    resume(&job, cfg, None, |_| Ok(()), log)
+}
+
+/// Runs `job` from the start, or from `from` (a checkpoint of the same job under the same `cfg`);
+/// `save` receives a [`Checkpoint`] before every model update (an error from it stops the job with that
+/// error), `log` one line per trial.
+pub fn resume(
+    job: &Job<'_>,
+    cfg: &ProtocolConfig,
+    from: Option<Checkpoint>,
+    mut save: impl FnMut(&Checkpoint) -> Result<()>,
     mut log: impl FnMut(&str),
 ) -> Result<Vec<TaskOutcome>> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut tasks: Vec<TaskState> = train_tasks
+    let n_train = job.train.len();
+    anyhow::ensure!(
+        n_train > 0,
+        "ML-GP protocol: no training task (the test tasks need a model of some)"
+    );
+    let kind = job.kind;
+    let latent = if kind == GpModelKind::MlGp {
+        cfg.gp.latent_dim
+    } else {
+        0
+    };
+    let mut tasks: Vec<TaskState> = job
+        .train
         .iter()
         .map(|t| (t, false))
-        .chain(test_tasks.iter().map(|t| (t, true)))
+        .chain(job.test.iter().map(|t| (t, true)))
         .map(|(t, test)| {
             Ok(TaskState {
-                gp: GpPlant::new(plant, t)?,
+                gp: GpPlant::new(job.plant, t)?,
                 trials: Vec::new(),
                 outcome: TaskOutcome {
                     task: t.clone(),
@@ -180,47 +301,78 @@ pub fn run(
             })
         })
         .collect::<Result<_>>()?;
-    let n_train = train_tasks.len();
-    anyhow::ensure!(
-        n_train > 0,
-        "ML-GP protocol: no training task (the test tasks need a model of some)"
-    );
-    let latent = if kind == GpModelKind::MlGp {
-        cfg.gp.latent_dim
-    } else {
-        0
-    };
-    // meta-training: a random trial on every training task
-    for t in &mut tasks[..n_train] {
-        let ad = t.gp.plant.action_dim();
-        let reset = rng.random();
-        let mut noise = ChaCha8Rng::seed_from_u64(rng.random());
-        let started = Instant::now();
-        let trial = run_trial(&mut t.gp, reset, |_| {
-            (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
-        });
-        record(t, trial, &mut log, TrialKind::Random, None, started);
-    }
-    passes(
-        &mut tasks,
-        0..n_train,
+    let mut saver = Saver {
         kind,
+        seed: job.seed,
+        save: &mut save,
+    };
+    let (stage, mut rng) = match from {
+        Some(c) => {
+            anyhow::ensure!(
+                c.belongs_to(job),
+                "ML-GP protocol: the checkpoint is of another job (model, seed or tasks)"
+            );
+            for (t, (trials, outcome)) in tasks.iter_mut().zip(c.tasks) {
+                t.trials = trials;
+                t.outcome = outcome;
+            }
+            (c.stage, c.rng.restore())
+        }
+        None => {
+            let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+            // meta-training: a random trial on every training task
+            for t in &mut tasks[..n_train] {
+                let ad = t.gp.plant.action_dim();
+                let reset = rng.random();
+                let mut noise = ChaCha8Rng::seed_from_u64(rng.random());
+                let started = Instant::now();
+                let trial = run_trial(&mut t.gp, reset, |_| {
+                    (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
+                });
+                record(t, trial, &mut log, TrialKind::Random, None, started);
+            }
+            (Stage::Train, rng)
+        }
+    };
+    if stage == Stage::Train {
+        let pass = Pass {
+            range: 0..n_train,
+            stage: Stage::Train,
+            latent,
+        };
+        passes(&mut tasks, &pass, cfg, &mut rng, &mut saver, &mut log)?;
+        single_shots(&mut tasks, n_train, kind, latent, cfg, &mut rng, &mut log)?;
+    }
+    let pass = Pass {
+        range: n_train..tasks.len(),
+        stage: Stage::Test,
         latent,
-        cfg,
-        &mut rng,
-        &mut log,
-    )?;
-    // test: the single shot, on the model of the training data
-    let fitted = fit_all(&tasks, kind, latent, &cfg.gp, &mut rng)?;
+    };
+    passes(&mut tasks, &pass, cfg, &mut rng, &mut saver, &mut log)?;
+    Ok(tasks.into_iter().map(|t| t.outcome).collect())
+}
+
+/// The test phase's first trials: every test task's single shot on the model of the training data (and
+/// SGP-I's attempts with the other training tasks' models).
+fn single_shots(
+    tasks: &mut [TaskState],
+    n_train: usize,
+    kind: GpModelKind,
+    latent: usize,
+    cfg: &ProtocolConfig,
+    rng: &mut ChaCha8Rng,
+    log: &mut impl FnMut(&str),
+) -> Result<()> {
+    let fitted = fit_all(tasks, kind, latent, &cfg.gp, rng)?;
     for p in n_train..tasks.len() {
         let started = Instant::now();
-        let trial = single_shot(&mut tasks, &fitted, p, n_train, kind, cfg, &mut rng)?;
+        let trial = single_shot(tasks, &fitted, p, n_train, kind, cfg, rng)?;
         let with = (kind == GpModelKind::SgpI).then(|| (p - n_train) % n_train);
         let label = with.map(|k| tasks[k].outcome.task.clone());
         let solved = record(
             &mut tasks[p],
             trial,
-            &mut log,
+            log,
             TrialKind::SingleShot,
             label,
             started,
@@ -230,7 +382,7 @@ pub fn run(
             for k in (0..n_train).filter(|&k| k != first) {
                 let started = Instant::now();
                 let (model, scaling) = &fitted.models[k];
-                let trial = mpc_trial(&mut tasks[p], model, scaling, None, cfg, &mut rng)?;
+                let trial = mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?;
                 let label = tasks[k].outcome.task.clone();
                 let t = &mut tasks[p];
                 let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
@@ -239,17 +391,37 @@ pub fn run(
             }
         }
     }
-    let all = tasks.len();
-    passes(
-        &mut tasks,
-        n_train..all,
-        kind,
-        latent,
-        cfg,
-        &mut rng,
-        &mut log,
-    )?;
-    Ok(tasks.into_iter().map(|t| t.outcome).collect())
+    Ok(())
+}
+
+/// Hands [`Checkpoint`]s of the running job to its `save`.
+struct Saver<'s, F> {
+    kind: GpModelKind,
+    seed: u64,
+    save: &'s mut F,
+}
+
+impl<F: FnMut(&Checkpoint) -> Result<()>> Saver<'_, F> {
+    fn save(&mut self, tasks: &[TaskState], stage: Stage, rng: &ChaCha8Rng) -> Result<()> {
+        let c = Checkpoint {
+            kind: self.kind,
+            seed: self.seed,
+            stage,
+            rng: RngState::of(rng),
+            tasks: tasks
+                .iter()
+                .map(|t| (t.trials.clone(), t.outcome.clone()))
+                .collect(),
+        };
+        (self.save)(&c)
+    }
+}
+
+/// One phase's MPC passes: over the tasks of `range`, in `stage`, with a latent of `latent` dimensions.
+struct Pass {
+    range: std::ops::Range<usize>,
+    stage: Stage,
+    latent: usize,
 }
 
 /// The outcome of `trial` on task `t`, begun at `started`.
@@ -307,19 +479,20 @@ fn record(
     solved
 }
 
-/// MPC passes over the unsolved tasks of `range`, each after a refit, until they are solved or have
-/// `max_trials` trials.
-fn passes(
+/// MPC passes over the unsolved tasks of `pass.range`, each after a checkpoint and a refit, until they
+/// are solved or have `max_trials` trials.
+fn passes<F: FnMut(&Checkpoint) -> Result<()>>(
     tasks: &mut [TaskState],
-    range: std::ops::Range<usize>,
-    kind: GpModelKind,
-    latent: usize,
+    pass: &Pass,
     cfg: &ProtocolConfig,
     rng: &mut ChaCha8Rng,
+    saver: &mut Saver<'_, F>,
     log: &mut impl FnMut(&str),
 ) -> Result<()> {
+    let kind = saver.kind;
     loop {
-        let todo: Vec<usize> = range
+        let todo: Vec<usize> = pass
+            .range
             .clone()
             .filter(|&p| {
                 tasks[p].outcome.solved_at.is_none() && tasks[p].trials.len() < cfg.max_trials
@@ -328,7 +501,8 @@ fn passes(
         if todo.is_empty() {
             return Ok(());
         }
-        let fitted = fit_all(tasks, kind, latent, &cfg.gp, rng)?;
+        saver.save(tasks, pass.stage, rng)?;
+        let fitted = fit_all(tasks, kind, pass.latent, &cfg.gp, rng)?;
         for p in todo {
             let (model, scaling) = fitted.for_task(kind, p);
             let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
