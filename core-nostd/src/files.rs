@@ -233,6 +233,34 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomically_with(path, |w| w.write_all(bytes))
 }
 
+/// What taking an exclusive `flock` on a file gave ([`try_lock`]).
+pub enum Locked {
+    /// The lock is held while this file stays open; the kernel releases it when the process ends,
+    /// however it ends.
+    Held(std::fs::File),
+    /// Another open file (of this process or another) holds it.
+    Busy,
+    /// The file system has no locks (the error); the file, unlocked.
+    Unsupported(std::fs::File, io::Error),
+}
+
+/// Opens (creating) `path` and tries to take its exclusive `flock` without waiting. Keep the file of
+/// [`Locked::Held`] open for as long as the lock is meant to last, and do not delete a lock file that
+/// another process may have open (it would lock the deleted file).
+pub fn try_lock(path: &Path) -> io::Result<Locked> {
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(path)?;
+    Ok(match f.try_lock() {
+        Ok(()) => Locked::Held(f),
+        Err(std::fs::TryLockError::WouldBlock) => Locked::Busy,
+        Err(std::fs::TryLockError::Error(e)) => Locked::Unsupported(f, e),
+    })
+}
+
 /// `path` with `suffix` appended to its file name (`priors.pacoh` → `priors.pacoh.config.toml`): where a
 /// result's companions (its resolved configuration, its source, its checkpoints) go.
 pub fn sibling(path: &Path, suffix: &str) -> PathBuf {

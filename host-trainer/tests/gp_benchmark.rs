@@ -150,13 +150,13 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
     // more initialisations of the same settings are not other settings (--report runs nothing)
     bench(dir.path(), &["--out", o, "--inits", "3", "--report"]).unwrap();
     assert!(!out.join("jobs/ml-gp-init03.csv").exists());
-    // a job held by a live process (this one) is skipped; the table still covers every done job,
-    // whatever models this run names
-    std::fs::write(
-        out.join("jobs/ml-gp-init03.lock"),
-        format!("{}@{}", std::process::id(), hostname()),
-    )
-    .unwrap();
+    // a job whose lock another open file holds (here, this process's) is skipped; the table still
+    // covers every done job, whatever models this run names
+    let lock = out.join("jobs/ml-gp-init03.lock");
+    let held = match pacoh_core::files::try_lock(&lock).unwrap() {
+        pacoh_core::files::Locked::Held(f) => f,
+        _ => panic!("the test cannot lock {}", lock.display()),
+    };
     bench(
         dir.path(),
         &["--out", o, "--inits", "3", "--models", "ml-gp"],
@@ -168,98 +168,105 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
         table.contains("\nml-gp,2,") && table.contains("\nsgp-i,2,"),
         "{table}"
     );
-    // a lock whose process is gone is taken over
-    std::fs::write(
-        out.join("jobs/ml-gp-init03.lock"),
-        format!("{}@{}", u32::MAX, hostname()),
-    )
-    .unwrap();
+    // a lock file nobody holds (its process gone, however it ended) is taken, and removed once the job
+    // is done
+    drop(held);
+    assert!(lock.exists());
     bench(
         dir.path(),
         &["--out", o, "--inits", "3", "--models", "ml-gp"],
     )
     .unwrap();
     assert!(out.join("jobs/ml-gp-init03.csv").exists());
-    assert!(!out.join("jobs/ml-gp-init03.lock").exists());
+    assert!(!lock.exists());
     assert!(read(&out.join("table.csv")).contains("\nml-gp,3,"));
 }
 
-/// A job killed midway (SIGKILL of the `pacoh` process once its first checkpoint is on disk) goes on
-/// from that checkpoint when run again, to the trials of an uninterrupted run, and leaves no checkpoint;
-/// a damaged checkpoint is started over, to the same trials.
+/// A job killed midway (SIGKILL of the `pacoh` process after its first checkpoint and at least one
+/// trial logged after it) goes on from its last checkpoint when run again, to the trials of an
+/// uninterrupted run, with every trial logged once, and leaves no checkpoint or lock; a checkpoint
+/// with a flipped byte, or of other settings, is started over.
 #[test]
 fn a_killed_job_goes_on_from_its_checkpoint_to_the_same_trials() {
     use std::process::{Command, Stdio};
     let dir = tempfile::tempdir().unwrap();
-    let one = ["--init", "1", "--models", "ml-gp"];
+    let args = |out: &Path, extra: &[&str]| {
+        let mut v = vec![
+            "--out",
+            out.to_str().unwrap(),
+            "--init",
+            "1",
+            "--models",
+            "ml-gp",
+        ];
+        v.extend_from_slice(extra);
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let bench_in = |out: &Path, extra: &[&str]| {
+        let a = args(out, extra);
+        bench(
+            dir.path(),
+            &a.iter().map(String::as_str).collect::<Vec<_>>(),
+        )
+    };
     let whole = dir.path().join("whole");
-    bench(
-        dir.path(),
-        &[&["--out", whole.to_str().unwrap()][..], &one].concat(),
-    )
-    .unwrap();
+    bench_in(&whole, &[]).unwrap();
     let job = "jobs/ml-gp-init01.csv";
     let expected = without_times(&read(&whole.join(job)));
+    let trial_lines = |log: &str| log.lines().filter(|l| l.contains(" trial ")).count();
 
     let killed = dir.path().join("killed");
     let ckpt = killed.join("jobs/ml-gp-init01.checkpoint");
+    let log_path = killed.join("jobs/ml-gp-init01.log");
     let mut child = Command::new(env!("CARGO_BIN_EXE_pacoh"))
         .args(["gp-benchmark", "--config"])
         .arg(dir.path().join("toy.toml"))
-        .arg("--out")
-        .arg(&killed)
-        .args(one)
+        .args(args(&killed, &[]))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    while !ckpt.exists() {
+    // the first checkpoint comes after the 6 random trials
+    let t0 = std::time::Instant::now();
+    while !ckpt.exists() || trial_lines(&std::fs::read_to_string(&log_path).unwrap_or_default()) < 7
+    {
         assert!(
             child.try_wait().unwrap().is_none(),
-            "the job ended without a checkpoint"
+            "the job ended before it was killed: the test's job is too small"
         );
+        assert!(t0.elapsed().as_secs() < 300, "no checkpoint after 300 s");
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    assert!(
-        !killed.join(job).exists(),
-        "the job finished before it was killed: the test's job is too small"
-    );
-    bench(
-        dir.path(),
-        &[&["--out", killed.to_str().unwrap()][..], &one].concat(),
-    )
-    .unwrap();
-    let log = read(&killed.join("jobs/ml-gp-init01.log"));
+    assert!(!killed.join(job).exists());
+    let saved = std::fs::read(&ckpt).unwrap();
+    bench_in(&killed, &[]).unwrap();
+    let log = read(&log_path);
     assert!(log.contains("resumed from"), "{log}");
     assert_eq!(without_times(&read(&killed.join(job))), expected);
     assert!(!ckpt.exists(), "a done job's checkpoint is removed");
-    // every trial is logged once: the lines before the kill and after the resume
-    let trials = expected.len() - 1;
-    assert_eq!(
-        log.lines().filter(|l| l.contains(" trial ")).count(),
-        trials,
-        "{log}"
-    );
+    assert!(!killed.join("jobs/ml-gp-init01.lock").exists());
+    // every trial once: the lines logged after the checkpoint before the kill are written again
+    assert_eq!(trial_lines(&log), expected.len() - 1, "{log}");
 
-    // a damaged checkpoint: started over, to the same trials
-    let damaged = dir.path().join("damaged");
-    std::fs::create_dir_all(damaged.join("jobs")).unwrap();
-    std::fs::write(damaged.join("jobs/ml-gp-init01.checkpoint"), b"\x01\x02").unwrap();
-    bench(
-        dir.path(),
-        &[&["--out", damaged.to_str().unwrap()][..], &one].concat(),
-    )
-    .unwrap();
-    assert_eq!(without_times(&read(&damaged.join(job))), expected);
-    assert!(!read(&damaged.join("jobs/ml-gp-init01.log")).contains("resumed"));
-}
-
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|h| h.trim().to_string())
-        .unwrap_or_default()
+    // a checkpoint with one byte flipped, or of other settings: started over
+    for (name, extra) in [("damaged", &[][..]), ("other", &["--steps", "31"][..])] {
+        let out = dir.path().join(name);
+        std::fs::create_dir_all(out.join("jobs")).unwrap();
+        let mut bytes = saved.clone();
+        if name == "damaged" {
+            let mid = bytes.len() / 2;
+            bytes[mid] ^= 0x10;
+        }
+        std::fs::write(out.join("jobs/ml-gp-init01.checkpoint"), bytes).unwrap();
+        bench_in(&out, extra).unwrap();
+        let log = read(&out.join("jobs/ml-gp-init01.log"));
+        assert!(!log.contains("resumed"), "{name}: {log}");
+        if name == "damaged" {
+            assert_eq!(without_times(&read(&out.join(job))), expected);
+        }
+    }
 }
 
 #[test]

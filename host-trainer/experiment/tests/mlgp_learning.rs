@@ -234,8 +234,21 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
         )
         .unwrap();
         let whole = strip(whole);
-        // one checkpoint before each model update of the training and the test passes
-        assert!(saved.len() >= 2, "{kind:?}: {} checkpoints", saved.len());
+        // checkpoints before the training passes, the single shots and the test passes
+        let shots = lines
+            .iter()
+            .position(|l| l.contains("(single-shot"))
+            .unwrap();
+        let at: Vec<usize> = saved.iter().map(|(_, n)| *n).collect();
+        assert!(at.first() == Some(&train.len()), "{kind:?}: {at:?}");
+        assert!(
+            at.contains(&shots),
+            "{kind:?}: none before the single shots: {at:?}"
+        );
+        assert!(
+            at.iter().any(|&n| n > shots),
+            "{kind:?}: none in the test phase: {at:?}"
+        );
         for (k, (bytes, done)) in saved.iter().enumerate() {
             let from: Checkpoint = postcard::from_bytes(bytes).unwrap();
             let mut rest = Vec::new();

@@ -6,10 +6,13 @@
 //! `OUT/jobs/<model>-init<NN>.csv`, written in one piece when the job ends, so a job is either done or
 //! absent; its log lines go to `OUT/jobs/<model>-init<NN>.log` as they happen. A rerun into the same
 //! folder skips the done jobs (a file that does not read back as a whole job is run again). A running
-//! job keeps `OUT/jobs/<model>-init<NN>.checkpoint` (rewritten atomically before every model update,
-//! removed when the job is done): a job stopped midway (killed, out of time on a cluster) goes on from
-//! its last model update when run again, to the same trials. `--init I` runs one initialisation only:
-//! the unit of an array job on a cluster.
+//! job keeps `OUT/jobs/<model>-init<NN>.checkpoint` (rewritten atomically just before every model
+//! update, with a CRC-32; removed when the job is done): a job stopped midway (killed, out of time on a
+//! cluster) goes on from its last model update when run again, to the same trials, its log cut back to
+//! that point. A damaged checkpoint, or one of other settings, is started over. A job is claimed by an
+//! exclusive `flock` on `OUT/jobs/<model>-init<NN>.lock`, which the kernel releases however the process
+//! ends; a job another process holds is skipped. `--init I` runs one initialisation only: the unit of an
+//! array job on a cluster.
 //!
 //! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
 //! initialisations:
@@ -27,13 +30,13 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io::Write as _;
+use std::io::{Seek as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
 use firmware_sim::plant::{cartpole, double_pendulum};
-use pacoh_core::files::write_atomically;
+use pacoh_core::files::{Locked, try_lock, write_atomically};
 use pacoh_learn::gp::mpc::MpcConfig;
 use pacoh_learn::gp::train::GpConfig;
 use serde::{Deserialize, Serialize};
@@ -477,47 +480,67 @@ pub fn solved_within(tasks: &[(usize, bool)], max_trials: usize) -> Vec<f64> {
         .collect()
 }
 
-/// A running job's checkpoint on disk (`jobs/<model>-init<NN>.checkpoint`, postcard): the protocol's
-/// state with the job it belongs to and the wall time spent up to it.
+/// A running job's checkpoint on disk (`jobs/<model>-init<NN>.checkpoint`): the protocol's state with
+/// the settings it runs under, the wall time spent up to it and the length its log had, in postcard,
+/// followed by the CRC-32 of those bytes.
 #[derive(Debug, Serialize, Deserialize)]
 struct SavedJob {
     /// [`SAVED_FORMAT`].
     format: u32,
     settings: String,
-    model: GpModelKind,
-    init: usize,
-    tasks: Vec<String>,
     wall: f64,
+    log_bytes: u64,
     checkpoint: protocol::Checkpoint,
 }
 
 /// The layout of [`SavedJob`]; a file of another is started over.
 const SAVED_FORMAT: u32 = 1;
 
-/// The checkpoint of `model` on `init` at `path`: `Ok(None)` when there is none, an error when it does
-/// not read back or belongs to other settings (the job then starts over).
-fn saved(
-    path: &Path,
-    (model, init): (GpModelKind, usize),
-    tasks: &[String],
-    settings: &str,
-) -> Result<Option<SavedJob>> {
-    let bytes = match std::fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
-    };
-    let s: SavedJob = postcard::from_bytes(&bytes).context("not a checkpoint of this version")?;
-    ensure!(
-        s.format == SAVED_FORMAT,
-        "a checkpoint of layout {}, not {SAVED_FORMAT}",
-        s.format
-    );
-    ensure!(
-        s.settings == settings && s.model == model && s.init == init && s.tasks == tasks,
-        "a checkpoint of other settings, model, initialisation or tasks"
-    );
-    Ok(Some(s))
+/// The CRC-32 (ISO-HDLC, the zip one) that ends a checkpoint file.
+const SAVED_CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+impl SavedJob {
+    /// The file's bytes.
+    fn encode(&self) -> Result<Vec<u8>> {
+        let mut bytes = postcard::to_stdvec(self).context("encoding the checkpoint")?;
+        let crc = SAVED_CRC.checksum(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        Ok(bytes)
+    }
+
+    /// The checkpoint of `job` under `settings` at `path`: `Ok(None)` when there is none, an error
+    /// when it is damaged or of another job or settings (the job then starts over).
+    fn read(path: &Path, job: &protocol::Job<'_>, settings: &str) -> Result<Option<Self>> {
+        let bytes = match std::fs::read(path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        let (body, crc) = bytes
+            .split_last_chunk::<4>()
+            .context("damaged (shorter than its checksum)")?;
+        ensure!(
+            SAVED_CRC.checksum(body) == u32::from_le_bytes(*crc),
+            "damaged (its checksum does not match)"
+        );
+        let (s, rest): (Self, _) = postcard::take_from_bytes(body)
+            .context("does not decode (from another version of pacoh?)")?;
+        ensure!(
+            rest.is_empty(),
+            "does not decode: {} bytes too many",
+            rest.len()
+        );
+        ensure!(
+            s.format == SAVED_FORMAT,
+            "of layout {}, not {SAVED_FORMAT}",
+            s.format
+        );
+        ensure!(
+            s.settings == settings && s.checkpoint.belongs_to(job),
+            "of other settings, model, initialisation or tasks"
+        );
+        Ok(Some(s))
+    }
 }
 
 fn job_path(out: &Path, model: GpModelKind, init: usize) -> PathBuf {
@@ -539,50 +562,174 @@ fn done(
     read_job(&text, model, init, tasks, settings)
 }
 
-/// A job's claim on its folder: `jobs/<model>-init<NN>.lock`, holding `pid@host`, removed when dropped.
-struct Lock(PathBuf);
+/// A job's claim: an exclusive `flock` on `jobs/<model>-init<NN>.lock`, held while the file is open and
+/// released by the kernel when the process ends, however it ends (a kill, a cluster's time limit).
+enum Lock {
+    /// Held while the file is open.
+    Held { _file: std::fs::File },
+    /// The file system has no locks: the job runs unguarded.
+    Unsupported,
+}
 
 impl Lock {
-    /// Claims the job at `csv` for this process; `Ok(None)` when a live process (or one on another
-    /// host) holds it. A lock of this host whose process is gone is taken over.
-    fn take(csv: &Path) -> Result<Option<Self>> {
+    /// Claims the job at `csv` for this process; `Ok(None)` when another process holds it.
+    fn take(csv: &Path, bar: &Progress) -> Result<Option<Self>> {
         let path = csv.with_extension("lock");
-        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
-            .map(|h| h.trim().to_string())
-            .unwrap_or_default();
-        let me = format!("{}@{host}", std::process::id());
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(mut f) => {
-                    f.write_all(me.as_bytes())?;
-                    return Ok(Some(Self(path)));
+        Ok(
+            match try_lock(&path).with_context(|| format!("opening {}", path.display()))? {
+                Locked::Held(f) => Some(Self::Held { _file: f }),
+                Locked::Busy => None,
+                Locked::Unsupported(_, e) => {
+                    bar.println(&format!(
+                        "warning: cannot lock {} ({e}); going on without the lock",
+                        path.display()
+                    ));
+                    Some(Self::Unsupported)
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                    let stale = holder.split_once('@').is_some_and(|(pid, h)| {
-                        h == host && !Path::new(&format!("/proc/{pid}")).exists()
-                    });
-                    if !stale {
-                        return Ok(None);
-                    }
-                    std::fs::remove_file(&path).ok();
-                }
-                Err(e) => {
-                    return Err(e).with_context(|| format!("creating {}", path.display()));
-                }
-            }
-        }
-        Ok(None)
+            },
+        )
+    }
+
+    /// Releases the claim of the done job at `csv` and removes its lock file: whoever takes the lock
+    /// afterwards (through this file or a new one) finds the job done.
+    fn release_done(self, csv: &Path) {
+        std::fs::remove_file(csv.with_extension("lock")).ok();
+        drop(self);
     }
 }
 
-impl Drop for Lock {
-    fn drop(&mut self) {
-        std::fs::remove_file(&self.0).ok();
+/// The jobs of one `pacoh gp-benchmark` run: where they go and what they share.
+struct Jobs<'a> {
+    out: &'a Path,
+    plant: &'a str,
+    train: &'a [String],
+    test: &'a [String],
+    /// The training then the test tasks.
+    tasks: &'a [String],
+    /// [`BenchmarkConfig::fingerprint`].
+    settings: &'a str,
+    protocol: ProtocolConfig,
+    max_trials: usize,
+    /// The base seed (initialisation `i` runs from `seed + i`).
+    seed: u64,
+}
+
+/// How one job ended.
+enum JobEnd {
+    /// Its trials are written; the wall time (s) over all its runs.
+    Done(f64),
+    /// Not run here: why.
+    Skipped(&'static str),
+    /// It failed after that many seconds (its `.failed` file says why; it runs again next time).
+    Failed(f64, anyhow::Error),
+}
+
+impl Jobs<'_> {
+    /// Runs the job of `model` on `init` (from its checkpoint if it has one), unless another process
+    /// holds it or has done it.
+    fn run(&self, model: GpModelKind, init: usize, bar: &Progress) -> Result<JobEnd> {
+        let csv = job_path(self.out, model, init);
+        // another process (another --init, or a cluster's array task) may have done it meanwhile, or
+        // be running it
+        let Some(lock) = Lock::take(&csv, bar)? else {
+            return Ok(JobEnd::Skipped("being run elsewhere"));
+        };
+        if done(self.out, (model, init), self.tasks, self.settings).is_ok() {
+            lock.release_done(&csv);
+            return Ok(JobEnd::Skipped("done meanwhile"));
+        }
+        let job = protocol::Job {
+            plant: self.plant,
+            train: self.train,
+            test: self.test,
+            kind: model,
+            seed: self.seed + init as u64,
+        };
+        let ckpt = csv.with_extension("checkpoint");
+        let from = SavedJob::read(&ckpt, &job, self.settings).unwrap_or_else(|e| {
+            bar.println(&format!("{}: {e:#}; starting over", ckpt.display()));
+            None
+        });
+        // the log as it was at the checkpoint: the lines of the trials after it are written again
+        let log_path = csv.with_extension("log");
+        let mut log = std::fs::OpenOptions::new()
+            .create(true)
+            .write(true)
+            .truncate(false)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?;
+        log.set_len(from.as_ref().map_or(0, |s| s.log_bytes))
+            .and_then(|()| log.seek(std::io::SeekFrom::End(0)).map(drop))
+            .with_context(|| format!("rewinding {}", log_path.display()))?;
+        let before = from.as_ref().map_or(0.0, |s| s.wall);
+        bar.start(
+            format!("trials of {} initialisation {init}", model.name()),
+            self.tasks.len() * self.max_trials,
+        );
+        if let Some(s) = &from {
+            let n = s.checkpoint.trials();
+            bar.episode.inc(n as u64);
+            let _ = writeln!(
+                log,
+                "[{before:7.1} s] resumed from {} after {n} trials and attempts",
+                ckpt.display()
+            );
+        }
+        let logged = std::cell::Cell::new(log.stream_position().unwrap_or(0));
+        let t0 = Instant::now();
+        let mut warned = false;
+        let out = protocol::resume(
+            &job,
+            &self.protocol,
+            from.map(|s| s.checkpoint),
+            |c| {
+                let s = SavedJob {
+                    format: SAVED_FORMAT,
+                    settings: self.settings.to_string(),
+                    wall: before + t0.elapsed().as_secs_f64(),
+                    log_bytes: logged.get(),
+                    checkpoint: c.clone(),
+                };
+                // a checkpoint that cannot be written costs a restart, not the job
+                let written = s.encode().and_then(|b| {
+                    write_atomically(&ckpt, &b)
+                        .with_context(|| format!("writing {}", ckpt.display()))
+                });
+                if let Err(e) = written
+                    && !std::mem::replace(&mut warned, true)
+                {
+                    bar.println(&format!(
+                        "warning: {e:#}; the job goes on without checkpoints"
+                    ));
+                }
+                Ok(())
+            },
+            |line| {
+                let at = before + t0.elapsed().as_secs_f64();
+                let line = format!("[{at:7.1} s] {line}\n");
+                if log.write_all(line.as_bytes()).is_ok() {
+                    logged.set(logged.get() + line.len() as u64);
+                }
+                bar.tick();
+            },
+        );
+        let wall = before + t0.elapsed().as_secs_f64();
+        let failure = csv.with_extension("failed");
+        Ok(match out {
+            Ok(out) => {
+                let text = job_csv(model, init, &out, self.settings, wall);
+                write_atomically(&csv, text.as_bytes())?;
+                std::fs::remove_file(&failure).ok();
+                std::fs::remove_file(&ckpt).ok();
+                lock.release_done(&csv);
+                JobEnd::Done(wall)
+            }
+            Err(e) => {
+                // the other jobs go on; this one is run again next time (from its checkpoint)
+                write_atomically(&failure, format!("{e:#}\n").as_bytes())?;
+                JobEnd::Failed(wall, e)
+            }
+        })
     }
 }
 
@@ -632,103 +779,38 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
     for &init in &inits {
         for &model in &b.models {
             let path = job_path(&a.out, model, init);
-            if let Err(e) = done(&a.out, (model, init), &tasks, &settings) {
-                if path.exists() {
-                    eprintln!("{}: {e:#}; running it again", path.display());
+            match done(&a.out, (model, init), &tasks, &settings) {
+                // a job killed between its CSV and its checkpoint's removal
+                Ok(_) => std::fs::remove_file(path.with_extension("checkpoint")).unwrap_or(()),
+                Err(e) => {
+                    if path.exists() {
+                        eprintln!("{}: {e:#}; running it again", path.display());
+                    }
+                    todo.push((model, init));
                 }
-                todo.push((model, init));
             }
         }
     }
     let mut failed = Vec::new();
     if !a.report && !todo.is_empty() {
-        let protocol_cfg = cfg.protocol();
+        let jobs = Jobs {
+            out: &a.out,
+            plant,
+            train: &train,
+            test: &test,
+            tasks: &tasks,
+            settings: &settings,
+            protocol: cfg.protocol(),
+            max_trials: b.max_trials,
+            seed: b.seed,
+        };
         let bar = Progress::counting(todo.len() as u64, "jobs");
         for &(model, init) in &todo {
             let name = format!("{} initialisation {init}", model.name());
-            let csv = job_path(&a.out, model, init);
-            // another process (another --init, or a cluster's array task) may have done it meanwhile,
-            // or be running it
-            let lock = Lock::take(&csv)?;
-            if lock.is_none() || done(&a.out, (model, init), &tasks, &settings).is_ok() {
-                let why = if lock.is_none() {
-                    "being run elsewhere"
-                } else {
-                    "done meanwhile"
-                };
-                bar.println(&format!("{name}: {why}, skipped"));
-                bar.run.inc(1);
-                continue;
-            }
-            let log_path = csv.with_extension("log");
-            let ckpt = csv.with_extension("checkpoint");
-            let from = saved(&ckpt, (model, init), &tasks, &settings).unwrap_or_else(|e| {
-                bar.println(&format!("{}: {e:#}; starting over", ckpt.display()));
-                None
-            });
-            let before = from.as_ref().map_or(0.0, |s| s.wall);
-            let mut log = std::fs::OpenOptions::new()
-                .create(true)
-                .write(true)
-                .append(from.is_some())
-                .truncate(from.is_none())
-                .open(&log_path)
-                .with_context(|| format!("opening {}", log_path.display()))?;
-            bar.start(format!("trials of {name}"), tasks.len() * b.max_trials);
-            if let Some(s) = &from {
-                let done = s.checkpoint.trials();
-                (0..done).for_each(|_| bar.tick());
-                let _ = writeln!(
-                    log,
-                    "[{before:7.1} s] resumed from {} after {done} trials",
-                    ckpt.display()
-                );
-                bar.println(&format!("{name}: resumed after {done} trials"));
-            }
-            let t0 = Instant::now();
-            let job = protocol::Job {
-                plant,
-                train: &train,
-                test: &test,
-                kind: model,
-                seed: b.seed + init as u64,
-            };
-            let out = protocol::resume(
-                &job,
-                &protocol_cfg,
-                from.map(|s| s.checkpoint),
-                |c| {
-                    let s = SavedJob {
-                        format: SAVED_FORMAT,
-                        settings: settings.clone(),
-                        model,
-                        init,
-                        tasks: tasks.clone(),
-                        wall: before + t0.elapsed().as_secs_f64(),
-                        checkpoint: c.clone(),
-                    };
-                    let bytes = postcard::to_stdvec(&s).context("encoding the checkpoint")?;
-                    write_atomically(&ckpt, &bytes)
-                        .with_context(|| format!("writing {}", ckpt.display()))
-                },
-                |line| {
-                    let at = before + t0.elapsed().as_secs_f64();
-                    let _ = writeln!(log, "[{at:7.1} s] {line}");
-                    bar.tick();
-                },
-            );
-            let wall = before + t0.elapsed().as_secs_f64();
-            let failure = csv.with_extension("failed");
-            match out {
-                Ok(out) => {
-                    write_atomically(&csv, job_csv(model, init, &out, &settings, wall).as_bytes())?;
-                    std::fs::remove_file(&failure).ok();
-                    std::fs::remove_file(&ckpt).ok();
-                    bar.println(&format!("{name}: done in {wall:.0} s"));
-                }
-                Err(e) => {
-                    // the other jobs go on; this one is run again next time
-                    write_atomically(&failure, format!("{e:#}\n").as_bytes())?;
+            match jobs.run(model, init, &bar)? {
+                JobEnd::Done(wall) => bar.println(&format!("{name}: done in {wall:.0} s")),
+                JobEnd::Skipped(why) => bar.println(&format!("{name}: {why}, skipped")),
+                JobEnd::Failed(wall, e) => {
                     bar.println(&format!("{name}: failed after {wall:.0} s: {e:#}"));
                     failed.push(name);
                 }

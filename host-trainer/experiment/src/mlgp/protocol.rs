@@ -170,11 +170,13 @@ pub struct Job<'a> {
     pub seed: u64,
 }
 
-/// Which phase a [`Checkpoint`] was taken in.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// Where in the protocol a [`Checkpoint`] was taken, in the order the phases come.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 enum Stage {
     /// Meta-training: the random trials are done, MPC passes over the training tasks go on.
     Train,
+    /// Meta-training is done; the test tasks' single shots come next.
+    SingleShots,
     /// Test: the single shots are done, MPC passes over the test tasks go on.
     Test,
 }
@@ -204,10 +206,10 @@ impl RngState {
     }
 }
 
-/// A job's state between two MPC passes (taken before each model update): every task's trials and
-/// outcomes so far, the phase and the random generator's position. [`resume`] from it continues the
-/// job exactly as if it had not stopped (the trials' wall times aside). It is serde data; the benchmark
-/// keeps it as `jobs/<model>-init<NN>.checkpoint`.
+/// A job's state just before one of its model updates (that of every MPC pass, and the one before the
+/// single shots): every task's trials and outcomes so far, the phase and the random generator's
+/// position. [`resume`] from it continues the job exactly as if it had not stopped (the trials' wall
+/// times aside). It is serde data; the benchmark keeps it as `jobs/<model>-init<NN>.checkpoint`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     kind: GpModelKind,
@@ -218,26 +220,26 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
-    /// The trials and SGP-I attempts done so far over every task (the log lines written before it).
+    /// The trials and SGP-I attempts done so far over every task (one log line each).
     pub fn trials(&self) -> usize {
         self.tasks.iter().map(|(_, o)| o.trials.len()).sum()
     }
 
-    /// Whether it belongs to `job` (its model, seed and tasks, in order).
-    fn belongs_to(&self, job: &Job<'_>) -> bool {
+    /// Whether it is a checkpoint of `job`: the same model, seed and tasks (names and split, in order).
+    /// The protocol's settings are not in it; the caller keeps them beside it.
+    pub fn belongs_to(&self, job: &Job<'_>) -> bool {
+        let tasks = job
+            .train
+            .iter()
+            .map(|t| (t.as_str(), false))
+            .chain(job.test.iter().map(|t| (t.as_str(), true)));
         self.kind == job.kind
             && self.seed == job.seed
-            && self.tasks.len() == job.train.len() + job.test.len()
             && self
                 .tasks
                 .iter()
-                .zip(job.train.iter().chain(job.test))
-                .zip(
-                    (0..job.train.len())
-                        .map(|_| false)
-                        .chain(job.test.iter().map(|_| true)),
-                )
-                .all(|(((_, o), name), test)| o.task == *name && o.test == test)
+                .map(|(_, o)| (o.task.as_str(), o.test))
+                .eq(tasks)
     }
 }
 
@@ -261,28 +263,22 @@ pub fn run(
     resume(&job, cfg, None, |_| Ok(()), log)
 }
 
-/// Runs `job` from the start, or from `from` (a checkpoint of the same job under the same `cfg`);
-/// `save` receives a [`Checkpoint`] before every model update (an error from it stops the job with that
-/// error), `log` one line per trial.
+/// Runs `job` under `cfg` from the start, or from `from`, a checkpoint of the same job (an error if
+/// [`Checkpoint::belongs_to`] says otherwise; that it was taken under the same `cfg` is the caller's to
+/// check). `save` receives a [`Checkpoint`] just before every model update (an error from it stops the
+/// job with that error), `log` one line per trial and SGP-I attempt.
 pub fn resume(
     job: &Job<'_>,
     cfg: &ProtocolConfig,
     from: Option<Checkpoint>,
-    mut save: impl FnMut(&Checkpoint) -> Result<()>,
-    mut log: impl FnMut(&str),
+    save: impl FnMut(&Checkpoint) -> Result<()>,
+    log: impl FnMut(&str),
 ) -> Result<Vec<TaskOutcome>> {
-    let n_train = job.train.len();
     anyhow::ensure!(
-        n_train > 0,
+        !job.train.is_empty(),
         "ML-GP protocol: no training task (the test tasks need a model of some)"
     );
-    let kind = job.kind;
-    let latent = if kind == GpModelKind::MlGp {
-        cfg.gp.latent_dim
-    } else {
-        0
-    };
-    let mut tasks: Vec<TaskState> = job
+    let tasks: Vec<TaskState> = job
         .train
         .iter()
         .map(|t| (t, false))
@@ -301,127 +297,169 @@ pub fn resume(
             })
         })
         .collect::<Result<_>>()?;
-    let mut saver = Saver {
-        kind,
-        seed: job.seed,
-        save: &mut save,
+    let mut r = Running {
+        job: *job,
+        cfg,
+        latent: if job.kind == GpModelKind::MlGp {
+            cfg.gp.latent_dim
+        } else {
+            0
+        },
+        tasks,
+        rng: ChaCha8Rng::seed_from_u64(job.seed),
+        save,
+        log,
     };
-    let (stage, mut rng) = match from {
+    let stage = match from {
         Some(c) => {
             anyhow::ensure!(
                 c.belongs_to(job),
                 "ML-GP protocol: the checkpoint is of another job (model, seed or tasks)"
             );
-            for (t, (trials, outcome)) in tasks.iter_mut().zip(c.tasks) {
+            for (t, (trials, outcome)) in r.tasks.iter_mut().zip(c.tasks) {
                 t.trials = trials;
                 t.outcome = outcome;
             }
-            (c.stage, c.rng.restore())
+            r.rng = c.rng.restore();
+            c.stage
         }
         None => {
-            let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
-            // meta-training: a random trial on every training task
-            for t in &mut tasks[..n_train] {
-                let ad = t.gp.plant.action_dim();
-                let reset = rng.random();
-                let mut noise = ChaCha8Rng::seed_from_u64(rng.random());
-                let started = Instant::now();
-                let trial = run_trial(&mut t.gp, reset, |_| {
-                    (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
-                });
-                record(t, trial, &mut log, TrialKind::Random, None, started);
-            }
-            (Stage::Train, rng)
+            r.random_trials();
+            Stage::Train
         }
     };
-    if stage == Stage::Train {
-        let pass = Pass {
-            range: 0..n_train,
-            stage: Stage::Train,
-            latent,
-        };
-        passes(&mut tasks, &pass, cfg, &mut rng, &mut saver, &mut log)?;
-        single_shots(&mut tasks, n_train, kind, latent, cfg, &mut rng, &mut log)?;
+    if stage <= Stage::Train {
+        r.passes(Stage::Train)?;
+        r.checkpoint(Stage::SingleShots)?;
     }
-    let pass = Pass {
-        range: n_train..tasks.len(),
-        stage: Stage::Test,
-        latent,
-    };
-    passes(&mut tasks, &pass, cfg, &mut rng, &mut saver, &mut log)?;
-    Ok(tasks.into_iter().map(|t| t.outcome).collect())
+    if stage <= Stage::SingleShots {
+        r.single_shots()?;
+    }
+    r.passes(Stage::Test)?;
+    Ok(r.tasks.into_iter().map(|t| t.outcome).collect())
 }
 
-/// The test phase's first trials: every test task's single shot on the model of the training data (and
-/// SGP-I's attempts with the other training tasks' models).
-fn single_shots(
-    tasks: &mut [TaskState],
-    n_train: usize,
-    kind: GpModelKind,
+/// A job under way: its tasks so far, the random generator, and where its checkpoints and log lines go.
+struct Running<'a, S, L> {
+    job: Job<'a>,
+    cfg: &'a ProtocolConfig,
+    /// The model's latent dimension (0 but for ML-GP).
     latent: usize,
-    cfg: &ProtocolConfig,
-    rng: &mut ChaCha8Rng,
-    log: &mut impl FnMut(&str),
-) -> Result<()> {
-    let fitted = fit_all(tasks, kind, latent, &cfg.gp, rng)?;
-    for p in n_train..tasks.len() {
-        let started = Instant::now();
-        let trial = single_shot(tasks, &fitted, p, n_train, kind, cfg, rng)?;
-        let with = (kind == GpModelKind::SgpI).then(|| (p - n_train) % n_train);
-        let label = with.map(|k| tasks[k].outcome.task.clone());
-        let solved = record(
-            &mut tasks[p],
-            trial,
-            log,
-            TrialKind::SingleShot,
-            label,
-            started,
-        );
-        tasks[p].outcome.single_shot = solved;
-        if let Some(first) = with.filter(|_| cfg.sgp_i_all_pairs) {
-            for k in (0..n_train).filter(|&k| k != first) {
-                let started = Instant::now();
-                let (model, scaling) = &fitted.models[k];
-                let trial = mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?;
-                let label = tasks[k].outcome.task.clone();
-                let t = &mut tasks[p];
-                let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
-                log(&describe(t, &outcome));
-                t.outcome.trials.push(outcome);
-            }
-        }
-    }
-    Ok(())
+    tasks: Vec<TaskState>,
+    rng: ChaCha8Rng,
+    save: S,
+    log: L,
 }
 
-/// Hands [`Checkpoint`]s of the running job to its `save`.
-struct Saver<'s, F> {
-    kind: GpModelKind,
-    seed: u64,
-    save: &'s mut F,
-}
-
-impl<F: FnMut(&Checkpoint) -> Result<()>> Saver<'_, F> {
-    fn save(&mut self, tasks: &[TaskState], stage: Stage, rng: &ChaCha8Rng) -> Result<()> {
+impl<S: FnMut(&Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
+    /// Hands the job's state, at `stage`, to `save`.
+    fn checkpoint(&mut self, stage: Stage) -> Result<()> {
         let c = Checkpoint {
-            kind: self.kind,
-            seed: self.seed,
+            kind: self.job.kind,
+            seed: self.job.seed,
             stage,
-            rng: RngState::of(rng),
-            tasks: tasks
+            rng: RngState::of(&self.rng),
+            tasks: self
+                .tasks
                 .iter()
                 .map(|t| (t.trials.clone(), t.outcome.clone()))
                 .collect(),
         };
         (self.save)(&c)
     }
-}
 
-/// One phase's MPC passes: over the tasks of `range`, in `stage`, with a latent of `latent` dimensions.
-struct Pass {
-    range: std::ops::Range<usize>,
-    stage: Stage,
-    latent: usize,
+    /// Meta-training's first trials: uniform random actions on every training task.
+    fn random_trials(&mut self) {
+        for t in &mut self.tasks[..self.job.train.len()] {
+            let ad = t.gp.plant.action_dim();
+            let reset = self.rng.random();
+            let mut noise = ChaCha8Rng::seed_from_u64(self.rng.random());
+            let started = Instant::now();
+            let trial = run_trial(&mut t.gp, reset, |_| {
+                (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
+            });
+            record(t, trial, &mut self.log, TrialKind::Random, None, started);
+        }
+    }
+
+    /// MPC passes over the unsolved training (`Stage::Train`) or test (`Stage::Test`) tasks, each after a
+    /// checkpoint and a refit, until they are solved or have `max_trials` trials.
+    fn passes(&mut self, stage: Stage) -> Result<()> {
+        let n_train = self.job.train.len();
+        let range = match stage {
+            Stage::Train => 0..n_train,
+            _ => n_train..self.tasks.len(),
+        };
+        let kind = self.job.kind;
+        loop {
+            let todo: Vec<usize> = range
+                .clone()
+                .filter(|&p| {
+                    let t = &self.tasks[p];
+                    t.outcome.solved_at.is_none() && t.trials.len() < self.cfg.max_trials
+                })
+                .collect();
+            if todo.is_empty() {
+                return Ok(());
+            }
+            self.checkpoint(stage)?;
+            let fitted = fit_all(&self.tasks, kind, self.latent, &self.cfg.gp, &mut self.rng)?;
+            for p in todo {
+                let (model, scaling) = fitted.for_task(kind, p);
+                let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
+                let started = Instant::now();
+                let t = &mut self.tasks[p];
+                let trial = mpc_trial(t, model, scaling, lat, self.cfg, &mut self.rng)?;
+                record(t, trial, &mut self.log, TrialKind::Mpc, None, started);
+            }
+        }
+    }
+
+    /// The test phase's first trials: every test task's single shot on the model of the training data
+    /// (and SGP-I's attempts with the other training tasks' models).
+    fn single_shots(&mut self) -> Result<()> {
+        let (kind, cfg) = (self.job.kind, self.cfg);
+        let n_train = self.job.train.len();
+        let fitted = fit_all(&self.tasks, kind, self.latent, &cfg.gp, &mut self.rng)?;
+        for p in n_train..self.tasks.len() {
+            let started = Instant::now();
+            let trial = single_shot(
+                &mut self.tasks,
+                &fitted,
+                p,
+                n_train,
+                kind,
+                cfg,
+                &mut self.rng,
+            )?;
+            let with = (kind == GpModelKind::SgpI).then(|| (p - n_train) % n_train);
+            let label = with.map(|k| self.tasks[k].outcome.task.clone());
+            let t = &mut self.tasks[p];
+            let solved = record(
+                t,
+                trial,
+                &mut self.log,
+                TrialKind::SingleShot,
+                label,
+                started,
+            );
+            t.outcome.single_shot = solved;
+            if let Some(first) = with.filter(|_| cfg.sgp_i_all_pairs) {
+                for k in (0..n_train).filter(|&k| k != first) {
+                    let started = Instant::now();
+                    let (model, scaling) = &fitted.models[k];
+                    let t = &mut self.tasks[p];
+                    let trial = mpc_trial(t, model, scaling, None, cfg, &mut self.rng)?;
+                    let label = self.tasks[k].outcome.task.clone();
+                    let t = &mut self.tasks[p];
+                    let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
+                    (self.log)(&describe(t, &outcome));
+                    t.outcome.trials.push(outcome);
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The outcome of `trial` on task `t`, begun at `started`.
@@ -477,40 +515,6 @@ fn record(
         t.outcome.solved_at = Some(t.trials.len());
     }
     solved
-}
-
-/// MPC passes over the unsolved tasks of `pass.range`, each after a checkpoint and a refit, until they
-/// are solved or have `max_trials` trials.
-fn passes<F: FnMut(&Checkpoint) -> Result<()>>(
-    tasks: &mut [TaskState],
-    pass: &Pass,
-    cfg: &ProtocolConfig,
-    rng: &mut ChaCha8Rng,
-    saver: &mut Saver<'_, F>,
-    log: &mut impl FnMut(&str),
-) -> Result<()> {
-    let kind = saver.kind;
-    loop {
-        let todo: Vec<usize> = pass
-            .range
-            .clone()
-            .filter(|&p| {
-                tasks[p].outcome.solved_at.is_none() && tasks[p].trials.len() < cfg.max_trials
-            })
-            .collect();
-        if todo.is_empty() {
-            return Ok(());
-        }
-        saver.save(tasks, pass.stage, rng)?;
-        let fitted = fit_all(tasks, kind, pass.latent, &cfg.gp, rng)?;
-        for p in todo {
-            let (model, scaling) = fitted.for_task(kind, p);
-            let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
-            let started = Instant::now();
-            let trial = mpc_trial(&mut tasks[p], model, scaling, lat, cfg, rng)?;
-            record(&mut tasks[p], trial, log, TrialKind::Mpc, None, started);
-        }
-    }
 }
 
 impl Fitted {

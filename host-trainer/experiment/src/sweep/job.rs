@@ -14,12 +14,13 @@ use firmware_sim::plant;
 use pacoh_core::files::{sibling, write_atomically};
 
 use super::plan::{Job, Manifest, Work, model_paths};
-use super::state::{self, DONE, Done, FAILED, LOCK, Locked, RUNNING, Running, State};
+use super::state::{self, DONE, Done, FAILED, LOCK, RUNNING, Running, State};
 use crate::priors::SeedModels;
 use crate::progress::Progress;
 use crate::results::rows_csv;
 use crate::run::run_block;
 use crate::seeds::Seeds;
+use pacoh_core::files::{Locked, try_lock};
 use pacoh_learn::util::hash::crc64_hex;
 
 /// Takes the job lock of `job` (held until the returned file is dropped; released by the kernel if the
@@ -28,7 +29,9 @@ fn claim(dir: &Path, m: &Manifest, job: &Job) -> Result<Option<std::fs::File>> {
     let f = state::folder(dir, job);
     std::fs::create_dir_all(&f).with_context(|| format!("cannot create {}", f.display()))?;
     let lock_path = f.join(LOCK);
-    let lock = match state::try_lock(&lock_path)? {
+    let lock = match try_lock(&lock_path)
+        .with_context(|| format!("cannot open {}", lock_path.display()))?
+    {
         Locked::Held(f) => f,
         Locked::Busy => {
             let who = match state::state(dir, m, job) {

@@ -13,7 +13,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::merge::{merge, ranges_capped};
 use super::plan::Manifest;
-use super::state::{self, Locked, State};
+use super::state::{self, State};
+use pacoh_core::files::{Locked, try_lock};
 
 /// The lock of a local runner (`local.lock`, held with `flock` while it runs; released by the kernel however
 /// it ends).
@@ -24,24 +25,25 @@ impl Lock {
     fn take(dir: &Path) -> Result<Self> {
         use std::io::Write;
         let path = dir.join("local.lock");
-        let mut f = match state::try_lock(&path)? {
-            Locked::Held(f) => f,
-            Locked::Busy => {
-                let who = std::fs::read_to_string(&path).unwrap_or_default();
-                bail!(
-                    "another `pacoh sweep local` ({}) runs {} already",
-                    who.trim(),
-                    dir.display()
-                );
-            }
-            Locked::Unsupported(f, e) => {
-                eprintln!(
-                    "warning: cannot lock {} ({e}); going on without the lock",
-                    path.display()
-                );
-                f
-            }
-        };
+        let mut f =
+            match try_lock(&path).with_context(|| format!("cannot open {}", path.display()))? {
+                Locked::Held(f) => f,
+                Locked::Busy => {
+                    let who = std::fs::read_to_string(&path).unwrap_or_default();
+                    bail!(
+                        "another `pacoh sweep local` ({}) runs {} already",
+                        who.trim(),
+                        dir.display()
+                    );
+                }
+                Locked::Unsupported(f, e) => {
+                    eprintln!(
+                        "warning: cannot lock {} ({e}); going on without the lock",
+                        path.display()
+                    );
+                    f
+                }
+            };
         f.set_len(0)?;
         writeln!(
             f,

@@ -66,32 +66,6 @@ pub fn binary_id() -> String {
     format!("pacoh {} ({crc})", env!("CARGO_PKG_VERSION"))
 }
 
-/// What taking an exclusive `flock` on a file gave.
-pub enum Locked {
-    /// The lock is held while this file stays open.
-    Held(std::fs::File),
-    /// Another process holds it.
-    Busy,
-    /// The file system has no locks (the error); the file, unlocked.
-    Unsupported(std::fs::File, std::io::Error),
-}
-
-/// Opens (creating) `path` and tries to take its exclusive lock without waiting.
-pub fn try_lock(path: &Path) -> Result<Locked> {
-    let f = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .read(true)
-        .write(true)
-        .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
-    Ok(match f.try_lock() {
-        Ok(()) => Locked::Held(f),
-        Err(std::fs::TryLockError::WouldBlock) => Locked::Busy,
-        Err(std::fs::TryLockError::Error(e)) => Locked::Unsupported(f, e),
-    })
-}
-
 /// The job lock in a state folder: held (`flock`) by the process that runs the job, released by the kernel
 /// when it ends, however it ends.
 pub const LOCK: &str = "lock";
