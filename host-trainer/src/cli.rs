@@ -67,7 +67,7 @@ pub enum Command {
     /// Sæmundsson, Hofmann, Deisenroth, UAI 2018): its protocol (meta-training passes over the training
     /// tasks, then the test tasks with a single shot first) for ML-GP, SGP-ML and SGP-I over random
     /// initialisations, one job per model and initialisation (OUT/jobs/; a job stopped midway goes on
-    /// from its last model update, OUT/jobs/<model>-init<NN>.checkpoint); then its Tables 1–2
+    /// from its last model update, OUT/jobs/*.checkpoint); then its Tables 1–2
     /// (OUT/table.csv, table.md: train and test interaction time, single-shot success, ± standard error)
     /// and Figs. 6–7 (OUT/curve.csv, success.svg). Paper scale (180 inducing points, 5 000 Adam steps per
     /// update, 15 trials, 20 initialisations) takes hours per initialisation on 2 cores; the planner uses
