@@ -227,7 +227,7 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
             &cfg,
             None,
             |c| {
-                saved.push((postcard::to_stdvec(c).unwrap(), c.trials()));
+                saved.push((postcard::to_stdvec(&c).unwrap(), c.trials()));
                 Ok(())
             },
             |l| lines.push(l.to_string()),

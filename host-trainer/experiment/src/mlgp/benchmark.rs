@@ -688,7 +688,7 @@ impl Jobs<'_> {
                     settings: self.settings.to_string(),
                     wall: before + t0.elapsed().as_secs_f64(),
                     log_bytes: logged.get(),
-                    checkpoint: c.clone(),
+                    checkpoint: c,
                 };
                 // a checkpoint that cannot be written costs a restart, not the job
                 let written = s.encode().and_then(|b| {

@@ -265,13 +265,13 @@ pub fn run(
 
 /// Runs `job` under `cfg` from the start, or from `from`, a checkpoint of the same job (an error if
 /// [`Checkpoint::belongs_to`] says otherwise; that it was taken under the same `cfg` is the caller's to
-/// check). `save` receives a [`Checkpoint`] just before every model update (an error from it stops the
+/// check). `save` is handed a [`Checkpoint`] just before every model update (an error from it stops the
 /// job with that error), `log` one line per trial and SGP-I attempt.
 pub fn resume(
     job: &Job<'_>,
     cfg: &ProtocolConfig,
     from: Option<Checkpoint>,
-    save: impl FnMut(&Checkpoint) -> Result<()>,
+    save: impl FnMut(Checkpoint) -> Result<()>,
     log: impl FnMut(&str),
 ) -> Result<Vec<TaskOutcome>> {
     anyhow::ensure!(
@@ -351,7 +351,7 @@ struct Running<'a, S, L> {
     log: L,
 }
 
-impl<S: FnMut(&Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
+impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
     /// Hands the job's state, at `stage`, to `save`.
     fn checkpoint(&mut self, stage: Stage) -> Result<()> {
         let c = Checkpoint {
@@ -365,7 +365,7 @@ impl<S: FnMut(&Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 .map(|t| (t.trials.clone(), t.outcome.clone()))
                 .collect(),
         };
-        (self.save)(&c)
+        (self.save)(c)
     }
 
     /// Meta-training's first trials: uniform random actions on every training task.
@@ -448,8 +448,8 @@ impl<S: FnMut(&Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 for k in (0..n_train).filter(|&k| k != first) {
                     let started = Instant::now();
                     let (model, scaling) = &fitted.models[k];
-                    let t = &mut self.tasks[p];
-                    let trial = mpc_trial(t, model, scaling, None, cfg, &mut self.rng)?;
+                    let trial =
+                        mpc_trial(&mut self.tasks[p], model, scaling, None, cfg, &mut self.rng)?;
                     let label = self.tasks[k].outcome.task.clone();
                     let t = &mut self.tasks[p];
                     let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
