@@ -4,11 +4,11 @@
 //! `cargo test --release -p pacoh-experiment --test mlgp_learning -- --ignored --nocapture`.
 
 use nalgebra::{DMatrix, DVector};
-use pacoh_experiment::mlgp::protocol::ProtocolConfig;
+use pacoh_experiment::mlgp::protocol::{ModelUpdate, ProtocolConfig};
 use pacoh_experiment::mlgp::{GpPlant, run_trial, standardise, transitions};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::GpDynamics;
-use pacoh_learn::gp::train::{GpConfig, GpTask, Moving, fit, init_model};
+use pacoh_learn::gp::train::{Batching, GpConfig, GpTask, Moving, fit, init_model};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -106,6 +106,7 @@ fn toy() -> ProtocolConfig {
         },
         max_trials: 2,
         sgp_i_all_pairs: true,
+        model_update: ModelUpdate::Refit,
     }
 }
 
@@ -192,15 +193,21 @@ fn the_protocol_keeps_its_books_for_every_model() {
 }
 
 /// A job stopped at any of its checkpoints and resumed from it (through its postcard bytes) ends with
-/// the uninterrupted run's trials to the bit (their wall times aside) and logs the rest of its lines;
-/// a checkpoint of another job (another seed) is refused.
+/// the uninterrupted run's trials to the bit (their wall times aside) and logs the rest of its lines,
+/// whether its updates refit or go on from the last model (whose checkpoints then carry it); a
+/// checkpoint of another job (another seed) is refused.
 #[test]
 fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
     use pacoh_experiment::mlgp::protocol::{self, Checkpoint, GpModelKind, Job, TaskOutcome};
-    let cfg = ProtocolConfig {
+    let refit = ProtocolConfig {
         max_trials: 3,
         ..toy()
     };
+    let mut going_on = refit.clone();
+    going_on.model_update = ModelUpdate::Continue;
+    going_on.gp.batching = Batching::Epochs;
+    going_on.gp.batch_episodes = 2;
+    going_on.gp.steps = 10;
     let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
     let test = ["m0.6-l0.6".to_string()];
     // the outcomes without wall times
@@ -212,7 +219,14 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
             })
             .collect::<Vec<_>>()
     };
-    for kind in [GpModelKind::MlGp, GpModelKind::SgpI] {
+    // the checkpoints' sizes in refit mode, by model
+    let mut refit_sizes = std::collections::BTreeMap::new();
+    for (kind, cfg) in [
+        (GpModelKind::MlGp, &refit),
+        (GpModelKind::SgpI, &refit),
+        (GpModelKind::MlGp, &going_on),
+        (GpModelKind::SgpI, &going_on),
+    ] {
         let job = Job {
             plant: "double-pendulum",
             train: &train,
@@ -224,7 +238,7 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
         let mut lines = Vec::new();
         let whole = protocol::resume(
             &job,
-            &cfg,
+            cfg,
             None,
             |c| {
                 saved.push((postcard::to_stdvec(&c).unwrap(), c.trials()));
@@ -254,7 +268,7 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
             let mut rest = Vec::new();
             let out = protocol::resume(
                 &job,
-                &cfg,
+                cfg,
                 Some(from),
                 |_| Ok(()),
                 |l| rest.push(l.to_string()),
@@ -265,7 +279,22 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
         }
         let from: Checkpoint = postcard::from_bytes(&saved[0].0).unwrap();
         let other = Job { seed: 6, ..job };
-        let e = protocol::resume(&other, &cfg, Some(from), |_| Ok(()), |_| {}).unwrap_err();
+        let e = protocol::resume(&other, cfg, Some(from), |_| Ok(()), |_| {}).unwrap_err();
         assert!(format!("{e:#}").contains("another job"), "{e:#}");
+        // going on, every checkpoint after the first update carries the model(s) it goes on from
+        let sizes: Vec<usize> = saved.iter().map(|(b, _)| b.len()).collect();
+        match refit_sizes.get(&kind) {
+            None => {
+                refit_sizes.insert(kind, sizes);
+            }
+            Some(r) => {
+                assert_eq!(sizes[0], r[0], "{kind:?}: no model before the first update");
+                let last = sizes.len().min(r.len()) - 1;
+                assert!(
+                    sizes[last] > r[last] + 1000,
+                    "{kind:?}: {sizes:?} against refit's {r:?}"
+                );
+            }
+        }
     }
 }

@@ -42,7 +42,7 @@ use pacoh_learn::gp::train::GpConfig;
 use serde::{Deserialize, Serialize};
 
 use super::GpPlant;
-use super::protocol::{self, GpModelKind, ProtocolConfig, TaskOutcome};
+use super::protocol::{self, GpModelKind, ModelUpdate, ProtocolConfig, TaskOutcome};
 use crate::progress::Progress;
 
 /// `pacoh gp-benchmark`'s flags.
@@ -51,10 +51,12 @@ pub struct GpBenchmarkArgs {
     /// Output folder: config.toml, jobs/, table.csv, table.md, curve.csv, success.svg.
     #[arg(long)]
     pub out: PathBuf,
-    /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs), `[gp]`
-    /// (inducing, latent_dim, lr, steps, infer_steps, batch_episodes, initial_noise), `[mpc]`
-    /// (polish_steps, and `[mpc.icem]`); absent keys keep their defaults (the paper's); OUT/config.toml of
-    /// an earlier run is such a file.
+    /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs,
+    /// model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr, steps, infer_steps,
+    /// batch_episodes, initial_noise, batching = "draws" or "epochs"), `[mpc]` (polish_steps, and
+    /// `[mpc.icem]`); absent keys keep their defaults (the paper's values; a fresh model at every update
+    /// and steps of one random batch, where the reference code goes on from the last model and counts
+    /// steps in epochs); OUT/config.toml of an earlier run is such a file.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.
@@ -103,6 +105,10 @@ pub struct BenchmarkSection {
     pub max_trials: usize,
     /// SGP-I's single shot over every (training model, test task) pair, as the paper defines it.
     pub sgp_i_all_pairs: bool,
+    /// `refit` (a fresh model at every update; also what a file without the key means) or `continue`
+    /// (every update goes on from the last one's model, as the reference code does).
+    #[serde(skip_serializing_if = "ModelUpdate::is_refit")]
+    pub model_update: ModelUpdate,
 }
 
 impl Default for BenchmarkSection {
@@ -114,6 +120,7 @@ impl Default for BenchmarkSection {
             seed: 0,
             max_trials: 15,
             sgp_i_all_pairs: true,
+            model_update: ModelUpdate::Refit,
         }
     }
 }
@@ -232,6 +239,7 @@ impl BenchmarkConfig {
             mpc: self.mpc,
             max_trials: self.benchmark.max_trials,
             sgp_i_all_pairs: self.benchmark.sgp_i_all_pairs,
+            model_update: self.benchmark.model_update,
         }
     }
 }
@@ -494,7 +502,7 @@ struct SavedJob {
 }
 
 /// The layout of [`SavedJob`]; a file of another is started over.
-const SAVED_FORMAT: u32 = 1;
+const SAVED_FORMAT: u32 = 2;
 
 /// The CRC-32 (ISO-HDLC, the zip one) that ends a checkpoint file.
 const SAVED_CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);

@@ -22,8 +22,8 @@ use anyhow::{Context, Result};
 use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
-use pacoh_learn::gp::svgp::Svgp;
-use pacoh_learn::gp::train::{GpConfig, GpTask, fit_new, infer_latent};
+use pacoh_learn::gp::svgp::{LatentTask, Svgp};
+use pacoh_learn::gp::train::{GpConfig, GpTask, fit_more, fit_new, infer_latent};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -69,6 +69,30 @@ pub struct ProtocolConfig {
     /// (the attempts are scored, not learnt from; the model of training task `i mod n` makes test task
     /// `i`'s first trial either way). Off: that first trial alone is scored.
     pub sgp_i_all_pairs: bool,
+    /// Whether a model update starts afresh or goes on from the last one's model.
+    pub model_update: ModelUpdate,
+}
+
+/// How a model update after a pass treats the model of the update before it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelUpdate {
+    /// A fresh model at every update ([`fit_new`]: new inducing inputs, unit kernels, new `q(h)`s).
+    #[default]
+    Refit,
+    /// Every update goes on from the last update's parameters ([`fit_more`]), as the reference code
+    /// does (its TensorFlow variables live on between `train_model` calls; SGP-I's within each task):
+    /// the inducing inputs, kernels, `q(v)` and `q(h)`s, with the standardisation recomputed on the
+    /// data so far, and a test task's `q(h)` starting from what its single shot inferred. Adam's moments
+    /// start again at each update (the reference's live on).
+    Continue,
+}
+
+impl ModelUpdate {
+    /// Whether it is [`ModelUpdate::Refit`] (what the settings written before the choice existed meant).
+    pub fn is_refit(&self) -> bool {
+        *self == Self::Refit
+    }
 }
 
 /// What one trial was.
@@ -150,9 +174,12 @@ struct TaskState {
     outcome: TaskOutcome,
 }
 
-/// The fitted model(s) and the standardisation they were fitted under.
+/// The fitted model(s) and the standardisation they were fitted under; for SGP-I, which tasks' models
+/// were fitted on their own data (the others are copies, never planned with).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Fitted {
     models: Vec<(Svgp, Scaling)>,
+    own: Vec<bool>,
 }
 
 /// One job of the protocol: a model on a plant's training and test tasks, from one initialisation.
@@ -207,9 +234,10 @@ impl RngState {
 }
 
 /// A job's state just before one of its model updates (that of every MPC pass, and the one before the
-/// single shots): every task's trials and outcomes so far, the phase and the random generator's
-/// position. [`resume`] from it continues the job exactly as if it had not stopped (the trials' wall
-/// times aside). It is serde data; the benchmark keeps it as `jobs/<model>-init<NN>.checkpoint`.
+/// single shots): every task's trials and outcomes so far, the phase, the random generator's position,
+/// and with [`ModelUpdate::Continue`] the model(s) the update goes on from. [`resume`] from it continues
+/// the job exactly as if it had not stopped (the trials' wall times aside). It is serde data; the
+/// benchmark keeps it as `jobs/<model>-init<NN>.checkpoint`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     kind: GpModelKind,
@@ -217,6 +245,7 @@ pub struct Checkpoint {
     stage: Stage,
     rng: RngState,
     tasks: Vec<(Vec<Trial>, TaskOutcome)>,
+    fitted: Option<Fitted>,
 }
 
 impl Checkpoint {
@@ -307,6 +336,7 @@ pub fn resume(
         },
         tasks,
         rng: ChaCha8Rng::seed_from_u64(job.seed),
+        fitted: None,
         save,
         log,
     };
@@ -321,6 +351,7 @@ pub fn resume(
                 t.outcome = outcome;
             }
             r.rng = c.rng.restore();
+            r.fitted = c.fitted;
             c.stage
         }
         None => {
@@ -347,6 +378,8 @@ struct Running<'a, S, L> {
     latent: usize,
     tasks: Vec<TaskState>,
     rng: ChaCha8Rng,
+    /// With [`ModelUpdate::Continue`]: the last update's model(s), where the next one starts.
+    fitted: Option<Fitted>,
     save: S,
     log: L,
 }
@@ -364,6 +397,7 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 .iter()
                 .map(|t| (t.trials.clone(), t.outcome.clone()))
                 .collect(),
+            fitted: self.fitted.clone(),
         };
         (self.save)(c)
     }
@@ -403,7 +437,7 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 return Ok(());
             }
             self.checkpoint(stage)?;
-            let fitted = fit_all(&self.tasks, kind, self.latent, &self.cfg.gp, &mut self.rng)?;
+            let fitted = self.update()?;
             for p in todo {
                 let (model, scaling) = fitted.for_task(kind, p);
                 let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
@@ -412,6 +446,27 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 let trial = mpc_trial(t, model, scaling, lat, self.cfg, &mut self.rng)?;
                 record(t, trial, &mut self.log, TrialKind::Mpc, None, started);
             }
+            self.keep(fitted);
+        }
+    }
+
+    /// The model update: a fit on every task's trials so far, fresh or from the last update's model.
+    fn update(&mut self) -> Result<Fitted> {
+        let prev = self.fitted.take();
+        fit_all(
+            &self.tasks,
+            self.job.kind,
+            self.latent,
+            &self.cfg.gp,
+            prev.as_ref(),
+            &mut self.rng,
+        )
+    }
+
+    /// Keeps `fitted` for the next update to go on from, if updates go on.
+    fn keep(&mut self, fitted: Fitted) {
+        if self.cfg.model_update == ModelUpdate::Continue {
+            self.fitted = Some(fitted);
         }
     }
 
@@ -420,10 +475,10 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
     fn single_shots(&mut self) -> Result<()> {
         let (kind, cfg) = (self.job.kind, self.cfg);
         let n_train = self.job.train.len();
-        let fitted = fit_all(&self.tasks, kind, self.latent, &cfg.gp, &mut self.rng)?;
+        let mut fitted = self.update()?;
         for p in n_train..self.tasks.len() {
             let started = Instant::now();
-            let trial = single_shot(
+            let (trial, inferred) = single_shot(
                 &mut self.tasks,
                 &fitted,
                 p,
@@ -432,6 +487,9 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 cfg,
                 &mut self.rng,
             )?;
+            if let Some(h) = inferred.filter(|_| cfg.model_update == ModelUpdate::Continue) {
+                fitted.models[0].0.tasks[p] = h;
+            }
             let with = (kind == GpModelKind::SgpI).then(|| (p - n_train) % n_train);
             let label = with.map(|k| self.tasks[k].outcome.task.clone());
             let t = &mut self.tasks[p];
@@ -458,6 +516,7 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 }
             }
         }
+        self.keep(fitted);
         Ok(())
     }
 }
@@ -530,11 +589,14 @@ impl Fitted {
 
 /// Fits the model(s) on every task's trials so far: one global model (ML-GP with one `q(h)` per task,
 /// SGP-ML without), or one per task (SGP-I; a task without data gets a copy of the first task's model).
+/// A model of `prev` goes on from there ([`fit_more`]; for SGP-I, a task's own model); without, a fresh
+/// one is fitted.
 fn fit_all(
     tasks: &[TaskState],
     kind: GpModelKind,
     latent: usize,
     gp: &GpConfig,
+    prev: Option<&Fitted>,
     rng: &mut ChaCha8Rng,
 ) -> Result<Fitted> {
     let data: Vec<Vec<Episode>> = tasks
@@ -542,42 +604,53 @@ fn fit_all(
         .map(|t| transitions(&t.gp.map, &t.trials))
         .collect();
     let labels: Vec<&str> = tasks.iter().map(|t| t.outcome.task.as_str()).collect();
-    let fit_one =
-        |data: &[Vec<Episode>], labels: &[&str], rng: &mut ChaCha8Rng| -> Result<(Svgp, Scaling)> {
-            let (scaling, scaled) = standardise(data, latent);
-            let gtasks: Vec<GpTask> = scaled
-                .into_iter()
-                .zip(labels)
-                .map(|(episodes, l)| GpTask {
-                    label: (*l).to_string(),
-                    episodes,
-                })
-                .collect();
-            let cfg = GpConfig {
-                latent_dim: latent,
-                ..gp.clone()
-            };
-            let model = fit_new(&gtasks, &cfg, rng, |_, _| {})
-                .context("ML-GP protocol: a model update failed")?;
-            Ok((model, scaling))
+    let fit_one = |data: &[Vec<Episode>],
+                   labels: &[&str],
+                   from: Option<&Svgp>,
+                   rng: &mut ChaCha8Rng|
+     -> Result<(Svgp, Scaling)> {
+        let (scaling, scaled) = standardise(data, latent);
+        let gtasks: Vec<GpTask> = scaled
+            .into_iter()
+            .zip(labels)
+            .map(|(episodes, l)| GpTask {
+                label: (*l).to_string(),
+                episodes,
+            })
+            .collect();
+        let cfg = GpConfig {
+            latent_dim: latent,
+            ..gp.clone()
         };
-    let models = match kind {
+        let model = match from {
+            Some(m) => fit_more(m.clone(), &gtasks, &cfg, rng, |_, _| {}),
+            None => fit_new(&gtasks, &cfg, rng, |_, _| {}),
+        }
+        .context("ML-GP protocol: a model update failed")?;
+        Ok((model, scaling))
+    };
+    Ok(match kind {
         GpModelKind::SgpI => {
             let mut models: Vec<(Svgp, Scaling)> = Vec::with_capacity(data.len());
-            for (d, l) in data.iter().zip(&labels) {
+            let mut own = Vec::with_capacity(data.len());
+            for (p, (d, l)) in data.iter().zip(&labels).enumerate() {
+                let from = prev.filter(|f| f.own[p]).map(|f| &f.models[p].0);
                 let m = match models.first() {
                     // no data yet: a copy of the first task's, never planned with (its task's first
                     // trial uses a training task's model)
                     Some(first) if d.is_empty() => first.clone(),
-                    _ => fit_one(std::slice::from_ref(d), &[l], rng)?,
+                    _ => fit_one(std::slice::from_ref(d), &[l], from, rng)?,
                 };
                 models.push(m);
+                own.push(!d.is_empty());
             }
-            models
+            Fitted { models, own }
         }
-        _ => vec![fit_one(&data, &labels, rng)?],
-    };
-    Ok(Fitted { models })
+        _ => Fitted {
+            models: vec![fit_one(&data, &labels, prev.map(|f| &f.models[0].0), rng)?],
+            own: vec![true],
+        },
+    })
 }
 
 /// One MPC trial of task `p` on `model` (its `q(h)` as `latent`).
@@ -585,7 +658,7 @@ fn mpc_trial(
     t: &mut TaskState,
     model: &Svgp,
     scaling: &Scaling,
-    latent: Option<pacoh_learn::gp::svgp::LatentTask>,
+    latent: Option<LatentTask>,
     cfg: &ProtocolConfig,
     rng: &mut ChaCha8Rng,
 ) -> Result<Trial> {
@@ -610,7 +683,8 @@ fn mpc_trial(
 }
 
 /// The first trial of test task `p`: ML-GP re-infers the task's `q(h)` before every step on the trial's
-/// transitions so far; SGP-ML plans with the pooled model; SGP-I with training task `p mod n_train`'s.
+/// transitions so far (and hands back the last), SGP-ML plans with the pooled model, SGP-I with training
+/// task `p mod n_train`'s.
 fn single_shot(
     tasks: &mut [TaskState],
     fitted: &Fitted,
@@ -619,15 +693,21 @@ fn single_shot(
     kind: GpModelKind,
     cfg: &ProtocolConfig,
     rng: &mut ChaCha8Rng,
-) -> Result<Trial> {
+) -> Result<(Trial, Option<LatentTask>)> {
     match kind {
         GpModelKind::SgpI => {
             let (model, scaling) = &fitted.models[(p - n_train) % n_train];
-            mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)
+            Ok((
+                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?,
+                None,
+            ))
         }
         GpModelKind::SgpMl => {
             let (model, scaling) = &fitted.models[0];
-            mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)
+            Ok((
+                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?,
+                None,
+            ))
         }
         GpModelKind::MlGp => {
             let (global, scaling) = &fitted.models[0];
@@ -678,7 +758,7 @@ fn single_shot(
             if let Some(e) = failure {
                 anyhow::bail!("ML-GP protocol: online inference of {label}'s latent failed: {e}");
             }
-            Ok(trial)
+            Ok((trial, Some(model.tasks[p].clone())))
         }
     }
 }

@@ -117,8 +117,10 @@ impl StateMap {
     }
 }
 
-/// Affine standardisation of the GP's inputs and outputs: `z̃ = (z − mean) / std` per coordinate.
-#[derive(Clone, Debug, PartialEq)]
+/// Affine standardisation of the GP's inputs and outputs: `z̃ = (z − mean) / std` per coordinate. It is
+/// serde data as its four vectors.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "ScalingState", from = "ScalingState")]
 pub struct Scaling {
     /// Input means (features, action, latent).
     pub in_mean: DVector<f64>,
@@ -128,6 +130,41 @@ pub struct Scaling {
     pub out_mean: DVector<f64>,
     /// Output standard deviations.
     pub out_std: DVector<f64>,
+}
+
+/// A [`Scaling`] as plain data (how it is saved).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ScalingState {
+    /// [`Scaling::in_mean`].
+    pub in_mean: Vec<f64>,
+    /// [`Scaling::in_std`].
+    pub in_std: Vec<f64>,
+    /// [`Scaling::out_mean`].
+    pub out_mean: Vec<f64>,
+    /// [`Scaling::out_std`].
+    pub out_std: Vec<f64>,
+}
+
+impl From<Scaling> for ScalingState {
+    fn from(s: Scaling) -> Self {
+        Self {
+            in_mean: s.in_mean.as_slice().to_vec(),
+            in_std: s.in_std.as_slice().to_vec(),
+            out_mean: s.out_mean.as_slice().to_vec(),
+            out_std: s.out_std.as_slice().to_vec(),
+        }
+    }
+}
+
+impl From<ScalingState> for Scaling {
+    fn from(s: ScalingState) -> Self {
+        Self {
+            in_mean: DVector::from_vec(s.in_mean),
+            in_std: DVector::from_vec(s.in_std),
+            out_mean: DVector::from_vec(s.out_mean),
+            out_std: DVector::from_vec(s.out_std),
+        }
+    }
 }
 
 impl Scaling {

@@ -18,6 +18,7 @@
 //! or SGP-I on one task).
 
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 use super::chol::{self, NotPositiveDefinite};
@@ -48,8 +49,9 @@ pub struct LatentTask {
 }
 
 /// The whole model: one [`OutputGp`] per output dimension and one [`LatentTask`] per task. The same type
-/// holds the ELBO's gradient ([`Svgp::zeros_like`]).
-#[derive(Clone, Debug, PartialEq)]
+/// holds the ELBO's gradient ([`Svgp::zeros_like`]). It is serde data as its [`SvgpState`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(into = "SvgpState", try_from = "SvgpState")]
 pub struct Svgp {
     /// Coordinates of a point's own inputs `x` (state features and action).
     pub input_dim: usize,
@@ -59,6 +61,67 @@ pub struct Svgp {
     pub outputs: Vec<OutputGp>,
     /// The tasks' latent distributions.
     pub tasks: Vec<LatentTask>,
+}
+
+/// An [`Svgp`] as plain data (how a model is saved): its shape and its free parameters in
+/// [`Svgp::flat`]'s order. Every output has the same number of inducing points.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SvgpState {
+    /// [`Svgp::input_dim`].
+    pub input_dim: usize,
+    /// [`Svgp::latent_dim`].
+    pub latent_dim: usize,
+    /// Output GPs.
+    pub outputs: usize,
+    /// Inducing points per output.
+    pub inducing: usize,
+    /// Latent task distributions.
+    pub tasks: usize,
+    /// The free parameters.
+    pub params: Vec<f64>,
+}
+
+impl From<Svgp> for SvgpState {
+    fn from(m: Svgp) -> Self {
+        Self {
+            input_dim: m.input_dim,
+            latent_dim: m.latent_dim,
+            outputs: m.outputs.len(),
+            inducing: m.outputs.first().map_or(0, |o| o.z.ncols()),
+            tasks: m.tasks.len(),
+            params: m.flat(),
+        }
+    }
+}
+
+impl TryFrom<SvgpState> for Svgp {
+    type Error = String;
+
+    fn try_from(s: SvgpState) -> Result<Self, String> {
+        let q = s.input_dim + s.latent_dim;
+        let mm = s.inducing;
+        let per_output = 1 + q + 1 + q * mm + mm + mm * (mm + 1) / 2;
+        let want = s.outputs * per_output + s.tasks * 2 * s.latent_dim;
+        if s.params.len() != want {
+            return Err(format!(
+                "a sparse GP of {} outputs, {mm} inducing points, {q} inputs and {} tasks has {want} \
+                 parameters, not {}",
+                s.outputs,
+                s.tasks,
+                s.params.len()
+            ));
+        }
+        let mut m = Self::new(
+            s.input_dim,
+            s.latent_dim,
+            s.outputs,
+            s.tasks,
+            DMatrix::zeros(q, mm),
+            1.0,
+        );
+        m.set_flat(&s.params);
+        Ok(m)
+    }
 }
 
 /// A batch of transitions: inputs `x` (`input_dim × n`), targets `y` (`outputs × n`), each point's task,

@@ -4,11 +4,13 @@
 //!
 //! The defaults are the reference code's (`run_pilco.py` of "Meta Reinforcement Learning with Latent
 //! Variable Gaussian Processes", Sæmundsson, Hofmann, Deisenroth, UAI 2018): `dim h = 2`, 180 inducing
-//! points, Adam 1e-2, 5 000 steps per model update on batches of 5 episodes, 100 inference steps.
+//! points, Adam 1e-2, 5 000 steps per model update on batches of 5 episodes, 100 inference steps; but
+//! where the reference's steps are epochs over all the batches ([`Batching::Epochs`]), a default step is
+//! one Adam step on one random batch ([`Batching::Draws`]).
 
 use nalgebra::DMatrix;
 use rand::Rng;
-use rand::seq::IndexedRandom;
+use rand::seq::{IndexedRandom, SliceRandom};
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -38,7 +40,7 @@ impl GpTask {
     }
 }
 
-/// The fitting settings (defaults: the reference's).
+/// The fitting settings (defaults: the reference's values, with steps counted as [`Batching::Draws`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GpConfig {
@@ -48,7 +50,7 @@ pub struct GpConfig {
     pub latent_dim: usize,
     /// Adam's step size.
     pub lr: f64,
-    /// Adam steps per model update.
+    /// Steps per model update: Adam steps, or epochs of them ([`GpConfig::batching`]).
     pub steps: usize,
     /// Adam steps of a new task's `q(h)` inference.
     pub infer_steps: usize,
@@ -56,6 +58,58 @@ pub struct GpConfig {
     pub batch_episodes: usize,
     /// The noise variance the model starts from (on standardised targets).
     pub initial_noise: f64,
+    /// How a model update's steps take their batches (absent from a file: [`Batching::Draws`]).
+    #[serde(skip_serializing_if = "Batching::is_draws")]
+    pub batching: Batching,
+}
+
+/// How a model update ([`fit`] with [`Moving::All`]) turns its `steps` into mini-batches of episodes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Batching {
+    /// Each step is one Adam step on `batch_episodes` episodes drawn at random (without replacement
+    /// within the step).
+    #[default]
+    Draws,
+    /// Each step is an epoch, as the reference's `train_model` loop: the episodes shuffled and cut into
+    /// `⌊n / batch_episodes⌋` batches (at least one), one Adam step each; the episodes after the last
+    /// whole batch wait for the next shuffle. An update's Adam steps grow with the data.
+    Epochs,
+}
+
+impl Batching {
+    /// Whether it is [`Batching::Draws`] (the setting files written before the choice existed meant).
+    pub fn is_draws(&self) -> bool {
+        *self == Self::Draws
+    }
+
+    /// One step's batches of `episodes`, `per_batch` episodes each (fewer when there are fewer).
+    pub fn batches<T: Copy, R: Rng>(
+        self,
+        episodes: &[T],
+        per_batch: usize,
+        rng: &mut R,
+    ) -> Vec<Vec<T>> {
+        let per_batch = per_batch.max(1);
+        match self {
+            Self::Draws => vec![
+                episodes
+                    .choose_multiple(rng, per_batch.min(episodes.len()))
+                    .copied()
+                    .collect(),
+            ],
+            Self::Epochs => {
+                let mut order = episodes.to_vec();
+                order.shuffle(rng);
+                let whole = (order.len() / per_batch).max(1);
+                order
+                    .chunks(per_batch)
+                    .take(whole)
+                    .map(<[T]>::to_vec)
+                    .collect()
+            }
+        }
+    }
 }
 
 impl Default for GpConfig {
@@ -68,6 +122,7 @@ impl Default for GpConfig {
             infer_steps: 100,
             batch_episodes: 5,
             initial_noise: 0.1,
+            batching: Batching::Draws,
         }
     }
 }
@@ -103,7 +158,29 @@ pub fn fit_new<R: Rng>(
     rng: &mut R,
     progress: impl FnMut(usize, f64),
 ) -> anyhow::Result<Svgp> {
-    let mut model = init_model(tasks, cfg, rng)?;
+    let model = init_model(tasks, cfg, rng)?;
+    // a fresh model has all the inducing points it can have: nothing grows
+    fit_more(model, tasks, cfg, rng, progress)
+}
+
+/// `model` fitted further on `tasks` for `cfg.steps` steps ([`fit`] with [`Moving::All`]), from where it
+/// is: the warm start of a model update that continues the last one. While the model has fewer inducing
+/// points than `cfg.inducing` and the data has more points, it first gains inducing inputs at data
+/// points drawn at random ([`grow_inducing`]). `model` must have one `q(h)` per task.
+pub fn fit_more<R: Rng>(
+    mut model: Svgp,
+    tasks: &[GpTask],
+    cfg: &GpConfig,
+    rng: &mut R,
+    progress: impl FnMut(usize, f64),
+) -> anyhow::Result<Svgp> {
+    anyhow::ensure!(
+        model.tasks.len() == tasks.len(),
+        "GP fit: a model of {} tasks continued on {}",
+        model.tasks.len(),
+        tasks.len()
+    );
+    grow_inducing(&mut model, tasks, cfg, rng);
     fit(
         &mut model,
         tasks,
@@ -114,6 +191,32 @@ pub fn fit_new<R: Rng>(
         progress,
     )?;
     Ok(model)
+}
+
+/// Adds inducing inputs to every output of `model` until it has `min(cfg.inducing, points)`: at distinct
+/// data points of `tasks` drawn at random (their latent coordinates standard normal), with `q(v)`'s new
+/// entries at the prior's (mean 0, unit variance, uncorrelated). A model with enough keeps its own.
+pub fn grow_inducing<R: Rng>(model: &mut Svgp, tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) {
+    let points = data_points(tasks);
+    let Some(have) = model.outputs.first().map(|o| o.z.ncols()) else {
+        return;
+    };
+    let want = cfg.inducing.min(points.len());
+    if want <= have {
+        return;
+    }
+    let q = model.input_dim + model.latent_dim;
+    let extra = inducing_at(tasks, &points, want - have, model.input_dim, q, rng);
+    for o in &mut model.outputs {
+        let mut z = DMatrix::zeros(q, want);
+        z.columns_mut(0, have).copy_from(&o.z);
+        z.columns_mut(have, want - have).copy_from(&extra);
+        o.z = z;
+        o.m = o.m.clone().resize_vertically(want, 0.0);
+        let mut l = DMatrix::identity(want, want);
+        l.view_mut((0, 0), (have, have)).copy_from(&o.l);
+        o.l = l;
+    }
 }
 
 /// Infers task `slot`'s `q(h)` alone from `task`'s transitions, everything else fixed: [`fit`] with
@@ -170,16 +273,7 @@ impl std::error::Error for FitError {}
 /// `q(h_p) = N(n_p, 0.1 I)` with standard-normal `n_p` (the reference's start). Errors when there is no
 /// transition at all.
 pub fn init_model<R: Rng>(tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) -> anyhow::Result<Svgp> {
-    let points: Vec<(usize, usize, usize)> = tasks
-        .iter()
-        .enumerate()
-        .flat_map(|(p, t)| {
-            t.episodes
-                .iter()
-                .enumerate()
-                .flat_map(move |(e, (x, _))| (0..x.ncols()).map(move |c| (p, e, c)))
-        })
-        .collect();
+    let points = data_points(tasks);
     let Some(&(p0, e0, _)) = points.first() else {
         anyhow::bail!("GP fit: no transitions in any task");
     };
@@ -200,17 +294,8 @@ pub fn init_model<R: Rng>(tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) -> anyh
     }
     anyhow::ensure!(cfg.inducing > 0, "GP fit: zero inducing points");
     let m = cfg.inducing.min(points.len());
-    let chosen: Vec<_> = points.choose_multiple(rng, m).copied().collect();
     let q = input_dim + cfg.latent_dim;
-    let mut z = DMatrix::zeros(q, m);
-    for (i, &(p, e, c)) in chosen.iter().enumerate() {
-        for r in 0..input_dim {
-            z[(r, i)] = tasks[p].episodes[e].0[(r, c)];
-        }
-        for r in input_dim..q {
-            z[(r, i)] = rng.sample(StandardNormal);
-        }
-    }
+    let z = inducing_at(tasks, &points, m, input_dim, q, rng);
     let mut model = Svgp::new(
         input_dim,
         cfg.latent_dim,
@@ -227,6 +312,43 @@ pub fn init_model<R: Rng>(tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) -> anyh
     Ok(model)
 }
 
+/// Every data point of `tasks` as (task, episode, column).
+fn data_points(tasks: &[GpTask]) -> Vec<(usize, usize, usize)> {
+    tasks
+        .iter()
+        .enumerate()
+        .flat_map(|(p, t)| {
+            t.episodes
+                .iter()
+                .enumerate()
+                .flat_map(move |(e, (x, _))| (0..x.ncols()).map(move |c| (p, e, c)))
+        })
+        .collect()
+}
+
+/// `n` inducing inputs (`q × n`) at distinct `points` drawn at random: their first `input_dim`
+/// coordinates the point's, the latent ones standard normal.
+fn inducing_at<R: Rng>(
+    tasks: &[GpTask],
+    points: &[(usize, usize, usize)],
+    n: usize,
+    input_dim: usize,
+    q: usize,
+    rng: &mut R,
+) -> DMatrix<f64> {
+    let chosen: Vec<_> = points.choose_multiple(rng, n).copied().collect();
+    let mut z = DMatrix::zeros(q, chosen.len());
+    for (i, &(p, e, c)) in chosen.iter().enumerate() {
+        for r in 0..input_dim {
+            z[(r, i)] = tasks[p].episodes[e].0[(r, c)];
+        }
+        for r in input_dim..q {
+            z[(r, i)] = rng.sample(StandardNormal);
+        }
+    }
+    z
+}
+
 /// Which parameters a fit moves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Moving {
@@ -236,8 +358,9 @@ pub enum Moving {
     Latent(usize),
 }
 
-/// Runs `steps` Adam steps on the ELBO, moving `moving`; `progress(step, elbo)` after every step.
-/// Returns the bound at every step. A bound that cannot be computed stops the fit with the step and the
+/// Runs `steps` steps on the ELBO, moving `moving`: one Adam step each, or with [`Batching::Epochs`]
+/// (a model update only) one per batch of an epoch; `progress(step, elbo)` after every step, with the
+/// mean bound over its batches. Returns that bound at every step. A bound that cannot be computed stops the fit with the step and the
 /// batch's tasks named, and leaves `model` at its last good parameters.
 pub fn fit<R: Rng>(
     model: &mut Svgp,
@@ -272,65 +395,72 @@ pub fn fit<R: Rng>(
         Moving::All => cfg.batch_episodes.max(1),
         Moving::Latent(_) => episodes.len(),
     };
+    let batching = match moving {
+        Moving::All => cfg.batching,
+        // a new task's few episodes, all of them at every step
+        Moving::Latent(_) => Batching::Draws,
+    };
     // the parameters of the last bound that could be computed: where the model is left on an error
     let mut good = theta.clone();
     for step in 0..steps {
-        let batch: Vec<(usize, usize)> = episodes
-            .choose_multiple(rng, per_batch.min(episodes.len()))
-            .copied()
-            .collect();
-        let (x, y, task) = gather(tasks, &batch, model.input_dim, model.outputs.len());
-        let eps: Vec<Vec<f64>> = (0..tasks.len())
-            .map(|_| {
-                (0..model.latent_dim)
-                    .map(|_| rng.sample(StandardNormal))
-                    .collect()
-            })
-            .collect();
-        let scale = if x.ncols() == 0 {
-            0.0
-        } else {
-            total as f64 / x.ncols() as f64
-        };
-        let b = Batch {
-            x: &x,
-            y: &y,
-            task: &task,
-            scale,
-        };
-        let mut g = model.zeros_like();
-        let bound = match model.elbo(b, &eps, Some(&mut g)) {
-            Ok(bound) => bound,
-            Err(source) => {
-                model.set_flat(&good);
+        let batches = batching.batches(&episodes, per_batch, rng);
+        let mut sum = 0.0;
+        for batch in &batches {
+            let (x, y, task) = gather(tasks, batch, model.input_dim, model.outputs.len());
+            let eps: Vec<Vec<f64>> = (0..tasks.len())
+                .map(|_| {
+                    (0..model.latent_dim)
+                        .map(|_| rng.sample(StandardNormal))
+                        .collect()
+                })
+                .collect();
+            let scale = if x.ncols() == 0 {
+                0.0
+            } else {
+                total as f64 / x.ncols() as f64
+            };
+            let b = Batch {
+                x: &x,
+                y: &y,
+                task: &task,
+                scale,
+            };
+            let mut g = model.zeros_like();
+            let bound = match model.elbo(b, &eps, Some(&mut g)) {
+                Ok(bound) => bound,
+                Err(source) => {
+                    model.set_flat(&good);
+                    return Err(FitError {
+                        step,
+                        tasks: batch_labels(tasks, batch),
+                        source,
+                    });
+                }
+            };
+            // the gradient in the flat layout, read straight out of its container (no copy of the model)
+            let mut dir = Vec::with_capacity(theta.len());
+            g.visit_mut(|_, v| dir.push(*v));
+            for (d, &keep) in dir.iter_mut().zip(&mask) {
+                if !keep {
+                    *d = 0.0;
+                }
+            }
+            if dir.iter().any(|v| !v.is_finite()) {
+                model.set_flat(&theta);
                 return Err(FitError {
                     step,
-                    tasks: batch_labels(tasks, &batch),
-                    source,
+                    tasks: batch_labels(tasks, batch),
+                    source: GpError::NonFinite,
                 });
             }
-        };
-        // the gradient in the flat layout, read straight out of its container (no copy of the model)
-        let mut dir = Vec::with_capacity(theta.len());
-        g.visit_mut(|_, v| dir.push(*v));
-        for (d, &keep) in dir.iter_mut().zip(&mask) {
-            if !keep {
-                *d = 0.0;
-            }
-        }
-        if dir.iter().any(|v| !v.is_finite()) {
+            good.copy_from_slice(&theta);
+            adam.ascend(&mut theta, &dir);
             model.set_flat(&theta);
-            return Err(FitError {
-                step,
-                tasks: batch_labels(tasks, &batch),
-                source: GpError::NonFinite,
-            });
+            sum += bound.value;
         }
-        good.copy_from_slice(&theta);
-        adam.ascend(&mut theta, &dir);
-        model.set_flat(&theta);
-        trace.push(bound.value);
-        progress(step, bound.value);
+        let bound = sum / batches.len() as f64;
+        trace.push(bound);
+        progress(step, bound);
     }
     Ok(trace)
 }
@@ -434,6 +564,7 @@ mod tests {
                 infer_steps: 200,
                 batch_episodes: 4,
                 initial_noise: 0.1,
+                batching: Batching::Draws,
             };
             let mut tasks = train.clone();
             tasks.push(GpTask {
@@ -480,6 +611,116 @@ mod tests {
         let (ml_gp, pooled) = (errors[0], errors[1]);
         // measured on four seeds: 0.04–0.07 against 0.59–0.69
         assert!(ml_gp < 0.3 * pooled, "ML-GP {ml_gp} vs pooled {pooled}");
+    }
+
+    #[test]
+    fn epochs_cut_a_shuffle_into_whole_batches_and_draws_take_one_batch() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let eps: Vec<usize> = (0..13).collect();
+        let mut count = [0usize; 13];
+        for _ in 0..200 {
+            let b = Batching::Epochs.batches(&eps, 5, &mut rng);
+            assert_eq!(b.len(), 2, "⌊13 / 5⌋ batches");
+            assert!(b.iter().all(|x| x.len() == 5), "{b:?}");
+            let mut seen = b.concat();
+            seen.sort_unstable();
+            seen.dedup();
+            assert_eq!(seen.len(), 10, "an episode twice in one epoch: {b:?}");
+            seen.iter().for_each(|&e| count[e] += 1);
+        }
+        // the three left over change from epoch to epoch: each episode in about 10 / 13 of them
+        assert!(count.iter().all(|&c| (120..190).contains(&c)), "{count:?}");
+        // fewer episodes than a batch: one batch of them all
+        let b = Batching::Epochs.batches(&eps[..3], 5, &mut rng);
+        assert_eq!(b.len(), 1);
+        let mut all = b[0].clone();
+        all.sort_unstable();
+        assert_eq!(all, vec![0, 1, 2]);
+        let d = Batching::Draws.batches(&eps, 5, &mut rng);
+        assert_eq!(d.len(), 1);
+        let mut one = d[0].clone();
+        one.sort_unstable();
+        one.dedup();
+        assert_eq!(one.len(), 5);
+    }
+
+    #[test]
+    fn a_continued_fit_starts_where_the_last_one_ended_and_gains_inducing_points() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let phases = [-0.8, 0.0, 0.8];
+        let cfg = GpConfig {
+            inducing: 40,
+            latent_dim: 1,
+            lr: 2e-2,
+            steps: 300,
+            batch_episodes: 2,
+            batching: Batching::Epochs,
+            ..GpConfig::default()
+        };
+        let small: Vec<GpTask> = phases
+            .iter()
+            .map(|&p| phase_task(p, 1, 10, &mut rng))
+            .collect();
+        let first = fit_new(&small, &cfg, &mut rng, |_, _| {}).unwrap();
+        assert_eq!(first.outputs[0].z.ncols(), 30, "as many as the points");
+        // saved and read back: the same model
+        let bytes = postcard::to_stdvec(&first).unwrap();
+        assert_eq!(postcard::from_bytes::<Svgp>(&bytes).unwrap(), first);
+        let mut state = crate::gp::svgp::SvgpState::from(first.clone());
+        state.params.pop();
+        let e = Svgp::try_from(state).unwrap_err();
+        assert!(e.contains("has 565 parameters, not 564"), "{e}");
+        // one more episode of every task
+        let more: Vec<GpTask> = small
+            .iter()
+            .zip(phases)
+            .map(|(t, p)| {
+                let mut t = t.clone();
+                t.episodes.extend(phase_task(p, 1, 10, &mut rng).episodes);
+                t
+            })
+            .collect();
+        let none = GpConfig {
+            steps: 0,
+            ..cfg.clone()
+        };
+        let grown = fit_more(first.clone(), &more, &none, &mut rng, |_, _| {}).unwrap();
+        let (a, b) = (&first.outputs[0], &grown.outputs[0]);
+        assert_eq!(b.z.ncols(), 40);
+        assert_eq!(b.z.columns(0, 30), a.z);
+        assert_eq!(b.m.rows(0, 30), a.m);
+        assert_eq!(b.l.view((0, 0), (30, 30)), a.l);
+        assert_eq!(b.kernel, a.kernel);
+        assert_eq!(grown.tasks, first.tasks);
+        assert!(b.m.rows(30, 10).iter().all(|&v| v == 0.0));
+        assert_eq!(
+            b.l.view((30, 30), (10, 10)),
+            DMatrix::<f64>::identity(10, 10)
+        );
+        // the new inducing inputs are data points
+        for c in 30..40 {
+            let x = b.z[(0, c)];
+            assert!(
+                more.iter()
+                    .flat_map(|t| &t.episodes)
+                    .any(|(ex, _)| ex.iter().any(|&v| v == x)),
+                "column {c}"
+            );
+        }
+        // continuing starts from a far better bound than a fresh fit's first step
+        let mut first_bound = |model: Svgp| {
+            let mut m = model;
+            let one = GpConfig {
+                steps: 1,
+                ..cfg.clone()
+            };
+            fit(&mut m, &more, &one, Moving::All, 1, &mut rng, |_, _| {}).unwrap()[0]
+        };
+        let fresh = init_model(&more, &cfg, &mut ChaCha8Rng::seed_from_u64(12)).unwrap();
+        let warm = first_bound(grown);
+        let cold = first_bound(fresh);
+        assert!(warm > cold + 10.0, "warm {warm} vs cold {cold}");
+        assert!(fit_more(first, &more[..2], &cfg, &mut rng, |_, _| {}).is_err());
     }
 
     #[test]
