@@ -9,9 +9,9 @@
 //! job keeps `OUT/jobs/<model>-init<NN>.checkpoint` (rewritten atomically just before every model
 //! update, with a CRC-32; removed when the job is done): a job stopped midway (killed, out of time on a
 //! cluster) goes on from its last model update when run again, to the same trials, its log cut back to
-//! that point. A damaged checkpoint, or one of other settings, is started over. A job is claimed by an
-//! exclusive `flock` on `OUT/jobs/<model>-init<NN>.lock`, which the kernel releases however the process
-//! ends; a job another process holds is skipped. `--init I` runs one initialisation only: the unit of an
+//! that point. A damaged checkpoint, or one of other settings or of another version of pacoh, is
+//! started over. A job is claimed by an exclusive `flock` on `OUT/jobs/<model>-init<NN>.lock`, which the
+//! kernel releases however the process ends; a job another process holds is skipped. `--init I` runs one initialisation only: the unit of an
 //! array job on a cluster.
 //!
 //! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
@@ -531,17 +531,19 @@ impl SavedJob {
             SAVED_CRC.checksum(body) == u32::from_le_bytes(*crc),
             "damaged (its checksum does not match)"
         );
+        // the layout first: a file of another one need not decode as this one
+        let (format, _): (u32, _) =
+            postcard::take_from_bytes(body).context("does not decode (no layout)")?;
+        ensure!(
+            format == SAVED_FORMAT,
+            "written by another version of pacoh (layout {format}, not {SAVED_FORMAT})"
+        );
         let (s, rest): (Self, _) = postcard::take_from_bytes(body)
             .context("does not decode (from another version of pacoh?)")?;
         ensure!(
             rest.is_empty(),
             "does not decode: {} bytes too many",
             rest.len()
-        );
-        ensure!(
-            s.format == SAVED_FORMAT,
-            "of layout {}, not {SAVED_FORMAT}",
-            s.format
         );
         ensure!(
             s.settings == settings && s.checkpoint.belongs_to(job),
@@ -1049,6 +1051,31 @@ mod tests {
         ]
     }
 
+    /// A checkpoint file of another layout is refused as such, whatever follows its layout number.
+    #[test]
+    fn a_checkpoint_of_another_layout_is_named_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.checkpoint");
+        let mut bytes = postcard::to_stdvec(&(1u32, "settings", 2.5f64)).unwrap();
+        bytes.extend_from_slice(&SAVED_CRC.checksum(&bytes).to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let train = ["m0.5-l0.4".to_string()];
+        let job = protocol::Job {
+            plant: "double-pendulum",
+            train: &train,
+            test: &[],
+            kind: GpModelKind::MlGp,
+            seed: 1,
+        };
+        let e = SavedJob::read(&path, &job, "settings").unwrap_err();
+        assert!(format!("{e:#}").contains("layout 1, not 2"), "{e:#}");
+        assert!(
+            SavedJob::read(&dir.path().join("none"), &job, "settings")
+                .unwrap()
+                .is_none()
+        );
+    }
+
     /// A job's CSV reads back to the same trials, and the figures are the hand-counted ones.
     #[test]
     fn a_job_round_trips_and_its_figures_are_counted_as_the_paper_counts() {
@@ -1119,6 +1146,44 @@ mod tests {
         assert_eq!(c.gp.steps, GpConfig::default().steps);
         assert_eq!(c.benchmark, BenchmarkSection::default());
         assert!(BenchmarkConfig::from_toml("[gp]\ninduce = 7\n").is_err());
+    }
+
+    /// The results committed under `results/mlgp/` were made before `model_update` and `batching`
+    /// existed: their configurations still mean the same settings (a fresh model at every update, steps
+    /// of one random batch) and give the fingerprint their jobs were written with, and a configuration
+    /// that names the other values gives another one.
+    #[test]
+    fn configurations_written_before_the_update_keys_keep_their_fingerprint() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../results/mlgp");
+        for run in ["cartpole-m50", "double-pendulum-m50"] {
+            let dir = root.join(run);
+            let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+            assert!(!text.contains("model_update") && !text.contains("batching"));
+            let c = BenchmarkConfig::from_toml(&text).unwrap();
+            assert_eq!(c.benchmark.model_update, ModelUpdate::Refit);
+            assert_eq!(c.gp.batching, pacoh_learn::gp::train::Batching::Draws);
+            let print = c.fingerprint().unwrap();
+            // every job written with a fingerprint (the earliest have none) has this one
+            let mut with = 0;
+            for f in std::fs::read_dir(dir.join("jobs")).unwrap() {
+                let path = f.unwrap().path();
+                let text = std::fs::read_to_string(&path).unwrap();
+                if let Some(l) = text.lines().find(|l| l.starts_with("# settings=")) {
+                    assert_eq!(l, format!("# settings={print}"), "{}", path.display());
+                    with += 1;
+                }
+            }
+            assert!(with >= 4, "{run}: {with} jobs with a fingerprint");
+            let mut other = c.clone();
+            other.benchmark.model_update = ModelUpdate::Continue;
+            assert_ne!(other.fingerprint().unwrap(), print);
+            other.benchmark.model_update = ModelUpdate::Refit;
+            other.gp.batching = pacoh_learn::gp::train::Batching::Epochs;
+            assert_ne!(other.fingerprint().unwrap(), print);
+            // and the other values survive the resolved file
+            let back = BenchmarkConfig::from_toml(&toml::to_string(&other).unwrap()).unwrap();
+            assert_eq!(back, other);
+        }
     }
 
     /// The standard error is the sample std over √n.
