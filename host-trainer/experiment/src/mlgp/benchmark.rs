@@ -501,7 +501,8 @@ struct SavedJob {
     checkpoint: protocol::Checkpoint,
 }
 
-/// The layout of [`SavedJob`]; a file of another is started over.
+/// The layout of [`SavedJob`]; a file of another is started over, but for layout 1 (the same without
+/// the checkpoint's model, from before updates could go on from one), which is read.
 const SAVED_FORMAT: u32 = 2;
 
 /// The CRC-32 (ISO-HDLC, the zip one) that ends a checkpoint file.
@@ -535,10 +536,17 @@ impl SavedJob {
         let (format, _): (u32, _) =
             postcard::take_from_bytes(body).context("does not decode (no layout)")?;
         ensure!(
-            format == SAVED_FORMAT,
+            format == 1 || format == SAVED_FORMAT,
             "written by another version of pacoh (layout {format}, not {SAVED_FORMAT})"
         );
-        let (s, rest): (Self, _) = postcard::take_from_bytes(body)
+        // layout 1 is this one without the model an update goes on from, at the very end (its
+        // updates all refitted): the same bytes with an empty one
+        let body = if format == 1 {
+            [body, &[0]].concat()
+        } else {
+            body.to_vec()
+        };
+        let (s, rest): (Self, _) = postcard::take_from_bytes(&body)
             .context("does not decode (from another version of pacoh?)")?;
         ensure!(
             rest.is_empty(),
@@ -1051,14 +1059,18 @@ mod tests {
         ]
     }
 
-    /// A checkpoint file of another layout is refused as such, whatever follows its layout number.
+    /// A checkpoint file of an unknown layout is refused as such, whatever follows its layout number; one
+    /// of layout 1 (no model at the end) reads as the same checkpoint.
     #[test]
-    fn a_checkpoint_of_another_layout_is_named_so() {
+    fn a_checkpoint_of_another_layout_is_named_so_and_layout_1_is_read() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("old.checkpoint");
-        let mut bytes = postcard::to_stdvec(&(1u32, "settings", 2.5f64)).unwrap();
-        bytes.extend_from_slice(&SAVED_CRC.checksum(&bytes).to_le_bytes());
-        std::fs::write(&path, &bytes).unwrap();
+        let write = |body: &[u8]| {
+            let mut bytes = body.to_vec();
+            bytes.extend_from_slice(&SAVED_CRC.checksum(&bytes).to_le_bytes());
+            std::fs::write(&path, &bytes).unwrap();
+        };
+        write(&postcard::to_stdvec(&(7u32, "settings", 2.5f64)).unwrap());
         let train = ["m0.5-l0.4".to_string()];
         let job = protocol::Job {
             plant: "double-pendulum",
@@ -1068,7 +1080,38 @@ mod tests {
             seed: 1,
         };
         let e = SavedJob::read(&path, &job, "settings").unwrap_err();
-        assert!(format!("{e:#}").contains("layout 1, not 2"), "{e:#}");
+        assert!(format!("{e:#}").contains("layout 7, not 2"), "{e:#}");
+        // the job's first checkpoint (before any fit: the random trials only)
+        let mut first = None;
+        let cfg = BenchmarkConfig::default().protocol();
+        let stop = protocol::resume(
+            &job,
+            &cfg,
+            None,
+            |c| {
+                first = Some(c);
+                bail!("stop")
+            },
+            |_| {},
+        );
+        assert!(stop.is_err());
+        let saved = SavedJob {
+            format: SAVED_FORMAT,
+            settings: "settings".into(),
+            wall: 2.5,
+            log_bytes: 40,
+            checkpoint: first.unwrap(),
+        };
+        let mut v2 = postcard::to_stdvec(&saved).unwrap();
+        write(&v2);
+        let back = SavedJob::read(&path, &job, "settings").unwrap().unwrap();
+        assert_eq!(back.checkpoint, saved.checkpoint);
+        // layout 1: the layout number 1, and no empty model at the end
+        assert_eq!((v2[0], v2.pop()), (2, Some(0)));
+        v2[0] = 1;
+        write(&v2);
+        let back = SavedJob::read(&path, &job, "settings").unwrap().unwrap();
+        assert_eq!((back.checkpoint, back.log_bytes), (saved.checkpoint, 40));
         assert!(
             SavedJob::read(&dir.path().join("none"), &job, "settings")
                 .unwrap()

@@ -23,6 +23,8 @@ use nalgebra::{DMatrix, DVector};
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
 use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
 use pacoh_learn::gp::svgp::{LatentTask, Svgp};
+#[cfg(doc)]
+use pacoh_learn::gp::train::grow_inducing;
 use pacoh_learn::gp::train::{GpConfig, GpTask, fit_more, fit_new, infer_latent};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -83,8 +85,12 @@ pub enum ModelUpdate {
     /// Every update goes on from the last update's parameters ([`fit_more`]), as the reference code
     /// does (its TensorFlow variables live on between `train_model` calls; SGP-I's within each task):
     /// the inducing inputs, kernels, `q(v)` and `q(h)`s, with the standardisation recomputed on the
-    /// data so far, and a test task's `q(h)` starting from what its single shot inferred. Adam's moments
-    /// start again at each update (the reference's live on).
+    /// data so far, and a test task's `q(h)` starting from what its single shot inferred. SGP-I goes on
+    /// with every task's model, a solved task's too. Where it differs from the reference: Adam's
+    /// moments start again at each update (the reference's live on), and the inducing inputs are
+    /// kept, with more added while the data has fewer points than `M` ([`grow_inducing`]), where the
+    /// reference has `M` of them from the start, those beyond the data at random, and puts the data's
+    /// points on them again at every update while there are at most `M`.
     Continue,
 }
 
@@ -450,9 +456,13 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
         }
     }
 
-    /// The model update: a fit on every task's trials so far, fresh or from the last update's model.
+    /// The model update: a fit on every task's trials so far, fresh or (with
+    /// [`ModelUpdate::Continue`]) from the last update's model.
     fn update(&mut self) -> Result<Fitted> {
-        let prev = self.fitted.take();
+        let prev = self
+            .fitted
+            .take()
+            .filter(|_| self.cfg.model_update == ModelUpdate::Continue);
         fit_all(
             &self.tasks,
             self.job.kind,
@@ -760,5 +770,99 @@ fn single_shot(
             }
             Ok((trial, Some(model.tasks[p].clone())))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The toy protocol with models that never move (no fit steps): what an update hands on shows.
+    fn frozen(update: ModelUpdate) -> ProtocolConfig {
+        let mut mpc = MpcConfig::mlgp();
+        (mpc.icem.horizon, mpc.icem.population) = (3, 8);
+        (mpc.icem.elites, mpc.icem.iterations, mpc.polish_steps) = (2, 1, 1);
+        let mut gp = GpConfig::default();
+        (gp.inducing, gp.latent_dim, gp.steps, gp.infer_steps) = (8, 1, 0, 5);
+        ProtocolConfig {
+            gp,
+            mpc,
+            max_trials: 3,
+            sgp_i_all_pairs: false,
+            model_update: update,
+        }
+    }
+
+    fn checkpoints(kind: GpModelKind, cfg: &ProtocolConfig) -> Vec<Checkpoint> {
+        let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
+        let test = ["m0.6-l0.6".to_string()];
+        let job = Job {
+            plant: "double-pendulum",
+            train: &train,
+            test: &test,
+            kind,
+            seed: 3,
+        };
+        let mut saved = Vec::new();
+        resume(
+            &job,
+            cfg,
+            None,
+            |c| {
+                saved.push(c);
+                Ok(())
+            },
+            |_| {},
+        )
+        .unwrap();
+        saved
+    }
+
+    /// Going on, each update starts from the last one's models (with no fit steps: the same ones),
+    /// SGP-I's task by task, and the test task's `q(h)` from what its single shot inferred; refitting,
+    /// nothing is handed on.
+    #[test]
+    fn an_update_that_goes_on_starts_from_the_last_model_and_the_inferred_latent() {
+        let cfg = frozen(ModelUpdate::Continue);
+        let c = checkpoints(GpModelKind::MlGp, &cfg);
+        let stages: Vec<Stage> = c.iter().map(|c| c.stage).collect();
+        assert_eq!(stages[0], Stage::Train);
+        assert!(c[0].fitted.is_none(), "a model before the first update");
+        let s = stages
+            .iter()
+            .position(|&s| s == Stage::SingleShots)
+            .unwrap();
+        let t = stages.iter().position(|&s| s == Stage::Test).unwrap();
+        let model = |k: usize| &c[k].fitted.as_ref().unwrap().models[0].0;
+        for k in 1..=s {
+            assert_eq!(
+                model(k),
+                model(1),
+                "checkpoint {k}: the model moved or was refitted"
+            );
+        }
+        // the test task (slot 2): its q(h) is the single shot's, everything else is the same model
+        let (before, after) = (model(s), model(t));
+        assert_ne!(after.tasks[2], before.tasks[2], "no q(h) handed on");
+        let mut same = after.clone();
+        same.tasks[2] = before.tasks[2].clone();
+        assert_eq!(&same, before);
+
+        let c = checkpoints(GpModelKind::SgpI, &cfg);
+        let last = c.iter().rposition(|c| c.stage == Stage::Train).unwrap();
+        assert!(last >= 1, "one training pass at least");
+        for k in 1..=last {
+            let f = c[k].fitted.as_ref().unwrap();
+            assert_eq!(f.own, vec![true, true, false], "checkpoint {k}");
+            let first = c[1].fitted.as_ref().unwrap();
+            for p in 0..2 {
+                assert_eq!(f.models[p].0, first.models[p].0, "task {p}, checkpoint {k}");
+            }
+        }
+        let f = c[1].fitted.as_ref().unwrap();
+        assert_ne!(f.models[0].0, f.models[1].0, "one model for both tasks");
+
+        let c = checkpoints(GpModelKind::MlGp, &frozen(ModelUpdate::Refit));
+        assert!(c.iter().all(|c| c.fitted.is_none()));
     }
 }

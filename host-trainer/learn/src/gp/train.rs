@@ -98,6 +98,8 @@ impl Batching {
                     .copied()
                     .collect(),
             ],
+            // no episodes: one empty batch, as a draw gives (the bound's KL terms alone)
+            Self::Epochs if episodes.is_empty() => vec![Vec::new()],
             Self::Epochs => {
                 let mut order = episodes.to_vec();
                 order.shuffle(rng);
@@ -150,8 +152,8 @@ impl GpConfig {
     }
 }
 
-/// A fresh model for `tasks` ([`init_model`]) fitted on all of them for `cfg.steps` Adam steps
-/// ([`fit`] with [`Moving::All`]); `progress` sees every step.
+/// A fresh model for `tasks` ([`init_model`]) fitted on all of them for `cfg.steps` steps ([`fit`] with
+/// [`Moving::All`]; Adam steps or epochs, [`GpConfig::batching`]); `progress` sees every step.
 pub fn fit_new<R: Rng>(
     tasks: &[GpTask],
     cfg: &GpConfig,
@@ -163,8 +165,9 @@ pub fn fit_new<R: Rng>(
     fit_more(model, tasks, cfg, rng, progress)
 }
 
-/// `model` fitted further on `tasks` for `cfg.steps` steps ([`fit`] with [`Moving::All`]), from where it
-/// is: the warm start of a model update that continues the last one. While the model has fewer inducing
+/// `model` fitted further on `tasks` for `cfg.steps` steps ([`fit`] with [`Moving::All`]; Adam steps or
+/// epochs, [`GpConfig::batching`]), from where it is: the warm start of a model update that continues
+/// the last one. While the model has fewer inducing
 /// points than `cfg.inducing` and the data has more points, it first gains inducing inputs at data
 /// points drawn at random ([`grow_inducing`]). `model` must have one `q(h)` per task.
 pub fn fit_more<R: Rng>(
@@ -193,9 +196,13 @@ pub fn fit_more<R: Rng>(
     Ok(model)
 }
 
-/// Adds inducing inputs to every output of `model` until it has `min(cfg.inducing, points)`: at distinct
-/// data points of `tasks` drawn at random (their latent coordinates standard normal), with `q(v)`'s new
-/// entries at the prior's (mean 0, unit variance, uncorrelated). A model with enough keeps its own.
+/// Adds inducing inputs to every output of `model` until it has `min(cfg.inducing, points)`, with
+/// `q(v)`'s new entries at the prior's (mean 0, unit variance, uncorrelated), so that the model's
+/// predictions do not change. The new inputs are data points of `tasks` drawn one at a time with
+/// probability proportional to the squared distance of their `x` to the nearest inducing input so far
+/// (any output's; k-means++'s seeding): the data's new regions first, never a point that already has
+/// one; their latent coordinates are standard normal. Fewer are added when every data point has one.
+/// A model with enough keeps its own.
 pub fn grow_inducing<R: Rng>(model: &mut Svgp, tasks: &[GpTask], cfg: &GpConfig, rng: &mut R) {
     let points = data_points(tasks);
     let Some(have) = model.outputs.first().map(|o| o.z.ncols()) else {
@@ -205,8 +212,54 @@ pub fn grow_inducing<R: Rng>(model: &mut Svgp, tasks: &[GpTask], cfg: &GpConfig,
     if want <= have {
         return;
     }
-    let q = model.input_dim + model.latent_dim;
-    let extra = inducing_at(tasks, &points, want - have, model.input_dim, q, rng);
+    let (d, q) = (model.input_dim, model.input_dim + model.latent_dim);
+    let x = |&(p, e, c): &(usize, usize, usize)| tasks[p].episodes[e].0.view((0, c), (d, 1));
+    let dist2 = |a: nalgebra::DMatrixView<'_, f64>, z: &DMatrix<f64>, j: usize| {
+        (0..d).map(|r| (a[(r, 0)] - z[(r, j)]).powi(2)).sum::<f64>()
+    };
+    // each point's squared distance to the nearest inducing input
+    let mut near: Vec<f64> = points
+        .iter()
+        .map(|pt| {
+            model
+                .outputs
+                .iter()
+                .flat_map(|o| (0..have).map(move |j| (o, j)))
+                .map(|(o, j)| dist2(x(pt), &o.z, j))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    let mut chosen: Vec<usize> = Vec::with_capacity(want - have);
+    while chosen.len() < want - have {
+        let total: f64 = near.iter().sum();
+        if !(total > 0.0 && total.is_finite()) {
+            break;
+        }
+        let mut u = rng.random_range(0.0..total);
+        let i = near
+            .iter()
+            .position(|&w| {
+                u -= w;
+                u < 0.0
+            })
+            .unwrap_or_else(|| near.iter().rposition(|&w| w > 0.0).unwrap_or(0));
+        chosen.push(i);
+        let zi = x(&points[i]).clone_owned();
+        for (k, pt) in points.iter().enumerate() {
+            near[k] = near[k].min(dist2(x(pt), &zi, 0));
+        }
+    }
+    if chosen.is_empty() {
+        return;
+    }
+    let want = have + chosen.len();
+    let mut extra = DMatrix::zeros(q, chosen.len());
+    for (col, &i) in chosen.iter().enumerate() {
+        extra.view_mut((0, col), (d, 1)).copy_from(&x(&points[i]));
+        for r in d..q {
+            extra[(r, col)] = rng.sample(StandardNormal);
+        }
+    }
     for o in &mut model.outputs {
         let mut z = DMatrix::zeros(q, want);
         z.columns_mut(0, have).copy_from(&o.z);
@@ -246,7 +299,7 @@ pub fn infer_latent<R: Rng>(
 /// A fit that stopped: at which step, on which tasks' batch, and why.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitError {
-    /// The Adam step (from 0).
+    /// The step (from 0): the Adam step, or with [`Batching::Epochs`] the epoch.
     pub step: usize,
     /// The labels of the tasks in the failing batch.
     pub tasks: Vec<String>,
@@ -697,13 +750,13 @@ mod tests {
             b.l.view((30, 30), (10, 10)),
             DMatrix::<f64>::identity(10, 10)
         );
-        // the new inducing inputs are data points
+        // the new inducing inputs are data points (their x)
+        let input = |c: usize| b.z.view((0, c), (1, 1)).clone_owned();
         for c in 30..40 {
-            let x = b.z[(0, c)];
             assert!(
                 more.iter()
                     .flat_map(|t| &t.episodes)
-                    .any(|(ex, _)| ex.iter().any(|&v| v == x)),
+                    .any(|(ex, _)| (0..ex.ncols()).any(|k| ex.column(k) == input(c).column(0))),
                 "column {c}"
             );
         }
@@ -721,6 +774,46 @@ mod tests {
         let cold = first_bound(fresh);
         assert!(warm > cold + 10.0, "warm {warm} vs cold {cold}");
         assert!(fit_more(first, &more[..2], &cfg, &mut rng, |_, _| {}).is_err());
+    }
+
+    /// A model whose inducing inputs sit on all of one task's points grows onto another task's points
+    /// only, each once; with every point taken, it does not grow.
+    #[test]
+    fn new_inducing_inputs_go_where_the_model_has_none() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let a = phase_task(0.0, 2, 10, &mut rng);
+        let b = phase_task(0.0, 1, 10, &mut rng);
+        let cfg = GpConfig {
+            inducing: 26,
+            latent_dim: 0,
+            ..GpConfig::default()
+        };
+        let mut model = init_model(std::slice::from_ref(&a), &cfg, &mut rng).unwrap();
+        assert_eq!(model.outputs[0].z.ncols(), 20);
+        let both = GpTask {
+            label: "a and b".into(),
+            episodes: a.episodes.iter().chain(&b.episodes).cloned().collect(),
+        };
+        grow_inducing(&mut model, std::slice::from_ref(&both), &cfg, &mut rng);
+        let z = &model.outputs[0].z;
+        assert_eq!(z.ncols(), 26);
+        let mut new: Vec<f64> = (20..26).map(|c| z[(0, c)]).collect();
+        assert!(
+            new.iter().all(|v| b.episodes[0].0.iter().any(|w| w == v)),
+            "{new:?}"
+        );
+        new.sort_by(f64::total_cmp);
+        new.dedup();
+        assert_eq!(new.len(), 6, "a point twice");
+        // all 30 points taken: 30 at most
+        let all = GpConfig {
+            inducing: 100,
+            ..cfg
+        };
+        grow_inducing(&mut model, std::slice::from_ref(&both), &all, &mut rng);
+        assert_eq!(model.outputs[0].z.ncols(), 30);
+        grow_inducing(&mut model, std::slice::from_ref(&both), &all, &mut rng);
+        assert_eq!(model.outputs[0].z.ncols(), 30);
     }
 
     #[test]
