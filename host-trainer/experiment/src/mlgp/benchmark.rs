@@ -38,7 +38,7 @@ use anyhow::{Context, Result, bail, ensure};
 use firmware_sim::plant::{cartpole, double_pendulum};
 use pacoh_core::files::{Locked, try_lock, write_atomically};
 use pacoh_learn::gp::mpc::MpcConfig;
-use pacoh_learn::gp::train::GpConfig;
+use pacoh_learn::gp::train::{Batching, GpConfig};
 use serde::{Deserialize, Serialize};
 
 use super::GpPlant;
@@ -81,9 +81,18 @@ pub struct GpBenchmarkArgs {
     /// Inducing points per output GP (the paper's 180).
     #[arg(long)]
     pub inducing: Option<usize>,
-    /// Adam steps per model update (the paper's 5 000).
+    /// Steps per model update (the paper's 5 000): Adam steps, or epochs with `--batching epochs`.
     #[arg(long)]
     pub steps: Option<usize>,
+    /// How an update's steps take their batches: `draws` (one Adam step on one random batch of 5
+    /// episodes each) or `epochs` (each step an epoch over the shuffled episodes, as the reference
+    /// code counts them).
+    #[arg(long, value_enum)]
+    pub batching: Option<Batching>,
+    /// `refit` (a fresh model at every update) or `continue` (every update goes on from the last
+    /// one's model, as the reference code does).
+    #[arg(long, value_enum)]
+    pub model_update: Option<ModelUpdate>,
     /// Run nothing: write the tables and the curves from the jobs done so far.
     #[arg(long)]
     pub report: bool,
@@ -167,6 +176,8 @@ impl BenchmarkConfig {
         b.max_trials = a.max_trials.unwrap_or(b.max_trials);
         c.gp.inducing = a.inducing.unwrap_or(c.gp.inducing);
         c.gp.steps = a.steps.unwrap_or(c.gp.steps);
+        c.gp.batching = a.batching.unwrap_or(c.gp.batching);
+        c.benchmark.model_update = a.model_update.unwrap_or(c.benchmark.model_update);
         c.check()?;
         Ok(c)
     }
@@ -1204,7 +1215,7 @@ mod tests {
             assert!(!text.contains("model_update") && !text.contains("batching"));
             let c = BenchmarkConfig::from_toml(&text).unwrap();
             assert_eq!(c.benchmark.model_update, ModelUpdate::Refit);
-            assert_eq!(c.gp.batching, pacoh_learn::gp::train::Batching::Draws);
+            assert_eq!(c.gp.batching, Batching::Draws);
             let print = c.fingerprint().unwrap();
             // every job written with a fingerprint (the earliest have none) has this one
             let mut with = 0;
@@ -1221,12 +1232,39 @@ mod tests {
             other.benchmark.model_update = ModelUpdate::Continue;
             assert_ne!(other.fingerprint().unwrap(), print);
             other.benchmark.model_update = ModelUpdate::Refit;
-            other.gp.batching = pacoh_learn::gp::train::Batching::Epochs;
+            other.gp.batching = Batching::Epochs;
             assert_ne!(other.fingerprint().unwrap(), print);
             // and the other values survive the resolved file
             let back = BenchmarkConfig::from_toml(&toml::to_string(&other).unwrap()).unwrap();
             assert_eq!(back, other);
         }
+    }
+
+    /// `--batching` and `--model-update` set their keys over the file's; an unknown value is refused.
+    #[test]
+    fn the_update_flags_set_their_keys() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Args {
+            #[command(flatten)]
+            a: GpBenchmarkArgs,
+        }
+        let parse = |extra: &[&str]| {
+            let mut v = vec!["gp-benchmark", "--out", "x"];
+            v.extend_from_slice(extra);
+            Args::try_parse_from(v).map(|a| BenchmarkConfig::resolve(&a.a).unwrap())
+        };
+        let c = parse(&[]).unwrap();
+        assert_eq!(
+            (c.benchmark.model_update, c.gp.batching),
+            (ModelUpdate::Refit, Batching::Draws)
+        );
+        let c = parse(&["--model-update", "continue", "--batching", "epochs"]).unwrap();
+        assert_eq!(
+            (c.benchmark.model_update, c.gp.batching),
+            (ModelUpdate::Continue, Batching::Epochs)
+        );
+        assert!(parse(&["--model-update", "sometimes"]).is_err());
     }
 
     /// The standard error is the sample std over √n.

@@ -76,7 +76,7 @@ pub struct ProtocolConfig {
 }
 
 /// How a model update after a pass treats the model of the update before it.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ModelUpdate {
     /// A fresh model at every update ([`fit_new`]: new inducing inputs, unit kernels, new `q(h)`s).

@@ -64,7 +64,7 @@ pub struct GpConfig {
 }
 
 /// How a model update ([`fit`] with [`Moving::All`]) turns its `steps` into mini-batches of episodes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Batching {
     /// Each step is one Adam step on `batch_episodes` episodes drawn at random (without replacement
