@@ -11,7 +11,8 @@
 //! cluster) goes on from its last model update when run again, to the same trials, its log cut back to
 //! that point. A damaged checkpoint, or one of other settings or of another version of pacoh, is
 //! started over. A job is claimed by an exclusive `flock` on `OUT/jobs/<model>-init<NN>.lock`, which the
-//! kernel releases however the process ends; a job another process holds is skipped. `--init I` runs one initialisation only: the unit of an
+//! kernel releases however the process ends; a job another process holds is skipped. `--init I` runs
+//! one initialisation only: the unit of an
 //! array job on a cluster.
 //!
 //! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
@@ -552,10 +553,10 @@ impl SavedJob {
         );
         // layout 1 is this one without the model an update goes on from, at the very end (its
         // updates all refitted): the same bytes with an empty one
-        let body = if format == 1 {
-            [body, &[0]].concat()
+        let body: std::borrow::Cow<'_, [u8]> = if format == 1 {
+            [body, &[0]].concat().into()
         } else {
-            body.to_vec()
+            body.into()
         };
         let (s, rest): (Self, _) = postcard::take_from_bytes(&body)
             .context("does not decode (from another version of pacoh?)")?;

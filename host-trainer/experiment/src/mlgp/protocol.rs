@@ -468,7 +468,7 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
             self.job.kind,
             self.latent,
             &self.cfg.gp,
-            prev.as_ref(),
+            prev,
             &mut self.rng,
         )
     }
@@ -599,14 +599,14 @@ impl Fitted {
 
 /// Fits the model(s) on every task's trials so far: one global model (ML-GP with one `q(h)` per task,
 /// SGP-ML without), or one per task (SGP-I; a task without data gets a copy of the first task's model).
-/// A model of `prev` goes on from there ([`fit_more`]; for SGP-I, a task's own model); without, a fresh
-/// one is fitted.
+/// A model of `prev` goes on from there ([`fit_more`]; for SGP-I, a task's own model), moved, not
+/// copied; without, a fresh one is fitted.
 fn fit_all(
     tasks: &[TaskState],
     kind: GpModelKind,
     latent: usize,
     gp: &GpConfig,
-    prev: Option<&Fitted>,
+    prev: Option<Fitted>,
     rng: &mut ChaCha8Rng,
 ) -> Result<Fitted> {
     let data: Vec<Vec<Episode>> = tasks
@@ -614,9 +614,20 @@ fn fit_all(
         .map(|t| transitions(&t.gp.map, &t.trials))
         .collect();
     let labels: Vec<&str> = tasks.iter().map(|t| t.outcome.task.as_str()).collect();
+    // the models to go on from, by task (SGP-I: a task's own only)
+    let mut kept: Vec<Option<Svgp>> = match prev {
+        Some(f) => f
+            .models
+            .into_iter()
+            .zip(f.own)
+            .map(|((m, _), own)| own.then_some(m))
+            .collect(),
+        None => Vec::new(),
+    };
+    let mut from = |p: usize| kept.get_mut(p).and_then(Option::take);
     let fit_one = |data: &[Vec<Episode>],
                    labels: &[&str],
-                   from: Option<&Svgp>,
+                   from: Option<Svgp>,
                    rng: &mut ChaCha8Rng|
      -> Result<(Svgp, Scaling)> {
         let (scaling, scaled) = standardise(data, latent);
@@ -633,7 +644,7 @@ fn fit_all(
             ..gp.clone()
         };
         let model = match from {
-            Some(m) => fit_more(m.clone(), &gtasks, &cfg, rng, |_, _| {}),
+            Some(m) => fit_more(m, &gtasks, &cfg, rng, |_, _| {}),
             None => fit_new(&gtasks, &cfg, rng, |_, _| {}),
         }
         .context("ML-GP protocol: a model update failed")?;
@@ -644,12 +655,11 @@ fn fit_all(
             let mut models: Vec<(Svgp, Scaling)> = Vec::with_capacity(data.len());
             let mut own = Vec::with_capacity(data.len());
             for (p, (d, l)) in data.iter().zip(&labels).enumerate() {
-                let from = prev.filter(|f| f.own[p]).map(|f| &f.models[p].0);
                 let m = match models.first() {
                     // no data yet: a copy of the first task's, never planned with (its task's first
                     // trial uses a training task's model)
                     Some(first) if d.is_empty() => first.clone(),
-                    _ => fit_one(std::slice::from_ref(d), &[l], from, rng)?,
+                    _ => fit_one(std::slice::from_ref(d), &[l], from(p), rng)?,
                 };
                 models.push(m);
                 own.push(!d.is_empty());
@@ -657,7 +667,7 @@ fn fit_all(
             Fitted { models, own }
         }
         _ => Fitted {
-            models: vec![fit_one(&data, &labels, prev.map(|f| &f.models[0].0), rng)?],
+            models: vec![fit_one(&data, &labels, from(0), rng)?],
             own: vec![true],
         },
     })

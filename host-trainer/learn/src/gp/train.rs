@@ -167,9 +167,9 @@ pub fn fit_new<R: Rng>(
 
 /// `model` fitted further on `tasks` for `cfg.steps` steps ([`fit`] with [`Moving::All`]; Adam steps or
 /// epochs, [`GpConfig::batching`]), from where it is: the warm start of a model update that continues
-/// the last one. While the model has fewer inducing
-/// points than `cfg.inducing` and the data has more points, it first gains inducing inputs at data
-/// points drawn at random ([`grow_inducing`]). `model` must have one `q(h)` per task.
+/// the last one. While the model has fewer inducing points than `cfg.inducing` and the data has more
+/// points, it first gains inducing inputs at data points ([`grow_inducing`]). `model` must have one
+/// `q(h)` per task.
 pub fn fit_more<R: Rng>(
     mut model: Svgp,
     tasks: &[GpTask],
@@ -413,8 +413,8 @@ pub enum Moving {
 
 /// Runs `steps` steps on the ELBO, moving `moving`: one Adam step each, or with [`Batching::Epochs`]
 /// (a model update only) one per batch of an epoch; `progress(step, elbo)` after every step, with the
-/// mean bound over its batches. Returns that bound at every step. A bound that cannot be computed stops the fit with the step and the
-/// batch's tasks named, and leaves `model` at its last good parameters.
+/// mean bound over its batches. Returns that bound at every step. A bound that cannot be computed stops
+/// the fit with the step and the batch's tasks named, and leaves `model` at its last good parameters.
 pub fn fit<R: Rng>(
     model: &mut Svgp,
     tasks: &[GpTask],
