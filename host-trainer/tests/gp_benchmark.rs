@@ -7,27 +7,9 @@ use std::path::Path;
 use clap::Parser;
 use pacoh_host::cli::{Cli, run};
 
-const TOY: &str = r#"
-[benchmark]
-env = "double-pendulum"
-models = ["ml-gp", "sgp-i"]
-inits = 2
-max_trials = 2
+mod common;
 
-[gp]
-inducing = 8
-steps = 30
-infer_steps = 5
-
-[mpc]
-polish_steps = 1
-
-[mpc.icem]
-horizon = 3
-population = 8
-elites = 2
-iterations = 1
-"#;
+use common::{GP_BENCHMARK_TOY as TOY, read, without_times};
 
 fn bench(dir: &Path, extra: &[&str]) -> anyhow::Result<()> {
     let config = dir.join("toy.toml");
@@ -40,18 +22,6 @@ fn bench(dir: &Path, extra: &[&str]) -> anyhow::Result<()> {
     ];
     args.extend_from_slice(extra);
     run(Cli::try_parse_from(args).unwrap())
-}
-
-fn read(p: &Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
-
-/// A job's rows without the wall times (which differ from run to run).
-fn without_times(csv: &str) -> Vec<String> {
-    csv.lines()
-        .filter(|l| !l.starts_with('#'))
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
 }
 
 #[test]
@@ -180,6 +150,13 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
     assert!(out.join("jobs/ml-gp-init03.csv").exists());
     assert!(!lock.exists());
     assert!(read(&out.join("table.csv")).contains("\nml-gp,3,"));
+    // a run of one model and more initialisations narrows nothing in the folder's configuration: it
+    // keeps every model named so far, and the most initialisations
+    let kept = read(&out.join("config.toml"));
+    assert!(
+        kept.contains("models = [\"ml-gp\", \"sgp-i\"]\n") && kept.contains("\ninits = 3\n"),
+        "{kept}"
+    );
 }
 
 /// A job killed midway (SIGKILL of the `pacoh` process after its first checkpoint and at least one
@@ -280,6 +257,9 @@ fn bad_benchmark_input_is_refused_with_a_clear_error() {
     assert!(err(&["--out", o, "--inducing", "0"]).contains("inducing"));
     assert!(err(&["--out", o, "--max-trials", "0"]).contains("max_trials"));
     assert!(err(&["--out", o, "--report"]).contains("no job"));
+    assert!(err(&["--out", o, "--submit"]).contains("go with --slurm"));
+    assert!(err(&["--out", o, "--slurm", "--throttle", "0"]).contains("at least 1"));
+    assert!(!Path::new(o).exists(), "a refused run wrote {o}");
     assert!(
         Cli::try_parse_from(["pacoh", "gp-benchmark", "--out", o, "--models", "gp"]).is_err(),
         "an unknown model parses"

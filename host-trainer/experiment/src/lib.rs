@@ -45,6 +45,8 @@
 //!   mean dynamics, the protocol and `pacoh gp-benchmark`, `pacoh gp-prediction`, and the GP agents'
 //!   meta-learned GP;
 //! - [`sweep`]: grids of experiments as manifests of independent jobs, for Slurm job arrays or a local runner.
+//! - [`slurm`]: the Slurm job arrays and their submission, shared by `pacoh sweep slurm` and
+//!   `pacoh gp-benchmark --slurm`.
 
 pub mod agents;
 pub mod config;
@@ -55,6 +57,7 @@ pub mod progress;
 pub mod results;
 pub mod run;
 pub mod seeds;
+pub mod slurm;
 pub mod sweep;
 pub mod transition;
 pub mod venue;

@@ -4,6 +4,8 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+pub mod cluster;
+
 /// Runs `pacoh` with `args`.
 pub fn pacoh(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pacoh"))
@@ -132,4 +134,42 @@ pub fn computed_columns(csv: &str) -> String {
         .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
         .collect::<Vec<_>>()
         .join("\n")
+}
+
+/// A `pacoh gp-benchmark` configuration at toy scale: two models × two initialisations of the double
+/// pendulum, two trials per task (each job a few seconds).
+pub const GP_BENCHMARK_TOY: &str = r#"
+[benchmark]
+env = "double-pendulum"
+models = ["ml-gp", "sgp-i"]
+inits = 2
+max_trials = 2
+
+[gp]
+inducing = 8
+steps = 30
+infer_steps = 5
+
+[mpc]
+polish_steps = 1
+
+[mpc.icem]
+horizon = 3
+population = 8
+elites = 2
+iterations = 1
+"#;
+
+/// A file's text, or a panic naming it.
+pub fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// A `pacoh gp-benchmark` CSV's lines without its comment lines and its last column (the wall times,
+/// which differ from run to run).
+pub fn without_times(csv: &str) -> Vec<String> {
+    csv.lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+        .collect()
 }

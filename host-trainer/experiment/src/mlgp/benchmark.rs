@@ -12,8 +12,9 @@
 //! that point. A damaged checkpoint, or one of other settings or of another version of pacoh, is
 //! started over. A job is claimed by an exclusive `flock` on `OUT/jobs/<model>-init<NN>.lock`, which the
 //! kernel releases however the process ends; a job another process holds is skipped. `--init I` runs
-//! one initialisation only: the unit of an
-//! array job on a cluster.
+//! one initialisation only (with `--models M`, one job): the unit of an array job on a cluster, which
+//! `--slurm` writes and submits ([`super::slurm`]). The folder's `config.toml` keeps every model and
+//! the most initialisations any run into it named.
 //!
 //! From every done job, `OUT/table.csv` and `OUT/table.md` give per model, as mean ± standard error over
 //! initialisations:
@@ -97,6 +98,14 @@ pub struct GpBenchmarkArgs {
     /// Run nothing: write the tables and the curves from the jobs done so far.
     #[arg(long)]
     pub report: bool,
+    /// Run nothing here: write the jobs not done yet as Slurm job arrays (one per model, the array index
+    /// the initialisation) and a report job after them into OUT/slurm, print each job's state, and with
+    /// --submit submit them.
+    #[arg(long, conflicts_with = "report")]
+    pub slurm: bool,
+    /// The arrays' Slurm options (with --slurm).
+    #[command(flatten, next_help_heading = "Slurm (with --slurm)")]
+    pub slurm_options: crate::slurm::SlurmOptions,
 }
 
 /// The `[benchmark]` section.
@@ -573,6 +582,8 @@ impl SavedJob {
     }
 }
 
+/// The CSV of the job of `model` on `init` in the benchmark folder `out` (its lock, checkpoint, log and
+/// `.failed` files are beside it, with those extensions).
 fn job_path(out: &Path, model: GpModelKind, init: usize) -> PathBuf {
     out.join("jobs")
         .join(format!("{}-init{init:02}.csv", model.name()))
@@ -765,6 +776,12 @@ impl Jobs<'_> {
 
 /// Runs `pacoh gp-benchmark`.
 pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
+    ensure!(
+        a.slurm || !a.slurm_options.any(),
+        "--partition, --time, --cpus-per-task, --mem, --account, --throttle, --max-array-size, --pacoh \
+         and --submit go with --slurm"
+    );
+    a.slurm_options.check()?;
     let cfg = BenchmarkConfig::resolve(a)?;
     let b = &cfg.benchmark;
     if let Some(i) = a.init {
@@ -779,6 +796,9 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
             .with_context(|| format!("creating {}", a.out.display()))?;
     }
     let cfg_path = a.out.join("config.toml");
+    // what the folder's config.toml keeps: this run's settings, and every model and initialisation
+    // any run into it named (so that one model's or initialisation's run narrows nothing)
+    let mut kept = cfg.clone();
     if let Ok(text) = std::fs::read_to_string(&cfg_path) {
         let old = BenchmarkConfig::from_toml(&text)
             .with_context(|| format!("{} (an earlier run's)", cfg_path.display()))?;
@@ -789,11 +809,20 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
             a.out.display(),
             cfg_path.display()
         );
+        let k = &mut kept.benchmark;
+        let mut models = old.benchmark.models.clone();
+        models.extend(
+            k.models
+                .iter()
+                .filter(|m| !old.benchmark.models.contains(m)),
+        );
+        k.models = models;
+        k.inits = k.inits.max(old.benchmark.inits);
     }
     if !a.report {
         write_atomically(
             &cfg_path,
-            toml::to_string(&cfg)
+            toml::to_string(&kept)
                 .context("the configuration")?
                 .as_bytes(),
         )?;
@@ -820,6 +849,21 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
                 }
             }
         }
+    }
+    if a.slurm {
+        let states: Vec<(GpModelKind, usize, super::slurm::JobState)> = inits
+            .iter()
+            .flat_map(|&init| b.models.iter().map(move |&m| (m, init)))
+            .map(|(m, init)| {
+                let s = if todo.contains(&(m, init)) {
+                    super::slurm::undone_state(&job_path(&a.out, m, init))
+                } else {
+                    super::slurm::JobState::Done
+                };
+                (m, init, s)
+            })
+            .collect();
+        return super::slurm::submit(&a.out, &states, &a.slurm_options);
     }
     let mut failed = Vec::new();
     if !a.report && !todo.is_empty() {

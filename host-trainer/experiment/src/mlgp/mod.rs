@@ -20,6 +20,7 @@ pub mod benchmark;
 pub mod meta;
 pub mod prediction;
 pub mod protocol;
+pub mod slurm;
 
 /// Steps at the end of an episode the tip must stay within the success radius (the paper's 10).
 pub const SUCCESS_STEPS: usize = 10;

@@ -80,7 +80,7 @@ pub fn local(dir: &Path, workers: usize, only: Option<&[usize]>) -> Result<()> {
     if workers == 0 {
         bail!("-j must be at least 1");
     }
-    let dir = super::plan::absolute(dir)?;
+    let dir = crate::slurm::absolute(dir)?;
     let m = Manifest::load(&dir)?;
     let _lock = Lock::take(&dir)?;
     let states = state::states(&dir, &m);

@@ -15,50 +15,7 @@ use pacoh_core::files::write_atomically;
 use super::plan::{Manifest, Work, value_cell};
 use super::state::{self, State};
 use crate::results::{Row, read_rows, rows_csv, write_summary};
-
-/// A list of job indices as ranges (`0-3,7`).
-pub fn ranges(v: &[usize]) -> String {
-    let mut out: Vec<String> = Vec::new();
-    let mut i = 0;
-    while i < v.len() {
-        let mut j = i;
-        while j + 1 < v.len() && v[j + 1] == v[j] + 1 {
-            j += 1;
-        }
-        out.push(if i == j {
-            v[i].to_string()
-        } else {
-            format!("{}-{}", v[i], v[j])
-        });
-        i = j + 1;
-    }
-    out.join(",")
-}
-
-/// Parses job ranges as [`ranges`] writes them (`0-3,7`).
-pub fn parse_ranges(text: &str) -> Result<Vec<usize>> {
-    let mut out = Vec::new();
-    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let num = |s: &str| -> Result<usize> {
-            s.trim()
-                .parse()
-                .with_context(|| format!("`{part}` is not a job index or a range like 3-7"))
-        };
-        match part.split_once('-') {
-            Some((a, b)) => {
-                let (a, b) = (num(a)?, num(b)?);
-                if a > b {
-                    bail!("the range `{part}` runs backwards");
-                }
-                out.extend(a..=b);
-            }
-            None => out.push(num(part)?),
-        }
-    }
-    out.sort_unstable();
-    out.dedup();
-    Ok(out)
-}
+use crate::slurm::ranges;
 
 /// [`ranges`] of at most `cap` ranges, then how many more jobs (error messages stay one readable line).
 pub fn ranges_capped(v: &[usize], cap: usize) -> String {

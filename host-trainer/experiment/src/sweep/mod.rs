@@ -61,7 +61,7 @@ pub enum SweepCommand {
     },
     /// Write (and with --submit, submit) the sbatch array scripts of the jobs not done yet and a merge job
     /// that depends on them.
-    Slurm(slurm::SlurmArgs),
+    Slurm(Box<slurm::SlurmArgs>),
     /// Run the jobs not done yet on this machine, N at a time, each as its own process, then merge.
     Local {
         /// The sweep folder.
@@ -113,7 +113,10 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         SweepCommand::Run { dir, index } => job::run_job(dir, *index),
         SweepCommand::Slurm(s) => slurm::slurm(s),
         SweepCommand::Local { dir, jobs, only } => {
-            let only = only.as_deref().map(merge::parse_ranges).transpose()?;
+            let only = only
+                .as_deref()
+                .map(crate::slurm::parse_ranges)
+                .transpose()?;
             local::local(dir, *jobs, only.as_deref())
         }
         SweepCommand::Status { dir } => merge::status(dir),

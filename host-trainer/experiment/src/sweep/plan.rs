@@ -32,7 +32,7 @@
 //! edited by hand and a changed grid are told apart from the planned one.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -515,11 +515,6 @@ pub fn plan(config: &Path, out: &Path) -> Result<Manifest> {
     pacoh_core::files::write_atomically(&out.join(SOURCE), text.as_bytes())?;
     pacoh_core::files::write_atomically(&path, m.to_text()?.as_bytes())?;
     Ok(m)
-}
-
-/// The sweep folder's path made absolute (scripts and workers run it from elsewhere).
-pub fn absolute(dir: &Path) -> Result<PathBuf> {
-    std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()))
 }
 
 #[cfg(test)]
