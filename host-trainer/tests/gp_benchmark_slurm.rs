@@ -54,6 +54,15 @@ fn a_gp_benchmark_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_job(
         job_id(&out, "sgp-i").is_some() && job_id(&out, "report").is_some(),
         "{out}"
     );
+    // while it is queued, another submission is refused, and a listing writes nothing
+    let again = slurm(&["--slurm", "--submit"]);
+    assert!(
+        !again.status.success()
+            && String::from_utf8_lossy(&again.stderr).contains("still queued or running"),
+        "{again:?}"
+    );
+    let listed = ok(slurm(&["--slurm"]), "--slurm while queued");
+    assert!(listed.contains("nothing written"), "{listed}");
     // cancel ML-GP's second initialisation once it has a checkpoint to go on from
     let victim = dir.join("jobs/ml-gp-init02");
     wait_for(
@@ -66,6 +75,10 @@ fn a_gp_benchmark_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_job(
         "scancel",
     );
     cluster.drain();
+    assert!(
+        !victim.with_extension("csv").exists(),
+        "the job ended before it was cancelled (a faster machine than this test expects)"
+    );
     let listed = ok(slurm(&["--slurm"]), "--slurm without --submit");
     assert!(
         listed.contains("ml-gp initialisation 2: stopped: goes on from its checkpoint")

@@ -213,6 +213,10 @@ fn bad_input_is_one_clear_line() {
         .unwrap();
     let err = one_error_line(&o);
     assert!(err.contains("sbatch not found"), "{err}");
+    for zero in ["--throttle", "--cpus-per-task", "--meta-cpus-per-task"] {
+        let err = one_error_line(&pacoh(&["sweep", "slurm", s(&dir), zero, "0"]));
+        assert!(err.contains("at least 1"), "{zero}: {err}");
+    }
     // without --submit the scripts are written, one array per kind and the merge
     let out = ok(&Command::new(env!("CARGO_BIN_EXE_pacoh"))
         .args([

@@ -37,8 +37,8 @@ pub struct SlurmOptions {
     /// The cluster's `MaxArraySize`: array indices stay below it [default: 1001].
     #[arg(long)]
     pub max_array_size: Option<usize>,
-    /// The `pacoh` binary the jobs run, as it is (default: this one, copied to OUT/bin/pacoh); it must run
-    /// on the compute nodes (see docs/sweeps.md on the instruction set).
+    /// The `pacoh` binary the jobs run, as it is (default: this one, copied into the folder's bin/pacoh);
+    /// it must run on the compute nodes (see docs/sweeps.md on the instruction set).
     #[arg(long)]
     pub pacoh: Option<PathBuf>,
     /// Submit the scripts (otherwise they are only written, and the `sbatch` lines printed).
@@ -57,8 +57,8 @@ impl SlurmOptions {
         self.max_array_size.unwrap_or(1001)
     }
 
-    /// Whether any option was given (`pacoh gp-benchmark` refuses them without `--slurm`).
-    pub fn any(&self) -> bool {
+    /// The flags given (`pacoh gp-benchmark` refuses them without `--slurm`).
+    pub fn given(&self) -> Vec<&'static str> {
         let Self {
             partition,
             time,
@@ -70,15 +70,20 @@ impl SlurmOptions {
             pacoh,
             submit,
         } = self;
-        partition.is_some()
-            || time.is_some()
-            || cpus_per_task.is_some()
-            || mem.is_some()
-            || account.is_some()
-            || throttle.is_some()
-            || max_array_size.is_some()
-            || pacoh.is_some()
-            || *submit
+        [
+            ("--partition", partition.is_some()),
+            ("--time", time.is_some()),
+            ("--cpus-per-task", cpus_per_task.is_some()),
+            ("--mem", mem.is_some()),
+            ("--account", account.is_some()),
+            ("--throttle", throttle.is_some()),
+            ("--max-array-size", max_array_size.is_some()),
+            ("--pacoh", pacoh.is_some()),
+            ("--submit", *submit),
+        ]
+        .into_iter()
+        .filter_map(|(flag, given)| given.then_some(flag))
+        .collect()
     }
 
     /// Refuses counts of zero.
@@ -93,6 +98,90 @@ impl SlurmOptions {
     pub fn array_spec(&self, indices: &[usize]) -> String {
         let throttle = self.throttle.map_or(String::new(), |t| format!("%{t}"));
         format!("{}{throttle}", ranges(indices))
+    }
+    /// The resources these options give a job.
+    pub fn resources(&self) -> Resources<'_> {
+        Resources {
+            time: self.time.as_deref(),
+            mem: self.mem.as_deref(),
+            cpus: self.cpus(),
+        }
+    }
+
+    /// The `#!` and `#SBATCH` lines of a script named `name` whose output goes to `log` (a Slurm file-name
+    /// pattern) in the folder `logs`.
+    pub fn header(
+        &self,
+        name: &str,
+        (logs, log): (&Path, &str),
+        r: &Resources<'_>,
+    ) -> Result<String> {
+        // a `%` in the folder would read as a file-name pattern: written `%%`
+        let output = format!("{}/{log}", logs.display().to_string().replace('%', "%%"));
+        let mut s = format!(
+            "#!/bin/bash\n#SBATCH --job-name={}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
+            sbatch_value(name)?,
+            sbatch_value(&output)?,
+            r.cpus
+        );
+        for (flag, v) in [
+            ("partition", self.partition.as_deref()),
+            ("time", r.time),
+            ("mem", r.mem),
+            ("account", self.account.as_deref()),
+        ] {
+            if let Some(v) = v {
+                s.push_str(&format!("#SBATCH --{flag}={}\n", sbatch_value(v)?));
+            }
+        }
+        Ok(s)
+    }
+
+    /// The script of a one-CPU job named `name`, logging to `log` in `logs`, that runs `command` (the
+    /// merge or report after the arrays).
+    pub fn final_job(
+        &self,
+        (name, (logs, log)): (&str, (&Path, &str)),
+        command: &str,
+    ) -> Result<String> {
+        let one = Resources {
+            cpus: 1,
+            ..self.resources()
+        };
+        let mut s = self.header(name, (logs, log), &one)?;
+        s.push_str(&format!("set -euo pipefail\nexec {command}\n"));
+        Ok(s)
+    }
+
+    /// The binary the scripts run: `--pacoh` as given, or this one pinned into `dir/bin/pacoh`.
+    pub fn binary(&self, dir: &Path) -> Result<PathBuf> {
+        match &self.pacoh {
+            Some(p) => absolute(p),
+            None => pinned_binary(dir),
+        }
+    }
+
+    /// The script of one array named `name` over `arr`'s rows (a row per task): its header, then the
+    /// task's command, `command` followed by the row (`"$((SLURM_ARRAY_TASK_ID + offset))"`).
+    pub fn array_script(
+        &self,
+        name: &str,
+        logs: &Path,
+        r: &Resources<'_>,
+        (arr, row): (&Array, &str),
+        command: &str,
+    ) -> Result<String> {
+        let mut s = self.header(name, (logs, "slurm-%A_%a.log"), r)?;
+        s.push_str(&format!(
+            "#SBATCH --array={}\n\
+             # one {row} per array task: {row} = SLURM_ARRAY_TASK_ID + {}\n\
+             {TASK_PRELUDE}\
+             exec {command} \"$((SLURM_ARRAY_TASK_ID + {}))\"\n",
+            self.array_spec(&arr.indices()),
+            arr.offset,
+            arr.offset
+        ));
+        Ok(s)
     }
 }
 
@@ -210,72 +299,8 @@ pub struct Resources<'a> {
     pub cpus: usize,
 }
 
-impl SlurmOptions {
-    /// The resources these options give a job.
-    pub fn resources(&self) -> Resources<'_> {
-        Resources {
-            time: self.time.as_deref(),
-            mem: self.mem.as_deref(),
-            cpus: self.cpus(),
-        }
-    }
-
-    /// The `#!` and `#SBATCH` lines of a script named `name` whose output goes to `log` (a Slurm file-name
-    /// pattern) in the folder `logs`.
-    pub fn header(
-        &self,
-        name: &str,
-        (logs, log): (&Path, &str),
-        r: &Resources<'_>,
-    ) -> Result<String> {
-        // a `%` in the folder would read as a file-name pattern: written `%%`
-        let output = format!("{}/{log}", logs.display().to_string().replace('%', "%%"));
-        let mut s = format!(
-            "#!/bin/bash\n#SBATCH --job-name={}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
-            sbatch_value(name)?,
-            sbatch_value(&output)?,
-            r.cpus
-        );
-        for (flag, v) in [
-            ("partition", self.partition.as_deref()),
-            ("time", r.time),
-            ("mem", r.mem),
-            ("account", self.account.as_deref()),
-        ] {
-            if let Some(v) = v {
-                s.push_str(&format!("#SBATCH --{flag}={}\n", sbatch_value(v)?));
-            }
-        }
-        Ok(s)
-    }
-
-    /// The script of a one-CPU job named `name`, logging to `log` in `logs`, that runs `command` (the
-    /// merge or report after the arrays).
-    pub fn final_job(
-        &self,
-        (name, (logs, log)): (&str, (&Path, &str)),
-        command: &str,
-    ) -> Result<String> {
-        let one = Resources {
-            cpus: 1,
-            ..self.resources()
-        };
-        let mut s = self.header(name, (logs, log), &one)?;
-        s.push_str(&format!("set -euo pipefail\nexec {command}\n"));
-        Ok(s)
-    }
-
-    /// The binary the scripts run: `--pacoh` as given, or this one pinned into `dir/bin/pacoh`.
-    pub fn binary(&self, dir: &Path) -> Result<PathBuf> {
-        match &self.pacoh {
-            Some(p) => absolute(p),
-            None => pinned_binary(dir),
-        }
-    }
-}
-
 /// The lines an array task starts with: strict shell, one thread per CPU Slurm gave it.
-pub const TASK_PRELUDE: &str =
+const TASK_PRELUDE: &str =
     "set -euo pipefail\nexport RAYON_NUM_THREADS=\"${SLURM_CPUS_PER_TASK:-1}\"\n";
 
 /// Copies this binary into `dir/bin/pacoh` (atomically: running jobs keep the file they started from) and
@@ -290,6 +315,22 @@ fn pinned_binary(dir: &Path) -> Result<PathBuf> {
     write_atomically(&to, &bytes)?;
     std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o755))?;
     Ok(to)
+}
+
+/// Creates `dir/slurm` and `dir/logs` and removes the `*.sbatch` scripts an earlier call left in
+/// `dir/slurm` (their arrays may be done, or named otherwise now); returns both folders.
+pub fn script_folders(dir: &Path) -> Result<(PathBuf, PathBuf)> {
+    let (scripts, logs) = (dir.join("slurm"), dir.join("logs"));
+    std::fs::create_dir_all(&scripts)
+        .and_then(|()| std::fs::create_dir_all(&logs))
+        .with_context(|| format!("creating {}", scripts.display()))?;
+    for e in std::fs::read_dir(&scripts)?.flatten() {
+        if e.path().extension().is_some_and(|x| x == "sbatch") {
+            std::fs::remove_file(e.path())
+                .with_context(|| format!("removing {}", e.path().display()))?;
+        }
+    }
+    Ok((scripts, logs))
 }
 
 /// Runs `sbatch --parsable` with `args` and returns the job id.
@@ -328,16 +369,15 @@ pub fn sbatch(args: &[String]) -> Result<String> {
     Ok(id)
 }
 
-/// Refuses to submit while jobs of an earlier submission (`scripts/submitted.toml`) are still pending
-/// or running in Slurm.
-pub fn refuse_if_queued(scripts: &Path) -> Result<()> {
+/// The ids of an earlier submission (`scripts/submitted.toml`) that Slurm still has pending or running.
+pub fn still_queued(scripts: &Path) -> Vec<String> {
     let Ok(text) = std::fs::read_to_string(scripts.join("submitted.toml")) else {
-        return Ok(());
+        return Vec::new();
     };
     let Ok(table) = text.parse::<toml::Table>() else {
-        return Ok(());
+        return Vec::new();
     };
-    let queued: Vec<&str> = table
+    table
         .values()
         .filter_map(|v| v.as_str())
         .filter(|id| {
@@ -346,7 +386,13 @@ pub fn refuse_if_queued(scripts: &Path) -> Result<()> {
                 .output()
                 .is_ok_and(|o| o.status.success() && !o.stdout.trim_ascii().is_empty())
         })
-        .collect();
+        .map(str::to_string)
+        .collect()
+}
+
+/// Refuses to submit while jobs of an earlier submission ([`still_queued`]) are pending or running.
+pub fn refuse_if_queued(scripts: &Path) -> Result<()> {
+    let queued = still_queued(scripts);
     if !queued.is_empty() {
         bail!(
             "jobs of an earlier submission are still queued or running (Slurm ids {}): wait for them, or `scancel` them, before submitting again",
@@ -391,11 +437,6 @@ impl<'a> Submission<'a> {
         write_atomically(&self.scripts.join("submitted.toml"), self.log.as_bytes())?;
         self.ids.push(id.clone());
         Ok(id)
-    }
-
-    /// The ids submitted so far.
-    pub fn ids(&self) -> &[String] {
-        &self.ids
     }
 
     /// Submits the script at `path` after every job submitted so far has succeeded
@@ -447,7 +488,8 @@ mod tests {
             ..SlurmOptions::default()
         };
         assert_eq!(o.array_spec(&[1, 2, 3, 6]), "1-3,6%3");
-        assert!(o.any() && !SlurmOptions::default().any());
+        assert_eq!(o.given(), ["--throttle"]);
+        assert!(SlurmOptions::default().given().is_empty());
         assert!(
             SlurmOptions {
                 throttle: Some(0),

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 /// A single-node Slurm cluster in a temporary folder.
 pub struct Cluster {
     dir: tempfile::TempDir,
+    /// Its `slurm.conf` (what `SLURM_CONF` names for its clients).
     pub conf: PathBuf,
     /// The daemons' pid files, in the order they started (stopped in the reverse order).
     pub pid_files: Vec<PathBuf>,

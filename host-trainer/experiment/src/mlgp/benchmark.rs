@@ -613,22 +613,31 @@ enum Lock {
 }
 
 impl Lock {
-    /// Claims the job at `csv` for this process; `Ok(None)` when another process holds it.
+    /// Claims the job at `csv` for this process; `Ok(None)` when another process holds it (for
+    /// longer than the instant `pacoh gp-benchmark --slurm` holds a lock to see whether it is free).
     fn take(csv: &Path, bar: &Progress) -> Result<Option<Self>> {
         let path = csv.with_extension("lock");
-        Ok(
+        let mut tries = 0;
+        let taken = loop {
             match try_lock(&path).with_context(|| format!("opening {}", path.display()))? {
-                Locked::Held(f) => Some(Self::Held { _file: f }),
-                Locked::Busy => None,
-                Locked::Unsupported(_, e) => {
-                    bar.println(&format!(
-                        "warning: cannot lock {} ({e}); going on without the lock",
-                        path.display()
-                    ));
-                    Some(Self::Unsupported)
+                Locked::Busy if tries < 10 => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(100));
                 }
-            },
-        )
+                other => break other,
+            }
+        };
+        Ok(match taken {
+            Locked::Held(f) => Some(Self::Held { _file: f }),
+            Locked::Busy => None,
+            Locked::Unsupported(_, e) => {
+                bar.println(&format!(
+                    "warning: cannot lock {} ({e}); going on without the lock",
+                    path.display()
+                ));
+                Some(Self::Unsupported)
+            }
+        })
     }
 
     /// Releases the claim of the done job at `csv` and removes its lock file: whoever takes the lock
@@ -776,10 +785,11 @@ impl Jobs<'_> {
 
 /// Runs `pacoh gp-benchmark`.
 pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
+    let given = a.slurm_options.given();
     ensure!(
-        a.slurm || !a.slurm_options.any(),
-        "--partition, --time, --cpus-per-task, --mem, --account, --throttle, --max-array-size, --pacoh \
-         and --submit go with --slurm"
+        a.slurm || given.is_empty(),
+        "{} go with --slurm",
+        given.join(", ")
     );
     a.slurm_options.check()?;
     let cfg = BenchmarkConfig::resolve(a)?;
@@ -819,13 +829,13 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
         k.models = models;
         k.inits = k.inits.max(old.benchmark.inits);
     }
-    if !a.report {
-        write_atomically(
-            &cfg_path,
-            toml::to_string(&kept)
-                .context("the configuration")?
-                .as_bytes(),
-        )?;
+    if a.slurm && a.slurm_options.submit {
+        crate::slurm::refuse_if_queued(&a.out.join("slurm"))?;
+    }
+    let kept = toml::to_string(&kept).context("the configuration")?;
+    // rewritten only when it changes (array tasks running at once leave it alone)
+    if !a.report && std::fs::read_to_string(&cfg_path).ok().as_deref() != Some(kept.as_str()) {
+        write_atomically(&cfg_path, kept.as_bytes())?;
     }
     let settings = cfg.fingerprint()?;
     let (plant, train, test) = plant_of(&b.env)?;

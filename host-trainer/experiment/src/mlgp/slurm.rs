@@ -9,10 +9,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use pacoh_core::files::{Locked, try_lock, write_atomically};
+use pacoh_core::files::write_atomically;
 
 use super::protocol::GpModelKind;
-use crate::slurm::{SlurmOptions, Submission, TASK_PRELUDE, arrays, quote, ranges};
+use crate::slurm::{SlurmOptions, Submission, arrays, quote, ranges};
 
 /// Where one job of a benchmark stands.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,10 +36,16 @@ impl JobState {
     }
 }
 
-/// The state of the job at `csv` (its CSV's path) that is not done.
+/// The state of the job at `csv` (its CSV's path) that is not done. Whether it runs is seen by taking its
+/// lock for an instant (a job that starts meanwhile waits for it), never creating a lock file.
 pub fn undone_state(csv: &Path) -> JobState {
-    let lock = csv.with_extension("lock");
-    if lock.exists() && matches!(try_lock(&lock), Ok(Locked::Busy)) {
+    let lock = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(csv.with_extension("lock"));
+    if let Ok(f) = lock
+        && matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock))
+    {
         return JobState::Running;
     }
     if let Ok(why) = std::fs::read_to_string(csv.with_extension("failed")) {
@@ -61,10 +67,6 @@ pub fn submit(
 ) -> Result<()> {
     o.check()?;
     let out = crate::slurm::absolute(out)?;
-    let scripts = out.join("slurm");
-    if o.submit {
-        crate::slurm::refuse_if_queued(&scripts)?;
-    }
     let mut counts = [0usize; 3];
     for (model, init, s) in states {
         let (i, what) = match s {
@@ -79,41 +81,66 @@ pub fn submit(
             println!("  {} initialisation {init}: {w}", model.name());
         }
     }
+    let to_run = |model: GpModelKind| -> Vec<usize> {
+        states
+            .iter()
+            .filter(|(m, _, s)| *m == model && s.to_run())
+            .map(|s| s.1)
+            .collect()
+    };
     let mut models: Vec<GpModelKind> = states.iter().map(|s| s.0).collect();
     models.sort();
     models.dedup();
-    let logs = out.join("logs");
-    std::fs::create_dir_all(&scripts)?;
-    std::fs::create_dir_all(&logs)?;
+    let described: Vec<String> = models
+        .iter()
+        .filter_map(|&m| {
+            let inits = to_run(m);
+            (!inits.is_empty()).then(|| format!("{} {}", m.name(), ranges(&inits)))
+        })
+        .collect();
+    println!(
+        "{}: {} jobs done, {} running, {} to run ({})",
+        out.display(),
+        counts[0],
+        counts[1],
+        counts[2],
+        if described.is_empty() {
+            "none".to_string()
+        } else {
+            described.join("; ")
+        }
+    );
+    let queued = crate::slurm::still_queued(&out.join("slurm"));
+    if !queued.is_empty() {
+        // `--submit` was refused before this; a listing leaves the queued jobs' scripts and binary alone
+        println!(
+            "an earlier submission is still queued or running (Slurm ids {}): its pending tasks count \
+             as to run above; nothing written",
+            queued.join(", ")
+        );
+        return Ok(());
+    }
+    if counts[2] == 0 {
+        println!("nothing to submit (`--report` writes the tables from the jobs done)");
+        return Ok(());
+    }
+    let (scripts, logs) = crate::slurm::script_folders(&out)?;
     let exe = o.binary(&out)?;
     let (exe_q, out_q) = (quote(&exe.to_string_lossy()), quote(&out.to_string_lossy()));
     let config_q = quote(&out.join("config.toml").to_string_lossy());
     let mut written: Vec<(String, PathBuf)> = Vec::new();
-    let mut described = Vec::new();
     for model in models {
-        let inits: Vec<usize> = states
-            .iter()
-            .filter(|(m, _, s)| *m == model && s.to_run())
-            .map(|s| s.1)
-            .collect();
-        if inits.is_empty() {
-            continue;
-        }
-        described.push(format!("{} {}", model.name(), ranges(&inits)));
-        for arr in arrays(model.name(), &inits, o.max_array()) {
-            let name = format!("pacoh-gp-{}", arr.name);
-            let mut s = o.header(&name, (&logs, "slurm-%A_%a.log"), &o.resources())?;
-            s.push_str(&format!(
-                "#SBATCH --array={}\n\
-                 # one initialisation per array task: initialisation = SLURM_ARRAY_TASK_ID + {}\n\
-                 {TASK_PRELUDE}\
-                 exec {exe_q} gp-benchmark --config {config_q} --out {out_q} --models {} \
-                 --init \"$((SLURM_ARRAY_TASK_ID + {}))\"\n",
-                o.array_spec(&arr.indices()),
-                arr.offset,
-                model.name(),
-                arr.offset
-            ));
+        for arr in arrays(model.name(), &to_run(model), o.max_array()) {
+            let s = o.array_script(
+                &format!("pacoh-gp-{}", arr.name),
+                &logs,
+                &o.resources(),
+                (&arr, "initialisation"),
+                &format!(
+                    "{exe_q} gp-benchmark --config {config_q} --out {out_q} --models {} --init",
+                    model.name()
+                ),
+            )?;
             let path = scripts.join(format!("{}.sbatch", arr.name));
             write_atomically(&path, s.as_bytes())?;
             written.push((arr.name, path));
@@ -125,19 +152,7 @@ pub fn submit(
     )?;
     let report = scripts.join("report.sbatch");
     write_atomically(&report, s.as_bytes())?;
-    println!(
-        "{}: {} jobs done, {} running, {} to run ({}); scripts in {}",
-        out.display(),
-        counts[0],
-        counts[1],
-        counts[2],
-        if described.is_empty() {
-            "none".to_string()
-        } else {
-            described.join("; ")
-        },
-        scripts.display()
-    );
+    println!("scripts in {}", scripts.display());
     if o.submit {
         let mut sub = Submission::new(&scripts);
         for (name, path) in &written {
@@ -176,12 +191,17 @@ mod tests {
             JobState::Failed("not positive definite".into())
         );
         // a lock held by someone else (another open file) is a running job; an idle lock file is not
+        use pacoh_core::files::{Locked, try_lock};
         let Ok(Locked::Held(held)) = try_lock(&csv.with_extension("lock")) else {
             panic!("no lock")
         };
         assert_eq!(undone_state(&csv), JobState::Running);
         drop(held);
         assert!(matches!(undone_state(&csv), JobState::Failed(_)));
+        // the probe creates no lock file
+        let other = jobs.join("sgp-i-init01.csv");
+        assert_eq!(undone_state(&other), JobState::Missing);
+        assert!(!other.with_extension("lock").exists());
         assert!(JobState::Stopped.to_run() && !JobState::Running.to_run());
     }
 
@@ -196,6 +216,8 @@ mod tests {
             (GpModelKind::SgpI, 1, JobState::Running),
             (GpModelKind::SgpI, 2, JobState::Failed("x".into())),
             (GpModelKind::SgpI, 3, JobState::Done),
+            (GpModelKind::SgpMl, 1, JobState::Done),
+            (GpModelKind::SgpMl, 2, JobState::Running),
         ];
         let o = SlurmOptions {
             throttle: Some(2),
@@ -203,6 +225,9 @@ mod tests {
             pacoh: Some("/opt/pacoh".into()),
             ..SlurmOptions::default()
         };
+        // a script of an earlier call whose model has nothing left to run is removed
+        std::fs::create_dir_all(out.join("slurm")).unwrap();
+        std::fs::write(out.join("slurm/sgp-ml.sbatch"), "old").unwrap();
         submit(&out, &states, &o).unwrap();
         let read = |f: &str| std::fs::read_to_string(out.join("slurm").join(f)).unwrap();
         let ml = read("ml-gp.sbatch");
@@ -223,5 +248,30 @@ mod tests {
         );
         assert!(!out.join("slurm/sgp-ml.sbatch").exists());
         assert!(!out.join("bin").exists(), "--pacoh given: nothing pinned");
+        // initialisations beyond the cluster's MaxArraySize go into further arrays with an offset
+        let many: Vec<_> = (1..=5)
+            .map(|i| (GpModelKind::MlGp, i, JobState::Missing))
+            .collect();
+        let small = SlurmOptions {
+            max_array_size: Some(3),
+            ..o
+        };
+        submit(&out, &many, &small).unwrap();
+        let (a, b) = (read("ml-gp-0.sbatch"), read("ml-gp-1.sbatch"));
+        assert!(
+            a.contains("#SBATCH --array=0-2%2\n") && a.contains("TASK_ID + 1))"),
+            "{a}"
+        );
+        assert!(
+            b.contains("#SBATCH --array=0-1%2\n") && b.contains("TASK_ID + 4))"),
+            "{b}"
+        );
+        assert!(
+            !out.join("slurm/ml-gp.sbatch").exists() && !out.join("slurm/sgp-i.sbatch").exists()
+        );
+        // nothing to run: no scripts, no report
+        std::fs::remove_dir_all(out.join("slurm")).unwrap();
+        submit(&out, &[(GpModelKind::MlGp, 1, JobState::Done)], &small).unwrap();
+        assert!(!out.join("slurm/report.sbatch").exists());
     }
 }

@@ -17,7 +17,7 @@ use pacoh_core::files::write_atomically;
 
 use super::plan::{Manifest, Work};
 use super::state::{self, State};
-use crate::slurm::{Resources, SlurmOptions, Submission, TASK_PRELUDE, arrays, quote, ranges};
+use crate::slurm::{Resources, SlurmOptions, Submission, arrays, quote, ranges};
 
 /// `pacoh sweep slurm`'s options.
 #[derive(Debug, Args)]
@@ -63,10 +63,7 @@ fn write_scripts(
     (meta, episodes): (&[usize], &[usize]),
 ) -> Result<Scripts> {
     let o = &a.slurm;
-    let scripts = dir.join("slurm");
-    let logs = dir.join("logs");
-    std::fs::create_dir_all(&scripts)?;
-    std::fs::create_dir_all(&logs)?;
+    let (scripts, logs) = crate::slurm::script_folders(dir)?;
     let dir_q = quote(&dir.to_string_lossy());
     let exe_q = quote(&exe.to_string_lossy());
     let mut plan = Vec::new();
@@ -81,17 +78,13 @@ fn write_scripts(
             o.resources()
         };
         for arr in arrays(kind, rows, o.max_array()) {
-            let name = format!("pacoh-sweep-{}", arr.name);
-            let mut s = o.header(&name, (&logs, "slurm-%A_%a.log"), &r)?;
-            s.push_str(&format!(
-                "#SBATCH --array={}\n\
-                 # one manifest row per array task: row = SLURM_ARRAY_TASK_ID + {}\n\
-                 {TASK_PRELUDE}\
-                 exec {exe_q} sweep run {dir_q} --index \"$((SLURM_ARRAY_TASK_ID + {}))\"\n",
-                o.array_spec(&arr.indices()),
-                arr.offset,
-                arr.offset
-            ));
+            let s = o.array_script(
+                &format!("pacoh-sweep-{}", arr.name),
+                &logs,
+                &r,
+                (&arr, "manifest row"),
+                &format!("{exe_q} sweep run {dir_q} --index"),
+            )?;
             let path = scripts.join(format!("{}.sbatch", arr.name));
             write_atomically(&path, s.as_bytes())?;
             plan.push((arr.name, path, kind == "meta"));
