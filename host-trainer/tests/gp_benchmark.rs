@@ -9,7 +9,7 @@ use pacoh_host::cli::{Cli, run};
 
 mod common;
 
-use common::{GP_BENCHMARK_TOY as TOY, read, without_times};
+use common::{GP_BENCHMARK_TOY as TOY, assert_same_toy_benchmark, read, without_times};
 
 fn bench(dir: &Path, extra: &[&str]) -> anyhow::Result<()> {
     let config = dir.join("toy.toml");
@@ -105,6 +105,25 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
         );
     }
     assert!(read(&two.join("table.csv")).contains("ml-gp,1,"));
+
+    // -j 2 runs the jobs as two processes at a time, to the same trials and table
+    let par = dir.path().join("par");
+    let o2 = std::process::Command::new(env!("CARGO_BIN_EXE_pacoh"))
+        .args(["gp-benchmark", "--config"])
+        .arg(dir.path().join("toy.toml"))
+        .arg("--out")
+        .arg(&par)
+        .args(["-j", "2"])
+        .output()
+        .unwrap();
+    assert!(
+        o2.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o2.stderr)
+    );
+    assert_same_toy_benchmark(&par, &out, "-j 2");
+    assert!(par.join("jobs/sgp-i-init02.log").exists());
+    assert!(par.join("logs/sgp-i-init02.log").exists());
 
     // a damaged job is run again, to the same trials
     let job = out.join("jobs/sgp-i-init02.csv");
@@ -258,6 +277,11 @@ fn bad_benchmark_input_is_refused_with_a_clear_error() {
     assert!(err(&["--out", o, "--max-trials", "0"]).contains("max_trials"));
     assert!(err(&["--out", o, "--report"]).contains("no job"));
     assert!(err(&["--out", o, "--submit"]).contains("go with --slurm"));
+    assert!(err(&["--out", o, "-j", "0"]).contains("at least 1"));
+    assert!(
+        Cli::try_parse_from(["pacoh", "gp-benchmark", "--out", o, "-j", "2", "--report"]).is_err(),
+        "-j with --report parses"
+    );
     assert!(err(&["--out", o, "--slurm", "--throttle", "0"]).contains("at least 1"));
     assert!(!Path::new(o).exists(), "a refused run wrote {o}");
     assert!(

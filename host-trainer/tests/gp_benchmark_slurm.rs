@@ -13,7 +13,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use common::cluster::{Cluster, job_id, ok, run, skip_without_slurm, stop_and_check, wait_for};
-use common::{GP_BENCHMARK_TOY as TOY, read, s, without_times};
+use common::{GP_BENCHMARK_TOY as TOY, assert_same_toy_benchmark, read, s};
 
 /// The report job's logs in `dir/logs`.
 fn report_logs(dir: &Path) -> usize {
@@ -108,32 +108,7 @@ fn a_gp_benchmark_on_a_real_slurm_survives_a_cancelled_task_and_a_truncated_job(
         cluster.pacoh(&["gp-benchmark", "--config", s(&config), "--out", s(&single)]),
         "gp-benchmark",
     );
-    let same = |what: &str| {
-        for job in [
-            "ml-gp-init01",
-            "ml-gp-init02",
-            "sgp-i-init01",
-            "sgp-i-init02",
-        ] {
-            let f = format!("jobs/{job}.csv");
-            assert_eq!(
-                without_times(&read(&dir.join(&f))),
-                without_times(&read(&single.join(&f))),
-                "{what}: {f}"
-            );
-        }
-        // the table without its wall-time column; the curves whole
-        assert_eq!(
-            without_times(&read(&dir.join("table.csv"))),
-            without_times(&read(&single.join("table.csv"))),
-            "{what}: table.csv"
-        );
-        assert_eq!(
-            read(&dir.join("curve.csv")),
-            read(&single.join("curve.csv")),
-            "{what}: curve.csv"
-        );
-    };
+    let same = |what: &str| assert_same_toy_benchmark(&dir, &single, what);
     same("after the resubmission");
     // a truncated job file is run again, and the report follows it
     let damaged = dir.join("jobs/sgp-i-init01.csv");

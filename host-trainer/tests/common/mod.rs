@@ -173,3 +173,31 @@ pub fn without_times(csv: &str) -> Vec<String> {
         .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
         .collect()
 }
+
+/// Asserts that two folders of [`GP_BENCHMARK_TOY`] hold the same results: every job's trials, the table
+/// (but its wall-time column) and the curves.
+pub fn assert_same_toy_benchmark(a: &Path, b: &Path, what: &str) {
+    for job in [
+        "ml-gp-init01",
+        "ml-gp-init02",
+        "sgp-i-init01",
+        "sgp-i-init02",
+    ] {
+        let f = format!("jobs/{job}.csv");
+        assert_eq!(
+            without_times(&read(&a.join(&f))),
+            without_times(&read(&b.join(&f))),
+            "{what}: {f}"
+        );
+    }
+    assert_eq!(
+        without_times(&read(&a.join("table.csv"))),
+        without_times(&read(&b.join("table.csv"))),
+        "{what}: table.csv"
+    );
+    assert_eq!(
+        read(&a.join("curve.csv")),
+        read(&b.join("curve.csv")),
+        "{what}: curve.csv"
+    );
+}

@@ -98,6 +98,11 @@ pub struct GpBenchmarkArgs {
     /// Run nothing: write the tables and the curves from the jobs done so far.
     #[arg(long)]
     pub report: bool,
+    /// Jobs at a time on this machine, each its own `pacoh gp-benchmark --models M --init I` process
+    /// (RAYON_NUM_THREADS, unless set, is cores / N for each); their terminal output goes to
+    /// OUT/logs/MODEL-initNN.log.
+    #[arg(short = 'j', long, default_value_t = 1, conflicts_with_all = ["report", "slurm"])]
+    pub jobs: usize,
     /// Run nothing here: write the jobs not done yet as Slurm job arrays (one per model, the array index
     /// the initialisation) and a report job after them into OUT/slurm, print each job's state, and with
     /// --submit submit them.
@@ -792,6 +797,7 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
         given.join(", ")
     );
     a.slurm_options.check()?;
+    ensure!(a.jobs >= 1, "-j must be at least 1");
     let cfg = BenchmarkConfig::resolve(a)?;
     let b = &cfg.benchmark;
     if let Some(i) = a.init {
@@ -876,7 +882,9 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
         return super::slurm::submit(&a.out, &states, &a.slurm_options);
     }
     let mut failed = Vec::new();
-    if !a.report && !todo.is_empty() {
+    if !a.report && a.jobs > 1 && todo.len() > 1 {
+        failed = in_processes(&a.out, &todo, a.jobs)?;
+    } else if !a.report && !todo.is_empty() {
         let jobs = Jobs {
             out: &a.out,
             plant,
@@ -903,7 +911,8 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
         }
         bar.finish();
     }
-    report(&a.out, &cfg, plant, &tasks, &settings)?;
+    // the failures first: with every job failed there is nothing to report
+    let reported = report(&a.out, &cfg, plant, &tasks, &settings);
     if !failed.is_empty() {
         bail!(
             "{} job(s) failed (see their .failed files in {}): {}",
@@ -912,7 +921,89 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
             failed.join("; ")
         );
     }
-    Ok(())
+    reported
+}
+
+/// Runs the jobs `todo` of the benchmark in `out` (its `config.toml` written) as `workers` processes at
+/// a time, each `pacoh gp-benchmark --models M --init I` on that file, and returns the jobs that failed.
+fn in_processes(out: &Path, todo: &[(GpModelKind, usize)], workers: usize) -> Result<Vec<String>> {
+    use std::sync::Mutex;
+    let exe = std::env::current_exe().context("cannot find the pacoh binary")?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads =
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| (cores / workers).max(1).to_string());
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let bar = Progress::counting(todo.len() as u64, "jobs");
+    bar.println(&format!(
+        "{}: {} jobs, {workers} at a time ({threads} threads each)",
+        out.display(),
+        todo.len()
+    ));
+    let queue = Mutex::new(
+        todo.iter()
+            .copied()
+            .collect::<std::collections::VecDeque<_>>(),
+    );
+    let running = Mutex::new(Vec::<String>::new());
+    let failed = Mutex::new(Vec::new());
+    let show = |r: &[String]| {
+        bar.episode
+            .set_message(format!("running: {}", r.join(", ")))
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(todo.len()) {
+            scope.spawn(|| {
+                loop {
+                    let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
+                    let Some((model, init)) = next else { break };
+                    let name = format!("{} initialisation {init}", model.name());
+                    {
+                        let mut r = running.lock().unwrap_or_else(|p| p.into_inner());
+                        r.push(name.clone());
+                        show(&r);
+                    }
+                    let log = logs.join(format!("{}-init{init:02}.log", model.name()));
+                    let t0 = Instant::now();
+                    let ok = std::fs::File::create(&log)
+                        .and_then(|f| {
+                            let err = f.try_clone()?;
+                            std::process::Command::new(&exe)
+                                .arg("gp-benchmark")
+                                .arg("--config")
+                                .arg(out.join("config.toml"))
+                                .arg("--out")
+                                .arg(out)
+                                .args(["--models", model.name(), "--init", &init.to_string()])
+                                .env("RAYON_NUM_THREADS", &threads)
+                                .stdout(f)
+                                .stderr(err)
+                                .status()
+                        })
+                        .is_ok_and(|s| s.success());
+                    let secs = t0.elapsed().as_secs_f64();
+                    if ok {
+                        bar.println(&format!("{name}: done in {secs:.0} s"));
+                    } else {
+                        bar.println(&format!(
+                            "{name}: failed after {secs:.0} s (see {})",
+                            log.display()
+                        ));
+                        failed
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .push(name.clone());
+                    }
+                    let mut r = running.lock().unwrap_or_else(|p| p.into_inner());
+                    r.retain(|n| *n != name);
+                    show(&r);
+                    bar.run.inc(1);
+                }
+            });
+        }
+    });
+    bar.finish();
+    Ok(failed.into_inner().unwrap_or_else(|p| p.into_inner()))
 }
 
 /// The `(model, initialisation)` of every job file in `out/jobs/`, in model then initialisation order.
