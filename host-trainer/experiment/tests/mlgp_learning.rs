@@ -103,6 +103,7 @@ fn toy() -> ProtocolConfig {
                 ..IcemConfig::default()
             },
             polish_steps: 1,
+            ..MpcConfig::mlgp()
         },
         max_trials: 2,
         sgp_i_all_pairs: true,

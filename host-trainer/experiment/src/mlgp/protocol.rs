@@ -449,7 +449,7 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 let lat = (kind == GpModelKind::MlGp).then(|| model.tasks[p].clone());
                 let started = Instant::now();
                 let t = &mut self.tasks[p];
-                let trial = mpc_trial(t, model, scaling, lat, self.cfg, &mut self.rng)?;
+                let trial = mpc_trial(t, model, scaling, lat, self.cfg, &mut self.rng, true)?;
                 record(t, trial, &mut self.log, TrialKind::Mpc, None, started);
             }
             self.keep(fitted);
@@ -516,8 +516,9 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
                 for k in (0..n_train).filter(|&k| k != first) {
                     let started = Instant::now();
                     let (model, scaling) = &fitted.models[k];
-                    let trial =
-                        mpc_trial(&mut self.tasks[p], model, scaling, None, cfg, &mut self.rng)?;
+                    // an attempt is planned afresh, as the single shot before it
+                    let t = &mut self.tasks[p];
+                    let trial = mpc_trial(t, model, scaling, None, cfg, &mut self.rng, false)?;
                     let label = self.tasks[k].outcome.task.clone();
                     let t = &mut self.tasks[p];
                     let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
@@ -673,7 +674,9 @@ fn fit_all(
     })
 }
 
-/// One MPC trial of task `p` on `model` (its `q(h)` as `latent`).
+/// One MPC trial of task `t` on `model` (its `q(h)` as `latent`); with `after_last`, the controller
+/// is told the task's last trial ([`MpcConfig::warm_from_last_trial`]; for a training task's first
+/// planned trial its random one).
 fn mpc_trial(
     t: &mut TaskState,
     model: &Svgp,
@@ -681,6 +684,7 @@ fn mpc_trial(
     latent: Option<LatentTask>,
     cfg: &ProtocolConfig,
     rng: &mut ChaCha8Rng,
+    after_last: bool,
 ) -> Result<Trial> {
     let ad = t.gp.plant.action_dim();
     let dynamics = GpDynamics::new(
@@ -693,6 +697,9 @@ fn mpc_trial(
     .context("ML-GP protocol: the model cannot predict")?;
     let mut mpc = MomentMpc::new(cfg.mpc, ad, rng.random())
         .map_err(|e| anyhow::anyhow!("ML-GP protocol: controller settings: {e}"))?;
+    let last = t.trials.last().filter(|_| after_last);
+    let last = last.map(|l| l.actions.as_slice());
+    mpc.start_episode(t.gp.plant.max_steps(), last);
     let n = t.gp.plant.state_dim();
     let zero = DMatrix::zeros(n, n);
     let cost = t.gp.cost.clone();
@@ -718,14 +725,14 @@ fn single_shot(
         GpModelKind::SgpI => {
             let (model, scaling) = &fitted.models[(p - n_train) % n_train];
             Ok((
-                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?,
+                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng, false)?,
                 None,
             ))
         }
         GpModelKind::SgpMl => {
             let (model, scaling) = &fitted.models[0];
             Ok((
-                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng)?,
+                mpc_trial(&mut tasks[p], model, scaling, None, cfg, rng, false)?,
                 None,
             ))
         }
@@ -736,6 +743,8 @@ fn single_shot(
             let ad = t.gp.plant.action_dim();
             let mut mpc = MomentMpc::new(cfg.mpc, ad, rng.random())
                 .map_err(|e| anyhow::anyhow!("ML-GP protocol: controller settings: {e}"))?;
+            // a test task's first trial: no trial before it
+            mpc.start_episode(t.gp.plant.max_steps(), None);
             let n = t.gp.plant.state_dim();
             let zero = DMatrix::zeros(n, n);
             let cost = t.gp.cost.clone();
@@ -874,5 +883,26 @@ mod tests {
 
         let c = checkpoints(GpModelKind::MlGp, &frozen(ModelUpdate::Refit));
         assert!(c.iter().all(|c| c.fitted.is_none()));
+    }
+
+    /// With `warm_from_last_trial` a training task's planned trials start from its last trial: with a
+    /// model that responds to its actions (a few fit steps), they change, while its random trial does not.
+    #[test]
+    fn planned_trials_start_from_the_last_trial() {
+        let mut plain = frozen(ModelUpdate::Continue);
+        plain.gp.steps = 20;
+        let mut warm = plain.clone();
+        warm.mpc.warm_from_last_trial = true;
+        let last = |cfg: &ProtocolConfig| {
+            let c = checkpoints(GpModelKind::SgpMl, cfg);
+            c.last().unwrap().tasks.clone()
+        };
+        let (a, b) = (last(&plain), last(&warm));
+        for p in 0..2 {
+            let (ta, tb) = (&a[p].0, &b[p].0);
+            assert!(ta.len() >= 2 && tb.len() >= 2, "task {p}: no planned trial");
+            assert_eq!(ta[0], tb[0], "task {p}: the random trial");
+            assert_ne!(ta[1], tb[1], "task {p}: the first planned trial");
+        }
     }
 }

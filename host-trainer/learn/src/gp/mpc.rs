@@ -100,6 +100,8 @@ struct Rollouts<'a, M: MomentModel> {
     cost: &'a QuadraticCost,
     mu: DVector<f64>,
     sigma: DMatrix<f64>,
+    /// Steps whose cost counts (the rest of a sequence is not rolled out).
+    counted: usize,
 }
 
 impl<M: MomentModel> Objective for Rollouts<'_, M> {
@@ -112,7 +114,7 @@ impl<M: MomentModel> Objective for Rollouts<'_, M> {
                 let (mut mu, mut sigma) = (self.mu.clone(), self.sigma.clone());
                 let mut total = 0.0;
                 let mut action = vec![0.0; dim];
-                for step in seq.chunks_exact(dim) {
+                for step in seq.chunks_exact(dim).take(self.counted) {
                     for (a, &v) in action.iter_mut().zip(step) {
                         *a = f64::from(v);
                     }
@@ -128,9 +130,10 @@ impl<M: MomentModel> Objective for Rollouts<'_, M> {
     }
 }
 
-/// The controller's settings: iCEM's, and the polish after it. As a configuration file section
-/// (`[mpc]`, with `[mpc.icem]`), absent keys keep [`MpcConfig::mlgp`]'s values and unknown keys are
-/// refused.
+/// The controller's settings: iCEM's, the polish after it, and two habits of the reference's
+/// controller (both off by default). As a configuration file section (`[mpc]`, with `[mpc.icem]`),
+/// absent keys keep [`MpcConfig::mlgp`]'s values and unknown keys are refused; the two habits are
+/// written out only when on, so a configuration without them serialises as before.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MpcConfig {
@@ -138,6 +141,18 @@ pub struct MpcConfig {
     pub icem: IcemConfig,
     /// Levenberg–Marquardt steps on iCEM's best sequence (0: iCEM alone).
     pub polish_steps: usize,
+    /// Count only the steps left in the episode: at step `t` of an episode of `T` steps (see
+    /// [`MomentMpc::start_episode`]) the cost sums the first `min(horizon, T − t)` predicted steps, as
+    /// the reference's `MultiAgentMPC` shrinks its horizon near the end.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub shrink_horizon: bool,
+    /// Warm-start from the task's last trial: the polish at step `t` starts (when better than iCEM's
+    /// best) from the last sequence shifted with the last trial's action at step `t + horizon − 1` as
+    /// its new tail, and at step 0 from that trial's first `horizon` actions, as the reference keeps
+    /// one action sequence per task over the whole episode from trial to trial (its optimiser starts
+    /// where the last trial's left each step).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub warm_from_last_trial: bool,
 }
 
 impl MpcConfig {
@@ -154,6 +169,18 @@ impl MpcConfig {
                 ..IcemConfig::default()
             },
             polish_steps: 10,
+            shrink_horizon: false,
+            warm_from_last_trial: false,
+        }
+    }
+
+    /// [`MpcConfig::mlgp`] with both of the reference's habits on ([`MpcConfig::shrink_horizon`],
+    /// [`MpcConfig::warm_from_last_trial`]).
+    pub fn reference() -> Self {
+        Self {
+            shrink_horizon: true,
+            warm_from_last_trial: true,
+            ..Self::mlgp()
         }
     }
 }
@@ -171,13 +198,22 @@ impl Default for MpcConfig {
 pub struct MomentMpc {
     icem: Icem<Vec<f32>>,
     action_dim: usize,
+    horizon: usize,
     polish_steps: usize,
+    shrink_horizon: bool,
+    warm_from_last_trial: bool,
     /// The last polished sequence, shifted by one step: the warm start of the next polish.
     warm: Option<Vec<f64>>,
+    /// Steps planned since the episode started.
+    step: usize,
+    /// The episode's length, when known ([`MomentMpc::start_episode`]).
+    episode: Option<usize>,
+    /// The last trial's actions, step-major (with [`MpcConfig::warm_from_last_trial`]).
+    last_trial: Vec<f64>,
 }
 
-/// The residuals of one action sequence (step-major, `dim` per step) from `N(mu, sigma)`: every step's
-/// [`QuadraticCost::residuals`] in order; `None` when a rollout diverges.
+/// The residuals of one action sequence (step-major, `dim` per step) from `N(mu, sigma)`: the
+/// [`QuadraticCost::residuals`] of its first `counted` steps in order; `None` when a rollout diverges.
 fn sequence_residuals<M: MomentModel>(
     model: &M,
     cost: &QuadraticCost,
@@ -185,10 +221,11 @@ fn sequence_residuals<M: MomentModel>(
     sigma: &DMatrix<f64>,
     seq: &[f64],
     dim: usize,
+    counted: usize,
 ) -> Option<DVector<f64>> {
     let (mut m, mut s) = (mu.clone(), sigma.clone());
     let mut r = Vec::new();
-    for a in seq.chunks_exact(dim) {
+    for a in seq.chunks_exact(dim).take(counted) {
         (m, s) = model.step(&m, &s, a);
         cost.residuals(&m, &s, &mut r);
     }
@@ -205,15 +242,58 @@ impl MomentMpc {
         Ok(Self {
             icem: Icem::allocated(cfg.icem, &low, &high, seed)?,
             action_dim,
+            horizon: cfg.icem.horizon,
             polish_steps: cfg.polish_steps,
+            shrink_horizon: cfg.shrink_horizon,
+            warm_from_last_trial: cfg.warm_from_last_trial,
             warm: None,
+            step: 0,
+            episode: None,
+            last_trial: Vec::new(),
         })
     }
 
-    /// Forgets the warm start (at the start of an episode).
+    /// Forgets the warm start, the episode's length and the last trial (at the start of an episode of
+    /// unknown length).
     pub fn reset(&mut self) {
         self.icem.reset();
         self.warm = None;
+        self.step = 0;
+        self.episode = None;
+        self.last_trial.clear();
+    }
+
+    /// Starts an episode of `steps` steps ([`MpcConfig::shrink_horizon`] counts down from it), after
+    /// a trial of the same task that took `last_trial`'s actions (used with
+    /// [`MpcConfig::warm_from_last_trial`]; `None` or empty: no such trial).
+    pub fn start_episode(&mut self, steps: usize, last_trial: Option<&[Vec<f64>]>) {
+        self.reset();
+        self.episode = Some(steps);
+        if self.warm_from_last_trial {
+            for a in last_trial.unwrap_or_default() {
+                assert_eq!(
+                    a.len(),
+                    self.action_dim,
+                    "MPC: the last trial's action dimension"
+                );
+                self.last_trial.extend_from_slice(a);
+            }
+        }
+    }
+
+    /// The number of predicted steps whose cost counts at this step: the horizon, or with
+    /// [`MpcConfig::shrink_horizon`] the steps left in the episode (at least one).
+    fn counted(&self) -> usize {
+        match self.episode {
+            Some(t) if self.shrink_horizon => t.saturating_sub(self.step).clamp(1, self.horizon),
+            _ => self.horizon,
+        }
+    }
+
+    /// The last trial's action at step `t`, if it had one.
+    fn remembered(&self, t: usize) -> Option<&[f64]> {
+        let d = self.action_dim;
+        self.last_trial.get(t * d..(t + 1) * d)
     }
 
     /// Plans from the state `N(mu, sigma)` and returns the first action and the planned expected cost.
@@ -225,11 +305,13 @@ impl MomentMpc {
         sigma: &DMatrix<f64>,
     ) -> (Vec<f64>, f64) {
         assert_eq!(mu.len(), model.state_dim(), "MPC: state dimension");
+        let counted = self.counted();
         let mut objective = Rollouts {
             model,
             cost,
             mu: mu.clone(),
             sigma: sigma.clone(),
+            counted,
         };
         let mut a = vec![0.0f32; self.action_dim];
         self.icem
@@ -242,22 +324,38 @@ impl MomentMpc {
             .iter()
             .map(|&v| f64::from(v))
             .collect();
-        // polish the better of iCEM's best and the last polished sequence shifted (the warm start)
+        // polish the better of iCEM's best and the warm start: the last polished sequence shifted,
+        // or at an episode's start the last trial's first actions
         let dim = self.action_dim;
-        let start = match self.warm.take() {
+        let warm = self.warm.take().or_else(|| {
+            let n = self.last_trial.len() / dim;
+            (self.step == 0 && n > 0).then(|| {
+                (0..self.horizon)
+                    .flat_map(|t| self.remembered(t.min(n - 1)).unwrap_or_default())
+                    .copied()
+                    .collect()
+            })
+        });
+        let start = match warm {
             Some(w) if self.polish_steps > 0 => {
                 let score = |x: &[f64]| {
-                    sequence_residuals(model, cost, mu, sigma, x, dim)
+                    sequence_residuals(model, cost, mu, sigma, x, dim, counted)
                         .map_or(f64::INFINITY, |r| r.norm_squared())
                 };
                 if score(&w) < score(&best) { w } else { best }
             }
             _ => best,
         };
-        let (seq, c) = self.polish(model, cost, mu, sigma, start);
+        let (seq, c) = self.polish(model, cost, mu, sigma, start, counted);
+        // the next warm start: this sequence a step on, its new tail the last trial's action at
+        // that step if remembered, else this sequence's last action again
         let mut next = seq[dim..].to_vec();
-        next.extend_from_slice(&seq[seq.len() - dim..]);
+        let tail = self
+            .remembered(self.step + self.horizon)
+            .unwrap_or(&seq[seq.len() - dim..]);
+        next.extend_from_slice(tail);
         self.warm = Some(next);
+        self.step += 1;
         (seq[..dim].to_vec(), c)
     }
 
@@ -272,9 +370,10 @@ impl MomentMpc {
         mu: &DVector<f64>,
         sigma: &DMatrix<f64>,
         mut seq: Vec<f64>,
+        counted: usize,
     ) -> (Vec<f64>, f64) {
         let dim = self.action_dim;
-        let res = |x: &[f64]| sequence_residuals(model, cost, mu, sigma, x, dim);
+        let res = |x: &[f64]| sequence_residuals(model, cost, mu, sigma, x, dim, counted);
         let Some(mut r) = res(&seq) else {
             return (seq, f64::INFINITY);
         };
@@ -397,6 +496,7 @@ mod tests {
                 ..IcemConfig::default()
             },
             polish_steps: 5,
+            ..MpcConfig::mlgp()
         };
         let mut mpc = MomentMpc::new(cfg, 1, 3).unwrap();
         let mut s = DVector::from_column_slice(&[1.0, 0.0]);
@@ -406,5 +506,155 @@ mod tests {
             s = Integrator.step(&s, &zero, &a).0;
         }
         assert!(s[0].abs() < 0.1 && s[1].abs() < 0.2, "{s}");
+    }
+
+    /// The double integrator's cost on position and velocity.
+    fn integrator_cost() -> QuadraticCost {
+        QuadraticCost {
+            map: StateMap {
+                state_dim: 2,
+                angles: vec![],
+            },
+            rows: vec![(vec![1.0, 0.0], 0.0), (vec![0.0, 0.3], 0.0)],
+        }
+    }
+
+    fn small(population: usize, iterations: usize, polish_steps: usize) -> MpcConfig {
+        MpcConfig {
+            icem: IcemConfig {
+                horizon: 10,
+                population,
+                elites: 2.min(population),
+                iterations,
+                ..IcemConfig::default()
+            },
+            polish_steps,
+            ..MpcConfig::mlgp()
+        }
+    }
+
+    /// The expected cost of `seq`'s first `steps` steps from the point state `s`.
+    fn rolled(s: &DVector<f64>, seq: &[f64], steps: usize) -> f64 {
+        let cost = integrator_cost();
+        let zero = DMatrix::zeros(2, 2);
+        let mut m = s.clone();
+        seq.iter()
+            .take(steps)
+            .map(|&a| {
+                m = Integrator.step(&m, &zero, &[a]).0;
+                cost.expected(&m, &zero)
+            })
+            .sum()
+    }
+
+    #[test]
+    fn a_shrunk_horizon_counts_only_the_steps_left_in_the_episode() {
+        let (cost, zero) = (integrator_cost(), DMatrix::zeros(2, 2));
+        let s = DVector::from_column_slice(&[1.0, -0.5]);
+        for shrink in [false, true] {
+            let cfg = MpcConfig {
+                shrink_horizon: shrink,
+                ..small(32, 2, 3)
+            };
+            let mut mpc = MomentMpc::new(cfg, 1, 5).unwrap();
+            mpc.start_episode(12, None);
+            // steps 0..=9: ten or more steps left, the whole horizon counts either way
+            let mut state = s.clone();
+            for t in 0..12 {
+                let (a, c) = mpc.act(&Integrator, &cost, &state, &zero);
+                let seq = mpc.warm.clone().unwrap();
+                // the planned sequence is the warm start shifted back by one step
+                let planned: Vec<f64> = a.iter().chain(&seq[..9]).copied().collect();
+                let left = 12 - t;
+                let counted = if shrink { left.min(10) } else { 10 };
+                assert!(
+                    (c - rolled(&state, &planned, counted)).abs() <= 1e-9 * (1.0 + c),
+                    "step {t}, shrink {shrink}: {c}"
+                );
+                if shrink && left < 10 {
+                    assert!(c < rolled(&state, &planned, 10), "step {t}");
+                }
+                state = Integrator.step(&state, &zero, &a).0;
+            }
+        }
+        // without an episode length the horizon never shrinks
+        let cfg = MpcConfig {
+            shrink_horizon: true,
+            ..small(8, 1, 0)
+        };
+        let mpc = MomentMpc::new(cfg, 1, 5).unwrap();
+        assert_eq!(mpc.counted(), 10);
+    }
+
+    #[test]
+    fn the_last_trial_warm_starts_the_polish_and_feeds_its_tail() {
+        let (cost, zero) = (integrator_cost(), DMatrix::zeros(2, 2));
+        let s = DVector::from_column_slice(&[1.0, 0.0]);
+        // a well-planned trial of 20 steps
+        let mut strong = MomentMpc::new(small(64, 3, 20), 1, 1).unwrap();
+        let (mut state, mut trial) = (s.clone(), Vec::new());
+        for _ in 0..20 {
+            let (a, _) = strong.act(&Integrator, &cost, &state, &zero);
+            state = Integrator.step(&state, &zero, &a).0;
+            trial.push(a);
+        }
+        let flat: Vec<f64> = trial.iter().flatten().copied().collect();
+        let replay = rolled(&s, &flat, 10);
+        // a weak planner (4 sequences, one iteration, one polish step) from the same state
+        let first = |warm: bool, seed: u64| {
+            let cfg = MpcConfig {
+                warm_from_last_trial: warm,
+                ..small(4, 1, 1)
+            };
+            let mut mpc = MomentMpc::new(cfg, 1, seed).unwrap();
+            mpc.start_episode(20, Some(&trial));
+            let (_, c) = mpc.act(&Integrator, &cost, &s, &zero);
+            (c, mpc)
+        };
+        let mut cold_worse = 0;
+        for seed in 0..8 {
+            let (warm_c, mpc) = first(true, seed);
+            assert!(warm_c <= replay + 1e-12, "seed {seed}: {warm_c} > {replay}");
+            // the next warm start's new tail is the last trial's action at step 10
+            let next = mpc.warm.as_ref().unwrap();
+            assert_eq!(next.len(), 10);
+            assert_eq!(next[9], trial[10][0]);
+            let (cold_c, cold) = first(false, seed);
+            cold_worse += usize::from(cold_c > replay);
+            // without the habit the tail repeats the sequence's last action
+            let w = cold.warm.as_ref().unwrap();
+            assert_eq!(w[9], w[8]);
+        }
+        assert!(
+            cold_worse >= 6,
+            "the weak planner alone matched the replay in {} of 8",
+            8 - cold_worse
+        );
+        // past the last trial's end the tail repeats the sequence's last action
+        let cfg = MpcConfig {
+            warm_from_last_trial: true,
+            ..small(4, 1, 1)
+        };
+        let mut mpc = MomentMpc::new(cfg, 1, 0).unwrap();
+        mpc.start_episode(20, Some(&trial[..5]));
+        mpc.act(&Integrator, &cost, &s, &zero);
+        let w = mpc.warm.as_ref().unwrap();
+        assert_eq!(w[9], w[8]);
+    }
+
+    #[test]
+    fn the_reference_habits_are_written_only_when_on() {
+        let plain = toml::to_string(&MpcConfig::mlgp()).unwrap();
+        assert!(!plain.contains("shrink_horizon") && !plain.contains("warm_from_last_trial"));
+        let reference = toml::to_string(&MpcConfig::reference()).unwrap();
+        assert!(reference.contains("shrink_horizon = true"), "{reference}");
+        assert!(
+            reference.contains("warm_from_last_trial = true"),
+            "{reference}"
+        );
+        let back: MpcConfig = toml::from_str(&reference).unwrap();
+        assert_eq!(back, MpcConfig::reference());
+        let back: MpcConfig = toml::from_str(&plain).unwrap();
+        assert_eq!(back, MpcConfig::mlgp());
     }
 }
