@@ -6,13 +6,19 @@
 //! (`results/mlgp/oracle-grid.csv`, from `oracle_grid` below).
 
 use firmware_sim::plant::{cartpole, double_pendulum};
-use pacoh_experiment::mlgp::{GpPlant, oracle_trial};
+use pacoh_experiment::mlgp::{GpPlant, oracle_trial, oracle_trial_with};
+use pacoh_learn::gp::mpc::MpcConfig;
 
 /// One oracle episode: solved, and the worst tip distance of the last 10 steps.
 fn oracle_episode(plant: &str, task: &str, seed: u64) -> (bool, f64) {
     let mut gp = GpPlant::new(plant, task).unwrap();
     let steps = gp.plant.max_steps();
     let trial = oracle_trial(&mut gp, seed, steps);
+    judged(&gp, &trial)
+}
+
+/// Whether `trial` solved `gp`'s task, and the worst tip distance of its last 10 steps.
+fn judged(gp: &GpPlant, trial: &pacoh_experiment::mlgp::Trial) -> (bool, f64) {
     let states = trial.after_steps();
     let worst = states[states.len() - 10..]
         .iter()
@@ -70,6 +76,49 @@ fn oracle_grid() {
                 let (ok, worst) = oracle_episode(plant, task, seed);
                 let secs = t0.elapsed().as_secs_f64();
                 eprintln!("{plant},{task},{seed},{ok},{worst:.4},{secs:.2}");
+            }
+        }
+    }
+}
+
+/// [`oracle_grid`] with the reference's two controller habits (`MpcConfig::reference`: the horizon
+/// shrinks at the episode's end; a trial starts from the last one's actions): every task and start
+/// twice, the second trial after the first (`results/mlgp/oracle-grid-reference.csv`):
+/// `cargo test --release -p pacoh-experiment --test mlgp_oracle -- --ignored --nocapture
+/// oracle_grid_reference`.
+#[test]
+#[ignore = "about 2 min in release; writes the committed oracle grid of the reference's habits"]
+fn oracle_grid_reference() {
+    eprintln!("plant,task,start_seed,trial,solved,worst_tip_last10_m,seconds");
+    for (plant, tasks) in [
+        (
+            "cartpole-mlgp",
+            [cartpole::mlgp_train_tasks(), cartpole::mlgp_test_tasks()].concat(),
+        ),
+        (
+            "double-pendulum",
+            [
+                double_pendulum::mlgp_train_tasks(),
+                double_pendulum::mlgp_test_tasks(),
+            ]
+            .concat(),
+        ),
+    ] {
+        for task in &tasks {
+            for seed in [101u64, 102, 103] {
+                let mut gp = GpPlant::new(plant, task).unwrap();
+                let steps = gp.plant.max_steps();
+                let mut last: Option<Vec<Vec<f64>>> = None;
+                for k in 1..=2 {
+                    let t0 = std::time::Instant::now();
+                    let cfg = MpcConfig::reference();
+                    let trial =
+                        oracle_trial_with(&mut gp, seed, steps, cfg, last.as_deref()).unwrap();
+                    let secs = t0.elapsed().as_secs_f64();
+                    let (ok, worst) = judged(&gp, &trial);
+                    eprintln!("{plant},{task},{seed},{k},{ok},{worst:.4},{secs:.2}");
+                    last = Some(trial.actions);
+                }
             }
         }
     }

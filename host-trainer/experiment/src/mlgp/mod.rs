@@ -142,16 +142,31 @@ impl MomentModel for PlantMean {
 /// `steps` steps of ML-GP's controller on the true plant's mean dynamics ([`PlantMean`]) from the reset
 /// of `seed`: the oracle's trial.
 pub fn oracle_trial(gp: &mut GpPlant, seed: u64, steps: usize) -> Trial {
+    oracle_trial_with(gp, seed, steps, MpcConfig::mlgp(), None)
+        .expect("MpcConfig::mlgp is a valid controller")
+}
+
+/// [`oracle_trial`] with the controller `cfg`, in an episode of the plant's length after a trial of
+/// the same task that took `last`'s actions (see [`MomentMpc::start_episode`]); an error for invalid
+/// controller settings.
+pub fn oracle_trial_with(
+    gp: &mut GpPlant,
+    seed: u64,
+    steps: usize,
+    cfg: MpcConfig,
+    last: Option<&[Vec<f64>]>,
+) -> anyhow::Result<Trial> {
     let model = PlantMean::new(gp.plant.as_ref());
-    let mut mpc = MomentMpc::new(MpcConfig::mlgp(), gp.plant.action_dim(), seed)
-        .expect("MpcConfig::mlgp is a valid controller");
+    let mut mpc = MomentMpc::new(cfg, gp.plant.action_dim(), seed)
+        .map_err(|e| anyhow::anyhow!("controller settings: {e}"))?;
+    mpc.start_episode(gp.plant.max_steps(), last);
     let n = gp.plant.state_dim();
     let zero = DMatrix::zeros(n, n);
     let cost = gp.cost.clone();
-    run_steps(gp, seed, steps, |s| {
+    Ok(run_steps(gp, seed, steps, |s| {
         mpc.act(&model, &cost, &DVector::from_column_slice(s), &zero)
             .0
-    })
+    }))
 }
 
 /// One episode as the GP's data: inputs (features and action, one column per step) and targets (state
