@@ -60,8 +60,9 @@ pub struct GpBenchmarkArgs {
     /// their defaults (the paper's values; a fresh model at every update and steps of one random
     /// batch, where the reference code goes on from the last model and counts steps in epochs; a
     /// fixed horizon and warm starts within a trial, where the reference's horizon shrinks at the
-    /// episode's end and its plan carries over from the task's last trial); OUT/config.toml of an
-    /// earlier run is such a file.
+    /// episode's end and its action sequence carries over from the task's last trial, a random
+    /// trial's actions standing in for its random initial sequence); OUT/config.toml of an earlier
+    /// run is such a file.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.

@@ -146,9 +146,9 @@ pub fn oracle_trial(gp: &mut GpPlant, seed: u64, steps: usize) -> Trial {
         .expect("MpcConfig::mlgp is a valid controller")
 }
 
-/// [`oracle_trial`] with the controller `cfg`, in an episode of the plant's length after a trial of
-/// the same task that took `last`'s actions (see [`MomentMpc::start_episode`]); an error for invalid
-/// controller settings.
+/// [`oracle_trial`] with the controller `cfg`, after a trial of the same task that took `last`'s
+/// actions (see [`MomentMpc::start_episode`]); an error for invalid controller settings. The
+/// controller counts its episode as the plant's length (`max_steps`), whatever `steps` runs.
 pub fn oracle_trial_with(
     gp: &mut GpPlant,
     seed: u64,

@@ -675,8 +675,9 @@ fn fit_all(
 }
 
 /// One MPC trial of task `t` on `model` (its `q(h)` as `latent`); with `after_last`, the controller
-/// is told the task's last trial ([`MpcConfig::warm_from_last_trial`]; for a training task's first
-/// planned trial its random one).
+/// is told the task's last trial ([`MpcConfig::warm_from_last_trial`]). For a training task's first
+/// planned trial that is its random trial, whose uniform random actions stand in for the random
+/// initial sequence the reference's controller starts from.
 fn mpc_trial(
     t: &mut TaskState,
     model: &Svgp,

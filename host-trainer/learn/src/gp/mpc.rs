@@ -7,7 +7,10 @@
 //! (`pacoh_core::control::icem`) on the moment-matched expected cost, followed by a Levenberg–Marquardt
 //! polish of iCEM's best sequence on the cost's residuals ([`MpcConfig::polish_steps`] steps, projected on the action
 //! bounds, the Jacobian by forward differences), started from the better of iCEM's best and the last
-//! polished sequence shifted by a step (the reference warm-starts its optimiser too). iCEM finds the swing-up; its sampling noise alone is too
+//! polished sequence shifted by a step (the reference warm-starts its optimiser too). Two habits of
+//! the reference's controller are options, off by default: the horizon shrinking to the steps left in
+//! the episode ([`MpcConfig::shrink_horizon`]) and the warm start carried over from the task's last
+//! trial ([`MpcConfig::warm_from_last_trial`]). iCEM finds the swing-up; its sampling noise alone is too
 //! coarse to hold a pendulum within centimetres of upright. Neither needs the moment matching's own
 //! gradient. The cost is quadratic in the
 //! state's features ([`QuadraticCost`], the tip distance's square for the plants here), so its
@@ -148,9 +151,12 @@ pub struct MpcConfig {
     pub shrink_horizon: bool,
     /// Warm-start from the task's last trial: the polish at step `t` starts (when better than iCEM's
     /// best) from the last sequence shifted with the last trial's action at step `t + horizon − 1` as
-    /// its new tail, and at step 0 from that trial's first `horizon` actions, as the reference keeps
-    /// one action sequence per task over the whole episode from trial to trial (its optimiser starts
-    /// where the last trial's left each step).
+    /// its new tail, and at step 0 from that trial's first `horizon` actions. The reference keeps one
+    /// action sequence per task over the whole episode from trial to trial: each step's optimiser
+    /// starts from the entries the step before left, and the window's new last entry still holds
+    /// what the task's last planned trial applied at that step (while that step is inside the
+    /// episode). Its first planned trial of a task starts from the sequence's random initial values;
+    /// the caller may hand over a random trial's actions in their place (the benchmark protocol does).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub warm_from_last_trial: bool,
 }
@@ -265,7 +271,8 @@ impl MomentMpc {
 
     /// Starts an episode of `steps` steps ([`MpcConfig::shrink_horizon`] counts down from it), after
     /// a trial of the same task that took `last_trial`'s actions (used with
-    /// [`MpcConfig::warm_from_last_trial`]; `None` or empty: no such trial).
+    /// [`MpcConfig::warm_from_last_trial`]; `None` or empty: no such trial). Panics when an action of
+    /// `last_trial` is not of the controller's action dimension.
     pub fn start_episode(&mut self, steps: usize, last_trial: Option<&[Vec<f64>]>) {
         self.reset();
         self.episode = Some(steps);
@@ -558,7 +565,7 @@ mod tests {
             };
             let mut mpc = MomentMpc::new(cfg, 1, 5).unwrap();
             mpc.start_episode(12, None);
-            // steps 0..=9: ten or more steps left, the whole horizon counts either way
+            // steps 0..=2 have ten or more steps left: the whole horizon counts either way
             let mut state = s.clone();
             for t in 0..12 {
                 let (a, c) = mpc.act(&Integrator, &cost, &state, &zero);
@@ -615,10 +622,13 @@ mod tests {
         for seed in 0..8 {
             let (warm_c, mpc) = first(true, seed);
             assert!(warm_c <= replay + 1e-12, "seed {seed}: {warm_c} > {replay}");
-            // the next warm start's new tail is the last trial's action at step 10
-            let next = mpc.warm.as_ref().unwrap();
+            // the next warm start's new tail is the last trial's action at step 10, then at 11
+            let next = mpc.warm.clone().unwrap();
             assert_eq!(next.len(), 10);
             assert_eq!(next[9], trial[10][0]);
+            let mut m = mpc.clone();
+            m.act(&Integrator, &cost, &s, &zero);
+            assert_eq!(m.warm.as_ref().unwrap()[9], trial[11][0]);
             let (cold_c, cold) = first(false, seed);
             cold_worse += usize::from(cold_c > replay);
             // without the habit the tail repeats the sequence's last action
