@@ -49,14 +49,9 @@ fn the_oracle_controller_solves_every_double_pendulum_test_task() {
     }
 }
 
-/// Every training and test task of both plants from three starts, as CSV on stderr
-/// (`results/mlgp/oracle-grid.csv`): `cargo test --release -p pacoh-experiment --test mlgp_oracle --
-/// --ignored --nocapture oracle_grid`.
-#[test]
-#[ignore = "about 60 s in release; writes the committed oracle grid"]
-fn oracle_grid() {
-    eprintln!("plant,task,start_seed,solved,worst_tip_last10_m,seconds");
-    for (plant, tasks) in [
+/// Both plants with every training and test task of the paper's grids.
+fn grid() -> [(&'static str, Vec<String>); 2] {
+    [
         (
             "cartpole-mlgp",
             [cartpole::mlgp_train_tasks(), cartpole::mlgp_test_tasks()].concat(),
@@ -69,7 +64,17 @@ fn oracle_grid() {
             ]
             .concat(),
         ),
-    ] {
+    ]
+}
+
+/// Every training and test task of both plants from three starts, as CSV on stderr
+/// (`results/mlgp/oracle-grid.csv`): `cargo test --release -p pacoh-experiment --test mlgp_oracle --
+/// --ignored --nocapture oracle_grid`.
+#[test]
+#[ignore = "about 60 s in release; writes the committed oracle grid"]
+fn oracle_grid() {
+    eprintln!("plant,task,start_seed,solved,worst_tip_last10_m,seconds");
+    for (plant, tasks) in grid() {
         for task in &tasks {
             for seed in [101u64, 102, 103] {
                 let t0 = std::time::Instant::now();
@@ -90,20 +95,7 @@ fn oracle_grid() {
 #[ignore = "about 2 min in release; writes the committed oracle grid of the reference's habits"]
 fn oracle_grid_reference() {
     eprintln!("plant,task,start_seed,trial,solved,worst_tip_last10_m,seconds");
-    for (plant, tasks) in [
-        (
-            "cartpole-mlgp",
-            [cartpole::mlgp_train_tasks(), cartpole::mlgp_test_tasks()].concat(),
-        ),
-        (
-            "double-pendulum",
-            [
-                double_pendulum::mlgp_train_tasks(),
-                double_pendulum::mlgp_test_tasks(),
-            ]
-            .concat(),
-        ),
-    ] {
+    for (plant, tasks) in grid() {
         for task in &tasks {
             for seed in [101u64, 102, 103] {
                 let mut gp = GpPlant::new(plant, task).unwrap();
