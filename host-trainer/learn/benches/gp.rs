@@ -6,8 +6,10 @@
 //!   and actions plus a 2-D latent;
 //! - `moments/m180-q8-d4`: one moment-matched prediction of the 4 outputs under a Gaussian input;
 //!   `moments/m50-q8-d4` the same with 50 inducing points (the scale of `results/mlgp/cartpole-m50/`);
+//!   `shared-` names: the same models with one kernel and one set of inducing inputs for all outputs
+//!   (`[gp] shared_kernel`, the reference's model: one `Q` matrix instead of one per pair of outputs);
 //! - `mpc_rollout/h10`: one 10-step moment-matched rollout through `GpDynamics` (one sequence of iCEM's
-//!   population);
+//!   population), `mpc_rollout/shared-h10` on the shared-kernel model;
 //! - `gemm/180x180x150`: nalgebra's product at the ELBO's main shape (`L_zz⁻¹ K_zx` is a triangular solve
 //!   of that size);
 //! - `elbo_value/…` and `moments/…` with `naive-` names: the same by `pacoh_learn::gp::naive` (the
@@ -47,6 +49,17 @@ fn model(rng: &mut ChaCha8Rng, d0: usize, latent: usize, outputs: usize, m: usiz
         for j in 0..m {
             o.l[(j, j)] = 0.5;
         }
+    }
+    s
+}
+
+/// `s` with its first output's kernel and inducing inputs in every output (the reference's model,
+/// `[gp] shared_kernel`): the moments' one-`Q` path.
+fn shared(mut s: Svgp) -> Svgp {
+    let (kernel, z) = (s.outputs[0].kernel.clone(), s.outputs[0].z.clone());
+    for o in &mut s.outputs {
+        o.kernel.clone_from(&kernel);
+        o.z.copy_from(&z);
     }
     s
 }
@@ -101,6 +114,14 @@ fn bench(c: &mut Criterion) {
     let small = model(&mut ChaCha8Rng::seed_from_u64(1), d0, latent, outputs, 50);
     let p50 = Predictor::new(&small.outputs).unwrap();
     g.bench_function("m50-q8-d4", |b| b.iter(|| p50.moments(&mu, &sigma)));
+    let shared180 = Predictor::new(&shared(svgp.clone()).outputs).unwrap();
+    g.bench_function("shared-m180-q8-d4", |b| {
+        b.iter(|| shared180.moments(&mu, &sigma))
+    });
+    let shared50 = Predictor::new(&shared(small.clone()).outputs).unwrap();
+    g.bench_function("shared-m50-q8-d4", |b| {
+        b.iter(|| shared50.moments(&mu, &sigma))
+    });
     g.sample_size(10);
     g.bench_function("naive-m180-q8-d4", |b| {
         b.iter(|| naive::moments(&svgp.outputs, &mu, &sigma).unwrap())
@@ -120,18 +141,28 @@ fn bench(c: &mut Criterion) {
         Some(dyn_model.tasks[0].clone()),
     )
     .unwrap();
+    let dy_shared = GpDynamics::new(
+        dy.map.clone(),
+        1,
+        dy.scaling.clone(),
+        &shared(dyn_model.clone()).outputs,
+        Some(dyn_model.tasks[0].clone()),
+    )
+    .unwrap();
     let s0 = DVector::from_column_slice(&[0.0, 3.0, 0.1, -0.2]);
     let z0 = DMatrix::zeros(4, 4);
     let mut g = c.benchmark_group("mpc_rollout");
-    g.bench_function("h10", |b| {
-        b.iter(|| {
-            let (mut mu, mut sg) = (s0.clone(), z0.clone());
-            for t in 0..10 {
-                (mu, sg) = dy.step(&mu, &sg, &[0.1 * t as f64 - 0.5]);
-            }
-            mu
-        })
-    });
+    for (name, d) in [("h10", &dy), ("shared-h10", &dy_shared)] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let (mut mu, mut sg) = (s0.clone(), z0.clone());
+                for t in 0..10 {
+                    (mu, sg) = d.step(&mu, &sg, &[0.1 * t as f64 - 0.5]);
+                }
+                mu
+            })
+        });
+    }
     g.finish();
 
     let mut g = c.benchmark_group("gemm");

@@ -20,8 +20,9 @@
 
 use anyhow::{Context, Result};
 use nalgebra::{DMatrix, DVector};
+use pacoh_learn::gp::chol::NotPositiveDefinite;
 use pacoh_learn::gp::mpc::{MomentMpc, MpcConfig};
-use pacoh_learn::gp::propagate::{GpDynamics, Scaling};
+use pacoh_learn::gp::propagate::{GpDynamics, Scaling, StateMap};
 use pacoh_learn::gp::svgp::{LatentTask, Svgp};
 #[cfg(doc)]
 use pacoh_learn::gp::train::grow_inducing;
@@ -674,6 +675,30 @@ fn fit_all(
     })
 }
 
+/// The dynamics the controller rolls its plans out on: `model` for the task whose `q(h)` is `latent`,
+/// without the likelihood noise when [`MpcConfig::noise_free_rollout`].
+fn rollout_dynamics(
+    map: &StateMap,
+    action_dim: usize,
+    scaling: &Scaling,
+    model: &Svgp,
+    latent: Option<LatentTask>,
+    cfg: &ProtocolConfig,
+) -> Result<GpDynamics, NotPositiveDefinite> {
+    let dynamics = GpDynamics::new(
+        map.clone(),
+        action_dim,
+        scaling.clone(),
+        &model.outputs,
+        latent,
+    )?;
+    Ok(if cfg.mpc.noise_free_rollout {
+        dynamics.without_noise()
+    } else {
+        dynamics
+    })
+}
+
 /// One MPC trial of task `t` on `model` (its `q(h)` as `latent`); with `after_last`, the controller
 /// is told the task's last trial ([`MpcConfig::warm_from_last_trial`]). For a training task's first
 /// planned trial that is its random trial, whose uniform random actions stand in for the random
@@ -688,14 +713,8 @@ fn mpc_trial(
     after_last: bool,
 ) -> Result<Trial> {
     let ad = t.gp.plant.action_dim();
-    let dynamics = GpDynamics::new(
-        t.gp.map.clone(),
-        ad,
-        scaling.clone(),
-        &model.outputs,
-        latent,
-    )
-    .context("ML-GP protocol: the model cannot predict")?;
+    let dynamics = rollout_dynamics(&t.gp.map, ad, scaling, model, latent, cfg)
+        .context("ML-GP protocol: the model cannot predict")?;
     let mut mpc = MomentMpc::new(cfg.mpc, ad, rng.random())
         .map_err(|e| anyhow::anyhow!("ML-GP protocol: controller settings: {e}"))?;
     let last = t.trials.last().filter(|_| after_last);
@@ -771,14 +790,9 @@ fn single_shot(
                         failure.get_or_insert(e);
                     }
                 }
-                let dynamics = GpDynamics::new(
-                    map.clone(),
-                    ad,
-                    scaling.clone(),
-                    &model.outputs,
-                    Some(model.tasks[p].clone()),
-                )
-                .expect("ML-GP protocol: the global model predicted before");
+                let latent = Some(model.tasks[p].clone());
+                let dynamics = rollout_dynamics(&map, ad, scaling, &model, latent, cfg)
+                    .expect("ML-GP protocol: the global model predicted before");
                 let a = mpc
                     .act(&dynamics, &cost, &DVector::from_column_slice(s), &zero)
                     .0;
@@ -904,6 +918,31 @@ mod tests {
             assert!(ta.len() >= 2 && tb.len() >= 2, "task {p}: no planned trial");
             assert_eq!(ta[0], tb[0], "task {p}: the random trial");
             assert_ne!(ta[1], tb[1], "task {p}: the first planned trial");
+        }
+    }
+
+    /// `noise_free_rollout` reaches the controller's model, and `shared_kernel` the fits: the planned
+    /// trials change with either, the random ones do not.
+    #[test]
+    fn the_reference_model_keys_reach_the_rollouts_and_the_fits() {
+        let mut plain = frozen(ModelUpdate::Continue);
+        plain.gp.steps = 20;
+        let last = |cfg: &ProtocolConfig| {
+            let c = checkpoints(GpModelKind::MlGp, cfg);
+            c.last().unwrap().tasks.clone()
+        };
+        let base = last(&plain);
+        let mut quiet = plain.clone();
+        quiet.mpc.noise_free_rollout = true;
+        let mut shared = plain.clone();
+        shared.gp.shared_kernel = true;
+        for other in [last(&quiet), last(&shared)] {
+            for p in 0..2 {
+                let (ta, tb) = (&base[p].0, &other[p].0);
+                assert!(ta.len() >= 2 && tb.len() >= 2, "task {p}: no planned trial");
+                assert_eq!(ta[0], tb[0], "task {p}: the random trial");
+                assert_ne!(ta[1], tb[1], "task {p}: the first planned trial");
+            }
         }
     }
 }

@@ -40,6 +40,8 @@ struct Prepared {
 #[derive(Clone, Debug)]
 pub struct Predictor {
     outputs: Vec<Prepared>,
+    /// Every output has the same kernel and inducing inputs.
+    shared: bool,
 }
 
 /// The moments of the outputs under a Gaussian input.
@@ -58,8 +60,12 @@ pub struct Moments {
 }
 
 impl Predictor {
-    /// Prepares every output: one Cholesky factor of its `K_zz` and two triangular solves.
+    /// Prepares every output: one Cholesky factor of its `K_zz` and two triangular solves (also when
+    /// the outputs share their kernel: `R` differs by output).
     pub fn new(outputs: &[OutputGp]) -> Result<Self, NotPositiveDefinite> {
+        let shared = outputs
+            .iter()
+            .all(|o| o.kernel == outputs[0].kernel && o.z == outputs[0].z);
         let outputs = outputs
             .iter()
             .map(|o| {
@@ -86,7 +92,7 @@ impl Predictor {
                 })
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { outputs })
+        Ok(Self { outputs, shared })
     }
 
     /// Output dimensions.
@@ -153,7 +159,17 @@ impl Predictor {
     /// The outputs' moments under the input `N(mu, sigma)`. An input the formulas cannot take (a
     /// non-finite entry, or a `Σ` so far from positive semi-definite that `Σ + Λ` has no Cholesky
     /// factor) gives NaN moments, never a panic: a rollout that diverged ranks last in the controller.
+    /// Outputs that share one kernel and one set of inducing inputs ([`Svgp::shares_kernel`]) share
+    /// one `Q` matrix: `M²` exponentials instead of `M²` per pair of outputs.
+    ///
+    /// [`Svgp::shares_kernel`]: super::svgp::Svgp::shares_kernel
     pub fn moments(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> Moments {
+        self.moments_with(mu, sigma, self.shared)
+    }
+
+    /// [`Predictor::moments`], with the shared-kernel path taken only when `shared` (and the outputs
+    /// do share): the tests compare both paths.
+    fn moments_with(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>, shared: bool) -> Moments {
         let dq = self.input_dim();
         assert!(
             mu.len() == dq && sigma.shape() == (dq, dq),
@@ -169,92 +185,87 @@ impl Predictor {
         if mu.iter().chain(sigma.iter()).any(|v| !v.is_finite()) {
             return nan();
         }
+        let shared = shared && self.shared;
         let ident = DMatrix::<f64>::identity(dq, dq);
         let mut mean = DVector::zeros(n);
         let mut input_cov = DMatrix::zeros(dq, n);
         let mut input_cov_factor = DMatrix::zeros(dq, n);
-        // per output: ν (dq × M), Λ⁻¹ν, ln k(z_i, μ)
+        // per kernel (one when shared): Λ⁻¹ν and ln k(z_i, μ)
         let mut nus = Vec::with_capacity(n);
+        let mut terms = None;
         for (a, o) in self.outputs.iter().enumerate() {
-            let mm = o.z.ncols();
-            let nu = DMatrix::from_fn(dq, mm, |q, i| o.z[(q, i)] - mu[q]);
-            let lam = DMatrix::from_diagonal(&o.len2);
-            let s_lam = sigma + &lam;
-            let Some(ch) = s_lam.clone().cholesky() else {
-                return nan();
-            };
-            // (Σ + Λ)⁻¹ = L⁻ᵀL⁻¹: the dq × dq inverse factor once, then one product for all M
-            // columns (a triangular solve per column costs more than the product at these sizes)
-            let l = ch.l();
-            let Some(l_inv) = l.solve_lower_triangular(&ident) else {
-                return nan();
-            };
-            let whitened = &l_inv * &nu;
-            // |ΣΛ⁻¹ + I| = |Σ + Λ| / |Λ|
-            let log_det = 2.0 * l.diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
-            let q = DVector::from_fn(mm, |i, _| {
-                let quad = whitened.column(i).norm_squared();
-                (o.log_var - 0.5 * log_det - 0.5 * quad).exp()
-            });
-            let bq = o.beta.component_mul(&q);
-            mean[a] = bq.sum();
-            // Σ (Σ + Λ)⁻¹ Σ_i β_i q_i ν_i
-            let weighted = &nu * &bq;
-            let factor = l_inv.tr_mul(&(&l_inv * &weighted));
-            input_cov.set_column(a, &(sigma * &factor));
-            input_cov_factor.set_column(a, &factor);
-            let inv_lam_nu = DMatrix::from_fn(dq, mm, |q, i| nu[(q, i)] / o.len2[q]);
-            let log_k = DVector::from_fn(mm, |i, _| {
-                o.log_var - 0.5 * nu.column(i).dot(&inv_lam_nu.column(i))
-            });
-            nus.push((inv_lam_nu, log_k));
-        }
-        let mut cov = DMatrix::zeros(n, n);
-        for a in 0..n {
-            for b in a..n {
-                let (oa, ob) = (&self.outputs[a], &self.outputs[b]);
-                let (wa, ka) = &nus[a];
-                let (wb, kb) = &nus[b];
-                let inv_sum = DMatrix::from_diagonal(&DVector::from_fn(dq, |q, _| {
-                    1.0 / oa.len2[q] + 1.0 / ob.len2[q]
-                }));
-                let r = sigma * inv_sum + &ident;
-                let lu = r.clone().lu();
-                let Some(t) = lu.solve(sigma) else {
+            if !shared || terms.is_none() {
+                let Some(t) = KernelTerms::new(o, mu, sigma, &ident) else {
                     return nan();
                 };
-                let t = 0.5 * (&t + t.transpose());
-                let log_det_r = lu.determinant().ln();
-                // ½ w_ijᵀ T w_ij = ½ (aᵢᵀTaᵢ + bⱼᵀTbⱼ) + aᵢᵀ T bⱼ
-                let ta = &t * wa;
-                let tb = &t * wb;
-                // by the packed product: nalgebra's tr_mul is a loop of dot products
-                let cross = wa.transpose() * &tb;
-                let (ma, mb) = (wa.ncols(), wb.ncols());
-                let u: Vec<f64> = (0..ma)
-                    .map(|i| ka[i] + 0.5 * wa.column(i).dot(&ta.column(i)) - 0.5 * log_det_r)
-                    .collect();
-                // Q_ab column by column, never stored: βaᵀ Q βb and, on the diagonal, tr(R Q)
-                let (mut e, mut tr) = (0.0, 0.0);
-                let mut col = vec![0.0; ma];
-                for j in 0..mb {
-                    let vj = kb[j] + 0.5 * wb.column(j).dot(&tb.column(j));
-                    // slices, not nalgebra's strided iterator: this loop then vectorises
-                    for ((c, &ui), &x) in col.iter_mut().zip(&u).zip(cross.column(j).as_slice()) {
-                        *c = ui + vj + x;
-                    }
-                    exp_in_place(&mut col);
-                    e += dot(&col, oa.beta.as_slice()) * ob.beta[j];
+                terms = Some(t);
+            }
+            let t = terms.as_ref().expect("kernel terms computed");
+            let bq = o.beta.component_mul(&t.q);
+            mean[a] = bq.sum();
+            // Σ (Σ + Λ)⁻¹ Σ_i β_i q_i ν_i
+            let weighted = &t.nu * &bq;
+            let factor = t.l_inv.tr_mul(&(&t.l_inv * &weighted));
+            input_cov.set_column(a, &(sigma * &factor));
+            input_cov_factor.set_column(a, &factor);
+            if !shared || a == 0 {
+                let inv_lam_nu =
+                    DMatrix::from_fn(dq, t.nu.ncols(), |q, i| t.nu[(q, i)] / o.len2[q]);
+                let log_k = DVector::from_fn(t.nu.ncols(), |i, _| {
+                    o.log_var - 0.5 * t.nu.column(i).dot(&inv_lam_nu.column(i))
+                });
+                nus.push((inv_lam_nu, log_k));
+            }
+        }
+        let mut cov = DMatrix::zeros(n, n);
+        if shared {
+            // one Q for every pair: (Q βa)_j and tr(Ra Q), column by column
+            let o = &self.outputs[0];
+            let mm = o.beta.len();
+            let mut q_beta = vec![vec![0.0; mm]; n];
+            let mut tr = vec![0.0; n];
+            let streamed = q_columns(o, o, &nus[0], &nus[0], sigma, &ident, |j, col| {
+                for (a, oa) in self.outputs.iter().enumerate() {
+                    q_beta[a][j] = dot(col, oa.beta.as_slice());
+                    tr[a] += dot(col, oa.r.column(j).as_slice());
+                }
+            });
+            if streamed.is_none() {
+                return nan();
+            }
+            for a in 0..n {
+                for b in a..n {
+                    let mut e = dot(&q_beta[a], self.outputs[b].beta.as_slice());
                     if a == b {
-                        tr += dot(&col, oa.r.column(j).as_slice());
+                        e += self.outputs[a].log_var.exp() - tr[a];
                     }
+                    let c = e - mean[a] * mean[b];
+                    cov[(a, b)] = c;
+                    cov[(b, a)] = c;
                 }
-                if a == b {
-                    e += oa.log_var.exp() - tr;
+            }
+        } else {
+            for a in 0..n {
+                for b in a..n {
+                    let (oa, ob) = (&self.outputs[a], &self.outputs[b]);
+                    // Q_ab column by column, never stored: βaᵀ Q βb and, on the diagonal, tr(R Q)
+                    let (mut e, mut tr) = (0.0, 0.0);
+                    let streamed = q_columns(oa, ob, &nus[a], &nus[b], sigma, &ident, |j, col| {
+                        e += dot(col, oa.beta.as_slice()) * ob.beta[j];
+                        if a == b {
+                            tr += dot(col, oa.r.column(j).as_slice());
+                        }
+                    });
+                    if streamed.is_none() {
+                        return nan();
+                    }
+                    if a == b {
+                        e += oa.log_var.exp() - tr;
+                    }
+                    let c = e - mean[a] * mean[b];
+                    cov[(a, b)] = c;
+                    cov[(b, a)] = c;
                 }
-                let c = e - mean[a] * mean[b];
-                cov[(a, b)] = c;
-                cov[(b, a)] = c;
             }
         }
         Moments {
@@ -264,6 +275,83 @@ impl Predictor {
             input_cov_factor,
         }
     }
+}
+
+/// One kernel's terms under the input `N(μ, Σ)`: `ν_i = z_i − μ` (`dq × M`), the inverse factor of
+/// `Σ + Λ` and `q_i` (see the module docs).
+struct KernelTerms {
+    nu: DMatrix<f64>,
+    l_inv: DMatrix<f64>,
+    q: DVector<f64>,
+}
+
+impl KernelTerms {
+    /// None when `Σ + Λ` has no Cholesky factor.
+    fn new(
+        o: &Prepared,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+        ident: &DMatrix<f64>,
+    ) -> Option<Self> {
+        let (dq, mm) = (mu.len(), o.z.ncols());
+        let nu = DMatrix::from_fn(dq, mm, |q, i| o.z[(q, i)] - mu[q]);
+        let lam = DMatrix::from_diagonal(&o.len2);
+        let ch = (sigma + &lam).cholesky()?;
+        // (Σ + Λ)⁻¹ = L⁻ᵀL⁻¹: the dq × dq inverse factor once, then one product for all M
+        // columns (a triangular solve per column costs more than the product at these sizes)
+        let l = ch.l();
+        let l_inv = l.solve_lower_triangular(ident)?;
+        let whitened = &l_inv * &nu;
+        // |ΣΛ⁻¹ + I| = |Σ + Λ| / |Λ|
+        let log_det = 2.0 * l.diagonal().map(f64::ln).sum() - o.len2.map(f64::ln).sum();
+        let q = DVector::from_fn(mm, |i, _| {
+            let quad = whitened.column(i).norm_squared();
+            (o.log_var - 0.5 * log_det - 0.5 * quad).exp()
+        });
+        Some(Self { nu, l_inv, q })
+    }
+}
+
+/// Streams the columns of `Q_ab` (never stored) to `visit(j, column j)`, from each kernel's `Λ⁻¹ν` and
+/// `ln k(z_i, μ)`; None when `R_ab` is singular.
+fn q_columns(
+    oa: &Prepared,
+    ob: &Prepared,
+    (wa, ka): &(DMatrix<f64>, DVector<f64>),
+    (wb, kb): &(DMatrix<f64>, DVector<f64>),
+    sigma: &DMatrix<f64>,
+    ident: &DMatrix<f64>,
+    mut visit: impl FnMut(usize, &[f64]),
+) -> Option<()> {
+    let dq = ident.nrows();
+    let inv_sum = DMatrix::from_diagonal(&DVector::from_fn(dq, |q, _| {
+        1.0 / oa.len2[q] + 1.0 / ob.len2[q]
+    }));
+    let r = sigma * inv_sum + ident;
+    let lu = r.clone().lu();
+    let t = lu.solve(sigma)?;
+    let t = 0.5 * (&t + t.transpose());
+    let log_det_r = lu.determinant().ln();
+    // ½ w_ijᵀ T w_ij = ½ (aᵢᵀTaᵢ + bⱼᵀTbⱼ) + aᵢᵀ T bⱼ
+    let ta = &t * wa;
+    let tb = &t * wb;
+    // by the packed product: nalgebra's tr_mul is a loop of dot products
+    let cross = wa.transpose() * &tb;
+    let (ma, mb) = (wa.ncols(), wb.ncols());
+    let u: Vec<f64> = (0..ma)
+        .map(|i| ka[i] + 0.5 * wa.column(i).dot(&ta.column(i)) - 0.5 * log_det_r)
+        .collect();
+    let mut col = vec![0.0; ma];
+    for j in 0..mb {
+        let vj = kb[j] + 0.5 * wb.column(j).dot(&tb.column(j));
+        // slices, not nalgebra's strided iterator: this loop then vectorises
+        for ((c, &ui), &x) in col.iter_mut().zip(&u).zip(cross.column(j).as_slice()) {
+            *c = ui + vj + x;
+        }
+        exp_in_place(&mut col);
+        visit(j, &col);
+    }
+    Some(())
 }
 
 /// `Σ aᵢ bᵢ` with eight partial sums (so that the loop vectorises).
@@ -423,6 +511,60 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_shared_kernel_takes_one_q_matrix_and_agrees_with_the_pairwise_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (dq, m) = (3, 9);
+        let z = DMatrix::from_fn(dq, m, |_, _| rng.random_range(-1.5..1.5));
+        let mut s = Svgp::new(dq, 0, 3, 1, z, 0.1);
+        let kernel = ArdSe {
+            log_var: 0.2,
+            log_len: vec![-0.1, 0.3, 0.1],
+        };
+        for o in &mut s.outputs {
+            o.kernel = kernel.clone();
+            o.m.iter_mut()
+                .for_each(|v| *v = rng.random_range(-1.5..1.5));
+            for j in 0..m {
+                for i in j..m {
+                    o.l[(i, j)] = if i == j {
+                        rng.random_range(0.2..0.6)
+                    } else {
+                        rng.random_range(-0.1..0.1)
+                    };
+                }
+            }
+        }
+        assert!(s.shares_kernel());
+        let p = Predictor::new(&s.outputs).unwrap();
+        assert!(p.shared);
+        let mu = DVector::from_column_slice(&[0.3, -0.2, 0.5]);
+        let a = DMatrix::from_fn(dq, dq, |_, _| rng.random_range(-0.4..0.4));
+        let sigma = &a * a.transpose() + DMatrix::identity(dq, dq) * 0.02;
+        let one = p.moments(&mu, &sigma);
+        let pairwise = p.moments_with(&mu, &sigma, false);
+        let close = |x: &DMatrix<f64>, y: &DMatrix<f64>| {
+            (x - y).abs().max() <= 1e-12 * (1.0 + y.abs().max())
+        };
+        assert!(
+            close(&one.cov, &pairwise.cov),
+            "{} vs {}",
+            one.cov,
+            pairwise.cov
+        );
+        assert!(one.cov[(0, 1)].abs() > 1e-4 && one.cov[(1, 2)].abs() > 1e-4);
+        assert!(close(
+            &DMatrix::from_column_slice(3, 1, one.mean.as_slice()),
+            &DMatrix::from_column_slice(3, 1, pairwise.mean.as_slice())
+        ));
+        assert!(close(&one.input_cov, &pairwise.input_cov));
+        assert!(close(&one.input_cov_factor, &pairwise.input_cov_factor));
+        // one output's own kernel is no longer shared
+        s.outputs[2].kernel.log_len[1] += 0.01;
+        assert!(!s.shares_kernel());
+        assert!(!Predictor::new(&s.outputs).unwrap().shared);
     }
 
     #[test]

@@ -133,9 +133,9 @@ impl<M: MomentModel> Objective for Rollouts<'_, M> {
     }
 }
 
-/// The controller's settings: iCEM's, the polish after it, and two habits of the reference's
-/// controller (both off by default). As a configuration file section (`[mpc]`, with `[mpc.icem]`),
-/// absent keys keep [`MpcConfig::mlgp`]'s values and unknown keys are refused; the two habits are
+/// The controller's settings: iCEM's, the polish after it, and three habits of the reference's
+/// controller (all off by default). As a configuration file section (`[mpc]`, with `[mpc.icem]`),
+/// absent keys keep [`MpcConfig::mlgp`]'s values and unknown keys are refused; the habits are
 /// written out only when on, so a configuration without them serialises as before.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -159,6 +159,13 @@ pub struct MpcConfig {
     /// the caller may hand over a random trial's actions in their place (the benchmark protocol does).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub warm_from_last_trial: bool,
+    /// Roll the plan out on the latent function's variance alone, without the likelihood noise
+    /// (see [`GpDynamics::without_noise`](super::propagate::GpDynamics::without_noise)), as the
+    /// reference's `MultiAgentMPC` does: its `_build_predict_uncertain` returns the variance of `f`
+    /// and adds no noise. For the caller that builds the dynamics to apply; off (absent): the noise
+    /// enters every step's predicted change.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub noise_free_rollout: bool,
 }
 
 impl MpcConfig {
@@ -177,6 +184,7 @@ impl MpcConfig {
             polish_steps: 10,
             shrink_horizon: false,
             warm_from_last_trial: false,
+            noise_free_rollout: false,
         }
     }
 

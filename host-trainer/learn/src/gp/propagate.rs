@@ -230,8 +230,15 @@ impl GpDynamics {
         })
     }
 
+    /// The same model without the GPs' noise in its predictions under uncertain inputs: [`GpDynamics::step`]
+    /// then propagates the latent function's variance alone (the reference's controller's rollout).
+    pub fn without_noise(mut self) -> Self {
+        self.noise.fill(0.0);
+        self
+    }
+
     /// The next state's mean and covariance from `s ~ N(mu, sigma)` under `action`; the GPs' noise
-    /// is included in the predicted change.
+    /// is included in the predicted change (unless [`GpDynamics::without_noise`]).
     pub fn step(
         &self,
         mu: &DVector<f64>,
@@ -381,6 +388,30 @@ mod tests {
             out_std: DVector::from_fn(2, |_, _| rng.random_range(1.0..1.5)),
         };
         GpDynamics::new(map, 1, scaling, &model.outputs, Some(latent)).unwrap()
+    }
+
+    #[test]
+    fn without_noise_a_step_drops_exactly_the_scaled_noise_variance() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut noisy = dynamics(&mut rng);
+        noisy.noise = DVector::from_column_slice(&[0.03, 0.07]);
+        let quiet = noisy.clone().without_noise();
+        let mu = DVector::from_column_slice(&[0.4, -0.2]);
+        let sigma = DMatrix::from_row_slice(2, 2, &[0.1, 0.02, 0.02, 0.08]);
+        let (m1, c1) = noisy.step(&mu, &sigma, &[0.5]);
+        let (m0, c0) = quiet.step(&mu, &sigma, &[0.5]);
+        assert_eq!(m1, m0, "the mean does not see the noise");
+        for r in 0..2 {
+            for c in 0..2 {
+                let d = noisy.scaling.out_std[r];
+                let want = if r == c { noisy.noise[r] * d * d } else { 0.0 };
+                assert!(
+                    ((c1[(r, c)] - c0[(r, c)]) - want).abs() < 1e-12,
+                    "({r},{c}): {} vs {want}",
+                    c1[(r, c)] - c0[(r, c)]
+                );
+            }
+        }
     }
 
     #[test]

@@ -253,6 +253,41 @@ impl Svgp {
         }
     }
 
+    /// Whether every output has the same kernel and the same inducing inputs (bit for bit): the
+    /// reference's model, one kernel and one set of inducing inputs shared by all outputs, as
+    /// [`GpConfig::shared_kernel`](super::train::GpConfig::shared_kernel) trains it. True for a fresh
+    /// [`Svgp::new`] model and for a model of one output.
+    pub fn shares_kernel(&self) -> bool {
+        let Some(first) = self.outputs.first() else {
+            return true;
+        };
+        self.outputs
+            .iter()
+            .all(|o| o.kernel == first.kernel && o.z == first.z)
+    }
+
+    /// Ties a gradient (a [`Svgp::zeros_like`] container) as if the kernel and the inducing inputs were
+    /// one parameter set shared by every output: each output's kernel and `Z` entries become their sum
+    /// over the outputs (the bound is a sum of per-output terms, so that sum is the gradient with
+    /// respect to the shared parameters). An optimiser that moves every copy by the same update keeps a
+    /// model that [`Svgp::shares_kernel`] sharing.
+    pub fn tie_kernel_gradient(&mut self) {
+        let Some((first, rest)) = self.outputs.split_first_mut() else {
+            return;
+        };
+        for o in rest.iter() {
+            first.kernel.log_var += o.kernel.log_var;
+            for (a, b) in first.kernel.log_len.iter_mut().zip(&o.kernel.log_len) {
+                *a += b;
+            }
+            first.z += &o.z;
+        }
+        for o in rest {
+            o.kernel.clone_from(&first.kernel);
+            o.z.copy_from(&first.z);
+        }
+    }
+
     /// The free parameters as one vector (in [`Svgp::visit_mut`]'s order).
     pub fn flat(&self) -> Vec<f64> {
         let mut out = Vec::new();
@@ -589,6 +624,60 @@ mod tests {
             let want = if latent > 0 { 6 } else { 5 };
             assert_eq!(checked.len(), want, "groups checked: {checked:?}");
         }
+    }
+
+    #[test]
+    fn the_tied_gradient_is_the_derivative_along_every_copy_of_a_shared_parameter() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let (mut model, x, y, task, eps) = setup(2, 3, &mut rng);
+        // the reference's model: one kernel and one Z for both outputs
+        let (kernel, z) = (model.outputs[0].kernel.clone(), model.outputs[0].z.clone());
+        model.outputs[1].kernel = kernel;
+        model.outputs[1].z = z;
+        assert!(model.shares_kernel());
+        let batch = Batch {
+            x: &x,
+            y: &y,
+            task: &task,
+            scale: 1.5,
+        };
+        let mut g = model.zeros_like();
+        model.elbo(batch, &eps, Some(&mut g)).unwrap();
+        let untied = g.clone();
+        g.tie_kernel_gradient();
+        assert!(g.shares_kernel(), "every copy holds the same tied gradient");
+        // moving a shared parameter moves it in every output at once
+        let f = |m: &Svgp| m.elbo(batch, &eps, None).unwrap().value;
+        let h = 1e-5;
+        let shared_entries = |m: &mut Svgp, k: usize, by: f64| {
+            for o in &mut m.outputs {
+                match k {
+                    0 => o.kernel.log_var += by,
+                    1..=5 => o.kernel.log_len[k - 1] += by,
+                    _ => o.z[k - 6] += by,
+                }
+            }
+        };
+        for k in 0..(6 + model.outputs[0].z.len()) {
+            let (mut mp, mut mm) = (model.clone(), model.clone());
+            shared_entries(&mut mp, k, h);
+            shared_entries(&mut mm, k, -h);
+            let fd = (f(&mp) - f(&mm)) / (2.0 * h);
+            let got = match k {
+                0 => g.outputs[0].kernel.log_var,
+                1..=5 => g.outputs[0].kernel.log_len[k - 1],
+                _ => g.outputs[0].z[k - 6],
+            };
+            assert!(
+                (fd - got).abs() < 1e-5 * (1.0 + fd.abs()),
+                "shared parameter {k}: {fd} vs {got}"
+            );
+        }
+        // the rest of the gradient is untouched
+        assert_eq!(g.outputs[1].m, untied.outputs[1].m);
+        assert_eq!(g.outputs[0].log_noise, untied.outputs[0].log_noise);
+        assert_eq!(g.tasks, untied.tasks);
+        assert_ne!(untied.outputs[0].z, g.outputs[0].z);
     }
 
     #[test]

@@ -61,6 +61,12 @@ pub struct GpConfig {
     /// How a model update's steps take their batches (absent from a file: [`Batching::Draws`]).
     #[serde(skip_serializing_if = "Batching::is_draws")]
     pub batching: Batching,
+    /// One kernel and one set of inducing inputs shared by every output, as the reference's model
+    /// (its one ARD kernel and one inducing feature for all state dimensions; `q(v)` and the noise stay
+    /// per output). Off (absent from a file): each output has its own. The moment matching of a model
+    /// that shares needs one kernel-product matrix instead of one per pair of outputs.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub shared_kernel: bool,
 }
 
 /// How a model update ([`fit`] with [`Moving::All`]) turns its `steps` into mini-batches of episodes.
@@ -125,6 +131,7 @@ impl Default for GpConfig {
             batch_episodes: 5,
             initial_noise: 0.1,
             batching: Batching::Draws,
+            shared_kernel: false,
         }
     }
 }
@@ -437,6 +444,14 @@ pub fn fit<R: Rng>(
         .iter()
         .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
         .sum();
+    if cfg.shared_kernel && !model.shares_kernel() {
+        // the shared parameters start from the first output's
+        let (kernel, z) = (model.outputs[0].kernel.clone(), model.outputs[0].z.clone());
+        for o in &mut model.outputs {
+            o.kernel.clone_from(&kernel);
+            o.z.copy_from(&z);
+        }
+    }
     let mut theta = model.flat();
     let mask: Vec<bool> = match moving {
         Moving::All => vec![true; theta.len()],
@@ -490,6 +505,9 @@ pub fn fit<R: Rng>(
                     });
                 }
             };
+            if cfg.shared_kernel {
+                g.tie_kernel_gradient();
+            }
             // the gradient in the flat layout, read straight out of its container (no copy of the model)
             let mut dir = Vec::with_capacity(theta.len());
             g.visit_mut(|_, v| dir.push(*v));
@@ -618,6 +636,7 @@ mod tests {
                 batch_episodes: 4,
                 initial_noise: 0.1,
                 batching: Batching::Draws,
+                shared_kernel: false,
             };
             let mut tasks = train.clone();
             tasks.push(GpTask {
@@ -695,6 +714,64 @@ mod tests {
         one.sort_unstable();
         one.dedup();
         assert_eq!(one.len(), 5);
+    }
+
+    #[test]
+    fn a_shared_kernel_stays_shared_through_fits_and_growth() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // two outputs that want different length-scales: sin(2x + φ) and x²/4
+        let two = |phase: f64, rng: &mut ChaCha8Rng| {
+            let mut t = phase_task(phase, 2, 10, rng);
+            for (x, y) in &mut t.episodes {
+                let sq = x.map(|v| v * v / 4.0);
+                *y = DMatrix::from_fn(
+                    2,
+                    x.ncols(),
+                    |r, c| if r == 0 { y[(0, c)] } else { sq[(0, c)] },
+                );
+            }
+            t
+        };
+        let tasks: Vec<GpTask> = [-0.5, 0.5].iter().map(|&p| two(p, &mut rng)).collect();
+        let cfg = GpConfig {
+            inducing: 12,
+            latent_dim: 1,
+            lr: 2e-2,
+            steps: 200,
+            batch_episodes: 2,
+            shared_kernel: true,
+            ..GpConfig::default()
+        };
+        let mut trace = Vec::new();
+        let shared = fit_new(&tasks, &cfg, &mut rng, |_, b| trace.push(b)).unwrap();
+        assert!(shared.shares_kernel());
+        assert!(
+            trace[trace.len() - 1] > trace[0] + 1.0,
+            "the bound rose: {trace:?}"
+        );
+        let (a, b) = (&shared.outputs[0], &shared.outputs[1]);
+        assert!(
+            a.m != b.m && a.log_noise != b.log_noise,
+            "q(v) and the noise stay per output"
+        );
+        let more = GpConfig {
+            inducing: 20,
+            steps: 20,
+            ..cfg.clone()
+        };
+        let grown = fit_more(shared, &tasks, &more, &mut rng, |_, _| {}).unwrap();
+        assert_eq!(grown.outputs[0].z.ncols(), 20);
+        assert!(grown.shares_kernel());
+        // without the key the outputs part ways
+        let own = GpConfig {
+            shared_kernel: false,
+            ..cfg
+        };
+        assert!(
+            !fit_new(&tasks, &own, &mut rng, |_, _| {})
+                .unwrap()
+                .shares_kernel()
+        );
     }
 
     #[test]
