@@ -26,7 +26,7 @@ use pacoh_learn::gp::propagate::{GpDynamics, Scaling, StateMap};
 use pacoh_learn::gp::svgp::{LatentTask, Svgp};
 #[cfg(doc)]
 use pacoh_learn::gp::train::grow_inducing;
-use pacoh_learn::gp::train::{GpConfig, GpTask, fit_more, fit_new, infer_latent};
+use pacoh_learn::gp::train::{GpConfig, GpTask, fit_more, fit_new, infer_latent_as};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -759,6 +759,16 @@ fn single_shot(
         GpModelKind::MlGp => {
             let (global, scaling) = &fitted.models[0];
             let mut model = global.clone();
+            // with `infer_as_training_task`: the last update's points (the training tasks' trials) over
+            // the tasks with data, this one counted (the reference's n_data and n_active_tasks)
+            let share = cfg.gp.infer_as_training_task.then(|| {
+                let n_data: usize = tasks[..n_train]
+                    .iter()
+                    .flat_map(|q| &q.trials)
+                    .map(|trial| trial.actions.len())
+                    .sum();
+                n_data as f64 / (p + 1) as f64
+            });
             let t = &mut tasks[p];
             let ad = t.gp.plant.action_dim();
             let mut mpc = MomentMpc::new(cfg.mpc, ad, rng.random())
@@ -786,7 +796,10 @@ fn single_shot(
                         episodes: data.iter().map(|e| scale(scaling, e)).collect(),
                     };
                     let steps = cfg.gp.infer_steps;
-                    if let Err(e) = infer_latent(&mut model, p, task, &cfg.gp, steps, &mut irng) {
+                    let points = share.unwrap_or(task.len() as f64);
+                    let inferred =
+                        infer_latent_as(&mut model, p, task, points, &cfg.gp, steps, &mut irng);
+                    if let Err(e) = inferred {
                         failure.get_or_insert(e);
                     }
                 }
@@ -922,7 +935,8 @@ mod tests {
     }
 
     /// `noise_free_rollout` reaches the controller's model, and `shared_kernel` the fits: the planned
-    /// trials change with either, the random ones do not.
+    /// trials change with either, the random ones do not. `infer_as_training_task` changes only the
+    /// test task's single shot (its online inference).
     #[test]
     fn the_reference_model_keys_reach_the_rollouts_and_the_fits() {
         let mut plain = frozen(ModelUpdate::Continue);
@@ -944,5 +958,12 @@ mod tests {
                 assert_ne!(ta[1], tb[1], "task {p}: the first planned trial");
             }
         }
+        let mut weighed = plain.clone();
+        weighed.gp.infer_as_training_task = true;
+        let other = last(&weighed);
+        for p in 0..2 {
+            assert_eq!(base[p].0, other[p].0, "training task {p}");
+        }
+        assert_ne!(base[2].0[0], other[2].0[0], "the test task's single shot");
     }
 }

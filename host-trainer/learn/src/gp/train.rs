@@ -67,6 +67,14 @@ pub struct GpConfig {
     /// that shares needs one kernel-product matrix instead of one per pair of outputs.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub shared_kernel: bool,
+    /// A new task's online inference weighs its `t` transitions against `q(h)`'s prior as a training
+    /// task's share of the data, `n_data / n_tasks` points (the last update's points over the tasks
+    /// that have data, the new one counted), as the reference's `infer_task_variable` does (its
+    /// likelihood scale `n_data / t` against the KL's `n_active_tasks`): a `q(h)` about as narrow as a
+    /// training task's from the first steps. Off (absent): as `t` points, the exact bound. For the
+    /// caller that runs the inference to apply ([`infer_latent_as`]).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub infer_as_training_task: bool,
 }
 
 /// How a model update ([`fit`] with [`Moving::All`]) turns its `steps` into mini-batches of episodes.
@@ -132,6 +140,7 @@ impl Default for GpConfig {
             initial_noise: 0.1,
             batching: Batching::Draws,
             shared_kernel: false,
+            infer_as_training_task: false,
         }
     }
 }
@@ -290,9 +299,27 @@ pub fn infer_latent<R: Rng>(
     steps: usize,
     rng: &mut R,
 ) -> Result<Vec<f64>, FitError> {
+    let points = task.len() as f64;
+    infer_latent_as(model, slot, task, points, cfg, steps, rng)
+}
+
+/// [`infer_latent`] with `task`'s transitions weighed against `q(h)`'s prior as if they were `points`
+/// points (each transition's expected log-likelihood times `points / n`): [`infer_latent`] is
+/// `points = n`, the exact bound; the reference's `infer_task_variable` weighs a new task's few
+/// transitions as a training task's share of the data (see
+/// [`GpConfig::infer_as_training_task`]).
+pub fn infer_latent_as<R: Rng>(
+    model: &mut Svgp,
+    slot: usize,
+    task: GpTask,
+    points: f64,
+    cfg: &GpConfig,
+    steps: usize,
+    rng: &mut R,
+) -> Result<Vec<f64>, FitError> {
     let mut tasks: Vec<GpTask> = (0..model.tasks.len()).map(|_| GpTask::default()).collect();
     tasks[slot] = task;
-    fit(
+    fit_with(
         model,
         &tasks,
         cfg,
@@ -300,6 +327,7 @@ pub fn infer_latent<R: Rng>(
         steps,
         rng,
         |_, _| {},
+        Some(points),
     )
 }
 
@@ -429,7 +457,23 @@ pub fn fit<R: Rng>(
     moving: Moving,
     steps: usize,
     rng: &mut R,
+    progress: impl FnMut(usize, f64),
+) -> Result<Vec<f64>, FitError> {
+    fit_with(model, tasks, cfg, moving, steps, rng, progress, None)
+}
+
+/// [`fit`], with the moving data counted as `points` points in the bound's scale (`None`: as many as
+/// it has).
+#[allow(clippy::too_many_arguments)]
+fn fit_with<R: Rng>(
+    model: &mut Svgp,
+    tasks: &[GpTask],
+    cfg: &GpConfig,
+    moving: Moving,
+    steps: usize,
+    rng: &mut R,
     mut progress: impl FnMut(usize, f64),
+    points: Option<f64>,
 ) -> Result<Vec<f64>, FitError> {
     assert_eq!(model.tasks.len(), tasks.len(), "GP fit: one q(h) per task");
     let episodes: Vec<(usize, usize)> = match moving {
@@ -440,10 +484,12 @@ pub fn fit<R: Rng>(
             .collect(),
         Moving::Latent(p) => (0..tasks[p].episodes.len()).map(|e| (p, e)).collect(),
     };
-    let total: usize = episodes
-        .iter()
-        .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
-        .sum();
+    let total = points.unwrap_or_else(|| {
+        episodes
+            .iter()
+            .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
+            .sum::<usize>() as f64
+    });
     if cfg.shared_kernel && !model.shares_kernel() {
         // the shared parameters start from the first output's
         let (kernel, z) = (model.outputs[0].kernel.clone(), model.outputs[0].z.clone());
@@ -485,7 +531,7 @@ pub fn fit<R: Rng>(
             let scale = if x.ncols() == 0 {
                 0.0
             } else {
-                total as f64 / x.ncols() as f64
+                total / x.ncols() as f64
             };
             let b = Batch {
                 x: &x,
@@ -637,6 +683,7 @@ mod tests {
                 initial_noise: 0.1,
                 batching: Batching::Draws,
                 shared_kernel: false,
+                infer_as_training_task: false,
             };
             let mut tasks = train.clone();
             tasks.push(GpTask {
@@ -714,6 +761,54 @@ mod tests {
         one.sort_unstable();
         one.dedup();
         assert_eq!(one.len(), 5);
+    }
+
+    #[test]
+    fn inference_weighed_as_more_points_narrows_the_latent_and_as_its_own_is_the_exact_bound() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut tasks: Vec<GpTask> = [-0.8, 0.0, 0.8]
+            .iter()
+            .map(|&p| phase_task(p, 2, 15, &mut rng))
+            .collect();
+        tasks.push(GpTask::default());
+        let cfg = GpConfig {
+            inducing: 20,
+            latent_dim: 1,
+            lr: 2e-2,
+            steps: 1500,
+            batch_episodes: 2,
+            ..GpConfig::default()
+        };
+        let model = fit_new(&tasks, &cfg, &mut rng, |_, _| {}).unwrap();
+        let new = phase_task(0.4, 1, 5, &mut rng);
+        let run = |points: Option<f64>| {
+            let mut m = model.clone();
+            let mut r = ChaCha8Rng::seed_from_u64(1);
+            match points {
+                None => infer_latent(&mut m, 3, new.clone(), &cfg, 300, &mut r),
+                Some(n) => infer_latent_as(&mut m, 3, new.clone(), n, &cfg, 300, &mut r),
+            }
+            .unwrap();
+            m.tasks[3].clone()
+        };
+        let exact = run(None);
+        assert_eq!(run(Some(5.0)), exact, "its own count is infer_latent");
+        // weighed as a quarter of a point the prior N(0, 1) holds q(h) wider; as 60 points the data
+        // hold it at least as narrow as the exact bound does
+        let light = run(Some(0.25));
+        let heavy = run(Some(60.0));
+        assert!(
+            light.log_var[0] > exact.log_var[0] + 0.3,
+            "weighed as 0.25 points: ln T {} vs {}",
+            light.log_var[0],
+            exact.log_var[0]
+        );
+        assert!(
+            heavy.log_var[0] <= exact.log_var[0],
+            "weighed as 60 points: ln T {} vs {}",
+            heavy.log_var[0],
+            exact.log_var[0]
+        );
     }
 
     #[test]
