@@ -3,7 +3,9 @@
 //!
 //! - `elbo_step/m180-n150-q8-d4`: one ELBO evaluation with its gradient (the model update's Adam step) for
 //!   the cart-pole: 4 outputs, 180 inducing points, a batch of 5 episodes × 30 steps, inputs of 6 features
-//!   and actions plus a 2-D latent;
+//!   and actions plus a 2-D latent; `m50-…` with 50 inducing points, and `shared-…` both on the model
+//!   whose outputs share one kernel and one set of inducing inputs (`Svgp::elbo_tied`: one kernel part and
+//!   one backward pass through it for all outputs);
 //! - `moments/m180-q8-d4`: one moment-matched prediction of the 4 outputs under a Gaussian input;
 //!   `moments/m50-q8-d4` the same with 50 inducing points (the scale of `results/mlgp/cartpole-m50/`);
 //!   `shared-` names: the same models with one kernel and one set of inducing inputs for all outputs
@@ -74,18 +76,32 @@ fn bench(c: &mut Criterion) {
     let eps: Vec<Vec<f64>> = (0..6).map(|_| vec![0.3, -0.2]).collect();
     let mut g = c.benchmark_group("elbo_step");
     g.sample_size(20);
-    g.bench_function("m180-n150-q8-d4", |b| {
-        b.iter(|| {
-            let mut grad = svgp.zeros_like();
-            let batch = Batch {
-                x: &x,
-                y: &y,
-                task: &task,
-                scale: 10.0,
-            };
-            svgp.elbo(batch, &eps, Some(&mut grad)).unwrap()
-        })
-    });
+    let svgp_shared = shared(svgp.clone());
+    let small_elbo = model(&mut ChaCha8Rng::seed_from_u64(2), d0, latent, outputs, 50);
+    let small_shared = shared(small_elbo.clone());
+    for (name, s, tied) in [
+        ("m180-n150-q8-d4", &svgp, false),
+        ("shared-m180-n150-q8-d4", &svgp_shared, true),
+        ("m50-n150-q8-d4", &small_elbo, false),
+        ("shared-m50-n150-q8-d4", &small_shared, true),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut grad = s.zeros_like();
+                let batch = Batch {
+                    x: &x,
+                    y: &y,
+                    task: &task,
+                    scale: 10.0,
+                };
+                if tied {
+                    s.elbo_tied(batch, &eps, Some(&mut grad)).unwrap()
+                } else {
+                    s.elbo(batch, &eps, Some(&mut grad)).unwrap()
+                }
+            })
+        });
+    }
     g.finish();
 
     let mut g = c.benchmark_group("elbo_value");

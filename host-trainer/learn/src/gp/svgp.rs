@@ -352,7 +352,48 @@ impl Svgp {
         &self,
         batch: Batch<'_>,
         eps: &[Vec<f64>],
+        grad: Option<&mut Svgp>,
+    ) -> Result<Elbo, GpError> {
+        self.bound(batch, eps, grad, false)
+    }
+
+    /// [`Svgp::elbo`] of a model whose outputs share their kernel and inducing inputs
+    /// ([`Svgp::shares_kernel`]), with the gradient tied ([`Svgp::tie_kernel_gradient`]): the kernel
+    /// matrices, their Cholesky factor and the backward pass through them are computed once for all
+    /// outputs. A model that does not share gets [`Svgp::elbo`] with its gradient tied.
+    pub fn elbo_tied(
+        &self,
+        batch: Batch<'_>,
+        eps: &[Vec<f64>],
         mut grad: Option<&mut Svgp>,
+    ) -> Result<Elbo, GpError> {
+        if self.shares_kernel() && !self.outputs.is_empty() {
+            let Some(g) = grad else {
+                return self.bound(batch, eps, None, true);
+            };
+            // into a fresh container, then added: the tie must not sum what the caller's held
+            let mut fresh = self.zeros_like();
+            let bound = self.bound(batch, eps, Some(&mut fresh), true)?;
+            add_into(g, &fresh);
+            return Ok(bound);
+        }
+        let Some(g) = grad.as_deref_mut() else {
+            return self.elbo(batch, eps, None);
+        };
+        let mut fresh = self.zeros_like();
+        let bound = self.elbo(batch, eps, Some(&mut fresh))?;
+        fresh.tie_kernel_gradient();
+        add_into(g, &fresh);
+        Ok(bound)
+    }
+
+    /// The bound, by one kernel part for all outputs when `tied` (the caller checked that they share).
+    fn bound(
+        &self,
+        batch: Batch<'_>,
+        eps: &[Vec<f64>],
+        mut grad: Option<&mut Svgp>,
+        tied: bool,
     ) -> Result<Elbo, GpError> {
         let n = batch.x.ncols();
         assert_eq!(batch.x.nrows(), self.input_dim, "svgp: input dimension");
@@ -372,13 +413,54 @@ impl Svgp {
             .as_ref()
             .map(|_| DMatrix::zeros(xin.nrows(), xin.ncols()));
         let (mut ell, mut kl_u) = (0.0, 0.0);
-        for (d, o) in self.outputs.iter().enumerate() {
-            let y = batch.y.row(d).transpose();
-            let og = grad.as_deref_mut().map(|g| &mut g.outputs[d]);
-            let (e, k) = output_bound(o, &xin, &y, batch.scale, og, gx.as_mut())
-                .map_err(|source| GpError::NotPositiveDefinite { output: d, source })?;
-            ell += e;
-            kl_u += k;
+        if tied {
+            // one kernel part for every output; the adjoints of A add up before one backward pass
+            let part = KernelPart::new(&self.outputs[0], &xin)
+                .map_err(|source| GpError::NotPositiveDefinite { output: 0, source })?;
+            let mut abar_sum: Option<DMatrix<f64>> = None;
+            for (d, o) in self.outputs.iter().enumerate() {
+                let y = batch.y.row(d).transpose();
+                let og = grad.as_deref_mut().map(|g| &mut g.outputs[d]);
+                let (e, k, abar) = output_terms(o, &part, &y, batch.scale, og);
+                ell += e;
+                kl_u += k;
+                if let Some(abar) = abar {
+                    match abar_sum.as_mut() {
+                        Some(sum) => *sum += abar,
+                        None => abar_sum = Some(abar),
+                    }
+                }
+            }
+            if let (Some(g), Some(abar)) = (grad.as_deref_mut(), abar_sum) {
+                // the shared parameters' gradient: every output's direct kernel-variance term and
+                // the one backward pass, into every output's copy
+                let mut shared = g.outputs[0].clone();
+                shared.kernel.log_var = 0.0;
+                shared.kernel.log_len.iter_mut().for_each(|v| *v = 0.0);
+                shared.z.fill(0.0);
+                part.backward(&self.outputs[0], &xin, &abar, &mut shared, gx.as_mut());
+                shared.kernel.log_var += g.outputs.iter().map(|o| o.kernel.log_var).sum::<f64>();
+                for q in 0..shared.kernel.log_len.len() {
+                    shared.kernel.log_len[q] +=
+                        g.outputs.iter().map(|o| o.kernel.log_len[q]).sum::<f64>();
+                }
+                for o in &g.outputs {
+                    shared.z += &o.z;
+                }
+                for o in &mut g.outputs {
+                    o.kernel.clone_from(&shared.kernel);
+                    o.z.copy_from(&shared.z);
+                }
+            }
+        } else {
+            for (d, o) in self.outputs.iter().enumerate() {
+                let y = batch.y.row(d).transpose();
+                let og = grad.as_deref_mut().map(|g| &mut g.outputs[d]);
+                let (e, k) = output_bound(o, &xin, &y, batch.scale, og, gx.as_mut())
+                    .map_err(|source| GpError::NotPositiveDefinite { output: d, source })?;
+                ell += e;
+                kl_u += k;
+            }
         }
         let kl_h = self.kl_latent();
         if let (Some(g), Some(gx)) = (grad, gx) {
@@ -449,6 +531,75 @@ pub enum Group {
     Latent,
 }
 
+/// `into += from`, parameter by parameter (two models of one shape).
+fn add_into(into: &mut Svgp, from: &Svgp) {
+    let add = from.flat();
+    let mut it = add.iter();
+    into.visit_mut(|_, v| *v += it.next().expect("svgp: models of one shape"));
+}
+
+/// What one kernel and one set of inducing inputs give on a batch: `K_zz`, its Cholesky factor `L_z`,
+/// `K_zx` and `A = L_z⁻¹ K_zx` (one per output, or one for all outputs that share them).
+struct KernelPart {
+    kzz: DMatrix<f64>,
+    lz: DMatrix<f64>,
+    kzx: DMatrix<f64>,
+    a: DMatrix<f64>,
+}
+
+impl KernelPart {
+    fn new(o: &OutputGp, xin: &DMatrix<f64>) -> Result<Self, NotPositiveDefinite> {
+        let kzz = o.kernel.matrix(&o.z, &o.z);
+        let (lz, _) = chol::jittered(&kzz, BASE_JITTER)?;
+        let kzx = o.kernel.matrix(&o.z, xin);
+        let a = lz
+            .solve_lower_triangular(&kzx)
+            .expect("svgp: a Cholesky factor is non-singular");
+        Ok(Self { kzz, lz, kzx, a })
+    }
+
+    /// From `Ā` (the adjoint of `A`), the kernel's and `Z`'s gradients added into `g` and, into `gx`,
+    /// the inputs'.
+    fn backward(
+        &self,
+        o: &OutputGp,
+        xin: &DMatrix<f64>,
+        abar: &DMatrix<f64>,
+        g: &mut OutputGp,
+        gx: Option<&mut DMatrix<f64>>,
+    ) {
+        let mm = o.z.ncols();
+        // A = L_z⁻¹ K_zx: K̄_zx = L_z⁻ᵀ Ā, L̄_z = −K̄_zx Aᵀ
+        let kzx_bar = self
+            .lz
+            .tr_solve_lower_triangular(abar)
+            .expect("svgp: a Cholesky factor is non-singular");
+        let lz_bar = -(&kzx_bar * self.a.transpose());
+        let kzz_bar = chol::backward(&self.lz, &lz_bar);
+        let mut kg = ArdSeGrad::zeros(o.kernel.dim());
+        let mut gz = DMatrix::zeros(o.z.nrows(), mm);
+        o.kernel.backward(
+            &o.z,
+            &o.z,
+            &self.kzz,
+            &kzz_bar,
+            &mut kg,
+            Some(&mut gz),
+            None,
+        );
+        // K_zz(Z, Z) depends on Z on both sides: the second side's gradient is the first's with the
+        // adjoint transposed, and K̄_zz is symmetric, so the two sides give the same
+        gz *= 2.0;
+        o.kernel
+            .backward(&o.z, xin, &self.kzx, &kzx_bar, &mut kg, Some(&mut gz), gx);
+        g.kernel.log_var += kg.log_var;
+        for (a, b) in g.kernel.log_len.iter_mut().zip(&kg.log_len) {
+            *a += b;
+        }
+        g.z += gz;
+    }
+}
+
 /// One output's scaled expected log-likelihood and `KL(q(v) ‖ N(0, I))`; with `g`, the gradient of
 /// `ell − kl` added into `g` and, into `gx`, with respect to the inputs.
 fn output_bound(
@@ -459,17 +610,33 @@ fn output_bound(
     g: Option<&mut OutputGp>,
     gx: Option<&mut DMatrix<f64>>,
 ) -> Result<(f64, f64), NotPositiveDefinite> {
+    let part = KernelPart::new(o, xin)?;
+    let Some(g) = g else {
+        let (ell, kl, _) = output_terms(o, &part, y, scale, None);
+        return Ok((ell, kl));
+    };
+    let (ell, kl, abar) = output_terms(o, &part, y, scale, Some(g));
+    let abar = abar.expect("output terms: the adjoint of A with a gradient");
+    part.backward(o, xin, &abar, g, gx);
+    Ok((ell, kl))
+}
+
+/// One output's scaled expected log-likelihood and KL on `part` (its kernel's); with `g`, the gradient
+/// of `ell − kl` with respect to the noise, `m`, `L` and the kernel variance's direct term added into
+/// `g`, and `Ā`, what the rest of the gradient flows back through ([`KernelPart::backward`]).
+fn output_terms(
+    o: &OutputGp,
+    part: &KernelPart,
+    y: &DVector<f64>,
+    scale: f64,
+    g: Option<&mut OutputGp>,
+) -> (f64, f64, Option<DMatrix<f64>>) {
+    let a = &part.a;
     let mm = o.z.ncols();
-    let n = xin.ncols();
-    let kzz = o.kernel.matrix(&o.z, &o.z);
-    let (lz, _) = chol::jittered(&kzz, BASE_JITTER)?;
-    let kzx = o.kernel.matrix(&o.z, xin);
-    let a = lz
-        .solve_lower_triangular(&kzx)
-        .expect("svgp: a Cholesky factor is non-singular");
+    let n = a.ncols();
     let ls = o.l.lower_triangle();
     let mu = a.tr_mul(&o.m);
-    let b = ls.tr_mul(&a);
+    let b = ls.tr_mul(a);
     let s2 = o.kernel.variance();
     let noise = o.log_noise.exp();
     let mut ell = 0.0;
@@ -485,7 +652,7 @@ fn output_bound(
     let diag_log: f64 = (0..mm).map(|i| ls[(i, i)].powi(2).ln()).sum();
     let kl = 0.5 * (ls.norm_squared() + o.m.norm_squared() - mm as f64 - diag_log);
     let Some(g) = g else {
-        return Ok((ell, kl));
+        return (ell, kl, None);
     };
     // adjoints of μ and var, and the noise
     let mut mubar = DVector::zeros(n);
@@ -498,12 +665,12 @@ fn output_bound(
     }
     g.log_noise += noise_bar;
     // μ = Aᵀm: m̄ = A μ̄ (minus the KL's m), Ā = m μ̄ᵀ
-    g.m += &a * &mubar - &o.m;
+    g.m += a * &mubar - &o.m;
     let mut abar = &o.m * mubar.transpose();
     // var = s² − colsum(A²) + colsum(B²), B = Lᵀ A: B̄ = 2 var̄ B, L̄ = A B̄ᵀ, Ā += L B̄ − 2 var̄ A
     let bbar = &b * (2.0 * varbar);
-    abar += &ls * &bbar - &a * (2.0 * varbar);
-    let mut lbar = (&a * bbar.transpose()).lower_triangle();
+    abar += &ls * &bbar - a * (2.0 * varbar);
+    let mut lbar = (a * bbar.transpose()).lower_triangle();
     // the KL's L: −L + diag(1/L_ii)
     lbar -= &ls;
     for i in 0..mm {
@@ -512,27 +679,7 @@ fn output_bound(
     g.l += lbar;
     // s² directly (the predictive's prior variance): ∂/∂ln s² = s² Σ var̄
     g.kernel.log_var += s2 * varbar * n as f64;
-    // A = L_z⁻¹ K_zx: K̄_zx = L_z⁻ᵀ Ā, L̄_z = −K̄_zx Aᵀ
-    let kzx_bar = lz
-        .tr_solve_lower_triangular(&abar)
-        .expect("svgp: a Cholesky factor is non-singular");
-    let lz_bar = -(&kzx_bar * a.transpose());
-    let kzz_bar = chol::backward(&lz, &lz_bar);
-    let mut kg = ArdSeGrad::zeros(o.kernel.dim());
-    let mut gz = DMatrix::zeros(o.z.nrows(), mm);
-    o.kernel
-        .backward(&o.z, &o.z, &kzz, &kzz_bar, &mut kg, Some(&mut gz), None);
-    // K_zz(Z, Z) depends on Z on both sides: the second side's gradient is the first's with the adjoint
-    // transposed, and K̄_zz is symmetric, so the two sides give the same
-    gz *= 2.0;
-    o.kernel
-        .backward(&o.z, xin, &kzx, &kzx_bar, &mut kg, Some(&mut gz), gx);
-    g.kernel.log_var += kg.log_var;
-    for (a, b) in g.kernel.log_len.iter_mut().zip(&kg.log_len) {
-        *a += b;
-    }
-    g.z += gz;
-    Ok((ell, kl))
+    (ell, kl, Some(abar))
 }
 
 #[cfg(test)]
@@ -673,6 +820,29 @@ mod tests {
                 "shared parameter {k}: {fd} vs {got}"
             );
         }
+        // the one-kernel-part path gives the same bound and tied gradient, added into what was there
+        let mut fast = model.zeros_like();
+        fast.visit_mut(|_, v| *v = 0.5);
+        let bound = model.elbo_tied(batch, &eps, Some(&mut fast)).unwrap();
+        assert!((bound.value - f(&model)).abs() < 1e-10 * (1.0 + bound.value.abs()));
+        assert_eq!(
+            model.elbo_tied(batch, &eps, None).unwrap().value,
+            bound.value
+        );
+        for (a, b) in fast.flat().iter().zip(g.flat()) {
+            assert!(
+                (a - 0.5 - b).abs() < 1e-9 * (1.0 + b.abs()),
+                "{a} - 0.5 vs {b}"
+            );
+        }
+        // a model that does not share: the plain bound with its gradient tied
+        let (own, ..) = setup(2, 3, &mut rng);
+        let mut want = own.zeros_like();
+        own.elbo(batch, &eps, Some(&mut want)).unwrap();
+        want.tie_kernel_gradient();
+        let mut got = own.zeros_like();
+        own.elbo_tied(batch, &eps, Some(&mut got)).unwrap();
+        assert_eq!(got, want);
         // the rest of the gradient is untouched
         assert_eq!(g.outputs[1].m, untied.outputs[1].m);
         assert_eq!(g.outputs[0].log_noise, untied.outputs[0].log_noise);

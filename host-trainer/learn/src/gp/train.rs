@@ -540,7 +540,12 @@ fn fit_with<R: Rng>(
                 scale,
             };
             let mut g = model.zeros_like();
-            let bound = match model.elbo(b, &eps, Some(&mut g)) {
+            let bound = if cfg.shared_kernel {
+                model.elbo_tied(b, &eps, Some(&mut g))
+            } else {
+                model.elbo(b, &eps, Some(&mut g))
+            };
+            let bound = match bound {
                 Ok(bound) => bound,
                 Err(source) => {
                     model.set_flat(&good);
@@ -551,9 +556,6 @@ fn fit_with<R: Rng>(
                     });
                 }
             };
-            if cfg.shared_kernel {
-                g.tie_kernel_gradient();
-            }
             // the gradient in the flat layout, read straight out of its container (no copy of the model)
             let mut dir = Vec::with_capacity(theta.len());
             g.visit_mut(|_, v| dir.push(*v));
