@@ -365,7 +365,7 @@ impl Svgp {
         &self,
         batch: Batch<'_>,
         eps: &[Vec<f64>],
-        mut grad: Option<&mut Svgp>,
+        grad: Option<&mut Svgp>,
     ) -> Result<Elbo, GpError> {
         if self.shares_kernel() && !self.outputs.is_empty() {
             let Some(g) = grad else {
@@ -377,7 +377,7 @@ impl Svgp {
             add_into(g, &fresh);
             return Ok(bound);
         }
-        let Some(g) = grad.as_deref_mut() else {
+        let Some(g) = grad else {
             return self.elbo(batch, eps, None);
         };
         let mut fresh = self.zeros_like();
