@@ -55,14 +55,18 @@ pub struct GpBenchmarkArgs {
     pub out: PathBuf,
     /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs,
     /// model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr, steps, infer_steps,
-    /// batch_episodes, initial_noise, batching = "draws" or "epochs"), `[mpc]` (polish_steps,
-    /// shrink_horizon and warm_from_last_trial = true or false, and `[mpc.icem]`); absent keys keep
-    /// their defaults (the paper's values; a fresh model at every update and steps of one random
-    /// batch, where the reference code goes on from the last model and counts steps in epochs; a
-    /// fixed horizon and warm starts within a trial, where the reference's horizon shrinks at the
-    /// episode's end and its action sequence carries over from the task's last trial, a random
-    /// trial's actions standing in for its random initial sequence); OUT/config.toml of an earlier
-    /// run is such a file.
+    /// batch_episodes, initial_noise, batching = "draws" or "epochs", shared_kernel and
+    /// infer_as_training_task = true or false), `[mpc]` (polish_steps, shrink_horizon,
+    /// warm_from_last_trial and noise_free_rollout = true or false, and `[mpc.icem]`); absent keys
+    /// keep their defaults (the paper's values; a fresh model at every update and steps of one
+    /// random batch, where the reference code goes on from the last model and counts steps in
+    /// epochs; a kernel and inducing inputs per output, where the reference's outputs share one;
+    /// a new task's inference on its own transitions' weight, where the reference weighs them as a
+    /// training task's share of the data; a fixed horizon and warm starts within a trial, where the
+    /// reference's horizon shrinks at the episode's end and its action sequence carries over from
+    /// the task's last trial, a random trial's actions standing in for its random initial sequence;
+    /// rollouts with the likelihood noise, where the reference's propagate the latent function's
+    /// variance alone); OUT/config.toml of an earlier run is such a file.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.
