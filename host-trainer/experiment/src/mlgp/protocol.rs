@@ -675,6 +675,13 @@ fn fit_all(
     })
 }
 
+/// A training task's share of the data, as [`GpConfig::infer_as_training_task`] weighs a new task's
+/// transitions: the transitions of `trials` (the last model update's data) over `active` tasks.
+fn training_share<'a>(trials: impl Iterator<Item = &'a Trial>, active: usize) -> f64 {
+    let n_data: usize = trials.map(|trial| trial.actions.len()).sum();
+    n_data as f64 / active as f64
+}
+
 /// The dynamics the controller rolls its plans out on: `model` for the task whose `q(h)` is `latent`,
 /// without the likelihood noise when [`MpcConfig::noise_free_rollout`].
 fn rollout_dynamics(
@@ -761,14 +768,10 @@ fn single_shot(
             let mut model = global.clone();
             // with `infer_as_training_task`: the last update's points (the training tasks' trials) over
             // the tasks with data, this one counted (the reference's n_data and n_active_tasks)
-            let share = cfg.gp.infer_as_training_task.then(|| {
-                let n_data: usize = tasks[..n_train]
-                    .iter()
-                    .flat_map(|q| &q.trials)
-                    .map(|trial| trial.actions.len())
-                    .sum();
-                n_data as f64 / (p + 1) as f64
-            });
+            let share = cfg
+                .gp
+                .infer_as_training_task
+                .then(|| training_share(tasks[..n_train].iter().flat_map(|q| &q.trials), p + 1));
             let t = &mut tasks[p];
             let ad = t.gp.plant.action_dim();
             let mut mpc = MomentMpc::new(cfg.mpc, ad, rng.random())
@@ -932,6 +935,19 @@ mod tests {
             assert_eq!(ta[0], tb[0], "task {p}: the random trial");
             assert_ne!(ta[1], tb[1], "task {p}: the first planned trial");
         }
+    }
+
+    /// The second of two test tasks (index 3 after two training tasks) weighs its transitions as the
+    /// training tasks' transitions over 4 tasks.
+    #[test]
+    fn a_training_share_is_the_updates_transitions_over_the_active_tasks() {
+        let trial = |steps: usize| Trial {
+            actions: vec![vec![0.0]; steps],
+            ..Trial::default()
+        };
+        let trials = [trial(30), trial(30), trial(30), trial(30)];
+        assert_eq!(training_share(trials.iter(), 3 + 1), 30.0);
+        assert_eq!(training_share(trials[..1].iter(), 3), 10.0);
     }
 
     /// `noise_free_rollout` reaches the controller's model, and `shared_kernel` the fits: the planned

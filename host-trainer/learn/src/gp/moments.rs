@@ -63,9 +63,11 @@ impl Predictor {
     /// Prepares every output: one Cholesky factor of its `K_zz` and two triangular solves (also when
     /// the outputs share their kernel: `R` differs by output).
     pub fn new(outputs: &[OutputGp]) -> Result<Self, NotPositiveDefinite> {
-        let shared = outputs
-            .iter()
-            .all(|o| o.kernel == outputs[0].kernel && o.z == outputs[0].z);
+        // one output takes the pairwise path (the same bits as before the shared one existed)
+        let shared = outputs.len() > 1
+            && outputs
+                .iter()
+                .all(|o| o.kernel == outputs[0].kernel && o.z == outputs[0].z);
         let outputs = outputs
             .iter()
             .map(|o| {
@@ -159,8 +161,9 @@ impl Predictor {
     /// The outputs' moments under the input `N(mu, sigma)`. An input the formulas cannot take (a
     /// non-finite entry, or a `Σ` so far from positive semi-definite that `Σ + Λ` has no Cholesky
     /// factor) gives NaN moments, never a panic: a rollout that diverged ranks last in the controller.
-    /// Outputs that share one kernel and one set of inducing inputs ([`Svgp::shares_kernel`]) share
-    /// one `Q` matrix: `M²` exponentials instead of `M²` per pair of outputs.
+    /// Two or more outputs that share one kernel and one set of inducing inputs
+    /// ([`Svgp::shares_kernel`]: trained with `[gp] shared_kernel`, or never trained) share one `Q`
+    /// matrix: `M²` exponentials instead of `M²` per pair of outputs (the same values up to rounding).
     ///
     /// [`Svgp::shares_kernel`]: super::svgp::Svgp::shares_kernel
     pub fn moments(&self, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> Moments {

@@ -188,8 +188,9 @@ impl MpcConfig {
         }
     }
 
-    /// [`MpcConfig::mlgp`] with both of the reference's habits on ([`MpcConfig::shrink_horizon`],
-    /// [`MpcConfig::warm_from_last_trial`]).
+    /// [`MpcConfig::mlgp`] with the reference's two planning habits on ([`MpcConfig::shrink_horizon`],
+    /// [`MpcConfig::warm_from_last_trial`]); [`MpcConfig::noise_free_rollout`], which concerns the
+    /// model the caller builds, stays off.
     pub fn reference() -> Self {
         Self {
             shrink_horizon: true,
@@ -674,5 +675,13 @@ mod tests {
         assert_eq!(back, MpcConfig::reference());
         let back: MpcConfig = toml::from_str(&plain).unwrap();
         assert_eq!(back, MpcConfig::mlgp());
+        assert!(!plain.contains("noise_free_rollout") && !reference.contains("noise_free_rollout"));
+        let quiet = MpcConfig {
+            noise_free_rollout: true,
+            ..MpcConfig::mlgp()
+        };
+        let text = toml::to_string(&quiet).unwrap();
+        assert!(text.contains("noise_free_rollout = true"), "{text}");
+        assert_eq!(toml::from_str::<MpcConfig>(&text).unwrap(), quiet);
     }
 }

@@ -395,6 +395,10 @@ impl Svgp {
         mut grad: Option<&mut Svgp>,
         tied: bool,
     ) -> Result<Elbo, GpError> {
+        debug_assert!(
+            !tied || self.shares_kernel(),
+            "svgp: one kernel part for outputs that do not share"
+        );
         let n = batch.x.ncols();
         assert_eq!(batch.x.nrows(), self.input_dim, "svgp: input dimension");
         assert_eq!(

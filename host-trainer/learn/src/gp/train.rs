@@ -64,15 +64,20 @@ pub struct GpConfig {
     /// One kernel and one set of inducing inputs shared by every output, as the reference's model
     /// (its one ARD kernel and one inducing feature for all state dimensions; `q(v)` and the noise stay
     /// per output). Off (absent from a file): each output has its own. The moment matching of a model
-    /// that shares needs one kernel-product matrix instead of one per pair of outputs.
+    /// that shares needs one kernel-product matrix instead of one per pair of outputs. A model update
+    /// of a model that does not share makes it share from its first output's kernel and inducing
+    /// inputs (its other outputs' `q(v)` then no longer fit theirs: start from a fresh or a sharing
+    /// model); an inference moves `q(h)` alone and leaves the model as it is.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub shared_kernel: bool,
     /// A new task's online inference weighs its `t` transitions against `q(h)`'s prior as a training
     /// task's share of the data, `n_data / n_tasks` points (the last update's points over the tasks
     /// that have data, the new one counted), as the reference's `infer_task_variable` does (its
     /// likelihood scale `n_data / t` against the KL's `n_active_tasks`): a `q(h)` about as narrow as a
-    /// training task's from the first steps. Off (absent): as `t` points, the exact bound. For the
-    /// caller that runs the inference to apply ([`infer_latent_as`]).
+    /// training task's from the first steps. Off (absent): as `t` points, the exact bound. The earlier
+    /// test tasks count among the tasks, not their data in `n_data` (as the reference's). For the
+    /// caller that runs the inference to apply ([`infer_latent_as`]): `pacoh gp-benchmark`'s protocol
+    /// does; `pacoh gp-prediction` and the GP agents of `pacoh experiment` infer on the exact bound.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub infer_as_training_task: bool,
 }
@@ -317,6 +322,10 @@ pub fn infer_latent_as<R: Rng>(
     steps: usize,
     rng: &mut R,
 ) -> Result<Vec<f64>, FitError> {
+    assert!(
+        points.is_finite() && points > 0.0,
+        "GP inference: transitions weighed as {points} points"
+    );
     let mut tasks: Vec<GpTask> = (0..model.tasks.len()).map(|_| GpTask::default()).collect();
     tasks[slot] = task;
     fit_with(
@@ -490,7 +499,7 @@ fn fit_with<R: Rng>(
             .map(|&(p, e)| tasks[p].episodes[e].0.ncols())
             .sum::<usize>() as f64
     });
-    if cfg.shared_kernel && !model.shares_kernel() {
+    if cfg.shared_kernel && moving == Moving::All && !model.shares_kernel() {
         // the shared parameters start from the first output's
         let (kernel, z) = (model.outputs[0].kernel.clone(), model.outputs[0].z.clone());
         for o in &mut model.outputs {
@@ -862,12 +871,30 @@ mod tests {
         // without the key the outputs part ways
         let own = GpConfig {
             shared_kernel: false,
-            ..cfg
+            ..cfg.clone()
         };
+        let apart = fit_new(&tasks, &own, &mut rng, |_, _| {}).unwrap();
+        assert!(!apart.shares_kernel());
+        // an inference leaves such a model as it is; an update with the key makes it share
+        let mut inferred = apart.clone();
+        infer_latent(&mut inferred, 1, tasks[1].clone(), &cfg, 5, &mut rng).unwrap();
+        assert_eq!(inferred.outputs, apart.outputs);
+        let joined = fit_more(apart.clone(), &tasks, &more, &mut rng, |_, _| {}).unwrap();
+        assert!(joined.shares_kernel());
+        // the keys are written only when on, and read back
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("shared_kernel = true"), "{text}");
+        assert!(!toml::to_string(&own).unwrap().contains("shared_kernel"));
+        let weighed = GpConfig {
+            infer_as_training_task: true,
+            ..cfg.clone()
+        };
+        let text = toml::to_string(&weighed).unwrap();
+        assert_eq!(toml::from_str::<GpConfig>(&text).unwrap(), weighed);
         assert!(
-            !fit_new(&tasks, &own, &mut rng, |_, _| {})
+            !toml::to_string(&cfg)
                 .unwrap()
-                .shares_kernel()
+                .contains("infer_as_training_task")
         );
     }
 
