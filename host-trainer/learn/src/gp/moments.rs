@@ -395,19 +395,25 @@ mod tests {
             };
             o.z.iter_mut()
                 .for_each(|v| *v += rng.random_range(-0.2..0.2));
-            o.m.iter_mut()
-                .for_each(|v| *v = rng.random_range(-1.5..1.5));
-            for j in 0..m {
-                for i in j..m {
-                    o.l[(i, j)] = if i == j {
-                        rng.random_range(0.2..0.6)
-                    } else {
-                        rng.random_range(-0.1..0.1)
-                    };
-                }
-            }
+            random_q(o, rng);
         }
         model
+    }
+
+    /// A random `q(v)`: means in ±1.5, a lower factor with diagonal 0.2–0.6 and small off-diagonals.
+    fn random_q(o: &mut OutputGp, rng: &mut ChaCha8Rng) {
+        let m = o.m.len();
+        o.m.iter_mut()
+            .for_each(|v| *v = rng.random_range(-1.5..1.5));
+        for j in 0..m {
+            for i in j..m {
+                o.l[(i, j)] = if i == j {
+                    rng.random_range(0.2..0.6)
+                } else {
+                    rng.random_range(-0.1..0.1)
+                };
+            }
+        }
     }
 
     #[test]
@@ -528,17 +534,7 @@ mod tests {
         };
         for o in &mut s.outputs {
             o.kernel = kernel.clone();
-            o.m.iter_mut()
-                .for_each(|v| *v = rng.random_range(-1.5..1.5));
-            for j in 0..m {
-                for i in j..m {
-                    o.l[(i, j)] = if i == j {
-                        rng.random_range(0.2..0.6)
-                    } else {
-                        rng.random_range(-0.1..0.1)
-                    };
-                }
-            }
+            random_q(o, &mut rng);
         }
         assert!(s.shares_kernel());
         let p = Predictor::new(&s.outputs).unwrap();
