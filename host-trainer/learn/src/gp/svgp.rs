@@ -358,33 +358,20 @@ impl Svgp {
     }
 
     /// [`Svgp::elbo`] of a model whose outputs share their kernel and inducing inputs
-    /// ([`Svgp::shares_kernel`]), with the gradient tied ([`Svgp::tie_kernel_gradient`]): the kernel
-    /// matrices, their Cholesky factor and the backward pass through them are computed once for all
-    /// outputs. A model that does not share gets [`Svgp::elbo`] with its gradient tied.
+    /// ([`Svgp::shares_kernel`]; panics otherwise), with the gradient tied
+    /// ([`Svgp::tie_kernel_gradient`]) and added into `grad`: the kernel matrices, their Cholesky
+    /// factor and the backward pass through them are computed once for all outputs.
     pub fn elbo_tied(
         &self,
         batch: Batch<'_>,
         eps: &[Vec<f64>],
         grad: Option<&mut Svgp>,
     ) -> Result<Elbo, GpError> {
-        if self.shares_kernel() && !self.outputs.is_empty() {
-            let Some(g) = grad else {
-                return self.bound(batch, eps, None, true);
-            };
-            // into a fresh container, then added: the tie must not sum what the caller's held
-            let mut fresh = self.zeros_like();
-            let bound = self.bound(batch, eps, Some(&mut fresh), true)?;
-            add_into(g, &fresh);
-            return Ok(bound);
-        }
-        let Some(g) = grad else {
-            return self.elbo(batch, eps, None);
-        };
-        let mut fresh = self.zeros_like();
-        let bound = self.elbo(batch, eps, Some(&mut fresh))?;
-        fresh.tie_kernel_gradient();
-        add_into(g, &fresh);
-        Ok(bound)
+        assert!(
+            self.shares_kernel() && !self.outputs.is_empty(),
+            "svgp: a tied bound of outputs that do not share their kernel"
+        );
+        self.bound(batch, eps, grad, true)
     }
 
     /// The bound, by one kernel part for all outputs when `tied` (the caller checked that they share).
@@ -395,10 +382,6 @@ impl Svgp {
         mut grad: Option<&mut Svgp>,
         tied: bool,
     ) -> Result<Elbo, GpError> {
-        debug_assert!(
-            !tied || self.shares_kernel(),
-            "svgp: one kernel part for outputs that do not share"
-        );
         let n = batch.x.ncols();
         assert_eq!(batch.x.nrows(), self.input_dim, "svgp: input dimension");
         assert_eq!(
@@ -421,14 +404,15 @@ impl Svgp {
             // one kernel part for every output; the adjoints of A add up before one backward pass
             let part = KernelPart::new(&self.outputs[0], &xin)
                 .map_err(|source| GpError::NotPositiveDefinite { output: 0, source })?;
-            let mut abar_sum: Option<DMatrix<f64>> = None;
+            let (mut abar_sum, mut direct_sum): (Option<DMatrix<f64>>, f64) = (None, 0.0);
             for (d, o) in self.outputs.iter().enumerate() {
                 let y = batch.y.row(d).transpose();
                 let og = grad.as_deref_mut().map(|g| &mut g.outputs[d]);
-                let (e, k, abar) = output_terms(o, &part, &y, batch.scale, og);
+                let (e, k, adjoint) = output_terms(o, &part, &y, batch.scale, og);
                 ell += e;
                 kl_u += k;
-                if let Some(abar) = abar {
+                if let Some((abar, direct)) = adjoint {
+                    direct_sum += direct;
                     match abar_sum.as_mut() {
                         Some(sum) => *sum += abar,
                         None => abar_sum = Some(abar),
@@ -436,24 +420,12 @@ impl Svgp {
                 }
             }
             if let (Some(g), Some(abar)) = (grad.as_deref_mut(), abar_sum) {
-                // the shared parameters' gradient: every output's direct kernel-variance term and
-                // the one backward pass, into every output's copy
-                let mut shared = g.outputs[0].clone();
-                shared.kernel.log_var = 0.0;
-                shared.kernel.log_len.iter_mut().for_each(|v| *v = 0.0);
-                shared.z.fill(0.0);
-                part.backward(&self.outputs[0], &xin, &abar, &mut shared, gx.as_mut());
-                shared.kernel.log_var += g.outputs.iter().map(|o| o.kernel.log_var).sum::<f64>();
-                for q in 0..shared.kernel.log_len.len() {
-                    shared.kernel.log_len[q] +=
-                        g.outputs.iter().map(|o| o.kernel.log_len[q]).sum::<f64>();
-                }
-                for o in &g.outputs {
-                    shared.z += &o.z;
-                }
+                // the shared parameters' gradient, into every output's copy: the one backward pass
+                // and every output's direct kernel-variance term
+                let (mut kg, gz) = part.backward(&self.outputs[0], &xin, &abar, gx.as_mut());
+                kg.log_var += direct_sum;
                 for o in &mut g.outputs {
-                    o.kernel.clone_from(&shared.kernel);
-                    o.z.copy_from(&shared.z);
+                    add_kernel_gradient(o, &kg, &gz);
                 }
             }
         } else {
@@ -535,13 +507,6 @@ pub enum Group {
     Latent,
 }
 
-/// `into += from`, parameter by parameter (two models of one shape).
-fn add_into(into: &mut Svgp, from: &Svgp) {
-    let add = from.flat();
-    let mut it = add.iter();
-    into.visit_mut(|_, v| *v += it.next().expect("svgp: models of one shape"));
-}
-
 /// What one kernel and one set of inducing inputs give on a batch: `K_zz`, its Cholesky factor `L_z`,
 /// `K_zx` and `A = L_z⁻¹ K_zx` (one per output, or one for all outputs that share them).
 struct KernelPart {
@@ -562,16 +527,15 @@ impl KernelPart {
         Ok(Self { kzz, lz, kzx, a })
     }
 
-    /// From `Ā` (the adjoint of `A`), the kernel's and `Z`'s gradients added into `g` and, into `gx`,
-    /// the inputs'.
+    /// From `Ā` (the adjoint of `A`), the kernel's and `Z`'s gradients (added by
+    /// [`add_kernel_gradient`]) and, added into `gx`, the inputs'.
     fn backward(
         &self,
         o: &OutputGp,
         xin: &DMatrix<f64>,
         abar: &DMatrix<f64>,
-        g: &mut OutputGp,
         gx: Option<&mut DMatrix<f64>>,
-    ) {
+    ) -> (ArdSeGrad, DMatrix<f64>) {
         let mm = o.z.ncols();
         // A = L_z⁻¹ K_zx: K̄_zx = L_z⁻ᵀ Ā, L̄_z = −K̄_zx Aᵀ
         let kzx_bar = self
@@ -596,12 +560,17 @@ impl KernelPart {
         gz *= 2.0;
         o.kernel
             .backward(&o.z, xin, &self.kzx, &kzx_bar, &mut kg, Some(&mut gz), gx);
-        g.kernel.log_var += kg.log_var;
-        for (a, b) in g.kernel.log_len.iter_mut().zip(&kg.log_len) {
-            *a += b;
-        }
-        g.z += gz;
+        (kg, gz)
     }
+}
+
+/// `g`'s kernel and `Z` entries plus a kernel gradient `kg` and a `Z` gradient `gz`.
+fn add_kernel_gradient(g: &mut OutputGp, kg: &ArdSeGrad, gz: &DMatrix<f64>) {
+    g.kernel.log_var += kg.log_var;
+    for (a, b) in g.kernel.log_len.iter_mut().zip(&kg.log_len) {
+        *a += b;
+    }
+    g.z += gz;
 }
 
 /// One output's scaled expected log-likelihood and `KL(q(v) ‖ N(0, I))`; with `g`, the gradient of
@@ -619,22 +588,25 @@ fn output_bound(
         let (ell, kl, _) = output_terms(o, &part, y, scale, None);
         return Ok((ell, kl));
     };
-    let (ell, kl, abar) = output_terms(o, &part, y, scale, Some(g));
-    let abar = abar.expect("output terms: the adjoint of A with a gradient");
-    part.backward(o, xin, &abar, g, gx);
+    let (ell, kl, adjoint) = output_terms(o, &part, y, scale, Some(g));
+    let (abar, direct) = adjoint.expect("output terms: the adjoint of A with a gradient");
+    g.kernel.log_var += direct;
+    let (kg, gz) = part.backward(o, xin, &abar, gx);
+    add_kernel_gradient(g, &kg, &gz);
     Ok((ell, kl))
 }
 
 /// One output's scaled expected log-likelihood and KL on `part` (its kernel's); with `g`, the gradient
-/// of `ell − kl` with respect to the noise, `m`, `L` and the kernel variance's direct term added into
-/// `g`, and `Ā`, what the rest of the gradient flows back through ([`KernelPart::backward`]).
+/// of `ell − kl` with respect to the noise, `m` and `L` added into `g`, and returned: `Ā`, what the
+/// rest of the gradient flows back through ([`KernelPart::backward`]), and the kernel log-variance's
+/// direct term (through the predictive's prior variance `s²`).
 fn output_terms(
     o: &OutputGp,
     part: &KernelPart,
     y: &DVector<f64>,
     scale: f64,
     g: Option<&mut OutputGp>,
-) -> (f64, f64, Option<DMatrix<f64>>) {
+) -> (f64, f64, Option<(DMatrix<f64>, f64)>) {
     let a = &part.a;
     let mm = o.z.ncols();
     let n = a.ncols();
@@ -682,8 +654,7 @@ fn output_terms(
     }
     g.l += lbar;
     // s² directly (the predictive's prior variance): ∂/∂ln s² = s² Σ var̄
-    g.kernel.log_var += s2 * varbar * n as f64;
-    (ell, kl, Some(abar))
+    (ell, kl, Some((abar, s2 * varbar * n as f64)))
 }
 
 #[cfg(test)]
@@ -839,14 +810,10 @@ mod tests {
                 "{a} - 0.5 vs {b}"
             );
         }
-        // a model that does not share: the plain bound with its gradient tied
+        // a model that does not share is refused
         let (own, ..) = setup(2, 3, &mut rng);
-        let mut want = own.zeros_like();
-        own.elbo(batch, &eps, Some(&mut want)).unwrap();
-        want.tie_kernel_gradient();
-        let mut got = own.zeros_like();
-        own.elbo_tied(batch, &eps, Some(&mut got)).unwrap();
-        assert_eq!(got, want);
+        let refused = std::panic::catch_unwind(|| own.elbo_tied(batch, &eps, None));
+        assert!(refused.is_err());
         // the rest of the gradient is untouched
         assert_eq!(g.outputs[1].m, untied.outputs[1].m);
         assert_eq!(g.outputs[0].log_noise, untied.outputs[0].log_noise);

@@ -525,6 +525,9 @@ fn fit_with<R: Rng>(
     };
     // the parameters of the last bound that could be computed: where the model is left on an error
     let mut good = theta.clone();
+    // one kernel part for all outputs while they share (an update with the key has made them; an
+    // inference of a model that does not share takes the plain bound, its kernel being masked anyway)
+    let tied = cfg.shared_kernel && model.shares_kernel();
     for step in 0..steps {
         let batches = batching.batches(&episodes, per_batch, rng);
         let mut sum = 0.0;
@@ -549,7 +552,7 @@ fn fit_with<R: Rng>(
                 scale,
             };
             let mut g = model.zeros_like();
-            let bound = if cfg.shared_kernel {
+            let bound = if tied {
                 model.elbo_tied(b, &eps, Some(&mut g))
             } else {
                 model.elbo(b, &eps, Some(&mut g))
