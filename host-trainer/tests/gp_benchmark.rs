@@ -78,7 +78,36 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
         assert!(r[8].ends_with("/12") && r[9].ends_with("/8"), "{table}");
     }
     // the curve: 2 models × 2 splits × 2 trials
-    assert_eq!(read(&out.join("curve.csv")).lines().count(), 1 + 8);
+    let curve = read(&out.join("curve.csv"));
+    assert_eq!(curve.lines().count(), 1 + 8);
+    // table.md: the trials at which the curve's mean share of test tasks reaches 80 % and 90 %, and
+    // the paper's Table 2 beneath
+    let md = read(&out.join("table.md"));
+    for model in ["ml-gp", "sgp-i"] {
+        let share: Vec<f64> = curve
+            .lines()
+            .filter(|l| l.starts_with(&format!("{model},test,")))
+            .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+            .collect();
+        let by = |level: f64| {
+            share
+                .iter()
+                .position(|&s| s >= level - 1e-9)
+                .map_or("–".to_string(), |k| (k + 1).to_string())
+        };
+        let row = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {model} | 2 |")))
+            .unwrap_or_else(|| panic!("{md}"));
+        assert!(
+            row.contains(&format!("| {} / {} |", by(0.8), by(0.9))),
+            "{row}"
+        );
+    }
+    assert!(
+        md.contains("Table 2;") && md.contains("| sgp-i | 18.9 ± 0.7 | 25.9 ± 1.5 | 0.07 ± 0.01 |"),
+        "{md}"
+    );
     // SGP-I's single shots: every training model on every test task, 6 × 4 rows per initialisation
     let sgp_i = read(&out.join("jobs/sgp-i-init01.csv"));
     let shots = sgp_i

@@ -26,7 +26,10 @@
 //!   (for SGP-I, with `sgp_i_all_pairs`, over every training task's model on every test task).
 //!
 //! `OUT/curve.csv` and `OUT/success.svg`: the share of tasks solved within k trials (k = 1…`max_trials`),
-//! mean ± standard error over initialisations, for the test and the training tasks.
+//! mean ± standard error over initialisations, for the test and the training tasks. `table.md` also
+//! gives the first trials at which that mean share of the test tasks reaches 80 % and 90 % (the figures
+//! the paper's text reads off its Figs. 6 and 7), and beneath the measured rows the paper's own table
+//! for the plant ([`paper_table`]).
 //! `OUT/config.toml` is the resolved configuration; a rerun with other settings into the same folder is
 //! refused.
 
@@ -499,6 +502,95 @@ pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
         single_shot: shots.1 as f64 / shots.0.max(1) as f64,
         train_tasks,
         test_tasks,
+    }
+}
+
+/// One model's row of the paper's Table 1 (cart-pole) or 2 (double pendulum) of "Meta Reinforcement
+/// Learning with Latent Variable Gaussian Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018): mean ±
+/// standard error over its 20 initialisations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperRow {
+    /// The model.
+    pub model: GpModelKind,
+    /// Training tasks' interaction time until solved (s): mean, standard error.
+    pub train_s: (f64, f64),
+    /// Test tasks' interaction time until solved (s).
+    pub test_s: (f64, f64),
+    /// Single-shot success rate.
+    pub single_shot: (f64, f64),
+    /// The trials by which 80 % and 90 % of the test tasks were solved (Fig. 6 or 7), where the text
+    /// states them; empty otherwise.
+    pub test_80_90: &'static str,
+}
+
+/// The paper's table for one plant, printed beside the measured rows of `table.md`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperTable {
+    /// The table's number in the paper.
+    pub number: u8,
+    /// One row per model.
+    pub rows: [PaperRow; 3],
+    /// What the text says of the curve beyond the rows.
+    pub note: &'static str,
+}
+
+/// The paper's table for the plant `plant` (as [`plant_of`] names it); None for another plant.
+pub fn paper_table(plant: &str) -> Option<&'static PaperTable> {
+    use GpModelKind::{MlGp, SgpI, SgpMl};
+    const fn row(
+        model: GpModelKind,
+        train_s: (f64, f64),
+        test_s: (f64, f64),
+        single_shot: (f64, f64),
+        test_80_90: &'static str,
+    ) -> PaperRow {
+        PaperRow {
+            model,
+            train_s,
+            test_s,
+            single_shot,
+            test_80_90,
+        }
+    }
+    const CARTPOLE: PaperTable = PaperTable {
+        number: 1,
+        rows: [
+            row(MlGp, (15.1, 0.5), (8.1, 0.6), (0.35, 0.05), "3 / 6"),
+            row(SgpMl, (23.7, 1.4), (20.8, 1.2), (0.38, 0.04), ""),
+            row(SgpI, (16.1, 0.4), (17.5, 0.4), (0.08, 0.01), "7 / 8"),
+        ],
+        note: "Its text (Fig. 6): ML-GP solves 80 % of the test tasks after 3 trials and 90 % after 6, \
+               SGP-I after 7 and 8; SGP-ML stagnates.",
+    };
+    const DOUBLE_PENDULUM: PaperTable = PaperTable {
+        number: 2,
+        rows: [
+            row(MlGp, (16.6, 1.1), (10.2, 1.6), (0.43, 0.06), ""),
+            row(SgpMl, (17.9, 1.3), (13.7, 2.2), (0.36, 0.06), ""),
+            row(SgpI, (18.9, 0.7), (25.9, 1.5), (0.07, 0.01), ""),
+        ],
+        note: "Its text (Fig. 7): ML-GP reaches 90 % of the test tasks \"about four trials before the \
+               SGP-ML, around trial nine\" (which of the two is at nine, it does not make clear).",
+    };
+    match plant {
+        "cartpole-mlgp" => Some(&CARTPOLE),
+        "double-pendulum" => Some(&DOUBLE_PENDULUM),
+        _ => None,
+    }
+}
+
+/// The first trial `k` (from 1) at which `share[k - 1]` reaches `level`, if any (a little below `level`
+/// counts, so that 4 of 5 reach 0.8 whatever the rounding).
+pub fn first_reaching(share: &[f64], level: f64) -> Option<usize> {
+    share.iter().position(|&s| s >= level - 1e-9).map(|i| i + 1)
+}
+
+/// `m ± se` with `digits` decimals, or `m` alone where the standard error is NaN (one value).
+fn plus_minus(m: f64, se: f64, digits: usize) -> String {
+    if se.is_nan() {
+        format!("{m:.digits$}")
+    } else {
+        format!("{m:.digits$} ± {se:.digits$}")
     }
 }
 
@@ -1049,8 +1141,8 @@ fn report(
     );
     let mut md = format!(
         "{} ({} s episodes; mean ± standard error over initialisations)\n\n\
-         | model | inits | train (s) | test (s) | single shot | train solved | test solved | wall per init (s) |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         | model | inits | train (s) | test (s) | single shot | test 80 % / 90 % by trial | train solved | test solved | wall per init (s) |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
         b.env, episode_s
     );
     let mut curve = String::from("model,split,trial,solved_share,se,inits\n");
@@ -1087,22 +1179,7 @@ fn report(
             model.name(),
             jobs.len()
         );
-        let pm = |m: f64, se: f64, digits: usize| {
-            if se.is_nan() {
-                format!("{m:.digits$}")
-            } else {
-                format!("{m:.digits$} ± {se:.digits$}")
-            }
-        };
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {} | {} | {tr_ok} | {te_ok} | {wall:.0} |",
-            model.name(),
-            jobs.len(),
-            pm(tr, tr_se, 1),
-            pm(te, te_se, 1),
-            pm(ss, ss_se, 2)
-        );
+        let mut test_share = Vec::new();
         for (split, pick) in [
             (
                 "test",
@@ -1131,15 +1208,50 @@ fn report(
                 );
                 if split == "test" {
                     points.push((k + 1, m, if se.is_nan() { 0.0 } else { se }));
+                    test_share.push(m);
                 }
             }
             if split == "test" {
                 plots.push((model.name().to_string(), points));
             }
         }
+        let by = |level| first_reaching(&test_share, level).map_or("–".into(), |k| k.to_string());
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} / {} | {tr_ok} | {te_ok} | {wall:.0} |",
+            model.name(),
+            jobs.len(),
+            plus_minus(tr, tr_se, 1),
+            plus_minus(te, te_se, 1),
+            plus_minus(ss, ss_se, 2),
+            by(0.8),
+            by(0.9)
+        );
     }
     if plots.is_empty() {
         bail!("no job of this benchmark is done yet in {}", out.display());
+    }
+    if let Some(paper) = paper_table(plant) {
+        let _ = writeln!(
+            md,
+            "\nThe paper (Sæmundsson, Hofmann, Deisenroth, UAI 2018, Table {}; 20 initialisations, \
+             mean ± standard error):\n\n\
+             | model | train (s) | test (s) | single shot | test 80 % / 90 % by trial |\n\
+             |---|---|---|---|---|",
+            paper.number
+        );
+        for r in &paper.rows {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} |",
+                r.model.name(),
+                plus_minus(r.train_s.0, r.train_s.1, 1),
+                plus_minus(r.test_s.0, r.test_s.1, 1),
+                plus_minus(r.single_shot.0, r.single_shot.1, 2),
+                r.test_80_90
+            );
+        }
+        let _ = writeln!(md, "\n{}", paper.note);
     }
     write_atomically(&out.join("table.csv"), table.as_bytes())?;
     write_atomically(&out.join("table.md"), md.as_bytes())?;
@@ -1422,6 +1534,21 @@ mod tests {
     }
 
     /// The standard error is the sample std over √n.
+    #[test]
+    fn the_first_trial_reaching_a_share_counts_from_one_and_takes_exact_fifths() {
+        let share = [0.25, 0.5, 0.8, 0.8, 1.0];
+        assert_eq!(first_reaching(&share, 0.8), Some(3));
+        assert_eq!(first_reaching(&share, 0.9), Some(5));
+        assert_eq!(first_reaching(&share, 0.2), Some(1));
+        assert_eq!(first_reaching(&[0.4 + 0.4, 0.85], 0.8), Some(1));
+        assert_eq!(first_reaching(&share[..4], 0.9), None);
+        let cartpole = paper_table("cartpole-mlgp").expect("Table 1");
+        assert_eq!((cartpole.number, cartpole.rows[0].test_s), (1, (8.1, 0.6)));
+        let dp = paper_table("double-pendulum").expect("Table 2");
+        assert_eq!((dp.number, dp.rows[2].model), (2, GpModelKind::SgpI));
+        assert!(paper_table("pendulum").is_none());
+    }
+
     #[test]
     fn mean_and_standard_error() {
         let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);
