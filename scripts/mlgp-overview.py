@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""Every ML-GP benchmark folder's table in one Markdown table ("Meta Reinforcement Learning with Latent
+Variable Gaussian Processes", Sæmundsson, Hofmann, Deisenroth, UAI 2018; `pacoh gp-benchmark`).
+
+Usage: python3 scripts/mlgp-overview.py results/mlgp [FOLDER ...]
+
+Reads each benchmark folder's `table.csv` and `curve.csv` (as `pacoh gp-benchmark --report` writes them;
+a folder given directly, or every subfolder of a parent that has a `table.csv`) and prints one row per
+folder and model: the folder, the model, the initialisations done, train and test interaction time and
+the single-shot rate (mean ± standard error, as in `table.md`), the first trials at which the mean share
+of test tasks solved reaches 80 % and 90 % (– when it never does), and the tasks solved. The figures are
+those files' own; nothing is recomputed from the jobs.
+"""
+import csv
+import os
+import sys
+
+MODELS = {"ml-gp": "ML-GP", "sgp-ml": "SGP-ML", "sgp-i": "SGP-I"}
+
+
+def pm(mean, se, digits):
+    m = f"{float(mean):.{digits}f}"
+    return m if se == "NaN" else f"{m} ± {float(se):.{digits}f}"
+
+
+def first_reaching(shares, level):
+    for k, s in enumerate(shares, start=1):
+        if s >= level - 1e-9:
+            return str(k)
+    return "–"
+
+
+def folder_rows(path):
+    with open(os.path.join(path, "table.csv"), newline="") as f:
+        table = list(csv.DictReader(f))
+    shares = {}
+    with open(os.path.join(path, "curve.csv"), newline="") as f:
+        for r in csv.DictReader(f):
+            if r["split"] == "test":
+                shares.setdefault(r["model"], []).append(float(r["solved_share"]))
+    name = os.path.basename(os.path.normpath(path))
+    for r in table:
+        model = r["model"]
+        if model not in shares:
+            sys.exit(f"{path}: curve.csv has no test rows of {model}")
+        by = f"{first_reaching(shares[model], 0.8)} / {first_reaching(shares[model], 0.9)}"
+        yield (
+            f"`{name}`",
+            MODELS.get(model, model),
+            r["inits"],
+            pm(r["train_s"], r["train_s_se"], 1),
+            pm(r["test_s"], r["test_s_se"], 1),
+            pm(r["single_shot"], r["single_shot_se"], 2),
+            by,
+            r["train_solved"],
+            r["test_solved"],
+        )
+
+
+def folders(args):
+    for a in args:
+        if os.path.exists(os.path.join(a, "table.csv")):
+            yield a
+            continue
+        subs = sorted(
+            os.path.join(a, d)
+            for d in os.listdir(a)
+            if os.path.exists(os.path.join(a, d, "table.csv"))
+        )
+        if not subs:
+            sys.exit(f"{a}: neither a benchmark folder nor a parent of one")
+        yield from subs
+
+
+def main():
+    if len(sys.argv) < 2 or sys.argv[1] in ("-h", "--help"):
+        sys.exit(__doc__)
+    print(
+        "| folder | model | inits | train (s) | test (s) | single shot "
+        "| test 80 % / 90 % by trial | train solved | test solved |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for path in folders(sys.argv[1:]):
+        for row in folder_rows(path):
+            print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main()
