@@ -107,7 +107,68 @@ fn toy() -> ProtocolConfig {
         },
         max_trials: 2,
         sgp_i_all_pairs: true,
+        sgp_i_from_scratch: false,
         model_update: ModelUpdate::Refit,
+    }
+}
+
+/// SGP-I from scratch on a test task, as the paper trains it: a random first trial (learnt from), then
+/// every training task's model attempting the task (its single shots, not learnt from), then MPC on the
+/// task's own model; meta-training and the other models run as without the option, to the bit.
+#[test]
+fn sgp_i_from_scratch_starts_a_test_task_at_random_and_scores_every_training_model() {
+    use pacoh_experiment::mlgp::protocol::{self, GpModelKind, TrialKind};
+    let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
+    let test = ["m0.6-l0.6".to_string(), "m0.8-l0.8".to_string()];
+    let plain = toy();
+    let scratch = ProtocolConfig {
+        sgp_i_from_scratch: true,
+        ..toy()
+    };
+    let run = |kind, cfg: &ProtocolConfig| {
+        protocol::run("double-pendulum", &train, &test, kind, cfg, 5, |_| {}).unwrap()
+    };
+    let (a, b) = (
+        run(GpModelKind::SgpI, &plain),
+        run(GpModelKind::SgpI, &scratch),
+    );
+    // meta-training does not change
+    let strip = |o: &protocol::TaskOutcome| {
+        o.trials
+            .iter()
+            .map(|t| (t.kind, t.final_tip.to_bits(), t.success))
+            .collect::<Vec<_>>()
+    };
+    for p in 0..train.len() {
+        assert_eq!(strip(&a[p]), strip(&b[p]), "training task {p}");
+    }
+    for o in &b[train.len()..] {
+        let kinds: Vec<TrialKind> = o.trials.iter().map(|t| t.kind).collect();
+        assert_eq!(
+            kinds[..3],
+            [TrialKind::Random, TrialKind::Attempt, TrialKind::Attempt],
+            "{}",
+            o.task
+        );
+        assert!(kinds[3..].iter().all(|&k| k == TrialKind::Mpc), "{kinds:?}");
+        let with: Vec<Option<&str>> = o.trials[..3]
+            .iter()
+            .map(|t| t.planned_with.as_deref())
+            .collect();
+        assert_eq!(with, [None, Some("m0.5-l0.4"), Some("m0.7-l0.5")]);
+        let shots: Vec<bool> = o.trials[1..3].iter().map(|t| t.success).collect();
+        assert_eq!(o.single_shots(), shots, "{}: the attempts alone", o.task);
+        assert_eq!(o.single_shot, o.trials[0].success);
+    }
+    // without the option the first test trial is a single shot on a training model
+    assert_eq!(a[train.len()].trials[0].kind, TrialKind::SingleShot);
+    // the option is SGP-I's alone
+    let (c, d) = (
+        run(GpModelKind::SgpMl, &plain),
+        run(GpModelKind::SgpMl, &scratch),
+    );
+    for (x, y) in c.iter().zip(&d) {
+        assert_eq!(strip(x), strip(y), "SGP-ML {}", x.task);
     }
 }
 

@@ -57,7 +57,7 @@ pub struct GpBenchmarkArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs,
-    /// model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr, steps, infer_steps,
+    /// sgp_i_from_scratch, model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr, steps, infer_steps,
     /// batch_episodes, initial_noise, batching = "draws" or "epochs", shared_kernel and
     /// infer_as_training_task = true or false), `[mpc]` (polish_steps, shrink_horizon,
     /// warm_from_last_trial and noise_free_rollout = true or false, and `[mpc.icem]`); absent keys
@@ -69,7 +69,8 @@ pub struct GpBenchmarkArgs {
     /// reference's horizon shrinks at the episode's end and its action sequence carries over from
     /// the task's last trial, a random trial's actions standing in for its random initial sequence;
     /// rollouts with the likelihood noise, where the reference's propagate the latent function's
-    /// variance alone); OUT/config.toml of an earlier run is such a file.
+    /// variance alone; SGP-I's first trial of a test task planned with a training task's model, where
+    /// the paper trains it from scratch with a random one); OUT/config.toml of an earlier run is such a file.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.
@@ -140,6 +141,11 @@ pub struct BenchmarkSection {
     pub max_trials: usize,
     /// SGP-I's single shot over every (training model, test task) pair, as the paper defines it.
     pub sgp_i_all_pairs: bool,
+    /// SGP-I learns a test task from scratch, as the paper trains it: a random first trial, the
+    /// single shot from the training models' attempts alone (needs `sgp_i_all_pairs`; off, also what a
+    /// file without the key means: training task `i mod n`'s model plans test task `i`'s first trial).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub sgp_i_from_scratch: bool,
     /// `refit` (a fresh model at every update; also what a file without the key means) or `continue`
     /// (every update goes on from the last one's model, as the reference code does).
     #[serde(skip_serializing_if = "ModelUpdate::is_refit")]
@@ -155,6 +161,7 @@ impl Default for BenchmarkSection {
             seed: 0,
             max_trials: 15,
             sgp_i_all_pairs: true,
+            sgp_i_from_scratch: false,
             model_update: ModelUpdate::Refit,
         }
     }
@@ -246,6 +253,11 @@ impl BenchmarkConfig {
             self.gp.latent_dim >= 1 || !b.models.contains(&GpModelKind::MlGp),
             "[gp] latent_dim must be at least 1 for ml-gp (with 0 it is sgp-ml)"
         );
+        ensure!(
+            b.sgp_i_all_pairs || !b.sgp_i_from_scratch,
+            "[benchmark] sgp_i_from_scratch needs sgp_i_all_pairs: its single shot is the training \
+             models' attempts"
+        );
         let (plant, train, _) = plant_of(&b.env)?;
         let ad = GpPlant::new(plant, &train[0])?.plant.action_dim();
         pacoh_learn::gp::mpc::MomentMpc::new(self.mpc, ad, 0)
@@ -276,6 +288,7 @@ impl BenchmarkConfig {
             mpc: self.mpc,
             max_trials: self.benchmark.max_trials,
             sgp_i_all_pairs: self.benchmark.sgp_i_all_pairs,
+            sgp_i_from_scratch: self.benchmark.sgp_i_from_scratch,
             model_update: self.benchmark.model_update,
         }
     }
@@ -480,7 +493,8 @@ pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
             e.0 += 1;
             e.1 |= r.success;
         }
-        if r.test && r.trial == 1 {
+        // a test task's first-trial rows but a random one (SGP-I from scratch)
+        if r.test && r.trial == 1 && r.kind != "random" {
             shots.0 += 1;
             shots.1 += usize::from(r.success);
         }
@@ -1424,6 +1438,66 @@ mod tests {
         assert_eq!(f.test_tasks, [(2, true), (1, true)]);
         assert_eq!(solved_within(&f.test_tasks, 3), [0.5, 1.0, 1.0]);
         assert_eq!(solved_within(&f.train_tasks, 4), [0.0, 0.0, 0.5, 0.5]);
+    }
+
+    /// SGP-I from scratch: a test task's random first trial counts as a trial, not as a single shot;
+    /// the attempts after it are the single shots. The key is written only when on, changes the
+    /// fingerprint, and is refused without `sgp_i_all_pairs`.
+    #[test]
+    fn a_random_first_test_trial_is_a_trial_and_not_a_single_shot() {
+        use TrialKind::*;
+        let tasks: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
+        let mut out = outcomes();
+        // c: random (fails), attempts on a (fails) and b (succeeds), solved by MPC at trial 2
+        out[2].trials = vec![
+            trial(Random, false, None),
+            trial(Attempt, false, Some("a")),
+            trial(Attempt, true, Some("b")),
+            trial(Mpc, true, None),
+        ];
+        // d: random (fails), attempts on a and b (both succeed), solved by MPC at trial 2
+        out[3] = TaskOutcome {
+            solved_at: Some(2),
+            single_shot: false,
+            trials: vec![
+                trial(Random, false, None),
+                trial(Attempt, true, Some("a")),
+                trial(Attempt, true, Some("b")),
+                trial(Mpc, true, None),
+            ],
+            ..out[3].clone()
+        };
+        assert_eq!(out[2].single_shots(), [false, true]);
+        let csv = job_csv(GpModelKind::SgpI, 1, &out, "f00d", 1.0);
+        let job = read_job(&csv, GpModelKind::SgpI, 1, &tasks, "f00d").unwrap();
+        let f = figures(&job.rows, 3.0);
+        assert!(
+            (f.single_shot - 3.0 / 4.0).abs() < 1e-12,
+            "{}",
+            f.single_shot
+        );
+        assert_eq!(f.test_tasks, [(2, true), (2, true)]);
+        assert_eq!(f.test_s, 6.0);
+
+        let plain = BenchmarkConfig::default();
+        assert!(
+            !toml::to_string(&plain)
+                .unwrap()
+                .contains("sgp_i_from_scratch")
+        );
+        let mut scratch = plain.clone();
+        scratch.benchmark.sgp_i_from_scratch = true;
+        assert_ne!(scratch.fingerprint().unwrap(), plain.fingerprint().unwrap());
+        let text = toml::to_string(&scratch).unwrap();
+        assert_eq!(BenchmarkConfig::from_toml(&text).unwrap(), scratch);
+        assert!(scratch.protocol().sgp_i_from_scratch);
+        scratch.check().unwrap();
+        scratch.benchmark.sgp_i_all_pairs = false;
+        let e = scratch.check().unwrap_err().to_string();
+        assert!(
+            e.contains("sgp_i_from_scratch needs sgp_i_all_pairs"),
+            "{e}"
+        );
     }
 
     /// A truncated job, another model's, initialisation's or settings', one missing a task or holding

@@ -8,7 +8,10 @@
 //!   SGP-ML plans with the pooled model. SGP-I has no model of a new task, so training task `i mod n`'s
 //!   model makes test task `i`'s first trial; with [`ProtocolConfig::sgp_i_all_pairs`] every other
 //!   training task's model attempts it too, scored for the single-shot rate (the paper's definition) and
-//!   not learnt from. The same passes follow, the model refitted on the training and test data together.
+//!   not learnt from. With [`ProtocolConfig::sgp_i_from_scratch`], SGP-I learns a test task as the paper
+//!   describes it, from scratch: a random first trial, and every training task's model attempts the
+//!   task beside it for the single-shot rate. The same passes follow, the model refitted on the
+//!   training and test data together.
 //! - Stop when every task is solved or after `max_trials` trials of each.
 //!
 //! A task's outcome is the number of trials until it is solved (the random trial counts) and whether its
@@ -72,6 +75,11 @@ pub struct ProtocolConfig {
     /// (the attempts are scored, not learnt from; the model of training task `i mod n` makes test task
     /// `i`'s first trial either way). Off: that first trial alone is scored.
     pub sgp_i_all_pairs: bool,
+    /// SGP-I only: a test task starts as a training task does, with a random trial (its own model's
+    /// data from scratch, as the paper trains SGP-I "separately for each task on both the training and
+    /// test sets"), and its single shot is every training task's model attempting it (needs
+    /// `sgp_i_all_pairs`). Off: training task `i mod n`'s model plans its first trial.
+    pub sgp_i_from_scratch: bool,
     /// Whether a model update starts afresh or goes on from the last one's model.
     pub model_update: ModelUpdate,
 }
@@ -106,7 +114,8 @@ impl ModelUpdate {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TrialKind {
-    /// A training task's first trial, uniform random actions.
+    /// A training task's first trial, uniform random actions (and an SGP-I test task's with
+    /// [`ProtocolConfig::sgp_i_from_scratch`]).
     Random,
     /// A test task's first trial, on the model of the training tasks alone.
     SingleShot,
@@ -164,13 +173,14 @@ pub struct TaskOutcome {
 
 impl TaskOutcome {
     /// The single-shot successes the paper averages: the first trial's, or for SGP-I with
-    /// [`ProtocolConfig::sgp_i_all_pairs`] that and every attempt's. Empty for a training task.
+    /// [`ProtocolConfig::sgp_i_all_pairs`] that and every attempt's (with
+    /// [`ProtocolConfig::sgp_i_from_scratch`], the attempts' alone: the first trial is random). Empty
+    /// for a training task.
     pub fn single_shots(&self) -> Vec<bool> {
         self.trials
             .iter()
-            .enumerate()
-            .filter(|(i, t)| self.test && (*i == 0 || t.kind == TrialKind::Attempt))
-            .map(|(_, t)| t.success)
+            .filter(|t| self.test && matches!(t.kind, TrialKind::SingleShot | TrialKind::Attempt))
+            .map(|t| t.success)
             .collect()
     }
 }
@@ -411,16 +421,39 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
 
     /// Meta-training's first trials: uniform random actions on every training task.
     fn random_trials(&mut self) {
-        for t in &mut self.tasks[..self.job.train.len()] {
-            let ad = t.gp.plant.action_dim();
-            let reset = self.rng.random();
-            let mut noise = ChaCha8Rng::seed_from_u64(self.rng.random());
-            let started = Instant::now();
-            let trial = run_trial(&mut t.gp, reset, |_| {
-                (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
-            });
-            record(t, trial, &mut self.log, TrialKind::Random, None, started);
+        for p in 0..self.job.train.len() {
+            self.random_trial(p);
         }
+    }
+
+    /// One trial of uniform random actions on task `p`; returns whether it solved the task.
+    fn random_trial(&mut self, p: usize) -> bool {
+        let t = &mut self.tasks[p];
+        let ad = t.gp.plant.action_dim();
+        let reset = self.rng.random();
+        let mut noise = ChaCha8Rng::seed_from_u64(self.rng.random());
+        let started = Instant::now();
+        let trial = run_trial(&mut t.gp, reset, |_| {
+            (0..ad).map(|_| noise.random_range(-1.0..1.0)).collect()
+        });
+        record(t, trial, &mut self.log, TrialKind::Random, None, started)
+    }
+
+    /// SGP-I's attempts at test task `p` with every training task's model but `skip`'s, each planned
+    /// afresh, scored for the single-shot rate and not added to the data.
+    fn attempts(&mut self, p: usize, fitted: &Fitted, skip: Option<usize>) -> Result<()> {
+        for k in (0..self.job.train.len()).filter(|&k| Some(k) != skip) {
+            let started = Instant::now();
+            let (model, scaling) = &fitted.models[k];
+            let t = &mut self.tasks[p];
+            let trial = mpc_trial(t, model, scaling, None, self.cfg, &mut self.rng, false)?;
+            let label = self.tasks[k].outcome.task.clone();
+            let t = &mut self.tasks[p];
+            let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
+            (self.log)(&describe(t, &outcome));
+            t.outcome.trials.push(outcome);
+        }
+        Ok(())
     }
 
     /// MPC passes over the unsolved training (`Stage::Train`) or test (`Stage::Test`) tasks, each after a
@@ -488,6 +521,12 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
         let n_train = self.job.train.len();
         let mut fitted = self.update()?;
         for p in n_train..self.tasks.len() {
+            if kind == GpModelKind::SgpI && cfg.sgp_i_from_scratch {
+                let solved = self.random_trial(p);
+                self.tasks[p].outcome.single_shot = solved;
+                self.attempts(p, &fitted, None)?;
+                continue;
+            }
             let started = Instant::now();
             let (trial, inferred) = single_shot(
                 &mut self.tasks,
@@ -514,18 +553,8 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
             );
             t.outcome.single_shot = solved;
             if let Some(first) = with.filter(|_| cfg.sgp_i_all_pairs) {
-                for k in (0..n_train).filter(|&k| k != first) {
-                    let started = Instant::now();
-                    let (model, scaling) = &fitted.models[k];
-                    // an attempt is planned afresh, as the single shot before it
-                    let t = &mut self.tasks[p];
-                    let trial = mpc_trial(t, model, scaling, None, cfg, &mut self.rng, false)?;
-                    let label = self.tasks[k].outcome.task.clone();
-                    let t = &mut self.tasks[p];
-                    let outcome = judge(t, &trial, TrialKind::Attempt, Some(label), started);
-                    (self.log)(&describe(t, &outcome));
-                    t.outcome.trials.push(outcome);
-                }
+                // planned afresh, as the single shot before them
+                self.attempts(p, &fitted, Some(first))?;
             }
         }
         self.keep(fitted);
@@ -839,6 +868,7 @@ mod tests {
             mpc,
             max_trials: 3,
             sgp_i_all_pairs: false,
+            sgp_i_from_scratch: false,
             model_update: update,
         }
     }
