@@ -9,7 +9,8 @@ a folder given directly, or every subfolder of a parent that has a `table.csv`) 
 folder and model: the folder, the model, the initialisations done, train and test interaction time and
 the single-shot rate (mean ± standard error, as in `table.md`), the first trials at which the mean share
 of test tasks solved reaches 80 % and 90 % (– when it never does), and the tasks solved. The figures are
-those files' own; nothing is recomputed from the jobs.
+those files' own (table.csv's, rounded once more to table.md's digits); nothing is recomputed from the
+jobs.
 """
 import csv
 import os
@@ -62,6 +63,8 @@ def folders(args):
         if os.path.exists(os.path.join(a, "table.csv")):
             yield a
             continue
+        if not os.path.isdir(a):
+            sys.exit(f"{a}: not a folder")
         subs = sorted(
             os.path.join(a, d)
             for d in os.listdir(a)
@@ -73,14 +76,18 @@ def folders(args):
 
 
 def main():
-    if len(sys.argv) < 2 or sys.argv[1] in ("-h", "--help"):
+    if len(sys.argv) >= 2 and sys.argv[1] in ("-h", "--help"):
+        print(__doc__)
+        return
+    if len(sys.argv) < 2:
         sys.exit(__doc__)
+    paths = list(folders(sys.argv[1:]))
     print(
         "| folder | model | inits | train (s) | test (s) | single shot "
         "| test 80 % / 90 % by trial | train solved | test solved |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for path in folders(sys.argv[1:]):
+    for path in paths:
         for row in folder_rows(path):
             print("| " + " | ".join(row) + " |")
 

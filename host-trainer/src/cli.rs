@@ -68,8 +68,9 @@ pub enum Command {
     /// tasks, then the test tasks with a single shot first) for ML-GP, SGP-ML and SGP-I over random
     /// initialisations, one job per model and initialisation (OUT/jobs/; a job stopped midway goes on
     /// from its last model update, OUT/jobs/*.checkpoint); then its Tables 1–2
-    /// (OUT/table.csv, table.md: train and test interaction time, single-shot success, ± standard error)
-    /// and Figs. 6–7 (OUT/curve.csv, success.svg). Paper scale (180 inducing points, 5 000 Adam steps per
+    /// (OUT/table.csv, table.md: train and test interaction time, single-shot success, ± standard error;
+    /// table.md also the trials by which 80 % / 90 % of the test tasks are solved, and the paper's
+    /// table beneath) and Figs. 6–7 (OUT/curve.csv, success.svg). Paper scale (180 inducing points, 5 000 Adam steps per
     /// update, 15 trials, 20 initialisations) takes hours per initialisation on 2 cores; the planner uses
     /// RAYON_NUM_THREADS threads.
     GpBenchmark(pacoh_experiment::mlgp::benchmark::GpBenchmarkArgs),

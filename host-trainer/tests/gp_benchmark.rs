@@ -50,6 +50,7 @@ fn a_benchmark_writes_its_tables_resumes_and_runs_one_initialisation_alike() {
         assert_eq!((r[0], r[1]), (model, "2"), "{table}");
         // the figures recounted from the jobs' rows: trials (attempts aside) × 3 s over the tasks of
         // a split, averaged over the two initialisations; single shots over every first-trial row
+        // (no SGP-I from scratch here, so no random first test trial)
         let (mut train, mut test, mut shots) = (0.0, 0.0, 0.0);
         for init in ["01", "02"] {
             let job = read(&out.join(format!("jobs/{model}-init{init}.csv")));

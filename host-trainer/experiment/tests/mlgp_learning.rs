@@ -132,7 +132,7 @@ fn sgp_i_from_scratch_starts_a_test_task_at_random_and_scores_every_training_mod
         run(GpModelKind::SgpI, &plain),
         run(GpModelKind::SgpI, &scratch),
     );
-    // meta-training does not change
+    // meta-training does not change (a guard: the option is read in SGP-I's test phase alone)
     let strip = |o: &protocol::TaskOutcome| {
         o.trials
             .iter()
@@ -158,11 +158,11 @@ fn sgp_i_from_scratch_starts_a_test_task_at_random_and_scores_every_training_mod
         assert_eq!(with, [None, Some("m0.5-l0.4"), Some("m0.7-l0.5")]);
         let shots: Vec<bool> = o.trials[1..3].iter().map(|t| t.success).collect();
         assert_eq!(o.single_shots(), shots, "{}: the attempts alone", o.task);
-        assert_eq!(o.single_shot, o.trials[0].success);
+        assert_eq!(o.single_shot, o.solved_at == Some(1));
     }
     // without the option the first test trial is a single shot on a training model
     assert_eq!(a[train.len()].trials[0].kind, TrialKind::SingleShot);
-    // the option is SGP-I's alone
+    // the option is SGP-I's alone (a guard, as above)
     let (c, d) = (
         run(GpModelKind::SgpMl, &plain),
         run(GpModelKind::SgpMl, &scratch),
@@ -270,6 +270,10 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
     going_on.gp.batching = Batching::Epochs;
     going_on.gp.batch_episodes = 2;
     going_on.gp.steps = 10;
+    let scratch = ProtocolConfig {
+        sgp_i_from_scratch: true,
+        ..going_on.clone()
+    };
     let train = ["m0.5-l0.4".to_string(), "m0.7-l0.5".to_string()];
     let test = ["m0.6-l0.6".to_string()];
     // the outcomes without wall times
@@ -288,6 +292,7 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
         (GpModelKind::SgpI, &refit),
         (GpModelKind::MlGp, &going_on),
         (GpModelKind::SgpI, &going_on),
+        (GpModelKind::SgpI, &scratch),
     ] {
         let job = Job {
             plant: "double-pendulum",
@@ -310,11 +315,9 @@ fn a_job_resumed_from_any_checkpoint_ends_as_if_it_had_not_stopped() {
         )
         .unwrap();
         let whole = strip(whole);
-        // checkpoints before the training passes, the single shots and the test passes
-        let shots = lines
-            .iter()
-            .position(|l| l.contains("(single-shot"))
-            .unwrap();
+        // checkpoints before the training passes, the test task's first trial (a single shot, or
+        // from scratch a random one) and the test passes
+        let shots = lines.iter().position(|l| l.starts_with(&test[0])).unwrap();
         let at: Vec<usize> = saved.iter().map(|(_, n)| *n).collect();
         assert!(at.first() == Some(&train.len()), "{kind:?}: {at:?}");
         assert!(

@@ -23,7 +23,8 @@
 //!   seconds), averaged over the training or the test tasks; a task never solved counts at
 //!   `max_trials` trials, the number of trials it had;
 //! - **single shot**: the success rate of the test tasks' first trials, on the model of the training tasks
-//!   (for SGP-I, with `sgp_i_all_pairs`, over every training task's model on every test task).
+//!   (for SGP-I, with `sgp_i_all_pairs`, over every training task's model on every test task; with
+//!   `sgp_i_from_scratch`, whose first test trial is random, over those attempts alone).
 //!
 //! `OUT/curve.csv` and `OUT/success.svg`: the share of tasks solved within k trials (k = 1…`max_trials`),
 //! mean ± standard error over initialisations, for the test and the training tasks. `table.md` also
@@ -57,20 +58,22 @@ pub struct GpBenchmarkArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs,
-    /// sgp_i_from_scratch, model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr, steps, infer_steps,
-    /// batch_episodes, initial_noise, batching = "draws" or "epochs", shared_kernel and
-    /// infer_as_training_task = true or false), `[mpc]` (polish_steps, shrink_horizon,
-    /// warm_from_last_trial and noise_free_rollout = true or false, and `[mpc.icem]`); absent keys
-    /// keep their defaults (the paper's values; a fresh model at every update and steps of one
-    /// random batch, where the reference code goes on from the last model and counts steps in
-    /// epochs; a kernel and inducing inputs per output, where the reference's outputs share one;
-    /// a new task's inference on its own transitions' weight, where the reference weighs them as a
-    /// training task's share of the data; a fixed horizon and warm starts within a trial, where the
-    /// reference's horizon shrinks at the episode's end and its action sequence carries over from
-    /// the task's last trial, a random trial's actions standing in for its random initial sequence;
-    /// rollouts with the likelihood noise, where the reference's propagate the latent function's
-    /// variance alone; SGP-I's first trial of a test task planned with a training task's model, where
-    /// the paper trains it from scratch with a random one); OUT/config.toml of an earlier run is such a file.
+    /// sgp_i_from_scratch, model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr,
+    /// steps, infer_steps, batch_episodes, initial_noise, batching = "draws" or "epochs",
+    /// shared_kernel and infer_as_training_task = true or false), `[mpc]` (polish_steps,
+    /// shrink_horizon, warm_from_last_trial and noise_free_rollout = true or false, and
+    /// `[mpc.icem]`); absent keys keep their defaults (the paper's values; a fresh model at every
+    /// update and steps of one random batch, where the reference code goes on from the last model and
+    /// counts steps in epochs; a kernel and inducing inputs per output, where the reference's outputs
+    /// share one; a new task's inference on its own transitions' weight, where the reference weighs
+    /// them as a training task's share of the data; a fixed horizon and warm starts within a trial,
+    /// where the reference's horizon shrinks at the episode's end and its action sequence carries
+    /// over from the task's last trial, a random trial's actions standing in for its random initial
+    /// sequence; rollouts with the likelihood noise, where the reference's propagate the latent
+    /// function's variance alone; SGP-I's first trial of a test task planned with a training task's
+    /// model, where with `sgp_i_from_scratch = true` (it needs `sgp_i_all_pairs`) it is random, as
+    /// the paper trains SGP-I on each task from scratch); OUT/config.toml of an earlier run is such a
+    /// file.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Plant: `cartpole` (the cart-pole in ML-GP's mode: 10 Hz, 30 steps, 15 N) or `double-pendulum`.
@@ -322,7 +325,7 @@ pub struct TrialRow {
     pub task: String,
     /// Whether it is a test task.
     pub test: bool,
-    /// The trial's number (from 1; an attempt carries 1, the single shot's).
+    /// The trial's number (from 1; an attempt carries 1, the first trial's).
     pub trial: usize,
     /// `random`, `single-shot`, `mpc` or `attempt`.
     pub kind: String,
@@ -494,7 +497,7 @@ pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
             e.1 |= r.success;
         }
         // a test task's first-trial rows but a random one (SGP-I from scratch)
-        if r.test && r.trial == 1 && r.kind != "random" {
+        if r.test && r.trial == 1 && r.kind != protocol::TrialKind::Random.name() {
             shots.0 += 1;
             shots.1 += usize::from(r.success);
         }
@@ -520,8 +523,9 @@ pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
 }
 
 /// One model's row of the paper's Table 1 (cart-pole) or 2 (double pendulum) of "Meta Reinforcement
-/// Learning with Latent Variable Gaussian Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018): mean ±
-/// standard error over its 20 initialisations.
+/// Learning with Latent Variable Gaussian Processes" (Sæmundsson, Hofmann, Deisenroth, UAI 2018): the
+/// mean over its 20 initialisations ± the error it gives (its text does not say which; the standard
+/// error, as ours, is the likely reading).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PaperRow {
     /// The model.
@@ -1248,8 +1252,8 @@ fn report(
     if let Some(paper) = paper_table(plant) {
         let _ = writeln!(
             md,
-            "\nThe paper (Sæmundsson, Hofmann, Deisenroth, UAI 2018, Table {}; 20 initialisations, \
-             mean ± standard error):\n\n\
+            "\nThe paper (Sæmundsson, Hofmann, Deisenroth, UAI 2018, Table {}; the mean over 20 \
+             initialisations ± an error it does not name):\n\n\
              | model | train (s) | test (s) | single shot | test 80 % / 90 % by trial |\n\
              |---|---|---|---|---|",
             paper.number
@@ -1607,14 +1611,16 @@ mod tests {
         assert!(parse(&["--model-update", "sometimes"]).is_err());
     }
 
-    /// The standard error is the sample std over √n.
+    /// The first trial reaching a share counts from 1, takes a share a rounding below the level, and is
+    /// None when the share never gets there; the paper's tables are the plants'.
     #[test]
     fn the_first_trial_reaching_a_share_counts_from_one_and_takes_exact_fifths() {
         let share = [0.25, 0.5, 0.8, 0.8, 1.0];
         assert_eq!(first_reaching(&share, 0.8), Some(3));
         assert_eq!(first_reaching(&share, 0.9), Some(5));
         assert_eq!(first_reaching(&share, 0.2), Some(1));
-        assert_eq!(first_reaching(&[0.4 + 0.4, 0.85], 0.8), Some(1));
+        // 0.1 + 0.7 is 0.7999999999999999
+        assert_eq!(first_reaching(&[0.1 + 0.7, 0.85], 0.8), Some(1));
         assert_eq!(first_reaching(&share[..4], 0.9), None);
         let cartpole = paper_table("cartpole-mlgp").expect("Table 1");
         assert_eq!((cartpole.number, cartpole.rows[0].test_s), (1, (8.1, 0.6)));
@@ -1623,6 +1629,7 @@ mod tests {
         assert!(paper_table("pendulum").is_none());
     }
 
+    /// The standard error is the sample std over √n.
     #[test]
     fn mean_and_standard_error() {
         let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);

@@ -3,7 +3,8 @@
 //!
 //! - **meta-training**: one random trial on every training task, then passes of MPC over the unsolved
 //!   training tasks, the model refitted on all the data before each pass;
-//! - **test**: every test task's first trial is the **single shot**. ML-GP infers the task's `q(h)`
+//! - **test**: every test task's first trial is the **single shot** (but SGP-I's from scratch, below).
+//!   ML-GP infers the task's `q(h)`
 //!   online during it: before each step, a fit of that `q(h)` alone on the trial's transitions so far.
 //!   SGP-ML plans with the pooled model. SGP-I has no model of a new task, so training task `i mod n`'s
 //!   model makes test task `i`'s first trial; with [`ProtocolConfig::sgp_i_all_pairs`] every other
@@ -72,8 +73,9 @@ pub struct ProtocolConfig {
     /// Trials per task at most (the paper's 15).
     pub max_trials: usize,
     /// SGP-I's single shot as the paper defines it: every training task's model attempts every test task
-    /// (the attempts are scored, not learnt from; the model of training task `i mod n` makes test task
-    /// `i`'s first trial either way). Off: that first trial alone is scored.
+    /// (the attempts are scored, not learnt from; without `sgp_i_from_scratch` the model of training
+    /// task `i mod n` makes test task `i`'s first trial either way). Off: that first trial alone is
+    /// scored.
     pub sgp_i_all_pairs: bool,
     /// SGP-I only: a test task starts as a training task does, with a random trial (its own model's
     /// data from scratch, as the paper trains SGP-I "separately for each task on both the training and
@@ -121,7 +123,8 @@ pub enum TrialKind {
     SingleShot,
     /// A trial planned on the model refitted after the last pass.
     Mpc,
-    /// SGP-I only: one more training task's model attempting a test task, scored for the single-shot
+    /// SGP-I only: one more training task's model (from scratch: each) attempting a test task, scored
+    /// for the single-shot
     /// rate and not added to the data.
     Attempt,
 }
@@ -165,7 +168,9 @@ pub struct TaskOutcome {
     pub test: bool,
     /// Trials until solved (the first, random or single-shot, included); `None` if never.
     pub solved_at: Option<usize>,
-    /// For a test task: its first trial solved it.
+    /// For a test task: its first trial solved it (`solved_at == Some(1)`). That trial is the single
+    /// shot, but for SGP-I from scratch ([`ProtocolConfig::sgp_i_from_scratch`]), whose first trial is
+    /// random and whose single shots are its attempts ([`TaskOutcome::single_shots`]).
     pub single_shot: bool,
     /// Every trial, in order (its SGP-I attempts after its first trial, not counted as trials).
     pub trials: Vec<TrialOutcome>,
@@ -323,6 +328,11 @@ pub fn resume(
     anyhow::ensure!(
         !job.train.is_empty(),
         "ML-GP protocol: no training task (the test tasks need a model of some)"
+    );
+    anyhow::ensure!(
+        cfg.sgp_i_all_pairs || !cfg.sgp_i_from_scratch,
+        "ML-GP protocol: sgp_i_from_scratch needs sgp_i_all_pairs (its single shot is the training \
+         models' attempts)"
     );
     let tasks: Vec<TaskState> = job
         .train
@@ -515,7 +525,8 @@ impl<S: FnMut(Checkpoint) -> Result<()>, L: FnMut(&str)> Running<'_, S, L> {
     }
 
     /// The test phase's first trials: every test task's single shot on the model of the training data
-    /// (and SGP-I's attempts with the other training tasks' models).
+    /// (and SGP-I's attempts with the other training tasks' models); SGP-I from scratch: a random
+    /// trial, then every training task's model's attempt.
     fn single_shots(&mut self) -> Result<()> {
         let (kind, cfg) = (self.job.kind, self.cfg);
         let n_train = self.job.train.len();
@@ -688,7 +699,7 @@ fn fit_all(
             for (p, (d, l)) in data.iter().zip(&labels).enumerate() {
                 let m = match models.first() {
                     // no data yet: a copy of the first task's, never planned with (its task's first
-                    // trial uses a training task's model)
+                    // trial uses a training task's model, or from scratch is random)
                     Some(first) if d.is_empty() => first.clone(),
                     _ => fit_one(std::slice::from_ref(d), &[l], from(p), rng)?,
                 };
