@@ -7,10 +7,9 @@ Usage: python3 scripts/mlgp-overview.py results/mlgp [FOLDER ...]
 Reads each benchmark folder's `table.csv` and `curve.csv` (as `pacoh gp-benchmark --report` writes them;
 a folder given directly, or every subfolder of a parent that has a `table.csv`) and prints one row per
 folder and model: the folder, the model, the initialisations done, train and test interaction time and
-the single-shot rate (mean ± standard error, as in `table.md`), the first trials at which the mean share
+the single-shot rate (mean ± standard error, with table.csv's digits), the first trials at which the mean share
 of test tasks solved reaches 80 % and 90 % (– when it never does), and the tasks solved. The figures are
-those files' own (table.csv's, rounded once more to table.md's digits); nothing is recomputed from the
-jobs.
+those files' own; nothing is recomputed from the jobs.
 """
 import csv
 import os
@@ -19,9 +18,9 @@ import sys
 MODELS = {"ml-gp": "ML-GP", "sgp-ml": "SGP-ML", "sgp-i": "SGP-I"}
 
 
-def pm(mean, se, digits):
-    m = f"{float(mean):.{digits}f}"
-    return m if se == "NaN" else f"{m} ± {float(se):.{digits}f}"
+def pm(mean, se):
+    """`mean ± se` as table.csv writes them (no second rounding), or `mean` alone for one value."""
+    return mean if se == "NaN" else f"{mean} ± {se}"
 
 
 def first_reaching(shares, level):
@@ -49,9 +48,9 @@ def folder_rows(path):
             f"`{name}`",
             MODELS.get(model, model),
             r["inits"],
-            pm(r["train_s"], r["train_s_se"], 1),
-            pm(r["test_s"], r["test_s_se"], 1),
-            pm(r["single_shot"], r["single_shot_se"], 2),
+            pm(r["train_s"], r["train_s_se"]),
+            pm(r["test_s"], r["test_s_se"]),
+            pm(r["single_shot"], r["single_shot_se"]),
             by,
             r["train_solved"],
             r["test_solved"],
