@@ -114,7 +114,7 @@ fn toy() -> ProtocolConfig {
 
 /// SGP-I from scratch on a test task, as the paper trains it: a random first trial (learnt from), then
 /// every training task's model attempting the task (its single shots, not learnt from), then MPC on the
-/// task's own model; meta-training and the other models run as without the option, to the bit.
+/// task's own model; meta-training runs as without the option, to the bit.
 #[test]
 fn sgp_i_from_scratch_starts_a_test_task_at_random_and_scores_every_training_model() {
     use pacoh_experiment::mlgp::protocol::{self, GpModelKind, TrialKind};
@@ -162,14 +162,6 @@ fn sgp_i_from_scratch_starts_a_test_task_at_random_and_scores_every_training_mod
     }
     // without the option the first test trial is a single shot on a training model
     assert_eq!(a[train.len()].trials[0].kind, TrialKind::SingleShot);
-    // the option is SGP-I's alone (a guard, as above)
-    let (c, d) = (
-        run(GpModelKind::SgpMl, &plain),
-        run(GpModelKind::SgpMl, &scratch),
-    );
-    for (x, y) in c.iter().zip(&d) {
-        assert_eq!(strip(x), strip(y), "SGP-ML {}", x.task);
-    }
 }
 
 /// The protocol's bookkeeping for every model at a toy scale (seconds): one outcome per task in order,

@@ -496,8 +496,10 @@ pub fn figures(rows: &[TrialRow], episode_s: f64) -> JobFigures {
             e.0 += 1;
             e.1 |= r.success;
         }
-        // a test task's first-trial rows but a random one (SGP-I from scratch)
-        if r.test && r.trial == 1 && r.kind != protocol::TrialKind::Random.name() {
+        let shot = protocol::TrialKind::ALL
+            .iter()
+            .any(|k| k.is_single_shot() && k.name() == r.kind);
+        if r.test && shot {
             shots.0 += 1;
             shots.1 += usize::from(r.success);
         }

@@ -133,6 +133,12 @@ impl TrialKind {
     /// Every kind.
     pub const ALL: [TrialKind; 4] = [Self::Random, Self::SingleShot, Self::Mpc, Self::Attempt];
 
+    /// Whether a test task's trial of this kind is one of the single shots the paper averages: its
+    /// single shot, or one of SGP-I's attempts (not a random first trial, nor an MPC one).
+    pub fn is_single_shot(self) -> bool {
+        matches!(self, Self::SingleShot | Self::Attempt)
+    }
+
     /// Its name in the results (`random`, `single-shot`, `mpc`, `attempt`).
     pub fn name(self) -> &'static str {
         match self {
@@ -184,7 +190,7 @@ impl TaskOutcome {
     pub fn single_shots(&self) -> Vec<bool> {
         self.trials
             .iter()
-            .filter(|t| self.test && matches!(t.kind, TrialKind::SingleShot | TrialKind::Attempt))
+            .filter(|t| self.test && t.kind.is_single_shot())
             .map(|t| t.success)
             .collect()
     }
