@@ -295,6 +295,57 @@ fn a_killed_job_goes_on_from_its_checkpoint_to_the_same_trials() {
     }
 }
 
+/// `[benchmark] train_tasks` and `test_tasks` run those tasks alone: the job's rows hold them and no
+/// other, and the table says so and leaves out the paper's (whose figures are over the whole grids).
+#[test]
+fn a_subset_of_the_tasks_runs_those_tasks_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let config = dir.path().join("two.toml");
+    let text = TOY.replace(
+        "max_trials = 2\n",
+        "max_trials = 2\ntrain_tasks = [\"m0.7-l0.4\"]\ntest_tasks = [\"m0.6-l0.8\"]\n",
+    );
+    std::fs::write(&config, text).unwrap();
+    let args = [
+        "pacoh",
+        "gp-benchmark",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--models",
+        "sgp-i",
+        "--inits",
+        "1",
+    ];
+    run(Cli::try_parse_from(args).unwrap()).unwrap();
+    let csv = read(&out.join("jobs/sgp-i-init01.csv"));
+    let mut tasks: Vec<&str> = without_times(&csv)
+        .iter()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap().to_string())
+        .map(|t| {
+            if t == "m0.7-l0.4" {
+                "train"
+            } else if t == "m0.6-l0.8" {
+                "test"
+            } else {
+                "other"
+            }
+        })
+        .collect();
+    tasks.dedup();
+    assert_eq!(tasks, ["train", "test"], "{csv}");
+    let md = read(&out.join("table.md"));
+    assert!(
+        md.contains("on training tasks m0.7-l0.4 and test tasks m0.6-l0.8 alone"),
+        "{md}"
+    );
+    assert!(!md.contains("The paper"), "{md}");
+    assert!(read(&out.join("config.toml")).contains("train_tasks = [\"m0.7-l0.4\"]"));
+}
+
 #[test]
 fn bad_benchmark_input_is_refused_with_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();

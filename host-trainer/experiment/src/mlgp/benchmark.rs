@@ -153,6 +153,14 @@ pub struct BenchmarkSection {
     /// (every update goes on from the last one's model, as the reference code does).
     #[serde(skip_serializing_if = "ModelUpdate::is_refit")]
     pub model_update: ModelUpdate,
+    /// The training tasks run: a subset of the plant's training grid, run in the grid's order (absent,
+    /// also what a file without the key means: the whole grid). For experiments on a few tasks; the
+    /// paper's tables are over the whole grids.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub train_tasks: Option<Vec<String>>,
+    /// The test tasks run: a subset of the plant's test grid, as `train_tasks`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_tasks: Option<Vec<String>>,
 }
 
 impl Default for BenchmarkSection {
@@ -166,6 +174,8 @@ impl Default for BenchmarkSection {
             sgp_i_all_pairs: true,
             sgp_i_from_scratch: false,
             model_update: ModelUpdate::Refit,
+            train_tasks: None,
+            test_tasks: None,
         }
     }
 }
@@ -245,7 +255,6 @@ impl BenchmarkConfig {
     /// Refuses settings the protocol cannot run.
     pub fn check(&self) -> Result<()> {
         let b = &self.benchmark;
-        plant_of(&b.env)?;
         ensure!(!b.models.is_empty(), "[benchmark] models: none given");
         ensure!(b.inits >= 1, "[benchmark] inits must be at least 1");
         ensure!(
@@ -261,11 +270,47 @@ impl BenchmarkConfig {
             "[benchmark] sgp_i_from_scratch needs sgp_i_all_pairs: its single shot is the training \
              models' attempts"
         );
-        let (plant, train, _) = plant_of(&b.env)?;
+        let (plant, train, _) = self.tasks()?;
         let ad = GpPlant::new(plant, &train[0])?.plant.action_dim();
         pacoh_learn::gp::mpc::MomentMpc::new(self.mpc, ad, 0)
             .map_err(|e| anyhow::anyhow!("[mpc.icem] {e}"))?;
         self.gp.check().map_err(|e| anyhow::anyhow!("[gp] {e}"))
+    }
+
+    /// The plant's name and the training and test tasks run: the plant's grids ([`plant_of`]), or the
+    /// subsets `[benchmark] train_tasks` and `test_tasks` name (each non-empty, without repeats, of its
+    /// own grid; run in the grid's order).
+    pub fn tasks(&self) -> Result<(&'static str, Vec<String>, Vec<String>)> {
+        let b = &self.benchmark;
+        let (plant, train, test) = plant_of(&b.env)?;
+        let pick =
+            |key: &str, grid: Vec<String>, given: &Option<Vec<String>>| -> Result<Vec<String>> {
+                let Some(given) = given else {
+                    return Ok(grid);
+                };
+                ensure!(
+                    !given.is_empty(),
+                    "[benchmark] {key}: empty (leave the key out for the whole grid)"
+                );
+                for (i, t) in given.iter().enumerate() {
+                    ensure!(
+                        grid.contains(t),
+                        "[benchmark] {key}: '{t}' is not in {}'s grid ({})",
+                        b.env,
+                        grid.join(", ")
+                    );
+                    ensure!(
+                        !given[..i].contains(t),
+                        "[benchmark] {key}: '{t}' is given twice"
+                    );
+                }
+                Ok(grid.into_iter().filter(|t| given.contains(t)).collect())
+            };
+        Ok((
+            plant,
+            pick("train_tasks", train, &b.train_tasks)?,
+            pick("test_tasks", test, &b.test_tasks)?,
+        ))
     }
 
     /// What decides a job's results: everything but the list of models and the number of
@@ -964,7 +1009,7 @@ pub fn run(a: &GpBenchmarkArgs) -> Result<()> {
         write_atomically(&cfg_path, kept.as_bytes())?;
     }
     let settings = cfg.fingerprint()?;
-    let (plant, train, test) = plant_of(&b.env)?;
+    let (plant, train, test) = cfg.tasks()?;
     let tasks: Vec<String> = train.iter().chain(&test).cloned().collect();
     let inits: Vec<usize> = match a.init {
         Some(i) => vec![i],
@@ -1159,8 +1204,18 @@ fn report(
         "model,inits,train_s,train_s_se,test_s,test_s_se,single_shot,single_shot_se,\
          train_solved,test_solved,wall_s_per_init\n",
     );
+    let subset = if b.train_tasks.is_some() || b.test_tasks.is_some() {
+        let (_, train, test) = cfg.tasks()?;
+        format!(
+            "; on training tasks {} and test tasks {} alone",
+            train.join(", "),
+            test.join(", ")
+        )
+    } else {
+        String::new()
+    };
     let mut md = format!(
-        "{} ({} s episodes; mean ± standard error over initialisations)\n\n\
+        "{} ({} s episodes; mean ± standard error over initialisations{subset})\n\n\
          | model | inits | train (s) | test (s) | single shot | test 80 % / 90 % by trial | train solved | test solved | wall per init (s) |\n\
          |---|---|---|---|---|---|---|---|---|\n",
         b.env, episode_s
@@ -1251,7 +1306,8 @@ fn report(
     if plots.is_empty() {
         bail!("no job of this benchmark is done yet in {}", out.display());
     }
-    if let Some(paper) = paper_table(plant) {
+    // the paper's figures are over the whole grids
+    if let Some(paper) = paper_table(plant).filter(|_| subset.is_empty()) {
         let _ = writeln!(
             md,
             "\nThe paper (Sæmundsson, Hofmann, Deisenroth, UAI 2018, Table {}; the mean over 20 \
@@ -1504,6 +1560,51 @@ mod tests {
             e.contains("sgp_i_from_scratch needs sgp_i_all_pairs"),
             "{e}"
         );
+    }
+
+    /// `train_tasks` and `test_tasks` pick tasks of their own grids, in the grid's order; without them
+    /// the whole grids run under the fingerprint of before the keys; a task of no grid, of the other
+    /// grid, a repeat or an empty list is refused by name.
+    #[test]
+    fn a_subset_of_the_grid_runs_in_the_grids_order() {
+        let plain = BenchmarkConfig {
+            benchmark: BenchmarkSection {
+                env: "double-pendulum".into(),
+                ..BenchmarkSection::default()
+            },
+            ..BenchmarkConfig::default()
+        };
+        let (_, train, test) = plain.tasks().unwrap();
+        assert_eq!((train.len(), test.len()), (6, 4));
+        assert!(!toml::to_string(&plain).unwrap().contains("_tasks"));
+        let mut some = plain.clone();
+        some.benchmark.train_tasks = Some(vec![train[3].clone(), train[0].clone()]);
+        some.benchmark.test_tasks = Some(vec![test[1].clone()]);
+        some.check().unwrap();
+        let (plant, t, u) = some.tasks().unwrap();
+        assert_eq!(plant, "double-pendulum");
+        assert_eq!(t, [train[0].clone(), train[3].clone()]);
+        assert_eq!(u, [test[1].clone()]);
+        assert_ne!(some.fingerprint().unwrap(), plain.fingerprint().unwrap());
+        let back = BenchmarkConfig::from_toml(&toml::to_string(&some).unwrap()).unwrap();
+        assert_eq!(back, some);
+        let refused = |train_tasks: Option<Vec<String>>, test_tasks: Option<Vec<String>>| {
+            let mut c = plain.clone();
+            c.benchmark.train_tasks = train_tasks;
+            c.benchmark.test_tasks = test_tasks;
+            c.check().unwrap_err().to_string()
+        };
+        let e = refused(Some(vec!["m9-l9".into()]), None);
+        assert!(
+            e.contains("train_tasks: 'm9-l9' is not in double-pendulum's grid"),
+            "{e}"
+        );
+        let e = refused(None, Some(vec![train[0].clone()]));
+        assert!(e.contains("test_tasks") && e.contains("is not in"), "{e}");
+        let e = refused(Some(vec![train[1].clone(), train[1].clone()]), None);
+        assert!(e.contains("given twice"), "{e}");
+        let e = refused(None, Some(vec![]));
+        assert!(e.contains("test_tasks: empty"), "{e}");
     }
 
     /// A truncated job, another model's, initialisation's or settings', one missing a task or holding
