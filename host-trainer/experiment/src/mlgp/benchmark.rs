@@ -58,7 +58,8 @@ pub struct GpBenchmarkArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// TOML configuration: `[benchmark]` (env, models, inits, seed, max_trials, sgp_i_all_pairs,
-    /// sgp_i_from_scratch, model_update = "refit" or "continue"), `[gp]` (inducing, latent_dim, lr,
+    /// sgp_i_from_scratch, model_update = "refit" or "continue", train_tasks and test_tasks: lists of
+    /// the grids' task names to run alone), `[gp]` (inducing, latent_dim, lr,
     /// steps, infer_steps, batch_episodes, initial_noise, batching = "draws" or "epochs",
     /// shared_kernel and infer_as_training_task = true or false), `[mpc]` (polish_steps,
     /// shrink_horizon, warm_from_last_trial and noise_free_rollout = true or false, and
