@@ -8,12 +8,14 @@ Reads each benchmark folder's `table.csv` and `curve.csv` (as `pacoh gp-benchmar
 a folder given directly, or every subfolder of a parent that has a `table.csv`) and prints one row per
 folder and model: the folder, the model, the initialisations done, train and test interaction time and
 the single-shot rate (mean ± standard error, with table.csv's digits), the first trials at which the mean share
-of test tasks solved reaches 80 % and 90 % (– when it never does), and the tasks solved. The figures are
-those files' own; nothing is recomputed from the jobs.
+of test tasks solved reaches 80 % and 90 % (– when it never does), and the tasks solved. A folder run on a
+subset of the grids (`train_tasks` or `test_tasks` in its `config.toml`) names its tasks beside its name.
+The figures are those files' own; nothing is recomputed from the jobs.
 """
 import csv
 import os
 import sys
+import tomllib
 
 MODELS = {"ml-gp": "ML-GP", "sgp-ml": "SGP-ML", "sgp-i": "SGP-I"}
 
@@ -38,14 +40,25 @@ def folder_rows(path):
         for r in csv.DictReader(f):
             if r["split"] == "test":
                 shares.setdefault(r["model"], []).append(float(r["solved_share"]))
-    name = os.path.basename(os.path.normpath(path))
+    name = f"`{os.path.basename(os.path.normpath(path))}`"
+    config = os.path.join(path, "config.toml")
+    if os.path.exists(config):
+        with open(config, "rb") as f:
+            b = tomllib.load(f).get("benchmark", {})
+        subset = [
+            f"{label} {', '.join(b[key])}"
+            for key, label in (("train_tasks", "training"), ("test_tasks", "test"))
+            if key in b
+        ]
+        if subset:
+            name += f" (only {'; '.join(subset)})"
     for r in table:
         model = r["model"]
         if model not in shares:
             sys.exit(f"{path}: curve.csv has no test rows of {model}")
         by = f"{first_reaching(shares[model], 0.8)} / {first_reaching(shares[model], 0.9)}"
         yield (
-            f"`{name}`",
+            name,
             MODELS.get(model, model),
             r["inits"],
             pm(r["train_s"], r["train_s_se"]),

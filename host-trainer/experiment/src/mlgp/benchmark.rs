@@ -30,7 +30,8 @@
 //! mean ± standard error over initialisations, for the test and the training tasks. `table.md` also
 //! gives the first trials at which that mean share of the test tasks reaches 80 % and 90 % (the figures
 //! the paper's text reads off its Figs. 6 and 7), and beneath the measured rows the paper's own table
-//! for the plant ([`paper_table`]).
+//! for the plant ([`paper_table`]; not for a run on a subset of the grids, `[benchmark] train_tasks` or
+//! `test_tasks`, whose tasks the table names instead).
 //! `OUT/config.toml` is the resolved configuration; a rerun with other settings into the same folder is
 //! refused.
 
@@ -155,8 +156,9 @@ pub struct BenchmarkSection {
     #[serde(skip_serializing_if = "ModelUpdate::is_refit")]
     pub model_update: ModelUpdate,
     /// The training tasks run: a subset of the plant's training grid, run in the grid's order (absent,
-    /// also what a file without the key means: the whole grid). For experiments on a few tasks; the
-    /// paper's tables are over the whole grids.
+    /// also what a file without the key means: the whole grid; [`BenchmarkConfig::resolve`] writes a
+    /// set in the grid's order, and the whole grid as the key left out). For experiments on a few
+    /// tasks; the paper's tables are over the whole grids.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub train_tasks: Option<Vec<String>>,
     /// The test tasks run: a subset of the plant's test grid, as `train_tasks`.
@@ -226,7 +228,19 @@ impl BenchmarkConfig {
         c.gp.batching = a.batching.unwrap_or(c.gp.batching);
         c.benchmark.model_update = a.model_update.unwrap_or(c.benchmark.model_update);
         c.check()?;
+        c.canonicalise_tasks()?;
         Ok(c)
+    }
+
+    /// Writes `train_tasks` and `test_tasks` in one spelling per task set, so that one set has one
+    /// fingerprint: the grid's order, and the whole grid as the key left out.
+    fn canonicalise_tasks(&mut self) -> Result<()> {
+        let (_, train, test) = plant_of(&self.benchmark.env)?;
+        let (_, some_train, some_test) = self.tasks()?;
+        let b = &mut self.benchmark;
+        b.train_tasks = Some(some_train).filter(|t| *t != train);
+        b.test_tasks = Some(some_test).filter(|t| *t != test);
+        Ok(())
     }
 
     /// The configuration of a TOML text: its keys over the defaults, table by table, so that a partial
@@ -1589,6 +1603,20 @@ mod tests {
         assert_ne!(some.fingerprint().unwrap(), plain.fingerprint().unwrap());
         let back = BenchmarkConfig::from_toml(&toml::to_string(&some).unwrap()).unwrap();
         assert_eq!(back, some);
+        // one set, one spelling: the grid's order, the whole grid as no key
+        let mut canonical = some.clone();
+        canonical.canonicalise_tasks().unwrap();
+        assert_eq!(
+            canonical.benchmark.train_tasks,
+            Some(vec![train[0].clone(), train[3].clone()])
+        );
+        assert_eq!(canonical.benchmark.test_tasks, some.benchmark.test_tasks);
+        let mut whole = canonical.clone();
+        whole.benchmark.train_tasks = Some(train.iter().rev().cloned().collect());
+        whole.canonicalise_tasks().unwrap();
+        assert_eq!(whole.benchmark.train_tasks, None);
+        whole.benchmark.test_tasks = None;
+        assert_eq!(whole.fingerprint().unwrap(), plain.fingerprint().unwrap());
         let refused = |train_tasks: Option<Vec<String>>, test_tasks: Option<Vec<String>>| {
             let mut c = plain.clone();
             c.benchmark.train_tasks = train_tasks;
